@@ -1,0 +1,1 @@
+"""twister planner: 2PAC centre-of-mass trajectories and whole-body motion for Twister turns."""

@@ -1,0 +1,64 @@
+"""Run the benchmarks and print one JSON object per figure.
+
+Each section is a module `planner.bench.<section>` with a function
+`run() -> Iterable[dict]` yielding figures made by `figure(...)`.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import sys
+import time
+
+SECTIONS = ["equilibrium", "transition", "motion", "game", "service"]
+
+
+def figure(name: str, value: float, unit: str, baseline: str | None = None,
+           baseline_value: float | None = None, **extra) -> dict:
+    out = {"name": name, "value": value, "unit": unit}
+    if baseline is not None and baseline_value is not None:
+        out["baseline"] = baseline
+        out["baseline_value"] = baseline_value
+        out["ratio"] = (value / baseline_value) if baseline_value else None
+    out.update(extra)
+    return out
+
+
+def median_time(fn, repeat: int, warmup: int = 3) -> float:
+    """Median wall time of `fn()` in seconds."""
+    import statistics
+
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t0)
+    return statistics.median(samples)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("sections", nargs="*", metavar="SECTION",
+                        help=f"sections to run (default: all of {', '.join(SECTIONS)})")
+
+
+def main(args) -> int:
+    wanted = args.sections or SECTIONS
+    unknown = [s for s in wanted if s not in SECTIONS]
+    if unknown:
+        print(f"unknown section(s): {', '.join(unknown)}; known: {', '.join(SECTIONS)}", file=sys.stderr)
+        return 2
+    for section in wanted:
+        try:
+            mod = importlib.import_module(f"planner.bench.{section}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"planner.bench.{section}":
+                print(json.dumps({"section": section, "skipped": "not built yet"}), flush=True)
+                continue
+            raise
+        t0 = time.perf_counter()
+        for fig in mod.run():
+            print(json.dumps(fig), flush=True)
+        print(json.dumps({"section": section, "seconds": round(time.perf_counter() - t0, 2)}), flush=True)
+    return 0

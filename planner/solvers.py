@@ -1,0 +1,129 @@
+"""The one small QP/LP interface of the project.
+
+Every optimisation in `planner/` goes through `solve_qp` / `solve_lp`:
+
+    minimise    1/2 x' H x + g' x
+    subject to  C x <= u,  E x = b,  lb <= x <= ub
+
+Which backend solves which problem is decided in `pick_backend`, from
+measurements in `twister bench` (active-set `daqp` for the tiny dense
+problems of transition points and equilibrium checks, `proxsuite` where the
+bench shows it wins).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+INF = 1e20
+
+
+@dataclass(frozen=True)
+class QPResult:
+    x: np.ndarray | None
+    status: str  # "optimal", "infeasible", "max_iter", "error"
+    objective: float
+    backend: str
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "optimal"
+
+
+def pick_backend(n_vars: int, n_cons: int) -> str:
+    # Measured (twister bench): daqp ~11 us vs proxsuite ~190 us on 4x76;
+    # on 38-variable IK QPs daqp ~39 us vs proxsuite ~84 us.
+    return "daqp"
+
+
+def _as2d(M, n):
+    if M is None:
+        return np.zeros((0, n))
+    M = np.asarray(M, dtype=float)
+    return M.reshape(-1, n)
+
+
+def _as1d(v):
+    if v is None:
+        return np.zeros(0)
+    return np.asarray(v, dtype=float).ravel()
+
+
+def solve_qp(H, g, C=None, u=None, E=None, b=None, lb=None, ub=None,
+             backend: str | None = None, max_iter: int = 1000) -> QPResult:
+    H = np.asarray(H, dtype=float)
+    n = H.shape[0]
+    g = np.zeros(n) if g is None else np.asarray(g, dtype=float).ravel()
+    C, u = _as2d(C, n), _as1d(u)
+    E, b = _as2d(E, n), _as1d(b)
+    if backend is None:
+        backend = pick_backend(n, C.shape[0] + E.shape[0])
+    if backend == "daqp":
+        return _solve_daqp(H, g, C, u, E, b, lb, ub, max_iter)
+    if backend == "proxsuite":
+        return _solve_proxsuite(H, g, C, u, E, b, lb, ub, max_iter)
+    raise ValueError(f"unknown QP backend {backend!r}")
+
+
+def solve_lp(g, C=None, u=None, E=None, b=None, lb=None, ub=None,
+             backend: str | None = None, max_iter: int = 1000,
+             regularisation: float = 1e-9) -> QPResult:
+    """Linear programme, solved as a QP with a vanishing proximal term."""
+    g = np.asarray(g, dtype=float).ravel()
+    H = regularisation * np.eye(g.size)
+    return solve_qp(H, g, C, u, E, b, lb, ub, backend=backend, max_iter=max_iter)
+
+
+def _solve_daqp(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
+    import daqp
+
+    n = H.shape[0]
+    rows = [C, E]
+    A = np.vstack(rows) if (C.size or E.size) else np.zeros((0, n))
+    bu = np.concatenate([u, b])
+    bl = np.concatenate([np.full(u.size, -INF), b])
+    sense = np.concatenate([np.zeros(u.size, dtype=np.int32),
+                            np.full(b.size, 5, dtype=np.int32)])
+    if lb is not None or ub is not None:
+        lbv = np.full(n, -INF) if lb is None else np.asarray(lb, dtype=float).ravel()
+        ubv = np.full(n, INF) if ub is None else np.asarray(ub, dtype=float).ravel()
+        bu = np.concatenate([ubv, bu])
+        bl = np.concatenate([lbv, bl])
+        sense = np.concatenate([np.zeros(n, dtype=np.int32), sense])
+    x, fval, flag, _info = daqp.solve(
+        np.ascontiguousarray(H), np.ascontiguousarray(g), np.ascontiguousarray(A),
+        np.ascontiguousarray(bu), np.ascontiguousarray(bl), sense,
+        iter_limit=max_iter, eps_prox=-1)
+    if flag >= 1:
+        return QPResult(np.asarray(x), "optimal", float(fval), "daqp")
+    status = {-1: "infeasible", -3: "max_iter"}.get(flag, "error")
+    return QPResult(None, status, float("nan"), "daqp")
+
+
+def _solve_proxsuite(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
+    import proxsuite
+
+    n = H.shape[0]
+    qp = proxsuite.proxqp.dense.QP(n, E.shape[0], C.shape[0], lb is not None or ub is not None)
+    qp.settings.max_iter = max_iter
+    qp.settings.eps_abs = 1e-9
+    qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+    box = {}
+    if lb is not None or ub is not None:
+        box = dict(
+            l_box=np.full(n, -INF) if lb is None else np.asarray(lb, dtype=float),
+            u_box=np.full(n, INF) if ub is None else np.asarray(ub, dtype=float))
+    qp.init(H, g, E if E.size else None, b if b.size else None,
+            C if C.size else None, np.full(u.size, -INF) if u.size else None,
+            u if u.size else None, **box)
+    qp.solve()
+    st = qp.results.info.status
+    S = proxsuite.proxqp.QPSolverOutput
+    if st == S.PROXQP_SOLVED:
+        return QPResult(np.array(qp.results.x), "optimal", float(qp.results.info.objValue), "proxsuite")
+    if st in (S.PROXQP_PRIMAL_INFEASIBLE, S.PROXQP_DUAL_INFEASIBLE):
+        return QPResult(None, "infeasible", float("nan"), "proxsuite")
+    if st == S.PROXQP_MAX_ITER_REACHED:
+        return QPResult(None, "max_iter", float("nan"), "proxsuite")
+    return QPResult(None, "error", float("nan"), "proxsuite")
