@@ -1,0 +1,197 @@
+"""Characters: a TOML file in `characters/` names the model, reference posture and effectors.
+
+`load_character(name)` returns the Pinocchio model, the collision model (meshes replaced by
+their convex hulls, SRDF-disabled pairs removed), the visual model and the effector specs,
+cached per process. Adding a character is adding a TOML file, not code.
+"""
+from __future__ import annotations
+
+import functools
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+CHARACTERS_DIR = Path(__file__).resolve().parent.parent / "characters"
+
+
+@dataclass(frozen=True)
+class EffectorSpec:
+    name: str
+    frame: str              # name of the contact frame added to the model (z = contact normal)
+    parent_frame: str       # the model frame it is attached to
+    frame_id: int
+    kind: str               # "surface" or "point"
+    half_size: tuple[float, float] | None
+    friction: float
+    joints: tuple[str, ...]
+    local_points: np.ndarray  # contact points in the contact frame, (4, 3) or (1, 3)
+    bodies: tuple[str, ...]   # collision geometries allowed to touch the mat at this contact
+
+    @property
+    def is_surface(self) -> bool:
+        return self.kind == "surface"
+
+
+@dataclass(frozen=True, eq=False)
+class Character:
+    name: str
+    kind: str
+    model: pin.Model
+    collision_model: pin.GeometryModel
+    visual_model: pin.GeometryModel
+    q_ref: np.ndarray            # standing posture, reference contacts on z = 0
+    reference_contacts: tuple[str, ...]
+    effectors: dict[str, EffectorSpec]
+    mass: float
+    config: dict                 # the parsed TOML, for settings read by later stages
+    source: Path
+
+    @property
+    def effector_names(self) -> tuple[str, ...]:
+        return tuple(self.effectors)
+
+    def effector(self, name: str) -> EffectorSpec:
+        try:
+            return self.effectors[name]
+        except KeyError:
+            raise KeyError(f"{self.name} has no effector {name!r}; it has {', '.join(self.effectors)}") from None
+
+
+def available_characters() -> list[str]:
+    return sorted(p.stem for p in CHARACTERS_DIR.glob("*.toml"))
+
+
+def character_file(name: str) -> Path:
+    path = CHARACTERS_DIR / f"{name}.toml"
+    if not path.is_file():
+        raise KeyError(f"unknown character {name!r}; known: {', '.join(available_characters())}")
+    return path
+
+
+@functools.lru_cache(maxsize=None)
+def load_character(name: str) -> Character:
+    path = character_file(name)
+    with open(path, "rb") as fh:
+        cfg = tomllib.load(fh)
+    model, collision, visual, srdf = _load_robot(cfg["model"])
+    effectors = {}
+    for e in cfg["effectors"]:
+        effectors[e["name"]] = _add_effector(model, collision, e)
+    q_ref = _reference_posture(model, srdf, cfg["model"].get("reference_state"))
+    _convexify(collision)
+    ref_contacts = tuple(cfg["model"].get("reference_contacts", effectors))
+    q_ref = _put_on_ground(model, q_ref, [effectors[n] for n in ref_contacts])
+    _disable_pairs(model, collision, q_ref, cfg.get("collision", {}))
+    return Character(
+        name=cfg.get("name", name), kind=cfg.get("kind", "legged"), model=model,
+        collision_model=collision, visual_model=visual, q_ref=q_ref,
+        reference_contacts=ref_contacts, effectors=effectors,
+        mass=float(pin.computeTotalMass(model)), config=cfg, source=path)
+
+
+def _load_robot(mcfg):
+    from example_robot_data.robots_loader import ROBOTS
+
+    loader_cls = ROBOTS[mcfg["robot"]]
+    loader = loader_cls()
+    robot = loader.robot
+    return robot.model, robot.collision_model, robot.visual_model, loader.srdf_path
+
+
+def _reference_posture(model, srdf, state):
+    if srdf and state:
+        pin.loadReferenceConfigurations(model, srdf, False)
+        if state not in model.referenceConfigurations:
+            raise ValueError(f"reference state {state!r} is not in {srdf}")
+        return pin.normalize(model, model.referenceConfigurations[state].copy())
+    return pin.neutral(model)
+
+
+def _add_effector(model, collision, e) -> EffectorSpec:
+    parent_name = e["frame"]
+    if not model.existFrame(parent_name):
+        raise ValueError(f"effector {e['name']}: frame {parent_name!r} is not in the model")
+    parent = model.frames[model.getFrameId(parent_name)]
+    offset = pin.SE3(pin.rpy.rpyToMatrix(np.array(e.get("offset_rpy", [0.0, 0.0, 0.0]), float)),
+                     np.array(e.get("offset_xyz", [0.0, 0.0, 0.0]), float))
+    frame_name = f"contact_{e['name']}"
+    fid = model.addFrame(pin.Frame(frame_name, parent.parentJoint, model.getFrameId(parent_name),
+                                   parent.placement * offset, pin.FrameType.OP_FRAME))
+    kind = e["kind"]
+    if kind == "surface":
+        hx, hy = (float(v) for v in e["half_size"])
+        pts = np.array([[hx, hy, 0.0], [-hx, hy, 0.0], [-hx, -hy, 0.0], [hx, -hy, 0.0]])
+        half = (hx, hy)
+    elif kind == "point":
+        pts, half = np.zeros((1, 3)), None
+    else:
+        raise ValueError(f"effector {e['name']}: kind must be 'surface' or 'point', not {kind!r}")
+    for j in e["joints"]:
+        if not model.existJointName(j):
+            raise ValueError(f"effector {e['name']}: joint {j!r} is not in the model")
+    return EffectorSpec(
+        name=e["name"], frame=frame_name, parent_frame=parent_name, frame_id=fid, kind=kind,
+        half_size=half, friction=float(e["friction"]), joints=tuple(e["joints"]),
+        local_points=pts, bodies=_contact_bodies(model, collision, e))
+
+
+def _contact_bodies(model, collision, e) -> tuple[str, ...]:
+    """Geometries below the last joint of the limb: they may touch the mat at a contact."""
+    if "contact_bodies" in e:
+        return tuple(e["contact_bodies"])
+    last = model.getJointId(e["joints"][-1])
+    below = {last}
+    for j in range(1, model.njoints):
+        if model.parents[j] in below:
+            below.add(j)
+    return tuple(g.name for g in collision.geometryObjects if g.parentJoint in below)
+
+
+def _convexify(collision):
+    """Replace mesh geometries by their convex hulls: distance queries get ~100x cheaper."""
+    import coal
+
+    for go in collision.geometryObjects:
+        geom = go.geometry
+        if isinstance(geom, coal.BVHModelBase):
+            geom.buildConvexHull(True, "Qt")
+            go.geometry = geom.convex
+
+
+def _disable_pairs(model, collision, q_ref, ccfg):
+    """Drop pairs listed in the TOML and, by default, pairs touching in the reference posture.
+
+    Convex hulls fill concave parts (a trunk's leg cavities), so neighbours that are apart in
+    the meshes can overlap as hulls in every posture: such pairs carry no information.
+    """
+    names = {g.name: i for i, g in enumerate(collision.geometryObjects)}
+    drop = set()
+    for a, b in ccfg.get("disabled_pairs", []):
+        drop.add(frozenset((names[a], names[b])))
+    if ccfg.get("disable_pairs_in_reference", True):
+        data = model.createData()
+        gdata = pin.GeometryData(collision)
+        pin.computeCollisions(model, data, collision, gdata, q_ref, False)
+        for k, res in enumerate(gdata.collisionResults):
+            if res.isCollision():
+                p = collision.collisionPairs[k]
+                drop.add(frozenset((p.first, p.second)))
+    for pair in drop:
+        a, b = sorted(pair)
+        collision.removeCollisionPair(pin.CollisionPair(a, b))
+
+
+def _put_on_ground(model, q, stance):
+    """Shift the base vertically so the lowest reference contact point is at z = 0."""
+    q = q.copy()
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    zs = []
+    for spec in stance:
+        M = data.oMf[spec.frame_id]
+        zs.extend((spec.local_points @ M.rotation.T + M.translation)[:, 2])
+    q[2] -= min(zs)
+    return q
