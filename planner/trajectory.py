@@ -1,0 +1,357 @@
+"""COM trajectories over a contact sequence (paper sections 5.2 and 6).
+
+Two modes, one output (`ComCurve`: timed Bezier pieces plus the phase schedule):
+
+- quasi-static: the polyline through the transition points, each segment a rest-to-rest
+  quintic, so the COM stops at every transition (section 5.2);
+- 2PAC: one Bezier curve per window of two or three phases with the transition points as
+  attractors (equations (8), (9)), windows joined without stopping (section 6.4.1).
+
+Kinematic feasibility is by construction (convex hull property of Bezier curves): every
+control point of a window's curve lies in the kinematic polytope of the window's phase
+with fewest contacts, and a contact is kept only while the control points of the
+sub-curve it spans lie in the polytope of the phase that contains it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bezier import Bezier, State, attractor_curve, boundary_points, prefix_points, segment, suffix_points
+from .transition import Transition, is_removal
+
+KIN_TOL = 1e-7      # polytope membership tolerance (QP solutions sit on faces)
+GRID = 33           # candidate switch parameters per curve (u = k / 32)
+MARGIN_TOL = 1e-6   # dynamic margin below -MARGIN_TOL is a violation
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Duration of a move from a weighted distance between start and goal (section 6.4.2).
+
+    The whole-body distance is approximated by the COM displacement and the displacement
+    of the moving effector, each divided by a nominal speed, plus a fixed time per contact
+    switch; `speed` is the user's factor (2 = twice as fast).
+    """
+
+    speed: float = 1.0
+    com_speed: float = 0.25       # m/s
+    effector_speed: float = 0.6   # m/s
+    switch_time: float = 0.5      # s per contact break or creation
+    min_swing: float = 0.4        # s an effector spends in the air within one curve
+    min_duration: float = 0.3     # s
+
+    def duration(self, com_distance: float, effector_distance: float, switches: int) -> float:
+        t = (com_distance / self.com_speed + effector_distance / self.effector_speed
+             + switches * self.switch_time)
+        return max(t, self.min_duration) / self.speed
+
+
+@dataclass(frozen=True, eq=False)
+class ComCurve:
+    pieces: tuple[Bezier, ...]
+    phases: tuple            # the contact phases, in order
+    switch_times: np.ndarray  # switch_times[j]: time phase j ends and phase j + 1 starts
+    transitions: tuple[Transition, ...]
+    mode: str                # "quasi_static" or "2pac"
+
+    @property
+    def starts(self) -> np.ndarray:
+        return np.concatenate([[0.0], np.cumsum([p.duration for p in self.pieces])])
+
+    @property
+    def duration(self) -> float:
+        return float(sum(p.duration for p in self.pieces))
+
+    @property
+    def slacks(self) -> np.ndarray:
+        return np.array([t.slack for t in self.transitions])
+
+    @property
+    def transition_points(self) -> np.ndarray:
+        return np.array([t.point for t in self.transitions]).reshape(-1, 3)
+
+    def _eval(self, t, order: int) -> np.ndarray:
+        scalar = np.ndim(t) == 0
+        t = np.clip(np.atleast_1d(np.asarray(t, float)), 0.0, self.duration)
+        starts = self.starts
+        idx = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(self.pieces) - 1)
+        out = np.empty((t.size, 3))
+        for i in np.unique(idx):
+            mask = idx == i
+            piece = self.pieces[i] if order == 0 else self.pieces[i].derivative(order)
+            out[mask] = piece(t[mask] - starts[i])
+        return out[0] if scalar else out
+
+    def position(self, t):
+        return self._eval(t, 0)
+
+    def velocity(self, t):
+        return self._eval(t, 1)
+
+    def acceleration(self, t):
+        return self._eval(t, 2)
+
+    def phase_index(self, t) -> np.ndarray:
+        """Index of the active phase at times t (a switch instant belongs to the next phase)."""
+        return np.searchsorted(self.switch_times, np.atleast_1d(np.asarray(t, float)), side="right")
+
+    def sample_times(self, rate: float) -> np.ndarray:
+        return np.linspace(0.0, self.duration, max(2, int(np.ceil(rate * self.duration)) + 1))
+
+
+def inside(polytope, points, tol: float = KIN_TOL) -> np.ndarray:
+    """Membership of each of the points (..., 3) in the polytope."""
+    pts = np.asarray(points, float)
+    viol = pts @ polytope.A.T - polytope.b
+    return np.all(viol <= tol, axis=-1)
+
+
+def windows(phases) -> list[tuple[int, int]]:
+    """(first, last) phase indices of the 2PAC windows: three phases for a removal
+    followed by a creation (two attractors), two phases otherwise (one attractor)."""
+    out, j, n = [], 0, len(phases)
+    while j < n - 1:
+        if j + 2 < n and is_removal(phases[j], phases[j + 1]) and not is_removal(phases[j + 1], phases[j + 2]):
+            out.append((j, j + 2))
+            j += 2
+        else:
+            out.append((j, j + 1))
+            j += 1
+    return out
+
+
+def _kinematic_list(phases, kinematic):
+    return [kinematic(p) for p in phases] if callable(kinematic) else list(kinematic)
+
+
+def _swing_distances(phases) -> np.ndarray:
+    """dist[j]: how far the effector created between phases j and j+1 travelled since it
+    was last in contact (0 for removals and for effectors never seen before)."""
+    last = {c.effector: c.translation for c in phases[0].contacts}
+    out = np.zeros(max(len(phases) - 1, 0))
+    for j in range(len(phases) - 1):
+        new = set(phases[j + 1].effectors) - set(phases[j].effectors)
+        for e in new:
+            c = phases[j + 1].contact(e)
+            if e in last:
+                out[j] = float(np.linalg.norm(c.translation - last[e]))
+            last[e] = c.translation
+    return out
+
+
+# ---------------------------------------------------------------------------
+# quasi-static polyline
+
+def quasi_static(phases, c_start, transitions, goal=None, timing: Timing = Timing(),
+                 margins=None, rate: float = 200.0, max_stretch: int = 10) -> ComCurve:
+    """Polyline c_start -> transition points -> goal, stopping at each transition.
+
+    Segment j lies in phase j (both its ends satisfy phase j's constraints, section 5.2).
+    With `margins(phase, coms, accs) -> array` the duration of each segment is stretched
+    (x1.5) until eq (1) holds at every sample (`rate` per second): the quasi-static
+    argument only says some slow enough time law exists, so it is searched, not assumed.
+    For this to terminate the transition points need a positive margin (QP (13) with
+    `margin` > 0): a COM at rest on the boundary of the static region cannot start moving
+    inward with any finite acceleration.
+    """
+    pts = [np.asarray(c_start, float)] + [t.point for t in transitions]
+    if goal is not None:
+        pts.append(np.asarray(goal, float))
+    pieces, ends, t0 = [], [], 0.0
+    for j in range(len(pts) - 1):
+        a, b = pts[j], pts[j + 1]
+        T = timing.duration(float(np.linalg.norm(b - a)), 0.0, 1)
+        piece = segment(a, b, T)
+        if margins is not None:
+            for _ in range(max_stretch):
+                ts = np.linspace(0.0, piece.duration, max(2, int(np.ceil(rate * piece.duration)) + 1))
+                m = margins(phases[j], piece(ts), piece.acceleration(ts))
+                if np.all(m >= -MARGIN_TOL):
+                    break
+                piece = segment(a, b, 1.5 * piece.duration)
+        pieces.append(piece)
+        t0 += piece.duration
+        ends.append(t0)
+    switch = np.array(ends[: len(phases) - 1])
+    return ComCurve(tuple(pieces), tuple(phases), switch, tuple(transitions), "quasi_static")
+
+
+# ---------------------------------------------------------------------------
+# 2PAC
+
+@dataclass(frozen=True, eq=False)
+class _Window:
+    first: int
+    last: int
+    attractors: np.ndarray
+    goal: np.ndarray
+    swing: float       # effector travel within the window
+
+    @property
+    def degree(self) -> int:
+        return 5 + self.attractors.shape[0]
+
+    def duration(self, start, timing: Timing) -> float:
+        return timing.duration(float(np.linalg.norm(self.goal - start)), self.swing,
+                               self.last - self.first)
+
+
+def _make_windows(phases, transitions, goals, K) -> list[_Window]:
+    swing = _swing_distances(phases)
+    out = []
+    for f, l in windows(phases):
+        goal = None if goals is None else goals[l]
+        goal = transitions[l - 1].point if goal is None else np.asarray(goal, float)
+        if not inside(K[l], goal, 1e-6):
+            raise ValueError(f"goal COM of phase {l} is outside its kinematic polytope")
+        out.append(_Window(f, l, np.array([t.point for t in transitions[f:l]]), goal,
+                           float(swing[f:l].sum())))
+    return out
+
+
+def _hull_index(phases, w: _Window) -> int:
+    """The phase of the window with fewest contacts: its polytope holds every control point."""
+    return min(range(w.first, w.last + 1), key=lambda j: len(phases[j]))
+
+
+def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins) -> list[float]:
+    """Normalised switch parameters of a window's curve.
+
+    Break candidates: u whose sub-curve [0, u] has its control points in K(first) (the
+    contact is kept that long); creation candidates: u whose [u, 1] is in K(last). Both
+    sets are exact guarantees, not samples. More contacts never shrink the feasible set
+    of eq (1), so a contact is best kept as long as kinematics allow: break late, create
+    early. Only when an effector must also spend `min_swing` in the air does the choice
+    need the dynamics: then the swing is placed where the curve satisfies eq (1) for the
+    swing phase at most samples.
+    """
+    u = np.linspace(0.0, 1.0, GRID)
+    P = curve.points
+    removal_first = is_removal(phases[w.first], phases[w.first + 1])
+    brk = cre = None
+    if removal_first:
+        brk = u[inside(K[w.first], prefix_points(P, u)).all(axis=1)]
+    if not is_removal(phases[w.last - 1], phases[w.last]):
+        cre = u[inside(K[w.last], suffix_points(P, u)).all(axis=1)]
+    if w.last - w.first == 1:
+        return [float(brk.max())] if removal_first else [float(cre.min())]
+    delta = min(timing.min_swing / curve.duration, 0.5)
+    tb, tc = float(brk.max()), float(cre.min())
+    if tc - tb >= delta - 1e-12:
+        return [tb, tc]
+    # pairs (tb, tc) with tc - tb >= delta; tb = 0, tc = 1 is always one of them
+    B, C = np.meshgrid(brk, cre, indexing="ij")
+    ok = C - B >= delta - 1e-12
+    # ties: the shortest swing, centred on the attractors (u = 3/7 and 4/7)
+    tie = 1e-3 * (C - B) + 1e-6 * np.abs(0.5 * (B + C) - 0.5)
+    if margins is None:
+        score = np.where(ok, tie, np.inf)
+    else:
+        lo, hi = max(tc - delta, 0.0), min(tb + delta, 1.0)
+        sel = (u >= lo - 1e-12) & (u <= hi + 1e-12)
+        ts = u[sel] * curve.duration
+        bad = np.zeros(GRID)
+        m = margins(phases[w.first + 1], curve(ts), curve.acceleration(ts))
+        bad[sel] = m < -MARGIN_TOL
+        csum = np.concatenate([[0.0], np.cumsum(bad)])
+        ib = np.searchsorted(u, B)
+        ic = np.searchsorted(u, C)
+        invalid = csum[ic + 1] - csum[ib]
+        score = np.where(ok, invalid + tie, np.inf)
+    i, k = np.unravel_index(np.argmin(score), score.shape)
+    return [float(B[i, k]), float(C[i, k])]
+
+
+def _junction(curve: Bezier, after: float, nxt: _Window, K_next, timing: Timing,
+              preferred: float) -> tuple[float, State, float]:
+    """Where to leave `curve` for the next window (section 6.4.1).
+
+    Returns (u, state, next duration). The next curve starts with the state of
+    `curve` at u (C2 junction); u is accepted when that curve's first three control
+    points lie in the kinematic polytope of its first phase, which keeps the
+    convex-hull guarantee of the next window. u = 1 (stop at the goal) always passes.
+    """
+    u0 = max(preferred, after + 1.0 / (GRID - 1))
+    for u in np.linspace(u0, 1.0, 6)[:-1] if u0 < 1.0 else []:
+        st = curve.state(u * curve.duration)
+        if np.linalg.norm(st.velocity) < 1e-9:
+            continue
+        T = nxt.duration(st.position, timing)
+        head, _ = boundary_points(nxt.degree, T, st, State.at_rest(nxt.goal))
+        if inside(K_next, head).all():
+            return float(u), st, T
+    st = State.at_rest(curve.points[-1])
+    return 1.0, st, nxt.duration(st.position, timing)
+
+
+def two_pac(phases, c_start, kinematic, transitions, goals=None, timing: Timing = Timing(),
+            margins=None, junction: float = 0.7) -> ComCurve:
+    """2PAC trajectory over a sequence of any length (sections 6.2 and 6.4).
+
+    `kinematic` is a list (one Polytope per phase) or a callable phase -> Polytope;
+    `transitions[j]` is between phases j and j + 1; `goals[j]` (optional, None entries
+    allowed) is a rest COM for the window ending at phase j, else its last transition
+    point. `margins(phase, coms, accs)` (eq (1) robustness, >= 0 valid) lets the switch
+    times avoid dynamic violations; `junction` is the preferred u to leave each curve.
+    """
+    phases = tuple(phases)
+    K = _kinematic_list(phases, kinematic)
+    start = np.asarray(c_start, float)
+    if len(phases) == 1:
+        goal = start if goals is None or goals[0] is None else np.asarray(goals[0], float)
+        T = timing.duration(float(np.linalg.norm(goal - start)), 0.0, 0)
+        return ComCurve((segment(start, goal, T),), phases, np.zeros(0), (), "2pac")
+    if not inside(K[0], start, 1e-6):
+        raise ValueError("start COM is outside the kinematic polytope of the first phase")
+    wins = _make_windows(phases, transitions, goals, K)
+    state = State.at_rest(start)
+    T = wins[0].duration(start, timing)
+    pieces, switch, t0 = [], [], 0.0
+    for i, w in enumerate(wins):
+        curve = attractor_curve(state, State.at_rest(w.goal), w.attractors, T)
+        hull = K[_hull_index(phases, w)]
+        if not inside(hull, curve.points, 1e-6).all():
+            raise AssertionError("2PAC control point outside the window's kinematic polytope")
+        us = _switches(curve, phases, w, K, timing, margins)
+        switch.extend(t0 + np.array(us) * curve.duration)
+        if i + 1 < len(wins):
+            u, state, T = _junction(curve, us[-1], wins[i + 1], K[wins[i + 1].first], timing, junction)
+            if u < 1.0:
+                curve = curve.split(u)[0]
+        pieces.append(curve)
+        t0 += curve.duration
+    return ComCurve(tuple(pieces), phases, np.array(switch), tuple(transitions), "2pac")
+
+
+def plan(phases, c_start, kinematic, mass: float, mode: str = "2pac", formulation: str = "qp13",
+         cost=None, goals=None, timing: Timing = Timing(), dynamics: bool = True,
+         margin: float | None = None, junction: float = 0.7) -> ComCurve:
+    """Transition points and COM trajectory for a contact sequence in one call.
+
+    `dynamics` lets the switch times (2PAC) or the time law (quasi-static) consult eq (1)
+    through `planner.equilibrium.dynamic_margins`. The quasi-static mode asks the
+    transitions for a force margin (default 2e-3 of the weight per generator) so that an
+    exact time law exists.
+    """
+    from .transition import NEAREST, chain_transitions
+
+    phases = tuple(phases)
+    K = _kinematic_list(phases, kinematic)
+    margins = None
+    if dynamics:
+        from .equilibrium import dynamic_margins
+
+        def margins(phase, coms, accs):
+            return dynamic_margins(phase, coms, accs, mass)
+    if mode == "quasi_static":
+        m = 2e-3 if margin is None else margin
+        tr = chain_transitions(phases, c_start, K, mass, formulation, cost or NEAREST, margin=m)
+        goal = None if goals is None else goals[-1]
+        return quasi_static(phases, c_start, tr, goal, timing, margins)
+    if mode == "2pac":
+        tr = chain_transitions(phases, c_start, K, mass, formulation, cost or NEAREST,
+                               margin=margin or 0.0)
+        return two_pac(phases, c_start, K, tr, goals, timing, margins, junction)
+    raise ValueError(f"unknown mode {mode!r} (quasi_static or 2pac)")

@@ -1,0 +1,246 @@
+"""Transition points between two consecutive contact phases (paper section 5.1).
+
+A transition point is equilibrium-feasible for the phase with fewer contacts and
+kinematically feasible for the phase with more contacts. Two equivalent formulations:
+
+- QP (6), variables [c, s]: support-region inequalities A c - s <= a, kinematic K c <= k;
+- QP (13), variables [c, beta, s]: force equality G beta = D c + d, beta + s >= 0, K c <= k.
+
+The slack s >= 0 is penalised linearly (the paper's w ||s|| with a scalar s), not
+squared: a linear penalty is exact, so s is exactly 0 whenever a quasi-static point
+exists (w above the constraint multipliers), and both formulations then return the
+same point. A squared penalty always trades a little slack for a shorter move, which
+would make "s = 0" meaningless as a feasibility flag. A tiny quadratic term on s keeps
+the Hessian positive definite for the active-set solver.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .polytopes import Polytope
+from .solvers import INF, solve_qp
+
+W_SLACK = 1000.0
+SLACK_REG = 1e-6           # quadratic term on s, only for strict convexity
+LINEAR_REG = 1e-3          # pull toward c_prev that makes linear costs well posed
+SLACK_TOL = 1e-7           # s below this counts as a quasi-static solution
+COST_KINDS = ("nearest", "tired", "groovy", "lowest", "right", "target")
+
+
+class TransitionInfeasible(ValueError):
+    """No kinematically feasible point exists (the kinematic polytope is empty), or the
+    solver failed; `status` is the solver's."""
+
+    def __init__(self, message: str, status: str):
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass(frozen=True, eq=False)
+class Cost:
+    """Which feasible point to pick (section 7.3).
+
+    nearest  closest to the previous COM (default, section 5.1);
+    tired    least travel: shortest detour previous COM -> c -> `goal` (squared
+             lengths); without a goal it is `nearest`;
+    groovy   largest lateral swing |lat . (c - c_prev)|: maximising a convex function is
+             not convex, so both sides are solved as convex problems (push toward the
+             far lateral side) and the larger swing is kept;
+    lowest   lowest COM;
+    right    furthest to the character's right, given its `heading` (world xy);
+    target   nearest to a user `target` point (the point a user dragged).
+    """
+
+    kind: str = "nearest"
+    goal: np.ndarray | None = None
+    target: np.ndarray | None = None
+    heading: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.kind not in COST_KINDS:
+            raise ValueError(f"unknown cost {self.kind!r}; choose one of {COST_KINDS}")
+        if self.kind == "target" and self.target is None:
+            raise ValueError("cost 'target' needs a target point")
+        if self.kind in ("right", "groovy") and self.heading is None:
+            raise ValueError(f"cost {self.kind!r} needs the character heading")
+
+
+NEAREST = Cost()
+
+
+@dataclass(frozen=True, eq=False)
+class Transition:
+    point: np.ndarray          # (3,) the transition COM, always kinematically feasible
+    slack: float               # 0 when quasi-static feasible, else the violation
+    formulation: str           # "qp6" or "qp13"
+    cost: str
+    backend: str
+    forces: np.ndarray | None = None  # beta of QP (13), in units of the weight m|g|
+
+    @property
+    def quasi_static(self) -> bool:
+        return self.slack <= SLACK_TOL
+
+
+def lateral_axis(heading) -> np.ndarray:
+    """Unit vector to the character's left, from its heading in the world xy plane."""
+    h = np.asarray(heading, float).copy()
+    h[2] = 0.0
+    h /= np.linalg.norm(h)
+    return np.array([-h[1], h[0], 0.0])
+
+
+def _cost_terms(cost: Cost, c_prev: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(Hc, gc) on the 3 COM variables for 1/2 c'Hc c + gc'c; several for groovy."""
+    I = np.eye(3)
+    if cost.kind == "nearest" or (cost.kind == "tired" and cost.goal is None):
+        return [(2.0 * I, -2.0 * c_prev)]
+    if cost.kind == "tired":
+        return [(4.0 * I, -2.0 * (c_prev + np.asarray(cost.goal, float)))]
+    if cost.kind == "target":
+        return [(2.0 * I, -2.0 * np.asarray(cost.target, float))]
+    reg = (2.0 * LINEAR_REG * I, -2.0 * LINEAR_REG * c_prev)
+    if cost.kind == "lowest":
+        return [(reg[0], reg[1] + np.array([0.0, 0.0, 1.0]))]
+    left = lateral_axis(cost.heading)
+    if cost.kind == "right":
+        return [(reg[0], reg[1] + left)]
+    return [(reg[0], reg[1] + left), (reg[0], reg[1] - left)]  # groovy: both sides
+
+
+def _solve(terms, extra: int, C, u, E, b, lb, w, backend, c_prev, cost: Cost):
+    """Solve the QP for each cost term and keep the best (groovy needs two)."""
+    n = C.shape[1]
+    best = None
+    for Hc, gc in terms:
+        H = np.zeros((n, n))
+        H[:3, :3] = Hc
+        H[n - 1, n - 1] = 2.0 * SLACK_REG
+        if extra:
+            # tiny proximal term on the forces keeps the (13) Hessian definite
+            idx = np.arange(3, 3 + extra)
+            H[idx, idx] = 2.0 * SLACK_REG
+        g = np.zeros(n)
+        g[:3] = gc
+        g[n - 1] = w
+        r = solve_qp(H, g, C, u, E, b, lb=lb, backend=backend)
+        if not r.ok:
+            raise TransitionInfeasible(
+                f"transition QP failed ({r.status}): the kinematic polytope is empty or "
+                f"the problem is ill posed", r.status)
+        if best is None:
+            best = r
+        elif cost.kind == "groovy":
+            left = lateral_axis(cost.heading)
+            # keep the larger swing; on a tie the smaller slack
+            sw = abs(left @ (r.x[:3] - c_prev)) - w * r.x[n - 1]
+            sb = abs(left @ (best.x[:3] - c_prev)) - w * best.x[n - 1]
+            if sw > sb:
+                best = r
+    return best
+
+
+def qp6(A: np.ndarray, a: np.ndarray, kinematic: Polytope, c_prev, cost: Cost = NEAREST,
+        w: float = W_SLACK, backend: str | None = None) -> Transition:
+    """QP (6): variables [c, s]; A c - s <= a (support region), K c <= k, s >= 0."""
+    c_prev = np.asarray(c_prev, float)
+    K, k = kinematic.A, kinematic.b
+    m, q = A.shape[0], K.shape[0]
+    C = np.empty((m + q, 4))
+    C[:m, :3] = A
+    C[:m, 3] = -1.0
+    C[m:, :3] = K
+    C[m:, 3] = 0.0
+    u = np.concatenate([a, k])
+    lb = np.array([-INF, -INF, -INF, 0.0])
+    r = _solve(_cost_terms(cost, c_prev), 0, C, u, None, None, lb, w, backend, c_prev, cost)
+    return Transition(r.x[:3].copy(), max(float(r.x[3]), 0.0), "qp6", cost.kind, r.backend)
+
+
+def qp13(G: np.ndarray, D: np.ndarray, d: np.ndarray, kinematic: Polytope, c_prev,
+         cost: Cost = NEAREST, w: float = W_SLACK, margin: float = 0.0,
+         backend: str | None = None) -> Transition:
+    """QP (13): variables [c, beta, s]; G beta - D c = d, beta + s >= margin, K c <= k.
+
+    `margin` > 0 asks every force generator to carry at least that fraction of the
+    weight, which keeps the point strictly inside the static region (used by the
+    quasi-static time law, which cannot start moving from the region's boundary).
+    """
+    c_prev = np.asarray(c_prev, float)
+    K, k = kinematic.A, kinematic.b
+    nb = G.shape[1]
+    n = 3 + nb + 1
+    q = K.shape[0]
+    C = np.zeros((nb + q, n))
+    # -beta - s <= -margin
+    C[np.arange(nb), 3 + np.arange(nb)] = -1.0
+    C[:nb, n - 1] = -1.0
+    C[nb:, :3] = K
+    u = np.concatenate([np.full(nb, -margin), k])
+    E = np.hstack([-D, G, np.zeros((G.shape[0], 1))])
+    lb = np.full(n, -INF)
+    lb[n - 1] = 0.0
+    r = _solve(_cost_terms(cost, c_prev), nb, C, u, E, d, lb, w, backend, c_prev, cost)
+    # beta >= margin - s: the equilibrium itself (beta >= 0) is violated only past margin
+    slack = max(float(r.x[n - 1]) - margin, 0.0)
+    return Transition(r.x[:3].copy(), slack, "qp13", cost.kind, r.backend,
+                      forces=r.x[3:3 + nb].copy())
+
+
+def is_removal(before, after) -> bool:
+    """True for a contact removal, False for a creation; phases must differ by one contact."""
+    eb, ea = set(before.effectors), set(after.effectors)
+    if len(ea) == len(eb) - 1 and ea < eb:
+        return True
+    if len(ea) == len(eb) + 1 and eb < ea:
+        return False
+    raise ValueError(f"consecutive phases must differ by exactly one contact: "
+                     f"{sorted(eb)} -> {sorted(ea)}")
+
+
+def transition_point(before, after, c_prev, kinematic: Polytope, mass: float,
+                     formulation: str = "qp13", cost: Cost = NEAREST, region=None,
+                     w: float = W_SLACK, margin: float = 0.0,
+                     backend: str | None = None) -> Transition:
+    """Transition point between phases `before` and `after` (one contact apart).
+
+    `kinematic` is the kinematic polytope of the phase with more contacts. The
+    equilibrium constraints are those of the phase with fewer contacts: its support
+    region for QP (6) (computed if `region` is None), its force equality for QP (13).
+    """
+    fewer = after if is_removal(before, after) else before
+    if formulation == "qp6":
+        if region is None:
+            from .equilibrium import support_region
+            region = support_region(fewer, mass, margin=margin)
+        return qp6(region.A, region.a, kinematic, c_prev, cost, w, backend)
+    if formulation == "qp13":
+        from .equilibrium import wrench_equality
+        G, D, d = wrench_equality(fewer, mass)
+        return qp13(G, D, d, kinematic, c_prev, cost, w, margin, backend)
+    raise ValueError(f"unknown formulation {formulation!r} (qp6 or qp13)")
+
+
+def chain_transitions(phases, c_start, kinematic, mass: float, formulation: str = "qp13",
+                      cost=NEAREST, regions=None, margin: float = 0.0,
+                      backend: str | None = None) -> tuple[Transition, ...]:
+    """Transition points of a whole sequence, each nearest (per `cost`) to the previous one.
+
+    `kinematic[j]` is the kinematic polytope of phase j; `cost` is one Cost or one per
+    transition; `regions[j]` (optional, QP (6) only) the support region of phase j.
+    """
+    out = []
+    c_prev = np.asarray(c_start, float)
+    for j in range(len(phases) - 1):
+        before, after = phases[j], phases[j + 1]
+        more = j if is_removal(before, after) else j + 1
+        fewer = j + 1 if more == j else j
+        cj = cost[j] if isinstance(cost, (list, tuple)) else cost
+        region = None if regions is None else regions[fewer]
+        t = transition_point(before, after, c_prev, kinematic[more], mass, formulation, cj,
+                             region, margin=margin, backend=backend)
+        out.append(t)
+        c_prev = t.point
+    return tuple(out)
