@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 INF = 1e20
+# daqp's proximal weight for pure LPs (H = 0): exact optimum, any positive value works.
+_LP_PROX = 1e-3
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,11 @@ def solve_qp(H, g, C=None, u=None, E=None, b=None, lb=None, ub=None,
 def solve_lp(g, C=None, u=None, E=None, b=None, lb=None, ub=None,
              backend: str | None = None, max_iter: int = 1000,
              regularisation: float = 1e-9) -> QPResult:
-    """Linear programme, solved as a QP with a vanishing proximal term."""
+    """Linear programme, solved as a QP with a vanishing proximal term.
+
+    The default term biases the optimum (~1e-6 relative seen on equilibrium LPs);
+    `regularisation=0` solves the exact LP (daqp then runs its proximal-point iterations).
+    """
     g = np.asarray(g, dtype=float).ravel()
     H = regularisation * np.eye(g.size)
     return solve_qp(H, g, C, u, E, b, lb, ub, backend=backend, max_iter=max_iter)
@@ -94,7 +100,7 @@ def _solve_daqp(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
     x, fval, flag, _info = daqp.solve(
         np.ascontiguousarray(H), np.ascontiguousarray(g), np.ascontiguousarray(A),
         np.ascontiguousarray(bu), np.ascontiguousarray(bl), sense,
-        iter_limit=max_iter, eps_prox=-1)
+        iter_limit=max_iter, eps_prox=-1 if H.any() else _LP_PROX)
     if flag >= 1:
         return QPResult(np.asarray(x), "optimal", float(fval), "daqp")
     status = {-1: "infeasible", -3: "max_iter"}.get(flag, "error")
