@@ -1,0 +1,444 @@
+"""Static and dynamic equilibrium of a contact phase (paper section 4.1, eqs (1), (2), (12)).
+
+Forces are expressed in units of m|g| throughout: the contact forces are f = V beta with
+beta >= 0 and the unit friction-cone rays V, and the Newton-Euler equations read
+
+    G beta = w,   w = [(acc - g) / |g| ; c x (acc - g) / |g| + L_dot / (m |g|)]      (eq (1))
+
+which, for acc = 0 and L_dot = 0, is eq (12): G beta = D c + d.  Scaling keeps every
+solver on O(1) numbers whatever the character's mass (proxsuite crawls otherwise).
+
+Support region.  With acc = 0 the two horizontal moment rows give the COM linearly:
+c_x = -M_y beta, c_y = M_x beta.  What remains is a polytope in beta-space with four
+equality rows (three forces, vertical moment) and beta >= 0; the support region is its
+image under that 2-D linear map.  We project it exactly with the shadow-vertex
+(parametric-objective) simplex: an optimal basis for direction theta stays optimal until
+one reduced cost, a sinusoid in theta, crosses zero; pivoting that column in moves to the
+next polygon vertex.  One turn of theta visits every vertex once, so the polygon is exact
+up to round-off: no inner/outer approximation, hence no area tolerance to choose.
+Unbounded regions (e.g. opposing walls allowing internal forces) are clipped to a box of
+half-size CLIP_HALF_SIZE around the contacts and marked `clipped`.
+"""
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.contacts import Phase
+from planner.solvers import solve_lp
+
+GRAVITY = np.array([0.0, 0.0, -9.81])
+_G = float(np.linalg.norm(GRAVITY))
+
+CLIP_HALF_SIZE = 100.0   # m; only used when the exact region is unbounded
+_TOL = 1e-9              # primal/dual feasibility tolerance of the small simplex
+_TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True, eq=False)
+class Region:
+    """Quasi-static support region {c : A c <= a}, a vertical prism.
+
+    `vertices` is the polygon (counter-clockwise) for display; empty when no COM can be
+    held.  `clipped` says the true region is unbounded and was cut by a large box.
+    """
+
+    A: np.ndarray
+    a: np.ndarray
+    vertices: np.ndarray
+    clipped: bool = False
+
+    def contains(self, com, tol: float = 1e-9) -> bool:
+        return bool(np.all(self.A @ np.asarray(com, float) <= self.a + tol))
+
+    @property
+    def empty(self) -> bool:
+        return self.vertices.shape[0] == 0
+
+
+# ---------------------------------------------------------------------------
+# wrench generators
+
+@dataclass(frozen=True, eq=False)
+class _PhaseData:
+    G: np.ndarray          # 6 x 4n: beta -> contact wrench at the origin (unit rays)
+    dual_C: np.ndarray     # -G', the dual LP's inequality rows
+    dual_u: np.ndarray     # zeros
+    dual_E: np.ndarray     # (G 1)' as a 1-row matrix
+
+
+# Keyed by the (immutable) phase so that validating many samples of one phase builds its
+# generators once; weak keys so the cache never outlives the phases.
+_cache: "weakref.WeakKeyDictionary[Phase, _PhaseData]" = weakref.WeakKeyDictionary()
+
+
+def _phase_data(phase: Phase) -> _PhaseData:
+    try:
+        return _cache[phase]
+    except (KeyError, TypeError):
+        pass
+    V = phase.generators()
+    rays_per_point = V.shape[1] // max(1, len(phase.points()))
+    P = np.repeat(phase.points(), rays_per_point, axis=0)
+    G = np.vstack([V, np.cross(P, V.T).T])
+    data = _PhaseData(G, np.ascontiguousarray(-G.T), np.zeros(G.shape[1]), G.sum(axis=1)[None, :])
+    for arr in (data.G, data.dual_C, data.dual_E):
+        arr.setflags(write=False)
+    try:
+        _cache[phase] = data
+    except TypeError:
+        pass
+    return data
+
+
+def wrench_generators(phase: Phase) -> np.ndarray:
+    """6 x 4n matrix mapping beta to the contact wrench at the origin (unit rays)."""
+    return _phase_data(phase).G
+
+
+def wrench_equality(phase: Phase, mass: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq (12) in units of m|g|: G beta = D c + d, beta >= 0.  Mass cancels."""
+    G = np.array(wrench_generators(phase))
+    D = np.zeros((6, 3))
+    # c x e_z = (c_y, -c_x, 0): the moment of the weight about the origin, negated.
+    D[3, 1] = 1.0
+    D[4, 0] = -1.0
+    d = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    return G, D, d
+
+
+def gravito_inertial_wrench(com, acc, mass: float, angular_momentum_rate=None) -> np.ndarray:
+    """Right-hand side w of eq (1), in units of m|g|."""
+    cx, cy, cz = (float(v) for v in com)
+    ax, ay, az = (float(v) for v in acc)
+    # Scalar arithmetic: np.cross on 3-vectors costs more than the LP's setup.
+    fx, fy, fz = ax / _G, ay / _G, (az - GRAVITY[2]) / _G
+    w = np.array([fx, fy, fz, cy * fz - cz * fy, cz * fx - cx * fz, cx * fy - cy * fx])
+    if angular_momentum_rate is not None:
+        w[3:] += np.asarray(angular_momentum_rate, float) / (mass * _G)
+    return w
+
+
+# ---------------------------------------------------------------------------
+# point checks: max b0 s.t. G beta = w, beta >= b0, solved through its 6-variable dual
+#   min w.y  s.t.  G' y >= 0,  (G 1).y = 1
+# (same optimum by LP duality; the dual has 6 unknowns whatever the number of contacts,
+# which is what the active-set solver is fast at).
+
+_HUGE = 1e6
+
+
+def _margin_of_wrench(data: _PhaseData, w: np.ndarray) -> float:
+    G = data.G
+    if G.shape[1] == 0:
+        return -math.inf
+    r = solve_lp(w, C=data.dual_C, u=data.dual_u, E=data.dual_E, b=_ONE, regularisation=0.0)
+    if not r.ok:
+        # Dual infeasible: the primal is unbounded (internal forces) if w is reachable at
+        # all, infeasible otherwise.
+        return math.inf if _in_range(G, w) else -math.inf
+    margin = float(w @ r.x)
+    if margin < -_HUGE:
+        # A dual ray exists: w is outside the range of G (e.g. a lone point contact not
+        # under the COM); the regularised solver returns a huge finite value instead.
+        return -math.inf
+    return margin
+
+
+_ONE = np.ones(1)
+
+
+def _in_range(G: np.ndarray, w: np.ndarray) -> bool:
+    x, *_ = np.linalg.lstsq(G, w, rcond=None)
+    return bool(np.linalg.norm(G @ x - w) <= 1e-9 * (1.0 + np.linalg.norm(w)))
+
+
+def static_margin(phase: Phase, com, mass: float) -> float:
+    """Largest b0 with G beta = D c + d, beta >= b0 (units of m|g|); < 0 when not static."""
+    return dynamic_margin(phase, com, np.zeros(3), mass)
+
+
+def is_static(phase: Phase, com, mass: float, margin: float = 0.0) -> bool:
+    return static_margin(phase, com, mass) >= margin - _TOL
+
+
+def dynamic_margin(phase: Phase, com, acc, mass: float, angular_momentum_rate=None) -> float:
+    """Robustness of eq (1) for a COM state (L_dot = 0 by default)."""
+    return _margin_of_wrench(_phase_data(phase),
+                             gravito_inertial_wrench(com, acc, mass, angular_momentum_rate))
+
+
+def is_dynamically_feasible(phase: Phase, com, acc, mass: float, margin: float = 0.0,
+                            angular_momentum_rate=None) -> bool:
+    return dynamic_margin(phase, com, acc, mass, angular_momentum_rate) >= margin - _TOL
+
+
+def dynamic_margins(phase: Phase, coms, accs, mass: float, angular_momentum_rates=None) -> np.ndarray:
+    """dynamic_margin for many samples (rows of coms / accs) of one phase."""
+    coms = np.atleast_2d(np.asarray(coms, float))
+    accs = np.broadcast_to(np.asarray(accs, float), coms.shape)
+    data = _phase_data(phase)
+    f = (accs - GRAVITY) / _G
+    W = np.hstack([f, np.cross(coms, f)])
+    if angular_momentum_rates is not None:
+        W[:, 3:] += np.broadcast_to(np.asarray(angular_momentum_rates, float), coms.shape) / (mass * _G)
+    return np.array([_margin_of_wrench(data, w) for w in W])
+
+
+# ---------------------------------------------------------------------------
+# support region
+
+def _empty_region() -> Region:
+    # 0 <= -1: contains nothing, and keeps downstream "A c <= a" code working.
+    return Region(np.zeros((1, 3)), -np.ones(1), np.zeros((0, 2)))
+
+
+def _projection_problem(phase: Phase, margin: float):
+    """Standard-form LP data: A x = b, x >= 0, COM_xy = P x + offset, x = beta - margin."""
+    G = wrench_generators(phase)
+    A = G[[0, 1, 2, 5]]
+    b = np.array([0.0, 0.0, 1.0, 0.0])   # unit vertical force, zero vertical moment
+    P = np.vstack([-G[4], G[3]])
+    ones = np.ones(G.shape[1])
+    b = b - margin * (A @ ones)
+    offset = margin * (P @ ones)
+    return A, b, P, offset
+
+
+def _independent_rows(A: np.ndarray, b: np.ndarray):
+    """Drop dependent equality rows; None when the equalities are inconsistent."""
+    U, s, _ = np.linalg.svd(A, full_matrices=False)
+    rank = int(np.sum(s > 1e-10 * max(1.0, s[0] if s.size else 1.0)))
+    if rank == A.shape[0]:
+        return A, b
+    Ur = U[:, :rank]
+    if np.linalg.norm(b - Ur @ (Ur.T @ b)) > 1e-9 * (1.0 + np.linalg.norm(b)):
+        return None
+    return Ur.T @ A, Ur.T @ b
+
+
+# The projection LPs have at most 8 rows and ~100 columns, so a dense tableau
+# (T = B^-1 A, x = B^-1 b, reduced-cost rows R) updated by rank-one pivots costs a handful
+# of numpy calls per pivot; the generic solvers cost more in call overhead alone, and
+# cannot hand back the basis that the shadow-vertex walk needs.
+
+def _pivot(T, x, R, basis, l, j):
+    piv_row = T[l] / T[l, j]
+    x_l = x[l] / T[l, j]
+    col = T[:, j].copy()
+    T -= np.outer(col, piv_row)
+    T[l] = piv_row
+    x -= col * x_l
+    x[l] = x_l
+    R -= np.outer(R[:, j], piv_row)
+    basis[l] = j
+
+
+def _ratio_test(x, col):
+    """Leaving row of the primal ratio test, or None when the edge is unbounded."""
+    best, leave, best_piv = math.inf, None, 0.0
+    for i, (xi, ai) in enumerate(zip(x.tolist(), col.tolist())):
+        if ai > _TOL:
+            r = max(xi, 0.0) / ai
+            # Among ties take the largest pivot: better-conditioned degenerate steps.
+            if r < best - 1e-12 or (r <= best + 1e-12 and ai > best_piv):
+                best, leave, best_piv = r, i, ai
+    return leave
+
+
+def _maximise(T, x, R, basis, row, max_iter=500):
+    """Primal simplex on reduced-cost row R[row] (Dantzig, then Bland's rule)."""
+    for it in range(max_iter):
+        r = R[row]
+        if it < 50:
+            j = int(np.argmax(r))
+            if r[j] <= _TOL:
+                return "optimal"
+        else:   # Bland's rule cannot cycle; only reached on stubborn degeneracy
+            cand = np.flatnonzero(r > _TOL)
+            if cand.size == 0:
+                return "optimal"
+            j = int(cand[0])
+        l = _ratio_test(x, T[:, j])
+        if l is None:
+            return "unbounded"
+        _pivot(T, x, R, basis, l, j)
+    return "max_iter"
+
+
+def _initial_tableau(A, b, P):
+    """Phase 1 (artificial columns) then the vertex maximising P[0].  None if empty."""
+    m, n = A.shape
+    sign = np.where(b < 0, -1.0, 1.0)
+    T = np.hstack([A * sign[:, None], np.eye(m)])
+    x = b * sign
+    basis = list(range(n, n + m))
+    R = np.zeros((3, n + m))
+    R[0, :n] = T[:, :n].sum(axis=0)   # reduced cost of "maximise -sum(artificials)"
+    R[1:, :n] = P
+    if _maximise(T, x, R, basis, 0) != "optimal":
+        raise RuntimeError("phase 1 did not converge")
+    if sum(xi for xi, k in zip(x.tolist(), basis) if k >= n) > 1e-8:
+        return None
+    keep = []
+    for l in range(m):
+        if basis[l] >= n:
+            row = np.abs(T[l, :n])
+            j = int(np.argmax(row))
+            if row[j] <= 1e-9:
+                continue      # redundant row: drop it
+            _pivot(T, x, R, basis, l, j)
+        keep.append(l)
+    T, x = T[keep][:, :n], x[keep]
+    R = R[1:, :n]
+    basis = [basis[l] for l in keep]
+    status = _maximise(T, x, R, basis, 0)
+    if status == "unbounded":
+        raise _Unbounded
+    if status != "optimal":
+        raise RuntimeError(f"support region LP: {status}")
+    return basis
+
+
+def _shadow_vertices(A, b, P, basis):
+    """Walk the polygon counter-clockwise from the vertex optimal for direction +x.
+
+    Raises _Unbounded when an unbounded edge is met.
+    """
+    m, n = A.shape
+    basis = list(basis)
+    verts = []
+    turned = 0.0
+    theta = 0.0
+    scale = 1e-12 * (1.0 + np.abs(P).max())
+    for pivots in range(20 * n + 200):
+        if pivots % 25 == 0:
+            # Refactor from scratch now and then, so rank-one updates cannot drift.
+            Binv = np.linalg.inv(A[:, basis])
+            T = Binv @ A
+            x = Binv @ b
+            R = P - P[:, basis] @ T
+            R[:, basis] = 0.0
+        verts.append(P[:, basis] @ x)
+        c, s = math.cos(theta), math.sin(theta)
+        v = c * R[0] + s * R[1]                # reduced cost at theta (<= 0: optimal)
+        dv = c * R[1] - s * R[0]               # its derivative in theta
+        delta = np.arctan2(-v, dv) % _TWO_PI   # angle until it crosses zero upwards
+        delta[delta > _TWO_PI - 1e-10] = 0.0   # already (numerically) crossing
+        delta[np.abs(R[0]) + np.abs(R[1]) <= scale] = np.inf   # basic, or never improves
+        j = int(np.argmin(delta))
+        if not math.isfinite(delta[j]):
+            break                               # a single point: nothing ever enters
+        turned += delta[j]
+        if turned >= _TWO_PI - 1e-12:
+            break
+        theta += delta[j]
+        l = _ratio_test(x, T[:, j])
+        if l is None:
+            raise _Unbounded
+        _pivot(T, x, R, basis, l, j)
+    else:
+        raise RuntimeError("support region projection did not close the polygon")
+    return np.array(verts)
+
+
+def _boxed(A, b, P, offset, centre, half):
+    """Add rows lo <= P x + offset <= hi with slack columns, to bound the projection."""
+    m, n = A.shape
+    A2 = np.zeros((m + 4, n + 4))
+    A2[:m, :n] = A
+    A2[m:m + 2, :n] = P
+    A2[m + 2:, :n] = -P
+    A2[m:, n:] = np.eye(4)
+    hi = centre + half - offset
+    lo = centre - half - offset
+    b2 = np.concatenate([b, hi, -lo])
+    P2 = np.hstack([P, np.zeros((2, 4))])
+    return A2, b2, P2
+
+
+def _project(A, b, P):
+    """Vertices of {P x : A x = b, x >= 0}, or None if empty; raises _Unbounded."""
+    reduced = _independent_rows(A, b)
+    if reduced is None:
+        return None
+    A, b = reduced
+    basis = _initial_tableau(A, b, P)
+    if basis is None:
+        return None
+    return _shadow_vertices(A, b, P, basis)
+
+
+class _Unbounded(Exception):
+    pass
+
+
+def convex_polygon(points: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Counter-clockwise hull of 2-D points without repeated or collinear vertices."""
+    pts = np.unique(np.round(points / tol) * tol, axis=0)
+    if len(pts) <= 2:
+        return pts
+    order = np.lexsort((pts[:, 1], pts[:, 0]))
+    pts = pts[order]
+
+    def half(seq):
+        out = []
+        for p in seq:
+            while len(out) >= 2:
+                o, q = out[-2], out[-1]
+                cross = (q[0] - o[0]) * (p[1] - o[1]) - (q[1] - o[1]) * (p[0] - o[0])
+                if cross > tol * max(tol, math.dist(o, q) + math.dist(q, p)):
+                    break
+                out.pop()
+            out.append(p)
+        return out
+
+    lower = half(pts)
+    upper = half(pts[::-1])
+    hull = np.array(lower[:-1] + upper[:-1])
+    return hull
+
+
+def halfplanes(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows (A, a) of a convex polygon (CCW vertices), a segment or a point, with A[:, 2] = 0."""
+    k = len(vertices)
+    if k == 1:
+        p = vertices[0]
+        A2 = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+        a = A2 @ p
+    elif k == 2:
+        t = vertices[1] - vertices[0]
+        t /= np.linalg.norm(t)
+        nrm = np.array([t[1], -t[0]])
+        A2 = np.array([nrm, -nrm, t, -t])
+        a = np.array([nrm @ vertices[0], -nrm @ vertices[0], t @ vertices[1], -t @ vertices[0]])
+    else:
+        edges = np.roll(vertices, -1, axis=0) - vertices
+        A2 = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+        A2 /= np.linalg.norm(A2, axis=1)[:, None]
+        a = np.einsum("ij,ij->i", A2, vertices)
+    A = np.hstack([A2, np.zeros((len(A2), 1))])
+    return A, a
+
+
+def support_region(phase: Phase, mass: float, margin: float = 0.0) -> Region:
+    """COM positions with static_margin >= margin, as A c <= a and polygon vertices."""
+    if len(phase) == 0:
+        return _empty_region()
+    A, b, P, offset = _projection_problem(phase, margin)
+    clipped = False
+    try:
+        verts = _project(A, b, P)
+    except _Unbounded:
+        centre = phase.points()[:, :2].mean(axis=0)
+        A, b, P = _boxed(A, b, P, offset, centre, CLIP_HALF_SIZE)
+        verts = _project(A, b, P)
+        clipped = True
+    if verts is None:
+        return _empty_region()
+    verts = convex_polygon(verts + offset)
+    Ah, ah = halfplanes(verts)
+    return Region(Ah, ah, verts, clipped)
