@@ -114,6 +114,10 @@ def _solve_proxsuite(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
     qp = proxsuite.proxqp.dense.QP(n, E.shape[0], C.shape[0], lb is not None or ub is not None)
     qp.settings.max_iter = max_iter
     qp.settings.eps_abs = 1e-9
+    # The default infeasibility thresholds (1e-4) flagged feasible transition QPs as
+    # infeasible (~1 in 3 QP (13) on random problems); 1e-12 still detects true ones.
+    qp.settings.eps_primal_inf = 1e-12
+    qp.settings.eps_dual_inf = 1e-12
     qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
     box = {}
     if lb is not None or ub is not None:
