@@ -10,8 +10,10 @@ The slack s >= 0 is penalised linearly (the paper's w ||s|| with a scalar s), no
 squared: a linear penalty is exact, so s is exactly 0 whenever a quasi-static point
 exists (w above the constraint multipliers), and both formulations then return the
 same point. A squared penalty always trades a little slack for a shorter move, which
-would make "s = 0" meaningless as a feasibility flag. A tiny quadratic term on s keeps
-the Hessian positive definite for the active-set solver.
+would make "s = 0" meaningless as a feasibility flag. Small quadratic terms on s and
+beta keep the Hessian positive definite: the one on s is O(10) on purpose (1e-6 made
+daqp cycle on a third of random problems, 1 let proxsuite stop early), the one on beta
+is tiny because it biases c (measured: 1e-6 -> 6e-6 m, 1e-8 -> 6e-8 m).
 """
 from __future__ import annotations
 
@@ -20,10 +22,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .polytopes import Polytope
-from .solvers import INF, solve_qp
+from .solvers import solve_qp
 
 W_SLACK = 1000.0
-SLACK_REG = 1e-6           # quadratic term on s, only for strict convexity
+SLACK_REG = 10.0           # quadratic term on s (see above); small against w
+FORCE_REG = 1e-8           # proximal term on beta: definite Hessian, O(1e-8) bias on c
 LINEAR_REG = 1e-3          # pull toward c_prev that makes linear costs well posed
 SLACK_TOL = 1e-7           # s below this counts as a quasi-static solution
 COST_KINDS = ("nearest", "tired", "groovy", "lowest", "right", "target")
@@ -110,7 +113,7 @@ def _cost_terms(cost: Cost, c_prev: np.ndarray) -> list[tuple[np.ndarray, np.nda
     return [(reg[0], reg[1] + left), (reg[0], reg[1] - left)]  # groovy: both sides
 
 
-def _solve(terms, extra: int, C, u, E, b, lb, w, backend, c_prev, cost: Cost):
+def _solve(terms, extra: int, C, u, E, b, w, backend, c_prev, cost: Cost):
     """Solve the QP for each cost term and keep the best (groovy needs two)."""
     n = C.shape[1]
     best = None
@@ -121,11 +124,11 @@ def _solve(terms, extra: int, C, u, E, b, lb, w, backend, c_prev, cost: Cost):
         if extra:
             # tiny proximal term on the forces keeps the (13) Hessian definite
             idx = np.arange(3, 3 + extra)
-            H[idx, idx] = 2.0 * SLACK_REG
+            H[idx, idx] = 2.0 * FORCE_REG
         g = np.zeros(n)
         g[:3] = gc
         g[n - 1] = w
-        r = solve_qp(H, g, C, u, E, b, lb=lb, backend=backend)
+        r = solve_qp(H, g, C, u, E, b, backend=backend)
         if not r.ok:
             raise TransitionInfeasible(
                 f"transition QP failed ({r.status}): the kinematic polytope is empty or "
@@ -148,14 +151,14 @@ def qp6(A: np.ndarray, a: np.ndarray, kinematic: Polytope, c_prev, cost: Cost = 
     c_prev = np.asarray(c_prev, float)
     K, k = kinematic.A, kinematic.b
     m, q = A.shape[0], K.shape[0]
-    C = np.empty((m + q, 4))
+    # s >= 0 as a row, not a bound: proxsuite mishandles a box with infinite sides
+    C = np.zeros((m + q + 1, 4))
     C[:m, :3] = A
     C[:m, 3] = -1.0
-    C[m:, :3] = K
-    C[m:, 3] = 0.0
-    u = np.concatenate([a, k])
-    lb = np.array([-INF, -INF, -INF, 0.0])
-    r = _solve(_cost_terms(cost, c_prev), 0, C, u, None, None, lb, w, backend, c_prev, cost)
+    C[m:m + q, :3] = K
+    C[m + q, 3] = -1.0
+    u = np.concatenate([a, k, [0.0]])
+    r = _solve(_cost_terms(cost, c_prev), 0, C, u, None, None, w, backend, c_prev, cost)
     return Transition(r.x[:3].copy(), max(float(r.x[3]), 0.0), "qp6", cost.kind, r.backend)
 
 
@@ -173,16 +176,15 @@ def qp13(G: np.ndarray, D: np.ndarray, d: np.ndarray, kinematic: Polytope, c_pre
     nb = G.shape[1]
     n = 3 + nb + 1
     q = K.shape[0]
-    C = np.zeros((nb + q, n))
+    C = np.zeros((nb + q + 1, n))
     # -beta - s <= -margin
     C[np.arange(nb), 3 + np.arange(nb)] = -1.0
     C[:nb, n - 1] = -1.0
-    C[nb:, :3] = K
-    u = np.concatenate([np.full(nb, -margin), k])
+    C[nb:nb + q, :3] = K
+    C[nb + q, n - 1] = -1.0          # s >= 0
+    u = np.concatenate([np.full(nb, -margin), k, [0.0]])
     E = np.hstack([-D, G, np.zeros((G.shape[0], 1))])
-    lb = np.full(n, -INF)
-    lb[n - 1] = 0.0
-    r = _solve(_cost_terms(cost, c_prev), nb, C, u, E, d, lb, w, backend, c_prev, cost)
+    r = _solve(_cost_terms(cost, c_prev), nb, C, u, E, d, w, backend, c_prev, cost)
     # beta >= margin - s: the equilibrium itself (beta >= 0) is violated only past margin
     slack = max(float(r.x[n - 1]) - margin, 0.0)
     return Transition(r.x[:3].copy(), slack, "qp13", cost.kind, r.backend,
