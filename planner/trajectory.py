@@ -237,7 +237,8 @@ def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins) -> 
         cre = u[inside(K[w.last], suffix_points(P, u)).all(axis=1)]
     if w.last - w.first == 1:
         return [float(brk.max())] if removal_first else [float(cre.min())]
-    delta = min(timing.min_swing / curve.duration, 0.5)
+    # in the user's time scale, so that `speed` rescales the motion and nothing else
+    delta = min(timing.min_swing / timing.speed / curve.duration, 0.5)
     tb, tc = float(brk.max()), float(cre.min())
     if tc - tb >= delta - 1e-12:
         return [tb, tc]
