@@ -1,0 +1,356 @@
+"""The Twister game engine: rules, mat, turns, seeded spinner, JSON-ready state.
+
+Contract with the service (/tmp/game_contract.md) -- pure functions on plain JSON data:
+
+    new_game(players=("talos", "hyq"), seed=0, options=None) -> state
+    play_turn(state, effector=None, dot=None, *, action=None) -> (new_state, move_record)
+    public_state(state) -> dict;  effectors_of(character) -> list[str]
+    default_options() -> dict;  move_record_summary(record) -> dict;  GameInputError(field, message)
+
+Extensions to the contract (additive; nothing in it changed):
+- state["players"][i]["placements"] = {effector: {"position": [x, y, z], "yaw": a}} for every
+  effector in contact: the exact contact placement (the dot centre and the sole's yaw), so
+  that the next turn holds stance contacts where they were put, not where FK drifted to.
+- state["rng"] stores the PCG64 integers as decimal strings (they exceed 2**53, which JSON
+  readers outside Python would round).
+- play_turn takes a keyword-only `action` ("place" | "lift"); "lift" needs the option
+  lift_spins and an effector in contact, and no dot.
+- Move records carry "attempts": every draw of the turn in order, each with its result
+  ("moved" for the one played) and the dots tried with the reason each was rejected.
+
+Turn semantics.  A turn starts with a draw: the spinner's (effector, colour) or the
+player's explicit move.  The engine plans it (contact_planner + turn); if it has no
+solution, the spinner draws another effector (one not tried yet this turn, while any is
+left) and a fresh colour, up to `max_respins` times, as in the paper.  Outcome "moved":
+the first draw was played; "respun": a later draw was; "fell": none could be played, the
+player falls and loses (result.reason says why).  An explicit move that has no solution is
+therefore respun by the spinner rather than losing on the spot.  An effector given without
+a dot takes its colour from the spinner.
+
+Other rules.  No two effectors on one dot; a limb already on the drawn colour moves to
+another dot of it; a dot the other player stands on or hangs over (its body within the
+column above the dot, up to `block_height`) is blocked.  The engine only accepts a target
+posture and a motion in which no body other than the placed effectors touches the mat (nor
+the other player, nor itself); when no move avoids it, the player falls.  With
+`lift_spins`, a draw may say "lift" an effector in contact -- only when the remaining
+contacts still have a static-equilibrium region of positive size (a margin), so a lift
+never leaves a character with fewer contacts than static equilibrium needs.
+
+Start.  Player 0 stands at the -x end facing +x, player 1 at the +x end facing -x.  Each
+character's reference contacts (characters/*.toml) are moved to the nearest free dots of
+its half of the mat: the placement of the reference stance that needs the least total
+squared displacement, nearest its end; IK then puts the feet exactly on the dot centres.
+With the default spacing Talos stands on yellow-0 / blue-0 and HyQ on rows 3 and 5.
+
+Determinism: the whole game is a function of (players, seed, options) and of the explicit
+moves given; the spinner's generator state lives in the state, and no planning stage
+depends on wall-clock time (timings are reported, never used to decide).
+"""
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+
+from planner import mat as matlib
+
+VERSION = 1
+
+# name -> (default, doc); validated in _check_options.
+_OPTION_DOCS = {
+    "spacing": (0.36, "distance between neighbouring dot centres (m), rows and columns"),
+    "dot_radius": (0.13, "radius of a dot (m); must be below spacing / 2"),
+    "floor_margin": (1.0, "floor around the printed mat that also counts as mat for falls (m)"),
+    "lift_spins": (False, "the paper's variant: a spin may say 'lift' an effector in contact"),
+    "lift_probability": (0.25, "chance that a draw says 'lift' when lift_spins is on"),
+    "lift_margin": (0.02, "static margin (fraction of the weight per force ray) the remaining "
+                          "contacts must offer for a lift to be drawn"),
+    "max_respins": (3, "draws after the first one before the player falls"),
+    "max_candidates": (3, "dots of the drawn colour tried for a whole-body posture, per draw"),
+    "block_height": (2.0, "height of the column above a dot that the other player blocks (m)"),
+    "clearance": (0.01, "minimum distance kept to the other player and the mat (m)"),
+    "motion_rate": (50, "frames per second of the generated motions"),
+    "speed": (1.0, "speed factor of the motions' time law"),
+}
+_INT_OPTIONS = {"max_respins", "max_candidates", "motion_rate"}
+_BOOL_OPTIONS = {"lift_spins"}
+_RANGES = {
+    "spacing": (0.15, 1.5), "dot_radius": (0.03, 0.75), "floor_margin": (0.0, 10.0),
+    "lift_probability": (0.0, 1.0), "lift_margin": (0.0, 0.2), "max_respins": (0, 20),
+    "max_candidates": (1, 24), "block_height": (0.05, 5.0), "clearance": (0.0, 0.2),
+    "motion_rate": (10, 500), "speed": (0.1, 10.0),
+}
+
+
+class GameInputError(ValueError):
+    """Bad input from a player: the service maps it to HTTP 4xx."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+        self.message = message
+
+
+def default_options() -> dict:
+    """Every option with its default."""
+    return {k: v for k, (v, _doc) in _OPTION_DOCS.items()}
+
+
+def option_docs() -> dict:
+    return {k: doc for k, (_v, doc) in _OPTION_DOCS.items()}
+
+
+def effectors_of(character: str) -> list[str]:
+    return list(_character(character, "players").effector_names)
+
+
+# ---------------------------------------------------------------------------
+# validation
+
+def _character(name, field):
+    from planner.characters import available_characters, load_character
+
+    if not isinstance(name, str) or name not in available_characters():
+        raise GameInputError(field, f"unknown character {name!r}; known: "
+                                    f"{', '.join(available_characters())}")
+    return load_character(name)
+
+
+def _check_options(options) -> dict:
+    if options is None:
+        options = {}
+    if not isinstance(options, dict):
+        raise GameInputError("options", "must be an object of option: value")
+    out = default_options()
+    for key, value in options.items():
+        field = f"options.{key}"
+        if key not in out:
+            raise GameInputError(field, f"unknown option; known: {', '.join(out)}")
+        if key in _BOOL_OPTIONS:
+            if not isinstance(value, bool):
+                raise GameInputError(field, "must be true or false")
+        elif key in _INT_OPTIONS:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise GameInputError(field, "must be an integer")
+        else:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise GameInputError(field, "must be a finite number")
+            value = float(value)
+        if key in _RANGES:
+            lo, hi = _RANGES[key]
+            if not lo <= value <= hi:
+                raise GameInputError(field, f"must be between {lo} and {hi}, got {value}")
+        out[key] = value
+    if out["dot_radius"] >= out["spacing"] / 2.0:
+        raise GameInputError("options.dot_radius",
+                             f"must be below spacing / 2 = {out['spacing'] / 2.0:g} so dots do not overlap")
+    return out
+
+
+def _check_seed(seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < 2 ** 63:
+        raise GameInputError("seed", f"must be an integer in [0, 2**63), got {seed!r}")
+    return int(seed)
+
+
+def _check_state(state) -> None:
+    if not isinstance(state, dict) or state.get("version") != VERSION:
+        raise GameInputError("game", f"not a version-{VERSION} game state")
+    for key in ("seed", "options", "turn", "to_move", "status", "mat", "players", "rng"):
+        if key not in state:
+            raise GameInputError("game", f"game state lacks {key!r}")
+    if state["status"] != "playing":
+        raise GameInputError("game", "the game is finished")
+
+
+# ---------------------------------------------------------------------------
+# spinner
+
+def _rng_to_json(rng: np.random.Generator) -> dict:
+    st = rng.bit_generator.state
+    return {"bit_generator": st["bit_generator"],
+            "state": {"state": str(st["state"]["state"]), "inc": str(st["state"]["inc"])},
+            "has_uint32": int(st["has_uint32"]), "uinteger": int(st["uinteger"])}
+
+
+def _rng_from_json(data: dict) -> np.random.Generator:
+    try:
+        bg = np.random.PCG64()
+        bg.state = {"bit_generator": data["bit_generator"],
+                    "state": {"state": int(data["state"]["state"]), "inc": int(data["state"]["inc"])},
+                    "has_uint32": int(data["has_uint32"]), "uinteger": int(data["uinteger"])}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise GameInputError("game", f"corrupt spinner state: {exc}") from None
+    return np.random.Generator(bg)
+
+
+def draw_spin(rng: np.random.Generator, effectors: list[str], colours: list[str],
+              liftable: set[str], lift_probability: float, exclude: set[str] = frozenset()) -> dict:
+    """One draw of the spinner: an effector (not in `exclude` while any is left), a colour,
+    and "lift" with probability `lift_probability` when the effector is liftable.
+
+    Always consumes the same three numbers, so the sequence of draws depends on the seed and
+    on how many draws were made, not on which lifts happened to be allowed.
+    """
+    pool = [e for e in effectors if e not in exclude] or list(effectors)
+    e = pool[int(rng.integers(len(pool)))]
+    u = float(rng.random())
+    colour = colours[int(rng.integers(len(colours)))]
+    if e in liftable and u < lift_probability:
+        return {"effector": e, "colour": None, "action": "lift", "explicit": False}
+    return {"effector": e, "colour": colour, "action": "place", "explicit": False}
+
+
+# ---------------------------------------------------------------------------
+# game
+
+def new_game(players=("talos", "hyq"), seed=0, options: dict | None = None) -> dict:
+    """A fresh game: mat, both players standing on dots at their ends, spinner seeded."""
+    if isinstance(players, str) or not isinstance(players, (list, tuple)) or len(players) != 2:
+        raise GameInputError("players", "must be a list of two character names")
+    chars = [_character(p, "players") for p in players]
+    seed = _check_seed(seed)
+    opts = _check_options(options)
+    from planner import turn
+
+    mat = matlib.layout(opts["spacing"], opts["dot_radius"], floor_margin=opts["floor_margin"])
+    placed = []
+    for i, ch in enumerate(chars):
+        heading = 0.0 if i == 0 else math.pi
+        taken = {d for p in placed for d in p["contacts"].values() if d}
+        try:
+            placed.append(turn.start_player(ch, i, heading, mat, opts, taken,
+                                            other=placed[0] if placed else None))
+        except turn.StartError as exc:
+            raise GameInputError("options.spacing", f"{ch.name} cannot start on this mat: {exc}") from None
+    return {"version": VERSION, "seed": seed, "options": opts, "turn": 0, "to_move": 0,
+            "status": "playing", "result": None, "mat": mat, "players": placed,
+            "rng": _rng_to_json(np.random.Generator(np.random.PCG64(seed)))}
+
+
+def occupied_dots(state: dict) -> dict[str, tuple[int, str]]:
+    """dot id -> (player index, effector) for every effector in contact."""
+    out = {}
+    for p in state["players"]:
+        for e, d in p["contacts"].items():
+            if d is not None:
+                out[d] = (p["index"], e)
+    return out
+
+
+def play_turn(state: dict, effector: str | None = None, dot: str | None = None, *,
+              action: str | None = None) -> tuple[dict, dict]:
+    """Play one turn for the player to move.  Never mutates `state`."""
+    from planner import turn
+
+    _check_state(state)
+    st = copy.deepcopy(state)
+    me = st["to_move"]
+    player = st["players"][me]
+    ch = _character(player["character"], "game")
+    opts = st["options"]
+    explicit = _explicit_draw(st, ch, effector, dot, action)
+    rng = _rng_from_json(st["rng"])
+    ctx = turn.TurnContext.build(st, me)
+
+    attempts, tried = [], set()
+    played = None
+    for k in range(1 + opts["max_respins"]):
+        if k == 0 and explicit is not None:
+            spin = explicit
+        elif k == 0 and explicit is None and effector is not None:
+            # effector chosen, colour from the spinner
+            spin = draw_spin(rng, [effector], st["mat"]["columns"], set(), 0.0)
+            spin["explicit"] = True
+        else:
+            spin = draw_spin(rng, list(ch.effector_names), st["mat"]["columns"],
+                             ctx.liftable(), opts["lift_probability"] if opts["lift_spins"] else 0.0,
+                             exclude=tried)
+        tried.add(spin["effector"])
+        res = turn.attempt(ctx, spin, dot if (k == 0 and explicit is not None) else None)
+        attempts.append({"effector": spin["effector"], "colour": spin["colour"],
+                         "action": spin["action"], "explicit": spin["explicit"],
+                         "result": "moved" if res.ok else res.reason,
+                         "candidates": res.candidates})
+        if res.ok:
+            played = (spin, res)
+            break
+
+    st["rng"] = _rng_to_json(rng)
+    record = {"turn": st["turn"], "player": me, "character": player["character"]}
+    if played is None:
+        spin = attempts[0]
+        record.update({"spin": {k: spin[k] for k in ("effector", "colour", "action", "explicit")},
+                       "attempts": attempts, "outcome": "fell", "dot": None, "phases": [],
+                       "transitions": [], "com_curve": {"pieces": [], "switch_times": []},
+                       "motion": {"rate": opts["motion_rate"], "times": [], "q": [], "com": []},
+                       "timings_ms": turn.sum_timings([a for a in ctx.timings]),
+                       "validation": {}})
+        player["fallen"] = True
+        st["status"] = "finished"
+        st["result"] = {"winner": 1 - me, "loser": me,
+                        "reason": f"{player['character']} (player {me}) has no feasible move: "
+                                  + "; ".join(f"{a['effector']} {a['colour'] or a['action']}: {a['result']}"
+                                              for a in attempts)}
+    else:
+        spin, res = played
+        record.update({"spin": spin, "attempts": attempts,
+                       "outcome": "moved" if len(attempts) == 1 else "respun"})
+        record.update(res.record)
+        record["timings_ms"] = turn.sum_timings(ctx.timings)
+        st["players"][me] = res.player
+    st["turn"] += 1
+    if st["status"] == "playing":
+        st["to_move"] = 1 - me
+    return st, record
+
+
+def _explicit_draw(st, ch, effector, dot, action):
+    """Validate an explicit move; None when the spinner (or its colour) decides."""
+    opts = st["options"]
+    if action is not None and action not in ("place", "lift"):
+        raise GameInputError("action", "must be 'place' or 'lift'")
+    if effector is None:
+        if dot is not None:
+            raise GameInputError("effector", "a dot was given without the effector to put on it")
+        if action is not None:
+            raise GameInputError("effector", "an action was given without an effector")
+        return None
+    if effector not in ch.effectors:
+        raise GameInputError("effector", f"{ch.name} has no effector {effector!r}; it has "
+                                         f"{', '.join(ch.effector_names)}")
+    player = st["players"][st["to_move"]]
+    if action == "lift":
+        if not opts["lift_spins"]:
+            raise GameInputError("action", "lifting is off in this game (option lift_spins)")
+        if dot is not None:
+            raise GameInputError("dot", "a lift takes no dot")
+        if player["contacts"].get(effector) is None:
+            raise GameInputError("effector", f"{effector} is not on the mat, it cannot be lifted")
+        return {"effector": effector, "colour": None, "action": "lift", "explicit": True}
+    if dot is None:
+        return None
+    table = matlib.dot_table(st["mat"])
+    if not isinstance(dot, str) or dot not in table:
+        raise GameInputError("dot", f"unknown dot {dot!r}; dots are <colour>-<row>, e.g. red-0")
+    occ = occupied_dots(st)
+    if dot in occ:
+        who, e = occ[dot]
+        whose = "its own" if who == st["to_move"] else "the other player's"
+        raise GameInputError("dot", f"{dot} is occupied by {whose} {e}")
+    from planner import turn
+
+    if turn.dot_blocked(st, st["to_move"], dot):
+        raise GameInputError("dot", f"{dot} is blocked: the other player stands over it")
+    return {"effector": effector, "colour": table[dot]["colour"], "action": "place", "explicit": True}
+
+
+def public_state(state: dict) -> dict:
+    """What clients see: everything but the spinner's generator state."""
+    return {k: copy.deepcopy(v) for k, v in state.items() if k != "rng"}
+
+
+def move_record_summary(record: dict) -> dict:
+    """The record without its frames (for API replies)."""
+    return {k: v for k, v in record.items() if k != "motion"}
