@@ -81,6 +81,34 @@ def solve_lp(g, C=None, u=None, E=None, b=None, lb=None, ub=None,
     return solve_qp(H, g, C, u, E, b, lb, ub, backend=backend, max_iter=max_iter)
 
 
+def solve_lps(costs, C=None, u=None, E=None, b=None, max_iter: int = 1000) -> list[QPResult]:
+    """Exact LPs (see solve_lp with regularisation=0) sharing their constraints, one per
+    row of `costs`: the constraint arrays are built once, which is most of the per-call
+    time of a small LP.  daqp only.
+    """
+    import daqp
+
+    costs = np.atleast_2d(np.asarray(costs, dtype=float))
+    n = costs.shape[1]
+    C, u = _as2d(C, n), _as1d(u)
+    E, b = _as2d(E, n), _as1d(b)
+    A = np.ascontiguousarray(np.vstack([C, E]))
+    bu = np.ascontiguousarray(np.concatenate([u, b]))
+    bl = np.ascontiguousarray(np.concatenate([np.full(u.size, -INF), b]))
+    sense = np.concatenate([np.zeros(u.size, dtype=np.int32), np.full(b.size, 5, dtype=np.int32)])
+    H = np.zeros((n, n))
+    out = []
+    for g in costs:
+        x, fval, flag, _info = daqp.solve(H, np.ascontiguousarray(g), A, bu, bl, sense,
+                                          iter_limit=max_iter, eps_prox=_LP_PROX)
+        if flag >= 1:
+            out.append(QPResult(np.asarray(x), "optimal", float(fval), "daqp"))
+        else:
+            status = {-1: "infeasible", -3: "max_iter"}.get(flag, "error")
+            out.append(QPResult(None, status, float("nan"), "daqp"))
+    return out
+
+
 def _solve_daqp(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
     import daqp
 
