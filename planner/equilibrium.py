@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.contacts import Phase
-from planner.solvers import solve_lp
+from planner.solvers import solve_lp, solve_lps
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 _G = float(np.linalg.norm(GRAVITY))
@@ -68,6 +68,8 @@ class _PhaseData:
     dual_C: np.ndarray     # -G', the dual LP's inequality rows
     dual_u: np.ndarray     # zeros
     dual_E: np.ndarray     # (G 1)' as a 1-row matrix
+    eq_rows: np.ndarray    # G rows (f_x, f_y, f_z, tau_z): the projection LP's equalities
+    com_rows: np.ndarray   # (-tau_y, tau_x): beta -> COM (x, y) when static
 
 
 # Keyed by the (immutable) phase so that validating many samples of one phase builds its
@@ -81,11 +83,18 @@ def _phase_data(phase: Phase) -> _PhaseData:
     except (KeyError, TypeError):
         pass
     V = phase.generators()
-    rays_per_point = V.shape[1] // max(1, len(phase.points()))
-    P = np.repeat(phase.points(), rays_per_point, axis=0)
-    G = np.vstack([V, np.cross(P, V.T).T])
-    data = _PhaseData(G, np.ascontiguousarray(-G.T), np.zeros(G.shape[1]), G.sum(axis=1)[None, :])
-    for arr in (data.G, data.dual_C, data.dual_E):
+    pts = phase.points()
+    rays_per_point = V.shape[1] // max(1, len(pts))
+    px, py, pz = np.repeat(pts, rays_per_point, axis=0).T
+    vx, vy, vz = V
+    G = np.empty((6, V.shape[1]))
+    G[:3] = V
+    G[3] = py * vz - pz * vy
+    G[4] = pz * vx - px * vz
+    G[5] = px * vy - py * vx
+    data = _PhaseData(G, np.ascontiguousarray(-G.T), np.zeros(G.shape[1]),
+                      G.sum(axis=1)[None, :], G[[0, 1, 2, 5]], np.vstack([-G[4], G[3]]))
+    for arr in (data.G, data.dual_C, data.dual_E, data.eq_rows, data.com_rows):
         arr.setflags(write=False)
     try:
         _cache[phase] = data
@@ -132,18 +141,21 @@ _HUGE = 1e6
 
 
 def _margin_of_wrench(data: _PhaseData, w: np.ndarray) -> float:
-    G = data.G
-    if G.shape[1] == 0:
+    if data.G.shape[1] == 0:
         return -math.inf
     r = solve_lp(w, C=data.dual_C, u=data.dual_u, E=data.dual_E, b=_ONE, regularisation=0.0)
+    return _margin_from_dual(data, w, r)
+
+
+def _margin_from_dual(data: _PhaseData, w: np.ndarray, r) -> float:
     if not r.ok:
         # Dual infeasible: the primal is unbounded (internal forces) if w is reachable at
         # all, infeasible otherwise.
-        return math.inf if _in_range(G, w) else -math.inf
+        return math.inf if _in_range(data.G, w) else -math.inf
     margin = float(w @ r.x)
     if margin < -_HUGE:
         # A dual ray exists: w is outside the range of G (e.g. a lone point contact not
-        # under the COM); the regularised solver returns a huge finite value instead.
+        # under the COM); the solver returns a huge finite value instead.
         return -math.inf
     return margin
 
@@ -177,7 +189,7 @@ def is_dynamically_feasible(phase: Phase, com, acc, mass: float, margin: float =
 
 
 def dynamic_margins(phase: Phase, coms, accs, mass: float, angular_momentum_rates=None) -> np.ndarray:
-    """dynamic_margin for many samples (rows of coms / accs) of one phase."""
+    """dynamic_margin for many samples (rows of coms / accs) of one phase, in one batch."""
     coms = np.atleast_2d(np.asarray(coms, float))
     accs = np.broadcast_to(np.asarray(accs, float), coms.shape)
     data = _phase_data(phase)
@@ -185,7 +197,10 @@ def dynamic_margins(phase: Phase, coms, accs, mass: float, angular_momentum_rate
     W = np.hstack([f, np.cross(coms, f)])
     if angular_momentum_rates is not None:
         W[:, 3:] += np.broadcast_to(np.asarray(angular_momentum_rates, float), coms.shape) / (mass * _G)
-    return np.array([_margin_of_wrench(data, w) for w in W])
+    if data.G.shape[1] == 0:
+        return np.full(len(W), -math.inf)
+    results = solve_lps(W, C=data.dual_C, u=data.dual_u, E=data.dual_E, b=_ONE)
+    return np.array([_margin_from_dual(data, w, r) for w, r in zip(W, results)])
 
 
 # ---------------------------------------------------------------------------
@@ -198,49 +213,34 @@ def _empty_region() -> Region:
 
 def _projection_problem(phase: Phase, margin: float):
     """Standard-form LP data: A x = b, x >= 0, COM_xy = P x + offset, x = beta - margin."""
-    G = wrench_generators(phase)
-    A = G[[0, 1, 2, 5]]
+    data = _phase_data(phase)
+    A, P = data.eq_rows, data.com_rows
     b = np.array([0.0, 0.0, 1.0, 0.0])   # unit vertical force, zero vertical moment
-    P = np.vstack([-G[4], G[3]])
-    ones = np.ones(G.shape[1])
-    b = b - margin * (A @ ones)
-    offset = margin * (P @ ones)
-    return A, b, P, offset
+    if margin == 0.0:
+        return A, b, P, np.zeros(2)
+    ones = np.ones(A.shape[1])
+    return A, b - margin * (A @ ones), P, margin * (P @ ones)
 
 
-def _independent_rows(A: np.ndarray, b: np.ndarray):
-    """Drop dependent equality rows; None when the equalities are inconsistent."""
-    U, s, _ = np.linalg.svd(A, full_matrices=False)
-    rank = int(np.sum(s > 1e-10 * max(1.0, s[0] if s.size else 1.0)))
-    if rank == A.shape[0]:
-        return A, b
-    Ur = U[:, :rank]
-    if np.linalg.norm(b - Ur @ (Ur.T @ b)) > 1e-9 * (1.0 + np.linalg.norm(b)):
-        return None
-    return Ur.T @ A, Ur.T @ b
+# The projection LPs have at most 8 rows and ~100 columns.  One dense tableau
+#     M = [ B^-1 A         | B^-1 b      ]   (m constraint rows)
+#         [ c - c_B B^-1 A | -c_B B^-1 b ]   (one row per objective)
+# updated by a rank-one row operation per pivot costs a handful of numpy calls, less than
+# the generic solvers' call overhead alone, and it keeps the basis that the shadow-vertex
+# walk needs.  The last column of the objective rows holds minus the objective values,
+# i.e. minus the projected vertex for the two rows of P.
 
-
-# The projection LPs have at most 8 rows and ~100 columns, so a dense tableau
-# (T = B^-1 A, x = B^-1 b, reduced-cost rows R) updated by rank-one pivots costs a handful
-# of numpy calls per pivot; the generic solvers cost more in call overhead alone, and
-# cannot hand back the basis that the shadow-vertex walk needs.
-
-def _pivot(T, x, R, basis, l, j):
-    piv_row = T[l] / T[l, j]
-    x_l = x[l] / T[l, j]
-    col = T[:, j].copy()
-    T -= np.outer(col, piv_row)
-    T[l] = piv_row
-    x -= col * x_l
-    x[l] = x_l
-    R -= np.outer(R[:, j], piv_row)
+def _pivot(M, basis, l, j):
+    row = M[l] / M[l, j]
+    M -= M[:, j:j + 1] * row
+    M[l] = row
     basis[l] = j
 
 
-def _ratio_test(x, col):
-    """Leaving row of the primal ratio test, or None when the edge is unbounded."""
+def _ratio_test(M, m, j):
+    """Leaving row of the primal ratio test on column j, or None if the edge is unbounded."""
     best, leave, best_piv = math.inf, None, 0.0
-    for i, (xi, ai) in enumerate(zip(x.tolist(), col.tolist())):
+    for i, (ai, xi) in enumerate(M[:m, [j, -1]].tolist()):
         if ai > _TOL:
             r = max(xi, 0.0) / ai
             # Among ties take the largest pivot: better-conditioned degenerate steps.
@@ -249,10 +249,10 @@ def _ratio_test(x, col):
     return leave
 
 
-def _maximise(T, x, R, basis, row, max_iter=500):
-    """Primal simplex on reduced-cost row R[row] (Dantzig, then Bland's rule)."""
+def _maximise(M, m, basis, row, max_iter=500):
+    """Primal simplex on objective row `row` of the tableau (Dantzig, then Bland's rule)."""
     for it in range(max_iter):
-        r = R[row]
+        r = M[row, :-1]
         if it < 50:
             j = int(np.argmax(r))
             if r[j] <= _TOL:
@@ -262,45 +262,66 @@ def _maximise(T, x, R, basis, row, max_iter=500):
             if cand.size == 0:
                 return "optimal"
             j = int(cand[0])
-        l = _ratio_test(x, T[:, j])
+        l = _ratio_test(M, m, j)
         if l is None:
             return "unbounded"
-        _pivot(T, x, R, basis, l, j)
+        _pivot(M, basis, l, j)
     return "max_iter"
 
 
-def _initial_tableau(A, b, P):
-    """Phase 1 (artificial columns) then the vertex maximising P[0].  None if empty."""
+def _initial_basis(A, b, P):
+    """Phase 1 with artificial columns, then a basis optimal for direction +x.
+
+    Returns (basis, kept_rows), or None when the LP is infeasible (empty region).
+    Rows whose artificial cannot leave the basis are linear combinations of the others
+    (their row of B^-1 A vanishes with coefficient 1 on themselves), so they are dropped.
+    """
     m, n = A.shape
     sign = np.where(b < 0, -1.0, 1.0)
-    T = np.hstack([A * sign[:, None], np.eye(m)])
-    x = b * sign
+    M = np.zeros((m + 3, n + m + 1))
+    M[:m, :n] = A * sign[:, None]
+    M[:m, n:n + m] = np.eye(m)
+    M[:m, -1] = b * sign
+    # Objective "maximise -sum(artificials)" in reduced form, then the two rows of P.
+    M[m, :n] = M[:m, :n].sum(axis=0)
+    M[m, -1] = M[:m, -1].sum()
+    M[m + 1:, :n] = P
     basis = list(range(n, n + m))
-    R = np.zeros((3, n + m))
-    R[0, :n] = T[:, :n].sum(axis=0)   # reduced cost of "maximise -sum(artificials)"
-    R[1:, :n] = P
-    if _maximise(T, x, R, basis, 0) != "optimal":
+    if _maximise(M, m, basis, m) != "optimal":
         raise RuntimeError("phase 1 did not converge")
-    if sum(xi for xi, k in zip(x.tolist(), basis) if k >= n) > 1e-8:
-        return None
+    if M[m, -1] > 1e-8:
+        return None        # the artificials cannot all vanish: infeasible
     keep = []
     for l in range(m):
         if basis[l] >= n:
-            row = np.abs(T[l, :n])
+            row = np.abs(M[l, :n])
             j = int(np.argmax(row))
             if row[j] <= 1e-9:
-                continue      # redundant row: drop it
-            _pivot(T, x, R, basis, l, j)
+                continue
+            _pivot(M, basis, l, j)
         keep.append(l)
-    T, x = T[keep][:, :n], x[keep]
-    R = R[1:, :n]
+    dropped = [basis[l] - n for l in range(m) if l not in keep]
+    M = M[keep + [m + 1, m + 2]][:, list(range(n)) + [n + m]]
     basis = [basis[l] for l in keep]
-    status = _maximise(T, x, R, basis, 0)
+    status = _maximise(M, len(keep), basis, len(keep))
     if status == "unbounded":
         raise _Unbounded
     if status != "optimal":
         raise RuntimeError(f"support region LP: {status}")
-    return basis
+    return basis, [k for k in range(m) if k not in dropped]
+
+
+def _fresh_tableau(A, b, P, basis):
+    m, n = A.shape
+    Binv = np.linalg.inv(A[:, basis])
+    M = np.empty((m + 2, n + 1))
+    M[:m, :n] = Binv @ A
+    M[:m, n] = Binv @ b
+    PB = P[:, basis]
+    M[m:, :n] = P - PB @ M[:m, :n]
+    M[m:, basis] = 0.0
+    M[m:, n] = -(PB @ M[:m, n])
+    return M
 
 
 def _shadow_vertices(A, b, P, basis):
@@ -311,35 +332,41 @@ def _shadow_vertices(A, b, P, basis):
     m, n = A.shape
     basis = list(basis)
     verts = []
-    turned = 0.0
-    theta = 0.0
-    scale = 1e-12 * (1.0 + np.abs(P).max())
+    turned = theta = 0.0
+    dead_level = (1e-12 * (1.0 + np.abs(P).max())) ** 2
+    basic = np.zeros(n)                 # +inf on basic columns: they never enter
+    basic[basis] = np.inf
     for pivots in range(20 * n + 200):
         if pivots % 25 == 0:
             # Refactor from scratch now and then, so rank-one updates cannot drift.
-            Binv = np.linalg.inv(A[:, basis])
-            T = Binv @ A
-            x = Binv @ b
-            R = P - P[:, basis] @ T
-            R[:, basis] = 0.0
-        verts.append(P[:, basis] @ x)
+            M = _fresh_tableau(A, b, P, basis)
+        verts.append(-M[m:, n])
         c, s = math.cos(theta), math.sin(theta)
-        v = c * R[0] + s * R[1]                # reduced cost at theta (<= 0: optimal)
-        dv = c * R[1] - s * R[0]               # its derivative in theta
-        delta = np.arctan2(-v, dv) % _TWO_PI   # angle until it crosses zero upwards
+        # Row 0: minus the reduced cost at theta (>= 0 while optimal); row 1: its
+        # derivative in theta.  atan2 of the two is the angle to the upward zero crossing.
+        VD = np.array([[-c, -s], [-s, c]]) @ M[m:, :n]
+        delta = np.arctan2(VD[0], VD[1]) % _TWO_PI
         delta[delta > _TWO_PI - 1e-10] = 0.0   # already (numerically) crossing
-        delta[np.abs(R[0]) + np.abs(R[1]) <= scale] = np.inf   # basic, or never improves
-        j = int(np.argmin(delta))
-        if not math.isfinite(delta[j]):
-            break                               # a single point: nothing ever enters
-        turned += delta[j]
+        delta += basic
+        while True:
+            j = int(np.argmin(delta))
+            step = delta[j]
+            r0, r1 = M[m, j], M[m + 1, j]
+            if step == math.inf or r0 * r0 + r1 * r1 > dead_level:
+                break
+            delta[j] = math.inf                # zero reduced cost: entering changes nothing
+        if step == math.inf:
+            break                               # a single point
+        turned += step
         if turned >= _TWO_PI - 1e-12:
             break
-        theta += delta[j]
-        l = _ratio_test(x, T[:, j])
+        theta += step
+        l = _ratio_test(M, m, j)
         if l is None:
             raise _Unbounded
-        _pivot(T, x, R, basis, l, j)
+        basic[basis[l]] = 0.0
+        basic[j] = math.inf
+        _pivot(M, basis, l, j)
     else:
         raise RuntimeError("support region projection did not close the polygon")
     return np.array(verts)
@@ -361,14 +388,13 @@ def _boxed(A, b, P, offset, centre, half):
 
 
 def _project(A, b, P):
-    """Vertices of {P x : A x = b, x >= 0}, or None if empty; raises _Unbounded."""
-    reduced = _independent_rows(A, b)
-    if reduced is None:
+    """Vertices of {P x : A x = b, x >= 0} in walk order, or None if empty."""
+    start = _initial_basis(A, b, P)
+    if start is None:
         return None
-    A, b = reduced
-    basis = _initial_tableau(A, b, P)
-    if basis is None:
-        return None
+    basis, rows = start
+    if len(rows) < A.shape[0]:
+        A, b = A[rows], b[rows]
     return _shadow_vertices(A, b, P, basis)
 
 
@@ -376,30 +402,32 @@ class _Unbounded(Exception):
     pass
 
 
-def convex_polygon(points: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-    """Counter-clockwise hull of 2-D points without repeated or collinear vertices."""
-    pts = np.unique(np.round(points / tol) * tol, axis=0)
-    if len(pts) <= 2:
-        return pts
-    order = np.lexsort((pts[:, 1], pts[:, 0]))
-    pts = pts[order]
-
-    def half(seq):
-        out = []
-        for p in seq:
-            while len(out) >= 2:
-                o, q = out[-2], out[-1]
-                cross = (q[0] - o[0]) * (p[1] - o[1]) - (q[1] - o[1]) * (p[0] - o[0])
-                if cross > tol * max(tol, math.dist(o, q) + math.dist(q, p)):
-                    break
-                out.pop()
-            out.append(p)
-        return out
-
-    lower = half(pts)
-    upper = half(pts[::-1])
-    hull = np.array(lower[:-1] + upper[:-1])
-    return hull
+def clean_polygon(points: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Drop repeated and collinear vertices of a closed counter-clockwise walk."""
+    v = np.asarray(points, float)
+    while len(v) > 1:
+        step = np.linalg.norm(np.roll(v, -1, axis=0) - v, axis=1)
+        keep = step > tol
+        if keep.all():
+            break
+        if not keep.any():
+            return v[:1]
+        v = v[keep]
+    while len(v) > 2:
+        e_in = v - np.roll(v, 1, axis=0)
+        e_out = np.roll(v, -1, axis=0) - v
+        cross = e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0]
+        scale = np.linalg.norm(e_in, axis=1) * np.linalg.norm(e_out, axis=1)
+        keep = cross > 1e-9 * scale
+        if keep.all():
+            break
+        if keep.sum() < 2:
+            # Everything on one line: keep the two extreme points.
+            d = v - v[0]
+            t = d @ (d[np.argmax(np.linalg.norm(d, axis=1))])
+            return v[[np.argmin(t), np.argmax(t)]]
+        v = v[keep]
+    return v
 
 
 def halfplanes(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -439,6 +467,6 @@ def support_region(phase: Phase, mass: float, margin: float = 0.0) -> Region:
         clipped = True
     if verts is None:
         return _empty_region()
-    verts = convex_polygon(verts + offset)
+    verts = clean_polygon(verts + offset)
     Ah, ah = halfplanes(verts)
     return Region(Ah, ah, verts, clipped)
