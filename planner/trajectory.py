@@ -231,10 +231,16 @@ def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins) -> 
     P = curve.points
     removal_first = is_removal(phases[w.first], phases[w.first + 1])
     brk = cre = None
+    # u = 0 (break at once) and u = 1 (create at the end) hold by the preconditions
+    # checked with a looser tolerance (start in K(first), goal in K(last))
     if removal_first:
-        brk = u[inside(K[w.first], prefix_points(P, u)).all(axis=1)]
+        ok = inside(K[w.first], prefix_points(P, u)).all(axis=1)
+        ok[0] = True
+        brk = u[ok]
     if not is_removal(phases[w.last - 1], phases[w.last]):
-        cre = u[inside(K[w.last], suffix_points(P, u)).all(axis=1)]
+        ok = inside(K[w.last], suffix_points(P, u)).all(axis=1)
+        ok[-1] = True
+        cre = u[ok]
     if w.last - w.first == 1:
         return [float(brk.max())] if removal_first else [float(cre.min())]
     # in the user's time scale, so that `speed` rescales the motion and nothing else

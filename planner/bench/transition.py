@@ -41,10 +41,12 @@ class Player:
         self.name = name
         self.character = load_character(name)
         self.mass = self.character.mass
-        self.phase = reference_phase(name)
-        self.com = pin.centerOfMass(self.character.model, self.character.model.createData(),
-                                    self.character.q_ref).copy()
+        self.reference = (reference_phase(name),
+                          pin.centerOfMass(self.character.model, self.character.model.createData(),
+                                           self.character.q_ref).copy())
+        self.phase, self.com = self.reference
         self.rng = rng
+        self.resets = 0
 
     def polytope(self, phase):
         from planner.kinematics import phase_polytope
@@ -79,28 +81,69 @@ class Player:
         return [ph, lifted, lifted.with_contact(new)] if lifted is not ph else [ph, ph.with_contact(new)]
 
     def move(self, attempts: int = 200):
-        """A feasible random turn: (phases, polytopes, start COM, rest goal COM)."""
-        from planner.equilibrium import wrench_equality
-        from planner.transition import TransitionInfeasible, chain_transitions, qp13
+        """A random turn; a player with no feasible turn left starts a new game."""
+        try:
+            return self._move(attempts)
+        except RuntimeError:
+            self.phase, self.com = self.reference
+            self.resets += 1
+            return self._move(attempts)
+
+    def _move(self, attempts: int):
+        """A feasible random turn: (phases, polytopes, start COM, rest goal COM, transitions).
+
+        Like a contact planner it only proposes turns with a quasi-static solution, and
+        with support regions of non-zero area (a quadruped on two point feet balances on
+        a line only), and rests at the end a few centimetres inside the support region.
+        """
+        from planner.equilibrium import support_region
+        from planner.transition import TransitionInfeasible, chain_transitions
 
         for _ in range(attempts):
             phases = self._draw()
             if phases is None:
                 continue
-            K = [self.polytope(p) for p in phases]
+            regions = [support_region(ph, self.mass) for ph in phases[1:]]
+            if any(_area(r.vertices) < MIN_REGION_AREA for r in regions):
+                continue
+            K = [self.polytope(ph) for ph in phases]
             try:
                 tr = chain_transitions(phases, self.com, K, self.mass)
-                if any(t.slack > 0 for t in tr):
-                    continue  # the contact planner only proposes quasi-static moves
-                goal = qp13(*wrench_equality(phases[-1], self.mass), K[-1], tr[-1].point, margin=2e-3)
             except TransitionInfeasible:
                 continue
-            if goal.slack > 0:
+            if any(t.slack > 0 for t in tr):
+                continue
+            goal = _rest_point(regions[-1], K[-1], tr[-1].point)
+            if goal is None:
                 continue
             start = self.com
-            self.phase, self.com = phases[-1], goal.point
-            return phases, K, start, goal.point, tr
+            self.phase, self.com = phases[-1], goal
+            return phases, K, start, goal, tr
         raise RuntimeError(f"no feasible random move found for {self.name}")
+
+
+MIN_REGION_AREA = 0.005        # m^2
+REST_MARGINS = (0.04, 0.02, 0.0)  # m inside the support region, as a contact planner would
+
+
+def _area(v: np.ndarray) -> float:
+    if len(v) < 3:
+        return 0.0
+    x, y = v[:, 0], v[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def _rest_point(region, K, near):
+    """The COM nearest `near` inside K and the support region shrunk by a margin."""
+    from planner.solvers import solve_qp
+
+    for m in REST_MARGINS:
+        C = np.vstack([region.A, K.A])
+        u = np.concatenate([region.a - m * np.linalg.norm(region.A, axis=1), K.b])
+        r = solve_qp(2.0 * np.eye(3), -2.0 * np.asarray(near), C, u)
+        if r.ok:
+            return r.x.copy()
+    return None
 
 
 # ---------------------------------------------------------------------------
@@ -219,7 +262,7 @@ def _validity_figures():
             worst.append(rep.ratio)
         yield figure(f"validity.{name}", round(100.0 * valid / total, 2), "%", baseline="paper twister",
                      baseline_value=PAPER_TWISTER_PCT, target=">= 95", moves=MOVES,
-                     moves_fully_valid=int(sum(r == 1.0 for r in worst)),
+                     moves_fully_valid=int(sum(r == 1.0 for r in worst)), restarts=p.resets,
                      seconds=round(time.perf_counter() - t0, 1))
 
 
