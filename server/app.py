@@ -1,0 +1,535 @@
+"""HTTP API, per-game WebSocket stream and the browser pages.
+
+`create_app(db_path)` builds the FastAPI application; `twister serve` (server/main.py) runs it
+with uvicorn. The server adds no maths: turns run planner.game.play_turn in worker processes
+(server/workers.py), states and moves go to SQLite as they happen (server/store.py), and
+viewers get Meshcat messages (server/stream.py, server/scene.py).
+
+Errors are JSON `{"error": code, "field": name-or-null, "message": text}`:
+400/422 bad input (the field named), 401 missing token, 403 wrong token, 404 unknown game or
+move, 409 a turn of this game is already computing / the game is finished / `turn` is stale,
+422 planner_failed (the planner raised; the game is unchanged), 503 worker_lost (retry).
+"""
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hashlib
+import hmac
+import json
+import logging
+import secrets
+import time
+import zlib
+from collections import OrderedDict
+from pathlib import Path
+from typing import Annotated, Literal, Optional, Union
+
+from fastapi import Body, Depends, FastAPI, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import Path as PathParam
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, create_model
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from planner import game
+from server import store as store_mod
+from server.stream import STATS, Hub
+from server.workers import InputError, PlannerError, WorkerLost, Workers
+
+log = logging.getLogger("twister.server")
+
+STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+GAME_ID = r"^[A-Za-z0-9_-]{1,64}$"
+MAX_TURN = 10 ** 6
+
+
+def meshcat_viewer_js() -> Path:
+    import meshcat
+
+    return Path(meshcat.__file__).resolve().parent / "viewer" / "dist" / "main.min.js"
+
+
+class ApiError(Exception):
+    def __init__(self, status: int, error: str, message: str, field: str | None = None,
+                 headers: dict | None = None):
+        super().__init__(message)
+        self.status, self.error, self.message, self.field = status, error, message, field
+        self.headers = headers or {}
+
+
+def _error_response(status, error, message, field=None, headers=None):
+    return JSONResponse({"error": error, "field": field, "message": message}, status_code=status,
+                        headers=headers)
+
+
+GameId = Annotated[str, PathParam(pattern=GAME_ID, description="game id")]
+Turn = Annotated[int, PathParam(ge=0, le=MAX_TURN, description="turn number, from 0")]
+
+
+# -- request bodies -----------------------------------------------------------------------------
+_OPTION_TYPES = {bool: StrictBool, int: StrictInt, float: Union[StrictFloat, StrictInt]}
+
+
+def _new_game_model():
+    docs = game.option_docs()
+    fields = {
+        "players": (list[Annotated[str, Field(min_length=1, max_length=64)]],
+                    Field(default=["talos", "hyq"], min_length=2, max_length=2,
+                          description="the two characters, player 0 first (see /api/characters)")),
+        "seed": (StrictInt, Field(default=0, ge=0, lt=2 ** 63,
+                                  description="seed of the spinner: same seed, same game")),
+    }
+    for key, default in game.default_options().items():
+        typ = _OPTION_TYPES[type(default)]
+        fields[key] = (Optional[typ], Field(default=None, description=f"{docs.get(key, '')} "
+                                                                      f"(default {default})"))
+    return create_model("NewGame", __config__=ConfigDict(extra="forbid"), **fields)
+
+
+NewGame = _new_game_model()
+
+
+class MoveRequest(BaseModel):
+    """Empty body: spin and play. Or choose the effector (and the dot) yourself."""
+
+    model_config = ConfigDict(extra="forbid")
+    effector: Optional[Annotated[str, Field(min_length=1, max_length=64)]] = Field(
+        default=None, description="effector of the player to move; without dot the spinner "
+                                  "picks the colour")
+    dot: Optional[Annotated[str, Field(min_length=1, max_length=64)]] = Field(
+        default=None, description="dot id '<colour>-<row>', e.g. red-2 (needs effector)")
+    action: Optional[Literal["place", "lift"]] = Field(
+        default=None, description="'lift' takes the effector off the mat (option lift_spins)")
+    turn: Optional[Annotated[StrictInt, Field(ge=0, le=MAX_TURN)]] = Field(
+        default=None, description="expected turn number: 409 if the game is elsewhere (safe "
+                                  "retries for scripts)")
+
+
+# -- the application ----------------------------------------------------------------------------
+class Service:
+    """Everything the routes share: the store, the workers, the live channels, the locks."""
+
+    def __init__(self, db_path: str, turn_workers: int | None = None):
+        self.store = store_mod.Store(db_path)
+        self.workers = Workers(turn_workers)
+        self.hub = Hub()
+        self.computing: dict[str, dict] = {}      # in-memory turn locks: a crash frees them
+        self._characters: dict | None = None
+        self._player_objects: dict[tuple[str, int], bytes] = {}
+        self._views: OrderedDict = OrderedDict()  # (game, turn) -> move view, a few kept
+        self._scene_locks: dict[str, asyncio.Lock] = {}
+        self.tasks: set[asyncio.Task] = set()
+
+    def spawn(self, coro) -> asyncio.Task:
+        t = asyncio.create_task(coro)
+        self.tasks.add(t)
+        t.add_done_callback(self._task_done)
+        return t
+
+    def _task_done(self, t: asyncio.Task) -> None:
+        self.tasks.discard(t)
+        if not t.cancelled() and t.exception() is not None:
+            log.error("background task failed", exc_info=t.exception())
+
+    async def close(self) -> None:
+        for t in list(self.tasks):
+            t.cancel()
+        self.workers.close()
+        self.store.close()
+
+    # -- games -------------------------------------------------------------------------------
+    def game_row(self, game_id: str):
+        row = self.store.get_game(game_id)
+        if row is None:
+            raise ApiError(404, "not_found", f"no game {game_id!r}", "id")
+        return row
+
+    def authorize(self, row, creds: HTTPAuthorizationCredentials | None) -> None:
+        if creds is None or not creds.credentials:
+            raise ApiError(401, "unauthorized", "send the game's token as 'Authorization: Bearer "
+                           "<token>'", "Authorization", {"WWW-Authenticate": "Bearer"})
+        if not hmac.compare_digest(_hash(creds.credentials), row.token_hash):
+            raise ApiError(403, "forbidden", "this token does not play this game", "Authorization")
+
+    async def characters(self) -> dict:
+        if self._characters is None:
+            self._characters = await self.workers.characters()
+        return self._characters
+
+    # -- the live scene ------------------------------------------------------------------------
+    async def ensure_scene(self, game_id: str, state: dict) -> None:
+        """Build the channel's scene once: mat, players at their poses, the last move."""
+        channel = self.hub.get(game_id)
+        lock = self._scene_locks.setdefault(game_id, asyncio.Lock())
+        async with lock:
+            if channel.ready.is_set():
+                return
+            channel.last_state = game.public_state(state)
+            channel.set_static(await self.workers.static_scene(state["mat"]))
+            for p in state["players"]:
+                await self._set_player(channel, p)
+            if state["turn"] > 0:
+                turn = state["turn"] - 1
+                view = await self.move_view(game_id, turn, state)
+                if view is not None:
+                    channel.overlay = view["overlay"]
+                    channel.broadcast_bytes(channel.overlay)
+            channel.ready.set()
+
+    async def _set_player(self, channel, p: dict) -> None:
+        key = (p["character"], p["index"])
+        cached = self._player_objects.get(key)
+        out = await self.workers.player_scene(p["character"], p["index"], p["q"])
+        if cached is None:
+            cached = self._player_objects[key] = out["objects"]
+        channel.set_player(p["index"], cached, out["pose"])
+
+    async def move_view(self, game_id: str, turn: int, state_after: dict | None = None):
+        key = (game_id, turn)
+        if key in self._views:
+            self._views.move_to_end(key)
+            return self._views[key]
+        record = self.store.get_move(game_id, turn)
+        if record is None:
+            return None
+        motion = await asyncio.to_thread(self.store.get_motion, game_id, turn)
+        final_q = None
+        if state_after is not None:
+            final_q = state_after["players"][record["player"]]["q"]
+        view = await self.workers.move_view(record, motion, record["character"], record["player"],
+                                            final_q)
+        self._views[key] = view
+        while len(self._views) > 8:
+            self._views.popitem(last=False)
+        return view
+
+    async def show_move(self, game_id: str, turn: int, new_state: dict) -> None:
+        channel = self.hub.find(game_id)
+        if channel is None or not channel.ready.is_set():
+            return  # nobody watches: the scene is built when someone joins
+        view = await self.move_view(game_id, turn, new_state)
+        if view is not None:
+            await channel.play(view, view.get("final"))
+
+
+def _hash(token: str) -> str:
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+def _field_of(loc) -> str | None:
+    parts = [str(p) for p in loc if p not in ("body", "query", "path", "header")]
+    return ".".join(parts) or None
+
+
+bearer = HTTPBearer(auto_error=False, description="the token returned when the game was created")
+
+
+def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None) -> FastAPI:
+    service_box: dict = {}
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app):
+        svc = Service(db_path, turn_workers)
+        svc.workers.warm()
+        service_box["svc"] = svc
+        app.state.service = svc
+        try:
+            yield
+        finally:
+            await svc.close()
+
+    app = FastAPI(title="twister", version="1", lifespan=lifespan,
+                  description="Legged characters play Twister; every move synthesised by 2PAC. "
+                              "Errors are JSON {error, field, message}.")
+
+    def svc() -> Service:
+        return service_box["svc"]
+
+    # -- error handlers: every error is JSON and names what is wrong --------------------------
+    @app.exception_handler(ApiError)
+    async def _api_error(request: Request, exc: ApiError):
+        return _error_response(exc.status, exc.error, exc.message, exc.field, exc.headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(request: Request, exc: RequestValidationError):
+        errors = exc.errors()
+        first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
+        field = _field_of(first.get("loc", ()))
+        detail = [{"field": _field_of(e.get("loc", ())), "message": e.get("msg", "")}
+                  for e in errors]
+        return JSONResponse({"error": "invalid", "field": field,
+                             "message": f"{field or 'body'}: {first.get('msg', 'invalid')}",
+                             "errors": detail}, status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException):
+        code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
+        return _error_response(exc.status_code, code, str(exc.detail), None,
+                               getattr(exc, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception):
+        log.exception("unexpected error on %s %s", request.method, request.url.path)
+        return _error_response(500, "internal", f"unexpected server error: {type(exc).__name__}")
+
+    # -- API ----------------------------------------------------------------------------------
+    @app.get("/healthz", tags=["service"])
+    async def healthz():
+        s = svc()
+        return {"status": "ok", "games": s.store.count_games(),
+                "computing": len(s.computing), "turn_workers": s.workers.turns.workers,
+                "viewers": sum(len(c.viewers) for c in s.hub.channels.values())}
+
+    @app.get("/api/stats", tags=["service"])
+    async def stats():
+        """Server time spent per streamed frame, over the frames streamed so far."""
+        return {"stream": STATS.summary()}
+
+    @app.get("/api/characters", tags=["games"])
+    async def characters():
+        """The characters, their effectors, and the game options with their defaults."""
+        return await _call(svc().characters())
+
+    @app.get("/api/games", tags=["games"])
+    async def list_games(limit: Annotated[int, Query(ge=1, le=200)] = 50,
+                         offset: Annotated[int, Query(ge=0, le=10 ** 9)] = 0):
+        return {"games": svc().store.list_games(limit, offset)}
+
+    @app.post("/api/games", status_code=201, tags=["games"])
+    async def create_game(body: Annotated[Optional[NewGame], Body()] = None):
+        """Create a game. Returns its id, the secret token that plays it, and its state."""
+        s = svc()
+        data = body.model_dump() if body is not None else {}
+        players = data.pop("players", ["talos", "hyq"])
+        seed = data.pop("seed", 0)
+        options = {k: v for k, v in data.items() if v is not None}
+        try:
+            state = await s.workers.new_game(players, seed, options)
+        except InputError as exc:
+            raise ApiError(422, "invalid", exc.message, _option_field(exc.field)) from None
+        except PlannerError as exc:
+            raise ApiError(422, "planner_failed", f"the planner could not set up this game: {exc}")
+        except WorkerLost as exc:
+            raise ApiError(503, "worker_lost", str(exc), None, {"Retry-After": "1"}) from None
+        game_id = secrets.token_urlsafe(9)
+        token = secrets.token_urlsafe(24)
+        await asyncio.to_thread(s.store.create_game, game_id, _hash(token), state)
+        return {"id": game_id, "token": token, "state": game.public_state(state),
+                "view": f"/games/{game_id}"}
+
+    @app.get("/api/games/{game_id}", tags=["games"])
+    async def get_game(game_id: GameId):
+        """The game's state: players (characters, contacts on dots, configurations), whose turn
+        it is, the mat, status and result; `computing` tells a turn is being computed."""
+        s = svc()
+        row = s.game_row(game_id)
+        return {"id": game_id, "state": game.public_state(row.state),
+                "computing": s.computing.get(game_id), "created": row.created,
+                "updated": row.updated}
+
+    @app.post("/api/games/{game_id}/moves", tags=["moves"])
+    async def play_move(game_id: GameId,
+                        body: Annotated[Optional[MoveRequest], Body()] = None,
+                        creds: HTTPAuthorizationCredentials | None = Depends(bearer)):
+        """Play one turn for the player to move: empty body = spin and play. Returns the move
+        record without its frames (GET .../motion)."""
+        s = svc()
+        row = s.game_row(game_id)
+        s.authorize(row, creds)
+        req = body or MoveRequest()
+        if game_id in s.computing:
+            raise ApiError(409, "busy", f"turn {s.computing[game_id]['turn']} of this game is "
+                                        "being computed", "game")
+        state = row.state
+        if state["status"] != "playing":
+            raise ApiError(409, "finished", "the game is finished", "game")
+        if req.turn is not None and req.turn != state["turn"]:
+            raise ApiError(409, "stale_turn", f"the game is at turn {state['turn']}, not "
+                                              f"{req.turn}", "turn")
+        info = {"turn": state["turn"], "player": state["to_move"], "started": time.time()}
+        s.computing[game_id] = info
+        channel = s.hub.find(game_id)
+        try:
+            if channel:
+                channel.computing = info
+                channel.broadcast_event("turn_started", **info)
+            try:
+                out = await s.workers.play_turn(state, req.effector, req.dot, req.action)
+            except InputError as exc:
+                status = 409 if exc.field == "game" else 422
+                raise ApiError(status, "invalid", exc.message, exc.field) from None
+            except PlannerError as exc:
+                raise ApiError(422, "planner_failed", f"the planner failed on this turn; the game "
+                               f"is unchanged: {exc}", None) from None
+            except WorkerLost as exc:
+                raise ApiError(503, "worker_lost", str(exc), None, {"Retry-After": "1"}) from None
+            record = out["record"]
+            try:
+                await asyncio.to_thread(s.store.record_move, game_id, state["turn"], out["state"],
+                                        record, out["motion_blob"])
+            except store_mod.StaleTurn as exc:
+                raise ApiError(409, "stale_turn", str(exc), "turn") from None
+        except ApiError as exc:
+            if channel:
+                channel.broadcast_event("turn_failed", turn=info["turn"], error=exc.error,
+                                        field=exc.field, message=exc.message)
+            raise
+        finally:
+            s.computing.pop(game_id, None)
+            if channel:
+                channel.computing = None
+        if channel:
+            channel.set_state(game.public_state(out["state"]))
+            channel.broadcast_event("move", record=record)
+            s.spawn(s.show_move(game_id, record["turn"], out["state"]))
+        return record
+
+    @app.get("/api/games/{game_id}/moves", tags=["moves"])
+    async def list_moves(game_id: GameId):
+        s = svc()
+        s.game_row(game_id)
+        return {"moves": await asyncio.to_thread(s.store.list_moves, game_id)}
+
+    @app.get("/api/games/{game_id}/moves/{turn}", tags=["moves"])
+    async def get_move(game_id: GameId, turn: Turn):
+        s = svc()
+        s.game_row(game_id)
+        record = s.store.get_move(game_id, turn)
+        if record is None:
+            raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
+        return record
+
+    @app.get("/api/games/{game_id}/moves/{turn}/motion", tags=["moves"])
+    async def get_motion(game_id: GameId, turn: Turn):
+        """The frames of a move: {rate, times, q (one configuration per frame), com}."""
+        s = svc()
+        s.game_row(game_id)
+        exists, blob = s.store.get_motion_blob(game_id, turn)
+        if not exists:
+            raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
+        if blob is None:
+            return {"rate": None, "times": [], "q": [], "com": []}
+        return Response(zlib.decompress(blob), media_type="application/json")
+
+    @app.post("/api/games/{game_id}/moves/{turn}/replay", status_code=202, tags=["moves"])
+    async def replay_move(game_id: GameId, turn: Turn,
+                          creds: HTTPAuthorizationCredentials | None = Depends(bearer)):
+        """Replay a past move to every viewer of the game (one viewer alone: send
+        {"type": "replay", "turn": N} on the stream)."""
+        s = svc()
+        row = s.game_row(game_id)
+        s.authorize(row, creds)
+        if s.store.get_move(game_id, turn) is None:
+            raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
+        await _call(s.ensure_scene(game_id, row.state))
+        view = await _call(s.move_view(game_id, turn))
+        channel = s.hub.get(game_id)
+        current = row.state["players"][view["player"]]["q"]
+        final = (await _call(s.workers.player_scene(view_character(row.state, view), view["player"],
+                                                    current)))["pose"]
+        channel.play(view, final)
+        return {"turn": turn, "frames": len(view["frames"]), "rate": view["rate"],
+                "viewers": len(channel.viewers)}
+
+    def view_character(state, view):
+        return state["players"][view["player"]]["character"]
+
+    # -- live view ----------------------------------------------------------------------------
+    @app.websocket("/api/games/{game_id}/stream")
+    async def stream(websocket: WebSocket, game_id: str):
+        s = svc()
+        row = s.store.get_game(game_id) if _valid_id(game_id) else None
+        if row is None:
+            await websocket.close(code=4404, reason="unknown game")
+            return
+        await websocket.accept()
+        try:
+            await s.ensure_scene(game_id, row.state)
+        except (PlannerError, WorkerLost, InputError) as exc:
+            await websocket.send_text(json.dumps({"type": "error", "message": str(exc)}))
+            await websocket.close(code=1011)
+            return
+        channel = s.hub.get(game_id)
+        viewer = channel.join(websocket)
+        try:
+            while True:
+                text = await websocket.receive_text()
+                await _viewer_message(s, channel, viewer, game_id, text)
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        finally:
+            channel.leave(viewer)
+
+    async def _viewer_message(s, channel, viewer, game_id, text):
+        try:
+            msg = json.loads(text)
+        except ValueError:
+            msg = None
+        if not isinstance(msg, dict) or msg.get("type") not in ("replay", "ping"):
+            viewer.put("text", json.dumps({"type": "error", "field": "type",
+                                           "message": "expected {\"type\": \"replay\", \"turn\": N}"
+                                                      " or {\"type\": \"ping\"}"}))
+            return
+        if msg["type"] == "ping":
+            viewer.put("text", json.dumps({"type": "pong"}))
+            return
+        turn = msg.get("turn")
+        if isinstance(turn, bool) or not isinstance(turn, int) or not 0 <= turn <= MAX_TURN:
+            viewer.put("text", json.dumps({"type": "error", "field": "turn",
+                                           "message": "turn must be a move number"}))
+            return
+        try:
+            view = await s.move_view(game_id, turn)
+        except (PlannerError, WorkerLost) as exc:
+            view, err = None, str(exc)
+        else:
+            err = f"no move {turn} in this game"
+        if view is None:
+            viewer.put("text", json.dumps({"type": "error", "field": "turn", "message": err}))
+            return
+        channel.replay_to(viewer, view)
+
+    # -- pages --------------------------------------------------------------------------------
+    @app.get("/", include_in_schema=False)
+    async def index():
+        return FileResponse(STATIC_DIR / "index.html")
+
+    @app.get("/games/{game_id}", include_in_schema=False)
+    async def game_page(game_id: str):
+        if not _valid_id(game_id) or svc().store.get_game(game_id) is None:
+            return HTMLResponse("<!doctype html><title>twister: no such game</title>"
+                                "<p>No such game. <a href='/'>Start one</a>.</p>", status_code=404)
+        return FileResponse(STATIC_DIR / "game.html")
+
+    @app.get("/static/meshcat/main.min.js", include_in_schema=False)
+    async def meshcat_js():
+        return FileResponse(meshcat_viewer_js(), media_type="application/javascript")
+
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    return app
+
+
+async def _call(coro):
+    """Await a worker call from a read-only route, mapping worker failures to JSON errors."""
+    try:
+        return await coro
+    except InputError as exc:
+        raise ApiError(422, "invalid", exc.message, exc.field) from None
+    except PlannerError as exc:
+        raise ApiError(422, "planner_failed", str(exc)) from None
+    except WorkerLost as exc:
+        raise ApiError(503, "worker_lost", str(exc), None, {"Retry-After": "1"}) from None
+
+
+def _option_field(field: str) -> str:
+    # options are top-level fields of POST /api/games
+    return field[len("options."):] if field.startswith("options.") else field
+
+
+def _valid_id(game_id: str) -> bool:
+    import re
+
+    return re.fullmatch(GAME_ID, game_id) is not None

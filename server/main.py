@@ -1,0 +1,39 @@
+"""Serve the game: `twister serve [--host 127.0.0.1] [--port 8000] [--db PATH] [--workers N]`.
+
+Binds to loopback unless told otherwise. Games and moves live in an SQLite file (default
+./twister.sqlite); open http://HOST:PORT/ to play in a browser, /docs for the API.
+"""
+from __future__ import annotations
+
+import sys
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="interface to listen on (default 127.0.0.1: this machine only)")
+    parser.add_argument("--port", type=int, default=8000, help="TCP port (default 8000)")
+    parser.add_argument("--db", default="twister.sqlite", metavar="PATH",
+                        help="SQLite file holding games and moves (default ./twister.sqlite)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="processes computing turns (default: one per core, at most 4)")
+    parser.add_argument("--log-level", default="info",
+                        choices=["critical", "error", "warning", "info", "debug"])
+
+
+def main(args) -> int:
+    import uvicorn
+
+    from server.app import create_app
+
+    if not 0 <= args.port <= 65535:
+        print("twister serve: --port must be in 0..65535", file=sys.stderr)
+        return 2
+    if args.workers is not None and not 1 <= args.workers <= 64:
+        print("twister serve: --workers must be in 1..64", file=sys.stderr)
+        return 2
+    app = create_app(args.db, args.workers)
+    print(f"twister: serving on http://{args.host}:{args.port}/ (API docs at /docs), "
+          f"games in {args.db}", file=sys.stderr, flush=True)
+    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level,
+                ws_max_size=1 << 20)
+    return 0

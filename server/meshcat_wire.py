@@ -1,0 +1,99 @@
+"""The Meshcat wire format, as meshcat's own server speaks it, without running that server.
+
+A Meshcat message is `umsgpack.packb(command.lower())` for a command of `meshcat.commands`
+(SetObject, SetTransform, SetProperty, Delete); the viewer's `handle_command_bytearray`
+decodes one such message. We send several at once in a *bundle*: one WebSocket binary message
+holding messages each preceded by its length (4 bytes, big endian), so that all the links of a
+frame move together and a frame costs one send per viewer. static/meshcat-link.js unbundles and
+hands each message to the viewer.
+
+Streaming poses needs thousands of SetTransform messages per move; `TransformPacker` produces
+byte-for-byte what umsgpack produces for `SetTransform(matrix, path).lower()` (tests check it),
+from a per-path prefix and the 16 matrix entries written as msgpack doubles by numpy.
+"""
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import umsgpack
+from meshcat.commands import Delete, SetObject, SetProperty, SetTransform
+from meshcat.path import Path
+
+__all__ = ["path", "pack", "set_object", "set_transform", "set_property", "delete", "bundle",
+           "unbundle", "TransformPacker"]
+
+_LEN = struct.Struct(">I")
+# msgpack float64: tag 0xcb then the big-endian double
+_DOUBLE = np.dtype([("tag", "u1"), ("value", ">f8")])
+_MATRIX_BYTES = 16 * _DOUBLE.itemsize
+
+
+def path(p: str) -> Path:
+    return Path(tuple(e for e in p.split("/") if e))
+
+
+def pack(command) -> bytes:
+    return umsgpack.packb(command.lower())
+
+
+def set_object(p: str, geometry_or_object, material=None) -> bytes:
+    return pack(SetObject(geometry_or_object, material, path(p)))
+
+
+def set_transform(p: str, matrix) -> bytes:
+    return pack(SetTransform(np.asarray(matrix, float), path(p)))
+
+
+def set_property(p: str, key: str, value) -> bytes:
+    return pack(SetProperty(key, value, path(p)))
+
+
+def delete(p: str) -> bytes:
+    return pack(Delete(path(p)))
+
+
+def bundle(messages) -> bytes:
+    return b"".join(_LEN.pack(len(m)) + m for m in messages)
+
+
+def unbundle(data: bytes) -> list[bytes]:
+    out, i, n = [], 0, len(data)
+    while i < n:
+        (size,) = _LEN.unpack_from(data, i)
+        i += 4
+        if i + size > n:
+            raise ValueError("truncated Meshcat bundle")
+        out.append(data[i:i + size])
+        i += size
+    return out
+
+
+class TransformPacker:
+    """Bundles of SetTransform messages for a fixed list of paths, fast."""
+
+    def __init__(self, paths):
+        self.paths = list(paths)
+        self._heads = []
+        eye = np.eye(4)
+        for p in self.paths:
+            msg = set_transform(p, eye)
+            tail = _doubles(eye.T.reshape(1, 16))
+            if not msg.endswith(tail):
+                raise AssertionError("unexpected msgpack layout for set_transform")
+            head = msg[:-_MATRIX_BYTES]
+            self._heads.append(_LEN.pack(len(msg)) + head)
+
+    def bundle(self, matrices) -> bytes:
+        """One bundle setting path k to matrices[k] (shape (len(paths), 4, 4))."""
+        m = np.asarray(matrices, float)
+        raw = _doubles(np.transpose(m, (0, 2, 1)).reshape(len(self.paths), 16))
+        step = _MATRIX_BYTES
+        return b"".join(h + raw[k * step:(k + 1) * step] for k, h in enumerate(self._heads))
+
+
+def _doubles(values: np.ndarray) -> bytes:
+    rec = np.empty(values.shape, dtype=_DOUBLE)
+    rec["tag"] = 0xCB
+    rec["value"] = values
+    return rec.tobytes()

@@ -1,0 +1,173 @@
+"""SQLite persistence of games and moves.
+
+Every game and every move is written as it happens, one transaction per move (the new state
+and the move record together), so a restart -- even after a kill -9 in the middle of a turn --
+finds every game at its last completed turn. A turn that was computing is simply not recorded.
+The "a turn is computing" lock lives in the server's memory, never here, so a crash cannot leave
+a game locked.
+
+Blobs are zlib-compressed JSON: Python's float repr round-trips exactly, so states and motions
+come back bit for bit.
+"""
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS games (
+    id          TEXT PRIMARY KEY,
+    token_hash  TEXT NOT NULL,
+    players     TEXT NOT NULL,       -- JSON list of character names, for listings
+    status      TEXT NOT NULL,
+    turn        INTEGER NOT NULL,
+    created     REAL NOT NULL,
+    updated     REAL NOT NULL,
+    state       BLOB NOT NULL
+);
+CREATE TABLE IF NOT EXISTS moves (
+    game_id     TEXT NOT NULL REFERENCES games(id),
+    turn        INTEGER NOT NULL,
+    created     REAL NOT NULL,
+    record      BLOB NOT NULL,       -- the move record without its motion
+    motion      BLOB,                -- the motion (frames), NULL when the move has none
+    PRIMARY KEY (game_id, turn)
+);
+"""
+
+
+def encode(obj) -> bytes:
+    return zlib.compress(json.dumps(obj, separators=(",", ":"), allow_nan=False).encode(), 6)
+
+
+def decode(blob: bytes | None):
+    if blob is None:
+        return None
+    return json.loads(zlib.decompress(blob))
+
+
+class StaleTurn(Exception):
+    """The game moved on since the turn was started (another writer recorded it first)."""
+
+
+@dataclass(frozen=True)
+class GameRow:
+    id: str
+    token_hash: str
+    players: list
+    status: str
+    turn: int
+    created: float
+    updated: float
+    state: dict
+
+
+class Store:
+    """One SQLite file; safe to call from several threads (one connection behind a lock)."""
+
+    def __init__(self, path: str | Path):
+        self.path = str(path)
+        if self.path != ":memory:":
+            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        # FULL: a committed move survives even an OS crash; the cost is one fsync per move.
+        self._db.execute("PRAGMA synchronous=FULL")
+        self._db.execute("PRAGMA foreign_keys=ON")
+        self._db.executescript(SCHEMA)
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    # -- games -----------------------------------------------------------------------------
+    def create_game(self, game_id: str, token_hash: str, state: dict) -> None:
+        now = time.time()
+        players = [p["character"] for p in state["players"]]
+        with self._lock:
+            self._db.execute(
+                "INSERT INTO games (id, token_hash, players, status, turn, created, updated, state)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                (game_id, token_hash, json.dumps(players), state["status"], int(state["turn"]),
+                 now, now, encode(state)))
+
+    def get_game(self, game_id: str) -> GameRow | None:
+        with self._lock:
+            row = self._db.execute(
+                "SELECT id, token_hash, players, status, turn, created, updated, state"
+                " FROM games WHERE id = ?", (game_id,)).fetchone()
+        if row is None:
+            return None
+        return GameRow(row[0], row[1], json.loads(row[2]), row[3], row[4], row[5], row[6],
+                       decode(row[7]))
+
+    def list_games(self, limit: int = 50, offset: int = 0) -> list[dict]:
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT id, players, status, turn, created, updated FROM games"
+                " ORDER BY updated DESC, id LIMIT ? OFFSET ?", (limit, offset)).fetchall()
+        return [{"id": r[0], "players": json.loads(r[1]), "status": r[2], "turn": r[3],
+                 "created": r[4], "updated": r[5]} for r in rows]
+
+    def count_games(self) -> int:
+        with self._lock:
+            return self._db.execute("SELECT COUNT(*) FROM games").fetchone()[0]
+
+    # -- moves -----------------------------------------------------------------------------
+    def record_move(self, game_id: str, from_turn: int, new_state: dict, record: dict,
+                    motion_blob: bytes | None) -> None:
+        """Store a move (keyed by `record["turn"]`) and the state after it, atomically.
+
+        Raises StaleTurn unless the stored game is still at `from_turn`, the turn count of the
+        state the move was computed from (so a move is never recorded twice, nor over a newer
+        one).
+        """
+        turn = int(record["turn"])
+        now = time.time()
+        with self._lock:
+            db = self._db
+            db.execute("BEGIN IMMEDIATE")
+            try:
+                row = db.execute("SELECT turn FROM games WHERE id = ?", (game_id,)).fetchone()
+                if row is None or row[0] != from_turn:
+                    raise StaleTurn(f"game {game_id} is at turn {None if row is None else row[0]},"
+                                    f" not {from_turn}")
+                db.execute("INSERT INTO moves (game_id, turn, created, record, motion)"
+                           " VALUES (?, ?, ?, ?, ?)",
+                           (game_id, turn, now, encode(record), motion_blob))
+                db.execute("UPDATE games SET state = ?, status = ?, turn = ?, updated = ?"
+                           " WHERE id = ?",
+                           (encode(new_state), new_state["status"], int(new_state["turn"]), now,
+                            game_id))
+                db.execute("COMMIT")
+            except BaseException:
+                db.execute("ROLLBACK")
+                raise
+
+    def get_move(self, game_id: str, turn: int) -> dict | None:
+        with self._lock:
+            row = self._db.execute("SELECT record FROM moves WHERE game_id = ? AND turn = ?",
+                                   (game_id, turn)).fetchone()
+        return None if row is None else decode(row[0])
+
+    def get_motion_blob(self, game_id: str, turn: int) -> tuple[bool, bytes | None]:
+        """(move exists, compressed motion or None)."""
+        with self._lock:
+            row = self._db.execute("SELECT motion FROM moves WHERE game_id = ? AND turn = ?",
+                                   (game_id, turn)).fetchone()
+        return (False, None) if row is None else (True, row[0])
+
+    def get_motion(self, game_id: str, turn: int) -> dict | None:
+        return decode(self.get_motion_blob(game_id, turn)[1])
+
+    def list_moves(self, game_id: str) -> list[dict]:
+        with self._lock:
+            rows = self._db.execute("SELECT record FROM moves WHERE game_id = ? ORDER BY turn",
+                                    (game_id,)).fetchall()
+        return [decode(r[0]) for r in rows]

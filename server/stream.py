@@ -1,0 +1,235 @@
+"""Per-game live view: the viewers of a game, its current Meshcat scene, and move playback.
+
+Each game has a `Channel`. A viewer (WebSocket) that joins gets the current scene -- mat,
+both players' meshes at their current pose (or at the frame being played), the last move's
+COM curve, transition points and regions -- then everything that follows. Binary WebSocket
+messages are Meshcat bundles (server/meshcat_wire.py); text messages are JSON events for the
+page (state, turn started, move, playback progress).
+
+Frames are packed once per motion (in a worker) and the same bytes go to every viewer. Each
+viewer has its own send queue and writer task, so a slow browser drops pose frames (a pose is
+absolute: the next one repairs it) instead of holding back the others; the last frame of a
+move is never dropped.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+MAX_PENDING_FRAMES = 25   # frames queued for one viewer beyond which its frames are dropped
+
+
+@dataclass
+class FrameStats:
+    """Server time spent per streamed frame (producer side plus every viewer's send)."""
+
+    frames: int = 0
+    seconds: float = 0.0
+    recent: deque = field(default_factory=lambda: deque(maxlen=5000))
+
+    def add(self, seconds: float) -> None:
+        self.frames += 1
+        self.seconds += seconds
+        self.recent.append(seconds)
+
+    def summary(self) -> dict:
+        r = sorted(self.recent)
+        pick = (lambda q: 1e3 * r[min(len(r) - 1, int(q * len(r)))]) if r else (lambda q: None)
+        return {"frames": self.frames,
+                "mean_ms": 1e3 * self.seconds / self.frames if self.frames else None,
+                "p50_ms": pick(0.5), "p99_ms": pick(0.99)}
+
+
+STATS = FrameStats()
+
+
+class Viewer:
+    def __init__(self, websocket):
+        self.ws = websocket
+        self.queue: asyncio.Queue = asyncio.Queue()
+        self.pending_frames = 0
+        self.frames_sent = 0
+        self.dropped = 0
+        self.replaying = False
+        self.task: asyncio.Task | None = None
+        self.closed = False
+
+    def put(self, kind: str, payload, frame_token=None) -> None:
+        if self.closed:
+            return
+        if kind == "frame":
+            self.pending_frames += 1
+        self.queue.put_nowait((kind, payload, frame_token))
+
+    async def writer(self) -> None:
+        try:
+            while True:
+                kind, payload, token = await self.queue.get()
+                if kind == "close":
+                    return
+                t0 = time.perf_counter()
+                if kind == "text":
+                    await self.ws.send_text(payload)
+                else:
+                    await self.ws.send_bytes(payload)
+                if kind == "frame":
+                    self.pending_frames -= 1
+                    self.frames_sent += 1
+                    if token is not None:
+                        token[0] += time.perf_counter() - t0
+        except Exception:  # the socket went away: the channel forgets this viewer
+            self.closed = True
+
+
+class Channel:
+    """One game's scene and viewers."""
+
+    def __init__(self, game_id: str):
+        self.game_id = game_id
+        self.viewers: set[Viewer] = set()
+        self.static: bytes = b""              # mat and camera
+        self.players: dict[int, bytes] = {}   # meshes per player
+        self.poses: dict[int, bytes] = {}     # current pose bundle per player
+        self.overlay: bytes = b""             # last move's curve, points, regions
+        self.last_state: dict | None = None
+        self.computing: dict | None = None
+        self.playing: dict | None = None      # {"turn", "frame", "frames"} while a move plays
+        self.playback: asyncio.Task | None = None
+        self.ready = asyncio.Event()          # the scene has been built once
+
+    # -- viewers ---------------------------------------------------------------------------
+    def join(self, websocket) -> Viewer:
+        v = Viewer(websocket)
+        v.task = asyncio.create_task(v.writer())
+        self.viewers.add(v)
+        self.send_scene(v)
+        return v
+
+    def leave(self, v: Viewer) -> None:
+        self.viewers.discard(v)
+        v.closed = True
+        v.queue.put_nowait(("close", None, None))
+
+    def send_scene(self, v: Viewer) -> None:
+        v.put("text", self._event("hello", state=self.last_state, computing=self.computing,
+                                  playing=self.playing))
+        for blob in (self.static, *self.players.values(), *self.poses.values(), self.overlay):
+            if blob:
+                v.put("bytes", blob)
+        v.put("text", self._event("scene", players=sorted(self.players)))
+
+    def broadcast_event(self, kind: str, **data) -> None:
+        msg = self._event(kind, **data)
+        for v in list(self.viewers):
+            if v.closed:
+                self.viewers.discard(v)
+            elif not v.replaying or kind != "playback":
+                v.put("text", msg)
+
+    def broadcast_bytes(self, blob: bytes) -> None:
+        for v in list(self.viewers):
+            v.put("bytes", blob)
+
+    def _event(self, kind: str, **data) -> str:
+        return json.dumps({"type": kind, "game": self.game_id, **data}, allow_nan=False)
+
+    # -- scene -----------------------------------------------------------------------------
+    def set_state(self, state: dict) -> None:
+        self.last_state = state
+        self.broadcast_event("state", state=state, computing=self.computing)
+
+    def set_player(self, index: int, objects: bytes, pose: bytes) -> None:
+        self.players[index] = objects
+        self.poses[index] = pose
+        self.broadcast_bytes(objects)
+        self.broadcast_bytes(pose)
+
+    def set_static(self, blob: bytes) -> None:
+        self.static = blob
+        self.broadcast_bytes(blob)
+
+    # -- playback --------------------------------------------------------------------------
+    def play(self, view: dict, final_pose: bytes | None = None) -> asyncio.Task:
+        """Show a move's overlay and stream its frames to every viewer at the motion's rate."""
+        if self.playback and not self.playback.done():
+            self.playback.cancel()
+        self.overlay = view["overlay"]
+        self.broadcast_bytes(self.overlay)
+        self.playback = asyncio.create_task(self._play(view, final_pose, None))
+        return self.playback
+
+    def replay_to(self, v: Viewer, view: dict) -> asyncio.Task:
+        """Play a past move to one viewer only, then put its scene back as it is now."""
+        return asyncio.create_task(self._replay(v, view))
+
+    async def _replay(self, v: Viewer, view: dict) -> None:
+        v.replaying = True
+        try:
+            v.put("bytes", view["overlay"])
+            await self._play(view, None, v)
+        finally:
+            v.replaying = False
+            if not v.closed:
+                for blob in (*self.poses.values(), self.overlay):
+                    if blob:
+                        v.put("bytes", blob)
+                v.put("text", self._event("replay_done", turn=view["turn"]))
+
+    async def _play(self, view: dict, final_pose: bytes | None, only: Viewer | None) -> None:
+        frames, rate, player = view["frames"], view["rate"], view["player"]
+        n = len(frames)
+        loop = asyncio.get_running_loop()
+        start_event = self._event("playback", turn=view["turn"], player=player, frames=n,
+                                  rate=rate, replay=only is not None)
+        targets = (lambda: [only]) if only is not None else (
+            lambda: [v for v in self.viewers if not v.replaying])
+        for v in targets():
+            v.put("text", start_event)
+        if only is None:
+            self.playing = {"turn": view["turn"], "frame": 0, "frames": n}
+        t0 = loop.time()
+        try:
+            for k, frame in enumerate(frames):
+                t_start = time.perf_counter()
+                last = k == n - 1
+                token = [0.0]
+                for v in targets():
+                    if v.closed:
+                        continue
+                    if v.pending_frames >= MAX_PENDING_FRAMES and not last:
+                        v.dropped += 1
+                        continue
+                    v.put("frame", frame, token)
+                if only is None:
+                    self.poses[player] = frame
+                    self.playing["frame"] = k + 1
+                produced = time.perf_counter() - t_start
+                await asyncio.sleep(max(0.0, t0 + (k + 1) / rate - loop.time()))
+                STATS.add(produced + token[0])   # token: the sends of this frame, by now done
+        finally:
+            if only is None:
+                self.playing = None
+                if final_pose is not None:
+                    self.poses[player] = final_pose
+                    self.broadcast_bytes(final_pose)
+                for v in targets():
+                    v.put("text", self._event("playback_done", turn=view["turn"]))
+
+
+class Hub:
+    """Channels by game id, created on demand."""
+
+    def __init__(self):
+        self.channels: dict[str, Channel] = {}
+
+    def get(self, game_id: str) -> Channel:
+        ch = self.channels.get(game_id)
+        if ch is None:
+            ch = self.channels[game_id] = Channel(game_id)
+        return ch
+
+    def find(self, game_id: str) -> Channel | None:
+        return self.channels.get(game_id)

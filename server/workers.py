@@ -1,0 +1,197 @@
+"""Turn computation off the event loop.
+
+Turns are CPU-bound Python (Pinocchio, QPs), so they run in worker *processes*: the server's
+event loop keeps answering while two turns compute. Two pools: `turns` runs play_turn; `views`
+(one small process) does the rest of the heavy lifting -- new games, scene meshes, per-frame
+poses, constraint regions -- so that a viewer joining while every turn worker is busy still
+gets its scene at once.
+
+Workers receive and return plain data only. Errors cross the process boundary as tagged
+dicts, not exceptions, so nothing depends on an exception class being picklable.
+"""
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures as cf
+import multiprocessing
+import os
+import traceback
+
+# -- errors seen by the service -----------------------------------------------------------------
+
+
+class InputError(Exception):
+    """The planner rejected the input (planner.game.GameInputError): a 4xx naming the field."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+        self.message = message
+
+
+class PlannerError(Exception):
+    """The planner raised (a bug, not an outcome): the game is left unchanged."""
+
+
+class WorkerLost(Exception):
+    """A worker process died (killed, out of memory); the pool was restarted."""
+
+
+# -- functions run inside the workers -----------------------------------------------------------
+
+
+def _init_worker(preload: tuple[str, ...]) -> None:
+    # Ctrl-C in the terminal goes to the whole process group: let the server shut workers down.
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from planner.characters import load_character
+
+    for name in preload:
+        try:
+            load_character(name)
+        except Exception:  # a broken character must not keep the pool from starting
+            pass
+
+
+def _guarded(fn, *args, **kwargs):
+    from planner.game import GameInputError
+
+    try:
+        return {"ok": fn(*args, **kwargs)}
+    except GameInputError as exc:
+        return {"input_error": {"field": exc.field, "message": exc.message}}
+    except Exception as exc:
+        return {"planner_error": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc(limit=8)}
+
+
+def _play_turn(state, effector, dot, action):
+    from planner import game
+    from server.store import encode
+
+    kwargs = {} if action is None else {"action": action}
+    new_state, record = game.play_turn(state, effector, dot, **kwargs)
+    motion = record.get("motion")
+    return {"state": new_state, "record": game.move_record_summary(record),
+            "motion_blob": None if not motion else encode(motion)}
+
+
+def _new_game(players, seed, options):
+    from planner import game
+
+    return game.new_game(players, seed, options)
+
+
+def _characters():
+    from planner import game
+    from planner.characters import available_characters, load_character
+
+    out = []
+    for name in available_characters():
+        try:
+            ch = load_character(name)
+        except Exception as exc:  # a broken TOML is reported, not fatal to the listing
+            out.append({"name": name, "error": f"{type(exc).__name__}: {exc}"})
+            continue
+        out.append({"name": name, "kind": ch.kind,
+                    "description": ch.config.get("description", ""),
+                    "mass": ch.mass, "effectors": game.effectors_of(name),
+                    "reference_contacts": list(ch.reference_contacts)})
+    return {"characters": out, "options": game.default_options(), "option_docs": game.option_docs()}
+
+
+def _player_scene(character, index, q):
+    from server import scene
+
+    return {"objects": scene.player_objects(character, index),
+            "pose": scene.pose_bundle(character, index, q)}
+
+
+def _static_scene(mat):
+    from server import scene
+
+    return scene.mat_objects(mat) + scene.camera_messages(mat)
+
+
+def _move_view(record, motion, character, index, final_q):
+    from server import scene
+
+    view = scene.move_view(record, motion, character, index)
+    if final_q is not None:
+        view["final"] = scene.pose_bundle(character, index, final_q)
+    return view
+
+
+# -- the pools, as seen from the event loop -----------------------------------------------------
+
+
+class _Pool:
+    def __init__(self, workers: int, preload: tuple[str, ...]):
+        self.workers = workers
+        self.preload = preload
+        self._executor = self._make()
+
+    def _make(self):
+        # spawn, not fork: the server process has threads (SQLite, uvicorn) that fork would copy
+        ctx = multiprocessing.get_context("spawn")
+        return cf.ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker,
+                                      initargs=(self.preload,))
+
+    async def run(self, fn, *args):
+        loop = asyncio.get_running_loop()
+        executor = self._executor
+        try:
+            out = await loop.run_in_executor(executor, _guarded, fn, *args)
+        except cf.process.BrokenProcessPool:
+            if self._executor is executor:
+                executor.shutdown(wait=False, cancel_futures=True)
+                self._executor = self._make()
+            raise WorkerLost("a worker process died while computing; please retry") from None
+        if "input_error" in out:
+            raise InputError(**out["input_error"])
+        if "planner_error" in out:
+            raise PlannerError(out["planner_error"])
+        return out["ok"]
+
+    def warm(self) -> None:
+        """Start every worker now (each loads the preloaded characters) instead of on first use."""
+        for _ in range(self.workers):
+            self._executor.submit(os.getpid)
+
+    def close(self) -> None:
+        self._executor.shutdown(wait=False, cancel_futures=True)
+
+
+class Workers:
+    def __init__(self, turn_workers: int | None = None, preload=("talos", "hyq")):
+        n = turn_workers or max(1, min(4, os.cpu_count() or 1))
+        self.turns = _Pool(n, tuple(preload))
+        self.views = _Pool(1, tuple(preload))
+
+    def warm(self) -> None:
+        self.turns.warm()
+        self.views.warm()
+
+    async def play_turn(self, state: dict, effector=None, dot=None, action=None) -> dict:
+        return await self.turns.run(_play_turn, state, effector, dot, action)
+
+    async def new_game(self, players, seed, options) -> dict:
+        return await self.views.run(_new_game, players, seed, options)
+
+    async def characters(self) -> dict:
+        return await self.views.run(_characters)
+
+    async def player_scene(self, character: str, index: int, q) -> dict:
+        return await self.views.run(_player_scene, character, index, q)
+
+    async def static_scene(self, mat: dict) -> bytes:
+        return await self.views.run(_static_scene, mat)
+
+    async def move_view(self, record: dict, motion: dict | None, character: str, index: int,
+                        final_q=None) -> dict:
+        return await self.views.run(_move_view, record, motion, character, index, final_q)
+
+    def close(self) -> None:
+        self.turns.close()
+        self.views.close()
