@@ -137,9 +137,6 @@ def gravito_inertial_wrench(com, acc, mass: float, angular_momentum_rate=None) -
 # (same optimum by LP duality; the dual has 6 unknowns whatever the number of contacts,
 # which is what the active-set solver is fast at).
 
-_HUGE = 1e6
-
-
 def _margin_of_wrench(data: _PhaseData, w: np.ndarray) -> float:
     if data.G.shape[1] == 0:
         return -math.inf
@@ -148,16 +145,34 @@ def _margin_of_wrench(data: _PhaseData, w: np.ndarray) -> float:
 
 
 def _margin_from_dual(data: _PhaseData, w: np.ndarray, r) -> float:
-    if not r.ok:
-        # Dual infeasible: the primal is unbounded (internal forces) if w is reachable at
-        # all, infeasible otherwise.
-        return math.inf if _in_range(data.G, w) else -math.inf
-    margin = float(w @ r.x)
-    if margin < -_HUGE:
-        # A dual ray exists: w is outside the range of G (e.g. a lone point contact not
-        # under the COM); the solver returns a huge finite value instead.
+    if r.ok:
+        return float(w @ r.x)
+    if not _in_range(data.G, w):
+        # No forces at all balance w (e.g. a lone point contact not under the COM): the
+        # dual is unbounded and the solver gives up.
         return -math.inf
-    return margin
+    if r.status == "infeasible":
+        return math.inf     # dual infeasible, primal unbounded: internal forces squeeze
+    return _primal_margin(data, w)
+
+
+_MARGIN_CAP = 1e3
+
+
+def _primal_margin(data: _PhaseData, w: np.ndarray) -> float:
+    """max b0 with G beta' + b0 G 1 = w, beta' >= 0, b0 capped: the slow, sure way."""
+    G = data.G
+    n = G.shape[1]
+    cost = np.zeros(n + 1)
+    cost[-1] = -1.0
+    lb = np.r_[np.zeros(n), -_MARGIN_CAP]
+    ub = np.r_[np.full(n, np.inf), _MARGIN_CAP]
+    r = solve_lp(cost, E=np.hstack([G, data.dual_E.T]), b=w, lb=lb, ub=ub, regularisation=0.0,
+                 max_iter=10000)
+    if not r.ok:
+        return -math.inf
+    b0 = float(r.x[-1])
+    return math.inf if b0 >= _MARGIN_CAP * (1 - 1e-9) else b0
 
 
 _ONE = np.ones(1)
@@ -169,7 +184,11 @@ def _in_range(G: np.ndarray, w: np.ndarray) -> bool:
 
 
 def static_margin(phase: Phase, com, mass: float) -> float:
-    """Largest b0 with G beta = D c + d, beta >= b0 (units of m|g|); < 0 when not static."""
+    """Largest b0 with G beta = D c + d, beta >= b0 (units of m|g|).
+
+    < 0 when the COM cannot be held, -inf when no contact forces at all balance gravity
+    there, +inf when opposing contacts can squeeze without bound (e.g. a chimney).
+    """
     return dynamic_margin(phase, com, np.zeros(3), mass)
 
 

@@ -39,6 +39,21 @@ def flat_phase(rng, n, height=0.0, friction=2.0):
     return Phase(tuple(cs))
 
 
+def mixed_phase(rng, n, max_tilt_deg=45.0):
+    """Surface and point contacts, any yaw of the friction pyramid, non-coplanar."""
+    cs = []
+    for i in range(n):
+        axis = np.r_[rng.normal(size=2), 0.0]
+        R = tilt(axis / np.linalg.norm(axis), np.deg2rad(rng.uniform(0, max_tilt_deg))) @ yaw(rng.uniform(0, 2 * np.pi))
+        pos = rng.uniform([-0.5, -0.5, 0.0], [0.5, 0.5, 0.5])
+        mu = rng.uniform(0.5, 1.0)
+        if rng.random() < 0.3:
+            cs.append(point_contact(f"e{i}", R, pos, mu))
+        else:
+            cs.append(surface_contact(f"e{i}", R, pos, rng.uniform(0.03, 0.12), rng.uniform(0.02, 0.08), mu))
+    return Phase(tuple(cs))
+
+
 # --- an independent force formulation: Newton-Euler in newtons, COM as LP variables ----
 
 def newton_euler_rows(phase, mass, acc=np.zeros(3)):
@@ -135,8 +150,8 @@ def test_region_is_a_vertical_prism_independent_of_mass_and_com_height():
 def test_region_and_point_check_classify_random_coms_alike():
     rng = np.random.default_rng(2)
     compared = disagree = 0
-    for trial in range(12):
-        phase = random_phase(rng, 1 + trial % 6)
+    for trial in range(16):
+        phase = (random_phase if trial % 2 else mixed_phase)(rng, 1 + trial % 6)
         region = eq.support_region(phase, MASS)
         pts = phase.points()
         lo, hi = pts[:, :2].min(axis=0) - 0.3, pts[:, :2].max(axis=0) + 0.3
@@ -161,8 +176,8 @@ def test_region_and_point_check_classify_random_coms_alike():
 def test_region_support_function_matches_independent_force_lp_on_noncoplanar_phases():
     rng = np.random.default_rng(3)
     checked = 0
-    for trial in range(24):
-        phase = random_phase(rng, 1 + trial % 6)
+    for trial in range(30):
+        phase = (random_phase if trial % 2 else mixed_phase)(rng, 1 + trial % 6)
         region = eq.support_region(phase, MASS)
         for ang in np.linspace(0, 2 * np.pi, 7, endpoint=False):
             d = np.array([np.cos(ang), np.sin(ang)])
@@ -189,6 +204,29 @@ def test_region_vertices_are_feasible_and_just_outside_is_not():
             inn = v - 1e-4 * (v - centre) / np.linalg.norm(v - centre)
             assert highs_feasible(phase, np.r_[inn, 0.7])
             assert not highs_feasible(phase, np.r_[out, 0.7])
+
+
+def test_wrench_equality_is_newton_euler_in_units_of_body_weight():
+    rng = np.random.default_rng(12)
+    checked = 0
+    for trial in range(12):
+        phase = mixed_phase(rng, 1 + trial % 5)
+        G, D, d = eq.wrench_equality(phase, MASS)
+        E, b = newton_euler_rows(phase, MASS)
+        nf = E.shape[1] - 3
+        pts = phase.points()
+        for _ in range(5):
+            com = np.r_[rng.uniform(pts[:, :2].min(0) - 0.1, pts[:, :2].max(0) + 0.1), 0.8]
+            ref = linprog(np.zeros(nf), A_eq=E[:, :nf], b_eq=b - E[:, nf:] @ com,
+                          bounds=[(0, None)] * nf, method="highs")
+            ours = linprog(np.zeros(nf), A_eq=G, b_eq=D @ com + d, bounds=[(0, None)] * nf,
+                           method="highs")
+            assert (ref.status == 0) == (ours.status == 0)
+            if ref.status == 0:
+                # The same forces, measured in body weights, satisfy eq (12).
+                assert np.allclose(G @ (ref.x / (MASS * 9.81)), D @ com + d, atol=1e-9)
+                checked += 1
+    assert checked > 10
 
 
 def test_static_margin_equals_independent_robustness_lp():
