@@ -192,6 +192,44 @@ def _time_checks(phases, coms) -> list[float]:
     return times
 
 
+def _solver_choice(rng):
+    """The measurements behind the solver choices, on 4-contact phases.
+
+    Point check: the 6-variable dual LP on daqp against the (4n+1)-variable primal and
+    against proxsuite.  Region: one extreme-point LP per direction (what an iterative
+    polygon expansion needs ~2 x vertices of) against our whole shadow-vertex walk.
+    """
+    from planner.solvers import solve_lp
+
+    phases = [random_phase(rng, 4) for _ in range(8)]
+    check = {"daqp_dual": [], "proxsuite_dual": [], "daqp_primal": []}
+    direction = {"daqp": [], "proxsuite": []}
+    for ph in phases:
+        data = eq._phase_data(ph)
+        for c in _check_points(rng, ph, 8):
+            w = eq.gravito_inertial_wrench(c, np.zeros(3), MASS)
+            for name, backend in (("daqp_dual", "daqp"), ("proxsuite_dual", "proxsuite")):
+                t0 = time.perf_counter()
+                solve_lp(w, C=data.dual_C, u=data.dual_u, E=data.dual_E, b=np.ones(1),
+                         regularisation=0.0, backend=backend)
+                check[name].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            eq._primal_margin(data, w)
+            check["daqp_primal"].append(time.perf_counter() - t0)
+        A, b, P, _ = eq._projection_problem(ph, 0.0)
+        for ang in np.linspace(0.0, 2 * np.pi, 6, endpoint=False):
+            d = np.array([np.cos(ang), np.sin(ang)])
+            for backend in direction:
+                t0 = time.perf_counter()
+                solve_lp(-(d @ P), E=A, b=b, lb=np.zeros(A.shape[1]), regularisation=0.0,
+                         backend=backend, max_iter=10000)
+                direction[backend].append(time.perf_counter() - t0)
+    for name, ts in check.items():
+        yield figure(f"equilibrium.solver.check4.{name}", 1e6 * statistics.median(ts), "us")
+    for name, ts in direction.items():
+        yield figure(f"equilibrium.solver.direction_lp4.{name}", 1e6 * statistics.median(ts), "us")
+
+
 def run():
     rng = np.random.default_rng(2018)
     baseline = "hpp-centroidal-dynamics"
@@ -226,6 +264,8 @@ def run():
             yield figure(f"equilibrium.check.{n}", 1e6 * statistics.median(ours), "us",
                          baseline=f"{baseline} (dual LP, qpOASES)",
                          baseline_value=1e6 * statistics.median(theirs))
+
+    yield from _solver_choice(rng)
 
     # Trajectory validation: many (com, acc) samples of one phase at once.
     phases = [random_phase(rng, 4) for _ in range(10)]
