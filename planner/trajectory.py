@@ -216,6 +216,20 @@ def _hull_index(phases, w: _Window) -> int:
     return min(range(w.first, w.last + 1), key=lambda j: len(phases[j]))
 
 
+def _sub_curves_inside(K, P, u, sub_points) -> np.ndarray:
+    """For each u, whether the control points of the sub-curve lie in K.
+
+    Sub-curve control points are convex combinations of P, so a face that holds all of
+    P holds them too: only the faces some control point violates need checking (a few
+    of the hundreds of a kinematic polytope).
+    """
+    rows = np.any(P @ K.A.T - K.b > KIN_TOL, axis=0)
+    if not rows.any():
+        return np.ones(u.size, bool)
+    A, b = K.A[rows], K.b[rows]
+    return np.all(sub_points(P, u) @ A.T - b <= KIN_TOL, axis=(1, 2))
+
+
 def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins) -> list[float]:
     """Normalised switch parameters of a window's curve.
 
@@ -234,11 +248,11 @@ def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins) -> 
     # u = 0 (break at once) and u = 1 (create at the end) hold by the preconditions
     # checked with a looser tolerance (start in K(first), goal in K(last))
     if removal_first:
-        ok = inside(K[w.first], prefix_points(P, u)).all(axis=1)
+        ok = _sub_curves_inside(K[w.first], P, u, prefix_points)
         ok[0] = True
         brk = u[ok]
     if not is_removal(phases[w.last - 1], phases[w.last]):
-        ok = inside(K[w.last], suffix_points(P, u)).all(axis=1)
+        ok = _sub_curves_inside(K[w.last], P, u, suffix_points)
         ok[-1] = True
         cre = u[ok]
     if w.last - w.first == 1:

@@ -232,7 +232,7 @@ def _trajectory_figures():
                 K = [p.polytope(ph) for ph in phases]
                 return plan(phases, start, K, p.mass, dynamics=dynamics)
 
-            ms = 1e3 * median_time(run_once, 15, warmup=2)
+            ms = 1e3 * median_time(run_once, 40, warmup=3)
             label = "trajectory.10phases" + ("" if name == "hyq" else f".{name}") + suffix
             yield figure(label, round(ms, 2), "ms", baseline="paper", baseline_value=PAPER_10PHASES_MS,
                          target="<= 5", problem=f"{name}, 10 phases, QP (13) transitions, "
