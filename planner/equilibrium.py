@@ -17,7 +17,17 @@ one reduced cost, a sinusoid in theta, crosses zero; pivoting that column in mov
 next polygon vertex.  One turn of theta visits every vertex once, so the polygon is exact
 up to round-off: no inner/outer approximation, hence no area tolerance to choose.
 Unbounded regions (e.g. opposing walls allowing internal forces) are clipped to a box of
-half-size CLIP_HALF_SIZE around the contacts and marked `clipped`.
+half-size CLIP_HALF_SIZE around the contacts and marked `clipped`; empty ones come back
+as a Region with no vertices whose inequality 0 <= -1 holds nowhere.
+
+Tolerances.  The walk's pivots use 1e-9 on primal values and reduced costs (units of
+m|g| and metres); walk points closer than 1e-9 m are merged and vertices whose turning
+angle has sine below 1e-9 dropped.  The tests find the polygon's support function equal
+to an independent LP's to ~1e-13 m.  `is_static` / `is_dynamically_feasible` accept a
+margin down to -1e-9.
+
+Point checks solve the robustness LP through its 6-variable dual on daqp (exact LP mode);
+`twister bench equilibrium` carries the measurements behind these choices.
 """
 from __future__ import annotations
 
