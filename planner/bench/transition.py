@@ -206,15 +206,6 @@ def _qp13_figures():
                      problem=f"{n} surface contacts, {3 + 16 * n + 1} variables, constraints built in the loop")
 
 
-def _ten_phases(rng):
-    p = Player("hyq", rng)
-    phases, start = [p.phase], p.com
-    while len(phases) < 10:
-        seq = p.move()[0]
-        phases += seq[1:]
-    return p, phases[:10], start
-
-
 def _trajectory_figures():
     if not _characters_ready():
         return
