@@ -1,0 +1,174 @@
+"""One-step contact planner (paper section 7.1, case 1): where does the effector go?
+
+Given the player's current contacts and a drawn (effector, colour), `rank_candidates` orders
+the free dots of that colour: first those through which a quasi-static move can exist --
+the next phase's support region and its kinematic polytope intersect, and so do the support
+region of the swing phase (the effector lifted) and that kinematic polytope, where 2PAC
+puts the second transition point -- then by the distance the effector travels.  Each test
+is a 4-variable LP (the depth of the deepest point of the intersection), a few
+microseconds through planner.solvers.  `target_posture` then asks the whole-body IK for a
+posture with every contact held, the COM at a static point of the next phase, joint limits,
+and no collision with the mat, itself or the other player; the caller takes the first
+candidate that works.
+
+Placements: a contact sits with its frame origin on the dot centre.  Surface contacts lie
+flat: feet with the yaw they have in the reference posture relative to the heading, other
+surface effectors (hands) turned toward the dot from the base, with their reference yaw
+offset (so a hand lands as it would reaching straight out); point contacts take
+Rz(heading), the convention of planner.kinematics.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from planner.characters import load_character
+from planner.contacts import Contact, Phase, point_contact, surface_contact
+from planner.kinematics import heading_of, heading_rotation, phase_polytope
+from planner.polytopes import Polytope
+from planner.solvers import INF, solve_lp, solve_qp
+
+# Depth (m) below which an intersection counts as empty: solver round-off only.
+DEPTH_TOL = -1e-6
+# Static margin of the target COM: the COM is kept this far inside the support region and
+# the kinematic polytope (shrunk by the same amount) when they allow it.
+COM_MARGINS = (0.04, 0.02, 0.0)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    dot: str
+    position: np.ndarray   # dot centre (world)
+    yaw: float             # yaw of the contact frame
+    distance: float        # effector travel in the plane (m)
+    depth: float           # reachability LP depth (m); < 0: no quasi-static move through it
+    reason: str | None     # None for a candidate to try, else why it is excluded
+
+
+def contact_at(character, effector: str, position, yaw: float, heading: float) -> Contact:
+    spec = character.effector(effector)
+    p = np.asarray(position, float)
+    if spec.is_surface:
+        return surface_contact(effector, heading_rotation(yaw), p, spec.half_size[0],
+                               spec.half_size[1], spec.friction)
+    return point_contact(effector, heading_rotation(heading), p, spec.friction)
+
+
+def phase_of(character, placements: dict, heading: float) -> Phase:
+    """The phase of a player's placements {effector: {"position", "yaw"}} (table order)."""
+    return Phase(tuple(contact_at(character, e, placements[e]["position"], placements[e]["yaw"], heading)
+                       for e in character.effector_names if e in placements))
+
+
+@functools.lru_cache(maxsize=None)
+def reference_yaw(character_name: str, effector: str) -> float:
+    """Yaw of the effector's contact frame relative to the base in the reference posture
+    (Talos's right-hand frame faces backwards: its yaw offset is about pi)."""
+    ch = load_character(character_name)
+    data = ch.model.createData()
+    pin.framesForwardKinematics(ch.model, data, ch.q_ref)
+    return heading_of(data.oMf[ch.effector(effector).frame_id].rotation) - heading_of(data.oMi[1].rotation)
+
+
+def contact_yaw(character, effector: str, dot_position, base_xy, heading: float) -> float:
+    """Feet keep the heading; other surface effectors (hands) face the direction from the
+    base to the dot, with the frame's reference offset."""
+    spec = character.effector(effector)
+    offset = reference_yaw(character.name, effector) if spec.is_surface else 0.0
+    if spec.is_surface and effector not in character.reference_contacts:
+        d = np.asarray(dot_position, float)[:2] - np.asarray(base_xy, float)[:2]
+        if np.linalg.norm(d) > 1e-6:
+            return _wrap(math.atan2(d[1], d[0]) + offset)
+    return _wrap(heading + offset)
+
+
+def _wrap(a: float) -> float:
+    return float(math.atan2(math.sin(a), math.cos(a)))
+
+
+def _row_norms(A: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(A, axis=1)
+    return np.where(n > 1e-12, n, 1.0)
+
+
+def _offsets(h) -> np.ndarray:
+    """Right-hand side of an H-representation: Region.a or Polytope.b."""
+    return h.a if hasattr(h, "a") else h.b
+
+
+def intersection_depth(region, polytope: Polytope, cap: float = 0.5) -> tuple[float, np.ndarray | None]:
+    """Largest t such that a point lies t deep (Euclidean, per facet) in both sets.
+
+    `region` is a support Region (a vertical prism) or a Polytope.  Returns (t, point);
+    t < 0 means the sets do not meet (t is then minus the overlap missing, up to the cap).
+    """
+    A = np.vstack([region.A, polytope.A])
+    b = np.concatenate([_offsets(region), polytope.b])
+    C = np.hstack([A, _row_norms(A)[:, None]])
+    lb = np.array([-INF, -INF, -INF, -cap])
+    ub = np.array([INF, INF, INF, cap])
+    r = solve_lp(np.array([0.0, 0.0, 0.0, -1.0]), C=C, u=b, lb=lb, ub=ub)
+    if not r.ok:
+        return -math.inf, None
+    return float(r.x[3]), r.x[:3].copy()
+
+
+def rank_candidates(character, placements: dict, heading: float, base_xy, effector: str,
+                    dots: list[dict], excluded: dict[str, str], effector_position) -> list[Candidate]:
+    """Dots of the drawn colour, tryable ones first (reachable, then nearest), then the
+    excluded ones with their reasons.  `excluded` maps dot id -> reason (occupied, blocked)."""
+    from planner.equilibrium import support_region
+
+    mass = character.mass
+    current = phase_of(character, placements, heading)
+    swing = current.without(effector) if effector in current.effectors else current
+    swing_region = support_region(swing, mass) if len(swing) else None
+    start = np.asarray(effector_position, float)
+    out = []
+    for d in dots:
+        pos = np.array(d["position"], float)
+        dist = float(np.linalg.norm(pos[:2] - start[:2]))
+        yaw = contact_yaw(character, effector, pos, base_xy, heading)
+        if d["id"] in excluded:
+            out.append(Candidate(d["id"], pos, yaw, dist, -math.inf, excluded[d["id"]]))
+            continue
+        nxt = swing.with_contact(contact_at(character, effector, pos, yaw, heading))
+        K = phase_polytope(character.name, nxt)
+        depth, _ = intersection_depth(support_region(nxt, mass), K)
+        reason = None
+        if depth < DEPTH_TOL:
+            reason = "no static COM within reach of every contact"
+        elif swing_region is not None:
+            d2, _ = intersection_depth(swing_region, K)
+            depth = min(depth, d2)
+            if d2 < DEPTH_TOL:
+                reason = f"no static COM on the other contacts within reach of {d['id']}"
+        elif swing_region is None:
+            reason = "no contact left to stand on while the effector moves"
+        out.append(Candidate(d["id"], pos, yaw, dist, depth, reason))
+    tryable = sorted((c for c in out if c.reason is None), key=lambda c: (round(c.distance, 9), -c.depth, c.dot))
+    rest = [c for c in out if c.reason is not None]
+    return tryable + rest
+
+
+def static_com_target(phase: Phase, polytope: Polytope, mass: float, near) -> np.ndarray | None:
+    """COM nearest to `near` inside the support region and the kinematic polytope, kept
+    COM_MARGINS inside both when possible; None when they do not meet."""
+    from planner.equilibrium import support_region
+
+    region = support_region(phase, mass)
+    if region.empty:
+        return None
+    A = np.vstack([region.A, polytope.A])
+    b = np.concatenate([region.a, polytope.b])
+    norms = _row_norms(A)
+    near = np.asarray(near, float)
+    for m in COM_MARGINS:
+        r = solve_qp(2.0 * np.eye(3), -2.0 * near, C=A, u=b - m * norms)
+        if r.ok:
+            return r.x.copy()
+    return None
