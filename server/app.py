@@ -23,7 +23,7 @@ import time
 import zlib
 from collections import OrderedDict
 from pathlib import Path
-from typing import Annotated, Literal, Optional, Union
+from typing import Annotated, Literal, Optional
 
 from fastapi import Body, Depends, FastAPI, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi import Path as PathParam
@@ -70,7 +70,7 @@ Turn = Annotated[int, PathParam(ge=0, le=MAX_TURN, description="turn number, fro
 
 
 # -- request bodies -----------------------------------------------------------------------------
-_OPTION_TYPES = {bool: StrictBool, int: StrictInt, float: Union[StrictFloat, StrictInt]}
+_OPTION_TYPES = {bool: StrictBool, int: StrictInt, float: StrictFloat}  # StrictFloat takes ints too
 
 
 def _new_game_model():
@@ -219,9 +219,11 @@ def _hash(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
 
 
-def _field_of(loc) -> str | None:
-    parts = [str(p) for p in loc if p not in ("body", "query", "path", "header")]
-    return ".".join(parts) or None
+def _field_of(error: dict) -> str | None:
+    if error.get("type") == "json_invalid":
+        return "body"   # its loc holds a character position, not a field
+    parts = [str(p) for p in error.get("loc", ()) if p not in ("body", "query", "path", "header")]
+    return ".".join(parts) or ("body" if "body" in error.get("loc", ()) else None)
 
 
 bearer = HTTPBearer(auto_error=False, description="the token returned when the game was created")
@@ -257,9 +259,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None)
     async def _validation_error(request: Request, exc: RequestValidationError):
         errors = exc.errors()
         first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
-        field = _field_of(first.get("loc", ()))
-        detail = [{"field": _field_of(e.get("loc", ())), "message": e.get("msg", "")}
-                  for e in errors]
+        field = _field_of(first)
+        detail = [{"field": _field_of(e), "message": e.get("msg", "")} for e in errors]
         return JSONResponse({"error": "invalid", "field": field,
                              "message": f"{field or 'body'}: {first.get('msg', 'invalid')}",
                              "errors": detail}, status_code=422)

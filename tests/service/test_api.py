@@ -1,0 +1,213 @@
+"""The JSON API: every endpoint, every error, against the real game engine in worker processes."""
+from __future__ import annotations
+
+import sqlite3
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner.characters import CHARACTERS_DIR, load_character
+from server.store import decode, encode
+
+AUTH = "Authorization"
+
+
+def _bearer(token):
+    return {AUTH: f"Bearer {token}"}
+
+
+@pytest.fixture(scope="module")
+def game(client):
+    r = client.post("/api/games", json={"players": ["talos", "hyq"], "seed": 1})
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def _fresh(client, **body):
+    r = client.post("/api/games", json={"players": ["talos", "hyq"], "seed": 3, **body})
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def _error(r, status, field):
+    assert r.status_code == status, r.text
+    body = r.json()
+    assert set(body) >= {"error", "field", "message"} and body["message"]
+    assert body["field"] == field, body
+    return body
+
+
+# -- reading --------------------------------------------------------------------------------------
+def test_healthz_answers_ok(client):
+    r = client.get("/healthz")
+    assert r.status_code == 200 and r.json()["status"] == "ok"
+
+
+def test_characters_lists_every_character_file_with_its_effectors(client):
+    listed = {c["name"]: c for c in client.get("/api/characters").json()["characters"]}
+    files = sorted(Path(CHARACTERS_DIR).glob("*.toml"))
+    assert sorted(listed) == sorted(p.stem for p in files)
+    for p in files:
+        cfg = tomllib.loads(p.read_text())
+        assert listed[p.stem]["effectors"] == [e["name"] for e in cfg["effectors"]]
+
+
+def test_openapi_docs_are_served(client):
+    assert client.get("/docs").status_code == 200
+    spec = client.get("/openapi.json").json()
+    assert "/api/games/{game_id}/moves" in spec["paths"]
+
+
+def test_created_game_has_id_token_and_the_state_get_returns(client, game):
+    assert len(game["token"]) >= 24 and game["id"]
+    st = game["state"]
+    assert [p["character"] for p in st["players"]] == ["talos", "hyq"]
+    assert st["turn"] == 0 and st["status"] == "playing" and "rng" not in st
+    got = client.get(f"/api/games/{game['id']}").json()
+    assert got["state"] == st and got["computing"] is None
+    assert game["token"] not in client.get(f"/api/games/{game['id']}").text
+    for p, name in zip(st["players"], ("talos", "hyq")):
+        assert len(p["q"]) == load_character(name).model.nq
+    listed = client.get("/api/games").json()["games"]
+    assert game["id"] in [g["id"] for g in listed]
+
+
+# -- creating: bad input names the field ----------------------------------------------------------
+@pytest.mark.parametrize("body, field", [
+    ({"players": ["talos"]}, "players"),
+    ({"players": ["talos", "robocop"]}, "players"),
+    ({"players": "talos"}, "players"),
+    ({"seed": -1}, "seed"),
+    ({"seed": "1"}, "seed"),
+    ({"seed": 1.5}, "seed"),
+    ({"colour": "red"}, "colour"),
+    ({"spacing": 100.0}, "spacing"),
+    ({"spacing": "wide"}, "spacing"),
+    ({"lift_spins": 1}, "lift_spins"),
+    ({"dot_radius": 0.3}, "dot_radius"),
+])
+def test_bad_new_game_gets_422_naming_the_field(client, body, field):
+    _error(client.post("/api/games", json=body), 422, field)
+
+
+@pytest.mark.parametrize("content", [b"{not json", b"[1, 2]", b"null3"])
+def test_malformed_new_game_body_gets_422(client, content):
+    r = client.post("/api/games", content=content, headers={"Content-Type": "application/json"})
+    assert r.status_code == 422 and r.json()["field"] in ("body", None)
+
+
+# -- unknown things ------------------------------------------------------------------------------
+@pytest.mark.parametrize("method, path", [
+    ("GET", "/api/games/nope"), ("GET", "/api/games/nope/moves"), ("GET", "/api/games/nope/moves/0"),
+    ("GET", "/api/games/nope/moves/0/motion"), ("POST", "/api/games/nope/moves"),
+    ("POST", "/api/games/nope/moves/0/replay"), ("GET", "/games/nope")])
+def test_unknown_game_is_404(client, method, path):
+    r = client.request(method, path, headers=_bearer("x"))
+    assert r.status_code == 404
+
+
+def test_unknown_move_is_404_naming_turn(client, game):
+    _error(client.get(f"/api/games/{game['id']}/moves/999"), 404, "turn")
+    _error(client.get(f"/api/games/{game['id']}/moves/999/motion"), 404, "turn")
+    assert client.get(f"/api/games/{game['id']}/moves/-1").status_code == 422
+
+
+# -- moves: auth and input -----------------------------------------------------------------------
+def test_move_without_token_is_401_and_with_a_wrong_token_403(client, game):
+    url = f"/api/games/{game['id']}/moves"
+    r = _error(client.post(url), 401, AUTH)
+    assert client.post(url).headers.get("www-authenticate") == "Bearer"
+    _error(client.post(url, headers=_bearer("not-the-token")), 403, AUTH)
+    other = _fresh(client)
+    _error(client.post(url, headers=_bearer(other["token"])), 403, AUTH)
+    assert client.get(f"/api/games/{game['id']}").json()["state"]["turn"] == 0
+
+
+@pytest.mark.parametrize("body, status, field", [
+    ({"effector": "tail"}, 422, "effector"),
+    ({"effector": "left_foot", "dot": "purple-9"}, 422, "dot"),
+    ({"dot": "red-2"}, 422, "effector"),
+    ({"effector": "left_foot", "dot": 3}, 422, "dot"),
+    ({"effector": "left_foot", "action": "jump"}, 422, "action"),
+    ({"effector": "left_foot", "action": "lift"}, 422, "action"),
+    ({"wings": True}, 422, "wings"),
+    ({"turn": 7}, 409, "turn"),
+])
+def test_bad_move_gets_an_error_naming_the_field_and_leaves_the_game(client, body, status, field):
+    g = _fresh(client)
+    r = client.post(f"/api/games/{g['id']}/moves", json=body, headers=_bearer(g["token"]))
+    _error(r, status, field)
+    after = client.get(f"/api/games/{g['id']}").json()["state"]
+    assert after == g["state"]
+    assert client.get(f"/api/games/{g['id']}/moves").json()["moves"] == []
+
+
+def test_occupied_dot_is_refused_naming_dot(client):
+    g = _fresh(client)
+    p0 = g["state"]["players"][0]
+    taken = next(d for d in p0["contacts"].values() if d)
+    free_effector = next(e for e, d in p0["contacts"].items() if d is None)
+    r = client.post(f"/api/games/{g['id']}/moves", json={"effector": free_effector, "dot": taken},
+                    headers=_bearer(g["token"]))
+    _error(r, 422, "dot")
+
+
+# -- moves: playing ------------------------------------------------------------------------------
+def test_a_move_is_played_recorded_and_its_frames_fetched(client):
+    g = _fresh(client)
+    url = f"/api/games/{g['id']}"
+    r = client.post(f"{url}/moves", headers=_bearer(g["token"]))
+    assert r.status_code == 200, r.text
+    record = r.json()
+    assert record["turn"] == 0 and record["player"] == 0 and "motion" not in record
+    assert record["outcome"] in ("moved", "respun", "fell")
+    assert client.get(f"{url}/moves/0").json() == record
+    assert client.get(f"{url}/moves").json()["moves"] == [record]
+    motion = client.get(f"{url}/moves/0/motion").json()
+    nq = load_character("talos").model.nq
+    assert len(motion["q"]) == len(motion["times"])
+    assert all(len(q) == nq for q in motion["q"])
+    if motion["q"]:
+        assert np.allclose(np.diff(motion["times"]), 1.0 / motion["rate"])
+    state = client.get(url).json()["state"]
+    assert state["turn"] == 1
+    if state["status"] == "playing":
+        assert state["to_move"] == 1
+        # the mover's configuration is the last frame of its motion
+        if motion["q"]:
+            assert np.allclose(state["players"][0]["q"], motion["q"][-1], atol=1e-6)
+    else:
+        assert state["result"]["loser"] == 0
+
+
+def test_a_finished_game_refuses_moves_with_409(client):
+    g = _fresh(client)
+    url = f"/api/games/{g['id']}/moves"
+    for _ in range(60):
+        r = client.post(url, headers=_bearer(g["token"]))
+        if r.status_code != 200:
+            break
+        if client.get(f"/api/games/{g['id']}").json()["state"]["status"] == "finished":
+            _error(client.post(url, headers=_bearer(g["token"])), 409, "game")
+            return
+    pytest.fail(f"no game end in 60 turns ({r.status_code} {r.text})")
+
+
+def test_a_planner_failure_is_an_honest_error_and_the_game_is_unchanged(client, tmp_path):
+    g = _fresh(client)
+    # corrupt the stored configuration the way a planner bug would meet it: wrong size
+    db = client.app.state.service.store.path
+    con = sqlite3.connect(db)
+    state = decode(con.execute("SELECT state FROM games WHERE id = ?", (g["id"],)).fetchone()[0])
+    state["players"][0]["q"] = state["players"][0]["q"][:5]
+    con.execute("UPDATE games SET state = ? WHERE id = ?", (encode(state), g["id"]))
+    con.commit()
+    con.close()
+    r = client.post(f"/api/games/{g['id']}/moves", headers=_bearer(g["token"]))
+    assert 400 <= r.status_code < 500, r.text
+    assert r.json()["error"] in ("planner_failed", "invalid")
+    after = client.get(f"/api/games/{g['id']}").json()["state"]
+    assert after["turn"] == 0 and after["players"][0]["q"] == state["players"][0]["q"]
+    assert client.get(f"/api/games/{g['id']}/moves").json()["moves"] == []
