@@ -173,7 +173,7 @@ def camera_messages(mat: dict) -> bytes:
     msgs = [wire.set_transform("/Cameras/default", _translation([centre[0], centre[1], 0.5])),
             # the camera object lives in three.js's y-up frame: (x, z_world, -y_world)
             wire.set_property("/Cameras/default/rotated/<object>", "position",
-                              [0.9 * extent, 0.8 * extent, 1.1 * extent])]
+                              [0.55 * extent, 0.6 * extent, 0.75 * extent])]
     return wire.bundle(msgs)
 
 

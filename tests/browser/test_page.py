@@ -1,0 +1,89 @@
+"""A real headless Chromium plays a turn on the game page and the viewer receives the poses."""
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "service"))
+from live import LiveServer  # noqa: E402
+
+CHROMIUM = "/usr/bin/chromium"
+ARTIFACTS = Path(__file__).resolve().parent.parent.parent / "test-artifacts"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+pytestmark = pytest.mark.skipif(not os.path.exists(CHROMIUM),
+                                reason=f"Debian's chromium is not installed at {CHROMIUM} "
+                                       "(apt-get install chromium; .ci/run does it)")
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    with LiveServer(tmp_path_factory.mktemp("db") / "browser.sqlite") as srv:
+        yield srv
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    profile = tempfile.mkdtemp(prefix="twister-chromium-")
+    with sync_playwright() as pw:
+        ctx = pw.chromium.launch_persistent_context(
+            profile, executable_path=CHROMIUM, headless=True, args=ARGS,
+            viewport={"width": 1280, "height": 800})
+        try:
+            yield ctx
+        finally:
+            ctx.close()
+            shutil.rmtree(profile, ignore_errors=True)
+
+
+def _joint_matrix(page, path):
+    return page.evaluate("""(path) => {
+        const node = window.twister.viewer.scene_tree.find(path.split('/').filter(Boolean));
+        return node.object ? Array.from(node.object.matrix.elements) : null; }""", path)
+
+
+def test_create_a_game_play_a_turn_and_the_viewer_gets_the_poses(server, browser):
+    ARTIFACTS.mkdir(exist_ok=True)
+    page = browser.new_page()
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(server.url + "/", wait_until="load")
+    page.wait_for_function("document.querySelectorAll('#player0 option').length >= 2", timeout=60000)
+    page.select_option("#player0", "talos")
+    page.select_option("#player1", "hyq")
+    page.fill("#seed", "1")
+    page.click("#create")
+    page.wait_for_url("**/games/*", timeout=60000)
+    page.wait_for_function("window.twister && window.twister.stats.scene", timeout=60000)
+    # the meshes of both players reached the viewer
+    joint = "/twister/players/0/leg_left_4_joint"
+    before = _joint_matrix(page, joint)
+    assert before is not None
+    assert page.inner_text("#status").startswith("Turn 0")
+    # keyboard: Space spins and plays
+    page.locator("body").press("Space")
+    page.wait_for_function("window.twister.moves.length >= 1", timeout=120000)
+    move = page.evaluate("window.twister.moves[0]")
+    frames = len(page.evaluate(f"fetch('/api/games/' + location.pathname.split('/').pop() + "
+                               f"'/moves/0/motion').then(r => r.json()).then(m => m.q)"))
+    if frames:
+        page.wait_for_function("window.twister.stats.playbacksDone >= 1", timeout=60000)
+        stats = page.evaluate("window.twister.stats")
+        assert stats["frames"] >= frames
+        after = _joint_matrix(page, joint)
+        assert after != before  # the pose the viewer shows moved
+    page.wait_for_timeout(300)
+    page.screenshot(path=str(ARTIFACTS / "browser-game-after-turn.png"))
+    text = page.inner_text("aside")
+    assert "timings (ms)" in text and move["outcome"] in text
+    assert not errors, errors
+    if not frames:
+        pytest.skip(f"the engine played no motion on this turn ({move['outcome']})")
