@@ -1,0 +1,517 @@
+"""Distances between a character, static obstacles and another character (coal via Pinocchio).
+
+A `CollisionScene` gathers what one character may hit during a turn: its own bodies (the
+SRDF-filtered self pairs of `Character.collision_model`, convex hulls), static obstacles (the
+mat) and, optionally, the other character frozen in a given posture. It precomputes bounding
+volumes once (a sphere per moving body, a world AABB per fixed body), so that each query runs
+a cheap numpy broad phase and calls coal only for pairs whose lower bound is under the margin.
+
+Queries return `Proximity` records with witness points and a unit normal, which is what the
+inverse kinematics needs to linearise a distance:
+
+    d(q + dq) ~ d + n' (J_a(p_a) - J_b(p_b)) dq,
+
+with `n` pointing from body b to body a (moving a along +n increases d).
+
+Conventions: signed distances (negative = penetration depth, from coal's EPA on convex
+hulls); obstacles with `support=True` (the mat) may be touched by the bodies of effectors in
+contact (`EffectorSpec.bodies`), passed per query as `exempt`; nothing may touch the other
+character.
+
+Scenes are immutable once built and may be shared across threads; the mutable Pinocchio
+data lives in a `Workspace` that each caller creates with `scene.workspace()`.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from .characters import Character, load_character
+
+SELF, OBSTACLE, OTHER = "self", "obstacle", "other"
+KINDS = (SELF, OBSTACLE, OTHER)
+
+
+@dataclass(frozen=True, eq=False)
+class Obstacle:
+    """A static body of the scene. `support` obstacles may be touched at contacts."""
+
+    name: str
+    geometry: coal.CollisionGeometry
+    placement: pin.SE3
+    support: bool = True
+
+
+def mat_obstacle(half_x: float, half_y: float, thickness: float, center_xy=(0.0, 0.0),
+                 name: str = "mat") -> Obstacle:
+    """A thin box whose top face is the plane z = 0, centred on `center_xy`."""
+    for field_name, v in (("half_x", half_x), ("half_y", half_y), ("thickness", thickness)):
+        if not np.isfinite(v) or v <= 0:
+            raise ValueError(f"mat_obstacle: {field_name} must be a positive number, got {v!r}")
+    cx, cy = (float(v) for v in center_xy)
+    box = coal.Box(2.0 * half_x, 2.0 * half_y, float(thickness))
+    return Obstacle(name, box, pin.SE3(np.eye(3), np.array([cx, cy, -0.5 * thickness])), True)
+
+
+@dataclass(slots=True)
+class Proximity:
+    """A near pair: body `body` of the character against `other_body`.
+
+    `joint` / `other_joint` are parent joints in the character's model (`other_joint` is -1
+    for fixed bodies: obstacles and the other character). `normal` points from the other
+    body to `body`; `distance` is signed.
+    """
+
+    kind: str
+    body: str
+    geom: int
+    joint: int
+    point: np.ndarray
+    other_body: str
+    other_geom: int
+    other_joint: int
+    other_point: np.ndarray
+    normal: np.ndarray
+    distance: float
+
+
+@dataclass
+class QueryResult:
+    """Near pairs under the margin, and the exact minimum distance of each kind.
+
+    `minimum[kind]` is the smallest signed distance over all pairs of that kind (inf when
+    the scene has none); `closest[kind]` the Proximity that realises it.
+    """
+
+    near: list[Proximity]
+    minimum: dict[str, float]
+    closest: dict[str, Proximity | None]
+
+
+@dataclass(eq=False)
+class Workspace:
+    """Per-caller mutable state: Pinocchio data of the character, body poses, coal buffers."""
+
+    data: pin.Data
+    body_poses: np.ndarray | None = None     # (n, 4, 4) world placements of the bodies
+    request: coal.DistanceRequest = field(default_factory=coal.DistanceRequest)
+    result: coal.DistanceResult = field(default_factory=coal.DistanceResult)
+    # Temporal coherence of successive queries (see CollisionScene.query): body poses at the
+    # previous query and, per pair, a lower bound on its current distance.
+    poses: np.ndarray | None = None
+    bounds: dict = field(default_factory=dict)
+
+
+def _local_capsule(geometry) -> tuple[np.ndarray, np.ndarray, float]:
+    """A capsule (segment a-b, radius r) containing the body, in the geometry frame.
+
+    Links are long and thin, so capsules give much tighter lower bounds than spheres: at
+    Talos's standing posture they cut the narrow-phase calls of a query several times.
+    """
+    if isinstance(geometry, coal.Sphere):
+        return np.zeros(3), np.zeros(3), float(geometry.radius)
+    if isinstance(geometry, coal.Cylinder):
+        h = float(geometry.halfLength)
+        return np.array([0, 0, -h]), np.array([0, 0, h]), float(geometry.radius)
+    if isinstance(geometry, coal.ConvexBase):
+        pts = np.array(geometry.points(), float).reshape(-1, 3)
+    else:
+        if geometry.aabb_radius < 0:
+            geometry.computeLocalAABB()
+        lo, hi = np.array(geometry.aabb_local.min_), np.array(geometry.aabb_local.max_)
+        pts = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    mid = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - mid, full_matrices=False)
+    axis = vt[0]
+    s = (pts - mid) @ axis
+    perp = np.linalg.norm((pts - mid) - np.outer(s, axis), axis=1)
+    # every point projects inside [s.min, s.max], so its distance to the segment is `perp`
+    return mid + s.min() * axis, mid + s.max() * axis, float(perp.max()) + 1e-9
+
+
+def segment_distances(p1, q1, p2, q2) -> np.ndarray:
+    """Distances between segments [p1, q1] and [p2, q2], row-wise (n, 3) arrays (Ericson)."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a = np.einsum("ij,ij->i", d1, d1)
+    e = np.einsum("ij,ij->i", d2, d2)
+    f = np.einsum("ij,ij->i", d2, r)
+    c = np.einsum("ij,ij->i", d1, r)
+    b = np.einsum("ij,ij->i", d1, d2)
+    eps = 1e-12
+    a_ok, e_ok = a > eps, e > eps
+    a_safe, e_safe = np.where(a_ok, a, 1.0), np.where(e_ok, e, 1.0)
+    denom = a * e - b * b
+    s = np.where(denom > eps * np.maximum(a * e, eps),
+                 np.clip((b * f - c * e) / np.where(denom > 0, denom, 1.0), 0.0, 1.0), 0.0)
+    t = (b * s + f) / e_safe
+    # t outside [0, 1]: clamp it and recompute s for the clamped t
+    s = np.where(t < 0.0, np.clip(-c / a_safe, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / a_safe, 0.0, 1.0), s))
+    t = np.clip(t, 0.0, 1.0)
+    # degenerate segments (points)
+    s = np.where(~a_ok, 0.0, s)
+    t = np.where(~a_ok, np.clip(f / e_safe, 0.0, 1.0), t)
+    s = np.where(a_ok & ~e_ok, np.clip(-c / a_safe, 0.0, 1.0), s)
+    t = np.where(~e_ok, 0.0, t)
+    return np.linalg.norm((p1 + s[:, None] * d1) - (p2 + t[:, None] * d2), axis=1)
+
+
+def _box_gap(lo1, hi1, lo2, hi2) -> np.ndarray:
+    """Distance between axis-aligned boxes (broadcasting)."""
+    gap = np.maximum(np.maximum(lo2 - hi1, lo1 - hi2), 0.0)
+    return np.linalg.norm(gap, axis=-1)
+
+
+def _world_aabb(geometry, placement: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
+    if geometry.aabb_radius < 0:
+        geometry.computeLocalAABB()
+    lo, hi = np.array(geometry.aabb_local.min_), np.array(geometry.aabb_local.max_)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    world = corners @ placement.rotation.T + placement.translation
+    return world.min(axis=0), world.max(axis=0)
+
+
+@dataclass(frozen=True, eq=False)
+class _Fixed:
+    names: tuple[str, ...]
+    geometries: tuple
+    placements: tuple[pin.SE3, ...]
+    lo: np.ndarray        # (k, 3) world AABBs
+    hi: np.ndarray
+    support: np.ndarray   # (k,) bool: contacts may rest on it
+
+
+def _fixed_set(items) -> _Fixed:
+    names, geoms, places, los, his, sup = [], [], [], [], [], []
+    for name, geom, placement, support in items:
+        lo, hi = _world_aabb(geom, placement)
+        names.append(name), geoms.append(geom), places.append(placement)
+        los.append(lo), his.append(hi), sup.append(bool(support))
+    k = len(names)
+    return _Fixed(tuple(names), tuple(geoms), tuple(places),
+                  np.array(los).reshape(k, 3), np.array(his).reshape(k, 3), np.array(sup, bool))
+
+
+@functools.lru_cache(maxsize=64)
+def _other_bodies(name: str, q_bytes: bytes) -> _Fixed:
+    ch = load_character(name)
+    bodies = character_bodies(name)
+    q = np.frombuffer(q_bytes, dtype=float)
+    data = ch.model.createData()
+    pin.forwardKinematics(ch.model, data, q)
+    T = bodies.poses(data)
+    return _fixed_set((f"{name}/{bodies.names[i]}", bodies.geometries[i],
+                       pin.SE3(T[i, :3, :3], T[i, :3, 3]), False) for i in range(len(bodies.names)))
+
+
+def other_character_bodies(name: str, q) -> _Fixed:
+    ch = load_character(name)
+    q = np.asarray(q, float).ravel()
+    if q.shape != (ch.model.nq,) or not np.all(np.isfinite(q)):
+        raise ValueError(f"other: q must be {ch.model.nq} finite numbers for {name!r}, got shape {q.shape}")
+    return _other_bodies(name, q.tobytes())
+
+
+def driven_joints(character: Character) -> frozenset[int]:
+    """Joints the inverse kinematics moves: every ancestor of an effector's contact frame.
+
+    Joints beyond the effectors (grippers) and off the limbs (the head) stay as they are.
+    """
+    model = character.model
+    driven = set()
+    for spec in character.effectors.values():
+        j = model.frames[spec.frame_id].parentJoint
+        while j > 0:
+            driven.add(j)
+            j = model.parents[j]
+    return frozenset(driven)
+
+
+@dataclass(frozen=True, eq=False)
+class CharacterBodies:
+    """What collision queries need of a character, computed once per process."""
+
+    names: tuple[str, ...]
+    geometries: tuple
+    parent_joints: np.ndarray      # (n,)
+    local: np.ndarray              # (n, 4, 4) placement of each body in its parent joint
+    cap_a: np.ndarray              # (n, 3) capsule segment ends and radius, body frame
+    cap_b: np.ndarray
+    cap_r: np.ndarray
+    pairs: np.ndarray              # (P, 2) self pairs that the IK can change
+    driven: frozenset[int]
+
+    def poses(self, data: pin.Data) -> np.ndarray:
+        """World placements (n, 4, 4) of the bodies from the joint placements in data."""
+        joints = np.array([M.homogeneous for M in data.oMi])
+        return joints[self.parent_joints] @ self.local
+
+
+@functools.lru_cache(maxsize=None)
+def character_bodies(name: str) -> CharacterBodies:
+    ch = load_character(name)
+    gm = ch.collision_model
+    objs = list(gm.geometryObjects)
+    parents = np.array([go.parentJoint for go in objs], int)
+    caps = [_local_capsule(go.geometry) for go in objs]
+    driven = driven_joints(ch)
+    chains = {}
+    for j in set(parents.tolist()):
+        c, k = set(), int(j)
+        while k > 0:
+            c.add(k)
+            k = int(ch.model.parents[k])
+        chains[j] = c
+    pairs = [(p.first, p.second) for p in gm.collisionPairs
+             if (chains[int(parents[p.first])] ^ chains[int(parents[p.second])]) & driven]
+    return CharacterBodies(
+        names=tuple(go.name for go in objs), geometries=tuple(go.geometry for go in objs),
+        parent_joints=parents, local=np.array([go.placement.homogeneous for go in objs]).reshape(-1, 4, 4),
+        cap_a=np.array([c[0] for c in caps]).reshape(-1, 3),
+        cap_b=np.array([c[1] for c in caps]).reshape(-1, 3),
+        cap_r=np.array([c[2] for c in caps]),
+        pairs=np.array(pairs, int).reshape(-1, 2), driven=driven)
+
+
+class CollisionScene:
+    """One character against itself, static obstacles and (optionally) another character.
+
+    `other` is None or a pair (character name, q). Cheap to build (the character's bodies
+    and the other character's placements are cached). Self pairs whose relative placement
+    only depends on joints the inverse kinematics never moves (see `driven_joints`) are left
+    out: their distance is fixed.
+    """
+
+    def __init__(self, character_name: str, obstacles=(), other=None):
+        self.character: Character = load_character(character_name)
+        ch = self.character
+        self.model = ch.model
+        bodies = character_bodies(character_name)
+        self.bodies = bodies
+        self.names = bodies.names
+        self.geometries = bodies.geometries
+        self.parent_joints = bodies.parent_joints
+        self.cap_a, self.cap_b, self.cap_r = bodies.cap_a, bodies.cap_b, bodies.cap_r
+        self.driven = bodies.driven
+        self.pairs = bodies.pairs
+        self.obstacles = tuple(obstacles)
+        for ob in self.obstacles:
+            if not isinstance(ob, Obstacle):
+                raise TypeError(f"obstacles: expected Obstacle, got {type(ob).__name__}")
+        self.fixed_obstacles = _fixed_set((o.name, o.geometry, o.placement, o.support)
+                                          for o in self.obstacles)
+        if other is None:
+            self.other_name = None
+            self.other_q = None
+            self.fixed_other = _fixed_set(())
+        else:
+            try:
+                oname, oq = other
+            except (TypeError, ValueError):
+                raise ValueError("other: expected (character name, q) or None") from None
+            self.other_name = oname
+            self.other_q = np.asarray(oq, float).copy()
+            self.fixed_other = other_character_bodies(oname, oq)
+        self.geom_index = {n: i for i, n in enumerate(self.names)}
+        # The root: bodies carried by the free-flyer joint (joint 1).
+        self.root_geoms = np.flatnonzero(self.parent_joints == 1)
+
+    # ---------------------------------------------------------------- workspace
+    def workspace(self) -> Workspace:
+        return Workspace(self.model.createData())
+
+    def body_indices(self, names) -> np.ndarray:
+        idx = []
+        for n in names:
+            if n not in self.geom_index:
+                raise KeyError(f"{self.character.name} has no collision body {n!r}")
+            idx.append(self.geom_index[n])
+        return np.array(idx, int)
+
+    def exempt_mask(self, effectors) -> np.ndarray:
+        """Bodies allowed to touch support obstacles when `effectors` are in contact."""
+        mask = np.zeros(len(self.names), bool)
+        for e in effectors:
+            spec = self.character.effector(e)
+            mask[self.body_indices(spec.bodies)] = True
+        return mask
+
+    # ---------------------------------------------------------------- queries
+    def update(self, ws: Workspace, q=None) -> None:
+        """Geometry placements for q (or for the kinematics already in ws.data)."""
+        if q is not None:
+            pin.forwardKinematics(self.model, ws.data, q)
+        ws.body_poses = self.bodies.poses(ws.data)
+
+    def query(self, ws: Workspace, margin: float, exempt=None, kinds=KINDS,
+              minimum: bool = True, geoms=None, shift=None) -> QueryResult:
+        """Near pairs (signed distance < margin) and per-kind minimum distances.
+
+        Call `update` first. `exempt` is a boolean mask of bodies allowed on support
+        obstacles (see `exempt_mask`). `geoms` restricts the character's bodies considered
+        (e.g. the root); `shift` translates every body by a world vector (used to test
+        where the root would be if the COM were tracked). When `minimum` is set, pairs are
+        evaluated in increasing order of their lower bound until it passes the best
+        distance, which gives the exact minimum per kind at the cost of a few extra calls.
+        """
+        if ws.body_poses is None:
+            raise RuntimeError("CollisionScene.query: call update(ws, q) first")
+        T = ws.body_poses.copy()
+        coherent = shift is None
+        if not coherent:
+            T[:, :3, 3] += np.asarray(shift, float)
+        placements = _LazySE3(T)
+        R, t = T[:, :3, :3], T[:, :3, 3]
+        pa = np.einsum("gij,gj->gi", R, self.cap_a) + t
+        pb = np.einsum("gij,gj->gi", R, self.cap_b) + t
+        r = self.cap_r
+        n = len(self.names)
+        active = np.ones(n, bool) if geoms is None else np.isin(np.arange(n), geoms)
+        exempt = np.zeros(n, bool) if exempt is None else np.asarray(exempt, bool)
+
+        # Distance is 1-Lipschitz in each body's displacement: a pair's distance at the last
+        # query, minus how far each body has moved since, bounds its distance now. Within a
+        # motion or a Newton loop this prunes most pairs that the capsules cannot.
+        if coherent:
+            if ws.poses is None or ws.poses.shape != T.shape:
+                moved = np.full(n, np.inf)
+                ws.bounds = {}
+            else:
+                old = ws.poses
+                mid_new = 0.5 * (pa + pb)
+                mid_old = 0.5 * (np.einsum("gij,gj->gi", old[:, :3, :3], self.cap_a)
+                                 + np.einsum("gij,gj->gi", old[:, :3, :3], self.cap_b)) + old[:, :3, 3]
+                trace = np.einsum("gij,gij->g", old[:, :3, :3], R)
+                rho = 0.5 * np.linalg.norm(self.cap_b - self.cap_a, axis=1) + r
+                moved = (np.linalg.norm(mid_new - mid_old, axis=1)
+                         + rho * np.sqrt(np.maximum(0.0, 3.0 - trace)))
+            ws.poses = T
+
+        near: list[Proximity] = []
+        mins = {k: np.inf for k in KINDS}
+        closest: dict[str, Proximity | None] = {k: None for k in KINDS}
+
+        def consider(kind, lower, candidates, evaluate, bound):
+            if candidates.size == 0:
+                return
+            order = candidates[np.argsort(lower[candidates])]
+            best = np.inf
+            for j in order:
+                lb = lower[j]
+                if lb >= margin and (not minimum or lb >= best):
+                    break
+                p = evaluate(j)
+                if bound is not None:
+                    bound[j] = p.distance
+                if p.distance < best:
+                    best = p.distance
+                    if best < mins[kind]:
+                        mins[kind], closest[kind] = best, p
+                if p.distance < margin:
+                    near.append(p)
+
+        if SELF in kinds and len(self.pairs):
+            a, b = self.pairs[:, 0], self.pairs[:, 1]
+            lower = segment_distances(pa[a], pb[a], pa[b], pb[b]) - r[a] - r[b]
+            bound = None
+            if coherent:
+                bound = ws.bounds.get(SELF)
+                bound = np.full(len(a), -np.inf) if bound is None else bound - moved[a] - moved[b]
+                ws.bounds[SELF] = bound
+                lower = np.maximum(lower, bound)
+            candidates = np.flatnonzero(active[a] | active[b])
+            consider(SELF, lower, candidates,
+                     lambda j: self._pair(ws, placements, a[j], b[j]), bound)
+
+        for kind, fixed in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other)):
+            if kind not in kinds or not fixed.names:
+                continue
+            k = len(fixed.names)
+            # capsule (moving body) vs AABB (fixed body): the larger of two lower bounds,
+            # the capsule's own AABB and its bounding sphere
+            lo = np.minimum(pa, pb)[:, None, :]
+            hi = np.maximum(pa, pb)[:, None, :]
+            box = _box_gap(lo, hi, fixed.lo[None], fixed.hi[None])
+            mid = 0.5 * (pa + pb)[:, None, :]
+            half = 0.5 * np.linalg.norm(pb - pa, axis=1)[:, None]
+            sph = np.linalg.norm(np.clip(mid, fixed.lo[None], fixed.hi[None]) - mid, axis=2) - half
+            lower = (np.maximum(box, sph) - r[:, None]).ravel()
+            bound = None
+            if coherent:
+                bound = ws.bounds.get(kind)
+                bound = (np.full(n * k, -np.inf) if bound is None
+                         else bound - np.repeat(moved, k))
+                ws.bounds[kind] = bound
+                lower = np.maximum(lower, bound)
+            allowed = active[:, None] & ~(exempt[:, None] & fixed.support[None, :])
+            candidates = np.flatnonzero(allowed.ravel())
+            consider(kind, lower, candidates,
+                     lambda j, fixed=fixed, kind=kind, k=k:
+                     self._fixed_pair(ws, placements, j // k, fixed, j % k, kind), bound)
+        return QueryResult(near, mins, closest)
+
+    def _distance(self, ws, g1, M1, g2, M2):
+        res = ws.result
+        res.clear()
+        d = coal.distance(g1, M1, g2, M2, ws.request, res)
+        p1, p2 = res.getNearestPoint1(), res.getNearestPoint2()
+        nrm = -res.normal        # coal's normal goes from body 1 to body 2
+        length = math.sqrt(nrm.dot(nrm))
+        if not length > 0.5:     # also catches NaN
+            diff = p1 - p2
+            nd = math.sqrt(diff.dot(diff))
+            nrm = diff / nd if nd > 1e-12 else np.array([0.0, 0.0, 1.0])
+        elif abs(length - 1.0) > 1e-9:
+            nrm = nrm / length
+        return d, p1, p2, nrm
+
+    def _pair(self, ws, placements, a, b) -> Proximity:
+        d, pa, pb, n = self._distance(ws, self.geometries[a], placements[a],
+                                      self.geometries[b], placements[b])
+        return Proximity(SELF, self.names[a], int(a), int(self.parent_joints[a]), pa,
+                         self.names[b], int(b), int(self.parent_joints[b]), pb, n, d)
+
+    def _fixed_pair(self, ws, placements, a, fixed: _Fixed, k, kind) -> Proximity:
+        d, pa, pb, n = self._distance(ws, self.geometries[a], placements[a],
+                                      fixed.geometries[k], fixed.placements[k])
+        return Proximity(kind, self.names[a], int(a), int(self.parent_joints[a]), pa,
+                         fixed.names[k], int(k), -1, pb, n, d)
+
+
+class _LazySE3:
+    """SE3 objects of the body poses, built on first use (most bodies are never queried)."""
+
+    def __init__(self, T):
+        self.T = T
+        self.cache = {}
+
+    def __getitem__(self, i):
+        M = self.cache.get(i)
+        if M is None:
+            M = self.cache[i] = pin.SE3(self.T[i, :3, :3], self.T[i, :3, 3])
+        return M
+
+
+def point_jacobian(model: pin.Model, data: pin.Data, joint: int, point) -> np.ndarray:
+    """Linear Jacobian (3, nv) of a world point attached to `joint`, world axes.
+
+    Needs `computeJointJacobians` on `data`; joint -1 (a fixed body) gives zeros.
+    """
+    if joint < 0:
+        return np.zeros((3, model.nv))
+    J = pin.getJointJacobian(model, data, joint, pin.LOCAL_WORLD_ALIGNED)
+    r = np.asarray(point, float) - data.oMi[joint].translation
+    # v_p = v_o + w x r = v_o - r x w
+    return J[:3] - pin.skew(r) @ J[3:]
+
+
+def distance_jacobian(model: pin.Model, data: pin.Data, p: Proximity) -> np.ndarray:
+    """Row (nv,) with d(distance)/dq for a Proximity, first order."""
+    Ja = point_jacobian(model, data, p.joint, p.point)
+    if p.other_joint >= 0:
+        Ja = Ja - point_jacobian(model, data, p.other_joint, p.other_point)
+    return p.normal @ Ja

@@ -1,0 +1,537 @@
+"""Whole-body inverse kinematics: static target postures and the per-frame differential IK.
+
+Both solve the same small QP, linearised at the current configuration (one Jacobian pass per
+iteration), over the velocity `dq` of the base and of the driven joints (the ancestors of the
+effectors: grippers and head keep their posture):
+
+    minimise   w_com |J_com dq - e_com|^2 + w_eff |J_eff dq - e_eff|^2
+             + |W_post (dq - (q_post - q))|^2 + w_damp |dq_frame|^2
+    subject to J_c dq = e_c                          stance contacts (6D surface, 3D point)
+               n'(J_a - J_b) dq >= -xi (d - d_s)     every near pair (velocity damper)
+               A J_com dq <= b - A com               COM region, when given
+               joint position limits, joint velocity limits (per frame), step bounds
+
+Contacts are hard; when the hard problem is infeasible (a contact out of reach, a collision
+that cannot be avoided) the QP is solved again with contacts as heavy tasks and slack on the
+inequalities, and the result reports it: the caller always gets an honest status, never a
+silent violation.
+
+`solve_posture` iterates this to convergence (Gauss-Newton with a trust region) and then
+checks the posture independently of the solver's own bookkeeping; `FrameIK` runs a few
+Newton iterations per animation frame with the velocity limits of one frame.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pinocchio as pin
+
+from .collision import KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Workspace, distance_jacobian
+from .contacts import Contact, Phase
+from .solvers import solve_qp
+
+
+@dataclass(frozen=True)
+class IKSettings:
+    """Weights and tolerances; a character's TOML may override any of them in `[ik]`."""
+
+    w_com: float = 100.0
+    w_effector: float = 100.0          # swing position (rotation: w_effector * w_rotation)
+    w_rotation: float = 0.3
+    w_posture: float = 1e-3            # toward the posture reference, per joint
+    w_base_rotation: float = 1e-3      # toward an upright base
+    w_damping: float = 1e-2            # on the displacement of one frame / one iteration
+    w_soft_contact: float = 1e5        # contacts when the hard problem is infeasible
+    w_slack: float = 1e6               # slack of relaxed inequalities
+    influence: float = 0.03            # m: pairs closer than this get a constraint
+    safety: float = 0.005              # m: distance the damper keeps (self, mat)
+    safety_other: float = 0.01         # m: distance kept from the other character
+    damper: float = 0.5                # xi: share of the gap to d_s closable per iteration
+    limit_margin: float = 1e-4         # rad: stay this far inside joint limits
+    contact_tolerance: float = 1e-4    # m (and rad / m for rotation) for Newton convergence
+    com_tolerance: float = 5e-4        # m
+    effector_tolerance: float = 5e-4   # m
+
+    @classmethod
+    def for_character(cls, character) -> "IKSettings":
+        cfg = character.config.get("ik", {}) if hasattr(character, "config") else {}
+        known = {k: float(v) for k, v in cfg.items() if k in cls.__dataclass_fields__}
+        return cls(**known)
+
+
+@dataclass(frozen=True)
+class EffectorTarget:
+    """A placement an effector should track (soft): 6D for surface effectors, 3D for points."""
+
+    effector: str
+    placement: pin.SE3
+
+
+@dataclass(frozen=True)
+class PostureResult:
+    q: np.ndarray
+    ok: bool
+    reason: str              # "" when ok, else why the posture was rejected
+    com: np.ndarray
+    contact_error: float     # m: largest distance of a contact point from its target
+    min_distance: float      # m: smallest signed distance (self, mat except contacts, other)
+    iterations: int = 0
+    distances: dict = field(default_factory=dict)   # per kind: "self", "obstacle", "other"
+    seconds: float = 0.0
+
+
+@dataclass
+class StepResult:
+    dq: np.ndarray
+    status: str              # "optimal", "relaxed" (soft contacts / slack used) or "failed"
+
+
+# ---------------------------------------------------------------------------- helpers
+
+def _check_q(model, q, name="q"):
+    q = np.asarray(q, dtype=float).ravel()
+    if q.shape != (model.nq,):
+        raise ValueError(f"{name}: expected {model.nq} values, got {q.size}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError(f"{name}: contains NaN or infinite values")
+    return pin.normalize(model, q)
+
+
+def _region_rows(region):
+    """(A, b) of a COM region given as a Polytope (A, b) or an equilibrium Region (A, a)."""
+    if region is None:
+        return None
+    A = np.asarray(getattr(region, "A"), float)
+    b = getattr(region, "b", None)
+    if b is None:
+        b = getattr(region, "a")
+    b = np.asarray(b, float).ravel()
+    if A.ndim != 2 or A.shape[1] not in (2, 3) or A.shape[0] != b.size:
+        raise ValueError("com_polytope: expected A of shape (m, 2) or (m, 3) and b of size m")
+    norms = np.linalg.norm(A, axis=1)
+    norms[norms == 0] = 1.0
+    return A / norms[:, None], b / norms
+
+
+def contact_error(model, data, spec, contact: Contact) -> float:
+    """Largest distance (m) between the effector's contact points and the contact's."""
+    M = data.oMf[spec.frame_id]
+    pts = spec.local_points @ M.rotation.T + M.translation
+    return float(np.max(np.linalg.norm(pts - contact.points, axis=1)))
+
+
+class Kinematics:
+    """Linearisation of one character at a configuration, shared by the tasks of a QP."""
+
+    def __init__(self, scene: CollisionScene, ws: Workspace | None = None):
+        self.scene = scene
+        self.character = scene.character
+        self.model = scene.model
+        self.ws = ws or scene.workspace()
+        self.data = self.ws.data
+        model = self.model
+        driven = sorted(scene.driven)
+        cols = list(range(6))
+        lim = []
+        for j in driven:
+            jm = model.joints[j]
+            if j == 1:
+                continue
+            cols.extend(range(jm.idx_v, jm.idx_v + jm.nv))
+            if jm.nq == 1 and jm.nv == 1:
+                lim.append((len(cols) - 1, jm.idx_q, jm.idx_v))
+        self.cols = np.array(cols, int)          # velocity indices the QP moves
+        self.n = len(cols)
+        self.lim_x = np.array([a for a, _, _ in lim], int)   # their positions in x
+        self.lim_q = np.array([b for _, b, _ in lim], int)
+        self.lim_v = np.array([c for _, _, c in lim], int)
+        self.lower = model.lowerPositionLimit[self.lim_q]
+        self.upper = model.upperPositionLimit[self.lim_q]
+        self.vmax = model.velocityLimit[self.lim_v]
+        self.q = None
+
+    def compute(self, q) -> None:
+        m, d = self.model, self.data
+        self.q = q
+        pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacements(m, d)
+        self.Jcom = pin.jacobianCenterOfMass(m, d, False)[:, self.cols]
+        self.com = d.com[0].copy()
+        self.scene.update(self.ws)
+
+    def frame_task(self, spec, placement: pin.SE3, full6: bool):
+        """(J, e) such that J dq = e moves the frame onto `placement` to first order."""
+        m, d = self.model, self.data
+        M = d.oMf[spec.frame_id]
+        if full6:
+            e = pin.log6(M.actInv(placement)).vector
+            J = pin.getFrameJacobian(m, d, spec.frame_id, pin.LOCAL)
+        else:
+            e = placement.translation - M.translation
+            J = pin.getFrameJacobian(m, d, spec.frame_id, pin.LOCAL_WORLD_ALIGNED)[:3]
+        return J[:, self.cols], e
+
+    def collision_rows(self, query, safety, safety_other, damper, extra_safety=None):
+        """(G, h) with G dq <= h for every near pair: -dd/dq dq <= xi (d - d_s)."""
+        G, h = [], []
+        for p in query.near:
+            ds = safety_other if p.kind == OTHER else safety
+            if extra_safety is not None and extra_safety.get(p.geom) is not None and p.kind == OBSTACLE:
+                ds = max(ds, extra_safety[p.geom])
+            row = distance_jacobian(self.model, self.data, p)[self.cols]
+            if not np.any(row):
+                continue
+            G.append(-row)
+            h.append(damper * (p.distance - ds))
+        if not G:
+            return np.zeros((0, self.n)), np.zeros(0)
+        return np.array(G), np.array(h)
+
+
+def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
+               effector_targets=(), q_post=None, w_post=None, settings: IKSettings,
+               collision=None, lb=None, ub=None, damping_offset=None) -> StepResult:
+    """One linearised QP at kin.q. Returns dq over the full velocity vector (nv)."""
+    s = settings
+    n = kin.n
+    H = np.zeros((n, n))
+    g = np.zeros(n)
+
+    def add(J, e, w):
+        nonlocal H, g
+        Jw = w * J if np.ndim(w) == 0 else (np.asarray(w)[:, None] * J)
+        H += J.T @ Jw
+        g -= Jw.T @ e
+
+    # stance contacts
+    Ec, ec = [], []
+    for spec, contact in contacts:
+        J, e = kin.frame_task(spec, pin.SE3(contact.rotation, contact.translation), spec.is_surface)
+        Ec.append(J)
+        ec.append(e)
+    E = np.vstack(Ec) if Ec else np.zeros((0, n))
+    b = np.concatenate(ec) if ec else np.zeros(0)
+
+    if com_target is not None:
+        add(kin.Jcom, np.asarray(com_target, float) - kin.com, s.w_com)
+    for spec, placement in effector_targets:
+        J, e = kin.frame_task(spec, placement, spec.is_surface)
+        w = s.w_effector if not spec.is_surface else \
+            s.w_effector * np.array([1, 1, 1, s.w_rotation, s.w_rotation, s.w_rotation])
+        add(J, e, w)
+    if q_post is not None:
+        diff = pin.difference(kin.model, kin.q, q_post)[kin.cols]
+        add(np.eye(n), diff, w_post)
+    if damping_offset is None:
+        damping_offset = np.zeros(n)
+    add(np.eye(n), -damping_offset, s.w_damping)
+    H += 1e-9 * np.eye(n)
+
+    C_parts, u_parts = [], []
+    if collision is not None and collision[0].shape[0]:
+        C_parts.append(collision[0])
+        u_parts.append(collision[1])
+    if com_rows is not None:
+        A, bb = com_rows
+        A3 = A if A.shape[1] == 3 else np.hstack([A, np.zeros((A.shape[0], 1))])
+        C_parts.append(A3 @ kin.Jcom)
+        u_parts.append(bb - A3 @ kin.com)
+    C = np.vstack(C_parts) if C_parts else np.zeros((0, n))
+    u = np.concatenate(u_parts) if u_parts else np.zeros(0)
+
+    res = solve_qp(H, g, C, u, E, b, lb, ub)
+    status = "optimal"
+    if not res.ok:
+        # contacts as heavy tasks, slack on every inequality row
+        m = C.shape[0]
+        H2 = np.zeros((n + m, n + m))
+        H2[:n, :n] = H + s.w_soft_contact * E.T @ E
+        H2[n:, n:] = s.w_slack * np.eye(m)
+        g2 = np.concatenate([g - s.w_soft_contact * E.T @ b, np.zeros(m)])
+        C2 = np.hstack([C, -np.eye(m)]) if m else np.zeros((0, n))
+        lb2 = None if lb is None else np.concatenate([lb, np.zeros(m)])
+        ub2 = None if ub is None else np.concatenate([ub, np.full(m, 1e20)])
+        if lb2 is None and m:
+            lb2 = np.concatenate([np.full(n, -1e20), np.zeros(m)])
+        res = solve_qp(H2, g2, C2, u, None, None, lb2, ub2)
+        status = "relaxed"
+        if not res.ok:
+            return StepResult(np.zeros(kin.model.nv), "failed")
+    dq = np.zeros(kin.model.nv)
+    dq[kin.cols] = res.x[:n]
+    return StepResult(dq, status)
+
+
+def joint_bounds(kin: Kinematics, q, step: float | None, limit_margin: float,
+                 velocity=None, offset=None):
+    """Bounds on x: joint limits, and either a trust region `step` or per-frame velocity."""
+    n = kin.n
+    lb = np.full(n, -1e20)
+    ub = np.full(n, 1e20)
+    if step is not None:
+        lb[:] = -step
+        ub[:] = step
+    if velocity is not None:
+        off = np.zeros(n) if offset is None else offset
+        lb[kin.lim_x] = np.maximum(lb[kin.lim_x], -velocity - off[kin.lim_x])
+        ub[kin.lim_x] = np.minimum(ub[kin.lim_x], velocity - off[kin.lim_x])
+    qj = q[kin.lim_q]
+    lb[kin.lim_x] = np.maximum(lb[kin.lim_x], kin.lower + limit_margin - qj)
+    ub[kin.lim_x] = np.minimum(ub[kin.lim_x], kin.upper - limit_margin - qj)
+    lb = np.minimum(lb, ub)
+    return lb, ub
+
+
+def posture_weights(kin: Kinematics, settings: IKSettings, keep=(), w_keep: float = 1.0):
+    """Per-dof posture weights: base translation free, base rotation toward upright,
+    joints toward the reference, the joints of limbs in `keep` held strongly."""
+    w = np.full(kin.n, settings.w_posture)
+    w[:3] = 0.0
+    w[3:6] = settings.w_base_rotation
+    if keep:
+        model = kin.model
+        col_of = {v: i for i, v in enumerate(kin.cols)}
+        for e in keep:
+            for jn in kin.character.effector(e).joints:
+                jm = model.joints[model.getJointId(jn)]
+                for v in range(jm.idx_v, jm.idx_v + jm.nv):
+                    if v in col_of:
+                        w[col_of[v]] = w_keep
+    return w
+
+
+def posture_reference(character, q_base_from, q_joints_from=None) -> np.ndarray:
+    """The character's reference posture with the base of `q_base_from` made upright."""
+    q = character.q_ref.copy() if q_joints_from is None else np.asarray(q_joints_from, float).copy()
+    q[:3] = q_base_from[:3]
+    R = pin.Quaternion(q_base_from[3:7]).normalized().toRotationMatrix()
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    q[3:7] = pin.Quaternion(pin.rpy.rpyToMatrix(0.0, 0.0, yaw)).coeffs()
+    return q
+
+
+# ---------------------------------------------------------------------------- postures
+
+def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=None,
+                  com_polytope=None, obstacles=(), other=None, free_effectors=(),
+                  lift=None, lift_clearance: float = 0.05, max_iter: int = 60,
+                  com_tolerance: float = 2e-3, contact_tolerance: float = 1e-3,
+                  time_budget: float = 0.25, scene: CollisionScene | None = None) -> PostureResult:
+    """A static whole-body posture with every contact of `contacts` satisfied.
+
+    - contacts: the Phase to realise (surface contacts 6D, i.e. flat with the given yaw;
+      point contacts 3D);
+    - com_target: a world point the COM must reach (within `com_tolerance`), and/or
+      com_polytope: a region ({x: A x <= b} with A of 2 (xy) or 3 columns; a
+      planner.polytopes.Polytope or an equilibrium Region) the COM must lie in;
+    - obstacles (the mat), other = (character name, q) or None: the posture keeps clear of
+      them and of itself; the bodies of contact effectors may touch support obstacles;
+    - free_effectors: effectors without contact whose limb may move freely; the limbs of
+      other effectors without contact keep their joints from q_init (a raised limb stays
+      raised, Talos's hands stay by its side);
+    - lift: an effector without contact that must end at least `lift_clearance` from the
+      obstacles (a limb being lifted off the mat); it is free as well.
+
+    Returns a PostureResult; `ok` is decided from an independent final check (contact
+    points, COM, joint limits, exact signed distances), with the reason when it fails.
+    """
+    t_start = time.perf_counter()
+    if scene is None:
+        scene = CollisionScene(character_name, obstacles, other)
+    ch = scene.character
+    model = ch.model
+    q = _check_q(model, q_init, "q_init")
+    if not isinstance(contacts, Phase):
+        raise TypeError("contacts: expected a planner.contacts.Phase")
+    specs = [(ch.effector(c.effector), c) for c in contacts.contacts]
+    if com_target is not None:
+        com_target = np.asarray(com_target, float).ravel()
+        if com_target.shape != (3,) or not np.all(np.isfinite(com_target)):
+            raise ValueError("com_target: expected 3 finite numbers")
+    rows = _region_rows(com_polytope)
+    free = set(free_effectors)
+    if lift is not None:
+        ch.effector(lift)
+        if lift in contacts.effectors:
+            raise ValueError(f"lift: {lift!r} is also in contact")
+        free.add(lift)
+    for e in free:
+        ch.effector(e)
+    # Levenberg-Marquardt-like: a light damping lets the posture regularisation converge
+    # in a few Gauss-Newton steps instead of creeping toward it.
+    settings = replace(IKSettings.for_character(ch), w_damping=1e-6)
+    kin = Kinematics(scene)
+    exempt = scene.exempt_mask(contacts.effectors)
+    extra = None
+    if lift is not None:
+        extra = {int(i): lift_clearance for i in scene.body_indices(ch.effector(lift).bodies)}
+    keep = [e for e in ch.effector_names if e not in contacts.effectors and e not in free]
+    w_post = posture_weights(kin, settings, keep=keep)
+    q_post = posture_reference(ch, q, None)
+    q_post[7:] = ch.q_ref[7:]
+    for e in keep:          # held limbs are regularised toward where they are
+        for jn in ch.effector(e).joints:
+            jm = model.joints[model.getJointId(jn)]
+            q_post[jm.idx_q:jm.idx_q + jm.nq] = q[jm.idx_q:jm.idx_q + jm.nq]
+    margin = max(settings.influence, lift_clearance + settings.influence if lift else 0.0)
+
+    it = 0
+    best_err = np.inf
+    stall = 0
+    for it in range(1, max_iter + 1):
+        kin.compute(q)
+        query = scene.query(kin.ws, margin, exempt=exempt, minimum=False)
+        G, h = kin.collision_rows(query, settings.safety, settings.safety_other, 0.8, extra)
+        lb, ub = joint_bounds(kin, q, 0.25, settings.limit_margin)
+        step = solve_step(kin, contacts=specs, com_target=com_target, com_rows=rows,
+                          q_post=q_post, w_post=w_post, settings=settings, collision=(G, h),
+                          lb=lb, ub=ub)
+        if step.status == "failed":
+            break
+        q = pin.integrate(model, q, step.dq)
+        err = max([contact_error(model, kin.data, sp, c) for sp, c in specs] or [0.0])
+        com_err = 0.0 if com_target is None else float(np.linalg.norm(kin.com - com_target))
+        # Errors are measured before the step just taken; after a small unrelaxed step they
+        # are smaller still (the linearisation error is second order in the step). The
+        # posture regularisation is left unconverged: it only shapes the null space.
+        moved = float(np.max(np.abs(step.dq)))
+        if (err < 0.1 * contact_tolerance and com_err < 0.1 * com_tolerance and moved < 0.02
+                and step.status == "optimal"):
+            break
+        # stalled far from the contacts: unreachable, stop early
+        score = err + com_err
+        if score < 0.9 * best_err:
+            best_err, stall = score, 0
+        else:
+            stall += 1
+            if stall >= 6:
+                break
+        if time.perf_counter() - t_start > time_budget:
+            break
+    return _check_posture(scene, kin, q, specs, contacts, com_target, rows, com_tolerance,
+                          contact_tolerance, exempt, extra, it, t_start)
+
+
+def _check_posture(scene, kin, q, specs, contacts, com_target, rows, com_tol, contact_tol,
+                   exempt, extra, iterations, t_start) -> PostureResult:
+    model = scene.model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    com = pin.centerOfMass(model, data, q).copy()
+    errs = {c.effector: contact_error(model, data, sp, c) for sp, c in specs}
+    err = max(errs.values(), default=0.0)
+    ws = scene.workspace()
+    scene.update(ws, q)
+    r = scene.query(ws, 0.0, exempt=exempt)
+    dist = {k: float(r.minimum[k]) for k in KINDS}
+    min_d = min(dist.values())
+    reason = ""
+    if err > contact_tol:
+        worst = max(errs, key=errs.get)
+        reason = f"{worst} cannot reach its contact ({1000 * errs[worst]:.1f} mm off)"
+    elif com_target is not None and np.linalg.norm(com - com_target) > com_tol:
+        reason = f"COM cannot reach its target ({1000 * np.linalg.norm(com - com_target):.1f} mm off)"
+    elif rows is not None and np.max(rows[0] @ com[: rows[0].shape[1]] - rows[1]) > 1e-4:
+        reason = "COM outside its region"
+    elif np.any(q[kin.lim_q] < kin.lower - 1e-6) or np.any(q[kin.lim_q] > kin.upper + 1e-6):
+        reason = "joint limits exceeded"
+    else:
+        for kind, what in ((OTHER, "the other character"), (OBSTACLE, "an obstacle"), (SELF, "itself")):
+            if dist[kind] < -1e-4:
+                p = r.closest[kind]
+                reason = f"{p.body} collides with {what} ({p.other_body}, {1000 * dist[kind]:.1f} mm)"
+                break
+    if not reason and extra:
+        r2 = scene.query(ws, 0.0, geoms=np.array(sorted(extra)), kinds=(OBSTACLE,))
+        lifted = r2.minimum[OBSTACLE]
+        need = min(extra.values())
+        if lifted < need - 1e-3:
+            reason = f"lifted effector only {1000 * lifted:.0f} mm clear of the mat"
+    return PostureResult(q=q, ok=not reason, reason=reason, com=com, contact_error=err,
+                         min_distance=min_d, iterations=iterations, distances=dist,
+                         seconds=time.perf_counter() - t_start)
+
+
+# ---------------------------------------------------------------------------- frames
+
+@dataclass
+class FrameResult:
+    q: np.ndarray
+    status: str             # "optimal", "relaxed", "failed"
+    iterations: int
+    com: np.ndarray
+    query: object           # collision query at the returned q's predecessor (last linearisation)
+
+
+class FrameIK:
+    """Differential IK of one character along a motion, one `step` per animation frame.
+
+    Not thread-safe (it owns a Pinocchio workspace): build one per motion.
+    """
+
+    def __init__(self, scene: CollisionScene, dt: float, settings: IKSettings | None = None,
+                 max_newton: int = 3):
+        self.scene = scene
+        self.dt = float(dt)
+        self.settings = settings or IKSettings.for_character(scene.character)
+        self.kin = Kinematics(scene)
+        self.max_newton = max_newton
+        self.iterations = 0
+        self.qp_status = {"optimal": 0, "relaxed": 0, "failed": 0}
+
+    def step(self, q_prev, contacts, com_ref, effector_targets=(), q_post=None, w_post=None,
+             exempt=None) -> FrameResult:
+        """Next frame from q_prev: contacts [(spec, Contact)] held, COM toward com_ref,
+        effector_targets [(spec, SE3)] tracked, posture toward q_post (weights w_post).
+
+        Newton iterations stop once the residuals, evaluated at the new configuration, are
+        under the tolerances; that evaluation is the linearisation the next frame starts
+        from, so it is not wasted.
+        """
+        s = self.settings
+        kin = self.kin
+        model = kin.model
+        q = q_prev
+        if kin.q is None or not np.array_equal(kin.q, q):
+            kin.compute(q)
+        status = "optimal"
+        offset = np.zeros(kin.n)
+        query = None
+        k = 0
+        for k in range(1, self.max_newton + 1):
+            query = self.scene.query(kin.ws, s.influence, exempt=exempt, minimum=False)
+            G, h = kin.collision_rows(query, s.safety, s.safety_other, s.damper)
+            lb, ub = joint_bounds(kin, q, None, s.limit_margin, velocity=kin.vmax * self.dt,
+                                  offset=offset)
+            res = solve_step(kin, contacts=contacts, com_target=com_ref,
+                             effector_targets=effector_targets, q_post=q_post, w_post=w_post,
+                             settings=s, collision=(G, h), lb=lb, ub=ub, damping_offset=offset)
+            self.qp_status[res.status] += 1
+            if res.status == "failed":
+                status = "failed"
+                break
+            if res.status == "relaxed":
+                status = "relaxed"
+            q = pin.integrate(model, q, res.dq)
+            offset = offset + res.dq[kin.cols]
+            kin.compute(q)
+            if not self._needs_more(kin, contacts, com_ref, effector_targets):
+                break
+        self.iterations += k
+        return FrameResult(q, status, k, kin.com, query)
+
+    def _needs_more(self, kin, contacts, com_ref, targets) -> bool:
+        s = self.settings
+        d = kin.data
+        for spec, c in contacts:
+            if contact_error(kin.model, d, spec, c) > s.contact_tolerance:
+                return True
+        if com_ref is not None and np.linalg.norm(kin.com - com_ref) > s.com_tolerance:
+            return True
+        for spec, M in targets:
+            if np.linalg.norm(d.oMf[spec.frame_id].translation - M.translation) > s.effector_tolerance:
+                return True
+        return False

@@ -1,0 +1,192 @@
+"""Distance queries of planner.collision checked against brute force over every pair with coal."""
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from planner.characters import load_character
+from planner.collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, distance_jacobian,
+                               mat_obstacle, segment_distances)
+
+
+def _world_bodies(ch, q):
+    data = ch.model.createData()
+    gdata = pin.GeometryData(ch.collision_model)
+    pin.updateGeometryPlacements(ch.model, data, ch.collision_model, gdata, q)
+    return [(go.name, go.geometry, pin.SE3(gdata.oMg[i]))
+            for i, go in enumerate(ch.collision_model.geometryObjects)]
+
+
+def _distance(g1, M1, g2, M2):
+    return coal.distance(g1, M1, g2, M2, coal.DistanceRequest(), coal.DistanceResult())
+
+
+def _nearest_driven(ch, joint):
+    """The body's rigid group once the joints outside the effector chains are locked."""
+    driven = set()
+    for spec in ch.effectors.values():
+        j = ch.model.frames[spec.frame_id].parentJoint
+        while j > 0:
+            driven.add(j)
+            j = ch.model.parents[j]
+    while joint > 0 and joint not in driven:
+        joint = ch.model.parents[joint]
+    return joint
+
+
+def brute_self(ch, q):
+    bodies = _world_bodies(ch, q)
+    gm = ch.collision_model
+    out = {}
+    for p in gm.collisionPairs:
+        ga, gb = gm.geometryObjects[p.first], gm.geometryObjects[p.second]
+        if _nearest_driven(ch, ga.parentJoint) == _nearest_driven(ch, gb.parentJoint):
+            continue    # no driven joint between them: a constant distance
+        (na, a, Ma), (nb, b, Mb) = bodies[p.first], bodies[p.second]
+        out[(na, nb)] = _distance(a, Ma, b, Mb)
+    return out
+
+
+def brute_fixed(ch, q, others, skip=()):
+    """others: [(name, geometry, SE3)]; skip: body names of ch left out."""
+    out = {}
+    for na, a, Ma in _world_bodies(ch, q):
+        if na in skip:
+            continue
+        for nb, b, Mb in others:
+            out[(na, nb)] = _distance(a, Ma, b, Mb)
+    return out
+
+
+def random_posture(ch, rng, spread):
+    q = ch.q_ref.copy()
+    lo, hi = ch.model.lowerPositionLimit[7:], ch.model.upperPositionLimit[7:]
+    q[7:] = np.clip(q[7:] + rng.normal(0.0, spread, ch.model.nq - 7), lo, hi)
+    return q
+
+
+@pytest.fixture(scope="module")
+def mat():
+    return mat_obstacle(1.5, 1.0, 0.02)
+
+
+def test_mat_top_face_is_the_ground_plane(mat):
+    ball = coal.Sphere(0.1)
+    for z in (0.3, 0.12, 0.05):
+        d = _distance(ball, pin.SE3(np.eye(3), np.array([0.4, -0.2, z])), mat.geometry, mat.placement)
+        assert d == pytest.approx(z - 0.1, abs=1e-6)
+    with pytest.raises(ValueError, match="thickness"):
+        mat_obstacle(1.0, 1.0, 0.0)
+
+
+def test_segment_distances_match_dense_sampling():
+    rng = np.random.default_rng(3)
+    P = rng.normal(size=(4, 300, 3))
+    P[1][:30] = P[0][:30]          # point against segment
+    P[3][30:60] = P[2][30:60]      # segment against point
+    P[3][60:90] = P[2][60:90] + (P[1][60:90] - P[0][60:90])  # parallel
+    s = np.linspace(0.0, 1.0, 201)
+    got = segment_distances(*P)
+    for i in range(300):
+        A = P[0][i] + s[:, None] * (P[1][i] - P[0][i])
+        B = P[2][i] + s[:, None] * (P[3][i] - P[2][i])
+        # the exact distance is below any sampled distance, and close to the best sample
+        diff = np.linalg.norm(A[:, None] - B[None], axis=2).min()
+        assert got[i] <= diff + 1e-9
+        # sampling every 1/200 of each segment misses the true closest points by at most that
+        assert got[i] >= diff - (np.linalg.norm(P[1][i] - P[0][i]) + np.linalg.norm(P[3][i] - P[2][i])) / 200 - 1e-9
+
+
+@pytest.mark.parametrize("name", ["talos", "hyq"])
+def test_minimum_and_near_pairs_match_brute_force(name, mat):
+    ch = load_character(name)
+    other = load_character("hyq" if name == "talos" else "talos")
+    q_other = other.q_ref.copy()
+    q_other[0] = 0.85
+    q_other[3:7] = [0.0, 0.0, 1.0, 0.0]       # facing back, 85 cm ahead
+    scene = CollisionScene(name, [mat], (other.name, q_other))
+    ws = scene.workspace()
+    contact = ch.reference_contacts
+    exempt_names = {b for e in contact for b in ch.effector(e).bodies}
+    other_bodies = [(f"{other.name}/{n}", g, M) for n, g, M in _world_bodies(other, q_other)]
+    rng = np.random.default_rng(11)
+    margin = 0.04
+    q = ch.q_ref.copy()
+    for k in range(8):
+        # a random walk, so the temporal-coherence bounds of the workspace are exercised
+        q = random_posture(ch, rng, 0.15) if k % 3 == 0 else \
+            pin.integrate(ch.model, q, np.r_[np.zeros(6), rng.normal(0, 0.05, ch.model.nv - 6)])
+        scene.update(ws, q)
+        res = scene.query(ws, margin, exempt=scene.exempt_mask(contact))
+        truth = {SELF: brute_self(ch, q),
+                 OBSTACLE: brute_fixed(ch, q, [(mat.name, mat.geometry, mat.placement)], skip=exempt_names),
+                 OTHER: brute_fixed(ch, q, other_bodies)}
+        for kind in KINDS:
+            assert res.minimum[kind] == pytest.approx(min(truth[kind].values()), abs=1e-6), kind
+            want = {pair for pair, d in truth[kind].items() if d < margin}
+            got = {(p.body, p.other_body) for p in res.near if p.kind == kind}
+            got |= {(b, a) for a, b in got} if kind == SELF else set()
+            assert want <= got, (kind, want - got)
+        for p in res.near:
+            assert p.distance < margin
+            assert np.linalg.norm(p.normal) == pytest.approx(1.0)
+            # witness points: their gap along the normal is the signed distance
+            assert float(p.normal @ (p.point - p.other_point)) == pytest.approx(p.distance, abs=1e-6)
+
+
+def test_contact_bodies_are_exempt_from_the_mat_only(mat):
+    ch = load_character("hyq")
+    q_other = ch.q_ref.copy()
+    q_other[1] = 0.0
+    scene = CollisionScene("hyq", [mat])
+    ws = scene.workspace()
+    q = ch.q_ref.copy()
+    scene.update(ws, q)
+    everything = scene.query(ws, 0.0)
+    assert everything.minimum[OBSTACLE] < -0.01      # foot spheres sink into the mat at contact
+    allowed = scene.query(ws, 0.0, exempt=scene.exempt_mask(ch.reference_contacts))
+    assert allowed.minimum[OBSTACLE] > 0.05
+    # the same feet are not exempt from another character
+    scene2 = CollisionScene("hyq", [mat], ("hyq", q_other))
+    ws2 = scene2.workspace()
+    scene2.update(ws2, q)
+    r = scene2.query(ws2, 0.0, exempt=scene2.exempt_mask(ch.reference_contacts))
+    assert r.minimum[OTHER] < -0.1
+
+
+def test_distance_jacobian_matches_finite_differences(mat):
+    ch = load_character("talos")
+    scene = CollisionScene("talos", [mat])
+    ws = scene.workspace()
+    rng = np.random.default_rng(5)
+    q = random_posture(ch, rng, 0.2)
+    data = ws.data
+    pin.computeJointJacobians(ch.model, data, q)
+    scene.update(ws)
+    res = scene.query(ws, 0.08, exempt=scene.exempt_mask(ch.reference_contacts), minimum=False)
+    checked = 0
+    for p in res.near:
+        if p.distance < 0.005:
+            continue  # at contact or penetrating: witness points jump, no derivative
+        row = distance_jacobian(ch.model, data, p)
+        v = rng.normal(size=ch.model.nv)
+        v /= np.linalg.norm(v)
+        eps = 1e-5
+        body = scene.body_indices([p.body])[0]
+        ws2 = scene.workspace()
+        scene.update(ws2, pin.integrate(ch.model, q, eps * v))
+        plus = scene.query(ws2, 1.0, geoms=[body], minimum=True, kinds=(p.kind,))
+        if p.kind == SELF:
+            d_plus = [x.distance for x in plus.near if {x.body, x.other_body} == {p.body, p.other_body}][0]
+        else:
+            d_plus = [x.distance for x in plus.near if x.body == p.body and x.other_body == p.other_body][0]
+        assert (d_plus - p.distance) / eps == pytest.approx(row @ v, abs=2e-3, rel=5e-2)
+        checked += 1
+    assert checked >= 3
+
+
+def test_bad_other_is_a_clear_error(mat):
+    with pytest.raises(ValueError, match="other"):
+        CollisionScene("talos", [mat], ("hyq", np.zeros(3)))
+    with pytest.raises(KeyError, match="unknown character"):
+        CollisionScene("talos", [mat], ("robot_that_is_not_there", np.zeros(3)))

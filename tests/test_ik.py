@@ -1,0 +1,183 @@
+"""Target postures and per-frame IK, checked with forward kinematics and coal in the test."""
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from planner.characters import load_character
+from planner.collision import mat_obstacle
+from planner.contacts import Phase, point_contact, surface_contact
+from planner.ik import solve_posture
+from planner.polytopes import Polytope
+
+MAT = mat_obstacle(2.0, 2.0, 0.02)
+
+
+def fk(ch, q):
+    data = ch.model.createData()
+    pin.framesForwardKinematics(ch.model, data, q)
+    return data
+
+
+def reference_phase(ch):
+    data = fk(ch, ch.q_ref)
+    contacts = []
+    for e in ch.reference_contacts:
+        spec = ch.effector(e)
+        M = data.oMf[spec.frame_id]
+        R = np.eye(3)
+        yaw = np.arctan2(M.rotation[1, 0], M.rotation[0, 0])
+        R[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+        t = M.translation.copy()
+        t[2] = 0.0
+        if spec.is_surface:
+            contacts.append(surface_contact(e, R, t, *spec.half_size, spec.friction))
+        else:
+            contacts.append(point_contact(e, R, t, spec.friction))
+    return Phase(tuple(contacts))
+
+
+def bodies_world(ch, q):
+    data = ch.model.createData()
+    gdata = pin.GeometryData(ch.collision_model)
+    pin.updateGeometryPlacements(ch.model, data, ch.collision_model, gdata, q)
+    return [(go.name, go.geometry, pin.SE3(gdata.oMg[i])) for i, go in enumerate(ch.collision_model.geometryObjects)]
+
+
+def min_distance_to(ch, q, geometry, placement, skip=()):
+    return min(coal.distance(g, M, geometry, placement, coal.DistanceRequest(), coal.DistanceResult())
+               for n, g, M in bodies_world(ch, q) if n not in skip)
+
+
+def min_self_distance(ch, q):
+    data = ch.model.createData()
+    gdata = pin.GeometryData(ch.collision_model)
+    pin.computeDistances(ch.model, data, ch.collision_model, gdata, q)
+    return min(r.min_distance for r in gdata.distanceResults)
+
+
+def min_between(ch_a, qa, ch_b, qb):
+    others = bodies_world(ch_b, qb)
+    return min(coal.distance(g, M, g2, M2, coal.DistanceRequest(), coal.DistanceResult())
+               for _, g, M in bodies_world(ch_a, qa) for _, g2, M2 in others)
+
+
+def contact_points_error(ch, q, contact):
+    spec = ch.effector(contact.effector)
+    M = fk(ch, q).oMf[spec.frame_id]
+    pts = spec.local_points @ M.rotation.T + M.translation
+    return np.max(np.linalg.norm(pts - contact.points, axis=1))
+
+
+def within_limits(ch, q):
+    lo, hi = ch.model.lowerPositionLimit[7:], ch.model.upperPositionLimit[7:]
+    return np.all(q[7:] >= lo - 1e-9) and np.all(q[7:] <= hi + 1e-9)
+
+
+def com_of(ch, q):
+    return pin.centerOfMass(ch.model, ch.model.createData(), q)
+
+
+def contact_bodies(ch, phase):
+    return {b for e in phase.effectors for b in ch.effector(e).bodies}
+
+
+def test_hyq_steps_a_foot_forward_with_its_com_on_target():
+    ch = load_character("hyq")
+    phase = reference_phase(ch)
+    c = phase.contact("lf_foot")
+    target = phase.with_contact(point_contact("lf_foot", c.rotation, c.translation + [0.12, 0.03, 0.0], 0.6))
+    com_goal = com_of(ch, ch.q_ref) + [0.04, -0.02, -0.03]
+    res = solve_posture("hyq", ch.q_ref, target, com_target=com_goal, obstacles=[MAT])
+    assert res.ok, res.reason
+    for contact in target.contacts:
+        assert contact_points_error(ch, res.q, contact) < 1e-3
+    assert np.linalg.norm(com_of(ch, res.q) - com_goal) < 2e-3
+    assert within_limits(ch, res.q)
+    assert min_distance_to(ch, res.q, MAT.geometry, MAT.placement, contact_bodies(ch, target)) >= 0.0
+    assert min_self_distance(ch, res.q) >= 0.0
+
+
+def test_talos_puts_a_hand_flat_on_the_mat():
+    ch = load_character("talos")
+    phase = reference_phase(ch)
+    hand = surface_contact("left_hand", np.eye(3), [0.45, 0.25, 0.0], 0.035, 0.05, 0.6)
+    target = phase.with_contact(hand)
+    com_goal = np.array([0.1, 0.05, 0.65])
+    res = solve_posture("talos", ch.q_ref, target, com_target=com_goal, obstacles=[MAT])
+    assert res.ok, res.reason
+    for contact in target.contacts:
+        assert contact_points_error(ch, res.q, contact) < 1e-3   # 4 corners: flat and placed
+    M = fk(ch, res.q).oMf[ch.effector("left_hand").frame_id]
+    assert M.rotation[:, 2] @ [0, 0, 1] > np.cos(np.radians(0.5))
+    assert np.linalg.norm(com_of(ch, res.q) - com_goal) < 2e-3
+    assert within_limits(ch, res.q)
+    assert min_distance_to(ch, res.q, MAT.geometry, MAT.placement, contact_bodies(ch, target)) >= 0.0
+    assert min_self_distance(ch, res.q) >= 0.0
+
+
+def test_unreachable_contact_fails_with_a_reason_naming_the_effector():
+    ch = load_character("talos")
+    phase = reference_phase(ch)
+    c = phase.contact("right_foot")
+    far = phase.with_contact(surface_contact("right_foot", c.rotation, c.translation + [1.5, 0.0, 0.0], 0.1, 0.065, 0.6))
+    res = solve_posture("talos", ch.q_ref, far, com_target=com_of(ch, ch.q_ref), obstacles=[MAT])
+    assert not res.ok
+    assert "right_foot" in res.reason
+    assert res.seconds < 1.0
+
+
+def test_com_region_is_respected():
+    ch = load_character("hyq")
+    phase = reference_phase(ch)
+    # COM x must be >= 0.12: a half-space in the horizontal plane (2 columns)
+    region = Polytope(np.array([[-1.0, 0.0]]), np.array([-0.12]))
+    res = solve_posture("hyq", ch.q_ref, phase, com_polytope=region, obstacles=[MAT])
+    assert res.ok, res.reason
+    assert com_of(ch, res.q)[0] >= 0.12 - 1e-4
+    for contact in phase.contacts:
+        assert contact_points_error(ch, res.q, contact) < 1e-3
+
+
+def test_lifted_foot_clears_the_mat():
+    ch = load_character("hyq")
+    phase = reference_phase(ch)
+    rest = phase.without("lf_foot")
+    com_goal = com_of(ch, ch.q_ref) + [-0.08, -0.08, 0.0]
+    res = solve_posture("hyq", ch.q_ref, rest, com_target=com_goal, obstacles=[MAT], lift="lf_foot")
+    assert res.ok, res.reason
+    lifted = set(ch.effector("lf_foot").bodies)
+    clearance = min(coal.distance(g, M, MAT.geometry, MAT.placement, coal.DistanceRequest(), coal.DistanceResult())
+                    for n, g, M in bodies_world(ch, res.q) if n in lifted)
+    assert clearance >= 0.05 - 1e-3
+
+
+def test_posture_keeps_clear_of_the_other_character():
+    talos, hyq = load_character("talos"), load_character("hyq")
+    q_hyq = hyq.q_ref.copy()
+    q_hyq[0] = 0.75          # HyQ's hind legs 38 cm in front of Talos
+    phase = reference_phase(talos)
+    com_goal = com_of(talos, talos.q_ref) + [0.05, 0.0, -0.1]
+    res = solve_posture("talos", talos.q_ref, phase, com_target=com_goal, obstacles=[MAT], other=("hyq", q_hyq))
+    assert res.ok, res.reason
+    assert min_between(talos, res.q, hyq, q_hyq) >= 0.0
+    assert res.distances["other"] == pytest.approx(min_between(talos, res.q, hyq, q_hyq), abs=1e-6)
+    # a posture that would have to go through HyQ is refused, not returned as if valid
+    c = phase.contact("right_foot")
+    into = phase.with_contact(surface_contact("right_foot", c.rotation, [0.38, -0.32, 0.0], 0.1, 0.065, 0.6))
+    res2 = solve_posture("talos", talos.q_ref, into, com_target=com_goal, obstacles=[MAT], other=("hyq", q_hyq))
+    if res2.ok:
+        assert min_between(talos, res2.q, hyq, q_hyq) >= 0.0
+    else:
+        assert res2.reason
+
+
+def test_bad_inputs_are_clear_errors():
+    ch = load_character("hyq")
+    phase = reference_phase(ch)
+    with pytest.raises(ValueError, match="q_init"):
+        solve_posture("hyq", np.zeros(5), phase)
+    with pytest.raises(ValueError, match="com_target"):
+        solve_posture("hyq", ch.q_ref, phase, com_target=[0.0, np.nan, 0.5])
+    with pytest.raises(KeyError, match="no effector"):
+        solve_posture("hyq", ch.q_ref, phase.without("lf_foot"), lift="tail")
