@@ -1,4 +1,5 @@
-"""A real `twister serve` in a subprocess, for tests that need real concurrency or a kill -9."""
+"""A real `twister serve` in a subprocess (its own process group), for the tests that need real
+concurrency or a kill -9, and for the service benchmark."""
 from __future__ import annotations
 
 import os
@@ -7,10 +8,10 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.request
 
-import httpx
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def free_port() -> int:
@@ -20,15 +21,16 @@ def free_port() -> int:
 
 
 class LiveServer:
-    def __init__(self, db, workers: int = 2, port: int | None = None):
+    def __init__(self, db, workers: int = 2, port: int | None = None, log_path=None):
         self.db, self.workers = str(db), workers
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc: subprocess.Popen | None = None
+        self.log_path = log_path
 
     def start(self, timeout: float = 60.0) -> "LiveServer":
         env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        self.log = open(self.db + f".{self.port}.log", "ab")
+        self.log = open(self.log_path or self.db + f".{self.port}.log", "ab")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "planner.cli", "serve", "--port", str(self.port), "--db", self.db,
              "--workers", str(self.workers), "--log-level", "warning"],
@@ -38,9 +40,10 @@ class LiveServer:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"server exited with {self.proc.returncode}; see {self.log.name}")
             try:
-                if httpx.get(self.url + "/healthz", timeout=1.0).status_code == 200:
-                    return self
-            except httpx.HTTPError:
+                with urllib.request.urlopen(self.url + "/healthz", timeout=1.0) as resp:
+                    if resp.status == 200:
+                        return self
+            except OSError:
                 pass
             time.sleep(0.1)
         raise RuntimeError("server did not start")

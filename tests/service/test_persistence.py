@@ -7,7 +7,7 @@ import time
 import httpx
 import pytest
 
-from live import LiveServer
+from server.process import LiveServer
 
 
 def _bearer(token):
