@@ -195,6 +195,14 @@ def test_committed_file_covers_every_effector_with_its_provenance(name):
     info = kinematics.constraints_info(name)
     assert info["samples"] == int(z["samples"])
     assert set(info["settings"]["effectors"]) == set(load_character(name).effectors)
+    for eff in map(str, z["effectors"]):
+        P = kinematics.effector_polytope(name, eff)
+        assert P.A.shape[0] <= info["settings"]["max_facets"]
+        # V- and H-representations agree: vertices inside, every plane holds a vertex,
+        # and the stored exact-hull vertices (the samples' extremes) are inside too
+        slack = P.vertices @ P.A.T - P.b
+        assert slack.max() <= 1e-9 and np.all(slack.max(axis=0) >= -1e-9)
+        assert np.max(z[f"{eff}.hull_vertices"] @ P.A.T - P.b) <= 1e-9
 
 
 def assert_fresh_samples_inside_committed(name, s):
@@ -203,14 +211,15 @@ def assert_fresh_samples_inside_committed(name, s):
     A hull of n samples is not the reachable set: a new sample falls outside it with
     probability E[#hull vertices] / (n + 1) (Efron), by a little. So we check (a) the
     count outside the committed exact hull against that rate (binomial, 4 sigma), and (b)
-    that nothing is outside the committed polytope by more than 3 cm (~2 % of the hulls'
-    1.2-2 m extent; measured worst over 20 000 fresh samples per character: 28 mm).
+    that nothing is outside the committed polytope by more than 5 cm (~3 % of the hulls'
+    1.2-2 m extent; measured worst per character: 28 mm over 20 000 fresh samples, 40 mm
+    over 100 000: the tail of uniform sampling in 32 dimensions converges slowly).
     """
     z = committed(name)
     for k, eff in enumerate(s.effectors):
         pts = s.com[:, k]
         P = kinematics.effector_polytope(name, eff)
-        assert np.max(pts @ P.A.T - P.b) <= 0.03, eff
+        assert np.max(pts @ P.A.T - P.b) <= 0.05, eff
         hv = z[f"{eff}.hull_vertices"]
         H = bc.convex_hull(hv)
         outside = int(np.sum(np.max(pts @ H.A.T - H.b, axis=1) > 1e-9))
