@@ -172,3 +172,28 @@ def static_com_target(phase: Phase, polytope: Polytope, mass: float, near) -> np
         if r.ok:
             return r.x.copy()
     return None
+
+
+def com_region(phase: Phase, polytope: Polytope, mass: float, depth: float | None = None,
+               margin: float = COM_MARGINS[0]) -> Polytope | None:
+    """Static COMs within reach, kept `margin` (m) inside the support region and the
+    kinematic polytope -- or half the intersection's depth when it is shallower.
+
+    Handed to the IK as a COM region rather than a point: the COM height is then the
+    posture's choice (a wide stance or a hand on the mat lowers it), not a guess.
+    Returns None when the intersection is empty.
+    """
+    from planner.equilibrium import support_region
+
+    region = support_region(phase, mass)
+    if region.empty:
+        return None
+    if depth is None:
+        depth, _ = intersection_depth(region, polytope)
+    if depth < DEPTH_TOL:
+        return None
+    m = min(margin, max(depth, 0.0) / 2.0)
+    A = np.vstack([region.A, polytope.A])
+    norms = _row_norms(A)
+    b = np.concatenate([region.a, polytope.b]) / norms - m
+    return Polytope(A / norms[:, None], b)

@@ -146,3 +146,134 @@ def test_static_com_target_is_none_when_no_com_can_be_held():
     K = Polytope(A, np.array([2.0, 2.0, 1.0, -1.0, 1.0, 0.0]))   # x in [1, 2]: off the segment
     assert cp.static_com_target(ph, K, ch.mass, [1.5, 0.0, 0.5]) is None
     assert static_com_lp(ph, ch.mass, K) is None
+
+
+# ---------------------------------------------------------------------------
+# whole-body target postures, checked independently
+
+
+def independent_collisions(ch, q, contact_effectors, mat, other_name, other_q):
+    """Signed distances by pinocchio's own computeDistances / computeCollisions on freshly
+    built geometry: the character's self pairs, its bodies vs the mat (except the bodies of
+    effectors in contact) and vs every body of the other character (placed as fixed)."""
+    import coal
+
+    from planner.mat import collision_extents
+
+    gm = pin.GeometryModel()
+    for go in ch.collision_model.geometryObjects:
+        gm.addGeometryObject(go)
+    n_own = len(ch.collision_model.geometryObjects)
+    hx, hy, th = collision_extents(mat)
+    mat_id = gm.addGeometryObject(pin.GeometryObject("mat", 0, 0, pin.SE3(np.eye(3), np.array([0, 0, -th / 2])),
+                                                     coal.Box(2 * hx, 2 * hy, th)))
+    och = load_character(other_name)
+    od = och.model.createData()
+    ogd = pin.GeometryData(och.collision_model)
+    pin.updateGeometryPlacements(och.model, od, och.collision_model, ogd, np.asarray(other_q, float))
+    other_ids = []
+    for k, go in enumerate(och.collision_model.geometryObjects):
+        other_ids.append(gm.addGeometryObject(pin.GeometryObject(
+            f"other/{go.name}", 0, 0, pin.SE3(ogd.oMg[k]), go.geometry)))
+    allowed = {n for e in contact_effectors for n in ch.effector(e).bodies}
+    names = [go.name for go in ch.collision_model.geometryObjects]
+    mat_pairs, other_pairs = [], []
+    for i in range(n_own):
+        if names[i] not in allowed:
+            gm.addCollisionPair(pin.CollisionPair(i, mat_id))
+            mat_pairs.append(len(gm.collisionPairs) - 1)
+        for j in other_ids:
+            gm.addCollisionPair(pin.CollisionPair(i, j))
+            other_pairs.append(len(gm.collisionPairs) - 1)
+    data = ch.model.createData()
+    gd = pin.GeometryData(gm)
+    pin.computeDistances(ch.model, data, gm, gd, np.asarray(q, float))
+    d = np.array([r.min_distance for r in gd.distanceResults])
+    self_gd = pin.GeometryData(ch.collision_model)
+    self_hit = pin.computeCollisions(ch.model, ch.model.createData(), ch.collision_model, self_gd,
+                                     np.asarray(q, float), False)
+    return {"mat": float(d[mat_pairs].min()) if mat_pairs else math.inf,
+            "other": float(d[other_pairs].min()), "self_collision": bool(self_hit)}
+
+
+def check_target(ch, target, mat, other_name, other_q):
+    from planner.equilibrium import static_margin
+
+    phase = target.phases[-1]
+    data = ch.model.createData()
+    com = pin.centerOfMass(ch.model, data, target.q)
+    pin.framesForwardKinematics(ch.model, data, target.q)
+    for c in phase.contacts:
+        M = data.oMf[ch.effector(c.effector).frame_id]
+        assert np.linalg.norm(M.translation - c.translation) < 1e-3, c.effector
+        if ch.effector(c.effector).is_surface:
+            assert M.rotation[2, 2] > 0.9999, f"{c.effector} not flat"
+    assert static_margin(phase, com, ch.mass) >= 0.0
+    assert static_com_lp(phase, ch.mass, com=com) is not None, "no contact forces hold this COM"
+    lo, hi = ch.model.lowerPositionLimit[7:], ch.model.upperPositionLimit[7:]
+    assert np.all(target.q[7:] >= lo - 1e-6) and np.all(target.q[7:] <= hi + 1e-6)
+    d = independent_collisions(ch, target.q, phase.effectors, mat, other_name, other_q)
+    assert not d["self_collision"]
+    assert d["mat"] > -1e-4, d
+    assert d["other"] > 0.0, d
+
+
+@pytest.fixture(scope="module")
+def opening():
+    from planner import game
+
+    return game.new_game(("talos", "hyq"), 0)
+
+
+@pytest.mark.parametrize("me, effector, colour", [
+    (0, "left_foot", "blue"), (0, "right_foot", "red"), (0, "right_hand", "green"),
+    (0, "left_hand", "blue"), (1, "lf_foot", "blue"), (1, "rh_foot", "green"), (1, "lh_foot", "red")])
+def test_every_accepted_target_posture_is_static_within_limits_and_collision_free(opening, me, effector, colour):
+    from planner import turn
+
+    ctx = turn.TurnContext.build(opening, me)
+    gen = turn.plan_targets(ctx, effector, colour)
+    cands = next(gen)
+    targets = list(gen)
+    assert targets, cands
+    other = opening["players"][1 - me]
+    for t in targets:
+        check_target(ctx.character, t, opening["mat"], other["character"], other["q"])
+        assert t.dot.startswith(colour)
+
+
+def test_a_dot_the_other_player_stands_over_is_never_chosen(opening):
+    import copy
+
+    import coal
+
+    from planner import game, turn
+
+    st = copy.deepcopy(opening)
+    hyq = st["players"][1]
+    q = np.array(hyq["q"])
+    q[0] -= 0.66                     # HyQ walks up to Talos: its head over row 1
+    hyq["q"] = q.tolist()
+    och = load_character("hyq")
+    # independent: which blue dots does HyQ's body reach above? (pinocchio vs a column)
+    blocked = set()
+    for d in matlib.dots_of_colour(st["mat"], "blue"):
+        gm = pin.GeometryModel()
+        for go in och.collision_model.geometryObjects:
+            gm.addGeometryObject(go)
+        k = gm.addGeometryObject(pin.GeometryObject(
+            "column", 0, 0, pin.SE3(np.eye(3), np.array(d["position"]) + [0, 0, 1.0]), coal.Cylinder(0.13, 2.0)))
+        for i in range(k):
+            gm.addCollisionPair(pin.CollisionPair(i, k))
+        if pin.computeCollisions(och.model, och.model.createData(), gm, pin.GeometryData(gm), q, False):
+            blocked.add(d["id"])
+    assert "blue-1" in blocked       # the nearest blue dot to Talos's left foot
+    ctx = turn.TurnContext.build(st, 0)
+    gen = turn.plan_targets(ctx, "left_foot", "blue")
+    cands = next(gen)
+    for t in gen:
+        assert t.dot not in blocked
+    assert {c["dot"] for c in cands if c["result"] == "blocked by the other player"} == blocked
+    with pytest.raises(game.GameInputError) as exc:
+        game.play_turn(st, "left_foot", "blue-1")
+    assert exc.value.field == "dot"

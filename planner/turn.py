@@ -1,0 +1,473 @@
+"""One turn of one player: plan -> 2PAC -> whole-body motion -> validation -> move record.
+
+`attempt(ctx, spin)` plays one draw of the spinner (or an explicit move):
+
+1. planning: the free, unblocked dots of the drawn colour ranked by
+   contact_planner.rank_candidates; for the first `max_candidates` tryable ones a
+   whole-body target posture (planner.ik.solve_posture: all contacts, a static COM,
+   joint limits, no collision with the mat, itself or the other player), accepted only
+   when an independent check agrees (static margin of its COM, signed distances);
+2. transition: the phases P1 (now) -> P2 (effector lifted) -> P3 (effector placed), the
+   transition points (QP (13)) and the 2PAC curve (removal then creation: one window, two
+   attractors), ending at rest at the target posture's COM;
+3. ik: the motion generator (planner.motion) tracks that curve with the contacts of each
+   phase, avoiding the mat, itself and the other player's current posture;
+4. validation: eq (1) along the timed curve (dynamic-validity ratio), plus the motion's
+   own figures (stance drift, COM tracking, distances), and the engine's acceptance rule.
+
+A failure at any stage is a reason, not an exception: the caller respins.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from planner import contact_planner as cplan
+from planner import mat as matlib
+from planner.characters import load_character
+from planner.kinematics import heading_of, phase_polytope
+
+# Acceptance of a motion (the checks of the motion issue, applied to every move).
+MAX_STANCE_DRIFT = 1e-3      # m
+MAX_COM_ERROR = 1e-2         # m
+PENETRATION_TOL = 1e-4       # m: touching within round-off is not a collision
+TIMING_KEYS = ("planning", "transition", "ik", "validation")
+
+
+class StartError(Exception):
+    """A character cannot stand on its start dots."""
+
+
+def sum_timings(timings: list[dict]) -> dict:
+    out = {k: 0.0 for k in TIMING_KEYS}
+    for t in timings:
+        for k in TIMING_KEYS:
+            out[k] += t.get(k, 0.0)
+    out = {k: round(v, 3) for k, v in out.items()}
+    out["total"] = round(sum(out[k] for k in TIMING_KEYS), 3)
+    return out
+
+
+def base_yaw(q) -> float:
+    R = pin.Quaternion(np.asarray(q[3:7], float)).toRotationMatrix()
+    return heading_of(R)
+
+
+def _fk(ch, q):
+    data = ch.model.createData()
+    pin.framesForwardKinematics(ch.model, data, np.asarray(q, float))
+    return data
+
+
+def _com(ch, q) -> np.ndarray:
+    data = ch.model.createData()
+    return pin.centerOfMass(ch.model, data, np.asarray(q, float)).copy()
+
+
+def mat_obstacles(mat: dict):
+    from planner.collision import mat_obstacle
+
+    return (mat_obstacle(*matlib.collision_extents(mat)),)
+
+
+# ---------------------------------------------------------------------------
+# start
+
+
+def start_player(ch, index: int, heading: float, mat: dict, opts: dict, taken: set,
+                 other: dict | None) -> dict:
+    """Player `index` standing on the dots nearest its reference stance at its end."""
+    data = _fk(ch, ch.q_ref)
+    base = ch.q_ref[:2]
+    c, s = math.cos(heading), math.sin(heading)
+    R2 = np.array([[c, -s], [s, c]])
+    offsets = np.array([data.oMf[ch.effector(e).frame_id].translation[:2] - base
+                        for e in ch.reference_contacts]) @ R2.T
+    rows = range(0, mat["rows"] // 2) if index == 0 else range(mat["rows"] // 2, mat["rows"])
+    placed = matlib.stance_on_dots(offsets, mat, rows, -1 if index == 0 else 1, taken)
+    if placed is None:
+        raise StartError("not enough free dots at its end of the mat")
+    dots, t = placed
+    q0 = ch.q_ref.copy()
+    Rz = pin.utils.rpyToMatrix(0.0, 0.0, heading)
+    R0 = pin.Quaternion(ch.q_ref[3:7]).toRotationMatrix()
+    q0[3:7] = pin.Quaternion(Rz @ R0).coeffs()
+    q0[:2] = t
+    table = matlib.dot_table(mat)
+    placements = {}
+    for e, d in zip(ch.reference_contacts, dots):
+        yaw_ref = heading_of(data.oMf[ch.effector(e).frame_id].rotation)
+        placements[e] = {"position": list(table[d]["position"]), "yaw": float(heading + yaw_ref)}
+    phase = cplan.phase_of(ch, placements, heading)
+    other_pair = None if other is None else (other["character"], np.array(other["q"]))
+    res = _solve_posture(ch, q0, phase, mat, opts, other_pair)
+    if not res[0]:
+        raise StartError(f"no posture on dots {', '.join(dots)}: {res[2]}")
+    q = res[1]
+    contacts = {e: None for e in ch.effector_names}
+    contacts.update(dict(zip(ch.reference_contacts, dots)))
+    return {"index": index, "character": ch.name, "heading": float(base_yaw(q)), "q": q.tolist(),
+            "contacts": contacts, "placements": placements, "com": _com(ch, q).tolist(),
+            "fallen": False}
+
+
+# ---------------------------------------------------------------------------
+# target posture
+
+
+def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=None):
+    """Whole-body posture for `phase` with a static COM; (ok, q, reason).
+
+    The COM is constrained to the static, reachable region of the phase (a margin inside
+    it), not to a point: the IK picks its height.  The IK runs to its iteration limit
+    without a wall-clock budget, so that the same game replays identically on any machine.
+    """
+    from planner import ik
+    from planner.equilibrium import static_margin
+
+    K = phase_polytope(ch.name, phase)
+    region = cplan.com_region(phase, K, ch.mass)
+    if region is None:
+        return False, None, "no static COM within reach"
+    res = ik.solve_posture(ch.name, np.asarray(q_init, float), phase, com_polytope=region,
+                           obstacles=mat_obstacles(mat), other=other_pair, lift=lift,
+                           time_budget=math.inf, scene=scene)
+    if not res.ok:
+        return False, None, res.reason or "no whole-body posture"
+    q = np.asarray(res.q, float)
+    # The engine's own acceptance, on top of the IK's: static equilibrium of the COM that
+    # pinocchio computes for q, and the clearance asked of the game.
+    com = _com(ch, q)
+    if static_margin(phase, com, ch.mass) < 0.0:
+        return False, None, "posture not in static equilibrium"
+    if other_pair is not None and res.distances.get("other", math.inf) < opts["clearance"] - PENETRATION_TOL:
+        return False, None, f"closer than {100 * opts['clearance']:.0f} cm to the other player"
+    return True, q, None
+
+
+# ---------------------------------------------------------------------------
+# context
+
+
+@dataclass
+class TurnContext:
+    state: dict
+    me: int
+    character: object
+    player: dict
+    other: dict
+    mat: dict
+    options: dict
+    heading: float
+    timings: list = field(default_factory=list)
+    obstacles: tuple = ()
+    scene: object = None          # CollisionScene of this player vs mat and other player
+    _liftable: set | None = None
+    _blocked: dict = field(default_factory=dict)
+
+    @classmethod
+    def build(cls, state: dict, me: int) -> "TurnContext":
+        player = state["players"][me]
+        other = state["players"][1 - me]
+        from planner.collision import CollisionScene
+
+        ch = load_character(player["character"])
+        obstacles = mat_obstacles(state["mat"])
+        scene = CollisionScene(ch.name, obstacles, (other["character"], np.asarray(other["q"], float)))
+        return cls(state, me, ch, player, other, state["mat"], state["options"],
+                   base_yaw(player["q"]), obstacles=obstacles, scene=scene)
+
+    @property
+    def other_pair(self):
+        return (self.other["character"], np.asarray(self.other["q"], float))
+
+    def phase(self):
+        return cplan.phase_of(self.character, self.player["placements"], self.heading)
+
+    def blocked(self, dot: str) -> bool:
+        if dot not in self._blocked:
+            och = load_character(self.other["character"])
+            b = matlib.blocked_dots(self.mat, [dot], och.model, och.collision_model,
+                                    np.asarray(self.other["q"], float), self.options["block_height"])
+            self._blocked[dot] = dot in b
+        return self._blocked[dot]
+
+    def liftable(self) -> set[str]:
+        """Effectors in contact whose removal leaves a static, reachable stance."""
+        if self._liftable is None:
+            from planner.equilibrium import support_region
+
+            out = set()
+            phase = self.phase()
+            for e in phase.effectors:
+                rest = phase.without(e)
+                if not len(rest):
+                    continue
+                region = support_region(rest, self.character.mass, margin=self.options["lift_margin"])
+                if region.empty:
+                    continue
+                depth, _ = cplan.intersection_depth(region, phase_polytope(self.character.name, rest))
+                if depth >= 0.0:
+                    out.add(e)
+            self._liftable = out
+        return self._liftable
+
+
+def dot_blocked(state: dict, me: int, dot: str) -> bool:
+    return TurnContext.build(state, me).blocked(dot)
+
+
+@dataclass
+class AttemptResult:
+    ok: bool
+    reason: str | None
+    candidates: list        # [{"dot", "result"}]
+    record: dict | None = None
+    player: dict | None = None
+
+
+# ---------------------------------------------------------------------------
+# one draw
+
+
+def attempt(ctx: TurnContext, spin: dict, dot: str | None = None) -> AttemptResult:
+    timing = {k: 0.0 for k in TIMING_KEYS}
+    ctx.timings.append(timing)
+    t0 = time.perf_counter()
+    if spin["action"] == "lift":
+        return _attempt_lift(ctx, spin, timing, t0)
+    return _attempt_place(ctx, spin, dot, timing, t0)
+
+
+def _candidates(ctx: TurnContext, effector: str, colour: str, dot: str | None):
+    from planner.game import occupied_dots
+
+    ch = ctx.character
+    dots = matlib.dots_of_colour(ctx.mat, colour)
+    if dot is not None:
+        dots = [d for d in dots if d["id"] == dot]
+    occ = occupied_dots(ctx.state)
+    excluded = {}
+    for d in dots:
+        if d["id"] in occ:
+            who, e = occ[d["id"]]
+            if who == ctx.me and e == effector:
+                excluded[d["id"]] = f"{effector} is already there"
+            else:
+                excluded[d["id"]] = "occupied by " + ("its own " if who == ctx.me else "the other player's ") + e
+        elif ctx.blocked(d["id"]):
+            excluded[d["id"]] = "blocked by the other player"
+    data = _fk(ch, ctx.player["q"])
+    start = data.oMf[ch.effector(effector).frame_id].translation.copy()
+    return cplan.rank_candidates(ch, ctx.player["placements"], ctx.heading, ctx.player["q"][:2],
+                                 effector, dots, excluded, start)
+
+
+@dataclass
+class Target:
+    """An accepted target posture for one candidate dot."""
+
+    dot: str
+    effector: str
+    phases: list           # [P1, P2, P3], or [P1, P3] when the effector was free
+    q: np.ndarray
+    placement: dict        # {"position", "yaw"} of the new contact
+
+
+def plan_targets(ctx: TurnContext, effector: str, colour: str, dot: str | None = None,
+                 timing: dict | None = None, tried: list | None = None):
+    """Candidates of the draw, then each accepted target posture in rank order (a generator).
+
+    First yields the candidate list ([{"dot", "result"}], results filled in as the
+    candidates are tried), then one Target per candidate whose posture passes, up to
+    `max_candidates` tries.  `tried` (a list) receives the candidate entries tried.
+    """
+    ch = ctx.character
+    timing = {k: 0.0 for k in TIMING_KEYS} if timing is None else timing
+    t0 = time.perf_counter()
+    ranked = _candidates(ctx, effector, colour, dot)
+    cands = [{"dot": c.dot, "result": c.reason} for c in ranked]
+    timing["planning"] += _ms(t0)
+    yield cands
+    current = ctx.phase()
+    swing = current.without(effector) if effector in current.effectors else current
+    q_now = np.asarray(ctx.player["q"], float)
+    for c in [c for c in ranked if c.reason is None][: ctx.options["max_candidates"]]:
+        entry = next(x for x in cands if x["dot"] == c.dot)
+        if tried is not None:
+            tried.append(entry)
+        t1 = time.perf_counter()
+        target = swing.with_contact(cplan.contact_at(ch, effector, c.position, c.yaw, ctx.heading))
+        ok, q_goal, why = _solve_posture(ch, q_now, target, ctx.mat, ctx.options, ctx.other_pair,
+                                         scene=ctx.scene)
+        timing["planning"] += _ms(t1)
+        if not ok:
+            entry["result"] = why
+            continue
+        entry["result"] = "target posture found"
+        phases = [current, swing, target] if swing is not current else [current, target]
+        yield Target(c.dot, effector, phases, q_goal, {"position": c.position.tolist(), "yaw": float(c.yaw)})
+
+
+def _attempt_place(ctx, spin, dot, timing, t0) -> AttemptResult:
+    ch = ctx.character
+    e = spin["effector"]
+    tried = []
+    gen = plan_targets(ctx, e, spin["colour"], dot, timing, tried)
+    cands = next(gen)
+    if not any(c["result"] is None for c in cands):
+        why = ("no free dot of that colour" if all("reach" not in c["result"] for c in cands)
+               else "no reachable dot of that colour")
+        return AttemptResult(False, why, cands)
+    q_now = np.asarray(ctx.player["q"], float)
+    last_reason = None
+    for target in gen:
+        entry = next(x for x in cands if x["dot"] == target.dot)
+        move = _move(ctx, target.phases, q_now, target.q, e, timing)
+        if not move.ok:
+            entry["result"] = last_reason = move.reason
+            continue
+        entry["result"] = "moved"
+        contacts = dict(ctx.player["contacts"])
+        contacts[e] = target.dot
+        placements = {k: v for k, v in ctx.player["placements"].items() if k != e}
+        placements[e] = target.placement
+        move.record["dot"] = target.dot
+        # The motion's last frame is the posture the character ends in.
+        q_end = move.record["motion"]["q"][-1]
+        player = dict(ctx.player, q=q_end, contacts=contacts, placements=placements,
+                      com=move.record["motion"]["com"][-1], heading=float(base_yaw(q_end)))
+        return AttemptResult(True, None, cands, move.record, player)
+    if last_reason is None:
+        # the nearest candidate's reason is the one a player wants to read
+        last_reason = tried[0]["result"] if tried else "no whole-body posture"
+    return AttemptResult(False, last_reason, cands)
+
+
+def _attempt_lift(ctx, spin, timing, t0) -> AttemptResult:
+    ch = ctx.character
+    e = spin["effector"]
+    current = ctx.phase()
+    rest = current.without(e)
+    q_now = np.asarray(ctx.player["q"], float)
+    cands = []
+    ok, q_goal, why = _solve_posture(ch, q_now, rest, ctx.mat, ctx.options, ctx.other_pair, lift=e,
+                                     scene=ctx.scene)
+    timing["planning"] += _ms(t0)
+    if not ok:
+        return AttemptResult(False, why, cands)
+    move = _move(ctx, [current, rest], q_now, q_goal, e, timing)
+    if not move.ok:
+        return AttemptResult(False, move.reason, cands)
+    contacts = dict(ctx.player["contacts"])
+    contacts[e] = None
+    placements = {k: v for k, v in ctx.player["placements"].items() if k != e}
+    move.record["dot"] = None
+    q_end = move.record["motion"]["q"][-1]
+    player = dict(ctx.player, q=q_end, contacts=contacts, placements=placements,
+                  com=move.record["motion"]["com"][-1], heading=float(base_yaw(q_end)))
+    return AttemptResult(True, None, cands, move.record, player)
+
+
+@dataclass
+class _Move:
+    ok: bool
+    reason: str | None
+    record: dict | None
+
+
+def _ms(t0: float) -> float:
+    return 1000.0 * (time.perf_counter() - t0)
+
+
+def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
+    """2PAC curve and whole-body motion from q_now to q_goal through `phases`."""
+    from planner import trajectory, validation
+    from planner.motion import MotionRequest, generate_motion
+
+    ch = ctx.character
+    t1 = time.perf_counter()
+    K = [phase_polytope(ch.name, p) for p in phases]
+    c0 = _com(ch, q_now)
+    c_goal = _com(ch, q_goal)
+    try:
+        timing_law = trajectory.Timing(speed=ctx.options["speed"])
+        curve = trajectory.plan(phases, c0, K, ch.mass, mode="2pac",
+                                goals=[None] * (len(phases) - 1) + [c_goal], timing=timing_law)
+    except (ValueError, AssertionError) as exc:
+        timing["transition"] += _ms(t1)
+        return _Move(False, f"no COM trajectory: {exc}", None)
+    if len(phases) == 2 and len(phases[1]) > len(phases[0]):
+        curve = _with_flight_time(curve, ch, q_now, phases[1].contact(effector), timing_law)
+    timing["transition"] += _ms(t1)
+
+    t2 = time.perf_counter()
+    motion = generate_motion(MotionRequest(
+        character=ch.name, q_start=q_now, curve=curve, q_goal=q_goal,
+        rate=float(ctx.options["motion_rate"]), obstacles=ctx.obstacles, other=ctx.other_pair),
+        scene=ctx.scene)
+    timing["ik"] += _ms(t2)
+    if not motion.ok:
+        return _Move(False, motion.reason or "the motion could not be tracked", None)
+
+    t3 = time.perf_counter()
+    val = validation.validate(curve, ch.mass)
+    timing["validation"] += _ms(t3)
+    qf = motion.quality
+    figures = {"dynamic_validity": float(val.ratio),
+               "min_distance_other": qf["min_distance_other"],
+               "min_distance_mat": qf["min_distance_mat"],
+               "min_distance_self": qf["min_distance_self"],
+               "max_stance_drift": qf["max_stance_drift"],
+               "max_com_error": qf["max_com_error"],
+               "touchdown_error": qf["touchdown_error"],
+               "joint_limit_margin": qf["joint_limit_margin"],
+               "collisions": bool(qf["any_collision"]),
+               "collision_frames": int(qf["collisions"]),
+               "max_slack": float(max([t.slack for t in curve.transitions] or [0.0])),
+               "duration": float(curve.duration)}
+    figures = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in figures.items()}
+    record = {"phases": [_phase_json(p) for p in phases],
+              "transitions": [{"point": t.point.tolist(), "slack": float(t.slack)} for t in curve.transitions],
+              "com_curve": {"pieces": [{"control_points": p.points.tolist(), "duration": float(p.duration)}
+                                       for p in curve.pieces],
+                            "switch_times": np.asarray(curve.switch_times).tolist()},
+              "motion": {"rate": ctx.options["motion_rate"],
+                         "times": np.asarray(motion.times).tolist(),
+                         "q": np.asarray(motion.q).tolist(),
+                         "com": np.asarray(motion.com).tolist()},
+              "validation": figures}
+    return _Move(True, None, record)
+
+
+def _with_flight_time(curve, ch, q_now, contact, timing_law):
+    """Give a free effector (a hand that was not on the mat) time to fly to its dot.
+
+    For a creation alone, 2PAC creates the contact as early as the kinematic constraints
+    allow -- often at t = 0, before the hand has moved.  Creating it later is still
+    kinematically valid (the sub-curve after any later instant has its control points in
+    the convex hull of the earlier one's, inside the same polytope), so the switch moves to
+    the flight time, and the whole curve slows down (same control points, longer pieces:
+    it still starts and ends at rest) when the move is too short for that flight.
+    """
+    import dataclasses
+
+    from planner.bezier import Bezier
+
+    spec = ch.effector(contact.effector)
+    start = _fk(ch, q_now).oMf[spec.frame_id].translation
+    dist = float(np.linalg.norm(contact.translation - start))
+    flight = max(timing_law.min_swing, dist / timing_law.effector_speed) / timing_law.speed
+    scale = max(1.0, flight / (0.7 * curve.duration))
+    pieces = tuple(Bezier(p.points, p.duration * scale) for p in curve.pieces)
+    switch = np.maximum(np.asarray(curve.switch_times, float) * scale, flight)
+    return dataclasses.replace(curve, pieces=pieces, switch_times=switch)
+
+
+def _phase_json(phase) -> list[dict]:
+    return [{"effector": c.effector, "rotation": c.rotation.tolist(), "translation": c.translation.tolist(),
+             "points": c.points.tolist(), "friction": c.friction} for c in phase.contacts]
