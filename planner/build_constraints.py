@@ -65,14 +65,10 @@ def sampling_space(character: Character) -> SamplingSpace:
     """Actuated 1-dof joints within their limits; the root stays at identity.
 
     The COM expressed in a contact frame does not depend on where the base is, so the base
-    is not sampled. Limits can be narrowed per joint in the TOML's
-    `[kinematics] joint_limits = { name = [lower, upper] }`.
+    is not sampled. The limits are the model's, as narrowed by the TOML's
+    `[model] joint_limits` (applied by the character loader, so IK uses the same ones).
     """
     model = character.model
-    overrides = character.config.get("kinematics", {}).get("joint_limits", {})
-    for name in overrides:
-        if not model.existJointName(name):
-            raise ValueError(f"[kinematics] joint_limits: joint {name!r} is not in the model")
     idx, lo, hi, names = [], [], [], []
     for j in range(2, model.njoints):
         joint = model.joints[j]
@@ -82,15 +78,9 @@ def sampling_space(character: Character) -> SamplingSpace:
                              "1-dof joints below the root can be sampled")
         a = float(model.lowerPositionLimit[joint.idx_q])
         b = float(model.upperPositionLimit[joint.idx_q])
-        if name in overrides:
-            ov = overrides[name]
-            if len(ov) != 2 or not (a <= float(ov[0]) < float(ov[1]) <= b):
-                raise ValueError(f"[kinematics] joint_limits.{name}: {ov} must be an interval "
-                                 f"inside the model limits [{a}, {b}]")
-            a, b = float(ov[0]), float(ov[1])
         if not (np.isfinite(a) and np.isfinite(b) and a < b):
             raise ValueError(f"joint {name!r} has no finite limits [{a}, {b}]: add them in "
-                             "[kinematics] joint_limits")
+                             "the character's [model] joint_limits")
         idx.append(joint.idx_q)
         lo.append(a)
         hi.append(b)

@@ -77,6 +77,7 @@ def load_character(name: str) -> Character:
     with open(path, "rb") as fh:
         cfg = tomllib.load(fh)
     model, collision, visual, srdf = _load_robot(cfg["model"])
+    _narrow_joint_limits(model, cfg["model"].get("joint_limits", {}))
     effectors = {}
     for e in cfg["effectors"]:
         effectors[e["name"]] = _add_effector(model, collision, e)
@@ -99,6 +100,24 @@ def _load_robot(mcfg):
     loader = loader_cls()
     robot = loader.robot
     return robot.model, robot.collision_model, robot.visual_model, loader.srdf_path
+
+
+def _narrow_joint_limits(model, limits):
+    """Apply `[model] joint_limits = {NAME = [lower, upper]}` (some URDFs ship none)."""
+    for name, bounds in limits.items():
+        if not model.existJointName(name):
+            raise ValueError(f"[model] joint_limits: joint {name!r} is not in the model")
+        joint = model.joints[model.getJointId(name)]
+        if joint.nq != 1 or len(bounds) != 2 or not float(bounds[0]) < float(bounds[1]):
+            raise ValueError(f"[model] joint_limits.{name}: {bounds} must be [lower, upper] "
+                             "of a 1-dof joint")
+        lo = max(float(bounds[0]), float(model.lowerPositionLimit[joint.idx_q]))
+        hi = min(float(bounds[1]), float(model.upperPositionLimit[joint.idx_q]))
+        if not lo < hi:
+            raise ValueError(f"[model] joint_limits.{name}: {bounds} does not overlap the "
+                             "model's own limits")
+        model.lowerPositionLimit[joint.idx_q] = lo
+        model.upperPositionLimit[joint.idx_q] = hi
 
 
 def _reference_posture(model, srdf, state):
