@@ -88,7 +88,7 @@ class QueryResult:
     the scene has none); `closest[kind]` the Proximity that realises it.
     """
 
-    near: list[Proximity]
+    near: list[Proximity]      # pairs under their margin (see `reach`)
     minimum: dict[str, float]
     closest: dict[str, Proximity | None]
 
@@ -348,7 +348,7 @@ class CollisionScene:
         ws.body_poses = self.bodies.poses(ws.data)
 
     def query(self, ws: Workspace, margin: float, exempt=None, kinds=KINDS,
-              minimum: bool = True, geoms=None, shift=None) -> QueryResult:
+              minimum: bool = True, geoms=None, shift=None, reach=None) -> QueryResult:
         """Near pairs (signed distance < margin) and per-kind minimum distances.
 
         Call `update` first. `exempt` is a boolean mask of bodies allowed on support
@@ -357,6 +357,8 @@ class CollisionScene:
         where the root would be if the COM were tracked). When `minimum` is set, pairs are
         evaluated in increasing order of their lower bound until it passes the best
         distance, which gives the exact minimum per kind at the cost of a few extra calls.
+        `reach` (per body, m) widens the margin of every pair by how far its bodies may move
+        before the next query, so that fast bodies are caught before they cross it.
         """
         if ws.body_poses is None:
             raise RuntimeError("CollisionScene.query: call update(ws, q) first")
@@ -395,15 +397,21 @@ class CollisionScene:
         mins = {k: np.inf for k in KINDS}
         closest: dict[str, Proximity | None] = {k: None for k in KINDS}
 
-        def consider(kind, lower, candidates, evaluate, bound):
+        reach = np.zeros(n) if reach is None else np.asarray(reach, float)
+
+        def consider(kind, lower, candidates, evaluate, bound, pair_margin):
             if candidates.size == 0:
                 return
             order = candidates[np.argsort(lower[candidates])]
+            widest = float(pair_margin[candidates].max())
             best = np.inf
             for j in order:
                 lb = lower[j]
-                if lb >= margin and (not minimum or lb >= best):
+                if lb >= widest and (not minimum or lb >= best):
                     break
+                pm = pair_margin[j]
+                if lb >= pm and (not minimum or lb >= best):
+                    continue
                 p = evaluate(j)
                 if bound is not None:
                     bound[j] = p.distance
@@ -411,7 +419,7 @@ class CollisionScene:
                     best = p.distance
                     if best < mins[kind]:
                         mins[kind], closest[kind] = best, p
-                if p.distance < margin:
+                if p.distance < pm:
                     near.append(p)
 
         if SELF in kinds and len(self.pairs):
@@ -425,7 +433,8 @@ class CollisionScene:
                 lower = np.maximum(lower, bound)
             candidates = np.flatnonzero(active[a] | active[b])
             consider(SELF, lower, candidates,
-                     lambda j: self._pair(ws, placements, a[j], b[j]), bound)
+                     lambda j: self._pair(ws, placements, a[j], b[j]), bound,
+                     margin + reach[a] + reach[b])
 
         for kind, fixed in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other)):
             if kind not in kinds or not fixed.names:
@@ -451,7 +460,8 @@ class CollisionScene:
             candidates = np.flatnonzero(allowed.ravel())
             consider(kind, lower, candidates,
                      lambda j, fixed=fixed, kind=kind, k=k:
-                     self._fixed_pair(ws, placements, j // k, fixed, j % k, kind), bound)
+                     self._fixed_pair(ws, placements, j // k, fixed, j % k, kind), bound,
+                     margin + np.repeat(reach, k))
         return QueryResult(near, mins, closest)
 
     def _distance(self, ws, g1, M1, g2, M2):
@@ -480,6 +490,17 @@ class CollisionScene:
                                       fixed.geometries[k], fixed.placements[k])
         return Proximity(kind, self.names[a], int(a), int(self.parent_joints[a]), pa,
                          fixed.names[k], int(k), -1, pb, n, d)
+
+
+def body_displacements(scene: "CollisionScene", before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """Upper bound (per body, m) on how far any point of each body moved between two sets
+    of body poses (n, 4, 4): its capsule centre's travel plus its rotation times its radius."""
+    ca = 0.5 * (scene.cap_a + scene.cap_b)
+    c0 = np.einsum("gij,gj->gi", before[:, :3, :3], ca) + before[:, :3, 3]
+    c1 = np.einsum("gij,gj->gi", after[:, :3, :3], ca) + after[:, :3, 3]
+    trace = np.einsum("gij,gij->g", before[:, :3, :3], after[:, :3, :3])
+    rho = 0.5 * np.linalg.norm(scene.cap_b - scene.cap_a, axis=1) + scene.cap_r
+    return np.linalg.norm(c1 - c0, axis=1) + rho * np.sqrt(np.maximum(0.0, 3.0 - trace))
 
 
 class _LazySE3:

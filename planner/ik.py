@@ -29,7 +29,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pinocchio as pin
 
-from .collision import KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Workspace, distance_jacobian
+from .collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Workspace, body_displacements,
+                        distance_jacobian)
 from .contacts import Contact, Phase
 from .solvers import solve_qp
 
@@ -360,9 +361,10 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
         free.add(lift)
     for e in free:
         ch.effector(e)
-    # Levenberg-Marquardt-like: a light damping lets the posture regularisation converge
-    # in a few Gauss-Newton steps instead of creeping toward it.
-    settings = replace(IKSettings.for_character(ch), w_damping=1e-6)
+    # Levenberg-Marquardt: damping of the order of the posture weight lets the posture
+    # converge in a few steps, yet keeps the steps short near singular limbs (a straight
+    # knee on a long stride), where undamped Gauss-Newton steps oscillate.
+    settings = replace(IKSettings.for_character(ch), w_damping=1e-3)
     kin = Kinematics(scene)
     exempt = scene.exempt_mask(contacts.effectors)
     extra = None
@@ -378,41 +380,56 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
             q_post[jm.idx_q:jm.idx_q + jm.nq] = q[jm.idx_q:jm.idx_q + jm.nq]
     margin = max(settings.influence, lift_clearance + settings.influence if lift else 0.0)
 
-    it = 0
-    best_err = np.inf
-    stall = 0
-    for it in range(1, max_iter + 1):
-        kin.compute(q)
-        query = scene.query(kin.ws, margin, exempt=exempt, minimum=False)
-        G, h = kin.collision_rows(query, settings.safety, settings.safety_other, 0.8, extra)
-        lb, ub = joint_bounds(kin, q, 0.25, settings.limit_margin)
-        step = solve_step(kin, contacts=specs, com_target=com_target, com_rows=rows,
-                          q_post=q_post, w_post=w_post, settings=settings, collision=(G, h),
-                          lb=lb, ub=ub)
-        if step.status == "failed":
-            break
-        q = pin.integrate(model, q, step.dq)
-        err = max([contact_error(model, kin.data, sp, c) for sp, c in specs] or [0.0])
-        com_err = 0.0 if com_target is None else float(np.linalg.norm(kin.com - com_target))
-        # Errors are measured before the step just taken; after a small unrelaxed step they
-        # are smaller still (the linearisation error is second order in the step). The
-        # posture regularisation is left unconverged: it only shapes the null space.
-        moved = float(np.max(np.abs(step.dq)))
-        if (err < 0.1 * contact_tolerance and com_err < 0.1 * com_tolerance and moved < 0.02
-                and step.status == "optimal"):
-            break
-        # stalled far from the contacts: unreachable, stop early
-        score = err + com_err
-        if score < 0.9 * best_err:
-            best_err, stall = score, 0
-        else:
-            stall += 1
-            if stall >= 6:
+    def iterate(q, kinds, budget_end):
+        it = 0
+        best_err = np.inf
+        stall = 0
+        for it in range(1, max_iter + 1):
+            kin.compute(q)
+            query = scene.query(kin.ws, margin, exempt=exempt, kinds=kinds, minimum=False)
+            G, h = kin.collision_rows(query, settings.safety, settings.safety_other, 0.8, extra)
+            lb, ub = joint_bounds(kin, q, 0.25, settings.limit_margin)
+            step = solve_step(kin, contacts=specs, com_target=com_target, com_rows=rows,
+                              q_post=q_post, w_post=w_post, settings=settings, collision=(G, h),
+                              lb=lb, ub=ub)
+            if step.status == "failed":
                 break
-        if time.perf_counter() - t_start > time_budget:
-            break
-    return _check_posture(scene, kin, q, specs, contacts, com_target, rows, com_tolerance,
-                          contact_tolerance, exempt, extra, it, t_start)
+            q = pin.integrate(model, q, step.dq)
+            err = max([contact_error(model, kin.data, sp, c) for sp, c in specs] or [0.0])
+            com_err = 0.0 if com_target is None else float(np.linalg.norm(kin.com - com_target))
+            # Errors are measured before the step just taken; after a small unrelaxed step
+            # they are smaller still (the linearisation error is second order in the step).
+            # The posture regularisation is left unconverged: it only shapes the null space.
+            moved = float(np.max(np.abs(step.dq)))
+            if (err < 0.1 * contact_tolerance and com_err < 0.1 * com_tolerance and moved < 0.02
+                    and step.status == "optimal"):
+                break
+            # stalled: unreachable from here, stop early
+            score = err + com_err
+            if score < 0.9 * best_err:
+                best_err, stall = score, 0
+            else:
+                stall += 1
+                if stall >= 6:
+                    break
+            if time.perf_counter() > budget_end:
+                break
+        return q, it
+
+    deadline = t_start + time_budget
+    q1, it = iterate(q, KINDS, deadline)
+    result = _check_posture(scene, kin, q1, specs, contacts, com_target, rows, com_tolerance,
+                            contact_tolerance, exempt, extra, it, t_start)
+    if result.ok or scene.other_name is None or time.perf_counter() > deadline:
+        return result
+    # The iterations follow a path from q_init, and the other character can stand across
+    # it (a foot to put beyond its shin). Only the final posture has to be clear of it:
+    # converge without it, then again with it from there, which pushes out what overlaps.
+    q2, it2 = iterate(q, (SELF, OBSTACLE), deadline)
+    q3, it3 = iterate(q2, KINDS, deadline + 0.5 * time_budget)
+    retry = _check_posture(scene, kin, q3, specs, contacts, com_target, rows, com_tolerance,
+                           contact_tolerance, exempt, extra, it + it2 + it3, t_start)
+    return retry if retry.ok else result
 
 
 def _check_posture(scene, kin, q, specs, contacts, com_target, rows, com_tol, contact_tol,
@@ -463,7 +480,7 @@ class FrameResult:
     status: str             # "optimal", "relaxed", "failed"
     iterations: int
     com: np.ndarray
-    query: object           # collision query at the returned q's predecessor (last linearisation)
+    query: object           # collision query at the returned q (exact minima per kind)
 
 
 class FrameIK:
@@ -481,15 +498,18 @@ class FrameIK:
         self.max_newton = max_newton
         self.iterations = 0
         self.qp_status = {"optimal": 0, "relaxed": 0, "failed": 0}
+        self._poses = None               # body poses at the end of the previous frame
+        self._reach = None               # how far each body moved during it
 
     def step(self, q_prev, contacts, com_ref, effector_targets=(), q_post=None, w_post=None,
-             exempt=None) -> FrameResult:
+             exempt=None, query=None) -> FrameResult:
         """Next frame from q_prev: contacts [(spec, Contact)] held, COM toward com_ref,
         effector_targets [(spec, SE3)] tracked, posture toward q_post (weights w_post).
 
         Newton iterations stop once the residuals, evaluated at the new configuration, are
         under the tolerances; that evaluation is the linearisation the next frame starts
-        from, so it is not wasted.
+        from, so it is not wasted. `query`: a collision query already made at q_prev with
+        the same exemptions and at least the influence margin (saves the first one).
         """
         s = self.settings
         kin = self.kin
@@ -499,10 +519,17 @@ class FrameIK:
             kin.compute(q)
         status = "optimal"
         offset = np.zeros(kin.n)
-        query = None
+        # Bodies may move this frame about as far as they did in the last one: widen their
+        # pairs' margins by that, so a fast limb is constrained before it is
+        # within reach of what it would hit.
+        reach = None if self._reach is None else self._reach
+        if reach is not None and query is not None:
+            query = None
         k = 0
         for k in range(1, self.max_newton + 1):
-            query = self.scene.query(kin.ws, s.influence, exempt=exempt, minimum=False)
+            if query is None:
+                query = self.scene.query(kin.ws, s.influence, exempt=exempt, minimum=False,
+                                         reach=reach)
             G, h = kin.collision_rows(query, s.safety, s.safety_other, s.damper)
             lb, ub = joint_bounds(kin, q, None, s.limit_margin, velocity=kin.vmax * self.dt,
                                   offset=offset)
@@ -518,9 +545,20 @@ class FrameIK:
             q = pin.integrate(model, q, res.dq)
             offset = offset + res.dq[kin.cols]
             kin.compute(q)
-            if not self._needs_more(kin, contacts, com_ref, effector_targets):
+            # The query at the new configuration serves the next iteration, the caller's
+            # figures and the next frame. A pair that was beyond the influence distance
+            # can cross it and penetrate within one step (a fast knee): then iterate again,
+            # the damper pushes it back out.
+            query = self.scene.query(kin.ws, s.influence, exempt=exempt, minimum=True,
+                                     reach=reach)
+            if not self._needs_more(kin, contacts, com_ref, effector_targets) and \
+                    min(query.minimum.values()) >= 0.0:
                 break
         self.iterations += k
+        poses = kin.ws.body_poses
+        if self._poses is not None:
+            self._reach = body_displacements(self.scene, self._poses, poses)
+        self._poses = poses.copy()
         return FrameResult(q, status, k, kin.com, query)
 
     def _needs_more(self, kin, contacts, com_ref, targets) -> bool:

@@ -1,0 +1,583 @@
+"""Whole-body motion along a COM trajectory and its contact schedule (paper section 7.2).
+
+`generate_motion(request)` runs the per-frame differential IK of planner.ik at a fixed rate
+(default 50 Hz): the stance contacts of the active phase are held exactly, the COM follows
+the reference, each swinging effector follows a swing curve, the posture is regularised
+toward an interpolation of the start and goal postures, joint position and velocity limits
+hold, and the character keeps clear of the mat (except at contacts), of itself and of the
+other player (linearised distances with a velocity damper).
+
+Swing curves: a cubic Bezier path whose first and last legs leave and reach the contact
+along the contact normals, raised until the swept effector clears the other player and the
+mat, timed by a minimum-jerk law (zero velocity and acceleration at lift-off and
+touch-down); the orientation stays that of the start contact during lift-off and that of
+the target during touch-down (flat feet, palms down), and is slerped in between.
+
+Root collisions (section 7.2): `generate_with_root_adaptation` moves the transition point
+nearest the first root penetration (deeper than 5 cm) along the obstacle normal by the
+penetration depth, rebuilds the COM curve through a caller-supplied `rebuild`, and repeats
+until the root is clear, a point leaves its phase constraints, or the time budget is spent;
+it returns the best motion found, marked as such.
+
+The returned `Motion` is plain data: frame times, Pinocchio q vectors (base included), COM
+per frame, active contacts per frame, switch times and quality figures recomputed from the
+final frames.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from .collision import OBSTACLE, OTHER, SELF, CollisionScene, Obstacle
+from .contacts import Contact, Phase
+from .ik import FrameIK, IKSettings, contact_error
+
+# Acceptance tolerances of a motion (the checks of the motion issue).
+COM_TOLERANCE = 0.01          # m
+DRIFT_TOLERANCE = 1e-3        # m
+TOUCHDOWN_TOLERANCE = 5e-3    # m
+PENETRATION_TOLERANCE = 1e-4  # m: touching within round-off is not a collision
+ROOT_THRESHOLD = 0.05         # m: deeper root penetrations move a transition point
+LIFT_TIME = 0.5               # s: a lift released at the end of its curve is animated after it
+MIN_FLIGHT = 0.1              # s: an effector needs at least this long to fly to a contact
+
+
+# ---------------------------------------------------------------------------- request
+
+@dataclass(frozen=True, eq=False)
+class ComSamples:
+    """A sampled COM reference; velocities (optional) make the interpolation C1."""
+
+    times: np.ndarray
+    com: np.ndarray
+    velocity: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class StancePhase:
+    """A contact phase and the time interval [start, end) during which it is active."""
+
+    start: float
+    end: float
+    phase: Phase
+
+
+@dataclass(frozen=True, eq=False)
+class Swing:
+    """An effector in the air between `lift_off` and `touch_down`.
+
+    `start`: its placement at lift-off (a Contact, an SE3, or None to take it from the
+    motion at lift-off time); `target`: the Contact it lands on, or None for a lift that
+    ends in the air (at the goal posture's placement when the request has one, else
+    `swing_height` above the start along its normal).
+    """
+
+    effector: str
+    lift_off: float
+    touch_down: float
+    start: Contact | pin.SE3 | None = None
+    target: Contact | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class MotionRequest:
+    """What to animate. Give either `curve` (a planner.trajectory.ComCurve: COM reference,
+    phases and switch times, from which stance phases and swings are derived) or `com`
+    (a callable t -> com, or t -> (com, velocity), or ComSamples) with `phases` and
+    `swings` (and `duration` when `com` is a callable)."""
+
+    character: str
+    q_start: np.ndarray
+    curve: object | None = None
+    com: Callable | ComSamples | None = None
+    phases: Sequence[StancePhase] | None = None
+    swings: Sequence[Swing] = ()
+    q_goal: np.ndarray | None = None
+    rate: float = 50.0
+    obstacles: Sequence[Obstacle] = ()
+    other: tuple | None = None            # (character name, q) of the other player
+    duration: float | None = None
+    swing_height: float | None = None     # m; default from the character's [motion] table
+    max_newton: int = 3
+
+
+# ---------------------------------------------------------------------------- output
+
+@dataclass(frozen=True)
+class Switch:
+    time: float
+    effector: str
+    kind: str                # "lift" or "touch"
+
+
+@dataclass(frozen=True, eq=False)
+class Motion:
+    character: str
+    times: np.ndarray                     # (N,)
+    q: np.ndarray                         # (N, nq)
+    com: np.ndarray                       # (N, 3)
+    com_reference: np.ndarray             # (N, 3)
+    contacts: tuple                       # per frame: effectors in contact
+    switches: tuple[Switch, ...]
+    quality: dict
+    status: str                           # "ok", "failed" or "best_effort"
+    reason: str                           # "" when ok
+    seconds: float
+    adaptation: dict | None = None        # root-collision adaptation record, when run
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def switch_times(self) -> np.ndarray:
+        return np.array([s.time for s in self.switches])
+
+
+# ---------------------------------------------------------------------------- COM reference
+
+def _com_function(request: MotionRequest):
+    """(duration, f) with f(t) -> COM position."""
+    if request.curve is not None:
+        curve = request.curve
+        return float(curve.duration), lambda t: np.asarray(curve.position(t), float)
+    com = request.com
+    if com is None:
+        raise ValueError("MotionRequest: give `curve` or `com`")
+    if isinstance(com, ComSamples):
+        ts = np.asarray(com.times, float).ravel()
+        cs = np.asarray(com.com, float).reshape(-1, 3)
+        if ts.size != cs.shape[0] or ts.size < 2 or np.any(np.diff(ts) <= 0):
+            raise ValueError("com: times must increase and match the COM samples")
+        vs = None if com.velocity is None else np.asarray(com.velocity, float).reshape(-1, 3)
+        if vs is not None and vs.shape != cs.shape:
+            raise ValueError("com: velocity must have the shape of com")
+
+        def f(t):
+            t = min(max(t, ts[0]), ts[-1])
+            i = min(max(int(np.searchsorted(ts, t, side="right")) - 1, 0), ts.size - 2)
+            h = ts[i + 1] - ts[i]
+            u = (t - ts[i]) / h
+            if vs is None:
+                return (1 - u) * cs[i] + u * cs[i + 1]
+            h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
+            h01, h11 = -2 * u**3 + 3 * u**2, u**3 - u**2
+            return h00 * cs[i] + h10 * h * vs[i] + h01 * cs[i + 1] + h11 * h * vs[i + 1]
+        return float(ts[-1] - ts[0]) if request.duration is None else float(request.duration), f
+    if callable(com):
+        if request.duration is None:
+            raise ValueError("duration: required when com is a callable")
+
+        def f(t):
+            out = com(t)
+            if isinstance(out, tuple):
+                out = out[0]
+            return np.asarray(out, float).ravel()
+        return float(request.duration), f
+    raise TypeError("com: expected a callable or ComSamples")
+
+
+def _schedule_from_curve(curve, duration):
+    phases = list(curve.phases)
+    switch = [float(s) for s in np.asarray(curve.switch_times).ravel()]
+    bounds = [0.0] + switch + [duration]
+    stance = [StancePhase(bounds[j], bounds[j + 1], phases[j]) for j in range(len(phases))]
+    swings = []
+    for j in range(len(phases) - 1):
+        before, after = set(phases[j].effectors), set(phases[j + 1].effectors)
+        for e in before & after:
+            a, b = phases[j].contact(e), phases[j + 1].contact(e)
+            if np.linalg.norm(a.translation - b.translation) > 1e-6:
+                raise ValueError(f"phases {j} and {j + 1}: {e} moves without leaving the mat")
+        for e in sorted(before - after):
+            land = next((k for k in range(j + 2, len(phases)) if e in phases[k].effectors), None)
+            if land is None:
+                # a lift ends the move in the air; when the curve releases the contact only
+                # at its end (2PAC breaks contacts late), the lift gets time of its own
+                # after it, the COM resting at the curve's end
+                end = max(duration, switch[j] + LIFT_TIME)
+                swings.append(Swing(e, switch[j], end, phases[j].contact(e), None))
+            else:
+                swings.append(Swing(e, switch[j], switch[land - 1], phases[j].contact(e),
+                                    phases[land].contact(e)))
+        for e in sorted(after - before):
+            if not any(e in phases[k].effectors for k in range(j + 1)):
+                # first contact of an effector that was free: it flies during phase j
+                swings.append(Swing(e, bounds[j], switch[j], None, phases[j + 1].contact(e)))
+    return stance, swings
+
+
+def _validate_schedule(ch, stance, swings, duration):
+    if not stance:
+        raise ValueError("phases: at least one stance phase is needed")
+    for s in stance:
+        if not isinstance(s.phase, Phase):
+            raise TypeError("phases: each StancePhase needs a planner.contacts.Phase")
+        for c in s.phase.contacts:
+            ch.effector(c.effector)
+    for sw in swings:
+        ch.effector(sw.effector)
+        if not (0.0 <= sw.lift_off <= sw.touch_down <= duration + 1e-9):
+            raise ValueError(f"swings: {sw.effector} needs 0 <= lift_off <= touch_down <= duration")
+
+
+# ---------------------------------------------------------------------------- swing curves
+
+def _min_jerk(u):
+    u = min(max(u, 0.0), 1.0)
+    return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+
+
+def _smoothstep(u):
+    u = min(max(u, 0.0), 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+@dataclass
+class SwingCurve:
+    """Placement of a swinging effector over [t0, t1] (see the module docstring)."""
+
+    effector: str
+    t0: float
+    t1: float
+    M0: pin.SE3
+    M1: pin.SE3
+    n0: np.ndarray | None       # lift-off direction (None: starts in the air)
+    n1: np.ndarray | None       # touch-down direction (None: ends in the air)
+    height: float               # apex of the lift above the contact, m
+    lands: bool
+
+    def _points(self):
+        k = self.height / 0.75      # a cubic Bezier reaches 3/4 of its middle control points
+        p0, p3 = self.M0.translation, self.M1.translation
+        p1 = p0 + (k * self.n0 if self.n0 is not None else (p3 - p0) / 3.0)
+        p2 = p3 + (k * self.n1 if self.n1 is not None else (p0 - p3) / 3.0)
+        return p0, p1, p2, p3
+
+    def parameter(self, t) -> float:
+        return _min_jerk((t - self.t0) / max(self.t1 - self.t0, 1e-9))
+
+    def position_at(self, s) -> np.ndarray:
+        p0, p1, p2, p3 = self._points()
+        r = 1.0 - s
+        return r**3 * p0 + 3 * r * r * s * p1 + 3 * r * s * s * p2 + s**3 * p3
+
+    def placement(self, t) -> pin.SE3:
+        s = self.parameter(t)
+        p = self.position_at(s)
+        # flat at both ends: rotate only in the middle of the path
+        w = _smoothstep((s - 0.25) / 0.5)
+        R0, R1 = self.M0.rotation, self.M1.rotation
+        R = R0 @ pin.exp3(w * pin.log3(R0.T @ R1))
+        return pin.SE3(R, p)
+
+    def height_at(self, t) -> float:
+        """Distance along the normals from the nearer contact (inf when in the air)."""
+        s = self.parameter(t)
+        p = self.position_at(s)
+        h = math.inf
+        if self.n0 is not None:
+            h = min(h, float(self.n0 @ (p - self.M0.translation)))
+        if self.n1 is not None and self.lands:
+            h = min(h, float(self.n1 @ (p - self.M1.translation)))
+        return h
+
+
+def _effector_shape(scene: CollisionScene, spec):
+    """Bodies rigidly attached to the effector's contact frame, with their offsets."""
+    model = scene.model
+    fj = model.frames[spec.frame_id].parentJoint
+    fplace = model.frames[spec.frame_id].placement
+    out = []
+    for name in spec.bodies:
+        i = scene.geom_index[name]
+        if scene.parent_joints[i] != fj:
+            continue
+        local = scene.bodies.local[i]
+        off = fplace.inverse() * pin.SE3(local[:3, :3], local[:3, 3])
+        out.append((scene.geometries[i], off))
+    return out
+
+
+def _clearance(scene: CollisionScene, shape, curve: SwingCurve, exempt_zone: float,
+               samples: int = 15) -> float:
+    """Smallest distance of the effector's rigid bodies, swept along the curve, to the
+    other character and to the obstacles (near the contacts, to the other one only)."""
+    fixed = [(scene.fixed_other, False), (scene.fixed_obstacles, True)]
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    best = math.inf
+    for s in np.linspace(0.05, 0.95, samples):
+        t = curve.t0 + (curve.t1 - curve.t0) * _inverse_min_jerk(s)
+        M = curve.placement(t)
+        near_contact = curve.height_at(t) < exempt_zone
+        for geom, off in shape:
+            Mb = M * off
+            c = Mb.translation
+            for group, is_obstacle in fixed:
+                if is_obstacle and near_contact:
+                    continue
+                for k in range(len(group.names)):
+                    gap = np.linalg.norm(np.clip(c, group.lo[k], group.hi[k]) - c) - geom.aabb_radius
+                    if gap > best or gap > 0.3:
+                        continue
+                    res.clear()
+                    d = coal.distance(geom, Mb, group.geometries[k], group.placements[k], req, res)
+                    best = min(best, d)
+    return best
+
+
+def _inverse_min_jerk(s):
+    lo, hi = 0.0, 1.0
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if _min_jerk(mid) < s:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+# ---------------------------------------------------------------------------- generator
+
+@dataclass
+class _Settings:
+    swing_height: float
+    clearance: float
+    touch_zone: float
+    max_height: float
+
+
+def _motion_settings(ch, request) -> _Settings:
+    cfg = ch.config.get("motion", {})
+    h = request.swing_height if request.swing_height is not None else \
+        float(cfg.get("swing_height", 0.08))
+    return _Settings(swing_height=h, clearance=float(cfg.get("swing_clearance", 0.04)),
+                     touch_zone=float(cfg.get("touch_zone", 0.03)),
+                     max_height=float(cfg.get("max_swing_height", 0.6)))
+
+
+def _se3_of(x) -> pin.SE3:
+    if isinstance(x, Contact):
+        return pin.SE3(np.asarray(x.rotation, float), np.asarray(x.translation, float))
+    return pin.SE3(x)
+
+
+def generate_motion(request: MotionRequest, scene: CollisionScene | None = None) -> Motion:
+    """Animate `request` (see MotionRequest); never raises on a plan that cannot be tracked:
+    the Motion's status and quality figures say how well it was."""
+    t_start = time.perf_counter()
+    if scene is None:
+        scene = CollisionScene(request.character, request.obstacles, request.other)
+    ch = scene.character
+    model = ch.model
+    if not (np.isfinite(request.rate) and request.rate > 0):
+        raise ValueError(f"rate: must be a positive number of frames per second, got {request.rate!r}")
+    q0 = np.asarray(request.q_start, float).ravel()
+    if q0.shape != (model.nq,) or not np.all(np.isfinite(q0)):
+        raise ValueError(f"q_start: expected {model.nq} finite values for {ch.name}")
+    q0 = pin.normalize(model, q0)
+    q_goal = None
+    if request.q_goal is not None:
+        q_goal = np.asarray(request.q_goal, float).ravel()
+        if q_goal.shape != (model.nq,) or not np.all(np.isfinite(q_goal)):
+            raise ValueError(f"q_goal: expected {model.nq} finite values for {ch.name}")
+        q_goal = pin.normalize(model, q_goal)
+    duration, com_at = _com_function(request)
+    if not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration: must be positive, got {duration!r}")
+    if request.curve is not None:
+        stance, swings = _schedule_from_curve(request.curve, duration)
+        duration = max([duration] + [sw.touch_down for sw in swings])
+        stance[-1] = StancePhase(stance[-1].start, duration, stance[-1].phase)
+    else:
+        if request.phases is None:
+            raise ValueError("phases: required when the COM reference is not a ComCurve")
+        stance, swings = list(request.phases), list(request.swings)
+    _validate_schedule(ch, stance, swings, duration)
+    opts = _motion_settings(ch, request)
+
+    n_frames = max(2, int(math.ceil(request.rate * duration - 1e-9)) + 1)
+    times = np.linspace(0.0, duration, n_frames)
+    dt = times[1] - times[0]
+    ik = FrameIK(scene, dt, IKSettings.for_character(ch), max_newton=request.max_newton)
+    kin = ik.kin
+    specs = ch.effectors
+    starts = np.array([s.start for s in stance])
+
+    # goal placements of effectors that end in the air
+    goal_data = None
+    if q_goal is not None:
+        goal_data = model.createData()
+        pin.framesForwardKinematics(model, goal_data, q_goal)
+
+    w_post = None
+    from .ik import posture_weights
+    w_post = posture_weights(kin, ik.settings)
+
+    curves: dict[int, SwingCurve] = {}
+    shapes = {}
+    q = q0
+    kin.compute(q)
+    last_query = last_exempt = None
+    frames_q, frames_com, refs, active_list = [], [], [], []
+    drift = []
+    dist_self, dist_mat, dist_other = [], [], []
+    limit_margin = math.inf
+    touchdown = {}
+    relaxed = failed = 0
+    lo, hi = kin.lower, kin.upper
+    for k, t in enumerate(times):
+        j = int(np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(stance) - 1))
+        phase = stance[j].phase
+        contacts = [(specs[c.effector], c) for c in phase.contacts]
+        in_contact = set(phase.effectors)
+        targets = []
+        exempt_effectors = set(in_contact)
+        for i, sw in enumerate(swings):
+            if sw.effector in in_contact or t < sw.lift_off:
+                continue
+            if i not in curves:
+                curves[i] = _make_swing(scene, kin, sw, opts, goal_data, shapes)
+            cv = curves[i]
+            if t >= sw.touch_down and sw.target is not None:
+                continue      # landed; the next phase holds it
+            targets.append((specs[sw.effector], cv.placement(min(t, cv.t1))))
+            if cv.height_at(min(t, cv.t1)) < opts.touch_zone:
+                exempt_effectors.add(sw.effector)
+        exempt = scene.exempt_mask(sorted(exempt_effectors))
+        c_ref = com_at(t)
+        t_post = 0.0 if duration <= 0 else _smoothstep(t / duration)
+        q_post = pin.interpolate(model, q0, q_goal, t_post) if q_goal is not None else None
+        if q_post is None:
+            q_post = q0
+        reuse = last_query if last_exempt is not None and np.array_equal(last_exempt, exempt) else None
+        res = ik.step(q, contacts, c_ref, targets, q_post, w_post, exempt, query=reuse)
+        q = res.q
+        relaxed += res.status == "relaxed"
+        failed += res.status == "failed"
+        # quality at the final configuration, from the IK's last query there, which also
+        # gives the next frame its first collision constraints
+        query = res.query
+        last_query, last_exempt = query, exempt
+        dist_self.append(query.minimum[SELF])
+        dist_mat.append(query.minimum[OBSTACLE])
+        dist_other.append(query.minimum[OTHER])
+        drift.append(max([contact_error(model, kin.data, sp, c) for sp, c in contacts] or [0.0]))
+        qj = q[kin.lim_q]
+        if qj.size:
+            limit_margin = min(limit_margin, float(np.min(np.minimum(qj - lo, hi - qj))))
+        for sw in swings:
+            if sw.target is not None and sw.effector in in_contact and sw.touch_down <= t + 1e-12 \
+                    and (sw.effector, sw.touch_down) not in touchdown:
+                sp = specs[sw.effector]
+                M = kin.data.oMf[sp.frame_id]
+                tilt = 0.0 if not sp.is_surface else \
+                    math.acos(min(1.0, max(-1.0, float(M.rotation[:, 2] @ sw.target.rotation[:, 2]))))
+                touchdown[(sw.effector, sw.touch_down)] = (contact_error(model, kin.data, sp, sw.target), tilt)
+        frames_q.append(q.copy())
+        frames_com.append(kin.com.copy())
+        refs.append(c_ref)
+        active_list.append(tuple(sorted(in_contact)))
+
+    Q = np.array(frames_q)
+    C = np.array(frames_com)
+    R = np.array(refs)
+    err = np.linalg.norm(C - R, axis=1)
+    dmin = np.minimum(np.minimum(dist_self, dist_mat), dist_other)
+    colliding = int(np.sum(dmin < -PENETRATION_TOLERANCE))
+    td_err = max((v[0] for v in touchdown.values()), default=0.0)
+    td_tilt = max((v[1] for v in touchdown.values()), default=0.0)
+    missing = [sw.effector for sw in swings if sw.target is not None and sw.touch_down <= duration + 1e-9
+               and not any(key[0] == sw.effector and key[1] == sw.touch_down for key in touchdown)]
+    quality = {
+        "max_com_error": float(err.max()),
+        "mean_com_error": float(err.mean()),
+        "max_stance_drift": float(max(drift)),
+        "min_distance_other": float(np.min(dist_other)),
+        "min_distance_mat": float(np.min(dist_mat)),
+        "min_distance_self": float(np.min(dist_self)),
+        "joint_limit_margin": float(limit_margin),
+        "collisions": colliding,
+        "any_collision": colliding > 0,
+        "touchdown_error": float(td_err),
+        "touchdown_tilt": float(td_tilt),
+        "relaxed_frames": int(relaxed),
+        "failed_frames": int(failed),
+        "frames": int(n_frames),
+        "newton_iterations": int(ik.iterations),
+    }
+    short = [sw.effector for sw in swings if sw.target is not None and sw.touch_down - sw.lift_off < MIN_FLIGHT]
+    reason = (f"{', '.join(short)} has no time to reach its contact (under {MIN_FLIGHT:.1f} s)"
+              if short else _judge(quality, missing))
+    switches = []
+    for sw in swings:
+        switches.append(Switch(float(sw.lift_off), sw.effector, "lift"))
+        if sw.target is not None:
+            switches.append(Switch(float(sw.touch_down), sw.effector, "touch"))
+    switches.sort(key=lambda s: (s.time, s.kind))
+    return Motion(character=ch.name, times=times, q=Q, com=C, com_reference=R,
+                  contacts=tuple(active_list), switches=tuple(switches), quality=quality,
+                  status="ok" if not reason else "failed", reason=reason,
+                  seconds=time.perf_counter() - t_start)
+
+
+def _judge(quality, missing=()) -> str:
+    if missing:
+        return f"{', '.join(missing)} never landed"
+    if quality["failed_frames"]:
+        return f"the IK failed on {quality['failed_frames']} frames"
+    if quality["any_collision"]:
+        worst = min(("self", quality["min_distance_self"]), ("mat", quality["min_distance_mat"]),
+                    ("other character", quality["min_distance_other"]), key=lambda x: x[1])
+        return f"collision with the {worst[0]} ({1000 * worst[1]:.1f} mm) on {quality['collisions']} frames"
+    if quality["max_stance_drift"] > DRIFT_TOLERANCE:
+        return f"stance contacts drift {1000 * quality['max_stance_drift']:.1f} mm"
+    if quality["max_com_error"] > COM_TOLERANCE:
+        return f"COM tracking error {100 * quality['max_com_error']:.1f} cm"
+    if quality["touchdown_error"] > TOUCHDOWN_TOLERANCE:
+        return f"touch-down {1000 * quality['touchdown_error']:.1f} mm off target"
+    if quality["joint_limit_margin"] < -1e-6:
+        return "joint limits exceeded"
+    return ""
+
+
+def _make_swing(scene, kin, sw: Swing, opts: _Settings, goal_data, shapes) -> SwingCurve:
+    ch = scene.character
+    spec = ch.effector(sw.effector)
+    if sw.start is None:
+        M0 = pin.SE3(kin.data.oMf[spec.frame_id])
+        n0 = None
+    else:
+        M0 = _se3_of(sw.start)
+        n0 = M0.rotation[:, 2].copy() if isinstance(sw.start, Contact) else None
+    if sw.target is not None:
+        M1 = _se3_of(sw.target)
+        n1 = M1.rotation[:, 2].copy()
+        lands = True
+    else:
+        lands = False
+        if goal_data is not None:
+            M1 = pin.SE3(goal_data.oMf[spec.frame_id])
+        else:
+            lift = n0 if n0 is not None else np.array([0.0, 0.0, 1.0])
+            M1 = pin.SE3(M0.rotation, M0.translation + opts.swing_height * lift)
+        n1 = None
+    height = opts.swing_height
+    if sw.target is None:
+        height = max(height, 0.0)
+    curve = SwingCurve(sw.effector, sw.lift_off, sw.touch_down, M0, M1, n0, n1, height, lands)
+    if sw.effector not in shapes:
+        shapes[sw.effector] = _effector_shape(scene, spec)
+    # raise the swing until the effector clears the other player and the mat
+    while curve.height < opts.max_height:
+        if _clearance(scene, shapes[sw.effector], curve, opts.touch_zone) >= opts.clearance:
+            break
+        curve = SwingCurve(sw.effector, sw.lift_off, sw.touch_down, M0, M1, n0, n1,
+                           min(curve.height * 1.5 + 0.02, opts.max_height), lands)
+    return curve

@@ -1,0 +1,250 @@
+"""Whole-body motions checked frame by frame with forward kinematics and coal in the test,
+independently of the generator's own quality figures."""
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from planner import trajectory
+from planner.characters import load_character
+from planner.collision import mat_obstacle
+from planner.contact_planner import static_com_target
+from planner.contacts import Contact, Phase, surface_contact
+from planner.ik import solve_posture
+from planner.kinematics import effector_contact, phase_polytope
+from planner.motion import MotionRequest, StancePhase, Swing, generate_motion
+
+MAT = mat_obstacle(2.0, 2.0, 0.02)
+TOUCH_ZONE = 0.03   # an effector this close to the mat is at its contact (lifting or landing)
+
+
+def reference_phase(ch):
+    data = ch.model.createData()
+    pin.framesForwardKinematics(ch.model, data, ch.q_ref)
+    return Phase(tuple(effector_contact(ch, e, data) for e in ch.reference_contacts))
+
+
+def com_of(ch, q):
+    return pin.centerOfMass(ch.model, ch.model.createData(), q).copy()
+
+
+def world_bodies(ch, q):
+    data = ch.model.createData()
+    gdata = pin.GeometryData(ch.collision_model)
+    pin.updateGeometryPlacements(ch.model, data, ch.collision_model, gdata, q)
+    return [(go.name, go.geometry, pin.SE3(gdata.oMg[i])) for i, go in enumerate(ch.collision_model.geometryObjects)]
+
+
+def dist(g1, M1, g2, M2):
+    return coal.distance(g1, M1, g2, M2, coal.DistanceRequest(), coal.DistanceResult())
+
+
+def step_move(name, effector, offset, other=None, height=None, speed=1.0):
+    """Phases P1 (all) -> P2 (lifted) -> P3 (placed), the 2PAC curve, the goal posture."""
+    ch = load_character(name)
+    p1 = reference_phase(ch)
+    c = p1.contact(effector)
+    moved = Contact(effector, c.rotation, c.translation + np.asarray(offset, float), c.local_points, c.friction)
+    phases = [p1, p1.without(effector), p1.with_contact(moved)]
+    K = [phase_polytope(name, p) for p in phases]
+    c0 = com_of(ch, ch.q_ref)
+    goal_com = static_com_target(phases[-1], K[-1], ch.mass, c0)
+    goal = solve_posture(name, ch.q_ref, phases[-1], com_target=goal_com, obstacles=[MAT], other=other)
+    assert goal.ok, goal.reason
+    curve = trajectory.plan(phases, c0, K, ch.mass, mode="2pac", goals=[None, None, goal_com],
+                            timing=trajectory.Timing(speed=speed))
+    request = MotionRequest(name, ch.q_ref, curve=curve, q_goal=goal.q, obstacles=[MAT], other=other,
+                            swing_height=height)
+    return ch, curve, request
+
+
+def check_motion(ch, motion, curve, other=None):
+    """The issue's checks, recomputed from the frames."""
+    model = ch.model
+    data = model.createData()
+    lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
+    phase_idx = curve.phase_index(motion.times)
+    other_bodies = None
+    if other is not None:
+        och = load_character(other[0])
+        other_bodies = world_bodies(och, np.asarray(other[1], float))
+    gdata = pin.GeometryData(ch.collision_model)
+    worst = {"drift": 0.0, "com": 0.0, "mat": np.inf, "other": np.inf, "self": np.inf}
+    for k, (t, q) in enumerate(zip(motion.times, motion.q)):
+        pin.framesForwardKinematics(model, data, q)
+        phase = curve.phases[phase_idx[k]]
+        # stance contacts: every contact point where the phase puts it
+        for c in phase.contacts:
+            spec = ch.effector(c.effector)
+            M = data.oMf[spec.frame_id]
+            pts = spec.local_points @ M.rotation.T + M.translation
+            worst["drift"] = max(worst["drift"], np.max(np.linalg.norm(pts - c.points, axis=1)))
+        worst["com"] = max(worst["com"], np.linalg.norm(pin.centerOfMass(model, data, q) - curve.position(t)))
+        assert np.all(q[7:] >= lo - 1e-9) and np.all(q[7:] <= hi + 1e-9), f"joint limits at frame {k}"
+        # the mat: only effectors at (or within a few cm of) the mat may touch it
+        touching = set(phase.effectors) | {e for e, s in ch.effectors.items()
+                                           if data.oMf[s.frame_id].translation[2] < TOUCH_ZONE}
+        allowed = {b for e in touching for b in ch.effector(e).bodies}
+        bodies = world_bodies(ch, q)
+        for n, g, M in bodies:
+            if n not in allowed:
+                worst["mat"] = min(worst["mat"], dist(g, M, MAT.geometry, MAT.placement))
+            if other_bodies is not None:
+                for _, g2, M2 in other_bodies:
+                    worst["other"] = min(worst["other"], dist(g, M, g2, M2))
+        pin.computeDistances(model, data, ch.collision_model, gdata, q)
+        worst["self"] = min(worst["self"], min(r.min_distance for r in gdata.distanceResults))
+    assert worst["drift"] < 1e-3, worst
+    assert worst["com"] < 1e-2, worst
+    assert worst["mat"] >= 0.0, worst
+    assert worst["other"] >= 0.0, worst
+    assert worst["self"] >= 0.0, worst
+    # touch-down: the first frame in the landing phase has the effector flat on its target
+    last = curve.phases[-1]
+    k = int(np.argmax(phase_idx == len(curve.phases) - 1))
+    pin.framesForwardKinematics(model, data, motion.q[k])
+    for c in last.contacts:
+        spec = ch.effector(c.effector)
+        M = data.oMf[spec.frame_id]
+        pts = spec.local_points @ M.rotation.T + M.translation
+        assert np.max(np.linalg.norm(pts - c.points, axis=1)) < 5e-3
+        if spec.is_surface:
+            assert M.rotation[:, 2] @ c.rotation[:, 2] > np.cos(np.radians(1.0))
+    return worst
+
+
+def swing_apex(ch, motion, effector):
+    model = ch.model
+    data = model.createData()
+    z = []
+    for q in motion.q:
+        pin.framesForwardKinematics(model, data, q)
+        z.append(data.oMf[ch.effector(effector).frame_id].translation[2])
+    return max(z)
+
+
+@pytest.mark.parametrize("name,effector,offset", [
+    ("hyq", "lf_foot", [0.12, 0.02, 0.0]),
+    ("talos", "right_foot", [0.2, -0.03, 0.0]),
+])
+def test_step_along_a_2pac_curve_passes_the_checks(name, effector, offset):
+    ch, curve, request = step_move(name, effector, offset)
+    motion = generate_motion(request)
+    assert motion.ok, motion.reason
+    check_motion(ch, motion, curve)
+    # the record itself
+    assert motion.q.shape == (len(motion.times), ch.model.nq)
+    assert motion.times[-1] == pytest.approx(curve.duration)
+    assert np.all(np.diff(motion.times) <= 1.0 / 50 + 1e-12)
+    assert [s.kind for s in motion.switches] == ["lift", "touch"]
+    assert motion.switch_times == pytest.approx(curve.switch_times)
+    k = np.searchsorted(motion.times, curve.switch_times[0] + 1e-9)
+    assert effector not in motion.contacts[k] and effector in motion.contacts[-1]
+    # the effector was lifted clear of the mat
+    assert swing_apex(ch, motion, effector) > 0.04
+    # quality figures agree with an independent recomputation
+    com_err = max(np.linalg.norm(com_of(ch, q) - curve.position(t)) for t, q in zip(motion.times, motion.q))
+    assert motion.quality["max_com_error"] == pytest.approx(com_err, abs=1e-9)
+
+
+def hyq_doing_the_splits(front_left_foot_xy):
+    """HyQ, legs splayed sideways, its front-left foot on the mat at the given point."""
+    hyq = load_character("hyq")
+    q = hyq.q_ref.copy()
+    for joint, spread in (("lf_haa_joint", -0.7), ("lh_haa_joint", -0.7), ("rf_haa_joint", 0.7), ("rh_haa_joint", 0.7)):
+        q[hyq.model.joints[hyq.model.getJointId(joint)].idx_q] += spread
+    # front-left shin upright in the sagittal plane (knee bent as much as the hip)
+    q[hyq.model.joints[hyq.model.getJointId("lf_kfe_joint")].idx_q] = -0.75
+    data = hyq.model.createData()
+    pin.framesForwardKinematics(hyq.model, data, q)
+    foot = data.oMf[hyq.effector("lf_foot").frame_id].translation
+    q[:3] += np.array([front_left_foot_xy[0] - foot[0], front_left_foot_xy[1] - foot[1], -foot[2]])
+    return q
+
+
+def test_swing_goes_over_the_other_character_in_its_way():
+    """HyQ's front-left foot and shin lie across the path of Talos's right foot."""
+    q_hyq = hyq_doing_the_splits((0.16, -0.085))
+    other = ("hyq", q_hyq)
+    # a slower move: going over the shin takes a higher swing, which at the default speed
+    # would ask more than Talos's knee velocity limit allows
+    talos, curve, request = step_move("talos", "right_foot", [0.33, 0.0, 0.0], other=other, speed=0.6,
+                                      height=0.05)
+    # a 5 cm swing would hit HyQ's shin half way: check the premise
+    hyq = load_character("hyq")
+    shin = [(g, M) for n, g, M in world_bodies(hyq, q_hyq) if n in ("lf_lowerleg_0", "lf_foot_0")]
+    sole = talos.collision_model.geometryObjects[talos.collision_model.getGeometryId("leg_right_6_link_0")].geometry
+    data = talos.model.createData()
+    pin.framesForwardKinematics(talos.model, data, talos.q_ref)
+    gdata = pin.GeometryData(talos.collision_model)
+    pin.updateGeometryPlacements(talos.model, data, talos.collision_model, gdata, talos.q_ref)
+    M = pin.SE3(gdata.oMg[talos.collision_model.getGeometryId("leg_right_6_link_0")])
+    M.translation = M.translation + [0.165, 0.0, 0.05]     # half way, 5 cm up
+    assert min(dist(sole, M, g, Mg) for g, Mg in shin) < 0.0
+    motion = generate_motion(request)
+    assert motion.ok, motion.reason
+    worst = check_motion(talos, motion, curve, other)
+    assert worst["other"] >= 0.0
+    # the swing was raised above the requested 5 cm to get over HyQ's foot and shin
+    assert swing_apex(talos, motion, "right_foot") > 0.07
+    assert motion.quality["min_distance_other"] == pytest.approx(worst["other"], abs=1e-6)
+
+
+def test_lifted_foot_ends_at_the_goal_posture_in_the_air():
+    ch = load_character("hyq")
+    p1 = reference_phase(ch)
+    rest = p1.without("rf_foot")
+    phases = [p1, rest]
+    K = [phase_polytope("hyq", p) for p in phases]
+    c0 = com_of(ch, ch.q_ref)
+    goal_com = static_com_target(rest, K[-1], ch.mass, c0)
+    goal = solve_posture("hyq", ch.q_ref, rest, com_target=goal_com, obstacles=[MAT], lift="rf_foot")
+    assert goal.ok, goal.reason
+    curve = trajectory.plan(phases, c0, K, ch.mass, mode="2pac", goals=[None, goal_com])
+    motion = generate_motion(MotionRequest("hyq", ch.q_ref, curve=curve, q_goal=goal.q, obstacles=[MAT]))
+    assert motion.ok, motion.reason
+    data = ch.model.createData()
+    pin.framesForwardKinematics(ch.model, data, motion.q[-1])
+    pin.framesForwardKinematics(ch.model, data2 := ch.model.createData(), goal.q)
+    fid = ch.effector("rf_foot").frame_id
+    assert np.linalg.norm(data.oMf[fid].translation - data2.oMf[fid].translation) < 5e-3
+    assert data.oMf[fid].translation[2] > 0.04
+    assert [s.kind for s in motion.switches] == ["lift"]
+
+
+def test_explicit_schedule_with_a_straight_com_line():
+    """Without a ComCurve: sampled COM, stance phases and a swing given by hand."""
+    ch = load_character("hyq")
+    p1 = reference_phase(ch)
+    c = p1.contact("lh_foot")
+    moved = Contact("lh_foot", c.rotation, c.translation + [0.1, 0.0, 0.0], c.local_points, c.friction)
+    p2, p3 = p1.without("lh_foot"), p1.with_contact(moved)
+    c0 = com_of(ch, ch.q_ref)
+    c1 = c0 + [0.05, -0.05, 0.0]
+    times = np.linspace(0.0, 1.5, 16)
+    com = c0 + np.outer(np.clip(times / 0.5, 0, 1), c1 - c0)
+    from planner.motion import ComSamples
+    request = MotionRequest("hyq", ch.q_ref, com=ComSamples(times, com), obstacles=[MAT],
+                            phases=[StancePhase(0.0, 0.6, p1), StancePhase(0.6, 1.2, p2), StancePhase(1.2, 1.5, p3)],
+                            swings=[Swing("lh_foot", 0.6, 1.2, c, moved)])
+    motion = generate_motion(request)
+    assert motion.ok, motion.reason
+    model, data = ch.model, ch.model.createData()
+    for t, q in zip(motion.times, motion.q):
+        assert np.linalg.norm(com_of(ch, q) - np.array([np.interp(t, times, com[:, i]) for i in range(3)])) < 1e-2
+    pin.framesForwardKinematics(model, data, motion.q[-1])
+    assert np.linalg.norm(data.oMf[ch.effector("lh_foot").frame_id].translation - moved.translation) < 5e-3
+
+
+def test_bad_requests_are_clear_errors():
+    ch = load_character("hyq")
+    _, curve, _ = step_move("hyq", "lf_foot", [0.1, 0.0, 0.0])
+    with pytest.raises(ValueError, match="q_start"):
+        generate_motion(MotionRequest("hyq", np.zeros(4), curve=curve))
+    with pytest.raises(ValueError, match="rate"):
+        generate_motion(MotionRequest("hyq", ch.q_ref, curve=curve, rate=0.0))
+    with pytest.raises(ValueError, match="curve"):
+        generate_motion(MotionRequest("hyq", ch.q_ref))
+    with pytest.raises(ValueError, match="duration"):
+        generate_motion(MotionRequest("hyq", ch.q_ref, com=lambda t: np.zeros(3),
+                                      phases=[StancePhase(0, 1, reference_phase(ch))]))
