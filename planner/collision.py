@@ -398,70 +398,106 @@ class CollisionScene:
         closest: dict[str, Proximity | None] = {k: None for k in KINDS}
 
         reach = np.zeros(n) if reach is None else np.asarray(reach, float)
+        if not coherent:
+            moved = None
 
         def consider(kind, lower, candidates, evaluate, bound, pair_margin):
             if candidates.size == 0:
                 return
-            order = candidates[np.argsort(lower[candidates])]
-            widest = float(pair_margin[candidates].max())
             best = np.inf
-            for j in order:
-                lb = lower[j]
-                if lb >= widest and (not minimum or lb >= best):
-                    break
-                pm = pair_margin[j]
-                if lb >= pm and (not minimum or lb >= best):
-                    continue
-                p = evaluate(j)
-                if bound is not None:
-                    bound[j] = p.distance
-                if p.distance < best:
-                    best = p.distance
-                    if best < mins[kind]:
-                        mins[kind], closest[kind] = best, p
-                if p.distance < pm:
-                    near.append(p)
 
+            def run(order, widest):
+                nonlocal best
+                for j in order:
+                    lb = lower[j]
+                    if lb >= widest and (not minimum or lb >= best):
+                        break
+                    pm = pair_margin[j]
+                    if lb >= pm and (not minimum or lb >= best):
+                        continue
+                    p = evaluate(j)
+                    if bound is not None:
+                        bound[j] = p.distance
+                    if p.distance < best:
+                        best = p.distance
+                        if best < mins[kind]:
+                            mins[kind], closest[kind] = best, p
+                    if p.distance < pm:
+                        near.append(p)
+
+            # most pairs are far: sort only those under the widest margin, and the others
+            # only when the minimum is wanted and none of the near ones set it below them
+            widest = float(pair_margin[candidates].max())
+            under = lower[candidates] < widest
+            first = candidates[under]
+            run(first[np.argsort(lower[first])], widest)
+            if minimum:
+                rest = candidates[~under]
+                rest = rest[lower[rest] < best]
+                if rest.size:
+                    run(rest[np.argsort(lower[rest])], np.inf)
+
+        mid = 0.5 * (pa + pb)
+        rho = 0.5 * np.linalg.norm(pb - pa, axis=1) + r       # bounding sphere radii
+        slack = 0.05 if minimum else 0.0
         if SELF in kinds and len(self.pairs):
             a, b = self.pairs[:, 0], self.pairs[:, 1]
-            lower = segment_distances(pa[a], pb[a], pa[b], pb[b]) - r[a] - r[b]
-            bound = None
+            pair_margin = margin + reach[a] + reach[b]
+            bound = ws.bounds.get(SELF) if coherent else None
+            if bound is None:
+                lower = np.full(len(a), -np.inf)
+            else:
+                lower = bound - moved[a] - moved[b]
+            # Cheap bounds first: the previous distance minus the motion since; then, for
+            # the pairs it leaves in doubt only, the bounding spheres and the capsules.
+            doubt = np.flatnonzero(lower < pair_margin + slack)
+            if doubt.size:
+                da, db = a[doubt], b[doubt]
+                sph = np.linalg.norm(mid[da] - mid[db], axis=1) - rho[da] - rho[db]
+                low = np.maximum(lower[doubt], sph)
+                close = np.flatnonzero(low < pair_margin[doubt] + slack)
+                if close.size:
+                    ca, cb = da[close], db[close]
+                    low[close] = np.maximum(low[close], segment_distances(pa[ca], pb[ca], pa[cb], pb[cb])
+                                            - r[ca] - r[cb])
+                lower[doubt] = low
             if coherent:
-                bound = ws.bounds.get(SELF)
-                bound = np.full(len(a), -np.inf) if bound is None else bound - moved[a] - moved[b]
+                # kept for the next query; evaluated pairs overwrite theirs with the exact
+                # distance in `consider`
+                bound = lower
                 ws.bounds[SELF] = bound
-                lower = np.maximum(lower, bound)
-            candidates = np.flatnonzero(active[a] | active[b])
+            candidates = np.flatnonzero(active[a] | active[b]) if geoms is not None else np.arange(len(a))
             consider(SELF, lower, candidates,
-                     lambda j: self._pair(ws, placements, a[j], b[j]), bound,
-                     margin + reach[a] + reach[b])
+                     lambda j: self._pair(ws, placements, a[j], b[j]), bound, pair_margin)
 
         for kind, fixed in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other)):
             if kind not in kinds or not fixed.names:
                 continue
             k = len(fixed.names)
-            # capsule (moving body) vs AABB (fixed body): the larger of two lower bounds,
-            # the capsule's own AABB and its bounding sphere
-            lo = np.minimum(pa, pb)[:, None, :]
-            hi = np.maximum(pa, pb)[:, None, :]
-            box = _box_gap(lo, hi, fixed.lo[None], fixed.hi[None])
-            mid = 0.5 * (pa + pb)[:, None, :]
-            half = 0.5 * np.linalg.norm(pb - pa, axis=1)[:, None]
-            sph = np.linalg.norm(np.clip(mid, fixed.lo[None], fixed.hi[None]) - mid, axis=2) - half
-            lower = (np.maximum(box, sph) - r[:, None]).ravel()
-            bound = None
+            bi = np.repeat(np.arange(n), k)          # body of each (body, fixed) entry
+            fi = np.tile(np.arange(k), n)
+            pair_margin = margin + reach[bi]
+            bound = ws.bounds.get(kind) if coherent else None
+            lower = np.full(n * k, -np.inf) if bound is None else bound - moved[bi]
+            doubt = np.flatnonzero(lower < pair_margin + slack)
+            if doubt.size:
+                # capsule vs AABB: the larger of two lower bounds, the capsule's own AABB
+                # and its bounding sphere
+                db, df = bi[doubt], fi[doubt]
+                lo, hi = np.minimum(pa[db], pb[db]), np.maximum(pa[db], pb[db])
+                box = _box_gap(lo, hi, fixed.lo[df], fixed.hi[df])
+                c = mid[db]
+                sph = np.linalg.norm(np.clip(c, fixed.lo[df], fixed.hi[df]) - c, axis=1) - (rho[db] - r[db])
+                lower[doubt] = np.maximum(lower[doubt], np.maximum(box, sph) - r[db])
             if coherent:
-                bound = ws.bounds.get(kind)
-                bound = (np.full(n * k, -np.inf) if bound is None
-                         else bound - np.repeat(moved, k))
+                bound = lower
                 ws.bounds[kind] = bound
-                lower = np.maximum(lower, bound)
-            allowed = active[:, None] & ~(exempt[:, None] & fixed.support[None, :])
-            candidates = np.flatnonzero(allowed.ravel())
+            allowed = active[bi] & ~(exempt[bi] & fixed.support[fi])
+            candidates = np.flatnonzero(allowed)
             consider(kind, lower, candidates,
                      lambda j, fixed=fixed, kind=kind, k=k:
                      self._fixed_pair(ws, placements, j // k, fixed, j % k, kind), bound,
-                     margin + np.repeat(reach, k))
+                     pair_margin)
         return QueryResult(near, mins, closest)
 
     def _distance(self, ws, g1, M1, g2, M2):
@@ -517,22 +553,44 @@ class _LazySE3:
         return M
 
 
-def point_jacobian(model: pin.Model, data: pin.Data, joint: int, point) -> np.ndarray:
+def _joint_jacobian(model, data, joint, cache):
+    if cache is not None and joint in cache:
+        return cache[joint]
+    out = (pin.getJointJacobian(model, data, joint, pin.LOCAL_WORLD_ALIGNED),
+           data.oMi[joint].translation.copy())
+    if cache is not None:
+        cache[joint] = out
+    return out
+
+
+def point_jacobian(model: pin.Model, data: pin.Data, joint: int, point, cache=None) -> np.ndarray:
     """Linear Jacobian (3, nv) of a world point attached to `joint`, world axes.
 
-    Needs `computeJointJacobians` on `data`; joint -1 (a fixed body) gives zeros.
+    Needs `computeJointJacobians` on `data`; joint -1 (a fixed body) gives zeros. `cache`
+    (a dict, valid for one linearisation) shares joint Jacobians between calls.
     """
     if joint < 0:
         return np.zeros((3, model.nv))
-    J = pin.getJointJacobian(model, data, joint, pin.LOCAL_WORLD_ALIGNED)
-    r = np.asarray(point, float) - data.oMi[joint].translation
+    J, origin = _joint_jacobian(model, data, joint, cache)
+    r = np.asarray(point, float) - origin
     # v_p = v_o + w x r = v_o - r x w
     return J[:3] - pin.skew(r) @ J[3:]
 
 
-def distance_jacobian(model: pin.Model, data: pin.Data, p: Proximity) -> np.ndarray:
-    """Row (nv,) with d(distance)/dq for a Proximity, first order."""
-    Ja = point_jacobian(model, data, p.joint, p.point)
+def distance_jacobian(model: pin.Model, data: pin.Data, p: Proximity, cache=None) -> np.ndarray:
+    """Row (nv,) with d(distance)/dq for a Proximity, first order.
+
+    n' J_p = n' J_v + (r x n)' J_w for a point p = o + r on a joint with velocity (v, w).
+    """
+    n = p.normal
+    J, origin = _joint_jacobian(model, data, p.joint, cache)
+    row = n @ J[:3] + _cross(p.point - origin, n) @ J[3:]
     if p.other_joint >= 0:
-        Ja = Ja - point_jacobian(model, data, p.other_joint, p.other_point)
-    return p.normal @ Ja
+        J, origin = _joint_jacobian(model, data, p.other_joint, cache)
+        row = row - (n @ J[:3] + _cross(p.other_point - origin, n) @ J[3:])
+    return row
+
+
+def _cross(u, v):
+    # np.cross costs ~30 us of argument handling on 3-vectors
+    return np.array([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])

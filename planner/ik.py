@@ -161,6 +161,7 @@ class Kinematics:
         pin.updateFramePlacements(m, d)
         self.Jcom = pin.jacobianCenterOfMass(m, d, False)[:, self.cols]
         self.com = d.com[0].copy()
+        self.jacobians = {}      # joint Jacobians of this linearisation, shared by pairs
         self.scene.update(self.ws)
 
     def frame_task(self, spec, placement: pin.SE3, full6: bool):
@@ -182,7 +183,7 @@ class Kinematics:
             ds = safety_other if p.kind == OTHER else safety
             if extra_safety is not None and extra_safety.get(p.geom) is not None and p.kind == OBSTACLE:
                 ds = max(ds, extra_safety[p.geom])
-            row = distance_jacobian(self.model, self.data, p)[self.cols]
+            row = distance_jacobian(self.model, self.data, p, self.jacobians)[self.cols]
             if not np.any(row):
                 continue
             G.append(-row)
@@ -523,8 +524,6 @@ class FrameIK:
         # pairs' margins by that, so a fast limb is constrained before it is
         # within reach of what it would hit.
         reach = None if self._reach is None else self._reach
-        if reach is not None and query is not None:
-            query = None
         k = 0
         for k in range(1, self.max_newton + 1):
             if query is None:
