@@ -53,6 +53,7 @@ class IKSettings:
     damper: float = 0.5                # xi: share of the gap to d_s closable per iteration
     limit_margin: float = 1e-4         # rad: stay this far inside joint limits
     contact_tolerance: float = 1e-4    # m (and rad / m for rotation) for Newton convergence
+    correction_step: float = 0.03      # rad (m for the base): bound of the Newton corrections
     com_tolerance: float = 5e-4        # m
     effector_tolerance: float = 5e-4   # m
 
@@ -321,7 +322,7 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
                   com_polytope=None, obstacles=(), other=None, free_effectors=(),
                   lift=None, lift_clearance: float = 0.05, max_iter: int = 60,
                   com_tolerance: float = 2e-3, contact_tolerance: float = 1e-3,
-                  time_budget: float = 0.25, scene: CollisionScene | None = None) -> PostureResult:
+                  time_budget: float | None = None, scene: CollisionScene | None = None) -> PostureResult:
     """A static whole-body posture with every contact of `contacts` satisfied.
 
     - contacts: the Phase to realise (surface contacts 6D, i.e. flat with the given yaw;
@@ -335,7 +336,10 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
       other effectors without contact keep their joints from q_init (a raised limb stays
       raised, Talos's hands stay by its side);
     - lift: an effector without contact that must end at least `lift_clearance` from the
-      obstacles (a limb being lifted off the mat); it is free as well.
+      obstacles (a limb being lifted off the mat); it is free as well;
+    - max_iter bounds each Gauss-Newton pass (a second pass runs when the other character
+      blocked the first); time_budget (s, None = none) cuts them short, at the price of
+      results that depend on the machine's speed.
 
     Returns a PostureResult; `ok` is decided from an independent final check (contact
     points, COM, joint limits, exact signed distances), with the reason when it fails.
@@ -417,7 +421,9 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
                 break
         return q, it
 
-    deadline = t_start + time_budget
+    # Iteration counts bound the work; a time budget (off by default) would make the
+    # answer depend on the machine's load, and the game must replay identically.
+    deadline = math.inf if time_budget is None else t_start + time_budget
     q1, it = iterate(q, KINDS, deadline)
     result = _check_posture(scene, kin, q1, specs, contacts, com_target, rows, com_tolerance,
                             contact_tolerance, exempt, extra, it, t_start)
@@ -427,7 +433,7 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
     # it (a foot to put beyond its shin). Only the final posture has to be clear of it:
     # converge without it, then again with it from there, which pushes out what overlaps.
     q2, it2 = iterate(q, (SELF, OBSTACLE), deadline)
-    q3, it3 = iterate(q2, KINDS, deadline + 0.5 * time_budget)
+    q3, it3 = iterate(q2, KINDS, deadline + (0.0 if time_budget is None else 0.5 * time_budget))
     retry = _check_posture(scene, kin, q3, specs, contacts, com_target, rows, com_tolerance,
                            contact_tolerance, exempt, extra, it + it2 + it3, t_start)
     return retry if retry.ok else result
@@ -530,8 +536,11 @@ class FrameIK:
                 query = self.scene.query(kin.ws, s.influence, exempt=exempt, minimum=False,
                                          reach=reach)
             G, h = kin.collision_rows(query, s.safety, s.safety_other, s.damper)
-            lb, ub = joint_bounds(kin, q, None, s.limit_margin, velocity=kin.vmax * self.dt,
-                                  offset=offset)
+            # The first iteration moves the frame; the next ones only correct what the
+            # linearisation missed. Bounding them keeps them from chasing a changing set of
+            # active collision constraints back and forth (which loosens the contacts).
+            lb, ub = joint_bounds(kin, q, None if k == 1 else s.correction_step, s.limit_margin,
+                                  velocity=kin.vmax * self.dt, offset=offset)
             res = solve_step(kin, contacts=contacts, com_target=com_ref,
                              effector_targets=effector_targets, q_post=q_post, w_post=w_post,
                              settings=s, collision=(G, h), lb=lb, ub=ub, damping_offset=offset)

@@ -46,6 +46,7 @@ PENETRATION_TOLERANCE = 1e-4  # m: touching within round-off is not a collision
 ROOT_THRESHOLD = 0.05         # m: deeper root penetrations move a transition point
 LIFT_TIME = 0.5               # s: a lift released at the end of its curve is animated after it
 MIN_FLIGHT = 0.1              # s: an effector needs at least this long to fly to a contact
+RAISE_STEP = 0.03             # m: how much a swing is raised at a time to clear the other player
 
 
 # ---------------------------------------------------------------------------- request
@@ -104,7 +105,7 @@ class MotionRequest:
     other: tuple | None = None            # (character name, q) of the other player
     duration: float | None = None
     swing_height: float | None = None     # m; default from the character's [motion] table
-    max_newton: int = 3
+    max_newton: int = 4
 
 
 # ---------------------------------------------------------------------------- output
@@ -300,36 +301,50 @@ def _effector_shape(scene: CollisionScene, spec):
         if scene.parent_joints[i] != fj:
             continue
         local = scene.bodies.local[i]
+        # the body's placement from the contact frame; a sphere around the body's origin
+        # bounds it for the broad phase (its capsule ends are in the body frame)
         off = fplace.inverse() * pin.SE3(local[:3, :3], local[:3, 3])
-        out.append((scene.geometries[i], off))
+        radius = max(np.linalg.norm(scene.cap_a[i]), np.linalg.norm(scene.cap_b[i])) + scene.cap_r[i]
+        out.append((scene.geometries[i], off, radius))
     return out
 
 
-def _clearance(scene: CollisionScene, shape, curve: SwingCurve, exempt_zone: float,
-               samples: int = 15) -> float:
-    """Smallest distance of the effector's rigid bodies, swept along the curve, to the
-    other character and to the obstacles (near the contacts, to the other one only)."""
-    fixed = [(scene.fixed_other, False), (scene.fixed_obstacles, True)]
+def _shape_distance(shape, M, groups) -> float:
+    """Smallest distance of the effector's rigid bodies placed at M to the fixed bodies."""
     req, res = coal.DistanceRequest(), coal.DistanceResult()
     best = math.inf
+    for geom, off, radius in shape:
+        Mb = M * off
+        c = Mb.translation
+        for group, keep in groups:
+            for k in range(len(group.names)):
+                if not keep[k]:
+                    continue
+                gap = np.linalg.norm(np.clip(c, group.lo[k], group.hi[k]) - c) - radius
+                if gap > best or gap > 0.3:
+                    continue
+                res.clear()
+                best = min(best, coal.distance(geom, Mb, group.geometries[k], group.placements[k], req, res))
+    return best
+
+
+def _is_clear(scene: CollisionScene, shape, curve: SwingCurve, clearance: float,
+              samples: int = 15) -> bool:
+    """Whether the effector's rigid bodies, swept along the curve, keep `clearance` from the
+    other character and from obstacles that are not supports (the mat is cleared by the
+    lift along the normal). Near either end the requirement is capped by the clearance the
+    contact itself has: a dot next to the other player's foot is still reachable."""
+    groups = [(scene.fixed_other, np.ones(len(scene.fixed_other.names), bool)),
+              (scene.fixed_obstacles, ~scene.fixed_obstacles.support)]
+    if not any(keep.any() for _, keep in groups):
+        return True
+    ends = (_shape_distance(shape, curve.M0, groups), _shape_distance(shape, curve.M1, groups))
     for s in np.linspace(0.05, 0.95, samples):
         t = curve.t0 + (curve.t1 - curve.t0) * _inverse_min_jerk(s)
-        M = curve.placement(t)
-        near_contact = curve.height_at(t) < exempt_zone
-        for geom, off in shape:
-            Mb = M * off
-            c = Mb.translation
-            for group, is_obstacle in fixed:
-                if is_obstacle and near_contact:
-                    continue
-                for k in range(len(group.names)):
-                    gap = np.linalg.norm(np.clip(c, group.lo[k], group.hi[k]) - c) - geom.aabb_radius
-                    if gap > best or gap > 0.3:
-                        continue
-                    res.clear()
-                    d = coal.distance(geom, Mb, group.geometries[k], group.placements[k], req, res)
-                    best = min(best, d)
-    return best
+        need = min(clearance, ends[0 if s < 0.5 else 1] - 0.002)
+        if _shape_distance(shape, curve.placement(t), groups) < need:
+            return False
+    return True
 
 
 def _inverse_min_jerk(s):
@@ -574,10 +589,10 @@ def _make_swing(scene, kin, sw: Swing, opts: _Settings, goal_data, shapes) -> Sw
     curve = SwingCurve(sw.effector, sw.lift_off, sw.touch_down, M0, M1, n0, n1, height, lands)
     if sw.effector not in shapes:
         shapes[sw.effector] = _effector_shape(scene, spec)
-    # raise the swing until the effector clears the other player and the mat
+    # raise the swing, a few centimetres at a time, until it clears the other player
     while curve.height < opts.max_height:
-        if _clearance(scene, shapes[sw.effector], curve, opts.touch_zone) >= opts.clearance:
+        if _is_clear(scene, shapes[sw.effector], curve, opts.clearance):
             break
         curve = SwingCurve(sw.effector, sw.lift_off, sw.touch_down, M0, M1, n0, n1,
-                           min(curve.height * 1.5 + 0.02, opts.max_height), lands)
+                           min(curve.height + RAISE_STEP, opts.max_height), lands)
     return curve
