@@ -244,6 +244,7 @@ class CharacterBodies:
     cap_r: np.ndarray
     pairs: np.ndarray              # (P, 2) self pairs that the IK can change
     driven: frozenset[int]
+    points: tuple                  # per body: its vertices (k, 3) if it has flat faces, else None
 
     def poses(self, data: pin.Data) -> np.ndarray:
         """World placements (n, 4, 4) of the bodies from the joint placements in data."""
@@ -274,7 +275,17 @@ def character_bodies(name: str) -> CharacterBodies:
         cap_a=np.array([c[0] for c in caps]).reshape(-1, 3),
         cap_b=np.array([c[1] for c in caps]).reshape(-1, 3),
         cap_r=np.array([c[2] for c in caps]),
-        pairs=np.array(pairs, int).reshape(-1, 2), driven=driven)
+        pairs=np.array(pairs, int).reshape(-1, 2), driven=driven,
+        points=tuple(_vertices(go.geometry) for go in objs))
+
+
+def _vertices(geometry):
+    if isinstance(geometry, coal.ConvexBase):
+        return np.array(geometry.points(), float).reshape(-1, 3)
+    if isinstance(geometry, coal.Box):
+        h = np.array(geometry.halfSide, float)
+        return np.array([[x, y, z] for x in (-h[0], h[0]) for y in (-h[1], h[1]) for z in (-h[2], h[2])])
+    return None
 
 
 class CollisionScene:
@@ -323,6 +334,10 @@ class CollisionScene:
     # ---------------------------------------------------------------- workspace
     def workspace(self) -> Workspace:
         return Workspace(self.model.createData())
+
+    def local_points(self, i: int) -> np.ndarray | None:
+        """Vertices of body i in its own frame (convex hulls and boxes), None otherwise."""
+        return self.bodies.points[i]
 
     def body_indices(self, names) -> np.ndarray:
         idx = []

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pinocchio as pin
 
-from .collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Workspace, body_displacements,
-                        distance_jacobian)
+from .collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Proximity, Workspace,
+                        body_displacements, distance_jacobian)
 from .contacts import Contact, Phase
 from .solvers import solve_qp
 
@@ -54,6 +54,7 @@ class IKSettings:
     limit_margin: float = 1e-4         # rad: stay this far inside joint limits
     contact_tolerance: float = 1e-4    # m (and rad / m for rotation) for Newton convergence
     correction_step: float = 0.03      # rad (m for the base): bound of the Newton corrections
+    base_rotation_step: float = 0.03   # rad: bound of the base rotation per iteration
     com_tolerance: float = 5e-4        # m
     effector_tolerance: float = 5e-4   # m
 
@@ -178,7 +179,13 @@ class Kinematics:
         return J[:, self.cols], e
 
     def collision_rows(self, query, safety, safety_other, damper, extra_safety=None):
-        """(G, h) with G dq <= h for every near pair: -dd/dq dq <= xi (d - d_s)."""
+        """(G, h) with G dq <= h for every near pair: -dd/dq dq <= xi (d - d_s).
+
+        One witness point does not linearise a face resting on a face (a trunk under a
+        bar, two thighs): any tilt brings a corner closer, yet the witness in the middle
+        predicts no change. So the vertices of a convex body that are almost as close as
+        its witness, along the normal, get rows too (the extreme ones of that patch).
+        """
         G, h = [], []
         for p in query.near:
             ds = safety_other if p.kind == OTHER else safety
@@ -189,9 +196,40 @@ class Kinematics:
                 continue
             G.append(-row)
             h.append(damper * (p.distance - ds))
+            for v, s in self._patch(p):
+                extra = Proximity(p.kind, p.body, p.geom, p.joint, v, p.other_body, p.other_geom,
+                                  p.other_joint, p.other_point, p.normal, s)
+                G.append(-distance_jacobian(self.model, self.data, extra, self.jacobians)[self.cols])
+                h.append(damper * (s - ds))
         if not G:
             return np.zeros((0, self.n)), np.zeros(0)
         return np.array(G), np.array(h)
+
+    def _patch(self, p, band: float = 0.01, keep: int = 4):
+        """Vertices of p's body within `band` of its closest one along the normal: the
+        extremes of that patch along two tangents, with their gaps to the other body's
+        tangent plane."""
+        pts = self.scene.local_points(p.geom)
+        if pts is None:
+            return ()
+        T = self.ws.body_poses[p.geom]
+        V = pts @ T[:3, :3].T + T[:3, 3]
+        s = (V - p.other_point) @ p.normal
+        close = np.flatnonzero(s < s.min() + band)
+        if close.size < 2:
+            return ()
+        n = p.normal
+        t1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(n, t1)
+        W = V[close]
+        picks = {int(close[np.argmax(W @ t1)]), int(close[np.argmin(W @ t1)]),
+                 int(close[np.argmax(W @ t2)]), int(close[np.argmin(W @ t2)])}
+        out = []
+        for i in sorted(picks)[:keep]:
+            if np.linalg.norm(V[i] - p.point) > 0.01:
+                out.append((V[i], float(s[i])))
+        return out
 
 
 def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
@@ -248,21 +286,26 @@ def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
     res = solve_qp(H, g, C, u, E, b, lb, ub)
     status = "optimal"
     if not res.ok:
-        # contacts as heavy tasks, slack on every inequality row
+        # First give way on the inequalities (slack on collision and COM-region rows, the
+        # contacts still exact): a body pushed back out over a few frames is better than a
+        # sliding foot. Only if that fails too are the contacts made heavy tasks.
         m = C.shape[0]
+        lb2 = np.concatenate([np.full(n, -1e20) if lb is None else lb, np.zeros(m)])
+        ub2 = np.concatenate([np.full(n, 1e20) if ub is None else ub, np.full(m, 1e20)])
         H2 = np.zeros((n + m, n + m))
-        H2[:n, :n] = H + s.w_soft_contact * E.T @ E
+        H2[:n, :n] = H
         H2[n:, n:] = s.w_slack * np.eye(m)
-        g2 = np.concatenate([g - s.w_soft_contact * E.T @ b, np.zeros(m)])
-        C2 = np.hstack([C, -np.eye(m)]) if m else np.zeros((0, n))
-        lb2 = None if lb is None else np.concatenate([lb, np.zeros(m)])
-        ub2 = None if ub is None else np.concatenate([ub, np.full(m, 1e20)])
-        if lb2 is None and m:
-            lb2 = np.concatenate([np.full(n, -1e20), np.zeros(m)])
-        res = solve_qp(H2, g2, C2, u, None, None, lb2, ub2)
+        g2 = np.concatenate([g, np.zeros(m)])
+        C2 = np.hstack([C, -np.eye(m)])
+        E2 = np.hstack([E, np.zeros((E.shape[0], m))])
         status = "relaxed"
+        res = solve_qp(H2, g2, C2, u, E2, b, lb2, ub2) if m else res
         if not res.ok:
-            return StepResult(np.zeros(kin.model.nv), "failed")
+            H2[:n, :n] = H + s.w_soft_contact * E.T @ E
+            g2[:n] = g - s.w_soft_contact * E.T @ b
+            res = solve_qp(H2, g2, C2, u, None, None, lb2, ub2)
+            if not res.ok:
+                return StepResult(np.zeros(kin.model.nv), "failed")
     dq = np.zeros(kin.model.nv)
     dq[kin.cols] = res.x[:n]
     return StepResult(dq, status)
@@ -541,6 +584,10 @@ class FrameIK:
             # active collision constraints back and forth (which loosens the contacts).
             lb, ub = joint_bounds(kin, q, None if k == 1 else s.correction_step, s.limit_margin,
                                   velocity=kin.vmax * self.dt, offset=offset)
+            # The base has no velocity limit, and its rotation has the longest lever arms:
+            # bound it per iteration so that the linearisation stays faithful.
+            lb[3:6] = np.maximum(lb[3:6], -s.base_rotation_step)
+            ub[3:6] = np.minimum(ub[3:6], s.base_rotation_step)
             res = solve_step(kin, contacts=contacts, com_target=com_ref,
                              effector_targets=effector_targets, q_post=q_post, w_post=w_post,
                              settings=s, collision=(G, h), lb=lb, ub=ub, damping_offset=offset)

@@ -440,6 +440,7 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     q = q0
     kin.compute(q)
     last_query = last_exempt = None
+    closest_obstacle = (math.inf, "")
     frames_q, frames_com, refs, active_list = [], [], [], []
     drift = []
     dist_self, dist_mat, dist_other = [], [], []
@@ -480,6 +481,8 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         # gives the next frame its first collision constraints
         query = res.query
         last_query, last_exempt = query, exempt
+        if query.minimum[OBSTACLE] < closest_obstacle[0]:
+            closest_obstacle = (query.minimum[OBSTACLE], query.closest[OBSTACLE].other_body)
         dist_self.append(query.minimum[SELF])
         dist_mat.append(query.minimum[OBSTACLE])
         dist_other.append(query.minimum[OTHER])
@@ -515,7 +518,8 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         "mean_com_error": float(err.mean()),
         "max_stance_drift": float(max(drift)),
         "min_distance_other": float(np.min(dist_other)),
-        "min_distance_mat": float(np.min(dist_mat)),
+        "min_distance_mat": float(np.min(dist_mat)),     # every obstacle, the mat included
+        "closest_obstacle": closest_obstacle[1],
         "min_distance_self": float(np.min(dist_self)),
         "joint_limit_margin": float(limit_margin),
         "collisions": colliding,
@@ -548,9 +552,10 @@ def _judge(quality, missing=()) -> str:
     if quality["failed_frames"]:
         return f"the IK failed on {quality['failed_frames']} frames"
     if quality["any_collision"]:
-        worst = min(("self", quality["min_distance_self"]), ("mat", quality["min_distance_mat"]),
-                    ("other character", quality["min_distance_other"]), key=lambda x: x[1])
-        return f"collision with the {worst[0]} ({1000 * worst[1]:.1f} mm) on {quality['collisions']} frames"
+        worst = min(("itself", quality["min_distance_self"]),
+                    (quality.get("closest_obstacle") or "an obstacle", quality["min_distance_mat"]),
+                    ("the other character", quality["min_distance_other"]), key=lambda x: x[1])
+        return f"collision with {worst[0]} ({1000 * worst[1]:.1f} mm) on {quality['collisions']} frames"
     if quality["max_stance_drift"] > DRIFT_TOLERANCE:
         return f"stance contacts drift {1000 * quality['max_stance_drift']:.1f} mm"
     if quality["max_com_error"] > COM_TOLERANCE:
@@ -596,3 +601,173 @@ def _make_swing(scene, kin, sw: Swing, opts: _Settings, goal_data, shapes) -> Sw
         curve = SwingCurve(sw.effector, sw.lift_off, sw.touch_down, M0, M1, n0, n1,
                            min(curve.height + RAISE_STEP, opts.max_height), lands)
     return curve
+
+
+# ---------------------------------------------------------------------------- root collisions
+
+@dataclass(frozen=True)
+class RootContact:
+    """The first frame at which the root, placed where tracking the COM puts it, penetrates
+    an obstacle or the other character deeper than the threshold."""
+
+    frame: int
+    time: float
+    depth: float            # m, > 0
+    normal: np.ndarray      # repulsion direction (from the obstacle toward the root)
+    obstacle: str
+    com_reference: np.ndarray
+
+
+def root_penetration(motion: Motion, scene: CollisionScene, threshold: float = ROOT_THRESHOLD):
+    """(RootContact or None, deepest penetration over the motion, m).
+
+    The IK keeps the root out of obstacles by giving up COM tracking, so the actual frames
+    hide the conflict; the root is tested where it would be if the COM were on its
+    reference: shifted by the frame's tracking error.
+    """
+    ws = scene.workspace()
+    first, deepest = None, 0.0
+    kinds = (OBSTACLE, OTHER)
+    if not scene.obstacles and scene.other_name is None:
+        return None, 0.0
+    for k, q in enumerate(motion.q):
+        scene.update(ws, q)
+        shift = motion.com_reference[k] - motion.com[k]
+        r = scene.query(ws, 0.0, geoms=scene.root_geoms, kinds=kinds, minimum=True, shift=shift)
+        for kind in kinds:
+            d = r.minimum[kind]
+            if d < -deepest:
+                deepest = -d
+            if first is None and d < -threshold:
+                p = r.closest[kind]
+                first = RootContact(k, float(motion.times[k]), -float(d), np.asarray(p.normal, float),
+                                    p.other_body, np.asarray(motion.com_reference[k], float))
+    return first, float(deepest)
+
+
+def _score(motion: Motion, root_depth: float, threshold: float):
+    """Lower is better: clear root first, then a valid motion, then the smaller errors."""
+    return (root_depth > threshold, not motion.ok, root_depth, motion.quality["max_com_error"])
+
+
+def generate_with_root_adaptation(request: MotionRequest, transition_points, rebuild: Callable,
+                                  *, threshold: float = ROOT_THRESHOLD, max_rounds: int = 6,
+                                  time_budget: float | None = 2.0) -> Motion:
+    """Section 7.2's local adaptation of the COM curve to root collisions.
+
+    `transition_points` (m, 3): the points the COM curve of `request` passes through;
+    `rebuild(points) -> curve` returns the COM reference through moved points (a ComCurve,
+    or for requests without one a callable / ComSamples), or None when a point leaves its
+    phase constraints (see `two_pac_rebuilder`). When the root would penetrate deeper than
+    `threshold`, the transition point nearest the COM at the first such frame moves along
+    the obstacle's normal by the penetration depth, the curve is rebuilt and animated
+    again; this repeats until the root is clear, `rebuild` refuses, `max_rounds` is
+    reached or `time_budget` (s, None for none) runs out. The best motion found is
+    returned; `status` is "best_effort" when its root still collides (or it fails
+    otherwise after adaptation), and `adaptation` records the rounds.
+    """
+    t0 = time.perf_counter()
+    points = np.array(transition_points, float).reshape(-1, 3)
+    scene = CollisionScene(request.character, request.obstacles, request.other)
+
+    def animate(req):
+        m = generate_motion(req, scene)
+        hit, depth = root_penetration(m, scene, threshold)
+        # Below the threshold the paper lets the limbs resolve the collision. The root
+        # cannot, and the IK then gives up COM tracking instead: while that fails the
+        # motion, the shallower penetration is adapted as well.
+        if hit is None and not m.ok and depth > COM_TOLERANCE:
+            hit = root_penetration(m, scene, COM_TOLERANCE)[0]
+        return m, hit, depth
+
+    motion, hit, depth = animate(request)
+    rounds = [{"points": points.tolist(), "root_penetration": depth,
+               "status": motion.status, "reason": motion.reason}]
+    best, best_score = motion, _score(motion, depth, threshold)
+    current = request
+    stop = "root clear"
+    while hit is not None and len(points):
+        if len(rounds) > max_rounds:
+            stop = "max rounds"
+            break
+        if time_budget is not None and time.perf_counter() - t0 > time_budget:
+            stop = "time budget"
+            break
+        i = int(np.argmin(np.linalg.norm(points - hit.com_reference, axis=1)))
+        moved = points.copy()
+        moved[i] = points[i] + hit.depth * hit.normal
+        new_ref = rebuild(moved)
+        if new_ref is None:
+            stop = f"transition point {i} would leave its phase constraints"
+            break
+        points = moved
+        if request.curve is not None or _is_curve(new_ref):
+            current = _with(current, curve=new_ref, com=None)
+        else:
+            current = _with(current, com=new_ref, curve=None)
+        motion, hit, depth = animate(current)
+        rounds.append({"points": points.tolist(), "root_penetration": depth,
+                       "status": motion.status, "reason": motion.reason, "moved": i})
+        score = _score(motion, depth, threshold)
+        if score < best_score:
+            best, best_score = motion, score
+    root_clear = not best_score[0]
+    status = best.status if root_clear else "best_effort"
+    reason = best.reason
+    if not root_clear:
+        reason = (f"the root still penetrates {1000 * best_score[2]:.0f} mm after adaptation ({stop})"
+                  + (f"; {best.reason}" if best.reason else ""))
+    record = {"rounds": rounds, "stopped": stop, "seconds": time.perf_counter() - t0,
+              "threshold": threshold, "root_clear": root_clear}
+    return Motion(best.character, best.times, best.q, best.com, best.com_reference, best.contacts,
+                  best.switches, dict(best.quality, max_root_penetration=best_score[2]), status,
+                  reason, time.perf_counter() - t0, record)
+
+
+def _is_curve(x) -> bool:
+    return hasattr(x, "pieces") and hasattr(x, "phases")
+
+
+def _with(request: MotionRequest, **changes) -> MotionRequest:
+    from dataclasses import replace
+
+    return replace(request, **changes)
+
+
+def two_pac_rebuilder(curve, c_start, kinematic, mass: float, goals=None, timing=None,
+                      dynamics: bool = True, tolerance: float = 1e-6) -> Callable:
+    """`rebuild(points)` for a 2PAC ComCurve: the same phases, goals and timing through moved
+    transition points, or None when a point leaves its phase constraints (outside the
+    kinematic polytopes of the two phases it joins, or losing static equilibrium that it
+    had)."""
+    from dataclasses import replace
+
+    from . import trajectory
+    from .equilibrium import dynamic_margins, static_margin
+
+    phases = list(curve.phases)
+    K = [kinematic(p) for p in phases] if callable(kinematic) else list(kinematic)
+    transitions = list(curve.transitions)
+    timing = timing or trajectory.Timing()
+    fewer = [phases[j] if len(phases[j]) <= len(phases[j + 1]) else phases[j + 1]
+             for j in range(len(transitions))]
+    base_margin = [static_margin(fewer[j], t.point, mass) for j, t in enumerate(transitions)]
+    margins = None
+    if dynamics:
+        def margins(phase, coms, accs):
+            return dynamic_margins(phase, coms, accs, mass)
+
+    def rebuild(points):
+        points = np.asarray(points, float).reshape(-1, 3)
+        new = []
+        for j, (t, p) in enumerate(zip(transitions, points)):
+            if not (trajectory.inside(K[j], p, tolerance) and trajectory.inside(K[j + 1], p, tolerance)):
+                return None
+            if static_margin(fewer[j], p, mass) < min(0.0, base_margin[j]) - 1e-9:
+                return None
+            new.append(replace(t, point=p.copy()))
+        try:
+            return trajectory.two_pac(phases, c_start, K, new, goals, timing, margins)
+        except (ValueError, AssertionError):
+            return None
+    return rebuild

@@ -248,3 +248,69 @@ def test_bad_requests_are_clear_errors():
     with pytest.raises(ValueError, match="duration"):
         generate_motion(MotionRequest("hyq", ch.q_ref, com=lambda t: np.zeros(3),
                                       phases=[StancePhase(0, 1, reference_phase(ch))]))
+
+
+def hyq_under_a_bar(clearance):
+    """HyQ standing on the mat with a bar `clearance` above its trunk, and a COM reference
+    that rises 10 cm through a transition point half way and comes back."""
+    import coal
+
+    from planner.collision import Obstacle
+    from planner.motion import ComSamples
+
+    ch = load_character("hyq")
+    phase = reference_phase(ch)
+    top = -np.inf
+    for name, g, M in world_bodies(ch, ch.q_ref):
+        if name == "trunk_0":
+            top = max(top, (np.array(g.points()) @ M.rotation.T + M.translation)[:, 2].max())
+    bar = Obstacle("bar", coal.Box(0.2, 1.0, 0.05),
+                   pin.SE3(np.eye(3), np.array([0.0, 0.0, top + clearance + 0.025])), support=False)
+    c0 = com_of(ch, ch.q_ref)
+
+    def through(mid):
+        ts = np.linspace(0.0, 2.0, 41)
+        s = np.sin(np.pi * ts / 2.0) ** 2
+        return ComSamples(ts, c0 + np.outer(s, np.asarray(mid, float) - c0))
+
+    mid = c0 + [0.0, 0.0, 0.1]
+    request = MotionRequest("hyq", ch.q_ref, com=through(mid), phases=[StancePhase(0.0, 2.0, phase)],
+                            obstacles=[MAT, bar])
+    return ch, bar, c0, mid, through, request
+
+
+def test_root_collision_moves_the_transition_point_away_from_the_obstacle():
+    from planner.motion import generate_with_root_adaptation
+
+    ch, bar, c0, mid, through, request = hyq_under_a_bar(0.04)
+    # the reference would push the trunk 6 cm into the bar: the IK alone cannot track it
+    plain = generate_motion(request)
+    assert not plain.ok
+    assert plain.quality["max_com_error"] > 0.03
+    motion = generate_with_root_adaptation(request, [mid], lambda pts: through(pts[0]))
+    assert motion.ok, motion.reason
+    rounds = motion.adaptation["rounds"]
+    assert len(rounds) >= 2 and motion.adaptation["root_clear"]
+    final = np.array(rounds[-1]["points"][0])
+    # moved along the bar's normal (down), by about the 6 cm of penetration, no sideways
+    assert final[2] < mid[2] - 0.04
+    assert np.linalg.norm(final[:2] - mid[:2]) < 0.01
+    # independent checks of the returned frames against the rebuilt reference
+    ref = through(final)
+    for t, q in zip(motion.times, motion.q):
+        want = np.array([np.interp(t, ref.times, ref.com[:, i]) for i in range(3)])
+        assert np.linalg.norm(com_of(ch, q) - want) < 1e-2
+        for name, g, M in world_bodies(ch, q):
+            assert dist(g, M, bar.geometry, bar.placement) > -1e-4, name
+
+
+def test_root_adaptation_stops_when_the_point_would_leave_its_phase():
+    from planner.motion import generate_with_root_adaptation
+
+    ch, bar, c0, mid, through, request = hyq_under_a_bar(0.04)
+    # the transition point may not go below 7 cm over the start COM: the 6 cm move is refused
+    motion = generate_with_root_adaptation(
+        request, [mid], lambda pts: through(pts[0]) if pts[0][2] > c0[2] + 0.07 else None)
+    assert motion.status == "best_effort"
+    assert "phase constraints" in motion.reason
+    assert motion.adaptation["rounds"][0]["root_penetration"] > 0.05
