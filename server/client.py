@@ -114,9 +114,21 @@ class RemoteSession:
         # `turn` makes a retried request harmless: the server answers 409 instead of playing twice
         record = self.client.play(self.game_id, self.token, effector, dot, turn=self.state["turn"])
         if self.with_motion:
-            record["motion"] = self.client.motion(self.game_id, record["turn"])
+            record = _with_motion(record, self.client.motion(self.game_id, record["turn"]))
         self.state = self.client.game(self.game_id)["state"]
         return self.state, record
+
+
+def _with_motion(record: dict, motion: dict) -> dict:
+    """The record with its motion back where the engine puts it (after com_curve), so that
+    JSON lines print identically to in-process play."""
+    out = {}
+    for k, v in record.items():
+        out[k] = v
+        if k == "com_curve":
+            out["motion"] = motion
+    out.setdefault("motion", motion)
+    return out
 
 
 def _q(s: str) -> str:

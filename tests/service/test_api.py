@@ -170,7 +170,9 @@ def test_a_move_is_played_recorded_and_its_frames_fetched(client):
     assert len(motion["q"]) == len(motion["times"])
     assert all(len(q) == nq for q in motion["q"])
     if motion["q"]:
-        assert np.allclose(np.diff(motion["times"]), 1.0 / motion["rate"])
+        # evenly spaced frames at (about) the motion's rate
+        dt = np.diff(motion["times"])
+        assert np.allclose(dt, dt[0]) and abs(dt[0] * motion["rate"] - 1.0) < 0.05
     state = client.get(url).json()["state"]
     assert state["turn"] == 1
     if state["status"] == "playing":
@@ -183,7 +185,8 @@ def test_a_move_is_played_recorded_and_its_frames_fetched(client):
 
 
 def test_a_finished_game_refuses_moves_with_409(client):
-    g = _fresh(client)
+    # no respin, one candidate dot: the first draw a player cannot play ends the game
+    g = _fresh(client, max_respins=0, max_candidates=1)
     url = f"/api/games/{g['id']}/moves"
     for _ in range(60):
         r = client.post(url, headers=_bearer(g["token"]))

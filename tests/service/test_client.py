@@ -1,0 +1,76 @@
+"""Scripted sessions through the service print what in-process play prints."""
+from __future__ import annotations
+
+import io
+import json
+import re
+
+import pytest
+
+from planner import game, play
+from server.client import Client, RemoteSession, ServiceError
+from server.process import LiveServer, free_port
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    with LiveServer(tmp_path_factory.mktemp("db") / "client.sqlite") as srv:
+        yield srv
+
+
+def _discrete(record):
+    """What a player sees of a move, and must see the same: who, spin, dot, outcome, draws."""
+    return {"turn": record["turn"], "player": record["player"], "character": record["character"],
+            "spin": record["spin"], "outcome": record["outcome"], "dot": record["dot"],
+            "draws": [(a["effector"], a["colour"], a["result"] == "moved") for a in record["attempts"]],
+            "phases": [[c["effector"] for c in ph] for ph in record["phases"]]}
+
+
+def test_remote_session_plays_the_same_game_as_in_process(live):
+    # NB: only what a player sees is compared exactly. The engine's motions currently depend
+    # on what the process computed before (same state, fresh process vs after new_game: up to
+    # 0.3 rad apart; reported to the lead), and a service worker never has this process's
+    # history, so frames are compared by count, not value.
+    outs = {}
+    for name, session in (("local", play.LocalSession()), ("remote", RemoteSession(live.url))):
+        out, err = io.StringIO(), io.StringIO()
+        assert play.run(session, ["talos", "hyq"], 1, {}, 2, True, out=out, err=err) == 0
+        outs[name] = [json.loads(line) for line in out.getvalue().splitlines()]
+    local, remote = outs["local"], outs["remote"]
+    assert len(remote) == len(local) >= 1
+    assert [list(r) for r in remote] == [list(r) for r in local]   # same fields, same order
+    for r, l in zip(remote, local):
+        assert _discrete(r) == _discrete(l)
+        assert bool(r["motion"]["q"]) == bool(l["motion"]["q"])
+        assert set(r["validation"]) == set(l["validation"])
+    # the remote records are exactly what the service stored
+    session = RemoteSession(live.url)
+    session.start(["talos", "hyq"], 2, {})
+    _, rec = session.turn()
+    client = session.client
+    assert {k: v for k, v in rec.items() if k != "motion"} == client.move(session.game_id, 0)
+    assert rec["motion"] == client.motion(session.game_id, 0)
+    # the text lines agree up to the measured and the validity figures
+    lines = {}
+    for name, session in (("local", play.LocalSession()), ("remote", RemoteSession(live.url))):
+        out = io.StringIO()
+        play.run(session, ["talos", "hyq"], 1, {}, 2, False, out=out, err=io.StringIO())
+        lines[name] = [line.split("[")[0] for line in out.getvalue().splitlines()[:-1]]
+    assert lines["remote"] == lines["local"]
+
+
+def test_bad_input_comes_back_as_a_game_input_error_naming_the_field(live):
+    with pytest.raises(game.GameInputError) as exc:
+        RemoteSession(live.url).start(["talos", "robocop"], 0, {})
+    assert exc.value.field == "players"
+    with pytest.raises(game.GameInputError) as exc:
+        RemoteSession(live.url).start(["talos", "hyq"], 0, {"spacing": 99.0})
+    assert exc.value.field == "spacing"
+
+
+def test_an_unreachable_service_is_a_service_error():
+    with pytest.raises(ServiceError) as exc:
+        Client(f"http://127.0.0.1:{free_port()}", timeout=2).health()
+    assert exc.value.error == "unreachable"
+    with pytest.raises(game.GameInputError):
+        Client("ftp://example")
