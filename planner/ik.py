@@ -92,6 +92,12 @@ class StepResult:
     status: str              # "optimal", "relaxed" (soft contacts / slack used) or "failed"
 
 
+STALL = 8              # solve_posture gives up after this many iterations without progress
+MAX_PUSH = 0.01        # m: how far one iteration is asked to push bodies apart
+MAX_SLACKS = 40        # relaxed QPs: one slack per inequality up to this many rows
+MAX_PATCHES = 8        # pairs whose contact patch gets extra rows (see collision_rows)
+FAR_CONTACT = 0.02     # m: in solve_posture, contacts farther than this are tasks, not equalities
+
 # ---------------------------------------------------------------------------- helpers
 
 def _check_q(model, q, name="q"):
@@ -178,7 +184,8 @@ class Kinematics:
             J = pin.getFrameJacobian(m, d, spec.frame_id, pin.LOCAL_WORLD_ALIGNED)[:3]
         return J[:, self.cols], e
 
-    def collision_rows(self, query, safety, safety_other, damper, extra_safety=None):
+    def collision_rows(self, query, safety, safety_other, damper, extra_safety=None,
+                       patches: bool = True):
         """(G, h) with G dq <= h for every near pair: -dd/dq dq <= xi (d - d_s).
 
         One witness point does not linearise a face resting on a face (a trunk under a
@@ -187,6 +194,10 @@ class Kinematics:
         its witness, along the normal, get rows too (the extreme ones of that patch).
         """
         G, h = [], []
+        # patches for the closest pairs only, not deep inside each other (there the witness
+        # points are not a surface to linearise), so that rows stay few
+        patched = {id(p) for p in sorted((p for p in query.near if p.distance >= -0.01),
+                                         key=lambda p: p.distance)[:MAX_PATCHES]} if patches else set()
         for p in query.near:
             ds = safety_other if p.kind == OTHER else safety
             if extra_safety is not None and extra_safety.get(p.geom) is not None and p.kind == OBSTACLE:
@@ -195,12 +206,14 @@ class Kinematics:
             if not np.any(row):
                 continue
             G.append(-row)
-            h.append(damper * (p.distance - ds))
-            for v, s in self._patch(p):
+            # out of a penetration at most MAX_PUSH per iteration: a demand the contacts
+            # and joint bounds can meet, instead of an infeasible QP
+            h.append(max(damper * (p.distance - ds), -MAX_PUSH))
+            for v, s in (self._patch(p) if id(p) in patched else ()):
                 extra = Proximity(p.kind, p.body, p.geom, p.joint, v, p.other_body, p.other_geom,
                                   p.other_joint, p.other_point, p.normal, s)
                 G.append(-distance_jacobian(self.model, self.data, extra, self.jacobians)[self.cols])
-                h.append(damper * (s - ds))
+                h.append(max(damper * (s - ds), -MAX_PUSH))
         if not G:
             return np.zeros((0, self.n)), np.zeros(0)
         return np.array(G), np.array(h)
@@ -234,8 +247,12 @@ class Kinematics:
 
 def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
                effector_targets=(), q_post=None, w_post=None, settings: IKSettings,
-               collision=None, lb=None, ub=None, damping_offset=None) -> StepResult:
-    """One linearised QP at kin.q. Returns dq over the full velocity vector (nv)."""
+               collision=None, lb=None, ub=None, damping_offset=None,
+               far=()) -> StepResult:
+    """One linearised QP at kin.q. Returns dq over the full velocity vector (nv).
+
+    Contacts of effectors in `far` are heavy tasks rather than equalities: a hand still
+    70 cm from the mat is pulled toward it without loosening the feet, which stay exact."""
     s = settings
     n = kin.n
     H = np.zeros((n, n))
@@ -251,6 +268,9 @@ def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
     Ec, ec = [], []
     for spec, contact in contacts:
         J, e = kin.frame_task(spec, pin.SE3(contact.rotation, contact.translation), spec.is_surface)
+        if spec.name in far:
+            add(J, e, s.w_soft_contact)
+            continue
         Ec.append(J)
         ec.append(e)
     E = np.vstack(Ec) if Ec else np.zeros((0, n))
@@ -289,14 +309,18 @@ def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
         # First give way on the inequalities (slack on collision and COM-region rows, the
         # contacts still exact): a body pushed back out over a few frames is better than a
         # sliding foot. Only if that fails too are the contacts made heavy tasks.
-        m = C.shape[0]
+        # A slack per row while rows are few; beyond that one slack shared by all (the
+        # largest violation), so that the relaxed problem stays small however many pairs
+        # are near (a posture search through a tangle of limbs).
+        rows = C.shape[0]
+        m = rows if rows <= MAX_SLACKS else 1
         lb2 = np.concatenate([np.full(n, -1e20) if lb is None else lb, np.zeros(m)])
         ub2 = np.concatenate([np.full(n, 1e20) if ub is None else ub, np.full(m, 1e20)])
         H2 = np.zeros((n + m, n + m))
         H2[:n, :n] = H
         H2[n:, n:] = s.w_slack * np.eye(m)
         g2 = np.concatenate([g, np.zeros(m)])
-        C2 = np.hstack([C, -np.eye(m)])
+        C2 = np.hstack([C, -np.eye(rows) if m == rows else -np.ones((rows, m))])
         E2 = np.hstack([E, np.zeros((E.shape[0], m))])
         status = "relaxed"
         res = solve_qp(H2, g2, C2, u, E2, b, lb2, ub2) if m else res
@@ -432,25 +456,61 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
         it = 0
         best_err = np.inf
         stall = 0
+        far = None
+        converged = False
+        best_visit = [np.inf, None]
+        radius, made_before = 0.25, None
         for it in range(1, max_iter + 1):
             kin.compute(q)
-            query = scene.query(kin.ws, margin, exempt=exempt, kinds=kinds, minimum=False)
-            G, h = kin.collision_rows(query, settings.safety, settings.safety_other, 0.8, extra)
-            lb, ub = joint_bounds(kin, q, 0.25, settings.limit_margin)
-            step = solve_step(kin, contacts=specs, com_target=com_target, com_rows=rows,
+            # contacts that start far are tasks until they come within FAR_CONTACT, then
+            # equalities for good (a contact once made is never loosened again)
+            errs = {sp.name: contact_error(model, kin.data, sp, c) for sp, c in specs}
+            if far is None:
+                far = {e for e, v in errs.items() if v > FAR_CONTACT}
+            far = {e for e in far if errs[e] > FAR_CONTACT}
+            # Only the final posture must be collision-free: while a contact is still far,
+            # the body may pass through itself (an arm in front of a thigh) and only the
+            # mat is avoided; once every contact is made the damper pushes bodies apart.
+            query = scene.query(kin.ws, margin, exempt=exempt,
+                                kinds=tuple(k for k in kinds if k == OBSTACLE) if far else kinds,
+                                minimum=False)
+            G, h = kin.collision_rows(query, settings.safety, settings.safety_other, 0.8, extra,
+                                      patches=False)
+            # Trust region: shrunk when the made contacts came out worse than the last
+            # step predicted (the linearisation was not to be trusted that far), grown
+            # back while they hold. The base, which turns the whole body, gets 40 % of it.
+            made = max([v for e, v in errs.items() if e not in far] or [0.0])
+            if made_before is not None:
+                radius = max(0.02, 0.5 * radius) if made > max(2.0 * made_before, 1e-4) \
+                    else min(0.25, 1.5 * radius)
+            made_before = made
+            lb, ub = joint_bounds(kin, q, radius, settings.limit_margin)
+            lb[3:6] = np.maximum(lb[3:6], -0.4 * radius)
+            ub[3:6] = np.minimum(ub[3:6], 0.4 * radius)
+            # reach the contacts first, then place the COM: a COM region of the final
+            # contacts means little while a hand is still in the air
+            step = solve_step(kin, contacts=specs, com_target=None if far else com_target,
+                              com_rows=None if far else rows,
                               q_post=q_post, w_post=w_post, settings=settings, collision=(G, h),
-                              lb=lb, ub=ub)
+                              lb=lb, ub=ub, far=far)
             if step.status == "failed":
                 break
+            q_before = q
             q = pin.integrate(model, q, step.dq)
             err = max([contact_error(model, kin.data, sp, c) for sp, c in specs] or [0.0])
             com_err = 0.0 if com_target is None else float(np.linalg.norm(kin.com - com_target))
+            if rows is not None:
+                com_err += max(0.0, float(np.max(rows[0] @ kin.com[: rows[0].shape[1]] - rows[1])))
+            if not far and err + com_err < best_visit[0]:
+                best_visit[:] = [err + com_err, q_before]
             # Errors are measured before the step just taken; after a small unrelaxed step
             # they are smaller still (the linearisation error is second order in the step).
             # The posture regularisation is left unconverged: it only shapes the null space.
             moved = float(np.max(np.abs(step.dq)))
+            clear = h.size == 0 or float(h.min()) > -1e-4      # every pair beyond its d_s
             if (err < 0.1 * contact_tolerance and com_err < 0.1 * com_tolerance and moved < 0.02
-                    and step.status == "optimal"):
+                    and step.status == "optimal" and clear):
+                converged = True
                 break
             # stalled: unreachable from here, stop early
             score = err + com_err
@@ -458,10 +518,15 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
                 best_err, stall = score, 0
             else:
                 stall += 1
-                if stall >= 6:
+                if stall >= STALL:
                     break
             if time.perf_counter() > budget_end:
                 break
+        else:
+            converged = False
+        # not converged: the best configuration visited, not wherever the last step went
+        if not converged and best_visit[1] is not None:
+            return best_visit[1], it
         return q, it
 
     # Iteration counts bound the work; a time budget (off by default) would make the
@@ -499,6 +564,11 @@ def _check_posture(scene, kin, q, specs, contacts, com_target, rows, com_tol, co
     if err > contact_tol:
         worst = max(errs, key=errs.get)
         reason = f"{worst} cannot reach its contact ({1000 * errs[worst]:.1f} mm off)"
+        # a contact missed by millimetres is usually held back by a body kept clear
+        tight = [(dist[k], r.closest[k]) for k in KINDS if r.closest[k] is not None and dist[k] < 0.01]
+        if tight and err < 0.02:
+            d, p = min(tight, key=lambda x: x[0])
+            reason += f", held back by {p.body} against {p.other_body} ({1000 * d:.0f} mm)"
     elif com_target is not None and np.linalg.norm(com - com_target) > com_tol:
         reason = f"COM cannot reach its target ({1000 * np.linalg.norm(com - com_target):.1f} mm off)"
     elif rows is not None and np.max(rows[0] @ com[: rows[0].shape[1]] - rows[1]) > 1e-4:

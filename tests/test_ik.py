@@ -155,7 +155,7 @@ def test_lifted_foot_clears_the_mat():
 def test_posture_keeps_clear_of_the_other_character():
     talos, hyq = load_character("talos"), load_character("hyq")
     q_hyq = hyq.q_ref.copy()
-    q_hyq[0] = 0.75          # HyQ's hind legs 38 cm in front of Talos
+    q_hyq[0] = 0.85          # HyQ's hind legs 48 cm in front of Talos, its trunk's end 35 cm
     phase = reference_phase(talos)
     com_goal = com_of(talos, talos.q_ref) + [0.05, 0.0, -0.1]
     res = solve_posture("talos", talos.q_ref, phase, com_target=com_goal, obstacles=[MAT], other=("hyq", q_hyq))

@@ -1,0 +1,231 @@
+"""Bench section `motion`: whole-body IK speed and the paper's Table 5 protocol.
+
+- `ik.frame.CHARACTER` (us per IK frame, Newton iterations and collision queries included)
+  and `motion.per_second.CHARACTER` (ms per second of animation at 50 Hz) on a 2PAC step;
+  the paper's Twister scenario took 2000 ms per second of animation;
+- `qp.ik.CHARACTER.BACKEND` (us): one per-frame IK QP on daqp and on proxsuite;
+- `posture.CHARACTER` (ms): a target posture (solve_posture) as the contact planner asks;
+- `table5.with.N`, `table5.without.N` (%): random feasible transitions of Talos with N
+  active contacts (feet, then hands on the mat), a transition point and 2PAC curve with or
+  without the kinematic constraints, success when the whole motion is tracked within the
+  test tolerances (planner.motion's acceptance: COM 1 cm, stance drift 1 mm, touch-down
+  5 mm, no collision, joint limits). Paper: 97 / 88 / 73 % with, 77 / 67 / 42 % without.
+  As many problems as fit in the time box; the count is reported with each figure.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from planner.bench import figure
+
+PAPER_MS_PER_SECOND = 2000.0
+PAPER_TABLE5 = {"with": {2: 97.0, 3: 88.0, 4: 73.0}, "without": {2: 77.0, 3: 67.0, 4: 42.0}}
+TABLE5_BUDGET = 110.0     # s for the Table 5 protocol (the section must end within 3 min)
+
+
+def _setup():
+    import pinocchio as pin
+
+    from planner.characters import load_character
+    from planner.collision import mat_obstacle
+    from planner.kinematics import effector_contact
+
+    def reference_phase(ch):
+        from planner.contacts import Phase
+        data = ch.model.createData()
+        pin.framesForwardKinematics(ch.model, data, ch.q_ref)
+        return Phase(tuple(effector_contact(ch, e, data) for e in ch.reference_contacts))
+    return load_character, mat_obstacle(2.5, 2.5, 0.02), reference_phase
+
+
+def _step(name, effector, offset, mat, reference_phase, speed=1.0):
+    import pinocchio as pin
+
+    from planner import trajectory
+    from planner.characters import load_character
+    from planner.contact_planner import static_com_target
+    from planner.contacts import Contact
+    from planner.ik import solve_posture
+    from planner.kinematics import phase_polytope
+    from planner.motion import MotionRequest
+
+    ch = load_character(name)
+    p1 = reference_phase(ch)
+    c = p1.contact(effector)
+    moved = Contact(effector, c.rotation, c.translation + np.asarray(offset, float), c.local_points, c.friction)
+    phases = [p1, p1.without(effector), p1.with_contact(moved)]
+    K = [phase_polytope(name, p) for p in phases]
+    c0 = pin.centerOfMass(ch.model, ch.model.createData(), ch.q_ref).copy()
+    goal_com = static_com_target(phases[-1], K[-1], ch.mass, c0)
+    goal = solve_posture(name, ch.q_ref, phases[-1], com_target=goal_com, obstacles=[mat])
+    curve = trajectory.plan(phases, c0, K, ch.mass, mode="2pac", goals=[None, None, goal_com],
+                            timing=trajectory.Timing(speed=speed))
+    return ch, phases, goal, MotionRequest(name, ch.q_ref, curve=curve, q_goal=goal.q, obstacles=[mat])
+
+
+def _speed_figures(mat, reference_phase):
+    from planner import ik
+    from planner.motion import generate_motion
+    from planner.solvers import solve_qp
+
+    moves = {"talos": ("right_foot", [0.2, -0.03, 0.0]), "hyq": ("lf_foot", [0.12, 0.02, 0.0])}
+    for name, (effector, offset) in moves.items():
+        ch, phases, goal, request = _step(name, effector, offset, mat, reference_phase)
+        generate_motion(request)                       # warm caches
+        runs = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            m = generate_motion(request)
+            runs.append(time.perf_counter() - t0)
+        best = float(np.median(runs))
+        duration = float(m.times[-1])
+        yield figure(f"ik.frame.{name}", round(1e6 * best / len(m.times), 1), "us",
+                     frames=len(m.times), newton_iterations=m.quality["newton_iterations"],
+                     motion_ok=m.ok)
+        yield figure(f"motion.per_second.{name}", round(1e3 * best / duration, 1), "ms",
+                     baseline="paper Twister, 2 s per s of animation", baseline_value=PAPER_MS_PER_SECOND,
+                     target=50.0)
+
+        # one per-frame QP, captured from the IK, on both backends
+        captured = []
+        original = ik.solve_qp
+
+        def capture(*args, **kwargs):
+            if not captured:
+                captured.append((args, kwargs))
+            return original(*args, **kwargs)
+        ik.solve_qp = capture
+        try:
+            generate_motion(request)
+        finally:
+            ik.solve_qp = original
+        args, kwargs = captured[0]
+        for backend in ("daqp", "proxsuite"):
+            times = []
+            for _ in range(50):
+                t0 = time.perf_counter()
+                r = solve_qp(*args, **dict(kwargs, backend=backend))
+                times.append(time.perf_counter() - t0)
+            yield figure(f"qp.ik.{name}.{backend}", round(1e6 * float(np.median(times)), 1), "us",
+                         variables=int(args[0].shape[0]), status=r.status)
+
+        # the target posture the contact planner asks for
+        from planner.contact_planner import static_com_target
+        from planner.ik import solve_posture
+        from planner.kinematics import phase_polytope
+        K = phase_polytope(name, phases[-1])
+        com = static_com_target(phases[-1], K, ch.mass, goal.com)
+        times = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            r = solve_posture(name, ch.q_ref, phases[-1], com_target=com, obstacles=[mat])
+            times.append(time.perf_counter() - t0)
+        yield figure(f"posture.{name}", round(1e3 * float(np.median(times)), 1), "ms",
+                     ok=r.ok, iterations=r.iterations, target=30.0)
+
+
+# ---------------------------------------------------------------------------- Table 5
+
+def _random_problem(rng, n_contacts, mat, reference_phase):
+    """A feasible transition of Talos: a start posture on n contacts (feet, then the left and
+    the right hand flat on the mat), one of them moved 5 to 20 cm. None when the random
+    draw is not feasible (no static COM in reach, or no whole-body posture)."""
+    from planner.characters import load_character
+    from planner.contact_planner import com_region
+    from planner.contacts import Contact, surface_contact
+    from planner.ik import solve_posture
+    from planner.kinematics import phase_polytope
+
+    ch = load_character("talos")
+    phase = reference_phase(ch)
+    # feet jittered
+    for e in ("left_foot", "right_foot"):
+        c = phase.contact(e)
+        d = np.r_[rng.uniform(-0.04, 0.04, 2), 0.0]
+        phase = phase.with_contact(Contact(e, c.rotation, c.translation + d, c.local_points, c.friction))
+    hands = [("left_hand", 1.0), ("right_hand", -1.0)][: n_contacts - 2]
+    for e, side in hands:
+        spec = ch.effector(e)
+        pos = np.array([rng.uniform(0.38, 0.5), side * rng.uniform(0.18, 0.3), 0.0])
+        phase = phase.with_contact(surface_contact(e, np.eye(3), pos, *spec.half_size, spec.friction))
+    # COM regions, as the contact planner hands them to the IK: a hand on the mat lowers
+    # the COM, the posture chooses how much
+    region1 = com_region(phase, phase_polytope("talos", phase), ch.mass)
+    if region1 is None:
+        return None
+    start = solve_posture("talos", ch.q_ref, phase, com_polytope=region1, obstacles=[mat])
+    if not start.ok:
+        return None
+    effector = phase.effectors[rng.integers(len(phase))]
+    c = phase.contact(effector)
+    angle = rng.uniform(0, 2 * np.pi)
+    step = rng.uniform(0.05, 0.2) * np.array([np.cos(angle), np.sin(angle), 0.0])
+    moved = Contact(effector, c.rotation, c.translation + step, c.local_points, c.friction)
+    phases = [phase, phase.without(effector), phase.with_contact(moved)]
+    region3 = com_region(phases[-1], phase_polytope("talos", phases[-1]), ch.mass)
+    if region3 is None:
+        return None
+    goal = solve_posture("talos", start.q, phases[-1], com_polytope=region3, obstacles=[mat])
+    if not goal.ok:
+        return None
+    return phases, start, goal
+
+
+def _attempt(problem, kinematic: bool, mat) -> tuple[bool, str]:
+    from planner import trajectory
+    from planner.characters import load_character
+    from planner.kinematics import phase_polytope
+    from planner.motion import MotionRequest, generate_motion
+    from planner.polytopes import Polytope
+
+    phases, start, goal = problem
+    ch = load_character("talos")
+    if kinematic:
+        K = [phase_polytope("talos", p) for p in phases]
+    else:
+        free = Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.full(6, 10.0))
+        K = [free] * len(phases)
+    try:
+        curve = trajectory.plan(phases, start.com, K, ch.mass, mode="2pac", goals=[None, None, goal.com])
+    except (ValueError, AssertionError) as exc:
+        return False, f"no curve: {exc}"
+    m = generate_motion(MotionRequest("talos", start.q, curve=curve, q_goal=goal.q, obstacles=[mat]))
+    return m.ok, m.reason
+
+
+def _table5_figures(mat, reference_phase, budget=TABLE5_BUDGET, seed=5):
+    rng = np.random.default_rng(seed)
+    counts = {n: {"problems": 0, "with": 0, "without": 0, "draws": 0} for n in (2, 3, 4)}
+    reasons = {n: {"with": {}, "without": {}} for n in (2, 3, 4)}
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < budget:
+        for n in (2, 3, 4):
+            if time.perf_counter() - t0 >= budget:
+                break
+            counts[n]["draws"] += 1
+            problem = _random_problem(rng, n, mat, reference_phase)
+            if problem is None:
+                continue
+            counts[n]["problems"] += 1
+            for mode, kin in (("with", True), ("without", False)):
+                ok, why = _attempt(problem, kin, mat)
+                counts[n][mode] += ok
+                if not ok:
+                    key = why.split(" (")[0].split(":")[0][:60]
+                    reasons[n][mode][key] = reasons[n][mode].get(key, 0) + 1
+    for mode in ("with", "without"):
+        for n in (2, 3, 4):
+            c = counts[n]
+            pct = 100.0 * c[mode] / c["problems"] if c["problems"] else float("nan")
+            yield figure(f"table5.{mode}.{n}", round(pct, 1), "%",
+                         baseline=f"paper Table 5 ({mode} kinematic constraints)",
+                         baseline_value=PAPER_TABLE5[mode][n], problems=c["problems"],
+                         draws=c["draws"], failures=reasons[n][mode])
+
+
+def run():
+    load_character, mat, reference_phase = _setup()
+    yield from _speed_figures(mat, reference_phase)
+    yield from _table5_figures(mat, reference_phase)
