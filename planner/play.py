@@ -1,10 +1,11 @@
-"""Play a scripted game of Twister in-process: `twister play [--players A B] [--turns N] [--seed S] [--json]`.
+"""Play a scripted game of Twister, in-process or against a service: `twister play [--players A B] [--turns N] [--seed S] [--json] [--url URL]`.
 
 One line per turn (player, spin, dot, outcome, timings, validity) and a summary; with
 --json, every move record as one JSON line on stdout and the summary on stderr.
 
 The game is driven through a `Session` (start, then one turn per call), so that playing
-against the service (`--url`, a later issue) is another Session, not another loop.
+against the service (`--url`, `server.client.RemoteSession`) is another Session, not
+another loop: both print the same lines.
 """
 from __future__ import annotations
 
@@ -45,6 +46,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="game option (repeatable), e.g. --option lift_spins=true; "
                              "known: " + ", ".join(game.default_options()))
+    parser.add_argument("--url", default=None, metavar="URL",
+                        help="play through a running service (e.g. http://127.0.0.1:8000) "
+                             "instead of in this process")
     parser.add_argument("--json", action="store_true",
                         help="print every move record as a JSON line (summary on stderr)")
 
@@ -102,6 +106,9 @@ def summary(records: list[dict], state: dict) -> dict:
 def run(session: Session, players, seed: int, options: dict, turns: int, as_json: bool,
         out=sys.stdout, err=sys.stderr) -> int:
     state = session.start(players, seed, options)
+    view = getattr(session, "view_url", None)
+    if view:
+        print(f"watch it live: {view}", file=err, flush=True)
     records = []
     for _ in range(turns):
         if state["status"] != "playing":
@@ -130,9 +137,19 @@ def main(args) -> int:
     if args.turns < 0:
         print("twister play: --turns must be >= 0", file=sys.stderr)
         return 2
+    session: Session = LocalSession()
+    service_error: type[Exception] = game.GameInputError
+    if args.url:
+        # The service's client is imported only here: in-process play needs no HTTP.
+        from server.client import RemoteSession, ServiceError
+
+        session, service_error = RemoteSession(args.url), ServiceError
     try:
         options = parse_options(args.option)
-        return run(LocalSession(), args.players, args.seed, options, args.turns, args.json)
+        return run(session, args.players, args.seed, options, args.turns, args.json)
     except game.GameInputError as exc:
         print(f"twister play: {exc.field}: {exc.message}", file=sys.stderr)
         return 2
+    except service_error as exc:
+        print(f"twister play: {args.url}: {exc}", file=sys.stderr)
+        return 1
