@@ -11,7 +11,8 @@ posture with every contact held, the COM at a static point of the next phase, jo
 and no collision with the mat, itself or the other player; the caller takes the first
 candidate that works.
 
-Placements: a contact sits with its frame origin on the dot centre.  Surface contacts lie
+Placements: a contact is on a dot when its contact points lie in the dot's disc; the
+planner puts it at the point of the dot nearest the effector's home (see rank_candidates).  Surface contacts lie
 flat: feet with the yaw they have in the reference posture relative to the heading, other
 surface effectors (hands) turned toward the dot from the base, with their reference yaw
 offset (so a hand lands as it would reaching straight out); point contacts take
@@ -117,10 +118,58 @@ def intersection_depth(region, polytope: Polytope, cap: float = 0.5) -> tuple[fl
     return float(r.x[3]), r.x[:3].copy()
 
 
+# A contact is on a dot when all its contact points lie in the disc; point feet have a
+# rounded sole of a couple of centimetres, kept inside as well.
+POINT_FOOT_RADIUS = 0.02
+DOT_MARGIN = 0.005
+
+
+def play_radius(character, effector: str, dot_radius: float) -> float:
+    """How far from the dot centre the contact frame may sit with the contact on the dot
+    (for any yaw: the surface's half diagonal is what must fit)."""
+    spec = character.effector(effector)
+    half = math.hypot(*spec.half_size) if spec.is_surface else POINT_FOOT_RADIUS
+    return max(dot_radius - half - DOT_MARGIN, 0.0)
+
+
+@functools.lru_cache(maxsize=None)
+def _reference_offset(character_name: str, effector: str) -> tuple[float, float]:
+    ch = load_character(character_name)
+    data = ch.model.createData()
+    pin.framesForwardKinematics(ch.model, data, ch.q_ref)
+    base = data.oMi[1]
+    local = base.rotation.T @ (data.oMf[ch.effector(effector).frame_id].translation - base.translation)
+    return float(local[0]), float(local[1])
+
+
+def home_position(character, effector: str, base_xy, heading: float) -> np.ndarray:
+    """Where the effector is in the reference posture, for the current base (xy)."""
+    ox, oy = _reference_offset(character.name, effector)
+    c, s = math.cos(heading), math.sin(heading)
+    return np.asarray(base_xy, float)[:2] + np.array([c * ox - s * oy, s * ox + c * oy])
+
+
+def placement_on_dot(centre, radius: float, preferred_xy) -> np.ndarray:
+    """The point of the disc (centre, radius) nearest the preferred position (z = 0)."""
+    c = np.asarray(centre, float)
+    d = np.asarray(preferred_xy, float)[:2] - c[:2]
+    n = float(np.linalg.norm(d))
+    xy = c[:2] + (d if n <= radius else d * (radius / n))
+    return np.array([xy[0], xy[1], 0.0])
+
+
 def rank_candidates(character, placements: dict, heading: float, base_xy, effector: str,
-                    dots: list[dict], excluded: dict[str, str], effector_position) -> list[Candidate]:
-    """Dots of the drawn colour, tryable ones first (reachable, then nearest), then the
-    excluded ones with their reasons.  `excluded` maps dot id -> reason (occupied, blocked)."""
+                    dots: list[dict], excluded: dict[str, str], effector_position,
+                    dot_radius: float = 0.0) -> list[Candidate]:
+    """Dots of the drawn colour, tryable ones first, then the excluded ones with their
+    reasons (`excluded` maps dot id -> reason: occupied, blocked).
+
+    On each dot the contact goes to the point nearest the effector's home position (its
+    place in the reference posture, for the current base), within the play the dot
+    leaves it.  Tryable dots are those passing the reachability LPs, ordered by distance:
+    the effector's travel plus the distance from its home, so that a limb prefers short
+    moves that keep the stance natural.
+    """
     from planner.equilibrium import support_region
 
     mass = character.mass
@@ -128,10 +177,12 @@ def rank_candidates(character, placements: dict, heading: float, base_xy, effect
     swing = current.without(effector) if effector in current.effectors else current
     swing_region = support_region(swing, mass) if len(swing) else None
     start = np.asarray(effector_position, float)
+    home = home_position(character, effector, base_xy, heading)
+    play = play_radius(character, effector, dot_radius)
     out = []
     for d in dots:
-        pos = np.array(d["position"], float)
-        dist = float(np.linalg.norm(pos[:2] - start[:2]))
+        pos = placement_on_dot(d["position"], play, home)
+        dist = float(np.linalg.norm(pos[:2] - start[:2]) + np.linalg.norm(pos[:2] - home))
         yaw = contact_yaw(character, effector, pos, base_xy, heading)
         if d["id"] in excluded:
             out.append(Candidate(d["id"], pos, yaw, dist, -math.inf, excluded[d["id"]]))

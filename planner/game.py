@@ -33,8 +33,9 @@ column above the dot, up to `block_height`) is blocked.  The engine only accepts
 posture and a motion in which no body other than the placed effectors touches the mat (nor
 the other player, nor itself); when no move avoids it, the player falls.  With
 `lift_spins`, a draw may say "lift" an effector in contact -- only when the remaining
-contacts still have a static-equilibrium region of positive size (a margin), so a lift
-never leaves a character with fewer contacts than static equilibrium needs.
+contacts still offer a static COM region within reach at least `lift_margin` deep (two
+point feet, whose region is a segment, do not), so a lift never leaves a character with
+fewer contacts than static equilibrium needs.
 
 Start.  Player 0 stands at the -x end facing +x, player 1 at the +x end facing -x.  Each
 character's reference contacts (characters/*.toml) are moved to the nearest free dots of
@@ -64,9 +65,9 @@ _OPTION_DOCS = {
     "floor_margin": (1.0, "floor around the printed mat that also counts as mat for falls (m)"),
     "lift_spins": (False, "the paper's variant: a spin may say 'lift' an effector in contact"),
     "lift_probability": (0.25, "chance that a draw says 'lift' when lift_spins is on"),
-    "lift_margin": (0.02, "static margin (fraction of the weight per force ray) the remaining "
-                          "contacts must offer for a lift to be drawn"),
-    "max_respins": (3, "draws after the first one before the player falls"),
+    "lift_margin": (0.03, "depth (m) of the static, reachable COM region the remaining contacts "
+                          "must offer for a lift to be drawn"),
+    "max_respins": (5, "draws after the first one before the player falls"),
     "max_candidates": (3, "dots of the drawn colour tried for a whole-body posture, per draw"),
     "block_height": (2.0, "height of the column above a dot that the other player blocks (m)"),
     "clearance": (0.01, "minimum distance kept to the other player and the mat (m)"),
@@ -77,7 +78,7 @@ _INT_OPTIONS = {"max_respins", "max_candidates", "motion_rate"}
 _BOOL_OPTIONS = {"lift_spins"}
 _RANGES = {
     "spacing": (0.15, 1.5), "dot_radius": (0.03, 0.75), "floor_margin": (0.0, 10.0),
-    "lift_probability": (0.0, 1.0), "lift_margin": (0.0, 0.2), "max_respins": (0, 20),
+    "lift_probability": (0.0, 1.0), "lift_margin": (0.005, 0.3), "max_respins": (0, 20),
     "max_candidates": (1, 24), "block_height": (0.05, 5.0), "clearance": (0.0, 0.2),
     "motion_rate": (10, 500), "speed": (0.1, 10.0),
 }

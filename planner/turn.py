@@ -36,6 +36,10 @@ MAX_STANCE_DRIFT = 1e-3      # m
 MAX_COM_ERROR = 1e-2         # m
 PENETRATION_TOL = 1e-4       # m: touching within round-off is not a collision
 TIMING_KEYS = ("planning", "transition", "ik", "validation")
+# Gauss-Newton iterations of a target posture: accepted postures converge in < 20 here; the
+# cap bounds what an unreachable candidate costs (an iteration count, not a clock, so games
+# replay identically).
+POSTURE_ITERATIONS = 25
 
 
 class StartError(Exception):
@@ -99,9 +103,11 @@ def start_player(ch, index: int, heading: float, mat: dict, opts: dict, taken: s
     q0[:2] = t
     table = matlib.dot_table(mat)
     placements = {}
-    for e, d in zip(ch.reference_contacts, dots):
+    for e, d, off in zip(ch.reference_contacts, dots, offsets):
         yaw_ref = heading_of(data.oMf[ch.effector(e).frame_id].rotation)
-        placements[e] = {"position": list(table[d]["position"]), "yaw": float(heading + yaw_ref)}
+        # as near the reference stance as the dot allows
+        pos = cplan.placement_on_dot(table[d]["position"], cplan.play_radius(ch, e, mat["dot_radius"]), t + off)
+        placements[e] = {"position": pos.tolist(), "yaw": float(heading + yaw_ref)}
     phase = cplan.phase_of(ch, placements, heading)
     other_pair = None if other is None else (other["character"], np.array(other["q"]))
     res = _solve_posture(ch, q0, phase, mat, opts, other_pair)
@@ -135,7 +141,7 @@ def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=No
         return False, None, "no static COM within reach"
     res = ik.solve_posture(ch.name, np.asarray(q_init, float), phase, com_polytope=region,
                            obstacles=mat_obstacles(mat), other=other_pair, lift=lift,
-                           time_budget=math.inf, scene=scene)
+                           max_iter=POSTURE_ITERATIONS, time_budget=math.inf, scene=scene)
     if not res.ok:
         return False, None, res.reason or "no whole-body posture"
     q = np.asarray(res.q, float)
@@ -207,11 +213,13 @@ class TurnContext:
                 rest = phase.without(e)
                 if not len(rest):
                     continue
-                region = support_region(rest, self.character.mass, margin=self.options["lift_margin"])
+                region = support_region(rest, self.character.mass)
                 if region.empty:
                     continue
+                # A region of zero width (two point feet: a segment) holds a COM only
+                # exactly on it: not a stance.  Ask for a COM `lift_margin` deep in it.
                 depth, _ = cplan.intersection_depth(region, phase_polytope(self.character.name, rest))
-                if depth >= 0.0:
+                if depth >= self.options["lift_margin"]:
                     out.add(e)
             self._liftable = out
         return self._liftable
@@ -264,7 +272,7 @@ def _candidates(ctx: TurnContext, effector: str, colour: str, dot: str | None):
     data = _fk(ch, ctx.player["q"])
     start = data.oMf[ch.effector(effector).frame_id].translation.copy()
     return cplan.rank_candidates(ch, ctx.player["placements"], ctx.heading, ctx.player["q"][:2],
-                                 effector, dots, excluded, start)
+                                 effector, dots, excluded, start, ctx.mat["dot_radius"])
 
 
 @dataclass
@@ -394,6 +402,8 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
     K = [phase_polytope(ch.name, p) for p in phases]
     c0 = _com(ch, q_now)
     c_goal = _com(ch, q_goal)
+    K[0] = _containing(K[0], c0)
+    K[-1] = _containing(K[-1], c_goal)
     try:
         timing_law = trajectory.Timing(speed=ctx.options["speed"])
         curve = trajectory.plan(phases, c0, K, ch.mass, mode="2pac",
@@ -442,6 +452,20 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
                          "com": np.asarray(motion.com).tolist()},
               "validation": figures}
     return _Move(True, None, record)
+
+
+def _containing(polytope, com):
+    """The kinematic polytope grown (faces pushed out) just enough to hold `com`.
+
+    The polytopes are sampled approximations, and a point contact's one turns with the
+    base heading, which each move changes a little: the posture the character stands in
+    (or the target just solved) proves its COM reachable even when it falls a few
+    millimetres outside.  Without this, 2PAC refuses to start from where the body is.
+    """
+    from planner.polytopes import Polytope
+
+    b = np.maximum(polytope.b, polytope.A @ np.asarray(com, float) + 1e-6)
+    return Polytope(polytope.A, b, polytope.vertices)
 
 
 def _with_flight_time(curve, ch, q_now, contact, timing_law):

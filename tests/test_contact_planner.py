@@ -227,7 +227,7 @@ def opening():
 
 @pytest.mark.parametrize("me, effector, colour", [
     (0, "left_foot", "blue"), (0, "right_foot", "red"), (0, "right_hand", "green"),
-    (0, "left_hand", "blue"), (1, "lf_foot", "blue"), (1, "rh_foot", "green"), (1, "lh_foot", "red")])
+    (0, "left_hand", "red"), (1, "lf_foot", "blue"), (1, "rh_foot", "green"), (1, "lh_foot", "red")])
 def test_every_accepted_target_posture_is_static_within_limits_and_collision_free(opening, me, effector, colour):
     from planner import turn
 

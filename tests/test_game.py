@@ -174,3 +174,242 @@ def test_respin_draws_an_effector_not_tried_yet_while_one_is_left():
         assert d["effector"] == "b"
     d = game.draw_spin(rng, effs, ["red"], set(), 0.0, exclude=set(effs))
     assert d["effector"] in effs
+
+
+# ---------------------------------------------------------------------------
+# whole games (need the full pipeline: IK, 2PAC, motion)
+
+SEED = 3
+TURNS = 20
+TOUCH_ZONE = 0.03
+
+
+def strip_timings(record):
+    r = json.loads(json.dumps(record))
+    r.pop("timings_ms", None)
+    return r
+
+
+@pytest.fixture(scope="module")
+def played():
+    state = game.new_game(("talos", "hyq"), SEED)
+    states, records = [state], []
+    for _ in range(TURNS):
+        if state["status"] != "playing":
+            break
+        state, rec = game.play_turn(state)
+        states.append(state)
+        records.append(rec)
+    return states, records
+
+
+def curve_position(com_curve, t):
+    """Evaluate the record's COM curve (Bezier pieces) at time t, independently."""
+    from math import comb
+
+    start = 0.0
+    pieces = com_curve["pieces"]
+    for k, p in enumerate(pieces):
+        T = p["duration"]
+        if t <= start + T + 1e-12 or k == len(pieces) - 1:
+            u = min(max((t - start) / T, 0.0), 1.0)
+            P = np.array(p["control_points"])
+            n = len(P) - 1
+            w = np.array([comb(n, i) * u ** i * (1 - u) ** (n - i) for i in range(n + 1)])
+            return w @ P
+        start += T
+    raise AssertionError("unreachable")
+
+
+def frame_collides(ch, q, contact_effectors, mat, other_name, other_q):
+    from tests.test_contact_planner import independent_collisions
+
+    d = independent_collisions(ch, q, contact_effectors, mat, other_name, other_q)
+    return d["self_collision"] or d["mat"] < -1e-4 or d["other"] < 0.0
+
+
+def test_a_seeded_game_plays_to_twenty_turns_or_an_honest_fall_and_every_move_passes_the_motion_checks(played):
+    states, records = played
+    assert records and (len(records) == TURNS or records[-1]["outcome"] == "fell")
+    assert all(r["outcome"] in ("moved", "respun") for r in records[:-1])
+    if records[-1]["outcome"] == "fell":
+        fall, last = records[-1], states[-1]
+        assert last["status"] == "finished" and last["result"]["loser"] == fall["player"]
+        assert len(fall["attempts"]) == 1 + last["options"]["max_respins"]
+        assert all(a["result"] != "moved" and a["result"] for a in fall["attempts"])
+        assert fall["motion"]["q"] == []
+    moves = [(b, r) for b, r in zip(states, records) if r["outcome"] != "fell"]
+    assert moves
+    for before, rec in moves:
+        me = rec["player"]
+        ch = load_character(rec["character"])
+        other = before["players"][1 - me]
+        m = rec["motion"]
+        times, Q, C = np.array(m["times"]), np.array(m["q"]), np.array(m["com"])
+        assert len(times) >= 2 and Q.shape == (len(times), ch.model.nq)
+        assert np.allclose(Q[0], before["players"][me]["q"], atol=1e-6)   # up to renormalisation
+        switch = np.array(rec["com_curve"]["switch_times"])
+        phases = rec["phases"]
+        data = ch.model.createData()
+        for k, (t, q) in enumerate(zip(times, Q)):
+            com = pin.centerOfMass(ch.model, data, q)
+            assert np.allclose(com, C[k], atol=1e-6)
+            assert np.linalg.norm(com - curve_position(rec["com_curve"], t)) < 1e-2, (rec["turn"], t)
+            pin.framesForwardKinematics(ch.model, data, q)
+            # contacts held through the frame: those of the phase active at t, but a contact
+            # about to be created is only checked once it is (its own phase)
+            j = int(np.searchsorted(switch, t, side="right"))
+            active = phases[min(j, len(phases) - 1)]
+            for c in active:
+                p = data.oMf[ch.effector(c["effector"]).frame_id].translation
+                assert np.linalg.norm(p - c["translation"]) < 1e-3, (rec["turn"], t, c["effector"])
+            if k % 2 == 0 or k == len(times) - 1:
+                # the swinging limb may touch the mat right at lift-off and touch-down
+                # (within 3 cm of it, the motion generator's touch zone)
+                allowed = [c["effector"] for c in active]
+                e = rec["spin"]["effector"]
+                if data.oMf[ch.effector(e).frame_id].translation[2] < TOUCH_ZONE:
+                    allowed.append(e)
+                assert not frame_collides(ch, q, allowed, before["mat"],
+                                          other["character"], other["q"]), (rec["turn"], t)
+        v = rec["validation"]
+        assert v["max_stance_drift"] < 1e-3 and not v["collisions"]
+        assert 0.0 <= v["dynamic_validity"] <= 1.0
+
+
+def test_same_seed_replays_the_same_game(played):
+    states, records = played
+    state = game.new_game(("talos", "hyq"), SEED)
+    assert json.dumps(state, sort_keys=True) == json.dumps(states[0], sort_keys=True)
+    for k in range(min(4, len(records))):
+        state, rec = game.play_turn(json.loads(json.dumps(state)))   # through JSON, as the service stores it
+        assert strip_timings(rec) == strip_timings(records[k])
+        assert json.dumps(state, sort_keys=True) == json.dumps(states[k + 1], sort_keys=True)
+    other = game.new_game(("talos", "hyq"), SEED + 1)
+    _, rec = game.play_turn(other)
+    assert strip_timings(rec)["spin"] != strip_timings(records[0])["spin"] or \
+        strip_timings(rec)["motion"] != strip_timings(records[0])["motion"]
+
+
+def test_no_two_effectors_ever_share_a_dot_and_contacts_sit_on_their_dots(played):
+    states, _ = played
+    for st in states:
+        used = [d for p in st["players"] for d in p["contacts"].values() if d is not None]
+        assert len(used) == len(set(used))
+        for p in st["players"]:
+            ch = load_character(p["character"])
+            data = ch.model.createData()
+            pin.framesForwardKinematics(ch.model, data, np.array(p["q"]))
+            for e, d in p["contacts"].items():
+                if d is None:
+                    continue
+                centre = matlib.dot_position(st["mat"], d)
+                placed = np.array(p["placements"][e]["position"])
+                M = data.oMf[ch.effector(e).frame_id]
+                assert np.linalg.norm(M.translation - placed) < 1e-3
+                # every contact point inside the dot's disc
+                pts = ch.effector(e).local_points @ M.rotation.T + M.translation
+                assert np.all(np.linalg.norm(pts[:, :2] - centre[:2], axis=1) <= st["mat"]["dot_radius"])
+                assert np.all(np.abs(pts[:, 2]) < 1e-3)
+
+
+def test_the_moving_limb_changes_dot_and_lands_on_the_drawn_colour(played):
+    states, records = played
+    for before, after, rec in zip(states, states[1:], records):
+        if rec["outcome"] == "fell":
+            continue
+        me, spin = rec["player"], rec["spin"]
+        e = spin["effector"]
+        if spin["action"] == "place":
+            assert rec["dot"].split("-")[0] == spin["colour"]
+            assert after["players"][me]["contacts"][e] == rec["dot"] != before["players"][me]["contacts"][e]
+        # the other player did not move
+        assert after["players"][1 - me]["q"] == before["players"][1 - me]["q"]
+        assert len(rec["attempts"]) <= 1 + before["options"]["max_respins"]
+
+
+def test_chosen_dots_were_never_under_the_other_player(played):
+    import coal
+
+    states, records = played
+    saw_blocked = False
+    for before, rec in zip(states, records):
+        if rec["dot"] is None:
+            continue
+        other = before["players"][1 - rec["player"]]
+        och = load_character(other["character"])
+        gm = pin.GeometryModel()
+        for go in och.collision_model.geometryObjects:
+            gm.addGeometryObject(go)
+        pos = matlib.dot_position(before["mat"], rec["dot"])
+        h = before["options"]["block_height"]
+        k = gm.addGeometryObject(pin.GeometryObject("column", 0, 0, pin.SE3(np.eye(3), pos + [0, 0, h / 2]),
+                                                    coal.Cylinder(before["mat"]["dot_radius"], h)))
+        for i in range(k):
+            gm.addCollisionPair(pin.CollisionPair(i, k))
+        assert not pin.computeCollisions(och.model, och.model.createData(), gm, pin.GeometryData(gm),
+                                         np.array(other["q"]), False)
+        saw_blocked |= any(c["result"] == "blocked by the other player"
+                           for a in rec["attempts"] for c in a["candidates"])
+    assert saw_blocked, "the game never met a blocked dot: the check above proved nothing"
+
+
+def test_play_turn_leaves_its_input_untouched_and_refuses_bad_moves(played):
+    states, _ = played
+    st = states[0]
+    frozen = json.dumps(st, sort_keys=True)
+    for kwargs, field in [({"effector": "tail"}, "effector"), ({"dot": "red-1"}, "effector"),
+                          ({"effector": "left_foot", "dot": "purple-9"}, "dot"),
+                          ({"effector": "left_foot", "dot": st["players"][1]["contacts"]["lf_foot"]}, "dot"),
+                          ({"effector": "left_foot", "action": "lift"}, "action"),
+                          ({"effector": "left_foot", "action": "jump"}, "action")]:
+        with pytest.raises(game.GameInputError) as exc:
+            game.play_turn(st, **kwargs)
+        assert exc.value.field == field, kwargs
+    assert json.dumps(st, sort_keys=True) == frozen
+    finished = dict(st, status="finished")
+    with pytest.raises(game.GameInputError) as exc:
+        game.play_turn(finished)
+    assert exc.value.field == "game"
+    assert "rng" not in game.public_state(st)
+
+
+def test_a_player_without_a_feasible_move_falls_and_loses():
+    st = game.new_game(("talos", "hyq"), 0, {"max_respins": 0})
+    # red-5 is at the far end of the mat, under nothing but out of Talos's reach
+    st2, rec = game.play_turn(st, "left_foot", "red-5")
+    assert rec["outcome"] == "fell" and rec["dot"] is None
+    assert st2["status"] == "finished"
+    assert st2["result"]["winner"] == 1 and st2["result"]["loser"] == 0
+    assert st2["players"][0]["fallen"]
+    with pytest.raises(game.GameInputError):
+        game.play_turn(st2)
+
+
+def test_an_explicit_move_is_played_on_the_dot_chosen():
+    st = game.new_game(("talos", "hyq"), 0)
+    st2, rec = game.play_turn(st, "left_foot", "blue-1")
+    assert rec["outcome"] == "moved" and rec["dot"] == "blue-1" and rec["spin"]["explicit"]
+    assert st2["players"][0]["contacts"]["left_foot"] == "blue-1"
+    assert st2["to_move"] == 1 and st2["turn"] == 1
+
+
+def test_lift_spins_never_leave_a_character_without_static_support():
+    from planner.contact_planner import phase_of
+    from planner.turn import base_yaw
+    from tests.test_contact_planner import static_com_lp
+
+    st = game.new_game(("talos", "hyq"), 3, {"lift_spins": True, "lift_probability": 1.0})
+    lifts = 0
+    for _ in range(6):
+        st, rec = game.play_turn(st)
+        if rec["outcome"] == "fell":
+            break
+        p = st["players"][rec["player"]]
+        ch = load_character(p["character"])
+        if rec["spin"]["action"] == "lift":
+            lifts += 1
+            assert rec["dot"] is None and p["contacts"][rec["spin"]["effector"]] is None
+        phase = phase_of(ch, p["placements"], base_yaw(p["q"]))
+        assert static_com_lp(phase, ch.mass, com=p["com"]) is not None
+    assert lifts >= 1

@@ -1,0 +1,69 @@
+"""Bench section `game`: seeded Talos-vs-HyQ games, turn latency and how long games last.
+
+Figures:
+- turn.p50 / turn.p95 (ms): wall time of a whole turn (every draw of it: planning, 2PAC,
+  motion, validation), measured around play_turn;
+- spins.valid (%): draws answered with a valid move, over all draws (respins included);
+- game.turns_before_fall: median over games of the turns played before the first fall; a
+  game still standing when its turn cap or the time budget stops it counts the turns it
+  played (a lower bound, reported as `censored`).
+
+Games run seeds 0, 1, 2, ... up to MAX_TURNS turns each, within a wall-clock budget that
+keeps the section under 3 minutes on a loaded machine.
+"""
+from __future__ import annotations
+
+import statistics
+import time
+
+from planner import game
+from planner.bench import figure
+
+MAX_TURNS = 30
+BUDGET_S = 150.0      # stop starting turns after this
+MAX_GAMES = 6
+
+
+def _percentile(sorted_values, p):
+    if not sorted_values:
+        return float("nan")
+    k = (len(sorted_values) - 1) * p
+    lo, hi = int(k), min(int(k) + 1, len(sorted_values) - 1)
+    return sorted_values[lo] + (sorted_values[hi] - sorted_values[lo]) * (k - lo)
+
+
+def play_games(players=("talos", "hyq"), budget_s: float = BUDGET_S, max_games: int = MAX_GAMES,
+               max_turns: int = MAX_TURNS):
+    t_start = time.perf_counter()
+    turn_ms, draws, valid, lengths, censored = [], 0, 0, [], 0
+    for seed in range(max_games):
+        if time.perf_counter() - t_start > budget_s:
+            break
+        state = game.new_game(players, seed)
+        played, fell = 0, False
+        while played < max_turns and time.perf_counter() - t_start <= budget_s:
+            t0 = time.perf_counter()
+            state, record = game.play_turn(state)
+            turn_ms.append(1000.0 * (time.perf_counter() - t0))
+            draws += len(record["attempts"])
+            valid += record["outcome"] != "fell"
+            if record["outcome"] == "fell":
+                fell = True
+                break
+            played += 1
+        lengths.append(played)
+        censored += not fell
+    return {"turn_ms": sorted(turn_ms), "draws": draws, "valid": valid, "lengths": lengths,
+            "censored": censored, "seconds": time.perf_counter() - t_start}
+
+
+def run():
+    r = play_games()
+    t = r["turn_ms"]
+    yield figure("turn.p50", round(_percentile(t, 0.5), 1), "ms", turns=len(t))
+    yield figure("turn.p95", round(_percentile(t, 0.95), 1), "ms", turns=len(t))
+    yield figure("spins.valid", round(100.0 * r["valid"] / r["draws"], 1) if r["draws"] else float("nan"),
+                 "%", spins=r["draws"])
+    yield figure("game.turns_before_fall", statistics.median(r["lengths"]) if r["lengths"] else float("nan"),
+                 "turns", games=len(r["lengths"]), censored=r["censored"], lengths=r["lengths"],
+                 cap=MAX_TURNS)
