@@ -112,8 +112,10 @@ class MoveRequest(BaseModel):
 class Service:
     """Everything the routes share: the store, the workers, the live channels, the locks."""
 
-    def __init__(self, db_path: str, turn_workers: int | None = None):
+    def __init__(self, db_path: str, turn_workers: int | None = None,
+                 turn_timeout: float = 120.0):
         self.store = store_mod.Store(db_path)
+        self.turn_timeout = turn_timeout
         self.workers = Workers(turn_workers)
         self.hub = Hub()
         self.computing: dict[str, dict] = {}      # in-memory turn locks: a crash frees them
@@ -229,12 +231,13 @@ def _field_of(error: dict) -> str | None:
 bearer = HTTPBearer(auto_error=False, description="the token returned when the game was created")
 
 
-def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None) -> FastAPI:
+def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
+               turn_timeout: float = 120.0) -> FastAPI:
     service_box: dict = {}
 
     @contextlib.asynccontextmanager
     async def lifespan(app):
-        svc = Service(db_path, turn_workers)
+        svc = Service(db_path, turn_workers, turn_timeout)
         svc.workers.warm()
         service_box["svc"] = svc
         app.state.service = svc
@@ -358,7 +361,15 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None)
                 channel.computing = info
                 channel.broadcast_event("turn_started", **info)
             try:
-                out = await s.workers.play_turn(state, req.effector, req.dot, req.action)
+                # A turn that never returns must not hold the game's lock forever; its
+                # worker's late result is dropped and the game stays where it was.
+                out = await asyncio.wait_for(
+                    s.workers.play_turn(state, req.effector, req.dot, req.action),
+                    timeout=s.turn_timeout)
+            except asyncio.TimeoutError:
+                raise ApiError(504, "turn_timeout", f"the turn took longer than "
+                               f"{s.turn_timeout:g} s; the game is unchanged, try again",
+                               None) from None
             except InputError as exc:
                 status = 409 if exc.field == "game" else 422
                 raise ApiError(status, "invalid", exc.message, exc.field) from None

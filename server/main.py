@@ -16,6 +16,9 @@ def add_arguments(parser) -> None:
                         help="SQLite file holding games and moves (default ./twister.sqlite)")
     parser.add_argument("--workers", type=int, default=None, metavar="N",
                         help="processes computing turns (default: one per core, at most 4)")
+    parser.add_argument("--turn-timeout", type=float, default=120.0, metavar="SECONDS",
+                        help="give up on a turn after this long, leaving the game unchanged "
+                             "(default 120)")
     parser.add_argument("--log-level", default="info",
                         choices=["critical", "error", "warning", "info", "debug"])
 
@@ -31,7 +34,10 @@ def main(args) -> int:
     if args.workers is not None and not 1 <= args.workers <= 64:
         print("twister serve: --workers must be in 1..64", file=sys.stderr)
         return 2
-    app = create_app(args.db, args.workers)
+    if not args.turn_timeout > 0:
+        print("twister serve: --turn-timeout must be > 0", file=sys.stderr)
+        return 2
+    app = create_app(args.db, args.workers, args.turn_timeout)
     print(f"twister: serving on http://{args.host}:{args.port}/ (API docs at /docs), "
           f"games in {args.db}", file=sys.stderr, flush=True)
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level,
