@@ -29,8 +29,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pinocchio as pin
 
-from .collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Proximity, Workspace,
-                        body_displacements, distance_jacobian)
+from .collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Workspace, _cross,
+                        _joint_jacobian, body_displacements, distance_jacobian)
 from .contacts import Contact, Phase
 from .solvers import solve_qp
 
@@ -95,6 +95,7 @@ class StepResult:
 STALL = 8              # solve_posture gives up after this many iterations without progress
 MAX_PUSH = 0.01        # m: how far one iteration is asked to push bodies apart
 MAX_SLACKS = 40        # relaxed QPs: one slack per inequality up to this many rows
+PATCH_DISTANCE = 0.015 # m: pairs closer than this get their contact patch linearised
 MAX_PATCHES = 8        # pairs whose contact patch gets extra rows (see collision_rows)
 FAR_CONTACT = 0.02     # m: in solve_posture, contacts farther than this are tasks, not equalities
 
@@ -196,7 +197,7 @@ class Kinematics:
         G, h = [], []
         # patches for the closest pairs only, not deep inside each other (there the witness
         # points are not a surface to linearise), so that rows stay few
-        patched = {id(p) for p in sorted((p for p in query.near if p.distance >= -0.01),
+        patched = {id(p) for p in sorted((p for p in query.near if -0.01 <= p.distance < PATCH_DISTANCE),
                                          key=lambda p: p.distance)[:MAX_PATCHES]} if patches else set()
         for p in query.near:
             ds = safety_other if p.kind == OTHER else safety
@@ -209,40 +210,47 @@ class Kinematics:
             # out of a penetration at most MAX_PUSH per iteration: a demand the contacts
             # and joint bounds can meet, instead of an infeasible QP
             h.append(max(damper * (p.distance - ds), -MAX_PUSH))
-            for v, s in (self._patch(p) if id(p) in patched else ()):
-                extra = Proximity(p.kind, p.body, p.geom, p.joint, v, p.other_body, p.other_geom,
-                                  p.other_joint, p.other_point, p.normal, s)
-                G.append(-distance_jacobian(self.model, self.data, extra, self.jacobians)[self.cols])
-                h.append(max(damper * (s - ds), -MAX_PUSH))
+            if id(p) in patched:
+                rows, gaps = self._patch_rows(p)
+                for r, s in zip(rows, gaps):
+                    G.append(-r)
+                    h.append(max(damper * (s - ds), -MAX_PUSH))
         if not G:
             return np.zeros((0, self.n)), np.zeros(0)
         return np.array(G), np.array(h)
 
-    def _patch(self, p, band: float = 0.01, keep: int = 4):
-        """Vertices of p's body within `band` of its closest one along the normal: the
-        extremes of that patch along two tangents, with their gaps to the other body's
-        tangent plane."""
+    def _patch_rows(self, p, band: float = 0.01):
+        """Distance rows for the vertices of p's body within `band` of its closest one
+        along the normal (the extremes of that patch along two tangents), each against the
+        other body's tangent plane at its witness point."""
         pts = self.scene.local_points(p.geom)
         if pts is None:
-            return ()
+            return (), ()
         T = self.ws.body_poses[p.geom]
         V = pts @ T[:3, :3].T + T[:3, 3]
-        s = (V - p.other_point) @ p.normal
+        n = p.normal
+        s = (V - p.other_point) @ n
         close = np.flatnonzero(s < s.min() + band)
         if close.size < 2:
-            return ()
-        n = p.normal
-        t1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+            return (), ()
+        t1 = _cross(n, np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
         t1 /= np.linalg.norm(t1)
-        t2 = np.cross(n, t1)
+        t2 = _cross(n, t1)
         W = V[close]
-        picks = {int(close[np.argmax(W @ t1)]), int(close[np.argmin(W @ t1)]),
-                 int(close[np.argmax(W @ t2)]), int(close[np.argmin(W @ t2)])}
-        out = []
-        for i in sorted(picks)[:keep]:
-            if np.linalg.norm(V[i] - p.point) > 0.01:
-                out.append((V[i], float(s[i])))
-        return out
+        picks = np.unique([close[np.argmax(W @ t1)], close[np.argmin(W @ t1)],
+                           close[np.argmax(W @ t2)], close[np.argmin(W @ t2)]])
+        picks = picks[np.linalg.norm(V[picks] - p.point, axis=1) > 0.01]
+        if picks.size == 0:
+            return (), ()
+        J, origin = _joint_jacobian(self.model, self.data, p.joint, self.jacobians)
+        r = V[picks] - origin
+        rxn = np.stack([r[:, 1] * n[2] - r[:, 2] * n[1], r[:, 2] * n[0] - r[:, 0] * n[2],
+                        r[:, 0] * n[1] - r[:, 1] * n[0]], axis=1)
+        rows = (n @ J[:3])[None, :] + rxn @ J[3:]
+        if p.other_joint >= 0:
+            Jb, ob = _joint_jacobian(self.model, self.data, p.other_joint, self.jacobians)
+            rows = rows - (n @ Jb[:3] + _cross(p.other_point - ob, n) @ Jb[3:])[None, :]
+        return rows[:, self.cols], s[picks]
 
 
 def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,

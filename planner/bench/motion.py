@@ -14,6 +14,7 @@
 """
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -145,19 +146,26 @@ def _random_problem(rng, n_contacts, mat, reference_phase):
         c = phase.contact(e)
         d = np.r_[rng.uniform(-0.04, 0.04, 2), 0.0]
         phase = phase.with_contact(Contact(e, c.rotation, c.translation + d, c.local_points, c.friction))
-    hands = [("left_hand", 1.0), ("right_hand", -1.0)][: n_contacts - 2]
-    for e, side in hands:
-        spec = ch.effector(e)
-        pos = np.array([rng.uniform(0.38, 0.5), side * rng.uniform(0.18, 0.3), 0.0])
-        phase = phase.with_contact(surface_contact(e, np.eye(3), pos, *spec.half_size, spec.friction))
-    # COM regions, as the contact planner hands them to the IK: a hand on the mat lowers
-    # the COM, the posture chooses how much
-    region1 = com_region(phase, phase_polytope("talos", phase), ch.mass)
-    if region1 is None:
-        return None
-    start = solve_posture("talos", ch.q_ref, phase, com_polytope=region1, obstacles=[mat])
-    if not start.ok:
-        return None
+    # COM regions, as the contact planner hands them to the IK: the posture chooses the COM
+    # height (a hand on the mat lowers it). Hands are put down one at a time, as in a game,
+    # each posture solved from the previous one.
+    q, start = ch.q_ref, None
+    placed = [("left_hand", 1.0), ("right_hand", -1.0)][: n_contacts - 2]
+    for k in range(len(placed) + 1):
+        if k > 0:
+            e, side = placed[k - 1]
+            spec = ch.effector(e)
+            pos = np.array([rng.uniform(0.35, 0.5), side * rng.uniform(0.18, 0.33), 0.0])
+            phase = phase.with_contact(surface_contact(e, np.eye(3), pos, *spec.half_size, spec.friction))
+        elif placed:
+            continue
+        region = com_region(phase, phase_polytope("talos", phase), ch.mass)
+        if region is None:
+            return None
+        start = solve_posture("talos", q, phase, com_polytope=region, obstacles=[mat])
+        if not start.ok:
+            return None
+        q = start.q
     effector = phase.effectors[rng.integers(len(phase))]
     c = phase.contact(effector)
     angle = rng.uniform(0, 2 * np.pi)
@@ -190,14 +198,14 @@ def _attempt(problem, kinematic: bool, mat) -> tuple[bool, str]:
     try:
         curve = trajectory.plan(phases, start.com, K, ch.mass, mode="2pac", goals=[None, None, goal.com])
     except (ValueError, AssertionError) as exc:
-        return False, f"no curve: {exc}"
+        return False, f"no curve: {exc}", None
     m = generate_motion(MotionRequest("talos", start.q, curve=curve, q_goal=goal.q, obstacles=[mat]))
-    return m.ok, m.reason
+    return m.ok, m.reason, curve.transition_points
 
 
 def _table5_figures(mat, reference_phase, budget=TABLE5_BUDGET, seed=5):
     rng = np.random.default_rng(seed)
-    counts = {n: {"problems": 0, "with": 0, "without": 0, "draws": 0} for n in (2, 3, 4)}
+    counts = {n: {"problems": 0, "with": 0, "without": 0, "draws": 0, "changed": 0} for n in (2, 3, 4)}
     reasons = {n: {"with": {}, "without": {}} for n in (2, 3, 4)}
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < budget:
@@ -209,12 +217,17 @@ def _table5_figures(mat, reference_phase, budget=TABLE5_BUDGET, seed=5):
             if problem is None:
                 continue
             counts[n]["problems"] += 1
+            points = {}
             for mode, kin in (("with", True), ("without", False)):
-                ok, why = _attempt(problem, kin, mat)
+                ok, why, points[mode] = _attempt(problem, kin, mat)
                 counts[n][mode] += ok
                 if not ok:
-                    key = why.split(" (")[0].split(":")[0][:60]
+                    key = re.sub(r"\s*[\d.]+\s*(cm|mm|s)?$", "", why.split(" (")[0].split(":")[0])[:60]
                     reasons[n][mode][key] = reasons[n][mode].get(key, 0) + 1
+            # did the kinematic constraints change the transition points at all?
+            if points["with"] is None or points["without"] is None or \
+                    np.max(np.abs(points["with"] - points["without"])) > 1e-3:
+                counts[n]["changed"] += 1
     for mode in ("with", "without"):
         for n in (2, 3, 4):
             c = counts[n]
@@ -222,7 +235,8 @@ def _table5_figures(mat, reference_phase, budget=TABLE5_BUDGET, seed=5):
             yield figure(f"table5.{mode}.{n}", round(pct, 1), "%",
                          baseline=f"paper Table 5 ({mode} kinematic constraints)",
                          baseline_value=PAPER_TABLE5[mode][n], problems=c["problems"],
-                         draws=c["draws"], failures=reasons[n][mode])
+                         draws=c["draws"], kinematics_changed_points=c["changed"],
+                         failures=reasons[n][mode])
 
 
 def run():
