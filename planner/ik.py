@@ -55,8 +55,8 @@ class IKSettings:
     contact_tolerance: float = 1e-4    # m (and rad / m for rotation) for Newton convergence
     correction_step: float = 0.03      # rad (m for the base): bound of the Newton corrections
     base_rotation_step: float = 0.03   # rad: bound of the base rotation per iteration
-    com_tolerance: float = 5e-4        # m
-    effector_tolerance: float = 5e-4   # m
+    com_tolerance: float = 2e-3        # m (the motion checks allow 1 cm)
+    effector_tolerance: float = 1e-3   # m (touch-down checks allow 5 mm)
 
     @classmethod
     def for_character(cls, character) -> "IKSettings":

@@ -15,7 +15,8 @@ the target during touch-down (flat feet, palms down), and is slerped in between.
 
 Root collisions (section 7.2): `generate_with_root_adaptation` moves the transition point
 nearest the first root penetration (deeper than 5 cm) along the obstacle normal by the
-penetration depth, rebuilds the COM curve through a caller-supplied `rebuild`, and repeats
+penetration depth (plus the clearance the IK keeps), rebuilds the COM curve through a
+caller-supplied `rebuild`, and repeats
 until the root is clear, a point leaves its phase constraints, or the time budget is spent;
 it returns the best motion found, marked as such.
 
@@ -660,7 +661,9 @@ def generate_with_root_adaptation(request: MotionRequest, transition_points, reb
     or for requests without one a callable / ComSamples), or None when a point leaves its
     phase constraints (see `two_pac_rebuilder`). When the root would penetrate deeper than
     `threshold`, the transition point nearest the COM at the first such frame moves along
-    the obstacle's normal by the penetration depth, the curve is rebuilt and animated
+    the obstacle's normal by the penetration depth plus twice the IK's safety distance
+    (the paper moves it by the depth alone, which leaves the root pressed against the
+    obstacle), the curve is rebuilt and animated
     again; this repeats until the root is clear, `rebuild` refuses, `max_rounds` is
     reached or `time_budget` (s, None for none) runs out. The best motion found is
     returned; `status` is "best_effort" when its root still collides (or it fails
@@ -669,6 +672,8 @@ def generate_with_root_adaptation(request: MotionRequest, transition_points, reb
     t0 = time.perf_counter()
     points = np.array(transition_points, float).reshape(-1, 3)
     scene = CollisionScene(request.character, request.obstacles, request.other)
+    settings = IKSettings.for_character(scene.character)
+    clearance = 2.0 * max(settings.safety, settings.safety_other)
 
     def animate(req):
         m = generate_motion(req, scene)
@@ -695,7 +700,9 @@ def generate_with_root_adaptation(request: MotionRequest, transition_points, reb
             break
         i = int(np.argmin(np.linalg.norm(points - hit.com_reference, axis=1)))
         moved = points.copy()
-        moved[i] = points[i] + hit.depth * hit.normal
+        # by the penetration depth (the paper's alpha) plus the clearance the IK keeps from
+        # obstacles, so that the root does not end the move pressed against it
+        moved[i] = points[i] + (hit.depth + clearance) * hit.normal
         new_ref = rebuild(moved)
         if new_ref is None:
             stop = f"transition point {i} would leave its phase constraints"
