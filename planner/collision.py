@@ -568,7 +568,9 @@ class _LazySE3:
         return M
 
 
-def _joint_jacobian(model, data, joint, cache):
+def joint_jacobian(model, data, joint, cache=None):
+    """(J (6, nv) in LOCAL_WORLD_ALIGNED, joint origin) after computeJointJacobians; `cache`
+    (a dict valid for one linearisation) shares them between pairs."""
     if cache is not None and joint in cache:
         return cache[joint]
     out = (pin.getJointJacobian(model, data, joint, pin.LOCAL_WORLD_ALIGNED),
@@ -586,7 +588,7 @@ def point_jacobian(model: pin.Model, data: pin.Data, joint: int, point, cache=No
     """
     if joint < 0:
         return np.zeros((3, model.nv))
-    J, origin = _joint_jacobian(model, data, joint, cache)
+    J, origin = joint_jacobian(model, data, joint, cache)
     r = np.asarray(point, float) - origin
     # v_p = v_o + w x r = v_o - r x w
     return J[:3] - pin.skew(r) @ J[3:]
@@ -598,14 +600,14 @@ def distance_jacobian(model: pin.Model, data: pin.Data, p: Proximity, cache=None
     n' J_p = n' J_v + (r x n)' J_w for a point p = o + r on a joint with velocity (v, w).
     """
     n = p.normal
-    J, origin = _joint_jacobian(model, data, p.joint, cache)
-    row = n @ J[:3] + _cross(p.point - origin, n) @ J[3:]
+    J, origin = joint_jacobian(model, data, p.joint, cache)
+    row = n @ J[:3] + cross3(p.point - origin, n) @ J[3:]
     if p.other_joint >= 0:
-        J, origin = _joint_jacobian(model, data, p.other_joint, cache)
-        row = row - (n @ J[:3] + _cross(p.other_point - origin, n) @ J[3:])
+        J, origin = joint_jacobian(model, data, p.other_joint, cache)
+        row = row - (n @ J[:3] + cross3(p.other_point - origin, n) @ J[3:])
     return row
 
 
-def _cross(u, v):
-    # np.cross costs ~30 us of argument handling on 3-vectors
+def cross3(u, v):
+    """u x v for 3-vectors (np.cross costs ~30 us of argument handling on them)."""
     return np.array([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])

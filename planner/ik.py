@@ -29,8 +29,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pinocchio as pin
 
-from .collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Workspace, _cross,
-                        _joint_jacobian, body_displacements, distance_jacobian)
+from .collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Workspace, cross3,
+                        joint_jacobian, body_displacements, distance_jacobian)
 from .contacts import Contact, Phase
 from .solvers import solve_qp
 
@@ -233,23 +233,23 @@ class Kinematics:
         close = np.flatnonzero(s < s.min() + band)
         if close.size < 2:
             return (), ()
-        t1 = _cross(n, np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
+        t1 = cross3(n, np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
         t1 /= np.linalg.norm(t1)
-        t2 = _cross(n, t1)
+        t2 = cross3(n, t1)
         W = V[close]
         picks = np.unique([close[np.argmax(W @ t1)], close[np.argmin(W @ t1)],
                            close[np.argmax(W @ t2)], close[np.argmin(W @ t2)]])
         picks = picks[np.linalg.norm(V[picks] - p.point, axis=1) > 0.01]
         if picks.size == 0:
             return (), ()
-        J, origin = _joint_jacobian(self.model, self.data, p.joint, self.jacobians)
+        J, origin = joint_jacobian(self.model, self.data, p.joint, self.jacobians)
         r = V[picks] - origin
         rxn = np.stack([r[:, 1] * n[2] - r[:, 2] * n[1], r[:, 2] * n[0] - r[:, 0] * n[2],
                         r[:, 0] * n[1] - r[:, 1] * n[0]], axis=1)
         rows = (n @ J[:3])[None, :] + rxn @ J[3:]
         if p.other_joint >= 0:
-            Jb, ob = _joint_jacobian(self.model, self.data, p.other_joint, self.jacobians)
-            rows = rows - (n @ Jb[:3] + _cross(p.other_point - ob, n) @ Jb[3:])[None, :]
+            Jb, ob = joint_jacobian(self.model, self.data, p.other_joint, self.jacobians)
+            rows = rows - (n @ Jb[:3] + cross3(p.other_point - ob, n) @ Jb[3:])[None, :]
         return rows[:, self.cols], s[picks]
 
 

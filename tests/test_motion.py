@@ -314,3 +314,59 @@ def test_root_adaptation_stops_when_the_point_would_leave_its_phase():
     assert motion.status == "best_effort"
     assert "phase constraints" in motion.reason
     assert motion.adaptation["rounds"][0]["root_penetration"] > 0.05
+
+
+def test_talos_hand_flies_to_the_mat_and_lands_flat():
+    """A free hand (not in contact at the start) put palm down on the mat."""
+    from planner.contact_planner import com_region
+    from planner.motion import ComSamples
+
+    ch = load_character("talos")
+    feet = reference_phase(ch)
+    hand = surface_contact("left_hand", np.eye(3), [0.45, 0.25, 0.0], 0.035, 0.05, 0.6)
+    target = feet.with_contact(hand)
+    region = com_region(target, phase_polytope("talos", target), ch.mass)
+    goal = solve_posture("talos", ch.q_ref, target, com_polytope=region, obstacles=[MAT])
+    assert goal.ok, goal.reason
+    c0 = com_of(ch, ch.q_ref)
+    times = np.linspace(0.0, 2.5, 51)
+    s = np.clip(times / 2.0, 0.0, 1.0)
+    s = s * s * (3 - 2 * s)
+    com = c0 + np.outer(s, goal.com - c0)
+    request = MotionRequest("talos", ch.q_ref, com=ComSamples(times, com), q_goal=goal.q, obstacles=[MAT],
+                            phases=[StancePhase(0.0, 1.6, feet), StancePhase(1.6, 2.5, target)],
+                            swings=[Swing("left_hand", 0.0, 1.6, None, hand)])
+    motion = generate_motion(request)
+    assert motion.ok, motion.reason
+    model, data = ch.model, ch.model.createData()
+    spec = ch.effector("left_hand")
+    k = int(np.searchsorted(motion.times, 1.6 - 1e-9))
+    for q in motion.q[k:]:
+        pin.framesForwardKinematics(model, data, q)
+        M = data.oMf[spec.frame_id]
+        pts = spec.local_points @ M.rotation.T + M.translation
+        assert np.max(np.linalg.norm(pts - hand.points, axis=1)) < 5e-3     # corners: placed and flat
+    # the feet never moved, the COM followed, nothing went through the mat
+    for t, q in zip(motion.times, motion.q):
+        pin.framesForwardKinematics(model, data, q)
+        for c in feet.contacts:
+            sp = ch.effector(c.effector)
+            M = data.oMf[sp.frame_id]
+            assert np.max(np.linalg.norm(sp.local_points @ M.rotation.T + M.translation - c.points, axis=1)) < 1e-3
+        want = np.array([np.interp(t, times, com[:, i]) for i in range(3)])
+        assert np.linalg.norm(com_of(ch, q) - want) < 1e-2
+
+
+@pytest.mark.slow
+def test_table5_protocol_full_run():
+    """The paper's Table 5 protocol at full size (about 1000 transitions, ~15 min): Talos
+    tracks at least the paper's share of random feasible transitions with the kinematic
+    constraints, and the constraints never make it worse."""
+    from planner.bench.motion import PAPER_TABLE5, table5
+
+    counts = table5(budget=None, problems=334, seed=17)
+    for n in (2, 3, 4):
+        c = counts[n]
+        assert c["problems"] == 334
+        assert 100.0 * c["with"] / c["problems"] >= PAPER_TABLE5["with"][n], (n, c)
+        assert c["with"] >= c["without"] - 0.02 * c["problems"], (n, c)

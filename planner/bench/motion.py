@@ -203,31 +203,49 @@ def _attempt(problem, kinematic: bool, mat) -> tuple[bool, str]:
     return m.ok, m.reason, curve.transition_points
 
 
-def _table5_figures(mat, reference_phase, budget=TABLE5_BUDGET, seed=5):
+def table5(mat=None, reference_phase=None, budget: float | None = TABLE5_BUDGET,
+           problems: int | None = None, seed: int = 5) -> dict:
+    """Run the Table 5 protocol until `budget` seconds pass or every N has `problems`
+    feasible problems. Returns {N: {"problems", "draws", "with", "without", "changed",
+    "reasons": {"with": {...}, "without": {...}}}} (success counts, not percentages)."""
+    if mat is None:
+        _, mat, reference_phase = _setup()
     rng = np.random.default_rng(seed)
-    counts = {n: {"problems": 0, "with": 0, "without": 0, "draws": 0, "changed": 0} for n in (2, 3, 4)}
-    reasons = {n: {"with": {}, "without": {}} for n in (2, 3, 4)}
+    counts = {n: {"problems": 0, "with": 0, "without": 0, "draws": 0, "changed": 0,
+                  "reasons": {"with": {}, "without": {}}} for n in (2, 3, 4)}
     t0 = time.perf_counter()
-    while time.perf_counter() - t0 < budget:
+
+    def more(n):
+        if budget is not None and time.perf_counter() - t0 >= budget:
+            return False
+        return problems is None or counts[n]["problems"] < problems
+
+    while any(more(n) for n in (2, 3, 4)):
         for n in (2, 3, 4):
-            if time.perf_counter() - t0 >= budget:
-                break
-            counts[n]["draws"] += 1
+            if not more(n):
+                continue
+            c = counts[n]
+            c["draws"] += 1
             problem = _random_problem(rng, n, mat, reference_phase)
             if problem is None:
                 continue
-            counts[n]["problems"] += 1
+            c["problems"] += 1
             points = {}
             for mode, kin in (("with", True), ("without", False)):
                 ok, why, points[mode] = _attempt(problem, kin, mat)
-                counts[n][mode] += ok
+                c[mode] += ok
                 if not ok:
                     key = re.sub(r"\s*[\d.]+\s*(cm|mm|s)?$", "", why.split(" (")[0].split(":")[0])[:60]
-                    reasons[n][mode][key] = reasons[n][mode].get(key, 0) + 1
+                    c["reasons"][mode][key] = c["reasons"][mode].get(key, 0) + 1
             # did the kinematic constraints change the transition points at all?
             if points["with"] is None or points["without"] is None or \
                     np.max(np.abs(points["with"] - points["without"])) > 1e-3:
-                counts[n]["changed"] += 1
+                c["changed"] += 1
+    return counts
+
+
+def _table5_figures(mat, reference_phase, budget=TABLE5_BUDGET, seed=5):
+    counts = table5(mat, reference_phase, budget=budget, seed=seed)
     for mode in ("with", "without"):
         for n in (2, 3, 4):
             c = counts[n]
@@ -236,7 +254,7 @@ def _table5_figures(mat, reference_phase, budget=TABLE5_BUDGET, seed=5):
                          baseline=f"paper Table 5 ({mode} kinematic constraints)",
                          baseline_value=PAPER_TABLE5[mode][n], problems=c["problems"],
                          draws=c["draws"], kinematics_changed_points=c["changed"],
-                         failures=reasons[n][mode])
+                         failures=c["reasons"][mode])
 
 
 def run():
