@@ -9,8 +9,12 @@ Contract with the service (/tmp/game_contract.md) -- pure functions on plain JSO
 
 Extensions to the contract (additive; nothing in it changed):
 - state["players"][i]["placements"] = {effector: {"position": [x, y, z], "yaw": a}} for every
-  effector in contact: the exact contact placement (the dot centre and the sole's yaw), so
-  that the next turn holds stance contacts where they were put, not where FK drifted to.
+  effector in contact: the exact contact placement (a point of the dot such that every
+  contact point lies in its disc -- the one nearest the limb's home -- and the sole's yaw),
+  so that the next turn holds stance contacts where they were put, not where FK drifted to.
+- Move-record "validation" also carries min_distance_mat / min_distance_self,
+  max_com_error, touchdown_error, joint_limit_margin, collision_frames, max_slack and the
+  move's duration; "collisions" is a bool as in the contract.
 - state["rng"] stores the PCG64 integers as decimal strings (they exceed 2**53, which JSON
   readers outside Python would round).
 - play_turn takes a keyword-only `action` ("place" | "lift"); "lift" needs the option

@@ -413,3 +413,25 @@ def test_lift_spins_never_leave_a_character_without_static_support():
         phase = phase_of(ch, p["placements"], base_yaw(p["q"]))
         assert static_com_lp(phase, ch.mass, com=p["com"]) is not None
     assert lifts >= 1
+
+
+def test_twister_play_prints_a_line_per_turn_and_json_records():
+    import io
+
+    from planner import play
+
+    out, err = io.StringIO(), io.StringIO()
+    assert play.run(play.LocalSession(), ["talos", "hyq"], 0, {}, 2, False, out, err) == 0
+    lines = out.getvalue().splitlines()
+    turns = [ln for ln in lines if ln.startswith("turn ")]
+    assert 1 <= len(turns) <= 2 and "talos" in turns[0] and "ms]" in turns[0]
+    assert "spins answered" in lines[-1]
+    out, err = io.StringIO(), io.StringIO()
+    play.run(play.LocalSession(), ["talos", "hyq"], 0, {}, 2, True, out, err)
+    records = [json.loads(ln) for ln in out.getvalue().splitlines()]
+    assert records and all({"turn", "spin", "outcome", "motion", "timings_ms"} <= set(r) for r in records)
+    summary = json.loads(err.getvalue().splitlines()[-1])["summary"]
+    assert summary["turns"] == len(records)
+    assert play.parse_options(["lift_spins=true", "spacing=0.4"]) == {"lift_spins": True, "spacing": 0.4}
+    with pytest.raises(game.GameInputError):
+        play.parse_options(["nonsense"])

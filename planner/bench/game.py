@@ -33,13 +33,13 @@ def _percentile(sorted_values, p):
 
 
 def play_games(players=("talos", "hyq"), budget_s: float = BUDGET_S, max_games: int = MAX_GAMES,
-               max_turns: int = MAX_TURNS):
+               max_turns: int = MAX_TURNS, options: dict | None = None):
     t_start = time.perf_counter()
     turn_ms, draws, valid, lengths, censored = [], 0, 0, [], 0
     for seed in range(max_games):
         if time.perf_counter() - t_start > budget_s:
             break
-        state = game.new_game(players, seed)
+        state = game.new_game(players, seed, options)
         played, fell = 0, False
         while played < max_turns and time.perf_counter() - t_start <= budget_s:
             t0 = time.perf_counter()
