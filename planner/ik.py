@@ -29,8 +29,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pinocchio as pin
 
-from .collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Workspace, cross3,
-                        joint_jacobian, body_displacements, distance_jacobian)
+from .collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Workspace, body_displacements,
+                        cross3)
 from .contacts import Contact, Phase
 from .solvers import solve_qp
 
@@ -161,6 +161,17 @@ class Kinematics:
         self.lower = model.lowerPositionLimit[self.lim_q]
         self.upper = model.upperPositionLimit[self.lim_q]
         self.vmax = model.velocityLimit[self.lim_v]
+        # support[j, c]: whether QP column c moves joint j (it is j or one of its ancestors)
+        col_of = {v: i for i, v in enumerate(cols)}
+        self.support = np.zeros((model.njoints, self.n))
+        for j in range(1, model.njoints):
+            k = j
+            while k > 0:
+                jm = model.joints[k]
+                for v in range(jm.idx_v, jm.idx_v + jm.nv):
+                    if v in col_of:
+                        self.support[j, col_of[v]] = 1.0
+                k = int(model.parents[k])
         self.q = None
 
     def compute(self, q) -> None:
@@ -170,7 +181,6 @@ class Kinematics:
         pin.updateFramePlacements(m, d)
         self.Jcom = pin.jacobianCenterOfMass(m, d, False)[:, self.cols]
         self.com = d.com[0].copy()
-        self.jacobians = {}      # joint Jacobians of this linearisation, shared by pairs
         self.scene.update(self.ws)
 
     def frame_task(self, spec, placement: pin.SE3, full6: bool):
@@ -194,63 +204,66 @@ class Kinematics:
         predicts no change. So the vertices of a convex body that are almost as close as
         its witness, along the normal, get rows too (the extreme ones of that patch).
         """
-        G, h = [], []
+        near = query.near
+        if not near:
+            return np.zeros((0, self.n)), np.zeros(0)
         # patches for the closest pairs only, not deep inside each other (there the witness
         # points are not a surface to linearise), so that rows stay few
-        patched = {id(p) for p in sorted((p for p in query.near if -0.01 <= p.distance < PATCH_DISTANCE),
+        patched = {id(p) for p in sorted((p for p in near if -0.01 <= p.distance < PATCH_DISTANCE),
                                          key=lambda p: p.distance)[:MAX_PATCHES]} if patches else set()
-        for p in query.near:
-            ds = safety_other if p.kind == OTHER else safety
+        pa, nrm, ja, pb, jb, gap, ds = [], [], [], [], [], [], []
+        for p in near:
+            d_s = safety_other if p.kind == OTHER else safety
             if extra_safety is not None and extra_safety.get(p.geom) is not None and p.kind == OBSTACLE:
-                ds = max(ds, extra_safety[p.geom])
-            row = distance_jacobian(self.model, self.data, p, self.jacobians)[self.cols]
-            if not np.any(row):
-                continue
-            G.append(-row)
-            # out of a penetration at most MAX_PUSH per iteration: a demand the contacts
-            # and joint bounds can meet, instead of an infeasible QP
-            h.append(max(damper * (p.distance - ds), -MAX_PUSH))
+                d_s = max(d_s, extra_safety[p.geom])
+            pts = [(p.point, p.distance)]
             if id(p) in patched:
-                rows, gaps = self._patch_rows(p)
-                for r, s in zip(rows, gaps):
-                    G.append(-r)
-                    h.append(max(damper * (s - ds), -MAX_PUSH))
-        if not G:
-            return np.zeros((0, self.n)), np.zeros(0)
-        return np.array(G), np.array(h)
+                pts.extend(self._patch_points(p))
+            for v, s in pts:
+                pa.append(v), nrm.append(p.normal), ja.append(p.joint)
+                pb.append(p.other_point), jb.append(p.other_joint), gap.append(s), ds.append(d_s)
+        # All rows at once from the world-frame joint Jacobians (data.J after
+        # computeJointJacobians): a point p on joint j moves with v = v_O + w x p over the
+        # columns of j's support, so dd/dq = (n' Jv + (p x n)' Jw) masked by that support.
+        J = self.data.J
+        Jv, Jw = J[:3][:, self.cols], J[3:][:, self.cols]
+        N = np.array(nrm)
+        ja, jb = np.array(ja), np.array(jb)
+        rows = (N @ Jv + np.cross(np.array(pa), N) @ Jw) * self.support[ja]
+        other = jb >= 0
+        if other.any():
+            Nb = N[other]
+            rows[other] -= (Nb @ Jv + np.cross(np.array(pb)[other], Nb) @ Jw) * self.support[jb[other]]
+        keep = np.any(rows != 0.0, axis=1)
+        # out of a penetration at most MAX_PUSH per iteration: a demand the contacts and
+        # joint bounds can meet, instead of an infeasible QP
+        h = np.maximum(damper * (np.array(gap) - np.array(ds)), -MAX_PUSH)
+        return -rows[keep], h[keep]
 
-    def _patch_rows(self, p, band: float = 0.01):
-        """Distance rows for the vertices of p's body within `band` of its closest one
-        along the normal (the extremes of that patch along two tangents), each against the
-        other body's tangent plane at its witness point."""
+    def _patch_points(self, p, band: float = 0.01):
+        """Vertices of p's body within `band` of its closest one along the normal (the
+        extremes of that patch along two tangents), with their gaps to the other body's
+        tangent plane at its witness point."""
         pts = self.scene.local_points(p.geom)
         if pts is None:
-            return (), ()
+            return ()
         T = self.ws.body_poses[p.geom]
-        V = pts @ T[:3, :3].T + T[:3, 3]
+        R, t = T[:3, :3], T[:3, 3]
         n = p.normal
-        s = (V - p.other_point) @ n
+        # in the body's frame: one projection of its vertices, not a transform of them all
+        s = pts @ (R.T @ n) + float((t - p.other_point) @ n)
         close = np.flatnonzero(s < s.min() + band)
         if close.size < 2:
-            return (), ()
+            return ()
         t1 = cross3(n, np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
         t1 /= np.linalg.norm(t1)
         t2 = cross3(n, t1)
-        W = V[close]
-        picks = np.unique([close[np.argmax(W @ t1)], close[np.argmin(W @ t1)],
-                           close[np.argmax(W @ t2)], close[np.argmin(W @ t2)]])
-        picks = picks[np.linalg.norm(V[picks] - p.point, axis=1) > 0.01]
-        if picks.size == 0:
-            return (), ()
-        J, origin = joint_jacobian(self.model, self.data, p.joint, self.jacobians)
-        r = V[picks] - origin
-        rxn = np.stack([r[:, 1] * n[2] - r[:, 2] * n[1], r[:, 2] * n[0] - r[:, 0] * n[2],
-                        r[:, 0] * n[1] - r[:, 1] * n[0]], axis=1)
-        rows = (n @ J[:3])[None, :] + rxn @ J[3:]
-        if p.other_joint >= 0:
-            Jb, ob = joint_jacobian(self.model, self.data, p.other_joint, self.jacobians)
-            rows = rows - (n @ Jb[:3] + cross3(p.other_point - ob, n) @ Jb[3:])[None, :]
-        return rows[:, self.cols], s[picks]
+        W = pts[close]
+        a, b = W @ (R.T @ t1), W @ (R.T @ t2)
+        picks = np.unique(close[[np.argmax(a), np.argmin(a), np.argmax(b), np.argmin(b)]])
+        V = {int(i): R @ pts[i] + t for i in picks}
+        picks = [i for i in V if np.linalg.norm(V[i] - p.point) > 0.01]
+        return [(V[i], float(s[i])) for i in picks]
 
 
 def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
