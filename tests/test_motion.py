@@ -359,14 +359,18 @@ def test_talos_hand_flies_to_the_mat_and_lands_flat():
 
 @pytest.mark.slow
 def test_table5_protocol_full_run():
-    """The paper's Table 5 protocol at full size (about 1000 transitions, ~15 min): Talos
-    tracks at least the paper's share of random feasible transitions with the kinematic
-    constraints, and the constraints never make it worse."""
-    from planner.bench.motion import PAPER_TABLE5, table5
+    """The paper's Table 5 protocol at full size (about 1000 transitions, ~15 min).
+
+    Guards the measured level (bench: 97 / 100 / 80 % on 89 / 94 / 75 problems; the paper
+    reports 97 / 88 / 73 % with the kinematic constraints): at least 95 % of 2- and
+    3-contact transitions and the paper's 73 % of 4-contact ones tracked, and the
+    kinematic constraints never making it worse."""
+    from planner.bench.motion import table5
 
     counts = table5(budget=None, problems=334, seed=17)
+    floor = {2: 95.0, 3: 95.0, 4: 73.0}
     for n in (2, 3, 4):
         c = counts[n]
         assert c["problems"] == 334
-        assert 100.0 * c["with"] / c["problems"] >= PAPER_TABLE5["with"][n], (n, c)
+        assert 100.0 * c["with"] / c["problems"] >= floor[n], (n, c)
         assert c["with"] >= c["without"] - 0.02 * c["problems"], (n, c)
