@@ -11,14 +11,19 @@ effectors: grippers and head keep their posture):
                A J_com dq <= b - A com               COM region, when given
                joint position limits, joint velocity limits (per frame), step bounds
 
-Contacts are hard; when the hard problem is infeasible (a contact out of reach, a collision
-that cannot be avoided) the QP is solved again with contacts as heavy tasks and slack on the
-inequalities, and the result reports it: the caller always gets an honest status, never a
-silent violation.
+Contacts are hard; when the hard problem is infeasible the QP is solved again with slack on
+the inequalities (contacts still exact), then, if need be, with contacts as heavy tasks; the
+step reports it ("relaxed"), and the callers' final checks decide: never a silent violation.
+Faces resting on faces (two thighs, a trunk under a bar) get rows for the extreme vertices
+of their contact patch too, since one witness point does not see a tilt coming.
 
-`solve_posture` iterates this to convergence (Gauss-Newton with a trust region) and then
-checks the posture independently of the solver's own bookkeeping; `FrameIK` runs a few
-Newton iterations per animation frame with the velocity limits of one frame.
+`solve_posture` iterates this (Gauss-Newton with an adaptive trust region): contacts that
+start far are tasks until made, the body reaching them avoiding only the mat; then every
+contact is exact, the COM target or region applies and self/other clearance is restored;
+a second pass ignores the other character on the way when it blocked the first. The result
+is checked independently of the solver's bookkeeping (contact points, COM, limits, exact
+signed distances). `FrameIK` runs up to a few Newton iterations per animation frame within
+the velocity limits of one frame, the first one free, the next ones small corrections.
 """
 from __future__ import annotations
 
