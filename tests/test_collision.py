@@ -141,9 +141,10 @@ def test_contact_bodies_are_exempt_from_the_mat_only(mat):
     scene = CollisionScene("hyq", [mat])
     ws = scene.workspace()
     q = ch.q_ref.copy()
+    q[2] -= 0.02                                      # press the feet 2 cm into the mat
     scene.update(ws, q)
     everything = scene.query(ws, 0.0)
-    assert everything.minimum[OBSTACLE] < -0.01      # foot spheres sink into the mat at contact
+    assert everything.minimum[OBSTACLE] < -0.01      # foot spheres sink into the mat
     allowed = scene.query(ws, 0.0, exempt=scene.exempt_mask(ch.reference_contacts))
     assert allowed.minimum[OBSTACLE] > 0.05
     # the same feet are not exempt from another character
