@@ -26,11 +26,12 @@ def _discrete(record):
             "phases": [[c["effector"] for c in ph] for ph in record["phases"]]}
 
 
+def _untimed(record):
+    """A record without its wall-clock timings: everything else must replay exactly."""
+    return {k: v for k, v in record.items() if k != "timings_ms"}
+
+
 def test_remote_session_plays_the_same_game_as_in_process(live):
-    # NB: only what a player sees is compared exactly. The engine's motions currently depend
-    # on what the process computed before (same state, fresh process vs after new_game: up to
-    # 0.3 rad apart; reported to the lead), and a service worker never has this process's
-    # history, so frames are compared by count, not value.
     outs = {}
     for name, session in (("local", play.LocalSession()), ("remote", RemoteSession(live.url))):
         out, err = io.StringIO(), io.StringIO()
@@ -41,8 +42,9 @@ def test_remote_session_plays_the_same_game_as_in_process(live):
     assert [list(r) for r in remote] == [list(r) for r in local]   # same fields, same order
     for r, l in zip(remote, local):
         assert _discrete(r) == _discrete(l)
-        assert bool(r["motion"]["q"]) == bool(l["motion"]["q"])
-        assert set(r["validation"]) == set(l["validation"])
+        # The engine is deterministic across processes: a service worker replays exactly
+        # what this process computed, frames included.
+        assert _untimed(r) == _untimed(l)
     # the remote records are exactly what the service stored
     session = RemoteSession(live.url)
     session.start(["talos", "hyq"], 2, {})
