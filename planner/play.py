@@ -104,7 +104,10 @@ def summary(records: list[dict], state: dict) -> dict:
 
 
 def run(session: Session, players, seed: int, options: dict, turns: int, as_json: bool,
-        out=sys.stdout, err=sys.stderr) -> int:
+        out=None, err=None) -> int:
+    # Resolved per call, not at import: callers (and tests) may have redirected them since.
+    out = out or sys.stdout
+    err = err or sys.stderr
     state = session.start(players, seed, options)
     view = getattr(session, "view_url", None)
     if view:
