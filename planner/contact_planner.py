@@ -226,12 +226,17 @@ def static_com_target(phase: Phase, polytope: Polytope, mass: float, near) -> np
 
 
 def com_region(phase: Phase, polytope: Polytope, mass: float, depth: float | None = None,
-               margin: float = COM_MARGINS[0]) -> Polytope | None:
+               margin: float = COM_MARGINS[0], hold: Phase | None = None) -> Polytope | None:
     """Static COMs within reach, kept `margin` (m) inside the support region and the
     kinematic polytope -- or half the intersection's depth when it is shallower.
 
     Handed to the IK as a COM region rather than a point: the COM height is then the
     posture's choice (a wide stance or a hand on the mat lowers it), not a guess.
+    `hold`: a second phase (the contacts the body stands on while the effector moves) whose
+    support region the COM must lie in too: a target posture balanced on the stance alone
+    is reached by a quasi-static move whose COM never leaves that stance, where a COM
+    leaning onto the new contact asks the whole body for a shift that the kinematic
+    polytopes (an approximation) may wrongly allow.
     Returns None when the intersection is empty.
     """
     from planner.equilibrium import support_region
@@ -239,12 +244,20 @@ def com_region(phase: Phase, polytope: Polytope, mass: float, depth: float | Non
     region = support_region(phase, mass)
     if region.empty:
         return None
+    RA, Ra = region.A, region.a
+    if hold is not None:
+        extra = support_region(hold, mass)
+        if extra.empty:
+            return None
+        RA, Ra = np.vstack([RA, extra.A]), np.concatenate([Ra, extra.a])
+        region = Polytope(RA, Ra)
+        depth = None
     if depth is None:
         depth, _ = intersection_depth(region, polytope)
     if depth < DEPTH_TOL:
         return None
     m = min(margin, max(depth, 0.0) / 2.0)
-    A = np.vstack([region.A, polytope.A])
+    A = np.vstack([RA, polytope.A])
     norms = _row_norms(A)
-    b = np.concatenate([region.a, polytope.b]) / norms - m
+    b = np.concatenate([Ra, polytope.b]) / norms - m
     return Polytope(A / norms[:, None], b)

@@ -25,7 +25,8 @@ Extensions to the contract (additive; nothing in it changed):
 Turn semantics.  A turn starts with a draw: the spinner's (effector, colour) or the
 player's explicit move.  The engine plans it (contact_planner + turn); if it has no
 solution, the spinner draws another effector (one not tried yet this turn, while any is
-left) and a fresh colour, up to `max_respins` times, as in the paper.  Outcome "moved":
+left) and a fresh colour, never an (effector, colour) already failed this turn, up to
+`max_respins` times, as in the paper.  Outcome "moved":
 the first draw was played; "respun": a later draw was; "fell": none could be played, the
 player falls and loses (result.reason says why).  An explicit move that has no solution is
 therefore respun by the spinner rather than losing on the spot.  An effector given without
@@ -191,17 +192,27 @@ def _rng_from_json(data: dict) -> np.random.Generator:
 
 
 def draw_spin(rng: np.random.Generator, effectors: list[str], colours: list[str],
-              liftable: set[str], lift_probability: float, exclude: set[str] = frozenset()) -> dict:
+              liftable: set[str], lift_probability: float, exclude: set[str] = frozenset(),
+              exclude_pairs: set[tuple[str, str]] = frozenset()) -> dict:
     """One draw of the spinner: an effector (not in `exclude` while any is left), a colour,
     and "lift" with probability `lift_probability` when the effector is liftable.
+
+    `exclude_pairs` holds the (effector, colour) draws already known to fail this turn:
+    they are never drawn again while another pair is left (an effector with every colour
+    excluded is not drawn either), so that a respin always asks something new.
 
     Always consumes the same three numbers, so the sequence of draws depends on the seed and
     on how many draws were made, not on which lifts happened to be allowed.
     """
-    pool = [e for e in effectors if e not in exclude] or list(effectors)
+    def open_colours(e):
+        return [c for c in colours if (e, c) not in exclude_pairs]
+
+    live = [e for e in effectors if open_colours(e)] or list(effectors)
+    pool = [e for e in live if e not in exclude] or live
     e = pool[int(rng.integers(len(pool)))]
     u = float(rng.random())
-    colour = colours[int(rng.integers(len(colours)))]
+    palette = open_colours(e) or list(colours)
+    colour = palette[int(rng.integers(len(palette)))]
     if e in liftable and u < lift_probability:
         return {"effector": e, "colour": None, "action": "lift", "explicit": False}
     return {"effector": e, "colour": colour, "action": "place", "explicit": False}
@@ -259,7 +270,7 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
     rng = _rng_from_json(st["rng"])
     ctx = turn.TurnContext.build(st, me)
 
-    attempts, tried = [], set()
+    attempts, tried, failed = [], set(), set()
     played = None
     for k in range(1 + opts["max_respins"]):
         if k == 0 and explicit is not None:
@@ -271,7 +282,7 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
         else:
             spin = draw_spin(rng, list(ch.effector_names), st["mat"]["columns"],
                              ctx.liftable(), opts["lift_probability"] if opts["lift_spins"] else 0.0,
-                             exclude=tried)
+                             exclude=tried, exclude_pairs=failed)
         tried.add(spin["effector"])
         res = turn.attempt(ctx, spin, dot if (k == 0 and explicit is not None) else None)
         attempts.append({"effector": spin["effector"], "colour": spin["colour"],
@@ -281,6 +292,8 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
         if res.ok:
             played = (spin, res)
             break
+        if spin["action"] == "place":
+            failed.add((spin["effector"], spin["colour"]))
 
     st["rng"] = _rng_to_json(rng)
     record = {"turn": st["turn"], "player": me, "character": player["character"]}

@@ -9,9 +9,12 @@
    when an independent check agrees (static margin of its COM, signed distances);
 2. transition: the phases P1 (now) -> P2 (effector lifted) -> P3 (effector placed), the
    transition points (QP (13)) and the 2PAC curve (removal then creation: one window, two
-   attractors), ending at rest at the target posture's COM;
+   attractors), ending at rest at the target posture's COM; a free effector lands late,
+   when the body is nearly in its verified target posture;
 3. ik: the motion generator (planner.motion) tracks that curve with the contacts of each
-   phase, avoiding the mat, itself and the other player's current posture;
+   phase, avoiding the mat, itself and the other player's current posture; when it cannot
+   track the COM curve (a kinematic false positive, section 8.2) the transition points move
+   toward the centre of their feasible sets and the curve is rebuilt, two rounds at most;
 4. validation: eq (1) along the timed curve (dynamic-validity ratio), plus the motion's
    own figures (stance drift, COM tracking, distances), and the engine's acceptance rule.
 
@@ -19,6 +22,7 @@ A failure at any stage is a reason, not an exception: the caller respins.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -125,7 +129,7 @@ def start_player(ch, index: int, heading: float, mat: dict, opts: dict, taken: s
 # target posture
 
 
-def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=None):
+def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=None, hold=None):
     """Whole-body posture for `phase` with a static COM; (ok, q, reason).
 
     The COM is constrained to the static, reachable region of the phase (a margin inside
@@ -136,7 +140,9 @@ def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=No
     from planner.equilibrium import static_margin
 
     K = phase_polytope(ch.name, phase)
-    region = cplan.com_region(phase, K, ch.mass)
+    region = cplan.com_region(phase, K, ch.mass, hold=hold) if hold is not None else None
+    if region is None:
+        region = cplan.com_region(phase, K, ch.mass)
     if region is None:
         return False, None, "no static COM within reach"
     res = ik.solve_posture(ch.name, np.asarray(q_init, float), phase, com_polytope=region,
@@ -304,6 +310,9 @@ def plan_targets(ctx: TurnContext, effector: str, colour: str, dot: str | None =
     current = ctx.phase()
     swing = current.without(effector) if effector in current.effectors else current
     q_now = np.asarray(ctx.player["q"], float)
+    # A free effector (a hand in the air) gets a target whose COM the current stance holds
+    # alone: it lands at the end of the move (_with_flight_time), so the body never shifts
+    # its weight with the new contact held (see contact_planner.com_region).
     for c in [c for c in ranked if c.reason is None][: ctx.options["max_candidates"]]:
         entry = next(x for x in cands if x["dot"] == c.dot)
         if tried is not None:
@@ -311,7 +320,7 @@ def plan_targets(ctx: TurnContext, effector: str, colour: str, dot: str | None =
         t1 = time.perf_counter()
         target = swing.with_contact(cplan.contact_at(ch, effector, c.position, c.yaw, ctx.heading))
         ok, q_goal, why = _solve_posture(ch, q_now, target, ctx.mat, ctx.options, ctx.other_pair,
-                                         scene=ctx.scene)
+                                         scene=ctx.scene, hold=current if swing is current else None)
         timing["planning"] += _ms(t1)
         if not ok:
             entry["result"] = why
@@ -416,11 +425,37 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
     timing["transition"] += _ms(t1)
 
     t2 = time.perf_counter()
-    motion = generate_motion(MotionRequest(
-        character=ch.name, q_start=q_now, curve=curve, q_goal=q_goal,
-        rate=float(ctx.options["motion_rate"]), obstacles=ctx.obstacles, other=ctx.other_pair),
-        scene=ctx.scene)
+    request = MotionRequest(character=ch.name, q_start=q_now, curve=curve, q_goal=q_goal,
+                            rate=float(ctx.options["motion_rate"]), obstacles=ctx.obstacles,
+                            other=ctx.other_pair)
+    motion = generate_motion(request, scene=ctx.scene)
     timing["ik"] += _ms(t2)
+    # Section 8.2: a motion that cannot track its COM curve means a kinematic false
+    # positive at a transition point; move the points toward the centre of what they must
+    # lie in and rebuild the 2PAC curve, a bounded number of rounds (counted, not timed).
+    # Other failures (collisions, drift) are not what this remedies: measured, retrying
+    # them tripled the slowest turns and rescued none.
+    for share in FALSE_POSITIVE_SHARES:
+        if motion.ok or not curve.transitions or not (motion.reason or "").startswith("COM tracking"):
+            break
+        t1 = time.perf_counter()
+        moved = _toward_centres(curve, K, ch.mass, share)
+        rebuilt = None
+        if moved is not None:
+            from planner.motion import two_pac_rebuilder
+
+            rebuilt = two_pac_rebuilder(curve, c0, K, ch.mass, goals=[None] * (len(phases) - 1) + [c_goal],
+                                        timing=timing_law)(moved)
+        timing["transition"] += _ms(t1)
+        if rebuilt is None:
+            break
+        if len(phases) == 2 and len(phases[1]) > len(phases[0]):
+            rebuilt = _with_flight_time(rebuilt, ch, q_now, phases[1].contact(effector), timing_law)
+        t2 = time.perf_counter()
+        retry = generate_motion(dataclasses.replace(request, curve=rebuilt), scene=ctx.scene)
+        timing["ik"] += _ms(t2)
+        if retry.ok or retry.quality["max_com_error"] < motion.quality["max_com_error"]:
+            curve, motion = rebuilt, retry
     if not motion.ok:
         return _Move(False, motion.reason or "the motion could not be tracked", None)
 
@@ -454,6 +489,33 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
     return _Move(True, None, record)
 
 
+# Shares of the way from each transition point to the centre of its feasible set, one
+# round each, tried when the motion cannot track its COM curve (see _move).
+FALSE_POSITIVE_SHARES = (0.5, 1.0)
+
+
+def _toward_centres(curve, K, mass, share):
+    """The curve's transition points moved `share` of the way toward the deepest point of
+    the set each must lie in: the static region of the phase with fewer contacts and the
+    kinematic polytopes of the two phases it joins.  None when a set is empty."""
+    from planner.equilibrium import support_region
+    from planner.polytopes import Polytope
+
+    phases = curve.phases
+    out = []
+    for j, t in enumerate(curve.transitions):
+        fewer = phases[j] if len(phases[j]) <= len(phases[j + 1]) else phases[j + 1]
+        region = support_region(fewer, mass)
+        if region.empty:
+            return None
+        both = Polytope(np.vstack([K[j].A, K[j + 1].A]), np.concatenate([K[j].b, K[j + 1].b]))
+        depth, centre = cplan.intersection_depth(region, both)
+        if centre is None or depth < 0.0:
+            return None
+        out.append(t.point + share * (centre - t.point))
+    return np.array(out)
+
+
 def _containing(polytope, com):
     """The kinematic polytope grown (faces pushed out) just enough to hold `com`.
 
@@ -468,15 +530,27 @@ def _containing(polytope, com):
     return Polytope(polytope.A, b, polytope.vertices)
 
 
-def _with_flight_time(curve, ch, q_now, contact, timing_law):
-    """Give a free effector (a hand that was not on the mat) time to fly to its dot.
+# A free effector (a hand in the air) lands when the COM has covered this share of its
+# curve's duration; see _with_flight_time.
+LATE_TOUCHDOWN = 0.85
 
-    For a creation alone, 2PAC creates the contact as early as the kinematic constraints
-    allow -- often at t = 0, before the hand has moved.  Creating it later is still
-    kinematically valid (the sub-curve after any later instant has its control points in
-    the convex hull of the earlier one's, inside the same polytope), so the switch moves to
-    the flight time, and the whole curve slows down (same control points, longer pieces:
-    it still starts and ends at rest) when the move is too short for that flight.
+
+def _with_flight_time(curve, ch, q_now, contact, timing_law):
+    """Give a free effector (a hand that was not on the mat) time to fly to its dot, and
+    land it when the body is (nearly) in the target posture.
+
+    For a creation alone, 2PAC creates the contact as early as the kinematic polytopes
+    allow -- often at t = 0.  Those polytopes are sampled approximations (the paper's
+    kinematic false positives, section 8.2): a hand on the mat "reachable" with the COM
+    still at standing height, so the body would have to crouch with the hand held on its
+    dot, which the whole-body motion then cannot track.  Creating the contact later is
+    always kinematically valid (the sub-curve after any later instant has its control
+    points in the convex hull of the earlier one's, inside the same polytope), and near the
+    end of the curve the body is close to the target posture, which the whole-body IK has
+    verified with that contact.  The target's COM is static on the stance alone (see
+    plan_targets), so the swing itself needs no support from the new contact.  The whole
+    curve slows down (same control points, longer pieces: it still starts and ends at
+    rest) when the move is too short for the flight.
     """
     import dataclasses
 
@@ -486,9 +560,11 @@ def _with_flight_time(curve, ch, q_now, contact, timing_law):
     start = _fk(ch, q_now).oMf[spec.frame_id].translation
     dist = float(np.linalg.norm(contact.translation - start))
     flight = max(timing_law.min_swing, dist / timing_law.effector_speed) / timing_law.speed
-    scale = max(1.0, flight / (0.7 * curve.duration))
+    scale = max(1.0, flight / (LATE_TOUCHDOWN * curve.duration))
     pieces = tuple(Bezier(p.points, p.duration * scale) for p in curve.pieces)
-    switch = np.maximum(np.asarray(curve.switch_times, float) * scale, flight)
+    duration = curve.duration * scale
+    switch = np.maximum(np.asarray(curve.switch_times, float) * scale,
+                        max(flight, LATE_TOUCHDOWN * duration))
     return dataclasses.replace(curve, pieces=pieces, switch_times=switch)
 
 

@@ -277,3 +277,27 @@ def test_a_dot_the_other_player_stands_over_is_never_chosen(opening):
     with pytest.raises(game.GameInputError) as exc:
         game.play_turn(st, "left_foot", "blue-1")
     assert exc.value.field == "dot"
+
+
+@pytest.mark.parametrize("effector, colour", [("left_hand", "green"), ("right_hand", "red")])
+def test_a_free_hand_target_is_held_by_the_feet_alone(opening, effector, colour):
+    """A hand in the air lands at the end of its move: the target's COM must be one the
+    feet hold without it (force LP on the stance only), so the swing needs no hand."""
+    from planner import turn
+
+    ctx = turn.TurnContext.build(opening, 0)
+    stance = ctx.phase()
+    gen = turn.plan_targets(ctx, effector, colour)
+    next(gen)
+    target = next(gen)
+    ch = ctx.character
+    com = pin.centerOfMass(ch.model, ch.model.createData(), target.q)
+    assert static_com_lp(stance, ch.mass, com=com) is not None
+    check_target(ch, target, opening["mat"], "hyq", opening["players"][1]["q"])
+    # and the move to it lands the hand late, once the COM has nearly reached the target
+    rec = turn._move(ctx, target.phases, np.asarray(ctx.player["q"]), target.q, effector,
+                     {k: 0.0 for k in turn.TIMING_KEYS})
+    assert rec.ok, rec.reason
+    t_touch = rec.record["com_curve"]["switch_times"][0]
+    duration = sum(p["duration"] for p in rec.record["com_curve"]["pieces"])
+    assert t_touch >= turn.LATE_TOUCHDOWN * duration - 1e-9

@@ -176,6 +176,22 @@ def test_respin_draws_an_effector_not_tried_yet_while_one_is_left():
     assert d["effector"] in effs
 
 
+def test_respin_never_redraws_an_effector_and_colour_that_failed_this_turn():
+    rng = np.random.Generator(np.random.PCG64(12))
+    effs, cols = ["a", "b"], ["red", "blue", "green"]
+    failed = {("a", "red"), ("a", "blue"), ("a", "green"), ("b", "red")}
+    seen = set()
+    for _ in range(300):
+        d = game.draw_spin(rng, effs, cols, set(), 0.0, exclude=set(effs), exclude_pairs=failed)
+        seen.add((d["effector"], d["colour"]))
+    # every effector tried: only b's untried colours are left, both drawn
+    assert seen == {("b", "blue"), ("b", "green")}
+    # with every pair failed, the spinner still answers (the turn then runs out of draws)
+    every = {(e, c) for e in effs for c in cols}
+    d = game.draw_spin(rng, effs, cols, set(), 0.0, exclude_pairs=every)
+    assert (d["effector"], d["colour"]) in every
+
+
 # ---------------------------------------------------------------------------
 # whole games (need the full pipeline: IK, 2PAC, motion)
 
