@@ -104,6 +104,8 @@ class Workspace:
     # Temporal coherence of successive queries (see CollisionScene.query): body poses at the
     # previous query and, per pair, a lower bound on its current distance.
     poses: np.ndarray | None = None
+    centres: np.ndarray | None = None        # (n, 3) capsule centres at the previous query
+    relative: tuple | None = None            # their centres and rotations in the root's frame
     bounds: dict = field(default_factory=dict)
 
 
@@ -163,7 +165,7 @@ def segment_distances(p1, q1, p2, q2) -> np.ndarray:
 def _box_gap(lo1, hi1, lo2, hi2) -> np.ndarray:
     """Distance between axis-aligned boxes (broadcasting)."""
     gap = np.maximum(np.maximum(lo2 - hi1, lo1 - hi2), 0.0)
-    return np.linalg.norm(gap, axis=-1)
+    return np.sqrt((gap * gap).sum(axis=-1))
 
 
 def _world_aabb(geometry, placement: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
@@ -245,6 +247,8 @@ class CharacterBodies:
     pairs: np.ndarray              # (P, 2) self pairs that the IK can change
     driven: frozenset[int]
     points: tuple                  # per body: its vertices (k, 3) if it has flat faces, else None
+    cap_h: np.ndarray = None       # (n, 4, 3) capsule ends and centre, homogeneous columns
+    rho: np.ndarray = None         # (n,) bounding-sphere radii about the capsule centres
 
     def poses(self, data: pin.Data) -> np.ndarray:
         """World placements (n, 4, 4) of the bodies from the joint placements in data."""
@@ -276,7 +280,10 @@ def character_bodies(name: str) -> CharacterBodies:
         cap_b=np.array([c[1] for c in caps]).reshape(-1, 3),
         cap_r=np.array([c[2] for c in caps]),
         pairs=np.array(pairs, int).reshape(-1, 2), driven=driven,
-        points=tuple(_vertices(go.geometry) for go in objs))
+        points=tuple(_vertices(go.geometry) for go in objs),
+        cap_h=np.array([np.vstack([np.column_stack([c[0], c[1], 0.5 * (c[0] + c[1])]), np.ones(3)])
+                        for c in caps]).reshape(-1, 4, 3),
+        rho=np.array([0.5 * np.linalg.norm(c[1] - c[0]) + c[2] for c in caps]))
 
 
 def _vertices(geometry):
@@ -330,6 +337,15 @@ class CollisionScene:
         self.geom_index = {n: i for i, n in enumerate(self.names)}
         # The root: bodies carried by the free-flyer joint (joint 1).
         self.root_geoms = np.flatnonzero(self.parent_joints == 1)
+        # the body whose frame relative motions are measured in (see query)
+        self._ref = int(self.root_geoms[0]) if self.root_geoms.size else None
+        self._first = np.ascontiguousarray(self.pairs[:, 0])
+        self._second = np.ascontiguousarray(self.pairs[:, 1])
+        self._all_pairs = np.arange(len(self.pairs))
+        self._margin_cache: dict = {}
+        n = len(self.names)
+        self._grids = {kind: (np.repeat(np.arange(n), len(f.names)), np.tile(np.arange(len(f.names)), n))
+                       for kind, f in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other))}
 
     # ---------------------------------------------------------------- workspace
     def workspace(self) -> Workspace:
@@ -382,10 +398,11 @@ class CollisionScene:
         if not coherent:
             T[:, :3, 3] += np.asarray(shift, float)
         placements = _LazySE3(T)
-        R, t = T[:, :3, :3], T[:, :3, 3]
-        pa = np.einsum("gij,gj->gi", R, self.cap_a) + t
-        pb = np.einsum("gij,gj->gi", R, self.cap_b) + t
+        # capsule ends and centres in the world, one product for all bodies
+        E = T[:, :3, :] @ self.bodies.cap_h
+        pa, pb, mid = E[:, :, 0], E[:, :, 1], E[:, :, 2]
         r = self.cap_r
+        rho = self.bodies.rho                  # bounding sphere radii about the centres
         n = len(self.names)
         active = np.ones(n, bool) if geoms is None else np.isin(np.arange(n), geoms)
         exempt = np.zeros(n, bool) if exempt is None else np.asarray(exempt, bool)
@@ -393,26 +410,38 @@ class CollisionScene:
         # Distance is 1-Lipschitz in each body's displacement: a pair's distance at the last
         # query, minus how far each body has moved since, bounds its distance now. Within a
         # motion or a Newton loop this prunes most pairs that the capsules cannot.
+        # (A body's points move by at most its centre's travel plus rho times the rotation's
+        # spectral norm, |R1 - R0| = sqrt(3 - trace(R0' R1)).)
+        # Self distances do not change when both bodies move rigidly together, so for self
+        # pairs the motion in the root body's frame bounds them too, and much more tightly
+        # while the whole body sways (arms against the trunk, thighs against each other).
+        moved_rel = None
         if coherent:
-            if ws.poses is None or ws.poses.shape != T.shape:
+            relative = None
+            if self._ref is not None:
+                Rr, tr = T[self._ref, :3, :3], T[self._ref, :3, 3]
+                relative = ((mid - tr) @ Rr, Rr.T @ T[:, :3, :3])
+            if ws.poses is None or ws.poses.shape != T.shape or ws.centres is None:
                 moved = np.full(n, np.inf)
                 ws.bounds = {}
             else:
-                old = ws.poses
-                mid_new = 0.5 * (pa + pb)
-                mid_old = 0.5 * (np.einsum("gij,gj->gi", old[:, :3, :3], self.cap_a)
-                                 + np.einsum("gij,gj->gi", old[:, :3, :3], self.cap_b)) + old[:, :3, 3]
-                trace = np.einsum("gij,gij->g", old[:, :3, :3], R)
-                rho = 0.5 * np.linalg.norm(self.cap_b - self.cap_a, axis=1) + r
-                moved = (np.linalg.norm(mid_new - mid_old, axis=1)
+                trace = np.einsum("gij,gij->g", ws.poses[:, :3, :3], T[:, :3, :3])
+                dc = mid - ws.centres
+                moved = (np.sqrt(np.einsum("ij,ij->i", dc, dc))
                          + rho * np.sqrt(np.maximum(0.0, 3.0 - trace)))
+                if relative is not None and ws.relative is not None:
+                    trace = np.einsum("gij,gij->g", ws.relative[1], relative[1])
+                    dc = relative[0] - ws.relative[0]
+                    moved_rel = (np.sqrt(np.einsum("ij,ij->i", dc, dc))
+                                 + rho * np.sqrt(np.maximum(0.0, 3.0 - trace)))
             ws.poses = T
+            ws.centres = mid.copy()
+            ws.relative = relative
 
         near: list[Proximity] = []
         mins = {k: np.inf for k in KINDS}
         closest: dict[str, Proximity | None] = {k: None for k in KINDS}
 
-        reach = np.zeros(n) if reach is None else np.asarray(reach, float)
         if not coherent:
             moved = None
 
@@ -423,11 +452,10 @@ class CollisionScene:
 
             def run(order, widest):
                 nonlocal best
-                for j in order:
-                    lb = lower[j]
+                # plain floats: the loop runs in Python
+                for j, lb, pm in zip(order.tolist(), lower[order].tolist(), pair_margin[order].tolist()):
                     if lb >= widest and (not minimum or lb >= best):
                         break
-                    pm = pair_margin[j]
                     if lb >= pm and (not minimum or lb >= best):
                         continue
                     p = evaluate(j)
@@ -452,23 +480,24 @@ class CollisionScene:
                 if rest.size:
                     run(rest[np.argsort(lower[rest])], np.inf)
 
-        mid = 0.5 * (pa + pb)
-        rho = 0.5 * np.linalg.norm(pb - pa, axis=1) + r       # bounding sphere radii
         slack = 0.05 if minimum else 0.0
         if SELF in kinds and len(self.pairs):
-            a, b = self.pairs[:, 0], self.pairs[:, 1]
-            pair_margin = margin + reach[a] + reach[b]
+            a, b = self._first, self._second
+            pair_margin = self._margins(margin) if reach is None else margin + reach[a] + reach[b]
             bound = ws.bounds.get(SELF) if coherent else None
             if bound is None:
                 lower = np.full(len(a), -np.inf)
-            else:
+            elif moved_rel is None:
                 lower = bound - moved[a] - moved[b]
+            else:
+                lower = bound - np.minimum(moved[a] + moved[b], moved_rel[a] + moved_rel[b])
             # Cheap bounds first: the previous distance minus the motion since; then, for
             # the pairs it leaves in doubt only, the bounding spheres and the capsules.
             doubt = np.flatnonzero(lower < pair_margin + slack)
             if doubt.size:
                 da, db = a[doubt], b[doubt]
-                sph = np.linalg.norm(mid[da] - mid[db], axis=1) - rho[da] - rho[db]
+                dm = mid[da] - mid[db]
+                sph = np.sqrt(np.einsum("ij,ij->i", dm, dm)) - rho[da] - rho[db]
                 low = np.maximum(lower[doubt], sph)
                 close = np.flatnonzero(low < pair_margin[doubt] + slack)
                 if close.size:
@@ -481,7 +510,7 @@ class CollisionScene:
                 # distance in `consider`
                 bound = lower
                 ws.bounds[SELF] = bound
-            candidates = np.flatnonzero(active[a] | active[b]) if geoms is not None else np.arange(len(a))
+            candidates = np.flatnonzero(active[a] | active[b]) if geoms is not None else self._all_pairs
             consider(SELF, lower, candidates,
                      lambda j: self._pair(ws, placements, a[j], b[j]), bound, pair_margin)
 
@@ -489,9 +518,8 @@ class CollisionScene:
             if kind not in kinds or not fixed.names:
                 continue
             k = len(fixed.names)
-            bi = np.repeat(np.arange(n), k)          # body of each (body, fixed) entry
-            fi = np.tile(np.arange(k), n)
-            pair_margin = margin + reach[bi]
+            bi, fi = self._grid(kind, k)             # body and fixed body of each entry
+            pair_margin = np.full(n * k, float(margin)) if reach is None else margin + reach[bi]
             bound = ws.bounds.get(kind) if coherent else None
             lower = np.full(n * k, -np.inf) if bound is None else bound - moved[bi]
             doubt = np.flatnonzero(lower < pair_margin + slack)
@@ -502,7 +530,8 @@ class CollisionScene:
                 lo, hi = np.minimum(pa[db], pb[db]), np.maximum(pa[db], pb[db])
                 box = _box_gap(lo, hi, fixed.lo[df], fixed.hi[df])
                 c = mid[db]
-                sph = np.linalg.norm(np.clip(c, fixed.lo[df], fixed.hi[df]) - c, axis=1) - (rho[db] - r[db])
+                off = np.clip(c, fixed.lo[df], fixed.hi[df]) - c
+                sph = np.sqrt(np.einsum("ij,ij->i", off, off)) - (rho[db] - r[db])
                 lower[doubt] = np.maximum(lower[doubt], np.maximum(box, sph) - r[db])
             if coherent:
                 bound = lower
@@ -514,6 +543,19 @@ class CollisionScene:
                      self._fixed_pair(ws, placements, j // k, fixed, j % k, kind), bound,
                      pair_margin)
         return QueryResult(near, mins, closest)
+
+    def _margins(self, margin: float) -> np.ndarray:
+        """The same margin for every self pair (read-only: callers index it, never write)."""
+        m = self._margin_cache.get(margin)
+        if m is None:
+            m = np.full(len(self.pairs), float(margin))
+            m.flags.writeable = False
+            self._margin_cache[margin] = m
+        return m
+
+    def _grid(self, kind, k):
+        """(body, fixed body) index of each entry of the n x k pairs against a fixed set."""
+        return self._grids[kind]
 
     def _distance(self, ws, g1, M1, g2, M2):
         res = ws.result
@@ -546,16 +588,16 @@ class CollisionScene:
 def body_displacements(scene: "CollisionScene", before: np.ndarray, after: np.ndarray) -> np.ndarray:
     """Upper bound (per body, m) on how far any point of each body moved between two sets
     of body poses (n, 4, 4): its capsule centre's travel plus its rotation times its radius."""
-    ca = 0.5 * (scene.cap_a + scene.cap_b)
-    c0 = np.einsum("gij,gj->gi", before[:, :3, :3], ca) + before[:, :3, 3]
-    c1 = np.einsum("gij,gj->gi", after[:, :3, :3], ca) + after[:, :3, 3]
+    centre = scene.bodies.cap_h[:, :, 2:]                  # homogeneous capsule centres
+    dc = ((after[:, :3, :] - before[:, :3, :]) @ centre)[:, :, 0]
     trace = np.einsum("gij,gij->g", before[:, :3, :3], after[:, :3, :3])
-    rho = 0.5 * np.linalg.norm(scene.cap_b - scene.cap_a, axis=1) + scene.cap_r
-    return np.linalg.norm(c1 - c0, axis=1) + rho * np.sqrt(np.maximum(0.0, 3.0 - trace))
+    return (np.sqrt(np.einsum("ij,ij->i", dc, dc))
+            + scene.bodies.rho * np.sqrt(np.maximum(0.0, 3.0 - trace)))
 
 
 class _LazySE3:
-    """SE3 objects of the body poses, built on first use (most bodies are never queried)."""
+    """coal transforms of the body poses, built on first use (most bodies are never
+    queried); coal takes them as they are, where a pin.SE3 would be converted per call."""
 
     def __init__(self, T):
         self.T = T
@@ -564,7 +606,7 @@ class _LazySE3:
     def __getitem__(self, i):
         M = self.cache.get(i)
         if M is None:
-            M = self.cache[i] = pin.SE3(self.T[i, :3, :3], self.T[i, :3, 3])
+            M = self.cache[i] = coal.Transform3s(self.T[i, :3, :3], self.T[i, :3, 3])
         return M
 
 

@@ -134,8 +134,9 @@ def _region_rows(region):
 def contact_error(model, data, spec, contact: Contact) -> float:
     """Largest distance (m) between the effector's contact points and the contact's."""
     M = data.oMf[spec.frame_id]
-    pts = spec.local_points @ M.rotation.T + M.translation
-    return float(np.max(np.linalg.norm(pts - contact.points, axis=1)))
+    diff = (spec.local_points @ M.rotation.T - contact.local_points @ contact.rotation.T
+            + (M.translation - contact.translation))
+    return math.sqrt(float((diff * diff).sum(axis=1).max()))
 
 
 class Kinematics:
@@ -219,30 +220,38 @@ class Kinematics:
         pa, nrm, ja, pb, jb, gap, ds = [], [], [], [], [], [], []
         for p in near:
             d_s = safety_other if p.kind == OTHER else safety
-            if extra_safety is not None and extra_safety.get(p.geom) is not None and p.kind == OBSTACLE:
+            if extra_safety is not None and p.kind == OBSTACLE and extra_safety.get(p.geom) is not None:
                 d_s = max(d_s, extra_safety[p.geom])
-            pts = [(p.point, p.distance)]
+            pa.append(p.point), nrm.append(p.normal), ja.append(p.joint)
+            pb.append(p.other_point), jb.append(p.other_joint), gap.append(p.distance), ds.append(d_s)
             if id(p) in patched:
-                pts.extend(self._patch_points(p))
-            for v, s in pts:
-                pa.append(v), nrm.append(p.normal), ja.append(p.joint)
-                pb.append(p.other_point), jb.append(p.other_joint), gap.append(s), ds.append(d_s)
+                for v, s in self._patch_points(p):
+                    pa.append(v), nrm.append(p.normal), ja.append(p.joint)
+                    pb.append(p.other_point), jb.append(p.other_joint), gap.append(s), ds.append(d_s)
         # All rows at once from the world-frame joint Jacobians (data.J after
         # computeJointJacobians): a point p on joint j moves with v = v_O + w x p over the
         # columns of j's support, so dd/dq = (n' Jv + (p x n)' Jw) masked by that support.
-        J = self.data.J
-        Jv, Jw = J[:3][:, self.cols], J[3:][:, self.cols]
+        # Both sides in one product; a fixed other body (joint -1) takes the universe's
+        # support row, which is zero.
+        m = len(pa)
         N = np.array(nrm)
-        ja, jb = np.array(ja), np.array(jb)
-        rows = (N @ Jv + np.cross(np.array(pa), N) @ Jw) * self.support[ja]
-        other = jb >= 0
-        if other.any():
-            Nb = N[other]
-            rows[other] -= (Nb @ Jv + np.cross(np.array(pb)[other], Nb) @ Jw) * self.support[jb[other]]
+        P = np.array(pa + pb)
+        NN = np.concatenate([N, N])
+        W = np.empty((2 * m, 6))
+        W[:, :3] = NN
+        W[:, 3] = P[:, 1] * NN[:, 2] - P[:, 2] * NN[:, 1]
+        W[:, 4] = P[:, 2] * NN[:, 0] - P[:, 0] * NN[:, 2]
+        W[:, 5] = P[:, 0] * NN[:, 1] - P[:, 1] * NN[:, 0]
+        joints = np.array(ja + jb)
+        joints[m:] = np.maximum(joints[m:], 0)
+        R = (W @ self.data.J[:, self.cols]) * self.support[joints]
+        rows = R[:m] - R[m:]
         keep = np.any(rows != 0.0, axis=1)
         # out of a penetration at most MAX_PUSH per iteration: a demand the contacts and
         # joint bounds can meet, instead of an infeasible QP
         h = np.maximum(damper * (np.array(gap) - np.array(ds)), -MAX_PUSH)
+        if keep.all():
+            return -rows, h
         return -rows[keep], h[keep]
 
     def _patch_points(self, p, band: float = 0.01):
@@ -255,20 +264,21 @@ class Kinematics:
         T = self.ws.body_poses[p.geom]
         R, t = T[:3, :3], T[:3, 3]
         n = p.normal
-        # in the body's frame: one projection of its vertices, not a transform of them all
-        s = pts @ (R.T @ n) + float((t - p.other_point) @ n)
+        # in the body's frame: one projection of its vertices, not a transform of them all;
+        # the normal and the two tangents at once
+        t1 = cross3(n, np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
+        t1 /= math.sqrt(t1 @ t1)
+        t2 = cross3(n, t1)
+        proj = pts @ (R.T @ np.array([n, t1, t2]).T)          # (k, 3): along n, t1, t2
+        s = proj[:, 0] + float((t - p.other_point) @ n)
         close = np.flatnonzero(s < s.min() + band)
         if close.size < 2:
             return ()
-        t1 = cross3(n, np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
-        t1 /= np.linalg.norm(t1)
-        t2 = cross3(n, t1)
-        W = pts[close]
-        a, b = W @ (R.T @ t1), W @ (R.T @ t2)
-        picks = np.unique(close[[np.argmax(a), np.argmin(a), np.argmax(b), np.argmin(b)]])
-        V = {int(i): R @ pts[i] + t for i in picks}
-        picks = [i for i in V if np.linalg.norm(V[i] - p.point) > 0.01]
-        return [(V[i], float(s[i])) for i in picks]
+        a, b = proj[close, 1], proj[close, 2]
+        picks = sorted({int(close[i]) for i in (a.argmax(), a.argmin(), b.argmax(), b.argmin())})
+        V = pts[picks] @ R.T + t
+        far = np.sqrt(((V - p.point) ** 2).sum(axis=1)) > 0.01
+        return [(V[k], float(s[i])) for k, i in enumerate(picks) if far[k]]
 
 
 def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
@@ -289,6 +299,14 @@ def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
         Jw = w * J if np.ndim(w) == 0 else (np.asarray(w)[:, None] * J)
         H += J.T @ Jw
         g -= Jw.T @ e
+
+    diag = np.diag_indices(n)
+
+    def add_diagonal(e, w):
+        # the task `dq = e` with weights w: add(np.eye(n), e, w) without the products
+        nonlocal g
+        H[diag] += w
+        g -= w * e
 
     # stance contacts
     Ec, ec = [], []
@@ -311,11 +329,11 @@ def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
         add(J, e, w)
     if q_post is not None:
         diff = pin.difference(kin.model, kin.q, q_post)[kin.cols]
-        add(np.eye(n), diff, w_post)
+        add_diagonal(diff, w_post)
     if damping_offset is None:
         damping_offset = np.zeros(n)
-    add(np.eye(n), -damping_offset, s.w_damping)
-    H += 1e-9 * np.eye(n)
+    add_diagonal(-damping_offset, s.w_damping)
+    H[diag] += 1e-9
 
     C_parts, u_parts = [], []
     if collision is not None and collision[0].shape[0]:

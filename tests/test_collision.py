@@ -134,6 +134,48 @@ def test_minimum_and_near_pairs_match_brute_force(name, mat):
             assert float(p.normal @ (p.point - p.other_point)) == pytest.approx(p.distance, abs=1e-6)
 
 
+@pytest.mark.parametrize("name, margin", [("talos", 0.03), ("hyq", 0.3)])   # hyq: legs 22 cm apart
+def test_coherent_queries_under_base_motion_match_brute_force(name, margin, mat):
+    """Successive queries reuse past distances minus how far bodies moved, in the world and
+    (for self pairs) in the root body's frame. A walk that moves the base a lot, sometimes
+    rigidly with every joint still, sometimes with the joints too, must still see every
+    near pair and the exact minima: against the mat and the other character the whole-body
+    motion counts, against itself it does not."""
+    ch = load_character(name)
+    other = load_character("hyq" if name == "talos" else "talos")
+    q_other = other.q_ref.copy()
+    q_other[0] = 0.7
+    scene = CollisionScene(name, [mat], (other.name, q_other))
+    ws = scene.workspace()
+    other_bodies = [(f"{other.name}/{n}", g, M) for n, g, M in _world_bodies(other, q_other)]
+    rng = np.random.default_rng(5)
+    q = random_posture(ch, rng, 0.1)
+    seen = {kind: 0 for kind in KINDS}
+    for k in range(10):
+        v = np.zeros(ch.model.nv)
+        # toward the other character and down toward the mat, with a tilt
+        v[:3] = [0.06, rng.normal(0, 0.02), -0.04]
+        v[3:6] = rng.normal(0, 0.08, 3)
+        if k % 2:
+            v[6:] = rng.normal(0, 0.08, ch.model.nv - 6)
+        q = pin.integrate(ch.model, q, v)
+        scene.update(ws, q)
+        res = scene.query(ws, margin, exempt=None, minimum=bool(k % 3))
+        truth = {SELF: brute_self(ch, q),
+                 OBSTACLE: brute_fixed(ch, q, [(mat.name, mat.geometry, mat.placement)]),
+                 OTHER: brute_fixed(ch, q, other_bodies)}
+        for kind in KINDS:
+            if k % 3:
+                assert res.minimum[kind] == pytest.approx(min(truth[kind].values()), abs=1e-6), kind
+            want = {pair for pair, d in truth[kind].items() if d < margin}
+            got = {(p.body, p.other_body) for p in res.near if p.kind == kind}
+            got |= {(b, a) for a, b in got} if kind == SELF else set()
+            assert want <= got, (k, kind, want - got)
+            seen[kind] += len(want)
+    # the walk did bring bodies within the margin of the mat and of each other
+    assert seen[OBSTACLE] > 0 and seen[SELF] > 0, seen
+
+
 def test_contact_bodies_are_exempt_from_the_mat_only(mat):
     ch = load_character("hyq")
     q_other = ch.q_ref.copy()
