@@ -48,6 +48,13 @@ ROOT_THRESHOLD = 0.05         # m: deeper root penetrations move a transition po
 LIFT_TIME = 0.5               # s: a lift released at the end of its curve is animated after it
 MIN_FLIGHT = 0.1              # s: an effector needs at least this long to fly to a contact
 RAISE_STEP = 0.03             # m: how much a swing is raised at a time to clear the other player
+# Early stop (counted in frames, never timed, so that replays are identical): tracking stops
+# once a frame's QP fails, or the COM error or the stance drift has stayed beyond
+# STOP_FACTOR times its tolerance, or a collision has lasted, for STOP_FRAMES consecutive
+# frames. Any of these already fails the motion; tracking the rest of the curve would only
+# cost time (a failing game candidate cost 0.7-1.5 s of IK).
+STOP_FACTOR = 1.5
+STOP_FRAMES = 3
 
 
 # ---------------------------------------------------------------------------- request
@@ -107,6 +114,7 @@ class MotionRequest:
     duration: float | None = None
     swing_height: float | None = None     # m; default from the character's [motion] table
     max_newton: int = 4
+    stop_early: bool = True               # stop tracking once the motion is bound to fail
 
 
 # ---------------------------------------------------------------------------- output
@@ -449,6 +457,8 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     touchdown = {}
     relaxed = failed = 0
     lo, hi = kin.lower, kin.upper
+    doomed = 0            # consecutive frames clearly beyond a tolerance
+    stopped = None        # (frame, why) when tracking stopped early
     for k, t in enumerate(times):
         j = int(np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(stance) - 1))
         phase = stance[j].phase
@@ -503,7 +513,22 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         frames_com.append(kin.com.copy())
         refs.append(c_ref)
         active_list.append(tuple(sorted(in_contact)))
+        if request.stop_early:
+            if res.status == "failed":
+                stopped = k
+                break
+            colliding_now = min(dist_self[-1], dist_mat[-1], dist_other[-1]) < -PENETRATION_TOLERANCE
+            beyond = (float(np.linalg.norm(kin.com - c_ref)) > STOP_FACTOR * COM_TOLERANCE
+                      or drift[-1] > STOP_FACTOR * DRIFT_TOLERANCE or colliding_now)
+            doomed = doomed + 1 if beyond else 0
+            if doomed >= STOP_FRAMES:
+                stopped = k
+                break
 
+    planned_frames = n_frames
+    if stopped is not None:
+        times = times[: stopped + 1]
+        n_frames = stopped + 1
     Q = np.array(frames_q)
     C = np.array(frames_com)
     R = np.array(refs)
@@ -530,11 +555,19 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         "relaxed_frames": int(relaxed),
         "failed_frames": int(failed),
         "frames": int(n_frames),
+        "planned_frames": int(planned_frames),
+        "stopped_early": stopped is not None,
         "newton_iterations": int(ik.iterations),
     }
     short = [sw.effector for sw in swings if sw.target is not None and sw.touch_down - sw.lift_off < MIN_FLIGHT]
-    reason = (f"{', '.join(short)} has no time to reach its contact (under {MIN_FLIGHT:.1f} s)"
-              if short else _judge(quality, missing))
+    if short:
+        reason = f"{', '.join(short)} has no time to reach its contact (under {MIN_FLIGHT:.1f} s)"
+    elif stopped is not None:
+        # swings after the stop never had the chance to land: judge what was tracked
+        reason = (_judge(quality) or "tracking failed") + \
+            f" (tracking stopped at {times[-1]:.2f} s of {duration:.2f} s)"
+    else:
+        reason = _judge(quality, missing)
     switches = []
     for sw in swings:
         switches.append(Switch(float(sw.lift_off), sw.effector, "lift"))
@@ -670,6 +703,8 @@ def generate_with_root_adaptation(request: MotionRequest, transition_points, reb
     otherwise after adaptation), and `adaptation` records the rounds.
     """
     t0 = time.perf_counter()
+    # the root test needs every frame of the curve, tracked or not
+    request = _with(request, stop_early=False)
     points = np.array(transition_points, float).reshape(-1, 3)
     scene = CollisionScene(request.character, request.obstacles, request.other)
     settings = IKSettings.for_character(scene.character)

@@ -30,9 +30,17 @@ MARGIN_TOL = 1e-6   # dynamic margin below -MARGIN_TOL is a violation
 class Timing:
     """Duration of a move from a weighted distance between start and goal (section 6.4.2).
 
-    The whole-body distance is approximated by the COM displacement and the displacement
-    of the moving effector, each divided by a nominal speed, plus a fixed time per contact
-    switch; `speed` is the user's factor (2 = twice as fast).
+    The paper scales time by a weighted distance between the start and goal whole-body
+    configurations. Two distances enter here, and the move takes the longer time:
+    the COM displacement and the displacement of the moving effector, each divided by a
+    nominal speed, plus a fixed time per contact switch; and `configuration_time`, the time
+    the joints need to go from the start to the goal configuration at their velocity limits
+    (see `configuration_time()`; 0 when the caller has no goal configuration). `speed` is
+    the user's factor (2 = twice as fast) and scales both.
+
+    `configuration_time` is the time of the whole move: it bounds each window's duration,
+    which is the move's duration for the one-window moves of the game (a removal then a
+    creation, or one switch alone).
     """
 
     speed: float = 1.0
@@ -41,11 +49,56 @@ class Timing:
     switch_time: float = 0.5      # s per contact break or creation
     min_swing: float = 0.4        # s an effector spends in the air within one curve
     min_duration: float = 0.3     # s
+    configuration_time: float = 0.0   # s the joints need for the move (at speed 1)
 
     def duration(self, com_distance: float, effector_distance: float, switches: int) -> float:
         t = (com_distance / self.com_speed + effector_distance / self.effector_speed
              + switches * self.switch_time)
-        return max(t, self.min_duration) / self.speed
+        return max(t, self.min_duration, self.configuration_time) / self.speed
+
+
+# Share of a joint's velocity limit that the average speed of a move may use. The time law
+# is rest to rest (a degree-7 attractor curve; the posture reference follows a smoothstep),
+# so the peak speed is about twice the average, and a swinging limb goes up and down, more
+# than its start-to-goal difference: measured on Talos, moves planned at half the limits
+# on average still clipped arm joints at their limits.
+JOINT_SPEED_SHARE = 0.4
+BASE_SPEED = 0.3          # m/s of the floating base (it carries the COM, see com_speed)
+BASE_TURN_SPEED = 0.8     # rad/s of the floating base's orientation
+
+
+def configuration_time(model, q_start, q_goal, joint_share: float = JOINT_SPEED_SHARE,
+                       base_speed: float = BASE_SPEED, base_turn_speed: float = BASE_TURN_SPEED) -> float:
+    """Time (s) for a Pinocchio `model` to go from `q_start` to `q_goal` (section 6.4.2's
+    whole-body distance, weighted by the inverse joint speeds).
+
+    max over the one-dof joints with a finite velocity limit of |dq_j| / (joint_share *
+    v_max_j), and for a free-flyer root its translation / base_speed and its rotation
+    angle / base_turn_speed. Joints the goal leaves where they are cost nothing.
+    """
+    import pinocchio as pin
+
+    if not 0.0 < joint_share <= 1.0:
+        raise ValueError(f"joint_share: must be in (0, 1], got {joint_share!r}")
+    q0 = np.asarray(q_start, float).ravel()
+    q1 = np.asarray(q_goal, float).ravel()
+    if q0.shape != (model.nq,) or q1.shape != (model.nq,):
+        raise ValueError(f"q_start, q_goal: expected {model.nq} values each")
+    dq = pin.difference(model, q0, q1)
+    t = 0.0
+    for j in range(1, model.njoints):
+        jm = model.joints[j]
+        if jm.shortname() == "JointModelFreeFlyer":
+            R0 = pin.Quaternion(q0[jm.idx_q + 3: jm.idx_q + 7]).normalized().toRotationMatrix()
+            R1 = pin.Quaternion(q1[jm.idx_q + 3: jm.idx_q + 7]).normalized().toRotationMatrix()
+            move = float(np.linalg.norm(q1[jm.idx_q: jm.idx_q + 3] - q0[jm.idx_q: jm.idx_q + 3]))
+            turn = float(np.linalg.norm(pin.log3(R0.T @ R1)))
+            t = max(t, move / base_speed, turn / base_turn_speed)
+        elif jm.nv == 1:
+            vmax = float(model.velocityLimit[jm.idx_v])
+            if np.isfinite(vmax) and vmax > 0.0:
+                t = max(t, abs(float(dq[jm.idx_v])) / (joint_share * vmax))
+    return t
 
 
 @dataclass(frozen=True, eq=False)

@@ -414,7 +414,14 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
     K[0] = _containing(K[0], c0)
     K[-1] = _containing(K[-1], c_goal)
     try:
-        timing_law = trajectory.Timing(speed=ctx.options["speed"])
+        # Section 6.4.2: the duration also follows the whole-body distance between the start
+        # and goal configurations, weighted by the joints' velocity limits, so that the
+        # whole-body motion can keep up with the COM curve.
+        cfg = ch.config.get("motion", {})
+        joint_time = trajectory.configuration_time(
+            ch.model, q_now, q_goal,
+            joint_share=float(cfg.get("joint_speed_share", trajectory.JOINT_SPEED_SHARE)))
+        timing_law = trajectory.Timing(speed=ctx.options["speed"], configuration_time=joint_time)
         curve = trajectory.plan(phases, c0, K, ch.mass, mode="2pac",
                                 goals=[None] * (len(phases) - 1) + [c_goal], timing=timing_law)
     except (ValueError, AssertionError) as exc:

@@ -1,5 +1,7 @@
 """Whole-body motions checked frame by frame with forward kinematics and coal in the test,
 independently of the generator's own quality figures."""
+from dataclasses import replace
+
 import coal
 import numpy as np
 import pinocchio as pin
@@ -284,7 +286,7 @@ def test_root_collision_moves_the_transition_point_away_from_the_obstacle():
 
     ch, bar, c0, mid, through, request = hyq_under_a_bar(0.04)
     # the reference would push the trunk 6 cm into the bar: the IK alone cannot track it
-    plain = generate_motion(request)
+    plain = generate_motion(replace(request, stop_early=False))
     assert not plain.ok
     assert plain.quality["max_com_error"] > 0.03
     motion = generate_with_root_adaptation(request, [mid], lambda pts: through(pts[0]))
@@ -374,3 +376,30 @@ def test_table5_protocol_full_run():
         assert c["problems"] == 334
         assert 100.0 * c["with"] / c["problems"] >= floor[n], (n, c)
         assert c["with"] >= c["without"] - 0.02 * c["problems"], (n, c)
+
+
+def test_tracking_stops_early_once_the_motion_is_bound_to_fail_with_the_same_frames():
+    from planner.motion import COM_TOLERANCE, STOP_FACTOR, STOP_FRAMES
+
+    ch, bar, c0, mid, through, request = hyq_under_a_bar(0.04)
+    full = generate_motion(replace(request, stop_early=False))
+    early = generate_motion(request)
+    assert not full.ok and not early.ok and "tracking stopped" in early.reason
+    # recomputed from the full run's frames with pinocchio and coal: the first frame ending
+    # STOP_FRAMES frames in a row with the COM beyond STOP_FACTOR x its tolerance or a body
+    # in the bar
+    beyond = []
+    for t, q in zip(full.times, full.q):
+        ref = np.array([np.interp(t, request.com.times, request.com.com[:, i]) for i in range(3)])
+        com_err = np.linalg.norm(com_of(ch, q) - ref)
+        hit = min(dist(g, M, bar.geometry, bar.placement) for _, g, M in world_bodies(ch, q)) < -1e-4
+        beyond.append(com_err > STOP_FACTOR * COM_TOLERANCE or hit)
+    k = next(i for i in range(STOP_FRAMES - 1, len(beyond)) if all(beyond[i - STOP_FRAMES + 1: i + 1]))
+    assert len(early.times) == k + 1 < len(full.times)
+    assert early.quality["stopped_early"] and early.quality["planned_frames"] == len(full.times)
+    # the frames it did track are those of the full run (counted in frames, not timed)
+    assert np.array_equal(early.q, full.q[: k + 1])
+    assert np.array_equal(early.times, full.times[: k + 1])
+    # a motion that tracks is never stopped
+    ok = generate_motion(replace(request, obstacles=[MAT]))
+    assert ok.ok and not ok.quality["stopped_early"] and len(ok.times) == len(full.times)

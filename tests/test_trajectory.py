@@ -189,3 +189,66 @@ def test_windows_pair_a_removal_with_the_following_creation():
     assert windows([ph, a, b, c, d]) == [(0, 2), (2, 4)]
     assert windows([ph, a, a.without("rf")]) == [(0, 1), (1, 2)]
     assert windows([a, b, c]) == [(0, 1), (1, 2)]
+
+
+# ---------------------------------------------------------------------------
+# time law from the whole-body configuration distance (section 6.4.2)
+
+def _one_move():
+    """One removal then creation of a quadruped foot: one 2PAC window."""
+    ph = Phase(tuple(contact(n, x, y, True) for n, (x, y) in QUADRUPED.items()))
+    lifted = ph.without("lf")
+    placed = lifted.with_contact(contact("lf", 0.35, 0.2, True))
+    phases = [ph, lifted, placed]
+    return phases, [kinematic(p) for p in phases]
+
+
+def test_configuration_time_is_the_slowest_joint_at_its_share_of_its_velocity_limit():
+    pin = pytest.importorskip("pinocchio")
+    from planner.characters import load_character
+    from planner.trajectory import configuration_time
+
+    model = load_character("talos").model
+    q0 = load_character("talos").q_ref.copy()
+    q1 = q0.copy()
+    moves = {"arm_left_1_joint": 0.8, "leg_right_4_joint": -0.5, "torso_1_joint": 0.1}
+    for name, d in moves.items():
+        q1[model.joints[model.getJointId(name)].idx_q] += d
+    share = 0.5
+    # by hand, from the velocity limits the URDF gives these joints
+    expected = max(abs(d) / (share * model.velocityLimit[model.joints[model.getJointId(n)].idx_v])
+                   for n, d in moves.items())
+    assert expected == pytest.approx(0.8 / (0.5 * 2.7), rel=1e-2)   # the shoulder is the slowest
+    assert configuration_time(model, q0, q1, joint_share=share) == pytest.approx(expected, rel=1e-9)
+    # the floating base: 0.12 m at 0.3 m/s beats every joint above
+    q2 = q1.copy()
+    q2[0] += 0.12
+    assert configuration_time(model, q0, q2, joint_share=share, base_speed=0.3) == \
+        pytest.approx(max(expected, 0.4), rel=1e-9)
+    # a quarter turn of the base about z at 1 rad/s
+    q3 = q0.copy()
+    q3[3:7] = (pin.Quaternion(pin.utils.rpyToMatrix(0, 0, np.pi / 2)) * pin.Quaternion(q0[3:7])).coeffs()
+    assert configuration_time(model, q0, q3, base_turn_speed=1.0) == pytest.approx(np.pi / 2, rel=1e-6)
+    assert configuration_time(model, q0, q0) == 0.0
+    with pytest.raises(ValueError, match="joint_share"):
+        configuration_time(model, q0, q1, joint_share=0.0)
+
+
+def test_a_move_whose_joints_travel_far_lasts_as_long_as_the_joints_need():
+    phases, K = _one_move()
+    c0 = start_com(phases)
+    short = plan(phases, c0, K, MASS, dynamics=False)
+    # joints that need 4 s (e.g. 2 rad at half of 1 rad/s) make the move last 4 s, at the
+    # user's speed factor too; a short joint time changes nothing (the longer time wins)
+    far = plan(phases, c0, K, MASS, dynamics=False, timing=Timing(configuration_time=4.0))
+    assert short.duration < 4.0
+    assert far.duration == pytest.approx(4.0, rel=1e-9)
+    fast = plan(phases, c0, K, MASS, dynamics=False, timing=Timing(configuration_time=4.0, speed=2.0))
+    assert fast.duration == pytest.approx(2.0, rel=1e-9)
+    near = plan(phases, c0, K, MASS, dynamics=False, timing=Timing(configuration_time=0.1))
+    assert near.duration == pytest.approx(short.duration, rel=1e-12)
+    # the slower curve is the same path: its COM speed drops in proportion
+    t = np.linspace(0.0, 1.0, 51)
+    assert np.allclose(far.position(t * far.duration), short.position(t * short.duration), atol=1e-9)
+    vmax = lambda c: np.max(np.linalg.norm(c.velocity(c.sample_times(200.0)), axis=1))
+    assert vmax(far) == pytest.approx(vmax(short) * short.duration / far.duration, rel=1e-2)
