@@ -59,10 +59,12 @@ class Timing:
 
 # Share of a joint's velocity limit that the average speed of a move may use. The time law
 # is rest to rest (a degree-7 attractor curve; the posture reference follows a smoothstep),
-# so the peak speed is about twice the average, and a swinging limb goes up and down, more
-# than its start-to-goal difference: measured on Talos, moves planned at half the limits
-# on average still clipped arm joints at their limits.
-JOINT_SPEED_SHARE = 0.4
+# so the peak speed is about twice the average, and the joints travel more than their
+# start-to-goal difference (a swinging limb goes up and down, the arms balance). Measured on
+# the bench games (6 seeded Talos-HyQ games): share 0.4 never bound and changed no game;
+# 0.15 gave 42 turns before the falls instead of 36 (median 7 instead of 5), 0.1 was no
+# better. A character may set its own in its [motion] table (joint_speed_share).
+JOINT_SPEED_SHARE = 0.15
 BASE_SPEED = 0.3          # m/s of the floating base (it carries the COM, see com_speed)
 BASE_TURN_SPEED = 0.8     # rad/s of the floating base's orientation
 
