@@ -137,29 +137,32 @@ def _local_capsule(geometry) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 def segment_distances(p1, q1, p2, q2) -> np.ndarray:
-    """Distances between segments [p1, q1] and [p2, q2], row-wise (n, 3) arrays (Ericson)."""
+    """Distances between segments [p1, q1] and [p2, q2], row-wise (n, 3) arrays (Ericson).
+
+    Few array operations (it runs on every query, over a few tens of pairs, where each
+    operation costs more than its arithmetic)."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a = np.einsum("ij,ij->i", d1, d1)
-    e = np.einsum("ij,ij->i", d2, d2)
-    f = np.einsum("ij,ij->i", d2, r)
-    c = np.einsum("ij,ij->i", d1, r)
-    b = np.einsum("ij,ij->i", d1, d2)
+    G = np.einsum("anx,bnx->abn", (d1, d2, r), (d1, d2), optimize=False)   # all dot products
+    a, b, c = G[0, 0], G[0, 1], G[2, 0]
+    e, f = G[1, 1], G[2, 1]
     eps = 1e-12
     a_ok, e_ok = a > eps, e > eps
     a_safe, e_safe = np.where(a_ok, a, 1.0), np.where(e_ok, e, 1.0)
     denom = a * e - b * b
-    s = np.where(denom > eps * np.maximum(a * e, eps),
-                 np.clip((b * f - c * e) / np.where(denom > 0, denom, 1.0), 0.0, 1.0), 0.0)
+    # parallel segments (denom ~ 0): s = 0, then t and s clamped below
+    denom = np.where(denom > eps * np.maximum(a * e, eps), denom, np.inf)
+    s = ((b * f - c * e) / denom).clip(0.0, 1.0)
     t = (b * s + f) / e_safe
     # t outside [0, 1]: clamp it and recompute s for the clamped t
-    s = np.where(t < 0.0, np.clip(-c / a_safe, 0.0, 1.0), np.where(t > 1.0, np.clip((b - c) / a_safe, 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
-    # degenerate segments (points)
-    s = np.where(~a_ok, 0.0, s)
-    t = np.where(~a_ok, np.clip(f / e_safe, 0.0, 1.0), t)
-    s = np.where(a_ok & ~e_ok, np.clip(-c / a_safe, 0.0, 1.0), s)
-    t = np.where(~e_ok, 0.0, t)
-    return np.linalg.norm((p1 + s[:, None] * d1) - (p2 + t[:, None] * d2), axis=1)
+    out = (t < 0.0) | (t > 1.0)
+    s = np.where(out, ((np.where(t > 1.0, b, 0.0) - c) / a_safe).clip(0.0, 1.0), s)
+    t = t.clip(0.0, 1.0)
+    # degenerate segments (points): the first is a point (s = 0, t = f / e clamped), the
+    # second is a point (t = 0, s = -c / a clamped)
+    s = np.where(a_ok, np.where(e_ok, s, (-c / a_safe).clip(0.0, 1.0)), 0.0)
+    t = np.where(e_ok, np.where(a_ok, t, (f / e_safe).clip(0.0, 1.0)), 0.0)
+    w = r + s[:, None] * d1 - t[:, None] * d2
+    return np.sqrt(np.einsum("ij,ij->i", w, w))
 
 
 def _box_gap(lo1, hi1, lo2, hi2) -> np.ndarray:
@@ -295,6 +298,22 @@ def _vertices(geometry):
     return None
 
 
+def _witness(g1, M1, g2, M2, request, res):
+    """(signed distance, witness point on 1, on 2, unit normal from 2 to 1) with coal."""
+    res.clear()
+    d = coal.distance(g1, M1, g2, M2, request, res)
+    p1, p2 = res.getNearestPoint1(), res.getNearestPoint2()
+    nrm = -res.normal        # coal's normal goes from body 1 to body 2
+    length = math.sqrt(nrm.dot(nrm))
+    if not length > 0.5:     # also catches NaN
+        diff = p1 - p2
+        nd = math.sqrt(diff.dot(diff))
+        nrm = diff / nd if nd > 1e-12 else np.array([0.0, 0.0, 1.0])
+    elif abs(length - 1.0) > 1e-9:
+        nrm = nrm / length
+    return d, p1, p2, nrm
+
+
 class CollisionScene:
     """One character against itself, static obstacles and (optionally) another character.
 
@@ -342,6 +361,8 @@ class CollisionScene:
         self._first = np.ascontiguousarray(self.pairs[:, 0])
         self._second = np.ascontiguousarray(self.pairs[:, 1])
         self._all_pairs = np.arange(len(self.pairs))
+        self._pair_lists = (self._first.tolist(), self._second.tolist())
+        self._parents_list = self.parent_joints.tolist()
         self._margin_cache: dict = {}
         n = len(self.names)
         self._grids = {kind: (np.repeat(np.arange(n), len(f.names)), np.tile(np.arange(len(f.names)), n))
@@ -446,39 +467,43 @@ class CollisionScene:
             moved = None
 
         def consider(kind, lower, candidates, evaluate, bound, pair_margin):
+            # Pairs whose lower bound is under their margin are evaluated (in increasing
+            # order of the bound); when the minimum is wanted, then the others whose bound
+            # is under the best distance found, in increasing order until it passes it.
+            # Near pairs are the first ones only (a pair's distance is above its bound).
             if candidates.size == 0:
                 return
-            best = np.inf
-
-            def run(order, widest):
-                nonlocal best
-                # plain floats: the loop runs in Python
-                for j, lb, pm in zip(order.tolist(), lower[order].tolist(), pair_margin[order].tolist()):
-                    if lb >= widest and (not minimum or lb >= best):
-                        break
-                    if lb >= pm and (not minimum or lb >= best):
-                        continue
-                    p = evaluate(j)
-                    if bound is not None:
-                        bound[j] = p.distance
-                    if p.distance < best:
-                        best = p.distance
-                        if best < mins[kind]:
-                            mins[kind], closest[kind] = best, p
-                    if p.distance < pm:
-                        near.append(p)
-
-            # most pairs are far: sort only those under the widest margin, and the others
-            # only when the minimum is wanted and none of the near ones set it below them
-            widest = float(pair_margin[candidates].max())
-            under = lower[candidates] < widest
-            first = candidates[under]
-            run(first[np.argsort(lower[first])], widest)
+            lc = lower[candidates]
+            must = lc < pair_margin[candidates]
+            first = candidates[must]
+            order = first[np.argsort(lc[must])]
+            best, arg = np.inf, None
+            for j, pm in zip(order.tolist(), pair_margin[order].tolist()):
+                p = evaluate(j)
+                d = p.distance
+                if bound is not None:
+                    bound[j] = d
+                if d < best:
+                    best, arg = d, p
+                if d < pm:
+                    near.append(p)
             if minimum:
-                rest = candidates[~under]
-                rest = rest[lower[rest] < best]
-                if rest.size:
-                    run(rest[np.argsort(lower[rest])], np.inf)
+                rest = candidates[~must]
+                lr = lower[rest]
+                keep = lr < best
+                if keep.any():
+                    rest, lr = rest[keep], lr[keep]
+                    idx = np.argsort(lr)
+                    for j, lb in zip(rest[idx].tolist(), lr[idx].tolist()):
+                        if lb >= best:
+                            break
+                        p = evaluate(j)
+                        if bound is not None:
+                            bound[j] = p.distance
+                        if p.distance < best:
+                            best, arg = p.distance, p
+            if best < mins[kind]:
+                mins[kind], closest[kind] = best, arg
 
         slack = 0.05 if minimum else 0.0
         if SELF in kinds and len(self.pairs):
@@ -511,8 +536,16 @@ class CollisionScene:
                 bound = lower
                 ws.bounds[SELF] = bound
             candidates = np.flatnonzero(active[a] | active[b]) if geoms is not None else self._all_pairs
-            consider(SELF, lower, candidates,
-                     lambda j: self._pair(ws, placements, a[j], b[j]), bound, pair_margin)
+            first_, second_ = self._pair_lists
+            names, geometries, parents = self.names, self.geometries, self._parents_list
+            request, result = ws.request, ws.result
+
+            def evaluate(j):     # self._pair, inlined: it runs some ten times per query
+                i, k = first_[j], second_[j]
+                d, pi, pk, nrm = _witness(geometries[i], placements[i], geometries[k], placements[k],
+                                          request, result)
+                return Proximity(SELF, names[i], i, parents[i], pi, names[k], k, parents[k], pk, nrm, d)
+            consider(SELF, lower, candidates, evaluate, bound, pair_margin)
 
         for kind, fixed in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other)):
             if kind not in kinds or not fixed.names:
@@ -558,30 +591,19 @@ class CollisionScene:
         return self._grids[kind]
 
     def _distance(self, ws, g1, M1, g2, M2):
-        res = ws.result
-        res.clear()
-        d = coal.distance(g1, M1, g2, M2, ws.request, res)
-        p1, p2 = res.getNearestPoint1(), res.getNearestPoint2()
-        nrm = -res.normal        # coal's normal goes from body 1 to body 2
-        length = math.sqrt(nrm.dot(nrm))
-        if not length > 0.5:     # also catches NaN
-            diff = p1 - p2
-            nd = math.sqrt(diff.dot(diff))
-            nrm = diff / nd if nd > 1e-12 else np.array([0.0, 0.0, 1.0])
-        elif abs(length - 1.0) > 1e-9:
-            nrm = nrm / length
-        return d, p1, p2, nrm
+        return _witness(g1, M1, g2, M2, ws.request, ws.result)
 
     def _pair(self, ws, placements, a, b) -> Proximity:
         d, pa, pb, n = self._distance(ws, self.geometries[a], placements[a],
                                       self.geometries[b], placements[b])
-        return Proximity(SELF, self.names[a], int(a), int(self.parent_joints[a]), pa,
-                         self.names[b], int(b), int(self.parent_joints[b]), pb, n, d)
+        parents = self._parents_list
+        return Proximity(SELF, self.names[a], int(a), parents[a], pa,
+                         self.names[b], int(b), parents[b], pb, n, d)
 
     def _fixed_pair(self, ws, placements, a, fixed: _Fixed, k, kind) -> Proximity:
         d, pa, pb, n = self._distance(ws, self.geometries[a], placements[a],
                                       fixed.geometries[k], fixed.placements[k])
-        return Proximity(kind, self.names[a], int(a), int(self.parent_joints[a]), pa,
+        return Proximity(kind, self.names[a], int(a), self._parents_list[a], pa,
                          fixed.names[k], int(k), -1, pb, n, d)
 
 

@@ -264,20 +264,24 @@ class Kinematics:
         T = self.ws.body_poses[p.geom]
         R, t = T[:3, :3], T[:3, 3]
         n = p.normal
-        # in the body's frame: one projection of its vertices, not a transform of them all;
-        # the normal and the two tangents at once
-        t1 = cross3(n, np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
-        t1 /= math.sqrt(t1 @ t1)
-        t2 = cross3(n, t1)
-        proj = pts @ (R.T @ np.array([n, t1, t2]).T)          # (k, 3): along n, t1, t2
-        s = proj[:, 0] + float((t - p.other_point) @ n)
-        close = np.flatnonzero(s < s.min() + band)
+        # in the body's frame: one projection of its vertices, not a transform of them all
+        s = pts @ (n @ R)
+        s += float((t - p.other_point) @ n)
+        close = (s < s.min() + band).nonzero()[0]
         if close.size < 2:
             return ()
-        a, b = proj[close, 1], proj[close, 2]
-        picks = sorted({int(close[i]) for i in (a.argmax(), a.argmin(), b.argmax(), b.argmin())})
+        # two tangents: n x e_x (or n x e_y when n is along x), then n x t1
+        nx, ny, nz = n.tolist()
+        t1 = (0.0, nz, -ny) if abs(nx) < 0.9 else (-nz, 0.0, nx)
+        norm = math.sqrt(t1[0] * t1[0] + t1[1] * t1[1] + t1[2] * t1[2])
+        t1 = (t1[0] / norm, t1[1] / norm, t1[2] / norm)
+        t2 = (ny * t1[2] - nz * t1[1], nz * t1[0] - nx * t1[2], nx * t1[1] - ny * t1[0])
+        W = pts[close] @ (np.array([t1, t2]) @ R).T          # (k, 2): along t1, t2
+        ends = np.concatenate([W.argmax(axis=0), W.argmin(axis=0)])
+        picks = sorted(set(close[ends].tolist()))
         V = pts[picks] @ R.T + t
-        far = np.sqrt(((V - p.point) ** 2).sum(axis=1)) > 0.01
+        D = V - p.point
+        far = (D * D).sum(axis=1) > 1e-4                   # beyond 1 cm of the witness
         return [(V[k], float(s[i])) for k, i in enumerate(picks) if far[k]]
 
 

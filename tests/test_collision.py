@@ -85,6 +85,9 @@ def test_segment_distances_match_dense_sampling():
     P[1][:30] = P[0][:30]          # point against segment
     P[3][30:60] = P[2][30:60]      # segment against point
     P[3][60:90] = P[2][60:90] + (P[1][60:90] - P[0][60:90])  # parallel
+    P[1][90:100] = P[0][90:100]    # point against point
+    P[3][90:100] = P[2][90:100]
+    P[3][100:120] = P[2][100:120] + 2.5 * (P[1][100:120] - P[0][100:120])  # parallel, longer
     s = np.linspace(0.0, 1.0, 201)
     got = segment_distances(*P)
     for i in range(300):
