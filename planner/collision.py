@@ -106,6 +106,11 @@ class Workspace:
     poses: np.ndarray | None = None
     centres: np.ndarray | None = None        # (n, 3) capsule centres at the previous query
     relative: tuple | None = None            # their centres and rotations in the root's frame
+    # Pinocchio's geometry data, once the workspace is used for more than one query: self
+    # distances then run in one C++ call each, on placements updated with the body poses.
+    geometry_data: pin.GeometryData | None = None
+    geometry_poses: np.ndarray | None = None # the body poses geometry_data was updated for
+    updates: int = 0
     bounds: dict = field(default_factory=dict)
 
 
@@ -248,6 +253,7 @@ class CharacterBodies:
     cap_b: np.ndarray
     cap_r: np.ndarray
     pairs: np.ndarray              # (P, 2) self pairs that the IK can change
+    pair_ids: np.ndarray           # (P,) their indices in the collision model's pairs
     driven: frozenset[int]
     points: tuple                  # per body: its vertices (k, 3) if it has flat faces, else None
     cap_h: np.ndarray = None       # (n, 4, 3) capsule ends and centre, homogeneous columns
@@ -274,15 +280,16 @@ def character_bodies(name: str) -> CharacterBodies:
             c.add(k)
             k = int(ch.model.parents[k])
         chains[j] = c
-    pairs = [(p.first, p.second) for p in gm.collisionPairs
-             if (chains[int(parents[p.first])] ^ chains[int(parents[p.second])]) & driven]
+    ids = [i for i, p in enumerate(gm.collisionPairs)
+           if (chains[int(parents[p.first])] ^ chains[int(parents[p.second])]) & driven]
+    pairs = [(gm.collisionPairs[i].first, gm.collisionPairs[i].second) for i in ids]
     return CharacterBodies(
         names=tuple(go.name for go in objs), geometries=tuple(go.geometry for go in objs),
         parent_joints=parents, local=np.array([go.placement.homogeneous for go in objs]).reshape(-1, 4, 4),
         cap_a=np.array([c[0] for c in caps]).reshape(-1, 3),
         cap_b=np.array([c[1] for c in caps]).reshape(-1, 3),
         cap_r=np.array([c[2] for c in caps]),
-        pairs=np.array(pairs, int).reshape(-1, 2), driven=driven,
+        pairs=np.array(pairs, int).reshape(-1, 2), pair_ids=np.array(ids, int), driven=driven,
         points=tuple(_vertices(go.geometry) for go in objs),
         cap_h=np.array([np.vstack([np.column_stack([c[0], c[1], 0.5 * (c[0] + c[1])]), np.ones(3)])
                         for c in caps]).reshape(-1, 4, 3),
@@ -303,15 +310,18 @@ def _witness(g1, M1, g2, M2, request, res):
     res.clear()
     d = coal.distance(g1, M1, g2, M2, request, res)
     p1, p2 = res.getNearestPoint1(), res.getNearestPoint2()
-    nrm = -res.normal        # coal's normal goes from body 1 to body 2
+    return d, p1, p2, _unit_normal(-res.normal, p1, p2)    # coal's normal goes from 1 to 2
+
+
+def _unit_normal(nrm, p1, p2):
     length = math.sqrt(nrm.dot(nrm))
     if not length > 0.5:     # also catches NaN
         diff = p1 - p2
         nd = math.sqrt(diff.dot(diff))
-        nrm = diff / nd if nd > 1e-12 else np.array([0.0, 0.0, 1.0])
-    elif abs(length - 1.0) > 1e-9:
-        nrm = nrm / length
-    return d, p1, p2, nrm
+        return diff / nd if nd > 1e-12 else np.array([0.0, 0.0, 1.0])
+    if abs(length - 1.0) > 1e-9:
+        return nrm / length
+    return nrm
 
 
 class CollisionScene:
@@ -362,6 +372,7 @@ class CollisionScene:
         self._second = np.ascontiguousarray(self.pairs[:, 1])
         self._all_pairs = np.arange(len(self.pairs))
         self._pair_lists = (self._first.tolist(), self._second.tolist())
+        self._pair_id_list = bodies.pair_ids.tolist()
         self._parents_list = self.parent_joints.tolist()
         self._margin_cache: dict = {}
         n = len(self.names)
@@ -398,6 +409,14 @@ class CollisionScene:
         if q is not None:
             pin.forwardKinematics(self.model, ws.data, q)
         ws.body_poses = self.bodies.poses(ws.data)
+        ws.updates += 1
+        if ws.geometry_data is None and ws.updates >= 2 and len(self.pairs):
+            # worth its ~1 ms of allocation only for a workspace that keeps being used
+            ws.geometry_data = pin.GeometryData(self.character.collision_model)
+        if ws.geometry_data is not None:
+            pin.updateGeometryPlacements(self.model, ws.data, self.character.collision_model,
+                                         ws.geometry_data)
+            ws.geometry_poses = ws.body_poses
 
     def query(self, ws: Workspace, margin: float, exempt=None, kinds=KINDS,
               minimum: bool = True, geoms=None, shift=None, reach=None) -> QueryResult:
@@ -545,6 +564,16 @@ class CollisionScene:
                 d, pi, pk, nrm = _witness(geometries[i], placements[i], geometries[k], placements[k],
                                           request, result)
                 return Proximity(SELF, names[i], i, parents[i], pi, names[k], k, parents[k], pk, nrm, d)
+
+            if coherent and ws.geometry_data is not None and ws.geometry_poses is ws.body_poses:
+                gm, gd, ids = self.character.collision_model, ws.geometry_data, self._pair_id_list
+
+                def evaluate(j):     # the same, in one C++ call on Pinocchio's placements
+                    i, k = first_[j], second_[j]
+                    res = pin.computeDistance(gm, gd, ids[j])
+                    pi, pk = res.getNearestPoint1(), res.getNearestPoint2()
+                    return Proximity(SELF, names[i], i, parents[i], pi, names[k], k, parents[k], pk,
+                                     _unit_normal(-res.normal, pi, pk), res.min_distance)
             consider(SELF, lower, candidates, evaluate, bound, pair_margin)
 
         for kind, fixed in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other)):
