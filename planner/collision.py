@@ -372,6 +372,9 @@ class CollisionScene:
         self._second = np.ascontiguousarray(self.pairs[:, 1])
         self._all_pairs = np.arange(len(self.pairs))
         self._pair_lists = (self._first.tolist(), self._second.tolist())
+        # per pair: sums of the bodies' sphere and capsule radii
+        self._pair_rho = bodies.rho[self._first] + bodies.rho[self._second]
+        self._pair_r = self.cap_r[self._first] + self.cap_r[self._second]
         self._pair_id_list = bodies.pair_ids.tolist()
         self._parents_list = self.parent_joints.tolist()
         self._margin_cache: dict = {}
@@ -492,8 +495,9 @@ class CollisionScene:
             # Near pairs are the first ones only (a pair's distance is above its bound).
             if candidates.size == 0:
                 return
-            lc = lower[candidates]
-            must = lc < pair_margin[candidates]
+            whole = candidates.size == lower.size       # every pair: no gathering
+            lc = lower if whole else lower[candidates]
+            must = lc < (pair_margin if whole else pair_margin[candidates])
             first = candidates[must]
             order = first[np.argsort(lc[must])]
             best, arg = np.inf, None
@@ -507,11 +511,9 @@ class CollisionScene:
                 if d < pm:
                     near.append(p)
             if minimum:
-                rest = candidates[~must]
-                lr = lower[rest]
-                keep = lr < best
-                if keep.any():
-                    rest, lr = rest[keep], lr[keep]
+                keep = np.flatnonzero((lc < best) & ~must)
+                if keep.size:
+                    rest, lr = candidates[keep], lc[keep]
                     idx = np.argsort(lr)
                     for j, lb in zip(rest[idx].tolist(), lr[idx].tolist()):
                         if lb >= best:
@@ -541,13 +543,13 @@ class CollisionScene:
             if doubt.size:
                 da, db = a[doubt], b[doubt]
                 dm = mid[da] - mid[db]
-                sph = np.sqrt(np.einsum("ij,ij->i", dm, dm)) - rho[da] - rho[db]
+                sph = np.sqrt(np.einsum("ij,ij->i", dm, dm)) - self._pair_rho[doubt]
                 low = np.maximum(lower[doubt], sph)
                 close = np.flatnonzero(low < pair_margin[doubt] + slack)
                 if close.size:
                     ca, cb = da[close], db[close]
                     low[close] = np.maximum(low[close], segment_distances(pa[ca], pb[ca], pa[cb], pb[cb])
-                                            - r[ca] - r[cb])
+                                            - self._pair_r[doubt[close]])
                 lower[doubt] = low
             if coherent:
                 # kept for the next query; evaluated pairs overwrite theirs with the exact
@@ -581,7 +583,7 @@ class CollisionScene:
                 continue
             k = len(fixed.names)
             bi, fi = self._grid(kind, k)             # body and fixed body of each entry
-            pair_margin = np.full(n * k, float(margin)) if reach is None else margin + reach[bi]
+            pair_margin = self._margins(margin, kind) if reach is None else margin + reach[bi]
             bound = ws.bounds.get(kind) if coherent else None
             lower = np.full(n * k, -np.inf) if bound is None else bound - moved[bi]
             doubt = np.flatnonzero(lower < pair_margin + slack)
@@ -598,7 +600,9 @@ class CollisionScene:
             if coherent:
                 bound = lower
                 ws.bounds[kind] = bound
-            allowed = active[bi] & ~(exempt[bi] & fixed.support[fi])
+            allowed = ~(exempt[bi] & fixed.support[fi])
+            if geoms is not None:
+                allowed &= active[bi]
             candidates = np.flatnonzero(allowed)
             consider(kind, lower, candidates,
                      lambda j, fixed=fixed, kind=kind, k=k:
@@ -606,13 +610,16 @@ class CollisionScene:
                      pair_margin)
         return QueryResult(near, mins, closest)
 
-    def _margins(self, margin: float) -> np.ndarray:
-        """The same margin for every self pair (read-only: callers index it, never write)."""
-        m = self._margin_cache.get(margin)
+    def _margins(self, margin: float, kind: str = SELF) -> np.ndarray:
+        """The same margin for every pair of a kind (read-only: callers index it, never
+        write). Filled lazily; two threads racing here store equal arrays."""
+        key = (kind, float(margin))
+        m = self._margin_cache.get(key)
         if m is None:
-            m = np.full(len(self.pairs), float(margin))
+            size = len(self.pairs) if kind == SELF else self._grids[kind][0].size
+            m = np.full(size, float(margin))
             m.flags.writeable = False
-            self._margin_cache[margin] = m
+            self._margin_cache[key] = m
         return m
 
     def _grid(self, kind, k):
