@@ -540,17 +540,18 @@ class CollisionScene:
             # Cheap bounds first: the previous distance minus the motion since; then, for
             # the pairs it leaves in doubt only, the bounding spheres and the capsules.
             doubt = np.flatnonzero(lower < pair_margin + slack)
-            if doubt.size:
+            if doubt.size > 128:
+                # many pairs (a first query): spheres first, capsules for those they keep
                 da, db = a[doubt], b[doubt]
                 dm = mid[da] - mid[db]
                 sph = np.sqrt(np.einsum("ij,ij->i", dm, dm)) - self._pair_rho[doubt]
-                low = np.maximum(lower[doubt], sph)
-                close = np.flatnonzero(low < pair_margin[doubt] + slack)
-                if close.size:
-                    ca, cb = da[close], db[close]
-                    low[close] = np.maximum(low[close], segment_distances(pa[ca], pb[ca], pa[cb], pb[cb])
-                                            - self._pair_r[doubt[close]])
-                lower[doubt] = low
+                lower[doubt] = np.maximum(lower[doubt], sph)
+                doubt = doubt[lower[doubt] < pair_margin[doubt] + slack]
+            if doubt.size:
+                # capsules (tighter than the spheres, which contain them)
+                da, db = a[doubt], b[doubt]
+                lower[doubt] = np.maximum(lower[doubt], segment_distances(pa[da], pb[da], pa[db], pb[db])
+                                          - self._pair_r[doubt])
             if coherent:
                 # kept for the next query; evaluated pairs overwrite theirs with the exact
                 # distance in `consider`
