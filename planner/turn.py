@@ -422,6 +422,7 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
             ch.model, q_now, q_goal,
             joint_share=float(cfg.get("joint_speed_share", trajectory.JOINT_SPEED_SHARE)))
         timing_law = trajectory.Timing(speed=ctx.options["speed"], configuration_time=joint_time)
+        timing_law = _with_swing_time(timing_law, phases, effector)
         curve = trajectory.plan(phases, c0, K, ch.mass, mode="2pac",
                                 goals=[None] * (len(phases) - 1) + [c_goal], timing=timing_law)
     except (ValueError, AssertionError) as exc:
@@ -540,6 +541,32 @@ def _containing(polytope, com):
 # A free effector (a hand in the air) lands when the COM has covered this share of its
 # curve's duration; see _with_flight_time.
 LATE_TOUCHDOWN = 0.85
+
+
+# Peak over average speed of the minimum-jerk swing law (planner.motion's swing curves).
+MIN_JERK_PEAK = 1.875
+
+
+def _with_swing_time(timing_law, phases, effector):
+    """A move that lifts `effector` and puts it down elsewhere (removal then creation)
+    keeps it in the air long enough for its peak speed to stay at the nominal effector
+    speed.
+
+    2PAC gives the swing phase only `min_swing` (0.4 s) whatever the distance: a foot
+    crossing 35-50 cm of mat then peaks at 1.6-2.3 m/s, the swing leg lags its curve by
+    up to 10 cm and the rest of the body, pinned by the stance contacts and by the
+    thigh-to-thigh or knee-to-forearm clearance it already stands at, cannot follow the
+    COM (measured on the failing moves of the bench games: slowing whole curves 2-4x made
+    some of them trackable; a longer swing alone costs far less time). Only the swing
+    phase lengthens, within the window's duration, and 2PAC still places it where the
+    curve keeps the swing phase's dynamic margins.
+    """
+    if len(phases) != 3 or effector not in phases[0].effectors or effector not in phases[2].effectors:
+        return timing_law
+    travel = float(np.linalg.norm(phases[2].contact(effector).translation
+                                  - phases[0].contact(effector).translation))
+    swing = MIN_JERK_PEAK * travel / timing_law.effector_speed
+    return dataclasses.replace(timing_law, min_swing=max(timing_law.min_swing, swing))
 
 
 def _with_flight_time(curve, ch, q_now, contact, timing_law):

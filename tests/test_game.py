@@ -451,3 +451,52 @@ def test_twister_play_prints_a_line_per_turn_and_json_records():
     assert play.parse_options(["lift_spins=true", "spacing=0.4"]) == {"lift_spins": True, "spacing": 0.4}
     with pytest.raises(game.GameInputError):
         play.parse_options(["nonsense"])
+
+
+def test_a_foot_moved_far_gets_air_time_for_its_travel_and_is_tracked():
+    """A far step keeps the foot in the air at least 1.875 x travel / effector_speed (the
+    minimum-jerk peak at the nominal speed), or half the move when that is shorter, instead
+    of 2PAC's bare minimum swing; the foot's speed is measured on the frames."""
+    from planner import trajectory, turn
+    from planner.collision import mat_obstacle
+    from planner.contact_planner import static_com_target
+    from planner.contacts import Contact, Phase
+    from planner.ik import solve_posture
+    from planner.kinematics import effector_contact, phase_polytope
+    from planner.motion import MotionRequest, generate_motion
+
+    ch = load_character("talos")
+    mat = mat_obstacle(2.5, 2.5, 0.02)
+    data = ch.model.createData()
+    pin.framesForwardKinematics(ch.model, data, ch.q_ref)
+    p1 = Phase(tuple(effector_contact(ch, e, data) for e in ch.reference_contacts))
+    c = p1.contact("right_foot")
+    target = c.translation + np.array([0.3, -0.1, 0.0])
+    phases = [p1, p1.without("right_foot"),
+              p1.with_contact(Contact("right_foot", c.rotation, target, c.local_points, c.friction))]
+    K = [phase_polytope("talos", p) for p in phases]
+    c0 = pin.centerOfMass(ch.model, data, ch.q_ref).copy()
+    goal_com = static_com_target(phases[-1], K[-1], ch.mass, c0)
+    goal = solve_posture("talos", ch.q_ref, phases[-1], com_target=goal_com, obstacles=[mat])
+    assert goal.ok, goal.reason
+    law = trajectory.Timing(configuration_time=trajectory.configuration_time(ch.model, ch.q_ref, goal.q))
+    bare = trajectory.plan(phases, c0, K, ch.mass, mode="2pac", goals=[None, None, goal_com], timing=law)
+    curve = trajectory.plan(phases, c0, K, ch.mass, mode="2pac", goals=[None, None, goal_com],
+                            timing=turn._with_swing_time(law, phases, "right_foot"))
+    travel = math.dist(target, c.translation)
+    air = float(curve.switch_times[1] - curve.switch_times[0])
+    assert air >= min(1.875 * travel / law.effector_speed, 0.5 * curve.duration) - 0.02
+    assert air > float(bare.switch_times[1] - bare.switch_times[0]) + 0.2
+    m = generate_motion(MotionRequest("talos", ch.q_ref, curve=curve, q_goal=goal.q, obstacles=[mat]))
+    assert m.ok, m.reason
+
+    def peak_speed(motion):
+        P = []
+        for q in motion.q:
+            pin.framesForwardKinematics(ch.model, data, q)
+            P.append(data.oMf[ch.effector("right_foot").frame_id].translation.copy())
+        return float(np.max(np.linalg.norm(np.diff(P, axis=0), axis=1) / np.diff(motion.times)))
+
+    fast = generate_motion(MotionRequest("talos", ch.q_ref, curve=bare, q_goal=goal.q, obstacles=[mat]))
+    # the same path in more time: the foot's peak speed falls with the air time
+    assert peak_speed(m) < 0.7 * peak_speed(fast)
