@@ -195,8 +195,14 @@ def _attempt(problem, kinematic: bool, mat) -> tuple[bool, str]:
     else:
         free = Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.full(6, 10.0))
         K = [free] * len(phases)
+    # the game's time law (section 6.4.2): the move lasts as long as the joints need to go
+    # from the start to the goal posture, not only as long as the COM and effector travel
+    share = float(ch.config.get("motion", {}).get("joint_speed_share", trajectory.JOINT_SPEED_SHARE))
+    timing = trajectory.Timing(configuration_time=trajectory.configuration_time(
+        ch.model, start.q, goal.q, joint_share=share))
     try:
-        curve = trajectory.plan(phases, start.com, K, ch.mass, mode="2pac", goals=[None, None, goal.com])
+        curve = trajectory.plan(phases, start.com, K, ch.mass, mode="2pac", goals=[None, None, goal.com],
+                                timing=timing)
     except (ValueError, AssertionError) as exc:
         return False, f"no curve: {exc}", None
     m = generate_motion(MotionRequest("talos", start.q, curve=curve, q_goal=goal.q, obstacles=[mat]))
