@@ -72,7 +72,10 @@ _OPTION_DOCS = {
     "lift_probability": (0.25, "chance that a draw says 'lift' when lift_spins is on"),
     "lift_margin": (0.03, "depth (m) of the static, reachable COM region the remaining contacts "
                           "must offer for a lift to be drawn"),
-    "max_respins": (5, "draws after the first one before the player falls"),
+    # 10 of the 15 other (effector, colour) pairs of a four-limbed player: measured on six
+    # seeded Talos-HyQ games, 5 respins gave a median of 8 turns before a fall, 10 gave 30
+    # (the cap), 15 the same games as 10.
+    "max_respins": (10, "draws after the first one before the player falls"),
     "max_candidates": (3, "dots of the drawn colour tried for a whole-body posture, per draw"),
     "block_height": (2.0, "height of the column above a dot that the other player blocks (m)"),
     "clearance": (0.01, "minimum distance kept to the other player and the mat (m)"),
