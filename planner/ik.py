@@ -37,6 +37,7 @@ import pinocchio as pin
 from .collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Workspace, body_displacements,
                         cross3)
 from .contacts import Contact, Phase
+from .kinematics import heading_of, heading_rotation
 from .solvers import solve_qp
 
 
@@ -426,8 +427,7 @@ def posture_reference(character, q_base_from, q_joints_from=None) -> np.ndarray:
     q = character.q_ref.copy() if q_joints_from is None else np.asarray(q_joints_from, float).copy()
     q[:3] = q_base_from[:3]
     R = pin.Quaternion(q_base_from[3:7]).normalized().toRotationMatrix()
-    yaw = math.atan2(R[1, 0], R[0, 0])
-    q[3:7] = pin.Quaternion(pin.rpy.rpyToMatrix(0.0, 0.0, yaw)).coeffs()
+    q[3:7] = pin.Quaternion(heading_rotation(heading_of(R))).coeffs()
     return q
 
 
