@@ -492,7 +492,8 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
               "motion": {"rate": ctx.options["motion_rate"],
                          "times": np.asarray(motion.times).tolist(),
                          "q": np.asarray(motion.q).tolist(),
-                         "com": np.asarray(motion.com).tolist()},
+                         "com": np.asarray(motion.com).tolist(),
+                         "contacts": [list(c) for c in motion.contacts]},
               "validation": figures}
     return _Move(True, None, record)
 
