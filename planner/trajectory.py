@@ -22,7 +22,8 @@ from .bezier import Bezier, State, attractor_curve, boundary_points, prefix_poin
 from .transition import Transition, is_removal
 
 KIN_TOL = 1e-7      # polytope membership tolerance (QP solutions sit on faces)
-GRID = 33           # candidate switch parameters per curve (u = k / 32)
+GRID = 129          # candidate switch parameters per curve (u = k / 128)
+MAX_SLOWDOWN = 2.5  # a window slows down at most this much for its swing to fit
 MARGIN_TOL = 1e-6   # dynamic margin below -MARGIN_TOL is a violation
 
 
@@ -200,7 +201,8 @@ def _swing_distances(phases) -> np.ndarray:
 # quasi-static polyline
 
 def quasi_static(phases, c_start, transitions, goal=None, timing: Timing = Timing(),
-                 margins=None, rate: float = 200.0, max_stretch: int = 10) -> ComCurve:
+                 margins=None, rate: float = 200.0, max_stretch: int = 10,
+                 min_durations=None) -> ComCurve:
     """Polyline c_start -> transition points -> goal, stopping at each transition.
 
     Segment j lies in phase j (both its ends satisfy phase j's constraints, section 5.2).
@@ -209,7 +211,8 @@ def quasi_static(phases, c_start, transitions, goal=None, timing: Timing = Timin
     argument only says some slow enough time law exists, so it is searched, not assumed.
     For this to terminate the transition points need a positive margin (QP (13) with
     `margin` > 0): a COM at rest on the boundary of the static region cannot start moving
-    inward with any finite acceleration.
+    inward with any finite acceleration. `min_durations[j]` (s, optional) is a floor on
+    segment j's duration, e.g. the time a swinging effector needs in the air.
     """
     pts = [np.asarray(c_start, float)] + [t.point for t in transitions]
     if goal is not None:
@@ -218,6 +221,8 @@ def quasi_static(phases, c_start, transitions, goal=None, timing: Timing = Timin
     for j in range(len(pts) - 1):
         a, b = pts[j], pts[j + 1]
         T = timing.duration(float(np.linalg.norm(b - a)), 0.0, 1)
+        if min_durations is not None:
+            T = max(T, float(min_durations[j]))
         piece = segment(a, b, T)
         if margins is not None:
             for _ in range(max_stretch):
@@ -285,24 +290,23 @@ def _sub_curves_inside(K, P, u, sub_points) -> np.ndarray:
     return np.all(sub_points(P, u) @ A.T - b <= KIN_TOL, axis=(1, 2))
 
 
-def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins) -> list[float]:
-    """Normalised switch parameters of a window's curve.
+class SwingInvalid(ValueError):
+    """No swing interval of a window's curve keeps the COM in the swing phase's dynamic
+    equilibrium (eq (1)): the caller repairs the curve (e.g. a quasi-static detour)."""
+
+
+def _candidates(curve: Bezier, phases, w: _Window, K, u):
+    """(break, creation) candidate parameters of a window's curve on the grid u.
 
     Break candidates: u whose sub-curve [0, u] has its control points in K(first) (the
     contact is kept that long); creation candidates: u whose [u, 1] is in K(last). Both
-    sets are exact guarantees, not samples. More contacts never shrink the feasible set
-    of eq (1), so a contact is best kept as long as kinematics allow: break late, create
-    early. Only when an effector must also spend `min_swing` in the air does the choice
-    need the dynamics: then the swing is placed where the curve satisfies eq (1) for the
-    swing phase at most samples.
+    sets are exact guarantees, not samples.
     """
-    u = np.linspace(0.0, 1.0, GRID)
     P = curve.points
-    removal_first = is_removal(phases[w.first], phases[w.first + 1])
     brk = cre = None
     # u = 0 (break at once) and u = 1 (create at the end) hold by the preconditions
     # checked with a looser tolerance (start in K(first), goal in K(last))
-    if removal_first:
+    if is_removal(phases[w.first], phases[w.first + 1]):
         ok = _sub_curves_inside(K[w.first], P, u, prefix_points)
         ok[0] = True
         brk = u[ok]
@@ -310,34 +314,55 @@ def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins) -> 
         ok = _sub_curves_inside(K[w.last], P, u, suffix_points)
         ok[-1] = True
         cre = u[ok]
+    return brk, cre
+
+
+def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins,
+              strict: bool = False) -> tuple[list[float], float]:
+    """Normalised switch parameters of a window's curve, and the factor by which the
+    window must slow down for its swing to fit (1 when it fits as it is).
+
+    More contacts never shrink the feasible set of eq (1), so a contact is best kept as
+    long as kinematics allow: break late, create early. When an effector must also spend
+    `min_swing` in the air, the swing is placed where the curve satisfies eq (1) for the
+    swing phase at every grid sample; when the longest such interval is too short, the
+    window is slowed (a rest-to-rest curve keeps its shape) by the returned factor.
+    With `strict`, raises SwingInvalid when no sample span between a break and a
+    creation candidate is dynamically valid; otherwise the span with the fewest invalid
+    samples is kept, as in the paper.
+    """
+    u = np.linspace(0.0, 1.0, GRID)
+    brk, cre = _candidates(curve, phases, w, K, u)
     if w.last - w.first == 1:
-        return [float(brk.max())] if removal_first else [float(cre.min())]
+        return ([float(brk.max())] if brk is not None else [float(cre.min())]), 1.0
     # in the user's time scale, so that `speed` rescales the motion and nothing else
     delta = min(timing.min_swing / timing.speed / curve.duration, 0.5)
-    tb, tc = float(brk.max()), float(cre.min())
-    if tc - tb >= delta - 1e-12:
-        return [tb, tc]
-    # pairs (tb, tc) with tc - tb >= delta; tb = 0, tc = 1 is always one of them
     B, C = np.meshgrid(brk, cre, indexing="ij")
-    ok = C - B >= delta - 1e-12
     # ties: the shortest swing, centred on the attractors (u = 3/7 and 4/7)
     tie = 1e-3 * (C - B) + 1e-6 * np.abs(0.5 * (B + C) - 0.5)
+    long_enough = C - B >= delta - 1e-12
     if margins is None:
-        score = np.where(ok, tie, np.inf)
-    else:
-        lo, hi = max(tc - delta, 0.0), min(tb + delta, 1.0)
-        sel = (u >= lo - 1e-12) & (u <= hi + 1e-12)
-        ts = u[sel] * curve.duration
-        bad = np.zeros(GRID)
-        m = margins(phases[w.first + 1], curve(ts), curve.acceleration(ts))
-        bad[sel] = m < -MARGIN_TOL
-        csum = np.concatenate([[0.0], np.cumsum(bad)])
-        ib = np.searchsorted(u, B)
-        ic = np.searchsorted(u, C)
-        invalid = csum[ic + 1] - csum[ib]
-        score = np.where(ok, invalid + tie, np.inf)
-    i, k = np.unravel_index(np.argmin(score), score.shape)
-    return [float(B[i, k]), float(C[i, k])]
+        i, k = np.unravel_index(np.argmin(np.where(long_enough, tie, np.inf)), B.shape)
+        return [float(B[i, k]), float(C[i, k])], 1.0
+    ts = u * curve.duration
+    bad = margins(phases[w.first + 1], curve(ts), curve.acceleration(ts)) < -MARGIN_TOL
+    csum = np.concatenate([[0.0], np.cumsum(bad)])
+    invalid = csum[np.searchsorted(u, C) + 1] - csum[np.searchsorted(u, B)]
+    valid = (invalid == 0) & (C > B)
+    if not valid.any() and not strict:
+        # the fewest invalid samples (the paper's 2PAC accepts some invalid frames)
+        i, k = np.unravel_index(np.argmin(np.where(long_enough, invalid + tie, np.inf)), B.shape)
+        return [float(B[i, k]), float(C[i, k])], 1.0
+    if not valid.any():
+        raise SwingInvalid("the COM leaves the swing phase's support wherever the effector "
+                           "could be in the air")
+    if (valid & long_enough).any():
+        i, k = np.unravel_index(np.argmin(np.where(valid & long_enough, tie, np.inf)), B.shape)
+        return [float(B[i, k]), float(C[i, k])], 1.0
+    # the longest valid swing, slowed down to last delta
+    length = np.where(valid, C - B, -np.inf)
+    i, k = np.unravel_index(np.argmax(length), B.shape)
+    return [float(B[i, k]), float(C[i, k])], float(delta / length[i, k])
 
 
 def _junction(curve: Bezier, after: float, nxt: _Window, K_next, timing: Timing,
@@ -363,7 +388,7 @@ def _junction(curve: Bezier, after: float, nxt: _Window, K_next, timing: Timing,
 
 
 def two_pac(phases, c_start, kinematic, transitions, goals=None, timing: Timing = Timing(),
-            margins=None, junction: float = 0.7) -> ComCurve:
+            margins=None, junction: float = 0.7, strict: bool = False) -> ComCurve:
     """2PAC trajectory over a sequence of any length (sections 6.2 and 6.4).
 
     `kinematic` is a list (one Polytope per phase) or a callable phase -> Polytope;
@@ -371,6 +396,7 @@ def two_pac(phases, c_start, kinematic, transitions, goals=None, timing: Timing 
     allowed) is a rest COM for the window ending at phase j, else its last transition
     point. `margins(phase, coms, accs)` (eq (1) robustness, >= 0 valid) lets the switch
     times avoid dynamic violations; `junction` is the preferred u to leave each curve.
+    `strict` (with margins): every swing lies where eq (1) holds, or SwingInvalid.
     """
     phases = tuple(phases)
     K = _kinematic_list(phases, kinematic)
@@ -390,7 +416,16 @@ def two_pac(phases, c_start, kinematic, transitions, goals=None, timing: Timing 
         hull = K[_hull_index(phases, w)]
         if not inside(hull, curve.points, 1e-6).all():
             raise AssertionError("2PAC control point outside the window's kinematic polytope")
-        us = _switches(curve, phases, w, K, timing, margins)
+        us, slow = _switches(curve, phases, w, K, timing, margins, strict)
+        if slow > 1.0 + 1e-9:
+            # a curve from rest to rest keeps its control points when slowed down, so the
+            # kinematic guarantees hold and accelerations only shrink
+            at_rest = np.linalg.norm(state.velocity) + np.linalg.norm(state.acceleration) <= 1e-9
+            if at_rest and slow <= MAX_SLOWDOWN:
+                curve = Bezier(curve.points, curve.duration * slow)
+                us, slow = _switches(curve, phases, w, K, timing, margins, strict)
+            if strict and slow > 1.0 + 1e-6:
+                raise SwingInvalid(f"the valid swing interval is {slow:.1f}x too short")
         switch.extend(t0 + np.array(us) * curve.duration)
         if i + 1 < len(wins):
             u, state, T = _junction(curve, us[-1], wins[i + 1], K[wins[i + 1].first], timing, junction)
@@ -403,13 +438,16 @@ def two_pac(phases, c_start, kinematic, transitions, goals=None, timing: Timing 
 
 def plan(phases, c_start, kinematic, mass: float, mode: str = "2pac", formulation: str = "qp13",
          cost=None, goals=None, timing: Timing = Timing(), dynamics: bool = True,
-         margin: float | None = None, junction: float = 0.7) -> ComCurve:
+         margin: float | None = None, junction: float = 0.7, com_margin: float = 0.0,
+         min_durations=None, strict: bool = False) -> ComCurve:
     """Transition points and COM trajectory for a contact sequence in one call.
 
     `dynamics` lets the switch times (2PAC) or the time law (quasi-static) consult eq (1)
     through `planner.equilibrium.dynamic_margins`. The quasi-static mode asks the
     transitions for a force margin (default 2e-3 of the weight per generator) so that an
-    exact time law exists.
+    exact time law exists. `com_margin` (m) keeps the transition points that deep inside
+    the static regions where reach allows (transition.deep_transition); `min_durations`
+    floors the quasi-static segments' durations.
     """
     from .transition import NEAREST, chain_transitions
 
@@ -423,11 +461,12 @@ def plan(phases, c_start, kinematic, mass: float, mode: str = "2pac", formulatio
             return dynamic_margins(phase, coms, accs, mass)
     if mode == "quasi_static":
         m = 2e-3 if margin is None else margin
-        tr = chain_transitions(phases, c_start, K, mass, formulation, cost or NEAREST, margin=m)
+        tr = chain_transitions(phases, c_start, K, mass, formulation, cost or NEAREST, margin=m,
+                               com_margin=com_margin)
         goal = None if goals is None else goals[-1]
-        return quasi_static(phases, c_start, tr, goal, timing, margins)
+        return quasi_static(phases, c_start, tr, goal, timing, margins, min_durations=min_durations)
     if mode == "2pac":
         tr = chain_transitions(phases, c_start, K, mass, formulation, cost or NEAREST,
-                               margin=margin or 0.0)
-        return two_pac(phases, c_start, K, tr, goals, timing, margins, junction)
+                               margin=margin or 0.0, com_margin=com_margin)
+        return two_pac(phases, c_start, K, tr, goals, timing, margins, junction, strict)
     raise ValueError(f"unknown mode {mode!r} (quasi_static or 2pac)")

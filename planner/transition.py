@@ -81,6 +81,8 @@ class Transition:
     cost: str
     backend: str
     forces: np.ndarray | None = None  # beta of QP (13), in units of the weight m|g|
+    depth: float = float("nan")       # m inside the static region of the phase with fewer
+    #                                   contacts (Euclidean, per facet); nan: not computed
 
     @property
     def quasi_static(self) -> bool:
@@ -204,17 +206,64 @@ def is_removal(before, after) -> bool:
                      f"{sorted(eb)} -> {sorted(ea)}")
 
 
+def region_depth(region, point) -> float:
+    """Euclidean depth (m) of `point` inside a support region (< 0: outside)."""
+    norms = np.linalg.norm(region.A, axis=1)
+    norms[norms == 0.0] = 1.0
+    return float(np.min((region.a - region.A @ np.asarray(point, float)) / norms))
+
+
+def deepest_depth(region, kinematic: Polytope, cap: float = 1.0, backend: str | None = None) -> float:
+    """Largest depth (m) a kinematically feasible COM can reach inside the static region;
+    -inf when the kinematic polytope is empty, < 0 when the two sets do not meet."""
+    from .solvers import solve_lp
+
+    norms = np.linalg.norm(region.A, axis=1)
+    C = np.vstack([np.hstack([region.A, norms[:, None]]),
+                   np.hstack([kinematic.A, np.zeros((kinematic.A.shape[0], 1))])])
+    u = np.concatenate([region.a, kinematic.b])
+    lb = np.array([-INF, -INF, -INF, -cap])
+    ub = np.array([INF, INF, INF, cap])
+    r = solve_lp(np.array([0.0, 0.0, 0.0, -1.0]), C=C, u=u, lb=lb, ub=ub, backend=backend)
+    return float(r.x[3]) if r.ok else -np.inf
+
+
+def deep_transition(region, kinematic: Polytope, c_prev, com_margin: float,
+                    cost: Cost = NEAREST, w: float = W_SLACK,
+                    backend: str | None = None) -> Transition:
+    """QP (6) on the support region shrunk by `com_margin` (m, per facet), so that the
+    transition point has that much room for the COM to move and accelerate (section 4.1's
+    robustness, in metres of COM rather than newtons); when the region within reach is
+    shallower, the deepest point's depth is asked instead (with a hair less, so that the
+    shrunk set keeps an interior for the QP). `depth` reports what was obtained."""
+    norms = np.linalg.norm(region.A, axis=1)
+    best = deepest_depth(region, kinematic, backend=backend)
+    ask = min(com_margin, 0.98 * best) if best > 0.0 else 0.0
+    t = qp6(region.A, region.a - ask * norms, kinematic, c_prev, cost, w, backend)
+    return Transition(t.point, t.slack, t.formulation, t.cost, t.backend,
+                      depth=region_depth(region, t.point))
+
+
 def transition_point(before, after, c_prev, kinematic: Polytope, mass: float,
                      formulation: str = "qp13", cost: Cost = NEAREST, region=None,
-                     w: float = W_SLACK, margin: float = 0.0,
+                     w: float = W_SLACK, margin: float = 0.0, com_margin: float = 0.0,
                      backend: str | None = None) -> Transition:
     """Transition point between phases `before` and `after` (one contact apart).
 
     `kinematic` is the kinematic polytope of the phase with more contacts. The
     equilibrium constraints are those of the phase with fewer contacts: its support
     region for QP (6) (computed if `region` is None), its force equality for QP (13).
+    `com_margin` > 0 (m) keeps the point that deep inside the support region where the
+    region within reach allows it (see deep_transition; QP (6) then, since a depth in
+    metres is a shrunk region, not a force bound).
     """
     fewer = after if is_removal(before, after) else before
+    if com_margin > 0.0:
+        if region is None:
+            from .equilibrium import support_region
+            region = support_region(fewer, mass)
+        if not region.empty:
+            return deep_transition(region, kinematic, c_prev, com_margin, cost, w, backend)
     if formulation == "qp6":
         if region is None:
             from .equilibrium import support_region
@@ -228,7 +277,7 @@ def transition_point(before, after, c_prev, kinematic: Polytope, mass: float,
 
 
 def chain_transitions(phases, c_start, kinematic, mass: float, formulation: str = "qp13",
-                      cost=NEAREST, regions=None, margin: float = 0.0,
+                      cost=NEAREST, regions=None, margin: float = 0.0, com_margin: float = 0.0,
                       backend: str | None = None) -> tuple[Transition, ...]:
     """Transition points of a whole sequence, each nearest (per `cost`) to the previous one.
 
@@ -244,7 +293,7 @@ def chain_transitions(phases, c_start, kinematic, mass: float, formulation: str 
         cj = cost[j] if isinstance(cost, (list, tuple)) else cost
         region = None if regions is None else regions[fewer]
         t = transition_point(before, after, c_prev, kinematic[more], mass, formulation, cj,
-                             region, margin=margin, backend=backend)
+                             region, margin=margin, com_margin=com_margin, backend=backend)
         out.append(t)
         c_prev = t.point
     return tuple(out)

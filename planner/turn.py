@@ -413,24 +413,20 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
     c_goal = _com(ch, q_goal)
     K[0] = _containing(K[0], c0)
     K[-1] = _containing(K[-1], c_goal)
-    try:
-        # Section 6.4.2: the duration also follows the whole-body distance between the start
-        # and goal configurations, weighted by the joints' velocity limits, so that the
-        # whole-body motion can keep up with the COM curve.
-        cfg = ch.config.get("motion", {})
-        joint_time = trajectory.configuration_time(
-            ch.model, q_now, q_goal,
-            joint_share=float(cfg.get("joint_speed_share", trajectory.JOINT_SPEED_SHARE)))
-        timing_law = trajectory.Timing(speed=ctx.options["speed"], configuration_time=joint_time)
-        timing_law = _with_swing_time(timing_law, phases, effector)
-        curve = trajectory.plan(phases, c0, K, ch.mass, mode="2pac",
-                                goals=[None] * (len(phases) - 1) + [c_goal], timing=timing_law)
-    except (ValueError, AssertionError) as exc:
-        timing["transition"] += _ms(t1)
-        return _Move(False, f"no COM trajectory: {exc}", None)
-    if len(phases) == 2 and len(phases[1]) > len(phases[0]):
-        curve = _with_flight_time(curve, ch, q_now, phases[1].contact(effector), timing_law)
+    # Section 6.4.2: the duration also follows the whole-body distance between the start
+    # and goal configurations, weighted by the joints' velocity limits, so that the
+    # whole-body motion can keep up with the COM curve.
+    cfg = ch.config.get("motion", {})
+    joint_time = trajectory.configuration_time(
+        ch.model, q_now, q_goal,
+        joint_share=float(cfg.get("joint_speed_share", trajectory.JOINT_SPEED_SHARE)))
+    timing_law = trajectory.Timing(speed=ctx.options["speed"], configuration_time=joint_time)
+    timing_law = _with_swing_time(timing_law, phases, effector)
+    goals = [None] * (len(phases) - 1) + [c_goal]
+    curve, why = com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now)
     timing["transition"] += _ms(t1)
+    if curve is None:
+        return _Move(False, why, None)
 
     t2 = time.perf_counter()
     request = MotionRequest(character=ch.name, q_start=q_now, curve=curve, q_goal=q_goal,
@@ -459,6 +455,8 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
             break
         if len(phases) == 2 and len(phases[1]) > len(phases[0]):
             rebuilt = _with_flight_time(rebuilt, ch, q_now, phases[1].contact(effector), timing_law)
+        if not validation.validate(rebuilt, ch.mass).valid.all():
+            break      # the remedy must not trade tracking for a swing out of balance
         t2 = time.perf_counter()
         retry = generate_motion(dataclasses.replace(request, curve=rebuilt), scene=ctx.scene)
         timing["ik"] += _ms(t2)
@@ -469,9 +467,19 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
 
     t3 = time.perf_counter()
     val = validation.validate(curve, ch.mass)
+    frames = validation.validate_motion(motion.times, motion.com, motion.contacts, phases, ch.mass)
     timing["validation"] += _ms(t3)
+    fs = frames.summary()
     qf = motion.quality
     figures = {"dynamic_validity": float(val.ratio),
+               "frames_valid": fs["frames_valid"],
+               "swing_frames_valid": fs["swing_frames_valid"],
+               "invalid_frames": fs["invalid_frames"],
+               "worst_frame_margin": fs["worst_margin"],
+               "worst_frame_outside": fs["worst_outside"],
+               "worst_frame_time": fs["worst_time"],
+               "min_transition_depth": float(min([t.depth for t in curve.transitions] or [math.inf])),
+               "com_curve": curve.mode,
                "min_distance_other": qf["min_distance_other"],
                "min_distance_mat": qf["min_distance_mat"],
                "min_distance_self": qf["min_distance_self"],
@@ -485,7 +493,9 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
                "duration": float(curve.duration)}
     figures = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in figures.items()}
     record = {"phases": [_phase_json(p) for p in phases],
-              "transitions": [{"point": t.point.tolist(), "slack": float(t.slack)} for t in curve.transitions],
+              "transitions": [{"point": t.point.tolist(), "slack": float(t.slack),
+                               "depth": None if not math.isfinite(t.depth) else float(t.depth)}
+                              for t in curve.transitions],
               "com_curve": {"pieces": [{"control_points": p.points.tolist(), "duration": float(p.duration)}
                                        for p in curve.pieces],
                             "switch_times": np.asarray(curve.switch_times).tolist()},
@@ -496,6 +506,60 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
                          "contacts": [list(c) for c in motion.contacts]},
               "validation": figures}
     return _Move(True, None, record)
+
+
+# m of COM a transition point keeps inside the static region of the phase with fewer
+# contacts, unless a character's [transition] table sets its own com_margin.
+COM_MARGIN = 0.03
+
+
+def com_margin(ch) -> float:
+    return float(ch.config.get("transition", {}).get("com_margin", COM_MARGIN))
+
+
+def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now):
+    """(curve, None) or (None, why): the move's COM curve, in dynamic equilibrium (eq (1))
+    at every sample for the contacts active there.
+
+    2PAC first, its transition points `com_margin` deep in their static regions and the
+    swing placed where the curve keeps eq (1) (trajectory.two_pac, strict). When the 2PAC
+    curve passes too far from its attractors for any swing to be valid, the quasi-static
+    detour of section 5.2: the COM goes to the first transition point, stops, the effector
+    lifts, the COM moves to the second point while it is in the air (both points are deep
+    in the swing phase's convex static region, so the segment is too), then on to the goal.
+    """
+    from planner import trajectory, validation
+
+    margin = com_margin(ch)
+    creation = len(phases) == 2 and len(phases[1]) > len(phases[0])
+
+    def finish(curve):
+        if creation:
+            curve = _with_flight_time(curve, ch, q_now, phases[1].contact(effector), timing_law)
+        return curve if validation.validate(curve, ch.mass).valid.all() else None
+
+    try:
+        curve = finish(trajectory.plan(phases, c0, K, ch.mass, mode="2pac", goals=goals,
+                                       timing=timing_law, com_margin=margin, strict=True))
+        if curve is not None:
+            return curve, None
+    except trajectory.SwingInvalid:
+        pass
+    except (ValueError, AssertionError) as exc:
+        return None, f"no COM trajectory: {exc}"
+    segments = len(phases)
+    detour_law = dataclasses.replace(timing_law, configuration_time=timing_law.configuration_time / segments)
+    floors = [0.0] * segments
+    if len(phases) == 3:
+        floors[1] = timing_law.min_swing / timing_law.speed
+    try:
+        curve = finish(trajectory.plan(phases, c0, K, ch.mass, mode="quasi_static", goals=goals,
+                                       timing=detour_law, com_margin=margin, min_durations=floors))
+    except (ValueError, AssertionError) as exc:
+        return None, f"no COM trajectory: {exc}"
+    if curve is None:
+        return None, "no COM trajectory in dynamic equilibrium while the limb is in the air"
+    return curve, None
 
 
 # Shares of the way from each transition point to the centre of its feasible set, one

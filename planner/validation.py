@@ -75,3 +75,102 @@ def validate(curve, mass: float, rate: float = 200.0, tol: float = TOL,
         sel = idx == j
         m[sel] = margins(curve.phases[j], coms[sel], accs[sel])
     return Validation(ts, idx, m, m >= -tol)
+
+
+@dataclass(frozen=True, eq=False)
+class FrameValidation:
+    """Eq (1) on every frame of a whole-body motion: its own COM (from the posture), the
+    COM acceleration by finite differences over the frame times, the frame's contacts."""
+
+    times: np.ndarray
+    margins: np.ndarray      # robustness in units of m|g| (< -tol: violated)
+    outside: np.ndarray      # m the COM lies outside the frame's static region (<= 0 inside)
+    valid: np.ndarray
+    swing: np.ndarray        # a limb in the air (fewer contacts than at the start or end)
+
+    @property
+    def ratio(self) -> float:
+        return float(self.valid.mean()) if self.valid.size else 1.0
+
+    @property
+    def swing_ratio(self) -> float:
+        return float(self.valid[self.swing].mean()) if self.swing.any() else 1.0
+
+    @property
+    def worst(self) -> int:
+        """Index of the worst frame (lowest margin)."""
+        return int(np.argmin(self.margins)) if self.margins.size else 0
+
+    def summary(self) -> dict:
+        k = self.worst
+        return {"frames_valid": self.ratio, "swing_frames_valid": self.swing_ratio,
+                "invalid_frames": int((~self.valid).sum()),
+                "worst_margin": float(self.margins[k]) if self.margins.size else 0.0,
+                "worst_outside": float(max(self.outside.max(), 0.0)) if self.outside.size else 0.0,
+                "worst_time": float(self.times[k]) if self.times.size else 0.0}
+
+
+def finite_difference_accelerations(times, x) -> np.ndarray:
+    """Second derivative of samples x (n, d) over increasing times; the end frames take
+    their neighbour's value."""
+    x = np.asarray(x, float)
+    t = np.asarray(times, float)
+    out = np.zeros_like(x)
+    if t.size < 3:
+        return out
+    h1 = (t[1:-1] - t[:-2])[:, None]
+    h2 = (t[2:] - t[1:-1])[:, None]
+    out[1:-1] = 2.0 * ((x[2:] - x[1:-1]) / h2 - (x[1:-1] - x[:-2]) / h1) / (h1 + h2)
+    out[0], out[-1] = out[1], out[-2]
+    return out
+
+
+def validate_motion(times, coms, frame_contacts, phases, mass: float, tol: float = TOL,
+                    margins=None) -> FrameValidation:
+    """Check eq (1) on each frame of a motion.
+
+    `frame_contacts[k]`: the effectors in contact at frame k; `phases`: the move's
+    contact phases in order, whose contacts those are (frames go through the phases in
+    order: a frame takes the current phase, or the next one with exactly its effectors,
+    since a moved effector makes two phases with the same effectors). `margins` as in
+    `validate`.
+    """
+    from .equilibrium import support_region
+    from .transition import region_depth
+
+    if margins is None:
+        from .equilibrium import dynamic_margins
+
+        def margins(phase, c, a):
+            return dynamic_margins(phase, c, a, mass)
+    times = np.asarray(times, float)
+    coms = np.asarray(coms, float).reshape(-1, 3)
+    accs = finite_difference_accelerations(times, coms)
+    keys = [frozenset(c) for c in frame_contacts]
+    index = _phase_of_frames(keys, phases)
+    m = np.empty(times.size)
+    outside = np.zeros(times.size)
+    for j in np.unique(index):
+        sel = index == j
+        phase = phases[j]
+        m[sel] = margins(phase, coms[sel], accs[sel])
+        bad = sel & (m < -tol)
+        if bad.any():
+            region = support_region(phase, mass)
+            outside[bad] = [-region_depth(region, c) for c in coms[bad]]
+    most = max(len(keys[0]), len(keys[-1])) if keys else 0
+    swing = np.array([len(k) < most for k in keys], bool)
+    return FrameValidation(times, m, outside, m >= -tol, swing)
+
+
+def _phase_of_frames(keys, phases) -> np.ndarray:
+    out = np.empty(len(keys), int)
+    j = 0
+    for k, key in enumerate(keys):
+        if key != frozenset(phases[j].effectors):
+            nxt = next((i for i in range(j + 1, len(phases)) if frozenset(phases[i].effectors) == key), None)
+            if nxt is None:
+                raise ValueError(f"frame {k}: no later phase of the move has exactly the contacts {sorted(key)}")
+            j = nxt
+        out[k] = j
+    return out
