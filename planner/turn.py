@@ -568,8 +568,8 @@ FALSE_POSITIVE_SHARES = (0.5, 1.0)
 
 
 def _toward_centres(curve, K, mass, share):
-    """The curve's transition points moved `share` of the way toward the deepest point of
-    the set each must lie in: the static region of the phase with fewer contacts and the
+    """The curve's transition points moved `share` of the way (horizontally) toward the
+    deepest point of the set each must lie in: the static region of the phase with fewer contacts and the
     kinematic polytopes of the two phases it joins.  None when a set is empty."""
     from planner.equilibrium import support_region
     from planner.polytopes import Polytope
@@ -585,7 +585,13 @@ def _toward_centres(curve, K, mass, share):
         depth, centre = cplan.intersection_depth(region, both)
         if centre is None or depth < 0.0:
             return None
-        out.append(t.point + share * (centre - t.point))
+        # toward the centre in the horizontal plane only: the deepest point of the
+        # kinematic polytopes lies far below standing height (measured: z = 0 to 0.43 m
+        # for Talos), a detour the whole body cannot follow, and balance only asks for
+        # the horizontal position
+        step = share * (centre - t.point)
+        step[2] = 0.0
+        out.append(t.point + step)
     return np.array(out)
 
 
