@@ -470,6 +470,9 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
     frames = validation.validate_motion(motion.times, motion.com, motion.contacts, phases, ch.mass)
     timing["validation"] += _ms(t3)
     fs = frames.summary()
+    why = _balance_fault(frames, fs)
+    if why is not None:
+        return _Move(False, why, None)
     qf = motion.quality
     figures = {"dynamic_validity": float(val.ratio),
                "frames_valid": fs["frames_valid"],
@@ -506,6 +509,27 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
                          "contacts": [list(c) for c in motion.contacts]},
               "validation": figures}
     return _Move(True, None, record)
+
+
+# Acceptance of the whole-body motion's physics (eq (1) on its own frames): no frame whose
+# COM is outside the static region of its contacts (beyond round-off and the IK's COM
+# tracking), and at most this share of frames whose acceleration alone breaks eq (1)
+# (finite differences of a 50 Hz IK posture; the COM curve itself is checked exact).
+MAX_OUTSIDE = 1e-3            # m
+MAX_INVALID_SHARE = 0.05
+
+
+def _balance_fault(frames, fs) -> str | None:
+    """Why the motion's own frames are not physically valid enough to play, or None."""
+    if fs["worst_outside"] > MAX_OUTSIDE:
+        k = int(np.argmax(frames.outside))
+        where = "while the limb is in the air" if frames.swing[k] else "with every contact held"
+        return (f"the body's COM leaves its support by {1000 * fs['worst_outside']:.0f} mm "
+                f"{where} (t = {frames.times[k]:.2f} s)")
+    if 1.0 - fs["frames_valid"] > MAX_INVALID_SHARE:
+        return (f"the motion is out of dynamic balance on {fs['invalid_frames']} frames "
+                f"(worst at t = {fs['worst_time']:.2f} s)")
+    return None
 
 
 # m of COM a transition point keeps inside the static region of the phase with fewer

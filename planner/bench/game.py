@@ -6,7 +6,14 @@ Figures:
 - spins.valid (%): draws answered with a valid move, over all draws (respins included);
 - game.turns_before_fall: median over games of the turns played before the first fall; a
   game still standing when its turn cap or the time budget stops it counts the turns it
-  played (a lower bound, reported as `censored`).
+  played (a lower bound, reported as `censored`);
+- physics of every played move, recomputed frame by frame from the move records by the
+  independent check of planner.bench.physics (whole-body COM of the recorded q, finite
+  differences, its own force LP): game.frames_valid, game.swing_frames_valid,
+  game.moves_fully_valid (%), game.max_foot_penetration (mm, any body into the mat),
+  game.max_joint_speed_ratio, game.max_joint_accel (rad/s^2), game.max_com_accel (m/s^2),
+  each also per character; game.transition_depth.p10 (mm inside the static region, 10th
+  percentile of the transition points the played moves went through).
 
 Games run seeds 0, 1, 2, ... up to MAX_TURNS turns each, within a wall-clock budget that
 keeps the section under 3 minutes on a loaded machine.
@@ -18,6 +25,7 @@ import time
 
 from planner import game
 from planner.bench import figure
+from planner.bench.physics import check_move, summarise
 
 MAX_TURNS = 30
 BUDGET_S = 150.0      # stop starting turns after this
@@ -36,6 +44,7 @@ def play_games(players=("talos", "hyq"), budget_s: float = BUDGET_S, max_games: 
                max_turns: int = MAX_TURNS, options: dict | None = None):
     t_start = time.perf_counter()
     turn_ms, draws, valid, lengths, censored = [], 0, 0, [], 0
+    checks, depths = {}, []
     for seed in range(max_games):
         if time.perf_counter() - t_start > budget_s:
             break
@@ -51,10 +60,34 @@ def play_games(players=("talos", "hyq"), budget_s: float = BUDGET_S, max_games: 
                 fell = True
                 break
             played += 1
+            checks.setdefault(record["character"], []).append(check_move(record, record["character"]))
+            depths += [t["depth"] for t in record["transitions"] if t.get("depth") is not None]
         lengths.append(played)
         censored += not fell
     return {"turn_ms": sorted(turn_ms), "draws": draws, "valid": valid, "lengths": lengths,
-            "censored": censored, "seconds": time.perf_counter() - t_start}
+            "censored": censored, "seconds": time.perf_counter() - t_start,
+            "checks": checks, "depths": sorted(depths)}
+
+
+PHYSICS = (("frames_valid", "%", ">= 99"), ("swing_frames_valid", "%", ">= 99"),
+           ("moves_fully_valid", "%", ">= 95"), ("max_penetration_mm", "mm", "<= 2"),
+           ("max_joint_speed_ratio", "", "<= 0.9"), ("max_joint_accel", "rad/s^2", "<= 40"),
+           ("max_com_accel", "m/s^2", "<= 5"))
+NAMES = {"max_penetration_mm": "max_foot_penetration"}
+
+
+def physics_figures(r):
+    groups = dict(r["checks"])
+    groups["all"] = [c for cs in r["checks"].values() for c in cs]
+    for who, checks in groups.items():
+        s = summarise(checks)
+        for key, unit, target in PHYSICS:
+            name = "game." + NAMES.get(key, key) + ("" if who == "all" else f".{who}")
+            yield figure(name, round(s[key], 3), unit, target=target, moves=s["moves"],
+                         frames=s["frames"], source="the bench games' played moves, independent check")
+    d = r["depths"]
+    yield figure("game.transition_depth.p10", round(1000.0 * _percentile(d, 0.1), 1), "mm",
+                 target="report", points=len(d))
 
 
 def run():
@@ -67,3 +100,4 @@ def run():
     yield figure("game.turns_before_fall", statistics.median(r["lengths"]) if r["lengths"] else float("nan"),
                  "turns", games=len(r["lengths"]), censored=r["censored"], lengths=r["lengths"],
                  cap=MAX_TURNS)
+    yield from physics_figures(r)

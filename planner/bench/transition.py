@@ -254,6 +254,8 @@ def _validity_figures():
         yield figure(f"validity.{name}", round(100.0 * valid / total, 2), "%", baseline="paper twister",
                      baseline_value=PAPER_TWISTER_PCT, target=">= 95", moves=MOVES,
                      moves_fully_valid=int(sum(r == 1.0 for r in worst)), restarts=p.resets,
+                     source="this section's random Twister-like moves, COM curve only; the game's "
+                            "own moves, frame by frame, are section game's game.frames_valid",
                      seconds=round(time.perf_counter() - t0, 1))
 
 
