@@ -63,6 +63,21 @@ class IKSettings:
     base_rotation_step: float = 0.03   # rad: bound of the base rotation per iteration
     com_tolerance: float = 2e-3        # m (the motion checks allow 1 cm)
     effector_tolerance: float = 1e-3   # m (touch-down checks allow 5 mm)
+    # Smoothness of the per-frame IK (FrameIK). Off by default (the values below reproduce
+    # the unbounded IK) until the plans are trackable with them: with joint accelerations
+    # bounded at 38 rad/s^2, swings of 0.13 s (tests/test_motion step_move, default Timing)
+    # cannot follow their curve, and holding free arms (w_free_posture 1) loses COM tracking
+    # where the 2PAC curve is reachable only by moving them. Measured settings that meet
+    # the smoothness targets: frame_com_tolerance 1e-3, velocity_share 0.88,
+    # max_joint_acceleration 38, max_com_acceleration 4.5, w_free_posture 0.03.
+    # Frames whose Newton iterations stop anywhere within a 2 mm COM tolerance make the
+    # COM jitter by millimetres from frame to frame, i.e. finite-difference accelerations
+    # of several m/s^2 at 50 Hz; the COM box bounds them outright.
+    frame_com_tolerance: float = 2e-3  # m: COM tolerance of the per-frame Newton iterations
+    velocity_share: float = 1.0        # joint speeds at most this share of the URDF limits
+    max_joint_acceleration: float = math.inf   # rad/s^2: bound on a frame's change of joint speed
+    max_com_acceleration: float = math.inf     # m/s^2: bound on the COM's (inequality, may give way)
+    w_free_posture: float = 1e-3       # limbs neither in contact nor swinging: posture weight
 
     @classmethod
     def for_character(cls, character) -> "IKSettings":
@@ -384,22 +399,45 @@ def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
     return StepResult(dq, status)
 
 
+def _braking(a, room):
+    """Largest frame displacement D with D + D^2 / (2 a) <= room (see joint_bounds)."""
+    return a * (np.sqrt(1.0 + 2.0 * np.maximum(room, 0.0) / a) - 1.0)
+
+
 def joint_bounds(kin: Kinematics, q, step: float | None, limit_margin: float,
-                 velocity=None, offset=None):
-    """Bounds on x: joint limits, and either a trust region `step` or per-frame velocity."""
+                 velocity=None, offset=None, previous=None, accel=None):
+    """Bounds on x: joint limits, and either a trust region `step` or per-frame velocity.
+
+    With `previous` (the last frame's displacement over x) and `accel` (how much a joint's
+    displacement may change from one frame to the next, rad), the frame's displacement stays
+    within `accel` of the previous one: bounded joint accelerations. Joints then also slow
+    down ahead of their limits, so that a limit never demands a stop in one frame."""
     n = kin.n
     lb = np.full(n, -1e20)
     ub = np.full(n, 1e20)
     if step is not None:
         lb[:] = -step
         ub[:] = step
+    off = np.zeros(n) if offset is None else offset
+    x = kin.lim_x
     if velocity is not None:
-        off = np.zeros(n) if offset is None else offset
-        lb[kin.lim_x] = np.maximum(lb[kin.lim_x], -velocity - off[kin.lim_x])
-        ub[kin.lim_x] = np.minimum(ub[kin.lim_x], velocity - off[kin.lim_x])
+        lb[x] = np.maximum(lb[x], -velocity - off[x])
+        ub[x] = np.minimum(ub[x], velocity - off[x])
     qj = q[kin.lim_q]
-    lb[kin.lim_x] = np.maximum(lb[kin.lim_x], kin.lower + limit_margin - qj)
-    ub[kin.lim_x] = np.minimum(ub[kin.lim_x], kin.upper - limit_margin - qj)
+    lo = kin.lower + limit_margin - qj
+    hi = kin.upper - limit_margin - qj
+    if previous is not None and accel is not None:
+        prev = previous[x]
+        lb[x] = np.maximum(lb[x], prev - accel - off[x])
+        ub[x] = np.minimum(ub[x], prev + accel - off[x])
+        # braking distance: after a frame's displacement D, the next ones D - a, D - 2a, ...
+        # cover at most D^2 / (2a) before stopping; keep D + D^2 / (2a) within the room
+        # left from where the frame started
+        lb[x] = np.maximum(lb[x], -_braking(accel, -lo - off[x]) - off[x])
+        ub[x] = np.minimum(ub[x], _braking(accel, hi + off[x]) - off[x])
+    # the position limits win over the velocity and acceleration bounds
+    lb[x] = np.clip(lb[x], lo, np.maximum(hi, lo))
+    ub[x] = np.clip(ub[x], lo, np.maximum(hi, lo))
     lb = np.minimum(lb, ub)
     return lb, ub
 
@@ -642,6 +680,15 @@ def _check_posture(scene, kin, q, specs, contacts, com_target, rows, com_tol, co
 
 # ---------------------------------------------------------------------------- frames
 
+def _com_box(center, radius: float):
+    """Rows (A, b) of A com <= b: the COM within a box inscribed in the sphere of `radius`
+    about `center` (where constant velocity would take it, give or take one frame's bounded
+    acceleration): an acceleration bound on the norm, not on each axis."""
+    A = np.vstack([np.eye(3), -np.eye(3)])
+    h = radius / math.sqrt(3.0)
+    return A, np.concatenate([center + h, h - center])
+
+
 @dataclass
 class FrameResult:
     q: np.ndarray
@@ -668,6 +715,7 @@ class FrameIK:
         self.qp_status = {"optimal": 0, "relaxed": 0, "failed": 0}
         self._poses = None               # body poses at the end of the previous frame
         self._reach = None               # how far each body moved during it
+        self._last = None                # (q, displacement over x, COM displacement) of it
 
     def step(self, q_prev, contacts, com_ref, effector_targets=(), q_post=None, w_post=None,
              exempt=None, query=None) -> FrameResult:
@@ -687,6 +735,13 @@ class FrameIK:
             kin.compute(q)
         status = "optimal"
         offset = np.zeros(kin.n)
+        previous, com_step = self._previous(q_prev)
+        com_start = kin.com.copy()
+        # (an infinite setting turns a bound off)
+        accel = s.max_joint_acceleration * self.dt ** 2
+        accel = accel if math.isfinite(accel) else None
+        com_box = _com_box(com_start + com_step, s.max_com_acceleration * self.dt ** 2) \
+            if math.isfinite(s.max_com_acceleration) else None
         # Bodies may move this frame about as far as they did in the last one: widen their
         # pairs' margins by that, so a fast limb is constrained before it is
         # within reach of what it would hit.
@@ -701,12 +756,13 @@ class FrameIK:
             # linearisation missed. Bounding them keeps them from chasing a changing set of
             # active collision constraints back and forth (which loosens the contacts).
             lb, ub = joint_bounds(kin, q, None if k == 1 else s.correction_step, s.limit_margin,
-                                  velocity=kin.vmax * self.dt, offset=offset)
+                                  velocity=s.velocity_share * kin.vmax * self.dt, offset=offset,
+                                  previous=previous, accel=accel)
             # The base has no velocity limit, and its rotation has the longest lever arms:
             # bound it per iteration so that the linearisation stays faithful.
             lb[3:6] = np.maximum(lb[3:6], -s.base_rotation_step)
             ub[3:6] = np.minimum(ub[3:6], s.base_rotation_step)
-            res = solve_step(kin, contacts=contacts, com_target=com_ref,
+            res = solve_step(kin, contacts=contacts, com_target=com_ref, com_rows=com_box,
                              effector_targets=effector_targets, q_post=q_post, w_post=w_post,
                              settings=s, collision=(G, h), lb=lb, ub=ub, damping_offset=offset)
             self.qp_status[res.status] += 1
@@ -724,23 +780,34 @@ class FrameIK:
             # the damper pushes it back out.
             query = self.scene.query(kin.ws, s.influence, exempt=exempt, minimum=True,
                                      reach=reach)
-            if not self._needs_more(kin, contacts, com_ref, effector_targets) and \
+            if not self._needs_more(kin, contacts, com_ref, effector_targets, com_box) and \
                     min(query.minimum.values()) >= 0.0:
                 break
         self.iterations += k
+        self._last = (q, offset, kin.com - com_start)
         poses = kin.ws.body_poses
         if self._poses is not None:
             self._reach = body_displacements(self.scene, self._poses, poses)
         self._poses = poses.copy()
         return FrameResult(q, status, k, kin.com, query)
 
-    def _needs_more(self, kin, contacts, com_ref, targets) -> bool:
+    def _previous(self, q_prev):
+        """(displacement over x, COM displacement) of the frame that ended at q_prev; at
+        rest (zeros) when q_prev is not where the last step ended (a new motion)."""
+        if self._last is None or not np.array_equal(self._last[0], q_prev):
+            return np.zeros(self.kin.n), np.zeros(3)
+        return self._last[1], self._last[2]
+
+    def _needs_more(self, kin, contacts, com_ref, targets, com_box=None) -> bool:
         s = self.settings
         d = kin.data
         for spec, c in contacts:
             if contact_error(kin.model, d, spec, c) > s.contact_tolerance:
                 return True
-        if com_ref is not None and np.linalg.norm(kin.com - com_ref) > s.com_tolerance:
+        if com_ref is not None and np.linalg.norm(kin.com - com_ref) > s.frame_com_tolerance:
+            return True
+        # the COM box is linearised: iterate when the true COM came out of it
+        if com_box is not None and np.max(com_box[0] @ kin.com - com_box[1]) > 1e-5:
             return True
         for spec, M in targets:
             if np.linalg.norm(d.oMf[spec.frame_id].translation - M.translation) > s.effector_tolerance:

@@ -440,9 +440,17 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         goal_data = model.createData()
         pin.framesForwardKinematics(model, goal_data, q_goal)
 
-    w_post = None
     from .ik import posture_weights
-    w_post = posture_weights(kin, ik.settings)
+    weights = {}          # posture weights per set of free limbs
+
+    def posture_weights_for(free):
+        # Limbs neither in contact nor swinging to a contact are held toward the posture
+        # reference: with the bare regularisation the COM task, which costs nothing to move
+        # a light limb, flings a free arm overhead to shift the COM by a few millimetres.
+        if free not in weights:
+            weights[free] = posture_weights(kin, ik.settings, keep=free,
+                                            w_keep=ik.settings.w_free_posture)
+        return weights[free]
 
     curves: dict[int, SwingCurve] = {}
     shapes = {}
@@ -478,6 +486,9 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
             if cv.height_at(min(t, cv.t1)) < opts.touch_zone:
                 exempt_effectors.add(sw.effector)
         exempt = scene.exempt_mask(sorted(exempt_effectors))
+        swinging = {sp.name for sp, _ in targets}
+        w_post = posture_weights_for(tuple(e for e in ch.effector_names
+                                           if e not in in_contact and e not in swinging))
         c_ref = com_at(t)
         t_post = 0.0 if duration <= 0 else _smoothstep(t / duration)
         q_post = pin.interpolate(model, q0, q_goal, t_post) if q_goal is not None else None
