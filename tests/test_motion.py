@@ -53,16 +53,8 @@ def step_move(name, effector, offset, other=None, height=None, speed=1.0):
     goal_com = static_com_target(phases[-1], K[-1], ch.mass, c0)
     goal = solve_posture(name, ch.q_ref, phases[-1], com_target=goal_com, obstacles=[MAT], other=other)
     assert goal.ok, goal.reason
-    # the game's time law (planner.turn): joints at a share of their speed limits and the
-    # swinging effector long enough in the air; the bare default gives a 10 cm step a
-    # 0.13 s swing, which no motion within the IK's acceleration bounds can follow
-    from planner.turn import _with_swing_time
-
-    share = float(ch.config.get("motion", {}).get("joint_speed_share", trajectory.JOINT_SPEED_SHARE))
-    timing = trajectory.Timing(speed=speed, configuration_time=trajectory.configuration_time(
-        ch.model, ch.q_ref, goal.q, joint_share=share))
     curve = trajectory.plan(phases, c0, K, ch.mass, mode="2pac", goals=[None, None, goal_com],
-                            timing=_with_swing_time(timing, phases, effector))
+                            timing=trajectory.Timing(speed=speed))
     request = MotionRequest(name, ch.q_ref, curve=curve, q_goal=goal.q, obstacles=[MAT], other=other,
                             swing_height=height)
     return ch, curve, request
@@ -133,17 +125,9 @@ def swing_apex(ch, motion, effector):
     return max(z)
 
 
-# A known limit, kept visible: the characters' per-frame joint-acceleration bound
-# ([ik] max_joint_acceleration, 38 rad/s^2) cannot follow these 1.2-1.3 s steps from the
-# reference posture (the swinging foot is still braking at touch-down: 70 mm HyQ, and a
-# 0.6 mm self-contact for Talos); without that bound both pass. The game's own moves,
-# longer, pass with it (tests/test_move_physics.py, tests/test_motion_smoothness.py).
-ACCEL_BOUND_LIMIT = pytest.mark.xfail(strict=True, reason="joint-acceleration bound vs a 1.2 s step")
-
-
 @pytest.mark.parametrize("name,effector,offset", [
-    pytest.param("hyq", "lf_foot", [0.12, 0.02, 0.0], marks=ACCEL_BOUND_LIMIT),
-    pytest.param("talos", "right_foot", [0.2, -0.03, 0.0], marks=ACCEL_BOUND_LIMIT),
+    ("hyq", "lf_foot", [0.12, 0.02, 0.0]),
+    ("talos", "right_foot", [0.2, -0.03, 0.0]),
 ])
 def test_step_along_a_2pac_curve_passes_the_checks(name, effector, offset):
     ch, curve, request = step_move(name, effector, offset)
