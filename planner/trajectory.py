@@ -362,7 +362,12 @@ def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins,
     # the longest valid swing, slowed down to last delta
     length = np.where(valid, C - B, -np.inf)
     i, k = np.unravel_index(np.argmax(length), B.shape)
-    return [float(B[i, k]), float(C[i, k])], float(delta / length[i, k])
+    slow = float(delta / length[i, k])
+    if slow > MAX_SLOWDOWN and not strict:
+        # too short to slow down for: the paper's choice, fewest invalid samples
+        i, k = np.unravel_index(np.argmin(np.where(long_enough, invalid + tie, np.inf)), B.shape)
+        return [float(B[i, k]), float(C[i, k])], 1.0
+    return [float(B[i, k]), float(C[i, k])], slow
 
 
 def _junction(curve: Bezier, after: float, nxt: _Window, K_next, timing: Timing,

@@ -554,8 +554,10 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now):
     """
     from planner import trajectory, validation
 
-    margin = com_margin(ch)
     creation = len(phases) == 2 and len(phases[1]) > len(phases[0])
+    # a free hand lands late, on a target whose COM the stance holds alone (plan_targets):
+    # its curve stays in the stance's region by the convex hull, so no point needs depth
+    margin = 0.0 if creation else com_margin(ch)
 
     def finish(curve):
         if creation:
@@ -592,8 +594,8 @@ FALSE_POSITIVE_SHARES = (0.5, 1.0)
 
 
 def _toward_centres(curve, K, mass, share):
-    """The curve's transition points moved `share` of the way (horizontally) toward the
-    deepest point of the set each must lie in: the static region of the phase with fewer contacts and the
+    """The curve's transition points moved `share` of the way toward the deepest point of
+    the set each must lie in: the static region of the phase with fewer contacts and the
     kinematic polytopes of the two phases it joins.  None when a set is empty."""
     from planner.equilibrium import support_region
     from planner.polytopes import Polytope
@@ -609,13 +611,7 @@ def _toward_centres(curve, K, mass, share):
         depth, centre = cplan.intersection_depth(region, both)
         if centre is None or depth < 0.0:
             return None
-        # toward the centre in the horizontal plane only: the deepest point of the
-        # kinematic polytopes lies far below standing height (measured: z = 0 to 0.43 m
-        # for Talos), a detour the whole body cannot follow, and balance only asks for
-        # the horizontal position
-        step = share * (centre - t.point)
-        step[2] = 0.0
-        out.append(t.point + step)
+        out.append(t.point + share * (centre - t.point))
     return np.array(out)
 
 
