@@ -62,6 +62,7 @@ class IKSettings:
     correction_step: float = 0.03      # rad (m for the base): bound of the Newton corrections
     base_rotation_step: float = 0.03   # rad: bound of the base rotation per iteration
     com_tolerance: float = 2e-3        # m (the motion checks allow 1 cm)
+    com_vertical_share: float = 1.0    # weight of the COM task's vertical row, share of w_com
     effector_tolerance: float = 1e-3   # m (touch-down checks allow 5 mm)
     # Smoothness of the per-frame IK (FrameIK). Off by default (the values below reproduce
     # the unbounded IK) until the plans are trackable with them: with joint accelerations
@@ -304,8 +305,11 @@ class Kinematics:
 def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
                effector_targets=(), q_post=None, w_post=None, settings: IKSettings,
                collision=None, lb=None, ub=None, damping_offset=None,
-               far=()) -> StepResult:
+               far=(), com_vertical_share: float = 1.0) -> StepResult:
     """One linearised QP at kin.q. Returns dq over the full velocity vector (nv).
+
+    `com_vertical_share` weighs the COM task's vertical row (the per-frame IK tracks the
+    COM height more loosely than its horizontal position; a posture target keeps it whole).
 
     Contacts of effectors in `far` are heavy tasks rather than equalities: a hand still
     70 cm from the mat is pulled toward it without loosening the feet, which stay exact."""
@@ -341,7 +345,8 @@ def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
     b = np.concatenate(ec) if ec else np.zeros(0)
 
     if com_target is not None:
-        add(kin.Jcom, np.asarray(com_target, float) - kin.com, s.w_com)
+        add(kin.Jcom, np.asarray(com_target, float) - kin.com,
+            s.w_com * np.array([1.0, 1.0, com_vertical_share]))
     for spec, placement in effector_targets:
         J, e = kin.frame_task(spec, placement, spec.is_surface)
         w = s.w_effector if not spec.is_surface else \
@@ -764,7 +769,8 @@ class FrameIK:
             ub[3:6] = np.minimum(ub[3:6], s.base_rotation_step)
             res = solve_step(kin, contacts=contacts, com_target=com_ref, com_rows=com_box,
                              effector_targets=effector_targets, q_post=q_post, w_post=w_post,
-                             settings=s, collision=(G, h), lb=lb, ub=ub, damping_offset=offset)
+                             settings=s, collision=(G, h), lb=lb, ub=ub, damping_offset=offset,
+                             com_vertical_share=s.com_vertical_share)
             self.qp_status[res.status] += 1
             if res.status == "failed":
                 status = "failed"

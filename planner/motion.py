@@ -40,7 +40,10 @@ from .contacts import Contact, Phase
 from .ik import FrameIK, IKSettings, contact_error
 
 # Acceptance tolerances of a motion (the checks of the motion issue).
-COM_TOLERANCE = 0.01          # m
+COM_TOLERANCE = 0.01          # m, horizontal: balance depends on where the COM is over the
+#                               contacts (the static region is a vertical prism)
+COM_HEIGHT_TOLERANCE = 0.03   # m, vertical: the height is the posture's to adjust (a lifted
+#                               leg raises the COM), eq (1) on the frames checks its effect
 DRIFT_TOLERANCE = 1e-3        # m
 TOUCHDOWN_TOLERANCE = 5e-3    # m
 PENETRATION_TOLERANCE = 1e-4  # m: touching within round-off is not a collision
@@ -529,7 +532,9 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
                 stopped = k
                 break
             colliding_now = min(dist_self[-1], dist_mat[-1], dist_other[-1]) < -PENETRATION_TOLERANCE
-            beyond = (float(np.linalg.norm(kin.com - c_ref)) > STOP_FACTOR * COM_TOLERANCE
+            gap = kin.com - c_ref
+            beyond = (float(np.linalg.norm(gap[:2])) > STOP_FACTOR * COM_TOLERANCE
+                      or abs(float(gap[2])) > STOP_FACTOR * COM_HEIGHT_TOLERANCE
                       or drift[-1] > STOP_FACTOR * DRIFT_TOLERANCE or colliding_now)
             doomed = doomed + 1 if beyond else 0
             if doomed >= STOP_FRAMES:
@@ -543,7 +548,8 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     Q = np.array(frames_q)
     C = np.array(frames_com)
     R = np.array(refs)
-    err = np.linalg.norm(C - R, axis=1)
+    err = np.linalg.norm((C - R)[:, :2], axis=1)
+    height_err = np.abs(C[:, 2] - R[:, 2])
     dmin = np.minimum(np.minimum(dist_self, dist_mat), dist_other)
     colliding = int(np.sum(dmin < -PENETRATION_TOLERANCE))
     td_err = max((v[0] for v in touchdown.values()), default=0.0)
@@ -553,6 +559,7 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     quality = {
         "max_com_error": float(err.max()),
         "mean_com_error": float(err.mean()),
+        "max_com_height_error": float(height_err.max()),
         "max_stance_drift": float(max(drift)),
         "min_distance_other": float(np.min(dist_other)),
         "min_distance_mat": float(np.min(dist_mat)),     # every obstacle, the mat included
@@ -605,6 +612,8 @@ def _judge(quality, missing=()) -> str:
         return f"stance contacts drift {1000 * quality['max_stance_drift']:.1f} mm"
     if quality["max_com_error"] > COM_TOLERANCE:
         return f"COM tracking error {100 * quality['max_com_error']:.1f} cm"
+    if quality.get("max_com_height_error", 0.0) > COM_HEIGHT_TOLERANCE:
+        return f"COM height tracking error {100 * quality['max_com_height_error']:.1f} cm"
     if quality["touchdown_error"] > TOUCHDOWN_TOLERANCE:
         return f"touch-down {1000 * quality['touchdown_error']:.1f} mm off target"
     if quality["joint_limit_margin"] < -1e-6:

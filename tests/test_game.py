@@ -270,7 +270,9 @@ def test_a_seeded_twenty_turn_game_completes_and_every_move_passes_the_motion_ch
         for k, (t, q) in enumerate(zip(times, Q)):
             com = pin.centerOfMass(ch.model, data, q)
             assert np.allclose(com, C[k], atol=1e-6)
-            assert np.linalg.norm(com - curve_position(rec["com_curve"], t)) < 1e-2, (rec["turn"], t)
+            # the COM over the curve horizontally (balance), its height within 3 cm
+            gap = com - curve_position(rec["com_curve"], t)
+            assert np.linalg.norm(gap[:2]) < 1e-2 and abs(gap[2]) < 3e-2, (rec["turn"], t)
             pin.framesForwardKinematics(ch.model, data, q)
             # contacts held through the frame: those of the phase active at t, but a contact
             # about to be created is only checked once it is (its own phase)

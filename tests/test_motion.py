@@ -81,7 +81,9 @@ def check_motion(ch, motion, curve, other=None):
             M = data.oMf[spec.frame_id]
             pts = spec.local_points @ M.rotation.T + M.translation
             worst["drift"] = max(worst["drift"], np.max(np.linalg.norm(pts - c.points, axis=1)))
-        worst["com"] = max(worst["com"], np.linalg.norm(pin.centerOfMass(model, data, q) - curve.position(t)))
+        gap = pin.centerOfMass(model, data, q) - curve.position(t)
+        worst["com"] = max(worst["com"], np.linalg.norm(gap[:2]))
+        worst["com_height"] = max(worst.get("com_height", 0.0), abs(gap[2]))
         assert np.all(q[7:] >= lo - 1e-9) and np.all(q[7:] <= hi + 1e-9), f"joint limits at frame {k}"
         # the mat: only effectors at (or within a few cm of) the mat may touch it
         touching = set(phase.effectors) | {e for e, s in ch.effectors.items()
@@ -97,7 +99,7 @@ def check_motion(ch, motion, curve, other=None):
         pin.computeDistances(model, data, ch.collision_model, gdata, q)
         worst["self"] = min(worst["self"], min(r.min_distance for r in gdata.distanceResults))
     assert worst["drift"] < 1e-3, worst
-    assert worst["com"] < 1e-2, worst
+    assert worst["com"] < 1e-2 and worst.get("com_height", 0.0) < 3e-2, worst
     assert worst["mat"] >= 0.0, worst
     assert worst["other"] >= 0.0, worst
     assert worst["self"] >= 0.0, worst
@@ -145,8 +147,10 @@ def test_step_along_a_2pac_curve_passes_the_checks(name, effector, offset):
     # the effector was lifted clear of the mat
     assert swing_apex(ch, motion, effector) > 0.04
     # quality figures agree with an independent recomputation
-    com_err = max(np.linalg.norm(com_of(ch, q) - curve.position(t)) for t, q in zip(motion.times, motion.q))
-    assert motion.quality["max_com_error"] == pytest.approx(com_err, abs=1e-9)
+    # (horizontal: the height is checked on its own, with its own tolerance)
+    gaps = np.array([com_of(ch, q) - curve.position(t) for t, q in zip(motion.times, motion.q)])
+    assert motion.quality["max_com_error"] == pytest.approx(np.linalg.norm(gaps[:, :2], axis=1).max(), abs=1e-9)
+    assert motion.quality["max_com_height_error"] == pytest.approx(np.abs(gaps[:, 2]).max(), abs=1e-9)
 
 
 def hyq_doing_the_splits(front_left_foot_xy):
@@ -288,7 +292,7 @@ def test_root_collision_moves_the_transition_point_away_from_the_obstacle():
     # the reference would push the trunk 6 cm into the bar: the IK alone cannot track it
     plain = generate_motion(replace(request, stop_early=False))
     assert not plain.ok
-    assert plain.quality["max_com_error"] > 0.03
+    assert max(plain.quality["max_com_error"], plain.quality["max_com_height_error"]) > 0.03
     motion = generate_with_root_adaptation(request, [mid], lambda pts: through(pts[0]))
     assert motion.ok, motion.reason
     rounds = motion.adaptation["rounds"]
