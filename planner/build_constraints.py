@@ -39,7 +39,8 @@ DEFAULT_MAX_FACETS = 100
 DEFAULT_TOLERANCE = 0.002   # m: stop adding planes once the approximation is this close
 CHUNK = 5000                # samples per task; chunk i always uses rng(seed, i)
 FORMAT_VERSION = 1
-POINT_FRAME = "point contact frame: origin at the foot, axes of the base (heading frame at run time)"
+POINT_FRAME = ("point contact frame: origin at the foot's contact point (a foot sphere's lowest "
+               "point along the base z), axes of the base (heading frame at run time)")
 SURFACE_FRAME = "surface contact frame: the effector's contact frame, z = contact normal"
 
 
@@ -95,16 +96,21 @@ def base_configuration(character: Character) -> np.ndarray:
 def com_in_contact_frames(character: Character, data: pin.Data) -> np.ndarray:
     """COM in each effector's contact frame, shape (n_effectors, 3), after forward kinematics.
 
-    Surface effector: the contact frame itself. Point effector: origin at the foot, axes of
-    the base (joint 1), since a point contact does not fix the foot's orientation.
+    Surface effector: the contact frame itself. Point effector: origin at the foot's contact
+    point, axes of the base (joint 1), since a point contact does not fix the foot's
+    orientation. A spherical foot's contact point is its lowest point along the base's z
+    (the mat normal at run time, when the base stands on the heading frame), wherever the
+    shin points: the point the planner puts on the dot (planner.kinematics).
     """
     com = data.com[0]
     base_R = data.oMi[1].rotation
     out = np.empty((len(character.effectors), 3))
     for k, spec in enumerate(character.effectors.values()):
         M = data.oMf[spec.frame_id]
-        R = M.rotation if spec.is_surface else base_R
-        out[k] = R.T @ (com - M.translation)
+        if spec.is_surface:
+            out[k] = M.rotation.T @ (com - M.translation)
+        else:
+            out[k] = base_R.T @ (com - spec.contact_points(M, base_R[:, 2])[0])
     return out
 
 
@@ -367,6 +373,7 @@ def build(name: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT_SEED, w
             "frame": spec.frame,
             "parent_frame": spec.parent_frame,
             "frame_convention": SURFACE_FRAME if spec.is_surface else POINT_FRAME,
+            "sphere_radius": spec.sphere_radius,
             "exact_hull_facets": int(hull.A.shape[0]),
             "exact_hull_vertices": int(hull.vertices.shape[0]),
             "facets": int(red.A.shape[0]),

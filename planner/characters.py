@@ -29,10 +29,28 @@ class EffectorSpec:
     joints: tuple[str, ...]
     local_points: np.ndarray  # contact points in the contact frame, (4, 3) or (1, 3)
     bodies: tuple[str, ...]   # collision geometries allowed to touch the mat at this contact
+    # Point feet ending in a collision sphere: its radius; the contact frame's origin is then
+    # the sphere's centre and the contact point is not fixed in the foot (see contact_points).
+    sphere_radius: float | None = None
 
     @property
     def is_surface(self) -> bool:
         return self.kind == "surface"
+
+    @property
+    def is_sphere(self) -> bool:
+        return self.sphere_radius is not None
+
+    def contact_points(self, placement: pin.SE3, normal=(0.0, 0.0, 1.0)) -> np.ndarray:
+        """World contact points, (k, 3), with the contact frame at `placement`.
+
+        A spherical foot rolls: whatever the shin's tilt, it touches a surface of normal
+        `normal` (world z on the flat mat) at its lowest point, r below the centre along
+        the normal, not at a point fixed in the foot (which would sink r (1 - cos tilt)).
+        """
+        if self.is_sphere:
+            return (placement.translation - self.sphere_radius * np.asarray(normal, float))[None, :]
+        return self.local_points @ placement.rotation.T + placement.translation
 
 
 @dataclass(frozen=True, eq=False)
@@ -151,10 +169,37 @@ def _add_effector(model, collision, e) -> EffectorSpec:
     for j in e["joints"]:
         if not model.existJointName(j):
             raise ValueError(f"effector {e['name']}: joint {j!r} is not in the model")
+    bodies = _contact_bodies(model, collision, e)
+    radius = None
+    if "sphere_radius" in e:
+        if kind != "point":
+            raise ValueError(f"effector {e['name']}: sphere_radius is for point effectors")
+        radius = float(e["sphere_radius"])
+        _check_sphere(collision, e["name"], parent, offset, radius, bodies)
     return EffectorSpec(
         name=e["name"], frame=frame_name, parent_frame=parent_name, frame_id=fid, kind=kind,
         half_size=half, friction=float(e["friction"]), joints=tuple(e["joints"]),
-        local_points=pts, bodies=_contact_bodies(model, collision, e))
+        local_points=pts, bodies=bodies, sphere_radius=radius)
+
+
+def _check_sphere(collision, name, parent, offset, radius, bodies, tol=1e-4):
+    """The TOML's foot sphere must be a collision sphere of the foot: the contact frame
+    (`offset_xyz` from the frame) at its centre, same radius. A mismatch would hold the
+    wrong point on the mat; the message gives the offsets that would be right."""
+    frame_in_joint = parent.placement * offset
+    found = []
+    for g in collision.geometryObjects:
+        if g.name not in bodies or type(g.geometry).__name__ != "Sphere" \
+                or g.parentJoint != parent.parentJoint:
+            continue
+        if abs(float(g.geometry.radius) - radius) <= tol and \
+                np.linalg.norm(g.placement.translation - frame_in_joint.translation) <= tol:
+            return
+        centre = (parent.placement.inverse() * g.placement).translation
+        found.append(f"{g.name} (radius {float(g.geometry.radius):.5f}, centre "
+                     f"offset_xyz = {np.round(centre, 6).tolist()})")
+    raise ValueError(f"effector {name}: no collision sphere of radius {radius} centred on the "
+                     f"contact frame; spheres of the foot: {', '.join(found) or 'none'}")
 
 
 def _contact_bodies(model, collision, e) -> tuple[str, ...]:
@@ -210,7 +255,6 @@ def _put_on_ground(model, q, stance):
     pin.framesForwardKinematics(model, data, q)
     zs = []
     for spec in stance:
-        M = data.oMf[spec.frame_id]
-        zs.extend((spec.local_points @ M.rotation.T + M.translation)[:, 2])
+        zs.extend(spec.contact_points(data.oMf[spec.frame_id])[:, 2])
     q[2] -= min(zs)
     return q

@@ -51,6 +51,8 @@ class Candidate:
 
 
 def contact_at(character, effector: str, position, yaw: float, heading: float) -> Contact:
+    """The contact at `position` on the mat: a surface's frame origin, or a point foot's
+    contact point (a foot sphere's lowest point; its centre goes r above, see Contact)."""
     spec = character.effector(effector)
     p = np.asarray(position, float)
     if spec.is_surface:

@@ -6,7 +6,8 @@ effectors: grippers and head keep their posture):
 
     minimise   w_com |J_com dq - e_com|^2 + w_eff |J_eff dq - e_eff|^2
              + |W_post (dq - (q_post - q))|^2 + w_damp |dq_frame|^2
-    subject to J_c dq = e_c                          stance contacts (6D surface, 3D point)
+    subject to J_c dq = e_c                          stance contacts (6D surface, 3D point:
+                                                     a foot sphere's centre, r above the dot)
                n'(J_a - J_b) dq >= -xi (d - d_s)     every near pair (velocity damper)
                A J_com dq <= b - A com               COM region, when given
                joint position limits, joint velocity limits (per frame), step bounds
@@ -147,11 +148,26 @@ def _region_rows(region):
     return A / norms[:, None], b / norms
 
 
+def contact_frame_target(spec, contact: Contact) -> pin.SE3:
+    """Where the effector's contact frame must be for it to make `contact`.
+
+    A surface's frame is the contact's. A spherical foot's frame is the sphere's centre, held
+    r above the contact point along the normal: the foot may roll about it, and its lowest
+    point stays on the contact whatever the shin's tilt (a point fixed in the foot would
+    sink r (1 - cos tilt) into the mat).
+    """
+    if spec.is_sphere:
+        return pin.SE3(contact.rotation, contact.translation + spec.sphere_radius * contact.normal)
+    return pin.SE3(contact.rotation, contact.translation)
+
+
 def contact_error(model, data, spec, contact: Contact) -> float:
-    """Largest distance (m) between the effector's contact points and the contact's."""
+    """Largest distance (m) between the effector's contact points and the contact's (for a
+    spherical foot: between its centre and the point r above the contact)."""
     M = data.oMf[spec.frame_id]
+    target = contact_frame_target(spec, contact)
     diff = (spec.local_points @ M.rotation.T - contact.local_points @ contact.rotation.T
-            + (M.translation - contact.translation))
+            + (M.translation - target.translation))
     return math.sqrt(float((diff * diff).sum(axis=1).max()))
 
 
@@ -331,7 +347,7 @@ def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
     # stance contacts
     Ec, ec = [], []
     for spec, contact in contacts:
-        J, e = kin.frame_task(spec, pin.SE3(contact.rotation, contact.translation), spec.is_surface)
+        J, e = kin.frame_task(spec, contact_frame_target(spec, contact), spec.is_surface)
         if spec.name in far:
             add(J, e, s.w_soft_contact)
             continue

@@ -6,8 +6,10 @@ a polytope K_i of the COM positions the character can reach, expressed in a cont
 - surface effector (a sole, a palm): the effector's contact frame itself, z = contact normal.
   The COM in that frame is the COM with the effector flat on the mat ("snap the contact frame
   flat"), whatever the base does.
-- point effector (a quadruped foot): origin at the foot, axes of the character's base. A point
-  contact does not fix the foot's orientation, so the frame follows the body instead. At run
+- point effector (a quadruped foot): origin at the foot's contact point (a foot sphere's
+  lowest point: its centre minus r along the base's z axis, the mat normal at run time),
+  axes of the character's base. A point contact does not fix the foot's orientation (a
+  sphere rolls), so the frame follows the body instead. At run
   time the rotation of a point contact is the heading frame `heading_rotation(yaw)` (z = the
   mat's normal, x = the direction the base faces), so `Contact.rotation` of a point foot must
   be Rz(heading) for these polytopes to mean anything; `effector_contact` builds it that way.
@@ -69,8 +71,11 @@ def _load(character_name: str) -> dict:
     settings = json.loads(str(raw["settings"]))
     character = load_character(character_name)
     stored = settings.get("effectors", {})
+    # the polytopes are relative to the contact point: a foot sphere added, resized or
+    # removed in the TOML moves it as surely as another frame does
     stale = [n for n, spec in character.effectors.items()
-             if n in stored and (stored[n]["frame"], stored[n]["kind"]) != (spec.frame, spec.kind)]
+             if n in stored and (stored[n]["frame"], stored[n]["kind"], stored[n].get("sphere_radius"))
+             != (spec.frame, spec.kind, spec.sphere_radius)]
     if stale:
         warnings.warn(f"{path.name} was built for other effector frames ({', '.join(stale)}): "
                       f"run `twister build-constraints {character_name}`", stacklevel=3)
@@ -114,8 +119,9 @@ def effector_contact(character: Character, effector: str, data: pin.Data) -> Con
     """The contact an effector makes at the configuration whose kinematics `data` holds.
 
     `data` needs frame placements (pin.framesForwardKinematics). Surface effectors take the
-    contact frame's placement; point effectors their foot position and the heading of the
-    base, following the convention of the polytopes.
+    contact frame's placement; point effectors their contact point (a foot sphere's lowest
+    point, r below its centre along the mat normal, world z) and the heading of the base,
+    following the convention of the polytopes.
     """
     spec = character.effector(effector)
     M = data.oMf[spec.frame_id]
@@ -123,7 +129,7 @@ def effector_contact(character: Character, effector: str, data: pin.Data) -> Con
         return surface_contact(spec.name, M.rotation.copy(), M.translation.copy(),
                                spec.half_size[0], spec.half_size[1], spec.friction)
     R = heading_rotation(heading_of(data.oMi[1].rotation))
-    return point_contact(spec.name, R, M.translation.copy(), spec.friction)
+    return point_contact(spec.name, R, spec.contact_points(M, R[:, 2])[0], spec.friction)
 
 
 def reference_phase(character_name: str) -> Phase:

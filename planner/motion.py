@@ -37,13 +37,17 @@ import pinocchio as pin
 
 from .collision import OBSTACLE, OTHER, SELF, CollisionScene, Obstacle
 from .contacts import Contact, Phase
-from .ik import FrameIK, IKSettings, contact_error
+from .ik import FrameIK, IKSettings, contact_error, contact_frame_target
 
 # Acceptance tolerances of a motion (the checks of the motion issue).
 COM_TOLERANCE = 0.01          # m
 DRIFT_TOLERANCE = 1e-3        # m
 TOUCHDOWN_TOLERANCE = 5e-3    # m
 PENETRATION_TOLERANCE = 1e-4  # m: touching within round-off is not a collision
+# Foot spheres may rest on the mat, so the collision checks exempt them near contacts; their
+# depth below the mat plane is measured on its own and limited to this (m).
+FOOT_PENETRATION_TOLERANCE = 2e-3
+MAT_TOP = 0.0                 # m: the mat's top face (planner.collision.mat_obstacle)
 ROOT_THRESHOLD = 0.05         # m: deeper root penetrations move a transition point
 LIFT_TIME = 0.5               # s: a lift released at the end of its curve is animated after it
 MIN_FLIGHT = 0.1              # s: an effector needs at least this long to fly to a contact
@@ -386,10 +390,26 @@ def _motion_settings(ch, request) -> _Settings:
                      max_height=float(cfg.get("max_swing_height", 0.6)))
 
 
-def _se3_of(x) -> pin.SE3:
+def _se3_of(x, spec=None) -> pin.SE3:
+    """The contact frame's placement for a Contact (a foot sphere's centre, r above the
+    contact point: swinging it lifts the whole sphere along the normal), or an SE3."""
     if isinstance(x, Contact):
+        if spec is not None:
+            return contact_frame_target(spec, x)
         return pin.SE3(np.asarray(x.rotation, float), np.asarray(x.translation, float))
     return pin.SE3(x)
+
+
+def _foot_spheres(ch) -> list:
+    """Effectors ending in a foot sphere: (name, frame id, radius)."""
+    return [(n, sp.frame_id, sp.sphere_radius) for n, sp in ch.effectors.items() if sp.is_sphere]
+
+
+def _sphere_heights(data, spheres) -> dict:
+    """Height of each foot sphere's lowest point above the mat plane (m, < 0: in the mat).
+    The collision checks exempt contact bodies near the mat; this is what sees a sphere
+    sinking in as the shin tilts, or a lifted foot dragged through the mat."""
+    return {n: float(data.oMf[fid].translation[2] - r - MAT_TOP) for n, fid, r in spheres}
 
 
 def generate_motion(request: MotionRequest, scene: CollisionScene | None = None) -> Motion:
@@ -466,6 +486,9 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     relaxed = failed = 0
     lo, hi = kin.lower, kin.upper
     doomed = 0            # consecutive frames clearly beyond a tolerance
+    # foot spheres against the mat plane, when the scene has a mat to stand on
+    spheres = _foot_spheres(ch) if np.any(scene.fixed_obstacles.support) else []
+    sphere_heights = []
     stopped = None        # (frame, why) when tracking stopped early
     for k, t in enumerate(times):
         j = int(np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(stance) - 1))
@@ -509,6 +532,7 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         dist_mat.append(query.minimum[OBSTACLE])
         dist_other.append(query.minimum[OTHER])
         drift.append(max([contact_error(model, kin.data, sp, c) for sp, c in contacts] or [0.0]))
+        sphere_heights.append(_sphere_heights(kin.data, spheres))
         qj = q[kin.lim_q]
         if qj.size:
             limit_margin = min(limit_margin, float(np.min(np.minimum(qj - lo, hi - qj))))
@@ -546,6 +570,7 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     err = np.linalg.norm(C - R, axis=1)
     dmin = np.minimum(np.minimum(dist_self, dist_mat), dist_other)
     colliding = int(np.sum(dmin < -PENETRATION_TOLERANCE))
+    foot_depth, swing_clear = _sphere_figures(sphere_heights, active_list)
     td_err = max((v[0] for v in touchdown.values()), default=0.0)
     td_tilt = max((v[1] for v in touchdown.values()), default=0.0)
     missing = [sw.effector for sw in swings if sw.target is not None and sw.touch_down <= duration + 1e-9
@@ -561,6 +586,8 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         "joint_limit_margin": float(limit_margin),
         "collisions": colliding,
         "any_collision": colliding > 0,
+        "max_foot_penetration": foot_depth,     # foot spheres below the mat plane, m
+        "min_swing_foot_clearance": swing_clear,  # lifted spheres, lift-off/touch-down frames aside
         "touchdown_error": float(td_err),
         "touchdown_tilt": float(td_tilt),
         "relaxed_frames": int(relaxed),
@@ -601,6 +628,8 @@ def _judge(quality, missing=()) -> str:
                     (quality.get("closest_obstacle") or "an obstacle", quality["min_distance_mat"]),
                     ("the other character", quality["min_distance_other"]), key=lambda x: x[1])
         return f"collision with {worst[0]} ({1000 * worst[1]:.1f} mm) on {quality['collisions']} frames"
+    if quality.get("max_foot_penetration", 0.0) > FOOT_PENETRATION_TOLERANCE:
+        return f"a foot sphere sinks {1000 * quality['max_foot_penetration']:.1f} mm into the mat"
     if quality["max_stance_drift"] > DRIFT_TOLERANCE:
         return f"stance contacts drift {1000 * quality['max_stance_drift']:.1f} mm"
     if quality["max_com_error"] > COM_TOLERANCE:
@@ -612,6 +641,20 @@ def _judge(quality, missing=()) -> str:
     return ""
 
 
+def _sphere_figures(heights: list, active: list) -> tuple[float, float]:
+    """(deepest foot sphere below the mat on any frame, >= 0; lowest lifted sphere on the
+    frames strictly inside its flights, inf when none). The lift-off and touch-down frames
+    are left out of the clearance: the sphere leaves or meets the mat within them."""
+    depth, clear = 0.0, math.inf
+    for k, hs in enumerate(heights):
+        for name, h in hs.items():
+            depth = max(depth, -h)
+            inside = all(name not in active[j] for j in (k - 1, k, k + 1) if 0 <= j < len(active))
+            if inside and 0 < k < len(heights) - 1:
+                clear = min(clear, h)
+    return float(depth), float(clear)
+
+
 def _make_swing(scene, kin, sw: Swing, opts: _Settings, goal_data, shapes) -> SwingCurve:
     ch = scene.character
     spec = ch.effector(sw.effector)
@@ -619,10 +662,10 @@ def _make_swing(scene, kin, sw: Swing, opts: _Settings, goal_data, shapes) -> Sw
         M0 = pin.SE3(kin.data.oMf[spec.frame_id])
         n0 = None
     else:
-        M0 = _se3_of(sw.start)
+        M0 = _se3_of(sw.start, spec)
         n0 = M0.rotation[:, 2].copy() if isinstance(sw.start, Contact) else None
     if sw.target is not None:
-        M1 = _se3_of(sw.target)
+        M1 = _se3_of(sw.target, spec)
         n1 = M1.rotation[:, 2].copy()
         lands = True
     else:

@@ -35,7 +35,7 @@ def test_reference_posture_stands_on_its_reference_contacts(name):
     for eff in ch.reference_contacts:
         spec = ch.effectors[eff]
         M = data.oMf[spec.frame_id]
-        pts = spec.local_points @ M.rotation.T + M.translation
+        pts = spec.contact_points(M)
         lows.append(pts[:, 2].min())
         # Feet are on the floor: every contact point within 1 cm of z = 0.
         assert np.all(np.abs(pts[:, 2]) < 0.01), (eff, pts)

@@ -204,8 +204,11 @@ def check_target(ch, target, mat, other_name, other_q):
     com = pin.centerOfMass(ch.model, data, target.q)
     pin.framesForwardKinematics(ch.model, data, target.q)
     for c in phase.contacts:
-        M = data.oMf[ch.effector(c.effector).frame_id]
-        assert np.linalg.norm(M.translation - c.translation) < 1e-3, c.effector
+        spec = ch.effector(c.effector)
+        M = data.oMf[spec.frame_id]
+        # the contact frame's origin; for a foot sphere its lowest point
+        placed = spec.contact_points(M)[0] if spec.is_sphere else M.translation
+        assert np.linalg.norm(placed - c.translation) < 1e-3, c.effector
         if ch.effector(c.effector).is_surface:
             assert M.rotation[2, 2] > 0.9999, f"{c.effector} not flat"
     assert static_margin(phase, com, ch.mass) >= 0.0

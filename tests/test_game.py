@@ -17,6 +17,7 @@ import pytest
 from planner import game
 from planner import mat as matlib
 from planner.characters import load_character
+from planner.kinematics import effector_contact
 
 
 # ---------------------------------------------------------------------------
@@ -277,20 +278,31 @@ def test_a_seeded_twenty_turn_game_completes_and_every_move_passes_the_motion_ch
             j = int(np.searchsorted(switch, t, side="right"))
             active = phases[min(j, len(phases) - 1)]
             for c in active:
-                p = data.oMf[ch.effector(c["effector"]).frame_id].translation
+                # the contact frame's origin, a foot sphere's lowest point
+                p = effector_contact(ch, c["effector"], data).translation
                 assert np.linalg.norm(p - c["translation"]) < 1e-3, (rec["turn"], t, c["effector"])
             if k % 2 == 0 or k == len(times) - 1:
                 # the swinging limb may touch the mat right at lift-off and touch-down
                 # (within 3 cm of it, the motion generator's touch zone)
                 allowed = [c["effector"] for c in active]
                 e = rec["spin"]["effector"]
-                if data.oMf[ch.effector(e).frame_id].translation[2] < TOUCH_ZONE:
+                if effector_contact(ch, e, data).translation[2] < TOUCH_ZONE:
                     allowed.append(e)
                 assert not frame_collides(ch, q, allowed, before["mat"],
                                           other["character"], other["q"]), (rec["turn"], t)
         v = rec["validation"]
         assert v["max_stance_drift"] < 1e-3 and not v["collisions"]
         assert 0.0 <= v["dynamic_validity"] <= 1.0
+
+
+def test_no_hyq_foot_sphere_sinks_into_the_mat_in_the_seeded_game(played):
+    from tests.test_rolling_feet import assert_foot_spheres_out_of_the_mat
+
+    _, records = played
+    moves = [r for r in records if r["character"] == "hyq" and r["outcome"] != "fell"]
+    assert moves
+    for rec in moves:
+        assert_foot_spheres_out_of_the_mat(rec)
 
 
 def test_same_seed_replays_the_same_game(played):
@@ -322,9 +334,10 @@ def test_no_two_effectors_ever_share_a_dot_and_contacts_sit_on_their_dots(played
                 centre = matlib.dot_position(st["mat"], d)
                 placed = np.array(p["placements"][e]["position"])
                 M = data.oMf[ch.effector(e).frame_id]
-                assert np.linalg.norm(M.translation - placed) < 1e-3
+                # the contact frame's origin, a foot sphere's lowest point
+                assert np.linalg.norm(effector_contact(ch, e, data).translation - placed) < 1e-3
                 # every contact point inside the dot's disc
-                pts = ch.effector(e).local_points @ M.rotation.T + M.translation
+                pts = ch.effector(e).contact_points(M)
                 assert np.all(np.linalg.norm(pts[:, :2] - centre[:2], axis=1) <= st["mat"]["dot_radius"])
                 assert np.all(np.abs(pts[:, 2]) < 1e-3)
 

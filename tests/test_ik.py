@@ -65,7 +65,7 @@ def min_between(ch_a, qa, ch_b, qb):
 def contact_points_error(ch, q, contact):
     spec = ch.effector(contact.effector)
     M = fk(ch, q).oMf[spec.frame_id]
-    pts = spec.local_points @ M.rotation.T + M.translation
+    pts = spec.contact_points(M)
     return np.max(np.linalg.norm(pts - contact.points, axis=1))
 
 

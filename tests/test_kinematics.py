@@ -248,8 +248,10 @@ def test_reference_posture_com_lies_in_its_contacts_polytopes(name):
                                             spec.friction))
         else:
             Rb = data.oMi[1].rotation
+            # the contact point: a foot sphere's lowest point, r below its centre
+            foot = M.translation - (spec.sphere_radius or 0.0) * np.array([0.0, 0.0, 1.0])
             contacts.append(point_contact(eff, rot_z(math.atan2(Rb[1, 0], Rb[0, 0])),
-                                          M.translation, spec.friction))
+                                          foot, spec.friction))
     P = kinematics.phase_polytope(name, Phase(tuple(contacts)))
     assert P.A.shape[0] == sum(kinematics.effector_polytope(name, c.effector).A.shape[0]
                                for c in contacts)

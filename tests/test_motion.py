@@ -79,7 +79,7 @@ def check_motion(ch, motion, curve, other=None):
         for c in phase.contacts:
             spec = ch.effector(c.effector)
             M = data.oMf[spec.frame_id]
-            pts = spec.local_points @ M.rotation.T + M.translation
+            pts = spec.contact_points(M)
             worst["drift"] = max(worst["drift"], np.max(np.linalg.norm(pts - c.points, axis=1)))
         worst["com"] = max(worst["com"], np.linalg.norm(pin.centerOfMass(model, data, q) - curve.position(t)))
         assert np.all(q[7:] >= lo - 1e-9) and np.all(q[7:] <= hi + 1e-9), f"joint limits at frame {k}"
@@ -108,7 +108,7 @@ def check_motion(ch, motion, curve, other=None):
     for c in last.contacts:
         spec = ch.effector(c.effector)
         M = data.oMf[spec.frame_id]
-        pts = spec.local_points @ M.rotation.T + M.translation
+        pts = spec.contact_points(M)
         assert np.max(np.linalg.norm(pts - c.points, axis=1)) < 5e-3
         if spec.is_surface:
             assert M.rotation[:, 2] @ c.rotation[:, 2] > np.cos(np.radians(1.0))
@@ -235,7 +235,8 @@ def test_explicit_schedule_with_a_straight_com_line():
     for t, q in zip(motion.times, motion.q):
         assert np.linalg.norm(com_of(ch, q) - np.array([np.interp(t, times, com[:, i]) for i in range(3)])) < 1e-2
     pin.framesForwardKinematics(model, data, motion.q[-1])
-    assert np.linalg.norm(data.oMf[ch.effector("lh_foot").frame_id].translation - moved.translation) < 5e-3
+    M = data.oMf[ch.effector("lh_foot").frame_id]
+    assert np.linalg.norm(ch.effector("lh_foot").contact_points(M)[0] - moved.translation) < 5e-3
 
 
 def test_bad_requests_are_clear_errors():
@@ -346,7 +347,7 @@ def test_talos_hand_flies_to_the_mat_and_lands_flat():
     for q in motion.q[k:]:
         pin.framesForwardKinematics(model, data, q)
         M = data.oMf[spec.frame_id]
-        pts = spec.local_points @ M.rotation.T + M.translation
+        pts = spec.contact_points(M)
         assert np.max(np.linalg.norm(pts - hand.points, axis=1)) < 5e-3     # corners: placed and flat
     # the feet never moved, the COM followed, nothing went through the mat
     for t, q in zip(motion.times, motion.q):
@@ -354,7 +355,7 @@ def test_talos_hand_flies_to_the_mat_and_lands_flat():
         for c in feet.contacts:
             sp = ch.effector(c.effector)
             M = data.oMf[sp.frame_id]
-            assert np.max(np.linalg.norm(sp.local_points @ M.rotation.T + M.translation - c.points, axis=1)) < 1e-3
+            assert np.max(np.linalg.norm(sp.contact_points(M) - c.points, axis=1)) < 1e-3
         want = np.array([np.interp(t, times, com[:, i]) for i in range(3)])
         assert np.linalg.norm(com_of(ch, q) - want) < 1e-2
 
