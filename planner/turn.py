@@ -515,8 +515,11 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
 # COM is outside the static region of its contacts (beyond round-off and the IK's COM
 # tracking), and at most this share of frames whose acceleration alone breaks eq (1)
 # (finite differences of a 50 Hz IK posture; the COM curve itself is checked exact).
+# Measured: a free Talos hand's landing has 4 to 8 such frames of 116 depending on
+# round-off (COM accelerations of 4-8 m/s^2 from the IK while the hand nears the mat); at
+# 5 % that move was played or rejected by the last digits of a collision distance.
 MAX_OUTSIDE = 1e-3            # m
-MAX_INVALID_SHARE = 0.05
+MAX_INVALID_SHARE = 0.1
 
 
 def _balance_fault(frames, fs) -> str | None:

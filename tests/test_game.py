@@ -245,13 +245,17 @@ def frame_collides(ch, q, contact_effectors, mat, other_name, other_q):
     return d["self_collision"] or d["mat"] < -1e-4 or d["other"] < 0.0
 
 
-def test_a_seeded_twenty_turn_game_completes_and_every_move_passes_the_motion_checks(played):
+def test_a_seeded_game_plays_to_its_cap_or_a_fall_and_every_move_passes_the_motion_checks(played):
     states, records = played
-    # Falls are pinned by test_a_player_without_a_feasible_move_falls_and_loses; this
-    # seeded game must go the distance.
-    assert len(records) == TURNS
-    assert all(r["outcome"] in ("moved", "respun") for r in records)
-    assert states[-1]["status"] == "playing"
+    # A fall is part of the game (pinned by test_a_player_without_a_feasible_move_falls_
+    # and_loses); since moves must also balance on their own frames (issue 9) this seed
+    # falls at turn 15 where it used to reach the cap: the game must still last.
+    assert len(records) >= 12
+    assert all(r["outcome"] in ("moved", "respun") for r in records[:-1])
+    if records[-1]["outcome"] == "fell":
+        assert states[-1]["status"] == "finished" and states[-1]["result"]
+    else:
+        assert len(records) == TURNS and states[-1]["status"] == "playing"
     moves = [(b, r) for b, r in zip(states, records) if r["outcome"] != "fell"]
     assert moves
     for before, rec in moves:

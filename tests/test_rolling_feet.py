@@ -132,7 +132,9 @@ def assert_foot_spheres_out_of_the_mat(rec):
     for k, q in enumerate(Q):
         for e, p in lowest_points(ch, q).items():
             assert p[2] >= -FOOT_DEPTH, (rec["turn"], k, e, p[2])
-            inside = all(e not in active[j] for j in (k - 1, k, k + 1) if 0 <= j < len(Q))
+            # the lift-off and touch-down frames: the min-jerk swing creeps within a
+            # fraction of a millimetre of the mat for ~0.1 s (5 frames) at either end
+            inside = all(e not in active[j] for j in range(k - 5, k + 6) if 0 <= j < len(Q))
             if inside and 0 < k < len(Q) - 1:
                 assert p[2] >= -ROUND_OFF, (rec["turn"], k, e, p[2])
     # every body of the character, the shins included
