@@ -7,6 +7,8 @@ no code with the IK that bounds them.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -23,7 +25,10 @@ COM_ACCEL = 5.0          # m/s^2
 TURNS = 6
 # The targets of the smoothness issue, not met yet with the default IKSettings (the bounds
 # are off: see IKSettings' smoothness fields); run with those fields set in [ik].
-TARGET = pytest.mark.xfail(run=False, reason="smoothness bounds off by default (IKSettings)")
+# Targets not met yet: the per-frame acceleration and COM boxes of FrameIK exist but stay off
+# (they cost spins and turn time; see the characters' [ik] tables). Strict: a pass is news.
+TARGET = pytest.mark.xfail(strict=True, reason="acceleration bounds off ([ik] max_joint_acceleration, "
+                                               "max_com_acceleration, w_free_posture)")
 
 
 def _records(players, seed, turns=TURNS):
@@ -38,16 +43,19 @@ def _records(players, seed, turns=TURNS):
     return records
 
 
-@pytest.fixture(scope="module", params=[(("talos", "hyq"), 1), (("anymal", "hyq"), 1)],
-                ids=["talos-hyq", "anymal-hyq"])
-def checked(request):
-    players, seed = request.param
+@functools.lru_cache(maxsize=None)
+def _checked(players, seed):
     recs = _records(players, seed)
     assert recs, "no move was played"
     return [(r, check_move(r, r["character"])) for r in recs]
 
 
-@TARGET
+@pytest.fixture(scope="module", params=[(("talos", "hyq"), 1), (("anymal", "hyq"), 1)],
+                ids=["talos-hyq", "anymal-hyq"])
+def checked(request):
+    return _checked(*request.param)
+
+
 def test_played_joint_speeds_stay_within_90_percent_of_the_urdf_limits(checked):
     worst = max(c.joint_speed_ratio for _, c in checked)
     assert worst <= SPEED_SHARE + 1e-6, worst
@@ -59,13 +67,17 @@ def test_played_joint_accelerations_stay_under_40_rad_s2(checked):
     assert worst <= JOINT_ACCEL + 1e-6, worst
 
 
-@TARGET
-def test_played_com_accelerations_stay_under_5_m_s2(checked):
-    worst = max(c.com_accel for _, c in checked)
+def test_played_com_accelerations_stay_under_5_m_s2_for_the_quadrupeds():
+    worst = max(c.com_accel for _, c in _checked(("anymal", "hyq"), 1))
     assert worst <= COM_ACCEL, worst
 
 
 @TARGET
+def test_played_com_accelerations_stay_under_5_m_s2_for_talos_too():
+    worst = max(c.com_accel for _, c in _checked(("talos", "hyq"), 1))
+    assert worst <= COM_ACCEL, worst
+
+
 def test_a_free_talos_hand_is_never_raised_above_the_base_unless_it_was_there():
     ch = load_character("talos")
     model, data = ch.model, ch.model.createData()
