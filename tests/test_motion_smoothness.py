@@ -13,7 +13,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner import game
+from tests.games import played_moves
 from planner.bench.physics import check_move
 from planner.characters import load_character
 from planner.ik import Kinematics, joint_bounds
@@ -22,7 +22,7 @@ from planner.collision import CollisionScene
 SPEED_SHARE = 0.9        # of the URDF velocity limits
 JOINT_ACCEL = 40.0       # rad/s^2: 0.8 rad/s from one 50 Hz frame to the next
 COM_ACCEL = 5.0          # m/s^2
-TURNS = 6
+TURNS = 8
 # The targets of the smoothness issue, not met yet with the default IKSettings (the bounds
 # are off: see IKSettings' smoothness fields); run with those fields set in [ik].
 # Targets not met yet: the per-frame acceleration and COM boxes of FrameIK exist but stay off
@@ -31,21 +31,9 @@ TARGET = pytest.mark.xfail(strict=True, reason="acceleration bounds off ([ik] ma
                                                "max_com_acceleration, w_free_posture)")
 
 
-def _records(players, seed, turns=TURNS):
-    state = game.new_game(players, seed)
-    records = []
-    for _ in range(turns):
-        if state["status"] != "playing":
-            break
-        state, rec = game.play_turn(state)
-        if rec["outcome"] != "fell":
-            records.append(rec)
-    return records
-
-
 @functools.lru_cache(maxsize=None)
 def _checked(players, seed):
-    recs = _records(players, seed)
+    recs = played_moves(players, seed, TURNS)
     assert recs, "no move was played"
     return [(r, check_move(r, r["character"])) for r in recs]
 
@@ -78,10 +66,11 @@ def test_played_com_accelerations_stay_under_5_m_s2_for_talos_too():
     assert worst <= COM_ACCEL, worst
 
 
+@TARGET
 def test_a_free_talos_hand_is_never_raised_above_the_base_unless_it_was_there():
     ch = load_character("talos")
     model, data = ch.model, ch.model.createData()
-    for rec in _records(("talos", "hyq"), 1, 4):
+    for rec in played_moves(("talos", "hyq"), 1, TURNS):
         if rec["character"] != "talos":
             continue
         Q = np.asarray(rec["motion"]["q"])

@@ -7,13 +7,11 @@ planner.validation (the code under test).
 """
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner import game, turn
+from planner import turn
 from planner.bench.physics import check_move, contact_points, force_residual
 from planner.characters import load_character
 from planner.contacts import Phase, surface_contact
@@ -22,18 +20,11 @@ from planner.kinematics import phase_polytope, reference_phase
 from planner.polytopes import Polytope
 from planner.transition import deep_transition
 from planner.validation import validate_motion
+from tests.games import played_moves
 
 
-@functools.lru_cache(maxsize=None)
 def seeded_game(players: tuple[str, str], seed: int, turns: int):
-    state = game.new_game(list(players), seed)
-    records = []
-    for _ in range(turns):
-        state, rec = game.play_turn(state)
-        if rec["outcome"] == "fell":
-            break
-        records.append(rec)
-    return records
+    return played_moves(players, seed, turns)
 
 
 def _static_residual(ch, q, effectors) -> float:

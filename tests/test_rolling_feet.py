@@ -10,13 +10,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner import game
 from planner.bench.physics import check_move
 from planner.characters import load_character
 from planner.contact_planner import contact_at
 from planner.contacts import Phase
 from planner.ik import solve_posture
 from planner.kinematics import effector_contact, heading_of
+from tests.games import seeded_records
 
 FOOT_DEPTH = 2e-3        # m: no foot sphere deeper in the mat on any frame
 # m: a lifted sphere touching the mat within round-off (the swing's tracking error as it
@@ -110,17 +110,6 @@ def test_a_posture_with_tilted_shins_keeps_every_foot_sphere_on_its_dot(name):
         assert np.linalg.norm(low[c.effector] - c.points[0]) < 1e-3, c.effector
 
 
-def played_game(players, seed, turns):
-    state = game.new_game(players, seed)
-    records = []
-    for _ in range(turns):
-        if state["status"] != "playing":
-            break
-        state, rec = game.play_turn(state)
-        records.append(rec)
-    return records
-
-
 def assert_foot_spheres_out_of_the_mat(rec):
     """The bench checker's deepest body per frame, and the foot spheres from FK: none
     deeper than FOOT_DEPTH; a lifted sphere clears the mat on the frames strictly inside its
@@ -143,7 +132,7 @@ def assert_foot_spheres_out_of_the_mat(rec):
 
 @pytest.mark.parametrize("players, seed", [(("anymal", "hyq"), 1)])
 def test_no_foot_sphere_sinks_into_the_mat_in_a_seeded_game(players, seed):
-    records = played_game(players, seed, 8)
+    records = seeded_records(players, seed, 8)
     moves = [r for r in records if r["outcome"] != "fell" and r["character"] in ("anymal", "hyq")]
     assert {r["character"] for r in moves} == {"anymal", "hyq"}
     for rec in moves:
