@@ -341,33 +341,32 @@ def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins,
     # ties: the shortest swing, centred on the attractors (u = 3/7 and 4/7)
     tie = 1e-3 * (C - B) + 1e-6 * np.abs(0.5 * (B + C) - 0.5)
     long_enough = C - B >= delta - 1e-12
+    def best(score, slow=1.0):
+        i, k = np.unravel_index(np.argmin(score), B.shape)
+        return [float(B[i, k]), float(C[i, k])], slow
+
     if margins is None:
-        i, k = np.unravel_index(np.argmin(np.where(long_enough, tie, np.inf)), B.shape)
-        return [float(B[i, k]), float(C[i, k])], 1.0
+        return best(np.where(long_enough, tie, np.inf))
     ts = u * curve.duration
     bad = margins(phases[w.first + 1], curve(ts), curve.acceleration(ts)) < -MARGIN_TOL
     csum = np.concatenate([[0.0], np.cumsum(bad)])
     invalid = csum[np.searchsorted(u, C) + 1] - csum[np.searchsorted(u, B)]
     valid = (invalid == 0) & (C > B)
+    # the paper's choice, the fewest invalid samples (2PAC accepts some invalid frames)
+    fewest_invalid = np.where(long_enough, invalid + tie, np.inf)
     if not valid.any() and not strict:
-        # the fewest invalid samples (the paper's 2PAC accepts some invalid frames)
-        i, k = np.unravel_index(np.argmin(np.where(long_enough, invalid + tie, np.inf)), B.shape)
-        return [float(B[i, k]), float(C[i, k])], 1.0
+        return best(fewest_invalid)
     if not valid.any():
         raise SwingInvalid("the COM leaves the swing phase's support wherever the effector "
                            "could be in the air")
     if (valid & long_enough).any():
-        i, k = np.unravel_index(np.argmin(np.where(valid & long_enough, tie, np.inf)), B.shape)
-        return [float(B[i, k]), float(C[i, k])], 1.0
+        return best(np.where(valid & long_enough, tie, np.inf))
     # the longest valid swing, slowed down to last delta
     length = np.where(valid, C - B, -np.inf)
-    i, k = np.unravel_index(np.argmax(length), B.shape)
-    slow = float(delta / length[i, k])
+    slow = float(delta / length.max())
     if slow > MAX_SLOWDOWN and not strict:
-        # too short to slow down for: the paper's choice, fewest invalid samples
-        i, k = np.unravel_index(np.argmin(np.where(long_enough, invalid + tie, np.inf)), B.shape)
-        return [float(B[i, k]), float(C[i, k])], 1.0
-    return [float(B[i, k]), float(C[i, k])], slow
+        return best(fewest_invalid)     # too short to slow down for
+    return best(-length, slow)
 
 
 def _junction(curve: Bezier, after: float, nxt: _Window, K_next, timing: Timing,

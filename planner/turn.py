@@ -423,7 +423,7 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
     timing_law = trajectory.Timing(speed=ctx.options["speed"], configuration_time=joint_time)
     timing_law = _with_swing_time(timing_law, phases, effector)
     goals = [None] * (len(phases) - 1) + [c_goal]
-    curve, why = com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now)
+    curve, val, why = com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now)
     timing["transition"] += _ms(t1)
     if curve is None:
         return _Move(False, why, None)
@@ -455,18 +455,18 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
             break
         if len(phases) == 2 and len(phases[1]) > len(phases[0]):
             rebuilt = _with_flight_time(rebuilt, ch, q_now, phases[1].contact(effector), timing_law)
-        if not validation.validate(rebuilt, ch.mass).valid.all():
+        rebuilt_val = validation.validate(rebuilt, ch.mass)
+        if not rebuilt_val.valid.all():
             break      # the remedy must not trade tracking for a swing out of balance
         t2 = time.perf_counter()
         retry = generate_motion(dataclasses.replace(request, curve=rebuilt), scene=ctx.scene)
         timing["ik"] += _ms(t2)
         if retry.ok or retry.quality["max_com_error"] < motion.quality["max_com_error"]:
-            curve, motion = rebuilt, retry
+            curve, motion, val = rebuilt, retry, rebuilt_val
     if not motion.ok:
         return _Move(False, motion.reason or "the motion could not be tracked", None)
 
     t3 = time.perf_counter()
-    val = validation.validate(curve, ch.mass)
     frames = validation.validate_motion(motion.times, motion.com, motion.contacts, phases, ch.mass)
     timing["validation"] += _ms(t3)
     fs = frames.summary()
@@ -545,8 +545,8 @@ def com_margin(ch) -> float:
 
 
 def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now):
-    """(curve, None) or (None, why): the move's COM curve, in dynamic equilibrium (eq (1))
-    at every sample for the contacts active there.
+    """(curve, its validation, None) or (None, None, why): the move's COM curve, in dynamic
+    equilibrium (eq (1)) at every sample for the contacts active there.
 
     2PAC first, its transition points `com_margin` deep in their static regions and the
     swing placed where the curve keeps eq (1) (trajectory.two_pac, strict). When the 2PAC
@@ -565,30 +565,31 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now):
     def finish(curve):
         if creation:
             curve = _with_flight_time(curve, ch, q_now, phases[1].contact(effector), timing_law)
-        return curve if validation.validate(curve, ch.mass).valid.all() else None
+        val = validation.validate(curve, ch.mass)
+        return (curve, val) if val.valid.all() else (None, None)
 
     try:
-        curve = finish(trajectory.plan(phases, c0, K, ch.mass, mode="2pac", goals=goals,
-                                       timing=timing_law, com_margin=margin, strict=True))
+        curve, val = finish(trajectory.plan(phases, c0, K, ch.mass, mode="2pac", goals=goals,
+                                            timing=timing_law, com_margin=margin, strict=True))
         if curve is not None:
-            return curve, None
+            return curve, val, None
     except trajectory.SwingInvalid:
         pass
     except (ValueError, AssertionError) as exc:
-        return None, f"no COM trajectory: {exc}"
+        return None, None, f"no COM trajectory: {exc}"
     segments = len(phases)
     detour_law = dataclasses.replace(timing_law, configuration_time=timing_law.configuration_time / segments)
     floors = [0.0] * segments
     if len(phases) == 3:
         floors[1] = timing_law.min_swing / timing_law.speed
     try:
-        curve = finish(trajectory.plan(phases, c0, K, ch.mass, mode="quasi_static", goals=goals,
-                                       timing=detour_law, com_margin=margin, min_durations=floors))
+        curve, val = finish(trajectory.plan(phases, c0, K, ch.mass, mode="quasi_static", goals=goals,
+                                            timing=detour_law, com_margin=margin, min_durations=floors))
     except (ValueError, AssertionError) as exc:
-        return None, f"no COM trajectory: {exc}"
+        return None, None, f"no COM trajectory: {exc}"
     if curve is None:
-        return None, "no COM trajectory in dynamic equilibrium while the limb is in the air"
-    return curve, None
+        return None, None, "no COM trajectory in dynamic equilibrium while the limb is in the air"
+    return curve, val, None
 
 
 # Shares of the way from each transition point to the centre of its feasible set, one

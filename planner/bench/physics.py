@@ -19,6 +19,7 @@ equilibrium or validation modules:
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,22 +56,17 @@ def _rays(mu: float) -> np.ndarray:
     return r / np.linalg.norm(r, axis=1, keepdims=True)
 
 
-def _sphere_radius(ch, spec) -> float | None:
-    """Radius of the collision sphere a point foot ends in (None for other shapes)."""
+@functools.lru_cache(maxsize=None)
+def _foot_sphere(character: str, effector: str):
+    """(parent joint, placement in it, radius) of the collision sphere a point foot ends
+    in, found once in the collision model; None for other shapes."""
+    ch = load_character(character)
+    spec = ch.effector(effector)
     joint = ch.model.frames[spec.frame_id].parentJoint
     for g in ch.collision_model.geometryObjects:
-        if g.parentJoint == joint and g.name in spec.bodies and hasattr(g.geometry, "radius") \
-                and type(g.geometry).__name__ == "Sphere":
-            return float(g.geometry.radius)
-    return None
-
-
-def _sphere_centre(ch, spec, data) -> np.ndarray:
-    joint = ch.model.frames[spec.frame_id].parentJoint
-    for i, g in enumerate(ch.collision_model.geometryObjects):
         if g.parentJoint == joint and g.name in spec.bodies and type(g.geometry).__name__ == "Sphere":
-            return (data.oMi[joint] * g.placement).translation.copy()
-    raise ValueError(f"{spec.name} has no foot sphere")
+            return joint, g.placement, float(g.geometry.radius)
+    return None
 
 
 def contact_points(ch, data, effectors) -> tuple[np.ndarray, np.ndarray]:
@@ -78,8 +74,10 @@ def contact_points(ch, data, effectors) -> tuple[np.ndarray, np.ndarray]:
     pts, mus = [], []
     for e in effectors:
         spec = ch.effector(e)
-        if spec.kind == "point" and _sphere_radius(ch, spec) is not None:
-            p = _sphere_centre(ch, spec, data) - np.array([0.0, 0.0, _sphere_radius(ch, spec)])
+        sphere = _foot_sphere(ch.name, e) if spec.kind == "point" else None
+        if sphere is not None:
+            joint, placement, radius = sphere
+            p = (data.oMi[joint] * placement).translation - np.array([0.0, 0.0, radius])
             pts.append(p)
             mus.append(spec.friction)
             continue
