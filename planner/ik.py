@@ -710,6 +710,30 @@ def _com_box(center, radius: float):
     return A, np.concatenate([center + h, h - center])
 
 
+def repair_collisions(kin: Kinematics, q, contacts, exempt, settings: IKSettings,
+                      gap: float = 1e-3, iterations: int = 5):
+    """q moved as little as it takes for every pair to stand `gap` apart, contacts held:
+    the nearest collision-free configuration, for a frame that a filter or a blend pushed
+    into a collision. Returns (q, the collision query there)."""
+    scene = kin.scene
+    query = None
+    for _ in range(iterations):
+        kin.compute(q)
+        query = scene.query(kin.ws, settings.influence, exempt=exempt, minimum=True)
+        if min(query.minimum.values()) >= 0.0:
+            break
+        rows = kin.collision_rows(query, gap, gap, 1.0, patches=False)
+        lb, ub = joint_bounds(kin, q, settings.correction_step, settings.limit_margin)
+        res = solve_step(kin, contacts=contacts, settings=settings, collision=rows, lb=lb, ub=ub)
+        if res.status == "failed":
+            break
+        q = pin.integrate(kin.model, q, res.dq)
+    else:
+        kin.compute(q)
+        query = scene.query(kin.ws, settings.influence, exempt=exempt, minimum=True)
+    return q, query
+
+
 @dataclass
 class FrameResult:
     q: np.ndarray

@@ -26,6 +26,7 @@ final frames.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -35,9 +36,11 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from .collision import OBSTACLE, OTHER, SELF, CollisionScene, Obstacle
+from .collision import OBSTACLE, OTHER, SELF, CollisionScene, Obstacle, body_displacements
 from .contacts import Contact, Phase
-from .ik import FrameIK, IKSettings, contact_error, contact_frame_target
+from .ik import FrameIK, IKSettings, contact_error, contact_frame_target, repair_collisions
+from .smoothing import (Hold, clip_joints, eased_off, project_holds, smooth_frames,
+                        spread_corrections)
 
 # Acceptance tolerances of a motion (the checks of the motion issue).
 COM_TOLERANCE = 0.01          # m, horizontal: balance depends on where the COM is over the
@@ -50,6 +53,7 @@ PENETRATION_TOLERANCE = 1e-4  # m: touching within round-off is not a collision
 # Foot spheres may rest on the mat, so the collision checks exempt them near contacts; their
 # depth below the mat plane is measured on its own and limited to this (m).
 FOOT_PENETRATION_TOLERANCE = 2e-3
+REUSE_DISTANCE = 5e-4        # m: see _frame_figures
 MAT_TOP = 0.0                 # m: the mat's top face (planner.collision.mat_obstacle)
 ROOT_THRESHOLD = 0.05         # m: deeper root penetrations move a transition point
 LIFT_TIME = 0.5               # s: a lift released at the end of its curve is animated after it
@@ -378,6 +382,7 @@ def _inverse_min_jerk(s):
 
 @dataclass
 class _Settings:
+    smoothing: float          # s: standard deviation of the temporal filter (0: off)
     swing_height: float
     clearance: float
     touch_zone: float
@@ -388,7 +393,7 @@ def _motion_settings(ch, request) -> _Settings:
     cfg = ch.config.get("motion", {})
     h = request.swing_height if request.swing_height is not None else \
         float(cfg.get("swing_height", 0.08))
-    return _Settings(swing_height=h, clearance=float(cfg.get("swing_clearance", 0.04)),
+    return _Settings(smoothing=float(cfg.get("smoothing", 0.0)), swing_height=h, clearance=float(cfg.get("swing_clearance", 0.04)),
                      touch_zone=float(cfg.get("touch_zone", 0.03)),
                      max_height=float(cfg.get("max_swing_height", 0.6)))
 
@@ -413,6 +418,217 @@ def _sphere_heights(data, spheres) -> dict:
     The collision checks exempt contact bodies near the mat; this is what sees a sphere
     sinking in as the shin tilts, or a lifted foot dragged through the mat."""
     return {n: float(data.oMf[fid].translation[2] - r - MAT_TOP) for n, fid, r in spheres}
+
+
+@dataclass(frozen=True)
+class _FrameFigures:
+    """What the quality figures need of one frame."""
+
+    com: np.ndarray
+    dist_self: float
+    dist_mat: float           # every obstacle, the mat included
+    dist_other: float
+    closest_obstacle: str
+    drift: float              # m: largest distance of a held contact from its target
+    spheres: dict             # foot sphere heights above the mat (see _sphere_heights)
+    limit_margin: float       # rad: closest approach to a joint limit
+    poses: np.ndarray         # the collision bodies' poses (n, 4, 4)
+
+    @property
+    def min_distance(self) -> float:
+        return min(self.dist_self, self.dist_mat, self.dist_other)
+
+
+def _figures(kin, query, contacts, spheres) -> _FrameFigures:
+    """Figures of the frame at kin.q (computed), from a collision query made there."""
+    model, data = kin.model, kin.data
+    qj = kin.q[kin.lim_q]
+    if query is None:          # distances to be filled in by the caller
+        mins, closest = {SELF: math.inf, OBSTACLE: math.inf, OTHER: math.inf}, None
+    else:
+        mins = query.minimum
+        closest = query.closest.get(OBSTACLE) if mins[OBSTACLE] < math.inf else None
+    return _FrameFigures(
+        com=kin.com.copy(), dist_self=float(mins[SELF]),
+        dist_mat=float(mins[OBSTACLE]), dist_other=float(mins[OTHER]),
+        closest_obstacle=closest.other_body if closest is not None else "",
+        drift=max([contact_error(model, data, sp, c) for sp, c in contacts] or [0.0]),
+        spheres=_sphere_heights(data, spheres),
+        limit_margin=float(np.min(np.minimum(qj - kin.lower, kin.upper - qj))) if qj.size else math.inf,
+        poses=kin.ws.body_poses.copy())
+
+
+def _record_touchdowns(kin, swings, in_contact, t, touchdown: dict) -> None:
+    """Placement error and tilt of each swing's effector at the first frame it is held."""
+    specs = kin.scene.character.effectors
+    for sw in swings:
+        key = (sw.effector, sw.touch_down)
+        if sw.target is None or sw.effector not in in_contact or sw.touch_down > t + 1e-12 \
+                or key in touchdown:
+            continue
+        sp = specs[sw.effector]
+        M = kin.data.oMf[sp.frame_id]
+        tilt = 0.0 if not sp.is_surface else \
+            math.acos(min(1.0, max(-1.0, float(M.rotation[:, 2] @ sw.target.rotation[:, 2]))))
+        touchdown[key] = (contact_error(kin.model, kin.data, sp, sw.target), tilt)
+
+
+def _limb_columns(ch) -> dict:
+    """Velocity columns of each effector's own joints (its TOML `joints`)."""
+    m = ch.model
+    return {n: tuple(m.joints[m.getJointId(j)].idx_v for j in sp.joints)
+            for n, sp in ch.effectors.items()}
+
+
+def _hold(spec, contact: Contact, columns) -> Hold:
+    return Hold(spec.frame_id, contact_frame_target(spec, contact), spec.is_surface,
+                columns[spec.name])
+
+
+@dataclass(frozen=True)
+class _FrameContext:
+    """What each tracked frame held and exempted, to evaluate other configurations there."""
+
+    times: np.ndarray
+    holds: list
+    contacts: list
+    exempts: list
+    in_contact: list
+    swings: Sequence[Swing]
+    spheres: list
+
+
+def _frame_figures(scene, kin, influence, q, frames: _FrameContext, k: int, near=None):
+    """Figures of frame k at q. Given `near`, the figures of a configuration whose bodies
+    are all within REUSE_DISTANCE of q's, its distances serve, lowered by how far the
+    bodies moved (distance is 1-Lipschitz in each body's displacement), instead of a new
+    collision query."""
+    kin.compute(q)
+    if near is not None:
+        moved = float(body_displacements(scene, near.poses, kin.ws.body_poses).max())
+        if moved < REUSE_DISTANCE:
+            f = _figures(kin, None, frames.contacts[k], frames.spheres)
+            return dataclasses.replace(f, dist_self=near.dist_self - 2.0 * moved,
+                                       dist_mat=near.dist_mat - moved,
+                                       dist_other=near.dist_other - moved,
+                                       closest_obstacle=near.closest_obstacle)
+    query = scene.query(kin.ws, influence, exempt=frames.exempts[k], minimum=True)
+    return _figures(kin, query, frames.contacts[k], frames.spheres)
+
+
+def _worse(smoothed: _FrameFigures, raw: _FrameFigures) -> bool:
+    """A frame the filter broke: a collision, a drifting contact or a sunk foot that the
+    tracked frame did not have."""
+    def faults(f):
+        sunk = min(f.spheres.values(), default=0.0) < -FOOT_PENETRATION_TOLERANCE
+        return (f.min_distance < -PENETRATION_TOLERANCE, f.drift > DRIFT_TOLERANCE, sunk)
+    return any(s and not r for s, r in zip(faults(smoothed), faults(raw)))
+
+
+def _repaired(scene, kin, settings, S, raw_figures, frames: _FrameContext, sigma: float):
+    """S with every frame the filter pushed into a collision pushed back out by the least
+    motion, the neighbours of those frames carried along (spread_corrections), and the
+    figures of every frame."""
+    influence = settings.influence
+    figures = [_frame_figures(scene, kin, influence, q, frames, k, raw_figures[k])
+               for k, q in enumerate(S)]
+    collided = np.array([_worse(f, r) and f.min_distance < -PENETRATION_TOLERANCE
+                         for f, r in zip(figures, raw_figures)])
+    if not collided.any():
+        return S, figures
+    D = np.zeros((len(S), kin.model.nv))
+    for k in np.flatnonzero(collided):
+        q = repair_collisions(kin, S[k], frames.contacts[k], frames.exempts[k], settings)[0]
+        D[k] = pin.difference(kin.model, S[k], q)
+    D = spread_corrections(D, collided, max(1, int(np.ceil(2.0 * sigma))))
+    S = S.copy()
+    data = kin.model.createData()
+    for k in np.flatnonzero(np.any(D != 0.0, axis=1)):
+        q = pin.integrate(kin.model, S[k], D[k])
+        S[k] = q if collided[k] else \
+            clip_joints(kin.model, project_holds(kin.model, data, q, frames.holds[k], 100.0))
+        f = _frame_figures(scene, kin, influence, S[k], frames, k)
+        if _worse(f, raw_figures[k]) and f.min_distance < -PENETRATION_TOLERANCE:
+            S[k] = repair_collisions(kin, S[k], frames.contacts[k], frames.exempts[k], settings)[0]
+            f = _frame_figures(scene, kin, influence, S[k], frames, k)
+        figures[k] = f
+    return S, figures
+
+
+def _touchdowns(kin, Q, frames: _FrameContext) -> dict:
+    touchdown: dict = {}
+    for k, t in enumerate(frames.times):
+        kin.compute(Q[k])
+        _record_touchdowns(kin, frames.swings, frames.in_contact[k], t, touchdown)
+    return touchdown
+
+
+def _smooth(scene, kin, settings, Q, raw_figures, frames: _FrameContext, sigma: float):
+    """The tracked frames Q smoothed over time (planner.smoothing). A smoothed frame in a
+    collision its tracked frame did not have (a hand sweeping past a thigh: the average of
+    points on an arc cuts the corner) is pushed back out (_repaired); where the filter
+    still breaks a frame, it is eased off there and the motion keeps its tracked frames,
+    reached gradually. Returns (frames, their figures, touchdowns)."""
+    share = np.ones(len(Q))
+    for _ in range(2):
+        S = smooth_frames(kin.model, Q, frames.holds, sigma, share=share)
+        S, figures = _repaired(scene, kin, settings, S, raw_figures, frames, sigma)
+        broken = np.array([_worse(f, r) for f, r in zip(figures, raw_figures)])
+        if not broken.any():
+            return S, figures, _touchdowns(kin, S, frames)
+        share = np.minimum(share, eased_off(broken, sigma))
+    figures = [_frame_figures(scene, kin, settings.influence, q, frames, k) for k, q in enumerate(Q)]
+    return Q, figures, _touchdowns(kin, Q, frames)
+
+
+@dataclass(frozen=True)
+class _Tracked:
+    """How far a motion was tracked, for its assessment."""
+
+    times: np.ndarray
+    duration: float
+    swings: Sequence[Swing]
+    active: list              # effectors in contact per frame
+    stopped: int | None       # frame tracking stopped at, if it stopped early
+
+
+def _assess(tracked: _Tracked, figures, R, touchdown: dict, counts: dict) -> tuple[dict, str]:
+    """(quality figures, reason the motion fails or "") of frames with these figures."""
+    C = np.array([f.com for f in figures])
+    err = np.linalg.norm((C - R)[:, :2], axis=1)
+    dmin = np.array([f.min_distance for f in figures])
+    colliding = int(np.sum(dmin < -PENETRATION_TOLERANCE))
+    closest = min(((f.dist_mat, f.closest_obstacle) for f in figures), key=lambda x: x[0])
+    foot_depth, swing_clear = _sphere_figures([f.spheres for f in figures], tracked.active)
+    quality = {
+        "max_com_error": float(err.max()),
+        "mean_com_error": float(err.mean()),
+        "max_com_height_error": float(np.abs(C[:, 2] - R[:, 2]).max()),
+        "max_stance_drift": float(max(f.drift for f in figures)),
+        "min_distance_other": float(min(f.dist_other for f in figures)),
+        "min_distance_mat": float(min(f.dist_mat for f in figures)),   # every obstacle, the mat included
+        "closest_obstacle": closest[1],
+        "min_distance_self": float(min(f.dist_self for f in figures)),
+        "joint_limit_margin": float(min(f.limit_margin for f in figures)),
+        "collisions": colliding,
+        "any_collision": colliding > 0,
+        "max_foot_penetration": foot_depth,     # foot spheres below the mat plane, m
+        "min_swing_foot_clearance": swing_clear,  # lifted spheres, lift-off/touch-down frames aside
+        "touchdown_error": float(max((v[0] for v in touchdown.values()), default=0.0)),
+        "touchdown_tilt": float(max((v[1] for v in touchdown.values()), default=0.0)),
+        **counts,
+    }
+    swings, duration = tracked.swings, tracked.duration
+    short = [sw.effector for sw in swings if sw.target is not None and sw.touch_down - sw.lift_off < MIN_FLIGHT]
+    if short:
+        return quality, f"{', '.join(short)} has no time to reach its contact (under {MIN_FLIGHT:.1f} s)"
+    if tracked.stopped is not None:
+        # swings after the stop never had the chance to land: judge what was tracked
+        return quality, (_judge(quality) or "tracking failed") + \
+            f" (tracking stopped at {tracked.times[-1]:.2f} s of {duration:.2f} s)"
+    missing = [sw.effector for sw in swings if sw.target is not None and sw.touch_down <= duration + 1e-9
+               and not any(key[0] == sw.effector and key[1] == sw.touch_down for key in touchdown)]
+    return quality, _judge(quality, missing)
 
 
 def generate_motion(request: MotionRequest, scene: CollisionScene | None = None) -> Motion:
@@ -480,18 +696,14 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     q = q0
     kin.compute(q)
     last_query = last_exempt = None
-    closest_obstacle = (math.inf, "")
-    frames_q, frames_com, refs, active_list = [], [], [], []
-    drift = []
-    dist_self, dist_mat, dist_other = [], [], []
-    limit_margin = math.inf
-    touchdown = {}
+    frames_q, refs, active_list = [], [], []
+    figures, holds, exempts, in_contacts, frame_contacts = [], [], [], [], []
+    limb_columns = _limb_columns(ch)
+    touchdown: dict = {}
     relaxed = failed = 0
-    lo, hi = kin.lower, kin.upper
     doomed = 0            # consecutive frames clearly beyond a tolerance
     # foot spheres against the mat plane, when the scene has a mat to stand on
     spheres = _foot_spheres(ch) if np.any(scene.fixed_obstacles.support) else []
-    sphere_heights = []
     stopped = None        # (frame, why) when tracking stopped early
     for k, t in enumerate(times):
         j = int(np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(stance) - 1))
@@ -527,39 +739,26 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         failed += res.status == "failed"
         # quality at the final configuration, from the IK's last query there, which also
         # gives the next frame its first collision constraints
-        query = res.query
-        last_query, last_exempt = query, exempt
-        if query.minimum[OBSTACLE] < closest_obstacle[0]:
-            closest_obstacle = (query.minimum[OBSTACLE], query.closest[OBSTACLE].other_body)
-        dist_self.append(query.minimum[SELF])
-        dist_mat.append(query.minimum[OBSTACLE])
-        dist_other.append(query.minimum[OTHER])
-        drift.append(max([contact_error(model, kin.data, sp, c) for sp, c in contacts] or [0.0]))
-        sphere_heights.append(_sphere_heights(kin.data, spheres))
-        qj = q[kin.lim_q]
-        if qj.size:
-            limit_margin = min(limit_margin, float(np.min(np.minimum(qj - lo, hi - qj))))
-        for sw in swings:
-            if sw.target is not None and sw.effector in in_contact and sw.touch_down <= t + 1e-12 \
-                    and (sw.effector, sw.touch_down) not in touchdown:
-                sp = specs[sw.effector]
-                M = kin.data.oMf[sp.frame_id]
-                tilt = 0.0 if not sp.is_surface else \
-                    math.acos(min(1.0, max(-1.0, float(M.rotation[:, 2] @ sw.target.rotation[:, 2]))))
-                touchdown[(sw.effector, sw.touch_down)] = (contact_error(model, kin.data, sp, sw.target), tilt)
+        last_query, last_exempt = res.query, exempt
+        fig = _figures(kin, res.query, contacts, spheres)
+        figures.append(fig)
+        _record_touchdowns(kin, swings, in_contact, t, touchdown)
+        holds.append([_hold(sp, c, limb_columns) for sp, c in contacts])
+        frame_contacts.append(contacts)
+        exempts.append(exempt)
+        in_contacts.append(in_contact)
         frames_q.append(q.copy())
-        frames_com.append(kin.com.copy())
         refs.append(c_ref)
         active_list.append(tuple(sorted(in_contact)))
         if request.stop_early:
             if res.status == "failed":
                 stopped = k
                 break
-            colliding_now = min(dist_self[-1], dist_mat[-1], dist_other[-1]) < -PENETRATION_TOLERANCE
+            colliding_now = fig.min_distance < -PENETRATION_TOLERANCE
             gap = kin.com - c_ref
             beyond = (float(np.linalg.norm(gap[:2])) > STOP_FACTOR * COM_TOLERANCE
                       or abs(float(gap[2])) > STOP_FACTOR * COM_HEIGHT_TOLERANCE
-                      or drift[-1] > STOP_FACTOR * DRIFT_TOLERANCE or colliding_now)
+                      or fig.drift > STOP_FACTOR * DRIFT_TOLERANCE or colliding_now)
             doomed = doomed + 1 if beyond else 0
             if doomed >= STOP_FRAMES:
                 stopped = k
@@ -570,49 +769,19 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         times = times[: stopped + 1]
         n_frames = stopped + 1
     Q = np.array(frames_q)
-    C = np.array(frames_com)
     R = np.array(refs)
-    err = np.linalg.norm((C - R)[:, :2], axis=1)
-    height_err = np.abs(C[:, 2] - R[:, 2])
-    dmin = np.minimum(np.minimum(dist_self, dist_mat), dist_other)
-    colliding = int(np.sum(dmin < -PENETRATION_TOLERANCE))
-    foot_depth, swing_clear = _sphere_figures(sphere_heights, active_list)
-    td_err = max((v[0] for v in touchdown.values()), default=0.0)
-    td_tilt = max((v[1] for v in touchdown.values()), default=0.0)
-    missing = [sw.effector for sw in swings if sw.target is not None and sw.touch_down <= duration + 1e-9
-               and not any(key[0] == sw.effector and key[1] == sw.touch_down for key in touchdown)]
-    quality = {
-        "max_com_error": float(err.max()),
-        "mean_com_error": float(err.mean()),
-        "max_com_height_error": float(height_err.max()),
-        "max_stance_drift": float(max(drift)),
-        "min_distance_other": float(np.min(dist_other)),
-        "min_distance_mat": float(np.min(dist_mat)),     # every obstacle, the mat included
-        "closest_obstacle": closest_obstacle[1],
-        "min_distance_self": float(np.min(dist_self)),
-        "joint_limit_margin": float(limit_margin),
-        "collisions": colliding,
-        "any_collision": colliding > 0,
-        "max_foot_penetration": foot_depth,     # foot spheres below the mat plane, m
-        "min_swing_foot_clearance": swing_clear,  # lifted spheres, lift-off/touch-down frames aside
-        "touchdown_error": float(td_err),
-        "touchdown_tilt": float(td_tilt),
-        "relaxed_frames": int(relaxed),
-        "failed_frames": int(failed),
-        "frames": int(n_frames),
-        "planned_frames": int(planned_frames),
-        "stopped_early": stopped is not None,
-        "newton_iterations": int(ik.iterations),
-    }
-    short = [sw.effector for sw in swings if sw.target is not None and sw.touch_down - sw.lift_off < MIN_FLIGHT]
-    if short:
-        reason = f"{', '.join(short)} has no time to reach its contact (under {MIN_FLIGHT:.1f} s)"
-    elif stopped is not None:
-        # swings after the stop never had the chance to land: judge what was tracked
-        reason = (_judge(quality) or "tracking failed") + \
-            f" (tracking stopped at {times[-1]:.2f} s of {duration:.2f} s)"
-    else:
-        reason = _judge(quality, missing)
+    counts = {"relaxed_frames": int(relaxed), "failed_frames": int(failed), "frames": int(n_frames),
+              "planned_frames": int(planned_frames), "stopped_early": stopped is not None,
+              "newton_iterations": int(ik.iterations)}
+    tracked = _Tracked(times, duration, swings, active_list, stopped)
+    quality, reason = _assess(tracked, figures, R, touchdown, counts)
+    # only a motion that passes is polished: one bound to be rejected keeps its frames
+    if not reason and opts.smoothing > 0.0 and len(Q) > 2:
+        frames = _FrameContext(times, holds, frame_contacts, exempts, in_contacts, swings, spheres)
+        Q, figures, touchdown = _smooth(scene, kin, ik.settings, Q, figures, frames,
+                                        opts.smoothing / dt)
+        quality, reason = _assess(tracked, figures, R, touchdown, counts)
+    C = np.array([f.com for f in figures])
     switches = []
     for sw in swings:
         switches.append(Switch(float(sw.lift_off), sw.effector, "lift"))

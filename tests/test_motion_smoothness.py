@@ -23,12 +23,8 @@ SPEED_SHARE = 0.9        # of the URDF velocity limits
 JOINT_ACCEL = 40.0       # rad/s^2: 0.8 rad/s from one 50 Hz frame to the next
 COM_ACCEL = 5.0          # m/s^2
 TURNS = 8
-# The targets of the smoothness issue, not met yet with the default IKSettings (the bounds
-# are off: see IKSettings' smoothness fields); run with those fields set in [ik].
-# Targets not met yet: the per-frame acceleration and COM boxes of FrameIK exist but stay off
-# (they cost spins and turn time; see the characters' [ik] tables). Strict: a pass is news.
-TARGET = pytest.mark.xfail(strict=True, reason="acceleration bounds off ([ik] max_joint_acceleration, "
-                                               "max_com_acceleration, w_free_posture)")
+# Targets not met yet on every game. Strict: a pass is news.
+TARGET = pytest.mark.xfail(strict=True, reason="not met yet (see the closing note of the physics issue)")
 
 
 @functools.lru_cache(maxsize=None)
@@ -38,8 +34,11 @@ def _checked(players, seed):
     return [(r, check_move(r, r["character"])) for r in recs]
 
 
-@pytest.fixture(scope="module", params=[(("talos", "hyq"), 1), (("anymal", "hyq"), 1)],
-                ids=["talos-hyq", "anymal-hyq"])
+GAMES = [(("talos", "hyq"), 1), (("anymal", "hyq"), 1)]
+IDS = ["talos-hyq", "anymal-hyq"]
+
+
+@pytest.fixture(scope="module", params=GAMES, ids=IDS)
 def checked(request):
     return _checked(*request.param)
 
@@ -49,9 +48,12 @@ def test_played_joint_speeds_stay_within_90_percent_of_the_urdf_limits(checked):
     assert worst <= SPEED_SHARE + 1e-6, worst
 
 
-@TARGET
-def test_played_joint_accelerations_stay_under_40_rad_s2(checked):
-    worst = max(c.joint_accel for _, c in checked)
+# The seeded ANYmal-HyQ game still has a swing whose knee changes speed by more than the
+# bound within one frame (a short swing's own time law, not IK chatter: the filter of
+# planner/smoothing.py took the rest).
+@pytest.mark.parametrize("game", [GAMES[0], pytest.param(GAMES[1], marks=TARGET)], ids=IDS)
+def test_played_joint_accelerations_stay_under_40_rad_s2(game):
+    worst = max(c.joint_accel for _, c in _checked(*game))
     assert worst <= JOINT_ACCEL + 1e-6, worst
 
 
@@ -60,7 +62,6 @@ def test_played_com_accelerations_stay_under_5_m_s2_for_the_quadrupeds():
     assert worst <= COM_ACCEL, worst
 
 
-@TARGET
 def test_played_com_accelerations_stay_under_5_m_s2_for_talos_too():
     worst = max(c.com_accel for _, c in _checked(("talos", "hyq"), 1))
     assert worst <= COM_ACCEL, worst

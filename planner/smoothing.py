@@ -1,0 +1,152 @@
+"""Temporal smoothing of a tracked motion, its stance contacts kept exact.
+
+The per-frame IK meets its tasks one frame at a time. Where collision constraints between
+flat hulls are active (a thigh against a thigh in a crossed stance), its active set changes
+from one frame to the next and joints zigzag by a few hundredths of a radian at the frame
+rate: accelerations of hundreds of rad/s^2, seen as a twitch, and the whole-body COM
+jitters with them. A Gaussian filter over time, in the tangent space of the first frame,
+removes that chatter. Each frame's stance contacts are then put back where they are held
+by a few weighted Gauss-Newton steps that move the contact limbs' own joints first (the
+base and every other joint weigh `other_weight` times more), so the COM the filter
+smoothed stays where it is.
+
+The first and last frames are not changed: a move starts from the previous posture and
+ends on the one the contact planner validated. The filter's effect is blended in over
+two standard deviations from either end.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+
+@dataclass(frozen=True)
+class Hold:
+    """A contact held in one frame: the frame `frame_id` at `placement` (6D for surface
+    effectors, position only for point feet), put back by moving the velocity columns
+    `columns` (the limb's own joints) first."""
+
+    frame_id: int
+    placement: pin.SE3
+    full6: bool
+    columns: tuple[int, ...]
+
+
+def gaussian_weights(sigma_frames: float) -> np.ndarray:
+    half = max(1, int(np.ceil(3.0 * sigma_frames)))
+    k = np.arange(-half, half + 1, dtype=float)
+    w = np.exp(-0.5 * (k / sigma_frames) ** 2)
+    return w / w.sum()
+
+
+def low_pass(X: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """X (frames, ...) Gaussian-filtered along the frames, ends padded with the end values
+    (a move starts and ends at rest)."""
+    n = X.shape[0]
+    w = gaussian_weights(sigma_frames)
+    half = (w.size - 1) // 2
+    padded = np.concatenate([np.repeat(X[:1], half, axis=0), X, np.repeat(X[-1:], half, axis=0)])
+    Y = np.zeros_like(X, dtype=float)
+    for i, wi in enumerate(w):
+        Y += wi * padded[i:i + n]
+    return Y
+
+
+def filter_tangent(X: np.ndarray, sigma_frames: float, share=None) -> np.ndarray:
+    """X (frames, nv) low-passed along the frames, blended back to X near both ends and
+    where `share` (per frame, 0 to 1) is below 1."""
+    n = X.shape[0]
+    ramp = np.minimum(np.arange(n), np.arange(n)[::-1]) / max(2.0 * sigma_frames, 1e-9)
+    blend = np.clip(ramp, 0.0, 1.0)
+    if share is not None:
+        blend = blend * np.asarray(share, float)
+    return X + blend[:, None] * (low_pass(X, sigma_frames) - X)
+
+
+def eased_off(frames: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """Per-frame share of the filter: 0 on the marked frames and for two standard
+    deviations around them, back to 1 gradually (the share itself low-passed)."""
+    reach = max(1, int(np.ceil(2.0 * sigma_frames)))
+    near = np.convolve(np.asarray(frames, float), np.ones(2 * reach + 1), mode="same") > 0
+    share = 1.0 - low_pass(near.astype(float), sigma_frames)
+    share[near] = 0.0
+    return share
+
+
+def _hold_residual(model, data, hold: Hold):
+    M = data.oMf[hold.frame_id]
+    J = pin.getFrameJacobian(model, data, hold.frame_id, pin.LOCAL)
+    if hold.full6:
+        return J, pin.log6(M.inverse() * hold.placement).vector
+    return M.rotation @ J[:3], hold.placement.translation - M.translation
+
+
+def project_holds(model, data, q: np.ndarray, holds, other_weight: float,
+                  iterations: int = 3, tolerance: float = 1e-7) -> np.ndarray:
+    """q moved to meet `holds` (weighted minimum-norm Gauss-Newton steps)."""
+    if not holds:
+        return q
+    w = np.full(model.nv, other_weight)
+    for h in holds:
+        w[list(h.columns)] = 1.0
+    for _ in range(iterations):
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        rows = [_hold_residual(model, data, h) for h in holds]
+        e = np.concatenate([r[1] for r in rows])
+        if np.max(np.abs(e)) < tolerance:
+            break
+        J = np.vstack([r[0] for r in rows])
+        Jw = J / w
+        dq = Jw.T @ np.linalg.solve(Jw @ J.T + 1e-10 * np.eye(e.size), e)
+        q = pin.integrate(model, q, dq)
+    return q
+
+
+def clip_joints(model, q: np.ndarray) -> np.ndarray:
+    """q with its joints within the model's limits (the root's own coordinates carry no
+    limits worth the name: a free flyer's are +-1)."""
+    j0 = model.joints[1].idx_q + model.joints[1].nq
+    q = q.copy()
+    q[j0:] = np.clip(q[j0:], model.lowerPositionLimit[j0:], model.upperPositionLimit[j0:])
+    return q
+
+
+def smooth_frames(model, Q: np.ndarray, holds, sigma_frames: float,
+                  other_weight: float = 100.0, share=None) -> np.ndarray:
+    """Frames Q (n, nq) smoothed over time (by `share` of the filter per frame, default
+    all), frame k's `holds[k]` met again, joints within the model's limits."""
+    if sigma_frames <= 0.0 or len(Q) < 3:
+        return Q
+    q0 = Q[0]
+    X = np.array([pin.difference(model, q0, q) for q in Q])
+    Xs = filter_tangent(X, sigma_frames, share)
+    data = model.createData()
+    out = np.empty_like(Q)
+    out[0], out[-1] = Q[0], Q[-1]
+    for k in range(1, len(Q) - 1):
+        q = project_holds(model, data, pin.integrate(model, q0, Xs[k]), holds[k], other_weight)
+        out[k] = clip_joints(model, q)
+    return out
+
+
+def spread_corrections(D: np.ndarray, corrected: np.ndarray, reach: int) -> np.ndarray:
+    """Corrections D (frames, nv), made on the `corrected` frames only, carried over to
+    the `reach` frames on either side with a linearly decreasing share (the largest
+    carried correction wins where two meet), so that a frame pushed out of a collision
+    does not jump away from its neighbours. Corrected frames keep their own."""
+    n = D.shape[0]
+    out = np.zeros_like(D)
+    best = np.zeros(n)
+    norms = np.linalg.norm(D, axis=1)
+    for j in np.flatnonzero(corrected):
+        for k in range(max(0, j - reach), min(n, j + reach + 1)):
+            w = 1.0 - abs(k - j) / (reach + 1.0)
+            if corrected[k] or w * norms[j] <= best[k]:
+                continue
+            best[k] = w * norms[j]
+            out[k] = w * D[j]
+    out[corrected] = D[corrected]
+    return out

@@ -1,0 +1,92 @@
+"""Temporal smoothing of tracked motions (planner.smoothing): the frame-rate zigzag goes,
+slow motion stays, the ends and the held contacts are kept.
+
+Figures are checked against closed forms (a Gaussian filter's gain on a sine) and against
+forward kinematics of the smoothed frames."""
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from planner.characters import load_character
+from planner.smoothing import Hold, eased_off, filter_tangent, low_pass, smooth_frames
+
+
+def test_the_filter_removes_a_frame_rate_zigzag_and_passes_a_slow_sine_with_the_gaussian_gain():
+    n, sigma, period = 400, 2.0, 50.0
+    k = np.arange(n, dtype=float)
+    slow = np.sin(2 * np.pi * k / period)
+    zigzag = 0.02 * (-1.0) ** k
+    Y = low_pass((slow + zigzag)[:, None], sigma)[:, 0]
+    inner = slice(50, n - 50)
+    # a Gaussian of standard deviation s multiplies a sine of period P by exp(-2 pi^2 s^2 / P^2)
+    # (sampled: the discrete kernel's own transfer function, summed here directly)
+    taps = np.arange(-6, 7, dtype=float)
+    w = np.exp(-0.5 * (taps / sigma) ** 2)
+    gain = float(np.sum(w * np.cos(2 * np.pi * taps / period)) / np.sum(w))
+    zig_gain = abs(float(np.sum(w * np.cos(np.pi * taps)) / np.sum(w)))
+    assert abs(gain - np.exp(-2 * np.pi ** 2 * sigma ** 2 / period ** 2)) < 1e-3
+    np.testing.assert_allclose(Y[inner], gain * slow[inner] + zig_gain * zigzag[inner], atol=1e-9)
+    assert np.max(np.abs(Y[inner] - gain * slow[inner])) < 1e-3 * 0.02   # the zigzag is gone
+
+
+def test_the_first_and_last_frames_are_kept_and_the_share_blends_the_filter_off():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(60, 3))
+    Y = filter_tangent(X, 2.0)
+    np.testing.assert_array_equal(Y[0], X[0])
+    np.testing.assert_array_equal(Y[-1], X[-1])
+    share = np.ones(60)
+    share[30] = 0.0
+    Z = filter_tangent(X, 2.0, share)
+    np.testing.assert_array_equal(Z[30], X[30])
+    np.testing.assert_allclose(Z[20], Y[20])
+
+
+def test_eased_off_is_zero_around_the_marked_frames_and_climbs_back_to_one():
+    marked = np.zeros(80, bool)
+    marked[40] = True
+    s = eased_off(marked, 2.0)
+    assert np.all(s[36:45] == 0.0)
+    assert np.all(s[:20] > 0.999) and np.all(s[60:] > 0.999)
+    assert np.all(np.diff(s[44:60]) >= -1e-12)        # monotone on the way back
+
+
+def _jittered_talos(frames: int = 40):
+    """Talos half-sitting, its joints zigzagging by 0.02 rad frame to frame on top of a slow
+    sway of the base: the kind of tracked motion the filter is for."""
+    ch = load_character("talos")
+    model = ch.model
+    q_ref = ch.q_ref
+    rng = np.random.default_rng(1)
+    pattern = rng.choice([-1.0, 1.0], size=model.nv)
+    pattern[:6] = 0.0
+    Q = []
+    for k in range(frames):
+        v = 0.02 * (-1.0) ** k * pattern
+        v[1] = 0.02 * np.sin(k / frames * np.pi)
+        Q.append(pin.integrate(model, q_ref, v))
+    return ch, np.array(Q), q_ref
+
+
+def test_smoothed_frames_hold_the_feet_where_they_are_held():
+    ch, Q, q_ref = _jittered_talos()
+    model = ch.model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q_ref)
+    holds = []
+    for name in ("left_foot", "right_foot"):
+        sp = ch.effector(name)
+        cols = tuple(model.joints[model.getJointId(j)].idx_v for j in sp.joints)
+        holds.append(Hold(sp.frame_id, data.oMf[sp.frame_id].copy(), True, cols))
+    S = smooth_frames(model, Q, [holds] * len(Q), 2.0)
+    for k in range(1, len(Q) - 1):
+        pin.framesForwardKinematics(model, data, S[k])
+        for h in holds:
+            err = pin.log6(data.oMf[h.frame_id].inverse() * h.placement).vector
+            assert np.linalg.norm(err) < 1e-6, (k, err)
+    # the zigzag of the free joints (arms, head) is gone: frame-to-frame speed changes drop
+    arms = [model.joints[model.getJointId(f"arm_left_{i}_joint")].idx_v for i in range(1, 5)]
+    acc = lambda F: np.abs(np.diff(np.array([pin.difference(model, F[k], F[k + 1])
+                                             for k in range(len(F) - 1)]), axis=0))[5:-5][:, arms]
+    assert acc(S).max() < 0.05 * acc(Q).max()
