@@ -54,6 +54,7 @@ PENETRATION_TOLERANCE = 1e-4  # m: touching within round-off is not a collision
 # depth below the mat plane is measured on its own and limited to this (m).
 FOOT_PENETRATION_TOLERANCE = 2e-3
 REUSE_DISTANCE = 5e-4        # m: see _frame_figures
+MAX_REPAIR = 0.01            # rad: largest correction _repaired applies to a smoothed frame
 MAT_TOP = 0.0                 # m: the mat's top face (planner.collision.mat_obstacle)
 ROOT_THRESHOLD = 0.05         # m: deeper root penetrations move a transition point
 LIFT_TIME = 0.5               # s: a lift released at the end of its curve is animated after it
@@ -540,6 +541,10 @@ def _repaired(scene, kin, settings, S, raw_figures, frames: _FrameContext, sigma
     for k in np.flatnonzero(collided):
         q = repair_collisions(kin, S[k], frames.contacts[k], frames.exempts[k], settings)[0]
         D[k] = pin.difference(kin.model, S[k], q)
+    # a correction this large would be a jerk of its own: leave such frames broken (the
+    # filter is then eased off around them)
+    collided &= np.max(np.abs(D), axis=1) <= MAX_REPAIR
+    D[~collided] = 0.0
     D = spread_corrections(D, collided, max(1, int(np.ceil(2.0 * sigma))))
     S = S.copy()
     data = kin.model.createData()
@@ -567,18 +572,35 @@ def _smooth(scene, kin, settings, Q, raw_figures, frames: _FrameContext, sigma: 
     """The tracked frames Q smoothed over time (planner.smoothing). A smoothed frame in a
     collision its tracked frame did not have (a hand sweeping past a thigh: the average of
     points on an arc cuts the corner) is pushed back out (_repaired); where the filter
-    still breaks a frame, it is eased off there and the motion keeps its tracked frames,
-    reached gradually. Returns (frames, their figures, touchdowns)."""
-    share = np.ones(len(Q))
-    for _ in range(2):
+    still breaks a frame, or makes it faster than the IK's speed cap, it is eased off there
+    and the motion keeps its tracked frames, reached gradually. Returns (frames, their
+    figures, touchdowns)."""
+    dt = float(frames.times[1] - frames.times[0])
+    cap = max(settings.velocity_share, float(_speed_ratios(kin, Q, dt).max()))
+    share, broken_all, ramp = np.ones(len(Q)), np.zeros(len(Q), bool), sigma
+    for _ in range(4):
         S = smooth_frames(kin.model, Q, frames.holds, sigma, share=share)
         S, figures = _repaired(scene, kin, settings, S, raw_figures, frames, sigma)
         broken = np.array([_worse(f, r) for f, r in zip(figures, raw_figures)])
         if not broken.any():
-            return S, figures, _touchdowns(kin, S, frames)
-        share = np.minimum(share, eased_off(broken, sigma))
-    figures = [_frame_figures(scene, kin, settings.influence, q, frames, k) for k, q in enumerate(Q)]
-    return Q, figures, _touchdowns(kin, Q, frames)
+            # Where the filter is eased off over a chattering stretch, its ramp adds speed
+            # of its own: a longer ramp, or the tracked frames, rather than a motion
+            # faster than the IK's speed cap
+            speed = _speed_ratios(kin, S, dt)
+            if speed.max() <= cap + 1e-9:
+                return S, figures, _touchdowns(kin, S, frames)
+            broken = np.concatenate([speed, [0.0]]) > cap + 1e-9
+            broken[1:] |= broken[:-1].copy()
+            ramp *= 2.0
+        broken_all |= broken
+        share = eased_off(broken_all, ramp)
+    return Q, raw_figures, _touchdowns(kin, Q, frames)
+
+
+def _speed_ratios(kin, Q, dt: float) -> np.ndarray:
+    """Peak joint speed from each frame to the next, as a share of the URDF limits."""
+    V = np.array([pin.difference(kin.model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])
+    return np.max(np.abs(V[:, kin.cols][:, kin.lim_x]) / (kin.vmax * dt), axis=1)
 
 
 @dataclass(frozen=True)
