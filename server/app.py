@@ -16,7 +16,6 @@ import asyncio
 import contextlib
 import hashlib
 import hmac
-import json
 import logging
 import secrets
 import time
@@ -25,7 +24,7 @@ from collections import OrderedDict
 from pathlib import Path
 from typing import Annotated, Literal, Optional
 
-from fastapi import Body, Depends, FastAPI, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import Body, Depends, FastAPI, Query, Request, WebSocket
 from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
@@ -35,15 +34,16 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import game
+from server import live
 from server import store as store_mod
+from server.limits import Limits
 from server.stream import STATS, Hub
 from server.workers import InputError, PlannerError, WorkerLost, Workers
 
 log = logging.getLogger("twister.server")
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
-GAME_ID = r"^[A-Za-z0-9_-]{1,64}$"
-MAX_TURN = 10 ** 6
+GAME_ID, MAX_TURN = live.GAME_ID, live.MAX_TURN
 
 
 def meshcat_viewer_js() -> Path:
@@ -113,7 +113,8 @@ class Service:
     """Everything the routes share: the store, the workers, the live channels, the locks."""
 
     def __init__(self, db_path: str, turn_workers: int | None = None,
-                 turn_timeout: float = 120.0):
+                 turn_timeout: float = 120.0, limits: Limits | None = None):
+        self.limits = limits or Limits()
         self.store = store_mod.Store(db_path)
         self.turn_timeout = turn_timeout
         self.workers = Workers(turn_workers)
@@ -232,12 +233,12 @@ bearer = HTTPBearer(auto_error=False, description="the token returned when the g
 
 
 def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
-               turn_timeout: float = 120.0) -> FastAPI:
+               turn_timeout: float = 120.0, limits: Limits | None = None) -> FastAPI:
     service_box: dict = {}
 
     @contextlib.asynccontextmanager
     async def lifespan(app):
-        svc = Service(db_path, turn_workers, turn_timeout)
+        svc = Service(db_path, turn_workers, turn_timeout, limits)
         svc.workers.warm()
         service_box["svc"] = svc
         app.state.service = svc
@@ -452,57 +453,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     # -- live view ----------------------------------------------------------------------------
     @app.websocket("/api/games/{game_id}/stream")
     async def stream(websocket: WebSocket, game_id: str):
-        s = svc()
-        row = s.store.get_game(game_id) if _valid_id(game_id) else None
-        if row is None:
-            await websocket.close(code=4404, reason="unknown game")
-            return
-        await websocket.accept()
-        try:
-            await s.ensure_scene(game_id, row.state)
-        except (PlannerError, WorkerLost, InputError) as exc:
-            await websocket.send_text(json.dumps({"type": "error", "message": str(exc)}))
-            await websocket.close(code=1011)
-            return
-        channel = s.hub.get(game_id)
-        viewer = channel.join(websocket)
-        try:
-            while True:
-                text = await websocket.receive_text()
-                await _viewer_message(s, channel, viewer, game_id, text)
-        except (WebSocketDisconnect, RuntimeError):
-            pass
-        finally:
-            channel.leave(viewer)
-
-    async def _viewer_message(s, channel, viewer, game_id, text):
-        try:
-            msg = json.loads(text)
-        except ValueError:
-            msg = None
-        if not isinstance(msg, dict) or msg.get("type") not in ("replay", "ping"):
-            viewer.put("text", json.dumps({"type": "error", "field": "type",
-                                           "message": "expected {\"type\": \"replay\", \"turn\": N}"
-                                                      " or {\"type\": \"ping\"}"}))
-            return
-        if msg["type"] == "ping":
-            viewer.put("text", json.dumps({"type": "pong"}))
-            return
-        turn = msg.get("turn")
-        if isinstance(turn, bool) or not isinstance(turn, int) or not 0 <= turn <= MAX_TURN:
-            viewer.put("text", json.dumps({"type": "error", "field": "turn",
-                                           "message": "turn must be a move number"}))
-            return
-        try:
-            view = await s.move_view(game_id, turn)
-        except (PlannerError, WorkerLost) as exc:
-            view, err = None, str(exc)
-        else:
-            err = f"no move {turn} in this game"
-        if view is None:
-            viewer.put("text", json.dumps({"type": "error", "field": "turn", "message": err}))
-            return
-        channel.replay_to(viewer, view)
+        await live.serve_viewer(svc(), websocket, game_id)
 
     # -- pages --------------------------------------------------------------------------------
     @app.get("/", include_in_schema=False)

@@ -54,6 +54,7 @@ class Viewer:
         self.frames_sent = 0
         self.dropped = 0
         self.replaying = False
+        self.replay: asyncio.Task | None = None   # this viewer's one replay, if any
         self.task: asyncio.Task | None = None
         self.closed = False
 
@@ -111,6 +112,8 @@ class Channel:
     def leave(self, v: Viewer) -> None:
         self.viewers.discard(v)
         v.closed = True
+        if v.replay is not None:
+            v.replay.cancel()
         v.queue.put_nowait(("close", None, None))
 
     def send_scene(self, v: Viewer) -> None:
@@ -162,8 +165,12 @@ class Channel:
         return self.playback
 
     def replay_to(self, v: Viewer, view: dict) -> asyncio.Task:
-        """Play a past move to one viewer only, then put its scene back as it is now."""
-        return asyncio.create_task(self._replay(v, view))
+        """Play a past move to one viewer only, then put its scene back as it is now. A viewer
+        has one replay at a time: a new one cancels the previous one."""
+        if v.replay is not None:
+            v.replay.cancel()
+        v.replay = asyncio.create_task(self._replay(v, view))
+        return v.replay
 
     async def _replay(self, v: Viewer, view: dict) -> None:
         v.replaying = True
