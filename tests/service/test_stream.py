@@ -60,7 +60,7 @@ def game(client):
 def test_unknown_game_stream_is_refused(client):
     with pytest.raises(WebSocketDisconnect) as exc:
         with client.websocket_connect("/api/games/nope/stream") as ws:
-            ws.receive()
+            ws.receive_text()   # accepted, then closed with a code
     assert exc.value.code == 4404
 
 
