@@ -8,6 +8,7 @@ viewers get Meshcat messages (server/stream.py, server/scene.py).
 Errors are JSON `{"error": code, "field": name-or-null, "message": text}`:
 400/422 bad input (the field named), 401 missing token, 403 wrong token, 404 unknown game or
 move, 409 a turn of this game is already computing / the game is finished / `turn` is stale,
+413 a body larger than --max-body (refused before it is read; tokens too are checked first),
 422 planner_failed (the planner raised; the game is unchanged), 503 worker_lost (retry).
 """
 from __future__ import annotations
@@ -35,6 +36,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import game
 from server import live
+from server.guard import Guard
 from server import store as store_mod
 from server.limits import Limits
 from server.stream import STATS, Hub
@@ -218,6 +220,14 @@ class Service:
             await channel.play(view, view.get("final"))
 
 
+def _bearer_credentials(header: str | None) -> HTTPAuthorizationCredentials | None:
+    """What HTTPBearer(auto_error=False) makes of an Authorization header."""
+    scheme, _, token = (header or "").partition(" ")
+    if scheme.lower() != "bearer" or not token.strip():
+        return None
+    return HTTPAuthorizationCredentials(scheme=scheme, credentials=token.strip())
+
+
 def _hash(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
 
@@ -253,6 +263,12 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
 
     def svc() -> Service:
         return service_box["svc"]
+
+    def authorize_header(game_id: str, header: str | None) -> None:
+        s = svc()
+        s.authorize(s.game_row(game_id), _bearer_credentials(header))
+
+    app.add_middleware(Guard, max_body=(limits or Limits()).max_body, authorize=authorize_header)
 
     # -- error handlers: every error is JSON and names what is wrong --------------------------
     @app.exception_handler(ApiError)

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import sys
 
+from server import limits
+
 
 def add_arguments(parser) -> None:
     parser.add_argument("--host", default="127.0.0.1",
@@ -19,6 +21,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--turn-timeout", type=float, default=120.0, metavar="SECONDS",
                         help="give up on a turn after this long, leaving the game unchanged "
                              "(default 120)")
+    limits.add_arguments(parser)
     parser.add_argument("--log-level", default="info",
                         choices=["critical", "error", "warning", "info", "debug"])
 
@@ -37,7 +40,12 @@ def main(args) -> int:
     if not args.turn_timeout > 0:
         print("twister serve: --turn-timeout must be > 0", file=sys.stderr)
         return 2
-    app = create_app(args.db, args.workers, args.turn_timeout)
+    try:
+        chosen = limits.from_args(args)
+    except ValueError as exc:
+        print(f"twister serve: {exc}", file=sys.stderr)
+        return 2
+    app = create_app(args.db, args.workers, args.turn_timeout, chosen)
     print(f"twister: serving on http://{args.host}:{args.port}/ (API docs at /docs), "
           f"games in {args.db}", file=sys.stderr, flush=True)
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level,
