@@ -6,6 +6,11 @@ event loop keeps answering while two turns compute. Two pools: `turns` runs play
 poses, constraint regions -- so that a viewer joining while every turn worker is busy still
 gets its scene at once.
 
+Each worker is its own process behind a pipe (not a ProcessPoolExecutor, whose processes share
+one fate): a call that is cancelled -- a turn past --turn-timeout -- kills its process at once
+and a fresh one takes its place; a process that dies fails only the call it was computing; an
+idle one found dead is replaced before it is used. Workers die with their server.
+
 Workers receive and return plain data only. Errors cross the process boundary as tagged
 dicts, not exceptions, so nothing depends on an exception class being picklable.
 """
@@ -15,6 +20,7 @@ import asyncio
 import concurrent.futures as cf
 import multiprocessing
 import os
+import time
 import traceback
 
 # -- errors seen by the service -----------------------------------------------------------------
@@ -40,11 +46,45 @@ class WorkerLost(Exception):
 # -- functions run inside the workers -----------------------------------------------------------
 
 
-def _init_worker(preload: tuple[str, ...]) -> None:
+def _serve(conn, preload: tuple[str, ...], parent: int) -> None:
+    """A worker's life: answer `(fn, args)` calls on the pipe until it closes."""
+    _init_worker(preload, parent)
+    while True:
+        try:
+            fn, args = conn.recv()
+        except (EOFError, OSError):
+            return
+        conn.send(fn(*args))
+
+
+def _die_with(parent: int) -> None:
+    """A worker never outlives its server: the kernel kills it when the server dies (Linux
+    PR_SET_PDEATHSIG), and a thread checks the parent every half second everywhere."""
+    import ctypes
+    import signal
+    import threading
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)   # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    if os.getppid() != parent:   # the server died before the prctl
+        os._exit(1)
+    threading.Thread(target=watch, name="twister-parent-watch", daemon=True).start()
+
+
+def _init_worker(preload: tuple[str, ...], parent: int) -> None:
     # Ctrl-C in the terminal goes to the whole process group: let the server shut workers down.
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with(parent)
     from planner.characters import load_character
 
     for name in preload:
@@ -126,41 +166,96 @@ def _move_view(record, motion, character, index, final_q):
 # -- the pools, as seen from the event loop -----------------------------------------------------
 
 
+class _Worker:
+    """One worker process and the pipe to it. `call` blocks: it runs in a pool thread."""
+
+    def __init__(self, preload: tuple[str, ...]):
+        # spawn, not fork: the server process has threads (SQLite, uvicorn) that fork would copy
+        ctx = multiprocessing.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_serve, args=(child, preload, os.getpid()),
+                                   name="twister-worker", daemon=True)
+        self.process.start()
+        child.close()
+
+    @property
+    def pid(self) -> int:
+        return self.process.pid
+
+    def alive(self) -> bool:
+        return self.process.is_alive()
+
+    def call(self, fn, args) -> dict:
+        try:
+            self.conn.send((fn, args))
+            return self.conn.recv()
+        except (EOFError, OSError):
+            raise WorkerLost("a worker process died while computing; please retry") from None
+
+    def kill(self) -> None:
+        if self.process.is_alive():
+            self.process.kill()
+        self.process.join(1.0)
+
+
 class _Pool:
+    """`workers` independent processes. A call takes an idle one; a call that is cancelled (a
+    turn timeout) kills its process at once, and a process that died is replaced, so neither
+    touches the calls running in the others."""
+
     def __init__(self, workers: int, preload: tuple[str, ...]):
         self.workers = workers
         self.preload = preload
-        self._executor = self._make()
+        self._idle: asyncio.Queue = asyncio.Queue()
+        for _ in range(workers):
+            self._idle.put_nowait(None)         # None: started on first use
+        self._live: set[_Worker] = set()
+        self._threads = cf.ThreadPoolExecutor(workers, thread_name_prefix="twister-pool")
 
-    def _make(self):
-        # spawn, not fork: the server process has threads (SQLite, uvicorn) that fork would copy
-        ctx = multiprocessing.get_context("spawn")
-        return cf.ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker,
-                                      initargs=(self.preload,))
+    def _start(self) -> _Worker:
+        w = _Worker(self.preload)
+        self._live.add(w)
+        return w
+
+    def _drop(self, w: _Worker) -> None:
+        self._live.discard(w)
+        w.kill()
 
     async def run(self, fn, *args):
-        loop = asyncio.get_running_loop()
-        executor = self._executor
+        w = await self._idle.get()
+        keep = None
         try:
-            out = await loop.run_in_executor(executor, _guarded, fn, *args)
-        except cf.process.BrokenProcessPool:
-            if self._executor is executor:
-                executor.shutdown(wait=False, cancel_futures=True)
-                self._executor = self._make()
-            raise WorkerLost("a worker process died while computing; please retry") from None
+            if w is None or not w.alive():      # an idle worker that died: replaced, no 503
+                if w is not None:
+                    self._drop(w)
+                w = self._start()
+            loop = asyncio.get_running_loop()
+            out = await loop.run_in_executor(self._threads, w.call, _guarded, (fn, *args))
+            keep = w
+        finally:
+            if keep is None and w is not None:   # lost, or cancelled mid-call: free its CPU now
+                self._drop(w)
+                keep = self._start()
+            self._idle.put_nowait(keep)
         if "input_error" in out:
             raise InputError(**out["input_error"])
         if "planner_error" in out:
             raise PlannerError(out["planner_error"])
         return out["ok"]
 
+    def pids(self) -> list[int]:
+        return [w.pid for w in self._live if w.alive()]
+
     def warm(self) -> None:
         """Start every worker now (each loads the preloaded characters) instead of on first use."""
-        for _ in range(self.workers):
-            self._executor.submit(os.getpid)
+        for _ in range(self._idle.qsize()):
+            w = self._idle.get_nowait()
+            self._idle.put_nowait(w or self._start())
 
     def close(self) -> None:
-        self._executor.shutdown(wait=False, cancel_futures=True)
+        for w in list(self._live):
+            self._drop(w)
+        self._threads.shutdown(wait=False, cancel_futures=True)
 
 
 class Workers:
