@@ -35,7 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import game
-from server import live
+from server import live, reaper
 from server.guard import Guard
 from server import store as store_mod
 from server.limits import Limits
@@ -119,7 +119,12 @@ class Service:
         self.limits = limits or Limits()
         self.store = store_mod.Store(db_path)
         self.turn_timeout = turn_timeout
-        self.workers = Workers(turn_workers)
+        pidfile = None if db_path == ":memory:" else f"{db_path}.workers"
+        leftovers = reaper.reap(pidfile)
+        if leftovers:
+            log.warning("killed %d worker processes a previous server left: %s", len(leftovers),
+                        leftovers)
+        self.workers = Workers(turn_workers, pidfile=pidfile)
         self.hub = Hub()
         self.computing: dict[str, dict] = {}      # in-memory turn locks: a crash frees them
         self._characters: dict | None = None

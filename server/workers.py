@@ -18,10 +18,13 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures as cf
+import contextlib
 import multiprocessing
 import os
 import time
 import traceback
+
+from server import reaper
 
 # -- errors seen by the service -----------------------------------------------------------------
 
@@ -203,9 +206,10 @@ class _Pool:
     turn timeout) kills its process at once, and a process that died is replaced, so neither
     touches the calls running in the others."""
 
-    def __init__(self, workers: int, preload: tuple[str, ...]):
+    def __init__(self, workers: int, preload: tuple[str, ...], on_change=lambda: None):
         self.workers = workers
         self.preload = preload
+        self.on_change = on_change      # called when a worker starts or is dropped
         self._idle: asyncio.Queue = asyncio.Queue()
         for _ in range(workers):
             self._idle.put_nowait(None)         # None: started on first use
@@ -215,11 +219,13 @@ class _Pool:
     def _start(self) -> _Worker:
         w = _Worker(self.preload)
         self._live.add(w)
+        self.on_change()
         return w
 
     def _drop(self, w: _Worker) -> None:
         self._live.discard(w)
         w.kill()
+        self.on_change()
 
     async def run(self, fn, *args):
         w = await self._idle.get()
@@ -259,10 +265,17 @@ class _Pool:
 
 
 class Workers:
-    def __init__(self, turn_workers: int | None = None, preload=("talos", "hyq")):
+    def __init__(self, turn_workers: int | None = None, preload=("talos", "hyq"),
+                 pidfile: str | None = None):
+        """`pidfile`: where the live workers' pids are kept for server/reaper.py."""
         n = turn_workers or max(1, min(4, os.cpu_count() or 1))
-        self.turns = _Pool(n, tuple(preload))
-        self.views = _Pool(1, tuple(preload))
+        self.pidfile = pidfile
+        self.turns = _Pool(n, tuple(preload), self._record)
+        self.views = _Pool(1, tuple(preload), self._record)
+
+    def _record(self) -> None:
+        if hasattr(self, "views"):
+            reaper.record(self.pidfile, self.turns.pids() + self.views.pids())
 
     def warm(self) -> None:
         self.turns.warm()
@@ -290,3 +303,6 @@ class Workers:
     def close(self) -> None:
         self.turns.close()
         self.views.close()
+        if self.pidfile:
+            with contextlib.suppress(OSError):
+                os.unlink(self.pidfile)
