@@ -9,7 +9,8 @@ Errors are JSON `{"error": code, "field": name-or-null, "message": text}`:
 400/422 bad input (the field named), 401 missing token, 403 wrong token, 404 unknown game or
 move, 409 a turn of this game is already computing / the game is finished / `turn` is stale,
 413 a body larger than --max-body (refused before it is read; tokens too are checked first),
-422 planner_failed (the planner raised; the game is unchanged), 503 worker_lost (retry).
+422 planner_failed (the planner raised; the game is unchanged), 503 worker_lost (retry) or
+storage_error (the database failed, its reason given; nothing was changed).
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ import hashlib
 import hmac
 import logging
 import secrets
+import sqlite3
 import time
 import zlib
 from collections import OrderedDict
@@ -119,7 +121,7 @@ class Service:
         self.limits = limits or Limits()
         self.store = store_mod.Store(db_path)
         self.turn_timeout = turn_timeout
-        pidfile = None if db_path == ":memory:" else f"{db_path}.workers"
+        pidfile = None if db_path in ("", ":memory:") else f"{db_path}.workers"
         leftovers = reaper.reap(pidfile)
         if leftovers:
             log.warning("killed %d worker processes a previous server left: %s", len(leftovers),
@@ -225,6 +227,11 @@ class Service:
             await channel.play(view, view.get("final"))
 
 
+def _storage_error(exc: Exception) -> ApiError:
+    return ApiError(503, "storage_error", f"the database failed: {' '.join(str(exc).split())}; "
+                    "nothing was changed, retry later", None, {"Retry-After": "5"})
+
+
 def _bearer_credentials(header: str | None) -> HTTPAuthorizationCredentials | None:
     """What HTTPBearer(auto_error=False) makes of an Authorization header."""
     scheme, _, token = (header or "").partition(" ")
@@ -271,7 +278,11 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
 
     def authorize_header(game_id: str, header: str | None) -> None:
         s = svc()
-        s.authorize(s.game_row(game_id), _bearer_credentials(header))
+        try:
+            row = s.game_row(game_id)
+        except sqlite3.Error as exc:
+            raise _storage_error(exc) from None
+        s.authorize(row, _bearer_credentials(header))
 
     app.add_middleware(Guard, max_body=(limits or Limits()).max_body, authorize=authorize_header)
 
@@ -295,6 +306,12 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
         return _error_response(exc.status_code, code, str(exc.detail), None,
                                getattr(exc, "headers", None))
+
+    @app.exception_handler(sqlite3.Error)
+    async def _storage(request: Request, exc: sqlite3.Error):
+        log.error("storage error on %s %s: %s", request.method, request.url.path, exc)
+        err = _storage_error(exc)
+        return _error_response(err.status, err.error, err.message, err.field, err.headers)
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception):
@@ -406,6 +423,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
                                         record, out["motion_blob"])
             except store_mod.StaleTurn as exc:
                 raise ApiError(409, "stale_turn", str(exc), "turn") from None
+            except sqlite3.Error as exc:
+                raise _storage_error(exc) from None
         except ApiError as exc:
             if channel:
                 channel.broadcast_event("turn_failed", turn=info["turn"], error=exc.error,

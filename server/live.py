@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import re
+import sqlite3
 
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
@@ -22,8 +23,12 @@ HELP = 'expected {"type": "replay", "turn": N} or {"type": "ping"}'
 
 
 async def serve_viewer(s, websocket: WebSocket, game_id: str) -> None:
-    row = s.store.get_game(game_id) if re.fullmatch(GAME_ID, game_id) else None
     await websocket.accept()   # a close before accept would be an HTTP 403 without a reason
+    try:
+        row = s.store.get_game(game_id) if re.fullmatch(GAME_ID, game_id) else None
+    except sqlite3.Error:
+        await websocket.close(code=1011, reason="the database failed; retry later")
+        return
     if row is None:
         await websocket.close(code=4404, reason="unknown game")
         return

@@ -30,6 +30,7 @@ def main(args) -> int:
     import uvicorn
 
     from server.app import create_app
+    from server.store import StorageError, Store
 
     if not 0 <= args.port <= 65535:
         print("twister serve: --port must be in 0..65535", file=sys.stderr)
@@ -39,6 +40,15 @@ def main(args) -> int:
         return 2
     if not args.turn_timeout > 0:
         print("twister serve: --turn-timeout must be > 0", file=sys.stderr)
+        return 2
+    if not args.db:
+        print("twister serve: --db must name a file (an empty name would be a temporary "
+              "database, lost at exit)", file=sys.stderr)
+        return 2
+    try:
+        Store(args.db).close()
+    except StorageError as exc:
+        print(f"twister serve: {exc}", file=sys.stderr)
         return 2
     try:
         chosen = limits.from_args(args)

@@ -38,7 +38,15 @@ CREATE TABLE IF NOT EXISTS moves (
     motion      BLOB,                -- the motion (frames), NULL when the move has none
     PRIMARY KEY (game_id, turn)
 );
+CREATE TABLE IF NOT EXISTS meta (
+    key         TEXT PRIMARY KEY,
+    value       TEXT NOT NULL
+);
 """
+
+
+def _reason(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def encode(obj) -> bytes:
@@ -49,6 +57,10 @@ def decode(blob: bytes | None):
     if blob is None:
         return None
     return json.loads(zlib.decompress(blob))
+
+
+class StorageError(Exception):
+    """The database cannot be used: its one-line reason names the file and what is wrong."""
 
 
 class StaleTurn(Exception):
@@ -71,16 +83,30 @@ class Store:
     """One SQLite file; safe to call from several threads (one connection behind a lock)."""
 
     def __init__(self, path: str | Path):
+        """Raises StorageError unless the file can be read and written and is a sound database."""
         self.path = str(path)
-        if self.path != ":memory:":
-            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
-        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
-        self._db.execute("PRAGMA journal_mode=WAL")
+        try:
+            if self.path != ":memory:":
+                Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+            self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+            self._open()
+        except (sqlite3.Error, OSError) as exc:
+            raise StorageError(f"cannot use the database {self.path}: {_reason(exc)}") from None
+
+    def _open(self) -> None:
+        db = self._db
+        db.execute("PRAGMA journal_mode=WAL")
         # FULL: a committed move survives even an OS crash; the cost is one fsync per move.
-        self._db.execute("PRAGMA synchronous=FULL")
-        self._db.execute("PRAGMA foreign_keys=ON")
-        self._db.executescript(SCHEMA)
+        db.execute("PRAGMA synchronous=FULL")
+        db.execute("PRAGMA foreign_keys=ON")
+        db.executescript(SCHEMA)
+        check = db.execute("PRAGMA quick_check(1)").fetchone()[0]
+        if check != "ok":
+            raise sqlite3.DatabaseError(f"the database is corrupt ({check})")
+        # a real write, so that a file we may read but not write is refused now, not mid-game
+        db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('opened', ?)",
+                   (str(time.time()),))
 
     def close(self) -> None:
         with self._lock:
