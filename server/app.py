@@ -132,7 +132,6 @@ class Service:
         self._characters: dict | None = None
         self._player_objects: dict[tuple[str, int], bytes] = {}
         self._views: OrderedDict = OrderedDict()  # (game, turn) -> move view, a few kept
-        self._scene_locks: dict[str, asyncio.Lock] = {}
         self.tasks: set[asyncio.Task] = set()
 
     def spawn(self, coro) -> asyncio.Task:
@@ -172,24 +171,32 @@ class Service:
         return self._characters
 
     # -- the live scene ------------------------------------------------------------------------
-    async def ensure_scene(self, game_id: str, state: dict) -> None:
-        """Build the channel's scene once: mat, players at their poses, the last move."""
+    async def ensure_scene(self, game_id: str, state: dict):
+        """The game's channel, its scene built once: mat, players at their poses, the last move.
+        The channel is kept while the scene is built; forgotten after if nobody joined it."""
         channel = self.hub.get(game_id)
-        lock = self._scene_locks.setdefault(game_id, asyncio.Lock())
-        async with lock:
-            if channel.ready.is_set():
-                return
-            channel.last_state = game.public_state(state)
-            channel.set_static(await self.workers.static_scene(state["mat"]))
-            for p in state["players"]:
-                await self._set_player(channel, p)
-            if state["turn"] > 0:
-                turn = state["turn"] - 1
-                view = await self.move_view(game_id, turn, state)
-                if view is not None:
-                    channel.overlay = view["overlay"]
-                    channel.broadcast_bytes(channel.overlay)
-            channel.ready.set()
+        channel.joining += 1
+        try:
+            async with channel.scene_lock:
+                if not channel.ready.is_set():
+                    await self._build_scene(channel, game_id, state)
+        finally:
+            channel.joining -= 1
+            asyncio.get_running_loop().call_soon(self.hub.release, game_id)
+        return channel
+
+    async def _build_scene(self, channel, game_id: str, state: dict) -> None:
+        channel.last_state = game.public_state(state)
+        channel.set_static(await self.workers.static_scene(state["mat"]))
+        for p in state["players"]:
+            await self._set_player(channel, p)
+        if state["turn"] > 0:
+            turn = state["turn"] - 1
+            view = await self.move_view(game_id, turn, state)
+            if view is not None:
+                channel.overlay = view["overlay"]
+                channel.broadcast_bytes(channel.overlay)
+        channel.ready.set()
 
     async def _set_player(self, channel, p: dict) -> None:
         key = (p["character"], p["index"])
@@ -434,6 +441,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
             s.computing.pop(game_id, None)
             if channel:
                 channel.computing = None
+                s.hub.release(game_id)
         if channel:
             channel.set_state(game.public_state(out["state"]))
             channel.broadcast_event("move", record=record)
@@ -477,12 +485,11 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         s.authorize(row, creds)
         if s.store.get_move(game_id, turn) is None:
             raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
-        await _call(s.ensure_scene(game_id, row.state))
         view = await _call(s.move_view(game_id, turn))
-        channel = s.hub.get(game_id)
         current = row.state["players"][view["player"]]["q"]
         final = (await _call(s.workers.player_scene(view_character(row.state, view), view["player"],
                                                     current)))["pose"]
+        channel = await _call(s.ensure_scene(game_id, row.state))
         channel.play(view, final)
         return {"turn": turn, "frames": len(view["frames"]), "rate": view["rate"],
                 "viewers": len(channel.viewers)}

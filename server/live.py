@@ -33,13 +33,12 @@ async def serve_viewer(s, websocket: WebSocket, game_id: str) -> None:
         await websocket.close(code=4404, reason="unknown game")
         return
     try:
-        await s.ensure_scene(game_id, row.state)
+        channel = await s.ensure_scene(game_id, row.state)
     except (PlannerError, WorkerLost, InputError) as exc:
         await websocket.send_text(json.dumps({"type": "error", "message": str(exc)}))
         await websocket.close(code=1011, reason="the scene could not be built")
         return
-    channel = s.hub.get(game_id)
-    viewer = channel.join(websocket)
+    viewer = channel.join(websocket)   # no await since the scene: the channel is still there
     try:
         await _read(s, websocket, channel, viewer, game_id)
     except (WebSocketDisconnect, RuntimeError):

@@ -88,8 +88,11 @@ class Viewer:
 class Channel:
     """One game's scene and viewers."""
 
-    def __init__(self, game_id: str):
+    def __init__(self, game_id: str, on_idle=lambda: None):
         self.game_id = game_id
+        self.on_idle = on_idle                # called when the last viewer or playback ends
+        self.joining = 0                      # viewers waiting for the scene to be built
+        self.scene_lock = asyncio.Lock()
         self.viewers: set[Viewer] = set()
         self.static: bytes = b""              # mat and camera
         self.players: dict[int, bytes] = {}   # meshes per player
@@ -115,6 +118,13 @@ class Channel:
         if v.replay is not None:
             v.replay.cancel()
         v.queue.put_nowait(("close", None, None))
+        self.on_idle()
+
+    def idle(self) -> bool:
+        """Nobody watches, joins, computes or plays: the channel may be forgotten."""
+        self.viewers = {v for v in self.viewers if not v.closed}
+        playing = self.playback is not None and not self.playback.done()
+        return not self.viewers and not self.joining and self.computing is None and not playing
 
     def send_scene(self, v: Viewer) -> None:
         v.put("text", self._event("hello", state=self.last_state, computing=self.computing,
@@ -162,6 +172,7 @@ class Channel:
         self.overlay = view["overlay"]
         self.broadcast_bytes(self.overlay)
         self.playback = asyncio.create_task(self._play(view, final_pose, None))
+        self.playback.add_done_callback(lambda _t: self.on_idle())
         return self.playback
 
     def replay_to(self, v: Viewer, view: dict) -> asyncio.Task:
@@ -227,7 +238,8 @@ class Channel:
 
 
 class Hub:
-    """Channels by game id, created on demand."""
+    """Channels by game id, created on demand and forgotten when idle (a game nobody watches
+    costs no memory here: its scene is built again when someone joins)."""
 
     def __init__(self):
         self.channels: dict[str, Channel] = {}
@@ -235,8 +247,13 @@ class Hub:
     def get(self, game_id: str) -> Channel:
         ch = self.channels.get(game_id)
         if ch is None:
-            ch = self.channels[game_id] = Channel(game_id)
+            ch = self.channels[game_id] = Channel(game_id, lambda: self.release(game_id))
         return ch
+
+    def release(self, game_id: str) -> None:
+        ch = self.channels.get(game_id)
+        if ch is not None and ch.idle():
+            del self.channels[game_id]
 
     def find(self, game_id: str) -> Channel | None:
         return self.channels.get(game_id)
