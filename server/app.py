@@ -37,7 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import game
-from server import live, reaper
+from server import budget, live, reaper
 from server.guard import Guard
 from server import store as store_mod
 from server.limits import Limits
@@ -357,6 +357,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         seed = data.pop("seed", 0)
         options = {k: v for k, v in data.items() if v is not None}
         try:
+            budget.check(options, game.default_options(), s.limits.frame_budget,
+                         s.limits.posture_budget)
             state = await s.workers.new_game(players, seed, options)
         except InputError as exc:
             raise ApiError(422, "invalid", exc.message, _option_field(exc.field)) from None

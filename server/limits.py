@@ -15,6 +15,8 @@ class Limits:
     max_body: int = 64 * 1024          # bytes in one request body
     ws_rate: float = 20.0              # messages per second one viewer may send (sustained)
     ws_burst: int = 40                 # messages one viewer may send at once
+    frame_budget: float = 100.0        # motion_rate / speed of a game (default game: 50)
+    posture_budget: int = 66           # max_candidates * (1 + max_respins) (default game: 33)
 
 
 # (option, field, type, help) -- the help names the default
@@ -26,6 +28,12 @@ OPTIONS = [
                                     "(default {})"),
     ("--ws-burst", "ws_burst", int, "messages one viewer may send at once above --ws-rate "
                                     "(default {})"),
+    ("--frame-budget", "frame_budget", float, "largest motion_rate / speed of a new game: the "
+                                              "frames a move computes (default {}; the default "
+                                              "game has 50)"),
+    ("--posture-budget", "posture_budget", int, "largest max_candidates * (1 + max_respins) of "
+                                                "a new game: the postures a turn may try "
+                                                "(default {}; the default game has 33)"),
 ]
 
 

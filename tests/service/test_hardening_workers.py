@@ -11,8 +11,10 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server.app import create_app
+from server.limits import Limits
 
 HEAVY = {"motion_rate": 200, "speed": 0.25}   # a turn of 1-3 s of CPU
+ROOMY = Limits(frame_budget=1000)              # a server that allows such turns
 
 
 def _workers(before: set[int]) -> list[psutil.Process]:
@@ -35,7 +37,7 @@ def _game(client, seed, **options):
 
 def _start(tmp_path, **kw):
     before = {p.pid for p in psutil.Process().children()}
-    client = TestClient(create_app(str(tmp_path / "w.sqlite"), **kw))
+    client = TestClient(create_app(str(tmp_path / "w.sqlite"), limits=ROOMY, **kw))
     client.__enter__()
     client.get("/api/characters")   # both pools answered: every worker is up
     return client, before
