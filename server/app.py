@@ -39,6 +39,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from planner import game
 from server import budget, live, reaper
 from server.guard import Guard
+from server.headers import SecurityHeaders
 from server import store as store_mod
 from server.limits import Limits
 from server.stream import STATS, Hub
@@ -291,6 +292,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
             raise _storage_error(exc) from None
         s.authorize(row, _bearer_credentials(header))
 
+    app.add_middleware(SecurityHeaders)
     app.add_middleware(Guard, max_body=(limits or Limits()).max_body, authorize=authorize_header)
 
     # -- error handlers: every error is JSON and names what is wrong --------------------------
@@ -326,7 +328,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         return _error_response(500, "internal", f"unexpected server error: {type(exc).__name__}")
 
     # -- API ----------------------------------------------------------------------------------
-    @app.get("/healthz", tags=["service"])
+    @app.api_route("/healthz", methods=["GET", "HEAD"], tags=["service"])
     async def healthz():
         s = svc()
         return {"status": "ok", "games": s.store.count_games(),

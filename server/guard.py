@@ -1,9 +1,12 @@
 """What every HTTP request goes through before a route sees it (an ASGI middleware).
 
 1. A body declared larger than the limit gets 413 before a byte of it is read.
-2. A request that plays a game (POST .../moves, POST .../moves/N/replay) has its token
+2. A state-changing request (POST, PUT, PATCH, DELETE) that a browser sends from another site --
+   its Origin is not this server's Host -- gets 403 naming Origin: a web page elsewhere cannot
+   create games or play them. Clients that send no Origin (scripts, curl) are not concerned.
+3. A request that plays a game (POST .../moves, POST .../moves/N/replay) has its token
    checked before its body is read: 404 unknown game, 401 no token, 403 wrong token.
-3. The body is read up to the limit (a chunked body without a length too): past it, 413.
+4. The body is read up to the limit (a chunked body without a length too): past it, 413.
 Refusals close the connection, so the unread rest of a body is never read.
 """
 from __future__ import annotations
@@ -25,7 +28,7 @@ class Guard:
         declared = _header(scope, b"content-length")
         if declared is not None and (not declared.isdigit() or int(declared) > self.max_body):
             return await self._too_large(send)
-        refusal = self._check_token(scope)
+        refusal = _check_origin(scope) or self._check_token(scope)
         if refusal is not None:
             return await _json(send, *refusal)
         body, ok = await _read_body(receive, self.max_body)
@@ -48,6 +51,19 @@ class Guard:
     async def _too_large(self, send):
         await _json(send, 413, "too_large", f"the request body is larger than {self.max_body} "
                     f"bytes (twister serve --max-body)", "body")
+
+
+def _check_origin(scope):
+    if scope["method"] not in ("POST", "PUT", "PATCH", "DELETE"):
+        return None
+    origin = _header(scope, b"origin")
+    if origin is None:
+        return None
+    host = _header(scope, b"host") or ""
+    if origin.lower() in (f"http://{host}".lower(), f"https://{host}".lower()):
+        return None
+    return (403, "forbidden_origin", f"requests from the page at {origin!r} may not change "
+            "games on this server", "Origin", None)
 
 
 def _header(scope, name: bytes) -> str | None:

@@ -54,14 +54,16 @@ def test_create_a_game_play_a_turn_and_the_viewer_gets_the_poses(server, browser
     page = browser.new_page()
     errors = []
     page.on("pageerror", lambda e: errors.append(str(e)))
+    # the page and the viewer satisfy the server's content security policy
+    page.on("console", lambda m: "Content Security Policy" in m.text and errors.append(m.text))
     page.goto(server.url + "/", wait_until="load")
-    page.wait_for_function("document.querySelectorAll('#player0 option').length >= 2", timeout=60000)
+    page.wait_for_function("() => document.querySelectorAll('#player0 option').length >= 2", timeout=60000)
     page.select_option("#player0", "talos")
     page.select_option("#player1", "hyq")
     page.fill("#seed", "1")
     page.click("#create")
     page.wait_for_url("**/games/*", timeout=60000)
-    page.wait_for_function("window.twister && window.twister.stats.scene", timeout=60000)
+    page.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
     # the meshes of both players reached the viewer
     joint = "/twister/players/0/leg_left_4_joint"
     before = _joint_matrix(page, joint)
@@ -69,12 +71,12 @@ def test_create_a_game_play_a_turn_and_the_viewer_gets_the_poses(server, browser
     assert page.inner_text("#status").startswith("Turn 0")
     # keyboard: Space spins and plays
     page.locator("body").press("Space")
-    page.wait_for_function("window.twister.moves.length >= 1", timeout=120000)
+    page.wait_for_function("() => window.twister.moves.length >= 1", timeout=120000)
     move = page.evaluate("window.twister.moves[0]")
     frames = len(page.evaluate(f"fetch('/api/games/' + location.pathname.split('/').pop() + "
                                f"'/moves/0/motion').then(r => r.json()).then(m => m.q)"))
     if frames:
-        page.wait_for_function("window.twister.stats.playbacksDone >= 1", timeout=60000)
+        page.wait_for_function("() => window.twister.stats.playbacksDone >= 1", timeout=60000)
         stats = page.evaluate("window.twister.stats")
         assert stats["frames"] >= frames
         after = _joint_matrix(page, joint)
