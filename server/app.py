@@ -328,7 +328,11 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         return _error_response(500, "internal", f"unexpected server error: {type(exc).__name__}")
 
     # -- API ----------------------------------------------------------------------------------
-    @app.api_route("/healthz", methods=["GET", "HEAD"], tags=["service"])
+    @app.head("/healthz", include_in_schema=False)
+    async def healthz_head():
+        return Response(status_code=200)
+
+    @app.get("/healthz", tags=["service"])
     async def healthz():
         s = svc()
         return {"status": "ok", "games": s.store.count_games(),
