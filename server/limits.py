@@ -17,6 +17,12 @@ class Limits:
     ws_burst: int = 40                 # messages one viewer may send at once
     frame_budget: float = 100.0        # motion_rate / speed of a game (default game: 50)
     posture_budget: int = 66           # max_candidates * (1 + max_respins) (default game: 33)
+    keep_alive: float = 5.0            # seconds an idle kept-alive HTTP connection stays open
+    header_timeout: float = 10.0       # seconds a request's headers may take to arrive
+    limit_concurrency: int = 1000      # open connections (HTTP and WebSocket), all clients
+    client_connections: int = 64       # open connections of one client address
+    ws_ping: float = 20.0              # seconds between pings, and for the pong, on a stream
+    ws_send_buffer: int = 8 << 20      # bytes waiting for one viewer (its scene alone: 3.3 MB)
 
 
 # (option, field, type, help) -- the help names the default
@@ -34,6 +40,23 @@ OPTIONS = [
     ("--posture-budget", "posture_budget", int, "largest max_candidates * (1 + max_respins) of "
                                                 "a new game: the postures a turn may try "
                                                 "(default {}; the default game has 33)"),
+    ("--keep-alive", "keep_alive", float, "seconds an idle kept-alive HTTP connection stays "
+                                          "open (default {})"),
+    ("--header-timeout", "header_timeout", float, "seconds a request's headers may take to "
+                                                  "arrive; past them 408 and the connection is "
+                                                  "closed (default {})"),
+    ("--limit-concurrency", "limit_concurrency", int, "open connections, HTTP and WebSocket, of "
+                                                      "all clients; past it a new one gets 503 "
+                                                      "(default {})"),
+    ("--client-connections", "client_connections", int, "open connections, HTTP and "
+                                                        "WebSocket, of one client address; past "
+                                                        "it a new one gets 429 (default {})"),
+    ("--ws-ping", "ws_ping", float, "seconds between the server's pings on a game's stream, "
+                                    "and that a viewer has to answer one; one that does not is "
+                                    "disconnected (default {})"),
+    ("--ws-send-buffer", "ws_send_buffer", int, "bytes waiting to be sent to one viewer; past "
+                                                "them the viewer reads too slowly and its "
+                                                "stream is closed with code 1008 (default {})"),
 ]
 
 

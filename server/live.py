@@ -3,8 +3,9 @@
 A viewer may send `{"type": "ping"}` and `{"type": "replay", "turn": N}`, text frames only.
 Every refusal is a close code with a reason, never an HTTP error or a traceback:
 4404 unknown game, 1003 a binary frame, 1008 more messages than the rate limit allows,
-1011 the scene could not be built. A viewer has at most one replay running: a new one cancels
-the previous one.
+1011 the scene could not be built; 1008 too for a viewer that reads too slowly (more than
+--ws-send-buffer bytes waiting to be sent: server/stream.py). A viewer has at most one replay
+running: a new one cancels the previous one.
 """
 from __future__ import annotations
 
@@ -38,7 +39,7 @@ async def serve_viewer(s, websocket: WebSocket, game_id: str) -> None:
         await websocket.send_text(json.dumps({"type": "error", "message": str(exc)}))
         await websocket.close(code=1011, reason="the scene could not be built")
         return
-    viewer = channel.join(websocket)   # no await since the scene: the channel is still there
+    viewer = channel.join(websocket, s.limits.ws_send_buffer)   # no await since the scene: the channel is still there
     try:
         await _read(s, websocket, channel, viewer, game_id)
     except (WebSocketDisconnect, RuntimeError):

@@ -58,6 +58,10 @@ def main(args) -> int:
     app = create_app(args.db, args.workers, args.turn_timeout, chosen)
     print(f"twister: serving on http://{args.host}:{args.port}/ (API docs at /docs), "
           f"games in {args.db}", file=sys.stderr, flush=True)
+    from server.connections import protocols
+
+    http, ws, _registry = protocols(chosen)
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level,
-                ws_max_size=1 << 20)
+                ws_max_size=1 << 20, http=http, ws=ws, timeout_keep_alive=chosen.keep_alive,
+                ws_ping_interval=chosen.ws_ping, ws_ping_timeout=chosen.ws_ping)
     return 0

@@ -21,8 +21,10 @@ def free_port() -> int:
 
 
 class LiveServer:
-    def __init__(self, db, workers: int = 2, port: int | None = None, log_path=None):
-        self.db, self.workers = str(db), workers
+    def __init__(self, db, workers: int = 2, port: int | None = None, log_path=None,
+                 options: list[str] | tuple = ()):
+        """`options`: more `twister serve` arguments, e.g. ["--header-timeout", "2"]."""
+        self.db, self.workers, self.options = str(db), workers, list(options)
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc: subprocess.Popen | None = None
@@ -33,7 +35,7 @@ class LiveServer:
         self.log = open(self.log_path or self.db + f".{self.port}.log", "ab")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "planner.cli", "serve", "--port", str(self.port), "--db", self.db,
-             "--workers", str(self.workers), "--log-level", "warning"],
+             "--workers", str(self.workers), "--log-level", "warning", *self.options],
             cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
         deadline = time.time() + timeout
         while time.time() < deadline:

@@ -14,6 +14,7 @@ move is never dropped.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import time
 from collections import deque
@@ -47,9 +48,16 @@ STATS = FrameStats()
 
 
 class Viewer:
-    def __init__(self, websocket):
+    """One viewer's send queue. Its pending output (queued, or being sent) is counted in bytes;
+    past `send_buffer` the viewer reads too slowly: its queue is emptied and its socket closed
+    with 1008 and a reason (`drop`, server/connections.py, when served by `twister serve`)."""
+
+    def __init__(self, websocket, send_buffer: int | None = None):
         self.ws = websocket
         self.queue: asyncio.Queue = asyncio.Queue()
+        self.send_buffer = send_buffer
+        self.pending_bytes = 0
+        self.dropped_slow = False
         self.pending_frames = 0
         self.frames_sent = 0
         self.dropped = 0
@@ -63,7 +71,29 @@ class Viewer:
             return
         if kind == "frame":
             self.pending_frames += 1
+        self.pending_bytes += len(payload)
+        if self.send_buffer is not None and self.pending_bytes > self.send_buffer:
+            return self.drop_slow()
         self.queue.put_nowait((kind, payload, frame_token))
+
+    def drop_slow(self) -> None:
+        """The viewer does not read: forget what it has not read and close it (1008)."""
+        self.closed = self.dropped_slow = True
+        while not self.queue.empty():
+            self.queue.get_nowait()
+        self.pending_bytes = self.pending_frames = 0
+        if self.task is not None:
+            self.task.cancel()
+        reason = f"reading too slowly: more than {self.send_buffer} bytes waiting"
+        drop = self.ws.scope.get("extensions", {}).get("twister.drop")
+        if drop is not None:
+            drop(1008, reason)   # past what the peer has not read, then abort
+        else:
+            asyncio.get_running_loop().create_task(self._close(reason))
+
+    async def _close(self, reason: str) -> None:
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(self.ws.close(code=1008, reason=reason), 5)
 
     async def writer(self) -> None:
         try:
@@ -76,6 +106,7 @@ class Viewer:
                     await self.ws.send_text(payload)
                 else:
                     await self.ws.send_bytes(payload)
+                self.pending_bytes -= len(payload)
                 if kind == "frame":
                     self.pending_frames -= 1
                     self.frames_sent += 1
@@ -105,8 +136,8 @@ class Channel:
         self.ready = asyncio.Event()          # the scene has been built once
 
     # -- viewers ---------------------------------------------------------------------------
-    def join(self, websocket) -> Viewer:
-        v = Viewer(websocket)
+    def join(self, websocket, send_buffer: int | None = None) -> Viewer:
+        v = Viewer(websocket, send_buffer)
         v.task = asyncio.create_task(v.writer())
         self.viewers.add(v)
         self.send_scene(v)
