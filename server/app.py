@@ -23,7 +23,6 @@ import secrets
 import sqlite3
 import time
 import zlib
-from collections import OrderedDict
 from pathlib import Path
 from typing import Annotated, Literal, Optional
 
@@ -43,6 +42,7 @@ from server.headers import SecurityHeaders
 from server import store as store_mod
 from server.limits import Limits
 from server.stream import STATS, Hub
+from server.viewcache import ViewCache
 from server.workers import InputError, PlannerError, WorkerLost, Workers
 
 log = logging.getLogger("twister.server")
@@ -132,7 +132,7 @@ class Service:
         self.computing: dict[str, dict] = {}      # in-memory turn locks: a crash frees them
         self._characters: dict | None = None
         self._player_objects: dict[tuple[str, int], bytes] = {}
-        self._views: OrderedDict = OrderedDict()  # (game, turn) -> move view, a few kept
+        self._views = ViewCache(8, self.limits.view_cache_bytes)   # (game, turn) -> move view
         self.tasks: set[asyncio.Task] = set()
 
     def spawn(self, coro) -> asyncio.Task:
@@ -209,9 +209,9 @@ class Service:
 
     async def move_view(self, game_id: str, turn: int, state_after: dict | None = None):
         key = (game_id, turn)
-        if key in self._views:
-            self._views.move_to_end(key)
-            return self._views[key]
+        cached = self._views.get(key)
+        if cached is not None:
+            return cached
         record = self.store.get_move(game_id, turn)
         if record is None:
             return None
@@ -221,9 +221,7 @@ class Service:
             final_q = state_after["players"][record["player"]]["q"]
         view = await self.workers.move_view(record, motion, record["character"], record["player"],
                                             final_q)
-        self._views[key] = view
-        while len(self._views) > 8:
-            self._views.popitem(last=False)
+        self._views.put(key, view)
         return view
 
     async def show_move(self, game_id: str, turn: int, new_state: dict) -> None:

@@ -21,6 +21,7 @@ class Limits:
     header_timeout: float = 10.0       # seconds a request's headers may take to arrive
     limit_concurrency: int = 1000      # open connections (HTTP and WebSocket), all clients
     client_connections: int = 64       # open connections of one client address
+    view_cache_bytes: int = 16 << 20   # bytes of packed move views kept for later viewers
     ws_ping: float = 20.0              # seconds between pings, and for the pong, on a stream
     ws_send_buffer: int = 8 << 20      # bytes waiting for one viewer (its scene alone: 3.3 MB)
 
@@ -51,6 +52,9 @@ OPTIONS = [
     ("--client-connections", "client_connections", int, "open connections, HTTP and "
                                                         "WebSocket, of one client address; past "
                                                         "it a new one gets 429 (default {})"),
+    ("--view-cache-bytes", "view_cache_bytes", int, "bytes of move views (packed frames) kept "
+                                                    "for the next viewer; a default move's is "
+                                                    "1.3 MB (default {})"),
     ("--ws-ping", "ws_ping", float, "seconds between the server's pings on a game's stream, "
                                     "and that a viewer has to answer one; one that does not is "
                                     "disconnected (default {})"),
