@@ -27,7 +27,13 @@ def add_arguments(parser) -> None:
 
 
 def main(args) -> int:
+    import faulthandler
+
     import uvicorn
+
+    # A fatal signal (SIGSEGV, SIGBUS, SIGFPE, SIGABRT) prints its cause and every thread's
+    # stack to the log before the process dies, instead of leaving no line at all.
+    faulthandler.enable()
 
     from server.app import create_app
     from server.store import StorageError, Store

@@ -96,7 +96,15 @@ class Store:
 
     def _open(self) -> None:
         db = self._db
-        db.execute("PRAGMA journal_mode=WAL")
+        # A rollback journal, not WAL: WAL's index (the -shm file) is memory-mapped, and when that
+        # file is truncated or its disk fills the next access is a SIGBUS that kills the server
+        # with no log line. Without WAL nothing is mapped (mmap_size 0), every I/O failure is an
+        # error SQLite returns: 503 storage_error. WAL's gain, readers during a write, is none
+        # here: the server uses one connection behind a lock, one write per move.
+        mode = db.execute("PRAGMA journal_mode=TRUNCATE").fetchone()[0]
+        if mode != "truncate":
+            raise sqlite3.OperationalError(f"cannot leave journal mode {mode}")
+        db.execute("PRAGMA mmap_size=0")
         # FULL: a committed move survives even an OS crash; the cost is one fsync per move.
         db.execute("PRAGMA synchronous=FULL")
         db.execute("PRAGMA foreign_keys=ON")

@@ -10,7 +10,7 @@ import json
 import sys
 import time
 
-SECTIONS = ["equilibrium", "transition", "motion", "game", "service"]
+SECTIONS = ["equilibrium", "transition", "motion", "game", "service", "hardening"]
 
 
 def figure(name: str, value: float, unit: str, baseline: str | None = None,

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import sqlite3
+from pathlib import Path
 
 import pytest
 
@@ -39,8 +40,11 @@ def test_game_and_moves_survive_reopening_the_file(tmp_path):
     assert s2.get_move("g1", 1) is None
     assert s2.get_motion_blob("g1", 5) == (False, None)
     assert [g["id"] for g in s2.list_games()] == ["g1"]
-    mode = sqlite3.connect(db).execute("PRAGMA journal_mode").fetchone()[0]
-    assert mode == "wal"
+    # a rollback journal, not WAL (header bytes 18-19: 1 rollback, 2 WAL), so no -shm file is
+    # memory-mapped: a truncated one would SIGBUS the server (issue 12)
+    assert db.read_bytes()[18:20] == b"\x01\x01"
+    assert not Path(f"{db}-shm").exists() and not Path(f"{db}-wal").exists()
+    s2.close()
 
 
 def test_a_move_is_recorded_once_and_never_over_a_newer_turn(tmp_path):

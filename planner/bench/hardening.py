@@ -1,0 +1,275 @@
+"""Bench section `hardening` (issue 12): real `twister serve` processes attacked from outside.
+
+- `hardening.body_rss`: server RSS peak with 4 concurrent 100 MB chunked bodies, over idle
+  (target 1.1; each gets 413 before it is parsed);
+- `hardening.silent_sockets`: the server's ESTABLISHED sockets --header-timeout + 2 s after 300
+  silent or half-sent connections (target 0, at 60 s);
+- `hardening.healthz.p99`: GET /healthz latency while one watcher sends 10,000 replay messages
+  as fast as it can (target 50 ms);
+- `hardening.turn.p95`: a default game's turns next to two games at the largest options the
+  default budgets allow (motion_rate 100, speed 1, max_candidates 6, max_respins 10) playing
+  without pause, over the same turns alone (same seed: the same moves; target 1.5);
+- `hardening.worker_freed`: seconds from a turn's 504 (--turn-timeout) to its worker process
+  gone (target 1 s);
+- `hardening.orphans`: worker processes alive 5 s after SIGKILL of the server alone (target 0).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import statistics
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from planner.bench import figure
+
+MB = 1 << 20
+HEAVY = {"motion_rate": 100, "speed": 1.0, "max_candidates": 6, "max_respins": 10}
+TURNS = 8
+
+
+def run():
+    from server.process import LiveServer
+
+    with tempfile.TemporaryDirectory(prefix="twister-bench-") as tmp:
+        with LiveServer(Path(tmp) / "h.sqlite", workers=2,
+                        options=["--client-connections", "400"]) as srv:
+            yield from _body_rss(srv)
+            yield from _silent_sockets(srv)
+            yield from _replay_flood(srv)
+            yield from _turn_ratio(srv)
+        with LiveServer(Path(tmp) / "t.sqlite", workers=1, options=["--turn-timeout", "0.5"]) as srv:
+            yield from _worker_freed(srv)
+        srv = LiveServer(Path(tmp) / "o.sqlite", workers=2).start()
+        try:
+            yield from _orphans(srv)
+        finally:
+            srv.stop()
+
+
+def _status(pid: int, key: str) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(line.split()[1]) * 1024 for line in f if line.startswith(key + ":"))
+
+
+def _chunked(port: int, total: int) -> int:
+    chunk = b"x" * MB
+    with socket.create_connection(("127.0.0.1", port), timeout=60) as s:
+        s.sendall(b"POST /api/games HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                  b"Transfer-Encoding: chunked\r\n\r\n")
+        try:
+            for _ in range(total // MB):
+                s.sendall(b"%x\r\n%s\r\n" % (len(chunk), chunk))
+            s.sendall(b"0\r\n\r\n")
+        except OSError:
+            pass
+        return int(s.recv(4096).split(b" ")[1])
+
+
+def _body_rss(srv):
+    pid = srv.proc.pid
+    idle = _status(pid, "VmRSS")
+    statuses: list[int] = []
+    threads = [threading.Thread(target=lambda: statuses.append(_chunked(srv.port, 100 * MB)))
+               for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    peak = _status(pid, "VmHWM")
+    yield figure("hardening.body_rss", peak / idle, "x idle", target=1.1,
+                 peak_mb=round(peak / MB, 1), idle_mb=round(idle / MB, 1), statuses=statuses)
+
+
+def _established(srv) -> int:
+    import psutil
+
+    return sum(1 for c in psutil.Process(srv.proc.pid).net_connections("tcp")
+               if c.status == psutil.CONN_ESTABLISHED and c.laddr and c.laddr.port == srv.port)
+
+
+def _silent_sockets(srv):
+    from server.limits import Limits
+
+    wait = Limits().header_timeout + 2.0
+    socks = [socket.create_connection(("127.0.0.1", srv.port)) for _ in range(300)]
+    for i, s in enumerate(socks):
+        if i % 2:
+            s.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n")
+    time.sleep(0.5)
+    opened = _established(srv)
+    time.sleep(wait - 0.5)
+    left = _established(srv)
+    for s in socks:
+        s.close()
+    yield figure("hardening.silent_sockets", left, "sockets", target=0, after_s=wait,
+                 open_at_start=opened)
+
+
+def _replay_flood(srv):
+    import httpx
+    from websockets.sync.client import connect
+
+    g = _played(srv.url)
+    ws = connect(srv.url.replace("http", "ws") + f"/api/games/{g['id']}/stream", max_size=None)
+    samples: list[float] = []
+    stop = threading.Event()
+
+    def probe():
+        with httpx.Client() as c:
+            while not stop.is_set():
+                t0 = time.perf_counter()
+                c.get(f"{srv.url}/healthz")
+                samples.append(time.perf_counter() - t0)
+                time.sleep(0.01)
+
+    t = threading.Thread(target=probe)
+    t.start()
+    sent, t0 = 0, time.perf_counter()
+    msg = json.dumps({"type": "replay", "turn": 0})
+    try:
+        for _ in range(10_000):
+            ws.send(msg)
+            sent += 1
+    except Exception:   # closed by the server past the rate limit
+        pass
+    flood = time.perf_counter() - t0
+    time.sleep(3.0)
+    stop.set()
+    t.join()
+    close = getattr(ws, "close_code", None) or (ws.protocol.close_rcvd.code
+                                                if ws.protocol.close_rcvd else None)
+    ws.close()
+    samples.sort()
+    p99 = samples[min(len(samples) - 1, int(0.99 * len(samples)))]
+    yield figure("hardening.healthz.p99", 1e3 * p99, "ms", target=50, samples=len(samples),
+                 messages_sent=sent, flood_s=round(flood, 2), close_code=close)
+
+
+def _played(url: str) -> dict:
+    import httpx
+
+    for seed in range(1, 11):
+        g = httpx.post(f"{url}/api/games", json={"seed": seed}, timeout=60).json()
+        r = httpx.post(f"{url}/api/games/{g['id']}/moves", timeout=120,
+                       headers={"Authorization": f"Bearer {g['token']}"})
+        if r.status_code == 200 and r.json().get("frames", 1):
+            return g
+    return g
+
+
+def _turn_times(url: str, seed: int) -> list[float]:
+    import httpx
+
+    g = httpx.post(f"{url}/api/games", json={"seed": seed}, timeout=60).json()
+    times = []
+    for _ in range(TURNS):
+        t0 = time.perf_counter()
+        r = httpx.post(f"{url}/api/games/{g['id']}/moves", timeout=300,
+                       headers={"Authorization": f"Bearer {g['token']}"})
+        times.append(time.perf_counter() - t0)
+        if r.status_code != 200 or r.json().get("status", "playing") != "playing":
+            break
+        state = httpx.get(f"{url}/api/games/{g['id']}").json()["state"]
+        if state["status"] != "playing":
+            break
+    return times
+
+
+def _heavy_player(url: str, stop: threading.Event, seed: int, played: list) -> None:
+    import httpx
+
+    while not stop.is_set():
+        g = httpx.post(f"{url}/api/games", json={"seed": seed, **HEAVY}, timeout=60).json()
+        seed += 100
+        while not stop.is_set():
+            t0 = time.perf_counter()
+            r = httpx.post(f"{url}/api/games/{g['id']}/moves", timeout=300,
+                           headers={"Authorization": f"Bearer {g['token']}"})
+            played.append(time.perf_counter() - t0)
+            if r.status_code != 200:
+                break
+            if httpx.get(f"{url}/api/games/{g['id']}").json()["state"]["status"] != "playing":
+                break
+
+
+def _p95(xs: list[float]) -> float:
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(0.95 * len(xs)))]
+
+
+def _turn_ratio(srv):
+    seed = 41
+    alone = _turn_times(srv.url, seed)
+    stop, heavy = threading.Event(), []
+    threads = [threading.Thread(target=_heavy_player, args=(srv.url, stop, 500 + k, heavy))
+               for k in range(2)]
+    for t in threads:
+        t.start()
+    time.sleep(2.0)
+    try:
+        crowded = _turn_times(srv.url, seed)
+    finally:
+        stop.set()
+        for t in threads:
+            t.join()
+    yield figure("hardening.turn.p95", _p95(crowded), "s", "alone", _p95(alone), target=1.5,
+                 turns=len(crowded), alone_s=[round(x, 2) for x in alone],
+                 crowded_s=[round(x, 2) for x in crowded],
+                 heavy_turn_median_s=round(statistics.median(heavy), 2) if heavy else None)
+
+
+def _worker_pids(srv) -> set[int]:
+    import psutil
+
+    return {p.pid for p in psutil.Process(srv.proc.pid).children(recursive=True)
+            if "python" in (p.name() or "")}
+
+
+def _gone(pid: int) -> bool:
+    import psutil
+
+    try:
+        return psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return True
+
+
+def _worker_freed(srv):
+    import httpx
+
+    g = httpx.post(f"{srv.url}/api/games", json={"seed": 7, **HEAVY}, timeout=60).json()
+    for _ in range(5):
+        before = _worker_pids(srv)
+        r = httpx.post(f"{srv.url}/api/games/{g['id']}/moves", timeout=60,
+                       headers={"Authorization": f"Bearer {g['token']}"})
+        if r.status_code != 504:
+            continue
+        t0 = time.perf_counter()
+        while not any(_gone(p) for p in before) and time.perf_counter() - t0 < 10:
+            time.sleep(0.005)
+        freed = time.perf_counter() - t0
+        yield figure("hardening.worker_freed", freed, "s", target=1.0,
+                     killed=sum(_gone(p) for p in before), timeout_s=0.5)
+        return
+    yield figure("hardening.worker_freed", None, "s", target=1.0, note="no turn timed out")
+
+
+def _orphans(srv):
+    import httpx
+    import psutil
+
+    httpx.post(f"{srv.url}/api/games", json={"seed": 1}, timeout=60)
+    workers = _worker_pids(srv)
+    os.kill(srv.proc.pid, signal.SIGKILL)     # the server alone, as an OOM kill would
+    srv.proc.wait(10)
+    time.sleep(5.0)
+    alive = [p for p in workers if psutil.pid_exists(p) and
+             psutil.Process(p).status() != psutil.STATUS_ZOMBIE]
+    for p in alive:
+        os.kill(p, signal.SIGKILL)
+    yield figure("hardening.orphans", len(alive), "processes", target=0, workers=len(workers))
