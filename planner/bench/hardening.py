@@ -141,13 +141,11 @@ def _replay_flood(srv):
     time.sleep(3.0)
     stop.set()
     t.join()
-    close = getattr(ws, "close_code", None) or (ws.protocol.close_rcvd.code
-                                                if ws.protocol.close_rcvd else None)
     ws.close()
     samples.sort()
     p99 = samples[min(len(samples) - 1, int(0.99 * len(samples)))]
     yield figure("hardening.healthz.p99", 1e3 * p99, "ms", target=50, samples=len(samples),
-                 messages_sent=sent, flood_s=round(flood, 2), close_code=close)
+                 messages_sent=sent, flood_s=round(flood, 2))
 
 
 def _played(url: str) -> dict:
