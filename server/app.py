@@ -8,7 +8,9 @@ viewers get Meshcat messages (server/stream.py, server/scene.py).
 Errors are JSON `{"error": code, "field": name-or-null, "message": text}`:
 400/422 bad input (the field named), 401 missing token, 403 wrong token, 404 unknown game or
 move, 409 a turn of this game is already computing / the game is finished / `turn` is stale,
-422 planner_failed (the planner raised; the game is unchanged), 503 worker_lost (retry).
+413 a body larger than --max-body (refused before it is read; tokens too are checked first),
+422 planner_failed (the planner raised; the game is unchanged), 503 worker_lost (retry) or
+storage_error (the database failed, its reason given; nothing was changed).
 """
 from __future__ import annotations
 
@@ -16,16 +18,15 @@ import asyncio
 import contextlib
 import hashlib
 import hmac
-import json
 import logging
 import secrets
+import sqlite3
 import time
 import zlib
-from collections import OrderedDict
 from pathlib import Path
 from typing import Annotated, Literal, Optional
 
-from fastapi import Body, Depends, FastAPI, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import Body, Depends, FastAPI, Query, Request, WebSocket
 from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
@@ -35,15 +36,19 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import game
+from server import budget, live, reaper
+from server.guard import Guard
+from server.headers import SecurityHeaders
 from server import store as store_mod
+from server.limits import Limits
 from server.stream import STATS, Hub
+from server.viewcache import ViewCache
 from server.workers import InputError, PlannerError, WorkerLost, Workers
 
 log = logging.getLogger("twister.server")
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
-GAME_ID = r"^[A-Za-z0-9_-]{1,64}$"
-MAX_TURN = 10 ** 6
+GAME_ID, MAX_TURN = live.GAME_ID, live.MAX_TURN
 
 
 def meshcat_viewer_js() -> Path:
@@ -113,16 +118,21 @@ class Service:
     """Everything the routes share: the store, the workers, the live channels, the locks."""
 
     def __init__(self, db_path: str, turn_workers: int | None = None,
-                 turn_timeout: float = 120.0):
+                 turn_timeout: float = 120.0, limits: Limits | None = None):
+        self.limits = limits or Limits()
         self.store = store_mod.Store(db_path)
         self.turn_timeout = turn_timeout
-        self.workers = Workers(turn_workers)
+        pidfile = None if db_path in ("", ":memory:") else f"{db_path}.workers"
+        leftovers = reaper.reap(pidfile)
+        if leftovers:
+            log.warning("killed %d worker processes a previous server left: %s", len(leftovers),
+                        leftovers)
+        self.workers = Workers(turn_workers, pidfile=pidfile)
         self.hub = Hub()
         self.computing: dict[str, dict] = {}      # in-memory turn locks: a crash frees them
         self._characters: dict | None = None
         self._player_objects: dict[tuple[str, int], bytes] = {}
-        self._views: OrderedDict = OrderedDict()  # (game, turn) -> move view, a few kept
-        self._scene_locks: dict[str, asyncio.Lock] = {}
+        self._views = ViewCache(8, self.limits.view_cache_bytes)   # (game, turn) -> move view
         self.tasks: set[asyncio.Task] = set()
 
     def spawn(self, coro) -> asyncio.Task:
@@ -162,24 +172,32 @@ class Service:
         return self._characters
 
     # -- the live scene ------------------------------------------------------------------------
-    async def ensure_scene(self, game_id: str, state: dict) -> None:
-        """Build the channel's scene once: mat, players at their poses, the last move."""
+    async def ensure_scene(self, game_id: str, state: dict):
+        """The game's channel, its scene built once: mat, players at their poses, the last move.
+        The channel is kept while the scene is built; forgotten after if nobody joined it."""
         channel = self.hub.get(game_id)
-        lock = self._scene_locks.setdefault(game_id, asyncio.Lock())
-        async with lock:
-            if channel.ready.is_set():
-                return
-            channel.last_state = game.public_state(state)
-            channel.set_static(await self.workers.static_scene(state["mat"]))
-            for p in state["players"]:
-                await self._set_player(channel, p)
-            if state["turn"] > 0:
-                turn = state["turn"] - 1
-                view = await self.move_view(game_id, turn, state)
-                if view is not None:
-                    channel.overlay = view["overlay"]
-                    channel.broadcast_bytes(channel.overlay)
-            channel.ready.set()
+        channel.joining += 1
+        try:
+            async with channel.scene_lock:
+                if not channel.ready.is_set():
+                    await self._build_scene(channel, game_id, state)
+        finally:
+            channel.joining -= 1
+            asyncio.get_running_loop().call_soon(self.hub.release, game_id)
+        return channel
+
+    async def _build_scene(self, channel, game_id: str, state: dict) -> None:
+        channel.last_state = game.public_state(state)
+        channel.set_static(await self.workers.static_scene(state["mat"]))
+        for p in state["players"]:
+            await self._set_player(channel, p)
+        if state["turn"] > 0:
+            turn = state["turn"] - 1
+            view = await self.move_view(game_id, turn, state)
+            if view is not None:
+                channel.overlay = view["overlay"]
+                channel.broadcast_bytes(channel.overlay)
+        channel.ready.set()
 
     async def _set_player(self, channel, p: dict) -> None:
         key = (p["character"], p["index"])
@@ -191,9 +209,9 @@ class Service:
 
     async def move_view(self, game_id: str, turn: int, state_after: dict | None = None):
         key = (game_id, turn)
-        if key in self._views:
-            self._views.move_to_end(key)
-            return self._views[key]
+        cached = self._views.get(key)
+        if cached is not None:
+            return cached
         record = self.store.get_move(game_id, turn)
         if record is None:
             return None
@@ -203,9 +221,7 @@ class Service:
             final_q = state_after["players"][record["player"]]["q"]
         view = await self.workers.move_view(record, motion, record["character"], record["player"],
                                             final_q)
-        self._views[key] = view
-        while len(self._views) > 8:
-            self._views.popitem(last=False)
+        self._views.put(key, view)
         return view
 
     async def show_move(self, game_id: str, turn: int, new_state: dict) -> None:
@@ -215,6 +231,19 @@ class Service:
         view = await self.move_view(game_id, turn, new_state)
         if view is not None:
             await channel.play(view, view.get("final"))
+
+
+def _storage_error(exc: Exception) -> ApiError:
+    return ApiError(503, "storage_error", f"the database failed: {' '.join(str(exc).split())}; "
+                    "nothing was changed, retry later", None, {"Retry-After": "5"})
+
+
+def _bearer_credentials(header: str | None) -> HTTPAuthorizationCredentials | None:
+    """What HTTPBearer(auto_error=False) makes of an Authorization header."""
+    scheme, _, token = (header or "").partition(" ")
+    if scheme.lower() != "bearer" or not token.strip():
+        return None
+    return HTTPAuthorizationCredentials(scheme=scheme, credentials=token.strip())
 
 
 def _hash(token: str) -> str:
@@ -232,12 +261,12 @@ bearer = HTTPBearer(auto_error=False, description="the token returned when the g
 
 
 def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
-               turn_timeout: float = 120.0) -> FastAPI:
+               turn_timeout: float = 120.0, limits: Limits | None = None) -> FastAPI:
     service_box: dict = {}
 
     @contextlib.asynccontextmanager
     async def lifespan(app):
-        svc = Service(db_path, turn_workers, turn_timeout)
+        svc = Service(db_path, turn_workers, turn_timeout, limits)
         svc.workers.warm()
         service_box["svc"] = svc
         app.state.service = svc
@@ -252,6 +281,17 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
 
     def svc() -> Service:
         return service_box["svc"]
+
+    def authorize_header(game_id: str, header: str | None) -> None:
+        s = svc()
+        try:
+            row = s.game_row(game_id)
+        except sqlite3.Error as exc:
+            raise _storage_error(exc) from None
+        s.authorize(row, _bearer_credentials(header))
+
+    app.add_middleware(SecurityHeaders)
+    app.add_middleware(Guard, max_body=(limits or Limits()).max_body, authorize=authorize_header)
 
     # -- error handlers: every error is JSON and names what is wrong --------------------------
     @app.exception_handler(ApiError)
@@ -274,12 +314,22 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         return _error_response(exc.status_code, code, str(exc.detail), None,
                                getattr(exc, "headers", None))
 
+    @app.exception_handler(sqlite3.Error)
+    async def _storage(request: Request, exc: sqlite3.Error):
+        log.error("storage error on %s %s: %s", request.method, request.url.path, exc)
+        err = _storage_error(exc)
+        return _error_response(err.status, err.error, err.message, err.field, err.headers)
+
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception):
         log.exception("unexpected error on %s %s", request.method, request.url.path)
         return _error_response(500, "internal", f"unexpected server error: {type(exc).__name__}")
 
     # -- API ----------------------------------------------------------------------------------
+    @app.head("/healthz", include_in_schema=False)
+    async def healthz_head():
+        return Response(status_code=200)
+
     @app.get("/healthz", tags=["service"])
     async def healthz():
         s = svc()
@@ -311,6 +361,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         seed = data.pop("seed", 0)
         options = {k: v for k, v in data.items() if v is not None}
         try:
+            budget.check(options, game.default_options(), s.limits.frame_budget,
+                         s.limits.posture_budget)
             state = await s.workers.new_game(players, seed, options)
         except InputError as exc:
             raise ApiError(422, "invalid", exc.message, _option_field(exc.field)) from None
@@ -384,6 +436,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
                                         record, out["motion_blob"])
             except store_mod.StaleTurn as exc:
                 raise ApiError(409, "stale_turn", str(exc), "turn") from None
+            except sqlite3.Error as exc:
+                raise _storage_error(exc) from None
         except ApiError as exc:
             if channel:
                 channel.broadcast_event("turn_failed", turn=info["turn"], error=exc.error,
@@ -393,6 +447,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
             s.computing.pop(game_id, None)
             if channel:
                 channel.computing = None
+                s.hub.release(game_id)
         if channel:
             channel.set_state(game.public_state(out["state"]))
             channel.broadcast_event("move", record=record)
@@ -436,12 +491,11 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         s.authorize(row, creds)
         if s.store.get_move(game_id, turn) is None:
             raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
-        await _call(s.ensure_scene(game_id, row.state))
         view = await _call(s.move_view(game_id, turn))
-        channel = s.hub.get(game_id)
         current = row.state["players"][view["player"]]["q"]
         final = (await _call(s.workers.player_scene(view_character(row.state, view), view["player"],
                                                     current)))["pose"]
+        channel = await _call(s.ensure_scene(game_id, row.state))
         channel.play(view, final)
         return {"turn": turn, "frames": len(view["frames"]), "rate": view["rate"],
                 "viewers": len(channel.viewers)}
@@ -452,57 +506,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     # -- live view ----------------------------------------------------------------------------
     @app.websocket("/api/games/{game_id}/stream")
     async def stream(websocket: WebSocket, game_id: str):
-        s = svc()
-        row = s.store.get_game(game_id) if _valid_id(game_id) else None
-        if row is None:
-            await websocket.close(code=4404, reason="unknown game")
-            return
-        await websocket.accept()
-        try:
-            await s.ensure_scene(game_id, row.state)
-        except (PlannerError, WorkerLost, InputError) as exc:
-            await websocket.send_text(json.dumps({"type": "error", "message": str(exc)}))
-            await websocket.close(code=1011)
-            return
-        channel = s.hub.get(game_id)
-        viewer = channel.join(websocket)
-        try:
-            while True:
-                text = await websocket.receive_text()
-                await _viewer_message(s, channel, viewer, game_id, text)
-        except (WebSocketDisconnect, RuntimeError):
-            pass
-        finally:
-            channel.leave(viewer)
-
-    async def _viewer_message(s, channel, viewer, game_id, text):
-        try:
-            msg = json.loads(text)
-        except ValueError:
-            msg = None
-        if not isinstance(msg, dict) or msg.get("type") not in ("replay", "ping"):
-            viewer.put("text", json.dumps({"type": "error", "field": "type",
-                                           "message": "expected {\"type\": \"replay\", \"turn\": N}"
-                                                      " or {\"type\": \"ping\"}"}))
-            return
-        if msg["type"] == "ping":
-            viewer.put("text", json.dumps({"type": "pong"}))
-            return
-        turn = msg.get("turn")
-        if isinstance(turn, bool) or not isinstance(turn, int) or not 0 <= turn <= MAX_TURN:
-            viewer.put("text", json.dumps({"type": "error", "field": "turn",
-                                           "message": "turn must be a move number"}))
-            return
-        try:
-            view = await s.move_view(game_id, turn)
-        except (PlannerError, WorkerLost) as exc:
-            view, err = None, str(exc)
-        else:
-            err = f"no move {turn} in this game"
-        if view is None:
-            viewer.put("text", json.dumps({"type": "error", "field": "turn", "message": err}))
-            return
-        channel.replay_to(viewer, view)
+        await live.serve_viewer(svc(), websocket, game_id)
 
     # -- pages --------------------------------------------------------------------------------
     @app.get("/", include_in_schema=False)

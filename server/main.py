@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import sys
 
+from server import limits
+
 
 def add_arguments(parser) -> None:
     parser.add_argument("--host", default="127.0.0.1",
@@ -19,14 +21,22 @@ def add_arguments(parser) -> None:
     parser.add_argument("--turn-timeout", type=float, default=120.0, metavar="SECONDS",
                         help="give up on a turn after this long, leaving the game unchanged "
                              "(default 120)")
+    limits.add_arguments(parser)
     parser.add_argument("--log-level", default="info",
                         choices=["critical", "error", "warning", "info", "debug"])
 
 
 def main(args) -> int:
+    import faulthandler
+
     import uvicorn
 
+    # A fatal signal (SIGSEGV, SIGBUS, SIGFPE, SIGABRT) prints its cause and every thread's
+    # stack to the log before the process dies, instead of leaving no line at all.
+    faulthandler.enable()
+
     from server.app import create_app
+    from server.store import StorageError, Store
 
     if not 0 <= args.port <= 65535:
         print("twister serve: --port must be in 0..65535", file=sys.stderr)
@@ -37,9 +47,27 @@ def main(args) -> int:
     if not args.turn_timeout > 0:
         print("twister serve: --turn-timeout must be > 0", file=sys.stderr)
         return 2
-    app = create_app(args.db, args.workers, args.turn_timeout)
+    if not args.db:
+        print("twister serve: --db must name a file (an empty name would be a temporary "
+              "database, lost at exit)", file=sys.stderr)
+        return 2
+    try:
+        Store(args.db).close()
+    except StorageError as exc:
+        print(f"twister serve: {exc}", file=sys.stderr)
+        return 2
+    try:
+        chosen = limits.from_args(args)
+    except ValueError as exc:
+        print(f"twister serve: {exc}", file=sys.stderr)
+        return 2
+    app = create_app(args.db, args.workers, args.turn_timeout, chosen)
     print(f"twister: serving on http://{args.host}:{args.port}/ (API docs at /docs), "
           f"games in {args.db}", file=sys.stderr, flush=True)
+    from server.connections import protocols
+
+    http, ws, _registry = protocols(chosen)
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level,
-                ws_max_size=1 << 20)
+                ws_max_size=1 << 20, http=http, ws=ws, timeout_keep_alive=chosen.keep_alive,
+                ws_ping_interval=chosen.ws_ping, ws_ping_timeout=chosen.ws_ping)
     return 0

@@ -14,6 +14,7 @@ move is never dropped.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import time
 from collections import deque
@@ -47,13 +48,21 @@ STATS = FrameStats()
 
 
 class Viewer:
-    def __init__(self, websocket):
+    """One viewer's send queue. Its pending output (queued, or being sent) is counted in bytes;
+    past `send_buffer` the viewer reads too slowly: its queue is emptied and its socket closed
+    with 1008 and a reason (`drop`, server/connections.py, when served by `twister serve`)."""
+
+    def __init__(self, websocket, send_buffer: int | None = None):
         self.ws = websocket
         self.queue: asyncio.Queue = asyncio.Queue()
+        self.send_buffer = send_buffer
+        self.pending_bytes = 0
+        self.dropped_slow = False
         self.pending_frames = 0
         self.frames_sent = 0
         self.dropped = 0
         self.replaying = False
+        self.replay: asyncio.Task | None = None   # this viewer's one replay, if any
         self.task: asyncio.Task | None = None
         self.closed = False
 
@@ -62,7 +71,29 @@ class Viewer:
             return
         if kind == "frame":
             self.pending_frames += 1
+        self.pending_bytes += len(payload)
+        if self.send_buffer is not None and self.pending_bytes > self.send_buffer:
+            return self.drop_slow()
         self.queue.put_nowait((kind, payload, frame_token))
+
+    def drop_slow(self) -> None:
+        """The viewer does not read: forget what it has not read and close it (1008)."""
+        self.closed = self.dropped_slow = True
+        while not self.queue.empty():
+            self.queue.get_nowait()
+        self.pending_bytes = self.pending_frames = 0
+        if self.task is not None:
+            self.task.cancel()
+        reason = f"reading too slowly: more than {self.send_buffer} bytes waiting"
+        drop = self.ws.scope.get("extensions", {}).get("twister.drop")
+        if drop is not None:
+            drop(1008, reason)   # past what the peer has not read, then abort
+        else:
+            asyncio.get_running_loop().create_task(self._close(reason))
+
+    async def _close(self, reason: str) -> None:
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(self.ws.close(code=1008, reason=reason), 5)
 
     async def writer(self) -> None:
         try:
@@ -75,6 +106,7 @@ class Viewer:
                     await self.ws.send_text(payload)
                 else:
                     await self.ws.send_bytes(payload)
+                self.pending_bytes -= len(payload)
                 if kind == "frame":
                     self.pending_frames -= 1
                     self.frames_sent += 1
@@ -87,8 +119,11 @@ class Viewer:
 class Channel:
     """One game's scene and viewers."""
 
-    def __init__(self, game_id: str):
+    def __init__(self, game_id: str, on_idle=lambda: None):
         self.game_id = game_id
+        self.on_idle = on_idle                # called when the last viewer or playback ends
+        self.joining = 0                      # viewers waiting for the scene to be built
+        self.scene_lock = asyncio.Lock()
         self.viewers: set[Viewer] = set()
         self.static: bytes = b""              # mat and camera
         self.players: dict[int, bytes] = {}   # meshes per player
@@ -101,8 +136,8 @@ class Channel:
         self.ready = asyncio.Event()          # the scene has been built once
 
     # -- viewers ---------------------------------------------------------------------------
-    def join(self, websocket) -> Viewer:
-        v = Viewer(websocket)
+    def join(self, websocket, send_buffer: int | None = None) -> Viewer:
+        v = Viewer(websocket, send_buffer)
         v.task = asyncio.create_task(v.writer())
         self.viewers.add(v)
         self.send_scene(v)
@@ -111,7 +146,16 @@ class Channel:
     def leave(self, v: Viewer) -> None:
         self.viewers.discard(v)
         v.closed = True
+        if v.replay is not None:
+            v.replay.cancel()
         v.queue.put_nowait(("close", None, None))
+        self.on_idle()
+
+    def idle(self) -> bool:
+        """Nobody watches, joins, computes or plays: the channel may be forgotten."""
+        self.viewers = {v for v in self.viewers if not v.closed}
+        playing = self.playback is not None and not self.playback.done()
+        return not self.viewers and not self.joining and self.computing is None and not playing
 
     def send_scene(self, v: Viewer) -> None:
         v.put("text", self._event("hello", state=self.last_state, computing=self.computing,
@@ -159,11 +203,16 @@ class Channel:
         self.overlay = view["overlay"]
         self.broadcast_bytes(self.overlay)
         self.playback = asyncio.create_task(self._play(view, final_pose, None))
+        self.playback.add_done_callback(lambda _t: self.on_idle())
         return self.playback
 
     def replay_to(self, v: Viewer, view: dict) -> asyncio.Task:
-        """Play a past move to one viewer only, then put its scene back as it is now."""
-        return asyncio.create_task(self._replay(v, view))
+        """Play a past move to one viewer only, then put its scene back as it is now. A viewer
+        has one replay at a time: a new one cancels the previous one."""
+        if v.replay is not None:
+            v.replay.cancel()
+        v.replay = asyncio.create_task(self._replay(v, view))
+        return v.replay
 
     async def _replay(self, v: Viewer, view: dict) -> None:
         v.replaying = True
@@ -220,7 +269,8 @@ class Channel:
 
 
 class Hub:
-    """Channels by game id, created on demand."""
+    """Channels by game id, created on demand and forgotten when idle (a game nobody watches
+    costs no memory here: its scene is built again when someone joins)."""
 
     def __init__(self):
         self.channels: dict[str, Channel] = {}
@@ -228,8 +278,13 @@ class Hub:
     def get(self, game_id: str) -> Channel:
         ch = self.channels.get(game_id)
         if ch is None:
-            ch = self.channels[game_id] = Channel(game_id)
+            ch = self.channels[game_id] = Channel(game_id, lambda: self.release(game_id))
         return ch
+
+    def release(self, game_id: str) -> None:
+        ch = self.channels.get(game_id)
+        if ch is not None and ch.idle():
+            del self.channels[game_id]
 
     def find(self, game_id: str) -> Channel | None:
         return self.channels.get(game_id)
