@@ -401,6 +401,33 @@ def _ms(t0: float) -> float:
     return 1000.0 * (time.perf_counter() - t0)
 
 
+def _slower(ctx, request, phases, c0, K, goals, timing_law, effector, q_now, factor, timing,
+            current):
+    """(curve, motion, validation) of the move at 1/factor of its pace when that motion
+    tracks and is in dynamic balance on every frame, else `current`."""
+    from planner.motion import generate_motion
+
+    ch = ctx.character
+    t1 = time.perf_counter()
+    slow = dataclasses.replace(timing_law, speed=timing_law.speed / factor)
+    curve, val, _ = com_curve(ch, phases, c0, K, goals, slow, effector, q_now)
+    timing["transition"] += _ms(t1)
+    if curve is None:
+        return current
+    t2 = time.perf_counter()
+    motion = generate_motion(dataclasses.replace(request, curve=curve), scene=ctx.scene)
+    timing["ik"] += _ms(t2)
+    if motion.ok and _fully_balanced(motion, phases, ch.mass):
+        return curve, motion, val
+    return current
+
+
+def _fully_balanced(motion, phases, mass) -> bool:
+    from planner import validation
+    frames = validation.validate_motion(motion.times, motion.com, motion.contacts, phases, mass)
+    return frames.summary()["invalid_frames"] == 0
+
+
 def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
     """2PAC curve and whole-body motion from q_now to q_goal through `phases`."""
     from planner import trajectory, validation
@@ -463,6 +490,16 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
         timing["ik"] += _ms(t2)
         if retry.ok or retry.quality["max_com_error"] < motion.quality["max_com_error"]:
             curve, motion, val = rebuilt, retry, rebuilt_val
+    # A body that cannot keep up with its COM curve often can at a slower pace: one retry
+    # at [motion] slow_retry times the duration, played only if every frame of it is in
+    # dynamic balance (measured on seeds 0-5 x 15 Talos-HyQ turns: 46.6 % of spins answered
+    # against 40.5 %, falls 3 -> 1, the physics figures unchanged; accepting any tracked
+    # retry answered 50 % but let 80 % of moves be fully valid against 86 %).
+    slow_retry = float(cfg.get("slow_retry", 0.0))
+    if not motion.ok and slow_retry > 1.0 and \
+            (motion.reason or "").startswith(("COM tracking", "COM height tracking")):
+        curve, motion, val = _slower(ctx, request, phases, c0, K, goals, timing_law, effector,
+                                     q_now, slow_retry, timing, (curve, motion, val))
     if not motion.ok:
         return _Move(False, motion.reason or "the motion could not be tracked", None)
 
