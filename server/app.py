@@ -127,7 +127,9 @@ class Service:
         if leftovers:
             log.warning("killed %d worker processes a previous server left: %s", len(leftovers),
                         leftovers)
-        self.workers = Workers(turn_workers, pidfile=pidfile)
+        self.workers = Workers(turn_workers, pidfile=pidfile,
+                               heavy_workers=self.limits.heavy_workers,
+                               heavy_nice=self.limits.heavy_nice)
         self.hub = Hub()
         self.computing: dict[str, dict] = {}      # in-memory turn locks: a crash frees them
         self._characters: dict | None = None

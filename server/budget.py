@@ -29,3 +29,18 @@ def check(options: dict, defaults: dict, frame_budget: float, posture_budget: in
         raise InputError(field, f"max_candidates * (1 + max_respins) is {postures}, at most "
                                 f"{posture_budget} on this server (twister serve "
                                 "--posture-budget)")
+
+
+def heavy(options: dict, defaults: dict) -> bool:
+    """Whether a game's turns cost more than the default game's: more frames per move
+    (`motion_rate / speed`) or more postures per turn (`max_candidates * (1 + max_respins)`).
+    Such games are computed by the niced heavy workers (server/workers.py)."""
+    opts = {**defaults, **options}
+
+    def frames(o):
+        return o["motion_rate"] / o["speed"] if o["speed"] > 0 else float("inf")
+
+    def postures(o):
+        return o["max_candidates"] * (1 + o["max_respins"])
+
+    return frames(opts) > frames(defaults) or postures(opts) > postures(defaults)

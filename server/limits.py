@@ -24,6 +24,8 @@ class Limits:
     view_cache_bytes: int = 16 << 20   # bytes of packed move views kept for later viewers
     ws_ping: float = 20.0              # seconds between pings, and for the pong, on a stream
     ws_send_buffer: int = 8 << 20      # bytes waiting for one viewer (its scene alone: 3.3 MB)
+    heavy_nice: int = 10               # niceness of the workers computing heavy games' turns
+    heavy_workers: int | None = None   # processes computing heavy games' turns (None: --workers)
 
 
 # (option, field, type, help) -- the help names the default
@@ -61,6 +63,14 @@ OPTIONS = [
     ("--ws-send-buffer", "ws_send_buffer", int, "bytes waiting to be sent to one viewer; past "
                                                 "them the viewer reads too slowly and its "
                                                 "stream is closed with code 1008 (default {})"),
+    ("--heavy-nice", "heavy_nice", int, "niceness (1-19) of the worker processes computing the "
+                                        "turns of games whose options cost more than the default "
+                                        "game's, so that they take the CPU other games leave "
+                                        "(default {})"),
+    ("--heavy-workers", "heavy_workers", int, "worker processes computing the turns of games "
+                                              "whose options cost more than the default game's, "
+                                              "apart from --workers (default: as many as "
+                                              "--workers)"),
 ]
 
 
@@ -75,8 +85,12 @@ def from_args(args) -> Limits:
     """The limits given on the command line; ValueError naming the option if one is out of range."""
     values = {f.name: getattr(args, f.name) for f in fields(Limits) if hasattr(args, f.name)}
     for option, name, _typ, _text in OPTIONS:
-        if name in values and not values[name] > 0:
+        if name in values and values[name] is not None and not values[name] > 0:
             raise ValueError(f"{option} must be > 0")
+    if values.get("heavy_nice", 1) > 19:
+        raise ValueError("--heavy-nice must be in 1..19")
+    if (values.get("heavy_workers") or 1) > 64:
+        raise ValueError("--heavy-workers must be in 1..64")
     return Limits(**values)
 
 

@@ -49,8 +49,11 @@ class WorkerLost(Exception):
 # -- functions run inside the workers -----------------------------------------------------------
 
 
-def _serve(conn, preload: tuple[str, ...], parent: int) -> None:
-    """A worker's life: answer `(fn, args)` calls on the pipe until it closes."""
+def _serve(conn, preload: tuple[str, ...], parent: int, nice: int = 0) -> None:
+    """A worker's life: answer `(fn, args)` calls on the pipe until it closes. `nice`: the
+    niceness it computes at, raised once before anything else (it cannot be lowered again)."""
+    if nice:
+        os.nice(nice)
     _init_worker(preload, parent)
     while True:
         try:
@@ -172,11 +175,11 @@ def _move_view(record, motion, character, index, final_q):
 class _Worker:
     """One worker process and the pipe to it. `call` blocks: it runs in a pool thread."""
 
-    def __init__(self, preload: tuple[str, ...]):
+    def __init__(self, preload: tuple[str, ...], nice: int = 0):
         # spawn, not fork: the server process has threads (SQLite, uvicorn) that fork would copy
         ctx = multiprocessing.get_context("spawn")
         self.conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=_serve, args=(child, preload, os.getpid()),
+        self.process = ctx.Process(target=_serve, args=(child, preload, os.getpid(), nice),
                                    name="twister-worker", daemon=True)
         self.process.start()
         child.close()
@@ -206,9 +209,11 @@ class _Pool:
     turn timeout) kills its process at once, and a process that died is replaced, so neither
     touches the calls running in the others."""
 
-    def __init__(self, workers: int, preload: tuple[str, ...], on_change=lambda: None):
+    def __init__(self, workers: int, preload: tuple[str, ...], on_change=lambda: None,
+                 nice: int = 0):
         self.workers = workers
         self.preload = preload
+        self.nice = nice                # every process of the pool computes at this niceness
         self.on_change = on_change      # called when a worker starts or is dropped
         self._idle: asyncio.Queue = asyncio.Queue()
         for _ in range(workers):
@@ -217,7 +222,7 @@ class _Pool:
         self._threads = cf.ThreadPoolExecutor(workers, thread_name_prefix="twister-pool")
 
     def _start(self) -> _Worker:
-        w = _Worker(self.preload)
+        w = _Worker(self.preload, self.nice)
         self._live.add(w)
         self.on_change()
         return w
@@ -265,24 +270,54 @@ class _Pool:
 
 
 class Workers:
+    """Three pools: `turns` computes the turns of games that cost no more than the default
+    game, `heavy` those of games whose options cost more (server/budget.py: heavy), its
+    processes niced by `heavy_nice`, and `views` the rest.
+
+    On a machine with as many cores as turn workers, two games at the largest allowed options
+    used to hold every worker and half the CPU each: a default game's turn waited for one of
+    their turns to end, then shared a core with it. Now it never waits for a heavy game's turn
+    (its pool is its own) and, computing at niceness 0 against their `heavy_nice`, gets nearly
+    a whole core (CFS weights 1024 against 110 at nice 10); the heavy games still get every
+    cycle nothing cheaper wants. A game has one turn computing at a time (the service's lock),
+    so each pool's first-come queue is already fair between games."""
+
     def __init__(self, turn_workers: int | None = None, preload=("talos", "hyq"),
-                 pidfile: str | None = None):
-        """`pidfile`: where the live workers' pids are kept for server/reaper.py."""
+                 pidfile: str | None = None, heavy_workers: int | None = None,
+                 heavy_nice: int = 10, heavy=None):
+        """`pidfile`: where the live workers' pids are kept for server/reaper.py. `heavy`:
+        options -> bool, whether a game's turns go to the heavy pool (default: budget.heavy
+        against the default game's options)."""
         n = turn_workers or max(1, min(4, os.cpu_count() or 1))
         self.pidfile = pidfile
+        self._heavy = heavy
         self.turns = _Pool(n, tuple(preload), self._record)
+        self.heavy = _Pool(heavy_workers or n, tuple(preload), self._record, nice=heavy_nice)
         self.views = _Pool(1, tuple(preload), self._record)
 
     def _record(self) -> None:
         if hasattr(self, "views"):
-            reaper.record(self.pidfile, self.turns.pids() + self.views.pids())
+            reaper.record(self.pidfile,
+                          self.turns.pids() + self.heavy.pids() + self.views.pids())
 
     def warm(self) -> None:
         self.turns.warm()
+        self.heavy.warm()
         self.views.warm()
 
+    def pool_for(self, options: dict) -> _Pool:
+        """The pool that computes the turns of a game with these options."""
+        if self._heavy is None:
+            from planner import game
+            from server import budget
+
+            defaults = game.default_options()
+            self._heavy = lambda opts: budget.heavy(opts, defaults)
+        return self.heavy if self._heavy(options or {}) else self.turns
+
     async def play_turn(self, state: dict, effector=None, dot=None, action=None) -> dict:
-        return await self.turns.run(_play_turn, state, effector, dot, action)
+        pool = self.pool_for(state.get("options") or {})
+        return await pool.run(_play_turn, state, effector, dot, action)
 
     async def new_game(self, players, seed, options) -> dict:
         return await self.views.run(_new_game, players, seed, options)
@@ -302,6 +337,7 @@ class Workers:
 
     def close(self) -> None:
         self.turns.close()
+        self.heavy.close()
         self.views.close()
         if self.pidfile:
             with contextlib.suppress(OSError):

@@ -29,7 +29,7 @@ from planner.bench import figure
 
 MB = 1 << 20
 HEAVY = {"motion_rate": 100, "speed": 1.0, "max_candidates": 6, "max_respins": 10}
-TURNS = 8
+TURNS = 24     # default-game turns on each side of hardening.turn.p95
 
 
 def run():
@@ -160,65 +160,124 @@ def _played(url: str) -> dict:
     return g
 
 
-def _turn_times(url: str, seed: int) -> list[float]:
+def _moves(url: str, seed: int, turns: int) -> tuple[list[float], list[dict]]:
+    """A default game of `seed` played for at most `turns` turns, as a user's client plays it
+    (POST the move, GET the game): each turn's wall time and record (without its timings)."""
     import httpx
 
     g = httpx.post(f"{url}/api/games", json={"seed": seed}, timeout=60).json()
-    times = []
-    for _ in range(TURNS):
-        t0 = time.perf_counter()
-        r = httpx.post(f"{url}/api/games/{g['id']}/moves", timeout=300,
-                       headers={"Authorization": f"Bearer {g['token']}"})
-        times.append(time.perf_counter() - t0)
-        if r.status_code != 200 or r.json().get("status", "playing") != "playing":
-            break
-        state = httpx.get(f"{url}/api/games/{g['id']}").json()["state"]
-        if state["status"] != "playing":
-            break
-    return times
-
-
-def _heavy_player(url: str, stop: threading.Event, seed: int, played: list) -> None:
-    import httpx
-
-    while not stop.is_set():
-        g = httpx.post(f"{url}/api/games", json={"seed": seed, **HEAVY}, timeout=60).json()
-        seed += 100
-        while not stop.is_set():
+    times, records = [], []
+    with httpx.Client(timeout=300) as c:
+        for _ in range(turns):
             t0 = time.perf_counter()
-            r = httpx.post(f"{url}/api/games/{g['id']}/moves", timeout=300,
-                           headers={"Authorization": f"Bearer {g['token']}"})
-            played.append(time.perf_counter() - t0)
+            r = c.post(f"{url}/api/games/{g['id']}/moves",
+                       headers={"Authorization": f"Bearer {g['token']}"})
+            times.append(time.perf_counter() - t0)
             if r.status_code != 200:
+                records.append({"status": r.status_code})
                 break
-            if httpx.get(f"{url}/api/games/{g['id']}").json()["state"]["status"] != "playing":
+            records.append({k: v for k, v in r.json().items() if k != "timings_ms"})
+            if c.get(f"{url}/api/games/{g['id']}").json()["state"]["status"] != "playing":
                 break
+    return times, records
+
+
+class _HeavyPlayers:
+    """`n` clients playing games at the largest allowed options without pause, which can be
+    paused (`pause` returns once none of their turns is computing) and resumed (`resume`
+    returns once all `n` are computing one)."""
+
+    def __init__(self, url: str, n: int = 2):
+        self.url, self.n = url, n
+        self.go, self.stop = threading.Event(), threading.Event()
+        self.busy = 0
+        self.lock = threading.Condition()
+        self.times: list[float] = []
+        self.threads = [threading.Thread(target=self._play, args=(500 + k,), daemon=True)
+                        for k in range(n)]
+        for t in self.threads:
+            t.start()
+
+    def _play(self, seed: int) -> None:
+        import httpx
+
+        with httpx.Client(timeout=300) as c:
+            while not self.stop.is_set():
+                g = c.post(f"{self.url}/api/games", json={"seed": seed, **HEAVY}).json()
+                seed += 100
+                while not self.stop.is_set():
+                    if not self.go.wait(0.2):
+                        continue
+                    with self.lock:
+                        self.busy += 1
+                        self.lock.notify_all()
+                    try:
+                        t0 = time.perf_counter()
+                        r = c.post(f"{self.url}/api/games/{g['id']}/moves",
+                                   headers={"Authorization": f"Bearer {g['token']}"})
+                        self.times.append(time.perf_counter() - t0)
+                    finally:
+                        with self.lock:
+                            self.busy -= 1
+                            self.lock.notify_all()
+                    if r.status_code != 200 or c.get(
+                            f"{self.url}/api/games/{g['id']}").json()["state"]["status"] != "playing":
+                        break
+
+    def resume(self) -> None:
+        self.go.set()
+        with self.lock:
+            self.lock.wait_for(lambda: self.busy >= self.n, timeout=30)
+
+    def pause(self) -> None:
+        self.go.clear()
+        with self.lock:
+            self.lock.wait_for(lambda: self.busy == 0, timeout=300)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.go.set()
+        for t in self.threads:
+            t.join()
 
 
 def _p95(xs: list[float]) -> float:
+    """The 95th percentile, interpolated between the samples around it."""
     xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(0.95 * len(xs)))]
+    k = 0.95 * (len(xs) - 1)
+    lo = int(k)
+    return xs[lo] if lo + 1 >= len(xs) else xs[lo] + (k - lo) * (xs[lo + 1] - xs[lo])
 
 
-def _turn_ratio(srv):
-    seed = 41
-    alone = _turn_times(srv.url, seed)
-    stop, heavy = threading.Event(), []
-    threads = [threading.Thread(target=_heavy_player, args=(srv.url, stop, 500 + k, heavy))
-               for k in range(2)]
-    for t in threads:
-        t.start()
-    time.sleep(2.0)
+def _turn_ratio(srv, turns: int = TURNS, per_game: int = 8):
+    """Default games' turns alone and next to two heavy games, interleaved game by game (seed
+    41, 42, ... played alone, then again while the heavy games play), so that a load from
+    outside the bench falls on both sides alike. The same seed plays the same moves: the records
+    must match, and the ratio of each turn's two times is reported too."""
+    heavy = _HeavyPlayers(srv.url, 2)
+    alone: list[float] = []
+    crowded: list[float] = []
+    same, seed = True, 41
     try:
-        crowded = _turn_times(srv.url, seed)
+        while len(alone) < turns and seed < 61:
+            heavy.pause()
+            t_alone, r_alone = _moves(srv.url, seed, per_game)
+            heavy.resume()
+            t_crowd, r_crowd = _moves(srv.url, seed, len(t_alone))
+            same = same and r_alone == r_crowd
+            alone += t_alone
+            crowded += t_crowd
+            seed += 1
     finally:
-        stop.set()
-        for t in threads:
-            t.join()
+        heavy.close()
+    pairs = sorted(c / a for a, c in zip(alone, crowded))
     yield figure("hardening.turn.p95", _p95(crowded), "s", "alone", _p95(alone), target=1.5,
-                 turns=len(crowded), alone_s=[round(x, 2) for x in alone],
-                 crowded_s=[round(x, 2) for x in crowded],
-                 heavy_turn_median_s=round(statistics.median(heavy), 2) if heavy else None)
+                 turns=len(crowded), games=seed - 41, same_records=same,
+                 per_turn_ratio_median=round(statistics.median(pairs), 2),
+                 alone_s=[round(x, 2) for x in alone], crowded_s=[round(x, 2) for x in crowded],
+                 heavy_turns=len(heavy.times),
+                 heavy_turn_median_s=round(statistics.median(heavy.times), 2)
+                 if heavy.times else None)
 
 
 def _worker_pids(srv) -> set[int]:
