@@ -6,9 +6,10 @@
   silent or half-sent connections (target 0, at 60 s);
 - `hardening.healthz.p99`: GET /healthz latency while one watcher sends 10,000 replay messages
   as fast as it can (target 50 ms);
-- `hardening.turn.p95`: a default game's turns next to two games at the largest options the
-  default budgets allow (motion_rate 100, speed 1, max_candidates 6, max_respins 10) playing
-  without pause, over the same turns alone (same seed: the same moves; target 1.5);
+- `hardening.turn.p95`: default games' turns (at least TURNS, seeds 41, 42, ...) next to two
+  games at the largest options the default budgets allow (motion_rate 100, speed 1,
+  max_candidates 6, max_respins 10) playing without pause, over the same turns alone (same seed:
+  the same moves, records compared), alone and crowded interleaved game by game (target 1.5);
 - `hardening.worker_freed`: seconds from a turn's 504 (--turn-timeout) to its worker process
   gone (target 1 s);
 - `hardening.orphans`: worker processes alive 5 s after SIGKILL of the server alone (target 0).
