@@ -6,6 +6,7 @@ Contract with the service (/tmp/game_contract.md) -- pure functions on plain JSO
     play_turn(state, effector=None, dot=None, *, action=None) -> (new_state, move_record)
     public_state(state) -> dict;  effectors_of(character) -> list[str]
     default_options() -> dict;  move_record_summary(record) -> dict;  GameInputError(field, message)
+    MoveInfeasible(field, reason, attempts): a GameInputError for a chosen move with no solution
 
 Extensions to the contract (additive; nothing in it changed):
 - state["players"][i]["placements"] = {effector: {"position": [x, y, z], "yaw": a}} for every
@@ -18,19 +19,31 @@ Extensions to the contract (additive; nothing in it changed):
 - state["rng"] stores the PCG64 integers as decimal strings (they exceed 2**53, which JSON
   readers outside Python would round).
 - play_turn takes a keyword-only `action` ("place" | "lift"); "lift" needs the option
-  lift_spins and an effector in contact, and no dot.
+  lift_spins and an effector in contact, and no dot; and a keyword-only `respin` (default
+  False) for an effector given without a dot (see Turn semantics).
 - Move records carry "attempts": every draw of the turn in order, each with its result
-  ("moved" for the one played) and the dots tried with the reason each was rejected.
+  ("moved" for the one played) and the dots tried with the reason each was rejected, and
+  "respun_because": for a respun move, the first draw (effector, colour or lift) and why it
+  could not be played, in player words ("reason") and the planner's ("planner_reason");
+  None otherwise.
 
-Turn semantics.  A turn starts with a draw: the spinner's (effector, colour) or the
-player's explicit move.  The engine plans it (contact_planner + turn); if it has no
-solution, the spinner draws another effector (one not tried yet this turn, while any is
-left) and a fresh colour, never an (effector, colour) already failed this turn, up to
-`max_respins` times, as in the paper.  Outcome "moved":
-the first draw was played; "respun": a later draw was; "fell": none could be played, the
-player falls and loses (result.reason says why).  An explicit move that has no solution is
-therefore respun by the spinner rather than losing on the spot.  An effector given without
-a dot takes its colour from the spinner.
+Turn semantics.  A turn starts with a draw: the spinner's (effector, colour or lift) or
+the player's explicit move.  The engine plans it (contact_planner + turn); if a spinner's
+draw has no solution, the spinner draws another effector (one not tried yet this turn,
+while any is left) and a fresh colour, never a draw already failed this turn -- an
+(effector, colour) or an effector's lift -- up to `max_respins` times, as in the paper.
+When every draw has failed the turn ends there.  Outcome "moved": the first draw was
+played; "respun": a later draw was; "fell": none could be played, the player falls and
+loses (result.reason says why).
+
+Players who choose.  An explicit move (effector and dot, or an effector's lift) is played
+as chosen or refused: when it has no solution play_turn raises MoveInfeasible (the field,
+the planner's reason, the draw tried) and nothing changes -- the state given is never
+mutated, so the turn and the spinner's generator are where they were and the player may
+choose again or spin.  An effector given without a dot takes its colour from the spinner;
+that draw is respun by the spinner rules only with respin=True, and otherwise refused the
+same way when it has no solution (the spinner would give the same colour again: choose a
+dot, another effector, spin, or ask for respins).
 
 Other rules.  No two effectors on one dot; a limb already on the drawn colour moves to
 another dot of it; a dot the other player stands on or hangs over (its body within the
@@ -99,6 +112,72 @@ class GameInputError(ValueError):
         super().__init__(f"{field}: {message}")
         self.field = field
         self.message = message
+
+
+class MoveInfeasible(GameInputError):
+    """A chosen move that has no solution: the game is unchanged (HTTP 422, error "infeasible").
+
+    `field` names what the player chose ("dot" for an effector and dot, "effector" for a
+    lift or an effector without a dot), `reason` is the planner's reason, `plain` the same
+    in player words, `attempts` the draw tried (as in a move record's "attempts").
+    """
+
+    def __init__(self, field: str, reason: str, attempts: list | None = None, what: str = "that move",
+                 message: str | None = None):
+        self.reason = reason
+        self.plain = plain_reason(reason)
+        self.attempts = list(attempts or [])
+        super().__init__(field, message or f"{what} has no solution: {self.plain} ({reason}); the "
+                                           "game is unchanged: choose again or spin")
+
+
+# Planner reasons -> what a player reads; first match wins (the planner's words stay in the
+# record's "planner_reason" and in the attempts).
+_PLAIN = (
+    ("no free dot of that colour", "every dot of that colour is taken or blocked"),
+    ("no reachable dot of that colour", "no dot of that colour is within reach"),
+    ("already there", "that limb is already on that dot"),
+    ("occupied by", "that dot is taken"),
+    ("blocked by the other player", "the other player stands over that dot"),
+    ("no static com on the other contacts", "the other limbs cannot hold the body while this one moves"),
+    ("no contact left to stand on", "the other limbs cannot hold the body while this one moves"),
+    ("no static com within reach", "out of reach (no balanced stance with the limb there)"),
+    ("other character", "the body would touch the other player"),
+    ("other player", "the body would touch the other player"),
+    ("with itself", "its limbs would collide with each other"),
+    ("collides with an obstacle", "the body would touch the mat"),
+    ("mat", "the body would touch the mat"),
+    ("collision", "the body would collide"),
+    ("cannot reach its contact", "the limb cannot reach that dot"),
+    ("off target", "the limb cannot reach that dot"),
+    ("never landed", "the limb cannot reach that dot"),
+    ("no time to reach", "the limb cannot reach that dot"),
+    ("joint limits", "its joints cannot bend that far"),
+    ("drift", "its other limbs would slip off their dots"),
+    ("com tracking", "the body cannot follow a balanced path there"),
+    ("com height tracking", "the body cannot follow a balanced path there"),
+    ("com cannot reach", "no balanced posture with the limb there"),
+    ("com outside", "no balanced posture with the limb there"),
+    ("com", "the body would lose its balance"),
+    ("balance", "the body would lose its balance"),
+    ("equilibrium", "the body would lose its balance"),
+)
+
+
+def plain_reason(reason: str | None) -> str:
+    """A planner's reason for a failed draw in a player's words."""
+    low = (reason or "").lower()
+    for key, words in _PLAIN:
+        if key in low:
+            return words
+    return "no way was found to move the body there"
+
+
+def draw_text(draw: dict) -> str:
+    """'right_hand blue', 'lift left_foot' (a draw or an attempt)."""
+    if draw.get("action") == "lift":
+        return f"lift {draw['effector']}"
+    return f"{draw['effector']} {draw.get('colour') or ''}".strip()
 
 
 def default_options() -> dict:
@@ -194,15 +273,25 @@ def _rng_from_json(data: dict) -> np.random.Generator:
     return np.random.Generator(bg)
 
 
+LIFT = "lift"   # the second item of a failed lift's key in draw_spin's exclude_pairs
+
+
+def draw_key(draw: dict) -> tuple[str, str]:
+    """What identifies a draw within a turn: (effector, colour) or (effector, "lift")."""
+    return (draw["effector"], LIFT if draw["action"] == "lift" else draw["colour"])
+
+
 def draw_spin(rng: np.random.Generator, effectors: list[str], colours: list[str],
               liftable: set[str], lift_probability: float, exclude: set[str] = frozenset(),
               exclude_pairs: set[tuple[str, str]] = frozenset()) -> dict:
     """One draw of the spinner: an effector (not in `exclude` while any is left), a colour,
     and "lift" with probability `lift_probability` when the effector is liftable.
 
-    `exclude_pairs` holds the (effector, colour) draws already known to fail this turn:
-    they are never drawn again while another pair is left (an effector with every colour
-    excluded is not drawn either), so that a respin always asks something new.
+    `exclude_pairs` holds the draws already known to fail this turn, (effector, colour) and
+    (effector, LIFT): they are never drawn again while another is left.  An effector with
+    nothing left to draw is not drawn; one whose lift failed is placed instead (on a colour
+    not failed); one whose colours all failed is lifted when its lift is still open.  When
+    every draw is excluded the spinner still answers (one already failed: see draw_key).
 
     Always consumes the same three numbers, so the sequence of draws depends on the seed and
     on how many draws were made, not on which lifts happened to be allowed.
@@ -210,13 +299,22 @@ def draw_spin(rng: np.random.Generator, effectors: list[str], colours: list[str]
     def open_colours(e):
         return [c for c in colours if (e, c) not in exclude_pairs]
 
-    live = [e for e in effectors if open_colours(e)] or list(effectors)
+    def lift_open(e):
+        return e in liftable and lift_probability > 0.0 and (e, LIFT) not in exclude_pairs
+
+    live = [e for e in effectors if open_colours(e) or lift_open(e)] or list(effectors)
     pool = [e for e in live if e not in exclude] or live
     e = pool[int(rng.integers(len(pool)))]
     u = float(rng.random())
-    palette = open_colours(e) or list(colours)
+    places = open_colours(e)
+    palette = places or list(colours)
     colour = palette[int(rng.integers(len(palette)))]
-    if e in liftable and u < lift_probability:
+    lift = e in liftable and u < lift_probability
+    if lift and (e, LIFT) in exclude_pairs and places:
+        lift = False              # its lift failed this turn: a colour still open instead
+    elif not places and lift_open(e):
+        lift = True               # every colour failed: its lift is what is left
+    if lift:
         return {"effector": e, "colour": None, "action": "lift", "explicit": False}
     return {"effector": e, "colour": colour, "action": "place", "explicit": False}
 
@@ -259,17 +357,27 @@ def occupied_dots(state: dict) -> dict[str, tuple[int, str]]:
 
 
 def play_turn(state: dict, effector: str | None = None, dot: str | None = None, *,
-              action: str | None = None) -> tuple[dict, dict]:
-    """Play one turn for the player to move.  Never mutates `state`."""
+              action: str | None = None, respin: bool = False) -> tuple[dict, dict]:
+    """Play one turn for the player to move.  Never mutates `state`.
+
+    Raises GameInputError for bad input and MoveInfeasible for a chosen move with no
+    solution (an effector and dot, a lift, or -- without `respin` -- an effector on the
+    spinner's colour); in both cases nothing was played.
+    """
     from planner import turn
 
     _check_state(state)
+    if not isinstance(respin, bool):
+        raise GameInputError("respin", "must be true or false")
     st = copy.deepcopy(state)
     me = st["to_move"]
     player = st["players"][me]
     ch = _character(player["character"], "game")
     opts = st["options"]
     explicit = _explicit_draw(st, ch, effector, dot, action)
+    if respin and (explicit is not None):
+        raise GameInputError("respin", "a chosen dot or lift is played as chosen or refused; "
+                                       "respin applies to an effector given without a dot")
     rng = _rng_from_json(st["rng"])
     ctx = turn.TurnContext.build(st, me)
 
@@ -278,7 +386,7 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
     for k in range(1 + opts["max_respins"]):
         if k == 0 and explicit is not None:
             spin = explicit
-        elif k == 0 and explicit is None and effector is not None:
+        elif k == 0 and effector is not None:
             # effector chosen, colour from the spinner
             spin = draw_spin(rng, [effector], st["mat"]["columns"], set(), 0.0)
             spin["explicit"] = True
@@ -286,25 +394,40 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
             spin = draw_spin(rng, list(ch.effector_names), st["mat"]["columns"],
                              ctx.liftable(), opts["lift_probability"] if opts["lift_spins"] else 0.0,
                              exclude=tried, exclude_pairs=failed)
+            if draw_key(spin) in failed:
+                break             # every draw failed already: nothing new to ask this turn
         tried.add(spin["effector"])
         res = turn.attempt(ctx, spin, dot if (k == 0 and explicit is not None) else None)
+        reason = res.reason
+        if not res.ok and k == 0 and explicit is not None and dot is not None:
+            # the chosen dot's own reason (occupied, blocked, out of reach, ...) when it has one
+            reason = next((c["result"] for c in res.candidates if c["dot"] == dot and c["result"]),
+                          reason)
         attempts.append({"effector": spin["effector"], "colour": spin["colour"],
                          "action": spin["action"], "explicit": spin["explicit"],
-                         "result": "moved" if res.ok else res.reason,
+                         "result": "moved" if res.ok else reason,
                          "candidates": res.candidates})
         if res.ok:
             played = (spin, res)
             break
-        if spin["action"] == "place":
-            failed.add((spin["effector"], spin["colour"]))
+        if k == 0 and effector is not None and (explicit is not None or not respin):
+            if explicit is None:
+                what = f"{effector} on the spinner's colour {spin['colour']}"
+            elif spin["action"] == "lift":
+                what = f"lifting {effector}"
+            else:
+                what = f"{effector} on {dot}"
+            raise MoveInfeasible("dot" if dot is not None else "effector", reason or "no solution",
+                                 attempts, what)
+        failed.add(draw_key(spin))
 
     st["rng"] = _rng_to_json(rng)
     record = {"turn": st["turn"], "player": me, "character": player["character"]}
     if played is None:
         spin = attempts[0]
         record.update({"spin": {k: spin[k] for k in ("effector", "colour", "action", "explicit")},
-                       "attempts": attempts, "outcome": "fell", "dot": None, "phases": [],
-                       "transitions": [], "com_curve": {"pieces": [], "switch_times": []},
+                       "attempts": attempts, "outcome": "fell", "respun_because": None, "dot": None,
+                       "phases": [], "transitions": [], "com_curve": {"pieces": [], "switch_times": []},
                        "motion": {"rate": opts["motion_rate"], "times": [], "q": [], "com": []},
                        "timings_ms": turn.sum_timings([a for a in ctx.timings]),
                        "validation": {}})
@@ -316,8 +439,15 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
                                               for a in attempts)}
     else:
         spin, res = played
+        first = attempts[0]
         record.update({"spin": spin, "attempts": attempts,
-                       "outcome": "moved" if len(attempts) == 1 else "respun"})
+                       "outcome": "moved" if len(attempts) == 1 else "respun",
+                       "respun_because": None if len(attempts) == 1 else {
+                           "effector": first["effector"], "colour": first["colour"],
+                           "action": first["action"], "explicit": first["explicit"],
+                           "reason": plain_reason(first["result"]),
+                           "planner_reason": first["result"],
+                           "text": f"{draw_text(first)}: {plain_reason(first['result'])}"}})
         record.update(res.record)
         record["timings_ms"] = turn.sum_timings(ctx.timings)
         st["players"][me] = res.player

@@ -32,8 +32,12 @@ class LocalSession:
         self.state = game.new_game(players, seed, options)
         return game.public_state(self.state)
 
-    def turn(self) -> tuple[dict, dict]:
-        self.state, record = game.play_turn(self.state)
+    def turn(self, effector: str | None = None, dot: str | None = None, action: str | None = None,
+             respin: bool = False) -> tuple[dict, dict]:
+        """One turn (a spin by default); a chosen move with no solution raises
+        game.MoveInfeasible and leaves the session's game unchanged."""
+        kwargs = {} if action is None else {"action": action}
+        self.state, record = game.play_turn(self.state, effector, dot, respin=respin, **kwargs)
         return game.public_state(self.state), record
 
 
@@ -84,7 +88,8 @@ def turn_line(record: dict) -> str:
     respins = len(record.get("attempts", [])) - 1
     extra = f" after {respins} respin{'s' * (respins != 1)}" if respins > 0 and record["outcome"] != "fell" else ""
     return (f"turn {record['turn']:3d}  player {record['player']} {record['character']:<8s} "
-            f"{what:<22s} -> {record['dot'] or '-':<9s} {record['outcome']}{extra}  [{times} ms]  {validity}")
+            f"{what:<22s} -> {record['dot'] or '-':<9s} {record['outcome']}{extra}  [{times} ms]  {validity}"
+            + (f"  respun: {record['respun_because']['text']}" if record.get("respun_because") else ""))
 
 
 def summary(records: list[dict], state: dict) -> dict:

@@ -6,7 +6,9 @@ with uvicorn. The server adds no maths: turns run planner.game.play_turn in work
 viewers get Meshcat messages (server/stream.py, server/scene.py).
 
 Errors are JSON `{"error": code, "field": name-or-null, "message": text}`:
-400/422 bad input (the field named), 401 missing token, 403 wrong token, 404 unknown game or
+400/422 bad input (the field named), 422 infeasible (a chosen move has no solution: the
+field chosen, the reason, the draw tried; nothing is stored, the turn and the spinner are
+unchanged), 401 missing token, 403 wrong token, 404 unknown game or
 move, 409 a turn of this game is already computing / the game is finished / `turn` is stale,
 413 a body larger than --max-body (refused before it is read; tokens too are checked first),
 422 planner_failed (the planner raised; the game is unchanged), 503 worker_lost (retry) or
@@ -43,7 +45,7 @@ from server import store as store_mod
 from server.limits import Limits
 from server.stream import STATS, Hub
 from server.viewcache import ViewCache
-from server.workers import InputError, PlannerError, WorkerLost, Workers
+from server.workers import InputError, MoveInfeasible, PlannerError, WorkerLost, Workers
 
 log = logging.getLogger("twister.server")
 
@@ -59,15 +61,16 @@ def meshcat_viewer_js() -> Path:
 
 class ApiError(Exception):
     def __init__(self, status: int, error: str, message: str, field: str | None = None,
-                 headers: dict | None = None):
+                 headers: dict | None = None, extra: dict | None = None):
         super().__init__(message)
         self.status, self.error, self.message, self.field = status, error, message, field
         self.headers = headers or {}
+        self.extra = extra or {}
 
 
-def _error_response(status, error, message, field=None, headers=None):
-    return JSONResponse({"error": error, "field": field, "message": message}, status_code=status,
-                        headers=headers)
+def _error_response(status, error, message, field=None, headers=None, extra=None):
+    return JSONResponse({"error": error, "field": field, "message": message, **(extra or {})},
+                        status_code=status, headers=headers)
 
 
 GameId = Annotated[str, PathParam(pattern=GAME_ID, description="game id")]
@@ -98,7 +101,10 @@ NewGame = _new_game_model()
 
 
 class MoveRequest(BaseModel):
-    """Empty body: spin and play. Or choose the effector (and the dot) yourself."""
+    """Empty body: spin and play (a draw with no solution is respun by the spinner). Or choose
+    the effector and the dot (or a lift) yourself: played as chosen, or 422 `infeasible` with
+    the reason and the game unchanged. An effector without a dot takes the spinner's colour;
+    it is respun only with `"respin": true`, else refused like a chosen move."""
 
     model_config = ConfigDict(extra="forbid")
     effector: Optional[Annotated[str, Field(min_length=1, max_length=64)]] = Field(
@@ -108,6 +114,12 @@ class MoveRequest(BaseModel):
         default=None, description="dot id '<colour>-<row>', e.g. red-2 (needs effector)")
     action: Optional[Literal["place", "lift"]] = Field(
         default=None, description="'lift' takes the effector off the mat (option lift_spins)")
+    respin: StrictBool = Field(
+        default=False, description="with an effector and no dot: when the spinner's colour has "
+                                   "no solution, let the spinner respin (another effector and "
+                                   "colour, as for a spin) instead of answering 422 infeasible; "
+                                   "the move record's respun_because then says why. Not with a "
+                                   "dot or a lift")
     turn: Optional[Annotated[StrictInt, Field(ge=0, le=MAX_TURN)]] = Field(
         default=None, description="expected turn number: 409 if the game is elsewhere (safe "
                                   "retries for scripts)")
@@ -296,7 +308,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     # -- error handlers: every error is JSON and names what is wrong --------------------------
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError):
-        return _error_response(exc.status, exc.error, exc.message, exc.field, exc.headers)
+        return _error_response(exc.status, exc.error, exc.message, exc.field, exc.headers, exc.extra)
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, exc: RequestValidationError):
@@ -416,12 +428,16 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
                 # A turn that never returns must not hold the game's lock forever; its
                 # worker's late result is dropped and the game stays where it was.
                 out = await asyncio.wait_for(
-                    s.workers.play_turn(state, req.effector, req.dot, req.action),
+                    s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin),
                     timeout=s.turn_timeout)
             except asyncio.TimeoutError:
                 raise ApiError(504, "turn_timeout", f"the turn took longer than "
                                f"{s.turn_timeout:g} s; the game is unchanged, try again",
                                None) from None
+            except MoveInfeasible as exc:
+                raise ApiError(422, "infeasible", exc.message, exc.field,
+                               extra={"reason": exc.plain, "planner_reason": exc.reason,
+                                      "attempts": exc.attempts}) from None
             except InputError as exc:
                 status = 409 if exc.field == "game" else 422
                 raise ApiError(status, "invalid", exc.message, exc.field) from None

@@ -3,7 +3,8 @@
 `RemoteSession(url)` has the interface of planner.play's sessions -- start(players, seed,
 options) -> public state, turn() -> (public state, move record) -- so a scripted game prints
 the same lines whether it runs in-process or through the service. Bad input comes back as
-planner.game.GameInputError (the field the server named); anything else the service or the
+planner.game.GameInputError (the field the server named), a chosen move with no solution
+as planner.game.MoveInfeasible (the game unchanged); anything else the service or the
 network refuses is a ServiceError. Standard library only.
 """
 from __future__ import annotations
@@ -14,7 +15,7 @@ import urllib.error
 import urllib.parse
 import urllib.request
 
-from planner.game import GameInputError
+from planner.game import GameInputError, MoveInfeasible
 
 
 class ServiceError(RuntimeError):
@@ -54,6 +55,10 @@ class Client:
                 if exc.code == 503 and attempt < self.retries:
                     time.sleep(float(exc.headers.get("Retry-After") or 1))
                     continue
+                if exc.code == 422 and err.get("error") == "infeasible":
+                    raise MoveInfeasible(err.get("field") or "effector",
+                                         err.get("planner_reason") or err.get("reason") or "",
+                                         err.get("attempts"), message=err.get("message")) from None
                 if exc.code in (400, 422) and err.get("field"):
                     raise GameInputError(err["field"], err.get("message", "")) from None
                 raise ServiceError(exc.code, err.get("error", "http_error"),
@@ -77,9 +82,13 @@ class Client:
         return self.request("GET", f"/api/games/{_q(game_id)}")
 
     def play(self, game_id: str, token: str, effector: str | None = None, dot: str | None = None,
-             action: str | None = None, turn: int | None = None) -> dict:
+             action: str | None = None, turn: int | None = None, respin: bool = False) -> dict:
+        """One turn; a chosen move with no solution raises MoveInfeasible (game unchanged).
+        `respin`: an effector without a dot may be respun by the spinner."""
         body = {k: v for k, v in (("effector", effector), ("dot", dot), ("action", action),
                                   ("turn", turn)) if v is not None}
+        if respin:
+            body["respin"] = True
         return self.request("POST", f"/api/games/{_q(game_id)}/moves", body, token)
 
     def move(self, game_id: str, turn: int) -> dict:
@@ -108,11 +117,13 @@ class RemoteSession:
         self.game_id, self.token, self.state = out["id"], out["token"], out["state"]
         return self.state
 
-    def turn(self, effector: str | None = None, dot: str | None = None) -> tuple[dict, dict]:
+    def turn(self, effector: str | None = None, dot: str | None = None, action: str | None = None,
+             respin: bool = False) -> tuple[dict, dict]:
         if self.game_id is None:
             raise RuntimeError("start() the session first")
         # `turn` makes a retried request harmless: the server answers 409 instead of playing twice
-        record = self.client.play(self.game_id, self.token, effector, dot, turn=self.state["turn"])
+        record = self.client.play(self.game_id, self.token, effector, dot, action,
+                                  turn=self.state["turn"], respin=respin)
         if self.with_motion:
             record = _with_motion(record, self.client.motion(self.game_id, record["turn"]))
         self.state = self.client.game(self.game_id)["state"]

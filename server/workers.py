@@ -38,6 +38,15 @@ class InputError(Exception):
         self.message = message
 
 
+class MoveInfeasible(InputError):
+    """A chosen move has no solution (planner.game.MoveInfeasible): 422, the game unchanged."""
+
+    def __init__(self, field: str, message: str, reason: str = "", plain: str = "",
+                 attempts: list | None = None):
+        super().__init__(field, message)
+        self.reason, self.plain, self.attempts = reason, plain, list(attempts or [])
+
+
 class PlannerError(Exception):
     """The planner raised (a bug, not an outcome): the game is left unchanged."""
 
@@ -98,10 +107,13 @@ def _init_worker(preload: tuple[str, ...], parent: int) -> None:
 
 
 def _guarded(fn, *args, **kwargs):
-    from planner.game import GameInputError
+    from planner.game import GameInputError, MoveInfeasible as Infeasible
 
     try:
         return {"ok": fn(*args, **kwargs)}
+    except Infeasible as exc:
+        return {"infeasible": {"field": exc.field, "message": exc.message, "reason": exc.reason,
+                               "plain": exc.plain, "attempts": exc.attempts}}
     except GameInputError as exc:
         return {"input_error": {"field": exc.field, "message": exc.message}}
     except Exception as exc:
@@ -109,11 +121,13 @@ def _guarded(fn, *args, **kwargs):
                 "traceback": traceback.format_exc(limit=8)}
 
 
-def _play_turn(state, effector, dot, action):
+def _play_turn(state, effector, dot, action, respin=False):
     from planner import game
     from server.store import encode
 
     kwargs = {} if action is None else {"action": action}
+    if respin:
+        kwargs["respin"] = True
     new_state, record = game.play_turn(state, effector, dot, **kwargs)
     motion = record.get("motion")
     return {"state": new_state, "record": game.move_record_summary(record),
@@ -243,6 +257,8 @@ class _Pool:
                 self._drop(w)
                 keep = self._start()
             self._idle.put_nowait(keep)
+        if "infeasible" in out:
+            raise MoveInfeasible(**out["infeasible"])
         if "input_error" in out:
             raise InputError(**out["input_error"])
         if "planner_error" in out:
@@ -281,8 +297,9 @@ class Workers:
         self.turns.warm()
         self.views.warm()
 
-    async def play_turn(self, state: dict, effector=None, dot=None, action=None) -> dict:
-        return await self.turns.run(_play_turn, state, effector, dot, action)
+    async def play_turn(self, state: dict, effector=None, dot=None, action=None,
+                        respin: bool = False) -> dict:
+        return await self.turns.run(_play_turn, state, effector, dot, action, respin)
 
     async def new_game(self, players, seed, options) -> dict:
         return await self.views.run(_new_game, players, seed, options)

@@ -19,7 +19,7 @@ async function api(method, path, body) {
   const data = await resp.json().catch(() => ({}));
   if (!resp.ok) {
     const err = new Error(data.message || `${resp.status} ${resp.statusText}`);
-    err.status = resp.status; err.field = data.field;
+    err.status = resp.status; err.field = data.field; err.error = data.error;
     throw err;
   }
   return data;
@@ -165,6 +165,19 @@ function spinText(m) {
   return what + (s.explicit ? " (chosen)" : "");
 }
 
+// Why a respun move was respun: the first draw and its reason, in the player's words.
+function respunWhy(m) {
+  if (m.outcome !== "respun") return "";
+  if (m.respun_because) return m.respun_because.text;
+  const a = (m.attempts || [])[0];   // a record stored before respun_because existed
+  return a ? `${a.action === "lift" ? `lift ${a.effector}` : `${a.effector} ${a.colour || ""}`}: ${a.result}` : "";
+}
+
+function outcomeText(m) {
+  const why = respunWhy(m);
+  return why ? `respun: ${why}` : m.outcome;
+}
+
 function renderMove(m) {
   const v = m.validation || {}, t = m.timings_ms || {};
   const info = $("spin-info");
@@ -173,6 +186,8 @@ function renderMove(m) {
   info.appendChild(make("span", PLAYER_CLASS[m.player], `${m.character}`));
   info.appendChild(document.createTextNode(`: spin ${spinText(m)} → ${m.dot || "no dot"}, ${m.outcome}` +
     ((m.attempts || []).length > 1 ? ` after ${(m.attempts.length - 1)} respin(s)` : "")));
+  const why = respunWhy(m);
+  if (why) info.appendChild(make("div", "respun", `respun: ${why}`));
   const attempts = (m.attempts || []).filter((a) => a.result !== "moved")
     .map((a) => `${a.effector} ${a.colour || a.action}: ${a.result}`);
   $("figures").textContent =
@@ -188,7 +203,7 @@ function renderMove(m) {
 function addMoveRow(m) {
   const tr = make("tr");
   tr.dataset.turn = m.turn;
-  const cells = [String(m.turn), null, `${spinText(m)} → ${m.dot || "–"}`, m.outcome, fmt((m.timings_ms || {}).total)];
+  const cells = [String(m.turn), null, `${spinText(m)} → ${m.dot || "–"}`, outcomeText(m), fmt((m.timings_ms || {}).total)];
   cells.forEach((c, k) => {
     const td = make("td");
     if (k === 1) td.appendChild(make("span", PLAYER_CLASS[m.player], m.character)); else td.textContent = c;
@@ -222,7 +237,9 @@ async function playMove(body) {
     const g = await api("GET", `/api/games/${encodeURIComponent(gameId)}`);
     app.state = g.state;
   } catch (e) {
+    // 422 infeasible: the chosen move has no solution and the game is unchanged
     $("error").textContent = (e.field ? `${e.field}: ` : "") + e.message;
+    app.lastError = {status: e.status, field: e.field, error: e.error, message: e.message};
   } finally {
     app.computing = null;
     render();
@@ -268,11 +285,16 @@ document.addEventListener("keydown", (ev) => {
     const first = $("mat").querySelector("button:not(:disabled)");
     if (first) first.focus();
   } else if (ev.key === "0") { app.selected = null; renderEffectors(); renderMat(); }
-  else if ((ev.key === "p" || ev.key === "P") && app.selected) playMove({effector: app.selected});
+  else if ((ev.key === "p" || ev.key === "P") && app.selected) playEffector();
   else if ((ev.key === "r" || ev.key === "R") && app.moves.length) replay(app.moves[app.moves.length - 1].turn);
 });
 $("spin").addEventListener("click", () => playMove({}));
-$("play-effector").addEventListener("click", () => app.selected && playMove({effector: app.selected}));
+// the spinner picks the colour; it respins (another effector) only if the box is ticked
+function playEffector() {
+  if (!app.selected) return;
+  playMove($("respin").checked ? {effector: app.selected, respin: true} : {effector: app.selected});
+}
+$("play-effector").addEventListener("click", playEffector);
 
 async function start() {
   const viewer = app.viewer = new MeshCat.Viewer($("meshcat-pane"));
