@@ -145,6 +145,8 @@ _PLAIN = (
     ("other character", "the body would touch the other player"),
     ("other player", "the body would touch the other player"),
     ("with itself", "its limbs would collide with each other"),
+    ("clear of the mat", "the limb cannot lift clear of the mat"),
+    ("no static support without it", "the other limbs cannot hold the body without it"),
     ("collides with an obstacle", "the body would touch the mat"),
     ("mat", "the body would touch the mat"),
     ("collision", "the body would collide"),
@@ -380,6 +382,12 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
                                        "respin applies to an effector given without a dot")
     rng = _rng_from_json(st["rng"])
     ctx = turn.TurnContext.build(st, me)
+    if explicit is not None and explicit["action"] == "lift" and effector not in ctx.liftable():
+        # the rule the spinner follows for lifts (see the module docstring), told, not planned
+        attempt = {**explicit, "result": "no static support without it", "candidates": []}
+        raise MoveInfeasible("effector", f"the remaining contacts offer no static support without it "
+                                         f"(a COM region {100 * opts['lift_margin']:.0f} cm deep)",
+                             [attempt], f"lifting {effector}")
 
     attempts, tried, failed = [], set(), set()
     played = None

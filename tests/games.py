@@ -23,3 +23,18 @@ def seeded_records(players: tuple[str, str], seed: int, turns: int) -> tuple[dic
 def played_moves(players: tuple[str, str], seed: int, turns: int) -> list[dict]:
     """The records of the moves actually played (falls left out)."""
     return [r for r in seeded_records(players, seed, turns) if r["outcome"] != "fell"]
+
+
+@functools.lru_cache(maxsize=None)
+def refused_effector_draw(players: tuple[str, str] = ("talos", "hyq"), seeds=range(1, 9)):
+    """(seed, effector, colour, planner reason) of the first new game, in seed order, where
+    player 0's effector given without a dot has no solution on the spinner's colour (the
+    game's own planner decides, so this follows the planner as it improves)."""
+    for seed in seeds:
+        state = game.new_game(list(players), seed)
+        for e in game.effectors_of(players[0]):
+            try:
+                game.play_turn(state, e)
+            except game.MoveInfeasible as exc:
+                return seed, e, exc.attempts[0]["colour"], exc.reason
+    raise AssertionError(f"every effector-only first move of seeds {list(seeds)} has a solution")

@@ -177,6 +177,60 @@ def test_respin_draws_an_effector_not_tried_yet_while_one_is_left():
     assert d["effector"] in effs
 
 
+def test_respin_never_redraws_a_failed_lift_and_lifts_an_effector_whose_colours_all_failed():
+    rng = np.random.Generator(np.random.PCG64(13))
+    effs, cols = ["a", "b"], ["red", "blue"]
+    # a's lift failed: a is placed on its open colour, never lifted again
+    failed = {("a", game.LIFT), ("a", "red")}
+    for _ in range(300):
+        d = game.draw_spin(rng, effs, cols, {"a", "b"}, 0.9, exclude={"b"}, exclude_pairs=failed)
+        assert game.draw_key(d) == ("a", "blue")
+    # b's colours all failed: its lift is what is left, whatever the lift probability
+    failed = {("b", "red"), ("b", "blue"), ("a", "red"), ("a", "blue"), ("a", game.LIFT)}
+    for _ in range(300):
+        d = game.draw_spin(rng, effs, cols, {"b"}, 0.1, exclude_pairs=failed)
+        assert game.draw_key(d) == ("b", game.LIFT)
+    # ... unless lifts are off
+    d = game.draw_spin(rng, effs, cols, {"b"}, 0.0, exclude_pairs=failed)
+    assert d["action"] == "place"
+
+
+def test_draws_consume_the_same_numbers_whatever_is_excluded():
+    effs, cols = ["a", "b", "c"], list(matlib.COLOURS)
+    failed = {("a", game.LIFT), ("a", "red"), ("b", "blue")}
+    ra, rb = (np.random.Generator(np.random.PCG64(5)) for _ in range(2))
+    for _ in range(20):
+        game.draw_spin(ra, effs, cols, {"a", "b"}, 0.5)
+        game.draw_spin(rb, effs, cols, {"a"}, 0.2, exclude={"a"}, exclude_pairs=failed)
+    assert ra.bit_generator.state == rb.bit_generator.state
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_no_draw_is_drawn_twice_in_a_turn_lifts_included_when_every_draw_fails(seed, monkeypatch):
+    """The turn's rules alone (the planner answers no to everything): with lifts on and more
+    respins than there are draws, every (effector, colour-or-lift) is asked at most once, then
+    the player falls."""
+    from planner import turn
+
+    st = game.new_game(("talos", "hyq"), seed, {"lift_spins": True, "lift_probability": 0.5,
+                                                "max_respins": 20})
+    asked = []
+
+    def refuse(ctx, spin, dot=None):
+        asked.append(game.draw_key(spin))
+        return turn.AttemptResult(False, "refused by the test", [])
+
+    monkeypatch.setattr(turn, "attempt", refuse)
+    liftable = turn.TurnContext.build(st, 0).liftable()
+    assert liftable, "no effector of the start stance can be lifted: lifts were not exercised"
+    st2, rec = game.play_turn(st)
+    keys = [game.draw_key(a) for a in rec["attempts"]]
+    assert keys == asked and len(keys) == len(set(keys)), keys
+    assert rec["outcome"] == "fell" and st2["status"] == "finished"
+    every = 4 * len(matlib.COLOURS) + len(liftable)
+    assert len(keys) == min(every, 21)
+
+
 def test_respin_never_redraws_an_effector_and_colour_that_failed_this_turn():
     rng = np.random.Generator(np.random.PCG64(12))
     effs, cols = ["a", "b"], ["red", "blue", "green"]
@@ -410,15 +464,119 @@ def test_play_turn_leaves_its_input_untouched_and_refuses_bad_moves(played):
 
 
 def test_a_player_without_a_feasible_move_falls_and_loses():
-    st = game.new_game(("talos", "hyq"), 0, {"max_respins": 0})
-    # red-5 is at the far end of the mat, under nothing but out of Talos's reach
-    st2, rec = game.play_turn(st, "left_foot", "red-5")
-    assert rec["outcome"] == "fell" and rec["dot"] is None
+    from tests.games import refused_effector_draw
+
+    # an effector-only draw with no solution, respins asked for but none allowed
+    seed, effector, colour, _ = refused_effector_draw()
+    st = game.new_game(("talos", "hyq"), seed, {"max_respins": 0})
+    st2, rec = game.play_turn(st, effector, respin=True)
+    assert rec["outcome"] == "fell" and rec["dot"] is None and rec["respun_because"] is None
+    assert rec["spin"]["colour"] == colour
     assert st2["status"] == "finished"
     assert st2["result"]["winner"] == 1 and st2["result"]["loser"] == 0
     assert st2["players"][0]["fallen"]
     with pytest.raises(game.GameInputError):
         game.play_turn(st2)
+
+
+def test_an_explicit_impossible_move_is_refused_with_its_reason_and_the_game_unchanged():
+    st = game.new_game(("talos", "hyq"), 0)
+    frozen = json.dumps(st, sort_keys=True)
+    # red-5 is at the far end of the mat, under nothing, free, but far out of Talos's reach
+    assert "red-5" not in game.occupied_dots(st)
+    with pytest.raises(game.MoveInfeasible) as exc:
+        game.play_turn(st, "left_foot", "red-5")
+    err = exc.value
+    assert isinstance(err, game.GameInputError) and err.field == "dot"
+    assert "reach" in err.reason and "reach" in err.plain and "red-5" in err.message
+    assert [(a["effector"], a["colour"], a["explicit"]) for a in err.attempts] == [("left_foot", "red", True)]
+    assert err.attempts[0]["candidates"] == [{"dot": "red-5", "result": err.reason}]
+    # nothing was played: state, turn and the spinner's generator are as they were
+    assert json.dumps(st, sort_keys=True) == frozen
+    # the player chooses again: a legal move from the same state is played
+    st2, rec = game.play_turn(st, "left_foot", "blue-1")
+    assert rec["outcome"] == "moved" and rec["dot"] == "blue-1" and st2["turn"] == 1
+    assert rec["respun_because"] is None
+
+
+def test_an_explicit_lift_without_static_support_is_refused_and_respin_needs_an_effector_alone():
+    # a lift margin deeper than any one sole: no Talos foot may be lifted, by rule
+    st = game.new_game(("talos", "hyq"), 0, {"lift_spins": True, "lift_margin": 0.3})
+    frozen = json.dumps(st, sort_keys=True)
+    with pytest.raises(game.MoveInfeasible) as exc:
+        game.play_turn(st, "left_foot", action="lift")
+    assert exc.value.field == "effector" and "support" in exc.value.message
+    assert exc.value.attempts[0]["action"] == "lift"
+    for kwargs in ({"effector": "left_foot", "dot": "blue-1"}, {"effector": "left_foot", "action": "lift"}):
+        with pytest.raises(game.GameInputError) as exc:
+            game.play_turn(st, respin=True, **kwargs)
+        assert exc.value.field == "respin" and not isinstance(exc.value, game.MoveInfeasible)
+    with pytest.raises(game.GameInputError) as exc:
+        game.play_turn(st, "left_foot", respin="yes")
+    assert exc.value.field == "respin"
+    assert json.dumps(st, sort_keys=True) == frozen
+
+
+def test_an_effector_without_a_dot_is_refused_unless_the_player_asks_for_respins():
+    from tests.games import refused_effector_draw
+
+    seed, effector, colour, reason = refused_effector_draw()
+    st = game.new_game(("talos", "hyq"), seed)
+    frozen = json.dumps(st, sort_keys=True)
+    with pytest.raises(game.MoveInfeasible) as exc:
+        game.play_turn(st, effector)
+    assert exc.value.field == "effector" and exc.value.reason == reason
+    assert colour in exc.value.message and "spinner" in exc.value.message
+    assert json.dumps(st, sort_keys=True) == frozen
+    # the same request again gets the same colour: the spinner did not move
+    with pytest.raises(game.MoveInfeasible) as again:
+        game.play_turn(st, effector)
+    assert again.value.attempts[0]["colour"] == colour
+    st2, rec = game.play_turn(st, effector, respin=True)
+    assert rec["attempts"][0]["effector"] == effector and rec["attempts"][0]["colour"] == colour
+    assert rec["attempts"][0]["explicit"] and rec["attempts"][0]["result"] == reason
+    if rec["outcome"] == "fell":
+        pytest.skip("no respin of this draw had a solution either")
+    assert rec["outcome"] == "respun" and len(rec["attempts"]) >= 2
+    because = rec["respun_because"]
+    assert because["effector"] == effector and because["colour"] == colour and because["action"] == "place"
+    assert because["planner_reason"] == reason and because["reason"] == game.plain_reason(reason)
+    assert because["text"] == f"{effector} {colour}: {because['reason']}"
+    # the respins follow the spinner: the drawn move is not the refused one
+    assert (rec["spin"]["effector"], rec["spin"]["colour"]) != (effector, colour)
+    assert not rec["spin"]["explicit"]
+
+
+def test_a_respun_move_says_why_in_player_words(played):
+    _, records = played
+    respun = [r for r in records if r["outcome"] == "respun"]
+    assert respun, "the seeded game has no respun move"
+    for rec in records:
+        because = rec["respun_because"]
+        if rec["outcome"] != "respun":
+            assert because is None
+            continue
+        first = rec["attempts"][0]
+        assert (because["effector"], because["colour"], because["action"]) == \
+            (first["effector"], first["colour"], first["action"])
+        assert because["planner_reason"] == first["result"]
+        # no planner jargon: body names, millimetres, "COM"
+        words = because["reason"]
+        assert words and "_" not in words and "mm" not in words and "COM" not in words, words
+
+
+def test_planner_reasons_read_as_player_words():
+    cases = {
+        "no reachable dot of that colour": "no dot of that colour is within reach",
+        "no free dot of that colour": "every dot of that colour is taken or blocked",
+        "gripper_right_fingertip_3_link_0 collides with an obstacle (mat, -0.3 mm)": "the body would touch the mat",
+        "arm_left_4_link_0 collides with the other character (base_link, -2.0 mm)": "the body would touch the other player",
+        "COM tracking error 2.3 cm (tracking stopped at 2.54 s of 6.61 s)": "the body cannot follow a balanced path there",
+        "lifted effector only 41 mm clear of the mat": "the limb cannot lift clear of the mat",
+    }
+    for planner, words in cases.items():
+        assert game.plain_reason(planner) == words
+    assert game.plain_reason("something new") and game.plain_reason(None)
 
 
 def test_an_explicit_move_is_played_on_the_dot_chosen():
@@ -429,15 +587,53 @@ def test_an_explicit_move_is_played_on_the_dot_chosen():
     assert st2["to_move"] == 1 and st2["turn"] == 1
 
 
-def test_lift_spins_never_leave_a_character_without_static_support():
+LIFT_GAME = (3, {"lift_spins": True, "lift_probability": 1.0})
+
+
+def _play_lift_game(turns=6):
+    seed, opts = LIFT_GAME
+    st = game.new_game(("talos", "hyq"), seed, opts)
+    states, records = [st], []
+    for _ in range(turns):
+        if st["status"] != "playing":
+            break
+        st, rec = game.play_turn(json.loads(json.dumps(st)))
+        states.append(st)
+        records.append(rec)
+    return states, records
+
+
+@pytest.fixture(scope="module")
+def lift_played():
+    return _play_lift_game()
+
+
+def test_no_draw_is_drawn_twice_in_a_turn_of_a_seeded_lift_game(lift_played):
+    # on main this game drew the same failed lifts of left_foot and right_hand three times
+    # each at turn 2, and fell there
+    _, records = lift_played
+    assert len(records) >= 4
+    for rec in records:
+        keys = [game.draw_key(a) for a in rec["attempts"]]
+        assert len(keys) == len(set(keys)), (rec["turn"], keys)
+    assert any(a["action"] == "lift" and a["result"] != "moved" for r in records for a in r["attempts"]), \
+        "no lift failed in this game: the rule was not exercised"
+
+
+def test_a_seeded_lift_game_replays_exactly(lift_played):
+    states, records = lift_played
+    again_states, again = _play_lift_game(len(records))
+    assert [strip_timings(r) for r in again] == [strip_timings(r) for r in records]
+    assert json.dumps(again_states, sort_keys=True) == json.dumps(states, sort_keys=True)
+
+
+def test_lift_spins_never_leave_a_character_without_static_support(lift_played):
     from planner.contact_planner import phase_of
     from planner.turn import base_yaw
     from tests.test_contact_planner import static_com_lp
 
-    st = game.new_game(("talos", "hyq"), 3, {"lift_spins": True, "lift_probability": 1.0})
     lifts = 0
-    for _ in range(6):
-        st, rec = game.play_turn(st)
+    for st, rec in zip(lift_played[0][1:], lift_played[1]):
         if rec["outcome"] == "fell":
             break
         p = st["players"][rec["player"]]
