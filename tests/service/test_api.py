@@ -58,6 +58,9 @@ def test_openapi_docs_are_served(client):
     assert client.get("/docs").status_code == 200
     spec = client.get("/openapi.json").json()
     assert "/api/games/{game_id}/moves" in spec["paths"]
+    # the move body documents how a player asks for respins
+    respin = spec["components"]["schemas"]["MoveRequest"]["properties"]["respin"]
+    assert respin["type"] == "boolean" and respin["default"] is False and "respin" in respin["description"]
 
 
 def test_created_game_has_id_token_and_the_state_get_returns(client, game):
@@ -134,6 +137,8 @@ def test_move_without_token_is_401_and_with_a_wrong_token_403(client, game):
     ({"effector": "left_foot", "action": "lift"}, 422, "action"),
     ({"wings": True}, 422, "wings"),
     ({"turn": 7}, 409, "turn"),
+    ({"respin": "yes"}, 422, "respin"),
+    ({"effector": "left_foot", "dot": "blue-1", "respin": True}, 422, "respin"),
 ])
 def test_bad_move_gets_an_error_naming_the_field_and_leaves_the_game(client, body, status, field):
     g = _fresh(client)
@@ -152,6 +157,63 @@ def test_occupied_dot_is_refused_naming_dot(client):
     r = client.post(f"/api/games/{g['id']}/moves", json={"effector": free_effector, "dot": taken},
                     headers=_bearer(g["token"]))
     _error(r, 422, "dot")
+
+
+def _stored(client, game_id):
+    """The stored game state, the spinner's generator state included."""
+    return client.app.state.service.store.get_game(game_id).state
+
+
+def test_an_impossible_chosen_move_is_422_with_its_reason_and_the_game_unchanged(client):
+    g = _fresh(client)
+    url = f"/api/games/{g['id']}"
+    before = _stored(client, g["id"])
+    assert "red-5" not in {d for p in before["players"] for d in p["contacts"].values()}
+    # red-5, at the far end of the mat, is free and unblocked but far out of Talos's reach
+    r = client.post(f"{url}/moves", json={"effector": "left_foot", "dot": "red-5", "turn": 0},
+                    headers=_bearer(g["token"]))
+    body = _error(r, 422, "dot")
+    assert body["error"] == "infeasible" and "red-5" in body["message"] and "reach" in body["reason"]
+    assert body["planner_reason"] and body["attempts"][0]["effector"] == "left_foot"
+    # nothing stored: state, turn and the spinner's generator are as they were
+    assert _stored(client, g["id"]) == before
+    assert client.get(url).json()["state"] == g["state"]
+    assert client.get(f"{url}/moves").json()["moves"] == []
+    assert client.get(url).json()["computing"] is None
+    # the player chooses again: a legal move is played at the same turn
+    r = client.post(f"{url}/moves", json={"effector": "left_foot", "dot": "blue-1", "turn": 0},
+                    headers=_bearer(g["token"]))
+    assert r.status_code == 200, r.text
+    assert r.json()["outcome"] == "moved" and r.json()["dot"] == "blue-1"
+    assert r.json()["respun_because"] is None
+    assert _stored(client, g["id"])["rng"] == before["rng"]   # a chosen dot uses no spin
+
+
+def test_an_effector_alone_is_422_unless_respins_are_asked_then_the_record_says_why(client):
+    from tests.games import refused_effector_draw
+
+    seed, effector, colour, reason = refused_effector_draw()
+    g = _fresh(client, seed=seed)
+    url = f"/api/games/{g['id']}"
+    before = _stored(client, g["id"])
+    r = client.post(f"{url}/moves", json={"effector": effector}, headers=_bearer(g["token"]))
+    body = _error(r, 422, "effector")
+    assert body["error"] == "infeasible" and body["planner_reason"] == reason
+    assert body["attempts"][0]["colour"] == colour and colour in body["message"]
+    assert _stored(client, g["id"]) == before
+    assert client.get(f"{url}/moves").json()["moves"] == []
+    r = client.post(f"{url}/moves", json={"effector": effector, "respin": True},
+                    headers=_bearer(g["token"]))
+    assert r.status_code == 200, r.text
+    record = r.json()
+    assert record["attempts"][0]["colour"] == colour and record["attempts"][0]["result"] == reason
+    if record["outcome"] == "fell":
+        pytest.skip("no respin of this draw had a solution either")
+    assert record["outcome"] == "respun"
+    because = record["respun_because"]
+    assert (because["effector"], because["colour"], because["planner_reason"]) == (effector, colour, reason)
+    assert because["reason"] and because["text"].startswith(f"{effector} {colour}: ")
+    assert client.get(f"{url}/moves/0").json()["respun_because"] == because
 
 
 # -- moves: playing ------------------------------------------------------------------------------

@@ -92,6 +92,20 @@ def test_bad_input_comes_back_as_a_game_input_error_naming_the_field(live):
     assert exc.value.field == "spacing"
 
 
+def test_a_chosen_move_with_no_solution_comes_back_as_move_infeasible(live):
+    session = RemoteSession(live.url, with_motion=False)
+    start = session.start(["talos", "hyq"], 0, {})
+    with pytest.raises(game.MoveInfeasible) as exc:
+        session.turn("left_foot", "red-5")
+    assert exc.value.field == "dot" and "reach" in exc.value.reason and exc.value.attempts
+    assert session.client.game(session.game_id)["state"] == start
+    local = play.LocalSession()
+    local.start(["talos", "hyq"], 0, {})
+    with pytest.raises(game.MoveInfeasible) as mine:
+        local.turn("left_foot", "red-5")
+    assert mine.value.message == exc.value.message
+
+
 def test_an_unreachable_service_is_a_service_error():
     with pytest.raises(ServiceError) as exc:
         Client(f"http://127.0.0.1:{free_port()}", timeout=2).health()
