@@ -88,3 +88,46 @@ def test_create_a_game_play_a_turn_and_the_viewer_gets_the_poses(server, browser
     assert not errors, errors
     if not frames:
         pytest.skip(f"the engine played no motion on this turn ({move['outcome']})")
+
+
+def test_a_refused_move_leaves_the_game_and_a_respun_move_says_why(server, browser):
+    from tests.games import refused_effector_draw
+
+    seed, effector, colour, _ = refused_effector_draw()
+    page = browser.new_page()
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(server.url + "/", wait_until="load")
+    page.wait_for_function("() => document.querySelectorAll('#player0 option').length >= 2", timeout=60000)
+    page.select_option("#player0", "talos")
+    page.select_option("#player1", "hyq")
+    page.fill("#seed", str(seed))
+    page.click("#create")
+    page.wait_for_url("**/games/*", timeout=60000)
+    page.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+    # a chosen dot out of reach: refused with the reason, nothing played
+    page.check("input[name=effector][value=left_foot]")
+    page.click("button[data-dot='red-5']")
+    page.wait_for_function("() => document.querySelector('#error').textContent.includes('no solution')",
+                           timeout=60000)
+    err = page.inner_text("#error")
+    assert err.startswith("dot: ") and "red-5" in err and "reach" in err and "unchanged" in err
+    assert page.evaluate("window.twister.moves.length") == 0
+    assert page.evaluate("window.twister.lastError.error") == "infeasible"
+    assert page.inner_text("#status").startswith("Turn 0")
+    # an effector on the spinner's colour that fails, respins asked: the page says why
+    page.check(f"input[name=effector][value={effector}]")
+    page.check("#respin")
+    page.click("#play-effector")
+    page.wait_for_function("() => window.twister.moves.length >= 1", timeout=120000)
+    move = page.evaluate("window.twister.moves[0]")
+    assert move["attempts"][0]["effector"] == effector and move["attempts"][0]["colour"] == colour
+    if move["outcome"] == "fell":
+        pytest.skip("no respin of this draw had a solution either")
+    why = move["respun_because"]["text"]
+    assert why.startswith(f"{effector} {colour}: ")
+    row = page.inner_text("#moves tr[data-turn='0']")
+    assert f"respun: {why}" in row
+    assert f"respun: {why}" in page.inner_text("#spin-info")
+    page.locator("aside").screenshot(path=str(ARTIFACTS / "browser-respun-move.png"))
+    assert not errors, errors
