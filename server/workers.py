@@ -38,6 +38,15 @@ class InputError(Exception):
         self.message = message
 
 
+class MoveInfeasible(InputError):
+    """A chosen move has no solution (planner.game.MoveInfeasible): 422, the game unchanged."""
+
+    def __init__(self, field: str, message: str, reason: str = "", plain: str = "",
+                 attempts: list | None = None):
+        super().__init__(field, message)
+        self.reason, self.plain, self.attempts = reason, plain, list(attempts or [])
+
+
 class PlannerError(Exception):
     """The planner raised (a bug, not an outcome): the game is left unchanged."""
 
@@ -101,10 +110,13 @@ def _init_worker(preload: tuple[str, ...], parent: int) -> None:
 
 
 def _guarded(fn, *args, **kwargs):
-    from planner.game import GameInputError
+    from planner.game import GameInputError, MoveInfeasible as Infeasible
 
     try:
         return {"ok": fn(*args, **kwargs)}
+    except Infeasible as exc:
+        return {"infeasible": {"field": exc.field, "message": exc.message, "reason": exc.reason,
+                               "plain": exc.plain, "attempts": exc.attempts}}
     except GameInputError as exc:
         return {"input_error": {"field": exc.field, "message": exc.message}}
     except Exception as exc:
@@ -112,11 +124,13 @@ def _guarded(fn, *args, **kwargs):
                 "traceback": traceback.format_exc(limit=8)}
 
 
-def _play_turn(state, effector, dot, action):
+def _play_turn(state, effector, dot, action, respin=False):
     from planner import game
     from server.store import encode
 
     kwargs = {} if action is None else {"action": action}
+    if respin:
+        kwargs["respin"] = True
     new_state, record = game.play_turn(state, effector, dot, **kwargs)
     motion = record.get("motion")
     return {"state": new_state, "record": game.move_record_summary(record),
@@ -248,6 +262,8 @@ class _Pool:
                 self._drop(w)
                 keep = self._start()
             self._idle.put_nowait(keep)
+        if "infeasible" in out:
+            raise MoveInfeasible(**out["infeasible"])
         if "input_error" in out:
             raise InputError(**out["input_error"])
         if "planner_error" in out:
@@ -315,9 +331,10 @@ class Workers:
             self._heavy = lambda opts: budget.heavy(opts, defaults)
         return self.heavy if self._heavy(options or {}) else self.turns
 
-    async def play_turn(self, state: dict, effector=None, dot=None, action=None) -> dict:
+    async def play_turn(self, state: dict, effector=None, dot=None, action=None,
+                        respin: bool = False) -> dict:
         pool = self.pool_for(state.get("options") or {})
-        return await pool.run(_play_turn, state, effector, dot, action)
+        return await pool.run(_play_turn, state, effector, dot, action, respin)
 
     async def new_game(self, players, seed, options) -> dict:
         return await self.views.run(_new_game, players, seed, options)
