@@ -262,9 +262,18 @@ function onEvent(ev) {
       break;
     case "scene": app.stats.scene = true; break;
     case "turn_started":
-      if (!app.computing) { app.computing = {turn: ev.turn, player: ev.player, started: ev.started}; render(); }
+      // (a late event for a turn this page has already seen played is stale)
+      if (!app.computing && !app.moves.some((x) => x.turn === ev.turn)) {
+        app.computing = {turn: ev.turn, player: ev.player, started: ev.started};
+        render();
+      }
       break;
     case "turn_failed":
+      // the stream's turn_started can arrive after this page's own answer: the turn is over
+      if (app.computing && (ev.turn === undefined || app.computing.turn === ev.turn)) {
+        app.computing = null;
+        render();
+      }
       $("error").textContent = (ev.field ? `${ev.field}: ` : "") + ev.message;
       break;
     case "move": addMove(ev.record); break;
