@@ -12,7 +12,13 @@
   the same moves, records compared), alone and crowded interleaved game by game (target 1.5);
 - `hardening.worker_freed`: seconds from a turn's 504 (--turn-timeout) to its worker process
   gone (target 1 s);
-- `hardening.orphans`: worker processes alive 5 s after SIGKILL of the server alone (target 0).
+- `hardening.orphans`: worker processes alive 5 s after SIGKILL of the server alone (target 0);
+- `hardening.idle_games_rss`: RSS of a server of its own (embedded SQLite in a temp dir) after
+  GAMES games created through the API and each game's stream opened once, read until its scene
+  arrived (some 3 MB) and closed (two clients at once), then 5 s idle, over the same server
+  fresh (started, idle, its workers' imports done: RSS steady for 1 s) (target 1.2): the server
+  process alone, and (`with_workers`) with its worker processes' RSS summed, since the views are
+  built in a worker (their first view loads the planner: `after_one_game_*`).
 """
 from __future__ import annotations
 
@@ -31,12 +37,15 @@ from planner.bench import figure
 MB = 1 << 20
 HEAVY = {"motion_rate": 100, "speed": 1.0, "max_candidates": 6, "max_respins": 10}
 TURNS = 24     # default-game turns on each side of hardening.turn.p95
+GAMES = 200    # games watched once in hardening.idle_games_rss
 
 
 def run():
     from server.process import LiveServer
 
     with tempfile.TemporaryDirectory(prefix="twister-bench-") as tmp:
+        with LiveServer(Path(tmp) / "i.sqlite", workers=2) as srv:
+            yield from _idle_games_rss(srv)
         with LiveServer(Path(tmp) / "h.sqlite", workers=2,
                         options=["--client-connections", "400"]) as srv:
             yield from _body_rss(srv)
@@ -55,6 +64,94 @@ def run():
 def _status(pid: int, key: str) -> int:
     with open(f"/proc/{pid}/status") as f:
         return next(int(line.split()[1]) * 1024 for line in f if line.startswith(key + ":"))
+
+
+def _rss(srv) -> tuple[int, int, int]:
+    """(server RSS, summed RSS of its child processes: the turn and view workers and
+    multiprocessing's resource tracker, how many children), bytes."""
+    import psutil
+
+    server = psutil.Process(srv.proc.pid)
+    workers = 0
+    n = 0
+    for p in server.children(recursive=True):
+        try:
+            workers += p.memory_info().rss
+            n += 1
+        except psutil.NoSuchProcess:
+            pass
+    return server.memory_info().rss, workers, n
+
+
+def _watch_once(ws_url: str) -> int:
+    """Open a game's stream, read until its scene has arrived, close: bytes received."""
+    from websockets.sync.client import connect
+
+    got = 0
+    with connect(ws_url, max_size=None, open_timeout=60) as ws:
+        while True:
+            msg = ws.recv(timeout=120)
+            got += len(msg)
+            if isinstance(msg, str) and json.loads(msg).get("type") == "scene":
+                return got
+
+
+def _settle(srv, seconds: float) -> None:
+    import httpx
+
+    deadline = time.perf_counter() + 30
+    while (httpx.get(f"{srv.url}/healthz", timeout=30).json().get("viewers", 0)
+           and time.perf_counter() < deadline):
+        time.sleep(0.1)
+    time.sleep(seconds)
+
+
+def _idle_games_rss(srv, games: int = GAMES, clients: int = 2):
+    """200 games watched once take some 50 s here (2 cores): 0.07 s to create one, 0.18 s to
+    build and send its scene, two clients at once. The server cannot be asked to collect
+    garbage (no endpoint does): the figure is what it holds after 5 s idle."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import httpx
+
+    ws = srv.url.replace("http", "ws")
+    _settle(srv, 1.0)
+    fresh = _rss(srv)             # warm: until the workers' imports are done (RSS steady 1 s)
+    for _ in range(30):
+        time.sleep(1.0)
+        now = _rss(srv)
+        steady = abs(now[0] + now[1] - fresh[0] - fresh[1]) < MB
+        fresh = now
+        if steady:
+            break
+    fresh, fresh_w, nw = fresh
+    t0 = time.perf_counter()
+
+    def create(k: int) -> str:
+        r = httpx.post(f"{srv.url}/api/games", json={"seed": 1000 + k}, timeout=120)
+        assert r.status_code == 201, r.text
+        return r.json()["id"]
+
+    with ThreadPoolExecutor(clients) as pool:   # clients at once: the 2 cores' workers busy
+        ids = list(pool.map(create, range(games)))
+        created = time.perf_counter() - t0
+        received = _watch_once(f"{ws}/api/games/{ids[0]}/stream")
+        first = _rss(srv)
+        received += sum(pool.map(lambda gid: _watch_once(f"{ws}/api/games/{gid}/stream"),
+                                 ids[1:]))
+    watched = time.perf_counter() - t0 - created
+    _settle(srv, 5.0)
+    after, after_w, nw_after = _rss(srv)
+    yield figure("hardening.idle_games_rss", after / fresh, "x fresh", target=1.2, games=games,
+                 server_mb=round(after / MB, 1), fresh_mb=round(fresh / MB, 1),
+                 with_workers=round((after + after_w) / (fresh + fresh_w), 3),
+                 with_workers_mb=round((after + after_w) / MB, 1),
+                 with_workers_fresh_mb=round((fresh + fresh_w) / MB, 1),
+                 workers=nw, workers_after=nw_after,
+                 after_one_game_mb=round(first[0] / MB, 1),
+                 after_one_game_with_workers_mb=round((first[0] + first[1]) / MB, 1),
+                 create_s=round(created, 1), watch_s=round(watched, 1),
+                 received_mb=round(received / MB, 1))
 
 
 def _chunked(port: int, total: int) -> int:
