@@ -15,11 +15,14 @@ Figures:
   each also per character; game.transition_depth.p10 (mm inside the static region, 10th
   percentile of the transition points the played moves went through).
 
-Games run seeds 0, 1, 2, ... up to MAX_TURNS turns each, within a wall-clock budget that
-keeps the section under 3 minutes on a loaded machine.
+Games run seeds 0 to MAX_GAMES - 1, up to MAX_TURNS turns each: a fixed set of games, so
+that every figure but the timings replays exactly whatever the machine's load (a wall-clock
+budget made the games played, and so the peak figures, depend on it). About 4 minutes on
+an idle 2-core machine.
 """
 from __future__ import annotations
 
+import math
 import statistics
 import time
 
@@ -28,7 +31,7 @@ from planner.bench import figure
 from planner.bench.physics import check_move, summarise
 
 MAX_TURNS = 30
-BUDGET_S = 150.0      # stop starting turns after this
+BUDGET_S = math.inf   # s: stop starting turns after this (callers wanting a quick look)
 MAX_GAMES = 6
 
 
