@@ -13,7 +13,8 @@ Figures:
   game.moves_fully_valid (%), game.max_foot_penetration (mm, any body into the mat),
   game.max_joint_speed_ratio, game.max_joint_accel (rad/s^2), game.max_com_accel (m/s^2),
   each also per character; game.transition_depth.p10 (mm inside the static region, 10th
-  percentile of the transition points the played moves went through).
+  percentile of the transition points the played moves went through);
+- game.win_rate.talos_vs_hyq (%): Talos's share of the wins among the games that ended.
 
 Games run seeds 0 to MAX_GAMES - 1, up to MAX_TURNS turns each: a fixed set of games, so
 that every figure but the timings replays exactly whatever the machine's load (a wall-clock
@@ -47,7 +48,7 @@ def play_games(players=("talos", "hyq"), budget_s: float = BUDGET_S, max_games: 
                max_turns: int = MAX_TURNS, options: dict | None = None):
     t_start = time.perf_counter()
     turn_ms, draws, valid, lengths, censored = [], 0, 0, [], 0
-    checks, depths = {}, []
+    checks, depths, winners = {}, [], []
     for seed in range(max_games):
         if time.perf_counter() - t_start > budget_s:
             break
@@ -61,6 +62,7 @@ def play_games(players=("talos", "hyq"), budget_s: float = BUDGET_S, max_games: 
             valid += record["outcome"] != "fell"
             if record["outcome"] == "fell":
                 fell = True
+                winners.append(players[state["result"]["winner"]])
                 break
             played += 1
             checks.setdefault(record["character"], []).append(check_move(record, record["character"]))
@@ -69,7 +71,7 @@ def play_games(players=("talos", "hyq"), budget_s: float = BUDGET_S, max_games: 
         censored += not fell
     return {"turn_ms": sorted(turn_ms), "draws": draws, "valid": valid, "lengths": lengths,
             "censored": censored, "seconds": time.perf_counter() - t_start,
-            "checks": checks, "depths": sorted(depths)}
+            "checks": checks, "depths": sorted(depths), "winners": winners}
 
 
 PHYSICS = (("frames_valid", "%", ">= 99"), ("swing_frames_valid", "%", ">= 99"),
@@ -103,4 +105,8 @@ def run():
     yield figure("game.turns_before_fall", statistics.median(r["lengths"]) if r["lengths"] else float("nan"),
                  "turns", games=len(r["lengths"]), censored=r["censored"], lengths=r["lengths"],
                  cap=MAX_TURNS)
+    w = r["winners"]
+    yield figure("game.win_rate.talos_vs_hyq",
+                 round(100.0 * w.count("talos") / len(w), 1) if w else float("nan"), "%",
+                 target="35-65", ended=len(w), note="Talos's share of the games that ended")
     yield from physics_figures(r)
