@@ -14,12 +14,14 @@ Figures:
   game.max_joint_speed_ratio, game.max_joint_accel (rad/s^2), game.max_com_accel (m/s^2),
   each also per character; game.transition_depth.p10 (mm inside the static region, 10th
   percentile of the transition points the played moves went through);
-- game.win_rate.talos_vs_hyq (%): Talos's share of the wins among the games that ended.
+- game.win_rate.talos_vs_hyq (%): Talos's share of the wins among the games that ended;
+  game.win_rate.anymal_vs_hyq and spins.valid.anymal_hyq the same over OTHER_PAIR_GAMES
+  ANYmal-HyQ games.
 
 Games run seeds 0 to MAX_GAMES - 1, up to MAX_TURNS turns each: a fixed set of games, so
 that every figure but the timings replays exactly whatever the machine's load (a wall-clock
-budget made the games played, and so the peak figures, depend on it). About 4 minutes on
-an idle 2-core machine.
+budget made the games played, and so the peak figures, depend on it). About 5 minutes on
+an idle 2-core machine, the ANYmal-HyQ games included.
 """
 from __future__ import annotations
 
@@ -34,6 +36,7 @@ from planner.bench.physics import check_move, summarise
 MAX_TURNS = 30
 BUDGET_S = math.inf   # s: stop starting turns after this (callers wanting a quick look)
 MAX_GAMES = 6
+OTHER_PAIR_GAMES = 4   # ANYmal-HyQ games, for its win rate and spins
 
 
 def _percentile(sorted_values, p):
@@ -105,8 +108,17 @@ def run():
     yield figure("game.turns_before_fall", statistics.median(r["lengths"]) if r["lengths"] else float("nan"),
                  "turns", games=len(r["lengths"]), censored=r["censored"], lengths=r["lengths"],
                  cap=MAX_TURNS)
-    w = r["winners"]
-    yield figure("game.win_rate.talos_vs_hyq",
-                 round(100.0 * w.count("talos") / len(w), 1) if w else float("nan"), "%",
-                 target="35-65", ended=len(w), note="Talos's share of the games that ended")
+    yield _win_rate("talos", r["winners"])
     yield from physics_figures(r)
+    # the other pairing, fewer games: its win rate (issue 10's fairness figure) and its spins
+    a = play_games(("anymal", "hyq"), max_games=OTHER_PAIR_GAMES)
+    yield figure("spins.valid.anymal_hyq", round(100.0 * a["valid"] / a["draws"], 1) if a["draws"]
+                 else float("nan"), "%", spins=a["draws"], games=OTHER_PAIR_GAMES)
+    yield _win_rate("anymal", a["winners"])
+
+
+def _win_rate(character: str, winners: list):
+    return figure(f"game.win_rate.{character}_vs_hyq",
+                  round(100.0 * winners.count(character) / len(winners), 1) if winners else float("nan"),
+                  "%", target="35-65", ended=len(winners),
+                  note=f"{character}'s share of the wins among the games that ended")
