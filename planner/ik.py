@@ -714,12 +714,10 @@ def repair_collisions(kin: Kinematics, q, contacts, exempt, settings: IKSettings
                       gap: float = 1e-3, iterations: int = 5):
     """q moved as little as it takes for every pair to stand `gap` apart, contacts held:
     the nearest collision-free configuration, for a frame that a filter or a blend pushed
-    into a collision. Returns (q, the collision query there)."""
-    scene = kin.scene
-    query = None
+    into a collision."""
     for _ in range(iterations):
         kin.compute(q)
-        query = scene.query(kin.ws, settings.influence, exempt=exempt, minimum=True)
+        query = kin.scene.query(kin.ws, settings.influence, exempt=exempt, minimum=True)
         if min(query.minimum.values()) >= 0.0:
             break
         rows = kin.collision_rows(query, gap, gap, 1.0, patches=False)
@@ -728,10 +726,7 @@ def repair_collisions(kin: Kinematics, q, contacts, exempt, settings: IKSettings
         if res.status == "failed":
             break
         q = pin.integrate(kin.model, q, res.dq)
-    else:
-        kin.compute(q)
-        query = scene.query(kin.ws, settings.influence, exempt=exempt, minimum=True)
-    return q, query
+    return q
 
 
 @dataclass

@@ -394,7 +394,8 @@ def _motion_settings(ch, request) -> _Settings:
     cfg = ch.config.get("motion", {})
     h = request.swing_height if request.swing_height is not None else \
         float(cfg.get("swing_height", 0.08))
-    return _Settings(smoothing=float(cfg.get("smoothing", 0.0)), swing_height=h, clearance=float(cfg.get("swing_clearance", 0.04)),
+    return _Settings(smoothing=float(cfg.get("smoothing", 0.0)), swing_height=h,
+                     clearance=float(cfg.get("swing_clearance", 0.04)),
                      touch_zone=float(cfg.get("touch_zone", 0.03)),
                      max_height=float(cfg.get("max_swing_height", 0.6)))
 
@@ -459,14 +460,18 @@ def _figures(kin, query, contacts, spheres) -> _FrameFigures:
         poses=kin.ws.body_poses.copy())
 
 
+def _landing(swings, in_contact, t, touchdown: dict) -> list:
+    """The swings whose effector is held for the first time at this frame (the schedule
+    alone decides, not the configuration)."""
+    return [sw for sw in swings if sw.target is not None and sw.effector in in_contact
+            and sw.touch_down <= t + 1e-12 and (sw.effector, sw.touch_down) not in touchdown]
+
+
 def _record_touchdowns(kin, swings, in_contact, t, touchdown: dict) -> None:
     """Placement error and tilt of each swing's effector at the first frame it is held."""
     specs = kin.scene.character.effectors
-    for sw in swings:
+    for sw in _landing(swings, in_contact, t, touchdown):
         key = (sw.effector, sw.touch_down)
-        if sw.target is None or sw.effector not in in_contact or sw.touch_down > t + 1e-12 \
-                or key in touchdown:
-            continue
         sp = specs[sw.effector]
         M = kin.data.oMf[sp.frame_id]
         tilt = 0.0 if not sp.is_surface else \
@@ -494,7 +499,7 @@ class _FrameContext:
     holds: list
     contacts: list
     exempts: list
-    in_contact: list
+    active: list              # effectors in contact per frame (sorted tuples)
     swings: Sequence[Swing]
     spheres: list
 
@@ -526,6 +531,11 @@ def _worse(smoothed: _FrameFigures, raw: _FrameFigures) -> bool:
     return any(s and not r for s, r in zip(faults(smoothed), faults(raw)))
 
 
+def _collided(smoothed: _FrameFigures, raw: _FrameFigures) -> bool:
+    """A collision the filter made (one the tracked frame did not have)."""
+    return smoothed.min_distance < -PENETRATION_TOLERANCE and _worse(smoothed, raw)
+
+
 def _repaired(scene, kin, settings, S, raw_figures, frames: _FrameContext, sigma: float):
     """S with every frame the filter pushed into a collision pushed back out by the least
     motion, the neighbours of those frames carried along (spread_corrections), and the
@@ -533,13 +543,12 @@ def _repaired(scene, kin, settings, S, raw_figures, frames: _FrameContext, sigma
     influence = settings.influence
     figures = [_frame_figures(scene, kin, influence, q, frames, k, raw_figures[k])
                for k, q in enumerate(S)]
-    collided = np.array([_worse(f, r) and f.min_distance < -PENETRATION_TOLERANCE
-                         for f, r in zip(figures, raw_figures)])
+    collided = np.array([_collided(f, r) for f, r in zip(figures, raw_figures)])
     if not collided.any():
         return S, figures
     D = np.zeros((len(S), kin.model.nv))
     for k in np.flatnonzero(collided):
-        q = repair_collisions(kin, S[k], frames.contacts[k], frames.exempts[k], settings)[0]
+        q = repair_collisions(kin, S[k], frames.contacts[k], frames.exempts[k], settings)
         D[k] = pin.difference(kin.model, S[k], q)
     # a correction this large would be a jerk of its own: leave such frames broken (the
     # filter is then eased off around them)
@@ -551,20 +560,23 @@ def _repaired(scene, kin, settings, S, raw_figures, frames: _FrameContext, sigma
     for k in np.flatnonzero(np.any(D != 0.0, axis=1)):
         q = pin.integrate(kin.model, S[k], D[k])
         S[k] = q if collided[k] else \
-            clip_joints(kin.model, project_holds(kin.model, data, q, frames.holds[k], 100.0))
+            clip_joints(kin.model, project_holds(kin.model, data, q, frames.holds[k]))
         f = _frame_figures(scene, kin, influence, S[k], frames, k)
-        if _worse(f, raw_figures[k]) and f.min_distance < -PENETRATION_TOLERANCE:
-            S[k] = repair_collisions(kin, S[k], frames.contacts[k], frames.exempts[k], settings)[0]
+        if _collided(f, raw_figures[k]):
+            S[k] = repair_collisions(kin, S[k], frames.contacts[k], frames.exempts[k], settings)
             f = _frame_figures(scene, kin, influence, S[k], frames, k)
         figures[k] = f
     return S, figures
 
 
 def _touchdowns(kin, Q, frames: _FrameContext) -> dict:
+    """_record_touchdowns over frames Q, the kinematics computed only where one lands."""
     touchdown: dict = {}
     for k, t in enumerate(frames.times):
-        kin.compute(Q[k])
-        _record_touchdowns(kin, frames.swings, frames.in_contact[k], t, touchdown)
+        in_contact = set(frames.active[k])
+        if _landing(frames.swings, in_contact, t, touchdown):
+            kin.compute(Q[k])
+            _record_touchdowns(kin, frames.swings, in_contact, t, touchdown)
     return touchdown
 
 
@@ -719,7 +731,7 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     kin.compute(q)
     last_query = last_exempt = None
     frames_q, refs, active_list = [], [], []
-    figures, holds, exempts, in_contacts, frame_contacts = [], [], [], [], []
+    figures, holds, exempts, frame_contacts = [], [], [], []
     limb_columns = _limb_columns(ch)
     touchdown: dict = {}
     relaxed = failed = 0
@@ -768,7 +780,6 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         holds.append([_hold(sp, c, limb_columns) for sp, c in contacts])
         frame_contacts.append(contacts)
         exempts.append(exempt)
-        in_contacts.append(in_contact)
         frames_q.append(q.copy())
         refs.append(c_ref)
         active_list.append(tuple(sorted(in_contact)))
@@ -799,7 +810,7 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     quality, reason = _assess(tracked, figures, R, touchdown, counts)
     # only a motion that passes is polished: one bound to be rejected keeps its frames
     if not reason and opts.smoothing > 0.0 and len(Q) > 2:
-        frames = _FrameContext(times, holds, frame_contacts, exempts, in_contacts, swings, spheres)
+        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, spheres)
         Q, figures, touchdown = _smooth(scene, kin, ik.settings, Q, figures, frames,
                                         opts.smoothing / dt)
         quality, reason = _assess(tracked, figures, R, touchdown, counts)

@@ -83,7 +83,10 @@ def _hold_residual(model, data, hold: Hold):
     return M.rotation @ J[:3], hold.placement.translation - M.translation
 
 
-def project_holds(model, data, q: np.ndarray, holds, other_weight: float,
+OTHER_WEIGHT = 100.0   # weight of the base and the other limbs' joints in project_holds
+
+
+def project_holds(model, data, q: np.ndarray, holds, other_weight: float = OTHER_WEIGHT,
                   iterations: int = 3, tolerance: float = 1e-7) -> np.ndarray:
     """q moved to meet `holds` (weighted minimum-norm Gauss-Newton steps)."""
     if not holds:
@@ -115,7 +118,7 @@ def clip_joints(model, q: np.ndarray) -> np.ndarray:
 
 
 def smooth_frames(model, Q: np.ndarray, holds, sigma_frames: float,
-                  other_weight: float = 100.0, share=None) -> np.ndarray:
+                  other_weight: float = OTHER_WEIGHT, share=None) -> np.ndarray:
     """Frames Q (n, nq) smoothed over time (by `share` of the filter per frame, default
     all), frame k's `holds[k]` met again, joints within the model's limits."""
     if sigma_frames <= 0.0 or len(Q) < 3:

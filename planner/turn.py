@@ -404,7 +404,7 @@ def _ms(t0: float) -> float:
 def _slower(ctx, request, phases, c0, K, goals, timing_law, effector, q_now, factor, timing,
             current):
     """(curve, motion, validation) of the move at 1/factor of its pace when that motion
-    tracks and is in dynamic balance on every frame, else `current`."""
+    tracks, else `current`."""
     from planner.motion import generate_motion
 
     ch = ctx.character
@@ -417,15 +417,7 @@ def _slower(ctx, request, phases, c0, K, goals, timing_law, effector, q_now, fac
     t2 = time.perf_counter()
     motion = generate_motion(dataclasses.replace(request, curve=curve), scene=ctx.scene)
     timing["ik"] += _ms(t2)
-    if motion.ok and _fully_balanced(motion, phases, ch.mass):
-        return curve, motion, val
-    return current
-
-
-def _fully_balanced(motion, phases, mass) -> bool:
-    from planner import validation
-    frames = validation.validate_motion(motion.times, motion.com, motion.contacts, phases, mass)
-    return frames.summary()["invalid_frames"] == 0
+    return (curve, motion, val) if motion.ok else current
 
 
 def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
@@ -496,8 +488,10 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
     # against 40.5 %, falls 3 -> 1, the physics figures unchanged; accepting any tracked
     # retry answered 50 % but let 80 % of moves be fully valid against 86 %).
     slow_retry = float(cfg.get("slow_retry", 0.0))
+    slowed_from = None        # the reason the motion at the full pace failed
     if not motion.ok and slow_retry > 1.0 and \
             (motion.reason or "").startswith(("COM tracking", "COM height tracking")):
+        slowed_from = motion.reason
         curve, motion, val = _slower(ctx, request, phases, c0, K, goals, timing_law, effector,
                                      q_now, slow_retry, timing, (curve, motion, val))
     if not motion.ok:
@@ -507,6 +501,8 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
     frames = validation.validate_motion(motion.times, motion.com, motion.contacts, phases, ch.mass)
     timing["validation"] += _ms(t3)
     fs = frames.summary()
+    if slowed_from is not None and fs["invalid_frames"]:
+        return _Move(False, slowed_from, None)
     why = _balance_fault(frames, fs)
     if why is not None:
         return _Move(False, why, None)
