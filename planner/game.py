@@ -36,6 +36,16 @@ When every draw has failed the turn ends there.  Outcome "moved": the first draw
 played; "respun": a later draw was; "fell": none could be played, the player falls and
 loses (result.reason says why).
 
+Two passes.  The spinner's draws are first planned without the remedies of a motion that
+cannot keep up with its COM curve (turn._retried: transition points moved toward the centre
+of their sets, then a slower pace): on the bench games those remedies cost Talos half of
+its IK time and rescued one draw in twenty-five, while another draw is answered two times
+in five.  Only when every draw of the turn has failed that way are the draws whose motions
+could be remedied planned again with the remedies, in the order drawn, reusing what the
+first pass computed; the first one that succeeds is played (its attempt's result becomes
+"moved"; the outcome is "moved" if it is the first draw).  A draw the player chose gets
+the remedies at once.
+
 Players who choose.  An explicit move (effector and dot, or an effector's lift) is played
 as chosen or refused: when it has no solution play_turn raises MoveInfeasible (the field,
 the planner's reason, the draw tried) and nothing changes -- the state given is never
@@ -389,7 +399,7 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
                                          f"(a COM region {100 * opts['lift_margin']:.0f} cm deep)",
                              [attempt], f"lifting {effector}")
 
-    attempts, tried, failed = [], set(), set()
+    attempts, tried, failed, deferred = [], set(), set(), []
     played = None
     for k in range(1 + opts["max_respins"]):
         if k == 0 and explicit is not None:
@@ -405,7 +415,11 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
             if draw_key(spin) in failed:
                 break             # every draw failed already: nothing new to ask this turn
         tried.add(spin["effector"])
-        res = turn.attempt(ctx, spin, dot if (k == 0 and explicit is not None) else None)
+        # A draw the player chose gets every remedy at once; the spinner's get the cheap
+        # first pass (see the module docstring: Two passes)
+        chosen = k == 0 and effector is not None
+        res = turn.attempt(ctx, spin, dot if (k == 0 and explicit is not None) else None,
+                           retries=chosen)
         reason = res.reason
         if not res.ok and k == 0 and explicit is not None and dot is not None:
             # the chosen dot's own reason (occupied, blocked, out of reach, ...) when it has one
@@ -416,7 +430,7 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
                          "result": "moved" if res.ok else reason,
                          "candidates": res.candidates})
         if res.ok:
-            played = (spin, res)
+            played = (spin, res, k)
             break
         if k == 0 and effector is not None and (explicit is not None or not respin):
             if explicit is None:
@@ -428,6 +442,14 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
             raise MoveInfeasible("dot" if dot is not None else "effector", reason or "no solution",
                                  attempts, what)
         failed.add(draw_key(spin))
+        if res.deferred:
+            deferred.append((k, spin))
+    for k, spin in deferred if played is None else ():
+        res = turn.attempt(ctx, spin, None, retries=True)
+        attempts[k].update({"result": "moved" if res.ok else res.reason, "candidates": res.candidates})
+        if res.ok:
+            played = (spin, res, k)
+            break
 
     st["rng"] = _rng_to_json(rng)
     record = {"turn": st["turn"], "player": me, "character": player["character"]}
@@ -446,11 +468,11 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
                                   + "; ".join(f"{a['effector']} {a['colour'] or a['action']}: {a['result']}"
                                               for a in attempts)}
     else:
-        spin, res = played
+        spin, res, k = played
         first = attempts[0]
         record.update({"spin": spin, "attempts": attempts,
-                       "outcome": "moved" if len(attempts) == 1 else "respun",
-                       "respun_because": None if len(attempts) == 1 else {
+                       "outcome": "moved" if k == 0 else "respun",
+                       "respun_because": None if k == 0 else {
                            "effector": first["effector"], "colour": first["colour"],
                            "action": first["action"], "explicit": first["explicit"],
                            "reason": plain_reason(first["result"]),

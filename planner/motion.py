@@ -61,12 +61,11 @@ LIFT_TIME = 0.5               # s: a lift released at the end of its curve is an
 MIN_FLIGHT = 0.1              # s: an effector needs at least this long to fly to a contact
 RAISE_STEP = 0.03             # m: how much a swing is raised at a time to clear the other player
 # Early stop (counted in frames, never timed, so that replays are identical): tracking stops
-# once a frame's QP fails, or the COM error or the stance drift has stayed beyond
-# STOP_FACTOR times its tolerance, or a collision has lasted, for STOP_FRAMES consecutive
-# frames. Any of these already fails the motion; tracking the rest of the curve would only
-# cost time (a failing game candidate cost 0.7-1.5 s of IK).
-STOP_FACTOR = 1.5
-STOP_FRAMES = 3
+# at the first frame whose own figures already fail the motion (_fails_now): its QP failed,
+# or its COM, a stance contact, a body or a foot sphere is beyond the tolerance _judge
+# applies to every tracked frame. Only a motion that passes is smoothed, so such a frame is
+# never mended later, and the rest of the curve would only cost time (measured on the bench
+# games: a fifth of the frames of failing Talos motions came after that frame).
 
 
 # ---------------------------------------------------------------------------- request
@@ -735,7 +734,6 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     limb_columns = _limb_columns(ch)
     touchdown: dict = {}
     relaxed = failed = 0
-    doomed = 0            # consecutive frames clearly beyond a tolerance
     # foot spheres against the mat plane, when the scene has a mat to stand on
     spheres = _foot_spheres(ch) if np.any(scene.fixed_obstacles.support) else []
     stopped = None        # (frame, why) when tracking stopped early
@@ -783,19 +781,9 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         frames_q.append(q.copy())
         refs.append(c_ref)
         active_list.append(tuple(sorted(in_contact)))
-        if request.stop_early:
-            if res.status == "failed":
-                stopped = k
-                break
-            colliding_now = fig.min_distance < -PENETRATION_TOLERANCE
-            gap = kin.com - c_ref
-            beyond = (float(np.linalg.norm(gap[:2])) > STOP_FACTOR * COM_TOLERANCE
-                      or abs(float(gap[2])) > STOP_FACTOR * COM_HEIGHT_TOLERANCE
-                      or fig.drift > STOP_FACTOR * DRIFT_TOLERANCE or colliding_now)
-            doomed = doomed + 1 if beyond else 0
-            if doomed >= STOP_FRAMES:
-                stopped = k
-                break
+        if request.stop_early and (res.status == "failed" or _fails_now(fig, kin.com - c_ref)):
+            stopped = k
+            break
 
     planned_frames = n_frames
     if stopped is not None:
@@ -825,6 +813,16 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
                   contacts=tuple(active_list), switches=tuple(switches), quality=quality,
                   status="ok" if not reason else "failed", reason=reason,
                   seconds=time.perf_counter() - t_start)
+
+
+def _fails_now(fig: _FrameFigures, gap: np.ndarray) -> bool:
+    """A tracked frame that alone fails the motion by _judge's tolerances."""
+    return (float(np.linalg.norm(gap[:2])) > COM_TOLERANCE
+            or abs(float(gap[2])) > COM_HEIGHT_TOLERANCE
+            or fig.drift > DRIFT_TOLERANCE
+            or fig.min_distance < -PENETRATION_TOLERANCE
+            or -min(fig.spheres.values(), default=0.0) > FOOT_PENETRATION_TOLERANCE
+            or fig.limit_margin < -1e-6)
 
 
 def _judge(quality, missing=()) -> str:

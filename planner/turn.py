@@ -180,6 +180,10 @@ class TurnContext:
     scene: object = None          # CollisionScene of this player vs mat and other player
     _liftable: set | None = None
     _blocked: dict = field(default_factory=dict)
+    # what a turn's second pass reuses of its first (game.play_turn): target postures by
+    # (effector, dot or None for a lift), first tries of moves by (effector, dot)
+    postures: dict = field(default_factory=dict)
+    bases: dict = field(default_factory=dict)
 
     @classmethod
     def build(cls, state: dict, me: int) -> "TurnContext":
@@ -242,19 +246,24 @@ class AttemptResult:
     candidates: list        # [{"dot", "result"}]
     record: dict | None = None
     player: dict | None = None
+    deferred: bool = False  # a motion's remedies were left for a second pass (see _move)
 
 
 # ---------------------------------------------------------------------------
 # one draw
 
 
-def attempt(ctx: TurnContext, spin: dict, dot: str | None = None) -> AttemptResult:
+def attempt(ctx: TurnContext, spin: dict, dot: str | None = None,
+            retries: bool = True) -> AttemptResult:
+    """Play one draw. Without `retries` the remedies of a motion that cannot keep up with
+    its COM curve are left out (the result says `deferred`); the same draw asked again
+    with them in the same context goes on from what the first call computed."""
     timing = {k: 0.0 for k in TIMING_KEYS}
     ctx.timings.append(timing)
     t0 = time.perf_counter()
     if spin["action"] == "lift":
-        return _attempt_lift(ctx, spin, timing, t0)
-    return _attempt_place(ctx, spin, dot, timing, t0)
+        return _attempt_lift(ctx, spin, timing, t0, retries)
+    return _attempt_place(ctx, spin, dot, timing, t0, retries)
 
 
 def _candidates(ctx: TurnContext, effector: str, colour: str, dot: str | None):
@@ -319,8 +328,11 @@ def plan_targets(ctx: TurnContext, effector: str, colour: str, dot: str | None =
             tried.append(entry)
         t1 = time.perf_counter()
         target = swing.with_contact(cplan.contact_at(ch, effector, c.position, c.yaw, ctx.heading))
-        ok, q_goal, why = _solve_posture(ch, q_now, target, ctx.mat, ctx.options, ctx.other_pair,
-                                         scene=ctx.scene, hold=current if swing is current else None)
+        key = (effector, c.dot)
+        if key not in ctx.postures:
+            ctx.postures[key] = _solve_posture(ch, q_now, target, ctx.mat, ctx.options, ctx.other_pair,
+                                               scene=ctx.scene, hold=current if swing is current else None)
+        ok, q_goal, why = ctx.postures[key]
         timing["planning"] += _ms(t1)
         if not ok:
             entry["result"] = why
@@ -330,7 +342,7 @@ def plan_targets(ctx: TurnContext, effector: str, colour: str, dot: str | None =
         yield Target(c.dot, effector, phases, q_goal, {"position": c.position.tolist(), "yaw": float(c.yaw)})
 
 
-def _attempt_place(ctx, spin, dot, timing, t0) -> AttemptResult:
+def _attempt_place(ctx, spin, dot, timing, t0, retries) -> AttemptResult:
     ch = ctx.character
     e = spin["effector"]
     tried = []
@@ -341,12 +353,13 @@ def _attempt_place(ctx, spin, dot, timing, t0) -> AttemptResult:
                else "no reachable dot of that colour")
         return AttemptResult(False, why, cands)
     q_now = np.asarray(ctx.player["q"], float)
-    last_reason = None
+    last_reason, deferred = None, False
     for target in gen:
         entry = next(x for x in cands if x["dot"] == target.dot)
-        move = _move(ctx, target.phases, q_now, target.q, e, timing)
+        move = _move(ctx, target.phases, q_now, target.q, e, timing, (e, target.dot), retries)
         if not move.ok:
             entry["result"] = last_reason = move.reason
+            deferred |= move.deferred
             continue
         entry["result"] = "moved"
         contacts = dict(ctx.player["contacts"])
@@ -362,24 +375,26 @@ def _attempt_place(ctx, spin, dot, timing, t0) -> AttemptResult:
     if last_reason is None:
         # the nearest candidate's reason is the one a player wants to read
         last_reason = tried[0]["result"] if tried else "no whole-body posture"
-    return AttemptResult(False, last_reason, cands)
+    return AttemptResult(False, last_reason, cands, deferred=deferred)
 
 
-def _attempt_lift(ctx, spin, timing, t0) -> AttemptResult:
+def _attempt_lift(ctx, spin, timing, t0, retries) -> AttemptResult:
     ch = ctx.character
     e = spin["effector"]
     current = ctx.phase()
     rest = current.without(e)
     q_now = np.asarray(ctx.player["q"], float)
     cands = []
-    ok, q_goal, why = _solve_posture(ch, q_now, rest, ctx.mat, ctx.options, ctx.other_pair, lift=e,
-                                     scene=ctx.scene)
+    if (e, None) not in ctx.postures:
+        ctx.postures[(e, None)] = _solve_posture(ch, q_now, rest, ctx.mat, ctx.options, ctx.other_pair,
+                                                 lift=e, scene=ctx.scene)
+    ok, q_goal, why = ctx.postures[(e, None)]
     timing["planning"] += _ms(t0)
     if not ok:
         return AttemptResult(False, why, cands)
-    move = _move(ctx, [current, rest], q_now, q_goal, e, timing)
+    move = _move(ctx, [current, rest], q_now, q_goal, e, timing, (e, None), retries)
     if not move.ok:
-        return AttemptResult(False, move.reason, cands)
+        return AttemptResult(False, move.reason, cands, deferred=move.deferred)
     contacts = dict(ctx.player["contacts"])
     contacts[e] = None
     placements = {k: v for k, v in ctx.player["placements"].items() if k != e}
@@ -395,6 +410,7 @@ class _Move:
     ok: bool
     reason: str | None
     record: dict | None
+    deferred: bool = False    # its remedies were not tried (see _move)
 
 
 def _ms(t0: float) -> float:
@@ -420,9 +436,32 @@ def _slower(ctx, request, phases, c0, K, goals, timing_law, effector, q_now, fac
     return (curve, motion, val) if motion.ok else current
 
 
-def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
-    """2PAC curve and whole-body motion from q_now to q_goal through `phases`."""
-    from planner import trajectory, validation
+@dataclass
+class _Base:
+    """A move's COM curve and the motion tracked along it at the first try, with what a
+    retry needs to rebuild either."""
+
+    request: object           # planner.motion.MotionRequest
+    phases: list
+    c0: np.ndarray
+    K: list
+    goals: list
+    timing_law: object        # planner.trajectory.Timing
+    curve: object
+    motion: object
+    val: object
+
+    @property
+    def retryable(self) -> bool:
+        """A motion that could not keep up with its curve: what _retried remedies."""
+        return not self.motion.ok and (self.motion.reason or "").startswith(
+            ("COM tracking", "COM height tracking"))
+
+
+def _base_motion(ctx, phases, q_now, q_goal, effector, timing):
+    """_Base of the move from q_now to q_goal through `phases`, or a failed _Move when it
+    has no COM curve."""
+    from planner import trajectory
     from planner.motion import MotionRequest, generate_motion
 
     ch = ctx.character
@@ -446,13 +485,25 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
     timing["transition"] += _ms(t1)
     if curve is None:
         return _Move(False, why, None)
-
     t2 = time.perf_counter()
     request = MotionRequest(character=ch.name, q_start=q_now, curve=curve, q_goal=q_goal,
                             rate=float(ctx.options["motion_rate"]), obstacles=ctx.obstacles,
                             other=ctx.other_pair)
     motion = generate_motion(request, scene=ctx.scene)
     timing["ik"] += _ms(t2)
+    return _Base(request, phases, c0, K, goals, timing_law, curve, motion, val)
+
+
+def _retried(ctx, base: _Base, effector, q_now, timing):
+    """(curve, motion, validation, slowed_from) after the remedies for a motion that
+    cannot keep up with its COM curve; slowed_from is the reason the motion at the full
+    pace failed when the slow retry is the one returned, else None."""
+    from planner import validation
+    from planner.motion import generate_motion, two_pac_rebuilder
+
+    ch = ctx.character
+    curve, motion, val = base.curve, base.motion, base.val
+    phases, c0, K, timing_law = base.phases, base.c0, base.K, base.timing_law
     # Section 8.2: a motion that cannot track its COM curve means a kinematic false
     # positive at a transition point; move the points toward the centre of what they must
     # lie in and rebuild the 2PAC curve, a bounded number of rounds (counted, not timed).
@@ -465,9 +516,7 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
         moved = _toward_centres(curve, K, ch.mass, share)
         rebuilt = None
         if moved is not None:
-            from planner.motion import two_pac_rebuilder
-
-            rebuilt = two_pac_rebuilder(curve, c0, K, ch.mass, goals=[None] * (len(phases) - 1) + [c_goal],
+            rebuilt = two_pac_rebuilder(curve, c0, K, ch.mass, goals=base.goals,
                                         timing=timing_law)(moved)
         timing["transition"] += _ms(t1)
         if rebuilt is None:
@@ -478,22 +527,49 @@ def _move(ctx, phases, q_now, q_goal, effector, timing) -> _Move:
         if not rebuilt_val.valid.all():
             break      # the remedy must not trade tracking for a swing out of balance
         t2 = time.perf_counter()
-        retry = generate_motion(dataclasses.replace(request, curve=rebuilt), scene=ctx.scene)
+        retry = generate_motion(dataclasses.replace(base.request, curve=rebuilt), scene=ctx.scene)
         timing["ik"] += _ms(t2)
-        if retry.ok or retry.quality["max_com_error"] < motion.quality["max_com_error"]:
+        # the motion tracked further along its curve is the better failure
+        if retry.ok or len(retry.times) > len(motion.times):
             curve, motion, val = rebuilt, retry, rebuilt_val
     # A body that cannot keep up with its COM curve often can at a slower pace: one retry
     # at [motion] slow_retry times the duration, played only if every frame of it is in
     # dynamic balance (measured on seeds 0-5 x 15 Talos-HyQ turns: 46.6 % of spins answered
     # against 40.5 %, falls 3 -> 1, the physics figures unchanged; accepting any tracked
     # retry answered 50 % but let 80 % of moves be fully valid against 86 %).
-    slow_retry = float(cfg.get("slow_retry", 0.0))
-    slowed_from = None        # the reason the motion at the full pace failed
-    if not motion.ok and slow_retry > 1.0 and \
-            (motion.reason or "").startswith(("COM tracking", "COM height tracking")):
+    slow_retry = float(ch.config.get("motion", {}).get("slow_retry", 0.0))
+    slowed_from = None
+    if not motion.ok and slow_retry > 1.0:
         slowed_from = motion.reason
-        curve, motion, val = _slower(ctx, request, phases, c0, K, goals, timing_law, effector,
-                                     q_now, slow_retry, timing, (curve, motion, val))
+        curve, motion, val = _slower(ctx, base.request, phases, c0, K, base.goals, timing_law,
+                                     effector, q_now, slow_retry, timing, (curve, motion, val))
+        if not motion.ok:
+            slowed_from = None
+    return curve, motion, val, slowed_from
+
+
+def _move(ctx, phases, q_now, q_goal, effector, timing, key=None, retries=True) -> _Move:
+    """2PAC curve and whole-body motion from q_now to q_goal through `phases`.
+
+    Without `retries`, a motion that cannot keep up with its curve is not remedied: the
+    _Move says it may be (`deferred`), and its first try is kept in the context under
+    `key`, so that asking again with retries goes on from it (see game.play_turn's two
+    passes)."""
+    from planner import validation
+
+    ch = ctx.character
+    base = ctx.bases.get(key) if key is not None else None
+    if base is None:
+        base = _base_motion(ctx, phases, q_now, q_goal, effector, timing)
+        if key is not None:
+            ctx.bases[key] = base
+    if isinstance(base, _Move):
+        return base
+    curve, motion, val, slowed_from = base.curve, base.motion, base.val, None
+    if base.retryable:
+        if not retries:
+            return _Move(False, motion.reason, None, deferred=True)
+        curve, motion, val, slowed_from = _retried(ctx, base, effector, q_now, timing)
     if not motion.ok:
         return _Move(False, motion.reason or "the motion could not be tracked", None)
 

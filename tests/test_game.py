@@ -216,7 +216,7 @@ def test_no_draw_is_drawn_twice_in_a_turn_lifts_included_when_every_draw_fails(s
                                                 "max_respins": 20})
     asked = []
 
-    def refuse(ctx, spin, dot=None):
+    def refuse(ctx, spin, dot=None, retries=True):
         asked.append(game.draw_key(spin))
         return turn.AttemptResult(False, "refused by the test", [])
 
@@ -229,6 +229,58 @@ def test_no_draw_is_drawn_twice_in_a_turn_lifts_included_when_every_draw_fails(s
     assert rec["outcome"] == "fell" and st2["status"] == "finished"
     every = 4 * len(matlib.COLOURS) + len(liftable)
     assert len(keys) == min(every, 21)
+
+
+def _two_pass_planner(answers: dict, calls: list):
+    """A stand-in for turn.attempt: answers[(draw index, retries)] -> "ok" | "deferred" |
+    "no"; draws are numbered in the order first asked, and every call is logged."""
+    from planner import turn
+
+    order = {}
+
+    def attempt(ctx, spin, dot=None, retries=True):
+        k = order.setdefault(game.draw_key(spin), len(order))
+        calls.append((k, retries))
+        answer = answers.get((k, retries), "no")
+        if answer != "ok":
+            return turn.AttemptResult(False, f"draw {k} {answer}", [], deferred=answer == "deferred")
+        real = turn.TurnContext.build(ctx.state, ctx.me)
+        record = {"dot": None, "motion": {"q": [ctx.player["q"]], "com": [ctx.player["com"]]}}
+        return turn.AttemptResult(True, None, [], record, dict(real.player))
+    return attempt
+
+
+def test_a_spin_whose_motion_needs_remedies_is_replanned_with_them_only_when_every_draw_failed(monkeypatch):
+    from planner import turn
+
+    st = game.new_game(("talos", "hyq"), 3, {"max_respins": 4})
+    # draw 1 could be remedied, draw 3 succeeds at once: the remedies are never tried
+    calls = []
+    monkeypatch.setattr(turn, "attempt", _two_pass_planner({(1, False): "deferred", (3, False): "ok"}, calls))
+    _, rec = game.play_turn(st)
+    assert calls == [(0, False), (1, False), (2, False), (3, False)]
+    assert rec["outcome"] == "respun" and [a["result"] for a in rec["attempts"]][-1] == "moved"
+    # every draw fails the first pass: the deferred ones are planned again, in the order
+    # drawn, with the remedies; the first that succeeds is played and the rest are not asked
+    calls = []
+    monkeypatch.setattr(turn, "attempt", _two_pass_planner(
+        {(1, False): "deferred", (2, False): "deferred", (4, False): "deferred", (2, True): "ok"}, calls))
+    _, rec = game.play_turn(st)
+    assert calls == [(k, False) for k in range(5)] + [(1, True), (2, True)]
+    results = [a["result"] for a in rec["attempts"]]
+    assert results == ["draw 0 no", "draw 1 no", "moved", "draw 3 no", "draw 4 deferred"]
+    assert rec["outcome"] == "respun" and rec["spin"]["effector"] == rec["attempts"][2]["effector"]
+    # the first draw rescued by its remedies is a move, not a respin
+    calls = []
+    monkeypatch.setattr(turn, "attempt", _two_pass_planner({(0, False): "deferred", (0, True): "ok"}, calls))
+    _, rec = game.play_turn(st)
+    assert calls == [(k, False) for k in range(5)] + [(0, True)]
+    assert rec["outcome"] == "moved" and rec["respun_because"] is None
+    # nothing to remedy: the player falls after the first pass alone
+    calls = []
+    monkeypatch.setattr(turn, "attempt", _two_pass_planner({}, calls))
+    st2, rec = game.play_turn(st)
+    assert calls == [(k, False) for k in range(5)] and rec["outcome"] == "fell"
 
 
 def test_respin_never_redraws_an_effector_and_colour_that_failed_this_turn():

@@ -383,23 +383,22 @@ def test_table5_protocol_full_run():
         assert c["with"] >= c["without"] - 0.02 * c["problems"], (n, c)
 
 
-def test_tracking_stops_early_once_the_motion_is_bound_to_fail_with_the_same_frames():
-    from planner.motion import COM_TOLERANCE, STOP_FACTOR, STOP_FRAMES
+def test_tracking_stops_at_the_first_frame_that_fails_the_motion_with_the_same_frames():
+    from planner.motion import COM_HEIGHT_TOLERANCE, COM_TOLERANCE
 
     ch, bar, c0, mid, through, request = hyq_under_a_bar(0.04)
     full = generate_motion(replace(request, stop_early=False))
     early = generate_motion(request)
     assert not full.ok and not early.ok and "tracking stopped" in early.reason
-    # recomputed from the full run's frames with pinocchio and coal: the first frame ending
-    # STOP_FRAMES frames in a row with the COM beyond STOP_FACTOR x its tolerance or a body
-    # in the bar
+    # recomputed from the full run's frames with pinocchio and coal: the first frame with
+    # the COM beyond its tolerances (horizontal, vertical) or a body in the bar
     beyond = []
     for t, q in zip(full.times, full.q):
         ref = np.array([np.interp(t, request.com.times, request.com.com[:, i]) for i in range(3)])
-        com_err = np.linalg.norm(com_of(ch, q) - ref)
+        gap = com_of(ch, q) - ref
         hit = min(dist(g, M, bar.geometry, bar.placement) for _, g, M in world_bodies(ch, q)) < -1e-4
-        beyond.append(com_err > STOP_FACTOR * COM_TOLERANCE or hit)
-    k = next(i for i in range(STOP_FRAMES - 1, len(beyond)) if all(beyond[i - STOP_FRAMES + 1: i + 1]))
+        beyond.append(np.linalg.norm(gap[:2]) > COM_TOLERANCE or abs(gap[2]) > COM_HEIGHT_TOLERANCE or hit)
+    k = beyond.index(True)
     assert len(early.times) == k + 1 < len(full.times)
     assert early.quality["stopped_early"] and early.quality["planned_frames"] == len(full.times)
     # the frames it did track are those of the full run (counted in frames, not timed)
