@@ -27,6 +27,7 @@ final frames.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -37,10 +38,11 @@ import numpy as np
 import pinocchio as pin
 
 from .collision import OBSTACLE, OTHER, SELF, CollisionScene, Obstacle, body_displacements
+from .characters import load_character
 from .contacts import Contact, Phase
 from .ik import FrameIK, IKSettings, contact_error, contact_frame_target, repair_collisions
-from .smoothing import (Hold, clip_joints, eased_off, project_holds, smooth_frames,
-                        spread_corrections)
+from .smoothing import (Hold, clip_joints, eased_off, follow_com, low_pass, movable_columns,
+                        project_holds, smooth_frames, spread_corrections)
 
 # Acceptance tolerances of a motion (the checks of the motion issue).
 COM_TOLERANCE = 0.01          # m, horizontal: balance depends on where the COM is over the
@@ -55,6 +57,10 @@ PENETRATION_TOLERANCE = 1e-4  # m: touching within round-off is not a collision
 FOOT_PENETRATION_TOLERANCE = 2e-3
 REUSE_DISTANCE = 5e-4        # m: see _frame_figures
 MAX_REPAIR = 0.01            # rad: largest correction _repaired applies to a smoothed frame
+# Share of the URDF joint speed limits that smoothing may reach (issue 9: at most 90 %);
+# the per-frame IK keeps to its own, lower velocity_share, and the filter's ramps where it
+# is eased off add a little speed of their own.
+SPEED_CAP = 0.9
 MAT_TOP = 0.0                 # m: the mat's top face (planner.collision.mat_obstacle)
 ROOT_THRESHOLD = 0.05         # m: deeper root penetrations move a transition point
 LIFT_TIME = 0.5               # s: a lift released at the end of its curve is animated after it
@@ -383,6 +389,8 @@ def _inverse_min_jerk(s):
 @dataclass
 class _Settings:
     smoothing: float          # s: standard deviation of the temporal filter (0: off)
+    com_follow: float         # s: see _follow_com (0: off)
+    speed_cap: float          # share of the URDF speed limits the polished frames keep to
     swing_height: float
     clearance: float
     touch_zone: float
@@ -393,7 +401,9 @@ def _motion_settings(ch, request) -> _Settings:
     cfg = ch.config.get("motion", {})
     h = request.swing_height if request.swing_height is not None else \
         float(cfg.get("swing_height", 0.08))
-    return _Settings(smoothing=float(cfg.get("smoothing", 0.0)), swing_height=h,
+    return _Settings(smoothing=float(cfg.get("smoothing", 0.0)),
+                     com_follow=float(cfg.get("com_follow", 0.0)),
+                     speed_cap=float(cfg.get("speed_cap", SPEED_CAP)), swing_height=h,
                      clearance=float(cfg.get("swing_clearance", 0.04)),
                      touch_zone=float(cfg.get("touch_zone", 0.03)),
                      max_height=float(cfg.get("max_swing_height", 0.6)))
@@ -579,15 +589,17 @@ def _touchdowns(kin, Q, frames: _FrameContext) -> dict:
     return touchdown
 
 
-def _smooth(scene, kin, settings, Q, raw_figures, frames: _FrameContext, sigma: float):
+def _smooth(scene, kin, settings, Q, raw_figures, frames: _FrameContext, sigma: float,
+            speed_cap: float):
     """The tracked frames Q smoothed over time (planner.smoothing). A smoothed frame in a
     collision its tracked frame did not have (a hand sweeping past a thigh: the average of
     points on an arc cuts the corner) is pushed back out (_repaired); where the filter
-    still breaks a frame, or makes it faster than the IK's speed cap, it is eased off there
+    still breaks a frame, or makes a joint faster than `speed_cap` of its limit (or than the
+    tracked frames, if faster), it is eased off there
     and the motion keeps its tracked frames, reached gradually. Returns (frames, their
     figures, touchdowns)."""
     dt = float(frames.times[1] - frames.times[0])
-    cap = max(settings.velocity_share, float(_speed_ratios(kin, Q, dt).max()))
+    cap = max(speed_cap, float(_speed_ratios(kin, Q, dt).max()))
     share, broken_all, ramp = np.ones(len(Q)), np.zeros(len(Q), bool), sigma
     for _ in range(4):
         S = smooth_frames(kin.model, Q, frames.holds, sigma, share=share)
@@ -605,6 +617,75 @@ def _smooth(scene, kin, settings, Q, raw_figures, frames: _FrameContext, sigma: 
             ramp *= 2.0
         broken_all |= broken
         share = eased_off(broken_all, ramp)
+    return Q, raw_figures, _touchdowns(kin, Q, frames)
+
+
+@functools.lru_cache(maxsize=None)
+def _mobility(character: str) -> np.ndarray:
+    """How freely _follow_com moves each velocity column: in proportion to the square of
+    its speed limit (a slow joint takes little of a correction, so none nears its cap), the
+    root as a median joint, and nothing off the chains from the root to the effectors."""
+    ch = load_character(character)
+    model = ch.model
+    v = np.asarray(model.velocityLimit, float).copy()
+    root = model.joints[1].nv if model.joints[1].shortname() == "JointModelFreeFlyer" else 0
+    v[:root] = np.median(v[root:])
+    chains = movable_columns(model, [sp.frame_id for sp in ch.effectors.values()])
+    out = (v / v.max()) ** 2 * chains
+    out.flags.writeable = False
+    return out
+
+
+def _flying(frames: _FrameContext, k: int, specs) -> list:
+    """Frame ids of the effectors in flight at frame k (between lift-off and touch-down)."""
+    t = frames.times[k]
+    return [specs[sw.effector].frame_id for sw in frames.swings
+            if sw.effector not in frames.active[k] and sw.lift_off <= t
+            and (sw.target is None or t < sw.touch_down)]
+
+
+def _follow_com(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R, sigma: float,
+                speed_cap: float):
+    """Frames Q whose whole-body COM follows the COM curve R plus the low-passed part of
+    their tracking error (standard deviation `sigma` frames).
+
+    The per-frame IK tracks the curve within its tolerance, but its error changes from one
+    frame to the next by a millimetre or so, which is metres per second squared of COM
+    acceleration at 50 Hz: enough to move the zero-moment point of a standing humanoid by
+    ten centimetres, out of its support, on frames deep inside the static region (measured
+    on the bench games: the invalid frames of 20 moves in 150, 1.5 to 35 m/s^2). The slow
+    part of the error is kept (it is where the IK's limits and clearances put the body);
+    the rest is removed by moving each frame's joints along the COM Jacobian, the stance
+    contacts and the limbs in flight held. Where that breaks a frame (a collision, a
+    drifting contact, a sunk foot) or exceeds `speed_cap` (as _smooth), it is eased off
+    there, as the temporal filter is. Returns (frames, their figures, touchdowns)."""
+    model = kin.model
+    data = model.createData()
+    n = len(Q)
+    dt = float(frames.times[1] - frames.times[0])
+    C = np.array([f.com for f in raw_figures])
+    targets = R + low_pass(C - R, sigma)
+    mobility = _mobility(scene.character.name)
+    specs = scene.character.effectors
+    cap = max(speed_cap, float(_speed_ratios(kin, Q, dt).max()))
+    share, broken_all = np.ones(n), np.zeros(n, bool)
+    for _ in range(3):
+        S = Q.copy()
+        for k in range(1, n - 1):
+            if share[k] > 0.0:
+                goal = C[k] + share[k] * (targets[k] - C[k])
+                S[k] = clip_joints(model, follow_com(model, data, Q[k], goal, frames.holds[k],
+                                                     _flying(frames, k, specs), mobility))
+        figures = [_frame_figures(scene, kin, settings.influence, q, frames, k, raw_figures[k])
+                   for k, q in enumerate(S)]
+        broken = np.array([_worse(f, r) for f, r in zip(figures, raw_figures)])
+        fast = np.concatenate([_speed_ratios(kin, S, dt), [0.0]]) > cap + 1e-9
+        fast[1:] |= fast[:-1].copy()
+        broken |= fast
+        if not broken.any():
+            return S, figures, _touchdowns(kin, S, frames)
+        broken_all |= broken
+        share = eased_off(broken_all, sigma)
     return Q, raw_figures, _touchdowns(kin, Q, frames)
 
 
@@ -800,7 +881,12 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     if not reason and opts.smoothing > 0.0 and len(Q) > 2:
         frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, spheres)
         Q, figures, touchdown = _smooth(scene, kin, ik.settings, Q, figures, frames,
-                                        opts.smoothing / dt)
+                                        opts.smoothing / dt, opts.speed_cap)
+        quality, reason = _assess(tracked, figures, R, touchdown, counts)
+    if not reason and opts.com_follow > 0.0 and len(Q) > 2:
+        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, spheres)
+        Q, figures, touchdown = _follow_com(scene, kin, ik.settings, Q, figures, frames, R,
+                                            opts.com_follow / dt, opts.speed_cap)
         quality, reason = _assess(tracked, figures, R, touchdown, counts)
     C = np.array([f.com for f in figures])
     switches = []

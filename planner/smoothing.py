@@ -153,3 +153,42 @@ def spread_corrections(D: np.ndarray, corrected: np.ndarray, reach: int) -> np.n
             out[k] = w * D[j]
     out[corrected] = D[corrected]
     return out
+
+
+def movable_columns(model, frame_ids) -> np.ndarray:
+    """Velocity columns of the joints between the root and the given frames (the root's
+    own included): the body's structure, without the grippers or the head, which would
+    move the COM by a hair at the price of a finger in the mat."""
+    mask = np.zeros(model.nv, bool)
+    for fid in frame_ids:
+        j = model.frames[fid].parentJoint
+        while j > 0:
+            jm = model.joints[j]
+            mask[jm.idx_v:jm.idx_v + jm.nv] = True
+            j = model.parents[j]
+    return mask
+
+
+def follow_com(model, data, q: np.ndarray, com_target: np.ndarray, holds, keep, mobility: np.ndarray,
+               iterations: int = 3) -> np.ndarray:
+    """q moved so that its whole-body COM is at `com_target`, its `holds` met and the
+    positions of the frames `keep` (limbs in flight near the mat) kept where they are:
+    weighted minimum-norm Gauss-Newton steps, joint j moved in proportion to
+    `mobility[j]` (0: not at all)."""
+    pin.framesForwardKinematics(model, data, q)
+    kept = [Hold(fid, data.oMf[fid].copy(), False, ()) for fid in keep]
+    rows_of = list(holds) + kept
+    for _ in range(iterations):
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        c = pin.centerOfMass(model, data, q)
+        Jc = pin.jacobianCenterOfMass(model, data, q)
+        rows = [_hold_residual(model, data, h) for h in rows_of]
+        J = np.vstack([r[0] for r in rows] + [Jc])
+        e = np.concatenate([r[1] for r in rows] + [np.asarray(com_target, float) - c])
+        if np.max(np.abs(e)) < 1e-7:
+            break
+        Jw = J * mobility
+        dq = Jw.T @ np.linalg.solve(Jw @ J.T + 1e-9 * np.eye(e.size), e)
+        q = pin.integrate(model, q, dq)
+    return q

@@ -90,3 +90,74 @@ def test_smoothed_frames_hold_the_feet_where_they_are_held():
     acc = lambda F: np.abs(np.diff(np.array([pin.difference(model, F[k], F[k + 1])
                                              for k in range(len(F) - 1)]), axis=0))[5:-5][:, arms]
     assert acc(S).max() < 0.05 * acc(Q).max()
+
+
+def _feet_holds(ch, q):
+    model = ch.model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    holds = []
+    for name in ("left_foot", "right_foot"):
+        sp = ch.effector(name)
+        cols = tuple(model.joints[model.getJointId(j)].idx_v for j in sp.joints)
+        holds.append(Hold(sp.frame_id, data.oMf[sp.frame_id].copy(), True, cols))
+    return holds
+
+
+def test_follow_com_puts_the_com_on_its_target_with_the_feet_held_and_the_fingers_and_head_still():
+    from planner.motion import _mobility
+    from planner.smoothing import follow_com
+
+    ch = load_character("talos")
+    model = ch.model
+    q0 = ch.q_ref.copy()
+    holds = _feet_holds(ch, q0)
+    c0 = pin.centerOfMass(model, model.createData(), q0).copy()
+    hand = ch.effector("left_hand").frame_id
+    data0 = model.createData()
+    pin.framesForwardKinematics(model, data0, q0)
+    for shift in ([0.004, 0.0, 0.0], [0.0, -0.003, 0.001], [-0.002, 0.002, 0.0]):
+        target = c0 + np.array(shift)
+        q = follow_com(model, model.createData(), q0, target, holds, [hand], _mobility("talos"))
+        data = model.createData()
+        np.testing.assert_allclose(pin.centerOfMass(model, data, q), target, atol=1e-6)
+        pin.framesForwardKinematics(model, data, q)
+        for h in holds:
+            assert np.linalg.norm(pin.log6(data.oMf[h.frame_id].inverse() * h.placement).vector) < 1e-6
+        # the kept hand stays where it was (position), the grippers and the head do not move
+        np.testing.assert_allclose(data.oMf[hand].translation, data0.oMf[hand].translation, atol=1e-6)
+        for name in ("gripper_left_joint", "gripper_right_joint", "head_1_joint", "head_2_joint"):
+            i = model.joints[model.getJointId(name)].idx_q
+            assert q[i] == q0[i], name
+
+
+def test_frames_whose_com_follows_a_smooth_curve_pass_the_independent_force_check():
+    """A standing Talos whose tracked COM jitters by +-1.5 mm about a slow sway (the IK's
+    frame-to-frame error): the finite-difference COM acceleration breaks eq (1) (checked by
+    planner.bench.physics's own force LP); after _follow_com every frame passes."""
+    from planner.bench.physics import check_move
+    from planner.motion import _mobility
+    from planner.smoothing import follow_com, low_pass
+
+    ch = load_character("talos")
+    model = ch.model
+    q0 = ch.q_ref.copy()
+    holds = _feet_holds(ch, q0)
+    mob = _mobility("talos")
+    c0 = pin.centerOfMass(model, model.createData(), q0).copy()
+    n, dt = 60, 0.02
+    t = np.arange(n) * dt
+    sway = c0 + np.outer(np.sin(np.pi * t / t[-1]), [0.0, 0.01, 0.0])
+    jitter = np.outer((-1.0) ** np.arange(n), [0.0015, 0.0, 0.0])
+    jitter[0] = jitter[-1] = 0.0
+    data = model.createData()
+    Q = np.array([follow_com(model, data, q0, c, holds, [], mob) for c in sway + jitter])
+    record = {"motion": {"times": t.tolist(), "q": Q.tolist(), "contacts": [["left_foot", "right_foot"]] * n}}
+    before = check_move(record, "talos")
+    assert not before.valid.all() and before.com_accel > 10.0
+    C = np.array([pin.centerOfMass(model, data, q) for q in Q])
+    targets = sway + low_pass(C - sway, 5.0)
+    S = Q.copy()
+    S[1:-1] = [follow_com(model, data, Q[k], targets[k], holds, [], mob) for k in range(1, n - 1)]
+    after = check_move(dict(record, motion=dict(record["motion"], q=S.tolist())), "talos")
+    assert after.valid.all() and after.com_accel < 1.0, (after.residual.max(), after.com_accel)
