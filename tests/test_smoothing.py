@@ -69,16 +69,23 @@ def _jittered_talos(frames: int = 40):
     return ch, np.array(Q), q_ref
 
 
-def test_smoothed_frames_hold_the_feet_where_they_are_held():
-    ch, Q, q_ref = _jittered_talos()
+def _feet_holds(ch, q):
     model = ch.model
     data = model.createData()
-    pin.framesForwardKinematics(model, data, q_ref)
+    pin.framesForwardKinematics(model, data, q)
     holds = []
     for name in ("left_foot", "right_foot"):
         sp = ch.effector(name)
         cols = tuple(model.joints[model.getJointId(j)].idx_v for j in sp.joints)
         holds.append(Hold(sp.frame_id, data.oMf[sp.frame_id].copy(), True, cols))
+    return holds
+
+
+def test_smoothed_frames_hold_the_feet_where_they_are_held():
+    ch, Q, q_ref = _jittered_talos()
+    model = ch.model
+    data = model.createData()
+    holds = _feet_holds(ch, q_ref)
     S = smooth_frames(model, Q, [holds] * len(Q), 2.0)
     for k in range(1, len(Q) - 1):
         pin.framesForwardKinematics(model, data, S[k])
@@ -90,18 +97,6 @@ def test_smoothed_frames_hold_the_feet_where_they_are_held():
     acc = lambda F: np.abs(np.diff(np.array([pin.difference(model, F[k], F[k + 1])
                                              for k in range(len(F) - 1)]), axis=0))[5:-5][:, arms]
     assert acc(S).max() < 0.05 * acc(Q).max()
-
-
-def _feet_holds(ch, q):
-    model = ch.model
-    data = model.createData()
-    pin.framesForwardKinematics(model, data, q)
-    holds = []
-    for name in ("left_foot", "right_foot"):
-        sp = ch.effector(name)
-        cols = tuple(model.joints[model.getJointId(j)].idx_v for j in sp.joints)
-        holds.append(Hold(sp.frame_id, data.oMf[sp.frame_id].copy(), True, cols))
-    return holds
 
 
 def test_follow_com_puts_the_com_on_its_target_with_the_feet_held_and_the_fingers_and_head_still():
