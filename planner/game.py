@@ -444,12 +444,8 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
         failed.add(draw_key(spin))
         if res.deferred:
             deferred.append((k, spin))
-    for k, spin in deferred if played is None else ():
-        res = turn.attempt(ctx, spin, None, retries=True)
-        attempts[k].update({"result": "moved" if res.ok else res.reason, "candidates": res.candidates})
-        if res.ok:
-            played = (spin, res, k)
-            break
+    if played is None:
+        played = _second_pass(ctx, deferred, attempts)
 
     st["rng"] = _rng_to_json(rng)
     record = {"turn": st["turn"], "player": me, "character": player["character"]}
@@ -485,6 +481,19 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
     if st["status"] == "playing":
         st["to_move"] = 1 - me
     return st, record
+
+
+def _second_pass(ctx, deferred: list, attempts: list):
+    """(spin, result, draw index) of the first deferred draw that its remedies answer, the
+    attempts updated with what each now gave; None when none does (see Two passes)."""
+    from planner import turn
+
+    for k, spin in deferred:
+        res = turn.attempt(ctx, spin, None, retries=True)
+        attempts[k].update({"result": "moved" if res.ok else res.reason, "candidates": res.candidates})
+        if res.ok:
+            return spin, res, k
+    return None
 
 
 def _explicit_draw(st, ch, effector, dot, action):

@@ -13,6 +13,11 @@ mat, timed by a minimum-jerk law (zero velocity and acceleration at lift-off and
 touch-down); the orientation stays that of the start contact during lift-off and that of
 the target during touch-down (flat feet, palms down), and is slerped in between.
 
+A motion that passes its checks is then polished: a temporal filter takes the per-frame
+IK's zigzag (_smooth, planner.smoothing), and the whole-body COM is moved onto its curve
+plus the slow part of its tracking error (_follow_com), each eased off wherever it would
+break a frame or exceed 90 % of a joint's speed limit.
+
 Root collisions (section 7.2): `generate_with_root_adaptation` moves the transition point
 nearest the first root penetration (deeper than 5 cm) along the obstacle normal by the
 penetration depth (plus the clearance the IK keeps), rebuilds the COM curve through a

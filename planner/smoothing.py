@@ -13,6 +13,9 @@ smoothed stays where it is.
 The first and last frames are not changed: a move starts from the previous posture and
 ends on the one the contact planner validated. The filter's effect is blended in over
 two standard deviations from either end.
+
+`follow_com` moves one frame's whole-body COM to a target with its contacts held, for the
+motion's COM polishing (planner.motion._follow_com).
 """
 from __future__ import annotations
 
@@ -172,7 +175,7 @@ def movable_columns(model, frame_ids) -> np.ndarray:
 def follow_com(model, data, q: np.ndarray, com_target: np.ndarray, holds, keep, mobility: np.ndarray,
                iterations: int = 3) -> np.ndarray:
     """q moved so that its whole-body COM is at `com_target`, its `holds` met and the
-    positions of the frames `keep` (limbs in flight near the mat) kept where they are:
+    positions of the frames `keep` (limbs in flight) kept where they are:
     weighted minimum-norm Gauss-Newton steps, joint j moved in proportion to
     `mobility[j]` (0: not at all)."""
     pin.framesForwardKinematics(model, data, q)
