@@ -343,7 +343,6 @@ def plan_targets(ctx: TurnContext, effector: str, colour: str, dot: str | None =
 
 
 def _attempt_place(ctx, spin, dot, timing, t0, retries) -> AttemptResult:
-    ch = ctx.character
     e = spin["effector"]
     tried = []
     gen = plan_targets(ctx, e, spin["colour"], dot, timing, tried)
