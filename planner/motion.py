@@ -16,7 +16,9 @@ the target during touch-down (flat feet, palms down), and is slerped in between.
 A motion that passes its checks is then polished: a temporal filter takes the per-frame
 IK's zigzag (_smooth, planner.smoothing), and the whole-body COM is moved onto its curve
 plus the slow part of its tracking error (_follow_com), each eased off wherever it would
-break a frame or exceed 90 % of a joint's speed limit.
+break a frame or exceed 90 % of a joint's speed limit. Last, where the finite differences of
+the frames still break eq (1) (the zero-moment point off the support), the whole-body COM of
+the frames around them is moved back over it by a small QP (_rebalance, planner.balance).
 
 Root collisions (section 7.2): `generate_with_root_adaptation` moves the transition point
 nearest the first root penetration (deeper than 5 cm) along the obstacle normal by the
@@ -42,8 +44,9 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from .collision import OBSTACLE, OTHER, SELF, CollisionScene, Obstacle, body_displacements
+from . import balance
 from .characters import load_character
+from .collision import OBSTACLE, OTHER, SELF, CollisionScene, Obstacle, body_displacements
 from .contacts import Contact, Phase
 from .ik import FrameIK, IKSettings, contact_error, contact_frame_target, repair_collisions
 from .smoothing import (Hold, clip_joints, eased_off, follow_com, low_pass, movable_columns,
@@ -61,6 +64,9 @@ PENETRATION_TOLERANCE = 1e-4  # m: touching within round-off is not a collision
 # depth below the mat plane is measured on its own and limited to this (m).
 FOOT_PENETRATION_TOLERANCE = 2e-3
 REUSE_DISTANCE = 5e-4        # m: see _frame_figures
+# m, per axis: how far from its curve planner.balance may move a frame's COM (within
+# COM_TOLERANCE in norm, so that a rebalanced motion still tracks its curve)
+BALANCE_TOLERANCE = 0.007
 MAX_REPAIR = 0.01            # rad: largest correction _repaired applies to a smoothed frame
 # Share of the URDF joint speed limits that smoothing may reach (issue 9: at most 90 %);
 # the per-frame IK keeps to its own, lower velocity_share, and the filter's ramps where it
@@ -396,6 +402,7 @@ class _Settings:
     smoothing: float          # s: standard deviation of the temporal filter (0: off)
     com_follow: float         # s: see _follow_com (0: off)
     speed_cap: float          # share of the URDF speed limits the polished frames keep to
+    rebalance: bool           # see _rebalance
     swing_height: float
     clearance: float
     touch_zone: float
@@ -408,7 +415,8 @@ def _motion_settings(ch, request) -> _Settings:
         float(cfg.get("swing_height", 0.08))
     return _Settings(smoothing=float(cfg.get("smoothing", 0.0)),
                      com_follow=float(cfg.get("com_follow", 0.0)),
-                     speed_cap=float(cfg.get("speed_cap", SPEED_CAP)), swing_height=h,
+                     speed_cap=float(cfg.get("speed_cap", SPEED_CAP)),
+                     rebalance=bool(cfg.get("rebalance", True)), swing_height=h,
                      clearance=float(cfg.get("swing_clearance", 0.04)),
                      touch_zone=float(cfg.get("touch_zone", 0.03)),
                      max_height=float(cfg.get("max_swing_height", 0.6)))
@@ -694,6 +702,56 @@ def _follow_com(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R, 
     return Q, raw_figures, _touchdowns(kin, Q, frames)
 
 
+def _supports(frames: _FrameContext, specs) -> list:
+    """planner.balance supports of each frame's held contacts (None: no area)."""
+    out = []
+    for contacts in frames.contacts:
+        if not contacts:
+            out.append(None)
+            continue
+        points = np.vstack([c.points for _, c in contacts])
+        out.append(balance.support_of(points, min(sp.friction for sp, _ in contacts)))
+    return out
+
+
+def _rebalance(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R,
+               speed_cap: float):
+    """Frames Q whose whole-body COM is moved back over the support where the finite
+    differences of the frames break eq (1) (planner.balance), each moved frame's joints
+    carried along the COM Jacobian as in _follow_com. All or nothing: if that breaks a
+    frame, exceeds `speed_cap` or leaves a frame out of balance that was not, the frames
+    are returned as they were. Returns (frames, their figures, touchdowns)."""
+    model = kin.model
+    dt = float(frames.times[1] - frames.times[0])
+    C = np.array([f.com for f in raw_figures])
+    supports = _supports(frames, scene.character.effectors)
+    goal = balance.rebalanced_com(C, dt, supports, R, BALANCE_TOLERANCE)
+    unchanged = (Q, raw_figures, _touchdowns(kin, Q, frames))
+    if goal is None:
+        return unchanged
+    data = model.createData()
+    mobility = _mobility(scene.character.name)
+    specs = scene.character.effectors
+    S = Q.copy()
+    moved = np.flatnonzero(np.any(np.abs(goal - C) > 1e-9, axis=1))
+    for k in moved:
+        S[k] = clip_joints(model, follow_com(model, data, Q[k], goal[k], frames.holds[k],
+                                             _flying(frames, k, specs), mobility))
+    figures = list(raw_figures)
+    for k in moved:
+        figures[k] = _frame_figures(scene, kin, settings.influence, S[k], frames, k, raw_figures[k])
+    if any(_worse(figures[k], raw_figures[k]) for k in moved):
+        return unchanged
+    cap = max(speed_cap, float(_speed_ratios(kin, Q, dt).max()))
+    if _speed_ratios(kin, S, dt).max() > cap + 1e-9:
+        return unchanged
+    before = balance.balance_margins(C, dt, supports) < 0.0
+    after = balance.balance_margins(np.array([f.com for f in figures]), dt, supports) < 0.0
+    if np.any(after & ~before) or after.sum() >= before.sum():
+        return unchanged
+    return S, figures, _touchdowns(kin, S, frames)
+
+
 def _speed_ratios(kin, Q, dt: float) -> np.ndarray:
     """Peak joint speed from each frame to the next, as a share of the URDF limits."""
     V = np.array([pin.difference(kin.model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])
@@ -892,6 +950,11 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, spheres)
         Q, figures, touchdown = _follow_com(scene, kin, ik.settings, Q, figures, frames, R,
                                             opts.com_follow / dt, opts.speed_cap)
+        quality, reason = _assess(tracked, figures, R, touchdown, counts)
+    if not reason and opts.rebalance and len(Q) > 4:
+        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, spheres)
+        Q, figures, touchdown = _rebalance(scene, kin, ik.settings, Q, figures, frames, R,
+                                           opts.speed_cap)
         quality, reason = _assess(tracked, figures, R, touchdown, counts)
     C = np.array([f.com for f in figures])
     switches = []
