@@ -1,5 +1,6 @@
 """The whole-body COM of a tracked motion moved back over its support, where the finite
-differences of its frames break eq (1).
+differences of its frames break eq (1), and smoothed where they accelerate it faster than
+ACCELERATION.
 
 On the flat mat every contact point lies in the plane z = z0 and has the same linearised
 friction cone (4 rays about z: |f_x| + |f_y| <= mu f_z). With zero angular momentum rate
@@ -11,7 +12,8 @@ friction cone (4 rays about z: |f_x| + |f_y| <= mu f_z). With zero angular momen
 Holding each frame's height c_z and vertical acceleration c''_z, both conditions are linear
 in the horizontal COM of the frames (c'' by second differences): moving the COM back
 inside is a small QP over a window of frames around those that break them, the frames
-just outside the window fixed so that the motion stays continuous.
+just outside the window fixed so that the motion stays continuous. The heights are
+smoothed first, by a QP of their own on the vertical accelerations.
 
 Why it is needed: the per-frame IK tracks the 2PAC curve (valid by construction) within
 a centimetre, and a millimetre of tracking error changing over a tenth of a second is a
@@ -32,6 +34,11 @@ GRAVITY = 9.81
 MARGIN = 0.002          # m: the zero-moment point kept this far inside the support
 REACH = 10              # frames moved on either side of a frame out of balance
 SMOOTHNESS = 10.0       # weight of the displacements' second differences (against 1)
+# m/s^2: bound on the whole-body COM's acceleration (issue 9's figure), kept as a box: the
+# vertical axis gets VERTICAL of it, each horizontal axis what keeps the norm within it
+ACCELERATION = 5.0
+VERTICAL = 3.0
+HORIZONTAL = float(np.sqrt((ACCELERATION ** 2 - VERTICAL ** 2) / 2.0))
 
 
 @dataclass(frozen=True)
@@ -111,6 +118,15 @@ def balance_margins(com: np.ndarray, dt: float, supports) -> np.ndarray:
     return out
 
 
+def faults(com: np.ndarray, dt: float, supports) -> np.ndarray:
+    """Frames that break eq (1) or whose COM acceleration exceeds ACCELERATION."""
+    C = np.asarray(com, float)
+    acc = _second_differences(C, dt)
+    if len(C) > 2:
+        acc[0], acc[-1] = acc[1], acc[-2]
+    return (balance_margins(C, dt, supports) < 0.0) | (np.linalg.norm(acc, axis=1) > ACCELERATION + 1e-9)
+
+
 def _windows(bad: np.ndarray, n: int) -> list[tuple[int, int]]:
     """Ranges [a, b] of frames to move: REACH frames around each run of bad frames (runs
     less than 4 frames apart are one), two frames at either end of the motion kept (its
@@ -130,38 +146,89 @@ def _windows(bad: np.ndarray, n: int) -> list[tuple[int, int]]:
 
 
 def rebalanced_com(com: np.ndarray, dt: float, supports, reference: np.ndarray,
-                   tolerance: float) -> np.ndarray | None:
-    """COM per frame (n, 3) with the horizontal position of the frames around those out of
-    balance moved (least squares, smoothly) so that every frame of those windows keeps its
-    zero-moment point MARGIN inside its support, each moved frame within `tolerance` (m,
-    per axis) of its `reference` (the COM curve). A window whose QP has no solution (a
-    frame of it on a single point or a segment, or the support too far from the curve)
-    keeps its frames (a COM snapping up or down: heights are held). None when nothing
-    moved."""
+                   tolerance: float, height_tolerance: float) -> np.ndarray | None:
+    """COM per frame (n, 3) moved (least squares, smoothly) around the frames out of
+    balance or accelerating faster than ACCELERATION, so that every frame of those windows
+    keeps its zero-moment point MARGIN inside its support and its acceleration within the
+    bound, each moved frame within `tolerance` (m, per horizontal axis) and
+    `height_tolerance` (m) of its `reference` (the COM curve), or no farther than it was.
+
+    The heights first (a QP on the vertical accelerations alone), then the horizontal
+    positions with those heights held; without the acceleration bound when that has no
+    solution. A window where even balance alone cannot be restored (a frame of it on a
+    single point or a segment, the support too far from the curve) keeps its frames.
+    None when nothing moved."""
     C = np.asarray(com, float)
-    bad = balance_margins(C, dt, supports) < MARGIN
+    acc = _second_differences(C, dt)
+    bad = (balance_margins(C, dt, supports) < MARGIN) | (np.linalg.norm(acc, axis=1) > ACCELERATION)
+    bad[[0, -1]] = False          # their accelerations are their neighbours'
     R = np.asarray(reference, float)
     out, moved = C.copy(), False
     for group in _overlapping(_windows(bad, len(C))):
         merged = (group[0][0], max(w[1] for w in group))
         # the group at once; if that fails (a frame of it cannot be rebalanced), each of
         # its windows alone, on the frames as the ones before left them
-        if _moved(out, dt, supports, R, tolerance, merged):
+        if _moved(out, dt, supports, R, (tolerance, height_tolerance), merged):
             moved = True
         elif len(group) > 1:
             for window in group:
-                moved |= _moved(out, dt, supports, R, tolerance, window)
+                moved |= _moved(out, dt, supports, R, (tolerance, height_tolerance), window)
     return out if moved else None
 
 
-def _moved(out, dt, supports, R, tolerance, window) -> bool:
-    """Frames of `window` in `out` rebalanced in place (see _window_qp); whether they were."""
+def _moved(out, dt, supports, R, tolerances, window) -> bool:
+    """Frames of `window` in `out` rebalanced in place (see rebalanced_com); whether they
+    were."""
     a, b = window
-    d = _window_qp(out, dt, supports, R, tolerance, a, b)
+    trial = out.copy()
+    dz = _vertical_qp(trial, dt, R, tolerances[1], a, b)
+    if dz is not None:
+        trial[a:b + 1, 2] += dz
+    d = _window_qp(trial, dt, supports, R, tolerances[0], a, b, HORIZONTAL)
+    if d is None:
+        trial = out.copy()
+        d = _window_qp(trial, dt, supports, R, tolerances[0], a, b, None)
     if d is None:
         return False
-    out[a:b + 1, :2] += d
+    trial[a:b + 1, :2] += d
+    out[:] = trial
     return True
+
+
+def _differences(a: int, b: int):
+    """(frames a-1 .. b+1, D2, E): the second differences of displacements of frames
+    a..b at those frames, and the displacement of each of those frames itself."""
+    m = b - a + 1
+    frames = range(a - 1, b + 2)          # every frame whose acceleration a move changes
+    D2 = np.zeros((len(frames), m))
+    E = np.zeros((len(frames), m))
+    for i, k in enumerate(frames):
+        for j, w in ((k - 1, 1.0), (k, -2.0), (k + 1, 1.0)):
+            if a <= j <= b:
+                D2[i, j - a] = w
+        if a <= k <= b:
+            E[i, k - a] = 1.0
+    return frames, D2, E
+
+
+def _box(gap: np.ndarray, tolerance: float):
+    """Bounds on displacements that end within `tolerance` of the curve, or no farther."""
+    return np.minimum(gap - tolerance, 0.0), np.maximum(gap + tolerance, 0.0)
+
+
+def _vertical_qp(C, dt, R, tolerance, a, b):
+    """Vertical displacements (m) of frames a..b bringing their vertical accelerations
+    within VERTICAL; None when they already are, or cannot be."""
+    frames, D2, _ = _differences(a, b)
+    acc = _second_differences(C, dt)[list(frames), 2]
+    if np.all(np.abs(acc) <= VERTICAL):
+        return None
+    G = np.vstack([D2, -D2]) / dt ** 2
+    u = np.concatenate([VERTICAL - acc, VERTICAL + acc])
+    m = b - a + 1
+    lb, ub = _box(R[a:b + 1, 2] - C[a:b + 1, 2], tolerance)
+    res = solve_qp(np.eye(m) + SMOOTHNESS * D2.T @ D2, np.zeros(m), G, u, None, None, lb, ub)
+    return np.asarray(res.x, float) if res.ok else None
 
 
 def _overlapping(windows: list[tuple[int, int]]) -> list[list[tuple[int, int]]]:
@@ -175,19 +242,11 @@ def _overlapping(windows: list[tuple[int, int]]) -> list[list[tuple[int, int]]]:
     return groups
 
 
-def _window_qp(C, dt, supports, R, tolerance, a, b):
-    """Horizontal displacements (m, 2) of frames a..b, or None (see rebalanced_com)."""
+def _window_qp(C, dt, supports, R, tolerance, a, b, acc_max):
+    """Horizontal displacements (m, 2) of frames a..b, or None (see rebalanced_com);
+    `acc_max` (m/s^2, None: none) bounds each horizontal axis's acceleration."""
     m = b - a + 1
-    frames = range(a - 1, b + 2)          # every frame whose acceleration a move changes
-    D2 = np.zeros((len(frames), m))       # second differences of the displacements
-    for i, k in enumerate(frames):
-        for j, w in ((k - 1, 1.0), (k, -2.0), (k + 1, 1.0)):
-            if a <= j <= b:
-                D2[i, j - a] = w
-    E = np.zeros((len(frames), m))        # the displacement of each frame itself
-    for i, k in enumerate(frames):
-        if a <= k <= b:
-            E[i, k - a] = 1.0
+    frames, D2, E = _differences(a, b)
     acc = _second_differences(C, dt)
     rows, rhs = [], []
     for i, k in enumerate(frames):
@@ -202,18 +261,21 @@ def _window_qp(C, dt, supports, R, tolerance, a, b):
         Z = E[i] - h * D2[i] / dt ** 2              # zmp displacement per displacement
         rows.append(np.hstack([s.A[:, :1] * Z, s.A[:, 1:] * Z]))
         rhs.append(s.b - MARGIN - s.A @ zmp0)
+        A2 = D2[i] / dt ** 2
         for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-            A2 = D2[i] / dt ** 2
             rows.append(np.hstack([sx * A2, sy * A2])[None, :])
             # the margin of balance_margins' friction slack (scaled by h there)
             rhs.append(np.array([s.mu * lift - MARGIN / h - sx * acc[k, 0] - sy * acc[k, 1]]))
+        if acc_max is not None:
+            zero = np.zeros(m)
+            for axis, row in ((0, np.hstack([A2, zero])), (1, np.hstack([zero, A2]))):
+                rows.append(np.vstack([row, -row]))
+                rhs.append(np.array([acc_max - acc[k, axis], acc_max + acc[k, axis]]))
     G = np.vstack(rows)
     u = np.concatenate(rhs)
     Hq = np.eye(m) + SMOOTHNESS * D2.T @ D2
     H = np.block([[Hq, np.zeros((m, m))], [np.zeros((m, m)), Hq]])
-    gap = (R[a:b + 1, :2] - C[a:b + 1, :2]).T.ravel()        # x of every frame, then y
-    lb = np.minimum(gap - tolerance, 0.0)
-    ub = np.maximum(gap + tolerance, 0.0)
+    lb, ub = _box((R[a:b + 1, :2] - C[a:b + 1, :2]).T.ravel(), tolerance)   # x, then y
     res = solve_qp(H, np.zeros(2 * m), G, u, None, None, lb, ub)
     if not res.ok:
         return None

@@ -79,6 +79,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 
 import numpy as np
 
@@ -141,7 +142,7 @@ class MoveInfeasible(GameInputError):
                                            "game is unchanged: choose again or spin")
 
 
-# Planner reasons -> what a player reads; first match wins (the planner's words stay in the
+# Planner reasons (regular expressions) -> what a player reads; first match wins (the planner's words stay in the
 # record's "planner_reason" and in the attempts).
 _PLAIN = (
     ("no free dot of that colour", "every dot of that colour is taken or blocked"),
@@ -158,7 +159,8 @@ _PLAIN = (
     ("clear of the mat", "the limb cannot lift clear of the mat"),
     ("no static support without it", "the other limbs cannot hold the body without it"),
     ("collides with an obstacle", "the body would touch the mat"),
-    ("mat", "the body would touch the mat"),
+    ("no com trajectory", "no balanced path for the body within the limbs' reach"),
+    (r"\bmat\b", "the body would touch the mat"),      # not the "mat" of "kinematic"
     ("collision", "the body would collide"),
     ("cannot reach its contact", "the limb cannot reach that dot"),
     ("off target", "the limb cannot reach that dot"),
@@ -180,7 +182,7 @@ def plain_reason(reason: str | None) -> str:
     """A planner's reason for a failed draw in a player's words."""
     low = (reason or "").lower()
     for key, words in _PLAIN:
-        if key in low:
+        if re.search(key, low):
             return words
     return "no way was found to move the body there"
 

@@ -67,6 +67,7 @@ REUSE_DISTANCE = 5e-4        # m: see _frame_figures
 # m, per axis: how far from its curve planner.balance may move a frame's COM (within
 # COM_TOLERANCE in norm, so that a rebalanced motion still tracks its curve)
 BALANCE_TOLERANCE = 0.007
+BALANCE_HEIGHT_TOLERANCE = 0.02   # m: the same for its height (within COM_HEIGHT_TOLERANCE)
 MAX_REPAIR = 0.01            # rad: largest correction _repaired applies to a smoothed frame
 # Share of the URDF joint speed limits that smoothing may reach (issue 9: at most 90 %);
 # the per-frame IK keeps to its own, lower velocity_share, and the filter's ramps where it
@@ -702,7 +703,7 @@ def _follow_com(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R, 
     return Q, raw_figures, _touchdowns(kin, Q, frames)
 
 
-def _supports(frames: _FrameContext, specs) -> list:
+def _supports(frames: _FrameContext) -> list:
     """planner.balance supports of each frame's held contacts (None: no area)."""
     out = []
     for contacts in frames.contacts:
@@ -717,39 +718,52 @@ def _supports(frames: _FrameContext, specs) -> list:
 def _rebalance(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R,
                speed_cap: float):
     """Frames Q whose whole-body COM is moved back over the support where the finite
-    differences of the frames break eq (1) (planner.balance), each moved frame's joints
-    carried along the COM Jacobian as in _follow_com. All or nothing: if that breaks a
-    frame, exceeds `speed_cap` or leaves a frame out of balance that was not, the frames
-    are returned as they were. Returns (frames, their figures, touchdowns)."""
-    model = kin.model
+    differences of the frames break eq (1), and smoothed where they accelerate it beyond
+    planner.balance.ACCELERATION (planner.balance), each moved frame's joints carried
+    along the COM Jacobian as in _follow_com. Each stretch of moved frames is kept only if
+    it breaks no frame, keeps to `speed_cap` and leaves fewer frames at fault and none
+    that was not (else it keeps the frames it had). Returns (frames, their figures,
+    touchdowns)."""
     dt = float(frames.times[1] - frames.times[0])
     C = np.array([f.com for f in raw_figures])
-    supports = _supports(frames, scene.character.effectors)
-    goal = balance.rebalanced_com(C, dt, supports, R, BALANCE_TOLERANCE)
-    unchanged = (Q, raw_figures, _touchdowns(kin, Q, frames))
+    supports = _supports(frames)
+    goal = balance.rebalanced_com(C, dt, supports, R, BALANCE_TOLERANCE, BALANCE_HEIGHT_TOLERANCE)
     if goal is None:
-        return unchanged
+        return Q, raw_figures, _touchdowns(kin, Q, frames)
+    cap = max(speed_cap, float(_speed_ratios(kin, Q, dt).max()))
+    S, figures = Q.copy(), list(raw_figures)
+    moved = np.flatnonzero(np.any(np.abs(goal - C) > 1e-9, axis=1))
+    for stretch in np.split(moved, np.flatnonzero(np.diff(moved) > 1) + 1):
+        trial = _moved_stretch(scene, kin, settings, S, figures, frames, goal, stretch)
+        if trial is None:
+            continue
+        T, figs = trial
+        lo, hi = max(stretch[0] - 1, 0), min(stretch[-1] + 2, len(Q))
+        if _speed_ratios(kin, T[lo:hi], dt).max() > cap + 1e-9:
+            continue
+        before = balance.faults(np.array([f.com for f in figures]), dt, supports)
+        after = balance.faults(np.array([f.com for f in figs]), dt, supports)
+        if np.any(after & ~before) or after.sum() >= before.sum():
+            continue
+        S, figures = T, figs
+    return S, figures, _touchdowns(kin, S, frames)
+
+
+def _moved_stretch(scene, kin, settings, S, figures, frames: _FrameContext, goal, stretch):
+    """(frames, figures) with the frames of `stretch` moved so that their COM is at `goal`,
+    or None when that breaks one of them (a collision, a drifting contact, a sunk foot)."""
+    model = kin.model
     data = model.createData()
     mobility = _mobility(scene.character.name)
     specs = scene.character.effectors
-    S = Q.copy()
-    moved = np.flatnonzero(np.any(np.abs(goal - C) > 1e-9, axis=1))
-    for k in moved:
-        S[k] = clip_joints(model, follow_com(model, data, Q[k], goal[k], frames.holds[k],
+    T, figs = S.copy(), list(figures)
+    for k in stretch:
+        T[k] = clip_joints(model, follow_com(model, data, S[k], goal[k], frames.holds[k],
                                              _flying(frames, k, specs), mobility))
-    figures = list(raw_figures)
-    for k in moved:
-        figures[k] = _frame_figures(scene, kin, settings.influence, S[k], frames, k, raw_figures[k])
-    if any(_worse(figures[k], raw_figures[k]) for k in moved):
-        return unchanged
-    cap = max(speed_cap, float(_speed_ratios(kin, Q, dt).max()))
-    if _speed_ratios(kin, S, dt).max() > cap + 1e-9:
-        return unchanged
-    before = balance.balance_margins(C, dt, supports) < 0.0
-    after = balance.balance_margins(np.array([f.com for f in figures]), dt, supports) < 0.0
-    if np.any(after & ~before) or after.sum() >= before.sum():
-        return unchanged
-    return S, figures, _touchdowns(kin, S, frames)
+        figs[k] = _frame_figures(scene, kin, settings.influence, T[k], frames, k, figures[k])
+        if _worse(figs[k], figures[k]):
+            return None
+    return T, figs
 
 
 def _speed_ratios(kin, Q, dt: float) -> np.ndarray:

@@ -621,13 +621,12 @@ def _move(ctx, phases, q_now, q_goal, effector, timing, key=None, retries=True) 
 
 # Acceptance of the whole-body motion's physics (eq (1) on its own frames): no frame whose
 # COM is outside the static region of its contacts (beyond round-off and the IK's COM
-# tracking), and at most this share of frames whose acceleration alone breaks eq (1)
-# (finite differences of a 50 Hz IK posture; the COM curve itself is checked exact).
-# Measured: a free Talos hand's landing has 4 to 8 such frames of 116 depending on
-# round-off (COM accelerations of 4-8 m/s^2 from the IK while the hand nears the mat); at
-# 5 % that move was played or rejected by the last digits of a collision distance.
+# tracking), and no frame whose acceleration breaks eq (1). The motion's last polishing
+# pass (planner.motion._rebalance) repairs the frames it can; a move keeping one it could
+# not is not played. Measured on the bench's Talos-HyQ games (seeds 0-5 x 30 turns) against
+# allowing a tenth of the frames: moves with every frame valid 99.4 -> 100 %, peak COM
+# acceleration 23.7 -> 4.7 m/s^2 (a touch-down that snapped), spins 41.4 -> 40.9 %.
 MAX_OUTSIDE = 1e-3            # m
-MAX_INVALID_SHARE = 0.1
 
 
 def _balance_fault(frames, fs) -> str | None:
@@ -637,7 +636,7 @@ def _balance_fault(frames, fs) -> str | None:
         where = "while the limb is in the air" if frames.swing[k] else "with every contact held"
         return (f"the body's COM leaves its support by {1000 * fs['worst_outside']:.0f} mm "
                 f"{where} (t = {frames.times[k]:.2f} s)")
-    if 1.0 - fs["frames_valid"] > MAX_INVALID_SHARE:
+    if fs["invalid_frames"]:
         return (f"the motion is out of dynamic balance on {fs['invalid_frames']} frames "
                 f"(worst at t = {fs['worst_time']:.2f} s)")
     return None

@@ -59,7 +59,7 @@ def test_a_wobbling_com_is_moved_back_over_its_sole_on_every_frame():
     supports = [balance.support_of(SOLE, MU)] * len(C)
     acc = _accelerations(C)
     assert not all(_lp_valid(SOLE, c, a) for c, a in zip(C, acc))      # the case is real
-    out = balance.rebalanced_com(C, DT, supports, R, 0.007)
+    out = balance.rebalanced_com(C, DT, supports, R, 0.007, 0.02)
     assert out is not None
     acc = _accelerations(out)
     assert all(_lp_valid(SOLE, c, a) for c, a in zip(out, acc))
@@ -71,17 +71,33 @@ def test_a_wobbling_com_is_moved_back_over_its_sole_on_every_frame():
 
 def test_a_com_already_in_balance_is_left_alone():
     C, R = _wobble(amplitude=0.001)
-    assert balance.rebalanced_com(C, DT, [balance.support_of(SOLE, MU)] * len(C), R, 0.007) is None
+    assert balance.rebalanced_com(C, DT, [balance.support_of(SOLE, MU)] * len(C), R, 0.007, 0.02) is None
 
 
-def test_a_window_that_cannot_be_rebalanced_keeps_its_frames():
-    # the COM snaps down by 2 cm in one frame: a vertical acceleration beyond g, which no
-    # horizontal move undoes (heights are held)
+def test_a_com_snapping_down_is_smoothed_within_its_height_tolerance():
+    # the COM drops 2 cm in one frame: a vertical acceleration beyond g
     C, R = _wobble(amplitude=0.001)
     C[40:, 2] -= 0.02
     supports = [balance.support_of(SOLE, MU)] * len(C)
-    assert (balance.balance_margins(C, DT, supports) < 0.0).any()
-    assert balance.rebalanced_com(C, DT, supports, R, 0.007) is None
+    assert not all(_lp_valid(SOLE, c, a) for c, a in zip(C, _accelerations(C)))
+    out = balance.rebalanced_com(C, DT, supports, R, 0.007, 0.02)
+    assert out is not None
+    acc = _accelerations(out)
+    assert all(_lp_valid(SOLE, c, a) for c, a in zip(out, acc))
+    assert np.linalg.norm(acc, axis=1).max() <= balance.ACCELERATION + 1e-6
+    assert np.all(np.abs(out - R)[:, 2] <= np.maximum(np.abs(C - R)[:, 2], 0.02) + 1e-9)
+
+
+def test_a_window_that_cannot_be_rebalanced_keeps_its_frames():
+    # the wobble, with the sole replaced by a segment (no area) on the frames around it
+    C, R = _wobble()
+    supports = [balance.support_of(SOLE, MU)] * len(C)
+    bad = np.flatnonzero(balance.balance_margins(C, DT, supports) < 0.0)
+    for k in range(bad[0] - 1, bad[0] + 2):
+        supports[k] = None
+    out = balance.rebalanced_com(C, DT, supports, R, 0.007, 0.02)
+    if out is not None:      # the other windows may move: not the one around the segment
+        np.testing.assert_array_equal(out[bad[0] - 12:bad[0] + 12], C[bad[0] - 12:bad[0] + 12])
 
 
 def test_a_com_shaken_faster_than_friction_allows_is_calmed_within_its_tolerance():
@@ -96,7 +112,7 @@ def test_a_com_shaken_faster_than_friction_allows_is_calmed_within_its_tolerance
     supports = [balance.support_of(square, MU)] * n
     acc = _accelerations(C)
     assert not all(_lp_valid(square, c, a) for c, a in zip(C, acc))
-    out = balance.rebalanced_com(C, DT, supports, R, 0.007)
+    out = balance.rebalanced_com(C, DT, supports, R, 0.007, 0.02)
     assert out is not None
     assert all(_lp_valid(square, c, a) for c, a in zip(out, _accelerations(out)))
     # a frame farther than the tolerance from its curve (the shaking) moves no farther

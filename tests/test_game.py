@@ -625,6 +625,9 @@ def test_planner_reasons_read_as_player_words():
         "arm_left_4_link_0 collides with the other character (base_link, -2.0 mm)": "the body would touch the other player",
         "COM tracking error 2.3 cm (tracking stopped at 2.54 s of 6.61 s)": "the body cannot follow a balanced path there",
         "lifted effector only 41 mm clear of the mat": "the limb cannot lift clear of the mat",
+        "no COM trajectory: 2PAC control point outside the window's kinematic polytope":
+            "no balanced path for the body within the limbs' reach",
+        "a foot sphere sinks 2.5 mm into the mat": "the body would touch the mat",
     }
     for planner, words in cases.items():
         assert game.plain_reason(planner) == words

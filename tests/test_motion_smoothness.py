@@ -65,13 +65,8 @@ def test_played_com_accelerations_stay_under_5_m_s2_for_the_quadrupeds():
     assert worst <= COM_ACCEL, worst
 
 
-# Not met on the seeded Talos-HyQ game since Talos's IK keeps 3.5 mm instead of 5 mm between
-# its bodies (more spins answered, more moves fully valid over the bench's games): a right
-# foot lags its swing curve by millimetres and the contact closes the gap in one frame at
-# touch-down, 23.7 m/s^2 of COM acceleration on two frames. Holding landing feet on their
-# curves in the polishing passes removed it there but cost moves fully valid over the
-# bench's games (92.9 -> 85.6 %).
-@TARGET
+# The touch-down of a right foot that lagged its swing curve snapped the COM (23.7 m/s^2 on
+# two frames) until moves with a frame out of dynamic balance were no longer played.
 def test_played_com_accelerations_stay_under_5_m_s2_for_talos_too():
     worst = max(c.com_accel for _, c in _checked(("talos", "hyq"), 1))
     assert worst <= COM_ACCEL, worst
