@@ -129,25 +129,29 @@ def start_player(ch, index: int, heading: float, mat: dict, opts: dict, taken: s
 # target posture
 
 
-def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=None, hold=None):
+def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=None, hold=None,
+                   max_iter=POSTURE_ITERATIONS, region=None):
     """Whole-body posture for `phase` with a static COM; (ok, q, reason).
 
     The COM is constrained to the static, reachable region of the phase (a margin inside
     it), not to a point: the IK picks its height.  The IK runs to its iteration limit
     without a wall-clock budget, so that the same game replays identically on any machine.
+    `max_iter` and `region` (a COM region given instead of the phase's) are for the
+    offline search of planner.exhaustive; the game leaves them at their defaults.
     """
     from planner import ik
     from planner.equilibrium import static_margin
 
-    K = phase_polytope(ch.name, phase)
-    region = cplan.com_region(phase, K, ch.mass, hold=hold) if hold is not None else None
     if region is None:
-        region = cplan.com_region(phase, K, ch.mass)
+        K = phase_polytope(ch.name, phase)
+        region = cplan.com_region(phase, K, ch.mass, hold=hold) if hold is not None else None
+        if region is None:
+            region = cplan.com_region(phase, K, ch.mass)
     if region is None:
         return False, None, "no static COM within reach"
     res = ik.solve_posture(ch.name, np.asarray(q_init, float), phase, com_polytope=region,
                            obstacles=mat_obstacles(mat), other=other_pair, lift=lift,
-                           max_iter=POSTURE_ITERATIONS, time_budget=math.inf, scene=scene)
+                           max_iter=max_iter, time_budget=math.inf, scene=scene)
     if not res.ok:
         return False, None, res.reason or "no whole-body posture"
     q = np.asarray(res.q, float)
@@ -266,13 +270,11 @@ def attempt(ctx: TurnContext, spin: dict, dot: str | None = None,
     return _attempt_place(ctx, spin, dot, timing, t0, retries)
 
 
-def _candidates(ctx: TurnContext, effector: str, colour: str, dot: str | None):
+def excluded_dots(ctx: TurnContext, effector: str, dots: list[dict]) -> dict[str, str]:
+    """dot id -> why the rules forbid it to `effector`: occupied (the limb itself there
+    included) or blocked by the other player."""
     from planner.game import occupied_dots
 
-    ch = ctx.character
-    dots = matlib.dots_of_colour(ctx.mat, colour)
-    if dot is not None:
-        dots = [d for d in dots if d["id"] == dot]
     occ = occupied_dots(ctx.state)
     excluded = {}
     for d in dots:
@@ -284,6 +286,15 @@ def _candidates(ctx: TurnContext, effector: str, colour: str, dot: str | None):
                 excluded[d["id"]] = "occupied by " + ("its own " if who == ctx.me else "the other player's ") + e
         elif ctx.blocked(d["id"]):
             excluded[d["id"]] = "blocked by the other player"
+    return excluded
+
+
+def _candidates(ctx: TurnContext, effector: str, colour: str, dot: str | None):
+    ch = ctx.character
+    dots = matlib.dots_of_colour(ctx.mat, colour)
+    if dot is not None:
+        dots = [d for d in dots if d["id"] == dot]
+    excluded = excluded_dots(ctx, effector, dots)
     data = _fk(ch, ctx.player["q"])
     start = data.oMf[ch.effector(effector).frame_id].translation.copy()
     return cplan.rank_candidates(ch, ctx.player["placements"], ctx.heading, ctx.player["q"][:2],

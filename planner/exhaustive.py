@@ -1,0 +1,288 @@
+"""An offline, exhaustive planner for one draw: is the draw possible at all?
+
+The game's planner (planner.turn) answers a draw within a bounded effort: the dots of the
+colour that the reachability LPs accept, at most `max_candidates` of them, one contact
+position per dot, one posture seed, POSTURE_ITERATIONS Gauss-Newton iterations.  When it
+fails, the draw may be impossible or the planner may have missed it.  `solve_exhaustively`
+separates the two cases by searching much harder under the same rules:
+
+- every dot of the colour that the rules allow (occupied and blocked dots are excluded
+  exactly as the game excludes them, turn.excluded_dots), those the LPs reject included;
+- several contact positions on each dot: the game's point (nearest the limb's home), the
+  centre, and POSITIONS_ON_CIRCLE points on the circle the contact may sit on;
+- several deterministic posture seeds (see _seeds) and ITERATIONS iterations of the
+  game's own posture search (turn._solve_posture, with its acceptance checks); where the
+  kinematic polytopes see no static COM within reach (they are approximations), the COM
+  region is the static one alone, and the whole-body IK decides reachability;
+- for each posture found, the game's motion stage with every remedy (turn._move with
+  retries), whose acceptance is the game's.
+
+The first move that passes makes the draw solvable.  Unsolvable draws come with the
+furthest stage any try reached (see STAGES), which is what the bench groups.  The search
+is bounded only by these counts, never by a clock, so it is deterministic.  A draw the
+exhaustive planner cannot solve is "impossible" only up to this search: a sound bound
+(limb lengths) proves some dots out of reach, the others were searched hard, not proven.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import math
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from planner import contact_planner as cplan
+from planner import mat as matlib
+from planner import turn
+from planner.polytopes import Polytope
+
+ITERATIONS = 150            # Gauss-Newton iterations per posture (the game: 25)
+POSITIONS_ON_CIRCLE = 4     # contact positions on the dot's play circle, besides home and centre
+PERTURBATIONS = 2           # randomly perturbed posture seeds per position
+PERTURBATION_RAD = 0.15     # std of the joint perturbation (rad)
+SAME_POSTURE = 1e-3         # max |dq| under which two goal postures are one (motion tried once)
+REACH_SLACK = 0.05          # m added to the limb-length bound (foot spheres, round-off)
+
+# Stages of a try, in the order a draw gets through them; an unsolvable draw's reason
+# starts with the furthest one reached.
+STAGES = ("rules", "out of reach", "no static COM", "no posture", "no motion")
+
+
+@dataclass(frozen=True)
+class ExhaustiveResult:
+    solvable: bool
+    dot: str | None          # the dot of the move found (None for a lift or no move)
+    reason: str | None       # for an unsolvable draw: "<stage>: <detail>" (see STAGES)
+    tries: tuple = ()        # (dot, "position/seed" or "-", result) of every try, in order
+
+
+def solve_exhaustively(state: dict, spin: dict) -> ExhaustiveResult:
+    """Search hard for a move answering `spin` (a draw: effector, colour, action) for the
+    player to move in `state`.  `state` is not changed."""
+    ctx = turn.TurnContext.build(copy.deepcopy(state), state["to_move"])
+    if spin["action"] == "lift":
+        return _solve_lift(ctx, spin)
+    return _solve_place(ctx, spin)
+
+
+# ---------------------------------------------------------------------------
+# placing an effector on a dot
+
+
+def _solve_place(ctx, spin) -> ExhaustiveResult:
+    ch, e = ctx.character, spin["effector"]
+    dots = matlib.dots_of_colour(ctx.mat, spin["colour"])
+    excluded = turn.excluded_dots(ctx, e, dots)
+    tries = [(d, "-", why) for d, why in excluded.items()]
+    allowed = [d for d in dots if d["id"] not in excluded]
+    current = ctx.phase()
+    swing = current.without(e) if e in current.effectors else current
+    if not allowed or not len(swing):
+        why = "every dot of the colour is taken or blocked" if not allowed else "no contact left to stand on"
+        return ExhaustiveResult(False, None, f"rules: {why}", tuple(tries))
+    q_now = np.asarray(ctx.player["q"], float)
+    start = turn._fk(ch, q_now).oMf[ch.effector(e).frame_id].translation
+    allowed.sort(key=lambda d: (float(np.linalg.norm(np.asarray(d["position"])[:2] - start[:2])), d["id"]))
+    rng = np.random.default_rng(_draw_seed(ctx.state, spin))
+    perturbations = [rng.normal(0.0, PERTURBATION_RAD, ch.model.nq - 7) for _ in range(PERTURBATIONS)]
+    best = (0, "")   # furthest stage reached, its detail
+    for d in allowed:
+        far = _out_of_reach(ch, e, swing, d["position"], ctx.mat["dot_radius"])
+        if far is not None:
+            tries.append((d["id"], "-", far))
+            best = _further(best, 1, f"{d['id']} {far}")
+            continue
+        for pos_name, pos in _positions(ctx, e, d):
+            found, stage, detail = _try_position(ctx, e, d["id"], pos_name, pos, current, swing,
+                                                 perturbations, tries)
+            if found:
+                return ExhaustiveResult(True, d["id"], None, tuple(tries))
+            best = _further(best, stage, f"{d['id']}: {detail}")
+    return ExhaustiveResult(False, None, f"{STAGES[best[0]]}: {best[1]}", tuple(tries))
+
+
+def _try_position(ctx, e, dot, pos_name, pos, current, swing, perturbations, tries):
+    """(found, furthest stage, its detail) of the tries of one contact position."""
+    ch = ctx.character
+    yaw = cplan.contact_yaw(ch, e, pos, ctx.player["q"][:2], ctx.heading)
+    target = swing.with_contact(cplan.contact_at(ch, e, pos, yaw, ctx.heading))
+    hold = current if swing is current else None
+    region = _com_region(ch, target, hold)
+    if region is None:
+        tries.append((dot, pos_name, "no static COM on the new stance"))
+        return False, 2, "no static COM on the new stance"
+    phases = [current, swing, target] if swing is not current else [current, target]
+    stage, detail = 3, ""
+    goals = []
+    for seed_name, q_seed in _seeds(ctx, e, current, target, perturbations):
+        ok, q_goal, why = turn._solve_posture(ch, q_seed, target, ctx.mat, ctx.options, ctx.other_pair,
+                                              scene=ctx.scene, max_iter=ITERATIONS, region=region)
+        name = f"{pos_name}/{seed_name}"
+        if not ok:
+            tries.append((dot, name, why))
+            detail = detail or why
+            continue
+        if any(np.max(np.abs(q_goal - g)) < SAME_POSTURE for g in goals):
+            tries.append((dot, name, "same posture as an earlier seed"))
+            continue
+        goals.append(q_goal)
+        move = _motion(ctx, phases, q_goal, e)
+        tries.append((dot, name, "moved" if move.ok else move.reason))
+        if move.ok:
+            return True, 4, None
+        if stage < 4:
+            stage, detail = 4, move.reason
+    return False, stage, detail
+
+
+def _further(best, stage, detail):
+    """The furthest (stage, detail) so far; on a tie the first (the nearest dot's)."""
+    return (stage, detail) if stage > best[0] else best
+
+
+def _com_region(ch, target, hold):
+    """The COM region of the target posture: the game's (static and within the kinematic
+    polytopes, on the stance alone when a free limb lands) when it is not empty, else the
+    static one alone -- the polytopes are sampled approximations, so the whole-body IK,
+    not them, decides what is out of reach here.  None when no COM is static."""
+    from planner.kinematics import phase_polytope
+
+    for K in (phase_polytope(ch.name, target), _WHOLE_SPACE):
+        for h in ((hold, None) if hold is not None else (None,)):
+            region = cplan.com_region(target, K, ch.mass, hold=h)
+            if region is not None:
+                return region
+    return None
+
+
+_WHOLE_SPACE = Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.full(6, 100.0))
+
+
+def _positions(ctx, e, dot):
+    """(name, point) of the contact positions tried on a dot: the game's, the centre, and
+    points of the circle the contact frame may sit on (turn.play_radius), 5 mm apart at least."""
+    ch = ctx.character
+    centre = np.asarray(dot["position"], float)
+    play = cplan.play_radius(ch, e, ctx.mat["dot_radius"])
+    home = cplan.home_position(ch, e, ctx.player["q"][:2], ctx.heading)
+    out = [("home", cplan.placement_on_dot(centre, play, home)), ("centre", np.array([centre[0], centre[1], 0.0]))]
+    for k in range(POSITIONS_ON_CIRCLE):
+        a = ctx.heading + 2.0 * math.pi * k / POSITIONS_ON_CIRCLE
+        out.append((f"circle{k}", np.array([centre[0] + play * math.cos(a), centre[1] + play * math.sin(a), 0.0])))
+    kept = []
+    for name, p in out:
+        if all(np.linalg.norm(p - q) > 5e-3 for _, q in kept):
+            kept.append((name, p))
+    return kept
+
+
+# ---------------------------------------------------------------------------
+# lifting an effector
+
+
+def _solve_lift(ctx, spin) -> ExhaustiveResult:
+    """The game's lift (the posture with the limb clear of the mat, then the motion), with
+    more seeds and iterations.  The rule comes first: a lift needs static support without
+    the limb (TurnContext.liftable)."""
+    ch, e = ctx.character, spin["effector"]
+    if ctx.player["contacts"].get(e) is None:
+        return ExhaustiveResult(False, None, f"rules: {e} is not on the mat")
+    if e not in ctx.liftable():
+        return ExhaustiveResult(False, None, "rules: no static support without it")
+    current = ctx.phase()
+    rest = current.without(e)
+    rng = np.random.default_rng(_draw_seed(ctx.state, spin))
+    perturbations = [rng.normal(0.0, PERTURBATION_RAD, ch.model.nq - 7) for _ in range(PERTURBATIONS)]
+    tries, stage, detail = [], 3, ""
+    for seed_name, q_seed in _seeds(ctx, e, current, rest, perturbations):
+        ok, q_goal, why = turn._solve_posture(ch, q_seed, rest, ctx.mat, ctx.options, ctx.other_pair,
+                                              lift=e, scene=ctx.scene, max_iter=ITERATIONS)
+        if not ok:
+            tries.append((None, seed_name, why))
+            detail = detail or why
+            continue
+        move = _motion(ctx, [current, rest], q_goal, e)
+        tries.append((None, seed_name, "moved" if move.ok else move.reason))
+        if move.ok:
+            return ExhaustiveResult(True, None, None, tuple(tries))
+        stage, detail = 4, move.reason
+    return ExhaustiveResult(False, None, f"{STAGES[stage]}: {detail}", tuple(tries))
+
+
+# ---------------------------------------------------------------------------
+# shared pieces
+
+
+def _motion(ctx, phases, q_goal, e):
+    """The game's motion stage with every remedy (a fresh first try: no key)."""
+    timing = {k: 0.0 for k in turn.TIMING_KEYS}
+    return turn._move(ctx, phases, np.asarray(ctx.player["q"], float), q_goal, e, timing,
+                      key=None, retries=True)
+
+
+def _seeds(ctx, e, current, target, perturbations):
+    """(name, q) of the posture seeds, all deterministic: the current posture (the game's
+    seed); the same with the moving limb at its reference joints (a limb folded by
+    earlier moves starts unfolded); the reference posture over the new stance (the base
+    moved by the shift of the contacts' centroid, the heading kept); the current posture
+    with small joint perturbations (drawn from a generator seeded by the draw)."""
+    ch = ctx.character
+    model = ch.model
+    q_now = np.asarray(ctx.player["q"], float)
+    yield "current", q_now
+    q = q_now.copy()
+    for name in ch.effector(e).joints:
+        i = model.joints[model.getJointId(name)].idx_q
+        q[i] = ch.q_ref[i]
+    yield "limb at reference", q
+    q = ch.q_ref.copy()
+    shift = _centroid(target) - _centroid(current)
+    q[:2] = q_now[:2] + shift[:2]
+    Rz = pin.utils.rpyToMatrix(0.0, 0.0, ctx.heading)
+    q[3:7] = pin.Quaternion(Rz @ pin.Quaternion(ch.q_ref[3:7]).toRotationMatrix()).coeffs()
+    yield "reference over the stance", q
+    lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
+    for k, dq in enumerate(perturbations):
+        q = q_now.copy()
+        q[7:] = np.clip(q_now[7:] + dq, lo, hi)
+        yield f"perturbed {k + 1}", q
+
+
+def _centroid(phase) -> np.ndarray:
+    return np.mean([c.translation for c in phase.contacts], axis=0)
+
+
+def _draw_seed(state: dict, spin: dict) -> int:
+    """A seed for the perturbations that depends on the draw only (game seed, turn,
+    effector, colour or lift): the same draw is searched the same way every time."""
+    key = json.dumps([state.get("seed"), state.get("turn"), spin["effector"], spin.get("colour"), spin["action"]])
+    return zlib.crc32(key.encode())
+
+
+def limb_reach(ch, effector: str) -> float:
+    """An upper bound on the distance from the base (the root joint) to the effector's
+    frame in any configuration: the lengths of the links of its chain, summed."""
+    model = ch.model
+    frame = model.frames[ch.effector(effector).frame_id]
+    total = float(np.linalg.norm(frame.placement.translation))
+    j = frame.parentJoint
+    while j > 1:
+        total += float(np.linalg.norm(model.jointPlacements[j].translation))
+        j = model.parents[j]
+    return total
+
+
+def _out_of_reach(ch, e, stance, dot_position, dot_radius) -> str | None:
+    """Why no posture can put `e` on the dot while the stance holds, by the limb-length
+    bound (sound: any posture must keep the base within reach of both limbs), or None."""
+    reach_e = limb_reach(ch, e)
+    centre = np.asarray(dot_position, float)
+    for c in stance.contacts:
+        gap = float(np.linalg.norm(centre[:2] - c.translation[:2])) - dot_radius
+        bound = reach_e + limb_reach(ch, c.effector) + REACH_SLACK
+        if gap > bound:
+            return f"out of reach of {c.effector} ({gap:.2f} m away, limbs reach {bound:.2f} m)"
+    return None
