@@ -80,9 +80,10 @@ def _solve_place(ctx, spin) -> ExhaustiveResult:
     allowed = [d for d in dots if d["id"] not in excluded]
     current = ctx.phase()
     swing = current.without(e) if e in current.effectors else current
-    if not allowed or not len(swing):
-        why = "every dot of the colour is taken or blocked" if not allowed else "no contact left to stand on"
-        return ExhaustiveResult(False, None, f"rules: {why}", tuple(tries))
+    if not allowed:
+        return ExhaustiveResult(False, None, "rules: every dot of the colour is taken or blocked", tuple(tries))
+    if not len(swing):
+        return ExhaustiveResult(False, None, "no static COM: no contact left to stand on", tuple(tries))
     q_now = np.asarray(ctx.player["q"], float)
     start = turn._fk(ch, q_now).oMf[ch.effector(e).frame_id].translation
     allowed.sort(key=lambda d: (float(np.linalg.norm(np.asarray(d["position"])[:2] - start[:2])), d["id"]))

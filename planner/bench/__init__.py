@@ -10,7 +10,9 @@ import json
 import sys
 import time
 
-SECTIONS = ["equilibrium", "transition", "motion", "game", "service", "hardening"]
+SECTIONS = ["equilibrium", "transition", "motion", "game", "service", "hardening", "exhaustive"]
+# run when no section is named: `exhaustive` (an offline search, see its module) only on demand
+DEFAULT_SECTIONS = [s for s in SECTIONS if s != "exhaustive"]
 
 
 def figure(name: str, value: float, unit: str, baseline: str | None = None,
@@ -40,11 +42,12 @@ def median_time(fn, repeat: int, warmup: int = 3) -> float:
 
 def add_arguments(parser) -> None:
     parser.add_argument("sections", nargs="*", metavar="SECTION",
-                        help=f"sections to run (default: all of {', '.join(SECTIONS)})")
+                        help=f"sections to run (default: {', '.join(DEFAULT_SECTIONS)}; "
+                             f"also: {', '.join(s for s in SECTIONS if s not in DEFAULT_SECTIONS)})")
 
 
 def main(args) -> int:
-    wanted = args.sections or SECTIONS
+    wanted = args.sections or DEFAULT_SECTIONS
     unknown = [s for s in wanted if s not in SECTIONS]
     if unknown:
         print(f"unknown section(s): {', '.join(unknown)}; known: {', '.join(SECTIONS)}", file=sys.stderr)

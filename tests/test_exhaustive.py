@@ -1,0 +1,86 @@
+"""The offline exhaustive planner (planner.exhaustive) against facts it does not decide:
+draws the game itself played, the rules, and distances no limb can span."""
+from __future__ import annotations
+
+import copy
+import functools
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from planner import exhaustive, game
+from planner import mat as matlib
+from planner.bench.exhaustive import sampled_draws
+from planner.characters import load_character
+
+
+@functools.cache
+def _draws(seed: int, turns: int) -> tuple:
+    return tuple(sampled_draws([seed], turns))
+
+
+def _first(draws, pred):
+    return next(d for d in draws if pred(d))
+
+
+def test_a_draw_the_game_played_is_solvable_and_the_search_replays():
+    d = _draws(0, 3)[0]
+    assert d["result"] == "moved"
+    r = exhaustive.solve_exhaustively(d["state"], d["draw"])
+    assert r.solvable and r.reason is None
+    assert matlib.dot_table(d["state"]["mat"])[r.dot]["colour"] == d["draw"]["colour"]
+    assert r.tries[-1][2] == "moved"
+    # deterministic: the same draw is searched the same way
+    assert exhaustive.solve_exhaustively(d["state"], d["draw"]) == r
+
+
+def test_every_dot_taken_or_blocked_is_unsolvable_by_the_rules():
+    # seed 0, turn 2: Talos draws a blue limb while its own limbs and HyQ hold every blue dot
+    d = _first(_draws(0, 3), lambda d: d["turn"] == 2 and d["result"] != "moved")
+    st = d["state"]
+    occupied = game.occupied_dots(st)
+    other = st["players"][1 - st["to_move"]]
+    och = load_character(other["character"])
+    blue = [x["id"] for x in matlib.dots_of_colour(st["mat"], d["draw"]["colour"])]
+    blocked = matlib.blocked_dots(st["mat"], blue, och.model, och.collision_model,
+                                  np.asarray(other["q"]), st["options"]["block_height"])
+    assert all(x in occupied or x in blocked for x in blue)   # the fact, from the rules
+    r = exhaustive.solve_exhaustively(st, d["draw"])
+    assert not r.solvable and r.dot is None
+    assert r.reason.startswith("rules:")
+    assert {t[0] for t in r.tries} == set(blue)
+
+
+def test_dots_beyond_any_limb_are_out_of_reach():
+    st = game.new_game(["talos", "hyq"], 0)
+    far = copy.deepcopy(st)
+    for dot in far["mat"]["dots"]:
+        if dot["colour"] == "red":
+            dot["position"][0] += 8.0       # 8 m beyond the mat: no 1 m leg spans that
+    spin = {"effector": "left_foot", "colour": "red", "action": "place", "explicit": False}
+    r = exhaustive.solve_exhaustively(far, spin)
+    assert not r.solvable
+    assert r.reason.startswith("out of reach")
+    assert len(r.tries) == len(matlib.dots_of_colour(far["mat"], "red"))
+
+
+def test_limb_reach_bounds_the_reference_posture():
+    # an upper bound: never below the base-to-effector distance of an actual posture
+    for name in ("talos", "hyq"):
+        ch = load_character(name)
+        data = ch.model.createData()
+        pin.framesForwardKinematics(ch.model, data, ch.q_ref)
+        for e in ch.effector_names:
+            actual = np.linalg.norm(data.oMf[ch.effector(e).frame_id].translation - data.oMi[1].translation)
+            assert actual <= exhaustive.limb_reach(ch, e) < 2.0
+
+
+@pytest.mark.slow
+def test_exhaustive_solves_every_draw_the_game_solved():
+    """On the first turns of two seeded games, every draw the game played is solvable."""
+    played = [d for seed in (0, 1) for d in _draws(seed, 8) if d["result"] == "moved"]
+    assert len(played) >= 12
+    missed = [(d["seed"], d["turn"], d["draw"]) for d in played
+              if not exhaustive.solve_exhaustively(d["state"], d["draw"]).solvable]
+    assert not missed
