@@ -18,9 +18,11 @@ Figures:
   and `remedies_skipped` for a draw whose motion the game would have remedied only had
   every draw of the turn failed: a later draw was played instead).
 
-SAMPLED_TURNS = 10 takes about 20 minutes on an idle 2-core machine (most of it the
-search of impossible draws, every dot x position x seed at 150 iterations); not run by
-default: `twister bench exhaustive`.
+SAMPLED_TURNS = 10 (119 draws, 59 of them searched) took 22 minutes on a 2-core machine
+with another process running (the section's own process at ~80 % of a core): about 15-20
+minutes idle.  Most of it goes to Talos draws whose postures exist but whose motions all
+fail, each motion tried with every remedy (up to 3 minutes for one draw); seeds 0, 4 and
+5 take under a minute each, seed 3 ten.  Not run by default: `twister bench exhaustive`.
 """
 from __future__ import annotations
 
@@ -81,6 +83,7 @@ def _group(reason: str) -> str:
     if stage == "out of reach":
         return stage
     detail = re.sub(r"^[a-z]+-\d+: ", "", detail)             # the dot
+    detail = detail.split(", held back by")[0]                 # which bodies touched
     detail = re.sub(r"\s*\([^)]*\)", "", detail)               # (28.3 mm off), (t = 1.2 s)
     detail = re.sub(r"\b\d+(\.\d+)?\b", "#", detail)
     return f"{stage}: {detail}"
