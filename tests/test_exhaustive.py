@@ -84,3 +84,36 @@ def test_exhaustive_solves_every_draw_the_game_solved():
     missed = [(d["seed"], d["turn"], d["draw"]) for d in played
               if not exhaustive.solve_exhaustively(d["state"], d["draw"]).solvable]
     assert not missed
+
+
+def test_bench_figures_count_draws_by_what_was_decided():
+    from planner.bench.exhaustive import figures
+
+    def judged(solved, solvable, reason=None, dot=None):
+        res = None if solved else exhaustive.ExhaustiveResult(solvable, dot, reason)
+        return {"seed": 0, "turn": 1, "character": "hyq", "draw": {"effector": "lf_foot", "colour": "red",
+                "action": "place"}, "result": "moved" if solved else "x", "remedies_skipped": False,
+                "game_solved": solved, "solvable": solvable, "exhaustive": res}
+
+    sample = ([judged(True, True)] * 6 + [judged(False, True, dot="red-2")] * 2
+              + [judged(False, False, "rules: every dot of the colour is taken or blocked")] * 1
+              + [judged(False, False, "no posture: red-1: lf_foot cannot reach its contact (28.3 mm off)"),
+                 judged(False, False, "no posture: red-4: lf_foot cannot reach its contact (5.0 mm off)")])
+    f = {x["name"]: x for x in figures(sample, 1.0, 3)}
+    assert f["spins.solvable"]["value"] == round(100 * 8 / 11, 1)
+    assert f["spins.solved_of_solvable"]["value"] == 75.0
+    assert f["spins.impossible"]["reasons"] == {"no posture: lf_foot cannot reach its contact": 2,
+                                                "rules: every dot of the colour is taken or blocked": 1}
+    assert [m["dot"] for m in f["spins.planner_misses"]["misses"]] == ["red-2", "red-2"]
+
+
+def test_remedies_skipped_only_when_a_later_draw_was_played_in_the_first_pass():
+    from planner.bench.exhaustive import _remedies_skipped
+
+    tracking = {"result": "COM tracking error 1.2 cm (tracking stopped at 1.4 s of 3.6 s)"}
+    other = {"result": "right_hand cannot reach its contact (64.2 mm off)"}
+    moved = {"result": "moved"}
+    assert _remedies_skipped([tracking, moved], 0)
+    assert not _remedies_skipped([other, moved], 0)
+    assert not _remedies_skipped([tracking, other], 0)          # the turn fell: remedied and failed
+    assert not _remedies_skipped([moved, tracking], 1)          # second pass played draw 0
