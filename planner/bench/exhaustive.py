@@ -12,15 +12,15 @@ Figures:
 - spins.solvable (%): sampled draws the exhaustive planner (or the game) solves;
 - spins.solved_of_solvable (%): solvable sampled draws the game solved (target >= 97);
 - spins.impossible: the unsolvable draws, counted by the furthest stage the search
-  reached and the reason in a player's words (`reasons`);
+  reached and its reason, numbers left out (`reasons`);
 - spins.planner_misses: the draws the exhaustive planner solved and the game did not
   (`misses`: seed, turn, character, effector, colour, the dot found, the game's reason,
   and `remedies_skipped` for a draw whose motion the game would have remedied only had
   every draw of the turn failed: a later draw was played instead).
 
-SAMPLED_TURNS = 10 (119 draws, 59 of them searched) took 22 minutes on a 2-core machine
-with another process running (the section's own process at ~80 % of a core): about 15-20
-minutes idle.  Most of it goes to Talos draws whose postures exist but whose motions all
+SAMPLED_TURNS = 10 (123 draws, 63 of them searched) took 31 minutes on a 2-core machine
+running the slow tests beside it (22 minutes for 119 draws on an earlier commit, with one
+other process): about 15-20 minutes idle.  Most of it goes to Talos draws whose postures exist but whose motions all
 fail, each motion tried with every remedy (up to 3 minutes for one draw); seeds 0, 4 and
 5 take under a minute each, seed 3 ten.  Not run by default: `twister bench exhaustive`.
 """
