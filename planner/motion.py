@@ -17,8 +17,9 @@ A motion that passes its checks is then polished: a temporal filter takes the pe
 IK's zigzag (_smooth, planner.smoothing), and the whole-body COM is moved onto its curve
 plus the slow part of its tracking error (_follow_com), each eased off wherever it would
 break a frame or exceed 90 % of a joint's speed limit. Last, where the finite differences of
-the frames still break eq (1) (the zero-moment point off the support), the whole-body COM of
-the frames around them is moved back over it by a small QP (_rebalance, planner.balance).
+the frames still break eq (1) (the zero-moment point off the support) or accelerate the COM
+beyond 5 m/s^2, the whole-body COM of the frames around them is moved back over the support
+and smoothed by small QPs (_rebalance, planner.balance).
 
 Root collisions (section 7.2): `generate_with_root_adaptation` moves the transition point
 nearest the first root penetration (deeper than 5 cm) along the obstacle normal by the
