@@ -96,14 +96,21 @@ def _second_differences(X: np.ndarray, dt: float) -> np.ndarray:
     return out
 
 
-def balance_margins(com: np.ndarray, dt: float, supports) -> np.ndarray:
-    """Per frame, how far (m) the zero-moment point is inside the support, or the friction
-    condition's slack in the same units when that is smaller (< 0: eq (1) broken; -inf
-    for a COM falling faster than g); +inf where the support is None. The end frames take their neighbours' accelerations."""
-    C = np.asarray(com, float)
+def _accelerations(C: np.ndarray, dt: float) -> np.ndarray:
+    """Second differences, the end frames taking their neighbours'."""
     acc = _second_differences(C, dt)
     if len(C) > 2:
         acc[0], acc[-1] = acc[1], acc[-2]
+    return acc
+
+
+def balance_margins(com: np.ndarray, dt: float, supports) -> np.ndarray:
+    """Per frame, how far (m) the zero-moment point is inside the support, or the friction
+    condition's slack in the same units when that is smaller (< 0: eq (1) broken; -inf
+    for a COM falling faster than g); +inf where the support is None. The end frames take
+    their neighbours' accelerations."""
+    C = np.asarray(com, float)
+    acc = _accelerations(C, dt)
     out = np.full(len(C), np.inf)
     for k, s in enumerate(supports):
         if s is None:
@@ -120,11 +127,14 @@ def balance_margins(com: np.ndarray, dt: float, supports) -> np.ndarray:
 
 def faults(com: np.ndarray, dt: float, supports) -> np.ndarray:
     """Frames that break eq (1) or whose COM acceleration exceeds ACCELERATION."""
-    C = np.asarray(com, float)
-    acc = _second_differences(C, dt)
-    if len(C) > 2:
-        acc[0], acc[-1] = acc[1], acc[-2]
-    return (balance_margins(C, dt, supports) < 0.0) | (np.linalg.norm(acc, axis=1) > ACCELERATION + 1e-9)
+    return _at_fault(np.asarray(com, float), dt, supports, 0.0, ACCELERATION + 1e-9)
+
+
+def _at_fault(C: np.ndarray, dt: float, supports, margin: float, limit: float) -> np.ndarray:
+    """Frames whose zero-moment point is less than `margin` inside the support or whose
+    COM accelerates faster than `limit`."""
+    return ((balance_margins(C, dt, supports) < margin)
+            | (np.linalg.norm(_accelerations(C, dt), axis=1) > limit))
 
 
 def _windows(bad: np.ndarray, n: int) -> list[tuple[int, int]]:
@@ -159,8 +169,7 @@ def rebalanced_com(com: np.ndarray, dt: float, supports, reference: np.ndarray,
     single point or a segment, the support too far from the curve) keeps its frames.
     None when nothing moved."""
     C = np.asarray(com, float)
-    acc = _second_differences(C, dt)
-    bad = (balance_margins(C, dt, supports) < MARGIN) | (np.linalg.norm(acc, axis=1) > ACCELERATION)
+    bad = _at_fault(C, dt, supports, MARGIN, ACCELERATION)
     bad[[0, -1]] = False          # their accelerations are their neighbours'
     R = np.asarray(reference, float)
     out, moved = C.copy(), False

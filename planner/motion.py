@@ -733,28 +733,29 @@ def _rebalance(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R,
         return Q, raw_figures, _touchdowns(kin, Q, frames)
     cap = max(speed_cap, float(_speed_ratios(kin, Q, dt).max()))
     S, figures = Q.copy(), list(raw_figures)
+    faulty = balance.faults(C, dt, supports)
+    data = kin.model.createData()
     moved = np.flatnonzero(np.any(np.abs(goal - C) > 1e-9, axis=1))
     for stretch in np.split(moved, np.flatnonzero(np.diff(moved) > 1) + 1):
-        trial = _moved_stretch(scene, kin, settings, S, figures, frames, goal, stretch)
+        trial = _moved_stretch(scene, kin, settings, data, S, figures, frames, goal, stretch)
         if trial is None:
             continue
         T, figs = trial
         lo, hi = max(stretch[0] - 1, 0), min(stretch[-1] + 2, len(Q))
         if _speed_ratios(kin, T[lo:hi], dt).max() > cap + 1e-9:
             continue
-        before = balance.faults(np.array([f.com for f in figures]), dt, supports)
         after = balance.faults(np.array([f.com for f in figs]), dt, supports)
-        if np.any(after & ~before) or after.sum() >= before.sum():
+        if np.any(after & ~faulty) or after.sum() >= faulty.sum():
             continue
-        S, figures = T, figs
+        S, figures, faulty = T, figs, after
     return S, figures, _touchdowns(kin, S, frames)
 
 
-def _moved_stretch(scene, kin, settings, S, figures, frames: _FrameContext, goal, stretch):
-    """(frames, figures) with the frames of `stretch` moved so that their COM is at `goal`,
-    or None when that breaks one of them (a collision, a drifting contact, a sunk foot)."""
+def _moved_stretch(scene, kin, settings, data, S, figures, frames: _FrameContext, goal, stretch):
+    """(frames, figures) with the frames of `stretch` moved so that their COM is at `goal`
+    (`data`: a Pinocchio workspace for it), or None when that breaks one of them (a
+    collision, a drifting contact, a sunk foot)."""
     model = kin.model
-    data = model.createData()
     mobility = _mobility(scene.character.name)
     specs = scene.character.effectors
     T, figs = S.copy(), list(figures)
