@@ -456,7 +456,7 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
         record.update({"spin": {k: spin[k] for k in ("effector", "colour", "action", "explicit")},
                        "attempts": attempts, "outcome": "fell", "respun_because": None, "dot": None,
                        "phases": [], "transitions": [], "com_curve": {"pieces": [], "switch_times": []},
-                       "motion": {"rate": opts["motion_rate"], "times": [], "q": [], "com": []},
+                       "motion": {"rate": opts["motion_rate"], "times": [], "curve_times": [], "q": [], "com": []},
                        "timings_ms": turn.sum_timings([a for a in ctx.timings]),
                        "validation": {}})
         player["fallen"] = True

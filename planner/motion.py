@@ -19,7 +19,10 @@ plus the slow part of its tracking error (_follow_com), each eased off wherever 
 break a frame or exceed 90 % of a joint's speed limit. Last, where the finite differences of
 the frames still break eq (1) (the zero-moment point off the support) or accelerate the COM
 beyond 5 m/s^2, the whole-body COM of the frames around them is moved back over the support
-and smoothed by small QPs (_rebalance, planner.balance).
+and smoothed by small QPs (_rebalance, planner.balance). Then where a joint still
+accelerates beyond 40 rad/s^2 (an IK step that set it in motion at once), the frames are
+slowed down around it, the path kept, under eq (1), and resampled at the frame rate
+(_retime, planner.retiming): the motion gets a few hundredths of a second longer.
 
 Root collisions (section 7.2): `generate_with_root_adaptation` moves the transition point
 nearest the first root penetration (deeper than 5 cm) along the obstacle normal by the
@@ -45,7 +48,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from . import balance
+from . import balance, retiming
 from .characters import load_character
 from .collision import OBSTACLE, OTHER, SELF, CollisionScene, Obstacle, body_displacements
 from .contacts import Contact, Phase
@@ -74,6 +77,12 @@ MAX_REPAIR = 0.01            # rad: largest correction _repaired applies to a sm
 # the per-frame IK keeps to its own, lower velocity_share, and the filter's ramps where it
 # is eased off add a little speed of their own.
 SPEED_CAP = 0.9
+# rad/s^2: issue 9's bound on joint accelerations (0.8 rad/s per frame at 50 Hz), and the
+# share of it the retiming LP aims at (its linearisation and the resampling cost a few %)
+JOINT_ACCELERATION = 40.0
+RETIME_SHARE = 0.9
+RETIME_ATTEMPTS = 3
+ROOT_COLUMNS = 6          # the free flyer's velocity columns
 MAT_TOP = 0.0                 # m: the mat's top face (planner.collision.mat_obstacle)
 ROOT_THRESHOLD = 0.05         # m: deeper root penetrations move a transition point
 LIFT_TIME = 0.5               # s: a lift released at the end of its curve is animated after it
@@ -160,6 +169,9 @@ class Switch:
 class Motion:
     character: str
     times: np.ndarray                     # (N,)
+    # (N,) the time of the COM curve and contact schedule each frame was made for: `times`
+    # unless the motion was slowed down (see _retime)
+    curve_times: np.ndarray
     q: np.ndarray                         # (N, nq)
     com: np.ndarray                       # (N, 3)
     com_reference: np.ndarray             # (N, 3)
@@ -404,6 +416,7 @@ class _Settings:
     smoothing: float          # s: standard deviation of the temporal filter (0: off)
     com_follow: float         # s: see _follow_com (0: off)
     speed_cap: float          # share of the URDF speed limits the polished frames keep to
+    joint_acceleration: float  # rad/s^2 the retimed frames keep to (see _retime; 0: off)
     rebalance: bool           # see _rebalance
     swing_height: float
     clearance: float
@@ -418,6 +431,7 @@ def _motion_settings(ch, request) -> _Settings:
     return _Settings(smoothing=float(cfg.get("smoothing", 0.0)),
                      com_follow=float(cfg.get("com_follow", 0.0)),
                      speed_cap=float(cfg.get("speed_cap", SPEED_CAP)),
+                     joint_acceleration=float(cfg.get("joint_acceleration", JOINT_ACCELERATION)),
                      rebalance=bool(cfg.get("rebalance", True)), swing_height=h,
                      clearance=float(cfg.get("swing_clearance", 0.04)),
                      touch_zone=float(cfg.get("touch_zone", 0.03)),
@@ -768,6 +782,155 @@ def _moved_stretch(scene, kin, settings, data, S, figures, frames: _FrameContext
     return T, figs
 
 
+def _joint_differences(kin, Q) -> np.ndarray:
+    """Differences of the actuated joints (the root's columns left out) between
+    consecutive frames."""
+    V = np.array([pin.difference(kin.model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])
+    return V[:, ROOT_COLUMNS:]
+
+
+@dataclass(frozen=True)
+class _Retimed:
+    """A motion's frames under a new time law (see _retime)."""
+
+    Q: np.ndarray
+    figures: list
+    frames: _FrameContext
+    R: np.ndarray
+    times: np.ndarray          # the new frames'
+    clock: Callable            # old time -> new time
+    curve_times: np.ndarray    # per new frame, the COM curve's time it was made for
+
+
+def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times, reference,
+            limit: float) -> _Retimed | None:
+    """The frames slowed down where their joints accelerate beyond `limit` (rad/s^2;
+    planner.retiming), resampled at the frame rate, or None when no frame does or no
+    slower time law helps. Each new frame takes the contacts of the one of its two
+    neighbours with fewer (a foot lifting or landing between two frames is in the air).
+    `curve_times`: the COM curve's time of each frame, `reference`: the COM curve (a function
+    of its time)."""
+    dt = float(frames.times[1] - frames.times[0])
+    C = np.array([f.com for f in figures])
+    D, supports = _joint_differences(kin, Q), _supports(frames)
+    if retiming.peak_acceleration(D, dt) <= limit:
+        return None
+    target = limit * RETIME_SHARE
+    for _ in range(RETIME_ATTEMPTS):
+        y = retiming.segment_rates(D, C, dt, supports, target, (balance.HORIZONTAL, balance.VERTICAL))
+        if y is None:
+            return None
+        T = retiming.frame_times(y, dt)
+        times = np.linspace(0.0, T[-1], max(2, int(math.ceil(T[-1] / dt - 1e-9)) + 1))
+        seg = np.clip(np.searchsorted(T, times, side="right") - 1, 0, len(Q) - 2)
+        u = np.clip((times - T[seg]) / (T[seg + 1] - T[seg]), 0.0, 1.0)
+        src = [_source_frame(frames, int(k), float(w)) for k, w in zip(seg, u)]
+        S = _resampled(kin, Q, T, seg, u, [frames.holds[k] for k in src])
+        # the interpolation overshoots the LP's accelerations where a segment is slowed
+        # most (by up to a quarter, measured): aim lower there
+        peak = retiming.peak_acceleration(_joint_differences(kin, S), times[1] - times[0])
+        if peak <= limit:
+            break
+        target *= RETIME_SHARE * limit / peak
+    new = _FrameContext(times, [frames.holds[k] for k in src], [frames.contacts[k] for k in src],
+                        [frames.exempts[k] for k in src], [frames.active[k] for k in src],
+                        frames.swings, frames.spheres)
+    figs, data = [], kin.model.createData()
+    for m, q in enumerate(S):
+        # a fresh query each: reused distances are lower bounds, and the record's
+        # figures are exact
+        f = _frame_figures(scene, kin, settings.influence, q, new, m)
+        if f.drift > DRIFT_TOLERANCE >= figures[src[m]].drift or _collided(f, figures[src[m]]):
+            # the cubic overshoots a joint limit the frames lean on (an arm stretched to
+            # the mat: the clipped joint cannot hold the contact), or bulges into a body
+            # the frames pass close to: the chord between the frames may not
+            q = clip_joints(kin.model, project_holds(
+                kin.model, data, pin.interpolate(kin.model, Q[seg[m]], Q[seg[m] + 1], u[m]),
+                new.holds[m], iterations=8))
+            S[m] = q
+            f = _frame_figures(scene, kin, settings.influence, q, new, m)
+        if _collided(f, figures[src[m]]):
+            q = repair_collisions(kin, q, new.contacts[m], new.exempts[m], settings)
+            # the repair holds contacts to first order only: a millimetre off, measured
+            S[m] = clip_joints(kin.model, project_holds(kin.model, data, q, new.holds[m], iterations=8))
+            f = _frame_figures(scene, kin, settings.influence, S[m], new, m)
+        figs.append(f)
+    ct = curve_times[seg] + u * (curve_times[seg + 1] - curve_times[seg])
+    R2 = np.array([reference(t) for t in ct])
+
+    def clock(t):
+        return float(np.interp(t, frames.times, T))
+    swings = [dataclasses.replace(sw, lift_off=clock(sw.lift_off), touch_down=clock(sw.touch_down))
+              for sw in frames.swings]
+    return _Retimed(S, figs, dataclasses.replace(new, swings=swings), R2, times, clock, ct)
+
+
+def _resampled(kin, Q, T, seg, u, holds) -> np.ndarray:
+    """Configurations between frames Q (at times T) by cubic Hermite interpolation in each
+    segment's tangent space (the frames' velocities continuous: piecewise-linear
+    interpolation would alias the frames' velocity steps into accelerations that come and
+    go with the phase of the samples), joints clipped to their limits and held contacts
+    projected back."""
+    model = kin.model
+    D = np.array([pin.difference(model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])
+    H = np.diff(T)
+    V = D / H[:, None]
+    M = np.vstack([V[:1], (H[1:, None] * V[:-1] + H[:-1, None] * V[1:]) / (H[1:] + H[:-1])[:, None],
+                   V[-1:]])
+    data = model.createData()
+    out = np.empty((len(seg), model.nq))
+    for m, (k, w) in enumerate(zip(seg, u)):
+        h10, h01, h11 = w * (1 - w) ** 2, w * w * (3 - 2 * w), w * w * (w - 1)
+        delta = h10 * H[k] * M[k] + h01 * D[k] + h11 * H[k] * M[k + 1]
+        q = clip_joints(model, pin.integrate(model, Q[k], delta))
+        out[m] = clip_joints(model, project_holds(model, data, q, holds[m], iterations=8))
+    return out
+
+
+def _kept_retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times, reference,
+                 tracked: _Tracked, counts: dict, limit: float,
+                 speed_cap: float) -> tuple[_Retimed, dict] | None:
+    """(_retime's frames, their quality figures) when they pass the motion's checks, lower
+    its peak joint acceleration and leave no more frames out of balance (planner.balance)
+    than it had; else None."""
+    retimed = _retime(scene, kin, settings, Q, figures, frames, curve_times, reference, limit)
+    if retimed is None:
+        return None
+    dt, dt2 = frames.times[1] - frames.times[0], retimed.times[1] - retimed.times[0]
+    before = balance.faults(np.array([f.com for f in figures]), dt, _supports(frames)).sum()
+    after = balance.faults(np.array([f.com for f in retimed.figures]), dt2,
+                           _supports(retimed.frames)).sum()
+    if after > before:
+        # the resampled frames' COM accelerations are the LP's to within a few hundredths
+        # of m/s^2, a few millimetres of zero-moment point: the rebalancing pass's to mend
+        S, figs, _ = _rebalance(scene, kin, settings, retimed.Q, retimed.figures, retimed.frames,
+                                retimed.R, speed_cap)
+        # the pass reuses distances as lower bounds; the record's figures are exact
+        for m in np.flatnonzero(np.any(S != retimed.Q, axis=1)):
+            figs[m] = _frame_figures(scene, kin, settings.influence, S[m], retimed.frames, int(m))
+        retimed = dataclasses.replace(retimed, Q=S, figures=figs)
+        after = balance.faults(np.array([f.com for f in figs]), dt2, _supports(retimed.frames)).sum()
+    peak = retiming.peak_acceleration(_joint_differences(kin, Q), dt)
+    if after > before or retiming.peak_acceleration(_joint_differences(kin, retimed.Q), dt2) >= peak:
+        return None
+    touchdown = _touchdowns(kin, retimed.Q, retimed.frames)
+    duration = retimed.clock(tracked.duration)
+    new_tracked = _Tracked(retimed.times, duration, retimed.frames.swings,
+                           list(retimed.frames.active), None)
+    quality, reason = _assess(new_tracked, retimed.figures, retimed.R, touchdown,
+                              {**counts, "frames": len(retimed.times)})
+    return None if reason else (retimed, quality)
+
+
+def _source_frame(frames: _FrameContext, k: int, w: float) -> int:
+    """Frame k or k+1, whichever a configuration w of the way from k to k+1 takes its
+    contacts from."""
+    a, b = len(frames.active[k]), len(frames.active[k + 1])
+    if a != b:
+        return k if a < b else k + 1
+    return k if w < 0.5 else k + 1
+
+
 def _speed_ratios(kin, Q, dt: float) -> np.ndarray:
     """Peak joint speed from each frame to the next, as a share of the URDF limits."""
     V = np.array([pin.difference(kin.model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])
@@ -972,6 +1135,22 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         Q, figures, touchdown = _rebalance(scene, kin, ik.settings, Q, figures, frames, R,
                                            opts.speed_cap)
         quality, reason = _assess(tracked, figures, R, touchdown, counts)
+    curve_times = np.asarray(times, float)
+    if not reason and opts.joint_acceleration > 0.0 and len(Q) > 4:
+        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, spheres)
+        # twice: a frame the first pass pushed out of a collision or back into balance
+        # may have a jolt of its own
+        for _ in range(2):
+            kept = _kept_retime(scene, kin, ik.settings, Q, figures, frames, curve_times, com_at,
+                                tracked, counts, opts.joint_acceleration, opts.speed_cap)
+            if kept is None:
+                break
+            retimed, quality = kept
+            Q, figures, R, times, frames = (retimed.Q, retimed.figures, retimed.R, retimed.times,
+                                            retimed.frames)
+            active_list, swings = list(frames.active), frames.swings
+            curve_times = retimed.curve_times
+            tracked = _Tracked(times, retimed.clock(tracked.duration), swings, active_list, None)
     C = np.array([f.com for f in figures])
     switches = []
     for sw in swings:
@@ -979,7 +1158,7 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         if sw.target is not None:
             switches.append(Switch(float(sw.touch_down), sw.effector, "touch"))
     switches.sort(key=lambda s: (s.time, s.kind))
-    return Motion(character=ch.name, times=times, q=Q, com=C, com_reference=R,
+    return Motion(character=ch.name, times=times, curve_times=curve_times, q=Q, com=C, com_reference=R,
                   contacts=tuple(active_list), switches=tuple(switches), quality=quality,
                   status="ok" if not reason else "failed", reason=reason,
                   seconds=time.perf_counter() - t_start)
@@ -1194,9 +1373,9 @@ def generate_with_root_adaptation(request: MotionRequest, transition_points, reb
                   + (f"; {best.reason}" if best.reason else ""))
     record = {"rounds": rounds, "stopped": stop, "seconds": time.perf_counter() - t0,
               "threshold": threshold, "root_clear": root_clear}
-    return Motion(best.character, best.times, best.q, best.com, best.com_reference, best.contacts,
-                  best.switches, dict(best.quality, max_root_penetration=best_score[2]), status,
-                  reason, time.perf_counter() - t0, record)
+    return dataclasses.replace(best, quality=dict(best.quality, max_root_penetration=best_score[2]),
+                               status=status, reason=reason, seconds=time.perf_counter() - t0,
+                               adaptation=record)
 
 
 def _is_curve(x) -> bool:

@@ -623,6 +623,7 @@ def _move(ctx, phases, q_now, q_goal, effector, timing, key=None, retries=True) 
                             "switch_times": np.asarray(curve.switch_times).tolist()},
               "motion": {"rate": ctx.options["motion_rate"],
                          "times": np.asarray(motion.times).tolist(),
+                         "curve_times": np.asarray(motion.curve_times).tolist(),
                          "q": np.asarray(motion.q).tolist(),
                          "com": np.asarray(motion.com).tolist(),
                          "contacts": [list(c) for c in motion.contacts]},

@@ -489,14 +489,14 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
 
     @app.get("/api/games/{game_id}/moves/{turn}/motion", tags=["moves"])
     async def get_motion(game_id: GameId, turn: Turn):
-        """The frames of a move: {rate, times, q (one configuration per frame), com}."""
+        """The frames of a move: {rate, times, curve_times (the COM curve's time each frame was made for), q (one configuration per frame), com}."""
         s = svc()
         s.game_row(game_id)
         exists, blob = s.store.get_motion_blob(game_id, turn)
         if not exists:
             raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
         if blob is None:
-            return {"rate": None, "times": [], "q": [], "com": []}
+            return {"rate": None, "times": [], "curve_times": [], "q": [], "com": []}
         return Response(zlib.decompress(blob), media_type="application/json")
 
     @app.post("/api/games/{game_id}/moves/{turn}/replay", status_code=202, tags=["moves"])

@@ -319,8 +319,11 @@ def move_view(record: dict, motion: dict | None, character: str, index: int) -> 
         poses = pose_bundles(character, index, motion["q"])
         times = motion.get("times") or [k / rate for k in range(len(poses))]
         switches = (record.get("com_curve") or {}).get("switch_times") or []
+        # the curve's switch times are on its own clock: a slowed-down motion's frames say
+        # which curve time each was made for
+        clock = motion.get("curve_times") or times
         current = None
-        for pose, k in zip(poses, phase_at(times, switches)):
+        for pose, k in zip(poses, phase_at(clock, switches)):
             k = int(min(k, nphases - 1)) if nphases else None
             if k != current:
                 pose = phase_visibility(k, nphases) + pose

@@ -378,7 +378,10 @@ def test_a_seeded_game_plays_to_its_cap_or_a_fall_and_every_move_passes_the_moti
         switch = np.array(rec["com_curve"]["switch_times"])
         phases = rec["phases"]
         data = ch.model.createData()
-        for k, (t, q) in enumerate(zip(times, Q)):
+        # the curve and the contact schedule run on the curve's own clock (a motion slowed
+        # down around a jolt says which curve time each frame was made for)
+        clock = np.array(m.get("curve_times") or times)
+        for k, (t, q) in enumerate(zip(clock, Q)):
             com = pin.centerOfMass(ch.model, data, q)
             assert np.allclose(com, C[k], atol=1e-6)
             # the COM over the curve horizontally (balance), its height within 3 cm
@@ -388,7 +391,9 @@ def test_a_seeded_game_plays_to_its_cap_or_a_fall_and_every_move_passes_the_moti
             # contacts held through the frame: those of the phase active at t, but a contact
             # about to be created is only checked once it is (its own phase)
             j = int(np.searchsorted(switch, t, side="right"))
-            active = phases[min(j, len(phases) - 1)]
+            # of those, the ones the record holds at this frame: a frame resampled between
+            # the last one in the air and the first on the mat is still in the air
+            active = [c for c in phases[min(j, len(phases) - 1)] if c["effector"] in m["contacts"][k]]
             for c in active:
                 # the contact frame's origin, a foot sphere's lowest point
                 p = effector_contact(ch, c["effector"], data).translation

@@ -65,14 +65,14 @@ def check_motion(ch, motion, curve, other=None):
     model = ch.model
     data = model.createData()
     lo, hi = model.lowerPositionLimit[7:], model.upperPositionLimit[7:]
-    phase_idx = curve.phase_index(motion.times)
+    phase_idx = curve.phase_index(motion.curve_times)
     other_bodies = None
     if other is not None:
         och = load_character(other[0])
         other_bodies = world_bodies(och, np.asarray(other[1], float))
     gdata = pin.GeometryData(ch.collision_model)
     worst = {"drift": 0.0, "com": 0.0, "mat": np.inf, "other": np.inf, "self": np.inf}
-    for k, (t, q) in enumerate(zip(motion.times, motion.q)):
+    for k, (t, q) in enumerate(zip(motion.curve_times, motion.q)):
         pin.framesForwardKinematics(model, data, q)
         phase = curve.phases[phase_idx[k]]
         # stance contacts: every contact point where the phase puts it
@@ -138,17 +138,20 @@ def test_step_along_a_2pac_curve_passes_the_checks(name, effector, offset):
     check_motion(ch, motion, curve)
     # the record itself
     assert motion.q.shape == (len(motion.times), ch.model.nq)
-    assert motion.times[-1] == pytest.approx(curve.duration)
+    # on the curve's clock (the motion may be slowed down around a jolt, planner.retiming)
+    assert motion.curve_times[-1] == pytest.approx(curve.duration)
+    assert motion.times[-1] >= motion.curve_times[-1] - 1e-12
     assert np.all(np.diff(motion.times) <= 1.0 / 50 + 1e-12)
     assert [s.kind for s in motion.switches] == ["lift", "touch"]
-    assert motion.switch_times == pytest.approx(curve.switch_times)
-    k = np.searchsorted(motion.times, curve.switch_times[0] + 1e-9)
+    # (to within the interpolation between frames of the clocks' piecewise-linear map)
+    assert np.interp(motion.switch_times, motion.times, motion.curve_times) == pytest.approx(curve.switch_times, abs=1e-3)
+    k = np.searchsorted(motion.times, motion.switch_times[0] + 1e-9)
     assert effector not in motion.contacts[k] and effector in motion.contacts[-1]
     # the effector was lifted clear of the mat
     assert swing_apex(ch, motion, effector) > 0.04
     # quality figures agree with an independent recomputation
     # (horizontal: the height is checked on its own, with its own tolerance)
-    gaps = np.array([com_of(ch, q) - curve.position(t) for t, q in zip(motion.times, motion.q)])
+    gaps = np.array([com_of(ch, q) - curve.position(t) for t, q in zip(motion.curve_times, motion.q)])
     assert motion.quality["max_com_error"] == pytest.approx(np.linalg.norm(gaps[:, :2], axis=1).max(), abs=1e-9)
     assert motion.quality["max_com_height_error"] == pytest.approx(np.abs(gaps[:, 2]).max(), abs=1e-9)
 
@@ -236,7 +239,7 @@ def test_explicit_schedule_with_a_straight_com_line():
     motion = generate_motion(request)
     assert motion.ok, motion.reason
     model, data = ch.model, ch.model.createData()
-    for t, q in zip(motion.times, motion.q):
+    for t, q in zip(motion.curve_times, motion.q):
         assert np.linalg.norm(com_of(ch, q) - np.array([np.interp(t, times, com[:, i]) for i in range(3)])) < 1e-2
     pin.framesForwardKinematics(model, data, motion.q[-1])
     M = data.oMf[ch.effector("lh_foot").frame_id]
@@ -304,7 +307,7 @@ def test_root_collision_moves_the_transition_point_away_from_the_obstacle():
     assert np.linalg.norm(final[:2] - mid[:2]) < 0.01
     # independent checks of the returned frames against the rebuilt reference
     ref = through(final)
-    for t, q in zip(motion.times, motion.q):
+    for t, q in zip(motion.curve_times, motion.q):
         want = np.array([np.interp(t, ref.times, ref.com[:, i]) for i in range(3)])
         assert np.linalg.norm(com_of(ch, q) - want) < 1e-2
         for name, g, M in world_bodies(ch, q):
@@ -347,14 +350,14 @@ def test_talos_hand_flies_to_the_mat_and_lands_flat():
     assert motion.ok, motion.reason
     model, data = ch.model, ch.model.createData()
     spec = ch.effector("left_hand")
-    k = int(np.searchsorted(motion.times, 1.6 - 1e-9))
+    k = int(np.searchsorted(motion.curve_times, 1.6 - 1e-9))
     for q in motion.q[k:]:
         pin.framesForwardKinematics(model, data, q)
         M = data.oMf[spec.frame_id]
         pts = spec.contact_points(M)
         assert np.max(np.linalg.norm(pts - hand.points, axis=1)) < 5e-3     # corners: placed and flat
     # the feet never moved, the COM followed, nothing went through the mat
-    for t, q in zip(motion.times, motion.q):
+    for t, q in zip(motion.curve_times, motion.q):
         pin.framesForwardKinematics(model, data, q)
         for c in feet.contacts:
             sp = ch.effector(c.effector)

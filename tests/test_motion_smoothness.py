@@ -48,13 +48,10 @@ def test_played_joint_speeds_stay_within_90_percent_of_the_urdf_limits(checked):
     assert worst <= SPEED_SHARE + 1e-6, worst
 
 
-# Not met on either seeded game: the ANYmal-HyQ game has a swing whose knee changes speed by
-# more than the bound within one frame (a short swing's own time law, not IK chatter: the
-# filter of planner/smoothing.py took the rest); in the Talos-HyQ game (since turns plan in
-# two passes, which changed the moves it plays) a free left elbow peaks at 40.5 rad/s^2 over
-# four frames mid-swing, a smooth bump rather than chatter.
-@pytest.mark.parametrize("game", [pytest.param(GAMES[0], marks=TARGET), pytest.param(GAMES[1], marks=TARGET)],
-                         ids=IDS)
+# Met since the frames are slowed down around the jolts (planner/retiming.py): before, the
+# ANYmal-HyQ game had a short swing whose knee changed speed by more than the bound within
+# one frame, and the Talos-HyQ game a free elbow at 40.5 rad/s^2 over four frames.
+@pytest.mark.parametrize("game", GAMES, ids=IDS)
 def test_played_joint_accelerations_stay_under_40_rad_s2(game):
     worst = max(c.joint_accel for _, c in _checked(*game))
     assert worst <= JOINT_ACCEL + 1e-6, worst

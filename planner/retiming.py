@@ -1,0 +1,177 @@
+"""A new time law for a motion's frames where its joints accelerate beyond a bound: the
+path (every posture, in order) is kept and slowed down around the jolts, under eq (1).
+
+The per-frame IK moves a joint at up to its speed cap as soon as a task or a collision row
+asks for it, so a joint may go from rest to most of its URDF speed in one frame (measured on
+the bench games: 1.3 % of the frames beyond 40 rad/s^2, peaks of 220). Smoothing such a jolt
+in place makes the joint lag and then overtake its speed limit; slowing the motion down
+there does not (a path-parameterisation as in TOPP: Pham, "A general, fast, and robust
+implementation of the time-optimal path parameterization algorithm", 2014).
+
+With s the frame index along the path and y_k = (dt * ds/dt)^2 on segment k (1 keeps the
+frame rate), the velocity on segment k is d_k sqrt(y_k) / dt (d_k: the frames' difference)
+and, at frame k, the acceleration of any quantity with differences d is, to second order
+in the change of y,
+    [ y_k (3 d_k - d_{k-1}) + y_{k-1} (d_k - 3 d_{k-1}) ] / (4 dt^2),
+linear in y: joint accelerations, and the COM acceleration that decides eq (1) (the
+zero-moment point in the support and the friction condition of planner.balance, linear in
+the COM acceleration at a frame's fixed COM), are linear constraints, and slowing down as
+little as possible is an LP. Slowing down also moves the zero-moment point (the COM
+decelerates), which is why balance is part of the LP and not checked afterwards only.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .balance import GRAVITY, MARGIN, Support
+from .solvers import solve_lp
+
+REACH = 50            # segments retimed on either side of a frame accelerating too fast
+MIN_RATE = 0.02       # y >= this: a segment lasts at most ~7 frames' time
+# largest change of y from a segment to the next: the linearisation above holds to second
+# order in it, and a gentle time law keeps resampled frames close to it
+MAX_RATE_STEP = 0.1
+SLACK_COST = 1e4      # per unit of excess acceleration (rad/s^2 * dt^2): last resort
+
+
+def _coefficients(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(alpha, beta) of frames 1..n-2: acceleration * 4 dt^2 = alpha y_k + beta y_{k-1},
+    from differences d (n-1, m) between consecutive frames."""
+    return 3.0 * d[1:] - d[:-1], d[1:] - 3.0 * d[:-1]
+
+
+def over_limit(D: np.ndarray, dt: float, limit: float) -> np.ndarray:
+    """Frames 0..n-1 whose finite-difference acceleration of some column of D exceeds
+    `limit` (end frames: False)."""
+    acc = np.abs(np.diff(D, axis=0)) / dt ** 2
+    out = np.zeros(len(D) + 1, bool)
+    out[1:-1] = acc.max(axis=1) > limit
+    return out
+
+
+def peak_acceleration(D: np.ndarray, dt: float) -> float:
+    """Largest finite-difference acceleration of any column of D (0 for two frames)."""
+    return float(np.abs(np.diff(D, axis=0)).max() / dt ** 2) if len(D) > 1 else 0.0
+
+
+def _windows(bad: np.ndarray, n_segments: int) -> list[tuple[int, int]]:
+    """Ranges [a, b] of segments retimed around the frames in `bad` (merged when they
+    overlap)."""
+    out: list[list[int]] = []
+    for k in np.flatnonzero(bad):
+        a, b = max(0, int(k) - REACH), min(n_segments - 1, int(k) + REACH - 1)
+        if out and a <= out[-1][1] + 1:
+            out[-1][1] = max(out[-1][1], b)
+        else:
+            out.append([a, b])
+    return [(a, b) for a, b in out]
+
+
+def segment_rates(D: np.ndarray, C: np.ndarray, dt: float, supports, limit: float,
+                  com_limits: tuple[float, float]) -> np.ndarray | None:
+    """y per segment (n-1,) of frames with joint differences D (n-1, m) and COM C (n, 3)
+    at frame interval dt: 1 away from the frames whose joints accelerate beyond `limit`,
+    less around them (the least slowing that brings them within it, or as close as balance
+    allows), every frame keeping its zero-moment point MARGIN inside its `supports`
+    (planner.balance.Support or None), or no less inside than it was, and its COM
+    acceleration within `com_limits` (horizontal per axis, vertical), or no larger than it
+    was. None when no frame exceeds `limit` or no slower time law helps."""
+    bad = over_limit(D, dt, limit)
+    if not bad.any():
+        return None
+    y = np.ones(len(D))
+    E = np.diff(C, axis=0)
+    for a, b in _windows(bad, len(D)):
+        window = _window_rates(D, E, C, dt, supports, limit, com_limits, a, b)
+        if window is not None:
+            y[a:b + 1] = window
+    return None if np.all(y >= 1.0 - 1e-9) else y
+
+
+def _window_rates(D, E, C, dt, supports, limit, com_limits, a, b):
+    """y of segments a..b (the others at 1), or None."""
+    m = b - a + 1
+    rows, rhs = [], []
+    alpha, beta = _coefficients(D)
+    calpha, cbeta = _coefficients(E)
+    # frames k whose acceleration involves a segment of the window: k-1 or k in a..b
+    for k in range(max(1, a), min(len(D) - 1, b + 1) + 1):
+        G, g0 = _linear_rows(alpha[k - 1], beta[k - 1], k, a, b, m)
+        # only the joints that could exceed the bound at some rates of the box y <= 1
+        keep = np.abs(alpha[k - 1]) + np.abs(beta[k - 1]) > 4.0 * limit * dt ** 2 * 0.999
+        for sign in (1.0, -1.0):
+            rows.append(np.hstack([sign * G[keep], -np.ones((int(keep.sum()), 1))]))
+            rhs.append(4.0 * limit * dt ** 2 - sign * g0[keep])
+        com = _linear_rows(calpha[k - 1], cbeta[k - 1], k, a, b, m)
+        balance = _balance_rows(com, C[k], supports[k], dt, com_limits)
+        if balance is not None:
+            rows.append(np.hstack([balance[0], np.zeros((len(balance[0]), 1))]))
+            rhs.append(balance[1])
+    steps = np.zeros((m - 1, m + 1))
+    steps[np.arange(m - 1), np.arange(m - 1)] = -1.0
+    steps[np.arange(m - 1), np.arange(1, m)] = 1.0
+    rows += [steps, -steps]
+    rhs += [np.full(m - 1, MAX_RATE_STEP)] * 2
+    G, u = np.vstack(rows), np.concatenate(rhs)
+    cost = np.concatenate([-np.ones(m), [SLACK_COST]])
+    lb = np.concatenate([np.full(m, MIN_RATE), [0.0]])
+    ub = np.concatenate([np.ones(m), [1e3]])
+    # exact LP: the proximal default leaves rows broken by a few rad/s^2 here
+    # rows no rates of the box can break (most of the balance rows) only slow the solver
+    reach = np.clip(G, 0.0, None) @ ub + np.clip(G, None, 0.0) @ lb
+    G, u = G[reach > u - 1e-12], u[reach > u - 1e-12]
+    res = solve_lp(cost, G, u, lb=lb, ub=ub, max_iter=20000, regularisation=0.0)
+    if not res.ok:
+        return None
+    return np.clip(np.asarray(res.x, float)[:m], MIN_RATE, 1.0)
+
+
+def _linear_rows(alpha: np.ndarray, beta: np.ndarray, k: int, a: int, b: int, m: int):
+    """(G, g0): a frame's 4 dt^2 x acceleration = G y_window + g0, from its coefficients on
+    segments k (alpha) and k-1 (beta), a segment outside a..b held at y = 1."""
+    G = np.zeros((len(alpha), m))
+    g0 = np.zeros(len(alpha))
+    for seg, coef in ((k, alpha), (k - 1, beta)):
+        if a <= seg <= b:
+            G[:, seg - a] = coef
+        else:
+            g0 += coef
+    return G, g0
+
+
+def _balance_rows(com, c: np.ndarray, support: Support | None, dt: float, com_limits):
+    """Rows (G, u) keeping one frame in balance (see segment_rates) for its COM
+    acceleration acc = (G_c y + g_c) / (4 dt^2); None for a frame without support area."""
+    Gc, gc = com
+    Gc, gc = Gc / (4.0 * dt ** 2), gc / (4.0 * dt ** 2)
+    acc0 = Gc.sum(axis=1) + gc                    # the acceleration at today's time law
+    rows, rhs = [], []
+    for axis, bound in ((0, com_limits[0]), (1, com_limits[0]), (2, com_limits[1])):
+        top = max(bound, abs(float(acc0[axis])))
+        rows += [Gc[axis], -Gc[axis]]
+        rhs += [top - gc[axis], top + gc[axis]]
+    if support is None:
+        return np.array(rows), np.array(rhs)
+    s = support
+    h = float(c[2] - s.z0)
+    lift0 = GRAVITY + acc0[2]
+    zmp0 = c[:2] - h * acc0[:2] / lift0 if lift0 > 0 else c[:2]
+    margin = np.minimum(MARGIN, s.b - s.A @ zmp0)     # no less inside than it was
+    # A (c_xy (g + a_z) - h a_xy) <= (b - margin) (g + a_z)
+    for i in range(len(s.A)):
+        w = float(s.A[i] @ c[:2] - (s.b[i] - margin[i]))
+        row = w * Gc[2] - h * (s.A[i, 0] * Gc[0] + s.A[i, 1] * Gc[1])
+        rows.append(row)
+        rhs.append(-w * (GRAVITY + gc[2]) + h * (s.A[i, 0] * gc[0] + s.A[i, 1] * gc[1]))
+    for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+        # sx a_x + sy a_y - mu a_z <= mu g, no tighter than today's
+        slack0 = s.mu * lift0 - sx * acc0[0] - sy * acc0[1]
+        loosen = max(0.0, -float(slack0))
+        rows.append(sx * Gc[0] + sy * Gc[1] - s.mu * Gc[2])
+        rhs.append(s.mu * (GRAVITY + gc[2]) - sx * gc[0] - sy * gc[1] + loosen)
+    return np.array(rows), np.array(rhs)
+
+
+def frame_times(y: np.ndarray, dt: float) -> np.ndarray:
+    """Times of the frames (n,) under segment rates y (n-1,)."""
+    return np.concatenate([[0.0], np.cumsum(dt / np.sqrt(y))])
