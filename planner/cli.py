@@ -11,6 +11,7 @@ SUBCOMMANDS = {
     "build-constraints": "planner.build_constraints",
     "play": "planner.play",
     "serve": "server.main",
+    "worker": "server.worker_main",
 }
 
 

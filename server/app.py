@@ -38,11 +38,12 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import game
-from server import budget, live, reaper
+from server import budget, cluster, live, reaper
 from server.guard import Guard
 from server.headers import SecurityHeaders
 from server import store as store_mod
 from server.limits import Limits
+from server.metrics import METRICS
 from server.stream import STATS, Hub
 from server.viewcache import ViewCache
 from server.workers import InputError, MoveInfeasible, PlannerError, WorkerLost, Workers
@@ -130,11 +131,13 @@ class Service:
     """Everything the routes share: the store, the workers, the live channels, the locks."""
 
     def __init__(self, db_path: str, turn_workers: int | None = None,
-                 turn_timeout: float = 120.0, limits: Limits | None = None):
+                 turn_timeout: float = 120.0, limits: Limits | None = None,
+                 broker: str | None = None):
         self.limits = limits or Limits()
-        self.store = store_mod.Store(db_path)
+        self.store = store_mod.open_store(db_path)
         self.turn_timeout = turn_timeout
-        pidfile = None if db_path in ("", ":memory:") else f"{db_path}.workers"
+        local = db_path in ("", ":memory:") or store_mod.is_server_url(db_path)
+        pidfile = None if local else f"{db_path}.workers"
         leftovers = reaper.reap(pidfile)
         if leftovers:
             log.warning("killed %d worker processes a previous server left: %s", len(leftovers),
@@ -148,6 +151,7 @@ class Service:
         self._player_objects: dict[tuple[str, int], bytes] = {}
         self._views = ViewCache(8, self.limits.view_cache_bytes)   # (game, turn) -> move view
         self.tasks: set[asyncio.Task] = set()
+        self.cluster = cluster.Cluster(self, broker)   # shared store, queue, live streams
 
     def spawn(self, coro) -> asyncio.Task:
         t = asyncio.create_task(coro)
@@ -163,6 +167,7 @@ class Service:
     async def close(self) -> None:
         for t in list(self.tasks):
             t.cancel()
+        await self.cluster.close()
         self.workers.close()
         self.store.close()
 
@@ -192,6 +197,7 @@ class Service:
         channel = self.hub.get(game_id)
         channel.joining += 1
         try:
+            await self.cluster.watch(game_id)   # before the scene is read: no move missed
             async with channel.scene_lock:
                 if not channel.ready.is_set():
                     await self._build_scene(channel, game_id, state)
@@ -275,13 +281,15 @@ bearer = HTTPBearer(auto_error=False, description="the token returned when the g
 
 
 def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
-               turn_timeout: float = 120.0, limits: Limits | None = None) -> FastAPI:
+               turn_timeout: float = 120.0, limits: Limits | None = None,
+               broker: str | None = None) -> FastAPI:
     service_box: dict = {}
 
     @contextlib.asynccontextmanager
     async def lifespan(app):
-        svc = Service(db_path, turn_workers, turn_timeout, limits)
+        svc = Service(db_path, turn_workers, turn_timeout, limits, broker)
         svc.workers.warm()
+        svc.cluster.start()
         service_box["svc"] = svc
         app.state.service = svc
         try:
@@ -310,6 +318,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     # -- error handlers: every error is JSON and names what is wrong --------------------------
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError):
+        METRICS.error(exc.error)
         return _error_response(exc.status, exc.error, exc.message, exc.field, exc.headers, exc.extra)
 
     @app.exception_handler(RequestValidationError)
@@ -318,6 +327,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
         field = _field_of(first)
         detail = [{"field": _field_of(e), "message": e.get("msg", "")} for e in errors]
+        METRICS.error("invalid")
         return JSONResponse({"error": "invalid", "field": field,
                              "message": f"{field or 'body'}: {first.get('msg', 'invalid')}",
                              "errors": detail}, status_code=422)
@@ -331,12 +341,14 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     @app.exception_handler(sqlite3.Error)
     async def _storage(request: Request, exc: sqlite3.Error):
         log.error("storage error on %s %s: %s", request.method, request.url.path, exc)
+        METRICS.error("storage_error")
         err = _storage_error(exc)
         return _error_response(err.status, err.error, err.message, err.field, err.headers)
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception):
         log.exception("unexpected error on %s %s", request.method, request.url.path)
+        METRICS.error("internal")
         return _error_response(500, "internal", f"unexpected server error: {type(exc).__name__}")
 
     # -- API ----------------------------------------------------------------------------------
@@ -346,10 +358,15 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
 
     @app.get("/healthz", tags=["service"])
     async def healthz():
-        s = svc()
-        return {"status": "ok", "games": s.store.count_games(),
-                "computing": len(s.computing), "turn_workers": s.workers.turns.workers,
-                "viewers": sum(len(c.viewers) for c in s.hub.channels.values())}
+        """The database's, the broker's and the workers' status: 503 when one cannot be used."""
+        status, body = await cluster.health(svc())
+        return JSONResponse(body, status_code=status)
+
+    @app.get("/metrics", tags=["service"], response_class=Response)
+    async def metrics():
+        """Prometheus text format: turns, turn seconds, queue depth, viewers, errors by kind."""
+        return Response(await cluster.metrics_text(svc()),
+                        media_type="text/plain; version=0.0.4; charset=utf-8")
 
     @app.get("/api/stats", tags=["service"])
     async def stats():
@@ -397,7 +414,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         s = svc()
         row = s.game_row(game_id)
         return {"id": game_id, "state": game.public_state(row.state),
-                "computing": s.computing.get(game_id), "created": row.created,
+                "computing": s.computing.get(game_id) or row.computing, "created": row.created,
                 "updated": row.updated}
 
     @app.post("/api/games/{game_id}/moves", tags=["moves"])
@@ -419,6 +436,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         if req.turn is not None and req.turn != state["turn"]:
             raise ApiError(409, "stale_turn", f"the game is at turn {state['turn']}, not "
                                               f"{req.turn}", "turn")
+        if s.store.shared:   # other processes play this game too: the lock is the database's
+            return await s.cluster.play_move(game_id, state, req)
         info = {"turn": state["turn"], "player": state["to_move"], "started": time.time()}
         s.computing[game_id] = info
         channel = s.hub.find(game_id)
@@ -452,6 +471,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
             try:
                 await asyncio.to_thread(s.store.record_move, game_id, state["turn"], out["state"],
                                         record, out["motion_blob"])
+                METRICS.turn(time.time() - info["started"])
             except store_mod.StaleTurn as exc:
                 raise ApiError(409, "stale_turn", str(exc), "turn") from None
             except sqlite3.Error as exc:

@@ -14,8 +14,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--host", default="127.0.0.1",
                         help="interface to listen on (default 127.0.0.1: this machine only)")
     parser.add_argument("--port", type=int, default=8000, help="TCP port (default 8000)")
-    parser.add_argument("--db", default="twister.sqlite", metavar="PATH",
-                        help="SQLite file holding games and moves (default ./twister.sqlite)")
+    parser.add_argument("--db", default="twister.sqlite", metavar="PATH|URL",
+                        help="SQLite file holding games and moves (default ./twister.sqlite), "
+                             "or postgresql://USER@HOST:PORT/DB to share games between replicas")
+    parser.add_argument("--broker", default=None, metavar="URL",
+                        help="redis://HOST:PORT/N: send turns to `twister worker` processes and "
+                             "stream moves to every replica's viewers (needs a postgresql --db)")
     parser.add_argument("--workers", type=int, default=None, metavar="N",
                         help="processes computing turns (default: one per core, at most 4)")
     parser.add_argument("--turn-timeout", type=float, default=120.0, metavar="SECONDS",
@@ -36,7 +40,7 @@ def main(args) -> int:
     faulthandler.enable()
 
     from server.app import create_app
-    from server.store import StorageError, Store
+    from server.store import StorageError, is_server_url, open_store
 
     if not 0 <= args.port <= 65535:
         print("twister serve: --port must be in 0..65535", file=sys.stderr)
@@ -51,8 +55,17 @@ def main(args) -> int:
         print("twister serve: --db must name a file (an empty name would be a temporary "
               "database, lost at exit)", file=sys.stderr)
         return 2
+    if args.broker and not is_server_url(args.db):
+        print("twister serve: --broker needs a postgresql:// --db (the workers record the moves "
+              "in it)", file=sys.stderr)
+        return 2
+    if args.broker and not args.broker.startswith(("redis://", "rediss://", "unix://")):
+        print("twister serve: --broker must be a redis:// URL", file=sys.stderr)
+        return 2
     try:
-        Store(args.db).close()
+        store = open_store(args.db)
+        where = getattr(store, "_safe_url", lambda: args.db)()
+        store.close()
     except StorageError as exc:
         print(f"twister serve: {exc}", file=sys.stderr)
         return 2
@@ -61,9 +74,10 @@ def main(args) -> int:
     except ValueError as exc:
         print(f"twister serve: {exc}", file=sys.stderr)
         return 2
-    app = create_app(args.db, args.workers, args.turn_timeout, chosen)
+    app = create_app(args.db, args.workers, args.turn_timeout, chosen, args.broker)
     print(f"twister: serving on http://{args.host}:{args.port}/ (API docs at /docs), "
-          f"games in {args.db}", file=sys.stderr, flush=True)
+          f"games in {where}" + (f", turns by the workers of {args.broker}" if args.broker else ""),
+          file=sys.stderr, flush=True)
     from server.connections import protocols
 
     http, ws, _registry = protocols(chosen)

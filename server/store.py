@@ -63,6 +63,11 @@ class StorageError(Exception):
     """The database cannot be used: its one-line reason names the file and what is wrong."""
 
 
+class DatabaseUnavailable(sqlite3.Error):
+    """A server database (PostgreSQL, server/store_pg.py) failed. An sqlite3.Error so that every
+    place the service turns a storage failure into 503 storage_error treats both alike."""
+
+
 class StaleTurn(Exception):
     """The game moved on since the turn was started (another writer recorded it first)."""
 
@@ -77,10 +82,26 @@ class GameRow:
     created: float
     updated: float
     state: dict
+    computing: dict | None = None   # the turn being computed (held in the database: PgStore)
+
+
+def is_server_url(db: str) -> bool:
+    return db.startswith(("postgresql://", "postgres://"))
+
+
+def open_store(db: str):
+    """Store for a file path, PgStore for a postgresql:// URL (psycopg imported only then)."""
+    if is_server_url(db):
+        from server.store_pg import PgStore
+
+        return PgStore(db)
+    return Store(db)
 
 
 class Store:
     """One SQLite file; safe to call from several threads (one connection behind a lock)."""
+
+    shared = False   # one server process owns the file: its turn lock may live in memory
 
     def __init__(self, path: str | Path):
         """Raises StorageError unless the file can be read and written and is a sound database."""

@@ -1,0 +1,200 @@
+"""Turns computed by Celery workers through Redis (`twister serve --broker redis://...`).
+
+The replica that takes a move request holds the game's turn lock in the database (a lease,
+server/store_pg.py) and sends the turn to the queue as a task named by the lease token. A worker
+process loads the game, computes the turn, and records the move and the state after it in one
+transaction that also checks and releases that lease; then it publishes the move to the game's
+live channel (server/pubsub.py) and pushes the outcome to a reply list the replica waits on
+(BLPOP): no result backend, no polling.
+
+Why nothing is lost or recorded twice:
+- tasks are acknowledged late and rejected back to the queue when their worker process dies
+  (task_acks_late, task_reject_on_worker_lost): a SIGKILLed worker's turn is computed again by
+  another process, within the same lease;
+- a move is recorded only while its lease holds it and only over the turn it was computed from,
+  so a second delivery of the same task finds the move recorded and answers with that record,
+  and a turn whose requester gave up (turn timeout: it released the lease and revoked the task)
+  is never recorded after the player was told it was not;
+- a message whose whole worker died waits in Redis's unacked set until the visibility timeout
+  (the turn timeout plus a margin) and is then redelivered; by then the requester has answered
+  504 and released the lease, so the redelivery records nothing.
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import threading
+import time
+
+QUEUE = "twister.turns"
+REPLY = "twister:reply:"
+WORKER_KEY = "twister:worker:"     # one key per live worker process, refreshed by a heartbeat
+HEARTBEAT = 5.0
+TASK = "twister.play_turn"
+
+
+def celery_app(broker_url: str, turn_timeout: float = 120.0):
+    from celery import Celery
+
+    app = Celery("twister", broker=broker_url, set_as_current=False)
+    app.conf.update(
+        task_serializer="json", accept_content=["json"], task_ignore_result=True,
+        task_acks_late=True, task_reject_on_worker_lost=True, worker_prefetch_multiplier=1,
+        task_default_queue=QUEUE,
+        broker_transport_options={"visibility_timeout": int(turn_timeout) + 30},
+        broker_connection_retry_on_startup=True, worker_hijack_root_logger=False,
+        # loading the characters in a fresh process takes a few seconds: past celery's default
+        # 4 s a replaced process would be killed as if it hung
+        worker_proc_alive_timeout=120.0,
+    )
+    app.task(name=TASK, bind=True)(_task)
+    return app
+
+
+# -- the worker side ------------------------------------------------------------------------------
+class _WorkerContext:
+    db: str | None = None
+    broker: str | None = None
+    store = None
+    publisher = None
+
+
+CTX = _WorkerContext()
+
+
+def init_worker_process() -> None:
+    """In each worker process: its own database connection and Redis publisher, its heartbeat,
+    the characters loaded (instant when the parent loaded them before forking)."""
+    from planner.characters import load_character
+    from server.pubsub import Publisher
+    from server.store import open_store
+
+    CTX.store = open_store(CTX.db)
+    CTX.publisher = Publisher(CTX.broker)
+    for name in ("talos", "hyq"):
+        load_character(name)
+    threading.Thread(target=_heartbeat, name="twister-heartbeat", daemon=True).start()
+
+
+def _heartbeat() -> None:
+    key = f"{WORKER_KEY}{socket.gethostname()}:{os.getpid()}"
+    info = json.dumps({"host": socket.gethostname(), "pid": os.getpid()})
+    while True:
+        try:
+            CTX.publisher.redis.set(key, info, ex=int(3 * HEARTBEAT))
+        except Exception:   # Redis away: the key expires, /healthz counts this worker out
+            pass
+        time.sleep(HEARTBEAT)
+
+
+def _task(self, job: dict) -> None:
+    out = compute_and_record(CTX.store, CTX.publisher, job)
+    r = CTX.publisher.redis
+    r.rpush(job["reply"], json.dumps(out, allow_nan=False))
+    r.expire(job["reply"], 600)
+
+
+def compute_and_record(store, publisher, job: dict) -> dict:
+    """Compute the job's turn and record it under its lease; the outcome as plain data."""
+    import sqlite3
+
+    from server.store import StaleTurn
+
+    gid, from_turn, lease = job["game"], job["from_turn"], job["lease"]
+    try:
+        row = store.get_game(gid)
+        if row is not None and row.turn > from_turn:
+            done = store.get_move(gid, from_turn)   # an earlier delivery of this task recorded it
+            if done is not None:
+                return {"ok": done, "redelivered": True}
+        if row is None or not store.claim(gid, lease, {"worker": f"{socket.gethostname()}:"
+                                                                f"{os.getpid()}"}):
+            return {"lost": "the turn's lock was released (the request gave up)"}
+        t0 = time.perf_counter()
+        out = _compute(row.state, job)
+        if "ok" not in out:
+            store.end_turn(gid, lease)
+            return out
+        res = out["ok"]
+        store.record_move(gid, from_turn, res["state"], res["record"], res["motion_blob"],
+                          lease=lease)
+    except StaleTurn as exc:
+        return {"stale": str(exc)}
+    except sqlite3.Error as exc:   # store.DatabaseUnavailable
+        return {"storage_error": str(exc)}
+    seconds = time.perf_counter() - t0
+    _publish_move(publisher, gid, res)
+    return {"ok": res["record"], "compute_seconds": seconds}
+
+
+def _compute(state: dict, job: dict) -> dict:
+    from server.workers import _guarded, _play_turn
+
+    return _guarded(_play_turn, state, job.get("effector"), job.get("dot"), job.get("action"),
+                    job.get("respin", False))
+
+
+def _publish_move(publisher, gid: str, res: dict) -> None:
+    """The move to every replica's viewers, its view built only when someone watches."""
+    from planner import game
+    from server import pubsub
+    from server.store import decode
+    from server.workers import _move_view
+
+    try:
+        view = None
+        if publisher.watched(gid):
+            record, state = res["record"], res["state"]
+            index = record["player"]
+            view = _move_view(record, decode(res["motion_blob"]), record["character"], index,
+                              state["players"][index]["q"])
+        publisher.publish(gid, pubsub.moved_message(res["record"], game.public_state(res["state"]),
+                                                    view))
+    except Exception:   # the move is recorded: a lost live message must not fail the turn
+        import logging
+
+        logging.getLogger("twister.worker").exception("could not publish the move of %s", gid)
+
+
+# -- the replica side -----------------------------------------------------------------------------
+class Remote:
+    """A replica's handle on the queue: send a turn, wait for its outcome, revoke it."""
+
+    def __init__(self, broker_url: str, turn_timeout: float):
+        import redis.asyncio as aioredis
+
+        self.celery = celery_app(broker_url, turn_timeout)
+        self.redis = aioredis.Redis.from_url(broker_url, socket_connect_timeout=5)
+
+    async def run(self, job: dict, timeout: float) -> dict | None:
+        """The worker's outcome, or None when none came within `timeout` seconds."""
+        import asyncio
+
+        job = dict(job, reply=REPLY + job["lease"])
+        await asyncio.to_thread(self.celery.send_task, TASK, args=[job], task_id=job["lease"])
+        got = await self.redis.blpop([job["reply"]], timeout=max(0.01, timeout))
+        return None if got is None else json.loads(got[1])
+
+    async def revoke(self, lease: str) -> None:
+        """Stop a turn the requester gave up on (its process is killed if it computes it)."""
+        import asyncio
+
+        await asyncio.to_thread(self.celery.control.revoke, lease, terminate=True,
+                                signal="SIGKILL")
+
+    async def queue_depth(self) -> int:
+        return int(await self.redis.llen(QUEUE))
+
+    async def workers(self) -> int:
+        """Worker processes whose heartbeat is fresh."""
+        n = 0
+        async for _ in self.redis.scan_iter(match=WORKER_KEY + "*", count=500):
+            n += 1
+        return n
+
+    async def close(self) -> None:
+        import contextlib
+
+        with contextlib.suppress(Exception):
+            await self.redis.aclose()

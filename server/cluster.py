@@ -1,0 +1,264 @@
+"""What a replica does when it shares its games with other processes (a PostgreSQL store, and
+with `--broker` Celery workers and Redis live streams): the turn lock in the database, turns
+sent to the queue, live events through Redis; plus /healthz's status of those parts.
+
+With the SQLite default none of this runs: server/app.py plays turns as it always did.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import secrets
+import sqlite3
+import time
+
+from server import pubsub
+from server.metrics import METRICS
+from server.workers import InputError, MoveInfeasible, PlannerError, WorkerLost
+
+log = logging.getLogger("twister.cluster")
+LEASE_MARGIN = 5.0   # a lease outlives the turn timeout by this much, when its replica died
+
+
+class Cluster:
+    def __init__(self, service, broker_url: str | None):
+        from server.broker import Remote
+
+        self.s = service
+        self.broker_url = broker_url
+        self.remote = Remote(broker_url, service.turn_timeout) if broker_url else None
+        self.bus = pubsub.Bus(broker_url, service.hub, self._keep_view) if broker_url else None
+        self.waiting = 0   # turns this replica took and waits for
+
+    def _keep_view(self, game_id: str, view: dict) -> None:
+        self.s._views.put((game_id, view["turn"]), view)   # ready for replays here
+
+    def start(self) -> None:
+        if self.bus:
+            self.bus.start()
+
+    async def close(self) -> None:
+        if self.bus:
+            await self.bus.close()
+        if self.remote:
+            await self.remote.close()
+
+    async def watch(self, game_id: str) -> None:
+        if self.bus:
+            await self.bus.watch(game_id)
+
+    async def emit(self, game_id: str, data: bytes) -> None:
+        """To every replica's viewers (through Redis), or to this one's when there is no Redis."""
+        if self.bus:
+            try:
+                await self.bus.publish(game_id, data)
+            except Exception as exc:   # viewers miss an event; the move itself is not at stake
+                log.warning("could not publish to game %s: %s", game_id, exc)
+            return
+        channel = self.s.hub.find(game_id)
+        if channel is not None:
+            pubsub.apply(channel, *pubsub.unpack(data))
+
+    # -- a turn ----------------------------------------------------------------------------
+    async def play_move(self, game_id: str, state: dict, req) -> dict:
+        s = self.s
+        token = secrets.token_urlsafe(16)
+        info = {"turn": state["turn"], "player": state["to_move"], "started": time.time()}
+        try:
+            took = await asyncio.to_thread(s.store.begin_turn, game_id, state["turn"], token, info,
+                                           s.turn_timeout + LEASE_MARGIN)
+        except sqlite3.Error as exc:
+            raise _api(503, "storage_error", f"the database failed: {exc}; nothing was changed, "
+                       "retry later", None, {"Retry-After": "5"}) from None
+        if not took:
+            raise self._refused(game_id, state["turn"])
+        await self.emit(game_id, pubsub.event_message("turn_started", **info))
+        self.waiting += 1
+        try:
+            if self.remote:
+                record = await self._remote_turn(game_id, state, req, token)
+            else:
+                record = await self._local_turn(game_id, state, req, token)
+        except Exception as exc:
+            err = exc if _is_api(exc) else _api(500, "internal", f"unexpected: {exc!r}")
+            await self._release(game_id, token)
+            await self.emit(game_id, pubsub.event_message(
+                "turn_failed", turn=info["turn"], error=err.error, field=err.field,
+                message=err.message))
+            raise
+        finally:
+            self.waiting -= 1
+        METRICS.turn(time.time() - info["started"])
+        return record
+
+    def _refused(self, game_id: str, turn: int):
+        row = self.s.game_row(game_id)
+        if row.computing is not None:
+            return _api(409, "busy", f"turn {row.computing.get('turn')} of this game is being "
+                                     "computed", "game")
+        if row.status != "playing":
+            return _api(409, "finished", "the game is finished", "game")
+        return _api(409, "stale_turn", f"the game is at turn {row.turn}, not {turn}", "turn")
+
+    async def _release(self, game_id: str, token: str) -> bool:
+        try:
+            return await asyncio.to_thread(self.s.store.end_turn, game_id, token)
+        except sqlite3.Error:
+            return False   # the lease expires by itself
+
+    async def _local_turn(self, game_id, state, req, token) -> dict:
+        s = self.s
+        try:
+            out = await asyncio.wait_for(
+                s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin),
+                timeout=s.turn_timeout)
+        except asyncio.TimeoutError:
+            raise _timeout(s.turn_timeout) from None
+        except (InputError, PlannerError, WorkerLost) as exc:
+            raise _outcome_error(_as_outcome(exc)) from None
+        await self._record(game_id, state["turn"], out, token)
+        from planner import game
+
+        await self.emit(game_id, pubsub.moved_message(out["record"],
+                                                      game.public_state(out["state"]), None))
+        s.spawn(s.show_move(game_id, out["record"]["turn"], out["state"]))
+        return out["record"]
+
+    async def _record(self, game_id, from_turn, out, token) -> None:
+        from server.store import StaleTurn
+
+        try:
+            await asyncio.to_thread(self.s.store.record_move, game_id, from_turn, out["state"],
+                                    out["record"], out["motion_blob"], token)
+        except StaleTurn as exc:
+            raise _api(409, "stale_turn", str(exc), "turn") from None
+        except sqlite3.Error as exc:
+            raise _outcome_error({"storage_error": str(exc)}) from None
+
+    async def _remote_turn(self, game_id, state, req, token) -> dict:
+        job = {"game": game_id, "from_turn": state["turn"], "lease": token,
+               "effector": req.effector, "dot": req.dot, "action": req.action,
+               "respin": req.respin}
+        try:
+            out = await self.remote.run(job, self.s.turn_timeout)
+        except Exception as exc:   # Redis unreachable: nothing was sent, or nothing will record
+            raise _api(503, "broker_error", f"the turn queue failed: {exc}; the game is "
+                       "unchanged, retry later", None, {"Retry-After": "5"}) from None
+        if out is None:
+            return await self._gave_up(game_id, state["turn"], token)
+        if "ok" not in out:
+            raise _outcome_error(out)
+        return out["ok"]
+
+    async def _gave_up(self, game_id, from_turn, token) -> dict:
+        """No outcome within the turn timeout: revoke the task and release the lease, unless
+        the move was recorded meanwhile (then it is the answer)."""
+        try:
+            await self.remote.revoke(token)
+        except Exception as exc:
+            log.warning("could not revoke turn %s: %s", token, exc)
+        if await self._release(game_id, token):
+            raise _timeout(self.s.turn_timeout)
+        record = await asyncio.to_thread(self.s.store.get_move, game_id, from_turn)
+        if record is None:
+            raise _timeout(self.s.turn_timeout)
+        return record
+
+
+def _as_outcome(exc) -> dict:
+    if isinstance(exc, MoveInfeasible):
+        return {"infeasible": {"field": exc.field, "message": exc.message, "reason": exc.reason,
+                               "plain": exc.plain, "attempts": exc.attempts}}
+    if isinstance(exc, InputError):
+        return {"input_error": {"field": exc.field, "message": exc.message}}
+    if isinstance(exc, PlannerError):
+        return {"planner_error": str(exc)}
+    return {"worker_lost": str(exc)}
+
+
+def _outcome_error(out: dict):
+    """The API error for a worker's outcome that is not a move (same answers as server/app.py)."""
+    if "infeasible" in out:
+        e = out["infeasible"]
+        return _api(422, "infeasible", e["message"], e["field"],
+                    extra={"reason": e["plain"], "planner_reason": e["reason"],
+                           "attempts": e["attempts"]})
+    if "input_error" in out:
+        e = out["input_error"]
+        return _api(409 if e["field"] == "game" else 422, "invalid", e["message"], e["field"])
+    if "planner_error" in out:
+        return _api(422, "planner_failed", "the planner failed on this turn; the game is "
+                    f"unchanged: {out['planner_error']}")
+    if "storage_error" in out:
+        return _api(503, "storage_error", f"the database failed: {out['storage_error']}; "
+                    "nothing was changed, retry later", None, {"Retry-After": "5"})
+    if "stale" in out:
+        return _api(409, "stale_turn", out["stale"], "turn")
+    if "lost" in out:
+        return _api(503, "worker_lost", out["lost"], None, {"Retry-After": "1"})
+    return _api(503, "worker_lost", out.get("worker_lost", "the worker failed"), None,
+                {"Retry-After": "1"})
+
+
+def _timeout(seconds: float):
+    return _api(504, "turn_timeout", f"the turn took longer than {seconds:g} s; the game is "
+                "unchanged, try again")
+
+
+def _api(*args, **kwargs):
+    from server.app import ApiError   # app imports this module: imported when first needed
+
+    return ApiError(*args, **kwargs)
+
+
+def _is_api(exc) -> bool:
+    from server.app import ApiError
+
+    return isinstance(exc, ApiError)
+
+
+# -- health and metrics -----------------------------------------------------------------------
+async def health(s) -> tuple[int, dict]:
+    """(HTTP status, body): 503 when the database or the broker cannot be reached."""
+    body = {"status": "ok", "computing": len(s.computing), "turn_workers": s.workers.turns.workers,
+            "viewers": sum(len(c.viewers) for c in s.hub.channels.values())}
+    kind = "postgresql" if s.store.shared else "sqlite"
+    try:
+        body["games"] = await asyncio.to_thread(s.store.count_games)
+        body["database"] = {"kind": kind, "ok": True}
+    except sqlite3.Error as exc:
+        body["database"] = {"kind": kind, "ok": False, "error": str(exc)}
+        body["status"] = "degraded"
+    cl = s.cluster
+    if cl.remote is None:
+        body["broker"] = None
+        return (200 if body["status"] == "ok" else 503), body
+    try:
+        depth, workers = await asyncio.wait_for(
+            asyncio.gather(cl.remote.queue_depth(), cl.remote.workers()), 3.0)
+        body["broker"] = {"ok": True, "queue_depth": depth, "live_stream": cl.bus.connected}
+        body["workers"] = {"alive": workers}
+        if workers == 0 and body["status"] == "ok":
+            body["status"] = "no_workers"
+    except Exception as exc:
+        body["broker"] = {"ok": False, "error": str(exc) or type(exc).__name__}
+        body["status"] = "degraded"
+    return (200 if body["status"] in ("ok", "no_workers") else 503), body
+
+
+async def metrics_text(s) -> str:
+    gauges = {
+        "twister_websocket_clients": ("Viewers connected to this replica.",
+                                      sum(len(c.viewers) for c in s.hub.channels.values())),
+        "twister_turns_computing": ("Turns this replica is waiting for.",
+                                    len(s.computing) + s.cluster.waiting),
+    }
+    if s.cluster.remote is not None:
+        try:
+            depth, workers = await asyncio.wait_for(
+                asyncio.gather(s.cluster.remote.queue_depth(), s.cluster.remote.workers()), 3.0)
+        except Exception:
+            depth = workers = None
+        gauges["twister_queue_depth"] = ("Turns waiting in the queue for a worker.", depth)
+        gauges["twister_workers_alive"] = ("Worker processes with a fresh heartbeat.", workers)
+    return METRICS.render(gauges)
