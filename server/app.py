@@ -288,7 +288,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     @contextlib.asynccontextmanager
     async def lifespan(app):
         svc = Service(db_path, turn_workers, turn_timeout, limits, broker)
-        svc.workers.warm()
+        svc.workers.warm(turns=broker is None)
         svc.cluster.start()
         service_box["svc"] = svc
         app.state.service = svc

@@ -165,7 +165,9 @@ class Remote:
         import redis.asyncio as aioredis
 
         self.celery = celery_app(broker_url, turn_timeout)
-        self.redis = aioredis.Redis.from_url(broker_url, socket_connect_timeout=5)
+        # no read timeout: BLPOP waits as long as the turn may take (its own timeout)
+        self.redis = aioredis.Redis.from_url(broker_url, socket_connect_timeout=5,
+                                             socket_timeout=None)
 
     async def run(self, job: dict, timeout: float) -> dict | None:
         """The worker's outcome, or None when none came within `timeout` seconds."""

@@ -141,27 +141,31 @@ class Cluster:
                "respin": req.respin}
         try:
             out = await self.remote.run(job, self.s.turn_timeout)
-        except Exception as exc:   # Redis unreachable: nothing was sent, or nothing will record
-            raise _api(503, "broker_error", f"the turn queue failed: {exc}; the game is "
-                       "unchanged, retry later", None, {"Retry-After": "5"}) from None
+        except Exception as exc:   # Redis unreachable, before or after the task was sent
+            return await self._settle(game_id, state["turn"], token, _api(
+                503, "broker_error", f"the turn queue failed: {exc}; the game is unchanged, "
+                "retry later", None, {"Retry-After": "5"}))
         if out is None:
-            return await self._gave_up(game_id, state["turn"], token)
+            return await self._settle(game_id, state["turn"], token, _timeout(self.s.turn_timeout))
         if "ok" not in out:
             raise _outcome_error(out)
         return out["ok"]
 
-    async def _gave_up(self, game_id, from_turn, token) -> dict:
-        """No outcome within the turn timeout: revoke the task and release the lease, unless
-        the move was recorded meanwhile (then it is the answer)."""
+    async def _settle(self, game_id, from_turn, token, error) -> dict:
+        """No outcome came: revoke the task and release the lease, so that it can no longer be
+        recorded, and answer `error`; unless it was recorded meanwhile: then it is the answer."""
         try:
             await self.remote.revoke(token)
         except Exception as exc:
             log.warning("could not revoke turn %s: %s", token, exc)
         if await self._release(game_id, token):
-            raise _timeout(self.s.turn_timeout)
-        record = await asyncio.to_thread(self.s.store.get_move, game_id, from_turn)
+            raise error
+        try:
+            record = await asyncio.to_thread(self.s.store.get_move, game_id, from_turn)
+        except sqlite3.Error:
+            record = None
         if record is None:
-            raise _timeout(self.s.turn_timeout)
+            raise error
         return record
 
 

@@ -69,3 +69,46 @@ class LiveServer:
 
     def __exit__(self, *exc):
         self.stop()
+
+
+class LiveWorker:
+    """A real `twister worker` (Celery, prefork) in its own process group."""
+
+    def __init__(self, db: str, broker: str, concurrency: int = 1, log_path=None,
+                 options: list[str] | tuple = ()):
+        self.db, self.broker, self.concurrency = db, broker, concurrency
+        self.log_path, self.options = log_path, list(options)
+        self.proc: subprocess.Popen | None = None
+
+    def start(self) -> "LiveWorker":
+        env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        self.log = open(self.log_path or os.devnull, "ab")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "planner.cli", "worker", "--db", self.db, "--broker",
+             self.broker, "--concurrency", str(self.concurrency), "--log-level", "info",
+             *self.options],
+            cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
+        return self
+
+    def children(self) -> list[int]:
+        """The pids of its pool processes (those computing turns)."""
+        import psutil
+
+        return [p.pid for p in psutil.Process(self.proc.pid).children()]
+
+    def stop(self) -> None:
+        if self.proc and self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(30)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(10)
+        if getattr(self, "log", None):
+            self.log.close()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()

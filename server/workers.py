@@ -316,9 +316,11 @@ class Workers:
             reaper.record(self.pidfile,
                           self.turns.pids() + self.heavy.pids() + self.views.pids())
 
-    def warm(self) -> None:
-        self.turns.warm()
-        self.heavy.warm()
+    def warm(self, turns: bool = True) -> None:
+        """Start the processes now; `turns` false: only the views pool (turns go to Celery)."""
+        if turns:
+            self.turns.warm()
+            self.heavy.warm()
         self.views.warm()
 
     def pool_for(self, options: dict) -> _Pool:

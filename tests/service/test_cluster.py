@@ -1,0 +1,169 @@
+"""Two API replicas and two Celery workers on a real PostgreSQL and a real Redis: a game created
+on replica A is moved through replica B and watched on both; a worker SIGKILLed mid-turn; a
+replica killed; the database restarted. No move is lost or recorded twice and the game goes on.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+
+import httpx
+import pytest
+
+from server.backing import BackingPostgres, BackingRedis
+
+_missing = BackingPostgres.missing() or BackingRedis.missing()
+pytestmark = pytest.mark.skipif(_missing is not None, reason=_missing or "")
+pytest.importorskip("celery", reason="celery is not installed (pip install -e '.[test]')")
+pytest.importorskip("psycopg", reason="psycopg is not installed (pip install -e '.[test]')")
+
+
+class Viewer:
+    """A WebSocket viewer in a thread: every JSON event and the number of binary bundles."""
+
+    def __init__(self, base_url: str, game_id: str):
+        from websockets.sync.client import connect
+
+        self.ws = connect(base_url.replace("http", "ws", 1) + f"/api/games/{game_id}/stream",
+                          max_size=None)
+        self.events: list[dict] = []
+        self.bundles = 0
+        self.closed = False
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        try:
+            for msg in self.ws:
+                if isinstance(msg, bytes):
+                    self.bundles += 1
+                else:
+                    self.events.append(json.loads(msg))
+        except Exception:
+            pass
+        self.closed = True
+
+    def kinds(self, kind: str) -> list[dict]:
+        return [e for e in self.events if e["type"] == kind]
+
+    def wait(self, pred, timeout: float = 60.0, what: str = "") -> None:
+        deadline = time.time() + timeout
+        while not pred():
+            if time.time() > deadline:
+                raise AssertionError(f"viewer: timed out waiting for {what}; got "
+                                     f"{[e['type'] for e in self.events]}")
+            time.sleep(0.05)
+
+    def moved_turns(self) -> list[int]:
+        return [e["record"]["turn"] for e in self.kinds("move")]
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    from server.process import LiveServer, LiveWorker
+
+    logs = tmp_path_factory.mktemp("cluster")
+    with BackingPostgres() as pg, BackingRedis() as redis:
+        workers = [LiveWorker(pg.url, redis.url, 1, logs / f"worker{k}.log").start()
+                   for k in range(2)]
+        replicas = [LiveServer(pg.url, workers=1, log_path=logs / f"replica{k}.log",
+                               options=["--broker", redis.url, "--turn-timeout", "60"]).start()
+                    for k in range(2)]
+        deadline = time.time() + 120
+        while httpx.get(replicas[0].url + "/healthz").json()["workers"]["alive"] < 2:
+            assert time.time() < deadline, "the workers did not come up"
+            time.sleep(0.2)
+        try:
+            yield pg, workers, replicas
+        finally:
+            for p in (*replicas, *workers):
+                p.stop()
+
+
+def _play(url: str, g: dict, **body):
+    return httpx.post(f"{url}/api/games/{g['id']}/moves", json=body or None, timeout=90,
+                      headers={"Authorization": f"Bearer {g['token']}"})
+
+
+def _ok(r) -> dict:
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def test_two_replicas_two_workers_lose_and_duplicate_nothing_through_kills_and_restarts(cluster):
+    pg, workers, (a, b) = cluster
+    g = httpx.post(f"{a.url}/api/games", json={"seed": 1}, timeout=60).json()
+    va, vb = Viewer(a.url, g["id"]), Viewer(b.url, g["id"])
+    for v in (va, vb):
+        v.wait(lambda v=v: v.kinds("scene"), what="the scene")
+    answered: list[dict] = []     # every move a player was told was played
+
+    # created on A, moved through B, seen live on both (the event and the frames)
+    answered.append(_ok(_play(b.url, g)))
+    frames = len(httpx.get(f"{a.url}/api/games/{g['id']}/moves/0/motion").json()["q"])
+    for v in (va, vb):
+        v.wait(lambda v=v: 0 in v.moved_turns(), what="move 0")
+        if frames:
+            v.wait(lambda v=v: v.kinds("playback_done"), what="the playback of move 0")
+            assert v.bundles >= frames
+
+    # the same turn asked of both replicas at once: one plays it, the other is refused
+    turn = answered[-1]["turn"] + 1
+    out: list = [None, None]
+    ts = [threading.Thread(target=lambda k=k, u=u: out.__setitem__(k, _play(u, g, turn=turn)))
+          for k, u in enumerate((a.url, b.url))]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    codes = sorted(r.status_code for r in out)
+    assert codes == [200, 409], [r.text for r in out]
+    assert {r.json()["error"] for r in out if r.status_code == 409} <= {"busy", "stale_turn"}
+    answered += [r.json() for r in out if r.status_code == 200]
+
+    # a worker process SIGKILLed mid-turn: the turn is computed again, recorded once
+    box: dict = {}
+    t = threading.Thread(target=lambda: box.setdefault("r", _play(b.url, g)))
+    t.start()
+    deadline = time.time() + 30
+    while True:
+        computing = httpx.get(f"{a.url}/api/games/{g['id']}").json()["computing"] or {}
+        if "worker" in computing or not t.is_alive():
+            break
+        assert time.time() < deadline, "no worker claimed the turn"
+        time.sleep(0.01)
+    killed = "worker" in computing
+    if killed:
+        os.kill(int(computing["worker"].rsplit(":", 1)[1]), signal.SIGKILL)
+    t.join()
+    answered.append(_ok(box["r"]))
+    assert killed, "the turn ended before its worker could be killed"
+
+    # replica A killed: B's viewer still sees every move, B still plays
+    seen_on_a = len(answered)
+    va.wait(lambda: va.moved_turns() == list(range(seen_on_a)), what="every move on A")
+    a.kill9()
+    answered.append(_ok(_play(b.url, g)))
+
+    # the database down: an honest 503, nothing recorded; restarted: the game goes on
+    pg.stop()
+    try:
+        r = _play(b.url, g)
+        assert r.status_code == 503 and r.json()["error"] == "storage_error", r.text
+    finally:
+        pg.start()
+    answered.append(_ok(_play(b.url, g)))
+
+    moves = httpx.get(f"{b.url}/api/games/{g['id']}/moves").json()["moves"]
+    assert [m["turn"] for m in moves] == list(range(len(answered)))
+    assert moves == answered      # what each player was told is what was recorded, once
+    state = httpx.get(f"{b.url}/api/games/{g['id']}").json()
+    assert state["state"]["turn"] == len(answered) and state["computing"] is None
+    vb.wait(lambda: vb.moved_turns() == list(range(len(answered))), what="every move on B")
+    va.wait(lambda: va.closed, what="A's stream to end with A")
+    assert va.moved_turns() == list(range(seen_on_a))
+    health = httpx.get(f"{b.url}/healthz").json()
+    assert health["database"]["ok"] and health["broker"]["ok"] and health["workers"]["alive"] >= 2
