@@ -102,6 +102,9 @@ def _replay(body: bytes, receive):
 
 
 async def _json(send, status, error, message, field=None, headers=None):
+    from server.metrics import METRICS
+
+    METRICS.error(error)
     payload = json.dumps({"error": error, "field": field, "message": message}).encode()
     head = [(b"content-type", b"application/json"), (b"content-length", str(len(payload)).encode()),
             (b"connection", b"close")]

@@ -45,6 +45,49 @@ def test_healthz_answers_ok(client):
     assert r.status_code == 200 and r.json()["status"] == "ok"
 
 
+def test_healthz_names_the_database_and_no_broker_by_default(client):
+    body = client.get("/healthz").json()
+    assert body["database"] == {"kind": "sqlite", "ok": True} and body["broker"] is None
+
+
+def _metrics(client) -> dict[str, float]:
+    r = client.get("/metrics")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/plain")
+    out = {}
+    for line in r.text.splitlines():
+        if line and not line.startswith("#"):
+            name, value = line.rsplit(" ", 1)
+            out[name] = float(value)
+    return out
+
+
+def test_metrics_count_turns_their_seconds_and_errors_by_kind(client):
+    import time
+
+    before = _metrics(client)
+    g = _fresh(client)
+    assert client.get("/api/games/nosuchgame").status_code == 404
+    assert client.post(f"/api/games/{g['id']}/moves", json={"dot": 7}).status_code in (401, 422)
+    t0 = time.perf_counter()
+    assert client.post(f"/api/games/{g['id']}/moves", headers=_bearer(g["token"])).status_code == 200
+    wall = time.perf_counter() - t0
+    after = _metrics(client)
+
+    def grew(name):
+        return after.get(name, 0) - before.get(name, 0)
+
+    assert grew("twister_turns_total") == 1 and grew("twister_turn_seconds_count") == 1
+    assert 0 < grew("twister_turn_seconds_sum") <= wall
+    assert grew('twister_errors_total{kind="not_found"}') == 1
+    assert grew('twister_errors_total{kind="unauthorized"}') + grew(
+        'twister_errors_total{kind="invalid"}') == 1
+    buckets = sorted((float(k.split('"')[1]), v) for k, v in after.items()
+                     if k.startswith("twister_turn_seconds_bucket") and "+Inf" not in k)
+    assert [v for _, v in buckets] == sorted(v for _, v in buckets)   # cumulative
+    assert after['twister_turn_seconds_bucket{le="+Inf"}'] == after["twister_turns_total"]
+    assert after["twister_websocket_clients"] == 0
+
+
 def test_characters_lists_every_character_file_with_its_effectors(client):
     listed = {c["name"]: c for c in client.get("/api/characters").json()["characters"]}
     files = sorted(Path(CHARACTERS_DIR).glob("*.toml"))
