@@ -89,14 +89,20 @@ def _heartbeat() -> None:
 
 
 def _task(self, job: dict) -> None:
-    out = compute_and_record(CTX.store, CTX.publisher, job)
+    out, res = compute_and_record(CTX.store, job)
+    if res is not None:   # the move event before the answer: the next turn_started follows it
+        _publish(CTX.publisher, job["game"], lambda: _moved(res))
     r = CTX.publisher.redis
     r.rpush(job["reply"], json.dumps(out, allow_nan=False))
     r.expire(job["reply"], 600)
+    if res is not None and CTX.publisher.watched(job["game"]):
+        # the frames after it: the player's answer does not wait for the view to be built
+        _publish(CTX.publisher, job["game"], lambda: _view(res))
 
 
-def compute_and_record(store, publisher, job: dict) -> dict:
-    """Compute the job's turn and record it under its lease; the outcome as plain data."""
+def compute_and_record(store, job: dict) -> tuple[dict, dict | None]:
+    """Compute the job's turn and record it under its lease: (the outcome as plain data, the
+    computed move when it was recorded by this call)."""
     import sqlite3
 
     from server.store import StaleTurn
@@ -107,25 +113,24 @@ def compute_and_record(store, publisher, job: dict) -> dict:
         if row is not None and row.turn > from_turn:
             done = store.get_move(gid, from_turn)   # an earlier delivery of this task recorded it
             if done is not None:
-                return {"ok": done, "redelivered": True}
+                return {"ok": done, "redelivered": True}, None
         if row is None or not store.claim(gid, lease, {"worker": f"{socket.gethostname()}:"
                                                                 f"{os.getpid()}"}):
-            return {"lost": "the turn's lock was released (the request gave up)"}
-        t0 = time.perf_counter()
+            return {"lost": "the turn's lock was released (the request gave up)"}, None
+        wall, cpu = time.perf_counter(), time.process_time()
         out = _compute(row.state, job)
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         if "ok" not in out:
             store.end_turn(gid, lease)
-            return out
+            return out, None
         res = out["ok"]
         store.record_move(gid, from_turn, res["state"], res["record"], res["motion_blob"],
                           lease=lease)
     except StaleTurn as exc:
-        return {"stale": str(exc)}
+        return {"stale": str(exc)}, None
     except sqlite3.Error as exc:   # store.DatabaseUnavailable
-        return {"storage_error": str(exc)}
-    seconds = time.perf_counter() - t0
-    _publish_move(publisher, gid, res)
-    return {"ok": res["record"], "compute_seconds": seconds}
+        return {"storage_error": str(exc)}, None
+    return {"ok": res["record"], "compute_seconds": wall, "cpu_seconds": cpu}, res
 
 
 def _compute(state: dict, job: dict) -> dict:
@@ -135,26 +140,31 @@ def _compute(state: dict, job: dict) -> dict:
                     job.get("respin", False))
 
 
-def _publish_move(publisher, gid: str, res: dict) -> None:
-    """The move to every replica's viewers, its view built only when someone watches."""
+def _moved(res: dict) -> bytes:
     from planner import game
+    from server import pubsub
+
+    return pubsub.moved_message(res["record"], game.public_state(res["state"]), None)
+
+
+def _view(res: dict) -> bytes:
     from server import pubsub
     from server.store import decode
     from server.workers import _move_view
 
+    record, state = res["record"], res["state"]
+    index = record["player"]
+    return pubsub.view_message(_move_view(record, decode(res["motion_blob"]), record["character"],
+                                          index, state["players"][index]["q"]))
+
+
+def _publish(publisher, gid: str, message) -> None:
     try:
-        view = None
-        if publisher.watched(gid):
-            record, state = res["record"], res["state"]
-            index = record["player"]
-            view = _move_view(record, decode(res["motion_blob"]), record["character"], index,
-                              state["players"][index]["q"])
-        publisher.publish(gid, pubsub.moved_message(res["record"], game.public_state(res["state"]),
-                                                    view))
+        publisher.publish(gid, message())
     except Exception:   # the move is recorded: a lost live message must not fail the turn
         import logging
 
-        logging.getLogger("twister.worker").exception("could not publish the move of %s", gid)
+        logging.getLogger("twister.worker").exception("could not publish a move of %s", gid)
 
 
 # -- the replica side -----------------------------------------------------------------------------

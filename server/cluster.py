@@ -29,6 +29,7 @@ class Cluster:
         self.remote = Remote(broker_url, service.turn_timeout) if broker_url else None
         self.bus = pubsub.Bus(broker_url, service.hub, self._keep_view) if broker_url else None
         self.waiting = 0   # turns this replica took and waits for
+        self.last_timing: dict[str, tuple[float, float]] = {}   # lease -> worker's wall, CPU
 
     def _keep_view(self, game_id: str, view: dict) -> None:
         self.s._views.put((game_id, view["turn"]), view)   # ready for replays here
@@ -89,7 +90,7 @@ class Cluster:
         finally:
             self.waiting -= 1
         METRICS.turn(time.time() - info["started"])
-        return record
+        return _answer(record, self.last_timing.pop(token, None))
 
     def _refused(self, game_id: str, turn: int):
         row = self.s.game_row(game_id)
@@ -149,6 +150,8 @@ class Cluster:
             return await self._settle(game_id, state["turn"], token, _timeout(self.s.turn_timeout))
         if "ok" not in out:
             raise _outcome_error(out)
+        if "compute_seconds" in out:
+            self.last_timing[token] = (out["compute_seconds"], out["cpu_seconds"])
         return out["ok"]
 
     async def _settle(self, game_id, from_turn, token, error) -> dict:
@@ -167,6 +170,17 @@ class Cluster:
         if record is None:
             raise error
         return record
+
+
+def _answer(record: dict, timing):
+    """The record; when a worker computed it, a Server-Timing header with the turn's own wall
+    and CPU time in its process, so a client can tell that from queueing and storage."""
+    from fastapi.responses import JSONResponse
+
+    if timing is None:
+        return record
+    return JSONResponse(record, headers={
+        "Server-Timing": f"compute;dur={1e3 * timing[0]:.1f}, cpu;dur={1e3 * timing[1]:.1f}"})
 
 
 def _as_outcome(exc) -> dict:

@@ -49,9 +49,17 @@ def event_message(kind: str, **data) -> bytes:
     return pack({"k": "event", "kind": kind, "data": data})
 
 
-def moved_message(record: dict, public_state: dict, view: dict | None) -> bytes:
-    """A recorded move: its record, the state after it and (when someone watches) its view."""
-    header = {"k": "moved", "record": record, "state": public_state}
+def moved_message(record: dict, public_state: dict, view: dict | None = None) -> bytes:
+    """A recorded move: its record, the state after it and (optionally) its view."""
+    return _with_view({"k": "moved", "record": record, "state": public_state}, view)
+
+
+def view_message(view: dict) -> bytes:
+    """A move's view alone (sent after its `moved` message, once built)."""
+    return _with_view({"k": "view"}, view)
+
+
+def _with_view(header: dict, view: dict | None) -> bytes:
     if view is None:
         return pack(header)
     frames = list(view["frames"])
@@ -87,6 +95,7 @@ def apply(channel, header: dict, parts: list[bytes], on_view=None) -> None:
         channel.computing = None
         channel.set_state(header["state"])
         channel.broadcast_event("move", record=header["record"])
+    if header["k"] in ("moved", "view"):
         view = view_of(header, parts)
         if view is not None:
             if on_view is not None:

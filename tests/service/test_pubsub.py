@@ -71,3 +71,12 @@ def test_the_commands_refuse_a_broker_without_a_shared_database_with_one_line(ar
                        capture_output=True, text=True)
     assert p.returncode == 2
     assert words in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_a_view_sent_after_its_move_is_kept_and_round_trips():
+    view = {"turn": 1, "player": 0, "rate": 25.0, "overlay": b"o", "frames": [b"\n", b"x"]}
+    header, parts = pubsub.unpack(pubsub.view_message(view))
+    assert header["k"] == "view" and pubsub.view_of(header, parts) == view
+    ch, kept = Channel("g"), []
+    pubsub.apply(ch, header, parts, on_view=kept.append)
+    assert kept == [view] and ch.last_state is None   # a view alone changes no state
