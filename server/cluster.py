@@ -66,14 +66,17 @@ class Cluster:
         token = secrets.token_urlsafe(16)
         info = {"turn": state["turn"], "player": state["to_move"], "started": time.time()}
         try:
-            took = await asyncio.to_thread(s.store.begin_turn, game_id, state["turn"], token, info,
-                                           s.turn_timeout + LEASE_MARGIN)
+            # on the loop, not in a thread: one indexed UPDATE (about a millisecond) costs less
+            # than two thread hops on a busy machine, and every read route already does as much
+            took = s.store.begin_turn(game_id, state["turn"], token, info,
+                                      s.turn_timeout + LEASE_MARGIN)
         except sqlite3.Error as exc:
             raise _api(503, "storage_error", f"the database failed: {exc}; nothing was changed, "
                        "retry later", None, {"Retry-After": "5"}) from None
         if not took:
             raise self._refused(game_id, state["turn"])
-        await self.emit(game_id, pubsub.event_message("turn_started", **info))
+        # the viewers' notice goes out alongside the turn, not before it
+        s.spawn(self.emit(game_id, pubsub.event_message("turn_started", **info)))
         self.waiting += 1
         try:
             if self.remote:

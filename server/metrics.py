@@ -40,7 +40,7 @@ class Metrics:
                    "# TYPE twister_turns_total counter", f"twister_turns_total {self.turns}",
                    "# HELP twister_turn_seconds Time from a move request to its record.",
                    "# TYPE twister_turn_seconds histogram"]
-            for bound, n in zip(TURN_BUCKETS, self.turn_buckets):
+            for bound, n in zip(TURN_BUCKETS, self.turn_buckets, strict=True):
                 out.append(f'twister_turn_seconds_bucket{{le="{bound:g}"}} {n}')
             out += [f'twister_turn_seconds_bucket{{le="+Inf"}} {self.turns}',
                     f"twister_turn_seconds_sum {self.turn_sum:.6f}",

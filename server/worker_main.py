@@ -1,4 +1,5 @@
-"""Compute turns for `twister serve --broker`: `twister worker --db URL --broker URL [--concurrency N]`.
+"""Compute turns for `twister serve --broker`:
+`twister worker --db URL --broker URL [--concurrency N]`.
 
 A Celery worker (server/broker.py) with N prefork processes. The characters are loaded once in
 the parent before it forks, so every process starts warm and a process that died is replaced

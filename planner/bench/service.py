@@ -1,10 +1,12 @@
 """Bench section `service`: one real `twister serve` process, measured from outside.
 
-- `api.state.p99`: GET /api/games/{id} latency (99th percentile) while two turns compute;
+- `api.state.p99.single`: GET /api/games/{id} latency (99th percentile) while two turns compute
+  (one process, SQLite: the issue-14 `api.state.p99` is measured on the cluster);
 - `stream.frame`: server time per streamed frame (producing the frame and sending it to every
   viewer, as counted by the server: GET /api/stats), two viewers watching a replay;
 - `service.moves_per_minute`: turns played per minute by one server for 4 concurrent
-  scripted games (new games started as games end).
+  scripted games (new games started as games end);
+- then the issue-14 figures on PostgreSQL, Redis and Celery workers (planner/bench/service_cluster.py).
 """
 from __future__ import annotations
 
@@ -34,6 +36,9 @@ def run():
             yield from _state_latency(client)
             yield from _stream_frame(client, srv.url)
             yield from _moves_per_minute(client)
+    from planner.bench import service_cluster
+
+    yield from service_cluster.run()
 
 
 def _warm(client) -> None:
@@ -70,7 +75,7 @@ def _state_latency(client):
         turns += 2
     samples.sort()
     p99 = samples[min(len(samples) - 1, int(0.99 * len(samples)))] if samples else float("nan")
-    yield figure("api.state.p99", p99, "ms", baseline="interactive page budget",
+    yield figure("api.state.p99.single", p99, "ms", baseline="interactive page budget",
                  baseline_value=STATE_TARGET_MS, samples=len(samples),
                  p50=statistics.median(samples) if samples else None, turns=turns)
 

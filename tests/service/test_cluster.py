@@ -163,6 +163,11 @@ def test_two_replicas_two_workers_lose_and_duplicate_nothing_through_kills_and_r
     state = httpx.get(f"{b.url}/api/games/{g['id']}").json()
     assert state["state"]["turn"] == len(answered) and state["computing"] is None
     vb.wait(lambda: vb.moved_turns() == list(range(len(answered))), what="every move on B")
+    # a late joiner on B gets the current scene: the state after the last move (B's channel
+    # was kept current by the moves the workers published)
+    late = Viewer(b.url, g["id"])
+    late.wait(lambda: late.kinds("scene"), what="the late joiner's scene")
+    assert late.kinds("hello")[0]["state"]["turn"] == len(answered)
     va.wait(lambda: va.closed, what="A's stream to end with A")
     assert va.moved_turns() == list(range(seen_on_a))
     health = httpx.get(f"{b.url}/healthz").json()

@@ -12,7 +12,8 @@ from server.backing import BackingPostgres
 pytestmark = pytest.mark.skipif(BackingPostgres.missing() is not None,
                                 reason=BackingPostgres.missing() or "")
 
-psycopg = pytest.importorskip("psycopg", reason="psycopg is not installed (pip install -e '.[test]')")
+psycopg = pytest.importorskip("psycopg",
+                              reason="psycopg is not installed (pip install -e '.[test]')")
 
 from server.store import DatabaseUnavailable, StaleTurn, StorageError, encode  # noqa: E402
 from server.store_pg import MIGRATIONS, SCHEMA_VERSION, PgStore  # noqa: E402
@@ -48,7 +49,8 @@ def _record(turn):
 def test_games_and_moves_round_trip_exactly_and_survive_reconnecting(url):
     s = PgStore(url)
     s.create_game("g1", "hash", _state(0))
-    motion = {"rate": 50, "times": [0.0, 0.02], "q": [[1.0, 2.0], [3.0, 4.0]], "com": [[0, 0, 1]] * 2}
+    motion = {"rate": 50, "times": [0.0, 0.02], "q": [[1.0, 2.0], [3.0, 4.0]],
+              "com": [[0, 0, 1]] * 2}
     s.record_move("g1", 0, _state(1), _record(0), encode(motion))
     s.close()
     s2 = PgStore(url)
@@ -133,8 +135,8 @@ def test_a_version_1_database_is_migrated_keeping_its_games(url):
         c.execute("CREATE TABLE schema_version (version INTEGER NOT NULL)")
         c.execute(MIGRATIONS[0][1])
         c.execute("INSERT INTO schema_version VALUES (1)")
-        c.execute("INSERT INTO games VALUES ('old', 'h', '[\"talos\",\"hyq\"]', 'playing', 0, 1, 1, %s)",
-                  (encode(_state(0)),))
+        c.execute("INSERT INTO games VALUES ('old', 'h', %s, 'playing', 0, 1, 1, %s)",
+                  ('["talos", "hyq"]', encode(_state(0))))
     s = PgStore(url)
     assert s.schema_version() == SCHEMA_VERSION == 2
     assert s.get_game("old").state == _state(0)

@@ -1,0 +1,357 @@
+"""The `service` section's figures of issue 14: the service on PostgreSQL, Redis and Celery
+workers, all on this machine (real servers in temporary directories, server/backing.py).
+
+- `service.moves_per_minute.workers1` / `.workers2`: turns per minute of 4 concurrent scripted
+  games through one replica, with one and with two worker processes;
+- `service.turn_overhead.p50`: a turn's wall time seen by the player minus the turn's own time in
+  the worker process (its Server-Timing `compute`): lock, queue, load, record, reply; nobody
+  watching, one turn at a time;
+- `api.state.p99`: GET /api/games/{id} on a replica while 4 turns compute (4 worker processes);
+- `service.stream.fanout`: frames per second each of 50 watchers (25 on each of two replicas)
+  receives while a move plays; the lowest over the watchers is the figure;
+- and what docs/scaling.md builds on: CPU seconds per turn (p50/p95, the workers' own
+  process_time), memory per worker process, bytes published per move and received per watcher,
+  database bytes per move.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import statistics
+import tempfile
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+from planner.bench import figure
+
+GAMES = 4
+RATE_SECONDS = 45.0
+WATCHERS = 50
+OVERHEAD_TURNS = 24
+
+
+def missing() -> str | None:
+    from server.backing import BackingPostgres, BackingRedis
+
+    for mod in ("psycopg", "redis", "celery"):
+        try:
+            __import__(mod)
+        except ImportError:
+            return f"{mod} is not installed (pip install -e '.[scale]')"
+    return BackingPostgres.missing() or BackingRedis.missing()
+
+
+def run():
+    why = missing()
+    if why:
+        yield {"name": "service.cluster", "skipped": why}
+        return
+    from server.backing import BackingPostgres, BackingRedis
+
+    with tempfile.TemporaryDirectory(prefix="twister-bench-") as tmp, \
+            BackingPostgres() as pg, BackingRedis() as redis:
+        rates = {}
+        for n in (1, 2):
+            with _Cluster(pg, redis, Path(tmp), replicas=1, workers=n) as c:
+                fig = _moves_per_minute(c, n)
+                rates[n] = fig["value"]
+                yield fig
+        yield figure("service.moves_per_minute.ratio", rates[2] / rates[1], "x",
+                     baseline="issue target", baseline_value=1.6)
+        with _Cluster(pg, redis, Path(tmp), replicas=2, workers=2, concurrency=2) as c:
+            yield from _overhead(c)
+            yield from _state_latency(c)
+            yield from _fanout(c, redis)
+            yield from _worker_memory(c)
+        yield from _db_bytes(pg)
+
+
+class _Cluster:
+    def __init__(self, pg, redis, tmp: Path, replicas: int, workers: int, concurrency: int = 1):
+        self.pg, self.redis, self.tmp = pg, redis, tmp
+        self.n_replicas, self.n_workers, self.concurrency = replicas, workers, concurrency
+
+    def __enter__(self):
+        from server.process import LiveServer, LiveWorker
+
+        self.workers = [LiveWorker(self.pg.url, self.redis.url, self.concurrency,
+                                   self.tmp / f"w{k}.log").start() for k in range(self.n_workers)]
+        self.replicas = [LiveServer(self.pg.url, workers=1, log_path=self.tmp / f"r{k}.log",
+                                    options=["--broker", self.redis.url]).start()
+                         for k in range(self.n_replicas)]
+        want = self.n_workers * self.concurrency
+        deadline = time.time() + 180
+        while _get(self.replicas[0].url + "/healthz")[0]["workers"]["alive"] < want:
+            if time.time() > deadline:
+                raise RuntimeError("the workers did not come up")
+            time.sleep(0.2)
+        time.sleep(16)   # heartbeats of the previous run's processes have expired
+        self.urls = [r.url for r in self.replicas]
+        return self
+
+    def __exit__(self, *exc):
+        for p in (*self.replicas, *self.workers):
+            p.stop()
+
+
+def _get(url: str):
+    with urllib.request.urlopen(url, timeout=60) as r:
+        return json.loads(r.read()), r.headers
+
+
+def _post(url: str, body=None, token: str | None = None):
+    """(status, JSON body, headers)."""
+    data = json.dumps(body).encode() if body is not None else None
+    headers = {"Content-Type": "application/json"}
+    if token:
+        headers["Authorization"] = f"Bearer {token}"
+    req = urllib.request.Request(url, data=data, method="POST", headers=headers)
+    try:
+        with urllib.request.urlopen(req, timeout=300) as r:
+            return r.status, json.loads(r.read()), r.headers
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.loads(exc.read() or b"null"), exc.headers
+
+
+def _new_game(url: str, seed: int) -> dict:
+    return _post(url + "/api/games", {"seed": seed})[1]
+
+
+def _server_timing(headers) -> dict[str, float]:
+    out = {}
+    for part in (headers.get("Server-Timing") or "").split(","):
+        name, _, dur = part.strip().partition(";dur=")
+        if dur:
+            out[name] = float(dur)
+    return out
+
+
+def _moves_per_minute(c: _Cluster, n: int):
+    url = c.urls[0]
+    counts, errors, cpu = [0] * GAMES, [0] * GAMES, []
+    stop = time.time() + RATE_SECONDS
+
+    def session(k: int) -> None:
+        seed = 1000 + 100 * k
+        g = _new_game(url, seed)
+        while time.time() < stop:
+            status, rec, headers = _post(f"{url}/api/games/{g['id']}/moves", None, g["token"])
+            if status == 200:
+                counts[k] += 1
+                cpu.append(_server_timing(headers).get("cpu", float("nan")) / 1e3)
+            else:
+                errors[k] += 1
+            if status != 200 or rec.get("outcome") == "fell":
+                seed += 1
+                g = _new_game(url, seed)
+
+    t0 = time.time()
+    threads = [threading.Thread(target=session, args=(k,)) for k in range(GAMES)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    minutes = (time.time() - t0) / 60.0
+    cpu.sort()
+    return figure(f"service.moves_per_minute.workers{n}", sum(counts) / minutes, "moves/min",
+                  games=GAMES, worker_processes=n, per_game=counts, errors=sum(errors),
+                  cpu_s_per_turn_p50=_pick(cpu, 0.5), cpu_s_per_turn_p95=_pick(cpu, 0.95),
+                  turns=len(cpu))
+
+
+def _pick(xs: list[float], q: float):
+    return xs[min(len(xs) - 1, int(q * len(xs)))] if xs else None
+
+
+def _overhead(c: _Cluster):
+    url = c.urls[0]
+    over, compute, cpu, walls, plays = [], [], [], [], []
+    seed = 500
+    g = _new_game(url, seed)
+    while len(over) < OVERHEAD_TURNS:
+        t0 = time.perf_counter()
+        status, rec, headers = _post(f"{url}/api/games/{g['id']}/moves", None, g["token"])
+        wall = 1e3 * (time.perf_counter() - t0)
+        if status == 200:
+            st = _server_timing(headers)
+            over.append(wall - st["compute"])
+            compute.append(st["compute"])
+            cpu.append(st["cpu"])
+            walls.append(wall)
+            motion = _get(f"{url}/api/games/{g['id']}/moves/{rec['turn']}/motion")[0]
+            plays.append(len(motion["q"]) / motion["rate"] if motion["q"] else 0.0)
+        if status != 200 or rec.get("outcome") == "fell":
+            seed += 1
+            g = _new_game(url, seed)
+    over.sort()
+    cpu.sort()
+    yield figure("service.turn_overhead.p50", statistics.median(over), "ms",
+                 baseline="issue target", baseline_value=30.0, p95=_pick(over, 0.95),
+                 turns=len(over), compute_ms_p50=statistics.median(compute),
+                 wall_ms_p50=statistics.median(walls))
+    # a browser player spins again once the move has played: a turn lasts its wall time plus
+    # its playback (no thinking time counted: an upper bound)
+    per_turn = statistics.fmean(walls) / 1e3 + statistics.fmean(plays)
+    yield figure("service.browser_turns_per_game_minute", 60.0 / per_turn, "turns/min",
+                 wall_s_mean=statistics.fmean(walls) / 1e3,
+                 playback_s_mean=statistics.fmean(plays))
+    yield figure("service.cpu_per_turn.p50", _pick(cpu, 0.5) / 1e3, "CPU-s",
+                 p95=_pick(cpu, 0.95) / 1e3, mean=statistics.fmean(cpu) / 1e3, turns=len(cpu))
+
+
+def _state_latency(c: _Cluster):
+    url = c.urls[1]
+    games = [_new_game(c.urls[0], 40 + k) for k in range(4)]
+    samples: list[float] = []
+    rounds = 0
+    deadline = time.time() + 60
+    while len(samples) < 400 and time.time() < deadline:
+        live = [g for g in games if _get(f"{url}/api/games/{g['id']}")[0]["state"]["status"]
+                == "playing"]
+        if len(live) < 4:
+            games = [_new_game(c.urls[0], 400 + 4 * rounds + k) for k in range(4)]
+            rounds += 1
+            continue
+        threads = [threading.Thread(target=_post, args=(f"{c.urls[0]}/api/games/{g['id']}/moves",
+                                                         None, g["token"])) for g in live]
+        for t in threads:
+            t.start()
+        while any(t.is_alive() for t in threads):
+            states = [_get(f"{url}/api/games/{g['id']}")[0] for g in live]
+            if sum(s["computing"] is not None and "worker" in s["computing"]
+                   for s in states) < 4:
+                time.sleep(0.005)   # counted only while all four compute on a worker
+                continue
+            t0 = time.perf_counter()
+            _get(f"{url}/api/games/{live[0]['id']}")
+            samples.append(1e3 * (time.perf_counter() - t0))
+        for t in threads:
+            t.join()
+        rounds += 1
+    samples.sort()
+    yield figure("api.state.p99", _pick(samples, 0.99) or float("nan"), "ms",
+                 baseline="interactive page budget", baseline_value=50.0, samples=len(samples),
+                 p50=statistics.median(samples) if samples else None,
+                 setup="2 replicas, 2 workers x 2 processes, 4 turns computing")
+
+
+def _fanout(c: _Cluster, redis):
+    """One move played while 50 viewers watch on two replicas; frames each receives per second
+    of its playback, and the bytes Redis carried for it (counted by a subscriber of our own)."""
+    for seed in range(60, 80):
+        g = _new_game(c.urls[0], seed)
+        got = asyncio.run(_watch_one_move(c, g, redis))
+        if got is not None:
+            break
+    else:
+        yield figure("service.stream.fanout", float("nan"), "fps", note="no move with frames")
+        return
+    fps, frames, rate, per_viewer_bytes, published = got
+    yield figure("service.stream.fanout", min(fps), "fps", baseline="issue target",
+                 baseline_value=50.0, watchers=len(fps), replicas=2, frames=frames,
+                 motion_rate=rate, median_fps=statistics.median(fps))
+    yield figure("service.stream.bytes_per_move", published, "bytes",
+                 note="published on Redis once per move (view: overlay, frames, final pose)",
+                 per_watcher_bytes=statistics.median(per_viewer_bytes))
+
+
+async def _watch_one_move(c: _Cluster, g: dict, redis):
+    import redis.asyncio as aioredis
+    from websockets.asyncio.client import connect
+
+    from server.pubsub import channel_name
+
+    sub = aioredis.Redis.from_url(redis.url).pubsub()
+    await sub.subscribe(channel_name(g["id"]))
+    urls = [c.urls[k % 2].replace("http", "ws", 1) + f"/api/games/{g['id']}/stream"
+            for k in range(WATCHERS)]
+    sockets = [await connect(u, max_size=None) for u in urls]
+    for ws in sockets:
+        await _until(ws, "scene")
+    published: list[int] = []
+
+    async def count_published():
+        async for msg in sub.listen():
+            if msg["type"] == "message":
+                published.append(len(msg["data"]))
+
+    counter = asyncio.create_task(count_published())
+    results = asyncio.gather(*(_one_playback(ws) for ws in sockets))
+    status, rec, _h = await asyncio.to_thread(_post, f"{c.urls[0]}/api/games/{g['id']}/moves",
+                                              None, g["token"])
+    if status != 200:
+        motion_frames = 0
+    else:
+        motion_frames = len(_get(f"{c.urls[0]}/api/games/{g['id']}/moves/{rec['turn']}/motion")
+                            [0]["q"])
+    if motion_frames == 0:
+        results.cancel()
+        counter.cancel()
+        for ws in sockets:
+            await ws.close()
+        return None
+    out = await asyncio.wait_for(results, 120)
+    await asyncio.sleep(0.5)
+    counter.cancel()
+    for ws in sockets:
+        await ws.close()
+    await sub.aclose()
+    rate = out[0][3]
+    fps = [(n - 1) / t for n, t, _b, _r in out]
+    return fps, motion_frames, rate, [b for _n, _t, b, _r in out], sum(published)
+
+
+async def _until(ws, kind: str) -> None:
+    while True:
+        msg = await ws.recv()
+        if isinstance(msg, str) and json.loads(msg)["type"] == kind:
+            return
+
+
+async def _one_playback(ws):
+    """(frames received during the playback, seconds from its first frame to its last, bytes
+    received, motion rate). The bundle just before playback_done is the final pose, not a
+    frame."""
+    stamps, nbytes, playing, rate = [], 0, False, None
+    while True:
+        msg = await ws.recv()
+        nbytes += len(msg)
+        if isinstance(msg, bytes):
+            if playing:
+                stamps.append(time.perf_counter())
+            continue
+        ev = json.loads(msg)
+        if ev["type"] == "playback" and not ev.get("replay"):
+            playing, rate = True, ev["rate"]
+        elif ev["type"] == "playback_done" and playing:
+            frames = stamps[:-1]
+            span = frames[-1] - frames[0] if len(frames) > 1 else float("nan")
+            return len(frames), span, nbytes, rate
+
+
+def _worker_memory(c: _Cluster):
+    import psutil
+
+    rss, pss = [], []
+    for w in c.workers:
+        for pid in w.children():
+            info = psutil.Process(pid).memory_full_info()
+            rss.append(info.rss / 2 ** 20)
+            pss.append(info.pss / 2 ** 20)
+    yield figure("service.worker_memory.rss", statistics.median(rss), "MiB",
+                 pss_median=statistics.median(pss), processes=len(rss),
+                 note="pss: the process's share, pages shared with its forking parent divided")
+
+
+def _db_bytes(pg):
+    import psycopg
+
+    with psycopg.connect(pg.url) as conn:
+        moves = conn.execute("SELECT count(*) FROM moves").fetchone()[0]
+        size = conn.execute("SELECT pg_total_relation_size('moves') + "
+                            "pg_total_relation_size('games')").fetchone()[0]
+        games = conn.execute("SELECT count(*) FROM games").fetchone()[0]
+    yield figure("service.db_bytes_per_move", size / max(1, moves), "bytes", moves=moves,
+                 games=games, note="tables moves+games with indexes and TOAST, over moves")
