@@ -108,7 +108,9 @@ def compute_and_record(store, job: dict) -> tuple[dict, dict | None]:
     from server.store import StaleTurn
 
     gid, from_turn, lease = job["game"], job["from_turn"], job["lease"]
+    ms = {"queue": 1e3 * (time.time() - job.get("sent", time.time()))}   # clocks of two hosts
     try:
+        t = time.perf_counter()
         row = store.get_game(gid)
         if row is not None and row.turn > from_turn:
             done = store.get_move(gid, from_turn)   # an earlier delivery of this task recorded it
@@ -117,20 +119,24 @@ def compute_and_record(store, job: dict) -> tuple[dict, dict | None]:
         if row is None or not store.claim(gid, lease, {"worker": f"{socket.gethostname()}:"
                                                                 f"{os.getpid()}"}):
             return {"lost": "the turn's lock was released (the request gave up)"}, None
-        wall, cpu = time.perf_counter(), time.process_time()
+        ms["load"] = 1e3 * (time.perf_counter() - t)
+        t, cpu = time.perf_counter(), time.process_time()
         out = _compute(row.state, job)
-        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        ms["compute"] = 1e3 * (time.perf_counter() - t)
+        ms["cpu"] = 1e3 * (time.process_time() - cpu)
         if "ok" not in out:
             store.end_turn(gid, lease)
             return out, None
         res = out["ok"]
+        t = time.perf_counter()
         store.record_move(gid, from_turn, res["state"], res["record"], res["motion_blob"],
                           lease=lease)
+        ms["record"] = 1e3 * (time.perf_counter() - t)
     except StaleTurn as exc:
         return {"stale": str(exc)}, None
     except sqlite3.Error as exc:   # store.DatabaseUnavailable
         return {"storage_error": str(exc)}, None
-    return {"ok": res["record"], "compute_seconds": wall, "cpu_seconds": cpu}, res
+    return {"ok": res["record"], "timing_ms": ms}, res
 
 
 def _compute(state: dict, job: dict) -> dict:

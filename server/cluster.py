@@ -29,7 +29,7 @@ class Cluster:
         self.remote = Remote(broker_url, service.turn_timeout) if broker_url else None
         self.bus = pubsub.Bus(broker_url, service.hub, self._keep_view) if broker_url else None
         self.waiting = 0   # turns this replica took and waits for
-        self.last_timing: dict[str, tuple[float, float]] = {}   # lease -> worker's wall, CPU
+        self.last_timing: dict[str, dict] = {}   # lease -> the worker's timings (ms)
 
     def _keep_view(self, game_id: str, view: dict) -> None:
         self.s._views.put((game_id, view["turn"]), view)   # ready for replays here
@@ -140,7 +140,7 @@ class Cluster:
             raise _outcome_error({"storage_error": str(exc)}) from None
 
     async def _remote_turn(self, game_id, state, req, token) -> dict:
-        job = {"game": game_id, "from_turn": state["turn"], "lease": token,
+        job = {"game": game_id, "from_turn": state["turn"], "lease": token, "sent": time.time(),
                "effector": req.effector, "dot": req.dot, "action": req.action,
                "respin": req.respin}
         try:
@@ -153,8 +153,8 @@ class Cluster:
             return await self._settle(game_id, state["turn"], token, _timeout(self.s.turn_timeout))
         if "ok" not in out:
             raise _outcome_error(out)
-        if "compute_seconds" in out:
-            self.last_timing[token] = (out["compute_seconds"], out["cpu_seconds"])
+        if "timing_ms" in out:
+            self.last_timing[token] = out["timing_ms"]
         return out["ok"]
 
     async def _settle(self, game_id, from_turn, token, error) -> dict:
@@ -175,15 +175,16 @@ class Cluster:
         return record
 
 
-def _answer(record: dict, timing):
+def _answer(record: dict, timing: dict | None):
     """The record; when a worker computed it, a Server-Timing header with the turn's own wall
-    and CPU time in its process, so a client can tell that from queueing and storage."""
+    (`compute`) and CPU time in its process, and the worker's queue wait, game load and record
+    times, so a client can tell the turn from what the service adds around it."""
     from fastapi.responses import JSONResponse
 
-    if timing is None:
+    if not timing:
         return record
-    return JSONResponse(record, headers={
-        "Server-Timing": f"compute;dur={1e3 * timing[0]:.1f}, cpu;dur={1e3 * timing[1]:.1f}"})
+    return JSONResponse(record, headers={"Server-Timing": ", ".join(
+        f"{name};dur={value:.1f}" for name, value in timing.items())})
 
 
 def _as_outcome(exc) -> dict:

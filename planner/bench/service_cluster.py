@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import statistics
 import tempfile
 import threading
@@ -158,7 +159,7 @@ def _moves_per_minute(c: _Cluster, n: int):
     return figure(f"service.moves_per_minute.workers{n}", sum(counts) / minutes, "moves/min",
                   games=GAMES, worker_processes=n, per_game=counts, errors=sum(errors),
                   cpu_s_per_turn_p50=_pick(cpu, 0.5), cpu_s_per_turn_p95=_pick(cpu, 0.95),
-                  turns=len(cpu))
+                  turns=len(cpu), load_average=[round(x, 2) for x in os.getloadavg()])
 
 
 def _pick(xs: list[float], q: float):
@@ -167,7 +168,7 @@ def _pick(xs: list[float], q: float):
 
 def _overhead(c: _Cluster):
     url = c.urls[0]
-    over, compute, cpu, walls, plays = [], [], [], [], []
+    over, compute, cpu, walls, plays, parts = [], [], [], [], [], []
     seed = 500
     g = _new_game(url, seed)
     while len(over) < OVERHEAD_TURNS:
@@ -177,6 +178,7 @@ def _overhead(c: _Cluster):
         if status == 200:
             st = _server_timing(headers)
             over.append(wall - st["compute"])
+            parts.append(st)
             compute.append(st["compute"])
             cpu.append(st["cpu"])
             walls.append(wall)
@@ -190,6 +192,8 @@ def _overhead(c: _Cluster):
     yield figure("service.turn_overhead.p50", statistics.median(over), "ms",
                  baseline="issue target", baseline_value=30.0, p95=_pick(over, 0.95),
                  turns=len(over), compute_ms_p50=statistics.median(compute),
+                 **{f"{k}_ms_p50": statistics.median(p[k] for p in parts)
+                    for k in ("queue", "load", "record")},
                  wall_ms_p50=statistics.median(walls))
     # a browser player spins again once the move has played: a turn lasts its wall time plus
     # its playback (no thinking time counted: an upper bound)
