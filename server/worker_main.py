@@ -22,6 +22,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--turn-timeout", type=float, default=120.0, metavar="SECONDS",
                         help="the servers' --turn-timeout (sets when a dead worker's turn is "
                              "redelivered; default 120)")
+    parser.add_argument("--nice", type=int, default=0, metavar="N",
+                        help="niceness (0-19) the worker's processes compute at, so that API "
+                             "replicas on the same machine keep answering at once (default 0)")
     parser.add_argument("--log-level", default="warning",
                         choices=["critical", "error", "warning", "info", "debug"])
 
@@ -37,6 +40,8 @@ def check(args) -> str | None:
         return "--concurrency must be in 1..64"
     if not args.turn_timeout > 0:
         return "--turn-timeout must be > 0"
+    if not 0 <= args.nice <= 19:
+        return "--nice must be in 0..19"
     return None
 
 
@@ -59,6 +64,8 @@ def main(args) -> int:
     except StorageError as exc:
         print(f"twister worker: {exc}", file=sys.stderr)
         return 2
+    if args.nice:
+        os.nice(args.nice)   # before forking: every pool process inherits it
     broker.CTX.db, broker.CTX.broker = args.db, args.broker
     for name in ("talos", "hyq"):
         load_character(name)

@@ -2,7 +2,8 @@
 workers, all on this machine (real servers in temporary directories, server/backing.py).
 
 - `service.moves_per_minute.workers1` / `.workers2`: turns per minute of 4 concurrent scripted
-  games through one replica, with one and with two worker processes;
+  games through one replica (the same 32 turns each time), with one and with two worker
+  processes;
 - `service.turn_overhead.p50`: a turn's wall time seen by the player minus the turn's own time in
   the worker process (its Server-Timing `compute`): lock, queue, load, record, reply; nobody
   watching, one turn at a time;
@@ -28,7 +29,7 @@ from pathlib import Path
 from planner.bench import figure
 
 GAMES = 4
-RATE_SECONDS = 45.0
+TURNS_PER_GAME = 8
 WATCHERS = 50
 OVERHEAD_TURNS = 24
 
@@ -66,6 +67,7 @@ def run():
             yield from _state_latency(c)
             yield from _fanout(c, redis)
             yield from _worker_memory(c)
+            yield from _load_per_turn(c, pg, redis)
         yield from _db_bytes(pg)
 
 
@@ -77,8 +79,10 @@ class _Cluster:
     def __enter__(self):
         from server.process import LiveServer, LiveWorker
 
+        # workers niced as a machine running replicas next to them should: the API first
         self.workers = [LiveWorker(self.pg.url, self.redis.url, self.concurrency,
-                                   self.tmp / f"w{k}.log").start() for k in range(self.n_workers)]
+                                   self.tmp / f"w{k}.log", options=["--nice", "10"]).start()
+                        for k in range(self.n_workers)]
         self.replicas = [LiveServer(self.pg.url, workers=1, log_path=self.tmp / f"r{k}.log",
                                     options=["--broker", self.redis.url]).start()
                          for k in range(self.n_replicas)]
@@ -130,17 +134,20 @@ def _server_timing(headers) -> dict[str, float]:
 
 
 def _moves_per_minute(c: _Cluster, n: int):
+    """The same work for every worker count: GAMES games of seeds fixed, TURNS_PER_GAME turns
+    each (a game that ends is followed by the next seed), played concurrently; turns per minute
+    of the whole. Games replay exactly, so both counts compute the same turns."""
     url = c.urls[0]
-    counts, errors, cpu = [0] * GAMES, [0] * GAMES, []
-    stop = time.time() + RATE_SECONDS
+    errors, cpu = [0] * GAMES, []
 
     def session(k: int) -> None:
         seed = 1000 + 100 * k
         g = _new_game(url, seed)
-        while time.time() < stop:
+        done = 0
+        while done < TURNS_PER_GAME:
             status, rec, headers = _post(f"{url}/api/games/{g['id']}/moves", None, g["token"])
             if status == 200:
-                counts[k] += 1
+                done += 1
                 cpu.append(_server_timing(headers).get("cpu", float("nan")) / 1e3)
             else:
                 errors[k] += 1
@@ -154,12 +161,13 @@ def _moves_per_minute(c: _Cluster, n: int):
         t.start()
     for t in threads:
         t.join()
-    minutes = (time.time() - t0) / 60.0
+    seconds = time.time() - t0
     cpu.sort()
-    return figure(f"service.moves_per_minute.workers{n}", sum(counts) / minutes, "moves/min",
-                  games=GAMES, worker_processes=n, per_game=counts, errors=sum(errors),
+    return figure(f"service.moves_per_minute.workers{n}", len(cpu) / (seconds / 60.0),
+                  "moves/min", games=GAMES, worker_processes=n, turns=len(cpu),
+                  seconds=seconds, errors=sum(errors), cpu_s_total=sum(cpu),
                   cpu_s_per_turn_p50=_pick(cpu, 0.5), cpu_s_per_turn_p95=_pick(cpu, 0.95),
-                  turns=len(cpu), load_average=[round(x, 2) for x in os.getloadavg()])
+                  load_average=[round(x, 2) for x in os.getloadavg()])
 
 
 def _pick(xs: list[float], q: float):
@@ -252,10 +260,11 @@ def _fanout(c: _Cluster, redis):
     else:
         yield figure("service.stream.fanout", float("nan"), "fps", note="no move with frames")
         return
-    fps, frames, rate, per_viewer_bytes, published = got
+    fps, frames, rate, per_viewer_bytes, published, received = got
     yield figure("service.stream.fanout", min(fps), "fps", baseline="issue target",
                  baseline_value=50.0, watchers=len(fps), replicas=2, frames=frames,
-                 motion_rate=rate, median_fps=statistics.median(fps))
+                 motion_rate=rate, median_fps=statistics.median(fps),
+                 frames_received_min=min(received))
     yield figure("service.stream.bytes_per_move", published, "bytes",
                  note="published on Redis once per move (view: overlay, frames, final pose)",
                  per_watcher_bytes=statistics.median(per_viewer_bytes))
@@ -304,7 +313,8 @@ async def _watch_one_move(c: _Cluster, g: dict, redis):
     await sub.aclose()
     rate = out[0][3]
     fps = [(n - 1) / t for n, t, _b, _r in out]
-    return fps, motion_frames, rate, [b for _n, _t, b, _r in out], sum(published)
+    received = [n for n, _t, _b, _r in out]
+    return fps, motion_frames, rate, [b for _n, _t, b, _r in out], sum(published), received
 
 
 async def _until(ws, kind: str) -> None:
@@ -359,3 +369,44 @@ def _db_bytes(pg):
         games = conn.execute("SELECT count(*) FROM games").fetchone()[0]
     yield figure("service.db_bytes_per_move", size / max(1, moves), "bytes", moves=moves,
                  games=games, note="tables moves+games with indexes and TOAST, over moves")
+
+
+def _load_per_turn(c: _Cluster, pg, redis, turns: int = 12):
+    """Database transactions and rows, Redis commands, per turn, counted by the servers
+    themselves (pg_stat_database, INFO commandstats) over `turns` sequential turns with nobody
+    watching. Includes the workers' heartbeats and Celery's own polling over that time."""
+    import psycopg
+    import redis as redis_mod
+
+    r = redis_mod.Redis.from_url(redis.url)
+    url = c.urls[0]
+    g = _new_game(url, 700)
+    with psycopg.connect(pg.url, autocommit=True) as conn:
+        def db_stats():
+            return conn.execute("SELECT xact_commit, tup_inserted, tup_updated, tup_fetched"
+                                " FROM pg_stat_database WHERE datname = current_database()"
+                                ).fetchone()
+        conn.execute("SELECT pg_stat_clear_snapshot()")
+        before = db_stats()
+        r.config_resetstat()
+        t0, done = time.time(), 0
+        while done < turns:
+            status, rec, _h = _post(f"{url}/api/games/{g['id']}/moves", None, g["token"])
+            done += status == 200
+            if status != 200 or rec.get("outcome") == "fell":
+                g = _new_game(url, 701 + done)
+        seconds = time.time() - t0
+        time.sleep(0.6)   # pg_stat_database is updated at most every 500 ms
+        conn.execute("SELECT pg_stat_clear_snapshot()")
+        after = db_stats()
+    calls = {k.removeprefix("cmdstat_"): v["calls"] for k, v in r.info("commandstats").items()}
+    calls.pop("info", None)
+    calls.pop("config|resetstat", None)
+    d = [(b - a) / turns for a, b in zip(before, after, strict=True)]
+    yield figure("service.db_per_turn.transactions", d[0], "commits/turn", rows_inserted=d[1],
+                 rows_updated=d[2], rows_fetched=d[3], turns=turns, seconds=seconds,
+                 note="includes the replica's game reads of the request and game creations")
+    yield figure("service.redis_per_turn.commands", sum(calls.values()) / turns, "commands/turn",
+                 by_command={k: round(v / turns, 2) for k, v in sorted(calls.items())},
+                 turns=turns, seconds=seconds,
+                 note="includes heartbeats and Celery's polling during those seconds")
