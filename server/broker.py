@@ -188,9 +188,10 @@ class Remote:
     async def run(self, job: dict, timeout: float) -> dict | None:
         """The worker's outcome, or None when none came within `timeout` seconds."""
         job = dict(job, reply=REPLY + job["lease"])
-        # on the loop: a publish is one write on an open Redis connection; a thread hop costs
-        # more on a busy machine
-        self.celery.send_task(TASK, args=[job], task_id=job["lease"])
+        import asyncio
+
+        # in a thread: with Redis down, kombu's connection attempts would stall the event loop
+        await asyncio.to_thread(self.celery.send_task, TASK, args=[job], task_id=job["lease"])
         got = await self.redis.blpop([job["reply"]], timeout=max(0.01, timeout))
         return None if got is None else json.loads(got[1])
 
