@@ -62,7 +62,8 @@ def run():
                 yield fig
         yield figure("service.moves_per_minute.ratio", rates[2] / rates[1], "x",
                      baseline="issue target", baseline_value=1.6)
-        with _Cluster(pg, redis, Path(tmp), replicas=2, workers=2, concurrency=2) as c:
+        # workers niced as a machine running replicas next to them should: the API first
+        with _Cluster(pg, redis, Path(tmp), replicas=2, workers=2, concurrency=2, nice=10) as c:
             yield from _overhead(c)
             yield from _state_latency(c)
             yield from _fanout(c, redis)
@@ -72,16 +73,17 @@ def run():
 
 
 class _Cluster:
-    def __init__(self, pg, redis, tmp: Path, replicas: int, workers: int, concurrency: int = 1):
-        self.pg, self.redis, self.tmp = pg, redis, tmp
+    def __init__(self, pg, redis, tmp: Path, replicas: int, workers: int, concurrency: int = 1,
+                 nice: int = 0):
+        self.pg, self.redis, self.tmp, self.nice = pg, redis, tmp, nice
         self.n_replicas, self.n_workers, self.concurrency = replicas, workers, concurrency
 
     def __enter__(self):
         from server.process import LiveServer, LiveWorker
 
-        # workers niced as a machine running replicas next to them should: the API first
         self.workers = [LiveWorker(self.pg.url, self.redis.url, self.concurrency,
-                                   self.tmp / f"w{k}.log", options=["--nice", "10"]).start()
+                                   self.tmp / f"w{k}.log", options=["--nice", str(self.nice)])
+                        .start()
                         for k in range(self.n_workers)]
         self.replicas = [LiveServer(self.pg.url, workers=1, log_path=self.tmp / f"r{k}.log",
                                     options=["--broker", self.redis.url]).start()
