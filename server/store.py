@@ -4,7 +4,8 @@ Every game and every move is written as it happens, one transaction per move (th
 and the move record together), so a restart -- even after a kill -9 in the middle of a turn --
 finds every game at its last completed turn. A turn that was computing is simply not recorded.
 The "a turn is computing" lock lives in the server's memory, never here, so a crash cannot leave
-a game locked.
+a game locked. (server/store_pg.py, the PostgreSQL store that replicas share, keeps it in the
+database instead, as a lease that expires.) `open_store` picks the store from the --db value.
 
 Blobs are zlib-compressed JSON: Python's float repr round-trips exactly, so states and motions
 come back bit for bit.
