@@ -253,10 +253,12 @@ def _state_latency(c: _Cluster):
 
 def _fanout(c: _Cluster, redis):
     """One move played while 50 viewers watch on two replicas; frames each receives per second
-    of its playback, and the bytes Redis carried for it (counted by a subscriber of our own)."""
+    of its playback, and the bytes Redis carried for it (counted by a subscriber of our own).
+    The watchers run in two processes, one per replica, so that one Python process receiving
+    2,500 messages a second is not what is measured."""
     for seed in range(60, 80):
         g = _new_game(c.urls[0], seed)
-        got = asyncio.run(_watch_one_move(c, g, redis))
+        got = _watch_one_move(c, g, redis)
         if got is not None:
             break
     else:
@@ -272,51 +274,63 @@ def _fanout(c: _Cluster, redis):
                  per_watcher_bytes=statistics.median(per_viewer_bytes))
 
 
-async def _watch_one_move(c: _Cluster, g: dict, redis):
-    import redis.asyncio as aioredis
-    from websockets.asyncio.client import connect
+def _watch_one_move(c: _Cluster, g: dict, redis):
+    import multiprocessing
+
+    import redis as redis_mod
 
     from server.pubsub import channel_name
 
-    sub = aioredis.Redis.from_url(redis.url).pubsub()
-    await sub.subscribe(channel_name(g["id"]))
-    urls = [c.urls[k % 2].replace("http", "ws", 1) + f"/api/games/{g['id']}/stream"
-            for k in range(WATCHERS)]
-    sockets = [await connect(u, max_size=None) for u in urls]
-    for ws in sockets:
-        await _until(ws, "scene")
-    published: list[int] = []
+    sub = redis_mod.Redis.from_url(redis.url).pubsub()
+    sub.subscribe(channel_name(g["id"]))
+    ctx = multiprocessing.get_context("spawn")
+    ready, results = ctx.Queue(), ctx.Queue()
+    per = WATCHERS // len(c.urls)
+    procs = [ctx.Process(target=_watchers, args=(u, g["id"], per, ready, results), daemon=True)
+             for u in c.urls]
+    for p in procs:
+        p.start()
+    for _ in procs:
+        ready.get(timeout=120)
+    status, rec, _h = _post(f"{c.urls[0]}/api/games/{g['id']}/moves", None, g["token"])
+    frames = 0
+    if status == 200:
+        frames = len(_get(f"{c.urls[0]}/api/games/{g['id']}/moves/{rec['turn']}/motion")[0]["q"])
+    out = []
+    if frames:
+        for _ in procs:
+            out += results.get(timeout=180)
+    for p in procs:
+        p.kill()
+        p.join(5)
+    published = 0
+    while (msg := sub.get_message(timeout=0.5)) is not None:
+        if msg["type"] == "message":
+            published += len(msg["data"])
+    sub.close()
+    if not frames:
+        return None
+    fps = [(n - 1) / t for n, t, _b, _r in out]
+    return (fps, frames, out[0][3], [b for _n, _t, b, _r in out], published,
+            [n for n, _t, _b, _r in out])
 
-    async def count_published():
-        async for msg in sub.listen():
-            if msg["type"] == "message":
-                published.append(len(msg["data"]))
 
-    counter = asyncio.create_task(count_published())
-    results = asyncio.gather(*(_one_playback(ws) for ws in sockets))
-    status, rec, _h = await asyncio.to_thread(_post, f"{c.urls[0]}/api/games/{g['id']}/moves",
-                                              None, g["token"])
-    if status != 200:
-        motion_frames = 0
-    else:
-        motion_frames = len(_get(f"{c.urls[0]}/api/games/{g['id']}/moves/{rec['turn']}/motion")
-                            [0]["q"])
-    if motion_frames == 0:
-        results.cancel()
-        counter.cancel()
+def _watchers(url: str, game_id: str, n: int, ready, results) -> None:
+    """In its own process: n viewers of the game on one replica, until one playback ends."""
+    async def main():
+        from websockets.asyncio.client import connect
+
+        ws_url = url.replace("http", "ws", 1) + f"/api/games/{game_id}/stream"
+        sockets = [await connect(ws_url, max_size=None) for _ in range(n)]
+        for ws in sockets:
+            await _until(ws, "scene")
+        ready.put(True)
+        out = await asyncio.gather(*(_one_playback(ws) for ws in sockets))
         for ws in sockets:
             await ws.close()
-        return None
-    out = await asyncio.wait_for(results, 120)
-    await asyncio.sleep(0.5)
-    counter.cancel()
-    for ws in sockets:
-        await ws.close()
-    await sub.aclose()
-    rate = out[0][3]
-    fps = [(n - 1) / t for n, t, _b, _r in out]
-    received = [n for n, _t, _b, _r in out]
-    return fps, motion_frames, rate, [b for _n, _t, b, _r in out], sum(published), received
+        return out
+
+    results.put(asyncio.run(main()))
 
 
 async def _until(ws, kind: str) -> None:
