@@ -170,5 +170,11 @@ def test_two_replicas_two_workers_lose_and_duplicate_nothing_through_kills_and_r
     assert late.kinds("hello")[0]["state"]["turn"] == len(answered)
     va.wait(lambda: va.closed, what="A's stream to end with A")
     assert va.moved_turns() == list(range(seen_on_a))
+    # B's metrics count the turns B answered (all but A's share of the concurrent pair)
+    metrics = httpx.get(f"{b.url}/metrics").text
+    b_turns = len(answered) - (out[0].status_code == 200)
+    assert f"twister_turns_total {b_turns}\n" in metrics, metrics
+    assert "twister_queue_depth 0\n" in metrics
+    assert 'twister_errors_total{kind="storage_error"}' in metrics   # the 503 while it was down
     health = httpx.get(f"{b.url}/healthz").json()
     assert health["database"]["ok"] and health["broker"]["ok"] and health["workers"]["alive"] >= 2
