@@ -178,3 +178,26 @@ def test_two_replicas_two_workers_lose_and_duplicate_nothing_through_kills_and_r
     assert 'twister_errors_total{kind="storage_error"}' in metrics   # the 503 while it was down
     health = httpx.get(f"{b.url}/healthz").json()
     assert health["database"]["ok"] and health["broker"]["ok"] and health["workers"]["alive"] >= 2
+
+
+def test_a_turn_past_the_timeout_is_answered_504_revoked_and_never_recorded_later(cluster):
+    from server.process import LiveServer
+
+    pg, workers, (_a, b) = cluster
+    redis_url = b.options[b.options.index("--broker") + 1]
+    impatient = LiveServer(pg.url, workers=1, log_path=str(b.log_path) + ".impatient",
+                           options=["--broker", redis_url, "--turn-timeout", "0.1"]).start()
+    try:
+        g = httpx.post(f"{impatient.url}/api/games", json={"seed": 2}, timeout=60).json()
+        t0 = time.time()
+        r = _play(impatient.url, g)
+        assert r.status_code == 504 and r.json()["error"] == "turn_timeout", r.text
+        assert time.time() - t0 < 5          # answered at the timeout, not at the turn's end
+        time.sleep(8)                        # long enough for the turn to have been computed
+        state = httpx.get(f"{b.url}/api/games/{g['id']}").json()
+        assert state["state"]["turn"] == 0 and state["computing"] is None
+        assert httpx.get(f"{b.url}/api/games/{g['id']}/moves").json()["moves"] == []
+        record = _ok(_play(b.url, g))        # the game goes on through a patient replica
+        assert httpx.get(f"{b.url}/api/games/{g['id']}/moves").json()["moves"] == [record]
+    finally:
+        impatient.stop()
