@@ -138,7 +138,11 @@ class BackingPostgres:
             shutil.rmtree(self.dir, ignore_errors=True)
 
     def __enter__(self):
-        return self.start()
+        try:
+            return self.start()
+        except BaseException:   # a server that did not come up is not left running
+            self.close()
+            raise
 
     def __exit__(self, *exc):
         self.close()
@@ -178,7 +182,11 @@ class BackingRedis:
         shutil.rmtree(getattr(self, "dir", ""), ignore_errors=True)
 
     def __enter__(self):
-        return self.start()
+        try:
+            return self.start()
+        except BaseException:   # a server that did not come up is not left running
+            self.close()
+            raise
 
     def __exit__(self, *exc):
         self.close()
