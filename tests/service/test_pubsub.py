@@ -45,6 +45,7 @@ def test_applying_events_keeps_the_channel_as_a_late_joiner_must_see_it():
 
 
 def test_a_malformed_live_message_is_dropped_not_raised():
+    pytest.importorskip("redis", reason="redis is not installed (pip install -e '.[test]')")
     hub = Hub()
     hub.get("g")
     bus = pubsub.Bus("redis://127.0.0.1:1/0", hub)   # never connects: only _deliver is used
