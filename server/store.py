@@ -4,7 +4,8 @@ Every game and every move is written as it happens, one transaction per move (th
 and the move record together), so a restart -- even after a kill -9 in the middle of a turn --
 finds every game at its last completed turn. A turn that was computing is simply not recorded.
 The "a turn is computing" lock lives in the server's memory, never here, so a crash cannot leave
-a game locked.
+a game locked. (server/store_pg.py, the PostgreSQL store that replicas share, keeps it in the
+database instead, as a lease that expires.) `open_store` picks the store from the --db value.
 
 Blobs are zlib-compressed JSON: Python's float repr round-trips exactly, so states and motions
 come back bit for bit.
@@ -63,6 +64,11 @@ class StorageError(Exception):
     """The database cannot be used: its one-line reason names the file and what is wrong."""
 
 
+class DatabaseUnavailable(sqlite3.Error):
+    """A server database (PostgreSQL, server/store_pg.py) failed. An sqlite3.Error so that every
+    place the service turns a storage failure into 503 storage_error treats both alike."""
+
+
 class StaleTurn(Exception):
     """The game moved on since the turn was started (another writer recorded it first)."""
 
@@ -77,10 +83,26 @@ class GameRow:
     created: float
     updated: float
     state: dict
+    computing: dict | None = None   # the turn being computed (held in the database: PgStore)
+
+
+def is_server_url(db: str) -> bool:
+    return db.startswith(("postgresql://", "postgres://"))
+
+
+def open_store(db: str):
+    """Store for a file path, PgStore for a postgresql:// URL (psycopg imported only then)."""
+    if is_server_url(db):
+        from server.store_pg import PgStore
+
+        return PgStore(db)
+    return Store(db)
 
 
 class Store:
     """One SQLite file; safe to call from several threads (one connection behind a lock)."""
+
+    shared = False   # one server process owns the file: its turn lock may live in memory
 
     def __init__(self, path: str | Path):
         """Raises StorageError unless the file can be read and written and is a sound database."""
