@@ -5,6 +5,7 @@ Contract with the service (/tmp/game_contract.md) -- pure functions on plain JSO
     new_game(players=("talos", "hyq"), seed=0, options=None) -> state
     play_turn(state, effector=None, dot=None, *, action=None) -> (new_state, move_record)
     public_state(state) -> dict;  effectors_of(character) -> list[str]
+    dot_status(state) -> dict (what the player to move may choose, before planning)
     default_options() -> dict;  move_record_summary(record) -> dict;  GameInputError(field, message)
     MoveInfeasible(field, reason, attempts): a GameInputError for a chosen move with no solution
 
@@ -368,6 +369,29 @@ def occupied_dots(state: dict) -> dict[str, tuple[int, str]]:
             if d is not None:
                 out[d] = (p["index"], e)
     return out
+
+
+def dot_status(state: dict) -> dict:
+    """Every dot as the player to move sees it before choosing, from the rules and the
+    planner's cheap reachability checks (no posture is solved, nothing is played):
+    {"turn", "player", "dots": {id: {"occupied": {"player", "effector"} | None,
+    "blocked": bool}}, "reach": {effector: {id: plain reason or None}}}. A dot whose reason
+    is None may still fail when planned; one with a reason is refused if chosen."""
+    from planner import turn
+
+    _check_state(state)
+    me = state["to_move"]
+    ctx = turn.TurnContext.build(state, me)
+    occ = occupied_dots(state)
+    dots = {}
+    for d in state["mat"]["dots"]:
+        who = occ.get(d["id"])
+        dots[d["id"]] = {"occupied": None if who is None else {"player": who[0], "effector": who[1]},
+                         "blocked": who is None and ctx.blocked(d["id"])}
+    reach = {e: {dot: None if why is None else plain_reason(why)
+                 for dot, why in turn.dot_reasons(ctx, e).items()}
+             for e in ctx.character.effector_names}
+    return {"turn": state["turn"], "player": me, "dots": dots, "reach": reach}
 
 
 def play_turn(state: dict, effector: str | None = None, dot: str | None = None, *,

@@ -289,6 +289,17 @@ def excluded_dots(ctx: TurnContext, effector: str, dots: list[dict]) -> dict[str
     return excluded
 
 
+def dot_reasons(ctx: TurnContext, effector: str) -> dict[str, str | None]:
+    """dot id -> why `effector` cannot go there (the rules, then the reachability LPs the
+    planner runs before any posture), None for a dot it would try: what a page can show
+    before the player clicks, at a fraction of a turn's cost."""
+    out = {}
+    for colour in ctx.mat["columns"]:
+        for c in _candidates(ctx, effector, colour, None):
+            out[c.dot] = c.reason
+    return out
+
+
 def _candidates(ctx: TurnContext, effector: str, colour: str, dot: str | None):
     ch = ctx.character
     dots = matlib.dots_of_colour(ctx.mat, colour)

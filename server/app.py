@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import game
-from server import budget, live, reaper
+from server import budget, live, reaper, routes_play
 from server.guard import Guard
 from server.headers import SecurityHeaders
 from server import store as store_mod
@@ -289,7 +289,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         finally:
             await svc.close()
 
-    app = FastAPI(title="twister", version="1", lifespan=lifespan,
+    # /docs with Swagger UI's files from this server (server/routes_play.py), no CDN
+    app = FastAPI(title="twister", version="1", lifespan=lifespan, docs_url=None, redoc_url=None,
                   description="Legged characters play Twister; every move synthesised by 2PAC. "
                               "Errors are JSON {error, field, message}.")
 
@@ -542,6 +543,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     async def meshcat_js():
         return FileResponse(meshcat_viewer_js(), media_type="application/javascript")
 
+    routes_play.register(app, svc, _call)   # before /static: it mounts /static/swagger
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app
 

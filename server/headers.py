@@ -3,15 +3,16 @@
 The content security policy allows what the pages and the bundled Meshcat viewer use and no
 more: scripts and styles from this server (plus the inline styles the viewer's controls
 inject), images and web workers from data:/blob: URLs the viewer makes, WebSockets back to this
-server, and no framing by other sites. FastAPI's /docs pages load Swagger UI from a CDN with an
-inline script, so they get only the framing and sniffing rules.
+server, and no framing by other sites. /docs loads Swagger UI from this server
+(server/routes_play.py) but starts it with an inline script, so it gets its own policy.
 """
 from __future__ import annotations
 
 CSP = ("default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
        "img-src 'self' data: blob:; worker-src 'self' blob:; connect-src 'self'; "
        "object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'")
-DOCS_CSP = "frame-ancestors 'none'"
+DOCS_CSP = ("default-src 'self'; script-src 'self' 'unsafe-inline'; style-src 'self' 'unsafe-inline'; "
+            "img-src 'self' data:; connect-src 'self'; object-src 'none'; frame-ancestors 'none'")
 DOCS = ("/docs", "/redoc")
 
 

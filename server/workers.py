@@ -137,6 +137,12 @@ def _play_turn(state, effector, dot, action, respin=False):
             "motion_blob": None if not motion else encode(motion)}
 
 
+def _dot_status(state):
+    from planner import game
+
+    return game.dot_status(state)
+
+
 def _new_game(players, seed, options):
     from planner import game
 
@@ -335,6 +341,12 @@ class Workers:
                         respin: bool = False) -> dict:
         pool = self.pool_for(state.get("options") or {})
         return await pool.run(_play_turn, state, effector, dot, action, respin)
+
+    async def dot_status(self, state: dict) -> dict:
+        # on the game's turn pool, not the one views worker: a move's playback never waits
+        # behind it (0.3-0.7 s for Talos and HyQ)
+        pool = self.pool_for(state.get("options") or {})
+        return await pool.run(_dot_status, state)
 
     async def new_game(self, players, seed, options) -> dict:
         return await self.views.run(_new_game, players, seed, options)

@@ -2,20 +2,34 @@
 // The game page: the Meshcat view of the game (fed by our WebSocket) and the play panel.
 const $ = (id) => document.getElementById(id);
 const gameId = decodeURIComponent(location.pathname.split("/").filter(Boolean).pop());
+const gamePath = `/api/games/${encodeURIComponent(gameId)}`;
 const token = localStorage.getItem(`twister.token.${gameId}`);
 const PLAYER_CLASS = ["p0", "p1"];
+const PLAYER_COLOUR = ["orange", "blue"];
 
 // What the page knows; window.twister is also what the browser test reads.
 const app = window.twister = {
-  state: null, computing: null, moves: [], effectors: {}, selected: null, ws: null,
+  state: null, computing: null, moves: [], effectors: {}, selected: null, ws: null, dots: null,
+  online: true, reconnects: 0,
   stats: {bundles: 0, messages: 0, frames: 0, playing: false, playbacks: 0, playbacksDone: 0, scene: false},
+  // per spin: key press, result (POST answer or stream event, the earlier), first drawn frame
+  metrics: {spins: [], pending: null},
 };
 
 async function api(method, path, body) {
   const headers = {};
   if (body !== undefined) headers["Content-Type"] = "application/json";
   if (token) headers["Authorization"] = `Bearer ${token}`;
-  const resp = await fetch(path, {method, headers, body: body === undefined ? undefined : JSON.stringify(body)});
+  let resp;
+  try {
+    resp = await fetch(path, {method, headers, body: body === undefined ? undefined : JSON.stringify(body)});
+  } catch (e) {
+    // the fetch itself failed: the server is down or restarting, not a refusal
+    const err = new Error("the server cannot be reached; retrying");
+    err.offline = true;
+    setOnline(false);
+    throw err;
+  }
   const data = await resp.json().catch(() => ({}));
   if (!resp.ok) {
     const err = new Error(data.message || `${resp.status} ${resp.statusText}`);
@@ -27,42 +41,78 @@ async function api(method, path, body) {
 
 function text(el, s) { el.textContent = s; return el; }
 function make(tag, cls, s) { const e = document.createElement(tag); if (cls) e.className = cls; if (s !== undefined) e.textContent = s; return e; }
-function playerName(i) { const p = app.state.players[i]; return `${p.character} (player ${i})`; }
+function playerName(i) { return characterWords(app.state.players[i].character); }
+function playerLabel(i) { return `${playerName(i)} (${PLAYER_COLOUR[i]})`; }
 function fmt(x, digits = 0) { return (typeof x === "number" && isFinite(x)) ? x.toFixed(digits) : "–"; }
+function myTurn() { return !!token && !!app.state && app.state.status === "playing"; }
 
 // -- rendering -----------------------------------------------------------------------------
 function render() {
   const st = app.state;
   if (!st) return;
-  const title = $("title");
-  title.textContent = "";
-  st.players.forEach((p, i) => {
-    if (i) title.appendChild(document.createTextNode(" vs "));
-    title.appendChild(make("span", PLAYER_CLASS[i], p.character));
-  });
-  document.title = `twister: ${st.players.map((p) => p.character).join(" vs ")}`;
-  const status = $("status");
-  status.classList.toggle("finished", st.status === "finished");
-  status.textContent = "";
-  if (st.status === "finished") {
-    const r = st.result || {};
-    status.appendChild(make("strong", "", "Game over. "));
-    if (r.winner !== undefined && r.winner !== null) {
-      status.appendChild(make("span", PLAYER_CLASS[r.winner], playerName(r.winner)));
-      status.appendChild(document.createTextNode(" wins. "));
-    }
-    status.appendChild(make("div", "muted", r.reason || ""));
-  } else {
-    status.appendChild(document.createTextNode(`Turn ${st.turn}: `));
-    status.appendChild(make("span", PLAYER_CLASS[st.to_move], playerName(st.to_move)));
-    status.appendChild(document.createTextNode(" to move."));
-  }
-  const canPlay = !!token && st.status === "playing";
-  $("play").hidden = !canPlay;
+  renderTitle(st);
+  renderStatus(st);
+  $("play").hidden = !myTurn();
   $("spectator").hidden = !!token;
   renderEffectors();
   renderMat();
   setBusy(!!app.computing);
+}
+
+function renderTitle(st) {
+  const title = $("title");
+  title.textContent = "";
+  st.players.forEach((p, i) => {
+    if (i) title.appendChild(document.createTextNode(" vs "));
+    title.appendChild(make("span", PLAYER_CLASS[i], characterWords(p.character)));
+  });
+  document.title = `twister: ${st.players.map((p) => characterWords(p.character)).join(" vs ")}`;
+}
+
+function renderStatus(st) {
+  const status = $("status");
+  status.classList.toggle("finished", st.status === "finished");
+  status.textContent = "";
+  if (st.status === "finished") return renderGameOver(st, status);
+  status.appendChild(document.createTextNode(`Turn ${st.turn}: `));
+  status.appendChild(make("span", PLAYER_CLASS[st.to_move], playerLabel(st.to_move)));
+  status.appendChild(document.createTextNode(" to move."));
+}
+
+// One sentence for who lost and why; the planner's words behind a toggle.
+function renderGameOver(st, box) {
+  const r = st.result || {};
+  box.appendChild(make("strong", "gameover-title", "Game over. "));
+  if (r.loser !== undefined && r.loser !== null) {
+    box.appendChild(make("span", PLAYER_CLASS[r.loser], playerName(r.loser)));
+    box.appendChild(document.createTextNode(" could not move and fell: "));
+    box.appendChild(make("span", PLAYER_CLASS[r.winner], playerName(r.winner)));
+    box.appendChild(document.createTextNode(" wins."));
+  }
+  const why = make("details", "why");
+  why.appendChild(make("summary", "", "why"));
+  why.appendChild(make("div", "small", r.reason || ""));
+  box.appendChild(why);
+  const buttons = make("div", "controls");
+  const rematch = make("button", "primary", "Rematch");
+  rematch.id = "rematch";
+  rematch.addEventListener("click", () => newGame(true));
+  const fresh = make("a", "button", "New game");
+  fresh.href = "/";
+  buttons.append(rematch, fresh);
+  box.appendChild(buttons);
+}
+
+// The same characters and options, the next seed; its token kept like the start page does.
+async function newGame(sameOptions) {
+  const st = app.state;
+  const body = {players: st.players.map((p) => p.character), seed: (st.seed || 0) + 1};
+  if (sameOptions) Object.assign(body, st.options || {});
+  try {
+    const out = await api("POST", "/api/games", body);
+    localStorage.setItem(`twister.token.${out.id}`, out.token);
+    location.href = `/games/${encodeURIComponent(out.id)}`;
+  } catch (e) { showError(e); }
 }
 
 function occupied() {
@@ -83,39 +133,73 @@ function renderEffectors() {
     input.type = "radio"; input.name = "effector"; input.value = name; input.checked = app.selected === name;
     input.addEventListener("change", () => { app.selected = name; renderMat(); updateButtons(); });
     label.appendChild(input);
-    label.appendChild(document.createTextNode(`${k + 1} ${name}`));
+    label.appendChild(document.createTextNode(`${k + 1} ${limbWords(name)}`));
     box.appendChild(label);
   });
   updateButtons();
 }
 
+// The mat as seen from behind the player to move (the 3D mat from that side): player 0
+// stands at -x facing +x, so far rows (high x) are on top and +y (green) is on the left;
+// player 1 faces -x, so row 0 is on top and red (-y) is on the left.
+function matLayout(mat, player) {
+  const rows = [...new Set(mat.dots.map((d) => d.row))].sort((a, b) => a - b);
+  const cols = mat.columns.slice();
+  if (player === 0) { rows.reverse(); cols.reverse(); }
+  return {rows, cols};
+}
+
+function dotState(dotId, occ) {
+  const st = {};
+  if (occ[dotId]) st.taken = occ[dotId];
+  const d = app.dots && app.dots.turn === app.state.turn ? app.dots : null;
+  if (d && d.dots[dotId] && d.dots[dotId].blocked) st.blocked = true;
+  if (d && app.selected && d.reach[app.selected]) st.reason = d.reach[app.selected][dotId] || null;
+  return st;
+}
+
 function renderMat() {
   const mat = app.state.mat;
   const box = $("mat");
-  box.style.gridTemplateColumns = `repeat(${mat.columns.length}, 1fr)`;
+  const me = app.state.to_move;
+  const {rows, cols} = matLayout(mat, me);
+  box.style.gridTemplateColumns = `repeat(${cols.length}, 1fr)`;
   box.textContent = "";
+  text($("mat-caption"), `Dots, seen from behind ${playerName(me)} (Tab/arrows, Enter):`);
   const occ = occupied();
-  // rows run along x, drawn from the far end (player 1) to the near end (player 0)
-  const rows = [...new Set(mat.dots.map((d) => d.row))].sort((a, b) => b - a);
   for (const r of rows) {
-    for (const colour of mat.columns) {
+    for (const colour of cols) {
       const dot = mat.dots.find((d) => d.row === r && d.colour === colour);
-      if (!dot) { box.appendChild(make("span")); continue; }
-      const b = make("button", `dot ${dot.colour}`);
-      b.dataset.dot = dot.id;
-      b.title = dot.id;
-      b.setAttribute("aria-label", `dot ${dot.id}` + (occ[dot.id] ? `, ${app.state.players[occ[dot.id][0]].character} ${occ[dot.id][1]}` : ""));
-      if (occ[dot.id]) {
-        b.classList.add("occupied");
-        b.textContent = String(occ[dot.id][0]);
-        b.style.borderColor = occ[dot.id][0] === 0 ? "var(--p0)" : "var(--p1)";
-      }
-      b.disabled = !app.selected || !!occ[dot.id] || !!app.computing;
-      b.addEventListener("click", () => playMove({effector: app.selected, dot: dot.id}));
-      b.addEventListener("keydown", matKeys);
-      box.appendChild(b);
+      box.appendChild(dot ? dotButton(dot, dotState(dot.id, occ)) : make("span"));
     }
   }
+}
+
+function dotButton(dot, st) {
+  const b = make("button", `dot ${dot.colour}`);
+  b.dataset.dot = dot.id;
+  let label = `dot ${dotWords(dot.id)}`;
+  if (st.taken) {
+    const [who, limb] = st.taken;
+    b.classList.add("occupied", PLAYER_CLASS[who]);
+    b.textContent = limbShort(limb);
+    label += `, taken by ${playerName(who)}'s ${limbWords(limb)}`;
+  } else if (st.blocked) {
+    b.classList.add("blocked");
+    label += ", under the other player";
+  } else if (st.reason) {
+    b.classList.add("unreachable");
+    label += `, ${st.reason}`;
+  }
+  b.dataset.status = st.taken ? "taken" : st.blocked ? "blocked" : st.reason ? "unreachable" : "free";
+  b.title = label;
+  b.setAttribute("aria-label", label);
+  // taken and blocked dots are refused by the rules; an unreachable one can still be asked
+  // for (the planner then says why), it is only marked
+  b.disabled = !app.selected || !!st.taken || !!st.blocked || !!app.computing;
+  b.addEventListener("click", () => playMove({effector: app.selected, dot: dot.id}));
+  b.addEventListener("keydown", matKeys);
+  return b;
 }
 
 function matKeys(ev) {
@@ -137,11 +221,10 @@ function updateButtons() {
 }
 
 function setBusy(busy) {
-  const box = $("progress-box");
-  box.hidden = !busy;
+  $("progress-box").hidden = !busy;
+  $("spinner").hidden = !busy;
   updateButtons();
-  if (!busy) return;
-  tickProgress();
+  if (busy) tickProgress();
 }
 
 function tickProgress() {
@@ -151,8 +234,9 @@ function tickProgress() {
   const totals = app.moves.map((m) => (m.timings_ms || {}).total).filter((x) => typeof x === "number");
   const expected = totals.length ? totals.reduce((a, b) => a + b, 0) / totals.length / 1000 : null;
   const who = app.state ? playerName(c.player) : `player ${c.player}`;
-  text($("progress-text"), `Computing turn ${c.turn} for ${who}… ${elapsed.toFixed(1)} s` +
-       (expected ? ` (turns take ${expected.toFixed(1)} s on average)` : ""));
+  text($("spinner-text"), `Spinning for ${who}…`);
+  text($("progress-text"), `Planning ${who}'s move… ${elapsed.toFixed(1)} s` +
+       (expected ? ` (moves take ${expected.toFixed(1)} s on average)` : ""));
   const bar = $("progress");
   bar.classList.toggle("indeterminate", !expected);
   bar.firstElementChild.style.width = expected ? `${Math.min(95, 100 * elapsed / expected)}%` : "";
@@ -161,93 +245,156 @@ function tickProgress() {
 
 function spinText(m) {
   const s = m.spin || {};
-  const what = s.action === "lift" ? `lift ${s.effector}` : `${s.effector} ${s.colour || ""}`;
-  return what + (s.explicit ? " (chosen)" : "");
+  return drawWords(s) + (s.explicit ? " (chosen)" : "");
 }
 
 // Why a respun move was respun: the first draw and its reason, in the player's words.
 function respunWhy(m) {
   if (m.outcome !== "respun") return "";
-  if (m.respun_because) return m.respun_because.text;
+  const r = m.respun_because;
+  if (r) return `${drawWords(r)}: ${r.reason}`;
   const a = (m.attempts || [])[0];   // a record stored before respun_because existed
-  return a ? `${a.action === "lift" ? `lift ${a.effector}` : `${a.effector} ${a.colour || ""}`}: ${a.result}` : "";
+  return a ? `${drawWords(a)}: ${a.result}` : "";
 }
 
 function outcomeText(m) {
   const why = respunWhy(m);
-  return why ? `respun: ${why}` : m.outcome;
+  if (why) return `spun again: ${why}`;
+  return {moved: "moved", fell: "fell"}[m.outcome] || m.outcome;
+}
+
+// One line a player reads: who, which limb, where.
+function moveSentence(m) {
+  const who = characterWords(m.character);
+  const s = m.spin || {};
+  if (m.outcome === "fell") return `${who} could not move and fell`;
+  if (s.action === "lift") return `${who} lifts the ${limbWords(s.effector)}`;
+  return `${who}: ${limbWords(s.effector)} on ${dotWords(m.dot)}`;
 }
 
 function renderMove(m) {
-  const v = m.validation || {}, t = m.timings_ms || {};
   const info = $("spin-info");
   info.classList.remove("muted");
   info.textContent = "";
-  info.appendChild(make("span", PLAYER_CLASS[m.player], `${m.character}`));
-  info.appendChild(document.createTextNode(`: spin ${spinText(m)} → ${m.dot || "no dot"}, ${m.outcome}` +
-    ((m.attempts || []).length > 1 ? ` after ${(m.attempts.length - 1)} respin(s)` : "")));
+  info.appendChild(make("span", PLAYER_CLASS[m.player], moveSentence(m)));
   const why = respunWhy(m);
-  if (why) info.appendChild(make("div", "respun", `respun: ${why}`));
+  if (why) info.appendChild(make("div", "respun", `spun again: ${why}`));
+  renderFigures(m);
+}
+
+function renderFigures(m) {
+  const v = m.validation || {}, t = m.timings_ms || {};
   const attempts = (m.attempts || []).filter((a) => a.result !== "moved")
-    .map((a) => `${a.effector} ${a.colour || a.action}: ${a.result}`);
+    .map((a) => `${drawWords(a)}: ${a.result}`);
   $("figures").textContent =
     `timings (ms): planning ${fmt(t.planning)}, transition ${fmt(t.transition)}, IK ${fmt(t.ik)}, ` +
     `validation ${fmt(t.validation)}, total ${fmt(t.total)}. ` +
     (m.outcome === "fell" ? "" :
-      `Validation: dynamically valid ${fmt(100 * v.dynamic_validity)}% of the curve, ` +
-      `stance drift ${fmt(1000 * v.max_stance_drift, 2)} mm, clearance to the other player ${fmt(100 * v.min_distance_other, 1)} cm` +
+      `Balance: dynamically valid ${fmt(100 * v.dynamic_validity)}% of the COM curve, ` +
+      `standing limbs slipped ${fmt(1000 * v.max_stance_drift, 2)} mm, clearance to the other player ${fmt(100 * v.min_distance_other, 1)} cm` +
       (v.collisions ? ", COLLISION" : ", no collision") + ".") +
-    (attempts.length ? ` Rejected: ${attempts.join("; ")}.` : "");
+    (attempts.length ? ` Rejected draws: ${attempts.join("; ")}.` : "");
+}
+
+// The large result over the 3D view: player, limb, colour, dot, spun again and why.
+function showBanner(m) {
+  const b = $("banner");
+  b.textContent = "";
+  b.className = `banner ${PLAYER_CLASS[m.player]}`;
+  const line = make("div", "banner-main");
+  const s = m.spin || {};
+  if (m.dot) line.appendChild(make("span", `swatch ${s.colour || ""}`));
+  line.appendChild(document.createTextNode(moveSentence(m)));
+  b.appendChild(line);
+  const why = respunWhy(m);
+  if (why) b.appendChild(make("div", "banner-why", `Spun again: ${why}`));
+  else if (m.outcome === "moved" && !s.explicit) b.appendChild(make("div", "banner-why", `Spinner: ${drawWords(s)}`));
+  b.hidden = false;
+  clearTimeout(showBanner.timer);
+  showBanner.timer = setTimeout(() => { b.hidden = true; }, 6000);
 }
 
 function addMoveRow(m) {
   const tr = make("tr");
   tr.dataset.turn = m.turn;
-  const cells = [String(m.turn), null, `${spinText(m)} → ${m.dot || "–"}`, outcomeText(m), fmt((m.timings_ms || {}).total)];
+  const cells = [String(m.turn), null, `${spinText(m)} → ${m.dot ? dotWords(m.dot) : "–"}`, outcomeText(m), fmt((m.timings_ms || {}).total)];
   cells.forEach((c, k) => {
     const td = make("td");
-    if (k === 1) td.appendChild(make("span", PLAYER_CLASS[m.player], m.character)); else td.textContent = c;
+    if (k === 1) td.appendChild(make("span", PLAYER_CLASS[m.player], characterWords(m.character))); else td.textContent = c;
     tr.appendChild(td);
   });
   const td = make("td");
   const b = make("button", "", "Replay");
+  b.setAttribute("aria-label", `replay move ${m.turn}`);
   b.addEventListener("click", () => replay(m.turn));
   td.appendChild(b);
   tr.appendChild(td);
   $("moves").prepend(tr);
 }
 
-function addMove(m) {
-  if (app.moves.some((x) => x.turn === m.turn)) return;
+function addMove(m, live) {
+  if (app.moves.some((x) => x.turn === m.turn)) return false;
   app.moves.push(m);
   addMoveRow(m);
   renderMove(m);
+  if (live) showBanner(m);
+  return true;
+}
+
+function showError(e) {
+  $("error").textContent = e.offline ? "" : (e.field ? `${e.field}: ` : "") + e.message;
 }
 
 // -- actions -------------------------------------------------------------------------------
 async function playMove(body) {
-  if (app.computing || !app.state || app.state.status !== "playing") return;
+  if (app.computing || !myTurn()) return;
   $("error").textContent = "";
   const turn = app.state.turn;
+  app.metrics.pending = {turn, pressed: app.metrics.pressedAt || performance.now(), result: null, frame: null};
+  app.metrics.pressedAt = null;
   app.computing = {turn, player: app.state.to_move, started: Date.now() / 1000};
   render();
   try {
-    const record = await api("POST", `/api/games/${encodeURIComponent(gameId)}/moves`, {...body, turn});
-    addMove(record);
-    const g = await api("GET", `/api/games/${encodeURIComponent(gameId)}`);
+    const record = await api("POST", `${gamePath}/moves`, {...body, turn});
+    gotResult(record);
+    const g = await api("GET", gamePath);
     app.state = g.state;
   } catch (e) {
+    app.metrics.pending = null;
     // 422 infeasible: the chosen move has no solution and the game is unchanged
-    $("error").textContent = (e.field ? `${e.field}: ` : "") + e.message;
+    showError(e);
     app.lastError = {status: e.status, field: e.field, error: e.error, message: e.message};
   } finally {
     app.computing = null;
     render();
+    // the dots of the next turn once its motion has started: their planner checks would
+    // otherwise compete with the move's view for the CPU
+    setTimeout(refreshDots, 300);
   }
+}
+
+// A move's result, from this page's own request or from the stream, whichever comes first.
+function gotResult(record) {
+  // the move's overlay comes next, then its frames: drawn together, in one render
+  app.holdUntil = performance.now() + 500;
+  const p = app.metrics.pending;
+  if (p && p.turn === record.turn && p.result === null) p.result = performance.now();
+  addMove(record, true);
 }
 
 function replay(turn) {
   if (app.ws && app.ws.readyState === WebSocket.OPEN) app.ws.send(JSON.stringify({type: "replay", turn}));
+}
+
+// What each dot is for the player to move (GET .../dots); a stale answer is dropped.
+async function refreshDots() {
+  const st = app.state;
+  if (!st || st.status !== "playing" || !token) return;
+  if (app.dots && app.dots.turn === st.turn) return;
+  try {
+    const d = await api("GET", `${gamePath}/dots`);
+    if (app.state && d.turn === app.state.turn) { app.dots = d; renderMat(); }
+  } catch (e) { /* the picker works without it: the planner still refuses with the reason */ }
 }
 
 // -- events from the stream ----------------------------------------------------------------
@@ -259,8 +406,9 @@ function onEvent(ev) {
       if (ev.computing !== undefined && !app.computing) app.computing = ev.computing;
       if (ev.type === "state" && ev.computing === null) app.computing = null;
       render();
+      if (ev.type === "hello") refreshDots();
       break;
-    case "scene": app.stats.scene = true; break;
+    case "scene": app.stats.scene = true; viewUpdate(); break;
     case "turn_started":
       // (a late event for a turn this page has already seen played is stale)
       if (!app.computing && !app.moves.some((x) => x.turn === ev.turn)) {
@@ -276,27 +424,97 @@ function onEvent(ev) {
       }
       $("error").textContent = (ev.field ? `${ev.field}: ` : "") + ev.message;
       break;
-    case "move": addMove(ev.record); break;
-    case "playback": app.stats.playing = true; app.stats.playbacks += 1; app.stats.lastPlayback = ev; break;
-    case "playback_done": case "replay_done": app.stats.playing = false; app.stats.playbacksDone += 1; break;
+    case "move": gotResult(ev.record); break;
+    case "playback":
+      app.stats.playing = true; app.stats.playbacks += 1; app.stats.lastPlayback = ev;
+      if (!ev.replay) {
+        app.awaitFrame = ev.turn;
+        if (app.metrics.pending) app.metrics.pending.playback = performance.now();
+      }
+      viewUpdate();
+      break;
+    case "playback_done": case "replay_done":
+      app.stats.playing = false; app.stats.playbacksDone += 1;
+      if (ev.type === "replay_done") app.stats.replaysDone = (app.stats.replaysDone || 0) + 1;
+      viewUpdate();
+      break;
     case "error": $("error").textContent = ev.message; break;
   }
 }
 
-document.addEventListener("keydown", (ev) => {
-  if (ev.target.tagName === "INPUT" && ev.target.type !== "radio") return;
+// Holds the bundles between a move's result and its first frame (its overlay) for at most
+// 0.5 s, so that the viewer draws overlay and first pose in one render instead of two (a
+// render of both robots costs ~1 s in the test's software-rendered browser).
+function onBundle(buffer) {
+  if (app.held && app.stats.playing) { flushHeld(); return true; }
+  if (!app.stats.playing && app.holdUntil && performance.now() < app.holdUntil) {
+    if (!app.held) { app.held = []; setTimeout(flushHeld, app.holdUntil - performance.now()); }
+    app.held.push(buffer);
+    return false;
+  }
+  return true;
+}
+
+function flushHeld() {
+  const held = app.held;
+  app.held = null;
+  app.holdUntil = 0;
+  if (!held) return;
+  for (const b of held) for (const m of unbundle(b)) app.viewer.handle_command_bytearray(m);
+}
+
+// The first pose of a live move reached the viewer: time it at the next drawn frame.
+function afterBundle() {
+  if (VIEW.follow) followMover();
+  if (app.awaitFrame === undefined || app.awaitFrame === null || !app.stats.playing) return;
+  const turn = app.awaitFrame;
+  app.awaitFrame = null;
+  if (app.metrics.pending) app.metrics.pending.bundle = performance.now();
+  requestAnimationFrame(() => {
+    const p = app.metrics.pending;
+    if (!p || p.turn !== turn) return;
+    p.frame = performance.now();
+    app.metrics.spins.push(p);
+    app.metrics.pending = null;
+  });
+}
+
+// -- keyboard: Space spins on the player's turn, whatever has the focus ---------------------
+function onKeyDown(ev) {
   if (ev.ctrlKey || ev.metaKey || ev.altKey) return;
+  if (ev.target.tagName === "INPUT" && !["radio", "checkbox"].includes(ev.target.type)) return;
+  if (ev.target.tagName === "SELECT") return;
   if (!app.state || !token) return;
+  if (ev.key === " ") {
+    if (!myTurn()) return;
+    // not the focused button's click (that comes on key up): the spin
+    ev.preventDefault(); ev.stopPropagation();
+    if (!app.computing && !ev.repeat) { app.metrics.pressedAt = performance.now(); playMove({}); }
+    return;
+  }
+  shortcut(ev);
+}
+
+function shortcut(ev) {
   const names = app.effectors[app.state.players[app.state.to_move].character] || [];
-  if (ev.key === " " && !(ev.target.tagName === "BUTTON")) { ev.preventDefault(); playMove({}); }
-  else if (ev.key >= "1" && ev.key <= "9" && names[Number(ev.key) - 1]) {
+  if (ev.key >= "1" && ev.key <= "9" && names[Number(ev.key) - 1]) {
     app.selected = names[Number(ev.key) - 1]; renderEffectors(); renderMat();
     const first = $("mat").querySelector("button:not(:disabled)");
     if (first) first.focus();
   } else if (ev.key === "0") { app.selected = null; renderEffectors(); renderMat(); }
   else if ((ev.key === "p" || ev.key === "P") && app.selected) playEffector();
   else if ((ev.key === "r" || ev.key === "R") && app.moves.length) replay(app.moves[app.moves.length - 1].turn);
-});
+}
+
+// a focused button activates on Space's key up: that press was the spin already
+function onKeyUp(ev) {
+  if (ev.key === " " && myTurn() && !(ev.target.tagName === "INPUT" && !["radio", "checkbox"].includes(ev.target.type))) {
+    ev.preventDefault(); ev.stopPropagation();
+  }
+}
+window.addEventListener("keydown", onKeyDown, true);
+window.addEventListener("keyup", onKeyUp, true);
+
 $("spin").addEventListener("click", () => playMove({}));
 // the spinner picks the colour; it respins (another effector) only if the box is ticked
 function playEffector() {
@@ -305,22 +523,63 @@ function playEffector() {
 }
 $("play-effector").addEventListener("click", playEffector);
 
-async function start() {
-  const viewer = app.viewer = new MeshCat.Viewer($("meshcat-pane"));
-  try {
-    const [g, chars, moves] = await Promise.all([
-      api("GET", `/api/games/${encodeURIComponent(gameId)}`),
-      api("GET", "/api/characters"),
-      api("GET", `/api/games/${encodeURIComponent(gameId)}/moves`),
-    ]);
-    for (const c of chars.characters) app.effectors[c.name] = c.effectors || [];
-    app.state = g.state;
-    app.computing = g.computing;
-    for (const m of moves.moves) addMove(m);
-    render();
-  } catch (e) { $("error").textContent = e.message; }
+// -- connection: reconnect with resync after a restart or a dropped stream -----------------
+function setOnline(online) {
+  app.online = online;
+  const box = $("connection");
+  box.hidden = online;
+  if (!online) box.textContent = "Connection to the server lost; reconnecting…";
+}
+
+async function resync() {
+  const [g, chars, moves] = await Promise.all([
+    api("GET", gamePath), api("GET", "/api/characters"), api("GET", `${gamePath}/moves`),
+  ]);
+  for (const c of chars.characters) app.effectors[c.name] = c.effectors || [];
+  app.state = g.state;
+  app.computing = g.computing;
+  for (const m of moves.moves) addMove(m, false);
+  render();
+  refreshDots();
+}
+
+function connect() {
   const scheme = location.protocol === "https:" ? "wss" : "ws";
-  app.ws = connectViewer(viewer, `${scheme}://${location.host}/api/games/${encodeURIComponent(gameId)}/stream`, onEvent, app.stats);
-  app.ws.onclose = () => { $("error").textContent = "live view disconnected; reload to reconnect"; };
+  app.ws = connectViewer(app.viewer, `${scheme}://${location.host}${gamePath}/stream`, onEvent, app.stats, {
+    onOpen: async () => {
+      const again = app.reconnects > 0;
+      connect.delay = 500;
+      if (again) {
+        try { await resync(); } catch (e) { app.ws.close(); return; }   // retried on close
+      }
+      setOnline(true);
+      $("error").textContent = "";
+    },
+    onClose: () => {
+      app.stats.playing = false;
+      flushHeld();
+      setOnline(false);
+      app.reconnects += 1;
+      setTimeout(connect, connect.delay);
+      connect.delay = Math.min(5000, (connect.delay || 500) * 2);
+    },
+    afterBundle, onBundle,
+  });
+}
+connect.delay = 500;
+
+// long tasks of the main thread (the browser test reads them beside the latency figures)
+if (window.PerformanceObserver && PerformanceObserver.supportedEntryTypes.includes("longtask")) {
+  app.metrics.longTasks = [];
+  new PerformanceObserver((list) => {
+    for (const e of list.getEntries()) app.metrics.longTasks.push([Math.round(e.startTime), Math.round(e.duration)]);
+  }).observe({entryTypes: ["longtask"]});
+}
+
+async function start() {
+  app.viewer = new MeshCat.Viewer($("meshcat-pane"));
+  buildViewPanel();
+  try { await resync(); } catch (e) { showError(e); }
+  connect();
 }
 start();

@@ -16,9 +16,14 @@ function unbundle(buffer) {
   return out;
 }
 
-function connectViewer(viewer, url, onEvent, stats) {
+// Opens the stream; `hooks.onBundle(buffer)` may return false to keep a bundle from the
+// viewer (the page's timeline holds another moment on screen), `hooks.onOpen`/`onClose` tell
+// the page the connection's state so that it can reconnect.
+function connectViewer(viewer, url, onEvent, stats, hooks = {}) {
   const ws = new WebSocket(url);
   ws.binaryType = "arraybuffer";
+  ws.onopen = () => hooks.onOpen && hooks.onOpen(ws);
+  ws.onclose = (ev) => hooks.onClose && hooks.onClose(ev);
   ws.onmessage = (msg) => {
     if (typeof msg.data === "string") {
       let ev;
@@ -28,10 +33,12 @@ function connectViewer(viewer, url, onEvent, stats) {
     }
     stats.bundles += 1;
     if (stats.playing) stats.frames += 1;
+    if (hooks.onBundle && hooks.onBundle(msg.data) === false) return;
     for (const m of unbundle(msg.data)) {
       stats.messages += 1;
       viewer.handle_command_bytearray(m);
     }
+    if (hooks.afterBundle) hooks.afterBundle();
   };
   return ws;
 }

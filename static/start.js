@@ -23,10 +23,13 @@ async function load() {
     const chars = await api("GET", "/api/characters");
     const usable = chars.characters.filter((c) => !c.error);
     for (const [i, sel] of [[0, $("player0")], [1, $("player1")]]) {
-      for (const c of usable) sel.appendChild(option(c.name, `${c.name} (${c.kind}, ${c.effectors.length} effectors)`));
+      for (const c of usable) sel.appendChild(option(c.name, `${c.name} (${c.kind}, ${c.effectors.length} limbs)`));
       const want = i === 0 ? "talos" : "hyq";
       if (usable.some((c) => c.name === want)) sel.value = want;
     }
+    // the game's defaults preselected
+    $("lift_spins").checked = !!chars.options.lift_spins;
+    $("speed").value = String(chars.options.speed);
   } catch (e) { $("error").textContent = `cannot list characters: ${e.message}`; }
   try {
     const list = await api("GET", "/api/games?limit=30");
@@ -54,7 +57,8 @@ $("new-game").addEventListener("submit", async (ev) => {
   $("error").textContent = "";
   try {
     const seed = Number($("seed").value);
-    const out = await api("POST", "/api/games", {players: [$("player0").value, $("player1").value], seed});
+    const out = await api("POST", "/api/games", {players: [$("player0").value, $("player1").value], seed,
+                                                   lift_spins: $("lift_spins").checked, speed: Number($("speed").value)});
     // the token plays the game: kept in this browser only (never put in a URL sent to the server)
     localStorage.setItem(`twister.token.${out.id}`, out.token);
     location.href = `/games/${encodeURIComponent(out.id)}`;

@@ -1,12 +1,14 @@
-"""A real headless Chromium plays a turn on the game page and the viewer receives the poses."""
+"""A real headless Chromium plays the game page: one game session reused across the checks
+(they run in file order), screenshots kept in test-artifacts/ (git-ignored)."""
 from __future__ import annotations
 
 import os
 import shutil
-import sys
+import statistics
 import tempfile
 from pathlib import Path
 
+import httpx
 import pytest
 
 from server.process import LiveServer
@@ -15,6 +17,7 @@ CHROMIUM = "/usr/bin/chromium"
 ARTIFACTS = Path(__file__).resolve().parent.parent.parent / "test-artifacts"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+SPINS = 6   # timed spins of the latency figures (Talos and HyQ alternate)
 
 pytestmark = pytest.mark.skipif(not os.path.exists(CHROMIUM),
                                 reason=f"Debian's chromium is not installed at {CHROMIUM} "
@@ -31,6 +34,7 @@ def server(tmp_path_factory):
 def browser():
     from playwright.sync_api import sync_playwright
 
+    ARTIFACTS.mkdir(exist_ok=True)
     profile = tempfile.mkdtemp(prefix="twister-chromium-")
     with sync_playwright() as pw:
         ctx = pw.chromium.launch_persistent_context(
@@ -43,51 +47,230 @@ def browser():
             shutil.rmtree(profile, ignore_errors=True)
 
 
+def _watch_errors(page) -> list:
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    # the page and the viewer satisfy the server's content security policy
+    page.on("console", lambda m: "Content Security Policy" in m.text and errors.append(m.text))
+    return errors
+
+
+def _create(page, server, seed: int, lift: bool = False):
+    page.goto(server.url + "/", wait_until="load")
+    page.wait_for_function("() => document.querySelectorAll('#player0 option').length >= 2", timeout=60000)
+    assert page.is_checked("#lift_spins") is False and page.input_value("#speed") == "1"
+    page.select_option("#player0", "talos")
+    page.select_option("#player1", "hyq")
+    page.fill("#seed", str(seed))
+    if lift:
+        page.check("#lift_spins")
+    page.click("#create")
+    page.wait_for_url("**/games/*", timeout=60000)
+    page.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
+
+
+@pytest.fixture(scope="module")
+def session(server, browser):
+    """One game page (Talos vs HyQ, seed 1) that the checks below share."""
+    page = browser.new_page()
+    errors = _watch_errors(page)
+    _create(page, server, 1)
+    yield page, errors
+    page.close()
+
+
 def _joint_matrix(page, path):
     return page.evaluate("""(path) => {
         const node = window.twister.viewer.scene_tree.find(path.split('/').filter(Boolean));
         return node.object ? Array.from(node.object.matrix.elements) : null; }""", path)
 
 
-def test_create_a_game_play_a_turn_and_the_viewer_gets_the_poses(server, browser):
-    ARTIFACTS.mkdir(exist_ok=True)
-    page = browser.new_page()
-    errors = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    # the page and the viewer satisfy the server's content security policy
-    page.on("console", lambda m: "Content Security Policy" in m.text and errors.append(m.text))
-    page.goto(server.url + "/", wait_until="load")
-    page.wait_for_function("() => document.querySelectorAll('#player0 option').length >= 2", timeout=60000)
-    page.select_option("#player0", "talos")
-    page.select_option("#player1", "hyq")
-    page.fill("#seed", "1")
-    page.click("#create")
-    page.wait_for_url("**/games/*", timeout=60000)
-    page.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
-    # the meshes of both players reached the viewer
+def test_page_basics_viewport_favicon_docs_offline(server, browser, session):
+    page, errors = session
+    assert page.get_attribute("meta[name=viewport]", "content").startswith("width=device-width")
+    assert httpx.get(server.url + "/favicon.ico").status_code == 200
+    # /docs: Swagger UI from this server only (any other host is refused and recorded)
+    docs = browser.new_page()
+    outside = []
+    docs.route("**/*", lambda route: (route.continue_() if route.request.url.startswith(server.url)
+                                      else (outside.append(route.request.url), route.abort())))
+    docs.goto(server.url + "/docs", wait_until="load")
+    docs.wait_for_selector(".swagger-ui .info .title", timeout=30000)
+    assert "twister" in docs.inner_text(".swagger-ui .info .title")
+    assert docs.locator(".opblock").count() > 5   # the operations are listed
+    docs.close()
+    assert not outside, outside
+    # Meshcat's own controls are inside the 3D view, not over the panel
+    gui = page.evaluate("""() => { const g = document.querySelector('.dg.main');
+        return g ? g.parentElement.id : null; }""")
+    assert gui == "view"
+    assert not errors, errors
+
+
+def _dot_box(page, dot):
+    return page.locator(f"button[data-dot='{dot}']").bounding_box()
+
+
+def _screen_x(page, dot):
+    """Where the 3D mat's dot is drawn in the viewer's canvas (x, normalised -1..1)."""
+    return page.evaluate("""(dot) => {
+        const v = window.twister.viewer, node = v.scene_tree.find(['twister', 'mat', 'dots', dot]);
+        v.camera.updateMatrixWorld(true);
+        const p = new MeshCat.THREE.Vector3().setFromMatrixPosition(node.object.matrixWorld);
+        return p.project(v.camera).x; }""", dot)
+
+
+def test_picker_matches_the_3d_mat_from_the_players_side_and_marks_dots(server, session):
+    page, errors = session
+    page.wait_for_function("() => window.twister.dots && window.twister.dots.turn === 0", timeout=60000)
+    # Talos (player 0) stands on yellow-0 (right foot) and blue-0 (left foot), facing +x
+    assert _dot_box(page, "blue-0")["x"] < _dot_box(page, "yellow-0")["x"]
+    assert _dot_box(page, "blue-5")["y"] < _dot_box(page, "blue-0")["y"]   # far rows on top
+    # the same in 3D, seen from behind Talos (the camera preset)
+    page.click("[data-camera=p0]")
+    page.wait_for_timeout(200)
+    assert _screen_x(page, "blue-0") < _screen_x(page, "yellow-0")
+    assert _screen_x(page, "green-3") < _screen_x(page, "red-3")
+    # occupied dots show the limb and the player before anything is selected
+    for dot, short, cls in (("blue-0", "LF", "p0"), ("yellow-0", "RF", "p0")):
+        b = page.locator(f"button[data-dot='{dot}']")
+        assert b.inner_text() == short and cls in b.get_attribute("class")
+        assert "Talos's" in b.get_attribute("aria-label")
+    # with a limb chosen: blocked and unreachable dots are marked as the API says, before a click
+    page.check("input[name=effector][value=left_foot]")
+    gid = page.evaluate("location.pathname.split('/').pop()")
+    api = httpx.get(f"{server.url}/api/games/{gid}/dots", timeout=60).json()
+    shown = page.evaluate("""() => Object.fromEntries([...document.querySelectorAll('#mat button')]
+        .map((b) => [b.dataset.dot, [b.dataset.status, b.disabled]]))""")
+    for dot, info in api["dots"].items():
+        reason = api["reach"]["left_foot"][dot]
+        want = ("taken" if info["occupied"] else "blocked" if info["blocked"]
+                else "unreachable" if reason else "free")
+        assert shown[dot][0] == want, (dot, shown[dot], info, reason)
+        assert shown[dot][1] == (want in ("taken", "blocked"))
+    statuses = {s for s, _ in shown.values()}
+    assert {"taken", "blocked", "unreachable", "free"} <= statuses, statuses
+    page.locator("aside").screenshot(path=str(ARTIFACTS / "browser-picker.png"))
+    page.keyboard.press("0")   # no limb selected again
+    assert not errors, errors
+
+
+CONTRAST = """() => {
+  const lum = (c) => { const v = c.map((x) => { x /= 255; return x <= 0.03928 ? x / 12.92 : ((x + 0.055) / 1.055) ** 2.4; });
+                       return 0.2126 * v[0] + 0.7152 * v[1] + 0.0722 * v[2]; };
+  const rgba = (s) => (s.match(/[\\d.]+/g) || []).map(Number);
+  const bg = (el) => { for (let e = el; e; e = e.parentElement) {
+      const cs = getComputedStyle(e), c = rgba(cs.backgroundColor);
+      if (cs.backgroundImage !== 'none' && c.length === 4 && c[3] === 0) continue;
+      if (c.length === 3 || c[3] > 0.5) return c.slice(0, 3); }
+    return [255, 255, 255]; };
+  const out = [];
+  const walker = document.createTreeWalker(document.body, NodeFilter.SHOW_TEXT);
+  for (let n = walker.nextNode(); n; n = walker.nextNode()) {
+    const el = n.parentElement;
+    if (!n.textContent.trim() || !el.offsetParent || el.closest('button:disabled, #meshcat-pane, .dg')) continue;
+    const fg = rgba(getComputedStyle(el).color).slice(0, 3), b = bg(el);
+    const [hi, lo] = [lum(fg), lum(b)].sort((x, y) => y - x);
+    const ratio = (hi + 0.05) / (lo + 0.05);
+    if (ratio < 4.5) out.push([n.textContent.trim().slice(0, 40), ratio.toFixed(2), String(fg), String(b)]);
+  }
+  return out; }"""
+
+
+def test_text_contrast_is_at_least_4_5(session):
+    page, _ = session
+    low = page.evaluate(CONTRAST)
+    assert not low, low
+
+
+def _spin_and_wait(page, k: int, focus_replay: bool) -> dict:
+    if focus_replay:
+        page.focus("#moves button")   # Space must spin, not press the focused Replay button
+        page.keyboard.press("Space")
+    else:
+        page.locator("body").press("Space")
+    page.wait_for_selector("#spinner:not([hidden])", timeout=5000)
+    page.wait_for_function(f"() => window.twister.moves.length >= {k + 1}", timeout=120000)
+    page.wait_for_function("() => !window.twister.computing", timeout=60000)
+    return page.evaluate(f"window.twister.moves[{k}]")
+
+
+def _pct(values, q):
+    values = sorted(values)
+    return values[min(len(values) - 1, int(round(q * (len(values) - 1))))]
+
+
+def test_spins_banner_space_and_latency(server, session):
+    """Space spins (also with a Replay button focused), a spinner covers the planning, a large
+    banner names the result, the motion starts as soon as it arrives; the figures printed:
+    ui.spin_to_motion.p50/.p95 and ui.idle_after_result (ms)."""
+    page, errors = session
     joint = "/twister/players/0/leg_left_4_joint"
     before = _joint_matrix(page, joint)
-    assert before is not None
-    assert page.inner_text("#status").startswith("Turn 0")
-    # keyboard: Space spins and plays
-    page.locator("body").press("Space")
-    page.wait_for_function("() => window.twister.moves.length >= 1", timeout=120000)
-    move = page.evaluate("window.twister.moves[0]")
-    frames = len(page.evaluate(f"fetch('/api/games/' + location.pathname.split('/').pop() + "
-                               f"'/moves/0/motion').then(r => r.json()).then(m => m.q)"))
-    if frames:
-        page.wait_for_function("() => window.twister.stats.playbacksDone >= 1", timeout=60000)
-        stats = page.evaluate("window.twister.stats")
-        assert stats["frames"] >= frames
-        after = _joint_matrix(page, joint)
-        assert after != before  # the pose the viewer shows moved
-    page.wait_for_timeout(300)
-    page.screenshot(path=str(ARTIFACTS / "browser-game-after-turn.png"))
-    text = page.inner_text("aside")
-    assert "timings (ms)" in text and move["outcome"] in text
+    replays = page.evaluate("window.twister.stats.replaysDone || 0")
+    played = 0
+    for k in range(SPINS):
+        move = _spin_and_wait(page, k, focus_replay=k > 0)
+        assert page.is_visible("#banner")
+        banner = page.inner_text("#banner")
+        name = {"talos": "Talos", "hyq": "HyQ"}[move["character"]]
+        assert name in banner
+        if move["outcome"] == "fell":
+            assert "fell" in banner
+            break
+        if move["dot"]:
+            assert move["dot"].replace("-", " ") in banner
+        if move["outcome"] == "respun":
+            assert "Spun again: " in banner and move["respun_because"]["reason"] in banner
+        played += 1
+        page.wait_for_function(f"() => window.twister.stats.playbacksDone >= {played}", timeout=60000)
+        if k == 0:
+            page.screenshot(path=str(ARTIFACTS / "browser-game-after-turn.png"))
+    assert page.evaluate("window.twister.stats.replaysDone || 0") == replays   # no replay ran
+    after = _joint_matrix(page, joint)
+    assert after != before  # the pose the viewer shows moved
+    spins = page.evaluate("window.twister.metrics.spins")
+    assert len(spins) == played and played >= 2, spins
+    to_motion = [s["frame"] - s["pressed"] for s in spins]
+    idle = [s["frame"] - s["result"] for s in spins]
+    figures = {"ui.spin_to_motion.p50": statistics.median(to_motion),
+               "ui.spin_to_motion.p95": _pct(to_motion, 0.95),
+               "ui.idle_after_result.p50": statistics.median(idle),
+               "ui.idle_after_result.p95": _pct(idle, 0.95), "spins": len(spins)}
+    print("\nspins:", [{k: round(v) for k, v in s.items() if k not in ("turn",) and v} for s in spins])
+    print("\nbrowser figures:", {k: round(v, 1) for k, v in figures.items()})
+    (ARTIFACTS / "browser-figures.txt").write_text(repr(figures) + "\n")
+    # The motion starts as soon as the result is there: the first pose is drawn by the next
+    # render of the viewer (headless Chromium renders in software here: one render of both
+    # robots is a long task of its own, measured beside), not after an idle wait.
+    renders = [d for _t, d in page.evaluate("window.twister.metrics.longTasks || []") if d >= 200]
+    render_ms = statistics.median(renders) if renders else 0.0
+    print("render (ms, median long task):", round(render_ms))
+    assert figures["ui.idle_after_result.p50"] <= render_ms + 250, (figures, render_ms)
+    text = page.text_content("aside")
+    assert "timings (ms)" in text
     assert not errors, errors
-    if not frames:
-        pytest.skip(f"the engine played no motion on this turn ({move['outcome']})")
+
+
+def test_phone_layout_390x844(server, browser, session):
+    page, _ = session
+    phone = browser.new_page()
+    phone.set_viewport_size({"width": 390, "height": 844})
+    errors = _watch_errors(phone)
+    phone.goto(page.url, wait_until="load")
+    phone.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
+    width = phone.evaluate("document.documentElement.scrollWidth")
+    assert width <= 390, width                       # no sideways scrolling
+    view = phone.locator("#view").bounding_box()
+    panel = phone.locator("aside").bounding_box()
+    canvas = phone.locator("#meshcat-pane canvas").bounding_box()
+    assert view["width"] <= 390 and canvas["width"] <= 391 and canvas["height"] >= 300
+    assert panel["y"] >= view["y"] + view["height"] - 1   # the panel below the view
+    spin = phone.locator("#spin").bounding_box()
+    assert spin and spin["x"] + spin["width"] <= 390
+    phone.screenshot(path=str(ARTIFACTS / "browser-phone-390x844.png"), full_page=True)
+    phone.close()
+    assert not errors, errors
 
 
 def test_a_refused_move_leaves_the_game_and_a_respun_move_says_why(server, browser):
@@ -95,18 +278,12 @@ def test_a_refused_move_leaves_the_game_and_a_respun_move_says_why(server, brows
 
     seed, effector, colour, _ = refused_effector_draw()
     page = browser.new_page()
-    errors = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    page.goto(server.url + "/", wait_until="load")
-    page.wait_for_function("() => document.querySelectorAll('#player0 option').length >= 2", timeout=60000)
-    page.select_option("#player0", "talos")
-    page.select_option("#player1", "hyq")
-    page.fill("#seed", str(seed))
-    page.click("#create")
-    page.wait_for_url("**/games/*", timeout=60000)
-    page.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
-    # a chosen dot out of reach: refused with the reason, nothing played
+    errors = _watch_errors(page)
+    _create(page, server, seed)
+    # a chosen dot out of reach: marked so before the click, and refused with the reason
     page.check("input[name=effector][value=left_foot]")
+    page.wait_for_function("() => document.querySelector(\"button[data-dot='red-5']\").dataset.status"
+                           " === 'unreachable'", timeout=60000)
     page.click("button[data-dot='red-5']")
     page.wait_for_function("() => document.querySelector('#error').textContent.includes('no solution')",
                            timeout=60000)
@@ -115,7 +292,7 @@ def test_a_refused_move_leaves_the_game_and_a_respun_move_says_why(server, brows
     assert page.evaluate("window.twister.moves.length") == 0
     assert page.evaluate("window.twister.lastError.error") == "infeasible"
     assert page.inner_text("#status").startswith("Turn 0")
-    # an effector on the spinner's colour that fails, respins asked: the page says why
+    # a limb on the spinner's colour that fails, respins asked: the page says why
     page.check(f"input[name=effector][value={effector}]")
     page.check("#respin")
     page.click("#play-effector")
@@ -124,10 +301,26 @@ def test_a_refused_move_leaves_the_game_and_a_respun_move_says_why(server, brows
     assert move["attempts"][0]["effector"] == effector and move["attempts"][0]["colour"] == colour
     if move["outcome"] == "fell":
         pytest.skip("no respin of this draw had a solution either")
-    why = move["respun_because"]["text"]
-    assert why.startswith(f"{effector} {colour}: ")
+    why = move["respun_because"]["reason"]
     row = page.inner_text("#moves tr[data-turn='0']")
-    assert f"respun: {why}" in row
-    assert f"respun: {why}" in page.inner_text("#spin-info")
+    assert f"spun again: " in row and why in row
+    assert why in page.inner_text("#spin-info")
     page.locator("aside").screenshot(path=str(ARTIFACTS / "browser-respun-move.png"))
+    page.close()
+    assert not errors, errors
+
+
+def test_the_page_reconnects_and_resyncs_after_a_server_restart(server, session):
+    page, errors = session
+    turn = page.evaluate("window.twister.state.turn")
+    server.stop()
+    page.wait_for_selector("#connection:not([hidden])", timeout=10000)
+    assert "reconnecting" in page.inner_text("#connection")
+    page.screenshot(path=str(ARTIFACTS / "browser-reconnecting.png"))
+    server.start()
+    page.wait_for_function("() => window.twister.online && window.twister.reconnects >= 1", timeout=60000)
+    page.wait_for_function("() => window.twister.stats.scene", timeout=60000)
+    assert page.evaluate("window.twister.state.turn") == turn
+    assert "Failed to fetch" not in page.inner_text("aside")
+    assert page.is_hidden("#connection")
     assert not errors, errors

@@ -276,3 +276,38 @@ def test_a_planner_failure_is_an_honest_error_and_the_game_is_unchanged(client, 
     after = client.get(f"/api/games/{g['id']}").json()["state"]
     assert after["turn"] == 0 and after["players"][0]["q"] == state["players"][0]["q"]
     assert client.get(f"/api/games/{g['id']}/moves").json()["moves"] == []
+
+
+def test_dots_say_what_the_player_to_move_may_choose(client, game):
+    """GET .../dots: occupied (whose limb), blocked, and per limb why a dot is refused; the
+    same verdicts as the planner's own rules (game.occupied_dots, turn.dot_blocked)."""
+    from planner import game as engine
+    from planner import turn
+
+    r = client.get(f"/api/games/{game['id']}/dots")
+    assert r.status_code == 200
+    d = r.json()
+    state = client.get(f"/api/games/{game['id']}").json()["state"]
+    assert d["turn"] == state["turn"] and d["player"] == state["to_move"]
+    occ = engine.occupied_dots(state)
+    full = dict(state, rng={})   # the rules need no spinner
+    for dot, info in d["dots"].items():
+        if dot in occ:
+            assert info["occupied"] == {"player": occ[dot][0], "effector": occ[dot][1]}
+        else:
+            assert info["occupied"] is None
+            assert info["blocked"] == turn.dot_blocked(full, state["to_move"], dot)
+    me = state["players"][state["to_move"]]
+    assert set(d["reach"]) == set(engine.effectors_of(me["character"]))
+    for limb, reasons in d["reach"].items():
+        for dot, why in reasons.items():
+            if dot in occ or d["dots"][dot]["blocked"]:
+                assert why    # the rules refuse it, whatever the reach
+    assert any(why is None for reasons in d["reach"].values() for why in reasons.values())
+    assert client.get("/api/games/nope!/dots").json()["field"] == "game_id"
+    assert client.get("/api/games/nope/dots").status_code == 404
+
+
+def test_favicon_is_served(client):
+    r = client.get("/favicon.ico")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("image/svg")

@@ -18,9 +18,14 @@ def test_responses_carry_the_security_headers(client, path):
     assert "frame-ancestors 'none'" in csp and "script-src 'self';" in csp
 
 
-def test_docs_keep_working_and_cannot_be_framed(client):
+def test_docs_keep_working_offline_and_cannot_be_framed(client):
     r = client.get("/docs")
-    assert r.status_code == 200 and r.headers["content-security-policy"] == "frame-ancestors 'none'"
+    csp = r.headers["content-security-policy"]
+    assert r.status_code == 200 and "frame-ancestors 'none'" in csp and "default-src 'self'" in csp
+    # Swagger UI's files come from this server, not a CDN
+    assert "http" not in r.text.split("<body>")[1].split("SwaggerUIBundle(")[0]
+    for asset in ("/static/swagger/swagger-ui-bundle.js", "/static/swagger/swagger-ui.css"):
+        assert asset in r.text and client.get(asset).status_code == 200
 
 
 def test_a_page_elsewhere_cannot_create_or_play_games(client):

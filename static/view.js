@@ -1,0 +1,141 @@
+"use strict";
+// The game's own view controls: camera presets, auto-fit, follow, overlay toggles. They act
+// on the Meshcat viewer in this page only (the scene tree of server/scene.py), never on the
+// server's scene, so each watcher picks their own view.
+const VIEW = {follow: false, overlays: {}};
+const OVERLAYS = [   // [id, label, default]
+  ["com_curve", "planned body path (COM curve)", true],
+  ["com_motion", "played body path", true],
+  ["transitions", "transition points", true],
+  ["support", "balance region", true],
+  ["kinematic", "reach volume", false],
+  ["seethrough", "see-through robots", false],
+  ["meshcat", "Meshcat's own controls", false],
+];
+
+function viewNode(path) {
+  try { return app.viewer.scene_tree.find(path.split("/").filter(Boolean)); } catch (e) { return null; }
+}
+
+function vec3(x, y, z) { return new MeshCat.THREE.Vector3(x, y, z); }
+
+// Camera rig: /Cameras/default is the orbit centre (world frame); the camera sits at `offset`
+// from it in three.js's y-up frame, i.e. world (x, y, z) -> (x, z, -y).
+function setCamera(centre, offsetWorld) {
+  const [x, y, z] = offsetWorld;
+  const m = [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, centre[0], centre[1], centre[2], 1];
+  app.viewer.handle_command({type: "set_transform", path: "/Cameras/default", matrix: new Float32Array(m)});
+  app.viewer.handle_command({type: "set_property", path: "/Cameras/default/rotated/<object>",
+                             property: "position", value: [x, z, -y]});
+  VIEW.last = {centre, offset: offsetWorld};
+}
+
+// Centre and size of both players' bodies (world frame), from what the viewer draws.
+function playersBox() {
+  const node = viewNode("/twister/players");
+  if (!node || !node.object) return null;
+  const box = new MeshCat.THREE.Box3().setFromObject(node.object);
+  if (box.isEmpty()) return null;
+  // the scene is z-up inside Meshcat's y-up root: the root's rotation maps it back
+  const root = app.viewer.scene;
+  const inv = new MeshCat.THREE.Matrix4().copy(root.matrixWorld).invert();
+  box.applyMatrix4(inv);
+  const c = box.getCenter(vec3()), s = box.getSize(vec3());
+  return {centre: [c.x, c.y, c.z], size: Math.max(s.x, s.y, s.z)};
+}
+
+function playerBase(i) {
+  const p = app.state && app.state.players[i];
+  return p ? [p.q[0], p.q[1], 0.4] : [0, 0, 0.4];
+}
+
+// Distance that fits `size` metres in the camera's vertical field of view, with a margin.
+function fitDistance(size) {
+  const fov = (app.viewer.camera.fov || 75) * Math.PI / 180;
+  return Math.max(1.2, 0.75 * size / Math.tan(fov / 2));
+}
+
+function camera(preset) {
+  const box = playersBox() || {centre: [0, 0, 0.4], size: 2.5};
+  const d = fitDistance(box.size);
+  VIEW.follow = preset === "follow";
+  VIEW.preset = preset;
+  const presets = {
+    fit: () => setCamera(box.centre, [0.55 * d, -0.75 * d, 0.6 * d]),
+    side: () => setCamera(box.centre, [0, -d, 0.35 * d]),
+    top: () => setCamera(box.centre, [0.001, 0, 1.1 * d]),
+    p0: () => setCamera(box.centre, [-d, 0, 0.45 * d]),   // behind player 0, who faces +x
+    p1: () => setCamera(box.centre, [d, 0, 0.45 * d]),
+    follow: () => followMover(),
+  };
+  (presets[preset] || presets.fit)();
+  for (const b of document.querySelectorAll("[data-camera]")) {
+    b.setAttribute("aria-pressed", String(b.dataset.camera === preset));
+  }
+}
+
+// Follow: the orbit centre on the player moving (or to move), seen from behind them.
+function followMover() {
+  const st = app.state;
+  if (!st) return;
+  const i = (app.stats.lastPlayback && app.stats.playing) ? app.stats.lastPlayback.player : st.to_move;
+  const c = playerBase(i);
+  const side = i === 0 ? -1 : 1;
+  setCamera(c, [side * 2.2, -1.2, 1.4]);
+}
+
+function applyOverlays() {
+  const on = VIEW.overlays;
+  for (const name of ["com_curve", "com_motion", "transitions"]) {
+    const n = viewNode(`/twister/move/${name}`);
+    if (n && n.object) n.object.visible = !!on[name];
+  }
+  const move = viewNode("/twister/move");
+  if (move) {
+    for (const [key, phase] of Object.entries(move.children || {})) {
+      if (!key.startsWith("phase")) continue;
+      for (const part of ["support", "kinematic"]) {
+        const n = phase.children && phase.children[part];
+        if (n && n.object) n.object.visible = !!on[part];
+      }
+    }
+  }
+  seeThrough(!!on.seethrough);
+  const gui = document.querySelector("#view > .dg.main");
+  if (gui) gui.style.display = on.meshcat ? "block" : "none";
+  app.viewer.set_dirty();
+}
+
+function seeThrough(on) {
+  const node = viewNode("/twister/players");
+  if (!node || !node.object) return;
+  node.object.traverse((o) => {
+    if (!o.material) return;
+    if (o.userData.opacity === undefined) o.userData.opacity = o.material.opacity;
+    o.material.transparent = on || o.userData.opacity < 1;
+    o.material.opacity = on ? 0.35 : o.userData.opacity;
+    o.material.needsUpdate = true;
+  });
+}
+
+function buildViewPanel() {
+  const box = $("overlays");
+  for (const [id, label, dflt] of OVERLAYS) {
+    VIEW.overlays[id] = dflt;
+    const l = make("label", "check");
+    const input = make("input");
+    input.type = "checkbox"; input.id = `overlay-${id}`; input.checked = dflt;
+    input.addEventListener("change", () => { VIEW.overlays[id] = input.checked; applyOverlays(); });
+    l.append(input, document.createTextNode(` ${label}`));
+    box.appendChild(l);
+  }
+  for (const b of document.querySelectorAll("[data-camera]")) {
+    b.addEventListener("click", () => camera(b.dataset.camera));
+  }
+}
+
+// Called by the page after each bundle and event that may have replaced overlay objects.
+function viewUpdate() {
+  if (VIEW.follow) followMover();
+  applyOverlays();
+}
