@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import game
-from server import budget, live, reaper, routes_play
+from server import budget, export, live, reaper, routes_play
 from server.guard import Guard
 from server.headers import SecurityHeaders
 from server import store as store_mod
@@ -544,6 +544,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         return FileResponse(meshcat_viewer_js(), media_type="application/javascript")
 
     routes_play.register(app, svc, _call)   # before /static: it mounts /static/swagger
+    export.register(app, svc, _call)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app
 

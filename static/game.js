@@ -328,6 +328,16 @@ function addMoveRow(m) {
   b.setAttribute("aria-label", `replay move ${m.turn}`);
   b.addEventListener("click", () => replay(m.turn));
   td.appendChild(b);
+  if (m.outcome !== "fell") {
+    // the move for Blender or three.js, and its frames as a table
+    for (const ext of ["glb", "csv"]) {
+      const a = make("a", "export", ext);
+      a.href = `${gamePath}/moves/${m.turn}/motion.${ext}`;
+      a.setAttribute("download", "");
+      a.setAttribute("aria-label", `download move ${m.turn} as ${ext === "glb" ? "glTF (3D animation)" : "CSV (frames)"}`);
+      td.append(" ", a);
+    }
+  }
   tr.appendChild(td);
   $("moves").prepend(tr);
 }

@@ -249,6 +249,10 @@ def test_spins_banner_space_and_latency(server, session):
     assert figures["ui.idle_after_result.p50"] <= render_ms + 250, (figures, render_ms)
     text = page.text_content("aside")
     assert "timings (ms)" in text
+    # the page offers the move's export; its link answers with the glTF binary
+    href = page.get_attribute("#moves tr[data-turn='0'] a.export", "href")
+    assert href.endswith("/moves/0/motion.glb")
+    assert httpx.get(server.url + href, timeout=120).content[:4] == b"glTF"
     assert not errors, errors
 
 
