@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import game
-from server import budget, export, live, reaper, routes_play
+from server import budget, export, live, reaper, routes_play, tokens
 from server.guard import Guard
 from server.headers import SecurityHeaders
 from server import store as store_mod
@@ -173,12 +173,21 @@ class Service:
             raise ApiError(404, "not_found", f"no game {game_id!r}", "id")
         return row
 
-    def authorize(self, row, creds: HTTPAuthorizationCredentials | None) -> None:
+    def authorize(self, row, creds: HTTPAuthorizationCredentials | None,
+                  side: int | None = None) -> None:
+        """The game's token, or a player's token (server/tokens.py) for `side` (any side
+        when None)."""
         if creds is None or not creds.credentials:
             raise ApiError(401, "unauthorized", "send the game's token as 'Authorization: Bearer "
                            "<token>'", "Authorization", {"WWW-Authenticate": "Bearer"})
-        if not hmac.compare_digest(_hash(creds.credentials), row.token_hash):
+        if hmac.compare_digest(_hash(creds.credentials), row.token_hash):
+            return
+        player = tokens.side_of(creds.credentials, row.token_hash)
+        if player is None:
             raise ApiError(403, "forbidden", "this token does not play this game", "Authorization")
+        if side is not None and player != side:
+            raise ApiError(403, "forbidden", f"this token plays player {player}; it is player "
+                           f"{side}'s turn", "Authorization")
 
     async def characters(self) -> dict:
         if self._characters is None:
@@ -369,7 +378,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
 
     @app.post("/api/games", status_code=201, tags=["games"])
     async def create_game(body: Annotated[Optional[NewGame], Body()] = None):
-        """Create a game. Returns its id, the secret token that plays it, and its state."""
+        """Create a game. Returns its id, the secret token that plays it (both sides), one
+        token per player (`player_tokens`, each playing its own side only), and its state."""
         s = svc()
         data = body.model_dump() if body is not None else {}
         players = data.pop("players", ["talos", "hyq"])
@@ -389,7 +399,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         token = secrets.token_urlsafe(24)
         await asyncio.to_thread(s.store.create_game, game_id, _hash(token), state)
         return {"id": game_id, "token": token, "state": game.public_state(state),
-                "view": f"/games/{game_id}"}
+                "view": f"/games/{game_id}",
+                "player_tokens": [tokens.player_token(_hash(token), i) for i in (0, 1)]}
 
     @app.get("/api/games/{game_id}", tags=["games"])
     async def get_game(game_id: GameId):
@@ -409,7 +420,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         record without its frames (GET .../motion)."""
         s = svc()
         row = s.game_row(game_id)
-        s.authorize(row, creds)
+        s.authorize(row, creds, row.state["to_move"])
         req = body or MoveRequest()
         if game_id in s.computing:
             raise ApiError(409, "busy", f"turn {s.computing[game_id]['turn']} of this game is "

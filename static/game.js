@@ -3,7 +3,17 @@
 const $ = (id) => document.getElementById(id);
 const gameId = decodeURIComponent(location.pathname.split("/").filter(Boolean).pop());
 const gamePath = `/api/games/${encodeURIComponent(gameId)}`;
+// An invite link carries a player's token in its fragment (never sent to the server): kept in
+// this browser like the start page keeps the game's token, and taken out of the address bar.
+(function takeInvite() {
+  const m = location.hash.match(/token=([A-Za-z0-9_.-]+)/);
+  if (!m) return;
+  localStorage.setItem(`twister.token.${gameId}`, m[1]);
+  history.replaceState(null, "", location.pathname + location.search);
+})();
 const token = localStorage.getItem(`twister.token.${gameId}`);
+// "p0.…"/"p1.…": a player's token plays that side only; the game's token plays both
+const mySide = token && /^p[01]\./.test(token) ? Number(token[1]) : null;
 const PLAYER_CLASS = ["p0", "p1"];
 const PLAYER_COLOUR = ["orange", "blue"];
 
@@ -44,7 +54,9 @@ function make(tag, cls, s) { const e = document.createElement(tag); if (cls) e.c
 function playerName(i) { return characterWords(app.state.players[i].character); }
 function playerLabel(i) { return `${playerName(i)} (${PLAYER_COLOUR[i]})`; }
 function fmt(x, digits = 0) { return (typeof x === "number" && isFinite(x)) ? x.toFixed(digits) : "–"; }
-function myTurn() { return !!token && !!app.state && app.state.status === "playing"; }
+function myTurn() {
+  return !!token && !!app.state && app.state.status === "playing" && (mySide === null || mySide === app.state.to_move);
+}
 
 // -- rendering -----------------------------------------------------------------------------
 function render() {
@@ -54,6 +66,10 @@ function render() {
   renderStatus(st);
   $("play").hidden = !myTurn();
   $("spectator").hidden = !!token;
+  const waiting = $("waiting");
+  waiting.hidden = !(mySide !== null && st.status === "playing" && st.to_move !== mySide);
+  if (!waiting.hidden) waiting.textContent = `You play ${playerLabel(mySide)}: waiting for ${playerName(st.to_move)}'s move.`;
+  renderInvites();
   renderEffectors();
   renderMat();
   setBusy(!!app.computing);
@@ -111,8 +127,29 @@ async function newGame(sameOptions) {
   try {
     const out = await api("POST", "/api/games", body);
     localStorage.setItem(`twister.token.${out.id}`, out.token);
+    localStorage.setItem(`twister.players.${out.id}`, JSON.stringify(out.player_tokens));
     location.href = `/games/${encodeURIComponent(out.id)}`;
   } catch (e) { showError(e); }
+}
+
+// Invite links, for the browser that created the game (it holds both players' tokens).
+function renderInvites() {
+  const box = $("invites");
+  let tokens = null;
+  try { tokens = JSON.parse(localStorage.getItem(`twister.players.${gameId}`) || "null"); } catch (e) { tokens = null; }
+  box.hidden = !tokens || mySide !== null;
+  if (box.hidden || box.dataset.done) return;
+  box.dataset.done = "1";
+  const list = $("invite-links");
+  tokens.forEach((t, i) => {
+    const li = make("li");
+    const input = make("input");
+    input.readOnly = true; input.id = `invite-${i}`;
+    input.value = `${location.origin}/games/${encodeURIComponent(gameId)}#token=${t}`;
+    input.setAttribute("aria-label", `invite link for the person playing ${playerLabel(i)}`);
+    li.append(make("span", PLAYER_CLASS[i], `${playerLabel(i)}: `), input);
+    list.appendChild(li);
+  });
 }
 
 function occupied() {

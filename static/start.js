@@ -61,6 +61,7 @@ $("new-game").addEventListener("submit", async (ev) => {
                                                    lift_spins: $("lift_spins").checked, speed: Number($("speed").value)});
     // the token plays the game: kept in this browser only (never put in a URL sent to the server)
     localStorage.setItem(`twister.token.${out.id}`, out.token);
+    localStorage.setItem(`twister.players.${out.id}`, JSON.stringify(out.player_tokens));   // invite links
     location.href = `/games/${encodeURIComponent(out.id)}`;
   } catch (e) {
     $("error").textContent = e.message;

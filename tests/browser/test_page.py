@@ -277,6 +277,41 @@ def test_phone_layout_390x844(server, browser, session):
     assert not errors, errors
 
 
+def test_invite_links_play_one_side_and_watchers_see_it_live(server, browser, session):
+    page, _ = session
+    page.click("#invites summary")
+    links = [page.input_value(f"#invite-{i}") for i in (0, 1)]
+    assert all("#token=p" in link for link in links)
+    gid = page.evaluate("location.pathname.split('/').pop()")
+    state = httpx.get(f"{server.url}/api/games/{gid}").json()["state"]
+    if state["status"] != "playing":
+        pytest.skip("the session's game is over")
+    game_token = page.evaluate(f"localStorage.getItem('twister.token.{gid}')")
+    other = browser.new_page()
+    try:
+        # the invited player of the side not to move: waits, cannot spin, token kept, link cleaned
+        other.goto(links[1 - state["to_move"]], wait_until="load")
+        other.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+        assert other.evaluate("location.hash") == ""
+        assert other.is_visible("#waiting") and other.is_hidden("#play")
+        other.locator("body").press("Space")
+        other.wait_for_timeout(300)
+        assert other.evaluate("window.twister.computing") is None
+        # the invited player to move gets the controls (a page of its own: not a fragment change)
+        other.goto("about:blank")
+        other.goto(links[state["to_move"]], wait_until="load")
+        other.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+        assert other.is_visible("#play") and other.is_hidden("#waiting")
+        # a watcher without a token sees the game, without controls
+        other.evaluate(f"localStorage.removeItem('twister.token.{gid}')")
+        other.goto(page.url, wait_until="load")
+        other.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
+        assert other.is_visible("#spectator") and other.is_hidden("#play")
+    finally:
+        other.evaluate(f"localStorage.setItem('twister.token.{gid}', {game_token!r})")
+        other.close()
+
+
 def test_a_refused_move_leaves_the_game_and_a_respun_move_says_why(server, browser):
     from tests.games import refused_effector_draw
 

@@ -311,3 +311,26 @@ def test_dots_say_what_the_player_to_move_may_choose(client, game):
 def test_favicon_is_served(client):
     r = client.get("/favicon.ico")
     assert r.status_code == 200 and r.headers["content-type"].startswith("image/svg")
+
+
+def test_player_tokens_play_their_own_side_only_and_the_game_token_both(client):
+    g = client.post("/api/games", json={"seed": 1}).json()
+    t0, t1 = g["player_tokens"]
+    assert len({g["token"], t0, t1}) == 3
+    moves = f"/api/games/{g['id']}/moves"
+    # player 1's token cannot play player 0's turn: refused before anything is computed
+    r = client.post(moves, headers={"Authorization": f"Bearer {t1}"})
+    assert r.status_code == 403 and r.json()["field"] == "Authorization" and "player 1" in r.json()["message"]
+    assert client.get(f"/api/games/{g['id']}").json()["state"]["turn"] == 0
+    # a forged player token is no token of this game
+    r = client.post(moves, headers={"Authorization": f"Bearer p0.{t0[3:][::-1]}"})
+    assert r.status_code == 403
+    # another game's player token does not play this one
+    other = client.post("/api/games", json={"seed": 2}).json()
+    assert client.post(moves, headers={"Authorization": f"Bearer {other['player_tokens'][0]}"}).status_code == 403
+    assert client.post(moves, headers={"Authorization": f"Bearer {t0}"}).status_code == 200
+    assert client.post(moves, headers={"Authorization": f"Bearer {t0}"}).status_code == 403
+    # the game's token still plays either side (player 1 now)
+    st = client.get(f"/api/games/{g['id']}").json()["state"]
+    if st["status"] == "playing":
+        assert client.post(moves, headers={"Authorization": f"Bearer {g['token']}"}).status_code == 200
