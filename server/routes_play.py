@@ -1,5 +1,5 @@
 """Routes the browser page needs beyond the game API: the dots the player to move may choose,
-the favicon and the API docs served with local Swagger UI assets (no CDN).
+a move's packed view for the page's timeline, the favicon and the API docs served with local Swagger UI assets (no CDN).
 
 `register(app, svc)` adds them; `svc()` returns the running server.app.Service. Kept out of
 server/app.py so that module only wires things together.
@@ -13,14 +13,16 @@ from typing import Annotated
 from fastapi import FastAPI
 from fastapi import Path as PathParam
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from server import live
+from server import meshcat_wire as wire
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 SWAGGER = "/static/swagger"
 GameId = Annotated[str, PathParam(pattern=live.GAME_ID, description="game id")]
+Turn = Annotated[int, PathParam(ge=0, le=live.MAX_TURN, description="turn number, from 0")]
 
 
 def swagger_dir() -> Path:
@@ -53,6 +55,7 @@ class DotCache:
 
 def register(app: FastAPI, svc, call) -> None:
     """`call(coro)` maps worker failures to JSON errors (server.app._call)."""
+    from server.app import ApiError
     dots_cache = DotCache()
 
     @app.get("/api/games/{game_id}/dots", tags=["games"])
@@ -68,6 +71,21 @@ def register(app: FastAPI, svc, call) -> None:
             return {"turn": state["turn"], "player": None, "dots": {}, "reach": {}}
         return await call(asyncio.shield(
             dots_cache.get(game_id, state["turn"], lambda: s.workers.dot_status(state))))
+
+    @app.get("/api/games/{game_id}/moves/{turn}/view", tags=["moves"], response_class=Response,
+             responses={200: {"content": {"application/octet-stream": {}}}})
+    async def move_view(game_id: GameId, turn: Turn):
+        """A move as the viewer plays it, for the page's own timeline: one binary body of
+        length-prefixed Meshcat bundles (uint32 big endian, as on the stream), the overlay
+        first, then one pose bundle per frame; headers X-Frame-Rate and X-Player."""
+        s = svc()
+        s.game_row(game_id)
+        if s.store.get_move(game_id, turn) is None:
+            raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
+        view = await call(s.move_view(game_id, turn))
+        body = wire.bundle([view["overlay"], *view["frames"]])
+        return Response(body, media_type="application/octet-stream",
+                        headers={"X-Frame-Rate": f"{view['rate']:g}", "X-Player": str(view["player"])})
 
     @app.get("/favicon.ico", include_in_schema=False)
     async def favicon():

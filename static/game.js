@@ -19,6 +19,7 @@ const PLAYER_COLOUR = ["orange", "blue"];
 
 // What the page knows; window.twister is also what the browser test reads.
 const app = window.twister = {
+  timeline: TL,
   state: null, computing: null, moves: [], effectors: {}, selected: null, ws: null, dots: null,
   online: true, reconnects: 0,
   stats: {bundles: 0, messages: 0, frames: 0, playing: false, playbacks: 0, playbacksDone: 0, scene: false},
@@ -429,9 +430,7 @@ function gotResult(record) {
   addMove(record, true);
 }
 
-function replay(turn) {
-  if (app.ws && app.ws.readyState === WebSocket.OPEN) app.ws.send(JSON.stringify({type: "replay", turn}));
-}
+function replay(turn) { replayLocal(turn); }   // timeline.js: played in this page only
 
 // What each dot is for the player to move (GET .../dots); a stale answer is dropped.
 async function refreshDots() {
@@ -474,6 +473,9 @@ function onEvent(ev) {
     case "move": gotResult(ev.record); break;
     case "playback":
       app.stats.playing = true; app.stats.playbacks += 1; app.stats.lastPlayback = ev;
+      app.stats.framesAtPlayback = app.stats.frames;
+      if (!ev.replay && TL.holding) backToLive();   // a new move is live: show it
+      $("tl-pause-live").hidden = !!ev.replay;
       if (!ev.replay) {
         app.awaitFrame = ev.turn;
         if (app.metrics.pending) app.metrics.pending.playback = performance.now();
@@ -482,6 +484,7 @@ function onEvent(ev) {
       break;
     case "playback_done": case "replay_done":
       app.stats.playing = false; app.stats.playbacksDone += 1;
+      $("tl-pause-live").hidden = true;
       if (ev.type === "replay_done") app.stats.replaysDone = (app.stats.replaysDone || 0) + 1;
       viewUpdate();
       break;
@@ -493,6 +496,7 @@ function onEvent(ev) {
 // 0.5 s, so that the viewer draws overlay and first pose in one render instead of two (a
 // render of both robots costs ~1 s in the test's software-rendered browser).
 function onBundle(buffer) {
+  if (TL.holding) return false;
   if (app.held && app.stats.playing) { flushHeld(); return true; }
   if (!app.stats.playing && app.holdUntil && performance.now() < app.holdUntil) {
     if (!app.held) { app.held = []; setTimeout(flushHeld, app.holdUntil - performance.now()); }
@@ -531,7 +535,8 @@ function onKeyDown(ev) {
   if (ev.ctrlKey || ev.metaKey || ev.altKey) return;
   if (ev.target.tagName === "INPUT" && !["radio", "checkbox"].includes(ev.target.type)) return;
   if (ev.target.tagName === "SELECT") return;
-  if (!app.state || !token) return;
+  if (!app.state) return;
+  if (!token) return timelineKey(ev);
   if (ev.key === " ") {
     if (!myTurn()) return;
     // not the focused button's click (that comes on key up): the spin
@@ -551,6 +556,14 @@ function shortcut(ev) {
   } else if (ev.key === "0") { app.selected = null; renderEffectors(); renderMat(); }
   else if ((ev.key === "p" || ev.key === "P") && app.selected) playEffector();
   else if ((ev.key === "r" || ev.key === "R") && app.moves.length) replay(app.moves[app.moves.length - 1].turn);
+  else timelineKey(ev);
+}
+
+function timelineKey(ev) {
+  if (!TL.clip) return;
+  if (ev.key === "k" || ev.key === "K") TL.playing ? pause() : play();
+  else if (ev.key === ",") step(-1);
+  else if (ev.key === ".") step(1);
 }
 
 // a focused button activates on Space's key up: that press was the spin already
@@ -626,7 +639,9 @@ if (window.PerformanceObserver && PerformanceObserver.supportedEntryTypes.includ
 async function start() {
   app.viewer = new MeshCat.Viewer($("meshcat-pane"));
   buildViewPanel();
+  buildTimeline();
   try { await resync(); } catch (e) { showError(e); }
   connect();
+  openDeepLink();
 }
 start();

@@ -82,7 +82,9 @@ def session(server, browser):
 def _joint_matrix(page, path):
     return page.evaluate("""(path) => {
         const node = window.twister.viewer.scene_tree.find(path.split('/').filter(Boolean));
-        return node.object ? Array.from(node.object.matrix.elements) : null; }""", path)
+        if (!node.object) return null;
+        node.object.updateMatrix();   // its transform as set, not as last rendered
+        return Array.from(node.object.matrix.elements); }""", path)
 
 
 def test_page_basics_viewport_favicon_docs_offline(server, browser, session):
@@ -207,7 +209,7 @@ def test_spins_banner_space_and_latency(server, session):
     page, errors = session
     joint = "/twister/players/0/leg_left_4_joint"
     before = _joint_matrix(page, joint)
-    replays = page.evaluate("window.twister.stats.replaysDone || 0")
+    replays = page.evaluate("window.twister.timeline.plays")
     played = 0
     for k in range(SPINS):
         move = _spin_and_wait(page, k, focus_replay=k > 0)
@@ -226,7 +228,7 @@ def test_spins_banner_space_and_latency(server, session):
         page.wait_for_function(f"() => window.twister.stats.playbacksDone >= {played}", timeout=60000)
         if k == 0:
             page.screenshot(path=str(ARTIFACTS / "browser-game-after-turn.png"))
-    assert page.evaluate("window.twister.stats.replaysDone || 0") == replays   # no replay ran
+    assert page.evaluate("window.twister.timeline.plays") == replays   # no replay ran
     after = _joint_matrix(page, joint)
     assert after != before  # the pose the viewer shows moved
     spins = page.evaluate("window.twister.metrics.spins")
@@ -254,6 +256,79 @@ def test_spins_banner_space_and_latency(server, session):
     assert href.endswith("/moves/0/motion.glb")
     assert httpx.get(server.url + href, timeout=120).content[:4] == b"glTF"
     assert not errors, errors
+
+
+def _drawn_at(matrix, q, joint="leg_left_4_joint") -> bool:
+    """The viewer's node of Talos's joint is where Pinocchio puts it at configuration q."""
+    import numpy as np
+    import pinocchio as pin
+
+    from planner.characters import load_character
+
+    model = load_character("talos").model
+    data = model.createData()
+    pin.forwardKinematics(model, data, np.asarray(q, float))
+    want = data.oMi[model.getJointId(joint)].homogeneous
+    got = np.asarray(matrix, float).reshape(4, 4).T     # three.js: column-major
+    return bool(np.allclose(got, want, atol=1e-6))
+
+
+def _scrub(page, k: int) -> None:
+    """Drag the timeline's slider to frame k (the input events a drag makes)."""
+    page.eval_on_selector("#tl-scrub", """(el, k) => { el.value = String(k);
+        el.dispatchEvent(new Event('input', {bubbles: true})); }""", k)
+
+
+def test_timeline_deep_link_scrub_step_speed_and_back_to_live(server, browser, session):
+    page, errors = session
+    gid = page.evaluate("location.pathname.split('/').pop()")
+    if not page.evaluate("window.twister.moves.length"):   # run alone: play move 0 by the API
+        token = page.evaluate(f"localStorage.getItem('twister.token.{gid}')")
+        httpx.post(f"{server.url}/api/games/{gid}/moves", timeout=120,
+                   headers={"Authorization": f"Bearer {token}"}).raise_for_status()
+    motion = httpx.get(f"{server.url}/api/games/{gid}/moves/0/motion", timeout=60).json()
+    if not motion["q"]:
+        pytest.skip("move 0 has no frames")
+    rate, n = motion["rate"], len(motion["q"])
+    joint = "/twister/players/0/leg_left_4_joint"
+    tl = browser.new_page()
+    errs = _watch_errors(tl)
+    # the deep link opens move 0 held at t = 1 s
+    tl.goto(f"{server.url}/games/{gid}?turn=0&t=1", wait_until="load")
+    tl.wait_for_function("() => window.twister.timeline.clip && window.twister.stats.scene", timeout=60000)
+    tl.wait_for_timeout(300)
+    assert tl.evaluate("window.twister.timeline.frame") == round(1.0 * rate)
+    assert tl.is_visible("#timeline") and "1.00 /" in tl.inner_text("#tl-time")
+    at_1s = _joint_matrix(tl, joint)
+    assert _drawn_at(at_1s, motion["q"][round(rate)])
+    # a frame step moves the pose by one frame; the slider follows
+    tl.click("#tl-next")
+    assert tl.evaluate("window.twister.timeline.frame") == round(rate) + 1
+    assert tl.input_value("#tl-scrub") == str(round(rate) + 1)
+    tl.click("#tl-prev")
+    assert _joint_matrix(tl, joint) == at_1s
+    # scrubbing to the end is the pose the move ended in; to the start, where it began
+    _scrub(tl, n - 1)
+    assert tl.evaluate("window.twister.timeline.frame") == n - 1
+    assert _drawn_at(_joint_matrix(tl, joint), motion["q"][-1])
+    _scrub(tl, 0)
+    assert _drawn_at(_joint_matrix(tl, joint), motion["q"][0])
+    assert not _drawn_at(_joint_matrix(tl, joint), motion["q"][-1])
+    # played at 2x from the start: over in about half the move's duration
+    tl.select_option("#tl-speed", "2")
+    t0 = tl.evaluate("performance.now()")
+    tl.click("#tl-play")
+    tl.wait_for_function("() => !window.twister.timeline.playing", timeout=60000)
+    took = (tl.evaluate("performance.now()") - t0) / 1000
+    duration = (n - 1) / rate
+    assert duration / 2 - 0.1 <= took < duration, (took, duration)
+    assert tl.evaluate("window.twister.timeline.frame") == n - 1
+    tl.screenshot(path=str(ARTIFACTS / "browser-timeline.png"))
+    tl.click("#tl-live")
+    tl.wait_for_function("() => !window.twister.timeline.holding", timeout=10000)
+    assert tl.is_hidden("#timeline")
+    tl.close()
+    assert not errs, errs
 
 
 def test_phone_layout_390x844(server, browser, session):
