@@ -19,7 +19,8 @@ Extensions to the contract (additive; nothing in it changed):
   move's duration; "collisions" is a bool as in the contract.
 - state["rng"] stores the PCG64 integers as decimal strings (they exceed 2**53, which JSON
   readers outside Python would round).
-- play_turn takes a keyword-only `action` ("place" | "lift"); "lift" needs the option
+- play_turn takes a keyword-only `style` (STYLES: the transition cost of the move, recorded
+  in the move record's "style"; "nearest" is the game as before) and a keyword-only `action` ("place" | "lift"); "lift" needs the option
   lift_spins and an effector in contact, and no dot; and a keyword-only `respin` (default
   False) for an effector given without a dot (see Turn semantics).
 - Move records carry "attempts": every draw of the turn in order, each with its result
@@ -394,8 +395,19 @@ def dot_status(state: dict) -> dict:
     return {"turn": state["turn"], "player": me, "dots": dots, "reach": reach}
 
 
+# The paper's motion styles (section 7.3): which transition points the COM goes through.
+STYLES = {
+    "nearest": "steady: the body moves as little as it can (the default)",
+    "tired": "lazy: the shortest way for the body to where it ends",
+    "groovy": "groovy: the hips swing out sideways",
+    "lowest": "low: the body crouches on the way",
+    "right": "to the right: the body leans to its right",
+}
+
+
 def play_turn(state: dict, effector: str | None = None, dot: str | None = None, *,
-              action: str | None = None, respin: bool = False) -> tuple[dict, dict]:
+              action: str | None = None, respin: bool = False,
+              style: str = "nearest") -> tuple[dict, dict]:
     """Play one turn for the player to move.  Never mutates `state`.
 
     Raises GameInputError for bad input and MoveInfeasible for a chosen move with no
@@ -407,6 +419,8 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
     _check_state(state)
     if not isinstance(respin, bool):
         raise GameInputError("respin", "must be true or false")
+    if style not in STYLES:
+        raise GameInputError("style", f"unknown style {style!r}; styles: {', '.join(STYLES)}")
     st = copy.deepcopy(state)
     me = st["to_move"]
     player = st["players"][me]
@@ -418,6 +432,7 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
                                        "respin applies to an effector given without a dot")
     rng = _rng_from_json(st["rng"])
     ctx = turn.TurnContext.build(st, me)
+    ctx.style = style
     if explicit is not None and explicit["action"] == "lift" and effector not in ctx.liftable():
         # the rule the spinner follows for lifts (see the module docstring), told, not planned
         attempt = {**explicit, "result": "no static support without it", "candidates": []}
@@ -474,7 +489,7 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
         played = _second_pass(ctx, deferred, attempts)
 
     st["rng"] = _rng_to_json(rng)
-    record = {"turn": st["turn"], "player": me, "character": player["character"]}
+    record = {"turn": st["turn"], "player": me, "character": player["character"], "style": style}
     if played is None:
         spin = attempts[0]
         record.update({"spin": {k: spin[k] for k in ("effector", "colour", "action", "explicit")},

@@ -188,6 +188,7 @@ class TurnContext:
     # (effector, dot or None for a lift), first tries of moves by (effector, dot)
     postures: dict = field(default_factory=dict)
     bases: dict = field(default_factory=dict)
+    style: str = "nearest"        # the transition cost (paper section 7.3), see transition_cost
 
     @classmethod
     def build(cls, state: dict, me: int) -> "TurnContext":
@@ -447,7 +448,8 @@ def _slower(ctx, request, phases, c0, K, goals, timing_law, effector, q_now, fac
     ch = ctx.character
     t1 = time.perf_counter()
     slow = dataclasses.replace(timing_law, speed=timing_law.speed / factor)
-    curve, val, _ = com_curve(ch, phases, c0, K, goals, slow, effector, q_now)
+    curve, val, _ = com_curve(ch, phases, c0, K, goals, slow, effector, q_now,
+                              transition_cost(ctx, goals[-1]))
     timing["transition"] += _ms(t1)
     if curve is None:
         return current
@@ -502,7 +504,8 @@ def _base_motion(ctx, phases, q_now, q_goal, effector, timing):
     timing_law = trajectory.Timing(speed=ctx.options["speed"], configuration_time=joint_time)
     timing_law = _with_swing_time(timing_law, phases, effector)
     goals = [None] * (len(phases) - 1) + [c_goal]
-    curve, val, why = com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now)
+    curve, val, why = com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now,
+                                transition_cost(ctx, c_goal))
     timing["transition"] += _ms(t1)
     if curve is None:
         return _Move(False, why, None)
@@ -669,11 +672,23 @@ def _balance_fault(frames, fs) -> str | None:
 COM_MARGIN = 0.03
 
 
+def transition_cost(ctx, c_goal):
+    """The transition points' cost of the move's style (transition.Cost): 'nearest' (the
+    game's default), 'tired' (least travel toward the goal COM), 'groovy' (largest sideways
+    swing), 'lowest', 'right' (to the character's right, from its heading)."""
+    from planner.transition import NEAREST, Cost
+
+    if ctx.style == "nearest":
+        return NEAREST
+    heading = np.array([math.cos(ctx.heading), math.sin(ctx.heading), 0.0])
+    return Cost(ctx.style, goal=np.asarray(c_goal, float), heading=heading)
+
+
 def com_margin(ch) -> float:
     return float(ch.config.get("transition", {}).get("com_margin", COM_MARGIN))
 
 
-def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now):
+def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
     """(curve, its validation, None) or (None, None, why): the move's COM curve, in dynamic
     equilibrium (eq (1)) at every sample for the contacts active there.
 
@@ -699,7 +714,8 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now):
 
     try:
         curve, val = finish(trajectory.plan(phases, c0, K, ch.mass, mode="2pac", goals=goals,
-                                            timing=timing_law, com_margin=margin, strict=True))
+                                            timing=timing_law, com_margin=margin, strict=True,
+                                            cost=cost))
         if curve is not None:
             return curve, val, None
     except trajectory.SwingInvalid:
@@ -713,7 +729,8 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now):
         floors[1] = timing_law.min_swing / timing_law.speed
     try:
         curve, val = finish(trajectory.plan(phases, c0, K, ch.mass, mode="quasi_static", goals=goals,
-                                            timing=detour_law, com_margin=margin, min_durations=floors))
+                                            timing=detour_law, com_margin=margin, min_durations=floors,
+                                            cost=cost))
     except (ValueError, AssertionError) as exc:
         return None, None, f"no COM trajectory: {exc}"
     if curve is None:

@@ -120,6 +120,11 @@ class MoveRequest(BaseModel):
                                    "colour, as for a spin) instead of answering 422 infeasible; "
                                    "the move record's respun_because then says why. Not with a "
                                    "dot or a lift")
+    style: Optional[Literal[tuple(game.STYLES)]] = Field(
+        default=None, description="the move's style, the transition points' cost of the paper "
+                                  "(section 7.3): " + "; ".join(f"{k}: {v}" for k, v in
+                                                               game.STYLES.items()) +
+                                  ". Recorded in the move record's style")
     turn: Optional[Annotated[StrictInt, Field(ge=0, le=MAX_TURN)]] = Field(
         default=None, description="expected turn number: 409 if the game is elsewhere (safe "
                                   "retries for scripts)")
@@ -442,7 +447,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
                 # A turn that never returns must not hold the game's lock forever; its
                 # worker's late result is dropped and the game stays where it was.
                 out = await asyncio.wait_for(
-                    s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin),
+                    s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin,
+                                        req.style or "nearest"),
                     timeout=s.turn_timeout)
             except asyncio.TimeoutError:
                 raise ApiError(504, "turn_timeout", f"the turn took longer than "

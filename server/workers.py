@@ -124,13 +124,15 @@ def _guarded(fn, *args, **kwargs):
                 "traceback": traceback.format_exc(limit=8)}
 
 
-def _play_turn(state, effector, dot, action, respin=False):
+def _play_turn(state, effector, dot, action, respin=False, style="nearest"):
     from planner import game
     from server.store import encode
 
     kwargs = {} if action is None else {"action": action}
     if respin:
         kwargs["respin"] = True
+    if style != "nearest":
+        kwargs["style"] = style
     new_state, record = game.play_turn(state, effector, dot, **kwargs)
     motion = record.get("motion")
     return {"state": new_state, "record": game.move_record_summary(record),
@@ -164,7 +166,8 @@ def _characters():
                     "description": ch.config.get("description", ""),
                     "mass": ch.mass, "effectors": game.effectors_of(name),
                     "reference_contacts": list(ch.reference_contacts)})
-    return {"characters": out, "options": game.default_options(), "option_docs": game.option_docs()}
+    return {"characters": out, "options": game.default_options(), "option_docs": game.option_docs(),
+            "styles": dict(game.STYLES)}
 
 
 def _player_scene(character, index, q):
@@ -338,9 +341,9 @@ class Workers:
         return self.heavy if self._heavy(options or {}) else self.turns
 
     async def play_turn(self, state: dict, effector=None, dot=None, action=None,
-                        respin: bool = False) -> dict:
+                        respin: bool = False, style: str = "nearest") -> dict:
         pool = self.pool_for(state.get("options") or {})
-        return await pool.run(_play_turn, state, effector, dot, action, respin)
+        return await pool.run(_play_turn, state, effector, dot, action, respin, style)
 
     async def dot_status(self, state: dict) -> dict:
         # on the game's turn pool, not the one views worker: a move's playback never waits

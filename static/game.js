@@ -315,6 +315,7 @@ function renderMove(m) {
   info.classList.remove("muted");
   info.textContent = "";
   info.appendChild(make("span", PLAYER_CLASS[m.player], moveSentence(m)));
+  if (m.style && m.style !== "nearest") info.appendChild(document.createTextNode(` (style: ${m.style})`));
   const why = respunWhy(m);
   if (why) info.appendChild(make("div", "respun", `spun again: ${why}`));
   renderFigures(m);
@@ -398,6 +399,8 @@ async function playMove(body) {
   if (app.computing || !myTurn()) return;
   $("error").textContent = "";
   const turn = app.state.turn;
+  const style = $("style").value;
+  if (style !== "nearest") body = {...body, style};
   app.metrics.pending = {turn, pressed: app.metrics.pressedAt || performance.now(), result: null, frame: null};
   app.metrics.pressedAt = null;
   app.computing = {turn, player: app.state.to_move, started: Date.now() / 1000};
@@ -576,6 +579,8 @@ window.addEventListener("keydown", onKeyDown, true);
 window.addEventListener("keyup", onKeyUp, true);
 
 $("spin").addEventListener("click", () => playMove({}));
+function styleDoc() { text($("style-doc"), (app.styles || {})[$("style").value] || ""); }
+$("style").addEventListener("change", styleDoc);
 // the spinner picks the colour; it respins (another effector) only if the box is ticked
 function playEffector() {
   if (!app.selected) return;
@@ -596,6 +601,8 @@ async function resync() {
     api("GET", gamePath), api("GET", "/api/characters"), api("GET", `${gamePath}/moves`),
   ]);
   for (const c of chars.characters) app.effectors[c.name] = c.effectors || [];
+  app.styles = chars.styles || {};
+  styleDoc();
   app.state = g.state;
   app.computing = g.computing;
   for (const m of moves.moves) addMove(m, false);

@@ -770,3 +770,23 @@ def test_a_foot_moved_far_gets_air_time_for_its_travel_and_is_tracked():
     fast = generate_motion(MotionRequest("talos", ch.q_ref, curve=bare, q_goal=goal.q, obstacles=[mat]))
     # the same path in more time: the foot's peak speed falls with the air time
     assert peak_speed(m) < 0.7 * peak_speed(fast)
+
+
+def test_a_move_style_picks_other_transition_points_and_is_recorded():
+    """Styles are the paper's transition costs (section 7.3): 'groovy' swings the COM sideways
+    at the transition where 'nearest' (the default) keeps it near the previous COM."""
+    import numpy as np
+
+    from tests.games import seeded_records
+
+    plain = seeded_records(("talos", "hyq"), 1, 1)[0]
+    assert plain["style"] == "nearest" and plain["outcome"] == "moved"
+    state = game.new_game(["talos", "hyq"], 1)
+    _, groovy = game.play_turn(state, plain["spin"]["effector"], plain["dot"], style="groovy")
+    assert groovy["style"] == "groovy" and groovy["dot"] == plain["dot"]
+    start = np.asarray(plain["motion"]["com"][0])
+    side = lambda rec: abs(np.asarray(rec["transitions"][0]["point"])[1] - start[1])
+    assert side(groovy) > side(plain) + 0.05, (side(groovy), side(plain))
+    with pytest.raises(game.GameInputError) as exc:
+        game.play_turn(state, style="moonwalk")
+    assert exc.value.field == "style"

@@ -212,7 +212,9 @@ def test_spins_banner_space_and_latency(server, session):
     replays = page.evaluate("window.twister.timeline.plays")
     played = 0
     for k in range(SPINS):
+        page.select_option("#style", "groovy" if k == 1 else "nearest")   # a style, once
         move = _spin_and_wait(page, k, focus_replay=k > 0)
+        assert move["style"] == ("groovy" if k == 1 else "nearest")
         assert page.is_visible("#banner")
         banner = page.inner_text("#banner")
         name = {"talos": "Talos", "hyq": "HyQ"}[move["character"]]

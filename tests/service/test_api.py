@@ -334,3 +334,13 @@ def test_player_tokens_play_their_own_side_only_and_the_game_token_both(client):
     st = client.get(f"/api/games/{g['id']}").json()["state"]
     if st["status"] == "playing":
         assert client.post(moves, headers={"Authorization": f"Bearer {g['token']}"}).status_code == 200
+
+
+def test_a_move_request_names_its_style_and_the_record_keeps_it(client):
+    g = client.post("/api/games", json={"seed": 1}).json()
+    auth = {"Authorization": f"Bearer {g['token']}"}
+    r = client.post(f"/api/games/{g['id']}/moves", json={"style": "moonwalk"}, headers=auth)
+    assert r.status_code == 422 and r.json()["field"] == "style"
+    r = client.post(f"/api/games/{g['id']}/moves", json={"style": "tired"}, headers=auth)
+    assert r.status_code == 200 and r.json()["style"] == "tired"
+    assert client.get(f"/api/games/{g['id']}/moves/0").json()["style"] == "tired"
