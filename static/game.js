@@ -65,7 +65,9 @@ function render() {
   if (!st) return;
   renderTitle(st);
   renderStatus(st);
-  $("play").hidden = !myTurn();
+  // at the end the mat stays in view (as it ended), without the controls
+  $("play").hidden = !myTurn() && st.status !== "finished";
+  $("play").classList.toggle("over", st.status === "finished");
   $("spectator").hidden = !!token;
   const waiting = $("waiting");
   waiting.hidden = !(mySide !== null && st.status === "playing" && st.to_move !== mySide);
@@ -234,7 +236,7 @@ function dotButton(dot, st) {
   b.setAttribute("aria-label", label);
   // taken and blocked dots are refused by the rules; an unreachable one can still be asked
   // for (the planner then says why), it is only marked
-  b.disabled = !app.selected || !!st.taken || !!st.blocked || !!app.computing;
+  b.disabled = !app.selected || !!st.taken || !!st.blocked || !!app.computing || app.state.status !== "playing";
   b.addEventListener("click", () => playMove({effector: app.selected, dot: dot.id}));
   b.addEventListener("keydown", matKeys);
   return b;
@@ -347,6 +349,7 @@ function showBanner(m) {
   b.appendChild(line);
   const why = respunWhy(m);
   if (why) b.appendChild(make("div", "banner-why", `Spun again: ${why}`));
+  else if (m.outcome === "fell") b.appendChild(make("div", "banner-why", `No draw of the spinner could be played (${drawWords(s)} first).`));
   else if (m.outcome === "moved" && !s.explicit) b.appendChild(make("div", "banner-why", `Spinner: ${drawWords(s)}`));
   b.hidden = false;
   clearTimeout(showBanner.timer);
@@ -478,7 +481,7 @@ function onEvent(ev) {
       app.stats.playing = true; app.stats.playbacks += 1; app.stats.lastPlayback = ev;
       app.stats.framesAtPlayback = app.stats.frames;
       if (!ev.replay && TL.holding) backToLive();   // a new move is live: show it
-      $("tl-pause-live").hidden = !!ev.replay;
+      $("tl-pause-live").hidden = !!ev.replay || !ev.frames;
       if (!ev.replay) {
         app.awaitFrame = ev.turn;
         if (app.metrics.pending) app.metrics.pending.playback = performance.now();

@@ -389,6 +389,41 @@ def test_invite_links_play_one_side_and_watchers_see_it_live(server, browser, se
         other.close()
 
 
+def test_game_over_says_who_fell_keeps_the_mat_and_offers_a_rematch(server, browser):
+    # seed 2 without respins: Talos's first draw has no solution, so he falls at once
+    g = httpx.post(f"{server.url}/api/games", json={"seed": 2, "max_respins": 0}, timeout=60).json()
+    page = browser.new_page()
+    errors = _watch_errors(page)
+    page.goto(server.url + "/", wait_until="load")
+    page.evaluate(f"localStorage.setItem('twister.token.{g['id']}', {g['token']!r})")
+    page.goto(f"{server.url}/games/{g['id']}", wait_until="load")
+    page.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
+    joint = "/twister/players/0/leg_left_4_joint"
+    before = _joint_matrix(page, joint)
+    page.locator("body").press("Space")
+    page.wait_for_function("() => window.twister.state.status === 'finished'", timeout=120000)
+    status = page.inner_text("#status")
+    assert status.startswith("Game over. Talos could not move and fell: HyQ wins.")
+    assert page.is_hidden(".why div")          # the planner's words behind the toggle
+    page.click(".why summary")
+    assert page.is_visible(".why div") and page.inner_text(".why div")
+    assert page.is_visible("#mat") and page.is_hidden("#spin")   # the mat as it ended
+    final = httpx.get(f"{server.url}/api/games/{g['id']}", timeout=60).json()["state"]
+    contacts = sum(d is not None for p in final["players"] for d in p["contacts"].values())
+    assert page.locator("#mat button[data-status=taken]").count() == contacts
+    assert _joint_matrix(page, joint) == before   # the final posture stays on the mat
+    page.screenshot(path=str(ARTIFACTS / "browser-game-over.png"))
+    page.click("#rematch")
+    page.wait_for_url(lambda url: g["id"] not in url, timeout=60000)
+    new_id = page.evaluate("location.pathname.split('/').pop()")
+    st = httpx.get(f"{server.url}/api/games/{new_id}", timeout=60).json()["state"]
+    assert st["seed"] == 3 and st["options"]["max_respins"] == 0 and st["turn"] == 0
+    page.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+    assert page.is_visible("#spin")             # this browser plays the rematch
+    page.close()
+    assert not errors, errors
+
+
 def test_a_refused_move_leaves_the_game_and_a_respun_move_says_why(server, browser):
     from tests.games import refused_effector_draw
 
