@@ -427,6 +427,17 @@ async function playMove(body) {
   }
 }
 
+// A dot clicked in the 3D view: as its button in the picker (taken and blocked dots refused
+// by the rules, here in words, without asking the server).
+function pickDot(dot) {
+  app.lastPick = dot;
+  if (!myTurn() || app.computing) return;
+  const b = $("mat").querySelector(`button[data-dot='${dot}']`);
+  if (!app.selected) { $("error").textContent = `${dotWords(dot)}: choose a limb first (keys 1–4)`; return; }
+  if (b && b.disabled) { $("error").textContent = `${dotWords(dot)}: ${b.getAttribute("aria-label")}`; return; }
+  playMove({effector: app.selected, dot});
+}
+
 // A move's result, from this page's own request or from the stream, whichever comes first.
 function gotResult(record) {
   // the move's overlay comes next, then its frames: drawn together, in one render
@@ -650,6 +661,7 @@ async function start() {
   app.viewer = new MeshCat.Viewer($("meshcat-pane"));
   buildViewPanel();
   buildTimeline();
+  listenForDotClicks(pickDot);
   try { await resync(); } catch (e) { showError(e); }
   connect();
   openDeepLink();

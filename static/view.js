@@ -139,3 +139,36 @@ function viewUpdate() {
   if (VIEW.follow) followMover();
   applyOverlays();
 }
+
+// -- dots picked in the 3D view: a click (not a drag) on a dot of the mat ---------------------
+function dotAt(clientX, clientY) {
+  const canvas = app.viewer.renderer.domElement;
+  const r = canvas.getBoundingClientRect();
+  const ndc = new MeshCat.THREE.Vector2(((clientX - r.left) / r.width) * 2 - 1, -((clientY - r.top) / r.height) * 2 + 1);
+  const ray = new MeshCat.THREE.Raycaster();
+  ray.setFromCamera(ndc, app.viewer.camera);
+  const dots = viewNode("/twister/mat/dots");
+  if (!dots) return null;
+  const owner = new Map();
+  const targets = [];
+  for (const [id, node] of Object.entries(dots.children || {})) {
+    if (!node.object) continue;
+    node.object.traverse((o) => { owner.set(o, id); if (o.isMesh) targets.push(o); });
+  }
+  const hit = ray.intersectObjects(targets, false)[0];
+  return hit ? owner.get(hit.object) : null;
+}
+
+function listenForDotClicks(onDot) {
+  const canvas = app.viewer.renderer.domElement;
+  let down = null;
+  canvas.addEventListener("pointerdown", (ev) => { down = [ev.clientX, ev.clientY]; });
+  // on the window, capturing: the orbit controls keep the canvas's own pointerup from us
+  window.addEventListener("pointerup", (ev) => {
+    // orbiting the camera is a drag: only a click picks
+    if (!down || Math.hypot(ev.clientX - down[0], ev.clientY - down[1]) > 5) return;
+    down = null;
+    const dot = dotAt(ev.clientX, ev.clientY);
+    if (dot) onDot(dot);
+  }, true);
+}

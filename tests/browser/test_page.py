@@ -122,6 +122,21 @@ def _screen_x(page, dot):
         return p.project(v.camera).x; }""", dot)
 
 
+def _rendered(page) -> None:
+    """Wait until the viewer has drawn twice (the camera's controls settle in a render)."""
+    page.evaluate("new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))")
+
+
+def _screen_px(page, dot):
+    """The page coordinates where the 3D mat's dot is drawn."""
+    return page.evaluate("""(dot) => {
+        const v = window.twister.viewer, node = v.scene_tree.find(['twister', 'mat', 'dots', dot]);
+        v.camera.updateMatrixWorld(true);
+        const p = new MeshCat.THREE.Vector3().setFromMatrixPosition(node.object.matrixWorld).project(v.camera);
+        const r = v.renderer.domElement.getBoundingClientRect();
+        return [r.left + (p.x + 1) / 2 * r.width, r.top + (1 - p.y) / 2 * r.height]; }""", dot)
+
+
 def test_picker_matches_the_3d_mat_from_the_players_side_and_marks_dots(server, session):
     page, errors = session
     page.wait_for_function("() => window.twister.dots && window.twister.dots.turn === 0", timeout=60000)
@@ -130,7 +145,7 @@ def test_picker_matches_the_3d_mat_from_the_players_side_and_marks_dots(server, 
     assert _dot_box(page, "blue-5")["y"] < _dot_box(page, "blue-0")["y"]   # far rows on top
     # the same in 3D, seen from behind Talos (the camera preset)
     page.click("[data-camera=p0]")
-    page.wait_for_timeout(200)
+    _rendered(page)
     assert _screen_x(page, "blue-0") < _screen_x(page, "yellow-0")
     assert _screen_x(page, "green-3") < _screen_x(page, "red-3")
     # occupied dots show the limb and the player before anything is selected
@@ -431,11 +446,16 @@ def test_a_refused_move_leaves_the_game_and_a_respun_move_says_why(server, brows
     page = browser.new_page()
     errors = _watch_errors(page)
     _create(page, server, seed)
-    # a chosen dot out of reach: marked so before the click, and refused with the reason
+    # a chosen dot out of reach: marked so before the click, and refused with the reason,
+    # clicked on the 3D mat (seen from the top)
     page.check("input[name=effector][value=left_foot]")
     page.wait_for_function("() => document.querySelector(\"button[data-dot='red-5']\").dataset.status"
                            " === 'unreachable'", timeout=60000)
-    page.click("button[data-dot='red-5']")
+    page.click("[data-camera=top]")
+    _rendered(page)
+    x, y = _screen_px(page, "red-5")
+    page.mouse.click(x, y)
+    assert page.evaluate("window.twister.lastPick") == "red-5"
     page.wait_for_function("() => document.querySelector('#error').textContent.includes('no solution')",
                            timeout=60000)
     err = page.inner_text("#error")
