@@ -492,6 +492,7 @@ function onEvent(ev) {
       app.stats.playing = true; app.stats.playbacks += 1; app.stats.lastPlayback = ev;
       app.stats.framesAtPlayback = app.stats.frames;
       if (!ev.replay && TL.holding) backToLive();   // a new move is live: show it
+      highlightDot((app.moves.find((m) => m.turn === ev.turn) || {}).dot);
       $("tl-pause-live").hidden = !!ev.replay || !ev.frames;
       if (!ev.replay) {
         app.awaitFrame = ev.turn;
@@ -502,6 +503,7 @@ function onEvent(ev) {
     case "playback_done": case "replay_done":
       app.stats.playing = false; app.stats.playbacksDone += 1;
       $("tl-pause-live").hidden = true;
+      highlightDot(null);
       if (ev.type === "replay_done") app.stats.replaysDone = (app.stats.replaysDone || 0) + 1;
       viewUpdate();
       break;

@@ -58,6 +58,7 @@ function play() {
   if (TL.frame >= c.frames.length - 1) seek(0);
   TL.playing = true;
   TL.plays += 1;
+  highlightDot((app.moves.find((m) => m.turn === c.turn) || {}).dot);
   TL.t0 = performance.now() - (TL.frame / c.rate) * 1000 / TL.speed;
   requestAnimationFrame(tick);
   renderTimeline();
@@ -72,7 +73,11 @@ function tick(now) {
   requestAnimationFrame(tick);
 }
 
-function pause() { TL.playing = false; renderTimeline(); }
+function pause() {
+  if (TL.playing) highlightDot(null);
+  TL.playing = false;
+  renderTimeline();
+}
 
 function step(d) { pause(); seek(TL.frame + d); }
 

@@ -102,7 +102,11 @@ function applyOverlays() {
   }
   seeThrough(!!on.seethrough);
   const gui = document.querySelector("#view > .dg.main");
-  if (gui) gui.style.display = on.meshcat ? "block" : "none";
+  if (gui && (gui.style.display === "block") !== !!on.meshcat) {
+    gui.style.display = on.meshcat ? "block" : "none";
+    // placed by hand, its folder starts closed and 0 px tall: opened when asked for
+    if (on.meshcat) app.viewer.gui.open(); else app.viewer.gui.close();
+  }
   app.viewer.set_dirty();
 }
 
@@ -171,4 +175,23 @@ function listenForDotClicks(onDot) {
     const dot = dotAt(ev.clientX, ev.clientY);
     if (dot) onDot(dot);
   }, true);
+}
+
+// -- the drawn dot stands out while its move plays: wider, raised, lit ----------------------
+function highlightDot(id) {
+  const prev = VIEW.highlighted;
+  if (prev && prev !== id) markDot(prev, false);
+  VIEW.highlighted = id || null;
+  if (id) markDot(id, true);
+  app.viewer.set_dirty();
+}
+
+function markDot(id, on) {
+  const node = viewNode(`/twister/mat/dots/${id}`);
+  if (!node || !node.object) return;
+  // the cylinder's axis is its local y: 6x as tall (1.2 cm) and 1.3x as wide
+  node.object.scale.set(on ? 1.3 : 1, on ? 6 : 1, on ? 1.3 : 1);
+  node.object.traverse((o) => {
+    if (o.material && o.material.emissive) o.material.emissive.setHex(on ? 0x555555 : 0x000000);
+  });
 }

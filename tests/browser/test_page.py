@@ -194,6 +194,39 @@ CONTRAST = """() => {
   return out; }"""
 
 
+def test_view_presets_fit_both_players_and_overlays_toggle(session):
+    page, errors = session
+    page.click("[data-camera=fit]")
+    _rendered(page)
+    # every corner of both players' bounding box is in the picture
+    corners = page.evaluate("""() => {
+        const v = window.twister.viewer, T = MeshCat.THREE;
+        const box = new T.Box3().setFromObject(viewNode('/twister/players').object);
+        v.camera.updateMatrixWorld(true);
+        const out = [];
+        for (const x of [box.min.x, box.max.x]) for (const y of [box.min.y, box.max.y]) for (const z of [box.min.z, box.max.z]) {
+            const p = new T.Vector3(x, y, z).project(v.camera); out.push([p.x, p.y]); }
+        return out; }""")
+    assert all(abs(x) <= 1 and abs(y) <= 1 for x, y in corners), corners
+    assert page.get_attribute("[data-camera=fit]", "aria-pressed") == "true"
+    # follow: the orbit centre is on the player to move
+    page.click("[data-camera=follow]")
+    centre = page.evaluate("VIEW.last.centre")
+    q = page.evaluate("window.twister.state.players[window.twister.state.to_move].q")
+    assert abs(centre[0] - q[0]) < 1e-6 and abs(centre[1] - q[1]) < 1e-6
+    page.click("[data-camera=fit]")
+    # see-through robots and Meshcat's own controls, inside the view
+    page.check("#overlay-seethrough")
+    assert page.evaluate("""() => { let ok = true; viewNode('/twister/players').object.traverse((o) => {
+        if (o.material && !(o.material.transparent && o.material.opacity <= 0.35)) ok = false; }); return ok; }""")
+    page.uncheck("#overlay-seethrough")
+    page.check("#overlay-meshcat")
+    assert page.is_visible("#view > .dg.main")
+    page.uncheck("#overlay-meshcat")
+    assert page.is_hidden("#view > .dg.main")
+    assert not errors, errors
+
+
 def test_text_contrast_is_at_least_4_5(session):
     page, _ = session
     low = page.evaluate(CONTRAST)
@@ -242,12 +275,28 @@ def test_spins_banner_space_and_latency(server, session):
         if move["outcome"] == "respun":
             assert "Spun again: " in banner and move["respun_because"]["reason"] in banner
         played += 1
+        if move["dot"]:   # the drawn dot stands out while the move plays
+            page.wait_for_function(f"() => window.twister.stats.playbacksDone >= {played} || "
+                                   f"window.twister.stats.playing", timeout=60000)
+            lit = page.evaluate(f"""() => [window.twister.stats.playing, VIEW.highlighted,
+                viewNode('/twister/mat/dots/{move["dot"]}').object.scale.y]""")
+            assert not lit[0] or lit[1:] == [move["dot"], 6], lit
         page.wait_for_function(f"() => window.twister.stats.playbacksDone >= {played}", timeout=60000)
+        assert page.evaluate("VIEW.highlighted") is None
         if k == 0:
             page.screenshot(path=str(ARTIFACTS / "browser-game-after-turn.png"))
     assert page.evaluate("window.twister.timeline.plays") == replays   # no replay ran
     after = _joint_matrix(page, joint)
     assert after != before  # the pose the viewer shows moved
+    # the balance regions of the last move hide and show with their toggle
+    shown = """() => { const m = viewNode('/twister/move'); const out = [];
+        for (const [k, ph] of Object.entries(m.children)) if (k.startsWith('phase') && ph.children.support)
+            out.push(ph.children.support.object.visible); return out; }"""
+    if page.evaluate(shown):
+        assert all(page.evaluate(shown))
+        page.uncheck("#overlay-support")
+        assert not any(page.evaluate(shown))
+        page.check("#overlay-support")
     spins = page.evaluate("window.twister.metrics.spins")
     assert len(spins) == played and played >= 2, spins
     to_motion = [s["frame"] - s["pressed"] for s in spins]
