@@ -448,7 +448,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
                 # worker's late result is dropped and the game stays where it was.
                 out = await asyncio.wait_for(
                     s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin,
-                                        req.style or "nearest"),
+                                        req.style or "nearest", view=channel is not None),
                     timeout=s.turn_timeout)
             except asyncio.TimeoutError:
                 raise ApiError(504, "turn_timeout", f"the turn took longer than "
@@ -484,6 +484,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
             if channel:
                 channel.computing = None
                 s.hub.release(game_id)
+        if out.get("view") is not None:   # packed by the turn's worker (someone watches)
+            s._views.put((game_id, record["turn"]), out["view"])
         if channel:
             channel.set_state(game.public_state(out["state"]))
             channel.broadcast_event("move", record=record)

@@ -124,7 +124,10 @@ def _guarded(fn, *args, **kwargs):
                 "traceback": traceback.format_exc(limit=8)}
 
 
-def _play_turn(state, effector, dot, action, respin=False, style="nearest"):
+def _play_turn(state, effector, dot, action, respin=False, style="nearest", view=False):
+    """`view`: also pack the move's view (server/scene.py) here, where the motion already is,
+    so that a watched move starts playing as soon as its result is stored instead of waiting
+    for the views worker (a hop and a queue)."""
     from planner import game
     from server.store import encode
 
@@ -135,8 +138,13 @@ def _play_turn(state, effector, dot, action, respin=False, style="nearest"):
         kwargs["style"] = style
     new_state, record = game.play_turn(state, effector, dot, **kwargs)
     motion = record.get("motion")
-    return {"state": new_state, "record": game.move_record_summary(record),
-            "motion_blob": None if not motion else encode(motion)}
+    summary = game.move_record_summary(record)
+    out = {"state": new_state, "record": summary, "motion_blob": None if not motion else encode(motion)}
+    if view:
+        me = record["player"]
+        out["view"] = _move_view(summary, motion, record["character"], me,
+                                 new_state["players"][me]["q"])
+    return out
 
 
 def _dot_status(state):
@@ -341,9 +349,9 @@ class Workers:
         return self.heavy if self._heavy(options or {}) else self.turns
 
     async def play_turn(self, state: dict, effector=None, dot=None, action=None,
-                        respin: bool = False, style: str = "nearest") -> dict:
+                        respin: bool = False, style: str = "nearest", view: bool = False) -> dict:
         pool = self.pool_for(state.get("options") or {})
-        return await pool.run(_play_turn, state, effector, dot, action, respin, style)
+        return await pool.run(_play_turn, state, effector, dot, action, respin, style, view)
 
     async def dot_status(self, state: dict) -> dict:
         # on the game's turn pool, not the one views worker: a move's playback never waits

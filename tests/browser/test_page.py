@@ -308,13 +308,12 @@ def test_spins_banner_space_and_latency(server, session):
     print("\nspins:", [{k: round(v) for k, v in s.items() if k not in ("turn",) and v} for s in spins])
     print("\nbrowser figures:", {k: round(v, 1) for k, v in figures.items()})
     (ARTIFACTS / "browser-figures.txt").write_text(repr(figures) + "\n")
-    # The motion starts as soon as the result is there: the first pose is drawn by the next
-    # render of the viewer (headless Chromium renders in software here: one render of both
-    # robots is a long task of its own, measured beside), not after an idle wait.
+    # The motion starts as soon as the result is there (target 100 ms; 150 here, where the
+    # headless Chromium renders in software: one render of both robots is a long task of
+    # about a second, printed beside, and the page must not wait for one more of them).
     renders = [d for _t, d in page.evaluate("window.twister.metrics.longTasks || []") if d >= 200]
-    render_ms = statistics.median(renders) if renders else 0.0
-    print("render (ms, median long task):", round(render_ms))
-    assert figures["ui.idle_after_result.p50"] <= render_ms + 250, (figures, render_ms)
+    print("render (ms, median long task):", round(statistics.median(renders)) if renders else None)
+    assert figures["ui.idle_after_result.p50"] <= 150, figures
     text = page.text_content("aside")
     assert "timings (ms)" in text
     # the page offers the move's export; its link answers with the glTF binary
