@@ -492,7 +492,7 @@ function onEvent(ev) {
       app.stats.playing = true; app.stats.playbacks += 1; app.stats.lastPlayback = ev;
       app.stats.framesAtPlayback = app.stats.frames;
       if (!ev.replay && TL.holding) backToLive();   // a new move is live: show it
-      highlightDot((app.moves.find((m) => m.turn === ev.turn) || {}).dot);
+      highlightMove(app.moves.find((m) => m.turn === ev.turn));
       $("tl-pause-live").hidden = !!ev.replay || !ev.frames;
       if (!ev.replay) {
         app.awaitFrame = ev.turn;
@@ -503,7 +503,7 @@ function onEvent(ev) {
     case "playback_done": case "replay_done":
       app.stats.playing = false; app.stats.playbacksDone += 1;
       $("tl-pause-live").hidden = true;
-      highlightDot(null);
+      highlightMove(null);
       if (ev.type === "replay_done") app.stats.replaysDone = (app.stats.replaysDone || 0) + 1;
       viewUpdate();
       break;
@@ -617,6 +617,7 @@ async function resync() {
     api("GET", gamePath), api("GET", "/api/characters"), api("GET", `${gamePath}/moves`),
   ]);
   for (const c of chars.characters) app.effectors[c.name] = c.effectors || [];
+  app.effectorJoints = Object.fromEntries(chars.characters.map((c) => [c.name, c.effector_joints || {}]));
   app.styles = chars.styles || {};
   styleDoc();
   app.state = g.state;

@@ -58,7 +58,7 @@ function play() {
   if (TL.frame >= c.frames.length - 1) seek(0);
   TL.playing = true;
   TL.plays += 1;
-  highlightDot((app.moves.find((m) => m.turn === c.turn) || {}).dot);
+  highlightMove(app.moves.find((m) => m.turn === c.turn));
   TL.t0 = performance.now() - (TL.frame / c.rate) * 1000 / TL.speed;
   requestAnimationFrame(tick);
   renderTimeline();
@@ -74,7 +74,7 @@ function tick(now) {
 }
 
 function pause() {
-  if (TL.playing) highlightDot(null);
+  if (TL.playing) highlightMove(null);
   TL.playing = false;
   renderTimeline();
 }

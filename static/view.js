@@ -195,3 +195,29 @@ function markDot(id, on) {
     if (o.material && o.material.emissive) o.material.emissive.setHex(on ? 0x555555 : 0x000000);
   });
 }
+
+// -- the moving limb glows while its move plays ------------------------------------------------
+function highlightLimb(player, effector) {
+  const prev = VIEW.limb;
+  if (prev) glow(prev, false);
+  VIEW.limb = null;
+  const p = app.state && player !== null && player !== undefined ? app.state.players[player] : null;
+  const joint = p && ((app.effectorJoints || {})[p.character] || {})[effector];
+  if (!joint) return;
+  VIEW.limb = `/twister/players/${player}/${joint}`;
+  glow(VIEW.limb, true);
+  app.viewer.set_dirty();
+}
+
+function glow(path, on) {
+  const node = viewNode(path);
+  if (!node || !node.object) return;
+  node.object.traverse((o) => {
+    if (o.material && o.material.emissive) o.material.emissive.setHex(on ? 0x806000 : 0x000000);
+  });
+}
+
+function highlightMove(m) {
+  highlightDot(m ? m.dot : null);
+  highlightLimb(m ? m.player : null, m && m.spin ? m.spin.effector : null);
+}

@@ -233,6 +233,19 @@ def test_text_contrast_is_at_least_4_5(session):
     assert not low, low
 
 
+def test_every_control_has_a_name_for_screen_readers(session):
+    page, _ = session
+    page.check("input[name=effector][value=left_foot]")   # the picker's dots enabled
+    nameless = page.evaluate("""() => [...document.querySelectorAll('aside button, aside input, aside select, aside a, aside summary')]
+        .filter((e) => e.offsetParent && !e.closest('.dg'))
+        .filter((e) => !((e.getAttribute('aria-label') || '').trim() || e.getAttribute('aria-labelledby')
+            || (e.tagName !== 'INPUT' && e.tagName !== 'SELECT' && e.textContent.trim())
+            || e.closest('label') || (e.id && document.querySelector(`label[for='${e.id}']`))))
+        .map((e) => e.outerHTML.slice(0, 80))""")
+    page.keyboard.press("0")
+    assert not nameless, nameless
+
+
 def _spin_and_wait(page, k: int, focus_replay: bool) -> dict:
     if focus_replay:
         page.focus("#moves button")   # Space must spin, not press the focused Replay button
@@ -279,10 +292,18 @@ def test_spins_banner_space_and_latency(server, session):
             page.wait_for_function(f"() => window.twister.stats.playbacksDone >= {played} || "
                                    f"window.twister.stats.playing", timeout=60000)
             lit = page.evaluate(f"""() => [window.twister.stats.playing, VIEW.highlighted,
-                viewNode('/twister/mat/dots/{move["dot"]}').object.scale.y]""")
-            assert not lit[0] or lit[1:] == [move["dot"], 6], lit
+                viewNode('/twister/mat/dots/{move["dot"]}').object.scale.y, VIEW.limb,
+                (() => {{ let c = 0; if (VIEW.limb) viewNode(VIEW.limb).object.traverse((o) => {{
+                    if (o.material && o.material.emissive && o.material.emissive.getHex()) c++; }}); return c; }})()]""")
+            joint = {"left_foot": "leg_left_6_joint", "right_foot": "leg_right_6_joint",
+                     "left_hand": "arm_left_7_joint", "right_hand": "arm_right_7_joint",
+                     "lf_foot": "lf_kfe_joint", "rf_foot": "rf_kfe_joint", "lh_foot": "lh_kfe_joint",
+                     "rh_foot": "rh_kfe_joint"}[move["spin"]["effector"]]
+            # the dot raised, the moving limb (its end's link) glowing
+            assert not lit[0] or (lit[1:4] == [move["dot"], 6, f"/twister/players/{move['player']}/{joint}"]
+                                  and lit[4] >= 1), lit
         page.wait_for_function(f"() => window.twister.stats.playbacksDone >= {played}", timeout=60000)
-        assert page.evaluate("VIEW.highlighted") is None
+        assert page.evaluate("VIEW.highlighted") is None and page.evaluate("VIEW.limb") is None
         if k == 0:
             page.screenshot(path=str(ARTIFACTS / "browser-game-after-turn.png"))
     assert page.evaluate("window.twister.timeline.plays") == replays   # no replay ran
