@@ -253,8 +253,9 @@ def _spin_and_wait(page, k: int, focus_replay: bool) -> dict:
     else:
         page.locator("body").press("Space")
     page.wait_for_selector("#spinner:not([hidden])", timeout=5000)
-    page.wait_for_function(f"() => window.twister.moves.length >= {k + 1}", timeout=120000)
-    page.wait_for_function("() => !window.twister.computing", timeout=60000)
+    # polled on a timer: requestAnimationFrame comes about once a second in this browser
+    page.wait_for_function(f"() => window.twister.moves.length >= {k + 1} && !window.twister.computing",
+                           timeout=120000, polling=50)
     return page.evaluate(f"window.twister.moves[{k}]")
 
 
@@ -287,10 +288,23 @@ def test_spins_banner_space_and_latency(server, session):
             assert move["dot"].replace("-", " ") in banner
         if move["outcome"] == "respun":
             assert "Spun again: " in banner and move["respun_because"]["reason"] in banner
+        if k == SPINS - 1:
+            # a live move paused where it is, then back to live (the last spin: the figures
+            # of the others are not disturbed by it)
+            # (once its first frame is drawn and timed)
+            page.wait_for_function("() => window.twister.stats.playing && !window.twister.metrics.pending",
+                                   timeout=60000, polling=50)
+            page.click("#tl-pause-live")
+            page.wait_for_function("() => window.twister.timeline.holding", timeout=60000, polling=50)
+            held = page.evaluate("[window.twister.timeline.clip.turn, window.twister.timeline.frame]")
+            assert held[0] == move["turn"] and held[1] >= 0
+            assert page.is_visible("#timeline")
+            page.click("#tl-live")
+            page.wait_for_function("() => !window.twister.timeline.holding", timeout=10000)
         played += 1
         if move["dot"]:   # the drawn dot stands out while the move plays
             page.wait_for_function(f"() => window.twister.stats.playbacksDone >= {played} || "
-                                   f"window.twister.stats.playing", timeout=60000)
+                                   f"window.twister.stats.playing", timeout=60000, polling=50)
             lit = page.evaluate(f"""() => [window.twister.stats.playing, VIEW.highlighted,
                 viewNode('/twister/mat/dots/{move["dot"]}').object.scale.y, VIEW.limb,
                 (() => {{ let c = 0; if (VIEW.limb) viewNode(VIEW.limb).object.traverse((o) => {{
@@ -306,6 +320,11 @@ def test_spins_banner_space_and_latency(server, session):
         assert page.evaluate("VIEW.highlighted") is None and page.evaluate("VIEW.limb") is None
         if k == 0:
             page.screenshot(path=str(ARTIFACTS / "browser-game-after-turn.png"))
+            # HyQ to move, facing -x: from behind him red (-y) is on the left, row 0 on top
+            page.wait_for_function("() => window.twister.state.to_move === 1", timeout=60000)
+            assert _dot_box(page, "red-0")["x"] < _dot_box(page, "green-0")["x"]
+            assert _dot_box(page, "red-0")["y"] < _dot_box(page, "red-5")["y"]
+
     assert page.evaluate("window.twister.timeline.plays") == replays   # no replay ran
     after = _joint_matrix(page, joint)
     assert after != before  # the pose the viewer shows moved
