@@ -4,8 +4,9 @@ The glTF binary (built with pygltflib) holds both characters' visual meshes as n
 per joint that carries geometry (its world placement), one child node per visual geometry (its
 placement on the joint, its mesh). One animation moves every joint node of the moving player at
 the motion's frame times (translation and rotation channels, linear); the other player stands
-where it was during the move. Units are metres, z up as in the game (glTF viewers that expect
-y up see the mat standing on its side unless they convert; Blender's importer does).
+where it was during the move. Units are metres; the game's frame is z up, glTF's y up, so
+everything hangs under one root node turned -90 degrees about x (Blender's importer and
+three.js then show the mat flat).
 
 The CSV has one row per frame: time, base position and orientation (quaternion x y z w), every
 joint angle by its model name, and the whole-body COM.
@@ -135,6 +136,11 @@ class _Gltf:
             self.doc.nodes[parent].children.append(k)
         return k
 
+    def z_up_root(self) -> int:
+        """The root node: the game's z-up world in glTF's y-up one."""
+        h = float(np.sqrt(0.5))
+        return self.node("twister_world_z_up", rotation=[-h, 0.0, 0.0, h])
+
     def glb(self) -> bytes:
         self.doc.buffers = [self.g.Buffer(byteLength=len(self.blob))]
         self.doc.set_binary_blob(bytes(self.blob))
@@ -150,7 +156,7 @@ def _trs(M):
     return M[:3, 3].tolist(), [q.x, q.y, q.z, q.w]
 
 
-def _character_nodes(doc: _Gltf, character: str, index: int, q) -> list[int]:
+def _character_nodes(doc: _Gltf, character: str, index: int, q, world: int) -> list[int]:
     """Joint nodes of one character at configuration q (each with its geometry children)."""
     from planner.characters import load_character
     from server import scene
@@ -160,7 +166,7 @@ def _character_nodes(doc: _Gltf, character: str, index: int, q) -> list[int]:
     joints = scene.visual_joints(character)
     placements = scene._kinematics(character).placements(q)
     nodes = {}
-    root = doc.node(f"player{index}_{character}")
+    root = doc.node(f"player{index}_{character}", world)
     for j, M in zip(joints, placements):
         t, r = _trs(M)
         nodes[j] = doc.node(f"p{index}/{ch.model.names[j]}", root, translation=t, rotation=r)
@@ -183,8 +189,9 @@ def motion_glb(record: dict, motion: dict, other_character: str, other_q) -> byt
     doc = _Gltf()
     me, character = record["player"], record["character"]
     qs = np.asarray(motion["q"], float)
-    moving = _character_nodes(doc, character, me, qs[0])
-    _character_nodes(doc, other_character, 1 - me, np.asarray(other_q, float))
+    world = doc.z_up_root()
+    moving = _character_nodes(doc, character, me, qs[0], world)
+    _character_nodes(doc, other_character, 1 - me, np.asarray(other_q, float), world)
     times = np.asarray(motion["times"], float)
     kin = scene._kinematics(character)
     frames = np.stack([kin.placements(q) for q in qs])          # (frames, joints, 4, 4)

@@ -48,6 +48,11 @@ def test_glb_holds_both_players_and_animates_every_link_at_the_frame_times(clien
     blob = doc.binary_blob()
     names = [n.name for n in doc.nodes]
     talos, hyq = load_character("talos"), load_character("hyq")
+    # one root turns the game's z-up world into glTF's y-up one: the game's up (z) is y
+    (root,) = doc.scenes[0].nodes
+    rx, ry, rz, rw = doc.nodes[root].rotation
+    R = pin.Quaternion(rw, rx, ry, rz).toRotationMatrix()
+    assert np.allclose(R @ [0, 0, 1], [0, 1, 0], atol=1e-9)
     # both characters' meshes are nodes
     assert any(n.startswith("player0_talos") for n in names) and any(n.startswith("player1_hyq") for n in names)
     meshes = [n for n in doc.nodes if n.mesh is not None]
