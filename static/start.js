@@ -30,6 +30,7 @@ async function load() {
     // the game's defaults preselected
     $("lift_spins").checked = !!chars.options.lift_spins;
     $("speed").value = String(chars.options.speed);
+    $("spacing").value = String(chars.options.spacing);
   } catch (e) { $("error").textContent = `cannot list characters: ${e.message}`; }
   try {
     const list = await api("GET", "/api/games?limit=30");
@@ -58,7 +59,8 @@ $("new-game").addEventListener("submit", async (ev) => {
   try {
     const seed = Number($("seed").value);
     const out = await api("POST", "/api/games", {players: [$("player0").value, $("player1").value], seed,
-                                                   lift_spins: $("lift_spins").checked, speed: Number($("speed").value)});
+                                                   lift_spins: $("lift_spins").checked, speed: Number($("speed").value),
+                                                   spacing: Number($("spacing").value)});
     // the token plays the game: kept in this browser only (never put in a URL sent to the server)
     localStorage.setItem(`twister.token.${out.id}`, out.token);
     localStorage.setItem(`twister.players.${out.id}`, JSON.stringify(out.player_tokens));   // invite links

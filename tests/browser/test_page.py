@@ -58,7 +58,9 @@ def _watch_errors(page) -> list:
 def _create(page, server, seed: int, lift: bool = False):
     page.goto(server.url + "/", wait_until="load")
     page.wait_for_function("() => document.querySelectorAll('#player0 option').length >= 2", timeout=60000)
+    # the game's defaults preselected
     assert page.is_checked("#lift_spins") is False and page.input_value("#speed") == "1"
+    assert page.input_value("#spacing") == "0.36"
     page.select_option("#player0", "talos")
     page.select_option("#player1", "hyq")
     page.fill("#seed", str(seed))
@@ -107,6 +109,23 @@ def test_page_basics_viewport_favicon_docs_offline(server, browser, session):
         return g ? g.parentElement.id : null; }""")
     assert gui == "view"
     assert not errors, errors
+
+
+def test_start_page_options_reach_the_game(server, browser):
+    page = browser.new_page()
+    page.goto(server.url + "/", wait_until="load")
+    page.wait_for_function("() => document.querySelectorAll('#player0 option').length >= 2", timeout=60000)
+    page.check("#lift_spins")
+    page.select_option("#spacing", "0.42")
+    page.select_option("#speed", "1.5")
+    page.fill("#seed", "7")
+    page.click("#create")
+    page.wait_for_url("**/games/*", timeout=60000)
+    gid = page.evaluate("location.pathname.split('/').pop()")
+    st = httpx.get(f"{server.url}/api/games/{gid}", timeout=60).json()["state"]
+    assert st["seed"] == 7 and st["options"]["lift_spins"] is True
+    assert st["options"]["spacing"] == 0.42 and st["options"]["speed"] == 1.5
+    page.close()
 
 
 def _dot_box(page, dot):
