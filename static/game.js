@@ -515,7 +515,13 @@ function onEvent(ev) {
 // 0.5 s, so that the viewer draws overlay and first pose in one render instead of two (a
 // render of both robots costs ~1 s in the test's software-rendered browser).
 function onBundle(buffer) {
-  if (TL.holding) return false;
+  // the timeline holds a moment: live poses are not drawn; scene updates are (a late joiner's
+  // meshes, say), and the held frame is drawn again after them
+  if (TL.holding) {
+    if (app.stats.playing) return false;
+    TL.reassert = true;
+    return true;
+  }
   if (app.held && app.stats.playing) { flushHeld(); return true; }
   if (!app.stats.playing && app.holdUntil && performance.now() < app.holdUntil) {
     if (!app.held) { app.held = []; setTimeout(flushHeld, app.holdUntil - performance.now()); }
@@ -535,6 +541,7 @@ function flushHeld() {
 
 // The first pose of a live move reached the viewer: time it at the next drawn frame.
 function afterBundle() {
+  if (TL.reassert) { TL.reassert = false; redrawHeld(); }
   if (VIEW.follow) followMover();
   if (app.awaitFrame === undefined || app.awaitFrame === null || !app.stats.playing) return;
   const turn = app.awaitFrame;

@@ -2,7 +2,8 @@
 // The page's own timeline for any move: play/pause, scrub, frame step, speed 0.25x-2x. It
 // plays the move's packed view (GET .../moves/{turn}/view) in this page only; while it holds
 // the view, the stream's poses are not drawn, and "Back to live" puts the present back.
-const TL = {clip: null, frame: 0, playing: false, speed: 1, holding: false, plays: 0, clips: new Map()};
+const TL = {clip: null, frame: 0, playing: false, speed: 1, holding: false, plays: 0, clips: new Map(),
+            trace: []};
 
 function splitBundles(buffer) {
   // the body: length-prefixed bundles, each itself length-prefixed messages (meshcat-link.js)
@@ -49,7 +50,16 @@ async function holdMove(turn, frame = 0) {
   seek(frame);
   if (typeof viewUpdate === "function") viewUpdate();
   $("timeline").hidden = false;
+  $("tl-pause-live").hidden = true;
   return clip;
+}
+
+// The held clip's overlay and frame again, after scene updates from the stream.
+function redrawHeld() {
+  if (!TL.holding || !TL.clip) return;
+  applyMessages(TL.clip.overlay);
+  seek(TL.frame);
+  if (typeof viewUpdate === "function") viewUpdate();
 }
 
 function play() {
@@ -68,6 +78,8 @@ function tick(now) {
   const c = TL.clip;
   if (!TL.playing || !c) return;
   const k = Math.floor(((now - TL.t0) / 1000) * TL.speed * c.rate);
+  TL.trace.push([now, k]);   // when each frame was due (the browser test reads the speed off it)
+  if (TL.trace.length > 2000) TL.trace.shift();
   if (k >= c.frames.length - 1) { seek(c.frames.length - 1); pause(); return; }
   if (k !== TL.frame) seek(k);
   requestAnimationFrame(tick);

@@ -422,7 +422,12 @@ def test_timeline_deep_link_scrub_step_speed_and_back_to_live(server, browser, s
     tl.wait_for_function("() => window.twister.timeline.clip && window.twister.stats.scene", timeout=60000)
     tl.wait_for_timeout(300)
     assert tl.evaluate("window.twister.timeline.frame") == round(1.0 * rate)
+    # both robots are drawn (their meshes came with the scene while the move was held)
+    meshes = tl.evaluate("""() => [0, 1].map((i) => { let c = 0;
+        viewNode(`/twister/players/${i}`).object.traverse((o) => { if (o.isMesh) c++; }); return c; })""")
+    assert min(meshes) > 10, meshes
     assert tl.is_visible("#timeline") and "1.00 /" in tl.inner_text("#tl-time")
+    assert tl.is_hidden("#tl-pause-live")   # no live move to pause
     at_1s = _joint_matrix(tl, joint)
     assert _drawn_at(at_1s, motion["q"][round(rate)])
     # a frame step moves the pose by one frame; the slider follows
@@ -440,12 +445,17 @@ def test_timeline_deep_link_scrub_step_speed_and_back_to_live(server, browser, s
     assert not _drawn_at(_joint_matrix(tl, joint), motion["q"][-1])
     # played at 2x from the start: over in about half the move's duration
     tl.select_option("#tl-speed", "2")
+    tl.evaluate("window.twister.timeline.trace = []")
     t0 = tl.evaluate("performance.now()")
     tl.click("#tl-play")
-    tl.wait_for_function("() => !window.twister.timeline.playing", timeout=60000)
+    tl.wait_for_function("() => !window.twister.timeline.playing", timeout=60000, polling=50)
     took = (tl.evaluate("performance.now()") - t0) / 1000
     duration = (n - 1) / rate
-    assert duration / 2 - 0.1 <= took < duration, (took, duration)
+    assert took >= duration / 2 - 0.1, (took, duration)
+    # frames came due at twice the motion's rate (however slowly this browser draws them)
+    trace = tl.evaluate("window.twister.timeline.trace")
+    (ta, ka), (tb, kb) = trace[0], trace[-1]
+    assert tb - ta > 300 and abs((kb - ka) / ((tb - ta) / 1000) - 2 * rate) < 0.1 * rate, trace
     assert tl.evaluate("window.twister.timeline.frame") == n - 1
     tl.screenshot(path=str(ARTIFACTS / "browser-timeline.png"))
     tl.click("#tl-live")
