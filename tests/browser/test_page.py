@@ -307,19 +307,6 @@ def test_spins_banner_space_and_latency(server, session):
             assert move["dot"].replace("-", " ") in banner
         if move["outcome"] == "respun":
             assert "Spun again: " in banner and move["respun_because"]["reason"] in banner
-        if k == SPINS - 1:
-            # a live move paused where it is, then back to live (the last spin: the figures
-            # of the others are not disturbed by it)
-            # (once its first frame is drawn and timed)
-            page.wait_for_function("() => window.twister.stats.playing && !window.twister.metrics.pending",
-                                   timeout=60000, polling=50)
-            page.click("#tl-pause-live")
-            page.wait_for_function("() => window.twister.timeline.holding", timeout=60000, polling=50)
-            held = page.evaluate("[window.twister.timeline.clip.turn, window.twister.timeline.frame]")
-            assert held[0] == move["turn"] and held[1] >= 0
-            assert page.is_visible("#timeline")
-            page.click("#tl-live")
-            page.wait_for_function("() => !window.twister.timeline.holding", timeout=10000)
         played += 1
         if move["dot"]:   # the drawn dot stands out while the move plays
             page.wait_for_function(f"() => window.twister.stats.playbacksDone >= {played} || "
@@ -345,6 +332,19 @@ def test_spins_banner_space_and_latency(server, session):
             assert _dot_box(page, "red-0")["y"] < _dot_box(page, "red-5")["y"]
 
     assert page.evaluate("window.twister.timeline.plays") == replays   # no replay ran
+    # a move played live to every viewer (move 0 again, replayed by the API) is paused where
+    # it is, then the page goes back to live
+    gid = page.evaluate("location.pathname.split('/').pop()")
+    token = page.evaluate(f"localStorage.getItem('twister.token.{gid}')")
+    httpx.post(f"{server.url}/api/games/{gid}/moves/0/replay", timeout=60,
+               headers={"Authorization": f"Bearer {token}"}).raise_for_status()
+    page.wait_for_function("() => window.twister.stats.playing", timeout=60000, polling=50)
+    page.click("#tl-pause-live")
+    page.wait_for_function("() => window.twister.timeline.holding", timeout=60000, polling=50)
+    assert page.evaluate("window.twister.timeline.clip.turn") == 0 and page.is_visible("#timeline")
+    page.click("#tl-live")
+    page.wait_for_function("() => !window.twister.timeline.holding", timeout=10000)
+    page.wait_for_function("() => !window.twister.stats.playing", timeout=60000, polling=50)
     after = _joint_matrix(page, joint)
     assert after != before  # the pose the viewer shows moved
     # the balance regions of the last move hide and show with their toggle
