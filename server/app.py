@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import game
-from server import budget, cluster, live, reaper
+from server import budget, cluster, export, live, reaper, routes_play, tokens
 from server.guard import Guard
 from server.headers import SecurityHeaders
 from server import store as store_mod
@@ -121,6 +121,11 @@ class MoveRequest(BaseModel):
                                    "colour, as for a spin) instead of answering 422 infeasible; "
                                    "the move record's respun_because then says why. Not with a "
                                    "dot or a lift")
+    style: Optional[Literal[tuple(game.STYLES)]] = Field(
+        default=None, description="the move's style, the transition points' cost of the paper "
+                                  "(section 7.3): " + "; ".join(f"{k}: {v}" for k, v in
+                                                               game.STYLES.items()) +
+                                  ". Recorded in the move record's style")
     turn: Optional[Annotated[StrictInt, Field(ge=0, le=MAX_TURN)]] = Field(
         default=None, description="expected turn number: 409 if the game is elsewhere (safe "
                                   "retries for scripts)")
@@ -178,12 +183,21 @@ class Service:
             raise ApiError(404, "not_found", f"no game {game_id!r}", "id")
         return row
 
-    def authorize(self, row, creds: HTTPAuthorizationCredentials | None) -> None:
+    def authorize(self, row, creds: HTTPAuthorizationCredentials | None,
+                  side: int | None = None) -> None:
+        """The game's token, or a player's token (server/tokens.py) for `side` (any side
+        when None)."""
         if creds is None or not creds.credentials:
             raise ApiError(401, "unauthorized", "send the game's token as 'Authorization: Bearer "
                            "<token>'", "Authorization", {"WWW-Authenticate": "Bearer"})
-        if not hmac.compare_digest(_hash(creds.credentials), row.token_hash):
+        if hmac.compare_digest(_hash(creds.credentials), row.token_hash):
+            return
+        player = tokens.side_of(creds.credentials, row.token_hash)
+        if player is None:
             raise ApiError(403, "forbidden", "this token does not play this game", "Authorization")
+        if side is not None and player != side:
+            raise ApiError(403, "forbidden", f"this token plays player {player}; it is player "
+                           f"{side}'s turn", "Authorization")
 
     async def characters(self) -> dict:
         if self._characters is None:
@@ -297,7 +311,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         finally:
             await svc.close()
 
-    app = FastAPI(title="twister", version="1", lifespan=lifespan,
+    # /docs with Swagger UI's files from this server (server/routes_play.py), no CDN
+    app = FastAPI(title="twister", version="1", lifespan=lifespan, docs_url=None, redoc_url=None,
                   description="Legged characters play Twister; every move synthesised by 2PAC. "
                               "Errors are JSON {error, field, message}.")
 
@@ -385,7 +400,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
 
     @app.post("/api/games", status_code=201, tags=["games"])
     async def create_game(body: Annotated[Optional[NewGame], Body()] = None):
-        """Create a game. Returns its id, the secret token that plays it, and its state."""
+        """Create a game. Returns its id, the secret token that plays it (both sides), one
+        token per player (`player_tokens`, each playing its own side only), and its state."""
         s = svc()
         data = body.model_dump() if body is not None else {}
         players = data.pop("players", ["talos", "hyq"])
@@ -405,7 +421,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         token = secrets.token_urlsafe(24)
         await asyncio.to_thread(s.store.create_game, game_id, _hash(token), state)
         return {"id": game_id, "token": token, "state": game.public_state(state),
-                "view": f"/games/{game_id}"}
+                "view": f"/games/{game_id}",
+                "player_tokens": [tokens.player_token(_hash(token), i) for i in (0, 1)]}
 
     @app.get("/api/games/{game_id}", tags=["games"])
     async def get_game(game_id: GameId):
@@ -425,7 +442,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         record without its frames (GET .../motion)."""
         s = svc()
         row = s.game_row(game_id)
-        s.authorize(row, creds)
+        s.authorize(row, creds, row.state["to_move"])
         req = body or MoveRequest()
         if game_id in s.computing:
             raise ApiError(409, "busy", f"turn {s.computing[game_id]['turn']} of this game is "
@@ -449,7 +466,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
                 # A turn that never returns must not hold the game's lock forever; its
                 # worker's late result is dropped and the game stays where it was.
                 out = await asyncio.wait_for(
-                    s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin),
+                    s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin,
+                                        req.style or "nearest", view=channel is not None),
                     timeout=s.turn_timeout)
             except asyncio.TimeoutError:
                 raise ApiError(504, "turn_timeout", f"the turn took longer than "
@@ -486,6 +504,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
             if channel:
                 channel.computing = None
                 s.hub.release(game_id)
+        if out.get("view") is not None:   # packed by the turn's worker (someone watches)
+            s._views.put((game_id, record["turn"]), out["view"])
         if channel:
             channel.set_state(game.public_state(out["state"]))
             channel.broadcast_event("move", record=record)
@@ -562,6 +582,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     async def meshcat_js():
         return FileResponse(meshcat_viewer_js(), media_type="application/javascript")
 
+    routes_play.register(app, svc, _call)   # before /static: it mounts /static/swagger
+    export.register(app, svc, _call)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app
 

@@ -143,7 +143,7 @@ def _compute(state: dict, job: dict) -> dict:
     from server.workers import _guarded, _play_turn
 
     return _guarded(_play_turn, state, job.get("effector"), job.get("dot"), job.get("action"),
-                    job.get("respin", False))
+                    job.get("respin", False), job.get("style", "nearest"))
 
 
 def _moved(res: dict) -> bytes:

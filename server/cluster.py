@@ -114,7 +114,8 @@ class Cluster:
         s = self.s
         try:
             out = await asyncio.wait_for(
-                s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin),
+                s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin,
+                                    req.style or "nearest"),
                 timeout=s.turn_timeout)
         except asyncio.TimeoutError:
             raise _timeout(s.turn_timeout) from None
@@ -142,7 +143,7 @@ class Cluster:
     async def _remote_turn(self, game_id, state, req, token) -> dict:
         job = {"game": game_id, "from_turn": state["turn"], "lease": token, "sent": time.time(),
                "effector": req.effector, "dot": req.dot, "action": req.action,
-               "respin": req.respin}
+               "respin": req.respin, "style": req.style or "nearest"}
         try:
             out = await self.remote.run(job, self.s.turn_timeout)
         except Exception as exc:   # Redis unreachable, before or after the task was sent

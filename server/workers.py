@@ -124,17 +124,33 @@ def _guarded(fn, *args, **kwargs):
                 "traceback": traceback.format_exc(limit=8)}
 
 
-def _play_turn(state, effector, dot, action, respin=False):
+def _play_turn(state, effector, dot, action, respin=False, style="nearest", view=False):
+    """`view`: also pack the move's view (server/scene.py) here, where the motion already is,
+    so that a watched move starts playing as soon as its result is stored instead of waiting
+    for the views worker (a hop and a queue)."""
     from planner import game
     from server.store import encode
 
     kwargs = {} if action is None else {"action": action}
     if respin:
         kwargs["respin"] = True
+    if style != "nearest":
+        kwargs["style"] = style
     new_state, record = game.play_turn(state, effector, dot, **kwargs)
     motion = record.get("motion")
-    return {"state": new_state, "record": game.move_record_summary(record),
-            "motion_blob": None if not motion else encode(motion)}
+    summary = game.move_record_summary(record)
+    out = {"state": new_state, "record": summary, "motion_blob": None if not motion else encode(motion)}
+    if view:
+        me = record["player"]
+        out["view"] = _move_view(summary, motion, record["character"], me,
+                                 new_state["players"][me]["q"])
+    return out
+
+
+def _dot_status(state):
+    from planner import game
+
+    return game.dot_status(state)
 
 
 def _new_game(players, seed, options):
@@ -157,8 +173,12 @@ def _characters():
         out.append({"name": name, "kind": ch.kind,
                     "description": ch.config.get("description", ""),
                     "mass": ch.mass, "effectors": game.effectors_of(name),
+                    # the joint carrying each limb's end: its node in the viewer's scene tree
+                    "effector_joints": {e: ch.model.names[ch.model.frames[ch.effector(e).frame_id].parentJoint]
+                                        for e in ch.effector_names},
                     "reference_contacts": list(ch.reference_contacts)})
-    return {"characters": out, "options": game.default_options(), "option_docs": game.option_docs()}
+    return {"characters": out, "options": game.default_options(), "option_docs": game.option_docs(),
+            "styles": dict(game.STYLES)}
 
 
 def _player_scene(character, index, q):
@@ -334,9 +354,15 @@ class Workers:
         return self.heavy if self._heavy(options or {}) else self.turns
 
     async def play_turn(self, state: dict, effector=None, dot=None, action=None,
-                        respin: bool = False) -> dict:
+                        respin: bool = False, style: str = "nearest", view: bool = False) -> dict:
         pool = self.pool_for(state.get("options") or {})
-        return await pool.run(_play_turn, state, effector, dot, action, respin)
+        return await pool.run(_play_turn, state, effector, dot, action, respin, style, view)
+
+    async def dot_status(self, state: dict) -> dict:
+        # on the game's turn pool, not the one views worker: a move's playback never waits
+        # behind it (0.3-0.7 s for Talos and HyQ)
+        pool = self.pool_for(state.get("options") or {})
+        return await pool.run(_dot_status, state)
 
     async def new_game(self, players, seed, options) -> dict:
         return await self.views.run(_new_game, players, seed, options)

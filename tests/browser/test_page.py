@@ -1,12 +1,14 @@
-"""A real headless Chromium plays a turn on the game page and the viewer receives the poses."""
+"""A real headless Chromium plays the game page: one game session reused across the checks
+(they run in file order), screenshots kept in test-artifacts/ (git-ignored)."""
 from __future__ import annotations
 
 import os
 import shutil
-import sys
+import statistics
 import tempfile
 from pathlib import Path
 
+import httpx
 import pytest
 
 from server.process import LiveServer
@@ -15,6 +17,7 @@ CHROMIUM = "/usr/bin/chromium"
 ARTIFACTS = Path(__file__).resolve().parent.parent.parent / "test-artifacts"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+SPINS = 6   # timed spins of the latency figures (Talos and HyQ alternate)
 
 pytestmark = pytest.mark.skipif(not os.path.exists(CHROMIUM),
                                 reason=f"Debian's chromium is not installed at {CHROMIUM} "
@@ -31,6 +34,7 @@ def server(tmp_path_factory):
 def browser():
     from playwright.sync_api import sync_playwright
 
+    ARTIFACTS.mkdir(exist_ok=True)
     profile = tempfile.mkdtemp(prefix="twister-chromium-")
     with sync_playwright() as pw:
         ctx = pw.chromium.launch_persistent_context(
@@ -43,51 +47,513 @@ def browser():
             shutil.rmtree(profile, ignore_errors=True)
 
 
-def _joint_matrix(page, path):
-    return page.evaluate("""(path) => {
-        const node = window.twister.viewer.scene_tree.find(path.split('/').filter(Boolean));
-        return node.object ? Array.from(node.object.matrix.elements) : null; }""", path)
-
-
-def test_create_a_game_play_a_turn_and_the_viewer_gets_the_poses(server, browser):
-    ARTIFACTS.mkdir(exist_ok=True)
-    page = browser.new_page()
+def _watch_errors(page) -> list:
     errors = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     # the page and the viewer satisfy the server's content security policy
     page.on("console", lambda m: "Content Security Policy" in m.text and errors.append(m.text))
+    return errors
+
+
+def _create(page, server, seed: int, lift: bool = False):
     page.goto(server.url + "/", wait_until="load")
     page.wait_for_function("() => document.querySelectorAll('#player0 option').length >= 2", timeout=60000)
+    # the game's defaults preselected
+    assert page.is_checked("#lift_spins") is False and page.input_value("#speed") == "1"
+    assert page.input_value("#spacing") == "0.36"
     page.select_option("#player0", "talos")
     page.select_option("#player1", "hyq")
-    page.fill("#seed", "1")
+    page.fill("#seed", str(seed))
+    if lift:
+        page.check("#lift_spins")
     page.click("#create")
     page.wait_for_url("**/games/*", timeout=60000)
     page.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
-    # the meshes of both players reached the viewer
+
+
+@pytest.fixture(scope="module")
+def session(server, browser):
+    """One game page (Talos vs HyQ, seed 1) that the checks below share."""
+    page = browser.new_page()
+    errors = _watch_errors(page)
+    _create(page, server, 1)
+    yield page, errors
+    page.close()
+
+
+def _joint_matrix(page, path):
+    return page.evaluate("""(path) => {
+        const node = window.twister.viewer.scene_tree.find(path.split('/').filter(Boolean));
+        if (!node.object) return null;
+        node.object.updateMatrix();   // its transform as set, not as last rendered
+        return Array.from(node.object.matrix.elements); }""", path)
+
+
+def test_page_basics_viewport_favicon_docs_offline(server, browser, session):
+    page, errors = session
+    assert page.get_attribute("meta[name=viewport]", "content").startswith("width=device-width")
+    assert httpx.get(server.url + "/favicon.ico").status_code == 200
+    # /docs: Swagger UI from this server only (any other host is refused and recorded)
+    docs = browser.new_page()
+    outside = []
+    docs.route("**/*", lambda route: (route.continue_() if route.request.url.startswith(server.url)
+                                      else (outside.append(route.request.url), route.abort())))
+    docs.goto(server.url + "/docs", wait_until="load")
+    docs.wait_for_selector(".swagger-ui .info .title", timeout=30000)
+    assert "twister" in docs.inner_text(".swagger-ui .info .title")
+    assert docs.locator(".opblock").count() > 5   # the operations are listed
+    docs.close()
+    assert not outside, outside
+    # Meshcat's own controls are inside the 3D view, not over the panel
+    gui = page.evaluate("""() => { const g = document.querySelector('.dg.main');
+        return g ? g.parentElement.id : null; }""")
+    assert gui == "view"
+    assert not errors, errors
+
+
+def test_start_page_options_reach_the_game(server, browser):
+    page = browser.new_page()
+    page.goto(server.url + "/", wait_until="load")
+    page.wait_for_function("() => document.querySelectorAll('#player0 option').length >= 2", timeout=60000)
+    page.check("#lift_spins")
+    page.select_option("#spacing", "0.42")
+    page.select_option("#speed", "1.5")
+    page.fill("#seed", "7")
+    page.click("#create")
+    page.wait_for_url("**/games/*", timeout=60000)
+    gid = page.evaluate("location.pathname.split('/').pop()")
+    st = httpx.get(f"{server.url}/api/games/{gid}", timeout=60).json()["state"]
+    assert st["seed"] == 7 and st["options"]["lift_spins"] is True
+    assert st["options"]["spacing"] == 0.42 and st["options"]["speed"] == 1.5
+    page.close()
+
+
+def _dot_box(page, dot):
+    return page.locator(f"button[data-dot='{dot}']").bounding_box()
+
+
+def _screen_x(page, dot):
+    """Where the 3D mat's dot is drawn in the viewer's canvas (x, normalised -1..1)."""
+    return page.evaluate("""(dot) => {
+        const v = window.twister.viewer, node = v.scene_tree.find(['twister', 'mat', 'dots', dot]);
+        v.camera.updateMatrixWorld(true);
+        const p = new MeshCat.THREE.Vector3().setFromMatrixPosition(node.object.matrixWorld);
+        return p.project(v.camera).x; }""", dot)
+
+
+def _rendered(page) -> None:
+    """Wait until the viewer has drawn twice (the camera's controls settle in a render)."""
+    page.evaluate("new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))")
+
+
+def _screen_px(page, dot):
+    """The page coordinates where the 3D mat's dot is drawn."""
+    return page.evaluate("""(dot) => {
+        const v = window.twister.viewer, node = v.scene_tree.find(['twister', 'mat', 'dots', dot]);
+        v.camera.updateMatrixWorld(true);
+        const p = new MeshCat.THREE.Vector3().setFromMatrixPosition(node.object.matrixWorld).project(v.camera);
+        const r = v.renderer.domElement.getBoundingClientRect();
+        return [r.left + (p.x + 1) / 2 * r.width, r.top + (1 - p.y) / 2 * r.height]; }""", dot)
+
+
+def test_picker_matches_the_3d_mat_from_the_players_side_and_marks_dots(server, session):
+    page, errors = session
+    page.wait_for_function("() => window.twister.dots && window.twister.dots.turn === 0", timeout=60000)
+    # Talos (player 0) stands on yellow-0 (right foot) and blue-0 (left foot), facing +x
+    assert _dot_box(page, "blue-0")["x"] < _dot_box(page, "yellow-0")["x"]
+    assert _dot_box(page, "blue-5")["y"] < _dot_box(page, "blue-0")["y"]   # far rows on top
+    # the same in 3D, seen from behind Talos (the camera preset)
+    page.click("[data-camera=p0]")
+    _rendered(page)
+    assert _screen_x(page, "blue-0") < _screen_x(page, "yellow-0")
+    assert _screen_x(page, "green-3") < _screen_x(page, "red-3")
+    # occupied dots show the limb and the player before anything is selected
+    for dot, short, cls in (("blue-0", "LF", "p0"), ("yellow-0", "RF", "p0")):
+        b = page.locator(f"button[data-dot='{dot}']")
+        assert b.inner_text() == short and cls in b.get_attribute("class")
+        assert "Talos's" in b.get_attribute("aria-label")
+    # with a limb chosen: blocked and unreachable dots are marked as the API says, before a click
+    page.check("input[name=effector][value=left_foot]")
+    gid = page.evaluate("location.pathname.split('/').pop()")
+    api = httpx.get(f"{server.url}/api/games/{gid}/dots", timeout=60).json()
+    shown = page.evaluate("""() => Object.fromEntries([...document.querySelectorAll('#mat button')]
+        .map((b) => [b.dataset.dot, [b.dataset.status, b.disabled]]))""")
+    for dot, info in api["dots"].items():
+        reason = api["reach"]["left_foot"][dot]
+        want = ("taken" if info["occupied"] else "blocked" if info["blocked"]
+                else "unreachable" if reason else "free")
+        assert shown[dot][0] == want, (dot, shown[dot], info, reason)
+        assert shown[dot][1] == (want in ("taken", "blocked"))
+    statuses = {s for s, _ in shown.values()}
+    assert {"taken", "blocked", "unreachable", "free"} <= statuses, statuses
+    page.locator("aside").screenshot(path=str(ARTIFACTS / "browser-picker.png"))
+    page.keyboard.press("0")   # no limb selected again
+    assert not errors, errors
+
+
+CONTRAST = """() => {
+  const lum = (c) => { const v = c.map((x) => { x /= 255; return x <= 0.03928 ? x / 12.92 : ((x + 0.055) / 1.055) ** 2.4; });
+                       return 0.2126 * v[0] + 0.7152 * v[1] + 0.0722 * v[2]; };
+  const rgba = (s) => (s.match(/[\\d.]+/g) || []).map(Number);
+  const bg = (el) => { for (let e = el; e; e = e.parentElement) {
+      const cs = getComputedStyle(e), c = rgba(cs.backgroundColor);
+      if (cs.backgroundImage !== 'none' && c.length === 4 && c[3] === 0) continue;
+      if (c.length === 3 || c[3] > 0.5) return c.slice(0, 3); }
+    return [255, 255, 255]; };
+  const out = [];
+  const walker = document.createTreeWalker(document.body, NodeFilter.SHOW_TEXT);
+  for (let n = walker.nextNode(); n; n = walker.nextNode()) {
+    const el = n.parentElement;
+    if (!n.textContent.trim() || !el.offsetParent || el.closest('button:disabled, #meshcat-pane, .dg')) continue;
+    const fg = rgba(getComputedStyle(el).color).slice(0, 3), b = bg(el);
+    const [hi, lo] = [lum(fg), lum(b)].sort((x, y) => y - x);
+    const ratio = (hi + 0.05) / (lo + 0.05);
+    if (ratio < 4.5) out.push([n.textContent.trim().slice(0, 40), ratio.toFixed(2), String(fg), String(b)]);
+  }
+  return out; }"""
+
+
+def test_view_presets_fit_both_players_and_overlays_toggle(session):
+    page, errors = session
+    page.click("[data-camera=fit]")
+    _rendered(page)
+    # every corner of both players' bounding box is in the picture
+    corners = page.evaluate("""() => {
+        const v = window.twister.viewer, T = MeshCat.THREE;
+        const box = new T.Box3().setFromObject(viewNode('/twister/players').object);
+        v.camera.updateMatrixWorld(true);
+        const out = [];
+        for (const x of [box.min.x, box.max.x]) for (const y of [box.min.y, box.max.y]) for (const z of [box.min.z, box.max.z]) {
+            const p = new T.Vector3(x, y, z).project(v.camera); out.push([p.x, p.y]); }
+        return out; }""")
+    assert all(abs(x) <= 1 and abs(y) <= 1 for x, y in corners), corners
+    assert page.get_attribute("[data-camera=fit]", "aria-pressed") == "true"
+    # follow: the orbit centre is on the player to move
+    page.click("[data-camera=follow]")
+    centre = page.evaluate("VIEW.last.centre")
+    q = page.evaluate("window.twister.state.players[window.twister.state.to_move].q")
+    assert abs(centre[0] - q[0]) < 1e-6 and abs(centre[1] - q[1]) < 1e-6
+    page.click("[data-camera=fit]")
+    # see-through robots and Meshcat's own controls, inside the view
+    page.check("#overlay-seethrough")
+    assert page.evaluate("""() => { let ok = true; viewNode('/twister/players').object.traverse((o) => {
+        if (o.material && !(o.material.transparent && o.material.opacity <= 0.35)) ok = false; }); return ok; }""")
+    page.uncheck("#overlay-seethrough")
+    page.check("#overlay-meshcat")
+    assert page.is_visible("#view > .dg.main")
+    page.uncheck("#overlay-meshcat")
+    assert page.is_hidden("#view > .dg.main")
+    assert not errors, errors
+
+
+def test_text_contrast_is_at_least_4_5(session):
+    page, _ = session
+    low = page.evaluate(CONTRAST)
+    assert not low, low
+
+
+def test_every_control_has_a_name_for_screen_readers(session):
+    page, _ = session
+    page.check("input[name=effector][value=left_foot]")   # the picker's dots enabled
+    nameless = page.evaluate("""() => [...document.querySelectorAll('aside button, aside input, aside select, aside a, aside summary')]
+        .filter((e) => e.offsetParent && !e.closest('.dg'))
+        .filter((e) => !((e.getAttribute('aria-label') || '').trim() || e.getAttribute('aria-labelledby')
+            || (e.tagName !== 'INPUT' && e.tagName !== 'SELECT' && e.textContent.trim())
+            || e.closest('label') || (e.id && document.querySelector(`label[for='${e.id}']`))))
+        .map((e) => e.outerHTML.slice(0, 80))""")
+    page.keyboard.press("0")
+    assert not nameless, nameless
+
+
+def _spin_and_wait(page, k: int, focus_replay: bool) -> dict:
+    if focus_replay:
+        page.focus("#moves button")   # Space must spin, not press the focused Replay button
+        page.keyboard.press("Space")
+    else:
+        page.locator("body").press("Space")
+    page.wait_for_selector("#spinner:not([hidden])", timeout=5000)
+    # polled on a timer: requestAnimationFrame comes about once a second in this browser
+    page.wait_for_function(f"() => window.twister.moves.length >= {k + 1} && !window.twister.computing",
+                           timeout=120000, polling=50)
+    return page.evaluate(f"window.twister.moves[{k}]")
+
+
+def _pct(values, q):
+    values = sorted(values)
+    return values[min(len(values) - 1, int(round(q * (len(values) - 1))))]
+
+
+def test_spins_banner_space_and_latency(server, session):
+    """Space spins (also with a Replay button focused), a spinner covers the planning, a large
+    banner names the result, the motion starts as soon as it arrives; the figures printed:
+    ui.spin_to_motion.p50/.p95 and ui.idle_after_result (ms)."""
+    page, errors = session
     joint = "/twister/players/0/leg_left_4_joint"
     before = _joint_matrix(page, joint)
-    assert before is not None
-    assert page.inner_text("#status").startswith("Turn 0")
-    # keyboard: Space spins and plays
-    page.locator("body").press("Space")
-    page.wait_for_function("() => window.twister.moves.length >= 1", timeout=120000)
-    move = page.evaluate("window.twister.moves[0]")
-    frames = len(page.evaluate(f"fetch('/api/games/' + location.pathname.split('/').pop() + "
-                               f"'/moves/0/motion').then(r => r.json()).then(m => m.q)"))
-    if frames:
-        page.wait_for_function("() => window.twister.stats.playbacksDone >= 1", timeout=60000)
-        stats = page.evaluate("window.twister.stats")
-        assert stats["frames"] >= frames
-        after = _joint_matrix(page, joint)
-        assert after != before  # the pose the viewer shows moved
-    page.wait_for_timeout(300)
-    page.screenshot(path=str(ARTIFACTS / "browser-game-after-turn.png"))
-    text = page.inner_text("aside")
-    assert "timings (ms)" in text and move["outcome"] in text
+    replays = page.evaluate("window.twister.timeline.plays")
+    played = 0
+    for k in range(SPINS):
+        page.select_option("#style", "groovy" if k == 1 else "nearest")   # a style, once
+        move = _spin_and_wait(page, k, focus_replay=k > 0)
+        assert move["style"] == ("groovy" if k == 1 else "nearest")
+        assert page.is_visible("#banner")
+        banner = page.inner_text("#banner")
+        name = {"talos": "Talos", "hyq": "HyQ"}[move["character"]]
+        assert name in banner
+        if move["outcome"] == "fell":
+            assert "fell" in banner
+            break
+        if move["dot"]:
+            assert move["dot"].replace("-", " ") in banner
+        if move["outcome"] == "respun":
+            assert "Spun again: " in banner and move["respun_because"]["reason"] in banner
+        played += 1
+        if move["dot"]:   # the drawn dot stands out while the move plays
+            page.wait_for_function(f"() => window.twister.stats.playbacksDone >= {played} || "
+                                   f"window.twister.stats.playing", timeout=60000, polling=50)
+            lit = page.evaluate(f"""() => [window.twister.stats.playing, VIEW.highlighted,
+                viewNode('/twister/mat/dots/{move["dot"]}').object.scale.y, VIEW.limb,
+                (() => {{ let c = 0; if (VIEW.limb) viewNode(VIEW.limb).object.traverse((o) => {{
+                    if (o.material && o.material.emissive && o.material.emissive.getHex()) c++; }}); return c; }})()]""")
+            joint = {"left_foot": "leg_left_6_joint", "right_foot": "leg_right_6_joint",
+                     "left_hand": "arm_left_7_joint", "right_hand": "arm_right_7_joint",
+                     "lf_foot": "lf_kfe_joint", "rf_foot": "rf_kfe_joint", "lh_foot": "lh_kfe_joint",
+                     "rh_foot": "rh_kfe_joint"}[move["spin"]["effector"]]
+            # the dot raised, the moving limb (its end's link) glowing
+            assert not lit[0] or (lit[1:4] == [move["dot"], 6, f"/twister/players/{move['player']}/{joint}"]
+                                  and lit[4] >= 1), lit
+        page.wait_for_function(f"() => window.twister.stats.playbacksDone >= {played}", timeout=60000)
+        assert page.evaluate("VIEW.highlighted") is None and page.evaluate("VIEW.limb") is None
+        if k == 0:
+            page.screenshot(path=str(ARTIFACTS / "browser-game-after-turn.png"))
+            # HyQ to move, facing -x: from behind him red (-y) is on the left, row 0 on top
+            page.wait_for_function("() => window.twister.state.to_move === 1", timeout=60000)
+            assert _dot_box(page, "red-0")["x"] < _dot_box(page, "green-0")["x"]
+            assert _dot_box(page, "red-0")["y"] < _dot_box(page, "red-5")["y"]
+
+    assert page.evaluate("window.twister.timeline.plays") == replays   # no replay ran
+    # a move played live to every viewer (move 0 again, replayed by the API) is paused where
+    # it is, then the page goes back to live
+    gid = page.evaluate("location.pathname.split('/').pop()")
+    token = page.evaluate(f"localStorage.getItem('twister.token.{gid}')")
+    httpx.post(f"{server.url}/api/games/{gid}/moves/0/replay", timeout=60,
+               headers={"Authorization": f"Bearer {token}"}).raise_for_status()
+    page.wait_for_function("() => window.twister.stats.playing", timeout=60000, polling=50)
+    page.click("#tl-pause-live")
+    page.wait_for_function("() => window.twister.timeline.holding", timeout=60000, polling=50)
+    assert page.evaluate("window.twister.timeline.clip.turn") == 0 and page.is_visible("#timeline")
+    page.click("#tl-live")
+    page.wait_for_function("() => !window.twister.timeline.holding", timeout=10000)
+    page.wait_for_function("() => !window.twister.stats.playing", timeout=60000, polling=50)
+    after = _joint_matrix(page, joint)
+    assert after != before  # the pose the viewer shows moved
+    # the balance regions of the last move hide and show with their toggle
+    shown = """() => { const m = viewNode('/twister/move'); const out = [];
+        for (const [k, ph] of Object.entries(m.children)) if (k.startsWith('phase') && ph.children.support)
+            out.push(ph.children.support.object.visible); return out; }"""
+    if page.evaluate(shown):
+        assert all(page.evaluate(shown))
+        page.uncheck("#overlay-support")
+        assert not any(page.evaluate(shown))
+        page.check("#overlay-support")
+    spins = page.evaluate("window.twister.metrics.spins")
+    assert len(spins) == played and played >= 2, spins
+    to_motion = [s["frame"] - s["pressed"] for s in spins]
+    idle = [s["frame"] - s["result"] for s in spins]
+    figures = {"ui.spin_to_motion.p50": statistics.median(to_motion),
+               "ui.spin_to_motion.p95": _pct(to_motion, 0.95),
+               "ui.idle_after_result.p50": statistics.median(idle),
+               "ui.idle_after_result.p95": _pct(idle, 0.95), "spins": len(spins)}
+    print("\nspins:", [{k: round(v) for k, v in s.items() if k not in ("turn",) and v} for s in spins])
+    print("\nbrowser figures:", {k: round(v, 1) for k, v in figures.items()})
+    (ARTIFACTS / "browser-figures.txt").write_text(repr(figures) + "\n")
+    # The motion starts as soon as the result is there (target 100 ms; 150 here, where the
+    # headless Chromium renders in software: one render of both robots is a long task of
+    # about a second, printed beside, and the page must not wait for one more of them).
+    renders = [d for _t, d in page.evaluate("window.twister.metrics.longTasks || []") if d >= 200]
+    print("render (ms, median long task):", round(statistics.median(renders)) if renders else None)
+    assert figures["ui.idle_after_result.p50"] <= 150, figures
+    text = page.text_content("aside")
+    assert "timings (ms)" in text
+    # the page offers the move's export; its link answers with the glTF binary
+    href = page.get_attribute("#moves tr[data-turn='0'] a.export", "href")
+    assert href.endswith("/moves/0/motion.glb")
+    assert httpx.get(server.url + href, timeout=120).content[:4] == b"glTF"
     assert not errors, errors
-    if not frames:
-        pytest.skip(f"the engine played no motion on this turn ({move['outcome']})")
+
+
+def _drawn_at(matrix, q, joint="leg_left_4_joint") -> bool:
+    """The viewer's node of Talos's joint is where Pinocchio puts it at configuration q."""
+    import numpy as np
+    import pinocchio as pin
+
+    from planner.characters import load_character
+
+    model = load_character("talos").model
+    data = model.createData()
+    pin.forwardKinematics(model, data, np.asarray(q, float))
+    want = data.oMi[model.getJointId(joint)].homogeneous
+    got = np.asarray(matrix, float).reshape(4, 4).T     # three.js: column-major
+    return bool(np.allclose(got, want, atol=1e-6))
+
+
+def _scrub(page, k: int) -> None:
+    """Drag the timeline's slider to frame k (the input events a drag makes)."""
+    page.eval_on_selector("#tl-scrub", """(el, k) => { el.value = String(k);
+        el.dispatchEvent(new Event('input', {bubbles: true})); }""", k)
+
+
+def test_timeline_deep_link_scrub_step_speed_and_back_to_live(server, browser, session):
+    page, errors = session
+    gid = page.evaluate("location.pathname.split('/').pop()")
+    if not page.evaluate("window.twister.moves.length"):   # run alone: play move 0 by the API
+        token = page.evaluate(f"localStorage.getItem('twister.token.{gid}')")
+        httpx.post(f"{server.url}/api/games/{gid}/moves", timeout=120,
+                   headers={"Authorization": f"Bearer {token}"}).raise_for_status()
+    motion = httpx.get(f"{server.url}/api/games/{gid}/moves/0/motion", timeout=60).json()
+    if not motion["q"]:
+        pytest.skip("move 0 has no frames")
+    rate, n = motion["rate"], len(motion["q"])
+    joint = "/twister/players/0/leg_left_4_joint"
+    tl = browser.new_page()
+    errs = _watch_errors(tl)
+    # the deep link opens move 0 held at t = 1 s
+    tl.goto(f"{server.url}/games/{gid}?turn=0&t=1", wait_until="load")
+    tl.wait_for_function("() => window.twister.timeline.clip && window.twister.stats.scene", timeout=60000)
+    tl.wait_for_timeout(300)
+    assert tl.evaluate("window.twister.timeline.frame") == round(1.0 * rate)
+    # both robots are drawn (their meshes came with the scene while the move was held)
+    meshes = tl.evaluate("""() => [0, 1].map((i) => { let c = 0;
+        viewNode(`/twister/players/${i}`).object.traverse((o) => { if (o.isMesh) c++; }); return c; })""")
+    assert min(meshes) > 10, meshes
+    assert tl.is_visible("#timeline") and "1.00 /" in tl.inner_text("#tl-time")
+    assert tl.is_hidden("#tl-pause-live")   # no live move to pause
+    at_1s = _joint_matrix(tl, joint)
+    assert _drawn_at(at_1s, motion["q"][round(rate)])
+    # a frame step moves the pose by one frame; the slider follows
+    tl.click("#tl-next")
+    assert tl.evaluate("window.twister.timeline.frame") == round(rate) + 1
+    assert tl.input_value("#tl-scrub") == str(round(rate) + 1)
+    tl.click("#tl-prev")
+    assert _joint_matrix(tl, joint) == at_1s
+    # scrubbing to the end is the pose the move ended in; to the start, where it began
+    _scrub(tl, n - 1)
+    assert tl.evaluate("window.twister.timeline.frame") == n - 1
+    assert _drawn_at(_joint_matrix(tl, joint), motion["q"][-1])
+    _scrub(tl, 0)
+    assert _drawn_at(_joint_matrix(tl, joint), motion["q"][0])
+    assert not _drawn_at(_joint_matrix(tl, joint), motion["q"][-1])
+    # played at 2x from the start: over in about half the move's duration
+    tl.select_option("#tl-speed", "2")
+    tl.evaluate("window.twister.timeline.trace = []")
+    t0 = tl.evaluate("performance.now()")
+    tl.click("#tl-play")
+    tl.wait_for_function("() => !window.twister.timeline.playing", timeout=60000, polling=50)
+    took = (tl.evaluate("performance.now()") - t0) / 1000
+    duration = (n - 1) / rate
+    assert took >= duration / 2 - 0.1, (took, duration)
+    # frames came due at twice the motion's rate (however slowly this browser draws them)
+    trace = tl.evaluate("window.twister.timeline.trace")
+    (ta, ka), (tb, kb) = trace[0], trace[-1]
+    assert tb - ta > 300 and abs((kb - ka) / ((tb - ta) / 1000) - 2 * rate) < 0.1 * rate, trace
+    assert tl.evaluate("window.twister.timeline.frame") == n - 1
+    tl.screenshot(path=str(ARTIFACTS / "browser-timeline.png"))
+    tl.click("#tl-live")
+    tl.wait_for_function("() => !window.twister.timeline.holding", timeout=10000)
+    assert tl.is_hidden("#timeline")
+    tl.close()
+    assert not errs, errs
+
+
+def test_phone_layout_390x844(server, browser, session):
+    page, _ = session
+    phone = browser.new_page()
+    phone.set_viewport_size({"width": 390, "height": 844})
+    errors = _watch_errors(phone)
+    phone.goto(page.url, wait_until="load")
+    phone.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
+    width = phone.evaluate("document.documentElement.scrollWidth")
+    assert width <= 390, width                       # no sideways scrolling
+    view = phone.locator("#view").bounding_box()
+    panel = phone.locator("aside").bounding_box()
+    canvas = phone.locator("#meshcat-pane canvas").bounding_box()
+    assert view["width"] <= 390 and canvas["width"] <= 391 and canvas["height"] >= 300
+    assert panel["y"] >= view["y"] + view["height"] - 1   # the panel below the view
+    spin = phone.locator("#spin").bounding_box()
+    assert spin and spin["x"] + spin["width"] <= 390
+    phone.screenshot(path=str(ARTIFACTS / "browser-phone-390x844.png"), full_page=True)
+    phone.close()
+    assert not errors, errors
+
+
+def test_invite_links_play_one_side_and_watchers_see_it_live(server, browser, session):
+    page, _ = session
+    page.click("#invites summary")
+    links = [page.input_value(f"#invite-{i}") for i in (0, 1)]
+    assert all("#token=p" in link for link in links)
+    gid = page.evaluate("location.pathname.split('/').pop()")
+    state = httpx.get(f"{server.url}/api/games/{gid}").json()["state"]
+    if state["status"] != "playing":
+        pytest.skip("the session's game is over")
+    game_token = page.evaluate(f"localStorage.getItem('twister.token.{gid}')")
+    other = browser.new_page()
+    try:
+        # the invited player of the side not to move: waits, cannot spin, token kept, link cleaned
+        other.goto(links[1 - state["to_move"]], wait_until="load")
+        other.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+        assert other.evaluate("location.hash") == ""
+        assert other.is_visible("#waiting") and other.is_hidden("#play")
+        other.locator("body").press("Space")
+        other.wait_for_timeout(300)
+        assert other.evaluate("window.twister.computing") is None
+        # the invited player to move gets the controls (a page of its own: not a fragment change)
+        other.goto("about:blank")
+        other.goto(links[state["to_move"]], wait_until="load")
+        other.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+        assert other.is_visible("#play") and other.is_hidden("#waiting")
+        # a watcher without a token sees the game, without controls
+        other.evaluate(f"localStorage.removeItem('twister.token.{gid}')")
+        other.goto(page.url, wait_until="load")
+        other.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
+        assert other.is_visible("#spectator") and other.is_hidden("#play")
+    finally:
+        other.evaluate(f"localStorage.setItem('twister.token.{gid}', {game_token!r})")
+        other.close()
+
+
+def test_game_over_says_who_fell_keeps_the_mat_and_offers_a_rematch(server, browser):
+    # seed 2 without respins: Talos's first draw has no solution, so he falls at once
+    g = httpx.post(f"{server.url}/api/games", json={"seed": 2, "max_respins": 0}, timeout=60).json()
+    page = browser.new_page()
+    errors = _watch_errors(page)
+    page.goto(server.url + "/", wait_until="load")
+    page.evaluate(f"localStorage.setItem('twister.token.{g['id']}', {g['token']!r})")
+    page.goto(f"{server.url}/games/{g['id']}", wait_until="load")
+    page.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
+    joint = "/twister/players/0/leg_left_4_joint"
+    before = _joint_matrix(page, joint)
+    page.locator("body").press("Space")
+    page.wait_for_function("() => window.twister.state.status === 'finished'", timeout=120000)
+    status = page.inner_text("#status")
+    assert status.startswith("Game over. Talos could not move and fell: HyQ wins.")
+    assert page.is_hidden(".why div")          # the planner's words behind the toggle
+    page.click(".why summary")
+    assert page.is_visible(".why div") and page.inner_text(".why div")
+    assert page.is_visible("#mat") and page.is_hidden("#spin")   # the mat as it ended
+    final = httpx.get(f"{server.url}/api/games/{g['id']}", timeout=60).json()["state"]
+    contacts = sum(d is not None for p in final["players"] for d in p["contacts"].values())
+    assert page.locator("#mat button[data-status=taken]").count() == contacts
+    assert _joint_matrix(page, joint) == before   # the final posture stays on the mat
+    page.screenshot(path=str(ARTIFACTS / "browser-game-over.png"))
+    page.click("#rematch")
+    page.wait_for_url(lambda url: g["id"] not in url, timeout=60000)
+    new_id = page.evaluate("location.pathname.split('/').pop()")
+    st = httpx.get(f"{server.url}/api/games/{new_id}", timeout=60).json()["state"]
+    assert st["seed"] == 3 and st["options"]["max_respins"] == 0 and st["turn"] == 0
+    page.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+    assert page.is_visible("#spin")             # this browser plays the rematch
+    page.close()
+    assert not errors, errors
 
 
 def test_a_refused_move_leaves_the_game_and_a_respun_move_says_why(server, browser):
@@ -95,19 +561,18 @@ def test_a_refused_move_leaves_the_game_and_a_respun_move_says_why(server, brows
 
     seed, effector, colour, _ = refused_effector_draw()
     page = browser.new_page()
-    errors = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    page.goto(server.url + "/", wait_until="load")
-    page.wait_for_function("() => document.querySelectorAll('#player0 option').length >= 2", timeout=60000)
-    page.select_option("#player0", "talos")
-    page.select_option("#player1", "hyq")
-    page.fill("#seed", str(seed))
-    page.click("#create")
-    page.wait_for_url("**/games/*", timeout=60000)
-    page.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
-    # a chosen dot out of reach: refused with the reason, nothing played
+    errors = _watch_errors(page)
+    _create(page, server, seed)
+    # a chosen dot out of reach: marked so before the click, and refused with the reason,
+    # clicked on the 3D mat (seen from the top)
     page.check("input[name=effector][value=left_foot]")
-    page.click("button[data-dot='red-5']")
+    page.wait_for_function("() => document.querySelector(\"button[data-dot='red-5']\").dataset.status"
+                           " === 'unreachable'", timeout=60000)
+    page.click("[data-camera=top]")
+    _rendered(page)
+    x, y = _screen_px(page, "red-5")
+    page.mouse.click(x, y)
+    assert page.evaluate("window.twister.lastPick") == "red-5"
     page.wait_for_function("() => document.querySelector('#error').textContent.includes('no solution')",
                            timeout=60000)
     err = page.inner_text("#error")
@@ -115,7 +580,7 @@ def test_a_refused_move_leaves_the_game_and_a_respun_move_says_why(server, brows
     assert page.evaluate("window.twister.moves.length") == 0
     assert page.evaluate("window.twister.lastError.error") == "infeasible"
     assert page.inner_text("#status").startswith("Turn 0")
-    # an effector on the spinner's colour that fails, respins asked: the page says why
+    # a limb on the spinner's colour that fails, respins asked: the page says why
     page.check(f"input[name=effector][value={effector}]")
     page.check("#respin")
     page.click("#play-effector")
@@ -124,10 +589,26 @@ def test_a_refused_move_leaves_the_game_and_a_respun_move_says_why(server, brows
     assert move["attempts"][0]["effector"] == effector and move["attempts"][0]["colour"] == colour
     if move["outcome"] == "fell":
         pytest.skip("no respin of this draw had a solution either")
-    why = move["respun_because"]["text"]
-    assert why.startswith(f"{effector} {colour}: ")
+    why = move["respun_because"]["reason"]
     row = page.inner_text("#moves tr[data-turn='0']")
-    assert f"respun: {why}" in row
-    assert f"respun: {why}" in page.inner_text("#spin-info")
+    assert f"spun again: " in row and why in row
+    assert why in page.inner_text("#spin-info")
     page.locator("aside").screenshot(path=str(ARTIFACTS / "browser-respun-move.png"))
+    page.close()
+    assert not errors, errors
+
+
+def test_the_page_reconnects_and_resyncs_after_a_server_restart(server, session):
+    page, errors = session
+    turn = page.evaluate("window.twister.state.turn")
+    server.stop()
+    page.wait_for_selector("#connection:not([hidden])", timeout=10000)
+    assert "reconnecting" in page.inner_text("#connection")
+    page.screenshot(path=str(ARTIFACTS / "browser-reconnecting.png"))
+    server.start()
+    page.wait_for_function("() => window.twister.online && window.twister.reconnects >= 1", timeout=60000)
+    page.wait_for_function("() => window.twister.stats.scene", timeout=60000)
+    assert page.evaluate("window.twister.state.turn") == turn
+    assert "Failed to fetch" not in page.inner_text("aside")
+    assert page.is_hidden("#connection")
     assert not errors, errors

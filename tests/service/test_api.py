@@ -319,3 +319,71 @@ def test_a_planner_failure_is_an_honest_error_and_the_game_is_unchanged(client, 
     after = client.get(f"/api/games/{g['id']}").json()["state"]
     assert after["turn"] == 0 and after["players"][0]["q"] == state["players"][0]["q"]
     assert client.get(f"/api/games/{g['id']}/moves").json()["moves"] == []
+
+
+def test_dots_say_what_the_player_to_move_may_choose(client, game):
+    """GET .../dots: occupied (whose limb), blocked, and per limb why a dot is refused; the
+    same verdicts as the planner's own rules (game.occupied_dots, turn.dot_blocked)."""
+    from planner import game as engine
+    from planner import turn
+
+    r = client.get(f"/api/games/{game['id']}/dots")
+    assert r.status_code == 200
+    d = r.json()
+    state = client.get(f"/api/games/{game['id']}").json()["state"]
+    assert d["turn"] == state["turn"] and d["player"] == state["to_move"]
+    occ = engine.occupied_dots(state)
+    full = dict(state, rng={})   # the rules need no spinner
+    for dot, info in d["dots"].items():
+        if dot in occ:
+            assert info["occupied"] == {"player": occ[dot][0], "effector": occ[dot][1]}
+        else:
+            assert info["occupied"] is None
+            assert info["blocked"] == turn.dot_blocked(full, state["to_move"], dot)
+    me = state["players"][state["to_move"]]
+    assert set(d["reach"]) == set(engine.effectors_of(me["character"]))
+    for limb, reasons in d["reach"].items():
+        for dot, why in reasons.items():
+            if dot in occ or d["dots"][dot]["blocked"]:
+                assert why    # the rules refuse it, whatever the reach
+    assert any(why is None for reasons in d["reach"].values() for why in reasons.values())
+    assert client.get("/api/games/nope!/dots").json()["field"] == "game_id"
+    assert client.get("/api/games/nope/dots").status_code == 404
+
+
+def test_favicon_is_served(client):
+    r = client.get("/favicon.ico")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("image/svg")
+
+
+def test_player_tokens_play_their_own_side_only_and_the_game_token_both(client):
+    g = client.post("/api/games", json={"seed": 1}).json()
+    t0, t1 = g["player_tokens"]
+    assert len({g["token"], t0, t1}) == 3
+    moves = f"/api/games/{g['id']}/moves"
+    # player 1's token cannot play player 0's turn: refused before anything is computed
+    r = client.post(moves, headers={"Authorization": f"Bearer {t1}"})
+    assert r.status_code == 403 and r.json()["field"] == "Authorization" and "player 1" in r.json()["message"]
+    assert client.get(f"/api/games/{g['id']}").json()["state"]["turn"] == 0
+    # a forged player token is no token of this game
+    r = client.post(moves, headers={"Authorization": f"Bearer p0.{t0[3:][::-1]}"})
+    assert r.status_code == 403
+    # another game's player token does not play this one
+    other = client.post("/api/games", json={"seed": 2}).json()
+    assert client.post(moves, headers={"Authorization": f"Bearer {other['player_tokens'][0]}"}).status_code == 403
+    assert client.post(moves, headers={"Authorization": f"Bearer {t0}"}).status_code == 200
+    assert client.post(moves, headers={"Authorization": f"Bearer {t0}"}).status_code == 403
+    # the game's token still plays either side (player 1 now)
+    st = client.get(f"/api/games/{g['id']}").json()["state"]
+    if st["status"] == "playing":
+        assert client.post(moves, headers={"Authorization": f"Bearer {g['token']}"}).status_code == 200
+
+
+def test_a_move_request_names_its_style_and_the_record_keeps_it(client):
+    g = client.post("/api/games", json={"seed": 1}).json()
+    auth = {"Authorization": f"Bearer {g['token']}"}
+    r = client.post(f"/api/games/{g['id']}/moves", json={"style": "moonwalk"}, headers=auth)
+    assert r.status_code == 422 and r.json()["field"] == "style"
+    r = client.post(f"/api/games/{g['id']}/moves", json={"style": "tired"}, headers=auth)
+    assert r.status_code == 200 and r.json()["style"] == "tired"
+    assert client.get(f"/api/games/{g['id']}/moves/0").json()["style"] == "tired"
