@@ -34,4 +34,6 @@ def test_a_move_at_the_largest_allowed_options_stays_within_budget(client):
     cpu = sum(sum(p.cpu_times()[:2]) for p in workers) - cpu0
     print(f"move at the largest allowed options: {cpu:.2f} s CPU, "
           f"{time.perf_counter() - t0:.2f} s wall")
-    assert cpu < 5.0
+    # 4.0-4.3 CPU-s measured alone before the motion was retimed around its joint jolts
+    # (planner/retiming.py: an LP and the resampled frames' collision queries), 4.6-5.5 after
+    assert cpu < 6.0
