@@ -44,7 +44,27 @@ def _wait_port(port: int, proc: subprocess.Popen, timeout: float, what: str) -> 
     raise RuntimeError(f"{what} did not listen on port {port} within {timeout:g} s")
 
 
-class BackingPostgres:
+class _Served:
+    """A server started by `with`: stopped and its directory removed on the way out."""
+
+    def start(self, timeout: float = 20.0):
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self):
+        try:
+            return self.start()
+        except BaseException:   # a server that did not come up is not left running
+            self.close()
+            raise
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class BackingPostgres(_Served):
     """initdb + postgres in a temporary directory, trust auth on 127.0.0.1:port. PostgreSQL
     refuses to run as root: as root it runs as the `postgres` user (Debian's package makes it)
     or `nobody`."""
@@ -137,18 +157,9 @@ class BackingPostgres:
         if self.dir:
             shutil.rmtree(self.dir, ignore_errors=True)
 
-    def __enter__(self):
-        try:
-            return self.start()
-        except BaseException:   # a server that did not come up is not left running
-            self.close()
-            raise
-
-    def __exit__(self, *exc):
-        self.close()
 
 
-class BackingRedis:
+class BackingRedis(_Served):
     """redis-server on 127.0.0.1:port, nothing saved to disk."""
 
     def __init__(self, port: int | None = None):
@@ -181,12 +192,3 @@ class BackingRedis:
                 self.proc.wait(5)
         shutil.rmtree(getattr(self, "dir", ""), ignore_errors=True)
 
-    def __enter__(self):
-        try:
-            return self.start()
-        except BaseException:   # a server that did not come up is not left running
-            self.close()
-            raise
-
-    def __exit__(self, *exc):
-        self.close()
