@@ -12,6 +12,13 @@ pytestmark = pytest.mark.skipif(BackingPostgres.missing() is not None,
 pytest.importorskip("psycopg", reason="psycopg is not installed (pip install -e '.[test]')")
 
 
+def _turns_total(client) -> int:
+    # the counter is the process's (one replica per process in production; tests share it)
+    line = next(x for x in client.get("/metrics").text.splitlines()
+                if x.startswith("twister_turns_total "))
+    return int(float(line.split()[1]))
+
+
 def test_a_lease_held_by_another_replica_refuses_the_move_until_released():
     from fastapi.testclient import TestClient
 
@@ -27,10 +34,11 @@ def test_a_lease_held_by_another_replica_refuses_the_move_until_released():
         assert r.status_code == 409 and r.json()["error"] == "busy", r.text
         assert c.get(f"/api/games/{g['id']}").json()["computing"] == {"turn": 0, "replica": "B"}
         assert other.end_turn(g["id"], "theirs")
+        before = _turns_total(c)
         r = c.post(f"/api/games/{g['id']}/moves", headers=auth)
         assert r.status_code == 200, r.text
         record = r.json()
         assert c.get(f"/api/games/{g['id']}/moves").json()["moves"] == [record]
         row = other.get_game(g["id"])
         assert row.turn == 1 and row.computing is None   # recorded, and the lease released
-        assert 'twister_turns_total 1' in c.get("/metrics").text
+        assert _turns_total(c) == before + 1
