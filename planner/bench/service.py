@@ -139,6 +139,17 @@ def _until(ws, kind: str) -> int:
             return binaries
 
 
+def run_sessions(session, n: int) -> float:
+    """Wall seconds of `session(k)` for k in 0..n-1, each in its own thread, all at once."""
+    t0 = time.time()
+    threads = [threading.Thread(target=session, args=(k,)) for k in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return time.time() - t0
+
+
 def _moves_per_minute(client):
     counts = [0] * GAMES
     errors = [0] * GAMES
@@ -166,12 +177,6 @@ def _moves_per_minute(client):
                 counts[k] += 1
                 outcomes[rec["outcome"]] = outcomes.get(rec["outcome"], 0) + 1
 
-    t0 = time.time()
-    threads = [threading.Thread(target=session, args=(k,)) for k in range(GAMES)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    minutes = (time.time() - t0) / 60.0
+    minutes = run_sessions(session, GAMES) / 60.0
     yield figure("service.moves_per_minute", sum(counts) / minutes, "moves/min",
                  games=GAMES, per_game=counts, outcomes=outcomes, errors=sum(errors))

@@ -27,6 +27,7 @@ import urllib.request
 from pathlib import Path
 
 from planner.bench import figure
+from planner.bench.service import run_sessions
 
 GAMES = 4
 TURNS_PER_GAME = 8
@@ -157,13 +158,7 @@ def _moves_per_minute(c: _Cluster, n: int):
                 seed += 1
                 g = _new_game(url, seed)
 
-    t0 = time.time()
-    threads = [threading.Thread(target=session, args=(k,)) for k in range(GAMES)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    seconds = time.time() - t0
+    seconds = run_sessions(session, GAMES)
     cpu.sort()
     return figure(f"service.moves_per_minute.workers{n}", len(cpu) / (seconds / 60.0),
                   "moves/min", games=GAMES, worker_processes=n, turns=len(cpu),
