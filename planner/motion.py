@@ -82,6 +82,10 @@ SPEED_CAP = 0.9
 JOINT_ACCELERATION = 40.0
 RETIME_SHARE = 0.9
 RETIME_ATTEMPTS = 3
+# frames on either side of a resampled frame pushed out of a collision that take a share of
+# its correction (as _repaired's at the default smoothing): a 2 mm COM shift spread so is
+# 2 m/s^2 at most, alone 10 (see _spread_repairs)
+RETIME_REPAIR_REACH = 4
 ROOT_COLUMNS = 6          # the free flyer's velocity columns
 MAT_TOP = 0.0                 # m: the mat's top face (planner.collision.mat_obstacle)
 ROOT_THRESHOLD = 0.05         # m: deeper root penetrations move a transition point
@@ -808,6 +812,8 @@ def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times
     planner.retiming), resampled at the frame rate, or None when no frame does or no
     slower time law helps. Each new frame takes the contacts of the one of its two
     neighbours with fewer (a foot lifting or landing between two frames is in the air).
+    A new frame in a collision its source frame did not have is pushed out of it, its
+    neighbours carried along (_spread_repairs).
     `curve_times`: the COM curve's time of each frame, `reference`: the COM curve (a function
     of its time)."""
     dt = float(frames.times[1] - frames.times[0])
@@ -836,6 +842,7 @@ def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times
                         [frames.exempts[k] for k in src], [frames.active[k] for k in src],
                         frames.swings, frames.spheres)
     figs, data = [], kin.model.createData()
+    repairs = np.zeros((len(S), kin.model.nv))
     for m, q in enumerate(S):
         # a fresh query each: reused distances are lower bounds, and the record's
         # figures are exact
@@ -852,9 +859,12 @@ def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times
         if _collided(f, figures[src[m]]):
             q = repair_collisions(kin, q, new.contacts[m], new.exempts[m], settings)
             # the repair holds contacts to first order only: a millimetre off, measured
-            S[m] = clip_joints(kin.model, project_holds(kin.model, data, q, new.holds[m], iterations=8))
+            repaired = clip_joints(kin.model, project_holds(kin.model, data, q, new.holds[m], iterations=8))
+            repairs[m] = pin.difference(kin.model, S[m], repaired)
+            S[m] = repaired
             f = _frame_figures(scene, kin, settings.influence, S[m], new, m)
         figs.append(f)
+    S, figs = _spread_repairs(scene, kin, settings, S, figs, new, repairs)
     ct = curve_times[seg] + u * (curve_times[seg + 1] - curve_times[seg])
     R2 = np.array([reference(t) for t in ct])
 
@@ -863,6 +873,28 @@ def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times
     swings = [dataclasses.replace(sw, lift_off=clock(sw.lift_off), touch_down=clock(sw.touch_down))
               for sw in frames.swings]
     return _Retimed(S, figs, dataclasses.replace(new, swings=swings), R2, times, clock, ct)
+
+
+def _spread_repairs(scene, kin, settings, S, figures, frames: _FrameContext, repairs):
+    """(S, figures) with the correction (`repairs`, per frame, 0 where none) of each frame
+    pushed out of a collision carried over to its RETIME_REPAIR_REACH neighbours on either
+    side (spread_corrections), unless that makes a neighbour worse (_worse). Alone, a
+    repaired frame jumps away from its neighbours, a jolt of its own: measured on a bench
+    move, a 4 mrad repair moved the COM 2 mm, 10 m/s^2 of COM acceleration that threw the
+    zero-moment point 45 cm out of the support, and _kept_retime rejected the retimed
+    motion for it (the move kept its 97 rad/s^2 jolt)."""
+    repaired = np.any(repairs != 0.0, axis=1)
+    if not repaired.any():
+        return S, figures
+    D = spread_corrections(repairs, repaired, RETIME_REPAIR_REACH)
+    S, figures, data = S.copy(), list(figures), kin.model.createData()
+    for k in np.flatnonzero(np.any(D != 0.0, axis=1) & ~repaired):
+        q = pin.integrate(kin.model, S[k], D[k])
+        q = clip_joints(kin.model, project_holds(kin.model, data, q, frames.holds[k], iterations=8))
+        f = _frame_figures(scene, kin, settings.influence, q, frames, int(k))
+        if not _worse(f, figures[k]):
+            S[k], figures[k] = q, f
+    return S, figures
 
 
 def _resampled(kin, Q, T, seg, u, holds) -> np.ndarray:

@@ -57,6 +57,20 @@ def test_played_joint_accelerations_stay_under_40_rad_s2(game):
     assert worst <= JOINT_ACCEL + 1e-6, worst
 
 
+# The bench's HyQ move of seed 3, turn 25 (97.5 rad/s^2) kept its tracked frames: a
+# resampled frame pushed out of a collision alone jumped away from its neighbours and the
+# retimed motion was rejected for it, until its neighbours took a share of the correction
+# (planner.motion._spread_repairs). About a minute: the game is played up to that turn.
+@pytest.mark.slow
+def test_the_bench_game_whose_retimed_frame_needed_a_collision_repair_keeps_its_bounds():
+    checked = [(r, check_move(r, r["character"])) for r in played_moves(("talos", "hyq"), 3, 26)]
+    assert len(checked) == 26 and checked[-1][0]["character"] == "hyq"
+    for rec, c in checked:
+        assert c.joint_accel <= JOINT_ACCEL + 1e-6, (rec["turn"], c.joint_accel)
+        assert c.valid.all() and c.com_accel <= COM_ACCEL, (rec["turn"], c.com_accel)
+        assert c.penetration.max() <= 2e-3 and c.joint_speed_ratio <= SPEED_SHARE + 1e-6
+
+
 def test_played_com_accelerations_stay_under_5_m_s2_for_the_quadrupeds():
     worst = max(c.com_accel for _, c in _checked(("anymal", "hyq"), 1))
     assert worst <= COM_ACCEL, worst

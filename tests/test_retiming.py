@@ -91,3 +91,84 @@ def test_slowing_down_under_a_moving_com_keeps_the_zero_moment_point_inside():
     times = retiming.frame_times(balanced, DT)
     assert _zmp_inside(C, times, half).min() >= -2e-4
     assert np.abs(_accelerations(Q, times)).max() <= LIMIT * 1.05
+
+
+# --- a resampled frame pushed out of a collision (planner.motion._spread_repairs) ---------
+
+def _standing_frames(name: str, n: int):
+    """(scene, kin, settings, frames context) of `n` frames of a character standing still
+    at its reference posture on the mat, every reference contact held."""
+    import pinocchio as pin
+    from planner import motion
+    from planner.characters import load_character
+    from planner.collision import CollisionScene, mat_obstacle
+    from planner.ik import IKSettings, Kinematics
+    from planner.kinematics import effector_contact
+
+    ch = load_character(name)
+    scene = CollisionScene(name, [mat_obstacle(2.0, 2.0, 0.02)], None)
+    data = ch.model.createData()
+    pin.framesForwardKinematics(ch.model, data, ch.q_ref)
+    contacts = [(ch.effector(e), effector_contact(ch, e, data)) for e in ch.reference_contacts]
+    columns = motion._limb_columns(ch)
+    holds = [motion._hold(sp, c, columns) for sp, c in contacts]
+    exempt = scene.exempt_mask(sorted(ch.reference_contacts))
+    active = tuple(sorted(ch.reference_contacts))
+    frames = motion._FrameContext(np.arange(n) * DT, [holds] * n, [contacts] * n, [exempt] * n,
+                                  [active] * n, [], motion._foot_spheres(ch))
+    return ch, scene, Kinematics(scene), IKSettings.for_character(ch), frames
+
+
+def _com_accelerations(ch, Q: np.ndarray) -> np.ndarray:
+    import pinocchio as pin
+    data = ch.model.createData()
+    C = np.array([pin.centerOfMass(ch.model, data, q).copy() for q in Q])
+    return np.linalg.norm(np.diff(C, 2, axis=0), axis=1) / DT ** 2
+
+
+def _joint_accelerations(ch, Q: np.ndarray) -> np.ndarray:
+    import pinocchio as pin
+    V = np.array([pin.difference(ch.model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])[:, 6:] / DT
+    return np.abs(np.diff(V, axis=0)).max(axis=1) / DT
+
+
+def test_a_resampled_frame_pushed_out_of_a_collision_carries_its_neighbours_along():
+    # HyQ, seed 3, turn 25 of the bench games: a resampled frame was pushed 4 mrad out of a
+    # collision, alone, its COM 2 mm off its neighbours' (10 m/s^2, out of the support):
+    # the retimed motion was rejected and the move kept its 97 rad/s^2 jolt. Here a frame
+    # of a standing HyQ takes such a correction (the base 2 mm forward, the feet held)
+    import pinocchio as pin
+    from planner import motion
+    from planner.smoothing import project_holds
+
+    n, j = 21, 10
+    ch, scene, kin, settings, frames = _standing_frames("hyq", n)
+    model, data = ch.model, ch.model.createData()
+    S = np.tile(ch.q_ref, (n, 1))
+    shifted = pin.integrate(model, ch.q_ref, np.r_[0.002, np.zeros(model.nv - 1)])
+    S[j] = project_holds(model, data, shifted, frames.holds[j], iterations=8)
+    repairs = np.zeros((n, model.nv))
+    repairs[j] = pin.difference(model, ch.q_ref, S[j])
+    figures = [motion._frame_figures(scene, kin, settings.influence, q, frames, k) for k, q in enumerate(S)]
+    alone_com, alone_joints = _com_accelerations(ch, S).max(), _joint_accelerations(ch, S).max()
+    assert alone_com > 5.0 and alone_joints > 10.0, (alone_com, alone_joints)
+
+    out, figs = motion._spread_repairs(scene, kin, settings, S, figures, frames, repairs)
+    # the repaired frame keeps its correction, the others take a share falling off linearly
+    assert np.allclose(out[j], S[j])
+    reach = motion.RETIME_REPAIR_REACH
+    shares = [np.linalg.norm(pin.difference(model, ch.q_ref, out[k])) / np.linalg.norm(repairs[j])
+              for k in range(n)]
+    for k in range(n):
+        expected = max(0.0, 1.0 - abs(k - j) / (reach + 1.0))
+        assert abs(shares[k] - expected) < 0.05, (k, shares[k], expected)
+    # the COM and joint jolts, recomputed from the frames: the second differences of a
+    # triangle of half-width reach + 1 are 1 / (reach + 1) of a single frame's (2 h / (reach
+    # + 1) at its top against 2 h), to first order in the correction
+    bound = 1.1 / (reach + 1.0)
+    assert _com_accelerations(ch, out).max() <= bound * alone_com
+    assert _joint_accelerations(ch, out).max() <= bound * alone_joints
+    # the feet stay where they were, and the figures are those of the new frames
+    for k in range(n):
+        assert figs[k].drift <= motion.DRIFT_TOLERANCE
+        assert np.allclose(figs[k].com, pin.centerOfMass(model, data, out[k]))
