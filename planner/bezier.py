@@ -21,7 +21,7 @@ class State:
     acceleration: np.ndarray
 
     @staticmethod
-    def at_rest(position) -> "State":
+    def at_rest(position) -> State:
         p = np.asarray(position, float).reshape(3)
         return State(p, np.zeros(3), np.zeros(3))
 
@@ -67,7 +67,7 @@ class Bezier:
         out = bernstein(self.degree, u) @ self.points
         return out[0] if scalar else out
 
-    def derivative(self, order: int = 1) -> "Bezier":
+    def derivative(self, order: int = 1) -> Bezier:
         """The derivative curve (with respect to time), same duration."""
         P = self.points
         for _ in range(order):
@@ -87,7 +87,7 @@ class Bezier:
     def state(self, t: float) -> State:
         return State(self(t), self.velocity(t), self.acceleration(t))
 
-    def split(self, u: float) -> tuple["Bezier", "Bezier"]:
+    def split(self, u: float) -> tuple[Bezier, Bezier]:
         """De Casteljau split at normalised u in (0, 1): curves on [0, uT] and [uT, T].
 
         Both halves keep the real-time parametrisation of the original, so their

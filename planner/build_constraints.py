@@ -24,7 +24,7 @@ import multiprocessing as mp
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
@@ -412,7 +412,7 @@ def build(name: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT_SEED, w
         kept=np.int64(s.kept),
         seed=np.int64(seed),
         settings=np.array(json.dumps(settings)),
-        date=np.array(_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")),
+        date=np.array(_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")),
         source_model=np.array(json.dumps(source)),
     )
     return arrays, s

@@ -89,7 +89,7 @@ def character_file(name: str) -> Path:
     return path
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def load_character(name: str) -> Character:
     path = character_file(name)
     with open(path, "rb") as fh:

@@ -265,7 +265,7 @@ class CharacterBodies:
         return joints[self.parent_joints] @ self.local
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def character_bodies(name: str) -> CharacterBodies:
     ch = load_character(name)
     gm = ch.collision_model
@@ -482,8 +482,8 @@ class CollisionScene:
             ws.relative = relative
 
         near: list[Proximity] = []
-        mins = {k: np.inf for k in KINDS}
-        closest: dict[str, Proximity | None] = {k: None for k in KINDS}
+        mins = dict.fromkeys(KINDS, np.inf)
+        closest: dict[str, Proximity | None] = dict.fromkeys(KINDS)
 
         if not coherent:
             moved = None
@@ -644,7 +644,7 @@ class CollisionScene:
                          fixed.names[k], int(k), -1, pb, n, d)
 
 
-def body_displacements(scene: "CollisionScene", before: np.ndarray, after: np.ndarray) -> np.ndarray:
+def body_displacements(scene: CollisionScene, before: np.ndarray, after: np.ndarray) -> np.ndarray:
     """Upper bound (per body, m) on how far any point of each body moved between two sets
     of body poses (n, 4, 4): its capsule centre's travel plus its rotation times its radius."""
     centre = scene.bodies.cap_h[:, :, 2:]                  # homogeneous capsule centres

@@ -67,7 +67,7 @@ def phase_of(character, placements: dict, heading: float) -> Phase:
                        for e in character.effector_names if e in placements))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def reference_yaw(character_name: str, effector: str) -> float:
     """Yaw of the effector's contact frame relative to the base in the reference posture
     (Talos's right-hand frame faces backwards: its yaw offset is about pi)."""
@@ -134,7 +134,7 @@ def play_radius(character, effector: str, dot_radius: float) -> float:
     return max(dot_radius - half - DOT_MARGIN, 0.0)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _reference_offset(character_name: str, effector: str) -> tuple[float, float]:
     ch = load_character(character_name)
     data = ch.model.createData()

@@ -96,12 +96,12 @@ class Phase:
                 return c
         raise KeyError(effector)
 
-    def without(self, effector: str) -> "Phase":
+    def without(self, effector: str) -> Phase:
         if effector not in self.effectors:
             raise KeyError(effector)
         return Phase(tuple(c for c in self.contacts if c.effector != effector))
 
-    def with_contact(self, contact: Contact) -> "Phase":
+    def with_contact(self, contact: Contact) -> Phase:
         return Phase(tuple(c for c in self.contacts if c.effector != contact.effector) + (contact,))
 
     def points(self) -> np.ndarray:

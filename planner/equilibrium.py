@@ -84,7 +84,7 @@ class _PhaseData:
 
 # Keyed by the (immutable) phase so that validating many samples of one phase builds its
 # generators once; weak keys so the cache never outlives the phases.
-_cache: "weakref.WeakKeyDictionary[Phase, _PhaseData]" = weakref.WeakKeyDictionary()
+_cache: weakref.WeakKeyDictionary[Phase, _PhaseData] = weakref.WeakKeyDictionary()
 
 
 def _phase_data(phase: Phase) -> _PhaseData:

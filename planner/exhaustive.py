@@ -34,9 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from planner import contact_planner as cplan
-from planner import mat as matlib
-from planner import turn
+from planner import contact_planner as cplan, mat as matlib, turn
 from planner.polytopes import Polytope
 
 ITERATIONS = 150            # Gauss-Newton iterations per posture (the game: 25)
@@ -219,7 +217,7 @@ def _solve_lift(ctx, spin) -> ExhaustiveResult:
 
 def _motion(ctx, phases, q_goal, e):
     """The game's motion stage with every remedy (a fresh first try: no key)."""
-    timing = {k: 0.0 for k in turn.TIMING_KEYS}
+    timing = dict.fromkeys(turn.TIMING_KEYS, 0.0)
     return turn._move(ctx, phases, np.asarray(ctx.player["q"], float), q_goal, e, timing,
                       key=None, retries=True)
 

@@ -59,7 +59,7 @@ def constraints_file(character_name: str) -> Path:
     return CHARACTERS_DIR / fname
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _load(character_name: str) -> dict:
     path = constraints_file(character_name)
     if not path.is_file():

@@ -23,7 +23,7 @@ class Polytope:
             return -np.inf
         return float(np.max(self.A @ np.asarray(x, float) - self.b))
 
-    def transformed(self, rotation, translation) -> "Polytope":
+    def transformed(self, rotation, translation) -> Polytope:
         """The polytope moved by x_world = R x_local + t."""
         R = np.asarray(rotation, float)
         t = np.asarray(translation, float)
@@ -32,7 +32,7 @@ class Polytope:
         verts = None if self.vertices is None else self.vertices @ R.T + t
         return Polytope(A, b, verts)
 
-    def intersect(self, other: "Polytope") -> "Polytope":
+    def intersect(self, other: Polytope) -> Polytope:
         return Polytope(np.vstack([self.A, other.A]), np.concatenate([self.b, other.b]), None)
 
 

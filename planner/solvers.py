@@ -149,9 +149,9 @@ def _solve_proxsuite(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
     qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
     box = {}
     if lb is not None or ub is not None:
-        box = dict(
-            l_box=np.full(n, -INF) if lb is None else np.asarray(lb, dtype=float),
-            u_box=np.full(n, INF) if ub is None else np.asarray(ub, dtype=float))
+        box = {
+            "l_box": np.full(n, -INF) if lb is None else np.asarray(lb, dtype=float),
+            "u_box": np.full(n, INF) if ub is None else np.asarray(ub, dtype=float)}
     qp.init(H, g, E if E.size else None, b if b.size else None,
             C if C.size else None, np.full(u.size, -INF) if u.size else None,
             u if u.size else None, **box)

@@ -26,10 +26,9 @@ import sqlite3
 import time
 import zlib
 from pathlib import Path
-from typing import Annotated, Literal, Optional
+from typing import Annotated, Literal
 
-from fastapi import Body, Depends, FastAPI, Query, Request, WebSocket
-from fastapi import Path as PathParam
+from fastapi import Body, Depends, FastAPI, Path as PathParam, Query, Request, WebSocket
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -38,10 +37,9 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import game
-from server import budget, cluster, export, live, reaper, routes_play, tokens
+from server import budget, cluster, export, live, reaper, routes_play, store as store_mod, tokens
 from server.guard import Guard
 from server.headers import SecurityHeaders
-from server import store as store_mod
 from server.limits import Limits
 from server.metrics import METRICS
 from server.stream import STATS, Hub
@@ -93,7 +91,7 @@ def _new_game_model():
     }
     for key, default in game.default_options().items():
         typ = _OPTION_TYPES[type(default)]
-        fields[key] = (Optional[typ], Field(default=None, description=f"{docs.get(key, '')} "
+        fields[key] = (typ | None, Field(default=None, description=f"{docs.get(key, '')} "
                                                                       f"(default {default})"))
     return create_model("NewGame", __config__=ConfigDict(extra="forbid"), **fields)
 
@@ -108,12 +106,12 @@ class MoveRequest(BaseModel):
     it is respun only with `"respin": true`, else refused like a chosen move."""
 
     model_config = ConfigDict(extra="forbid")
-    effector: Optional[Annotated[str, Field(min_length=1, max_length=64)]] = Field(
+    effector: Annotated[str, Field(min_length=1, max_length=64)] | None = Field(
         default=None, description="effector of the player to move; without dot the spinner "
                                   "picks the colour")
-    dot: Optional[Annotated[str, Field(min_length=1, max_length=64)]] = Field(
+    dot: Annotated[str, Field(min_length=1, max_length=64)] | None = Field(
         default=None, description="dot id '<colour>-<row>', e.g. red-2 (needs effector)")
-    action: Optional[Literal["place", "lift"]] = Field(
+    action: Literal["place", "lift"] | None = Field(
         default=None, description="'lift' takes the effector off the mat (option lift_spins)")
     respin: StrictBool = Field(
         default=False, description="with an effector and no dot: when the spinner's colour has "
@@ -121,12 +119,12 @@ class MoveRequest(BaseModel):
                                    "colour, as for a spin) instead of answering 422 infeasible; "
                                    "the move record's respun_because then says why. Not with a "
                                    "dot or a lift")
-    style: Optional[Literal[tuple(game.STYLES)]] = Field(
+    style: Literal[tuple(game.STYLES)] | None = Field(
         default=None, description="the move's style, the transition points' cost of the paper "
                                   "(section 7.3): " + "; ".join(f"{k}: {v}" for k, v in
                                                                game.STYLES.items()) +
                                   ". Recorded in the move record's style")
-    turn: Optional[Annotated[StrictInt, Field(ge=0, le=MAX_TURN)]] = Field(
+    turn: Annotated[StrictInt, Field(ge=0, le=MAX_TURN)] | None = Field(
         default=None, description="expected turn number: 409 if the game is elsewhere (safe "
                                   "retries for scripts)")
 
@@ -362,7 +360,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception):
-        log.exception("unexpected error on %s %s", request.method, request.url.path)
+        # Starlette calls this handler inside its `except` block: the traceback is there
+        log.exception("unexpected error on %s %s", request.method, request.url.path)  # noqa: LOG004
         METRICS.error("internal")
         return _error_response(500, "internal", f"unexpected server error: {type(exc).__name__}")
 
@@ -399,7 +398,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         return {"games": svc().store.list_games(limit, offset)}
 
     @app.post("/api/games", status_code=201, tags=["games"])
-    async def create_game(body: Annotated[Optional[NewGame], Body()] = None):
+    async def create_game(body: Annotated[NewGame | None, Body()] = None):
         """Create a game. Returns its id, the secret token that plays it (both sides), one
         token per player (`player_tokens`, each playing its own side only), and its state."""
         s = svc()
@@ -414,7 +413,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         except InputError as exc:
             raise ApiError(422, "invalid", exc.message, _option_field(exc.field)) from None
         except PlannerError as exc:
-            raise ApiError(422, "planner_failed", f"the planner could not set up this game: {exc}")
+            raise ApiError(422, "planner_failed", f"the planner could not set up this game: {exc}") from None
         except WorkerLost as exc:
             raise ApiError(503, "worker_lost", str(exc), None, {"Retry-After": "1"}) from None
         game_id = secrets.token_urlsafe(9)
@@ -436,7 +435,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
 
     @app.post("/api/games/{game_id}/moves", tags=["moves"])
     async def play_move(game_id: GameId,
-                        body: Annotated[Optional[MoveRequest], Body()] = None,
+                        body: Annotated[MoveRequest | None, Body()] = None,
                         creds: HTTPAuthorizationCredentials | None = Depends(bearer)):
         """Play one turn for the player to move: empty body = spin and play. Returns the move
         record without its frames (GET .../motion)."""
@@ -469,7 +468,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
                     s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin,
                                         req.style or "nearest", view=channel is not None),
                     timeout=s.turn_timeout)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 raise ApiError(504, "turn_timeout", f"the turn took longer than "
                                f"{s.turn_timeout:g} s; the game is unchanged, try again",
                                None) from None

@@ -110,7 +110,7 @@ class BackingPostgres(_Served):
         if p.returncode != 0:
             raise RuntimeError(f"initdb failed: {out.decode(errors='replace')[-2000:]}")
 
-    def start(self, timeout: float = 60.0) -> "BackingPostgres":
+    def start(self, timeout: float = 60.0) -> BackingPostgres:
         if self.dir is None:
             self.init()
         self.log = open(f"{self.dir}/postgres.log", "ab")
@@ -173,7 +173,7 @@ class BackingRedis(_Served):
             return "redis-server is not installed (Debian: apt-get install redis-server)"
         return None
 
-    def start(self, timeout: float = 20.0) -> "BackingRedis":
+    def start(self, timeout: float = 20.0) -> BackingRedis:
         self.dir = tempfile.mkdtemp(prefix="twister-redis-")
         self.proc = subprocess.Popen(
             ["redis-server", "--port", str(self.port), "--bind", "127.0.0.1", "--save", "",

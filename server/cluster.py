@@ -117,7 +117,7 @@ class Cluster:
                 s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin,
                                     req.style or "nearest"),
                 timeout=s.turn_timeout)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             raise _timeout(s.turn_timeout) from None
         except (InputError, PlannerError, WorkerLost) as exc:
             raise _outcome_error(_as_outcome(exc)) from None
@@ -229,7 +229,7 @@ def _timeout(seconds: float):
 
 
 def _api(*args, **kwargs):
-    from server.app import ApiError   # app imports this module: imported when first needed
+    from server.app import ApiError  # app imports this module: imported when first needed
 
     return ApiError(*args, **kwargs)
 

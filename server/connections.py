@@ -30,8 +30,8 @@ from collections import defaultdict
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 from uvicorn.protocols.utils import ClientDisconnected
-from websockets.exceptions import InvalidState
 from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
+from websockets.exceptions import InvalidState
 
 DROP_GRACE = 2.0          # seconds a dropped WebSocket has to read its close frame
 WS_SNDBUF = 64 * 1024     # kernel send buffer of a WebSocket (bytes; Linux doubles it)

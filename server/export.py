@@ -21,8 +21,7 @@ import time
 from typing import Annotated
 
 import numpy as np
-from fastapi import FastAPI
-from fastapi import Path as PathParam
+from fastapi import FastAPI, Path as PathParam
 from fastapi.responses import Response
 
 from server import live

@@ -10,7 +10,6 @@ import sys
 import time
 import urllib.request
 
-
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -30,7 +29,7 @@ class LiveServer:
         self.proc: subprocess.Popen | None = None
         self.log_path = log_path
 
-    def start(self, timeout: float = 60.0) -> "LiveServer":
+    def start(self, timeout: float = 60.0) -> LiveServer:
         env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
         self.log = open(self.log_path or self.db + f".{self.port}.log", "ab")
         self.proc = subprocess.Popen(
@@ -80,7 +79,7 @@ class LiveWorker:
         self.log_path, self.options = log_path, list(options)
         self.proc: subprocess.Popen | None = None
 
-    def start(self) -> "LiveWorker":
+    def start(self) -> LiveWorker:
         env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
         self.log = open(self.log_path or os.devnull, "ab")
         self.proc = subprocess.Popen(

@@ -10,14 +10,12 @@ import asyncio
 from pathlib import Path
 from typing import Annotated
 
-from fastapi import FastAPI
-from fastapi import Path as PathParam
+from fastapi import FastAPI, Path as PathParam
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, Response
 from fastapi.staticfiles import StaticFiles
 
-from server import live
-from server import meshcat_wire as wire
+from server import live, meshcat_wire as wire
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 SWAGGER = "/static/swagger"

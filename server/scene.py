@@ -42,7 +42,7 @@ def player_path(index: int) -> str:
 
 
 # -- characters -------------------------------------------------------------------------------
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def visual_joints(character: str) -> tuple[int, ...]:
     """Joints carrying visual geometry: the ones a pose has to place."""
     ch = load_character(character)
@@ -54,7 +54,7 @@ def joint_paths(character: str, index: int) -> list[str]:
     return [f"{player_path(index)}/{model.names[j]}" for j in visual_joints(character)]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def player_objects(character: str, index: int) -> bytes:
     """Bundle creating player `index`'s meshes (visual model), tinted with the player colour."""
     ch = load_character(character)
@@ -122,12 +122,12 @@ class _Kinematics:
         return np.stack([self.data.oMi[j].homogeneous for j in self.joints])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _kinematics(character: str) -> _Kinematics:
     return _Kinematics(character)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _packer(character: str, index: int) -> wire.TransformPacker:
     return wire.TransformPacker(joint_paths(character, index))
 

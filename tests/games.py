@@ -6,7 +6,7 @@ import functools
 from planner import game
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def seeded_records(players: tuple[str, str], seed: int, turns: int) -> tuple[dict, ...]:
     """Every turn's record of a seeded game, up to `turns` turns or the end of the game
     (a fall included). Shared between tests: read them, never change them."""
@@ -25,7 +25,7 @@ def played_moves(players: tuple[str, str], seed: int, turns: int) -> list[dict]:
     return [r for r in seeded_records(players, seed, turns) if r["outcome"] != "fell"]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def refused_effector_draw(players: tuple[str, str] = ("talos", "hyq"), seeds=range(1, 9)):
     """(seed, effector, colour, planner reason) of the first new game, in seed order, where
     player 0's effector given without a dot has no solution on the spinner's colour (the

@@ -1,11 +1,21 @@
+from math import comb
+
 import numpy as np
 import pytest
-from math import comb
 from numpy.polynomial import Polynomial
 
-from planner.bezier import (Bezier, State, attractor_curve, boundary_points, one_attractor_curve,
-                            prefix_points, segment, split_points, suffix_points,
-                            two_attractor_curve)
+from planner.bezier import (
+    Bezier,
+    State,
+    attractor_curve,
+    boundary_points,
+    one_attractor_curve,
+    prefix_points,
+    segment,
+    split_points,
+    suffix_points,
+    two_attractor_curve,
+)
 
 
 def power_basis(points, T):

@@ -5,8 +5,16 @@ import pinocchio as pin
 import pytest
 
 from planner.characters import load_character
-from planner.collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, distance_jacobian,
-                               mat_obstacle, segment_distances)
+from planner.collision import (
+    KINDS,
+    OBSTACLE,
+    OTHER,
+    SELF,
+    CollisionScene,
+    distance_jacobian,
+    mat_obstacle,
+    segment_distances,
+)
 
 
 def _world_bodies(ch, q):
@@ -153,7 +161,7 @@ def test_coherent_queries_under_base_motion_match_brute_force(name, margin, mat)
     other_bodies = [(f"{other.name}/{n}", g, M) for n, g, M in _world_bodies(other, q_other)]
     rng = np.random.default_rng(5)
     q = random_posture(ch, rng, 0.1)
-    seen = {kind: 0 for kind in KINDS}
+    seen = dict.fromkeys(KINDS, 0)
     for k in range(10):
         v = np.zeros(ch.model.nv)
         # toward the other character and down toward the mat, with a tilt

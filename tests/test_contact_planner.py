@@ -14,8 +14,7 @@ import pinocchio as pin
 import pytest
 from scipy.optimize import linprog
 
-from planner import contact_planner as cp
-from planner import mat as matlib
+from planner import contact_planner as cp, mat as matlib
 from planner.characters import load_character
 from planner.kinematics import phase_polytope
 from planner.polytopes import Polytope
@@ -299,7 +298,7 @@ def test_a_free_hand_target_is_held_by_the_feet_alone(opening, effector, colour)
     check_target(ch, target, opening["mat"], "hyq", opening["players"][1]["q"])
     # and the move to it lands the hand late, once the COM has nearly reached the target
     rec = turn._move(ctx, target.phases, np.asarray(ctx.player["q"]), target.q, effector,
-                     {k: 0.0 for k in turn.TIMING_KEYS})
+                     dict.fromkeys(turn.TIMING_KEYS, 0.0))
     assert rec.ok, rec.reason
     t_touch = rec.record["com_curve"]["switch_times"][0]
     duration = sum(p["duration"] for p in rec.record["com_curve"]["pieces"])

@@ -56,7 +56,7 @@ def mixed_phase(rng, n, max_tilt_deg=45.0):
 
 # --- an independent force formulation: Newton-Euler in newtons, COM as LP variables ----
 
-def newton_euler_rows(phase, mass, acc=np.zeros(3)):
+def newton_euler_rows(phase, mass, acc=np.zeros(3)):  # noqa: B008 - read only, never mutated
     """Rows of  sum f = m (acc - g),  sum p x f - m c x (acc - g) = 0  over x = [lambda, c]."""
     cols_f, cols_m = [], []
     for contact in phase.contacts:
@@ -89,7 +89,7 @@ def highs_extreme_com(phase, direction, z=0.9):
     return (-res.fun, res.x[nf:nf + 2]) if res.status == 0 else (None, res.status)
 
 
-def highs_feasible(phase, com, acc=np.zeros(3), mass=MASS):
+def highs_feasible(phase, com, acc=np.zeros(3), mass=MASS):  # noqa: B008 - read only
     E, b = newton_euler_rows(phase, mass, acc)
     nf = E.shape[1] - 3
     bounds = [(0, None)] * nf + [(float(v), float(v)) for v in com]
@@ -380,7 +380,7 @@ def test_oracle_hpp_centroidal_dynamics_classifies_random_coms_like_us():
     cases = [dict(hpp_case(p), coms=c.tolist()) for p, c in zip(phases, coms)]
     out = hpp_or_skip(cases, ["classify"], MASS)
     compared = 0
-    for region, phase, cs, res in zip(regions, phases, coms, out):
+    for region, _phase, cs, res in zip(regions, phases, coms, out):
         if not res["region_ok"]:
             continue   # cddlib gave up on this one
         dist = boundary_distance(region, cs[:, :2]) if not region.empty else np.ones(len(cs))

@@ -9,8 +9,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner import exhaustive, game
-from planner import mat as matlib
+from planner import exhaustive, game, mat as matlib
 from planner.bench.exhaustive import sampled_draws
 from planner.characters import load_character
 

@@ -14,11 +14,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner import game
-from planner import mat as matlib
+from planner import game, mat as matlib
 from planner.characters import load_character
 from planner.kinematics import effector_contact
-
 
 # ---------------------------------------------------------------------------
 # mat
@@ -60,7 +58,7 @@ def brute_force_stance(offsets, mat, rows, taken=()):
     return best
 
 
-@pytest.mark.parametrize("name, rows, end", [("talos", range(0, 3), -1), ("hyq", range(3, 6), 1)])
+@pytest.mark.parametrize("name, rows, end", [("talos", range(3), -1), ("hyq", range(3, 6), 1)])
 def test_start_stance_is_the_least_displacement_placement_of_the_reference_contacts(name, rows, end):
     ch = load_character(name)
     data = ch.model.createData()

@@ -7,15 +7,14 @@ import pinocchio as pin
 import pytest
 from scipy.optimize import linprog
 
-from planner import build_constraints as bc
-from planner import kinematics
+from planner import build_constraints as bc, kinematics
 from planner.characters import available_characters, load_character
 from planner.contacts import Phase, point_contact, surface_contact
 
 CHARACTERS = available_characters()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def small_build(name, samples=2000, seed=7):
     return bc.build(name, samples=samples, seed=seed, workers=1, keep_configurations=True)
 

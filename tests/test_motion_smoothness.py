@@ -13,11 +13,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from tests.games import played_moves
 from planner.bench.physics import check_move
 from planner.characters import load_character
-from planner.ik import Kinematics, joint_bounds
 from planner.collision import CollisionScene
+from planner.ik import Kinematics, joint_bounds
+from tests.games import played_moves
 
 SPEED_SHARE = 0.9        # of the URDF velocity limits
 JOINT_ACCEL = 40.0       # rad/s^2: 0.8 rad/s from one 50 Hz frame to the next
@@ -27,7 +27,7 @@ TURNS = 8
 TARGET = pytest.mark.xfail(strict=True, reason="not met yet (see the closing note of the physics issue)")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _checked(players, seed):
     recs = played_moves(players, seed, TURNS)
     assert recs, "no move was played"

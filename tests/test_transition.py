@@ -5,8 +5,16 @@ from scipy.spatial import ConvexHull
 
 from planner.contacts import Phase, surface_contact
 from planner.polytopes import Polytope
-from planner.transition import (Cost, TransitionInfeasible, chain_transitions, is_removal,
-                                lateral_axis, qp6, qp13, transition_point)
+from planner.transition import (
+    Cost,
+    TransitionInfeasible,
+    chain_transitions,
+    is_removal,
+    lateral_axis,
+    qp6,
+    qp13,
+    transition_point,
+)
 
 
 def box(lo, hi):
@@ -183,7 +191,7 @@ def test_target_and_tired_costs_pick_the_nearest_feasible_point_to_their_aim():
         assert np.linalg.norm(t.point - target) <= np.min(np.linalg.norm(S - target, axis=1)) + 1e-9
         goal = c_prev + rng.normal(size=3) * 0.3
         tired = qp6(A, a, kin, c_prev, Cost("tired", goal=goal))
-        travel = lambda c: np.sum((c - c_prev) ** 2, axis=-1) + np.sum((c - goal) ** 2, axis=-1)
+        travel = lambda c: np.sum((c - c_prev) ** 2, axis=-1) + np.sum((c - goal) ** 2, axis=-1)  # noqa: B023 - used in this iteration only
         assert travel(tired.point) <= travel(S).min() + 1e-9
 
 

@@ -56,7 +56,7 @@ def _rays(mu: float) -> np.ndarray:
     return r / np.linalg.norm(r, axis=1, keepdims=True)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _foot_sphere(character: str, effector: str):
     """(parent joint, placement in it, radius) of the collision sphere a point foot ends
     in, found once in the collision model; None for other shapes."""

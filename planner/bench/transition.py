@@ -35,6 +35,7 @@ class Player:
 
     def __init__(self, name: str, rng):
         import pinocchio as pin
+
         from planner.characters import load_character
         from planner.kinematics import reference_phase
 
@@ -159,7 +160,7 @@ def _qp6_problem():
             ph = p.phase
             region = support_region(ph.without(ph.effectors[-1]), p.mass)
             return region, p.polytope(ph), p.com, "talos foot lift"
-        except Exception:  # noqa: BLE001 - data files may not be built yet
+        except Exception:  # data files may not be built yet
             pass
     feet = Phase(tuple(surface_contact(n, np.eye(3), [0.0, y, 0.0], 0.1, 0.05, 0.6)
                        for n, y in (("l", 0.1), ("r", -0.1))))
@@ -233,9 +234,9 @@ def _trajectory_figures():
 def _validity_figures():
     if not _characters_ready():
         return
+    from planner.equilibrium import dynamic_margins
     from planner.trajectory import two_pac
     from planner.validation import validate
-    from planner.equilibrium import dynamic_margins
 
     for name in ("talos", "hyq"):
         p = Player(name, np.random.default_rng(2))

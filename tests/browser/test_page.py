@@ -591,7 +591,7 @@ def test_a_refused_move_leaves_the_game_and_a_respun_move_says_why(server, brows
         pytest.skip("no respin of this draw had a solution either")
     why = move["respun_because"]["reason"]
     row = page.inner_text("#moves tr[data-turn='0']")
-    assert f"spun again: " in row and why in row
+    assert "spun again: " in row and why in row
     assert why in page.inner_text("#spin-info")
     page.locator("aside").screenshot(path=str(ARTIFACTS / "browser-respun-move.png"))
     page.close()

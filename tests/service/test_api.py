@@ -163,7 +163,7 @@ def test_unknown_move_is_404_naming_turn(client, game):
 # -- moves: auth and input -----------------------------------------------------------------------
 def test_move_without_token_is_401_and_with_a_wrong_token_403(client, game):
     url = f"/api/games/{game['id']}/moves"
-    r = _error(client.post(url), 401, AUTH)
+    _error(client.post(url), 401, AUTH)
     assert client.post(url).headers.get("www-authenticate") == "Bearer"
     _error(client.post(url, headers=_bearer("not-the-token")), 403, AUTH)
     other = _fresh(client)
@@ -324,8 +324,7 @@ def test_a_planner_failure_is_an_honest_error_and_the_game_is_unchanged(client, 
 def test_dots_say_what_the_player_to_move_may_choose(client, game):
     """GET .../dots: occupied (whose limb), blocked, and per limb why a dot is refused; the
     same verdicts as the planner's own rules (game.occupied_dots, turn.dot_blocked)."""
-    from planner import game as engine
-    from planner import turn
+    from planner import game as engine, turn
 
     r = client.get(f"/api/games/{game['id']}/dots")
     assert r.status_code == 200
@@ -342,7 +341,7 @@ def test_dots_say_what_the_player_to_move_may_choose(client, game):
             assert info["blocked"] == turn.dot_blocked(full, state["to_move"], dot)
     me = state["players"][state["to_move"]]
     assert set(d["reach"]) == set(engine.effectors_of(me["character"]))
-    for limb, reasons in d["reach"].items():
+    for _limb, reasons in d["reach"].items():
         for dot, why in reasons.items():
             if dot in occ or d["dots"][dot]["blocked"]:
                 assert why    # the rules refuse it, whatever the reach

@@ -8,8 +8,8 @@ import time
 
 import numpy as np
 import pinocchio as pin
-import pytest
 import pygltflib
+import pytest
 
 from planner.characters import load_character
 
@@ -104,4 +104,4 @@ def test_export_of_a_missing_move_names_the_field(client, talos_move):
         assert r.status_code == 404 and r.json()["field"] == "turn"
         r = client.get(f"/api/games/{g['id']}/moves/-1/motion.{ext}")
         assert r.status_code == 422 and r.json()["field"] == "turn"
-    assert client.get(f"/api/games/nope/moves/0/motion.glb").status_code == 404
+    assert client.get("/api/games/nope/moves/0/motion.glb").status_code == 404

@@ -46,7 +46,7 @@ def answer(sock: socket.socket, timeout: float = 5.0) -> bytes:
     try:
         while chunk := sock.recv(65536):
             out += chunk
-    except (ConnectionResetError, socket.timeout):
+    except (TimeoutError, ConnectionResetError):
         pass
     return out
 

@@ -7,7 +7,6 @@ import threading
 import time
 
 import psutil
-import pytest
 from fastapi.testclient import TestClient
 
 from server.app import create_app

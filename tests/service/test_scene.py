@@ -8,8 +8,7 @@ import umsgpack
 
 from planner import mat as matlib
 from planner.characters import load_character
-from server import meshcat_wire as wire
-from server import scene
+from server import meshcat_wire as wire, scene
 
 
 def _decoded(blob):

@@ -2,12 +2,11 @@
 from __future__ import annotations
 
 import math
-import sqlite3
 from pathlib import Path
 
 import pytest
 
-from server.store import Store, StaleTurn, decode, encode
+from server.store import StaleTurn, Store, decode, encode
 
 
 def _state(turn=0, status="playing"):

@@ -10,8 +10,7 @@ import umsgpack
 from starlette.websockets import WebSocketDisconnect
 
 from planner.characters import load_character
-from server import meshcat_wire as wire
-from server import scene
+from server import meshcat_wire as wire, scene
 
 
 def _bearer(token):
