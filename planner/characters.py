@@ -75,7 +75,8 @@ class Character:
         try:
             return self.effectors[name]
         except KeyError:
-            raise KeyError(f"{self.name} has no effector {name!r}; it has {', '.join(self.effectors)}") from None
+            raise KeyError(f"{self.name} has no effector {name!r}; "
+                           f"it has {', '.join(self.effectors)}") from None
 
 
 def available_characters() -> list[str]:

@@ -12,7 +12,8 @@ and no collision with the mat, itself or the other player; the caller takes the 
 candidate that works.
 
 Placements: a contact is on a dot when its contact points lie in the dot's disc; the
-planner puts it at the point of the dot nearest the effector's home (see rank_candidates).  Surface contacts lie
+planner puts it at the point of the dot nearest the effector's home (see rank_candidates).
+Surface contacts lie
 flat: feet with the yaw they have in the reference posture relative to the heading, other
 surface effectors (hands) turned toward the dot from the base, with their reference yaw
 offset (so a hand lands as it would reaching straight out); point contacts take
@@ -203,7 +204,8 @@ def rank_candidates(character, placements: dict, heading: float, base_xy, effect
         elif swing_region is None:
             reason = "no contact left to stand on while the effector moves"
         out.append(Candidate(d["id"], pos, yaw, dist, depth, reason))
-    tryable = sorted((c for c in out if c.reason is None), key=lambda c: (round(c.distance, 9), -c.depth, c.dot))
+    tryable = sorted((c for c in out if c.reason is None),
+                     key=lambda c: (round(c.distance, 9), -c.depth, c.dot))
     rest = [c for c in out if c.reason is not None]
     return tryable + rest
 

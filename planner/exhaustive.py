@@ -79,7 +79,8 @@ def _solve_place(ctx, spin) -> ExhaustiveResult:
     current = ctx.phase()
     swing = current.without(e) if e in current.effectors else current
     if not allowed:
-        return ExhaustiveResult(False, None, "rules: every dot of the colour is taken or blocked", tuple(tries))
+        return ExhaustiveResult(False, None, "rules: every dot of the colour is taken or blocked",
+                                tuple(tries))
     if not len(swing):
         return ExhaustiveResult(False, None, "no static COM: no contact left to stand on", tuple(tries))
     q_now = np.asarray(ctx.player["q"], float)
@@ -167,10 +168,12 @@ def _positions(ctx, e, dot):
     centre = np.asarray(dot["position"], float)
     play = cplan.play_radius(ch, e, ctx.mat["dot_radius"])
     home = cplan.home_position(ch, e, ctx.player["q"][:2], ctx.heading)
-    out = [("home", cplan.placement_on_dot(centre, play, home)), ("centre", np.array([centre[0], centre[1], 0.0]))]
+    out = [("home", cplan.placement_on_dot(centre, play, home)),
+           ("centre", np.array([centre[0], centre[1], 0.0]))]
     for k in range(POSITIONS_ON_CIRCLE):
         a = ctx.heading + 2.0 * math.pi * k / POSITIONS_ON_CIRCLE
-        out.append((f"circle{k}", np.array([centre[0] + play * math.cos(a), centre[1] + play * math.sin(a), 0.0])))
+        out.append((f"circle{k}",
+                    np.array([centre[0] + play * math.cos(a), centre[1] + play * math.sin(a), 0.0])))
     kept = []
     for name, p in out:
         if all(np.linalg.norm(p - q) > 5e-3 for _, q in kept):
@@ -257,7 +260,8 @@ def _centroid(phase) -> np.ndarray:
 def _draw_seed(state: dict, spin: dict) -> int:
     """A seed for the perturbations that depends on the draw only (game seed, turn,
     effector, colour or lift): the same draw is searched the same way every time."""
-    key = json.dumps([state.get("seed"), state.get("turn"), spin["effector"], spin.get("colour"), spin["action"]])
+    key = json.dumps([state.get("seed"), state.get("turn"), spin["effector"], spin.get("colour"),
+                      spin["action"]])
     return zlib.crc32(key.encode())
 
 

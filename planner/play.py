@@ -6,7 +6,7 @@ One line per turn (player, spin, dot, outcome, timings, validity) and a summary;
 The game is driven through a `Session` (start, then one turn per call), so that playing
 against the service (`--url`, `server.client.RemoteSession`) is another Session, not
 another loop: both print the same lines.
-"""
+"""  # noqa: E501 - its first line is the CLI help
 from __future__ import annotations
 
 import json
@@ -72,11 +72,13 @@ def parse_options(items: list[str]) -> dict:
 
 def turn_line(record: dict) -> str:
     spin = record["spin"]
-    what = f"{spin['effector']} {spin['colour'] or ''}".strip() if spin["action"] == "place" else f"lift {spin['effector']}"
+    what = (f"{spin['effector']} {spin['colour'] or ''}".strip() if spin["action"] == "place"
+            else f"lift {spin['effector']}")
     if spin.get("explicit"):
         what += " (chosen)"
     t = record.get("timings_ms", {})
-    times = " ".join(f"{k} {t[k]:.0f}" for k in ("planning", "transition", "ik", "validation", "total") if k in t)
+    times = " ".join(f"{k} {t[k]:.0f}" for k in ("planning", "transition", "ik", "validation", "total")
+                     if k in t)
     v = record.get("validation") or {}
     if record["outcome"] == "fell":
         validity = "no move"
@@ -86,7 +88,8 @@ def turn_line(record: dict) -> str:
                     f"clear {100 * v.get('min_distance_other', float('nan')):.1f}cm"
                     + (" COLLISION" if v.get("collisions") else ""))
     respins = len(record.get("attempts", [])) - 1
-    extra = f" after {respins} respin{'s' * (respins != 1)}" if respins > 0 and record["outcome"] != "fell" else ""
+    extra = (f" after {respins} respin{'s' * (respins != 1)}" if respins > 0 and record["outcome"] != "fell"
+             else "")
     return (f"turn {record['turn']:3d}  player {record['player']} {record['character']:<8s} "
             f"{what:<22s} -> {record['dot'] or '-':<9s} {record['outcome']}{extra}  [{times} ms]  {validity}"
             + (f"  respun: {record['respun_because']['text']}" if record.get("respun_because") else ""))

@@ -169,7 +169,8 @@ def windows(phases) -> list[tuple[int, int]]:
     followed by a creation (two attractors), two phases otherwise (one attractor)."""
     out, j, n = [], 0, len(phases)
     while j < n - 1:
-        if j + 2 < n and is_removal(phases[j], phases[j + 1]) and not is_removal(phases[j + 1], phases[j + 2]):
+        if (j + 2 < n and is_removal(phases[j], phases[j + 1])
+                and not is_removal(phases[j + 1], phases[j + 2])):
             out.append((j, j + 2))
             j += 2
         else:

@@ -170,7 +170,8 @@ def _phase_of_frames(keys, phases) -> np.ndarray:
         if key != frozenset(phases[j].effectors):
             nxt = next((i for i in range(j + 1, len(phases)) if frozenset(phases[i].effectors) == key), None)
             if nxt is None:
-                raise ValueError(f"frame {k}: no later phase of the move has exactly the contacts {sorted(key)}")
+                raise ValueError(f"frame {k}: no later phase of the move has exactly the contacts "
+                                 f"{sorted(key)}")
             j = nxt
         out[k] = j
     return out

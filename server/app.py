@@ -528,7 +528,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
 
     @app.get("/api/games/{game_id}/moves/{turn}/motion", tags=["moves"])
     async def get_motion(game_id: GameId, turn: Turn):
-        """The frames of a move: {rate, times, curve_times (the COM curve's time each frame was made for), q (one configuration per frame), com}."""
+        """The frames of a move: {rate, times, curve_times (the COM curve's time each frame was made for), q (one configuration per frame), com}."""  # noqa: E501 - /docs text
         s = svc()
         s.game_row(game_id)
         exists, blob = s.store.get_motion_blob(game_id, turn)

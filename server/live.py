@@ -39,7 +39,8 @@ async def serve_viewer(s, websocket: WebSocket, game_id: str) -> None:
         await websocket.send_text(json.dumps({"type": "error", "message": str(exc)}))
         await websocket.close(code=1011, reason="the scene could not be built")
         return
-    viewer = channel.join(websocket, s.limits.ws_send_buffer)   # no await since the scene: the channel is still there
+    # no await since the scene: the channel is still there
+    viewer = channel.join(websocket, s.limits.ws_send_buffer)
     try:
         await _read(s, websocket, channel, viewer, game_id)
     except (WebSocketDisconnect, RuntimeError):

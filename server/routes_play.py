@@ -1,5 +1,6 @@
 """Routes the browser page needs beyond the game API: the dots the player to move may choose,
-a move's packed view for the page's timeline, the favicon and the API docs served with local Swagger UI assets (no CDN).
+a move's packed view for the page's timeline, the favicon and the API docs served with local
+Swagger UI assets (no CDN).
 
 `register(app, svc)` adds them; `svc()` returns the running server.app.Service. Kept out of
 server/app.py so that module only wires things together.

@@ -174,8 +174,9 @@ def _characters():
                     "description": ch.config.get("description", ""),
                     "mass": ch.mass, "effectors": game.effectors_of(name),
                     # the joint carrying each limb's end: its node in the viewer's scene tree
-                    "effector_joints": {e: ch.model.names[ch.model.frames[ch.effector(e).frame_id].parentJoint]
-                                        for e in ch.effector_names},
+                    "effector_joints": {
+                        e: ch.model.names[ch.model.frames[ch.effector(e).frame_id].parentJoint]
+                        for e in ch.effector_names},
                     "reference_contacts": list(ch.reference_contacts)})
     return {"characters": out, "options": game.default_options(), "option_docs": game.option_docs(),
             "styles": dict(game.STYLES)}

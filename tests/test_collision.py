@@ -105,7 +105,8 @@ def test_segment_distances_match_dense_sampling():
         diff = np.linalg.norm(A[:, None] - B[None], axis=2).min()
         assert got[i] <= diff + 1e-9
         # sampling every 1/200 of each segment misses the true closest points by at most that
-        assert got[i] >= diff - (np.linalg.norm(P[1][i] - P[0][i]) + np.linalg.norm(P[3][i] - P[2][i])) / 200 - 1e-9
+        assert got[i] >= (diff - (np.linalg.norm(P[1][i] - P[0][i]) + np.linalg.norm(P[3][i] - P[2][i])) / 200
+                          - 1e-9)
 
 
 @pytest.mark.parametrize("name", ["talos", "hyq"])

@@ -164,7 +164,8 @@ def independent_collisions(ch, q, contact_effectors, mat, other_name, other_q):
         gm.addGeometryObject(go)
     n_own = len(ch.collision_model.geometryObjects)
     hx, hy, th = collision_extents(mat)
-    mat_id = gm.addGeometryObject(pin.GeometryObject("mat", 0, 0, pin.SE3(np.eye(3), np.array([0, 0, -th / 2])),
+    mat_id = gm.addGeometryObject(pin.GeometryObject("mat", 0, 0,
+                                                     pin.SE3(np.eye(3), np.array([0, 0, -th / 2])),
                                                      coal.Box(2 * hx, 2 * hy, th)))
     och = load_character(other_name)
     od = och.model.createData()
@@ -230,7 +231,8 @@ def opening():
 @pytest.mark.parametrize("me, effector, colour", [
     (0, "left_foot", "blue"), (0, "right_foot", "red"), (0, "right_hand", "green"),
     (0, "left_hand", "red"), (1, "lf_foot", "blue"), (1, "rh_foot", "green"), (1, "lh_foot", "red")])
-def test_every_accepted_target_posture_is_static_within_limits_and_collision_free(opening, me, effector, colour):
+def test_every_accepted_target_posture_is_static_within_limits_and_collision_free(opening, me, effector,
+                                                                                  colour):
     from planner import turn
 
     ctx = turn.TurnContext.build(opening, me)
@@ -264,7 +266,8 @@ def test_a_dot_the_other_player_stands_over_is_never_chosen(opening):
         for go in och.collision_model.geometryObjects:
             gm.addGeometryObject(go)
         k = gm.addGeometryObject(pin.GeometryObject(
-            "column", 0, 0, pin.SE3(np.eye(3), np.array(d["position"]) + [0, 0, 1.0]), coal.Cylinder(0.13, 2.0)))
+            "column", 0, 0, pin.SE3(np.eye(3), np.array(d["position"]) + [0, 0, 1.0]),
+            coal.Cylinder(0.13, 2.0)))
         for i in range(k):
             gm.addCollisionPair(pin.CollisionPair(i, k))
         if pin.computeCollisions(och.model, och.model.createData(), gm, pin.GeometryData(gm), q, False):

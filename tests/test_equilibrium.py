@@ -44,7 +44,8 @@ def mixed_phase(rng, n, max_tilt_deg=45.0):
     cs = []
     for i in range(n):
         axis = np.r_[rng.normal(size=2), 0.0]
-        R = tilt(axis / np.linalg.norm(axis), np.deg2rad(rng.uniform(0, max_tilt_deg))) @ yaw(rng.uniform(0, 2 * np.pi))
+        R = (tilt(axis / np.linalg.norm(axis), np.deg2rad(rng.uniform(0, max_tilt_deg)))
+             @ yaw(rng.uniform(0, 2 * np.pi)))
         pos = rng.uniform([-0.5, -0.5, 0.0], [0.5, 0.5, 0.5])
         mu = rng.uniform(0.5, 1.0)
         if rng.random() < 0.3:

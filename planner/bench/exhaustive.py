@@ -20,7 +20,8 @@ Figures:
 
 SAMPLED_TURNS = 10 (123 draws, 63 of them searched) took 31 minutes on a 2-core machine
 running the slow tests beside it (22 minutes for 119 draws on an earlier commit, with one
-other process): about 15-20 minutes idle.  Most of it goes to Talos draws whose postures exist but whose motions all
+other process): about 15-20 minutes idle.  Most of it goes to Talos draws whose postures exist
+but whose motions all
 fail, each motion tried with every remedy (up to 3 minutes for one draw); seeds 0, 4 and
 5 take under a minute each, seed 3 ten.  Not run by default: `twister bench exhaustive`.
 """

@@ -55,7 +55,8 @@ def _step(name, effector, offset, mat, reference_phase, speed=1.0):
     ch = load_character(name)
     p1 = reference_phase(ch)
     c = p1.contact(effector)
-    moved = Contact(effector, c.rotation, c.translation + np.asarray(offset, float), c.local_points, c.friction)
+    moved = Contact(effector, c.rotation, c.translation + np.asarray(offset, float), c.local_points,
+                    c.friction)
     phases = [p1, p1.without(effector), p1.with_contact(moved)]
     K = [phase_polytope(name, p) for p in phases]
     c0 = pin.centerOfMass(ch.model, ch.model.createData(), ch.q_ref).copy()

@@ -174,7 +174,8 @@ def check_move(record: dict, character: str) -> FrameCheck:
     dt = np.diff(times)[:, None]
     v = dq / dt
     vmax = np.asarray(model.velocityLimit, float)
-    joints = slice(6, model.nv) if model.joints[1].shortname() == "JointModelFreeFlyer" else slice(0, model.nv)
+    joints = (slice(6, model.nv) if model.joints[1].shortname() == "JointModelFreeFlyer"
+              else slice(0, model.nv))
     vj = v[:, joints]
     lim = vmax[joints]
     ratio = float(np.max(np.abs(vj) / lim)) if vj.size else 0.0
@@ -194,7 +195,8 @@ def summarise(checks: list[FrameCheck]) -> dict:
         "frames_valid": 100.0 * float(valid.mean()) if valid.size else float("nan"),
         "swing_frames": int(swing.sum()),
         "swing_frames_valid": 100.0 * float(valid[swing].mean()) if swing.any() else float("nan"),
-        "moves_fully_valid": 100.0 * float(np.mean([c.valid.all() for c in checks])) if checks else float("nan"),
+        "moves_fully_valid": (100.0 * float(np.mean([c.valid.all() for c in checks])) if checks
+                              else float("nan")),
         "max_residual": float(max((c.residual.max() for c in checks), default=0.0)),
         "max_penetration_mm": 1000.0 * float(max((c.penetration.max() for c in checks), default=0.0)),
         "max_joint_speed_ratio": float(max((c.joint_speed_ratio for c in checks), default=0.0)),

@@ -204,7 +204,8 @@ def _qp13_figures():
         us = 1e6 * median_time(solve, 200)
         yield figure(f"transition.qp13.{n}", round(us, 1), "us", baseline="paper",
                      baseline_value=PAPER_QP13_US, target="<= 300",
-                     problem=f"{n} surface contacts, {3 + 16 * n + 1} variables, constraints built in the loop")
+                     problem=f"{n} surface contacts, {3 + 16 * n + 1} variables, "
+                             "constraints built in the loop")
 
 
 def _trajectory_figures():

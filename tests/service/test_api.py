@@ -369,7 +369,8 @@ def test_player_tokens_play_their_own_side_only_and_the_game_token_both(client):
     assert r.status_code == 403
     # another game's player token does not play this one
     other = client.post("/api/games", json={"seed": 2}).json()
-    assert client.post(moves, headers={"Authorization": f"Bearer {other['player_tokens'][0]}"}).status_code == 403
+    other_token = other["player_tokens"][0]
+    assert client.post(moves, headers={"Authorization": f"Bearer {other_token}"}).status_code == 403
     assert client.post(moves, headers={"Authorization": f"Bearer {t0}"}).status_code == 200
     assert client.post(moves, headers={"Authorization": f"Bearer {t0}"}).status_code == 403
     # the game's token still plays either side (player 1 now)

@@ -54,7 +54,8 @@ def test_glb_holds_both_players_and_animates_every_link_at_the_frame_times(clien
     R = pin.Quaternion(rw, rx, ry, rz).toRotationMatrix()
     assert np.allclose(R @ [0, 0, 1], [0, 1, 0], atol=1e-9)
     # both characters' meshes are nodes
-    assert any(n.startswith("player0_talos") for n in names) and any(n.startswith("player1_hyq") for n in names)
+    assert any(n.startswith("player0_talos") for n in names)
+    assert any(n.startswith("player1_hyq") for n in names)
     meshes = [n for n in doc.nodes if n.mesh is not None]
     assert len(meshes) >= len(talos.visual_model.geometryObjects) + len(hyq.visual_model.geometryObjects) - 2
     # one animation: translation and rotation of every link of Talos that carries geometry
