@@ -131,12 +131,13 @@ def _sample_chunk(character: Character, space: SamplingSpace, seed: int, chunk: 
         if keep_configurations:
             kept_q.append(q)
     n_eff = len(character.effectors)
-    coms = np.array(coms).reshape(-1, n_eff, 3)
-    kept_q = np.array(kept_q).reshape(-1, model.nq) if keep_configurations else None
+    coms = np.array(coms).reshape(-1, n_eff, 3)  # type: ignore[assignment]  # the list becomes its array
+    # the list becomes its array
+    kept_q = np.array(kept_q).reshape(-1, model.nq) if keep_configurations else None  # type: ignore[assignment]
     return chunk, n, coms, kept_q
 
 
-_WORKER = {}
+_WORKER: dict = {}
 
 
 def _worker_init(name: str):
@@ -243,7 +244,7 @@ def merge_facets(A: np.ndarray, b: np.ndarray, tol: float = 1e-9):
     (normal and offset) collapse onto one; the larger offset is kept so nothing is cut off.
     """
     order = np.lexsort((b, A[:, 2], A[:, 1], A[:, 0]))
-    keep_A, keep_b = [], []
+    keep_A, keep_b = [], []  # type: ignore[var-annotated]
     for i in order:
         for k in range(len(keep_A) - 1, max(-1, len(keep_A) - 8), -1):
             if np.all(np.abs(keep_A[k] - A[i]) <= tol) and abs(keep_b[k] - b[i]) <= tol:
@@ -359,7 +360,7 @@ def build(name: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT_SEED, w
     space = sampling_space(character)
     s = sample(name, samples, seed, workers, keep_configurations, progress)
     t0 = time.perf_counter()
-    arrays = {}
+    arrays: dict = {}
     per_effector = {}
     for k, (ename, spec) in enumerate(character.effectors.items()):
         hull = convex_hull(s.com[:, k])

@@ -199,8 +199,12 @@ def _fixed_set(items) -> _Fixed:
     names, geoms, places, los, his, sup = [], [], [], [], [], []
     for name, geom, placement, support in items:
         lo, hi = _world_aabb(geom, placement)
-        names.append(name), geoms.append(geom), places.append(placement)
-        los.append(lo), his.append(hi), sup.append(bool(support))
+        names.append(name)
+        geoms.append(geom)
+        places.append(placement)
+        los.append(lo)
+        his.append(hi)
+        sup.append(bool(support))
     k = len(names)
     return _Fixed(tuple(names), tuple(geoms), tuple(places),
                   np.array(los).reshape(k, 3), np.array(his).reshape(k, 3), np.array(sup, bool))
@@ -256,8 +260,11 @@ class CharacterBodies:
     pair_ids: np.ndarray           # (P,) their indices in the collision model's pairs
     driven: frozenset[int]
     points: tuple                  # per body: its vertices (k, 3) if it has flat faces, else None
-    cap_h: np.ndarray = None       # (n, 4, 3) capsule ends and centre, homogeneous columns
-    rho: np.ndarray = None         # (n,) bounding-sphere radii about the capsule centres
+    # cap_h and rho: always given by character_bodies below; None only as the dataclass default
+    # (n, 4, 3) capsule ends and centre, homogeneous columns
+    cap_h: np.ndarray = None  # type: ignore[assignment]
+    # (n,) bounding-sphere radii about the capsule centres
+    rho: np.ndarray = None    # type: ignore[assignment]
 
     def poses(self, data: pin.Data) -> np.ndarray:
         """World placements (n, 4, 4) of the bodies from the joint placements in data."""
@@ -486,7 +493,7 @@ class CollisionScene:
         closest: dict[str, Proximity | None] = dict.fromkeys(KINDS)
 
         if not coherent:
-            moved = None
+            moved = None  # type: ignore[assignment]  # None: not computed on this call
 
         def consider(kind, lower, candidates, evaluate, bound, pair_margin):
             # Pairs whose lower bound is under their margin are evaluated (in increasing

@@ -118,7 +118,7 @@ def intersection_depth(region, polytope: Polytope, cap: float = 0.5) -> tuple[fl
     r = solve_lp(np.array([0.0, 0.0, 0.0, -1.0]), C=C, u=b, lb=lb, ub=ub)
     if not r.ok:
         return -math.inf, None
-    return float(r.x[3]), r.x[:3].copy()
+    return float(r.x[3]), r.x[:3].copy()  # type: ignore[index]  # r.ok: x is set
 
 
 # A contact is on a dot when all its contact points lie in the disc; point feet have a
@@ -225,7 +225,7 @@ def static_com_target(phase: Phase, polytope: Polytope, mass: float, near) -> np
     for m in COM_MARGINS:
         r = solve_qp(2.0 * np.eye(3), -2.0 * near, C=A, u=b - m * norms)
         if r.ok:
-            return r.x.copy()
+            return r.x.copy()  # type: ignore[union-attr]  # r.ok: x is set
     return None
 
 
@@ -254,7 +254,7 @@ def com_region(phase: Phase, polytope: Polytope, mass: float, depth: float | Non
         if extra.empty:
             return None
         RA, Ra = np.vstack([RA, extra.A]), np.concatenate([Ra, extra.a])
-        region = Polytope(RA, Ra)
+        region = Polytope(RA, Ra)  # type: ignore[assignment]  # intersection_depth takes either
         depth = None
     if depth is None:
         depth, _ = intersection_depth(region, polytope)

@@ -181,7 +181,7 @@ def _primal_margin(data: _PhaseData, w: np.ndarray) -> float:
                  max_iter=10000)
     if not r.ok:
         return -math.inf
-    b0 = float(r.x[-1])
+    b0 = float(r.x[-1])  # type: ignore[index]  # r.ok: x is set
     return math.inf if b0 >= _MARGIN_CAP * (1 - 1e-9) else b0
 
 

@@ -127,7 +127,8 @@ def effector_contact(character: Character, effector: str, data: pin.Data) -> Con
     M = data.oMf[spec.frame_id]
     if spec.is_surface:
         return surface_contact(spec.name, M.rotation.copy(), M.translation.copy(),
-                               spec.half_size[0], spec.half_size[1], spec.friction)
+                               # a surface effector has a half size
+                               spec.half_size[0], spec.half_size[1], spec.friction)  # type: ignore[index]
     R = heading_rotation(heading_of(data.oMi[1].rotation))
     return point_contact(spec.name, R, spec.contact_points(M, R[:, 2])[0], spec.friction)
 

@@ -148,7 +148,8 @@ def spread_corrections(D: np.ndarray, corrected: np.ndarray, reach: int) -> np.n
     best = np.zeros(n)
     norms = np.linalg.norm(D, axis=1)
     for j in np.flatnonzero(corrected):
-        for k in range(max(0, j - reach), min(n, j + reach + 1)):
+        # reach is an int; numpy's max/min stubs lose it
+        for k in range(max(0, j - reach), min(n, j + reach + 1)):  # type: ignore[call-overload]
             w = 1.0 - abs(k - j) / (reach + 1.0)
             if corrected[k] or w * norms[j] <= best[k]:
                 continue

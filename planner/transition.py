@@ -140,8 +140,9 @@ def _solve(terms, extra: int, C, u, E, b, w, backend, c_prev, cost: Cost, lb=Non
         elif cost.kind == "groovy":
             left = lateral_axis(cost.heading)
             # keep the larger swing; on a tie the smaller slack
-            sw = abs(left @ (r.x[:3] - c_prev)) - w * r.x[n - 1]
-            sb = abs(left @ (best.x[:3] - c_prev)) - w * best.x[n - 1]
+            sw = abs(left @ (r.x[:3] - c_prev)) - w * r.x[n - 1]  # type: ignore[index]  # r.ok: x is set
+            # r.ok: x is set
+            sb = abs(left @ (best.x[:3] - c_prev)) - w * best.x[n - 1]  # type: ignore[index]
             if sw > sb:
                 best = r
     return best
@@ -225,7 +226,7 @@ def deepest_depth(region, kinematic: Polytope, cap: float = 1.0, backend: str | 
     lb = np.array([-INF, -INF, -INF, -cap])
     ub = np.array([INF, INF, INF, cap])
     r = solve_lp(np.array([0.0, 0.0, 0.0, -1.0]), C=C, u=u, lb=lb, ub=ub, backend=backend)
-    return float(r.x[3]) if r.ok else -np.inf
+    return float(r.x[3]) if r.ok else -np.inf  # type: ignore[index]  # r.ok: x is set
 
 
 def deep_transition(region, kinematic: Polytope, c_prev, com_margin: float,

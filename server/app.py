@@ -119,7 +119,8 @@ class MoveRequest(BaseModel):
                                    "colour, as for a spin) instead of answering 422 infeasible; "
                                    "the move record's respun_because then says why. Not with a "
                                    "dot or a lift")
-    style: Literal[tuple(game.STYLES)] | None = Field(
+    # the styles are read from game.STYLES at run time; pydantic takes it
+    style: Literal[tuple(game.STYLES)] | None = Field(  # type: ignore[valid-type]
         default=None, description="the move's style, the transition points' cost of the paper "
                                   "(section 7.3): " + "; ".join(f"{k}: {v}" for k, v in
                                                                game.STYLES.items()) +
@@ -398,11 +399,12 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         return {"games": svc().store.list_games(limit, offset)}
 
     @app.post("/api/games", status_code=201, tags=["games"])
-    async def create_game(body: Annotated[NewGame | None, Body()] = None):
+    # NewGame is built by create_model from the game options
+    async def create_game(body: Annotated[NewGame | None, Body()] = None):  # type: ignore[valid-type]
         """Create a game. Returns its id, the secret token that plays it (both sides), one
         token per player (`player_tokens`, each playing its own side only), and its state."""
         s = svc()
-        data = body.model_dump() if body is not None else {}
+        data: dict = body.model_dump() if body is not None else {}
         players = data.pop("players", ["talos", "hyq"])
         seed = data.pop("seed", 0)
         options = {k: v for k, v in data.items() if v is not None}

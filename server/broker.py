@@ -26,6 +26,10 @@ import os
 import socket
 import threading
 import time
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from server.pubsub import Publisher
 
 QUEUE = "twister.turns"
 REPLY = "twister:reply:"
@@ -57,7 +61,7 @@ class _WorkerContext:
     db: str | None = None
     broker: str | None = None
     store = None
-    publisher = None
+    publisher: Publisher = None  # type: ignore[assignment]  # set by init_worker_process, before any task
 
 
 CTX = _WorkerContext()
@@ -70,8 +74,10 @@ def init_worker_process() -> None:
     from server.pubsub import Publisher
     from server.store import open_store
 
-    CTX.store = open_store(CTX.db)
-    CTX.publisher = Publisher(CTX.broker)
+    # set from the command line before the workers fork
+    CTX.store = open_store(CTX.db)  # type: ignore[arg-type]
+    # set from the command line before the workers fork
+    CTX.publisher = Publisher(CTX.broker)  # type: ignore[arg-type]
     for name in ("talos", "hyq"):
         load_character(name)
     threading.Thread(target=_heartbeat, name="twister-heartbeat", daemon=True).start()

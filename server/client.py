@@ -122,8 +122,9 @@ class RemoteSession:
         if self.game_id is None:
             raise RuntimeError("start() the session first")
         # `turn` makes a retried request harmless: the server answers 409 instead of playing twice
-        record = self.client.play(self.game_id, self.token, effector, dot, action,
-                                  turn=self.state["turn"], respin=respin)
+        # (the ignores: game_id, token and state are set by start())
+        record = self.client.play(self.game_id, self.token, effector, dot, action,  # type: ignore[arg-type]
+                                  turn=self.state["turn"], respin=respin)  # type: ignore[index]
         if self.with_motion:
             record = _with_motion(record, self.client.motion(self.game_id, record["turn"]))
         self.state = self.client.game(self.game_id)["state"]

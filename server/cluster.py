@@ -11,10 +11,14 @@ import logging
 import secrets
 import sqlite3
 import time
+from typing import TYPE_CHECKING, TypeGuard
 
 from server import pubsub
 from server.metrics import METRICS
 from server.workers import InputError, MoveInfeasible, PlannerError, WorkerLost
+
+if TYPE_CHECKING:
+    from server.app import ApiError  # app imports this module: a runtime import would be a cycle
 
 log = logging.getLogger("twister.cluster")
 LEASE_MARGIN = 5.0   # a lease outlives the turn timeout by this much, when its replica died
@@ -145,7 +149,8 @@ class Cluster:
                "effector": req.effector, "dot": req.dot, "action": req.action,
                "respin": req.respin, "style": req.style or "nearest"}
         try:
-            out = await self.remote.run(job, self.s.turn_timeout)
+            # only called when self.remote is set
+            out = await self.remote.run(job, self.s.turn_timeout)  # type: ignore[union-attr]
         except Exception as exc:   # Redis unreachable, before or after the task was sent
             return await self._settle(game_id, state["turn"], token, _api(
                 503, "broker_error", f"the turn queue failed: {exc}; the game is unchanged, "
@@ -162,7 +167,7 @@ class Cluster:
         """No outcome came: revoke the task and release the lease, so that it can no longer be
         recorded, and answer `error`; unless it was recorded meanwhile: then it is the answer."""
         try:
-            await self.remote.revoke(token)
+            await self.remote.revoke(token)  # type: ignore[union-attr]  # only called when self.remote is set
         except Exception as exc:
             log.warning("could not revoke turn %s: %s", token, exc)
         if await self._release(game_id, token):
@@ -234,7 +239,7 @@ def _api(*args, **kwargs):
     return ApiError(*args, **kwargs)
 
 
-def _is_api(exc) -> bool:
+def _is_api(exc) -> TypeGuard[ApiError]:
     from server.app import ApiError
 
     return isinstance(exc, ApiError)

@@ -85,7 +85,7 @@ def protocols(limits):
         def connection_made(self, transport) -> None:
             super().connection_made(transport)
             self._client_key = self.client[0] if self.client else "?"
-            self._header_timer = None
+            self._header_timer: asyncio.TimerHandle | None = None
             if registry.total() >= limits.limit_concurrency:
                 self.logger.warning("refused a connection: %d open (--limit-concurrency)",
                                     limits.limit_concurrency)
@@ -134,7 +134,7 @@ def protocols(limits):
 
         def _disarm(self) -> None:
             if getattr(self, "_header_timer", None) is not None:
-                self._header_timer.cancel()
+                self._header_timer.cancel()  # type: ignore[union-attr]  # the getattr above checked it
                 self._header_timer = None
 
         def _late(self) -> None:

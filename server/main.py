@@ -82,6 +82,7 @@ def main(args) -> int:
 
     http, ws, _registry = protocols(chosen)
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level,
-                ws_max_size=1 << 20, http=http, ws=ws, timeout_keep_alive=chosen.keep_alive,
+                # uvicorn takes seconds as a float too; its annotation says int
+                ws_max_size=1 << 20, http=http, ws=ws, timeout_keep_alive=chosen.keep_alive,  # type: ignore[arg-type]
                 ws_ping_interval=chosen.ws_ping, ws_ping_timeout=chosen.ws_ping)
     return 0

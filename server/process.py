@@ -51,8 +51,8 @@ class LiveServer:
 
     def kill9(self) -> None:
         """SIGKILL the whole process group (server and its workers), as a crash would."""
-        os.killpg(self.proc.pid, signal.SIGKILL)
-        self.proc.wait(10)
+        os.killpg(self.proc.pid, signal.SIGKILL)  # type: ignore[union-attr]  # started by start()
+        self.proc.wait(10)  # type: ignore[union-attr]  # started by start()
 
     def stop(self) -> None:
         if self.proc and self.proc.poll() is None:
@@ -93,7 +93,8 @@ class LiveWorker:
         """The pids of its pool processes (those computing turns)."""
         import psutil
 
-        return [p.pid for p in psutil.Process(self.proc.pid).children()]
+        # started by start()
+        return [p.pid for p in psutil.Process(self.proc.pid).children()]  # type: ignore[union-attr]
 
     def stop(self) -> None:
         if self.proc and self.proc.poll() is None:

@@ -19,6 +19,11 @@ import asyncio
 import contextlib
 import json
 import logging
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from redis.asyncio.client import PubSub
 
 log = logging.getLogger("twister.pubsub")
 
@@ -29,7 +34,7 @@ def channel_name(game_id: str) -> str:
     return PREFIX + game_id
 
 
-def pack(header: dict, parts: list[bytes] = ()) -> bytes:
+def pack(header: dict, parts: Sequence[bytes] = ()) -> bytes:
     header = dict(header, parts=[len(p) for p in parts])
     return json.dumps(header, separators=(",", ":"), allow_nan=False).encode() + b"\n" + \
         b"".join(parts)
@@ -131,7 +136,7 @@ class Bus:
         self.on_view = on_view          # (game_id, view) -> None: keep a published view
         self.metrics = metrics
         self.subscribed: set[str] = set()
-        self._pubsub = None
+        self._pubsub: PubSub | None = None
         self._task: asyncio.Task | None = None
         self.connected = False
         self.received = 0

@@ -200,7 +200,7 @@ def phases_from_record(record: dict):
     return phases
 
 
-def com_curve_points(com_curve: dict, samples_per_piece: int = 40) -> np.ndarray:
+def com_curve_points(com_curve: dict | None, samples_per_piece: int = 40) -> np.ndarray:
     from planner.bezier import Bezier
 
     pts = []

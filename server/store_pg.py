@@ -92,7 +92,7 @@ class PgStore:
         self.path = url   # what messages name
         self._timeout = connect_timeout
         self._lock = threading.Lock()
-        self._conn = None
+        self._conn: psycopg.Connection | None = None
         try:
             self._connect()
             migrate(self._conn)

@@ -254,7 +254,7 @@ class Channel:
                     v.put("frame", frame, token)
                 if only is None:
                     self.poses[player] = frame
-                    self.playing["frame"] = k + 1
+                    self.playing["frame"] = k + 1  # type: ignore[index]  # set while a move plays
                 produced = time.perf_counter() - t_start
                 await asyncio.sleep(max(0.0, t0 + (k + 1) / rate - loop.time()))
                 STATS.add(produced + token[0])   # token: the sends of this frame, by now done

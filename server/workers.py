@@ -221,7 +221,7 @@ class _Worker:
 
     @property
     def pid(self) -> int:
-        return self.process.pid
+        return self.process.pid  # type: ignore[return-value]  # started in __init__: it has a pid
 
     def alive(self) -> bool:
         return self.process.is_alive()

@@ -31,6 +31,7 @@ import copy
 import re
 import time
 from collections import Counter
+from typing import Any
 
 from planner import exhaustive, game
 from planner.bench import figure
@@ -95,7 +96,8 @@ def figures(judged: list, seconds: float, turns: int = SAMPLED_TURNS):
     solvable = [d for d in judged if d["solvable"]]
     solved = [d for d in solvable if d["game_solved"]]
     searched = sum(d["exhaustive"] is not None for d in judged)
-    sample = {"draws": n, "searched": searched, "turns_per_game": turns, "seconds": round(seconds, 1)}
+    sample: dict[str, Any] = {"draws": n, "searched": searched, "turns_per_game": turns,
+                              "seconds": round(seconds, 1)}
     yield figure("spins.solvable", round(100.0 * len(solvable) / n, 1) if n else float("nan"), "%",
                  target="report", solvable=len(solvable), **sample)
     yield figure("spins.solved_of_solvable",

@@ -51,7 +51,7 @@ def play_games(players=("talos", "hyq"), budget_s: float = BUDGET_S, max_games: 
                max_turns: int = MAX_TURNS, options: dict | None = None):
     t_start = time.perf_counter()
     turn_ms, draws, valid, lengths, censored = [], 0, 0, [], 0
-    checks, depths, winners = {}, [], []
+    checks, depths, winners = {}, [], []  # type: ignore[var-annotated]
     for seed in range(max_games):
         if time.perf_counter() - t_start > budget_s:
             break

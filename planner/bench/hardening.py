@@ -31,6 +31,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 from planner.bench import figure
 
@@ -116,7 +117,7 @@ def _idle_games_rss(srv, games: int = GAMES, clients: int = 2):
 
     ws = srv.url.replace("http", "ws")
     _settle(srv, 1.0)
-    fresh = _rss(srv)             # warm: until the workers' imports are done (RSS steady 1 s)
+    fresh: Any = _rss(srv)        # warm: until the workers' imports are done (RSS steady 1 s)
     for _ in range(30):
         time.sleep(1.0)
         now = _rss(srv)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import re
 import time
+from typing import Any
 
 import numpy as np
 
@@ -182,7 +183,7 @@ def _random_problem(rng, n_contacts, mat, reference_phase):
     return phases, start, goal
 
 
-def _attempt(problem, kinematic: bool, mat) -> tuple[bool, str]:
+def _attempt(problem, kinematic: bool, mat) -> tuple[bool, str, np.ndarray | None]:
     from planner import trajectory
     from planner.characters import load_character
     from planner.kinematics import phase_polytope
@@ -218,7 +219,7 @@ def table5(mat=None, reference_phase=None, budget: float | None = TABLE5_BUDGET,
     if mat is None:
         _, mat, reference_phase = _setup()
     rng = np.random.default_rng(seed)
-    counts = {n: {"problems": 0, "with": 0, "without": 0, "draws": 0, "changed": 0,
+    counts: dict[int, dict[str, Any]] = {n: {"problems": 0, "with": 0, "without": 0, "draws": 0, "changed": 0,
                   "reasons": {"with": {}, "without": {}}} for n in (2, 3, 4)}
     t0 = time.perf_counter()
 
@@ -237,7 +238,7 @@ def table5(mat=None, reference_phase=None, budget: float | None = TABLE5_BUDGET,
             if problem is None:
                 continue
             c["problems"] += 1
-            points = {}
+            points: dict = {}
             for mode, kin in (("with", True), ("without", False)):
                 ok, why, points[mode] = _attempt(problem, kin, mat)
                 c[mode] += ok

@@ -173,7 +173,7 @@ def _pick(xs: list[float], q: float):
 
 def _overhead(c: _Cluster):
     url = c.urls[0]
-    over, compute, cpu, walls, plays, parts = [], [], [], [], [], []
+    over, compute, cpu, walls, plays, parts = [], [], [], [], [], []  # type: ignore[var-annotated]
     seed = 500
     g = _new_game(url, seed)
     while len(over) < OVERHEAD_TURNS:
