@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from planner import contact_planner as cplan, mat as matlib
+from planner import contact_planner as cplan
+from planner import mat as matlib
 from planner.characters import load_character
 from planner.kinematics import heading_of, phase_polytope
 
