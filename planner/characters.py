@@ -75,7 +75,8 @@ class Character:
         try:
             return self.effectors[name]
         except KeyError:
-            raise KeyError(f"{self.name} has no effector {name!r}; it has {', '.join(self.effectors)}") from None
+            raise KeyError(f"{self.name} has no effector {name!r}; "
+                           f"it has {', '.join(self.effectors)}") from None
 
 
 def available_characters() -> list[str]:
@@ -89,7 +90,7 @@ def character_file(name: str) -> Path:
     return path
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def load_character(name: str) -> Character:
     path = character_file(name)
     with open(path, "rb") as fh:

@@ -199,8 +199,12 @@ def _fixed_set(items) -> _Fixed:
     names, geoms, places, los, his, sup = [], [], [], [], [], []
     for name, geom, placement, support in items:
         lo, hi = _world_aabb(geom, placement)
-        names.append(name), geoms.append(geom), places.append(placement)
-        los.append(lo), his.append(hi), sup.append(bool(support))
+        names.append(name)
+        geoms.append(geom)
+        places.append(placement)
+        los.append(lo)
+        his.append(hi)
+        sup.append(bool(support))
     k = len(names)
     return _Fixed(tuple(names), tuple(geoms), tuple(places),
                   np.array(los).reshape(k, 3), np.array(his).reshape(k, 3), np.array(sup, bool))
@@ -256,8 +260,11 @@ class CharacterBodies:
     pair_ids: np.ndarray           # (P,) their indices in the collision model's pairs
     driven: frozenset[int]
     points: tuple                  # per body: its vertices (k, 3) if it has flat faces, else None
-    cap_h: np.ndarray = None       # (n, 4, 3) capsule ends and centre, homogeneous columns
-    rho: np.ndarray = None         # (n,) bounding-sphere radii about the capsule centres
+    # cap_h and rho: always given by character_bodies below; None only as the dataclass default
+    # (n, 4, 3) capsule ends and centre, homogeneous columns
+    cap_h: np.ndarray = None  # type: ignore[assignment]
+    # (n,) bounding-sphere radii about the capsule centres
+    rho: np.ndarray = None    # type: ignore[assignment]
 
     def poses(self, data: pin.Data) -> np.ndarray:
         """World placements (n, 4, 4) of the bodies from the joint placements in data."""
@@ -265,7 +272,7 @@ class CharacterBodies:
         return joints[self.parent_joints] @ self.local
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def character_bodies(name: str) -> CharacterBodies:
     ch = load_character(name)
     gm = ch.collision_model
@@ -482,11 +489,11 @@ class CollisionScene:
             ws.relative = relative
 
         near: list[Proximity] = []
-        mins = {k: np.inf for k in KINDS}
-        closest: dict[str, Proximity | None] = {k: None for k in KINDS}
+        mins = dict.fromkeys(KINDS, np.inf)
+        closest: dict[str, Proximity | None] = dict.fromkeys(KINDS)
 
         if not coherent:
-            moved = None
+            moved = None  # type: ignore[assignment]  # None: not computed on this call
 
         def consider(kind, lower, candidates, evaluate, bound, pair_margin):
             # Pairs whose lower bound is under their margin are evaluated (in increasing
@@ -644,7 +651,7 @@ class CollisionScene:
                          fixed.names[k], int(k), -1, pb, n, d)
 
 
-def body_displacements(scene: "CollisionScene", before: np.ndarray, after: np.ndarray) -> np.ndarray:
+def body_displacements(scene: CollisionScene, before: np.ndarray, after: np.ndarray) -> np.ndarray:
     """Upper bound (per body, m) on how far any point of each body moved between two sets
     of body poses (n, 4, 4): its capsule centre's travel plus its rotation times its radius."""
     centre = scene.bodies.cap_h[:, :, 2:]                  # homogeneous capsule centres

@@ -12,7 +12,8 @@ and no collision with the mat, itself or the other player; the caller takes the 
 candidate that works.
 
 Placements: a contact is on a dot when its contact points lie in the dot's disc; the
-planner puts it at the point of the dot nearest the effector's home (see rank_candidates).  Surface contacts lie
+planner puts it at the point of the dot nearest the effector's home (see rank_candidates).
+Surface contacts lie
 flat: feet with the yaw they have in the reference posture relative to the heading, other
 surface effectors (hands) turned toward the dot from the base, with their reference yaw
 offset (so a hand lands as it would reaching straight out); point contacts take
@@ -67,7 +68,7 @@ def phase_of(character, placements: dict, heading: float) -> Phase:
                        for e in character.effector_names if e in placements))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def reference_yaw(character_name: str, effector: str) -> float:
     """Yaw of the effector's contact frame relative to the base in the reference posture
     (Talos's right-hand frame faces backwards: its yaw offset is about pi)."""
@@ -117,7 +118,7 @@ def intersection_depth(region, polytope: Polytope, cap: float = 0.5) -> tuple[fl
     r = solve_lp(np.array([0.0, 0.0, 0.0, -1.0]), C=C, u=b, lb=lb, ub=ub)
     if not r.ok:
         return -math.inf, None
-    return float(r.x[3]), r.x[:3].copy()
+    return float(r.x[3]), r.x[:3].copy()  # type: ignore[index]  # r.ok: x is set
 
 
 # A contact is on a dot when all its contact points lie in the disc; point feet have a
@@ -134,7 +135,7 @@ def play_radius(character, effector: str, dot_radius: float) -> float:
     return max(dot_radius - half - DOT_MARGIN, 0.0)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _reference_offset(character_name: str, effector: str) -> tuple[float, float]:
     ch = load_character(character_name)
     data = ch.model.createData()
@@ -203,7 +204,8 @@ def rank_candidates(character, placements: dict, heading: float, base_xy, effect
         elif swing_region is None:
             reason = "no contact left to stand on while the effector moves"
         out.append(Candidate(d["id"], pos, yaw, dist, depth, reason))
-    tryable = sorted((c for c in out if c.reason is None), key=lambda c: (round(c.distance, 9), -c.depth, c.dot))
+    tryable = sorted((c for c in out if c.reason is None),
+                     key=lambda c: (round(c.distance, 9), -c.depth, c.dot))
     rest = [c for c in out if c.reason is not None]
     return tryable + rest
 
@@ -223,7 +225,7 @@ def static_com_target(phase: Phase, polytope: Polytope, mass: float, near) -> np
     for m in COM_MARGINS:
         r = solve_qp(2.0 * np.eye(3), -2.0 * near, C=A, u=b - m * norms)
         if r.ok:
-            return r.x.copy()
+            return r.x.copy()  # type: ignore[union-attr]  # r.ok: x is set
     return None
 
 
@@ -252,7 +254,7 @@ def com_region(phase: Phase, polytope: Polytope, mass: float, depth: float | Non
         if extra.empty:
             return None
         RA, Ra = np.vstack([RA, extra.A]), np.concatenate([Ra, extra.a])
-        region = Polytope(RA, Ra)
+        region = Polytope(RA, Ra)  # type: ignore[assignment]  # intersection_depth takes either
         depth = None
     if depth is None:
         depth, _ = intersection_depth(region, polytope)

@@ -1,5 +1,6 @@
 """Routes the browser page needs beyond the game API: the dots the player to move may choose,
-a move's packed view for the page's timeline, the favicon and the API docs served with local Swagger UI assets (no CDN).
+a move's packed view for the page's timeline, the favicon and the API docs served with local
+Swagger UI assets (no CDN).
 
 `register(app, svc)` adds them; `svc()` returns the running server.app.Service. Kept out of
 server/app.py so that module only wires things together.
@@ -10,14 +11,12 @@ import asyncio
 from pathlib import Path
 from typing import Annotated
 
-from fastapi import FastAPI
-from fastapi import Path as PathParam
+from fastapi import FastAPI, Path as PathParam
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, Response
 from fastapi.staticfiles import StaticFiles
 
-from server import live
-from server import meshcat_wire as wire
+from server import live, meshcat_wire as wire
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 SWAGGER = "/static/swagger"

@@ -5,8 +5,16 @@ import pinocchio as pin
 import pytest
 
 from planner.characters import load_character
-from planner.collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, distance_jacobian,
-                               mat_obstacle, segment_distances)
+from planner.collision import (
+    KINDS,
+    OBSTACLE,
+    OTHER,
+    SELF,
+    CollisionScene,
+    distance_jacobian,
+    mat_obstacle,
+    segment_distances,
+)
 
 
 def _world_bodies(ch, q):
@@ -97,7 +105,8 @@ def test_segment_distances_match_dense_sampling():
         diff = np.linalg.norm(A[:, None] - B[None], axis=2).min()
         assert got[i] <= diff + 1e-9
         # sampling every 1/200 of each segment misses the true closest points by at most that
-        assert got[i] >= diff - (np.linalg.norm(P[1][i] - P[0][i]) + np.linalg.norm(P[3][i] - P[2][i])) / 200 - 1e-9
+        assert got[i] >= (diff - (np.linalg.norm(P[1][i] - P[0][i]) + np.linalg.norm(P[3][i] - P[2][i])) / 200
+                          - 1e-9)
 
 
 @pytest.mark.parametrize("name", ["talos", "hyq"])
@@ -153,7 +162,7 @@ def test_coherent_queries_under_base_motion_match_brute_force(name, margin, mat)
     other_bodies = [(f"{other.name}/{n}", g, M) for n, g, M in _world_bodies(other, q_other)]
     rng = np.random.default_rng(5)
     q = random_posture(ch, rng, 0.1)
-    seen = {kind: 0 for kind in KINDS}
+    seen = dict.fromkeys(KINDS, 0)
     for k in range(10):
         v = np.zeros(ch.model.nv)
         # toward the other character and down toward the mat, with a tilt

@@ -14,8 +14,7 @@ import pinocchio as pin
 import pytest
 from scipy.optimize import linprog
 
-from planner import contact_planner as cp
-from planner import mat as matlib
+from planner import contact_planner as cp, mat as matlib
 from planner.characters import load_character
 from planner.kinematics import phase_polytope
 from planner.polytopes import Polytope
@@ -165,7 +164,8 @@ def independent_collisions(ch, q, contact_effectors, mat, other_name, other_q):
         gm.addGeometryObject(go)
     n_own = len(ch.collision_model.geometryObjects)
     hx, hy, th = collision_extents(mat)
-    mat_id = gm.addGeometryObject(pin.GeometryObject("mat", 0, 0, pin.SE3(np.eye(3), np.array([0, 0, -th / 2])),
+    mat_id = gm.addGeometryObject(pin.GeometryObject("mat", 0, 0,
+                                                     pin.SE3(np.eye(3), np.array([0, 0, -th / 2])),
                                                      coal.Box(2 * hx, 2 * hy, th)))
     och = load_character(other_name)
     od = och.model.createData()
@@ -231,7 +231,8 @@ def opening():
 @pytest.mark.parametrize("me, effector, colour", [
     (0, "left_foot", "blue"), (0, "right_foot", "red"), (0, "right_hand", "green"),
     (0, "left_hand", "red"), (1, "lf_foot", "blue"), (1, "rh_foot", "green"), (1, "lh_foot", "red")])
-def test_every_accepted_target_posture_is_static_within_limits_and_collision_free(opening, me, effector, colour):
+def test_every_accepted_target_posture_is_static_within_limits_and_collision_free(opening, me, effector,
+                                                                                  colour):
     from planner import turn
 
     ctx = turn.TurnContext.build(opening, me)
@@ -265,7 +266,8 @@ def test_a_dot_the_other_player_stands_over_is_never_chosen(opening):
         for go in och.collision_model.geometryObjects:
             gm.addGeometryObject(go)
         k = gm.addGeometryObject(pin.GeometryObject(
-            "column", 0, 0, pin.SE3(np.eye(3), np.array(d["position"]) + [0, 0, 1.0]), coal.Cylinder(0.13, 2.0)))
+            "column", 0, 0, pin.SE3(np.eye(3), np.array(d["position"]) + [0, 0, 1.0]),
+            coal.Cylinder(0.13, 2.0)))
         for i in range(k):
             gm.addCollisionPair(pin.CollisionPair(i, k))
         if pin.computeCollisions(och.model, och.model.createData(), gm, pin.GeometryData(gm), q, False):
@@ -299,7 +301,7 @@ def test_a_free_hand_target_is_held_by_the_feet_alone(opening, effector, colour)
     check_target(ch, target, opening["mat"], "hyq", opening["players"][1]["q"])
     # and the move to it lands the hand late, once the COM has nearly reached the target
     rec = turn._move(ctx, target.phases, np.asarray(ctx.player["q"]), target.q, effector,
-                     {k: 0.0 for k in turn.TIMING_KEYS})
+                     dict.fromkeys(turn.TIMING_KEYS, 0.0))
     assert rec.ok, rec.reason
     t_touch = rec.record["com_curve"]["switch_times"][0]
     duration = sum(p["duration"] for p in rec.record["com_curve"]["pieces"])

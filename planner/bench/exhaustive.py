@@ -20,7 +20,8 @@ Figures:
 
 SAMPLED_TURNS = 10 (123 draws, 63 of them searched) took 31 minutes on a 2-core machine
 running the slow tests beside it (22 minutes for 119 draws on an earlier commit, with one
-other process): about 15-20 minutes idle.  Most of it goes to Talos draws whose postures exist but whose motions all
+other process): about 15-20 minutes idle.  Most of it goes to Talos draws whose postures exist
+but whose motions all
 fail, each motion tried with every remedy (up to 3 minutes for one draw); seeds 0, 4 and
 5 take under a minute each, seed 3 ten.  Not run by default: `twister bench exhaustive`.
 """
@@ -30,6 +31,7 @@ import copy
 import re
 import time
 from collections import Counter
+from typing import Any
 
 from planner import exhaustive, game
 from planner.bench import figure
@@ -94,7 +96,8 @@ def figures(judged: list, seconds: float, turns: int = SAMPLED_TURNS):
     solvable = [d for d in judged if d["solvable"]]
     solved = [d for d in solvable if d["game_solved"]]
     searched = sum(d["exhaustive"] is not None for d in judged)
-    sample = {"draws": n, "searched": searched, "turns_per_game": turns, "seconds": round(seconds, 1)}
+    sample: dict[str, Any] = {"draws": n, "searched": searched, "turns_per_game": turns,
+                              "seconds": round(seconds, 1)}
     yield figure("spins.solvable", round(100.0 * len(solvable) / n, 1) if n else float("nan"), "%",
                  target="report", solvable=len(solvable), **sample)
     yield figure("spins.solved_of_solvable",

@@ -8,8 +8,8 @@ import time
 
 import numpy as np
 import pinocchio as pin
-import pytest
 import pygltflib
+import pytest
 
 from planner.characters import load_character
 
@@ -54,7 +54,8 @@ def test_glb_holds_both_players_and_animates_every_link_at_the_frame_times(clien
     R = pin.Quaternion(rw, rx, ry, rz).toRotationMatrix()
     assert np.allclose(R @ [0, 0, 1], [0, 1, 0], atol=1e-9)
     # both characters' meshes are nodes
-    assert any(n.startswith("player0_talos") for n in names) and any(n.startswith("player1_hyq") for n in names)
+    assert any(n.startswith("player0_talos") for n in names)
+    assert any(n.startswith("player1_hyq") for n in names)
     meshes = [n for n in doc.nodes if n.mesh is not None]
     assert len(meshes) >= len(talos.visual_model.geometryObjects) + len(hyq.visual_model.geometryObjects) - 2
     # one animation: translation and rotation of every link of Talos that carries geometry
@@ -104,4 +105,4 @@ def test_export_of_a_missing_move_names_the_field(client, talos_move):
         assert r.status_code == 404 and r.json()["field"] == "turn"
         r = client.get(f"/api/games/{g['id']}/moves/-1/motion.{ext}")
         assert r.status_code == 422 and r.json()["field"] == "turn"
-    assert client.get(f"/api/games/nope/moves/0/motion.glb").status_code == 404
+    assert client.get("/api/games/nope/moves/0/motion.glb").status_code == 404
