@@ -169,6 +169,7 @@ _PLAIN = (
     ("never landed", "the limb cannot reach that dot"),
     ("no time to reach", "the limb cannot reach that dot"),
     ("joint limits", "its joints cannot bend that far"),
+    ("joint accelerations", "the limbs would have to jerk"),
     ("drift", "its other limbs would slip off their dots"),
     ("com tracking", "the body cannot follow a balanced path there"),
     ("com height tracking", "the body cannot follow a balanced path there"),

@@ -57,10 +57,17 @@ from .smoothing import (Hold, clip_joints, eased_off, follow_com, low_pass, mova
                         project_holds, smooth_frames, spread_corrections)
 
 # Acceptance tolerances of a motion (the checks of the motion issue).
-COM_TOLERANCE = 0.01          # m, horizontal: balance depends on where the COM is over the
-#                               contacts (the static region is a vertical prism)
-COM_HEIGHT_TOLERANCE = 0.03   # m, vertical: the height is the posture's to adjust (a lifted
-#                               leg raises the COM), eq (1) on the frames checks its effect
+# How far the whole-body COM may stray from its 2PAC curve. Balance is not what these keep:
+# eq (1) is checked on the frames' own COM (validation.validate_motion, turn._balance_fault).
+# They keep the motion the plan's: horizontally within the transition points' depth in their
+# static regions ([transition] com_margin, 2 cm), so that near a switch the body is where
+# the plan found margin. Measured on 265 draws of the bench's Talos-HyQ games (seeds 0-3,
+# each replayed on its own state) against 1 cm and 3 cm: 96 -> 105 draws answered (9 of the
+# 61 that stopped on tracking; 3 cm / 6 cm: 13), none lost, every new move's frames valid by
+# the bench's independent check (planner.bench.physics).
+COM_TOLERANCE = 0.02          # m, horizontal
+COM_HEIGHT_TOLERANCE = 0.05   # m, vertical: the height is the posture's to adjust (a lifted
+#                               leg raises the COM)
 DRIFT_TOLERANCE = 1e-3        # m
 TOUCHDOWN_TOLERANCE = 5e-3    # m
 PENETRATION_TOLERANCE = 1e-4  # m: touching within round-off is not a collision
@@ -1194,6 +1201,13 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
                   contacts=tuple(active_list), switches=tuple(switches), quality=quality,
                   status="ok" if not reason else "failed", reason=reason,
                   seconds=time.perf_counter() - t_start)
+
+
+def peak_joint_acceleration(model, Q, times) -> float:
+    """Largest joint acceleration of the frames Q at `times` (evenly spaced), rad/s^2, by
+    finite differences of the actuated joints (as the bench's physics check measures it)."""
+    V = np.array([pin.difference(model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])
+    return retiming.peak_acceleration(V[:, ROOT_COLUMNS:], float(times[1] - times[0])) if len(Q) > 2 else 0.0
 
 
 def _fails_now(fig: _FrameFigures, gap: np.ndarray) -> bool:

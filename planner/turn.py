@@ -36,8 +36,6 @@ from planner.characters import load_character
 from planner.kinematics import heading_of, phase_polytope
 
 # Acceptance of a motion (the checks of the motion issue, applied to every move).
-MAX_STANCE_DRIFT = 1e-3      # m
-MAX_COM_ERROR = 1e-2         # m
 PENETRATION_TOL = 1e-4       # m: touching within round-off is not a collision
 TIMING_KEYS = ("planning", "transition", "ik", "validation")
 # Gauss-Newton iterations of a target posture: accepted postures converge in < 20 here; the
@@ -603,7 +601,7 @@ def _move(ctx, phases, q_now, q_goal, effector, timing, key=None, retries=True) 
     fs = frames.summary()
     if slowed_from is not None and fs["invalid_frames"]:
         return _Move(False, slowed_from, None)
-    why = _balance_fault(frames, fs)
+    why = _balance_fault(frames, fs) or _jerk_fault(ch, motion)
     if why is not None:
         return _Move(False, why, None)
     qf = motion.quality
@@ -643,6 +641,21 @@ def _move(ctx, phases, q_now, q_goal, effector, timing, key=None, retries=True) 
                          "contacts": [list(c) for c in motion.contacts]},
               "validation": figures}
     return _Move(True, None, record)
+
+
+def _jerk_fault(ch, motion) -> str | None:
+    """Why the motion's joints accelerate too hard to play, or None: the bound the motion
+    generator retimes the frames to meet ([motion] joint_acceleration) is one the engine
+    holds every move to (the retiming may fall short of it: measured on the 265 draws of
+    the bench's Talos-HyQ seeds 0-3 replayed, 1 move at 41 rad/s^2, whose draw then went
+    to its next dot)."""
+    from planner.motion import peak_joint_acceleration
+
+    limit = float(ch.config.get("motion", {}).get("joint_acceleration", 0.0))
+    if limit <= 0.0:
+        return None
+    peak = peak_joint_acceleration(ch.model, np.asarray(motion.q), np.asarray(motion.times))
+    return f"joint accelerations of {peak:.0f} rad/s^2 (at most {limit:.0f})" if peak > limit else None
 
 
 # Acceptance of the whole-body motion's physics (eq (1) on its own frames): no frame whose

@@ -17,6 +17,7 @@ import pytest
 from planner import game, mat as matlib
 from planner.characters import load_character
 from planner.kinematics import effector_contact
+from planner.motion import COM_HEIGHT_TOLERANCE, COM_TOLERANCE
 
 # ---------------------------------------------------------------------------
 # mat
@@ -382,9 +383,10 @@ def test_a_seeded_game_plays_to_its_cap_or_a_fall_and_every_move_passes_the_moti
         for k, (t, q) in enumerate(zip(clock, Q)):
             com = pin.centerOfMass(ch.model, data, q)
             assert np.allclose(com, C[k], atol=1e-6)
-            # the COM over the curve horizontally (balance), its height within 3 cm
+            # the COM follows its curve within the motion's tolerances (2 cm across, 5 cm
+            # in height: balance itself is checked on the frames, tests/test_move_physics)
             gap = com - curve_position(rec["com_curve"], t)
-            assert np.linalg.norm(gap[:2]) < 1e-2 and abs(gap[2]) < 3e-2, (rec["turn"], t)
+            assert np.linalg.norm(gap[:2]) < COM_TOLERANCE and abs(gap[2]) < COM_HEIGHT_TOLERANCE, (rec["turn"], t)
             pin.framesForwardKinematics(ch.model, data, q)
             # contacts held through the frame: those of the phase active at t, but a contact
             # about to be created is only checked once it is (its own phase)
@@ -631,6 +633,7 @@ def test_planner_reasons_read_as_player_words():
         "no COM trajectory: 2PAC control point outside the window's kinematic polytope":
             "no balanced path for the body within the limbs' reach",
         "a foot sphere sinks 2.5 mm into the mat": "the body would touch the mat",
+        "joint accelerations of 41 rad/s^2 (at most 40)": "the limbs would have to jerk",
     }
     for planner, words in cases.items():
         assert game.plain_reason(planner) == words

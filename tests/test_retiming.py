@@ -172,3 +172,31 @@ def test_a_resampled_frame_pushed_out_of_a_collision_carries_its_neighbours_alon
     for k in range(n):
         assert figs[k].drift <= motion.DRIFT_TOLERANCE
         assert np.allclose(figs[k].com, pin.centerOfMass(model, data, out[k]))
+
+
+
+def test_a_move_whose_joints_still_jerk_after_retiming_is_refused_with_the_reason():
+    """turn._jerk_fault: the engine's last word on a move's joint accelerations, by the same
+    finite differences as the bench's physics check (recomputed here from the joint
+    positions), not the retiming's own figures."""
+    import types
+
+    import pinocchio as pin
+
+    from planner.characters import load_character
+    from planner.turn import _jerk_fault
+
+    ch = load_character("hyq")
+    limit = ch.config["motion"]["joint_acceleration"]
+    n, j = 12, 7 + 2                  # a knee-ish joint's position index in q
+    times = np.arange(n) * DT
+    for step, refused in ((0.9, True), (0.7, False)):     # rad/s gained in one 50 Hz frame
+        Q = np.repeat(ch.q_ref[None, :], n, axis=0)
+        Q[6:, j] += step * (np.arange(n - 6) + 1) * DT   # at rest, then `step` rad/s
+        X = np.array([pin.difference(ch.model, Q[0], q)[6:] for q in Q])
+        peak = np.abs(_accelerations(X, times)).max()
+        assert abs(peak - step / DT) < 1e-6 and (peak > limit) == refused
+        reason = _jerk_fault(ch, types.SimpleNamespace(q=Q, times=times))
+        assert bool(reason) == refused, (step, reason)
+        if refused:
+            assert f"{peak:.0f} rad/s^2" in reason
