@@ -555,7 +555,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         final = (await _call(s.workers.player_scene(view_character(row.state, view), view["player"],
                                                     current)))["pose"]
         channel = await _call(s.ensure_scene(game_id, row.state))
-        channel.play(view, final)
+        await s.cluster.replay(game_id, channel, view, final)
         return {"turn": turn, "frames": len(view["frames"]), "rate": view["rate"],
                 "viewers": len(channel.viewers)}
 

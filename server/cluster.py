@@ -52,6 +52,18 @@ class Cluster:
         if self.bus:
             await self.bus.watch(game_id)
 
+    async def replay(self, game_id: str, channel, view: dict, final: bytes | None) -> None:
+        """POST .../replay: the move played again to the game's viewers on every replica
+        (through Redis; this replica's own viewers get it back from its subscription), or to
+        this replica's viewers when there is no Redis or it cannot be reached."""
+        if self.bus:
+            try:
+                await self.bus.publish(game_id, pubsub.replay_message(view, final))
+                return
+            except Exception as exc:
+                log.warning("could not publish a replay of game %s: %s", game_id, exc)
+        channel.play(view, final)
+
     async def emit(self, game_id: str, data: bytes) -> None:
         """To every replica's viewers (through Redis), or to this one's when there is no Redis."""
         if self.bus:

@@ -64,6 +64,12 @@ def view_message(view: dict) -> bytes:
     return _with_view({"k": "view"}, view)
 
 
+def replay_message(view: dict, final: bytes | None) -> bytes:
+    """A past move replayed to every viewer of the game (POST .../replay); `final`: the pose
+    the player is put back to after it (where it stands now)."""
+    return _with_view({"k": "replay"}, dict(view, final=final or b""))
+
+
 def _with_view(header: dict, view: dict | None) -> bytes:
     if view is None:
         return pack(header)
@@ -88,6 +94,11 @@ def view_of(header: dict, parts: list[bytes]) -> dict | None:
 
 def apply(channel, header: dict, parts: list[bytes], on_view=None) -> None:
     """Show one published message to this replica's viewers of the game."""
+    if header["k"] == "replay":
+        view = view_of(header, parts)
+        if view is not None and channel.ready.is_set():
+            channel.play(view, view.get("final"))
+        return
     if header["k"] == "event":
         kind, data = header["kind"], header["data"]
         if kind == "turn_started":

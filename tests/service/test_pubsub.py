@@ -81,3 +81,20 @@ def test_a_view_sent_after_its_move_is_kept_and_round_trips():
     ch, kept = Channel("g"), []
     pubsub.apply(ch, header, parts, on_view=kept.append)
     assert kept == [view] and ch.last_state is None   # a view alone changes no state
+
+
+def test_a_replay_message_plays_the_move_then_puts_the_player_back_where_it_stands():
+    import asyncio
+
+    view = {"turn": 1, "player": 0, "rate": 1000.0, "overlay": b"o", "frames": [b"f1", b"f2"]}
+
+    async def main():
+        ch = Channel("g")
+        pubsub.apply(ch, *pubsub.unpack(pubsub.replay_message(view, b"now")))
+        assert ch.playback is None   # no scene built here yet: nothing to play it on
+        ch.ready.set()
+        pubsub.apply(ch, *pubsub.unpack(pubsub.replay_message(view, b"now")))
+        await ch.playback
+        assert ch.overlay == b"o" and ch.poses[0] == b"now"
+
+    asyncio.run(main())
