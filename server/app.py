@@ -213,6 +213,7 @@ class Service:
             await self.cluster.watch(game_id)   # before the scene is read: no move missed
             async with channel.scene_lock:
                 if not channel.ready.is_set():
+                    state = await self.cluster.current(game_id, channel, state)
                     await self._build_scene(channel, game_id, state)
         finally:
             channel.joining -= 1

@@ -64,6 +64,30 @@ class Cluster:
                 log.warning("could not publish a replay of game %s: %s", game_id, exc)
         channel.play(view, final)
 
+    async def current(self, game_id: str, channel, state: dict) -> dict:
+        """The game's state for a scene built here for the first time, read again after this
+        replica subscribed to its live channel (so no move falls between the read and the
+        subscription), and the turn computing, from the database's turn lease: a viewer that
+        joins while another replica or a worker computes a turn is told so (with Redis), as a
+        late joiner of the single-process service is. Read again when a live message came
+        meanwhile."""
+        if not self.s.store.shared:
+            return state
+        for _ in range(3):
+            seen = channel.messages
+            try:
+                row = await asyncio.to_thread(self.s.store.get_game, game_id)
+            except sqlite3.Error:
+                return state
+            if row is None:
+                return state
+            if channel.messages == seen:
+                # only with Redis: its end (move or turn_failed) reaches this channel
+                if self.bus and channel.computing is None and row.computing is not None:
+                    channel.computing = row.computing
+                return row.state
+        return state
+
     async def emit(self, game_id: str, data: bytes) -> None:
         """To every replica's viewers (through Redis), or to this one's when there is no Redis."""
         if self.bus:

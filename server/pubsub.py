@@ -94,6 +94,7 @@ def view_of(header: dict, parts: list[bytes]) -> dict | None:
 
 def apply(channel, header: dict, parts: list[bytes], on_view=None) -> None:
     """Show one published message to this replica's viewers of the game."""
+    channel.messages += 1   # ensure_scene re-reads the game when one came while it read it
     if header["k"] == "replay":
         view = view_of(header, parts)
         if view is not None and channel.ready.is_set():

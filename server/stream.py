@@ -131,6 +131,7 @@ class Channel:
         self.overlay: bytes = b""             # last move's curve, points, regions
         self.last_state: dict | None = None
         self.computing: dict | None = None
+        self.messages = 0                     # live messages applied (server/pubsub.py)
         self.playing: dict | None = None      # {"turn", "frame", "frames"} while a move plays
         self.playback: asyncio.Task | None = None
         self.ready = asyncio.Event()          # the scene has been built once

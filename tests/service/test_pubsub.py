@@ -95,6 +95,6 @@ def test_a_replay_message_plays_the_move_then_puts_the_player_back_where_it_stan
         ch.ready.set()
         pubsub.apply(ch, *pubsub.unpack(pubsub.replay_message(view, b"now")))
         await ch.playback
-        assert ch.overlay == b"o" and ch.poses[0] == b"now"
+        assert ch.overlay == b"o" and ch.poses[0] == b"now" and ch.messages == 2
 
     asyncio.run(main())
