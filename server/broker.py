@@ -15,9 +15,14 @@ Why nothing is lost or recorded twice:
   so a second delivery of the same task finds the move recorded and answers with that record,
   and a turn whose requester gave up (turn timeout: it released the lease and revoked the task)
   is never recorded after the player was told it was not;
-- a message whose whole worker died waits in Redis's unacked set until the visibility timeout
-  (the turn timeout plus a margin) and is then redelivered; by then the requester has answered
-  504 and released the lease, so the redelivery records nothing.
+- a message whose whole worker died (the Celery main process with its pool) waits in Redis's
+  unacked set until the visibility timeout (the turn timeout plus a margin) and is then
+  redelivered. The requester does not wait for it: it watches the heartbeat of the worker
+  process its lease names (server/cluster.py: Cluster._watch_worker) and, once that heartbeat
+  has expired with no other process claiming the turn, revokes the task, releases the lease and
+  answers 503 worker_lost (within about 20 s of the kill; 504 at the turn timeout if no worker
+  ever claimed it). The redelivery then records nothing: it finds its turn played since, or its
+  lease released.
 """
 from __future__ import annotations
 
@@ -46,7 +51,10 @@ def celery_app(broker_url: str, turn_timeout: float = 120.0):
         task_serializer="json", accept_content=["json"], task_ignore_result=True,
         task_acks_late=True, task_reject_on_worker_lost=True, worker_prefetch_multiplier=1,
         task_default_queue=QUEUE,
-        broker_transport_options={"visibility_timeout": int(turn_timeout) + 30},
+        # a message whose whole worker died is looked for every 10 s (kombu's default scans
+        # every 100 s), once it is older than the visibility timeout
+        broker_transport_options={"visibility_timeout": int(turn_timeout) + 30,
+                                  "unacked_restore_throttle": 1},
         broker_connection_retry_on_startup=True, worker_hijack_root_logger=False,
         # loading the characters in a fresh process takes a few seconds: past celery's default
         # 4 s a replaced process would be killed as if it hung
@@ -207,6 +215,11 @@ class Remote:
 
         await asyncio.to_thread(self.celery.control.revoke, lease, terminate=True,
                                 signal="SIGKILL")
+
+    async def alive(self, worker: str) -> bool:
+        """Whether the worker process `host:pid` (as a turn lease names it) has a fresh
+        heartbeat."""
+        return bool(await self.redis.exists(WORKER_KEY + worker))
 
     async def queue_depth(self) -> int:
         return int(await self.redis.llen(QUEUE))

@@ -22,6 +22,11 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("twister.cluster")
 LEASE_MARGIN = 5.0   # a lease outlives the turn timeout by this much, when its replica died
+WORKER_CHECK = 2.0   # seconds between two looks at the heartbeat of the worker computing a turn
+
+
+class WorkerGone(Exception):
+    """The worker process that claimed a turn is dead and nothing computes it any more."""
 
 
 class Cluster:
@@ -185,8 +190,11 @@ class Cluster:
                "effector": req.effector, "dot": req.dot, "action": req.action,
                "respin": req.respin, "style": req.style or "nearest"}
         try:
-            # only called when self.remote is set
-            out = await self.remote.run(job, self.s.turn_timeout)  # type: ignore[union-attr]
+            out = await self._outcome(game_id, job)
+        except WorkerGone as exc:
+            return await self._settle(game_id, state["turn"], token, _api(
+                503, "worker_lost", f"{exc}; the game is unchanged, retry", None,
+                {"Retry-After": "1"}))
         except Exception as exc:   # Redis unreachable, before or after the task was sent
             return await self._settle(game_id, state["turn"], token, _api(
                 503, "broker_error", f"the turn queue failed: {exc}; the game is unchanged, "
@@ -198,6 +206,51 @@ class Cluster:
         if "timing_ms" in out:
             self.last_timing[token] = out["timing_ms"]
         return out["ok"]
+
+    async def _outcome(self, game_id: str, job: dict) -> dict | None:
+        """The worker's outcome (None: none within the turn timeout), or WorkerGone as soon as
+        the worker process that claimed the turn is seen dead: a worker whose whole process
+        tree was killed leaves its task in Redis's unacknowledged set until the visibility
+        timeout, so nothing would come before the turn timeout."""
+        remote = self.remote
+        assert remote is not None   # only called with a broker
+        run = asyncio.ensure_future(remote.run(job, self.s.turn_timeout))
+        watch = asyncio.ensure_future(self._watch_worker(game_id, job["from_turn"]))
+        try:
+            await asyncio.wait({run, watch}, return_when=asyncio.FIRST_COMPLETED)
+            if run.done() or not watch.done() or watch.exception() is not None:
+                return await run
+            raise WorkerGone(watch.result())
+        finally:
+            for t in (run, watch):
+                if not t.done():
+                    t.cancel()
+            await asyncio.gather(run, watch, return_exceptions=True)
+
+    async def _watch_worker(self, game_id: str, from_turn: int) -> str:
+        """Returns (why) once the worker process named in the game's turn lease has no fresh
+        heartbeat (server/broker.py: refreshed every 5 s, kept 15 s) while the lease still
+        names it; runs until cancelled otherwise. A pool process that died has its task
+        rejected back to the queue and claimed again by another process, which renames the
+        lease's worker: only a task nobody computes any more ends here."""
+        remote = self.remote
+        assert remote is not None
+        gone: str | None = None
+        while True:
+            await asyncio.sleep(WORKER_CHECK)
+            try:
+                row = await asyncio.to_thread(self.s.store.get_game, game_id)
+                worker = ((row.computing or {}).get("worker")
+                          if row is not None and row.turn == from_turn else None)
+                alive = worker is None or await remote.alive(worker)
+            except Exception:   # the database or Redis cannot tell: not a verdict
+                continue
+            if alive:
+                gone = None
+            elif gone == worker:   # seen dead twice in a row, the lease still naming it
+                return f"the worker process computing this turn ({worker}) stopped"
+            else:
+                gone = worker
 
     async def _settle(self, game_id, from_turn, token, error) -> dict:
         """No outcome came: revoke the task and release the lease, so that it can no longer be
