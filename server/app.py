@@ -37,7 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import game
-from server import budget, cluster, export, live, reaper, routes_play, store as store_mod, tokens
+from server import budget, cluster, dbcall, export, live, reaper, routes_play, store as store_mod, tokens
 from server.guard import Guard
 from server.headers import SecurityHeaders
 from server.limits import Limits
@@ -176,8 +176,8 @@ class Service:
         self.store.close()
 
     # -- games -------------------------------------------------------------------------------
-    def game_row(self, game_id: str):
-        row = self.store.get_game(game_id)
+    async def game_row(self, game_id: str):
+        row = await dbcall.call(self.store, "get_game", game_id)
         if row is None:
             raise ApiError(404, "not_found", f"no game {game_id!r}", "id")
         return row
@@ -246,7 +246,7 @@ class Service:
         cached = self._views.get(key)
         if cached is not None:
             return cached
-        record = self.store.get_move(game_id, turn)
+        record = await dbcall.call(self.store, "get_move", game_id, turn)
         if record is None:
             return None
         motion = await asyncio.to_thread(self.store.get_motion, game_id, turn)
@@ -319,10 +319,10 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     def svc() -> Service:
         return service_box["svc"]
 
-    def authorize_header(game_id: str, header: str | None) -> None:
+    async def authorize_header(game_id: str, header: str | None) -> None:
         s = svc()
         try:
-            row = s.game_row(game_id)
+            row = await s.game_row(game_id)
         except sqlite3.Error as exc:
             raise _storage_error(exc) from None
         s.authorize(row, _bearer_credentials(header))
@@ -397,7 +397,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     @app.get("/api/games", tags=["games"])
     async def list_games(limit: Annotated[int, Query(ge=1, le=200)] = 50,
                          offset: Annotated[int, Query(ge=0, le=10 ** 9)] = 0):
-        return {"games": svc().store.list_games(limit, offset)}
+        return {"games": await dbcall.call(svc().store, "list_games", limit, offset)}
 
     @app.post("/api/games", status_code=201, tags=["games"])
     # NewGame is built by create_model from the game options
@@ -431,7 +431,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         """The game's state: players (characters, contacts on dots, configurations), whose turn
         it is, the mat, status and result; `computing` tells a turn is being computed."""
         s = svc()
-        row = s.game_row(game_id)
+        row = await s.game_row(game_id)
         return {"id": game_id, "state": game.public_state(row.state),
                 "computing": s.computing.get(game_id) or row.computing, "created": row.created,
                 "updated": row.updated}
@@ -443,7 +443,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         """Play one turn for the player to move: empty body = spin and play. Returns the move
         record without its frames (GET .../motion)."""
         s = svc()
-        row = s.game_row(game_id)
+        row = await s.game_row(game_id)
         s.authorize(row, creds, row.state["to_move"])
         req = body or MoveRequest()
         if game_id in s.computing:
@@ -517,14 +517,14 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     @app.get("/api/games/{game_id}/moves", tags=["moves"])
     async def list_moves(game_id: GameId):
         s = svc()
-        s.game_row(game_id)
+        await s.game_row(game_id)
         return {"moves": await asyncio.to_thread(s.store.list_moves, game_id)}
 
     @app.get("/api/games/{game_id}/moves/{turn}", tags=["moves"])
     async def get_move(game_id: GameId, turn: Turn):
         s = svc()
-        s.game_row(game_id)
-        record = s.store.get_move(game_id, turn)
+        await s.game_row(game_id)
+        record = await dbcall.call(s.store, "get_move", game_id, turn)
         if record is None:
             raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
         return record
@@ -533,8 +533,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     async def get_motion(game_id: GameId, turn: Turn):
         """The frames of a move: {rate, times, curve_times (the COM curve's time each frame was made for), q (one configuration per frame), com}."""  # noqa: E501 - /docs text
         s = svc()
-        s.game_row(game_id)
-        exists, blob = s.store.get_motion_blob(game_id, turn)
+        await s.game_row(game_id)
+        exists, blob = await dbcall.call(s.store, "get_motion_blob", game_id, turn)
         if not exists:
             raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
         if blob is None:
@@ -547,9 +547,9 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         """Replay a past move to every viewer of the game (one viewer alone: send
         {"type": "replay", "turn": N} on the stream)."""
         s = svc()
-        row = s.game_row(game_id)
+        row = await s.game_row(game_id)
         s.authorize(row, creds)
-        if s.store.get_move(game_id, turn) is None:
+        if await dbcall.call(s.store, "get_move", game_id, turn) is None:
             raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
         view = await _call(s.move_view(game_id, turn))
         current = row.state["players"][view["player"]]["q"]
@@ -575,7 +575,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
 
     @app.get("/games/{game_id}", include_in_schema=False)
     async def game_page(game_id: str):
-        if not _valid_id(game_id) or svc().store.get_game(game_id) is None:
+        if not _valid_id(game_id) or await dbcall.call(svc().store, "get_game", game_id) is None:
             return HTMLResponse("<!doctype html><title>twister: no such game</title>"
                                 "<p>No such game. <a href='/'>Start one</a>.</p>", status_code=404)
         return FileResponse(STATIC_DIR / "game.html")

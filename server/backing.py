@@ -147,6 +147,25 @@ class BackingPostgres(_Served):
                 self.proc.wait(10)
         self.proc = None
 
+    def pause(self) -> None:
+        """SIGSTOP the server and its backends (each in a session of its own): connections
+        are still accepted and acknowledged by the kernel, nothing answers, as in a network
+        partition. `resume()` undoes it."""
+        self._signal_all(signal.SIGSTOP)
+
+    def resume(self) -> None:
+        self._signal_all(signal.SIGCONT)
+
+    def _signal_all(self, sig) -> None:
+        import psutil
+
+        root = psutil.Process(self.proc.pid)  # type: ignore[union-attr]  # started by start()
+        for p in (root, *root.children(recursive=True)):
+            try:
+                p.send_signal(sig)
+            except psutil.NoSuchProcess:
+                pass
+
     def restart(self) -> None:
         self.stop()
         self.log.close()

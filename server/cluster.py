@@ -13,7 +13,7 @@ import sqlite3
 import time
 from typing import TYPE_CHECKING, TypeGuard
 
-from server import pubsub
+from server import dbcall, pubsub
 from server.metrics import METRICS
 from server.workers import InputError, MoveInfeasible, PlannerError, WorkerLost
 
@@ -22,6 +22,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("twister.cluster")
 LEASE_MARGIN = 5.0   # a lease outlives the turn timeout by this much, when its replica died
+HEALTH_DB_WAIT = 1.0  # /healthz waits this long for PostgreSQL before reporting it unreachable
 WORKER_CHECK = 2.0   # seconds between two looks at the heartbeat of the worker computing a turn
 
 
@@ -39,6 +40,8 @@ class Cluster:
         self.bus = pubsub.Bus(broker_url, service.hub, self._keep_view) if broker_url else None
         self.waiting = 0   # turns this replica took and waits for
         self.last_timing: dict[str, dict] = {}   # lease -> the worker's timings (ms)
+        self.db_check: asyncio.Future | None = None   # /healthz's count of games, in flight
+        self.db_check_started = 0.0
 
     def _keep_view(self, game_id: str, view: dict) -> None:
         self.s._views.put((game_id, view["turn"]), view)   # ready for replays here
@@ -111,15 +114,14 @@ class Cluster:
         token = secrets.token_urlsafe(16)
         info = {"turn": state["turn"], "player": state["to_move"], "started": time.time()}
         try:
-            # on the loop, not in a thread: one indexed UPDATE (about a millisecond) costs less
-            # than two thread hops on a busy machine, and every read route already does as much
-            took = s.store.begin_turn(game_id, state["turn"], token, info,
-                                      s.turn_timeout + LEASE_MARGIN)
+            # in the store's threads: an unreachable database must not stall the event loop
+            took = await dbcall.call(s.store, "begin_turn", game_id, state["turn"], token, info,
+                                     s.turn_timeout + LEASE_MARGIN)
         except sqlite3.Error as exc:
             raise _api(503, "storage_error", f"the database failed: {exc}; nothing was changed, "
                        "retry later", None, {"Retry-After": "5"}) from None
         if not took:
-            raise self._refused(game_id, state["turn"])
+            raise await self._refused(game_id, state["turn"])
         # the viewers' notice goes out alongside the turn, not before it
         s.spawn(self.emit(game_id, pubsub.event_message("turn_started", **info)))
         self.waiting += 1
@@ -140,8 +142,8 @@ class Cluster:
         METRICS.turn(time.time() - info["started"])
         return _answer(record, self.last_timing.pop(token, None))
 
-    def _refused(self, game_id: str, turn: int):
-        row = self.s.game_row(game_id)
+    async def _refused(self, game_id: str, turn: int):
+        row = await self.s.game_row(game_id)
         if row.computing is not None:
             return _api(409, "busy", f"turn {row.computing.get('turn')} of this game is being "
                                      "computed", "game")
@@ -341,7 +343,7 @@ async def health(s) -> tuple[int, dict]:
             "viewers": sum(len(c.viewers) for c in s.hub.channels.values())}
     kind = "postgresql" if s.store.shared else "sqlite"
     try:
-        body["games"] = await asyncio.to_thread(s.store.count_games)
+        body["games"] = await _count_games(s)
         body["database"] = {"kind": kind, "ok": True}
     except sqlite3.Error as exc:
         body["database"] = {"kind": kind, "ok": False, "error": str(exc)}
@@ -361,6 +363,28 @@ async def health(s) -> tuple[int, dict]:
         body["broker"] = {"ok": False, "error": str(exc) or type(exc).__name__}
         body["status"] = "degraded"
     return (200 if body["status"] in ("ok", "no_workers") else 503), body
+
+
+async def _count_games(s) -> int:
+    """SQLite: counted in a thread, as always. PostgreSQL: one count in flight however many
+    /healthz calls come, none waiting for it past HEALTH_DB_WAIT after it started, so that a
+    database that stops answering is reported within a second and no pile of checks waits on
+    it."""
+    if not s.store.shared:
+        return await asyncio.to_thread(s.store.count_games)
+    cl, now = s.cluster, asyncio.get_running_loop().time()
+    check = cl.db_check
+    if check is None or check.done():
+        check = cl.db_check = asyncio.ensure_future(s.store.call("count_games"))
+        check.add_done_callback(lambda t: t.cancelled() or t.exception())   # retrieved
+        cl.db_check_started = now
+    try:   # a check already late is not waited for again
+        return await asyncio.wait_for(asyncio.shield(check),
+                                      max(0.0, cl.db_check_started + HEALTH_DB_WAIT - now))
+    except TimeoutError:
+        from server.store import DatabaseUnavailable
+
+        raise DatabaseUnavailable(f"no answer within {HEALTH_DB_WAIT:g} s") from None
 
 
 async def metrics_text(s) -> str:

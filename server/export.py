@@ -24,7 +24,7 @@ import numpy as np
 from fastapi import FastAPI, Path as PathParam
 from fastapi.responses import Response
 
-from server import live
+from server import dbcall, live
 
 GameId = Annotated[str, PathParam(pattern=live.GAME_ID, description="game id")]
 Turn = Annotated[int, PathParam(ge=0, le=live.MAX_TURN, description="turn number, from 0")]
@@ -235,8 +235,8 @@ def initial_q(players, seed, options, index):
 async def _move_and_motion(s, game_id: str, turn: int):
     from server.app import ApiError
 
-    row = s.game_row(game_id)
-    record = s.store.get_move(game_id, turn)
+    row = await s.game_row(game_id)
+    record = await dbcall.call(s.store, "get_move", game_id, turn)
     if record is None:
         raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
     motion = await asyncio.to_thread(s.store.get_motion, game_id, turn)

@@ -19,7 +19,7 @@ PLAYS = re.compile(r"^/api/games/([A-Za-z0-9_-]{1,64})/moves(?:/[0-9]{1,7}/repla
 
 class Guard:
     def __init__(self, app, max_body: int, authorize):
-        """`authorize(game_id, authorization_header)` raises the route's error or returns."""
+        """`await authorize(game_id, authorization_header)` raises the route's error or returns."""
         self.app, self.max_body, self.authorize = app, max_body, authorize
 
     async def __call__(self, scope, receive, send):
@@ -28,7 +28,7 @@ class Guard:
         declared = _header(scope, b"content-length")
         if declared is not None and (not declared.isdigit() or int(declared) > self.max_body):
             return await self._too_large(send)
-        refusal = _check_origin(scope) or self._check_token(scope)
+        refusal = _check_origin(scope) or await self._check_token(scope)
         if refusal is not None:
             return await _json(send, *refusal)
         body, ok = await _read_body(receive, self.max_body)
@@ -36,12 +36,12 @@ class Guard:
             return await self._too_large(send)
         await self.app(scope, _replay(body, receive), send)
 
-    def _check_token(self, scope):
+    async def _check_token(self, scope):
         match = PLAYS.match(scope["path"]) if scope["method"] == "POST" else None
         if match is None:
             return None
         try:
-            self.authorize(match.group(1), _header(scope, b"authorization"))
+            await self.authorize(match.group(1), _header(scope, b"authorization"))
         except Exception as exc:   # the route's ApiError, or anything with its attributes
             if not hasattr(exc, "status"):
                 raise

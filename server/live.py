@@ -15,6 +15,7 @@ import sqlite3
 
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
+from server import dbcall
 from server.limits import RateLimit
 from server.workers import InputError, PlannerError, WorkerLost
 
@@ -26,7 +27,8 @@ HELP = 'expected {"type": "replay", "turn": N} or {"type": "ping"}'
 async def serve_viewer(s, websocket: WebSocket, game_id: str) -> None:
     await websocket.accept()   # a close before accept would be an HTTP 403 without a reason
     try:
-        row = s.store.get_game(game_id) if re.fullmatch(GAME_ID, game_id) else None
+        row = await dbcall.call(s.store, "get_game", game_id) \
+            if re.fullmatch(GAME_ID, game_id) else None
     except sqlite3.Error:
         await websocket.close(code=1011, reason="the database failed; retry later")
         return

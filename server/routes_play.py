@@ -16,7 +16,7 @@ from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, Response
 from fastapi.staticfiles import StaticFiles
 
-from server import live, meshcat_wire as wire
+from server import dbcall, live, meshcat_wire as wire
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 SWAGGER = "/static/swagger"
@@ -65,7 +65,7 @@ def register(app: FastAPI, svc, call) -> None:
         planner's cheap reachability checks only: a dot with null may still be refused when
         planned. A finished game has no dots to choose: `dots` and `reach` are empty."""
         s = svc()
-        state = s.game_row(game_id).state
+        state = (await s.game_row(game_id)).state
         if state["status"] != "playing":
             return {"turn": state["turn"], "player": None, "dots": {}, "reach": {}}
         return await call(asyncio.shield(
@@ -78,8 +78,8 @@ def register(app: FastAPI, svc, call) -> None:
         length-prefixed Meshcat bundles (uint32 big endian, as on the stream), the overlay
         first, then one pose bundle per frame; headers X-Frame-Rate and X-Player."""
         s = svc()
-        s.game_row(game_id)
-        if s.store.get_move(game_id, turn) is None:
+        await s.game_row(game_id)
+        if await dbcall.call(s.store, "get_move", game_id, turn) is None:
             raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
         view = await call(s.move_view(game_id, turn))
         body = wire.bundle([view["overlay"], *view["frames"]])

@@ -16,13 +16,29 @@ first, under a transaction-scoped advisory lock, so replicas starting together m
 
 Errors: every failure of the database reaches the service as store.DatabaseUnavailable (an
 sqlite3.Error), so the service's existing handling answers 503 storage_error. A connection the
-server restarted is replaced on the next call; reads are retried once on the new connection,
+server restarted is replaced on the next call; reads are retried once on a new connection,
 writes never (their outcome is unknown; the caller retries, and the turn check makes that safe).
+
+A database that stops answering (a network partition, a stopped server: the kernel still accepts
+and acknowledges, nobody replies) must not hold anything forever: connecting gives up after
+`connect_timeout`, and a call on an open connection after `call_timeout` (a watchdog thread shuts
+the connection's socket down, so libpq's wait returns and the connection is thrown away; the
+call raises DatabaseUnavailable "no answer within ... s"). Connections are pooled (one per
+thread using the store at a time, a few kept idle), and the service's event loop calls the store
+through `call()`, in the store's own threads, so that while the database is unreachable the
+replica's other requests (/healthz, pages, static files, games in its cache) still answer.
 """
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import functools
 import json
+import os
+import socket
 import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
 
 import psycopg
 
@@ -82,23 +98,95 @@ def migrate(conn) -> int:
     return found
 
 
+def _abort(conn: psycopg.Connection) -> None:
+    """Shut the connection's socket down from another thread: its blocked wait returns at once
+    (the fd stays open: libpq closes it when the connection is thrown away)."""
+    try:
+        dup = socket.socket(fileno=os.dup(conn.pgconn.socket))
+    except (OSError, psycopg.Error):
+        return
+    try:
+        dup.shutdown(socket.SHUT_RDWR)
+    except OSError:
+        pass
+    finally:
+        dup.close()
+
+
+class _Watchdog:
+    """One thread that aborts the connections of calls past their deadline."""
+
+    def __init__(self):
+        self._cv = threading.Condition()
+        self._calls: dict[int, list] = {}   # key -> [deadline, connection, fired]
+        self._next = 0
+        self._thread: threading.Thread | None = None
+
+    @contextlib.contextmanager
+    def watch(self, conn: psycopg.Connection, seconds: float):
+        entry = [time.monotonic() + seconds, conn, False]
+        with self._cv:
+            key, self._next = self._next, self._next + 1
+            self._calls[key] = entry
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._loop, name="twister-pg-watchdog",
+                                                daemon=True)
+                self._thread.start()
+            self._cv.notify()
+        try:
+            yield entry
+        finally:
+            with self._cv:
+                del self._calls[key]
+
+    def _loop(self) -> None:
+        with self._cv:
+            while True:
+                now = time.monotonic()
+                pending = []
+                for entry in self._calls.values():
+                    if entry[2]:
+                        continue
+                    if entry[0] <= now:
+                        entry[2] = True
+                        _abort(entry[1])
+                    else:
+                        pending.append(entry[0])
+                self._cv.wait(min(pending) - now if pending else None)
+
+
 class PgStore:
-    """One PostgreSQL connection behind a lock (as Store: safe from several threads)."""
+    """PostgreSQL connections pooled for the threads that use the store (as Store: safe from
+    several threads), each call bounded in time (see the module's docstring)."""
 
     shared = True   # other processes use the same games: the turn lock must be in the database
+    IDLE = 4        # connections kept open between calls
+    THREADS = 8     # threads of call(), the event loop's way in
 
-    def __init__(self, url: str, connect_timeout: float = 5.0):
+    def __init__(self, url: str, connect_timeout: float = 5.0, call_timeout: float = 5.0):
         self.url = url
         self.path = url   # what messages name
         self._timeout = connect_timeout
-        self._lock = threading.Lock()
-        self._conn: psycopg.Connection | None = None
+        self.call_timeout = call_timeout
+        self._lock = threading.Lock()      # guards the idle connections
+        self._idle: list[psycopg.Connection] = []
+        self._watchdog = _Watchdog()
+        self._executor: ThreadPoolExecutor | None = None
         try:
-            self._connect()
-            migrate(self._conn)
+            conn = self._connect()
+            migrate(conn)
         except psycopg.Error as exc:
             raise StorageError(f"cannot use the database {self._safe_url()}: {_reason(exc)}") \
                 from None
+        self._idle.append(conn)
+
+    async def call(self, method: str, *args):
+        """`self.method(*args)` from the event loop, in the store's own threads: the loop never
+        waits for the database (each call is bounded: connect_timeout, call_timeout)."""
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(self.THREADS, thread_name_prefix="twister-pg")
+        return await asyncio.get_running_loop().run_in_executor(
+            self._executor, functools.partial(getattr(self, method), *args))
 
     def _safe_url(self) -> str:
         # never print a password that the URL may carry
@@ -106,31 +194,69 @@ class PgStore:
         return f"postgresql://{info.get('user', '')}@{info.get('host', '')}:" \
                f"{info.get('port', '')}/{info.get('dbname', '')}"
 
-    def _connect(self) -> None:
-        self._conn = psycopg.connect(self.url, autocommit=True,
-                                     connect_timeout=max(1, int(self._timeout)))
+    def _connect(self) -> psycopg.Connection:
+        return psycopg.connect(self.url, autocommit=True,
+                               connect_timeout=max(1, int(self._timeout)))
 
     def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=False, cancel_futures=True)
         with self._lock:
-            if self._conn is not None:
-                self._conn.close()
+            idle, self._idle = self._idle, []
+        for conn in idle:
+            conn.close()
+
+    def _take(self) -> tuple[psycopg.Connection, bool]:
+        """(a connection, whether it was already open)."""
+        with self._lock:
+            while self._idle:
+                conn = self._idle.pop()
+                if not (conn.closed or conn.broken):
+                    return conn, True
+        return self._connect(), False
+
+    def _give(self, conn: psycopg.Connection, ok: bool) -> None:
+        if ok and not (conn.closed or conn.broken):
+            with self._lock:
+                if len(self._idle) < self.IDLE:
+                    self._idle.append(conn)
+                    return
+        else:   # the others were opened as long ago: a server restart broke them too
+            with self._lock:
+                stale, self._idle = self._idle, []
+            for other in stale:
+                other.close()
+        conn.close()
 
     def _run(self, fn, retry: bool):
-        """fn(conn) under the lock; a broken connection is replaced (and a read retried once)."""
-        with self._lock:
-            for attempt in (0, 1):
-                try:
-                    if self._conn is None or self._conn.closed or self._conn.broken:
-                        self._connect()
-                    return fn(self._conn)
-                except psycopg.OperationalError as exc:
-                    if attempt == 0 and retry and (self._conn is None or self._conn.broken
-                                                   or self._conn.closed):
-                        self._conn = None
-                        continue
-                    raise DatabaseUnavailable(f"{self._safe_url()}: {_reason(exc)}") from None
-                except psycopg.Error as exc:
-                    raise DatabaseUnavailable(f"{self._safe_url()}: {_reason(exc)}") from None
+        """fn(conn) on a pooled connection, within call_timeout; a broken connection is thrown
+        away (and a read retried once, on a new connection, when it was an old one that broke:
+        its server may have restarted since)."""
+        for attempt in (0, 1):
+            try:
+                conn, reused = self._take()
+            except psycopg.Error as exc:
+                raise DatabaseUnavailable(f"{self._safe_url()}: {_reason(exc)}") from None
+            ok = False
+            try:
+                with self._watchdog.watch(conn, self.call_timeout) as entry:
+                    try:
+                        out = fn(conn)
+                    except psycopg.Error as exc:
+                        if entry[2]:
+                            raise DatabaseUnavailable(
+                                f"{self._safe_url()}: no answer within {self.call_timeout:g} s")\
+                                from None
+                        if (isinstance(exc, psycopg.OperationalError) and attempt == 0 and retry
+                                and reused and (conn.broken or conn.closed)):
+                            continue
+                        raise DatabaseUnavailable(f"{self._safe_url()}: {_reason(exc)}") \
+                            from None
+                ok = not entry[2]   # past its deadline, the socket may be shut down
+                return out
+            finally:
+                self._give(conn, ok or not (conn.broken or conn.closed or entry[2]))
+        raise AssertionError("unreachable")
 
     def ping(self) -> None:
         self._run(lambda c: c.execute("SELECT 1").fetchone(), retry=True)
