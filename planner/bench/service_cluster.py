@@ -9,7 +9,8 @@ workers, all on this machine (real servers in temporary directories, server/back
   watching, one turn at a time;
 - `api.state.p99`: GET /api/games/{id} on a replica while 4 turns compute (4 worker processes);
 - `service.stream.fanout`: frames per second each of 50 watchers (25 on each of two replicas)
-  receives while a move plays; the lowest over the watchers is the figure;
+  receives while a move plays (the least-squares rate of its frames' arrival times, not the
+  first-to-last span: see _rate); the lowest over the watchers is the figure;
 - and what docs/scaling.md builds on: CPU seconds per turn (p50/p95, the workers' own
   process_time), memory per worker process, bytes published per move and received per watcher,
   database bytes per move.
@@ -259,11 +260,14 @@ def _fanout(c: _Cluster, redis):
     else:
         yield figure("service.stream.fanout", float("nan"), "fps", note="no move with frames")
         return
-    fps, frames, rate, per_viewer_bytes, published, received = got
+    fps, frames, rate, per_viewer_bytes, published, received, span_fps, drift = got
     yield figure("service.stream.fanout", min(fps), "fps", baseline="issue target",
                  baseline_value=50.0, watchers=len(fps), replicas=2, frames=frames,
                  motion_rate=rate, median_fps=statistics.median(fps),
-                 frames_received_min=min(received))
+                 frames_received_min=min(received),
+                 # what this figure was before (first to last frame), and the pacing's drift
+                 span_fps_min=min(span_fps), span_fps_median=statistics.median(span_fps),
+                 drift_ms_max=max(drift), drift_ms_median=statistics.median(drift))
     yield figure("service.stream.bytes_per_move", published, "bytes",
                  note="published on Redis once per move (view: overlay, frames, final pose)",
                  per_watcher_bytes=statistics.median(per_viewer_bytes))
@@ -305,9 +309,33 @@ def _watch_one_move(c: _Cluster, g: dict, redis):
     sub.close()
     if not frames:
         return None
-    fps = [(n - 1) / t for n, t, _b, _r in out]
-    return (fps, frames, out[0][3], [b for _n, _t, b, _r in out], published,
-            [n for n, _t, _b, _r in out])
+    fps = [_rate(stamps) for stamps, _b, _r in out]
+    span_fps = [(len(stamps) - 1) / (stamps[-1] - stamps[0]) for stamps, _b, _r in out]
+    drift = [_drift_ms(stamps, r) for stamps, _b, r in out]
+    return (fps, frames, out[0][2], [b for _s, b, _r in out], published,
+            [len(stamps) for stamps, _b, _r in out], span_fps, drift)
+
+
+def _rate(stamps: list[float]) -> float:
+    """Frames per second of arrival times: 1 / the least-squares slope of time over frame
+    index. Not (n - 1) / (last - first): a move's first frame goes out at once and every other
+    one after a timer wake-up (a few ms late, each on its own: the pacing is against an absolute
+    clock, so lateness does not add up), so the first-to-last span is one wake-up longer than
+    the schedule's, and that one frame's lateness is all it measures (9 ms over 3.9 s: 49.9
+    fps at exactly 50 delivered)."""
+    n = len(stamps)
+    mean_k, mean_t = (n - 1) / 2, sum(stamps) / n
+    num = sum((k - mean_k) * (t - mean_t) for k, t in enumerate(stamps))
+    den = sum((k - mean_k) ** 2 for k in range(n))
+    return den / num if num > 0 else float("nan")
+
+
+def _drift_ms(stamps: list[float], rate: float) -> float:
+    """How much later than the motion's schedule the last tenth of the frames arrived than the
+    first tenth (medians, frame 0 left out): near 0 when the pacing does not drift."""
+    late = [t - stamps[0] - k / rate for k, t in enumerate(stamps)][1:]
+    tenth = max(1, len(late) // 10)
+    return 1e3 * (statistics.median(late[-tenth:]) - statistics.median(late[:tenth]))
 
 
 def _watchers(url: str, game_id: str, n: int, ready, results) -> None:
@@ -336,9 +364,8 @@ async def _until(ws, kind: str) -> None:
 
 
 async def _one_playback(ws):
-    """(frames received during the playback, seconds from its first frame to its last, bytes
-    received, motion rate). The bundle just before playback_done is the final pose, not a
-    frame."""
+    """(arrival times of the frames of the playback, bytes received, motion rate). The bundle
+    just before playback_done is the final pose, not a frame."""
     stamps, nbytes, playing, rate = [], 0, False, None
     while True:
         msg = await ws.recv()
@@ -351,9 +378,7 @@ async def _one_playback(ws):
         if ev["type"] == "playback" and not ev.get("replay"):
             playing, rate = True, ev["rate"]
         elif ev["type"] == "playback_done" and playing:
-            frames = stamps[:-1]
-            span = frames[-1] - frames[0] if len(frames) > 1 else float("nan")
-            return len(frames), span, nbytes, rate
+            return stamps[:-1], nbytes, rate
 
 
 def _worker_memory(c: _Cluster):

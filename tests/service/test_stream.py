@@ -108,3 +108,44 @@ def test_bad_stream_messages_get_an_error_event(client, game):
         assert _receive_until(ws, "error")[0][-1]["field"] == "turn"
         ws.send_text(json.dumps({"type": "replay", "turn": 999}))
         assert _receive_until(ws, "error")[0][-1]["field"] == "turn"
+
+
+def test_frames_are_paced_on_an_absolute_clock_so_a_stall_is_caught_up_not_carried():
+    """A move's frames go out on the motion's schedule from its first frame: a loop that stalls
+    (here 200 ms inside one frame's send) delays the frames due meanwhile, and the following
+    ones are on time again; paced by sleep(1 / rate) per frame every later frame would be late
+    by the stall, and the delivered rate below the motion's."""
+    import asyncio
+    import statistics
+    import time
+
+    from server.stream import Channel
+
+    class Recorder:   # a viewer that notes when each frame is queued for it
+        closed = replaying = False
+        pending_frames = 0
+
+        def __init__(self):
+            self.times: list[float] = []
+
+        def put(self, kind, payload, token=None):
+            if kind == "frame":
+                self.times.append(time.monotonic())
+                if len(self.times) == 10:
+                    time.sleep(0.2)   # the event loop held: 10 frames' time
+
+    rate, n = 50.0, 80
+
+    async def main():
+        ch = Channel("g")
+        v = Recorder()
+        ch.viewers.add(v)
+        await ch.play({"turn": 0, "player": 0, "rate": rate, "overlay": b"o",
+                       "frames": [b"f"] * n})
+        return v.times
+
+    times = asyncio.run(main())
+    late = [t - times[0] - k / rate for k, t in enumerate(times)]
+    assert len(times) == n and statistics.median(late[1:10]) < 0.05
+    assert late[10] > 0.15                          # the stall itself
+    assert statistics.median(late[-30:]) < 0.05, late[-30:]   # caught up, not carried
