@@ -84,7 +84,7 @@ class Cluster:
         for _ in range(3):
             seen = channel.messages
             try:
-                row = await asyncio.to_thread(self.s.store.get_game, game_id)
+                row = await dbcall.call(self.s.store, "get_game", game_id)
             except sqlite3.Error:
                 return state
             if row is None:
@@ -241,7 +241,7 @@ class Cluster:
         while True:
             await asyncio.sleep(WORKER_CHECK)
             try:
-                row = await asyncio.to_thread(self.s.store.get_game, game_id)
+                row = await dbcall.call(self.s.store, "get_game", game_id)
                 worker = ((row.computing or {}).get("worker")
                           if row is not None and row.turn == from_turn else None)
                 alive = worker is None or await remote.alive(worker)
