@@ -13,7 +13,7 @@ import sqlite3
 import time
 from typing import TYPE_CHECKING, TypeGuard
 
-from server import pubsub
+from server import dbcall, pubsub
 from server.metrics import METRICS
 from server.workers import InputError, MoveInfeasible, PlannerError, WorkerLost
 
@@ -22,6 +22,12 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("twister.cluster")
 LEASE_MARGIN = 5.0   # a lease outlives the turn timeout by this much, when its replica died
+HEALTH_DB_WAIT = 1.0  # /healthz waits this long for PostgreSQL before reporting it unreachable
+WORKER_CHECK = 2.0   # seconds between two looks at the heartbeat of the worker computing a turn
+
+
+class WorkerGone(Exception):
+    """The worker process that claimed a turn is dead and nothing computes it any more."""
 
 
 class Cluster:
@@ -34,6 +40,8 @@ class Cluster:
         self.bus = pubsub.Bus(broker_url, service.hub, self._keep_view) if broker_url else None
         self.waiting = 0   # turns this replica took and waits for
         self.last_timing: dict[str, dict] = {}   # lease -> the worker's timings (ms)
+        self.db_check: asyncio.Future | None = None   # /healthz's count of games, in flight
+        self.db_check_started = 0.0
 
     def _keep_view(self, game_id: str, view: dict) -> None:
         self.s._views.put((game_id, view["turn"]), view)   # ready for replays here
@@ -51,6 +59,42 @@ class Cluster:
     async def watch(self, game_id: str) -> None:
         if self.bus:
             await self.bus.watch(game_id)
+
+    async def replay(self, game_id: str, channel, view: dict, final: bytes | None) -> None:
+        """POST .../replay: the move played again to the game's viewers on every replica
+        (through Redis; this replica's own viewers get it back from its subscription), or to
+        this replica's viewers when there is no Redis or it cannot be reached."""
+        if self.bus:
+            try:
+                await self.bus.publish(game_id, pubsub.replay_message(view, final))
+                return
+            except Exception as exc:
+                log.warning("could not publish a replay of game %s: %s", game_id, exc)
+        channel.play(view, final)
+
+    async def current(self, game_id: str, channel, state: dict) -> dict:
+        """The game's state for a scene built here for the first time, read again after this
+        replica subscribed to its live channel (so no move falls between the read and the
+        subscription), and the turn computing, from the database's turn lease: a viewer that
+        joins while another replica or a worker computes a turn is told so (with Redis), as a
+        late joiner of the single-process service is. Read again when a live message came
+        meanwhile."""
+        if not self.s.store.shared:
+            return state
+        for _ in range(3):
+            seen = channel.messages
+            try:
+                row = await dbcall.call(self.s.store, "get_game", game_id)
+            except sqlite3.Error:
+                return state
+            if row is None:
+                return state
+            if channel.messages == seen:
+                # only with Redis: its end (move or turn_failed) reaches this channel
+                if self.bus and channel.computing is None and row.computing is not None:
+                    channel.computing = row.computing
+                return row.state
+        return state
 
     async def emit(self, game_id: str, data: bytes) -> None:
         """To every replica's viewers (through Redis), or to this one's when there is no Redis."""
@@ -70,15 +114,14 @@ class Cluster:
         token = secrets.token_urlsafe(16)
         info = {"turn": state["turn"], "player": state["to_move"], "started": time.time()}
         try:
-            # on the loop, not in a thread: one indexed UPDATE (about a millisecond) costs less
-            # than two thread hops on a busy machine, and every read route already does as much
-            took = s.store.begin_turn(game_id, state["turn"], token, info,
-                                      s.turn_timeout + LEASE_MARGIN)
+            # in the store's threads: an unreachable database must not stall the event loop
+            took = await dbcall.call(s.store, "begin_turn", game_id, state["turn"], token, info,
+                                     s.turn_timeout + LEASE_MARGIN)
         except sqlite3.Error as exc:
             raise _api(503, "storage_error", f"the database failed: {exc}; nothing was changed, "
                        "retry later", None, {"Retry-After": "5"}) from None
         if not took:
-            raise self._refused(game_id, state["turn"])
+            raise await self._refused(game_id, state["turn"])
         # the viewers' notice goes out alongside the turn, not before it
         s.spawn(self.emit(game_id, pubsub.event_message("turn_started", **info)))
         self.waiting += 1
@@ -99,8 +142,8 @@ class Cluster:
         METRICS.turn(time.time() - info["started"])
         return _answer(record, self.last_timing.pop(token, None))
 
-    def _refused(self, game_id: str, turn: int):
-        row = self.s.game_row(game_id)
+    async def _refused(self, game_id: str, turn: int):
+        row = await self.s.game_row(game_id)
         if row.computing is not None:
             return _api(409, "busy", f"turn {row.computing.get('turn')} of this game is being "
                                      "computed", "game")
@@ -149,8 +192,11 @@ class Cluster:
                "effector": req.effector, "dot": req.dot, "action": req.action,
                "respin": req.respin, "style": req.style or "nearest"}
         try:
-            # only called when self.remote is set
-            out = await self.remote.run(job, self.s.turn_timeout)  # type: ignore[union-attr]
+            out = await self._outcome(game_id, job)
+        except WorkerGone as exc:
+            return await self._settle(game_id, state["turn"], token, _api(
+                503, "worker_lost", f"{exc}; the game is unchanged, retry", None,
+                {"Retry-After": "1"}))
         except Exception as exc:   # Redis unreachable, before or after the task was sent
             return await self._settle(game_id, state["turn"], token, _api(
                 503, "broker_error", f"the turn queue failed: {exc}; the game is unchanged, "
@@ -162,6 +208,51 @@ class Cluster:
         if "timing_ms" in out:
             self.last_timing[token] = out["timing_ms"]
         return out["ok"]
+
+    async def _outcome(self, game_id: str, job: dict) -> dict | None:
+        """The worker's outcome (None: none within the turn timeout), or WorkerGone as soon as
+        the worker process that claimed the turn is seen dead: a worker whose whole process
+        tree was killed leaves its task in Redis's unacknowledged set until the visibility
+        timeout, so nothing would come before the turn timeout."""
+        remote = self.remote
+        assert remote is not None   # only called with a broker
+        run = asyncio.ensure_future(remote.run(job, self.s.turn_timeout))
+        watch = asyncio.ensure_future(self._watch_worker(game_id, job["from_turn"]))
+        try:
+            await asyncio.wait({run, watch}, return_when=asyncio.FIRST_COMPLETED)
+            if run.done() or not watch.done() or watch.exception() is not None:
+                return await run
+            raise WorkerGone(watch.result())
+        finally:
+            for t in (run, watch):
+                if not t.done():
+                    t.cancel()
+            await asyncio.gather(run, watch, return_exceptions=True)
+
+    async def _watch_worker(self, game_id: str, from_turn: int) -> str:
+        """Returns (why) once the worker process named in the game's turn lease has no fresh
+        heartbeat (server/broker.py: refreshed every 5 s, kept 15 s) while the lease still
+        names it; runs until cancelled otherwise. A pool process that died has its task
+        rejected back to the queue and claimed again by another process, which renames the
+        lease's worker: only a task nobody computes any more ends here."""
+        remote = self.remote
+        assert remote is not None
+        gone: str | None = None
+        while True:
+            await asyncio.sleep(WORKER_CHECK)
+            try:
+                row = await dbcall.call(self.s.store, "get_game", game_id)
+                worker = ((row.computing or {}).get("worker")
+                          if row is not None and row.turn == from_turn else None)
+                alive = worker is None or await remote.alive(worker)
+            except Exception:   # the database or Redis cannot tell: not a verdict
+                continue
+            if alive:
+                gone = None
+            elif gone == worker:   # seen dead twice in a row, the lease still naming it
+                return f"the worker process computing this turn ({worker}) stopped"
+            else:
+                gone = worker
 
     async def _settle(self, game_id, from_turn, token, error) -> dict:
         """No outcome came: revoke the task and release the lease, so that it can no longer be
@@ -252,7 +343,7 @@ async def health(s) -> tuple[int, dict]:
             "viewers": sum(len(c.viewers) for c in s.hub.channels.values())}
     kind = "postgresql" if s.store.shared else "sqlite"
     try:
-        body["games"] = await asyncio.to_thread(s.store.count_games)
+        body["games"] = await _count_games(s)
         body["database"] = {"kind": kind, "ok": True}
     except sqlite3.Error as exc:
         body["database"] = {"kind": kind, "ok": False, "error": str(exc)}
@@ -272,6 +363,28 @@ async def health(s) -> tuple[int, dict]:
         body["broker"] = {"ok": False, "error": str(exc) or type(exc).__name__}
         body["status"] = "degraded"
     return (200 if body["status"] in ("ok", "no_workers") else 503), body
+
+
+async def _count_games(s) -> int:
+    """SQLite: counted in a thread, as always. PostgreSQL: one count in flight however many
+    /healthz calls come, none waiting for it past HEALTH_DB_WAIT after it started, so that a
+    database that stops answering is reported within a second and no pile of checks waits on
+    it."""
+    if not s.store.shared:
+        return await asyncio.to_thread(s.store.count_games)
+    cl, now = s.cluster, asyncio.get_running_loop().time()
+    check = cl.db_check
+    if check is None or check.done():
+        check = cl.db_check = asyncio.ensure_future(s.store.call("count_games"))
+        check.add_done_callback(lambda t: t.cancelled() or t.exception())   # retrieved
+        cl.db_check_started = now
+    try:   # a check already late is not waited for again
+        return await asyncio.wait_for(asyncio.shield(check),
+                                      max(0.0, cl.db_check_started + HEALTH_DB_WAIT - now))
+    except TimeoutError:
+        from server.store import DatabaseUnavailable
+
+        raise DatabaseUnavailable(f"no answer within {HEALTH_DB_WAIT:g} s") from None
 
 
 async def metrics_text(s) -> str:
