@@ -86,6 +86,7 @@ import re
 import numpy as np
 
 from planner import mat as matlib
+from planner.mat import occupied_dots  # the engine's rules read it; defined with the mat
 
 VERSION = 1
 
@@ -361,16 +362,6 @@ def new_game(players=("talos", "hyq"), seed=0, options: dict | None = None) -> d
     return {"version": VERSION, "seed": seed, "options": opts, "turn": 0, "to_move": 0,
             "status": "playing", "result": None, "mat": mat, "players": placed,
             "rng": _rng_to_json(np.random.Generator(np.random.PCG64(seed)))}
-
-
-def occupied_dots(state: dict) -> dict[str, tuple[int, str]]:
-    """dot id -> (player index, effector) for every effector in contact."""
-    out = {}
-    for p in state["players"]:
-        for e, d in p["contacts"].items():
-            if d is not None:
-                out[d] = (p["index"], e)
-    return out
 
 
 def dot_status(state: dict) -> dict:

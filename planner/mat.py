@@ -68,6 +68,16 @@ def collision_extents(mat: dict) -> tuple[float, float, float]:
     return hx + m, hy + m, mat.get("thickness", THICKNESS)
 
 
+def occupied_dots(state: dict) -> dict[str, tuple[int, str]]:
+    """dot id -> (player index, effector) for every effector of a game state in contact."""
+    out = {}
+    for p in state["players"]:
+        for e, d in p["contacts"].items():
+            if d is not None:
+                out[d] = (p["index"], e)
+    return out
+
+
 def nearest_dots(mat: dict, points: np.ndarray) -> list[str]:
     """Id of the dot whose centre is nearest (in xy) to each point."""
     centres = np.array([d["position"] for d in mat["dots"]])[:, :2]

@@ -209,10 +209,7 @@ class TurnContext:
 
     def blocked(self, dot: str) -> bool:
         if dot not in self._blocked:
-            och = load_character(self.other["character"])
-            b = matlib.blocked_dots(self.mat, [dot], och.model, och.collision_model,
-                                    np.asarray(self.other["q"], float), self.options["block_height"])
-            self._blocked[dot] = dot in b
+            self._blocked[dot] = dot_blocked(self.state, self.me, dot)
         return self._blocked[dot]
 
     def liftable(self) -> set[str]:
@@ -239,7 +236,12 @@ class TurnContext:
 
 
 def dot_blocked(state: dict, me: int, dot: str) -> bool:
-    return TurnContext.build(state, me).blocked(dot)
+    """Whether the other player stands over `dot` (its body in the column above it, up to
+    the option block_height)."""
+    other = state["players"][1 - me]
+    och = load_character(other["character"])
+    return dot in matlib.blocked_dots(state["mat"], [dot], och.model, och.collision_model,
+                                      np.asarray(other["q"], float), state["options"]["block_height"])
 
 
 @dataclass
@@ -272,9 +274,7 @@ def attempt(ctx: TurnContext, spin: dict, dot: str | None = None,
 def excluded_dots(ctx: TurnContext, effector: str, dots: list[dict]) -> dict[str, str]:
     """dot id -> why the rules forbid it to `effector`: occupied (the limb itself there
     included) or blocked by the other player."""
-    from planner.game import occupied_dots
-
-    occ = occupied_dots(ctx.state)
+    occ = matlib.occupied_dots(ctx.state)
     excluded = {}
     for d in dots:
         if d["id"] in occ:

@@ -33,16 +33,10 @@ ALLOWED_SERVER_IMPORTS = {
     ("planner.bench.service_cluster", "server.pubsub"),
 }
 
-# The known cycles. game -> turn (a turn is played on the game's state) and turn -> game
-# (occupied_dots, dot_blocked): the planner redesign removes it. Any other cycle, or a module
-# joining one of these, fails.
-ALLOWED_CYCLES = [
-    {"planner.game", "planner.turn"},
-    # found by this test: bench.service imports service_cluster (inside run(), for the cluster
-    # figures) and service_cluster imports bench.service's run_sessions (since 82cc925); a
-    # module of their own for run_sessions would remove it
-    {"planner.bench.service", "planner.bench.service_cluster"},
-]
+# Known cycles the redesign has still to remove. None left: game <-> turn went when
+# occupied_dots moved to planner.mat, bench.service <-> service_cluster when run_sessions
+# moved to planner.bench.sessions. Any cycle fails.
+ALLOWED_CYCLES: list[set[str]] = []
 
 
 def module_files() -> dict[str, Path]:
@@ -153,8 +147,8 @@ def cycles(graph, package: str = "planner") -> list[set[str]]:
 def test_the_graph_sees_imports_inside_functions(graph):
     # planner.play imports server.client inside a function only
     assert "server.client" in graph["planner.play"]
-    # and `from planner import x` is the module planner.x
-    assert "planner.turn" in graph["planner.game"] and "planner.game" in graph["planner.turn"]
+    # and `from planner import x` (inside play_turn) is the module planner.x
+    assert "planner.turn" in graph["planner.game"]
 
 
 def test_planner_does_not_import_server(graph):

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from planner.bench import figure
+from planner.bench.sessions import run_sessions
 
 STATE_TARGET_MS = 50.0     # a page polling the state stays interactive
 FRAME_TARGET_MS = 2.0      # the issue's budget per frame, two characters
@@ -137,17 +138,6 @@ def _until(ws, kind: str) -> int:
             binaries += 1
         elif json.loads(msg).get("type") == kind:
             return binaries
-
-
-def run_sessions(session, n: int) -> float:
-    """Wall seconds of `session(k)` for k in 0..n-1, each in its own thread, all at once."""
-    t0 = time.time()
-    threads = [threading.Thread(target=session, args=(k,)) for k in range(n)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    return time.time() - t0
 
 
 def _moves_per_minute(client):
