@@ -10,7 +10,7 @@ import json
 import sys
 import time
 
-SECTIONS = ["equilibrium", "transition", "motion", "game", "service", "hardening", "exhaustive"]
+SECTIONS = ["equilibrium", "transition", "croc", "motion", "game", "service", "hardening", "exhaustive"]
 # run when no section is named: `exhaustive` (an offline search, see its module) only on demand
 DEFAULT_SECTIONS = [s for s in SECTIONS if s != "exhaustive"]
 
