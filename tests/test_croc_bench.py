@@ -79,7 +79,7 @@ def test_active_phase_switch_belongs_to_next():
     assert croc.active_phase([1.0, 0.5, 1.0], [0.0, 0.99, 1.0, 1.49, 1.5, 2.5]).tolist() == [0, 0, 1, 1, 2, 2]
 
 
-def test_zero_duration_phase_left_out():
-    p = _step()
-    case = croc.croc_case(p["phases"], p["K"], p["c0"], p["goal"], [0.0, 0.5, 1.0], MASS, [0.0])
-    assert case["Ts"] == [0.5, 1.0] and len(case["phases"]) == 2
+def test_zero_duration_phase_gets_the_shortest_timing():
+    d = croc.their_durations([0.0, 0.5, 1.0])
+    assert d.tolist() == pytest.approx([croc.MIN_PHASE, 0.5, 1.0 - croc.MIN_PHASE])
+    assert croc.their_durations([0.4, 0.5]).tolist() == [0.4, 0.5]

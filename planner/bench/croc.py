@@ -12,11 +12,13 @@ Problems (the same one-step transitions for both):
 - `game`: the moves played in seeded Talos-HyQ games (GAMES x TURNS turns). While a turn is
   played, the arguments of every `turn.com_curve` call are kept; the call whose curve is the
   played move's record (`rec["com_curve"]`) gives the move's phases, start COM, kinematic
-  polytopes, goal COM, timing law and cost, exactly as the engine built them. Ours is
-  `turn.com_curve` again on those arguments (transition points by QP (13), the 2PAC curve
-  with its swing placed where eq (1) holds, the quasi-static detour when 2PAC has none, and
-  its own validation at 200 Hz); `ours_plan_ms` alongside is `trajectory.plan(mode="2pac")`
-  alone (transition points + 2PAC curve, no strict swing, no validation).
+  polytopes, goal COM, timing law and cost, exactly as the engine built them; the played
+  curve is the one checked. Ours, timed, is com_curve's first call on those arguments,
+  `trajectory.plan(mode="2pac", strict=True)` (transition points by QP (13), then the 2PAC
+  curve with its swing placed where eq (1) holds), or, for a move com_curve played by its
+  quasi-static detour (`detours`), `turn.com_curve` itself (the failed 2PAC try, then the
+  detour); `ours_com_curve_ms` alongside is `turn.com_curve` whole (with its own 200 Hz
+  validation of the curve, which theirs has no counterpart of).
 - `random`: random Twister-like steps of section `transition`'s Player (RANDOM_STEPS per
   character, one seed); ours is `trajectory.plan(mode="2pac")` with the goal at rest.
 
@@ -28,20 +30,34 @@ smallest of its contacts'; all are 0.6), 4 generators per cone, the double descr
 A c <= b as ours); start COM and goal COM at rest (position, velocity, acceleration fixed
 at both ends: the flags INIT_POS|INIT_VEL|INIT_ACC|END_POS|END_VEL|END_ACC, one free
 control point, a degree-6 curve); the phase durations of our curve (its switch times) as
-their timings; no angular momentum (2PAC's assumption too); the default cost (squared
-acceleration) and solver (quadprog), continuous formulation (time step -1). Their time
-is setting the contacts (the double description of every phase) plus computeCOMTraj, as
-ours includes building its constraints; `theirs_solve_ms` is computeCOMTraj alone.
-Differences left: their 4 friction rays lie at 45 degrees between tangents the library
-picks (ours along the contact frame's x and y axes); their contacts are fixed for the
-given timings, while ours places the switch times itself (theirs gets ours).
+their timings (a phase ours spends no time in gets MIN_PHASE, see their_durations); no
+angular momentum (2PAC's assumption too); the default cost (squared acceleration) and
+solver (quadprog), continuous formulation (time step -1). Their time is setting the
+contacts (the double description of every phase) plus computeCOMTraj, as ours includes
+building its constraints; `theirs_solve_ms` is computeCOMTraj alone. With both ends at
+rest the library implements one free control point only (TWO_FREE_VAR and more raise
+"Current constraints set are not implemented"), and it does not search timings: a
+problem it fails on our timings counts as its failure.
+Differences left: both take the same contact points (a surface contact is its 4 corners for
+both), but their 4 friction rays per point lie at 45 degrees between tangents the library
+picks (diagonals of the world x-y axes on the flat mat), ours along the contact frame's x
+and y axes (the character's heading), and the checker's along world x and y: three inner
+linearisations of the same cone. Their contact switches are fixed by the timings given,
+while ours places the switch times itself (theirs gets ours, so it solves a problem whose
+timing was chosen for our curve). Ours starts from the static region's transition points;
+theirs optimises the one free control point of its curve for least squared acceleration.
 
-Figures (medians over problems; per character and `all`):
+Figures (medians over problems), for all problems, then suffixed `.game`, `.random`,
+`.talos`, `.hyq`, `.game.talos`, ... for each source and character:
 - transition.croc.time_ratio: ours / theirs per problem, each the median of REPEAT runs
   after WARMUP, both in this run (ours in this process, theirs in the child);
-- transition.croc.ours_ms, .theirs_ms (and ours_plan_ms, theirs_solve_ms as extras);
-- transition.croc.success.{ours,theirs}: share of problems each returns a curve for;
-- transition.croc.validity.{ours,theirs}: share of valid samples, SAMPLES evenly spaced
+  `ratio_2pac_only` alongside leaves out the game moves played by the detour;
+- transition.croc.ours_ms, .theirs_ms (and ours_com_curve_ms, ours_2pac_only_ms,
+  theirs_solve_ms as extras);
+- transition.croc.success: share of problems each returns a curve for (value ours,
+  baseline_value theirs); a problem ours fails gives theirs 1 s per phase;
+- transition.croc.validity: share of valid samples (value ours, baseline_value theirs),
+  SAMPLES evenly spaced
   times per curve (both ends included), eq. (1) at each with the contacts active there
   (a switch instant belongs to the next phase), checked by one independent checker for
   both: planner.bench.physics.force_residual (its own force LP, cones about the mat
@@ -63,12 +79,12 @@ from planner.bench import figure
 
 GAMES = 2
 TURNS = 10
-RANDOM_STEPS = 12        # per character
+RANDOM_STEPS = 20        # per character
 SAMPLES = 100
 REPEAT = 5
 WARMUP = 2
 CHARACTERS = ("talos", "hyq")
-ZERO_PHASE = 1e-9        # s: a phase this short is left out of their problem
+MIN_PHASE = 0.02         # s: the shortest timing their problem gets for a phase
 
 
 # ---------------------------------------------------------------------------
@@ -186,24 +202,35 @@ def run_croc(cases: list[dict], repeat: int = REPEAT, warmup: int = WARMUP, timi
     return json.loads(proc.stdout), None
 
 
-def croc_case(phases, K, c0, c1, durations, mass: float, times) -> dict:
-    """Our one-step problem in computeCOMTraj's terms (see the module docstring).
+def their_durations(durations) -> np.ndarray:
+    """Our phase durations, each at least MIN_PHASE (taken from the longest phase).
 
-    A phase our curve spends no time in (2PAC may switch at the very start or end of its
-    curve) is left out: the library rejects a zero timing, and such a phase holds at one
-    instant only, which belongs to the next phase in both checks."""
-    out, Ts = [], []
-    for ph, k, d in zip(phases, K, durations):
-        if d <= ZERO_PHASE:
-            continue
+    2PAC may switch at the very start or end of its curve, leaving a phase no time; the
+    library rejects a zero timing, and leaving the phase out would put the curve's end
+    (or start) under the neighbouring phase's constraints, where ours has the phase its
+    instant belongs to."""
+    d = np.asarray(durations, float).copy()
+    short = d < MIN_PHASE
+    if short.any():
+        k = int(np.argmax(d))
+        d[k] -= float((MIN_PHASE - d[short]).sum())
+        d[short] = MIN_PHASE
+    return d
+
+
+def croc_case(phases, K, c0, c1, durations, mass: float, times) -> dict:
+    """Our one-step problem in computeCOMTraj's terms (see the module docstring);
+    `durations` are the timings it gets (their_durations of ours)."""
+    out = []
+    for ph, k in zip(phases, K):
         pts = ph.points()
         normals = np.vstack([np.tile(c.normal, (len(c.local_points), 1)) for c in ph.contacts])
         out.append({"points": pts.tolist(), "normals": normals.tolist(),
                     "mu": float(min(c.friction for c in ph.contacts)),
                     "A": np.asarray(k.A, float).tolist(), "b": np.asarray(k.b, float).tolist()})
-        Ts.append(float(d))
     return {"phases": out, "mass": float(mass), "c0": np.asarray(c0, float).tolist(),
-            "c1": np.asarray(c1, float).tolist(), "Ts": Ts, "times": [float(t) for t in times]}
+            "c1": np.asarray(c1, float).tolist(), "Ts": [float(d) for d in durations],
+            "times": [float(t) for t in times]}
 
 
 # ---------------------------------------------------------------------------
@@ -393,8 +420,10 @@ def measure(problems: list[dict], timing: bool = True) -> tuple[list[dict], str 
         else:   # ours failed: theirs gets the durations of the default timing law
             durations = np.full(len(p["phases"]), 1.0)
         p["durations"] = durations
+        p["their_durations"] = their_durations(durations)
         p["times"] = sample_times(float(durations.sum()))
-        cases.append(croc_case(p["phases"], p["K"], p["c0"], p["goal"], durations, p["mass"], p["times"]))
+        cases.append(croc_case(p["phases"], p["K"], p["c0"], p["goal"], p["their_durations"], p["mass"],
+                               p["times"]))
     if timing:
         for p in problems:
             p["ours_time"] = _safe_time(p["ours"])
@@ -410,7 +439,7 @@ def measure(problems: list[dict], timing: bool = True) -> tuple[list[dict], str 
             p["ours_valid"] = sample_validity(p["phases"], p["durations"], t, curve.position(t),
                                               curve.acceleration(t), p["mass"])
         if r.get("success"):
-            p["theirs_valid"] = sample_validity(p["phases"], p["durations"], p["times"],
+            p["theirs_valid"] = sample_validity(p["phases"], p["their_durations"], p["times"],
                                                 np.array(r["com"]), np.array(r["acc"]), p["mass"])
     return problems, None
 
@@ -419,7 +448,7 @@ def _figures(problems: list[dict], label: str, extra: dict):
     solved = [p for p in problems if p["curve"] is not None and p["theirs"].get("success")]
     timed = [p for p in solved if p.get("ours_time") and p["theirs"].get("time")]
     n = len(problems)
-    tag = f"transition.croc{'' if label == 'all' else '.' + label}"
+    suffix = "" if label == "all" else f".{label}"
     base = "hpp-bezier-com-traj computeCOMTraj"
     common = dict(problems=n, **extra)
     if timed:
@@ -427,28 +456,35 @@ def _figures(problems: list[dict], label: str, extra: dict):
         ours_ms = 1e3 * statistics.median(p["ours_time"] for p in timed)
         theirs_ms = 1e3 * statistics.median(p["theirs"]["time"] for p in timed)
         cc_ms = [p["ours_com_curve_time"] for p in timed if p.get("ours_com_curve_time")]
-        yield figure(f"{tag}.time_ratio", round(statistics.median(ratios), 4), "ours/theirs",
+        two = [p["ours_time"] for p in timed if not p["detour"]]
+        direct = [r for r, p in zip(ratios, timed) if not p["detour"]]
+        yield figure(f"transition.croc.time_ratio{suffix}", round(statistics.median(ratios), 4),
+                     "ours/theirs",
                      target="<= 0.1", timed=len(timed),
+                     ratio_2pac_only=round(statistics.median(direct), 4) if direct else None,
                      ratio_p10=round(float(np.percentile(ratios, 10)), 4),
                      ratio_p90=round(float(np.percentile(ratios, 90)), 4), **common)
-        yield figure(f"{tag}.ours_ms", round(ours_ms, 3), "ms", baseline=base,
+        yield figure(f"transition.croc.ours_ms{suffix}", round(ours_ms, 3), "ms", baseline=base,
                      baseline_value=round(theirs_ms, 3),
                      ours_com_curve_ms=round(1e3 * statistics.median(cc_ms), 3) if cc_ms else None,
                      detours=sum(bool(p["detour"]) for p in timed),
+                     ours_2pac_only_ms=(round(1e3 * statistics.median(two), 3) if two else None),
                      timed=len(timed), **common)
         solve_ms = 1e3 * statistics.median(p["theirs"]["solve_time"] for p in timed)
-        yield figure(f"{tag}.theirs_ms", round(theirs_ms, 3), "ms", theirs_solve_ms=round(solve_ms, 3),
+        yield figure(f"transition.croc.theirs_ms{suffix}", round(theirs_ms, 3), "ms",
+                     theirs_solve_ms=round(solve_ms, 3),
                      timed=len(timed), **common)
     if n:
         ours_ok = sum(p["curve"] is not None for p in problems)
         theirs_ok = sum(bool(p["theirs"].get("success")) for p in problems)
-        yield figure(f"{tag}.success", round(100.0 * ours_ok / n, 2), "%", baseline=base,
+        yield figure(f"transition.croc.success{suffix}", round(100.0 * ours_ok / n, 2), "%", baseline=base,
                      baseline_value=round(100.0 * theirs_ok / n, 2), ours=ours_ok, theirs=theirs_ok,
                      **common)
     if solved:
         ov = np.concatenate([p["ours_valid"] for p in solved])
         tv = np.concatenate([p["theirs_valid"] for p in solved])
-        yield figure(f"{tag}.validity", round(100.0 * float(ov.mean()), 2), "% samples", baseline=base,
+        yield figure(f"transition.croc.validity{suffix}", round(100.0 * float(ov.mean()), 2), "% samples",
+                     baseline=base,
                      baseline_value=round(100.0 * float(tv.mean()), 2),
                      ours_curves_fully_valid=sum(bool(p["ours_valid"].all()) for p in solved),
                      theirs_curves_fully_valid=sum(bool(p["theirs_valid"].all()) for p in solved),
