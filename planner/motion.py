@@ -1468,6 +1468,6 @@ def two_pac_rebuilder(curve, c_start, kinematic, mass: float, goals=None, timing
             new.append(replace(t, point=p.copy()))
         try:
             return trajectory.two_pac(phases, c_start, K, new, goals, timing, margins)
-        except (ValueError, AssertionError):
+        except (ValueError, trajectory.OutsidePolytope):
             return None
     return rebuild

@@ -291,6 +291,12 @@ def _sub_curves_inside(K, P, u, sub_points) -> np.ndarray:
     return np.all(sub_points(P, u) @ A.T - b <= KIN_TOL, axis=(1, 2))
 
 
+class OutsidePolytope(Exception):
+    """A window's attractor curve has a control point outside its kinematic polytope: the
+    2PAC trajectory is infeasible (the caller reports it or tries other transition points).
+    Not a ValueError, so that a caller catching ValueError alone lets it through, as before."""
+
+
 class SwingInvalid(ValueError):
     """No swing interval of a window's curve keeps the COM in the swing phase's dynamic
     equilibrium (eq (1)): the caller repairs the curve (e.g. a quasi-static detour)."""
@@ -420,7 +426,7 @@ def two_pac(phases, c_start, kinematic, transitions, goals=None, timing: Timing 
         curve = attractor_curve(state, State.at_rest(w.goal), w.attractors, T)
         hull = K[_hull_index(phases, w)]
         if not inside(hull, curve.points, 1e-6).all():
-            raise AssertionError("2PAC control point outside the window's kinematic polytope")
+            raise OutsidePolytope("2PAC control point outside the window's kinematic polytope")
         us, slow = _switches(curve, phases, w, K, timing, margins, strict)
         if slow > 1.0 + 1e-9:
             # a curve from rest to rest keeps its control points when slowed down, so the

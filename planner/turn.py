@@ -734,7 +734,7 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
             return curve, val, None
     except trajectory.SwingInvalid:
         pass
-    except (ValueError, AssertionError) as exc:
+    except (ValueError, trajectory.OutsidePolytope) as exc:
         return None, None, f"no COM trajectory: {exc}"
     segments = len(phases)
     detour_law = dataclasses.replace(timing_law, configuration_time=timing_law.configuration_time / segments)
@@ -745,7 +745,7 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
         curve, val = finish(trajectory.plan(phases, c0, K, ch.mass, mode="quasi_static", goals=goals,
                                             timing=detour_law, com_margin=margin, min_durations=floors,
                                             cost=cost))
-    except (ValueError, AssertionError) as exc:
+    except (ValueError, trajectory.OutsidePolytope) as exc:
         return None, None, f"no COM trajectory: {exc}"
     if curve is None:
         return None, None, "no COM trajectory in dynamic equilibrium while the limb is in the air"
