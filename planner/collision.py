@@ -569,7 +569,7 @@ class CollisionScene:
             names, geometries, parents = self.names, self.geometries, self._parents_list
             request, result = ws.request, ws.result
 
-            def evaluate(j):     # self._pair, inlined: it runs some ten times per query
+            def evaluate(j):     # one self pair's witness, inlined: it runs some ten times per query
                 i, k = first_[j], second_[j]
                 d, pi, pk, nrm = _witness(geometries[i], placements[i], geometries[k], placements[k],
                                           request, result)
@@ -637,13 +637,6 @@ class CollisionScene:
     def _distance(self, ws, g1, M1, g2, M2):
         return _witness(g1, M1, g2, M2, ws.request, ws.result)
 
-    def _pair(self, ws, placements, a, b) -> Proximity:
-        d, pa, pb, n = self._distance(ws, self.geometries[a], placements[a],
-                                      self.geometries[b], placements[b])
-        parents = self._parents_list
-        return Proximity(SELF, self.names[a], int(a), parents[a], pa,
-                         self.names[b], int(b), parents[b], pb, n, d)
-
     def _fixed_pair(self, ws, placements, a, fixed: _Fixed, k, kind) -> Proximity:
         d, pa, pb, n = self._distance(ws, self.geometries[a], placements[a],
                                       fixed.geometries[k], fixed.placements[k])
@@ -686,20 +679,6 @@ def joint_jacobian(model, data, joint, cache=None):
     if cache is not None:
         cache[joint] = out
     return out
-
-
-def point_jacobian(model: pin.Model, data: pin.Data, joint: int, point, cache=None) -> np.ndarray:
-    """Linear Jacobian (3, nv) of a world point attached to `joint`, world axes.
-
-    Needs `computeJointJacobians` on `data`; joint -1 (a fixed body) gives zeros. `cache`
-    (a dict, valid for one linearisation) shares joint Jacobians between calls.
-    """
-    if joint < 0:
-        return np.zeros((3, model.nv))
-    J, origin = joint_jacobian(model, data, joint, cache)
-    r = np.asarray(point, float) - origin
-    # v_p = v_o + w x r = v_o - r x w
-    return J[:3] - pin.skew(r) @ J[3:]
 
 
 def distance_jacobian(model: pin.Model, data: pin.Data, p: Proximity, cache=None) -> np.ndarray:

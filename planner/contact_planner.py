@@ -6,7 +6,7 @@ the next phase's support region and its kinematic polytope intersect, and so do 
 region of the swing phase (the effector lifted) and that kinematic polytope, where 2PAC
 puts the second transition point -- then by the distance the effector travels.  Each test
 is a 4-variable LP (the depth of the deepest point of the intersection), a few
-microseconds through planner.solvers.  `target_posture` then asks the whole-body IK for a
+microseconds through planner.solvers.  The turn (planner.turn) then asks the whole-body IK for a
 posture with every contact held, the COM at a static point of the next phase, joint limits,
 and no collision with the mat, itself or the other player; the caller takes the first
 candidate that works.

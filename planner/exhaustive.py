@@ -163,7 +163,7 @@ _WHOLE_SPACE = Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.full(6, 100.0))
 
 def _positions(ctx, e, dot):
     """(name, point) of the contact positions tried on a dot: the game's, the centre, and
-    points of the circle the contact frame may sit on (turn.play_radius), 5 mm apart at least."""
+    points of the circle the contact frame may sit on (contact_planner.play_radius), 5 mm apart at least."""
     ch = ctx.character
     centre = np.asarray(dot["position"], float)
     play = cplan.play_radius(ch, e, ctx.mat["dot_radius"])

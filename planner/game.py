@@ -1,6 +1,6 @@
 """The Twister game engine: rules, mat, turns, seeded spinner, JSON-ready state.
 
-Contract with the service (/tmp/game_contract.md) -- pure functions on plain JSON data:
+What the service (server/) calls -- pure functions on plain JSON data:
 
     new_game(players=("talos", "hyq"), seed=0, options=None) -> state
     play_turn(state, effector=None, dot=None, *, action=None) -> (new_state, move_record)
@@ -9,14 +9,14 @@ Contract with the service (/tmp/game_contract.md) -- pure functions on plain JSO
     default_options() -> dict;  move_record_summary(record) -> dict;  GameInputError(field, message)
     MoveInfeasible(field, reason, attempts): a GameInputError for a chosen move with no solution
 
-Extensions to the contract (additive; nothing in it changed):
+What the states and records carry beyond the basic game:
 - state["players"][i]["placements"] = {effector: {"position": [x, y, z], "yaw": a}} for every
   effector in contact: the exact contact placement (a point of the dot such that every
   contact point lies in its disc -- the one nearest the limb's home -- and the sole's yaw),
   so that the next turn holds stance contacts where they were put, not where FK drifted to.
 - Move-record "validation" also carries min_distance_mat / min_distance_self,
   max_com_error, touchdown_error, joint_limit_margin, collision_frames, max_slack and the
-  move's duration; "collisions" is a bool as in the contract.
+  move's duration; "collisions" is a bool.
 - state["rng"] stores the PCG64 integers as decimal strings (they exceed 2**53, which JSON
   readers outside Python would round).
 - play_turn takes a keyword-only `style` (STYLES: the transition cost of the move, recorded

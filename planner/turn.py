@@ -35,7 +35,7 @@ from planner import mat as matlib
 from planner.characters import load_character
 from planner.kinematics import heading_of, phase_polytope
 
-# Acceptance of a motion (the checks of the motion issue, applied to every move).
+# Acceptance of a motion (checked on every move's frames).
 PENETRATION_TOL = 1e-4       # m: touching within round-off is not a collision
 TIMING_KEYS = ("planning", "transition", "ik", "validation")
 # Gauss-Newton iterations of a target posture: accepted postures converge in < 20 here; the
