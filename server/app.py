@@ -38,13 +38,14 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import game
 from server import budget, cluster, dbcall, export, live, reaper, routes_play, store as store_mod, tokens
+from server.errors import WORKER_FAILURES, ApiError, worker_error
 from server.guard import Guard
 from server.headers import SecurityHeaders
 from server.limits import Limits
 from server.metrics import METRICS
 from server.stream import STATS, Hub
 from server.viewcache import ViewCache
-from server.workers import InputError, MoveInfeasible, PlannerError, WorkerLost, Workers
+from server.workers import Workers
 
 log = logging.getLogger("twister.server")
 
@@ -56,15 +57,6 @@ def meshcat_viewer_js() -> Path:
     import meshcat
 
     return Path(meshcat.__file__).resolve().parent / "viewer" / "dist" / "main.min.js"
-
-
-class ApiError(Exception):
-    def __init__(self, status: int, error: str, message: str, field: str | None = None,
-                 headers: dict | None = None, extra: dict | None = None):
-        super().__init__(message)
-        self.status, self.error, self.message, self.field = status, error, message, field
-        self.headers = headers or {}
-        self.extra = extra or {}
 
 
 def _error_response(status, error, message, field=None, headers=None, extra=None):
@@ -413,12 +405,9 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
             budget.check(options, game.default_options(), s.limits.frame_budget,
                          s.limits.posture_budget)
             state = await s.workers.new_game(players, seed, options)
-        except InputError as exc:
-            raise ApiError(422, "invalid", exc.message, _option_field(exc.field)) from None
-        except PlannerError as exc:
-            raise ApiError(422, "planner_failed", f"the planner could not set up this game: {exc}") from None
-        except WorkerLost as exc:
-            raise ApiError(503, "worker_lost", str(exc), None, {"Retry-After": "1"}) from None
+        except WORKER_FAILURES as exc:
+            raise worker_error(exc, planner="the planner could not set up this game: ",
+                               field=_option_field) from None
         game_id = secrets.token_urlsafe(9)
         token = secrets.token_urlsafe(24)
         await asyncio.to_thread(s.store.create_game, game_id, _hash(token), state)
@@ -471,22 +460,9 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
                     s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin,
                                         req.style or "nearest", view=channel is not None),
                     timeout=s.turn_timeout)
-            except TimeoutError:
-                raise ApiError(504, "turn_timeout", f"the turn took longer than "
-                               f"{s.turn_timeout:g} s; the game is unchanged, try again",
-                               None) from None
-            except MoveInfeasible as exc:
-                raise ApiError(422, "infeasible", exc.message, exc.field,
-                               extra={"reason": exc.plain, "planner_reason": exc.reason,
-                                      "attempts": exc.attempts}) from None
-            except InputError as exc:
-                status = 409 if exc.field == "game" else 422
-                raise ApiError(status, "invalid", exc.message, exc.field) from None
-            except PlannerError as exc:
-                raise ApiError(422, "planner_failed", f"the planner failed on this turn; the game "
-                               f"is unchanged: {exc}", None) from None
-            except WorkerLost as exc:
-                raise ApiError(503, "worker_lost", str(exc), None, {"Retry-After": "1"}) from None
+            except (TimeoutError, *WORKER_FAILURES) as exc:
+                raise worker_error(exc, planner="the planner failed on this turn; the game is "
+                                   "unchanged: ", turn=True, turn_timeout=s.turn_timeout) from None
             record = out["record"]
             try:
                 await asyncio.to_thread(s.store.record_move, game_id, state["turn"], out["state"],
@@ -594,12 +570,8 @@ async def _call(coro):
     """Await a worker call from a read-only route, mapping worker failures to JSON errors."""
     try:
         return await coro
-    except InputError as exc:
-        raise ApiError(422, "invalid", exc.message, exc.field) from None
-    except PlannerError as exc:
-        raise ApiError(422, "planner_failed", str(exc)) from None
-    except WorkerLost as exc:
-        raise ApiError(503, "worker_lost", str(exc), None, {"Retry-After": "1"}) from None
+    except WORKER_FAILURES as exc:
+        raise worker_error(exc) from None
 
 
 def _option_field(field: str) -> str:
