@@ -1,16 +1,13 @@
 """Target postures and per-frame IK, checked with forward kinematics and coal in the test."""
-import coal
 import numpy as np
 import pinocchio as pin
 import pytest
 
 from planner.characters import load_character
-from planner.collision import mat_obstacle
 from planner.contacts import Phase, point_contact, surface_contact
 from planner.ik import solve_posture
 from planner.polytopes import Polytope
-
-MAT = mat_obstacle(2.0, 2.0, 0.02)
+from tests.helpers import MAT, com_of, dist, world_bodies
 
 
 def fk(ch, q):
@@ -37,16 +34,9 @@ def reference_phase(ch):
     return Phase(tuple(contacts))
 
 
-def bodies_world(ch, q):
-    data = ch.model.createData()
-    gdata = pin.GeometryData(ch.collision_model)
-    pin.updateGeometryPlacements(ch.model, data, ch.collision_model, gdata, q)
-    return [(go.name, go.geometry, pin.SE3(gdata.oMg[i])) for i, go in enumerate(ch.collision_model.geometryObjects)]
-
-
 def min_distance_to(ch, q, geometry, placement, skip=()):
-    return min(coal.distance(g, M, geometry, placement, coal.DistanceRequest(), coal.DistanceResult())
-               for n, g, M in bodies_world(ch, q) if n not in skip)
+    return min(dist(g, M, geometry, placement)
+               for n, g, M in world_bodies(ch, q) if n not in skip)
 
 
 def min_self_distance(ch, q):
@@ -57,9 +47,9 @@ def min_self_distance(ch, q):
 
 
 def min_between(ch_a, qa, ch_b, qb):
-    others = bodies_world(ch_b, qb)
-    return min(coal.distance(g, M, g2, M2, coal.DistanceRequest(), coal.DistanceResult())
-               for _, g, M in bodies_world(ch_a, qa) for _, g2, M2 in others)
+    others = world_bodies(ch_b, qb)
+    return min(dist(g, M, g2, M2)
+               for _, g, M in world_bodies(ch_a, qa) for _, g2, M2 in others)
 
 
 def contact_points_error(ch, q, contact):
@@ -72,10 +62,6 @@ def contact_points_error(ch, q, contact):
 def within_limits(ch, q):
     lo, hi = ch.model.lowerPositionLimit[7:], ch.model.upperPositionLimit[7:]
     return np.all(q[7:] >= lo - 1e-9) and np.all(q[7:] <= hi + 1e-9)
-
-
-def com_of(ch, q):
-    return pin.centerOfMass(ch.model, ch.model.createData(), q)
 
 
 def contact_bodies(ch, phase):
@@ -147,8 +133,8 @@ def test_lifted_foot_clears_the_mat():
     res = solve_posture("hyq", ch.q_ref, rest, com_target=com_goal, obstacles=[MAT], lift="lf_foot")
     assert res.ok, res.reason
     lifted = set(ch.effector("lf_foot").bodies)
-    clearance = min(coal.distance(g, M, MAT.geometry, MAT.placement, coal.DistanceRequest(), coal.DistanceResult())
-                    for n, g, M in bodies_world(ch, res.q) if n in lifted)
+    clearance = min(dist(g, M, MAT.geometry, MAT.placement)
+                    for n, g, M in world_bodies(ch, res.q) if n in lifted)
     assert clearance >= 0.05 - 1e-3
 
 

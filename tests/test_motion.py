@@ -9,14 +9,13 @@ import pytest
 
 from planner import trajectory
 from planner.characters import load_character
-from planner.collision import mat_obstacle
 from planner.contact_planner import static_com_target
 from planner.contacts import Contact, Phase, surface_contact
 from planner.ik import solve_posture
 from planner.kinematics import effector_contact, phase_polytope
 from planner.motion import MotionRequest, StancePhase, Swing, generate_motion
+from tests.helpers import MAT, com_of, dist, world_bodies
 
-MAT = mat_obstacle(2.0, 2.0, 0.02)
 TOUCH_ZONE = 0.03   # an effector this close to the mat is at its contact (lifting or landing)
 
 
@@ -24,21 +23,6 @@ def reference_phase(ch):
     data = ch.model.createData()
     pin.framesForwardKinematics(ch.model, data, ch.q_ref)
     return Phase(tuple(effector_contact(ch, e, data) for e in ch.reference_contacts))
-
-
-def com_of(ch, q):
-    return pin.centerOfMass(ch.model, ch.model.createData(), q).copy()
-
-
-def world_bodies(ch, q):
-    data = ch.model.createData()
-    gdata = pin.GeometryData(ch.collision_model)
-    pin.updateGeometryPlacements(ch.model, data, ch.collision_model, gdata, q)
-    return [(go.name, go.geometry, pin.SE3(gdata.oMg[i])) for i, go in enumerate(ch.collision_model.geometryObjects)]
-
-
-def dist(g1, M1, g2, M2):
-    return coal.distance(g1, M1, g2, M2, coal.DistanceRequest(), coal.DistanceResult())
 
 
 def step_move(name, effector, offset, other=None, height=None, speed=1.0):
@@ -263,8 +247,6 @@ def test_bad_requests_are_clear_errors():
 def hyq_under_a_bar(clearance):
     """HyQ standing on the mat with a bar `clearance` above its trunk, and a COM reference
     that rises 10 cm through a transition point half way and comes back."""
-    import coal
-
     from planner.collision import Obstacle
     from planner.motion import ComSamples
 
