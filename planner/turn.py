@@ -35,7 +35,7 @@ from planner import mat as matlib
 from planner.characters import load_character
 from planner.kinematics import heading_of, phase_polytope
 
-# Acceptance of a motion (the checks of the motion issue, applied to every move).
+# Acceptance of a motion (checked on every move's frames).
 PENETRATION_TOL = 1e-4       # m: touching within round-off is not a collision
 TIMING_KEYS = ("planning", "transition", "ik", "validation")
 # Gauss-Newton iterations of a target posture: accepted postures converge in < 20 here; the
@@ -734,7 +734,7 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
             return curve, val, None
     except trajectory.SwingInvalid:
         pass
-    except (ValueError, AssertionError) as exc:
+    except (ValueError, trajectory.OutsidePolytope) as exc:
         return None, None, f"no COM trajectory: {exc}"
     segments = len(phases)
     detour_law = dataclasses.replace(timing_law, configuration_time=timing_law.configuration_time / segments)
@@ -745,7 +745,7 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
         curve, val = finish(trajectory.plan(phases, c0, K, ch.mass, mode="quasi_static", goals=goals,
                                             timing=detour_law, com_margin=margin, min_durations=floors,
                                             cost=cost))
-    except (ValueError, AssertionError) as exc:
+    except (ValueError, trajectory.OutsidePolytope) as exc:
         return None, None, f"no COM trajectory: {exc}"
     if curve is None:
         return None, None, "no COM trajectory in dynamic equilibrium while the limb is in the air"
