@@ -154,3 +154,50 @@ def test_transition_point_takes_the_deepest_reachable_point_when_the_margin_is_o
     assert 0.0095 <= t.depth <= 0.01 + 1e-6
     assert K.violation(t.point) <= 1e-6
     assert _static_at(phase, t.point, ch.mass)
+
+
+def test_a_2pac_curve_leaving_the_polytopes_gives_way_to_the_quasi_static_detour(monkeypatch):
+    """turn.com_curve: when 2PAC's control points leave the kinematic polytopes (seen on
+    HyQ in the bench games: six draws of one turn), the move takes the detour of section 5.2
+    instead of failing; the detour is checked here sample by sample with the bench's own
+    force LP and the contacts active at each sample."""
+    from planner import trajectory
+    from planner.trajectory import Timing
+
+    ch = load_character("hyq")
+    p1 = reference_phase("hyq")
+    foot = p1.contact("rf_foot")
+    step = p1.without("rf_foot").with_contact(_moved_contact(foot, [0.06, 0.0, 0.0]))
+    phases = [p1, p1.without("rf_foot"), step]
+    K = [phase_polytope("hyq", p) for p in phases]
+    data = ch.model.createData()
+    c0 = pin.centerOfMass(ch.model, data, ch.q_ref).copy()
+    goal = c0 + np.array([0.02, 0.0, 0.0])
+    K[0] = turn._containing(K[0], c0)
+    K[-1] = turn._containing(K[-1], goal)
+    plan = trajectory.plan
+
+    def outside(*args, **kwargs):
+        if kwargs.get("mode") == "2pac":
+            raise trajectory.OutsidePolytope("2PAC control point outside the window's kinematic polytope")
+        return plan(*args, **kwargs)
+
+    monkeypatch.setattr(trajectory, "plan", outside)
+    curve, val, why = turn.com_curve(ch, phases, c0, K, [None, None, goal], Timing(), "rf_foot", ch.q_ref)
+
+    assert why is None and curve is not None and curve.mode == "quasi_static"
+    assert np.allclose(curve.position(0.0), c0) and np.allclose(curve.position(curve.duration), goal)
+    starts = np.concatenate([[0.0], np.asarray(curve.switch_times, float), [np.inf]])
+    for t in np.linspace(0.0, curve.duration, 60):
+        phase = phases[int(np.searchsorted(starts, t, side="right") - 1)]
+        pts = np.vstack([c.points for c in phase.contacts])
+        mus = np.full(len(pts), min(c.friction for c in phase.contacts))
+        assert force_residual(pts, mus, curve.position(t), curve.acceleration(t), ch.mass) < 1e-6, t
+
+
+def _moved_contact(contact, offset):
+    """The contact moved by `offset` (m) in the world."""
+    import dataclasses
+
+    moved = np.asarray(contact.translation, float) + np.asarray(offset, float)
+    return dataclasses.replace(contact, translation=moved)
