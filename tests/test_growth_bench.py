@@ -96,3 +96,17 @@ def test_pair_counter_counts_every_self_pair_on_both_distance_paths():
         r = scene.query(ws, 10.0, kinds=(collision.SELF,), minimum=False)
         assert counter.evaluated == 2 * len(scene.pairs) and len(r.near) == len(scene.pairs)
         assert counter.near == {collision.SELF: 2 * len(scene.pairs)}
+
+
+def test_scaled_curve_is_the_same_path_slower():
+    from planner import trajectory
+    from planner.bench.growth import _step_problem, scaled_curve
+
+    phases, K, start, goal = _step_problem(3, 90.0)
+    curve = trajectory.plan(phases, start, K, 90.0, mode="2pac", goals=[None, None, goal])
+    slow = scaled_curve(curve, 2.0)
+    assert slow.duration == pytest.approx(2.0 * curve.duration)
+    assert np.allclose(slow.switch_times, 2.0 * np.asarray(curve.switch_times))
+    t = np.linspace(0.0, curve.duration, 7)
+    assert np.allclose(slow.position(2.0 * t), curve.position(t))
+    assert np.allclose(slow.velocity(2.0 * t), 0.5 * curve.velocity(t))

@@ -10,11 +10,10 @@ import json
 import sys
 import time
 
-SECTIONS = ["equilibrium", "transition", "croc", "motion", "game", "service", "hardening", "exhaustive",
-            "growth"]
-# run when no section is named: `exhaustive` (an offline search, see its module) and
-# `growth` (cost growth, 1-2 min, see its module) only on demand
-DEFAULT_SECTIONS = [s for s in SECTIONS if s not in ("exhaustive", "growth")]
+SECTIONS = ["equilibrium", "transition", "croc", "motion", "game", "service", "hardening", "growth",
+            "exhaustive"]
+# run when no section is named: `exhaustive` (an offline search, see its module) only on demand
+DEFAULT_SECTIONS = [s for s in SECTIONS if s != "exhaustive"]
 
 
 def figure(name: str, value: float, unit: str, baseline: str | None = None,

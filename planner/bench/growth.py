@@ -3,23 +3,31 @@ contacts (issue 15, "Cost growth"). Each figure comes with its growth exponent, 
 least-squares slope of log(cost) against log(size) (1 = linear), and says whether it is
 linear or better (exponent <= LINEAR).
 
-- `growth.duration.CHARACTER` (exponent): one move the game played (its MotionRequest,
+- `growth.duration.CHARACTER` (exponent), `.ms_per_second_4x` (against 1x) and
+  `.marginal_ms_per_second` (slope of a straight-line fit, its intercept the fixed cost):
+  one move the game played (its MotionRequest,
   captured around planner.motion.generate_motion during seeded Talos-HyQ turns) animated
   with its COM curve time-scaled 1x, 2x, 4x (the same Bezier control points and transition
   points, every piece and switch time stretched: the move is otherwise the same); extras:
   ms of generate_motion per second of motion and per frame at each.
-- `growth.pairs.talos` (exponent of IK ms per frame against pairs evaluated per collision
-  query): the same Talos move with HyQ far away (5 m) and its base moved toward Talos's
-  at a few distances, down to bodies within the IK's influence distance; pairs counted by
-  wrapping CollisionScene.query and the distance calls it makes (`PairCounter`), the
-  collision code unchanged.
+- `growth.pairs.talos` (exponent of generate_motion ms per frame against pairs evaluated per
+  collision query), `.per_frame` (against pairs evaluated per frame, all its queries) and
+  `.near` (against near pairs per frame, those within the IK's influence distance, which
+  become collision rows): the same Talos move with HyQ far away (5 m), where the game had it,
+  and its base moved toward Talos's down to bodies within the influence distance; pairs
+  counted by wrapping CollisionScene.query and the distance calls it makes (`PairCounter`),
+  the collision code unchanged. Motions stopped before 90 % of the frames of the longest
+  (their cost is the set-up's) are reported, not fitted.
 - `growth.contacts.region` and `growth.contacts.2pac` (exponents of ms against the number
   of contacts): planner.equilibrium.support_region for 1, 2, 3, 4, 6 flat contacts on the
   mat, and the transition + 2PAC stage (trajectory.plan, mode 2pac, as turn.com_curve calls
   it) for a move lifting one of 2, 3, 4, 6 contacts and putting it down 15 cm further.
 
-About 1 to 2 minutes on the shared 2-core machine: not in DEFAULT_SECTIONS (run it by
-name, `twister bench growth`).
+Times are CPU seconds of this process (time.process_time; wall times in the points), each
+size's runs interleaved with the others' (`interleaved_times`), so that other engineers'
+load on the shared cores weighs on every point alike. 40 s on the 2-core machine when idle,
+up to 90 s when it is shared: within the ~90 s budget, so it is in DEFAULT_SECTIONS (alone:
+`twister bench growth`).
 """
 from __future__ import annotations
 
@@ -170,19 +178,45 @@ def scaled_curve(curve, k: float):
     return dataclasses.replace(curve, pieces=pieces, switch_times=np.asarray(curve.switch_times) * k)
 
 
-def _time_motion(request, scene_of, repeat=REPEAT):
-    """(median s, Motion, PairCounter of one run) of generate_motion(request)."""
+def interleaved_times(fns, repeat: int) -> tuple[list[float], list[float]]:
+    """(median wall s, median CPU s of this process) of each of `fns`, run in rounds (one call
+    of each per round, after one warm-up call each), so that the load of the shared machine
+    drifting during the measurement weighs on every point alike. The exponents use the CPU
+    time: what other processes take of the cores does not enter it."""
+    for fn in fns:
+        fn()
+    wall: list[list[float]] = [[] for _ in fns]
+    cpu: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeat):
+        for i, fn in enumerate(fns):
+            w0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            cpu[i].append(time.process_time() - c0)
+            wall[i].append(time.perf_counter() - w0)
+    return [float(np.median(w)) for w in wall], [float(np.median(c)) for c in cpu]
+
+
+def _time_motions(requests, repeat=REPEAT):
+    """[(median wall s, median CPU s, Motion, PairCounter of one run)] of generate_motion
+    on each request (a fresh CollisionScene per call, built outside the timed part)."""
     from planner.motion import generate_motion
 
-    runs, m = [], None
-    for _ in range(repeat):
-        scene = scene_of()
-        t0 = time.perf_counter()
-        m = generate_motion(request, scene=scene)
-        runs.append(time.perf_counter() - t0)
-    with PairCounter() as counter:
-        generate_motion(request, scene=scene_of())
-    return float(np.median(runs)), m, counter
+    scenes = [_scene_for(r) for r in requests]
+    motions: list = [None] * len(requests)
+
+    def runner(i):
+        def fn():
+            scene = scenes[i]()
+            motions[i] = generate_motion(requests[i], scene=scene)
+        return fn
+    # the scene is cheap next to a motion (its bodies are cached): timed with it
+    wall, cpu = interleaved_times([runner(i) for i in range(len(requests))], repeat)
+    out = []
+    for i, r in enumerate(requests):
+        with PairCounter() as counter:
+            generate_motion(r, scene=scenes[i]())
+        out.append((wall[i], cpu[i], motions[i], counter))
+    return out
 
 
 def _scene_for(request):
@@ -196,22 +230,29 @@ def _duration_figures(moves):
 
     for name, (request, _m, _state, seed, turn) in moves.items():
         generate_motion(request)                      # warm caches
+        requests = [dataclasses.replace(request, curve=scaled_curve(request.curve, k)) for k in SCALES]
         rows = []
-        for k in SCALES:
-            r = dataclasses.replace(request, curve=scaled_curve(request.curve, k))
-            s, m, _ = _time_motion(r, _scene_for(r))
+        for k, (w, c, m, _) in zip(SCALES, _time_motions(requests)):
             duration = float(m.times[-1])
             rows.append({"scale": k, "duration_s": round(duration, 3), "frames": len(m.times),
-                         "ms": round(1e3 * s, 1), "ms_per_second": round(1e3 * s / duration, 1),
-                         "ms_per_frame": round(1e3 * s / len(m.times), 2), "ok": m.ok,
+                         "cpu_ms": round(1e3 * c, 1), "wall_ms": round(1e3 * w, 1),
+                         "ms_per_second": round(1e3 * c / duration, 1),
+                         "ms_per_frame": round(1e3 * c / len(m.times), 2), "ok": m.ok,
                          "newton_iterations": m.quality.get("newton_iterations")})
-        e = growth_exponent([r["duration_s"] for r in rows], [r["ms"] for r in rows])
+        e = growth_exponent([r["duration_s"] for r in rows], [r["cpu_ms"] for r in rows])
         yield figure(f"growth.duration.{name}", round(e, 2), "exponent", target=f"<= {LINEAR}",
-                     linear=e <= LINEAR, note=_verdict(e), points=rows,
+                     linear=e <= LINEAR, note=_verdict(e) + " (CPU ms of generate_motion against the "
+                     "motion's duration; ms per second and per frame are CPU ms)", points=rows,
                      problem=f"the move {name} played in seeded game {seed}, turn {turn}, "
                              "its COM curve time-scaled 1x, 2x, 4x")
         yield figure(f"growth.duration.{name}.ms_per_second_4x", rows[-1]["ms_per_second"], "ms",
-                     baseline="1x", baseline_value=rows[0]["ms_per_second"])
+                     baseline="1x", baseline_value=rows[0]["ms_per_second"], clock="CPU")
+        # total = fixed + marginal * duration, least squares: why the exponent is under 1
+        marginal, fixed = np.polyfit([r["duration_s"] for r in rows], [r["cpu_ms"] for r in rows], 1)
+        yield figure(f"growth.duration.{name}.marginal_ms_per_second", round(float(marginal), 1), "ms",
+                     fixed_ms=round(float(fixed), 1), clock="CPU",
+                     note="slope and intercept of a straight-line fit of CPU ms against duration: "
+                          "the cost of a second more of the same move, and what does not scale with it")
 
 
 def _moved_other(q_other, q_me, gap):
@@ -236,31 +277,35 @@ def _pairs_figures(moves):
     request, _m, state, seed, turn = moves["talos"]
     oname, oq = request.other
     rows = []
-    for gap in GAPS:
-        q = _moved_other(oq, request.q_start, gap)
-        r = dataclasses.replace(request, other=(oname, q))
-        s, m, c = _time_motion(r, _scene_for(r))
+    others = [_moved_other(oq, request.q_start, gap) for gap in GAPS]
+    requests = [dataclasses.replace(request, other=(oname, q)) for q in others]
+    for q, (w, cpu, m, c) in zip(others, _time_motions(requests)):
         base_gap = float(np.linalg.norm(q[:2] - np.asarray(request.q_start[:2])))
-        rows.append({"base_gap_m": round(base_gap, 3), "frames": len(m.times), "ok": m.ok,
+        frames = len(m.times)
+        rows.append({"base_gap_m": round(base_gap, 3), "frames": frames, "ok": m.ok,
                      "reason": m.reason[:60],
                      "min_distance_other_m": round(float(m.quality["min_distance_other"]), 3),
                      "queries": c.queries, "pairs_per_query": round(c.per_query, 2),
                      "other_pairs_per_query": round(c.fixed.get("other", 0) / max(c.queries, 1), 2),
                      "near_other_per_query": round(c.near.get("other", 0) / max(c.queries, 1), 3),
-                     "pairs_per_frame": round(c.evaluated / len(m.times), 1),
-                     "queries_per_frame": round(c.queries / len(m.times), 2),
-                     "near_pairs_per_frame": round(sum(c.near.values()) / len(m.times), 2),
+                     "pairs_per_frame": round(c.evaluated / frames, 1),
+                     "queries_per_frame": round(c.queries / frames, 2),
+                     "near_pairs_per_frame": round(sum(c.near.values()) / frames, 2),
                      "newton_iterations": m.quality.get("newton_iterations"),
-                     "ms_per_frame": round(1e3 * s / len(m.times), 2)})
+                     "ms_per_frame": round(1e3 * cpu / frames, 2),
+                     "wall_ms_per_frame": round(1e3 * w / frames, 2)})
     full = max(r["frames"] for r in rows)
     kept = [r for r in rows if r["frames"] >= TRACKED * full]
-    for key, what in (("pairs_per_query", "pairs evaluated per collision query"),
-                      ("pairs_per_frame", "pairs evaluated per frame (all its queries)")):
+    for key, suffix, what in (
+            ("pairs_per_query", "", "pairs evaluated per collision query"),
+            ("pairs_per_frame", ".per_frame", "pairs evaluated per frame (all its queries)"),
+            ("near_pairs_per_frame", ".near", "near pairs per frame (within the influence distance: "
+                                              "the IK's collision rows, self pairs included)")):
         e = growth_exponent([r[key] for r in kept], [r["ms_per_frame"] for r in kept])
-        suffix = "" if key == "pairs_per_query" else ".per_frame"
         yield figure(f"growth.pairs.talos{suffix}", round(e, 2), "exponent", target=f"<= {LINEAR}",
                      linear=e <= LINEAR, note=_verdict(e) + f" (ms per frame against {what}; "
-                     f"over the {len(kept)} motions tracked through {100 * TRACKED:.0f} % of their frames)",
+                     f"over the {len(kept)} motions tracked through {100 * TRACKED:.0f} % of their frames; "
+                     "CPU ms)",
                      points=rows,
                      problem=f"Talos's move of seeded game {seed}, turn {turn}, with HyQ 5 m away, where "
                              "the game had it, and its base moved toward Talos's (base gaps in the points)")
@@ -305,34 +350,26 @@ def _step_problem(n: int, mass: float):
     return phases, [K(p) for p in phases], start, goal
 
 
-def _median_ms(fn, repeat: int) -> float:
-    fn()
-    samples = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(samples))
-
-
 def _contact_figures():
     from planner import trajectory
     from planner.equilibrium import support_region
 
     mass = 90.0
-    rows = []
-    for n in (1, 2, 3, 4, 6):
-        ph = flat_phase(n)
-        rows.append({"contacts": n, "ms": round(_median_ms(lambda ph=ph: support_region(ph, mass), 30), 3)})
+    counts = (1, 2, 3, 4, 6)
+    phases = [flat_phase(n) for n in counts]
+    wall, cpu = interleaved_times([lambda ph=ph: support_region(ph, mass) for ph in phases], 30)
+    rows = [{"contacts": n, "ms": round(1e3 * c, 3), "wall_ms": round(1e3 * w, 3)}
+            for n, w, c in zip(counts, wall, cpu)]
     e = growth_exponent([r["contacts"] for r in rows], [r["ms"] for r in rows])
     yield figure("growth.contacts.region", round(e, 2), "exponent", target=f"<= {LINEAR}",
                  linear=e <= LINEAR, note=_verdict(e), points=rows,
+                 clock="CPU",
                  problem="planner.equilibrium.support_region, n flat sole contacts on the mat, mass 90 kg")
-    rows = []
+    rows, plans = [], []
     for n in (2, 3, 4, 6):
-        phases, K, start, goal = _step_problem(n, mass)
+        phases_n, K, start, goal = _step_problem(n, mass)
 
-        def plan(phases=phases, K=K, start=start, goal=goal):
+        def plan(phases=phases_n, K=K, start=start, goal=goal):
             return trajectory.plan(phases, start, K, mass, mode="2pac", goals=[None, None, goal],
                                    timing=trajectory.Timing(), strict=True)
         try:
@@ -340,8 +377,11 @@ def _contact_figures():
         except (ValueError, AssertionError) as exc:
             rows.append({"contacts": n, "failed": str(exc)[:80]})
             continue
-        rows.append({"contacts": n, "ms": round(_median_ms(plan, 20), 3), "mode": curve.mode,
-                     "duration_s": round(curve.duration, 2)})
+        rows.append({"contacts": n, "mode": curve.mode, "duration_s": round(curve.duration, 2)})
+        plans.append(plan)
+    wall, cpu = interleaved_times(plans, 20)
+    for r, w, c in zip([r for r in rows if "mode" in r], wall, cpu):
+        r.update(ms=round(1e3 * c, 3), wall_ms=round(1e3 * w, 3))
     timed = [r for r in rows if "ms" in r]
     e = growth_exponent([r["contacts"] for r in timed], [r["ms"] for r in timed])
     yield figure("growth.contacts.2pac", round(e, 2), "exponent", target=f"<= {LINEAR}",
