@@ -41,6 +41,21 @@ def median_time(fn, repeat: int, warmup: int = 3) -> float:
     return statistics.median(samples)
 
 
+def cmeel_environment(library: str) -> dict | None:
+    """Environment letting a child process load the authors' C++ library whose shared
+    object starts with `library` (installed by pip under cmeel.prefix/lib), or None."""
+    import os
+    import sys
+
+    for entry in sys.path:
+        lib = os.path.join(entry, "cmeel.prefix", "lib")
+        if os.path.isdir(lib) and any(f.startswith(library) for f in os.listdir(lib)):
+            env = dict(os.environ)
+            env["LD_LIBRARY_PATH"] = lib + os.pathsep + env.get("LD_LIBRARY_PATH", "")
+            return env
+    return None
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("sections", nargs="*", metavar="SECTION",
                         help=f"sections to run (default: {', '.join(DEFAULT_SECTIONS)}; "

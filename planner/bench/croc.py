@@ -67,15 +67,13 @@ Figures (medians over problems), for all problems, then suffixed `.game`, `.rand
 from __future__ import annotations
 
 import json
-import os
 import statistics
 import subprocess
 import sys
-import time
 
 import numpy as np
 
-from planner.bench import figure
+from planner.bench import cmeel_environment, figure, median_time
 
 GAMES = 2
 TURNS = 10
@@ -175,13 +173,7 @@ answer.close()
 
 def croc_environment() -> dict | None:
     """Environment letting a child process load hpp_bezier_com_traj, or None."""
-    for entry in sys.path:
-        lib = os.path.join(entry, "cmeel.prefix", "lib")
-        if os.path.isdir(lib) and any(f.startswith("libhpp-bezier-com-traj") for f in os.listdir(lib)):
-            env = dict(os.environ)
-            env["LD_LIBRARY_PATH"] = lib + os.pathsep + env.get("LD_LIBRARY_PATH", "")
-            return env
-    return None
+    return cmeel_environment("libhpp-bezier-com-traj")
 
 
 def run_croc(cases: list[dict], repeat: int = REPEAT, warmup: int = WARMUP, timing: bool = True,
@@ -267,15 +259,6 @@ def sample_validity(phases, durations, times, coms, accs, mass: float) -> np.nda
 # ---------------------------------------------------------------------------
 # problems
 
-def _median_time(fn, repeat: int = REPEAT, warmup: int = WARMUP) -> float:
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
 
 
 def _same_curve(curve, rec_curve) -> bool:
@@ -400,7 +383,7 @@ def _prepare(p: dict) -> None:
 
 def _safe_time(fn) -> float | None:
     try:
-        return _median_time(fn)
+        return median_time(fn, REPEAT, WARMUP)
     except (ValueError, AssertionError):
         return None
 

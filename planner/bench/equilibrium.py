@@ -8,7 +8,6 @@ child process (`run_hpp`) that times itself; nothing of it enters this process.
 from __future__ import annotations
 
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -17,7 +16,7 @@ import time
 import numpy as np
 
 from planner import equilibrium as eq
-from planner.bench import figure
+from planner.bench import cmeel_environment, figure
 from planner.contacts import Phase, surface_contact
 
 MASS = 90.0
@@ -134,13 +133,7 @@ answer.close()
 
 def hpp_environment() -> dict | None:
     """Environment letting a child process load hpp_centroidal_dynamics, or None."""
-    for entry in sys.path:
-        lib = os.path.join(entry, "cmeel.prefix", "lib")
-        if os.path.isdir(lib) and any(f.startswith("libhpp-centroidal-dynamics") for f in os.listdir(lib)):
-            env = dict(os.environ)
-            env["LD_LIBRARY_PATH"] = lib + os.pathsep + env.get("LD_LIBRARY_PATH", "")
-            return env
-    return None
+    return cmeel_environment("libhpp-centroidal-dynamics")
 
 
 def run_hpp(cases: list[dict], want: list[str], mass: float = MASS, timeout: float = 600.0):
