@@ -15,18 +15,7 @@ from planner.collision import (
     mat_obstacle,
     segment_distances,
 )
-
-
-def _world_bodies(ch, q):
-    data = ch.model.createData()
-    gdata = pin.GeometryData(ch.collision_model)
-    pin.updateGeometryPlacements(ch.model, data, ch.collision_model, gdata, q)
-    return [(go.name, go.geometry, pin.SE3(gdata.oMg[i]))
-            for i, go in enumerate(ch.collision_model.geometryObjects)]
-
-
-def _distance(g1, M1, g2, M2):
-    return coal.distance(g1, M1, g2, M2, coal.DistanceRequest(), coal.DistanceResult())
+from tests.helpers import dist, world_bodies
 
 
 def _nearest_driven(ch, joint):
@@ -43,7 +32,7 @@ def _nearest_driven(ch, joint):
 
 
 def brute_self(ch, q):
-    bodies = _world_bodies(ch, q)
+    bodies = world_bodies(ch, q)
     gm = ch.collision_model
     out = {}
     for p in gm.collisionPairs:
@@ -51,18 +40,18 @@ def brute_self(ch, q):
         if _nearest_driven(ch, ga.parentJoint) == _nearest_driven(ch, gb.parentJoint):
             continue    # no driven joint between them: a constant distance
         (na, a, Ma), (nb, b, Mb) = bodies[p.first], bodies[p.second]
-        out[(na, nb)] = _distance(a, Ma, b, Mb)
+        out[(na, nb)] = dist(a, Ma, b, Mb)
     return out
 
 
 def brute_fixed(ch, q, others, skip=()):
     """others: [(name, geometry, SE3)]; skip: body names of ch left out."""
     out = {}
-    for na, a, Ma in _world_bodies(ch, q):
+    for na, a, Ma in world_bodies(ch, q):
         if na in skip:
             continue
         for nb, b, Mb in others:
-            out[(na, nb)] = _distance(a, Ma, b, Mb)
+            out[(na, nb)] = dist(a, Ma, b, Mb)
     return out
 
 
@@ -81,7 +70,7 @@ def mat():
 def test_mat_top_face_is_the_ground_plane(mat):
     ball = coal.Sphere(0.1)
     for z in (0.3, 0.12, 0.05):
-        d = _distance(ball, pin.SE3(np.eye(3), np.array([0.4, -0.2, z])), mat.geometry, mat.placement)
+        d = dist(ball, pin.SE3(np.eye(3), np.array([0.4, -0.2, z])), mat.geometry, mat.placement)
         assert d == pytest.approx(z - 0.1, abs=1e-6)
     with pytest.raises(ValueError, match="thickness"):
         mat_obstacle(1.0, 1.0, 0.0)
@@ -120,7 +109,7 @@ def test_minimum_and_near_pairs_match_brute_force(name, mat):
     ws = scene.workspace()
     contact = ch.reference_contacts
     exempt_names = {b for e in contact for b in ch.effector(e).bodies}
-    other_bodies = [(f"{other.name}/{n}", g, M) for n, g, M in _world_bodies(other, q_other)]
+    other_bodies = [(f"{other.name}/{n}", g, M) for n, g, M in world_bodies(other, q_other)]
     rng = np.random.default_rng(11)
     margin = 0.04
     q = ch.q_ref.copy()
@@ -159,7 +148,7 @@ def test_coherent_queries_under_base_motion_match_brute_force(name, margin, mat)
     q_other[0] = 0.7
     scene = CollisionScene(name, [mat], (other.name, q_other))
     ws = scene.workspace()
-    other_bodies = [(f"{other.name}/{n}", g, M) for n, g, M in _world_bodies(other, q_other)]
+    other_bodies = [(f"{other.name}/{n}", g, M) for n, g, M in world_bodies(other, q_other)]
     rng = np.random.default_rng(5)
     q = random_posture(ch, rng, 0.1)
     seen = dict.fromkeys(KINDS, 0)
