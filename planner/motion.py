@@ -56,7 +56,7 @@ from .ik import FrameIK, IKSettings, contact_error, contact_frame_target, repair
 from .smoothing import (Hold, clip_joints, eased_off, follow_com, low_pass, movable_columns,
                         project_holds, smooth_frames, spread_corrections)
 
-# Acceptance tolerances of a motion (the checks of the motion issue).
+# Acceptance tolerances of a motion (checked on every move; see turn._move for the engine's own).
 # How far the whole-body COM may stray from its 2PAC curve. Balance is not what these keep:
 # eq (1) is checked on the frames' own COM (validation.validate_motion, turn._balance_fault).
 # They keep the motion the plan's: horizontally within the transition points' depth in their

@@ -30,7 +30,6 @@ from planner.characters import load_character
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 RESIDUAL_TOL = 1e-6       # weight units: a frame is valid when its LP residual is below this
-LIFT_CLEAR = 2e-3         # m: a body touching the mat within this is "on the mat"
 
 
 @dataclass(frozen=True)
