@@ -56,6 +56,25 @@ def cmeel_environment(library: str) -> dict | None:
     return None
 
 
+def run_child(script: str, payload: dict, env: dict, name: str, timeout: float):
+    """(the JSON that `script`, run by this interpreter in a child process with `env` and
+    `payload` as JSON on its stdin, prints; None) or (None, why it failed): how the benches
+    time the authors' C++ libraries without loading them here."""
+    import json
+    import subprocess
+    import sys
+
+    try:
+        proc = subprocess.run([sys.executable, "-c", script], input=json.dumps(payload), env=env,
+                              capture_output=True, text=True, timeout=timeout)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return None, f"{name} worker failed: {exc}"
+    if proc.returncode != 0:
+        tail = proc.stderr.strip().splitlines()[-1:] or ["(no output)"]
+        return None, f"{name} worker failed: {tail[0]}"
+    return json.loads(proc.stdout), None
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("sections", nargs="*", metavar="SECTION",
                         help=f"sections to run (default: {', '.join(DEFAULT_SECTIONS)}; "

@@ -66,14 +66,11 @@ Figures (medians over problems), for all problems, then suffixed `.game`, `.rand
 """
 from __future__ import annotations
 
-import json
 import statistics
-import subprocess
-import sys
 
 import numpy as np
 
-from planner.bench import cmeel_environment, figure, median_time
+from planner.bench import cmeel_environment, figure, median_time, run_child
 
 GAMES = 2
 TURNS = 10
@@ -182,16 +179,8 @@ def run_croc(cases: list[dict], repeat: int = REPEAT, warmup: int = WARMUP, timi
     env = croc_environment()
     if env is None:
         return None, "hpp-bezier-com-traj is not installed (no cmeel.prefix/lib with it)"
-    payload = json.dumps({"cases": cases, "repeat": repeat, "warmup": warmup, "timing": timing})
-    try:
-        proc = subprocess.run([sys.executable, "-c", _WORKER], input=payload, env=env,
-                              capture_output=True, text=True, timeout=timeout)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        return None, f"hpp-bezier-com-traj worker failed: {exc}"
-    if proc.returncode != 0:
-        tail = proc.stderr.strip().splitlines()[-1:] or ["(no output)"]
-        return None, f"hpp-bezier-com-traj worker failed: {tail[0]}"
-    return json.loads(proc.stdout), None
+    payload = {"cases": cases, "repeat": repeat, "warmup": warmup, "timing": timing}
+    return run_child(_WORKER, payload, env, "hpp-bezier-com-traj", timeout)
 
 
 def their_durations(durations) -> np.ndarray:

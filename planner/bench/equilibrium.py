@@ -7,16 +7,13 @@ child process (`run_hpp`) that times itself; nothing of it enters this process.
 """
 from __future__ import annotations
 
-import json
 import statistics
-import subprocess
-import sys
 import time
 
 import numpy as np
 
 from planner import equilibrium as eq
-from planner.bench import cmeel_environment, figure
+from planner.bench import cmeel_environment, figure, run_child
 from planner.contacts import Phase, surface_contact
 
 MASS = 90.0
@@ -141,16 +138,8 @@ def run_hpp(cases: list[dict], want: list[str], mass: float = MASS, timeout: flo
     env = hpp_environment()
     if env is None:
         return None, "hpp-centroidal-dynamics is not installed (no cmeel.prefix/lib with it)"
-    payload = json.dumps({"mass": mass, "want": want, "cases": cases})
-    try:
-        proc = subprocess.run([sys.executable, "-c", _WORKER], input=payload, env=env,
-                              capture_output=True, text=True, timeout=timeout)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        return None, f"hpp-centroidal-dynamics worker failed: {exc}"
-    if proc.returncode != 0:
-        tail = proc.stderr.strip().splitlines()[-1:] or ["(no output)"]
-        return None, f"hpp-centroidal-dynamics worker failed: {tail[0]}"
-    return json.loads(proc.stdout), None
+    payload = {"mass": mass, "want": want, "cases": cases}
+    return run_child(_WORKER, payload, env, "hpp-centroidal-dynamics", timeout)
 
 
 # ---------------------------------------------------------------------------
