@@ -4,6 +4,7 @@ replica killed; the database restarted. No move is lost or recorded twice and th
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -61,26 +62,33 @@ class Viewer:
         return [e["record"]["turn"] for e in self.kinds("move")]
 
 
-@pytest.fixture(scope="module")
-def cluster(tmp_path_factory):
+@contextlib.contextmanager
+def running_cluster(logs, n_workers: int):
+    """(PostgreSQL, workers, two replicas) on a real PostgreSQL and Redis, the replicas
+    sending turns through Redis to `n_workers` Celery workers, every one up; stopped after."""
     from server.process import LiveServer, LiveWorker
 
-    logs = tmp_path_factory.mktemp("cluster")
     with BackingPostgres() as pg, BackingRedis() as redis:
         workers = [LiveWorker(pg.url, redis.url, 1, logs / f"worker{k}.log").start()
-                   for k in range(2)]
+                   for k in range(n_workers)]
         replicas = [LiveServer(pg.url, workers=1, log_path=logs / f"replica{k}.log",
                                options=["--broker", redis.url, "--turn-timeout", "60"]).start()
                     for k in range(2)]
-        deadline = time.time() + 120
-        while httpx.get(replicas[0].url + "/healthz").json()["workers"]["alive"] < 2:
-            assert time.time() < deadline, "the workers did not come up"
-            time.sleep(0.2)
         try:
+            deadline = time.time() + 120
+            while httpx.get(replicas[0].url + "/healthz").json()["workers"]["alive"] < n_workers:
+                assert time.time() < deadline, "the workers did not come up"
+                time.sleep(0.2)
             yield pg, workers, replicas
         finally:
             for p in (*replicas, *workers):
                 p.stop()
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    with running_cluster(tmp_path_factory.mktemp("cluster"), 2) as running:
+        yield running
 
 
 def _play(url: str, g: dict, **body):

@@ -16,7 +16,7 @@ import pytest
 
 from server.backing import BackingPostgres, BackingRedis
 from tests.service.conftest import played_game
-from tests.service.test_cluster import Viewer
+from tests.service.test_cluster import Viewer, running_cluster
 
 _missing = BackingPostgres.missing() or BackingRedis.missing()
 pytestmark = pytest.mark.skipif(_missing is not None, reason=_missing or "")
@@ -26,23 +26,8 @@ pytest.importorskip("psycopg", reason="psycopg is not installed (pip install -e 
 
 @pytest.fixture(scope="module")
 def replicas(tmp_path_factory):
-    from server.process import LiveServer, LiveWorker
-
-    logs = tmp_path_factory.mktemp("cluster_live")
-    with BackingPostgres() as pg, BackingRedis() as redis:
-        worker = LiveWorker(pg.url, redis.url, 1, logs / "worker.log").start()
-        servers = [LiveServer(pg.url, workers=1, log_path=logs / f"replica{k}.log",
-                              options=["--broker", redis.url, "--turn-timeout", "60"]).start()
-                   for k in range(2)]
-        deadline = time.time() + 120
-        while httpx.get(servers[0].url + "/healthz").json()["workers"]["alive"] < 1:
-            assert time.time() < deadline, "the worker did not come up"
-            time.sleep(0.2)
-        try:
-            yield pg, servers
-        finally:
-            for p in (*servers, worker):
-                p.stop()
+    with running_cluster(tmp_path_factory.mktemp("cluster_live"), 1) as (pg, _workers, servers):
+        yield pg, servers
 
 
 def test_a_replay_posted_to_one_replica_plays_to_the_viewers_of_every_replica(replicas):
