@@ -793,10 +793,10 @@ def _moved_stretch(scene, kin, settings, data, S, figures, frames: _FrameContext
     return T, figs
 
 
-def _joint_differences(kin, Q) -> np.ndarray:
+def _joint_differences(model, Q) -> np.ndarray:
     """Differences of the actuated joints (the root's columns left out) between
     consecutive frames."""
-    V = np.array([pin.difference(kin.model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])
+    V = np.array([pin.difference(model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])
     return V[:, ROOT_COLUMNS:]
 
 
@@ -825,7 +825,7 @@ def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times
     of its time)."""
     dt = float(frames.times[1] - frames.times[0])
     C = np.array([f.com for f in figures])
-    D, supports = _joint_differences(kin, Q), _supports(frames)
+    D, supports = _joint_differences(kin.model, Q), _supports(frames)
     if retiming.peak_acceleration(D, dt) <= limit:
         return None
     target = limit * RETIME_SHARE
@@ -841,7 +841,7 @@ def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times
         S = _resampled(kin, Q, T, seg, u, [frames.holds[k] for k in src])
         # the interpolation overshoots the LP's accelerations where a segment is slowed
         # most (by up to a quarter, measured): aim lower there
-        peak = retiming.peak_acceleration(_joint_differences(kin, S), times[1] - times[0])
+        peak = retiming.peak_acceleration(_joint_differences(kin.model, S), times[1] - times[0])
         if peak <= limit:
             break
         target *= RETIME_SHARE * limit / peak
@@ -949,8 +949,8 @@ def _kept_retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_
             figs[m] = _frame_figures(scene, kin, settings.influence, S[m], retimed.frames, int(m))
         retimed = dataclasses.replace(retimed, Q=S, figures=figs)
         after = balance.faults(np.array([f.com for f in figs]), dt2, _supports(retimed.frames)).sum()
-    peak = retiming.peak_acceleration(_joint_differences(kin, Q), dt)
-    if after > before or retiming.peak_acceleration(_joint_differences(kin, retimed.Q), dt2) >= peak:
+    peak = retiming.peak_acceleration(_joint_differences(kin.model, Q), dt)
+    if after > before or retiming.peak_acceleration(_joint_differences(kin.model, retimed.Q), dt2) >= peak:
         return None
     touchdown = _touchdowns(kin, retimed.Q, retimed.frames)
     duration = retimed.clock(tracked.duration)
@@ -1206,8 +1206,9 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
 def peak_joint_acceleration(model, Q, times) -> float:
     """Largest joint acceleration of the frames Q at `times` (evenly spaced), rad/s^2, by
     finite differences of the actuated joints (as the bench's physics check measures it)."""
-    V = np.array([pin.difference(model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])
-    return retiming.peak_acceleration(V[:, ROOT_COLUMNS:], float(times[1] - times[0])) if len(Q) > 2 else 0.0
+    if len(Q) <= 2:
+        return 0.0
+    return retiming.peak_acceleration(_joint_differences(model, Q), float(times[1] - times[0]))
 
 
 def _fails_now(fig: _FrameFigures, gap: np.ndarray) -> bool:
