@@ -71,7 +71,7 @@ COM_HEIGHT_TOLERANCE = 0.05   # m, vertical: the height is the posture's to adju
 DRIFT_TOLERANCE = 1e-3        # m
 TOUCHDOWN_TOLERANCE = 5e-3    # m
 PENETRATION_TOLERANCE = 1e-4  # m: touching within round-off is not a collision
-# Foot spheres may rest on the mat, so the collision checks exempt them near contacts; their
+# Feet and hands may rest on the mat, so the collision checks exempt them near contacts; their
 # depth below the mat plane is measured on its own and limited to this (m).
 FOOT_PENETRATION_TOLERANCE = 2e-3
 REUSE_DISTANCE = 5e-4        # m: see _frame_figures
@@ -165,6 +165,9 @@ class MotionRequest:
     swing_height: float | None = None     # m; default from the character's [motion] table
     max_newton: int = 4
     stop_early: bool = True               # stop tracking once the motion is bound to fail
+    # frames per second of the per-frame IK (see _upsampled); None: the character's
+    # [motion] ik_rate, or `rate`
+    ik_rate: float | None = None
 
 
 # ---------------------------------------------------------------------------- output
@@ -429,6 +432,7 @@ class _Settings:
     speed_cap: float          # share of the URDF speed limits the polished frames keep to
     joint_acceleration: float  # rad/s^2 the retimed frames keep to (see _retime; 0: off)
     rebalance: bool           # see _rebalance
+    ik_stride: int            # playback frames per frame of the per-frame IK (see _upsampled)
     swing_height: float
     clearance: float
     touch_zone: float
@@ -443,10 +447,26 @@ def _motion_settings(ch, request) -> _Settings:
                      com_follow=float(cfg.get("com_follow", 0.0)),
                      speed_cap=float(cfg.get("speed_cap", SPEED_CAP)),
                      joint_acceleration=float(cfg.get("joint_acceleration", JOINT_ACCELERATION)),
-                     rebalance=bool(cfg.get("rebalance", True)), swing_height=h,
+                     rebalance=bool(cfg.get("rebalance", True)),
+                     ik_stride=max(1, int(round(request.rate / _ik_rate(ch, request)))),
+                     swing_height=h,
                      clearance=float(cfg.get("swing_clearance", 0.04)),
                      touch_zone=float(cfg.get("touch_zone", 0.03)),
                      max_height=float(cfg.get("max_swing_height", 0.6)))
+
+
+def _ik_rate(ch, request) -> float:
+    if request.ik_rate is not None:
+        return float(request.ik_rate)
+    return float(ch.config.get("motion", {}).get("ik_rate", request.rate))
+
+
+def slowed(request: MotionRequest, curve, factor: float) -> MotionRequest:
+    """The request for `curve`, the move's COM curve at 1/factor of its pace: the per-frame
+    IK at 1/factor of its rate too, each of its frames then as far along the motion as at
+    the full pace (half the frames of a twice slower motion, the same tracking)."""
+    ch = load_character(request.character)
+    return dataclasses.replace(request, curve=curve, ik_rate=_ik_rate(ch, request) / factor)
 
 
 def _se3_of(x, spec=None) -> pin.SE3:
@@ -459,16 +479,53 @@ def _se3_of(x, spec=None) -> pin.SE3:
     return pin.SE3(x)
 
 
-def _foot_spheres(ch) -> list:
-    """Effectors ending in a foot sphere: (name, frame id, radius)."""
-    return [(n, sp.frame_id, sp.sphere_radius) for n, sp in ch.effectors.items() if sp.is_sphere]
+@dataclass(frozen=True)
+class _Soles:
+    """What of each effector may rest on the mat: a foot sphere (its lowest point is the
+    sphere's, `radius` below its centre frame) or the vertices of its collision bodies,
+    stacked for all effectors (one product per frame)."""
+
+    spheres: tuple                 # (name, frame id, radius)
+    names: tuple                   # the other effectors
+    vertices: np.ndarray           # (N, 3) in their bodies' frames
+    bodies: np.ndarray             # (N,) the body of each vertex
+    starts: np.ndarray             # first vertex of each of `names`
 
 
-def _sphere_heights(data, spheres) -> dict:
-    """Height of each foot sphere's lowest point above the mat plane (m, < 0: in the mat).
+def _soles(scene: CollisionScene) -> _Soles:
+    """The effectors' soles; bodies without vertices (capsules) are left out."""
+    spheres, names, verts, bodies, starts = [], [], [], [], []
+    for n, sp in scene.character.effectors.items():
+        if sp.is_sphere:
+            spheres.append((n, sp.frame_id, sp.sphere_radius))
+            continue
+        found = [(int(i), scene.local_points(int(i))) for i in scene.body_indices(sp.bodies)]
+        found = [(i, P) for i, P in found if P is not None]
+        if not found:
+            continue
+        names.append(n)
+        starts.append(sum(len(v) for v in verts))
+        for i, P in found:
+            verts.append(P)
+            bodies.append(np.full(len(P), i))
+    return _Soles(tuple(spheres), tuple(names),
+                  np.vstack(verts) if verts else np.zeros((0, 3)),
+                  np.concatenate(bodies) if bodies else np.zeros(0, int), np.array(starts, int))
+
+
+NO_SOLES = _Soles((), (), np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int))
+
+
+def _sole_heights(data, poses, soles: _Soles) -> dict:
+    """Height of each effector's lowest point above the mat plane (m, < 0: in the mat).
     The collision checks exempt contact bodies near the mat; this is what sees a sphere
-    sinking in as the shin tilts, or a lifted foot dragged through the mat."""
-    return {n: float(data.oMf[fid].translation[2] - r - MAT_TOP) for n, fid, r in spheres}
+    sinking in as the shin tilts, or a lifting foot pressed into the mat."""
+    out = {n: float(data.oMf[fid].translation[2] - r - MAT_TOP) for n, fid, r in soles.spheres}
+    if soles.names:
+        P = poses[soles.bodies]
+        z = np.einsum("ij,ij->i", soles.vertices, P[:, 2, :3]) + P[:, 2, 3]
+        out.update(zip(soles.names, (np.minimum.reduceat(z, soles.starts) - MAT_TOP).tolist()))
+    return out
 
 
 @dataclass(frozen=True)
@@ -481,7 +538,7 @@ class _FrameFigures:
     dist_other: float
     closest_obstacle: str
     drift: float              # m: largest distance of a held contact from its target
-    spheres: dict             # foot sphere heights above the mat (see _sphere_heights)
+    soles: dict               # effectors' lowest points above the mat (see _sole_heights)
     limit_margin: float       # rad: closest approach to a joint limit
     poses: np.ndarray         # the collision bodies' poses (n, 4, 4)
 
@@ -490,7 +547,7 @@ class _FrameFigures:
         return min(self.dist_self, self.dist_mat, self.dist_other)
 
 
-def _figures(kin, query, contacts, spheres) -> _FrameFigures:
+def _figures(kin, query, contacts, soles) -> _FrameFigures:
     """Figures of the frame at kin.q (computed), from a collision query made there."""
     model, data = kin.model, kin.data
     qj = kin.q[kin.lim_q]
@@ -504,7 +561,7 @@ def _figures(kin, query, contacts, spheres) -> _FrameFigures:
         dist_mat=float(mins[OBSTACLE]), dist_other=float(mins[OTHER]),
         closest_obstacle=closest.other_body if closest is not None else "",
         drift=max([contact_error(model, data, sp, c) for sp, c in contacts] or [0.0]),
-        spheres=_sphere_heights(data, spheres),
+        soles=_sole_heights(data, kin.ws.body_poses, soles),
         limit_margin=float(np.min(np.minimum(qj - kin.lower, kin.upper - qj))) if qj.size else math.inf,
         poses=kin.ws.body_poses.copy())
 
@@ -540,6 +597,7 @@ def _hold(spec, contact: Contact, columns) -> Hold:
                 columns[spec.name])
 
 
+
 @dataclass(frozen=True)
 class _FrameContext:
     """What each tracked frame held and exempted, to evaluate other configurations there."""
@@ -550,7 +608,7 @@ class _FrameContext:
     exempts: list
     active: list              # effectors in contact per frame (sorted tuples)
     swings: Sequence[Swing]
-    spheres: list
+    soles: _Soles
 
 
 def _frame_figures(scene, kin, influence, q, frames: _FrameContext, k: int, near=None):
@@ -562,20 +620,20 @@ def _frame_figures(scene, kin, influence, q, frames: _FrameContext, k: int, near
     if near is not None:
         moved = float(body_displacements(scene, near.poses, kin.ws.body_poses).max())
         if moved < REUSE_DISTANCE:
-            f = _figures(kin, None, frames.contacts[k], frames.spheres)
+            f = _figures(kin, None, frames.contacts[k], frames.soles)
             return dataclasses.replace(f, dist_self=near.dist_self - 2.0 * moved,
                                        dist_mat=near.dist_mat - moved,
                                        dist_other=near.dist_other - moved,
                                        closest_obstacle=near.closest_obstacle)
     query = scene.query(kin.ws, influence, exempt=frames.exempts[k], minimum=True)
-    return _figures(kin, query, frames.contacts[k], frames.spheres)
+    return _figures(kin, query, frames.contacts[k], frames.soles)
 
 
 def _worse(smoothed: _FrameFigures, raw: _FrameFigures) -> bool:
     """A frame the filter broke: a collision, a drifting contact or a sunk foot that the
     tracked frame did not have."""
     def faults(f):
-        sunk = min(f.spheres.values(), default=0.0) < -FOOT_PENETRATION_TOLERANCE
+        sunk = min(f.soles.values(), default=0.0) < -FOOT_PENETRATION_TOLERANCE
         return (f.min_distance < -PENETRATION_TOLERANCE, f.drift > DRIFT_TOLERANCE, sunk)
     return any(s and not r for s, r in zip(faults(smoothed), faults(raw)))
 
@@ -814,13 +872,10 @@ class _Retimed:
 
 
 def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times, reference,
-            limit: float) -> _Retimed | None:
+            limit: float, speed_cap: float) -> _Retimed | None:
     """The frames slowed down where their joints accelerate beyond `limit` (rad/s^2;
     planner.retiming), resampled at the frame rate, or None when no frame does or no
-    slower time law helps. Each new frame takes the contacts of the one of its two
-    neighbours with fewer (a foot lifting or landing between two frames is in the air).
-    A new frame in a collision its source frame did not have is pushed out of it, its
-    neighbours carried along (_spread_repairs).
+    slower time law helps (new frames as _resampled_frames makes them).
     `curve_times`: the COM curve's time of each frame, `reference`: the COM curve (a function
     of its time)."""
     dt = float(frames.times[1] - frames.times[0])
@@ -838,19 +893,66 @@ def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times
         seg = np.clip(np.searchsorted(T, times, side="right") - 1, 0, len(Q) - 2)
         u = np.clip((times - T[seg]) / (T[seg + 1] - T[seg]), 0.0, 1.0)
         src = [_source_frame(frames, int(k), float(w)) for k, w in zip(seg, u)]
-        S = _resampled(kin, Q, T, seg, u, [frames.holds[k] for k in src])
+        S = _resampled(kin, Q, T, seg, u, [frames.holds[k] for k in src], speed_cap)
         # the interpolation overshoots the LP's accelerations where a segment is slowed
         # most (by up to a quarter, measured): aim lower there
         peak = retiming.peak_acceleration(_joint_differences(kin.model, S), times[1] - times[0])
         if peak <= limit:
             break
         target *= RETIME_SHARE * limit / peak
+    S, figs, new = _resampled_frames(scene, kin, settings, Q, figures, frames, times, seg, u, S,
+                                     speed_cap)
+    ct = curve_times[seg] + u * (curve_times[seg + 1] - curve_times[seg])
+    R2 = np.array([reference(t) for t in ct])
+
+    def clock(t):
+        return float(np.interp(t, frames.times, T))
+    swings = [dataclasses.replace(sw, lift_off=clock(sw.lift_off), touch_down=clock(sw.touch_down))
+              for sw in frames.swings]
+    return _Retimed(S, figs, dataclasses.replace(new, swings=swings), R2, times, clock, ct)
+
+
+def _upsampled(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times, reference,
+               stride: int, speed_cap: float) -> _Retimed:
+    """The tracked frames with `stride - 1` frames inserted in every interval (cubic
+    Hermite, as the retiming resamples), the tracked ones kept as they are: the per-frame IK
+    runs at 1/stride of the playback rate, the frames played at the full rate."""
+    T = np.asarray(frames.times, float)
+    times = np.linspace(0.0, T[-1], (len(T) - 1) * stride + 1)
+    idx = np.arange(len(times))
+    seg = np.minimum(idx // stride, len(Q) - 2)
+    u = (idx - seg * stride) / stride
+    keep = np.where(idx % stride == 0, idx // stride, -1)
+    src = [int(j) if j >= 0 else _source_frame(frames, int(k), float(w)) for j, k, w in zip(keep, seg, u)]
+    S = _resampled(kin, Q, T, seg, u, [frames.holds[k] for k in src], speed_cap)
+    S[keep >= 0] = Q[keep[keep >= 0]]
+    S, figs, new = _resampled_frames(scene, kin, settings, Q, figures, frames, times, seg, u, S,
+                                     speed_cap, keep)
+    ct = curve_times[seg] + u * (curve_times[seg + 1] - curve_times[seg])
+    R = np.array([reference(t) for t in ct])
+    return _Retimed(S, figs, new, R, times, lambda t: float(t), ct)
+
+
+def _resampled_frames(scene, kin, settings, Q, figures, frames: _FrameContext, times, seg, u, S,
+                      speed_cap: float, keep=None):
+    """(S, figures, context) of the frames S resampled at `times` between frames Q (frame m
+    u[m] of the way through segment seg[m]), each taking the contacts of the neighbour with
+    fewer (a foot lifting or landing between two frames is in the air). A new frame in a
+    collision its source frame did not have is pushed out of it, its neighbours carried
+    along (_spread_repairs). `keep` (per new frame): the frame it is, unchanged, whose
+    figures are reused, or -1."""
+    if keep is None:
+        keep = np.full(len(times), -1)
+    src = [int(j) if j >= 0 else _source_frame(frames, int(k), float(w)) for j, k, w in zip(keep, seg, u)]
     new = _FrameContext(times, [frames.holds[k] for k in src], [frames.contacts[k] for k in src],
                         [frames.exempts[k] for k in src], [frames.active[k] for k in src],
-                        frames.swings, frames.spheres)
+                        frames.swings, frames.soles)
     figs, data = [], kin.model.createData()
     repairs = np.zeros((len(S), kin.model.nv))
     for m, q in enumerate(S):
+        if keep[m] >= 0:
+            figs.append(figures[keep[m]])
+            continue
         # a fresh query each: reused distances are lower bounds, and the record's
         # figures are exact
         f = _frame_figures(scene, kin, settings.influence, q, new, m)
@@ -872,14 +974,7 @@ def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times
             f = _frame_figures(scene, kin, settings.influence, S[m], new, m)
         figs.append(f)
     S, figs = _spread_repairs(scene, kin, settings, S, figs, new, repairs)
-    ct = curve_times[seg] + u * (curve_times[seg + 1] - curve_times[seg])
-    R2 = np.array([reference(t) for t in ct])
-
-    def clock(t):
-        return float(np.interp(t, frames.times, T))
-    swings = [dataclasses.replace(sw, lift_off=clock(sw.lift_off), touch_down=clock(sw.touch_down))
-              for sw in frames.swings]
-    return _Retimed(S, figs, dataclasses.replace(new, swings=swings), R2, times, clock, ct)
+    return S, figs, new
 
 
 def _spread_repairs(scene, kin, settings, S, figures, frames: _FrameContext, repairs):
@@ -902,14 +997,25 @@ def _spread_repairs(scene, kin, settings, S, figures, frames: _FrameContext, rep
         if not _worse(f, figures[k]):
             S[k], figures[k] = q, f
     return S, figures
+    D = spread_corrections(repairs, repaired, RETIME_REPAIR_REACH)
+    S, figures, data = S.copy(), list(figures), kin.model.createData()
+    for k in np.flatnonzero(np.any(D != 0.0, axis=1) & ~repaired):
+        q = pin.integrate(kin.model, S[k], D[k])
+        q = clip_joints(kin.model, project_holds(kin.model, data, q, frames.holds[k], iterations=8))
+        f = _frame_figures(scene, kin, settings.influence, q, frames, int(k))
+        if not _worse(f, figures[k]):
+            S[k], figures[k] = q, f
+    return S, figures
 
 
-def _resampled(kin, Q, T, seg, u, holds) -> np.ndarray:
+def _resampled(kin, Q, T, seg, u, holds, speed_cap: float) -> np.ndarray:
     """Configurations between frames Q (at times T) by cubic Hermite interpolation in each
     segment's tangent space (the frames' velocities continuous: piecewise-linear
     interpolation would alias the frames' velocity steps into accelerations that come and
     go with the phase of the samples), joints clipped to their limits and held contacts
-    projected back."""
+    projected back. The cubic runs faster than its chord mid-segment where the neighbouring
+    segments are slower (by up to half as much again): a segment where that passes
+    `speed_cap` of the joints' limits (and its chord's speed) takes the chord."""
     model = kin.model
     D = np.array([pin.difference(model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])
     H = np.diff(T)
@@ -923,6 +1029,17 @@ def _resampled(kin, Q, T, seg, u, holds) -> np.ndarray:
         delta = h10 * H[k] * M[k] + h01 * D[k] + h11 * H[k] * M[k + 1]
         q = clip_joints(model, pin.integrate(model, Q[k], delta))
         out[m] = clip_joints(model, project_holds(model, data, q, holds[m], iterations=8))
+    if len(out) < 2:
+        return out
+    dt = (T[-1] - T[0]) / (len(out) - 1)
+    chord = np.max(np.abs(V[:, kin.cols][:, kin.lim_x]) / kin.vmax, axis=1)
+    over = _speed_ratios(kin, out, dt) > np.maximum(speed_cap, np.maximum(chord[seg[:-1]],
+                                                                          chord[seg[1:]])) + 1e-9
+    fast = np.zeros(len(Q) - 1, bool)
+    fast[seg[:-1][over]] = fast[seg[1:][over]] = True
+    for m in np.flatnonzero(fast[seg]):
+        q = clip_joints(model, pin.interpolate(model, Q[seg[m]], Q[seg[m] + 1], float(u[m])))
+        out[m] = clip_joints(model, project_holds(model, data, q, holds[m], iterations=8))
     return out
 
 
@@ -930,9 +1047,10 @@ def _kept_retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_
                  tracked: _Tracked, counts: dict, limit: float,
                  speed_cap: float) -> tuple[_Retimed, dict] | None:
     """(_retime's frames, their quality figures) when they pass the motion's checks, lower
-    its peak joint acceleration and leave no more frames out of balance (planner.balance)
-    than it had; else None."""
-    retimed = _retime(scene, kin, settings, Q, figures, frames, curve_times, reference, limit)
+    its peak joint acceleration, keep to the speed cap and leave no more frames out of
+    balance (planner.balance) than it had; else None."""
+    retimed = _retime(scene, kin, settings, Q, figures, frames, curve_times, reference, limit,
+                      speed_cap)
     if retimed is None:
         return None
     dt, dt2 = frames.times[1] - frames.times[0], retimed.times[1] - retimed.times[0]
@@ -951,6 +1069,11 @@ def _kept_retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_
         after = balance.faults(np.array([f.com for f in figs]), dt2, _supports(retimed.frames)).sum()
     peak = retiming.peak_acceleration(_joint_differences(kin.model, Q), dt)
     if after > before or retiming.peak_acceleration(_joint_differences(kin.model, retimed.Q), dt2) >= peak:
+        return None
+    # a frame pushed out of a collision moves faster than its neighbours: within the cap
+    # (or the frames' own speed) as every other pass
+    cap = max(speed_cap, float(_speed_ratios(kin, Q, dt).max()))
+    if float(_speed_ratios(kin, retimed.Q, dt2).max()) > cap + 1e-9:
         return None
     touchdown = _touchdowns(kin, retimed.Q, retimed.frames)
     duration = retimed.clock(tracked.duration)
@@ -994,7 +1117,7 @@ def _assess(tracked: _Tracked, figures, R, touchdown: dict, counts: dict) -> tup
     dmin = np.array([f.min_distance for f in figures])
     colliding = int(np.sum(dmin < -PENETRATION_TOLERANCE))
     closest = min(((f.dist_mat, f.closest_obstacle) for f in figures), key=lambda x: x[0])
-    foot_depth, swing_clear = _sphere_figures([f.spheres for f in figures], tracked.active)
+    foot_depth, swing_clear = _sole_figures([f.soles for f in figures], tracked.active)
     quality = {
         "max_com_error": float(err.max()),
         "mean_com_error": float(err.mean()),
@@ -1007,8 +1130,8 @@ def _assess(tracked: _Tracked, figures, R, touchdown: dict, counts: dict) -> tup
         "joint_limit_margin": float(min(f.limit_margin for f in figures)),
         "collisions": colliding,
         "any_collision": colliding > 0,
-        "max_foot_penetration": foot_depth,     # foot spheres below the mat plane, m
-        "min_swing_foot_clearance": swing_clear,  # lifted spheres, lift-off/touch-down frames aside
+        "max_foot_penetration": foot_depth,     # soles (feet, hands) below the mat plane, m
+        "min_swing_foot_clearance": swing_clear,  # lifted soles, lift-off/touch-down frames aside
         "touchdown_error": float(max((v[0] for v in touchdown.values()), default=0.0)),
         "touchdown_tilt": float(max((v[1] for v in touchdown.values()), default=0.0)),
         **counts,
@@ -1028,10 +1151,40 @@ def _assess(tracked: _Tracked, figures, R, touchdown: dict, counts: dict) -> tup
 
 def generate_motion(request: MotionRequest, scene: CollisionScene | None = None) -> Motion:
     """Animate `request` (see MotionRequest); never raises on a plan that cannot be tracked:
-    the Motion's status and quality figures say how well it was."""
+    the Motion's status and quality figures say how well it was.
+
+    A motion tracked at a fraction of the frame rate ([motion] ik_rate) whose frames in
+    between come out faster than the speed cap or with the whole-body COM accelerating
+    beyond planner.balance.ACCELERATION (the interpolation takes the tracked frames'
+    millimetres of COM jitter at the full rate's finite differences) is tracked again at
+    the full rate."""
     t_start = time.perf_counter()
     if scene is None:
         scene = CollisionScene(request.character, request.obstacles, request.other)
+    motion = _generate(request, scene)
+    opts = _motion_settings(scene.character, request)
+    if motion.ok and opts.ik_stride > 1 and _rough(scene.character, motion, opts.speed_cap):
+        motion = _generate(dataclasses.replace(request, ik_rate=request.rate), scene)
+    return dataclasses.replace(motion, seconds=time.perf_counter() - t_start)
+
+
+def _rough(ch, motion: Motion, speed_cap: float) -> bool:
+    """Frames faster than `speed_cap` of the joints' limits, or a whole-body COM
+    accelerating beyond planner.balance.ACCELERATION (finite differences)."""
+    model, Q, t = ch.model, np.asarray(motion.q), np.asarray(motion.times)
+    if len(Q) < 3:
+        return False
+    h = np.diff(t)
+    V = np.array([pin.difference(model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])[:, ROOT_COLUMNS:]
+    limit = model.velocityLimit[ROOT_COLUMNS:]
+    fast = np.max(np.abs(V) / h[:, None] / np.where(limit > 0, limit, np.inf)) > speed_cap + 1e-9
+    C = np.asarray(motion.com)
+    acc = np.diff(np.diff(C, axis=0) / h[:, None], axis=0) / (0.5 * (h[1:] + h[:-1]))[:, None]
+    return bool(fast or np.max(np.linalg.norm(acc, axis=1)) > balance.ACCELERATION)
+
+
+def _generate(request: MotionRequest, scene: CollisionScene) -> Motion:
+    t_start = time.perf_counter()
     ch = scene.character
     model = ch.model
     if not (np.isfinite(request.rate) and request.rate > 0):
@@ -1060,7 +1213,8 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     _validate_schedule(ch, stance, swings, duration)
     opts = _motion_settings(ch, request)
 
-    n_frames = max(2, int(math.ceil(request.rate * duration - 1e-9)) + 1)
+    stride = opts.ik_stride
+    n_frames = max(2, int(math.ceil(request.rate * duration / stride - 1e-9)) + 1)
     times = np.linspace(0.0, duration, n_frames)
     dt = times[1] - times[0]
     ik = FrameIK(scene, dt, IKSettings.for_character(ch), max_newton=request.max_newton)
@@ -1096,16 +1250,13 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     limb_columns = _limb_columns(ch)
     touchdown: dict = {}
     relaxed = failed = 0
-    # foot spheres against the mat plane, when the scene has a mat to stand on
-    spheres = _foot_spheres(ch) if np.any(scene.fixed_obstacles.support) else []
+    # effectors' soles against the mat plane, when the scene has a mat to stand on
+    soles = _soles(scene) if np.any(scene.fixed_obstacles.support) else NO_SOLES
     stopped = None        # (frame, why) when tracking stopped early
-    for k, t in enumerate(times):
-        j = int(np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(stance) - 1))
-        phase = stance[j].phase
-        contacts = [(specs[c.effector], c) for c in phase.contacts]
-        in_contact = set(phase.effectors)
-        targets = []
-        exempt_effectors = set(in_contact)
+
+    def swing_targets(t, in_contact):
+        # ([(spec, placement)] of the effectors flying at t, those of them near the mat)
+        targets, near_mat = [], set()
         for i, sw in enumerate(swings):
             if sw.effector in in_contact or t < sw.lift_off:
                 continue
@@ -1116,8 +1267,16 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
                 continue      # landed; the next phase holds it
             targets.append((specs[sw.effector], cv.placement(min(t, cv.t1))))
             if cv.height_at(min(t, cv.t1)) < opts.touch_zone:
-                exempt_effectors.add(sw.effector)
-        exempt = scene.exempt_mask(sorted(exempt_effectors))
+                near_mat.add(sw.effector)
+        return targets, near_mat
+
+    for k, t in enumerate(times):
+        j = int(np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(stance) - 1))
+        phase = stance[j].phase
+        contacts = [(specs[c.effector], c) for c in phase.contacts]
+        in_contact = set(phase.effectors)
+        targets, near_mat = swing_targets(t, in_contact)
+        exempt = scene.exempt_mask(sorted(in_contact | near_mat))
         swinging = {sp.name for sp, _ in targets}
         w_post = posture_weights_for(tuple(e for e in ch.effector_names
                                            if e not in in_contact and e not in swinging))
@@ -1134,7 +1293,7 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
         # quality at the final configuration, from the IK's last query there, which also
         # gives the next frame its first collision constraints
         last_query, last_exempt = res.query, exempt
-        fig = _figures(kin, res.query, contacts, spheres)
+        fig = _figures(kin, res.query, contacts, soles)
         figures.append(fig)
         _record_touchdowns(kin, swings, in_contact, t, touchdown)
         holds.append([_hold(sp, c, limb_columns) for sp, c in contacts])
@@ -1160,23 +1319,33 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
     quality, reason = _assess(tracked, figures, R, touchdown, counts)
     # only a motion that passes is polished: one bound to be rejected keeps its frames
     if not reason and opts.smoothing > 0.0 and len(Q) > 2:
-        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, spheres)
+        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, soles)
         Q, figures, touchdown = _smooth(scene, kin, ik.settings, Q, figures, frames,
                                         opts.smoothing / dt, opts.speed_cap)
         quality, reason = _assess(tracked, figures, R, touchdown, counts)
     if not reason and opts.com_follow > 0.0 and len(Q) > 2:
-        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, spheres)
+        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, soles)
         Q, figures, touchdown = _follow_com(scene, kin, ik.settings, Q, figures, frames, R,
                                             opts.com_follow / dt, opts.speed_cap)
         quality, reason = _assess(tracked, figures, R, touchdown, counts)
+    curve_times = np.asarray(times, float)
+    if not reason and stride > 1:
+        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, soles)
+        up = _upsampled(scene, kin, ik.settings, Q, figures, frames, curve_times, com_at, stride,
+                        opts.speed_cap)
+        Q, figures, R, times, curve_times = up.Q, up.figures, up.R, up.times, up.curve_times
+        holds, frame_contacts, exempts, active_list = (up.frames.holds, up.frames.contacts,
+                                                       up.frames.exempts, list(up.frames.active))
+        tracked = _Tracked(times, duration, swings, active_list, None)
+        counts.update(frames=len(times), planned_frames=len(times))
+        quality, reason = _assess(tracked, figures, R, _touchdowns(kin, Q, up.frames), counts)
     if not reason and opts.rebalance and len(Q) > 4:
-        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, spheres)
+        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, soles)
         Q, figures, touchdown = _rebalance(scene, kin, ik.settings, Q, figures, frames, R,
                                            opts.speed_cap)
         quality, reason = _assess(tracked, figures, R, touchdown, counts)
-    curve_times = np.asarray(times, float)
     if not reason and opts.joint_acceleration > 0.0 and len(Q) > 4:
-        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, spheres)
+        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, soles)
         # twice: a frame the first pass pushed out of a collision or back into balance
         # may have a jolt of its own
         for _ in range(2):
@@ -1217,7 +1386,7 @@ def _fails_now(fig: _FrameFigures, gap: np.ndarray) -> bool:
             or abs(float(gap[2])) > COM_HEIGHT_TOLERANCE
             or fig.drift > DRIFT_TOLERANCE
             or fig.min_distance < -PENETRATION_TOLERANCE
-            or -min(fig.spheres.values(), default=0.0) > FOOT_PENETRATION_TOLERANCE
+            or -min(fig.soles.values(), default=0.0) > FOOT_PENETRATION_TOLERANCE
             or fig.limit_margin < -1e-6)
 
 
@@ -1232,7 +1401,7 @@ def _judge(quality, missing=()) -> str:
                     ("the other character", quality["min_distance_other"]), key=lambda x: x[1])
         return f"collision with {worst[0]} ({1000 * worst[1]:.1f} mm) on {quality['collisions']} frames"
     if quality.get("max_foot_penetration", 0.0) > FOOT_PENETRATION_TOLERANCE:
-        return f"a foot sphere sinks {1000 * quality['max_foot_penetration']:.1f} mm into the mat"
+        return f"a foot or hand sinks {1000 * quality['max_foot_penetration']:.1f} mm into the mat"
     if quality["max_stance_drift"] > DRIFT_TOLERANCE:
         return f"stance contacts drift {1000 * quality['max_stance_drift']:.1f} mm"
     if quality["max_com_error"] > COM_TOLERANCE:
@@ -1246,10 +1415,10 @@ def _judge(quality, missing=()) -> str:
     return ""
 
 
-def _sphere_figures(heights: list, active: list) -> tuple[float, float]:
-    """(deepest foot sphere below the mat on any frame, >= 0; lowest lifted sphere on the
-    frames strictly inside its flights, inf when none). The lift-off and touch-down frames
-    are left out of the clearance: the sphere leaves or meets the mat within them."""
+def _sole_figures(heights: list, active: list) -> tuple[float, float]:
+    """(deepest sole below the mat on any frame, >= 0; lowest lifted sole on the frames
+    strictly inside its flights, inf when none). The lift-off and touch-down frames are
+    left out of the clearance: the sole leaves or meets the mat within them."""
     depth, clear = 0.0, math.inf
     for k, hs in enumerate(heights):
         for name, h in hs.items():

@@ -441,7 +441,7 @@ def _slower(ctx, request, phases, c0, K, goals, timing_law, effector, q_now, fac
             current):
     """(curve, motion, validation) of the move at 1/factor of its pace when that motion
     tracks, else `current`."""
-    from planner.motion import generate_motion
+    from planner.motion import generate_motion, slowed
 
     ch = ctx.character
     t1 = time.perf_counter()
@@ -452,7 +452,7 @@ def _slower(ctx, request, phases, c0, K, goals, timing_law, effector, q_now, fac
     if curve is None:
         return current
     t2 = time.perf_counter()
-    motion = generate_motion(dataclasses.replace(request, curve=curve), scene=ctx.scene)
+    motion = generate_motion(slowed(request, curve, factor), scene=ctx.scene)
     timing["ik"] += _ms(t2)
     return (curve, motion, val) if motion.ok else current
 

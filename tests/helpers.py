@@ -3,9 +3,14 @@ kinematics and coal distances computed in the test, independently of the planner
 from __future__ import annotations
 
 import coal
+import numpy as np
 import pinocchio as pin
 
-from planner.collision import mat_obstacle
+from planner import motion
+from planner.characters import load_character
+from planner.collision import CollisionScene, mat_obstacle
+from planner.ik import IKSettings, Kinematics
+from planner.kinematics import effector_contact
 
 MAT = mat_obstacle(2.0, 2.0, 0.02)
 
@@ -26,3 +31,21 @@ def world_bodies(ch, q):
 def dist(g1, M1, g2, M2):
     """Signed coal distance between two placed geometries."""
     return coal.distance(g1, M1, g2, M2, coal.DistanceRequest(), coal.DistanceResult())
+
+
+def standing_frames(name: str, n: int, dt: float):
+    """(character, scene, kin, settings, frames context) of `n` frames, `dt` apart, of a
+    character standing still at its reference posture on the mat, every reference contact
+    held (what planner.motion's passes take)."""
+    ch = load_character(name)
+    scene = CollisionScene(name, [MAT], None)
+    data = ch.model.createData()
+    pin.framesForwardKinematics(ch.model, data, ch.q_ref)
+    contacts = [(ch.effector(e), effector_contact(ch, e, data)) for e in ch.reference_contacts]
+    columns = motion._limb_columns(ch)
+    holds = [motion._hold(sp, c, columns) for sp, c in contacts]
+    exempt = scene.exempt_mask(sorted(ch.reference_contacts))
+    active = tuple(sorted(ch.reference_contacts))
+    frames = motion._FrameContext(np.arange(n) * dt, [holds] * n, [contacts] * n, [exempt] * n,
+                                  [active] * n, [], motion._soles(scene))
+    return ch, scene, Kinematics(scene), IKSettings.for_character(ch), frames

@@ -192,8 +192,10 @@ def independent_collisions(ch, q, contact_effectors, mat, other_name, other_q):
     self_gd = pin.GeometryData(ch.collision_model)
     self_hit = pin.computeCollisions(ch.model, ch.model.createData(), ch.collision_model, self_gd,
                                      np.asarray(q, float), False)
+    pin.computeDistances(ch.model, ch.model.createData(), ch.collision_model, self_gd, np.asarray(q, float))
     return {"mat": float(d[mat_pairs].min()) if mat_pairs else math.inf,
-            "other": float(d[other_pairs].min()), "self_collision": bool(self_hit)}
+            "other": float(d[other_pairs].min()), "self_collision": bool(self_hit),
+            "self": float(min((r.min_distance for r in self_gd.distanceResults), default=math.inf))}
 
 
 def check_target(ch, target, mat, other_name, other_q):

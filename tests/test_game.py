@@ -346,8 +346,9 @@ def curve_position(com_curve, t):
 def frame_collides(ch, q, contact_effectors, mat, other_name, other_q):
     from tests.test_contact_planner import independent_collisions
 
+    # bodies touching within round-off (0.1 mm, the engine's tolerance) do not collide
     d = independent_collisions(ch, q, contact_effectors, mat, other_name, other_q)
-    return d["self_collision"] or d["mat"] < -1e-4 or d["other"] < 0.0
+    return d["self"] < -1e-4 or d["mat"] < -1e-4 or d["other"] < 0.0
 
 
 def test_a_seeded_game_plays_to_its_cap_or_a_fall_and_every_move_passes_the_motion_checks(played):

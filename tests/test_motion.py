@@ -59,8 +59,14 @@ def check_motion(ch, motion, curve, other=None):
     for k, (t, q) in enumerate(zip(motion.curve_times, motion.q)):
         pin.framesForwardKinematics(model, data, q)
         phase = curve.phases[phase_idx[k]]
+        # the motion holds the phase's contacts, but for a frame between two tracked ones
+        # across a switch (the IK may run at a fraction of the frame rate)
+        if set(motion.contacts[k]) != set(phase.effectors):
+            assert np.min(np.abs(curve.switch_times - t)) <= 2.0 / 50 + 1e-9, f"contacts at frame {k}"
         # stance contacts: every contact point where the phase puts it
         for c in phase.contacts:
+            if c.effector not in motion.contacts[k]:
+                continue
             spec = ch.effector(c.effector)
             M = data.oMf[spec.frame_id]
             pts = spec.contact_points(M)
@@ -391,4 +397,4 @@ def test_tracking_stops_at_the_first_frame_that_fails_the_motion_with_the_same_f
     assert np.array_equal(early.times, full.times[: k + 1])
     # a motion that tracks is never stopped
     ok = generate_motion(replace(request, obstacles=[MAT]))
-    assert ok.ok and not ok.quality["stopped_early"] and len(ok.times) == len(full.times)
+    assert ok.ok and not ok.quality["stopped_early"] and ok.times[-1] >= full.times[-1] - 1e-12

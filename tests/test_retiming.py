@@ -12,6 +12,7 @@ import numpy as np
 
 from planner import retiming
 from planner.balance import GRAVITY, support_of
+from tests.helpers import standing_frames
 
 DT = 0.02
 LIMIT = 36.0
@@ -95,30 +96,6 @@ def test_slowing_down_under_a_moving_com_keeps_the_zero_moment_point_inside():
 
 # --- a resampled frame pushed out of a collision (planner.motion._spread_repairs) ---------
 
-def _standing_frames(name: str, n: int):
-    """(scene, kin, settings, frames context) of `n` frames of a character standing still
-    at its reference posture on the mat, every reference contact held."""
-    import pinocchio as pin
-    from planner import motion
-    from planner.characters import load_character
-    from planner.collision import CollisionScene, mat_obstacle
-    from planner.ik import IKSettings, Kinematics
-    from planner.kinematics import effector_contact
-
-    ch = load_character(name)
-    scene = CollisionScene(name, [mat_obstacle(2.0, 2.0, 0.02)], None)
-    data = ch.model.createData()
-    pin.framesForwardKinematics(ch.model, data, ch.q_ref)
-    contacts = [(ch.effector(e), effector_contact(ch, e, data)) for e in ch.reference_contacts]
-    columns = motion._limb_columns(ch)
-    holds = [motion._hold(sp, c, columns) for sp, c in contacts]
-    exempt = scene.exempt_mask(sorted(ch.reference_contacts))
-    active = tuple(sorted(ch.reference_contacts))
-    frames = motion._FrameContext(np.arange(n) * DT, [holds] * n, [contacts] * n, [exempt] * n,
-                                  [active] * n, [], motion._foot_spheres(ch))
-    return ch, scene, Kinematics(scene), IKSettings.for_character(ch), frames
-
-
 def _com_accelerations(ch, Q: np.ndarray) -> np.ndarray:
     import pinocchio as pin
     data = ch.model.createData()
@@ -142,7 +119,7 @@ def test_a_resampled_frame_pushed_out_of_a_collision_carries_its_neighbours_alon
     from planner.smoothing import project_holds
 
     n, j = 21, 10
-    ch, scene, kin, settings, frames = _standing_frames("hyq", n)
+    ch, scene, kin, settings, frames = standing_frames("hyq", n, DT)
     model, data = ch.model, ch.model.createData()
     S = np.tile(ch.q_ref, (n, 1))
     shifted = pin.integrate(model, ch.q_ref, np.r_[0.002, np.zeros(model.nv - 1)])
