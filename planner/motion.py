@@ -597,7 +597,6 @@ def _hold(spec, contact: Contact, columns) -> Hold:
                 columns[spec.name])
 
 
-
 @dataclass(frozen=True)
 class _FrameContext:
     """What each tracked frame held and exempted, to evaluate other configurations there."""
@@ -988,15 +987,6 @@ def _spread_repairs(scene, kin, settings, S, figures, frames: _FrameContext, rep
     repaired = np.any(repairs != 0.0, axis=1)
     if not repaired.any():
         return S, figures
-    D = spread_corrections(repairs, repaired, RETIME_REPAIR_REACH)
-    S, figures, data = S.copy(), list(figures), kin.model.createData()
-    for k in np.flatnonzero(np.any(D != 0.0, axis=1) & ~repaired):
-        q = pin.integrate(kin.model, S[k], D[k])
-        q = clip_joints(kin.model, project_holds(kin.model, data, q, frames.holds[k], iterations=8))
-        f = _frame_figures(scene, kin, settings.influence, q, frames, int(k))
-        if not _worse(f, figures[k]):
-            S[k], figures[k] = q, f
-    return S, figures
     D = spread_corrections(repairs, repaired, RETIME_REPAIR_REACH)
     S, figures, data = S.copy(), list(figures), kin.model.createData()
     for k in np.flatnonzero(np.any(D != 0.0, axis=1) & ~repaired):
