@@ -899,8 +899,7 @@ def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times
         if peak <= limit:
             break
         target *= RETIME_SHARE * limit / peak
-    S, figs, new = _resampled_frames(scene, kin, settings, Q, figures, frames, times, seg, u, S,
-                                     speed_cap)
+    S, figs, new = _resampled_frames(scene, kin, settings, Q, figures, frames, times, seg, u, S, src)
     ct = curve_times[seg] + u * (curve_times[seg + 1] - curve_times[seg])
     R2 = np.array([reference(t) for t in ct])
 
@@ -925,24 +924,23 @@ def _upsampled(scene, kin, settings, Q, figures, frames: _FrameContext, curve_ti
     src = [int(j) if j >= 0 else _source_frame(frames, int(k), float(w)) for j, k, w in zip(keep, seg, u)]
     S = _resampled(kin, Q, T, seg, u, [frames.holds[k] for k in src], speed_cap)
     S[keep >= 0] = Q[keep[keep >= 0]]
-    S, figs, new = _resampled_frames(scene, kin, settings, Q, figures, frames, times, seg, u, S,
-                                     speed_cap, keep)
+    S, figs, new = _resampled_frames(scene, kin, settings, Q, figures, frames, times, seg, u, S, src,
+                                     keep)
     ct = curve_times[seg] + u * (curve_times[seg + 1] - curve_times[seg])
     R = np.array([reference(t) for t in ct])
     return _Retimed(S, figs, new, R, times, lambda t: float(t), ct)
 
 
 def _resampled_frames(scene, kin, settings, Q, figures, frames: _FrameContext, times, seg, u, S,
-                      speed_cap: float, keep=None):
+                      src, keep=None):
     """(S, figures, context) of the frames S resampled at `times` between frames Q (frame m
-    u[m] of the way through segment seg[m]), each taking the contacts of the neighbour with
-    fewer (a foot lifting or landing between two frames is in the air). A new frame in a
+    u[m] of the way through segment seg[m]), each taking the contacts of its frame `src[m]`
+    (_source_frame: a foot lifting or landing between two frames is in the air). A new frame in a
     collision its source frame did not have is pushed out of it, its neighbours carried
     along (_spread_repairs). `keep` (per new frame): the frame it is, unchanged, whose
     figures are reused, or -1."""
     if keep is None:
         keep = np.full(len(times), -1)
-    src = [int(j) if j >= 0 else _source_frame(frames, int(k), float(w)) for j, k, w in zip(keep, seg, u)]
     new = _FrameContext(times, [frames.holds[k] for k in src], [frames.contacts[k] for k in src],
                         [frames.exempts[k] for k in src], [frames.active[k] for k in src],
                         frames.swings, frames.soles)
@@ -1165,7 +1163,7 @@ def _rough(ch, motion: Motion, speed_cap: float) -> bool:
     if len(Q) < 3:
         return False
     h = np.diff(t)
-    V = np.array([pin.difference(model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])[:, ROOT_COLUMNS:]
+    V = _joint_differences(model, Q)
     limit = model.velocityLimit[ROOT_COLUMNS:]
     fast = np.max(np.abs(V) / h[:, None] / np.where(limit > 0, limit, np.inf)) > speed_cap + 1e-9
     C = np.asarray(motion.com)
