@@ -52,7 +52,8 @@ from . import balance, retiming
 from .characters import load_character
 from .collision import OBSTACLE, OTHER, SELF, CollisionScene, Obstacle, body_displacements
 from .contacts import Contact, Phase
-from .ik import FrameIK, IKSettings, contact_error, contact_frame_target, repair_collisions
+from .ik import (FrameIK, IKSettings, contact_error, contact_frame_target, posture_weights,
+                 repair_collisions)
 from .smoothing import (Hold, clip_joints, eased_off, follow_com, low_pass, movable_columns,
                         project_holds, smooth_frames, spread_corrections)
 
@@ -1171,9 +1172,22 @@ def _rough(ch, motion: Motion, speed_cap: float) -> bool:
     return bool(fast or np.max(np.linalg.norm(acc, axis=1)) > balance.ACCELERATION)
 
 
-def _generate(request: MotionRequest, scene: CollisionScene) -> Motion:
-    t_start = time.perf_counter()
-    ch = scene.character
+@dataclass(frozen=True)
+class _Plan:
+    """What a request asks for, checked: the start and goal, the COM reference and the
+    contact schedule."""
+
+    q0: np.ndarray
+    q_goal: np.ndarray | None
+    duration: float
+    com_at: Callable           # time -> COM reference
+    stance: list               # StancePhase per stretch of the schedule
+    swings: list               # Swing per effector moved
+
+
+def _plan_of(request: MotionRequest, ch) -> _Plan:
+    """The request's configurations, COM reference and schedule, or ValueError naming the
+    field that is wrong."""
     model = ch.model
     if not (np.isfinite(request.rate) and request.rate > 0):
         raise ValueError(f"rate: must be a positive number of frames per second, got {request.rate!r}")
@@ -1199,80 +1213,104 @@ def _generate(request: MotionRequest, scene: CollisionScene) -> Motion:
             raise ValueError("phases: required when the COM reference is not a ComCurve")
         stance, swings = list(request.phases), list(request.swings)
     _validate_schedule(ch, stance, swings, duration)
-    opts = _motion_settings(ch, request)
+    return _Plan(q0, q_goal, duration, com_at, stance, swings)
 
-    stride = opts.ik_stride
-    n_frames = max(2, int(math.ceil(request.rate * duration / stride - 1e-9)) + 1)
-    times = np.linspace(0.0, duration, n_frames)
-    dt = times[1] - times[0]
-    ik = FrameIK(scene, dt, IKSettings.for_character(ch), max_newton=request.max_newton)
-    kin = ik.kin
-    specs = ch.effectors
-    starts = np.array([s.start for s in stance])
 
-    # goal placements of effectors that end in the air
-    goal_data = None
-    if q_goal is not None:
-        goal_data = model.createData()
-        pin.framesForwardKinematics(model, goal_data, q_goal)
+class _Limbs:
+    """Per motion: the swing curves of the limbs in flight (built when each lifts off) and
+    the posture weights per set of free limbs."""
 
-    from .ik import posture_weights
-    weights = {}          # posture weights per set of free limbs
+    def __init__(self, scene, kin, settings: IKSettings, plan: _Plan, opts: _Settings):
+        self.scene, self.kin, self.settings, self.opts = scene, kin, settings, opts
+        self.swings = plan.swings
+        self.specs = scene.character.effectors
+        self.goal_data = None        # goal placements of effectors that end in the air
+        if plan.q_goal is not None:
+            self.goal_data = kin.model.createData()
+            pin.framesForwardKinematics(kin.model, self.goal_data, plan.q_goal)
+        self.curves: dict[int, SwingCurve] = {}
+        self.shapes: dict = {}
+        self.weights: dict = {}
 
-    def posture_weights_for(free):
+    def targets(self, t, in_contact):
+        """([(spec, placement)] of the effectors flying at t, those of them near the mat)."""
+        targets, near_mat = [], set()
+        for i, sw in enumerate(self.swings):
+            if sw.effector in in_contact or t < sw.lift_off:
+                continue
+            if i not in self.curves:
+                self.curves[i] = _make_swing(self.scene, self.kin, sw, self.opts, self.goal_data,
+                                             self.shapes)
+            cv = self.curves[i]
+            if t >= sw.touch_down and sw.target is not None:
+                continue      # landed; the next phase holds it
+            targets.append((self.specs[sw.effector], cv.placement(min(t, cv.t1))))
+            if cv.height_at(min(t, cv.t1)) < self.opts.touch_zone:
+                near_mat.add(sw.effector)
+        return targets, near_mat
+
+    def posture_weights(self, free):
         # Limbs neither in contact nor swinging to a contact are held toward the posture
         # reference: with the bare regularisation the COM task, which costs nothing to move
         # a light limb, flings a free arm overhead to shift the COM by a few millimetres.
-        if free not in weights:
-            weights[free] = posture_weights(kin, ik.settings, keep=free,
-                                            w_keep=ik.settings.w_free_posture)
-        return weights[free]
+        if free not in self.weights:
+            self.weights[free] = posture_weights(self.kin, self.settings, keep=free,
+                                                 w_keep=self.settings.w_free_posture)
+        return self.weights[free]
 
-    curves: dict[int, SwingCurve] = {}
-    shapes = {}
-    q = q0
+
+@dataclass
+class _Tracking:
+    """The frames the per-frame IK tracked, with what every later stage needs of them."""
+
+    times: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray              # the COM reference per frame
+    figures: list
+    frames: _FrameContext
+    touchdown: dict
+    counts: dict
+    tracked: _Tracked
+
+
+def _tracked_times(request: MotionRequest, plan: _Plan, opts: _Settings) -> np.ndarray:
+    """Times of the per-frame IK's frames: 1/ik_stride of the request's rate."""
+    n_frames = max(2, int(math.ceil(request.rate * plan.duration / opts.ik_stride - 1e-9)) + 1)
+    return np.linspace(0.0, plan.duration, n_frames)
+
+
+def _track(scene, ik: FrameIK, times, plan: _Plan, opts: _Settings, request: MotionRequest) -> _Tracking:
+    """The per-frame IK along the plan at `times` (stopping at the first frame that fails
+    the motion when the request says so)."""
+    ch, kin = scene.character, ik.kin
+    model, specs = ch.model, ch.effectors
+    n_frames = len(times)
+    starts = np.array([s.start for s in plan.stance])
+    limbs = _Limbs(scene, kin, ik.settings, plan, opts)
+    limb_columns = _limb_columns(ch)
+    # effectors' soles against the mat plane, when the scene has a mat to stand on
+    soles = _soles(scene) if np.any(scene.fixed_obstacles.support) else NO_SOLES
+    q = plan.q0
     kin.compute(q)
     last_query = last_exempt = None
     frames_q, refs, active_list = [], [], []
     figures, holds, exempts, frame_contacts = [], [], [], []
-    limb_columns = _limb_columns(ch)
     touchdown: dict = {}
     relaxed = failed = 0
-    # effectors' soles against the mat plane, when the scene has a mat to stand on
-    soles = _soles(scene) if np.any(scene.fixed_obstacles.support) else NO_SOLES
-    stopped = None        # (frame, why) when tracking stopped early
-
-    def swing_targets(t, in_contact):
-        # ([(spec, placement)] of the effectors flying at t, those of them near the mat)
-        targets, near_mat = [], set()
-        for i, sw in enumerate(swings):
-            if sw.effector in in_contact or t < sw.lift_off:
-                continue
-            if i not in curves:
-                curves[i] = _make_swing(scene, kin, sw, opts, goal_data, shapes)
-            cv = curves[i]
-            if t >= sw.touch_down and sw.target is not None:
-                continue      # landed; the next phase holds it
-            targets.append((specs[sw.effector], cv.placement(min(t, cv.t1))))
-            if cv.height_at(min(t, cv.t1)) < opts.touch_zone:
-                near_mat.add(sw.effector)
-        return targets, near_mat
-
+    stopped = None        # frame tracking stopped at, when it stopped early
     for k, t in enumerate(times):
-        j = int(np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(stance) - 1))
-        phase = stance[j].phase
+        j = int(np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(plan.stance) - 1))
+        phase = plan.stance[j].phase
         contacts = [(specs[c.effector], c) for c in phase.contacts]
         in_contact = set(phase.effectors)
-        targets, near_mat = swing_targets(t, in_contact)
+        targets, near_mat = limbs.targets(t, in_contact)
         exempt = scene.exempt_mask(sorted(in_contact | near_mat))
         swinging = {sp.name for sp, _ in targets}
-        w_post = posture_weights_for(tuple(e for e in ch.effector_names
-                                           if e not in in_contact and e not in swinging))
-        c_ref = com_at(t)
-        t_post = 0.0 if duration <= 0 else _smoothstep(t / duration)
-        q_post = pin.interpolate(model, q0, q_goal, t_post) if q_goal is not None else None
-        if q_post is None:
-            q_post = q0
+        w_post = limbs.posture_weights(tuple(e for e in ch.effector_names
+                                             if e not in in_contact and e not in swinging))
+        c_ref = plan.com_at(t)
+        q_post = plan.q0 if plan.q_goal is None else \
+            pin.interpolate(model, plan.q0, plan.q_goal, _smoothstep(t / plan.duration))
         reuse = last_query if last_exempt is not None and np.array_equal(last_exempt, exempt) else None
         res = ik.step(q, contacts, c_ref, targets, q_post, w_post, exempt, query=reuse)
         q = res.q
@@ -1283,7 +1321,7 @@ def _generate(request: MotionRequest, scene: CollisionScene) -> Motion:
         last_query, last_exempt = res.query, exempt
         fig = _figures(kin, res.query, contacts, soles)
         figures.append(fig)
-        _record_touchdowns(kin, swings, in_contact, t, touchdown)
+        _record_touchdowns(kin, plan.swings, in_contact, t, touchdown)
         holds.append([_hold(sp, c, limb_columns) for sp, c in contacts])
         frame_contacts.append(contacts)
         exempts.append(exempt)
@@ -1293,70 +1331,110 @@ def _generate(request: MotionRequest, scene: CollisionScene) -> Motion:
         if request.stop_early and (res.status == "failed" or _fails_now(fig, kin.com - c_ref)):
             stopped = k
             break
-
     planned_frames = n_frames
     if stopped is not None:
         times = times[: stopped + 1]
         n_frames = stopped + 1
-    Q = np.array(frames_q)
-    R = np.array(refs)
     counts = {"relaxed_frames": int(relaxed), "failed_frames": int(failed), "frames": int(n_frames),
               "planned_frames": int(planned_frames), "stopped_early": stopped is not None,
               "newton_iterations": int(ik.iterations)}
-    tracked = _Tracked(times, duration, swings, active_list, stopped)
-    quality, reason = _assess(tracked, figures, R, touchdown, counts)
-    # only a motion that passes is polished: one bound to be rejected keeps its frames
-    if not reason and opts.smoothing > 0.0 and len(Q) > 2:
-        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, soles)
-        Q, figures, touchdown = _smooth(scene, kin, ik.settings, Q, figures, frames,
-                                        opts.smoothing / dt, opts.speed_cap)
-        quality, reason = _assess(tracked, figures, R, touchdown, counts)
-    if not reason and opts.com_follow > 0.0 and len(Q) > 2:
-        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, soles)
-        Q, figures, touchdown = _follow_com(scene, kin, ik.settings, Q, figures, frames, R,
-                                            opts.com_follow / dt, opts.speed_cap)
-        quality, reason = _assess(tracked, figures, R, touchdown, counts)
-    curve_times = np.asarray(times, float)
-    if not reason and stride > 1:
-        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, soles)
-        up = _upsampled(scene, kin, ik.settings, Q, figures, frames, curve_times, com_at, stride,
-                        opts.speed_cap)
-        Q, figures, R, times, curve_times = up.Q, up.figures, up.R, up.times, up.curve_times
-        holds, frame_contacts, exempts, active_list = (up.frames.holds, up.frames.contacts,
-                                                       up.frames.exempts, list(up.frames.active))
-        tracked = _Tracked(times, duration, swings, active_list, None)
-        counts.update(frames=len(times), planned_frames=len(times))
-        quality, reason = _assess(tracked, figures, R, _touchdowns(kin, Q, up.frames), counts)
-    if not reason and opts.rebalance and len(Q) > 4:
-        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, soles)
-        Q, figures, touchdown = _rebalance(scene, kin, ik.settings, Q, figures, frames, R,
-                                           opts.speed_cap)
-        quality, reason = _assess(tracked, figures, R, touchdown, counts)
-    if not reason and opts.joint_acceleration > 0.0 and len(Q) > 4:
-        frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, swings, soles)
+    frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, plan.swings, soles)
+    return _Tracking(times, np.array(frames_q), np.array(refs), figures, frames, touchdown, counts,
+                     _Tracked(times, plan.duration, plan.swings, active_list, stopped))
+
+
+@dataclass(frozen=True)
+class _Polished:
+    """A motion's frames after a polishing stage, with their figures and verdict."""
+
+    Q: np.ndarray
+    R: np.ndarray
+    figures: list
+    frames: _FrameContext
+    curve_times: np.ndarray    # per frame, the COM curve's time it was made for
+    tracked: _Tracked
+    quality: dict
+    reason: str
+
+
+def _reassessed(p: _Polished, Q, figures, touchdown, counts: dict) -> _Polished:
+    quality, reason = _assess(p.tracked, figures, p.R, touchdown, counts)
+    return dataclasses.replace(p, Q=Q, figures=figures, quality=quality, reason=reason)
+
+
+def _filtered(scene, kin, settings, p: _Polished, opts: _Settings, counts: dict) -> _Polished:
+    """The tracked frames smoothed over time, then their COM made to follow its curve
+    (_smooth, _follow_com), each stage only on a motion that passed the last."""
+    if not p.reason and opts.smoothing > 0.0 and len(p.Q) > 2:
+        dt = float(p.frames.times[1] - p.frames.times[0])
+        p = _reassessed(p, *_smooth(scene, kin, settings, p.Q, p.figures, p.frames,
+                                    opts.smoothing / dt, opts.speed_cap), counts)
+    if not p.reason and opts.com_follow > 0.0 and len(p.Q) > 2:
+        dt = float(p.frames.times[1] - p.frames.times[0])
+        p = _reassessed(p, *_follow_com(scene, kin, settings, p.Q, p.figures, p.frames, p.R,
+                                        opts.com_follow / dt, opts.speed_cap), counts)
+    return p
+
+
+def _played(scene, kin, settings, p: _Polished, opts: _Settings, com_at, counts: dict) -> _Polished:
+    """The frames at the playback rate: the tracked ones upsampled (when the IK ran at a
+    fraction of it), rebalanced and retimed (_upsampled, _rebalance, _kept_retime), each
+    stage only on a motion that passed the last."""
+    if not p.reason and opts.ik_stride > 1:
+        up = _upsampled(scene, kin, settings, p.Q, p.figures, p.frames, p.curve_times, com_at,
+                        opts.ik_stride, opts.speed_cap)
+        tracked = _Tracked(up.times, p.tracked.duration, p.tracked.swings, list(up.frames.active), None)
+        counts.update(frames=len(up.times), planned_frames=len(up.times))
+        p = dataclasses.replace(p, R=up.R, frames=up.frames, curve_times=up.curve_times,
+                                tracked=tracked)
+        p = _reassessed(p, up.Q, up.figures, _touchdowns(kin, up.Q, up.frames), counts)
+    if not p.reason and opts.rebalance and len(p.Q) > 4:
+        p = _reassessed(p, *_rebalance(scene, kin, settings, p.Q, p.figures, p.frames, p.R,
+                                       opts.speed_cap), counts)
+    if not p.reason and opts.joint_acceleration > 0.0 and len(p.Q) > 4:
         # twice: a frame the first pass pushed out of a collision or back into balance
         # may have a jolt of its own
         for _ in range(2):
-            kept = _kept_retime(scene, kin, ik.settings, Q, figures, frames, curve_times, com_at,
-                                tracked, counts, opts.joint_acceleration, opts.speed_cap)
+            kept = _kept_retime(scene, kin, settings, p.Q, p.figures, p.frames, p.curve_times,
+                                com_at, p.tracked, counts, opts.joint_acceleration, opts.speed_cap)
             if kept is None:
                 break
-            retimed, quality = kept
-            Q, figures, R, times, frames = (retimed.Q, retimed.figures, retimed.R, retimed.times,
-                                            retimed.frames)
-            active_list, swings = list(frames.active), frames.swings
-            curve_times = retimed.curve_times
-            tracked = _Tracked(times, retimed.clock(tracked.duration), swings, active_list, None)
-    C = np.array([f.com for f in figures])
-    switches = []
+            r, quality = kept
+            tracked = _Tracked(r.times, r.clock(p.tracked.duration), r.frames.swings,
+                               list(r.frames.active), None)
+            p = _Polished(r.Q, r.R, r.figures, r.frames, r.curve_times, tracked, quality, p.reason)
+    return p
+
+
+def _switches_of(swings) -> tuple:
+    out = []
     for sw in swings:
-        switches.append(Switch(float(sw.lift_off), sw.effector, "lift"))
+        out.append(Switch(float(sw.lift_off), sw.effector, "lift"))
         if sw.target is not None:
-            switches.append(Switch(float(sw.touch_down), sw.effector, "touch"))
-    switches.sort(key=lambda s: (s.time, s.kind))
-    return Motion(character=ch.name, times=times, curve_times=curve_times, q=Q, com=C, com_reference=R,
-                  contacts=tuple(active_list), switches=tuple(switches), quality=quality,
-                  status="ok" if not reason else "failed", reason=reason,
+            out.append(Switch(float(sw.touch_down), sw.effector, "touch"))
+    out.sort(key=lambda s: (s.time, s.kind))
+    return tuple(out)
+
+
+def _generate(request: MotionRequest, scene: CollisionScene) -> Motion:
+    t_start = time.perf_counter()
+    ch = scene.character
+    plan = _plan_of(request, ch)
+    opts = _motion_settings(ch, request)
+    times = _tracked_times(request, plan, opts)
+    ik = FrameIK(scene, times[1] - times[0], IKSettings.for_character(ch), max_newton=request.max_newton)
+    tr = _track(scene, ik, times, plan, opts, request)
+    quality, reason = _assess(tr.tracked, tr.figures, tr.R, tr.touchdown, tr.counts)
+    p = _Polished(tr.Q, tr.R, tr.figures, tr.frames, np.asarray(tr.frames.times, float), tr.tracked,
+                  quality, reason)
+    # only a motion that passes is polished: one bound to be rejected keeps its frames
+    p = _filtered(scene, ik.kin, ik.settings, p, opts, tr.counts)
+    p = _played(scene, ik.kin, ik.settings, p, opts, plan.com_at, tr.counts)
+    C = np.array([f.com for f in p.figures])
+    return Motion(character=ch.name, times=p.frames.times, curve_times=p.curve_times, q=p.Q, com=C,
+                  com_reference=p.R, contacts=tuple(p.frames.active),
+                  switches=_switches_of(p.frames.swings), quality=p.quality,
+                  status="ok" if not p.reason else "failed", reason=p.reason,
                   seconds=time.perf_counter() - t_start)
 
 
