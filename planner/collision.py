@@ -447,176 +447,145 @@ class CollisionScene:
         coherent = shift is None
         if not coherent:
             T[:, :3, 3] += np.asarray(shift, float)
-        placements = _LazySE3(T)
         # capsule ends and centres in the world, one product for all bodies
         E = T[:, :3, :] @ self.bodies.cap_h
-        pa, pb, mid = E[:, :, 0], E[:, :, 1], E[:, :, 2]
-        r = self.cap_r
-        rho = self.bodies.rho                  # bounding sphere radii about the centres
-        n = len(self.names)
-        active = np.ones(n, bool) if geoms is None else np.isin(np.arange(n), geoms)
-        exempt = np.zeros(n, bool) if exempt is None else np.asarray(exempt, bool)
-
-        # Distance is 1-Lipschitz in each body's displacement: a pair's distance at the last
-        # query, minus how far each body has moved since, bounds its distance now. Within a
-        # motion or a Newton loop this prunes most pairs that the capsules cannot.
-        # (A body's points move by at most its centre's travel plus rho times the rotation's
-        # spectral norm, |R1 - R0| = sqrt(3 - trace(R0' R1)).)
-        # Self distances do not change when both bodies move rigidly together, so for self
-        # pairs the motion in the root body's frame bounds them too, and much more tightly
-        # while the whole body sways (arms against the trunk, thighs against each other).
-        moved_rel = None
-        if coherent:
-            relative = None
-            if self._ref is not None:
-                Rr, tr = T[self._ref, :3, :3], T[self._ref, :3, 3]
-                relative = ((mid - tr) @ Rr, Rr.T @ T[:, :3, :3])
-            if ws.poses is None or ws.poses.shape != T.shape or ws.centres is None:
-                moved = np.full(n, np.inf)
-                ws.bounds = {}
-            else:
-                trace = np.einsum("gij,gij->g", ws.poses[:, :3, :3], T[:, :3, :3])
-                dc = mid - ws.centres
-                moved = (np.sqrt(np.einsum("ij,ij->i", dc, dc))
-                         + rho * np.sqrt(np.maximum(0.0, 3.0 - trace)))
-                if relative is not None and ws.relative is not None:
-                    trace = np.einsum("gij,gij->g", ws.relative[1], relative[1])
-                    dc = relative[0] - ws.relative[0]
-                    moved_rel = (np.sqrt(np.einsum("ij,ij->i", dc, dc))
-                                 + rho * np.sqrt(np.maximum(0.0, 3.0 - trace)))
-            ws.poses = T
-            ws.centres = mid.copy()
-            ws.relative = relative
-
-        near: list[Proximity] = []
-        mins = dict.fromkeys(KINDS, np.inf)
-        closest: dict[str, Proximity | None] = dict.fromkeys(KINDS)
-
-        if not coherent:
-            moved = None  # type: ignore[assignment]  # None: not computed on this call
-
-        def consider(kind, lower, candidates, evaluate, bound, pair_margin):
-            # Pairs whose lower bound is under their margin are evaluated (in increasing
-            # order of the bound); when the minimum is wanted, then the others whose bound
-            # is under the best distance found, in increasing order until it passes it.
-            # Near pairs are the first ones only (a pair's distance is above its bound).
-            if candidates.size == 0:
-                return
-            whole = candidates.size == lower.size       # every pair: no gathering
-            lc = lower if whole else lower[candidates]
-            must = lc < (pair_margin if whole else pair_margin[candidates])
-            first = candidates[must]
-            order = first[np.argsort(lc[must])]
-            best, arg = np.inf, None
-            for j, pm in zip(order.tolist(), pair_margin[order].tolist()):
-                p = evaluate(j)
-                d = p.distance
-                if bound is not None:
-                    bound[j] = d
-                if d < best:
-                    best, arg = d, p
-                if d < pm:
-                    near.append(p)
-            if minimum:
-                keep = np.flatnonzero((lc < best) & ~must)
-                if keep.size:
-                    rest, lr = candidates[keep], lc[keep]
-                    idx = np.argsort(lr)
-                    for j, lb in zip(rest[idx].tolist(), lr[idx].tolist()):
-                        if lb >= best:
-                            break
-                        p = evaluate(j)
-                        if bound is not None:
-                            bound[j] = p.distance
-                        if p.distance < best:
-                            best, arg = p.distance, p
-            if best < mins[kind]:
-                mins[kind], closest[kind] = best, arg
-
+        at = _Placed(_LazySE3(T), E[:, :, 0], E[:, :, 1], E[:, :, 2],
+                     None if geoms is None else np.isin(np.arange(len(self.names)), geoms))
+        moved, moved_rel = self._moved_since(ws, T, at.mid) if coherent else (None, None)
+        found = _Found(minimum)
         slack = 0.05 if minimum else 0.0
         if SELF in kinds and len(self.pairs):
-            a, b = self._first, self._second
-            pair_margin = self._margins(margin) if reach is None else margin + reach[a] + reach[b]
-            bound = ws.bounds.get(SELF) if coherent else None
-            if bound is None:
-                lower = np.full(len(a), -np.inf)
-            elif moved_rel is None:
-                lower = bound - moved[a] - moved[b]
-            else:
-                lower = bound - np.minimum(moved[a] + moved[b], moved_rel[a] + moved_rel[b])
-            # Cheap bounds first: the previous distance minus the motion since; then, for
-            # the pairs it leaves in doubt only, the bounding spheres and the capsules.
-            doubt = np.flatnonzero(lower < pair_margin + slack)
-            if doubt.size > 128:
-                # many pairs (a first query): spheres first, capsules for those they keep
-                da, db = a[doubt], b[doubt]
-                dm = mid[da] - mid[db]
-                sph = np.sqrt(np.einsum("ij,ij->i", dm, dm)) - self._pair_rho[doubt]
-                lower[doubt] = np.maximum(lower[doubt], sph)
-                doubt = doubt[lower[doubt] < pair_margin[doubt] + slack]
-            if doubt.size:
-                # capsules (tighter than the spheres, which contain them)
-                da, db = a[doubt], b[doubt]
-                lower[doubt] = np.maximum(lower[doubt], segment_distances(pa[da], pb[da], pa[db], pb[db])
-                                          - self._pair_r[doubt])
-            if coherent:
-                # kept for the next query; evaluated pairs overwrite theirs with the exact
-                # distance in `consider`
-                bound = lower
-                ws.bounds[SELF] = bound
-            candidates = np.flatnonzero(active[a] | active[b]) if geoms is not None else self._all_pairs
-            first_, second_ = self._pair_lists
-            names, geometries, parents = self.names, self.geometries, self._parents_list
-            request, result = ws.request, ws.result
-
-            def evaluate(j):     # one self pair's witness, inlined: it runs some ten times per query
-                i, k = first_[j], second_[j]
-                d, pi, pk, nrm = _witness(geometries[i], placements[i], geometries[k], placements[k],
-                                          request, result)
-                return Proximity(SELF, names[i], i, parents[i], pi, names[k], k, parents[k], pk, nrm, d)
-
-            if coherent and ws.geometry_data is not None and ws.geometry_poses is ws.body_poses:
-                gm, gd, ids = self.character.collision_model, ws.geometry_data, self._pair_id_list
-
-                def evaluate(j):     # the same, in one C++ call on Pinocchio's placements
-                    i, k = first_[j], second_[j]
-                    res = pin.computeDistance(gm, gd, ids[j])
-                    pi, pk = res.getNearestPoint1(), res.getNearestPoint2()
-                    return Proximity(SELF, names[i], i, parents[i], pi, names[k], k, parents[k], pk,
-                                     _unit_normal(-res.normal, pi, pk), res.min_distance)
-            consider(SELF, lower, candidates, evaluate, bound, pair_margin)
-
+            self._query_self(ws, found, at, margin, reach, moved, moved_rel, coherent, slack)
+        exempt = np.zeros(len(self.names), bool) if exempt is None else np.asarray(exempt, bool)
         for kind, fixed in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other)):
-            if kind not in kinds or not fixed.names:
-                continue
-            k = len(fixed.names)
-            bi, fi = self._grid(kind, k)             # body and fixed body of each entry
-            pair_margin = self._margins(margin, kind) if reach is None else margin + reach[bi]
-            bound = ws.bounds.get(kind) if coherent else None
-            lower = np.full(n * k, -np.inf) if bound is None else bound - moved[bi]
-            doubt = np.flatnonzero(lower < pair_margin + slack)
-            if doubt.size:
-                # capsule vs AABB: the larger of two lower bounds, the capsule's own AABB
-                # and its bounding sphere
-                db, df = bi[doubt], fi[doubt]
-                lo, hi = np.minimum(pa[db], pb[db]), np.maximum(pa[db], pb[db])
-                box = _box_gap(lo, hi, fixed.lo[df], fixed.hi[df])
-                c = mid[db]
-                off = np.clip(c, fixed.lo[df], fixed.hi[df]) - c
-                sph = np.sqrt(np.einsum("ij,ij->i", off, off)) - (rho[db] - r[db])
-                lower[doubt] = np.maximum(lower[doubt], np.maximum(box, sph) - r[db])
-            if coherent:
-                bound = lower
-                ws.bounds[kind] = bound
-            allowed = ~(exempt[bi] & fixed.support[fi])
-            if geoms is not None:
-                allowed &= active[bi]
-            candidates = np.flatnonzero(allowed)
-            consider(kind, lower, candidates,
-                     lambda j, fixed=fixed, kind=kind, k=k:
-                     self._fixed_pair(ws, placements, j // k, fixed, j % k, kind), bound,
-                     pair_margin)
-        return QueryResult(near, mins, closest)
+            if kind in kinds and fixed.names:
+                self._query_fixed(ws, found, at, kind, fixed, margin, reach, moved, exempt,
+                                  coherent, slack)
+        return QueryResult(found.near, found.mins, found.closest)
+
+    def _moved_since(self, ws: Workspace, T, mid):
+        """(per body, an upper bound on how far its points moved since the workspace's last
+        query, inf without one; the same in the root body's frame, or None), the workspace
+        then holding these poses.
+
+        Distance is 1-Lipschitz in each body's displacement: a pair's distance at the last
+        query, minus how far each body has moved since, bounds its distance now. Within a
+        motion or a Newton loop this prunes most pairs that the capsules cannot.
+        (A body's points move by at most its centre's travel plus rho times the rotation's
+        spectral norm, |R1 - R0| = sqrt(3 - trace(R0' R1)).)
+        Self distances do not change when both bodies move rigidly together, so for self
+        pairs the motion in the root body's frame bounds them too, and much more tightly
+        while the whole body sways (arms against the trunk, thighs against each other)."""
+        rho = self.bodies.rho
+        relative = None
+        if self._ref is not None:
+            Rr, tr = T[self._ref, :3, :3], T[self._ref, :3, 3]
+            relative = ((mid - tr) @ Rr, Rr.T @ T[:, :3, :3])
+        moved_rel = None
+        if ws.poses is None or ws.poses.shape != T.shape or ws.centres is None:
+            moved = np.full(len(self.names), np.inf)
+            ws.bounds = {}
+        else:
+            trace = np.einsum("gij,gij->g", ws.poses[:, :3, :3], T[:, :3, :3])
+            dc = mid - ws.centres
+            moved = np.sqrt(np.einsum("ij,ij->i", dc, dc)) + rho * np.sqrt(np.maximum(0.0, 3.0 - trace))
+            if relative is not None and ws.relative is not None:
+                trace = np.einsum("gij,gij->g", ws.relative[1], relative[1])
+                dc = relative[0] - ws.relative[0]
+                moved_rel = (np.sqrt(np.einsum("ij,ij->i", dc, dc))
+                             + rho * np.sqrt(np.maximum(0.0, 3.0 - trace)))
+        ws.poses = T
+        ws.centres = mid.copy()
+        ws.relative = relative
+        return moved, moved_rel
+
+    def _query_self(self, ws, found: _Found, at: _Placed, margin, reach, moved, moved_rel,
+                    coherent: bool, slack: float) -> None:
+        a, b = self._first, self._second
+        pair_margin = self._margins(margin) if reach is None else margin + reach[a] + reach[b]
+        bound = ws.bounds.get(SELF) if coherent else None
+        if bound is None:
+            lower = np.full(len(a), -np.inf)
+        elif moved_rel is None:
+            lower = bound - moved[a] - moved[b]
+        else:
+            lower = bound - np.minimum(moved[a] + moved[b], moved_rel[a] + moved_rel[b])
+        # Cheap bounds first: the previous distance minus the motion since; then, for
+        # the pairs it leaves in doubt only, the bounding spheres and the capsules.
+        doubt = np.flatnonzero(lower < pair_margin + slack)
+        if doubt.size > 128:
+            # many pairs (a first query): spheres first, capsules for those they keep
+            da, db = a[doubt], b[doubt]
+            dm = at.mid[da] - at.mid[db]
+            sph = np.sqrt(np.einsum("ij,ij->i", dm, dm)) - self._pair_rho[doubt]
+            lower[doubt] = np.maximum(lower[doubt], sph)
+            doubt = doubt[lower[doubt] < pair_margin[doubt] + slack]
+        if doubt.size:
+            # capsules (tighter than the spheres, which contain them)
+            da, db = a[doubt], b[doubt]
+            lower[doubt] = np.maximum(lower[doubt], segment_distances(at.pa[da], at.pb[da], at.pa[db],
+                                                                      at.pb[db]) - self._pair_r[doubt])
+        if coherent:
+            # kept for the next query; evaluated pairs overwrite theirs with the exact
+            # distance in `consider`
+            bound = lower
+            ws.bounds[SELF] = bound
+        candidates = self._all_pairs if at.active is None else np.flatnonzero(at.active[a] | at.active[b])
+        found.consider(SELF, lower, candidates, self._self_evaluator(ws, at.placements, coherent),
+                       bound, pair_margin)
+
+    def _self_evaluator(self, ws, placements, coherent: bool):
+        """Proximity of self pair j, by coal on the query's placements or, when the
+        workspace's geometry data holds them, in one C++ call each."""
+        first_, second_ = self._pair_lists
+        names, geometries, parents = self.names, self.geometries, self._parents_list
+        if coherent and ws.geometry_data is not None and ws.geometry_poses is ws.body_poses:
+            gm, gd, ids = self.character.collision_model, ws.geometry_data, self._pair_id_list
+
+            def evaluate(j):     # runs some ten times per query: kept inline
+                i, k = first_[j], second_[j]
+                res = pin.computeDistance(gm, gd, ids[j])
+                pi, pk = res.getNearestPoint1(), res.getNearestPoint2()
+                return Proximity(SELF, names[i], i, parents[i], pi, names[k], k, parents[k], pk,
+                                 _unit_normal(-res.normal, pi, pk), res.min_distance)
+            return evaluate
+        request, result = ws.request, ws.result
+
+        def evaluate_coal(j):
+            i, k = first_[j], second_[j]
+            d, pi, pk, nrm = _witness(geometries[i], placements[i], geometries[k], placements[k],
+                                      request, result)
+            return Proximity(SELF, names[i], i, parents[i], pi, names[k], k, parents[k], pk, nrm, d)
+        return evaluate_coal
+
+    def _query_fixed(self, ws, found: _Found, at: _Placed, kind, fixed: _Fixed, margin, reach, moved,
+                     exempt, coherent: bool, slack: float) -> None:
+        k = len(fixed.names)
+        bi, fi = self._grid(kind, k)             # body and fixed body of each entry
+        r, rho = self.cap_r, self.bodies.rho
+        pair_margin = self._margins(margin, kind) if reach is None else margin + reach[bi]
+        bound = ws.bounds.get(kind) if coherent else None
+        lower = np.full(len(bi), -np.inf) if bound is None else bound - moved[bi]
+        doubt = np.flatnonzero(lower < pair_margin + slack)
+        if doubt.size:
+            # capsule vs AABB: the larger of two lower bounds, the capsule's own AABB
+            # and its bounding sphere
+            db, df = bi[doubt], fi[doubt]
+            lo, hi = np.minimum(at.pa[db], at.pb[db]), np.maximum(at.pa[db], at.pb[db])
+            box = _box_gap(lo, hi, fixed.lo[df], fixed.hi[df])
+            c = at.mid[db]
+            off = np.clip(c, fixed.lo[df], fixed.hi[df]) - c
+            sph = np.sqrt(np.einsum("ij,ij->i", off, off)) - (rho[db] - r[db])
+            lower[doubt] = np.maximum(lower[doubt], np.maximum(box, sph) - r[db])
+        if coherent:
+            bound = lower
+            ws.bounds[kind] = bound
+        allowed = ~(exempt[bi] & fixed.support[fi])
+        if at.active is not None:
+            allowed &= at.active[bi]
+        found.consider(kind, lower, np.flatnonzero(allowed),
+                       lambda j: self._fixed_pair(ws, at.placements, j // k, fixed, j % k, kind),
+                       bound, pair_margin)
 
     def _margins(self, margin: float, kind: str = SELF) -> np.ndarray:
         """The same margin for every pair of a kind (read-only: callers index it, never
@@ -667,6 +636,67 @@ class _LazySE3:
         if M is None:
             M = self.cache[i] = coal.Transform3s(self.T[i, :3, :3], self.T[i, :3, 3])
         return M
+
+
+@dataclass(frozen=True, eq=False)
+class _Placed:
+    """The character's bodies where a query looks at them."""
+
+    placements: _LazySE3
+    pa: np.ndarray             # (n, 3) capsule ends and centres, world
+    pb: np.ndarray
+    mid: np.ndarray
+    active: np.ndarray | None  # bodies the query considers (None: all)
+
+
+class _Found:
+    """What a query gathers: near pairs, and the minimum distance of each kind and the pair
+    that realises it."""
+
+    def __init__(self, minimum: bool):
+        self.minimum = minimum
+        self.near: list[Proximity] = []
+        self.mins = dict.fromkeys(KINDS, np.inf)
+        self.closest: dict[str, Proximity | None] = dict.fromkeys(KINDS)
+
+    def consider(self, kind, lower, candidates, evaluate, bound, pair_margin) -> None:
+        """Pairs whose lower bound is under their margin are evaluated (in increasing order of
+        the bound); when the minimum is wanted, then the others whose bound is under the best
+        distance found, in increasing order until it passes it. Near pairs are the first ones
+        only (a pair's distance is above its bound). `bound` (or None) receives the exact
+        distance of every pair evaluated."""
+        if candidates.size == 0:
+            return
+        whole = candidates.size == lower.size       # every pair: no gathering
+        lc = lower if whole else lower[candidates]
+        must = lc < (pair_margin if whole else pair_margin[candidates])
+        first = candidates[must]
+        order = first[np.argsort(lc[must])]
+        best, arg = np.inf, None
+        for j, pm in zip(order.tolist(), pair_margin[order].tolist()):
+            p = evaluate(j)
+            d = p.distance
+            if bound is not None:
+                bound[j] = d
+            if d < best:
+                best, arg = d, p
+            if d < pm:
+                self.near.append(p)
+        if self.minimum:
+            keep = np.flatnonzero((lc < best) & ~must)
+            if keep.size:
+                rest, lr = candidates[keep], lc[keep]
+                idx = np.argsort(lr)
+                for j, lb in zip(rest[idx].tolist(), lr[idx].tolist()):
+                    if lb >= best:
+                        break
+                    p = evaluate(j)
+                    if bound is not None:
+                        bound[j] = p.distance
+                    if p.distance < best:
+                        best, arg = p.distance, p
+        if best < self.mins[kind]:
+            self.mins[kind], self.closest[kind] = best, arg
 
 
 def joint_jacobian(model, data, joint, cache=None):
