@@ -521,17 +521,69 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
     t_start = time.perf_counter()
     if scene is None:
         scene = CollisionScene(character_name, obstacles, other)
-    ch = scene.character
-    model = ch.model
-    q = _check_q(model, q_init, "q_init")
+    q = _check_q(scene.character.model, q_init, "q_init")
     if not isinstance(contacts, Phase):
         raise TypeError("contacts: expected a planner.contacts.Phase")
+    pb = _posture_problem(scene, q, contacts, com_target, com_polytope, free_effectors, lift,
+                          lift_clearance, max_iter, com_tolerance, contact_tolerance)
+
+    def checked(q_end, iterations):
+        return _check_posture(scene, pb.kin, q_end, pb.specs, contacts, pb.com_target, pb.rows,
+                              com_tolerance, contact_tolerance, pb.exempt, pb.extra, iterations,
+                              t_start)
+
+    # Iteration counts bound the work; a time budget (off by default) would make the
+    # answer depend on the machine's load, and the game must replay identically.
+    deadline = math.inf if time_budget is None else t_start + time_budget
+    q1, it = _posture_pass(pb, q, KINDS, deadline)
+    result = checked(q1, it)
+    if result.ok or scene.other_name is None or time.perf_counter() > deadline:
+        return result
+    # The iterations follow a path from q_init, and the other character can stand across
+    # it (a foot to put beyond its shin). Only the final posture has to be clear of it:
+    # converge without it, then again with it from there, which pushes out what overlaps.
+    q2, it2 = _posture_pass(pb, q, (SELF, OBSTACLE), deadline)
+    q3, it3 = _posture_pass(pb, q2, KINDS, deadline + (0.0 if time_budget is None else 0.5 * time_budget))
+    retry = checked(q3, it + it2 + it3)
+    return retry if retry.ok else result
+
+
+# solve_posture's Gauss-Newton passes
+POSTURE_DAMPER = 0.8        # collision damper (IKSettings.damper is the per-frame IK's)
+TRUST_RADIUS = 0.25         # rad (or m) per iteration: the trust region's largest size
+TRUST_MIN = 0.02            # its smallest
+BASE_TRUST_SHARE = 0.4      # the base turns the whole body: this share of the region
+
+
+@dataclass(frozen=True, eq=False)
+class _PostureProblem:
+    """What every Gauss-Newton pass of solve_posture works with."""
+
+    scene: CollisionScene
+    kin: Kinematics
+    settings: IKSettings
+    specs: list               # [(effector spec, Contact)] to make
+    com_target: np.ndarray | None
+    rows: tuple | None        # (A, b): the COM region, or None
+    exempt: np.ndarray
+    extra: dict | None        # body -> clearance from the mat (a lifted limb's bodies)
+    w_post: np.ndarray
+    q_post: np.ndarray
+    margin: float
+    max_iter: int
+    com_tolerance: float
+    contact_tolerance: float
+
+
+def _posture_problem(scene, q, contacts: Phase, com_target, com_polytope, free_effectors, lift,
+                     lift_clearance, max_iter, com_tolerance, contact_tolerance) -> _PostureProblem:
+    ch = scene.character
+    model = ch.model
     specs = [(ch.effector(c.effector), c) for c in contacts.contacts]
     if com_target is not None:
         com_target = np.asarray(com_target, float).ravel()
         if com_target.shape != (3,) or not np.all(np.isfinite(com_target)):
             raise ValueError("com_target: expected 3 finite numbers")
-    rows = _region_rows(com_polytope)
     free = set(free_effectors)
     if lift is not None:
         ch.effector(lift)
@@ -545,113 +597,104 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
     # knee on a long stride), where undamped Gauss-Newton steps oscillate.
     settings = replace(IKSettings.for_character(ch), w_damping=1e-3)
     kin = Kinematics(scene)
-    exempt = scene.exempt_mask(contacts.effectors)
     extra = None
     if lift is not None:
         extra = {int(i): lift_clearance for i in scene.body_indices(ch.effector(lift).bodies)}
     keep = [e for e in ch.effector_names if e not in contacts.effectors and e not in free]
-    w_post = posture_weights(kin, settings, keep=keep)
     q_post = posture_reference(ch, q, None)
     q_post[7:] = ch.q_ref[7:]
     for e in keep:          # held limbs are regularised toward where they are
         for jn in ch.effector(e).joints:
             jm = model.joints[model.getJointId(jn)]
             q_post[jm.idx_q:jm.idx_q + jm.nq] = q[jm.idx_q:jm.idx_q + jm.nq]
-    margin = max(settings.influence, lift_clearance + settings.influence if lift else 0.0)
+    return _PostureProblem(
+        scene, kin, settings, specs, com_target, _region_rows(com_polytope),
+        scene.exempt_mask(contacts.effectors), extra, posture_weights(kin, settings, keep=keep),
+        q_post, max(settings.influence, lift_clearance + settings.influence if lift else 0.0),
+        max_iter, com_tolerance, contact_tolerance)
 
-    def iterate(q, kinds, budget_end):
-        it = 0
-        best_err = np.inf
-        stall = 0
-        far = None
-        converged = False
-        best_visit = [np.inf, None]
-        radius, made_before = 0.25, None
-        for it in range(1, max_iter + 1):
-            kin.compute(q)
-            # contacts that start far are tasks until they come within FAR_CONTACT, then
-            # equalities for good (a contact once made is never loosened again)
-            errs = {sp.name: contact_error(model, kin.data, sp, c) for sp, c in specs}
-            if far is None:
-                far = {e for e, v in errs.items() if v > FAR_CONTACT}
-            far = {e for e in far if errs[e] > FAR_CONTACT}
-            # Only the final posture must be collision-free: while a contact is still far,
-            # the body may pass through itself (an arm in front of a thigh) and only the
-            # mat is avoided; once every contact is made the damper pushes bodies apart.
-            query = scene.query(kin.ws, margin, exempt=exempt,
-                                kinds=tuple(k for k in kinds if k == OBSTACLE) if far else kinds,
-                                minimum=False)
-            G, h = kin.collision_rows(query, settings.safety, settings.safety_other, 0.8, extra,
-                                      patches=False)
-            # Trust region: shrunk when the made contacts came out worse than the last
-            # step predicted (the linearisation was not to be trusted that far), grown
-            # back while they hold. The base, which turns the whole body, gets 40 % of it.
-            made = max([v for e, v in errs.items() if e not in far] or [0.0])
-            if made_before is not None:
-                radius = max(0.02, 0.5 * radius) if made > max(2.0 * made_before, 1e-4) \
-                    else min(0.25, 1.5 * radius)
-            made_before = made
-            lb, ub = joint_bounds(kin, q, radius, settings.limit_margin)
-            lb[3:6] = np.maximum(lb[3:6], -0.4 * radius)
-            ub[3:6] = np.minimum(ub[3:6], 0.4 * radius)
-            # reach the contacts first, then place the COM: a COM region of the final
-            # contacts means little while a hand is still in the air
-            step = solve_step(kin, contacts=specs, com_target=None if far else com_target,
-                              com_rows=None if far else rows,
-                              q_post=q_post, w_post=w_post, settings=settings, collision=(G, h),
-                              lb=lb, ub=ub, far=far)
-            if step.status == "failed":
-                break
-            q_before = q
-            q = pin.integrate(model, q, step.dq)
-            err = max([contact_error(model, kin.data, sp, c) for sp, c in specs] or [0.0])
-            com_err = 0.0 if com_target is None else float(np.linalg.norm(kin.com - com_target))
-            if rows is not None:
-                com_err += max(0.0, float(np.max(rows[0] @ kin.com[: rows[0].shape[1]] - rows[1])))
-            if not far and err + com_err < best_visit[0]:
-                best_visit[:] = [err + com_err, q_before]
-            # Errors are measured before the step just taken; after a small unrelaxed step
-            # they are smaller still (the linearisation error is second order in the step).
-            # The posture regularisation is left unconverged: it only shapes the null space.
-            moved = float(np.max(np.abs(step.dq)))
-            clear = h.size == 0 or float(h.min()) > -1e-4      # every pair beyond its d_s
-            if (err < 0.1 * contact_tolerance and com_err < 0.1 * com_tolerance and moved < 0.02
-                    and step.status == "optimal" and clear):
-                converged = True
-                break
-            # stalled: unreachable from here, stop early
-            score = err + com_err
-            if score < 0.9 * best_err:
-                best_err, stall = score, 0
-            else:
-                stall += 1
-                if stall >= STALL:
-                    break
-            if time.perf_counter() > budget_end:
-                break
+
+def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
+    """(posture, iterations) of one Gauss-Newton pass from q, clear of the pairs of `kinds`:
+    where it converged, else the best configuration it visited."""
+    kin, model = pb.kin, pb.kin.model
+    it, best_err, stall, far, converged = 0, np.inf, 0, None, False
+    best_visit = [np.inf, None]
+    radius, made_before = TRUST_RADIUS, None
+    for it in range(1, pb.max_iter + 1):
+        kin.compute(q)
+        # contacts that start far are tasks until they come within FAR_CONTACT, then
+        # equalities for good (a contact once made is never loosened again)
+        errs = {sp.name: contact_error(model, kin.data, sp, c) for sp, c in pb.specs}
+        if far is None:
+            far = {e for e, v in errs.items() if v > FAR_CONTACT}
+        far = {e for e in far if errs[e] > FAR_CONTACT}
+        # Trust region: shrunk when the made contacts came out worse than the last
+        # step predicted (the linearisation was not to be trusted that far), grown
+        # back while they hold.
+        made = max([v for e, v in errs.items() if e not in far] or [0.0])
+        if made_before is not None:
+            radius = max(TRUST_MIN, 0.5 * radius) if made > max(2.0 * made_before, 1e-4) \
+                else min(TRUST_RADIUS, 1.5 * radius)
+        made_before = made
+        step, h = _posture_step(pb, q, kinds, far, radius)
+        if step.status == "failed":
+            break
+        q_before = q
+        q = pin.integrate(model, q, step.dq)
+        err = max([contact_error(model, kin.data, sp, c) for sp, c in pb.specs] or [0.0])
+        com_err = 0.0 if pb.com_target is None else float(np.linalg.norm(kin.com - pb.com_target))
+        if pb.rows is not None:
+            com_err += max(0.0, float(np.max(pb.rows[0] @ kin.com[: pb.rows[0].shape[1]] - pb.rows[1])))
+        if not far and err + com_err < best_visit[0]:
+            best_visit[:] = [err + com_err, q_before]
+        # Errors are measured before the step just taken; after a small unrelaxed step
+        # they are smaller still (the linearisation error is second order in the step).
+        # The posture regularisation is left unconverged: it only shapes the null space.
+        moved = float(np.max(np.abs(step.dq)))
+        clear = h.size == 0 or float(h.min()) > -1e-4      # every pair beyond its d_s
+        if (err < 0.1 * pb.contact_tolerance and com_err < 0.1 * pb.com_tolerance and moved < 0.02
+                and step.status == "optimal" and clear):
+            converged = True
+            break
+        # stalled: unreachable from here, stop early
+        score = err + com_err
+        if score < 0.9 * best_err:
+            best_err, stall = score, 0
         else:
-            converged = False
-        # not converged: the best configuration visited, not wherever the last step went
-        if not converged and best_visit[1] is not None:
-            return best_visit[1], it
-        return q, it
+            stall += 1
+            if stall >= STALL:
+                break
+        if time.perf_counter() > budget_end:
+            break
+    # not converged: the best configuration visited, not wherever the last step went
+    if not converged and best_visit[1] is not None:
+        return best_visit[1], it
+    return q, it
 
-    # Iteration counts bound the work; a time budget (off by default) would make the
-    # answer depend on the machine's load, and the game must replay identically.
-    deadline = math.inf if time_budget is None else t_start + time_budget
-    q1, it = iterate(q, KINDS, deadline)
-    result = _check_posture(scene, kin, q1, specs, contacts, com_target, rows, com_tolerance,
-                            contact_tolerance, exempt, extra, it, t_start)
-    if result.ok or scene.other_name is None or time.perf_counter() > deadline:
-        return result
-    # The iterations follow a path from q_init, and the other character can stand across
-    # it (a foot to put beyond its shin). Only the final posture has to be clear of it:
-    # converge without it, then again with it from there, which pushes out what overlaps.
-    q2, it2 = iterate(q, (SELF, OBSTACLE), deadline)
-    q3, it3 = iterate(q2, KINDS, deadline + (0.0 if time_budget is None else 0.5 * time_budget))
-    retry = _check_posture(scene, kin, q3, specs, contacts, com_target, rows, com_tolerance,
-                           contact_tolerance, exempt, extra, it + it2 + it3, t_start)
-    return retry if retry.ok else result
+
+def _posture_step(pb: _PostureProblem, q, kinds, far: set, radius: float):
+    """(step, collision rows' h) of one Gauss-Newton iteration at q (kinematics computed)
+    within the trust region `radius`."""
+    kin = pb.kin
+    s = pb.settings
+    # Only the final posture must be collision-free: while a contact is still far,
+    # the body may pass through itself (an arm in front of a thigh) and only the
+    # mat is avoided; once every contact is made the damper pushes bodies apart.
+    query = pb.scene.query(kin.ws, pb.margin, exempt=pb.exempt,
+                           kinds=tuple(k for k in kinds if k == OBSTACLE) if far else kinds,
+                           minimum=False)
+    G, h = kin.collision_rows(query, s.safety, s.safety_other, POSTURE_DAMPER, pb.extra,
+                              patches=False)
+    lb, ub = joint_bounds(kin, q, radius, s.limit_margin)
+    lb[3:6] = np.maximum(lb[3:6], -BASE_TRUST_SHARE * radius)
+    ub[3:6] = np.minimum(ub[3:6], BASE_TRUST_SHARE * radius)
+    # reach the contacts first, then place the COM: a COM region of the final
+    # contacts means little while a hand is still in the air
+    step = solve_step(kin, contacts=pb.specs, com_target=None if far else pb.com_target,
+                      com_rows=None if far else pb.rows, q_post=pb.q_post, w_post=pb.w_post,
+                      settings=s, collision=(G, h), lb=lb, ub=ub, far=far)
+    return step, h
 
 
 def _check_posture(scene, kin, q, specs, contacts, com_target, rows, com_tol, contact_tol,
