@@ -331,51 +331,64 @@ def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
     70 cm from the mat is pulled toward it without loosening the feet, which stay exact."""
     s = settings
     n = kin.n
-    H = np.zeros((n, n))
-    g = np.zeros(n)
-
-    def add(J, e, w):
-        nonlocal H, g
-        Jw = w * J if np.ndim(w) == 0 else (np.asarray(w)[:, None] * J)
-        H += J.T @ Jw
-        g -= Jw.T @ e
-
-    diag = np.diag_indices(n)
-
-    def add_diagonal(e, w):
-        # the task `dq = e` with weights w: add(np.eye(n), e, w) without the products
-        nonlocal g
-        H[diag] += w
-        g -= w * e
-
+    cost = _StepCost(n)
     # stance contacts
     Ec, ec = [], []
     for spec, contact in contacts:
         J, e = kin.frame_task(spec, contact_frame_target(spec, contact), spec.is_surface)
         if spec.name in far:
-            add(J, e, s.w_soft_contact)
+            cost.add(J, e, s.w_soft_contact)
             continue
         Ec.append(J)
         ec.append(e)
     E = np.vstack(Ec) if Ec else np.zeros((0, n))
     b = np.concatenate(ec) if ec else np.zeros(0)
-
     if com_target is not None:
-        add(kin.Jcom, np.asarray(com_target, float) - kin.com,
-            s.w_com * np.array([1.0, 1.0, com_vertical_share]))
+        cost.add(kin.Jcom, np.asarray(com_target, float) - kin.com,
+                 s.w_com * np.array([1.0, 1.0, com_vertical_share]))
     for spec, placement in effector_targets:
         J, e = kin.frame_task(spec, placement, spec.is_surface)
         w = s.w_effector if not spec.is_surface else \
             s.w_effector * np.array([1, 1, 1, s.w_rotation, s.w_rotation, s.w_rotation])
-        add(J, e, w)
+        cost.add(J, e, w)
     if q_post is not None:
         diff = pin.difference(kin.model, kin.q, q_post)[kin.cols]
-        add_diagonal(diff, w_post)
+        cost.add_diagonal(diff, w_post)
     if damping_offset is None:
         damping_offset = np.zeros(n)
-    add_diagonal(-damping_offset, s.w_damping)
-    H[diag] += 1e-9
+    cost.add_diagonal(-damping_offset, s.w_damping)
+    cost.H[cost.diag] += 1e-9
+    C, u = _step_inequalities(kin, collision, com_rows)
+    res, status = _solved_or_relaxed(cost.H, cost.g, C, u, E, b, lb, ub, s)
+    if res is None:
+        return StepResult(np.zeros(kin.model.nv), "failed")
+    dq = np.zeros(kin.model.nv)
+    dq[kin.cols] = res.x[:n]
+    return StepResult(dq, status)
 
+
+class _StepCost:
+    """The QP's cost 1/2 x'Hx + g'x, summed from weighted least-squares tasks J x = e."""
+
+    def __init__(self, n: int):
+        self.H = np.zeros((n, n))
+        self.g = np.zeros(n)
+        self.diag = np.diag_indices(n)
+
+    def add(self, J, e, w) -> None:
+        Jw = w * J if np.ndim(w) == 0 else (np.asarray(w)[:, None] * J)
+        self.H += J.T @ Jw
+        self.g -= Jw.T @ e
+
+    def add_diagonal(self, e, w) -> None:
+        # the task `x = e` with weights w: add(np.eye(n), e, w) without the products
+        self.H[self.diag] += w
+        self.g -= w * e
+
+
+def _step_inequalities(kin: Kinematics, collision, com_rows):
+    """(C, u) of C dq <= u: the collision rows, then the COM region's."""
+    n = kin.n
     C_parts, u_parts = [], []
     if collision is not None and collision[0].shape[0]:
         C_parts.append(collision[0])
@@ -387,37 +400,40 @@ def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
         u_parts.append(bb - A3 @ kin.com)
     C = np.vstack(C_parts) if C_parts else np.zeros((0, n))
     u = np.concatenate(u_parts) if u_parts else np.zeros(0)
+    return C, u
 
+
+def _solved_or_relaxed(H, g, C, u, E, b, lb, ub, s: IKSettings):
+    """(QP result, "optimal" or "relaxed"), or (None, "failed") when even the relaxed
+    problems have no solution.
+
+    First give way on the inequalities (slack on collision and COM-region rows, the
+    contacts still exact): a body pushed back out over a few frames is better than a
+    sliding foot. Only if that fails too are the contacts made heavy tasks.
+    A slack per row while rows are few; beyond that one slack shared by all (the largest
+    violation), so that the relaxed problem stays small however many pairs are near (a
+    posture search through a tangle of limbs)."""
     res = solve_qp(H, g, C, u, E, b, lb, ub)
-    status = "optimal"
+    if res.ok:
+        return res, "optimal"
+    n, rows = H.shape[0], C.shape[0]
+    m = rows if rows <= MAX_SLACKS else 1
+    lb2 = np.concatenate([np.full(n, -1e20) if lb is None else lb, np.zeros(m)])
+    ub2 = np.concatenate([np.full(n, 1e20) if ub is None else ub, np.full(m, 1e20)])
+    H2 = np.zeros((n + m, n + m))
+    H2[:n, :n] = H
+    H2[n:, n:] = s.w_slack * np.eye(m)
+    g2 = np.concatenate([g, np.zeros(m)])
+    C2 = np.hstack([C, -np.eye(rows) if m == rows else -np.ones((rows, m))])
+    E2 = np.hstack([E, np.zeros((E.shape[0], m))])
+    res = solve_qp(H2, g2, C2, u, E2, b, lb2, ub2) if m else res
     if not res.ok:
-        # First give way on the inequalities (slack on collision and COM-region rows, the
-        # contacts still exact): a body pushed back out over a few frames is better than a
-        # sliding foot. Only if that fails too are the contacts made heavy tasks.
-        # A slack per row while rows are few; beyond that one slack shared by all (the
-        # largest violation), so that the relaxed problem stays small however many pairs
-        # are near (a posture search through a tangle of limbs).
-        rows = C.shape[0]
-        m = rows if rows <= MAX_SLACKS else 1
-        lb2 = np.concatenate([np.full(n, -1e20) if lb is None else lb, np.zeros(m)])
-        ub2 = np.concatenate([np.full(n, 1e20) if ub is None else ub, np.full(m, 1e20)])
-        H2 = np.zeros((n + m, n + m))
-        H2[:n, :n] = H
-        H2[n:, n:] = s.w_slack * np.eye(m)
-        g2 = np.concatenate([g, np.zeros(m)])
-        C2 = np.hstack([C, -np.eye(rows) if m == rows else -np.ones((rows, m))])
-        E2 = np.hstack([E, np.zeros((E.shape[0], m))])
-        status = "relaxed"
-        res = solve_qp(H2, g2, C2, u, E2, b, lb2, ub2) if m else res
+        H2[:n, :n] = H + s.w_soft_contact * E.T @ E
+        g2[:n] = g - s.w_soft_contact * E.T @ b
+        res = solve_qp(H2, g2, C2, u, None, None, lb2, ub2)
         if not res.ok:
-            H2[:n, :n] = H + s.w_soft_contact * E.T @ E
-            g2[:n] = g - s.w_soft_contact * E.T @ b
-            res = solve_qp(H2, g2, C2, u, None, None, lb2, ub2)
-            if not res.ok:
-                return StepResult(np.zeros(kin.model.nv), "failed")
-    dq = np.zeros(kin.model.nv)
-    dq[kin.cols] = res.x[:n]
-    return StepResult(dq, status)
+            return None, "failed"
+    return res, "relaxed"
 
 
 def _braking(a, room):
