@@ -431,9 +431,30 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
         raise MoveInfeasible("effector", f"the remaining contacts offer no static support without it "
                                          f"(a COM region {100 * opts['lift_margin']:.0f} cm deep)",
                              [attempt], f"lifting {effector}")
+    attempts, played = _draws(ctx, st, ch, rng, explicit, effector, dot, respin)
+    st["rng"] = _rng_to_json(rng)
+    record = {"turn": st["turn"], "player": me, "character": player["character"], "style": style}
+    if played is None:
+        _fell(st, record, attempts, ctx)
+    else:
+        spin, res, k = played
+        record.update(_played_record(spin, res, k, attempts, ctx))
+        st["players"][me] = res.player
+    st["turn"] += 1
+    if st["status"] == "playing":
+        st["to_move"] = 1 - me
+    return st, record
 
+
+def _draws(ctx, st, ch, rng, explicit, effector, dot, respin):
+    """(attempts, (spin, result, draw index) of the move played or None): the turn's draws,
+    the chosen one first, then the spinner's until one is answered or none is left; the
+    deferred remedies last (see Two passes). A chosen move with no solution raises
+    MoveInfeasible (nothing played)."""
+    from planner import turn
+
+    opts = st["options"]
     attempts, tried, failed, deferred = [], set(), set(), []
-    played = None
     for k in range(1 + opts["max_respins"]):
         if k == 0 and explicit is not None:
             spin = explicit
@@ -463,57 +484,63 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
                          "result": "moved" if res.ok else reason,
                          "candidates": res.candidates})
         if res.ok:
-            played = (spin, res, k)
-            break
+            return attempts, (spin, res, k)
         if k == 0 and effector is not None and (explicit is not None or not respin):
-            if explicit is None:
-                what = f"{effector} on the spinner's colour {spin['colour']}"
-            elif spin["action"] == "lift":
-                what = f"lifting {effector}"
-            else:
-                what = f"{effector} on {dot}"
             raise MoveInfeasible("dot" if dot is not None else "effector", reason or "no solution",
-                                 attempts, what)
+                                 attempts, _chosen_text(effector, dot, explicit, spin))
         failed.add(draw_key(spin))
         if res.deferred:
             deferred.append((k, spin))
-    if played is None:
-        played = _second_pass(ctx, deferred, attempts)
+    return attempts, _second_pass(ctx, deferred, attempts)
 
-    st["rng"] = _rng_to_json(rng)
-    record = {"turn": st["turn"], "player": me, "character": player["character"], "style": style}
-    if played is None:
-        spin = attempts[0]
-        record.update({"spin": {k: spin[k] for k in ("effector", "colour", "action", "explicit")},
-                       "attempts": attempts, "outcome": "fell", "respun_because": None, "dot": None,
-                       "phases": [], "transitions": [], "com_curve": {"pieces": [], "switch_times": []},
-                       "motion": {"rate": opts["motion_rate"], "times": [], "curve_times": [], "q": [], "com": []},
-                       "timings_ms": turn.sum_timings([a for a in ctx.timings]),
-                       "validation": {}})
-        player["fallen"] = True
-        st["status"] = "finished"
-        st["result"] = {"winner": 1 - me, "loser": me,
-                        "reason": f"{player['character']} (player {me}) has no feasible move: "
-                                  + "; ".join(f"{a['effector']} {a['colour'] or a['action']}: {a['result']}"
-                                              for a in attempts)}
-    else:
-        spin, res, k = played
-        first = attempts[0]
-        record.update({"spin": spin, "attempts": attempts,
-                       "outcome": "moved" if k == 0 else "respun",
-                       "respun_because": None if k == 0 else {
-                           "effector": first["effector"], "colour": first["colour"],
-                           "action": first["action"], "explicit": first["explicit"],
-                           "reason": plain_reason(first["result"]),
-                           "planner_reason": first["result"],
-                           "text": f"{draw_text(first)}: {plain_reason(first['result'])}"}})
-        record.update(res.record)
-        record["timings_ms"] = turn.sum_timings(ctx.timings)
-        st["players"][me] = res.player
-    st["turn"] += 1
-    if st["status"] == "playing":
-        st["to_move"] = 1 - me
-    return st, record
+
+def _chosen_text(effector, dot, explicit, spin) -> str:
+    if explicit is None:
+        return f"{effector} on the spinner's colour {spin['colour']}"
+    if spin["action"] == "lift":
+        return f"lifting {effector}"
+    return f"{effector} on {dot}"
+
+
+def _fell(st, record, attempts, ctx) -> None:
+    """The turn's record and the game's end when no draw could be played: the player falls."""
+    from planner import turn
+
+    me = st["to_move"]
+    player = st["players"][me]
+    spin = attempts[0]
+    record.update({"spin": {k: spin[k] for k in ("effector", "colour", "action", "explicit")},
+                   "attempts": attempts, "outcome": "fell", "respun_because": None, "dot": None,
+                   "phases": [], "transitions": [], "com_curve": {"pieces": [], "switch_times": []},
+                   "motion": {"rate": st["options"]["motion_rate"], "times": [], "curve_times": [],
+                              "q": [], "com": []},
+                   "timings_ms": turn.sum_timings([a for a in ctx.timings]),
+                   "validation": {}})
+    player["fallen"] = True
+    st["status"] = "finished"
+    st["result"] = {"winner": 1 - me, "loser": me,
+                    "reason": f"{player['character']} (player {me}) has no feasible move: "
+                              + "; ".join(f"{a['effector']} {a['colour'] or a['action']}: {a['result']}"
+                                          for a in attempts)}
+
+
+def _played_record(spin, res, k, attempts, ctx) -> dict:
+    """The record's fields of a played move (the draw, whether and why it was respun, the
+    move itself and the turn's timings)."""
+    from planner import turn
+
+    first = attempts[0]
+    out = {"spin": spin, "attempts": attempts,
+           "outcome": "moved" if k == 0 else "respun",
+           "respun_because": None if k == 0 else {
+               "effector": first["effector"], "colour": first["colour"],
+               "action": first["action"], "explicit": first["explicit"],
+               "reason": plain_reason(first["result"]),
+               "planner_reason": first["result"],
+               "text": f"{draw_text(first)}: {plain_reason(first['result'])}"}}
+    out.update(res.record)
+    out["timings_ms"] = turn.sum_timings(ctx.timings)
+    return out
 
 
 def _second_pass(ctx, deferred: list, attempts: list):
