@@ -321,8 +321,19 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
 
     app.add_middleware(SecurityHeaders)
     app.add_middleware(Guard, max_body=(limits or Limits()).max_body, authorize=authorize_header)
+    _error_handlers(app)
+    _service_routes(app, svc)
+    _game_routes(app, svc)
+    _move_routes(app, svc)
+    _pages(app, svc)
+    routes_play.register(app, svc, _call)   # before /static: it mounts /static/swagger
+    export.register(app, svc, _call)
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    return app
 
-    # -- error handlers: every error is JSON and names what is wrong --------------------------
+
+def _error_handlers(app: FastAPI) -> None:
+    """Every error is JSON and names what is wrong."""
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError):
         METRICS.error(exc.error)
@@ -359,7 +370,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         METRICS.error("internal")
         return _error_response(500, "internal", f"unexpected server error: {type(exc).__name__}")
 
-    # -- API ----------------------------------------------------------------------------------
+
+def _service_routes(app: FastAPI, svc) -> None:
     @app.head("/healthz", include_in_schema=False)
     async def healthz_head():
         return Response(status_code=200)
@@ -381,6 +393,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
         """Server time spent per streamed frame, over the frames streamed so far."""
         return {"stream": STATS.summary()}
 
+
+def _game_routes(app: FastAPI, svc) -> None:
     @app.get("/api/characters", tags=["games"])
     async def characters():
         """The characters, their effectors, and the game options with their defaults."""
@@ -425,6 +439,8 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
                 "computing": s.computing.get(game_id) or row.computing, "created": row.created,
                 "updated": row.updated}
 
+
+def _move_routes(app: FastAPI, svc) -> None:
     @app.post("/api/games/{game_id}/moves", tags=["moves"])
     async def play_move(game_id: GameId,
                         body: Annotated[MoveRequest | None, Body()] = None,
@@ -446,49 +462,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
                                               f"{req.turn}", "turn")
         if s.store.shared:   # other processes play this game too: the lock is the database's
             return await s.cluster.play_move(game_id, state, req)
-        info = {"turn": state["turn"], "player": state["to_move"], "started": time.time()}
-        s.computing[game_id] = info
-        channel = s.hub.find(game_id)
-        try:
-            if channel:
-                channel.computing = info
-                channel.broadcast_event("turn_started", **info)
-            try:
-                # A turn that never returns must not hold the game's lock forever; its
-                # worker's late result is dropped and the game stays where it was.
-                out = await asyncio.wait_for(
-                    s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin,
-                                        req.style or "nearest", view=channel is not None),
-                    timeout=s.turn_timeout)
-            except (TimeoutError, *WORKER_FAILURES) as exc:
-                raise worker_error(exc, planner="the planner failed on this turn; the game is "
-                                   "unchanged: ", turn=True, turn_timeout=s.turn_timeout) from None
-            record = out["record"]
-            try:
-                await asyncio.to_thread(s.store.record_move, game_id, state["turn"], out["state"],
-                                        record, out["motion_blob"])
-                METRICS.turn(time.time() - info["started"])
-            except store_mod.StaleTurn as exc:
-                raise ApiError(409, "stale_turn", str(exc), "turn") from None
-            except sqlite3.Error as exc:
-                raise _storage_error(exc) from None
-        except ApiError as exc:
-            if channel:
-                channel.broadcast_event("turn_failed", turn=info["turn"], error=exc.error,
-                                        field=exc.field, message=exc.message)
-            raise
-        finally:
-            s.computing.pop(game_id, None)
-            if channel:
-                channel.computing = None
-                s.hub.release(game_id)
-        if out.get("view") is not None:   # packed by the turn's worker (someone watches)
-            s._views.put((game_id, record["turn"]), out["view"])
-        if channel:
-            channel.set_state(game.public_state(out["state"]))
-            channel.broadcast_event("move", record=record)
-            s.spawn(s.show_move(game_id, record["turn"], out["state"]))
-        return record
+        return await _play_here(s, game_id, state, req)
 
     @app.get("/api/games/{game_id}/moves", tags=["moves"])
     async def list_moves(game_id: GameId):
@@ -529,22 +503,74 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
             raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
         view = await _call(s.move_view(game_id, turn))
         current = row.state["players"][view["player"]]["q"]
-        final = (await _call(s.workers.player_scene(view_character(row.state, view), view["player"],
-                                                    current)))["pose"]
+        character = row.state["players"][view["player"]]["character"]
+        final = (await _call(s.workers.player_scene(character, view["player"], current)))["pose"]
         channel = await _call(s.ensure_scene(game_id, row.state))
         await s.cluster.replay(game_id, channel, view, final)
         return {"turn": turn, "frames": len(view["frames"]), "rate": view["rate"],
                 "viewers": len(channel.viewers)}
 
-    def view_character(state, view):
-        return state["players"][view["player"]]["character"]
 
-    # -- live view ----------------------------------------------------------------------------
+async def _play_here(s: Service, game_id: str, state: dict, req: MoveRequest) -> dict:
+    """A turn computed by this process's workers, its game locked in `s.computing` (the
+    embedded store: no other process plays it), recorded, then shown to the viewers."""
+    info = {"turn": state["turn"], "player": state["to_move"], "started": time.time()}
+    s.computing[game_id] = info
+    channel = s.hub.find(game_id)
+    try:
+        if channel:
+            channel.computing = info
+            channel.broadcast_event("turn_started", **info)
+        out = await _computed_and_recorded(s, game_id, state, req, info, view=channel is not None)
+    except ApiError as exc:
+        if channel:
+            channel.broadcast_event("turn_failed", turn=info["turn"], error=exc.error,
+                                    field=exc.field, message=exc.message)
+        raise
+    finally:
+        s.computing.pop(game_id, None)
+        if channel:
+            channel.computing = None
+            s.hub.release(game_id)
+    record = out["record"]
+    if out.get("view") is not None:   # packed by the turn's worker (someone watches)
+        s._views.put((game_id, record["turn"]), out["view"])
+    if channel:
+        channel.set_state(game.public_state(out["state"]))
+        channel.broadcast_event("move", record=record)
+        s.spawn(s.show_move(game_id, record["turn"], out["state"]))
+    return record
+
+
+async def _computed_and_recorded(s: Service, game_id: str, state: dict, req: MoveRequest, info: dict,
+                                 view: bool) -> dict:
+    try:
+        # A turn that never returns must not hold the game's lock forever; its
+        # worker's late result is dropped and the game stays where it was.
+        out = await asyncio.wait_for(
+            s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin,
+                                req.style or "nearest", view=view),
+            timeout=s.turn_timeout)
+    except (TimeoutError, *WORKER_FAILURES) as exc:
+        raise worker_error(exc, planner="the planner failed on this turn; the game is "
+                           "unchanged: ", turn=True, turn_timeout=s.turn_timeout) from None
+    try:
+        await asyncio.to_thread(s.store.record_move, game_id, state["turn"], out["state"],
+                                out["record"], out["motion_blob"])
+        METRICS.turn(time.time() - info["started"])
+    except store_mod.StaleTurn as exc:
+        raise ApiError(409, "stale_turn", str(exc), "turn") from None
+    except sqlite3.Error as exc:
+        raise _storage_error(exc) from None
+    return out
+
+
+def _pages(app: FastAPI, svc) -> None:
+    """The live view's WebSocket and the browser pages."""
     @app.websocket("/api/games/{game_id}/stream")
     async def stream(websocket: WebSocket, game_id: str):
         await live.serve_viewer(svc(), websocket, game_id)
 
-    # -- pages --------------------------------------------------------------------------------
     @app.get("/", include_in_schema=False)
     async def index():
         return FileResponse(STATIC_DIR / "index.html")
@@ -559,11 +585,6 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     @app.get("/static/meshcat/main.min.js", include_in_schema=False)
     async def meshcat_js():
         return FileResponse(meshcat_viewer_js(), media_type="application/javascript")
-
-    routes_play.register(app, svc, _call)   # before /static: it mounts /static/swagger
-    export.register(app, svc, _call)
-    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
-    return app
 
 
 async def _call(coro):
