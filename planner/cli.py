@@ -8,8 +8,8 @@ import sys
 # subcommand -> module exposing `add_arguments(parser)` and `main(args) -> int`
 SUBCOMMANDS = {
     "bench": "planner.bench",
-    "build-constraints": "planner.build_constraints",
-    "play": "planner.play",
+    "build-constraints": "planner.centroidal.build_constraints",
+    "play": "planner.game.scripted",
     "serve": "server.main",
     "worker": "server.worker_main",
 }

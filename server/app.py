@@ -1,7 +1,7 @@
 """HTTP API, per-game WebSocket stream and the browser pages.
 
 `create_app(db_path)` builds the FastAPI application; `twister serve` (server/main.py) runs it
-with uvicorn. The server adds no maths: turns run planner.game.play_turn in worker processes
+with uvicorn. The server adds no maths: turns run planner.game.engine.play_turn in worker processes
 (server/workers.py), states and moves go to SQLite as they happen (server/store.py), and
 viewers get Meshcat messages (server/stream.py, server/scene.py).
 
@@ -36,7 +36,7 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, create_model
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from planner import game
+from planner.game import engine as game
 from server import budget, cluster, dbcall, export, live, reaper, routes_play, store as store_mod, tokens
 from server.errors import WORKER_FAILURES, ApiError, worker_error
 from server.guard import Guard

@@ -161,7 +161,7 @@ def _compute(state: dict, job: dict) -> dict:
 
 
 def _moved(res: dict) -> bytes:
-    from planner import game
+    from planner.game import engine as game
     from server import pubsub
 
     return pubsub.moved_message(res["record"], game.public_state(res["state"]), None)

@@ -1,10 +1,10 @@
 """HTTP client of the twister service, for scripts and `twister play --url URL`.
 
-`RemoteSession(url)` has the interface of planner.play's sessions -- start(players, seed,
+`RemoteSession(url)` has the interface of planner.game.scripted's sessions -- start(players, seed,
 options) -> public state, turn() -> (public state, move record) -- so a scripted game prints
 the same lines whether it runs in-process or through the service. Bad input comes back as
-planner.game.GameInputError (the field the server named), a chosen move with no solution
-as planner.game.MoveInfeasible (the game unchanged); anything else the service or the
+planner.game.engine.GameInputError (the field the server named), a chosen move with no solution
+as planner.game.engine.MoveInfeasible (the game unchanged); anything else the service or the
 network refuses is a ServiceError. Standard library only.
 """
 from __future__ import annotations
@@ -15,7 +15,7 @@ import urllib.error
 import urllib.parse
 import urllib.request
 
-from planner.game import GameInputError, MoveInfeasible
+from planner.game.engine import GameInputError, MoveInfeasible
 
 
 class ServiceError(RuntimeError):
@@ -99,7 +99,7 @@ class Client:
 
 
 class RemoteSession:
-    """A planner.play Session played through the service at `url`."""
+    """A planner.game.scripted Session played through the service at `url`."""
 
     def __init__(self, url: str, with_motion: bool = True, client: Client | None = None):
         self.client = client or Client(url)

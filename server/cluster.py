@@ -169,7 +169,7 @@ class Cluster:
         except (InputError, PlannerError, WorkerLost) as exc:
             raise _outcome_error(_as_outcome(exc)) from None
         await self._record(game_id, state["turn"], out, token)
-        from planner import game
+        from planner.game import engine as game
 
         await self.emit(game_id, pubsub.moved_message(out["record"],
                                                       game.public_state(out["state"]), None))

@@ -226,7 +226,7 @@ def motion_csv(character: str, motion: dict) -> str:
 
 def initial_q(players, seed, options, index):
     """A player's configuration before its first move (the game replays from its seed)."""
-    from planner import game
+    from planner.game import engine as game
 
     return game.new_game(players, seed, options)["players"][index]["q"]
 

@@ -186,7 +186,7 @@ def _translation(t) -> np.ndarray:
 # -- the last move: COM curve, transitions, constraint regions --------------------------------
 def phases_from_record(record: dict):
     """The record's contact phases as planner Phase objects (local points from world points)."""
-    from planner.contacts import Contact, Phase
+    from planner.centroidal.contacts import Contact, Phase
 
     phases = []
     for contacts in record.get("phases") or []:
@@ -201,7 +201,7 @@ def phases_from_record(record: dict):
 
 
 def com_curve_points(com_curve: dict | None, samples_per_piece: int = 40) -> np.ndarray:
-    from planner.bezier import Bezier
+    from planner.centroidal.bezier import Bezier
 
     pts = []
     for piece in (com_curve or {}).get("pieces", []):
@@ -233,7 +233,7 @@ def overlay_messages(record: dict, character: str, motion: dict | None) -> tuple
 
 
 def _phase_regions(k: int, phase, character: str, mass: float) -> list[bytes]:
-    from planner.equilibrium import support_region
+    from planner.centroidal.equilibrium import support_region
 
     base = f"{ROOT}/move/phase{k}"
     msgs = []
@@ -255,7 +255,7 @@ def _phase_regions(k: int, phase, character: str, mass: float) -> list[bytes]:
 
 def _kinematic_polytope(character: str, phase):
     try:
-        from planner.kinematics import phase_polytope
+        from planner.centroidal.kinematics import phase_polytope
     except ImportError:  # kinematics not built (yet): the scene simply has no polytope
         return None
     poly = phase_polytope(character, phase)

@@ -30,7 +30,7 @@ from server import reaper
 
 
 class InputError(Exception):
-    """The planner rejected the input (planner.game.GameInputError): a 4xx naming the field."""
+    """The planner rejected the input (planner.game.engine.GameInputError): a 4xx naming the field."""
 
     def __init__(self, field: str, message: str):
         super().__init__(f"{field}: {message}")
@@ -39,7 +39,7 @@ class InputError(Exception):
 
 
 class MoveInfeasible(InputError):
-    """A chosen move has no solution (planner.game.MoveInfeasible): 422, the game unchanged."""
+    """A chosen move has no solution (planner.game.engine.MoveInfeasible): 422, the game unchanged."""
 
     def __init__(self, field: str, message: str, reason: str = "", plain: str = "",
                  attempts: list | None = None):
@@ -110,7 +110,7 @@ def _init_worker(preload: tuple[str, ...], parent: int) -> None:
 
 
 def _guarded(fn, *args, **kwargs):
-    from planner.game import GameInputError, MoveInfeasible as Infeasible
+    from planner.game.engine import GameInputError, MoveInfeasible as Infeasible
 
     try:
         return {"ok": fn(*args, **kwargs)}
@@ -128,7 +128,7 @@ def _play_turn(state, effector, dot, action, respin=False, style="nearest", view
     """`view`: also pack the move's view (server/scene.py) here, where the motion already is,
     so that a watched move starts playing as soon as its result is stored instead of waiting
     for the views worker (a hop and a queue)."""
-    from planner import game
+    from planner.game import engine as game
     from server.store import encode
 
     kwargs = {} if action is None else {"action": action}
@@ -148,20 +148,20 @@ def _play_turn(state, effector, dot, action, respin=False, style="nearest", view
 
 
 def _dot_status(state):
-    from planner import game
+    from planner.game import engine as game
 
     return game.dot_status(state)
 
 
 def _new_game(players, seed, options):
-    from planner import game
+    from planner.game import engine as game
 
     return game.new_game(players, seed, options)
 
 
 def _characters():
-    from planner import game
     from planner.characters import available_characters, load_character
+    from planner.game import engine as game
 
     out = []
     for name in available_characters():
@@ -347,7 +347,7 @@ class Workers:
     def pool_for(self, options: dict) -> _Pool:
         """The pool that computes the turns of a game with these options."""
         if self._heavy is None:
-            from planner import game
+            from planner.game import engine as game
             from server import budget
 
             defaults = game.default_options()

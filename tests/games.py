@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import functools
 
-from planner import game
+from planner.game import engine as game
 
 
 @functools.cache

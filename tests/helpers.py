@@ -6,11 +6,11 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from planner import motion
+from planner.centroidal.kinematics import effector_contact
 from planner.characters import load_character
-from planner.collision import CollisionScene, mat_obstacle
-from planner.ik import IKSettings, Kinematics
-from planner.kinematics import effector_contact
+from planner.wholebody import motion
+from planner.wholebody.collision import CollisionScene, mat_obstacle
+from planner.wholebody.ik import IKSettings, Kinematics
 
 MAT = mat_obstacle(2.0, 2.0, 0.02)
 
@@ -36,7 +36,7 @@ def dist(g1, M1, g2, M2):
 def standing_frames(name: str, n: int, dt: float):
     """(character, scene, kin, settings, frames context) of `n` frames, `dt` apart, of a
     character standing still at its reference posture on the mat, every reference contact
-    held (what planner.motion's passes take)."""
+    held (what planner.wholebody.motion's passes take)."""
     ch = load_character(name)
     scene = CollisionScene(name, [MAT], None)
     data = ch.model.createData()

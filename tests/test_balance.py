@@ -1,12 +1,12 @@
-"""planner.balance: the zero-moment-point form of eq (1) on the flat mat, and the COM moved
+"""planner.centroidal.balance: the zero-moment-point form of eq (1) on the flat mat, and the COM moved
 back over its support, checked against the independent force LP of planner.bench.physics
 (scipy HiGHS, its own friction rays)."""
 from __future__ import annotations
 
 import numpy as np
 
-from planner import balance
 from planner.bench.physics import force_residual
+from planner.centroidal import balance
 
 DT = 0.02
 MASS = 90.0

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from numpy.polynomial import Polynomial
 
-from planner.bezier import (
+from planner.centroidal.bezier import (
     Bezier,
     State,
     attractor_curve,

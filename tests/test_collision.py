@@ -1,11 +1,11 @@
-"""Distance queries of planner.collision checked against brute force over every pair with coal."""
+"""Distance queries of planner.wholebody.collision checked against brute force over every pair with coal."""
 import coal
 import numpy as np
 import pinocchio as pin
 import pytest
 
 from planner.characters import load_character
-from planner.collision import (
+from planner.wholebody.collision import (
     KINDS,
     OBSTACLE,
     OTHER,

@@ -14,10 +14,10 @@ import pinocchio as pin
 import pytest
 from scipy.optimize import linprog
 
-from planner import contact_planner as cp, mat as matlib
+from planner.centroidal.kinematics import phase_polytope
+from planner.centroidal.polytopes import Polytope
 from planner.characters import load_character
-from planner.kinematics import phase_polytope
-from planner.polytopes import Polytope
+from planner.game import contact_planner as cp, mat as matlib
 
 G = 9.81
 
@@ -130,7 +130,7 @@ def test_static_com_target_is_held_by_forces_and_inside_the_kinematic_polytope(h
     assert com is not None
     assert np.all(K.A @ com <= K.b + 1e-7)
     assert static_com_lp(current, ch.mass, com=com) is not None
-    from planner.equilibrium import static_margin
+    from planner.centroidal.equilibrium import static_margin
     assert static_margin(current, com, ch.mass) > 0.0
 
 
@@ -138,7 +138,7 @@ def test_static_com_target_is_none_when_no_com_can_be_held():
     ch = load_character("hyq")
     # two point feet: the support region is a segment, shrunk away by the margins and of
     # zero width anyway -- except exactly on it; put the kinematic polytope elsewhere
-    from planner.contacts import Phase
+    from planner.centroidal.contacts import Phase
     ph = Phase((cp.contact_at(ch, "lf_foot", [0.3, 0.3, 0.0], 0.0, 0.0),
                 cp.contact_at(ch, "rh_foot", [-0.3, -0.3, 0.0], 0.0, 0.0)))
     A = np.vstack([np.eye(3), -np.eye(3)])
@@ -157,7 +157,7 @@ def independent_collisions(ch, q, contact_effectors, mat, other_name, other_q):
     effectors in contact) and vs every body of the other character (placed as fixed)."""
     import coal
 
-    from planner.mat import collision_extents
+    from planner.game.mat import collision_extents
 
     gm = pin.GeometryModel()
     for go in ch.collision_model.geometryObjects:
@@ -199,7 +199,7 @@ def independent_collisions(ch, q, contact_effectors, mat, other_name, other_q):
 
 
 def check_target(ch, target, mat, other_name, other_q):
-    from planner.equilibrium import static_margin
+    from planner.centroidal.equilibrium import static_margin
 
     phase = target.phases[-1]
     data = ch.model.createData()
@@ -225,7 +225,7 @@ def check_target(ch, target, mat, other_name, other_q):
 
 @pytest.fixture(scope="module")
 def opening():
-    from planner import game
+    from planner.game import engine as game
 
     return game.new_game(("talos", "hyq"), 0)
 
@@ -235,7 +235,7 @@ def opening():
     (0, "left_hand", "red"), (1, "lf_foot", "blue"), (1, "rh_foot", "green"), (1, "lh_foot", "red")])
 def test_every_accepted_target_posture_is_static_within_limits_and_collision_free(opening, me, effector,
                                                                                   colour):
-    from planner import turn
+    from planner.game import turn
 
     ctx = turn.TurnContext.build(opening, me)
     gen = turn.plan_targets(ctx, effector, colour)
@@ -253,7 +253,7 @@ def test_a_dot_the_other_player_stands_over_is_never_chosen(opening):
 
     import coal
 
-    from planner import game, turn
+    from planner.game import engine as game, turn
 
     st = copy.deepcopy(opening)
     hyq = st["players"][1]
@@ -290,7 +290,7 @@ def test_a_dot_the_other_player_stands_over_is_never_chosen(opening):
 def test_a_free_hand_target_is_held_by_the_feet_alone(opening, effector, colour):
     """A hand in the air lands at the end of its move: the target's COM must be one the
     feet hold without it (force LP on the stance only), so the swing needs no hand."""
-    from planner import turn
+    from planner.game import turn
 
     ctx = turn.TurnContext.build(opening, 0)
     stance = ctx.phase()

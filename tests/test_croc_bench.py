@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from planner.bench import croc
-from planner.contacts import Phase, surface_contact
-from planner.polytopes import Polytope
+from planner.centroidal.contacts import Phase, surface_contact
+from planner.centroidal.polytopes import Polytope
 
 pytestmark = pytest.mark.skipif(croc.croc_environment() is None,
                                 reason="hpp-bezier-com-traj is not installed (no cmeel.prefix/lib with it)")
@@ -60,8 +60,8 @@ def test_both_solve_from_rest_to_rest(solved):
 def test_checker_judges_both(solved):
     p = solved
     # theirs is valid at every sample of this easy step; ours (2PAC, non-strict swing)
-    # leaves eq (1) during part of the swing, as planner.validation finds too
-    from planner.validation import validate
+    # leaves eq (1) during part of the swing, as planner.centroidal.validation finds too
+    from planner.centroidal.validation import validate
 
     assert p["theirs_valid"].all()
     assert p["ours_valid"].mean() == pytest.approx(validate(p["curve"], MASS).ratio, abs=0.05)

@@ -11,9 +11,9 @@ import pytest
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
-from planner import equilibrium as eq
 from planner.bench.equilibrium import hpp_case, random_phase
-from planner.contacts import Phase, point_contact, surface_contact
+from planner.centroidal import equilibrium as eq
+from planner.centroidal.contacts import Phase, point_contact, surface_contact
 from tests.oracles import hpp_or_skip
 
 MASS = 75.0

@@ -1,4 +1,4 @@
-"""The offline exhaustive planner (planner.exhaustive) against facts it does not decide:
+"""The offline exhaustive planner (planner.game.exhaustive) against facts it does not decide:
 draws the game itself played, the rules, and distances no limb can span."""
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner import exhaustive, game, mat as matlib
 from planner.bench.exhaustive import sampled_draws
 from planner.characters import load_character
+from planner.game import engine as game, exhaustive, mat as matlib
 
 
 @functools.cache

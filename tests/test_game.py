@@ -14,10 +14,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner import game, mat as matlib
+from planner.centroidal.kinematics import effector_contact
 from planner.characters import load_character
-from planner.kinematics import effector_contact
-from planner.motion import COM_HEIGHT_TOLERANCE, COM_TOLERANCE
+from planner.game import engine as game, mat as matlib
+from planner.wholebody.motion import COM_HEIGHT_TOLERANCE, COM_TOLERANCE
 
 # ---------------------------------------------------------------------------
 # mat
@@ -209,7 +209,7 @@ def test_no_draw_is_drawn_twice_in_a_turn_lifts_included_when_every_draw_fails(s
     """The turn's rules alone (the planner answers no to everything): with lifts on and more
     respins than there are draws, every (effector, colour-or-lift) is asked at most once, then
     the player falls."""
-    from planner import turn
+    from planner.game import turn
 
     st = game.new_game(("talos", "hyq"), seed, {"lift_spins": True, "lift_probability": 0.5,
                                                 "max_respins": 20})
@@ -233,7 +233,7 @@ def test_no_draw_is_drawn_twice_in_a_turn_lifts_included_when_every_draw_fails(s
 def _two_pass_planner(answers: dict, calls: list):
     """A stand-in for turn.attempt: answers[(draw index, retries)] -> "ok" | "deferred" |
     "no"; draws are numbered in the order first asked, and every call is logged."""
-    from planner import turn
+    from planner.game import turn
 
     order = {}
 
@@ -250,7 +250,7 @@ def _two_pass_planner(answers: dict, calls: list):
 
 
 def test_a_spin_whose_motion_needs_remedies_is_replanned_with_them_only_when_every_draw_failed(monkeypatch):
-    from planner import turn
+    from planner.game import turn
 
     st = game.new_game(("talos", "hyq"), 3, {"max_respins": 4})
     # draw 1 could be remedied, draw 3 succeeds at once: the remedies are never tried
@@ -690,8 +690,8 @@ def test_a_seeded_lift_game_replays_exactly(lift_played):
 
 
 def test_lift_spins_never_leave_a_character_without_static_support(lift_played):
-    from planner.contact_planner import phase_of
-    from planner.turn import base_yaw
+    from planner.game.contact_planner import phase_of
+    from planner.game.turn import base_yaw
     from tests.test_contact_planner import static_com_lp
 
     lifts = 0
@@ -711,7 +711,7 @@ def test_lift_spins_never_leave_a_character_without_static_support(lift_played):
 def test_twister_play_prints_a_line_per_turn_and_json_records():
     import io
 
-    from planner import play
+    from planner.game import scripted as play
 
     out, err = io.StringIO(), io.StringIO()
     assert play.run(play.LocalSession(), ["talos", "hyq"], 0, {}, 2, False, out, err) == 0
@@ -734,13 +734,14 @@ def test_a_foot_moved_far_gets_air_time_for_its_travel_and_is_tracked():
     """A far step keeps the foot in the air at least 1.875 x travel / effector_speed (the
     minimum-jerk peak at the nominal speed), or half the move when that is shorter, instead
     of 2PAC's bare minimum swing; the foot's speed is measured on the frames."""
-    from planner import trajectory, turn
-    from planner.collision import mat_obstacle
-    from planner.contact_planner import static_com_target
-    from planner.contacts import Contact, Phase
-    from planner.ik import solve_posture
-    from planner.kinematics import effector_contact, phase_polytope
-    from planner.motion import MotionRequest, generate_motion
+    from planner.centroidal import trajectory
+    from planner.centroidal.contacts import Contact, Phase
+    from planner.centroidal.kinematics import effector_contact, phase_polytope
+    from planner.game import turn
+    from planner.game.contact_planner import static_com_target
+    from planner.wholebody.collision import mat_obstacle
+    from planner.wholebody.ik import solve_posture
+    from planner.wholebody.motion import MotionRequest, generate_motion
 
     ch = load_character("talos")
     mat = mat_obstacle(2.5, 2.5, 0.02)

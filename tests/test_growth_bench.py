@@ -23,7 +23,7 @@ def _tiny_scene(x: float):
     import pinocchio as pin
 
     from planner.characters import load_character
-    from planner.collision import CollisionScene, Obstacle
+    from planner.wholebody.collision import CollisionScene, Obstacle
 
     ch = load_character("talos")
     cube = Obstacle("cube", coal.Box(0.1, 0.1, 0.1), pin.SE3(np.eye(3), np.array([x, 0.0, 1.0])))
@@ -34,7 +34,7 @@ def _tiny_scene(x: float):
 
 
 def test_pair_counter_counts_the_evaluated_pairs():
-    from planner import collision
+    from planner.wholebody import collision
 
     scene, ws = _tiny_scene(3.0)
     original = collision.CollisionScene._fixed_pair
@@ -56,7 +56,7 @@ def test_pair_counter_counts_the_evaluated_pairs():
 
 
 def test_pair_counter_counts_self_pairs():
-    from planner import collision
+    from planner.wholebody import collision
 
     scene, ws = _tiny_scene(3.0)
     with PairCounter() as counter:
@@ -70,7 +70,7 @@ def test_pair_counter_counts_self_pairs():
 
 
 def test_pair_counter_counts_near_pairs():
-    from planner import collision
+    from planner.wholebody import collision
 
     scene, ws = _tiny_scene(3.0)
     with PairCounter() as counter:
@@ -81,8 +81,8 @@ def test_pair_counter_counts_near_pairs():
 
 
 def test_pair_counter_counts_every_self_pair_on_both_distance_paths():
-    from planner import collision
     from planner.characters import load_character
+    from planner.wholebody import collision
 
     scene, ws = _tiny_scene(3.0)
     with PairCounter() as counter:
@@ -99,8 +99,8 @@ def test_pair_counter_counts_every_self_pair_on_both_distance_paths():
 
 
 def test_scaled_curve_is_the_same_path_slower():
-    from planner import trajectory
     from planner.bench.growth import _step_problem, scaled_curve
+    from planner.centroidal import trajectory
 
     phases, K, start, goal = _step_problem(3, 90.0)
     curve = trajectory.plan(phases, start, K, 90.0, mode="2pac", goals=[None, None, goal])

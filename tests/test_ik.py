@@ -3,10 +3,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from planner.centroidal.contacts import Phase, point_contact, surface_contact
+from planner.centroidal.polytopes import Polytope
 from planner.characters import load_character
-from planner.contacts import Phase, point_contact, surface_contact
-from planner.ik import solve_posture
-from planner.polytopes import Polytope
+from planner.wholebody.ik import solve_posture
 from tests.helpers import MAT, com_of, dist, world_bodies
 
 

@@ -7,9 +7,9 @@ import pinocchio as pin
 import pytest
 from scipy.optimize import linprog
 
-from planner import build_constraints as bc, kinematics
+from planner.centroidal import build_constraints as bc, kinematics
+from planner.centroidal.contacts import Phase, point_contact, surface_contact
 from planner.characters import available_characters, load_character
-from planner.contacts import Phase, point_contact, surface_contact
 
 CHARACTERS = available_characters()
 

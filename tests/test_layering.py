@@ -5,6 +5,9 @@
 - `planner/` knows nothing of the service (README: "the computation (no HTTP)"): no planner
   module imports `server`, except the few listed in ALLOWED_SERVER_IMPORTS.
 - No import cycle among planner modules, except those in ALLOWED_CYCLES.
+- The stages are layers (LAYERS): a module imports its own layer and the ones below only
+  (game -> wholebody -> centroidal -> base: characters, solvers); bench and the command
+  line sit on top and may use any.
 
 Both lists are the state before the planner redesign (issue 11), which removes them: a new
 entry fails, and an entry that no longer happens fails too, so that the list only shrinks.
@@ -22,7 +25,7 @@ PACKAGES = ("planner", "server")
 # (planner module, server module) pairs that exist today
 ALLOWED_SERVER_IMPORTS = {
     # `twister play --url`: the scripted game played against a running service
-    ("planner.play", "server.client"),
+    ("planner.game.scripted", "server.client"),
     # the service benchmarks start a server (and a cluster) and drive it
     ("planner.bench.service", "server.client"),
     ("planner.bench.service", "server.process"),
@@ -34,9 +37,24 @@ ALLOWED_SERVER_IMPORTS = {
 }
 
 # Known cycles the redesign has still to remove. None left: game <-> turn went when
-# occupied_dots moved to planner.mat, bench.service <-> service_cluster when run_sessions
+# occupied_dots moved to planner.game.mat, bench.service <-> service_cluster when run_sessions
 # moved to planner.bench.sessions. Any cycle fails.
 ALLOWED_CYCLES: list[set[str]] = []
+
+# planner's layers, lowest first: a module's layer is its first package under planner/ (or
+# its own name for the base modules)
+LAYERS = (("characters", "solvers"), ("centroidal",), ("wholebody",), ("game",), ("bench", "cli"))
+
+
+def layer_of(module: str) -> int | None:
+    """Index in LAYERS of a planner module (None: the planner package itself)."""
+    parts = module.split(".")
+    if parts[0] != "planner" or len(parts) < 2:
+        return None
+    for i, names in enumerate(LAYERS):
+        if parts[1] in names:
+            return i
+    raise AssertionError(f"{module}: in no layer of tests/test_layering.py LAYERS")
 
 
 def module_files() -> dict[str, Path]:
@@ -75,7 +93,7 @@ def imports_of(module: str, path: Path, modules: dict[str, Path]) -> set[str]:
                 origin = ".".join(base + ([node.module] if node.module else []))
             else:
                 origin = node.module or ""
-            # `from planner import turn` imports the module planner.turn
+            # `from planner import turn` imports the module planner.game.turn
             names = [f"{origin}.{alias.name}" for alias in node.names] + [origin]
         else:
             continue
@@ -91,7 +109,7 @@ def imports_of(module: str, path: Path, modules: dict[str, Path]) -> set[str]:
 @pytest.fixture(scope="module")
 def graph() -> dict[str, set[str]]:
     modules = module_files()
-    assert "planner.game" in modules and "server.app" in modules, modules
+    assert "planner.game.engine" in modules and "server.app" in modules, modules
     return {m: imports_of(m, p, modules) for m, p in modules.items()}
 
 
@@ -145,10 +163,10 @@ def cycles(graph, package: str = "planner") -> list[set[str]]:
 
 
 def test_the_graph_sees_imports_inside_functions(graph):
-    # planner.play imports server.client inside a function only
-    assert "server.client" in graph["planner.play"]
+    # planner.game.scripted imports server.client inside a function only
+    assert "server.client" in graph["planner.game.scripted"]
     # and `from planner import x` (inside play_turn) is the module planner.x
-    assert "planner.turn" in graph["planner.game"]
+    assert "planner.game.turn" in graph["planner.game.engine"]
 
 
 def test_planner_does_not_import_server(graph):
@@ -161,6 +179,34 @@ def test_no_import_cycle_in_planner(graph):
     new = [c for c in cycles(graph) if c not in ALLOWED_CYCLES]
     assert not new, "import cycles among planner modules: " + "; ".join(
         " <-> ".join(sorted(c)) for c in new)
+
+
+def upward_imports(graph) -> list[tuple[str, str]]:
+    out = []
+    for m, targets in graph.items():
+        lm = layer_of(m)
+        for t in targets:
+            lt = layer_of(t)
+            if lm is not None and lt is not None and lt > lm:
+                out.append((m, t))
+    return sorted(out)
+
+
+def test_planner_stages_import_only_downward(graph):
+    bad = upward_imports(graph)
+    assert not bad, "imports that point up the layers (game -> wholebody -> centroidal -> base): " + \
+        ", ".join(f"{m} imports {t}" for m, t in bad)
+
+
+def test_every_planner_module_is_in_a_layer(graph):
+    for m in graph:
+        layer_of(m)
+
+
+def test_an_upward_import_is_found():
+    g = {"planner.centroidal.bezier": {"planner.wholebody.motion"}, "planner.wholebody.motion": set(),
+         "planner.game.turn": {"planner.centroidal.bezier", "planner.characters"}}
+    assert upward_imports(g) == [("planner.centroidal.bezier", "planner.wholebody.motion")]
 
 
 def test_the_allowed_exceptions_still_exist(graph):

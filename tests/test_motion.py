@@ -7,13 +7,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner import trajectory
+from planner.centroidal import trajectory
+from planner.centroidal.contacts import Contact, Phase, surface_contact
+from planner.centroidal.kinematics import effector_contact, phase_polytope
 from planner.characters import load_character
-from planner.contact_planner import static_com_target
-from planner.contacts import Contact, Phase, surface_contact
-from planner.ik import solve_posture
-from planner.kinematics import effector_contact, phase_polytope
-from planner.motion import MotionRequest, StancePhase, Swing, generate_motion
+from planner.game.contact_planner import static_com_target
+from planner.wholebody.ik import solve_posture
+from planner.wholebody.motion import MotionRequest, StancePhase, Swing, generate_motion
 from tests.helpers import MAT, com_of, dist, world_bodies
 
 TOUCH_ZONE = 0.03   # an effector this close to the mat is at its contact (lifting or landing)
@@ -128,7 +128,7 @@ def test_step_along_a_2pac_curve_passes_the_checks(name, effector, offset):
     check_motion(ch, motion, curve)
     # the record itself
     assert motion.q.shape == (len(motion.times), ch.model.nq)
-    # on the curve's clock (the motion may be slowed down around a jolt, planner.retiming)
+    # on the curve's clock (the motion may be slowed down around a jolt, planner.wholebody.retiming)
     assert motion.curve_times[-1] == pytest.approx(curve.duration)
     assert motion.times[-1] >= motion.curve_times[-1] - 1e-12
     assert np.all(np.diff(motion.times) <= 1.0 / 50 + 1e-12)
@@ -222,7 +222,7 @@ def test_explicit_schedule_with_a_straight_com_line():
     c1 = c0 + [0.05, -0.05, 0.0]
     times = np.linspace(0.0, 1.5, 16)
     com = c0 + np.outer(np.clip(times / 0.5, 0, 1), c1 - c0)
-    from planner.motion import ComSamples
+    from planner.wholebody.motion import ComSamples
     request = MotionRequest("hyq", ch.q_ref, com=ComSamples(times, com), obstacles=[MAT],
                             phases=[StancePhase(0.0, 0.6, p1), StancePhase(0.6, 1.2, p2), StancePhase(1.2, 1.5, p3)],
                             swings=[Swing("lh_foot", 0.6, 1.2, c, moved)])
@@ -253,8 +253,8 @@ def test_bad_requests_are_clear_errors():
 def hyq_under_a_bar(clearance):
     """HyQ standing on the mat with a bar `clearance` above its trunk, and a COM reference
     that rises 10 cm through a transition point half way and comes back."""
-    from planner.collision import Obstacle
-    from planner.motion import ComSamples
+    from planner.wholebody.collision import Obstacle
+    from planner.wholebody.motion import ComSamples
 
     ch = load_character("hyq")
     phase = reference_phase(ch)
@@ -278,7 +278,7 @@ def hyq_under_a_bar(clearance):
 
 
 def test_root_collision_moves_the_transition_point_away_from_the_obstacle():
-    from planner.motion import generate_with_root_adaptation
+    from planner.wholebody.motion import generate_with_root_adaptation
 
     ch, bar, c0, mid, through, request = hyq_under_a_bar(0.04)
     # the reference would push the trunk 6 cm into the bar: the IK alone cannot track it
@@ -303,7 +303,7 @@ def test_root_collision_moves_the_transition_point_away_from_the_obstacle():
 
 
 def test_root_adaptation_stops_when_the_point_would_leave_its_phase():
-    from planner.motion import generate_with_root_adaptation
+    from planner.wholebody.motion import generate_with_root_adaptation
 
     ch, bar, c0, mid, through, request = hyq_under_a_bar(0.04)
     # the transition point may not go below 7 cm over the start COM: the 6 cm move is refused
@@ -316,8 +316,8 @@ def test_root_adaptation_stops_when_the_point_would_leave_its_phase():
 
 def test_talos_hand_flies_to_the_mat_and_lands_flat():
     """A free hand (not in contact at the start) put palm down on the mat."""
-    from planner.contact_planner import com_region
-    from planner.motion import ComSamples
+    from planner.game.contact_planner import com_region
+    from planner.wholebody.motion import ComSamples
 
     ch = load_character("talos")
     feet = reference_phase(ch)
@@ -375,7 +375,7 @@ def test_table5_protocol_full_run():
 
 
 def test_tracking_stops_at_the_first_frame_that_fails_the_motion_with_the_same_frames():
-    from planner.motion import COM_HEIGHT_TOLERANCE, COM_TOLERANCE
+    from planner.wholebody.motion import COM_HEIGHT_TOLERANCE, COM_TOLERANCE
 
     ch, bar, c0, mid, through, request = hyq_under_a_bar(0.04)
     full = generate_motion(replace(request, stop_early=False))

@@ -15,8 +15,8 @@ import pytest
 
 from planner.bench.physics import check_move
 from planner.characters import load_character
-from planner.collision import CollisionScene
-from planner.ik import Kinematics, joint_bounds
+from planner.wholebody.collision import CollisionScene
+from planner.wholebody.ik import Kinematics, joint_bounds
 from tests.games import played_moves
 
 SPEED_SHARE = 0.9        # of the URDF velocity limits
@@ -48,7 +48,7 @@ def test_played_joint_speeds_stay_within_90_percent_of_the_urdf_limits(checked):
     assert worst <= SPEED_SHARE + 1e-6, worst
 
 
-# Met since the frames are slowed down around the jolts (planner/retiming.py): before, the
+# Met since the frames are slowed down around the jolts (planner/wholebody/retiming.py): before, the
 # ANYmal-HyQ game had a short swing whose knee changed speed by more than the bound within
 # one frame, and the Talos-HyQ game a free elbow at 40.5 rad/s^2 over four frames.
 @pytest.mark.parametrize("game", GAMES, ids=IDS)
@@ -60,7 +60,7 @@ def test_played_joint_accelerations_stay_under_40_rad_s2(game):
 # The bench's HyQ move of seed 3, turn 25 (97.5 rad/s^2) kept its tracked frames: a
 # resampled frame pushed out of a collision alone jumped away from its neighbours and the
 # retimed motion was rejected for it, until its neighbours took a share of the correction
-# (planner.motion._spread_repairs). About a minute: the game is played up to that turn.
+# (planner.wholebody.motion._spread_repairs). About a minute: the game is played up to that turn.
 @pytest.mark.slow
 def test_the_bench_game_whose_retimed_frame_needed_a_collision_repair_keeps_its_bounds():
     checked = [(r, check_move(r, r["character"])) for r in played_moves(("talos", "hyq"), 3, 26)]

@@ -2,8 +2,8 @@
 
 The checks use planner.bench.physics: whole-body COM of the recorded q by pinocchio, the
 contacts where forward kinematics puts them, finite-difference accelerations and a force
-LP of eq. (1) solved by scipy, none of it shared with planner.equilibrium or
-planner.validation (the code under test).
+LP of eq. (1) solved by scipy, none of it shared with planner.centroidal.equilibrium or
+planner.centroidal.validation (the code under test).
 """
 from __future__ import annotations
 
@@ -11,15 +11,15 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner import turn
 from planner.bench.physics import check_move, contact_points, force_residual
+from planner.centroidal.contacts import Phase, surface_contact
+from planner.centroidal.equilibrium import support_region
+from planner.centroidal.kinematics import phase_polytope, reference_phase
+from planner.centroidal.polytopes import Polytope
+from planner.centroidal.transition import deep_transition
+from planner.centroidal.validation import validate_motion
 from planner.characters import load_character
-from planner.contacts import Phase, surface_contact
-from planner.equilibrium import support_region
-from planner.kinematics import phase_polytope, reference_phase
-from planner.polytopes import Polytope
-from planner.transition import deep_transition
-from planner.validation import validate_motion
+from planner.game import turn
 from tests.games import played_moves
 
 
@@ -161,8 +161,8 @@ def test_a_2pac_curve_leaving_the_polytopes_gives_way_to_the_quasi_static_detour
     HyQ in the bench games: six draws of one turn), the move takes the detour of section 5.2
     instead of failing; the detour is checked here sample by sample with the bench's own
     force LP and the contacts active at each sample."""
-    from planner import trajectory
-    from planner.trajectory import Timing
+    from planner.centroidal import trajectory
+    from planner.centroidal.trajectory import Timing
 
     ch = load_character("hyq")
     p1 = reference_phase("hyq")

@@ -1,4 +1,4 @@
-"""The retiming LP (planner/retiming.py): a path slowed down around its jolts keeps every
+"""The retiming LP (planner/wholebody/retiming.py): a path slowed down around its jolts keeps every
 joint's acceleration within the bound and the zero-moment point inside the support.
 
 Each check recomputes the physics itself from the new frame times: velocities of each
@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner import retiming
-from planner.balance import GRAVITY, support_of
+from planner.wholebody import retiming
+from planner.centroidal.balance import GRAVITY, support_of
 from tests.helpers import standing_frames
 
 DT = 0.02
@@ -94,7 +94,7 @@ def test_slowing_down_under_a_moving_com_keeps_the_zero_moment_point_inside():
     assert np.abs(_accelerations(Q, times)).max() <= LIMIT * 1.05
 
 
-# --- a resampled frame pushed out of a collision (planner.motion._spread_repairs) ---------
+# --- a resampled frame pushed out of a collision (planner.wholebody.motion._spread_repairs) ---------
 
 def _com_accelerations(ch, Q: np.ndarray) -> np.ndarray:
     import pinocchio as pin
@@ -115,8 +115,8 @@ def test_a_resampled_frame_pushed_out_of_a_collision_carries_its_neighbours_alon
     # the retimed motion was rejected and the move kept its 97 rad/s^2 jolt. Here a frame
     # of a standing HyQ takes such a correction (the base 2 mm forward, the feet held)
     import pinocchio as pin
-    from planner import motion
-    from planner.smoothing import project_holds
+    from planner.wholebody import motion
+    from planner.wholebody.smoothing import project_holds
 
     n, j = 21, 10
     ch, scene, kin, settings, frames = standing_frames("hyq", n, DT)
@@ -161,7 +161,7 @@ def test_a_move_whose_joints_still_jerk_after_retiming_is_refused_with_the_reaso
     import pinocchio as pin
 
     from planner.characters import load_character
-    from planner.turn import _jerk_fault
+    from planner.game.turn import _jerk_fault
 
     ch = load_character("hyq")
     limit = ch.config["motion"]["joint_acceleration"]

@@ -11,16 +11,16 @@ import pinocchio as pin
 import pytest
 
 from planner.bench.physics import check_move
+from planner.centroidal.contacts import Phase
+from planner.centroidal.kinematics import effector_contact, heading_of
 from planner.characters import load_character
-from planner.contact_planner import contact_at
-from planner.contacts import Phase
-from planner.ik import solve_posture
-from planner.kinematics import effector_contact, heading_of
+from planner.game.contact_planner import contact_at
+from planner.wholebody.ik import solve_posture
 from tests.games import seeded_records
 
 FOOT_DEPTH = 2e-3        # m: no foot sphere deeper in the mat on any frame
 # m: a lifted sphere touching the mat within round-off (the swing's tracking error as it
-# comes down to the mat, micrometres) is clear of it, as planner.motion counts collisions
+# comes down to the mat, micrometres) is clear of it, as planner.wholebody.motion counts collisions
 ROUND_OFF = 1e-4
 Z = np.array([0.0, 0.0, 1.0])
 

@@ -1,4 +1,4 @@
-"""Temporal smoothing of tracked motions (planner.smoothing): the frame-rate zigzag goes,
+"""Temporal smoothing of tracked motions (planner.wholebody.smoothing): the frame-rate zigzag goes,
 slow motion stays, the ends and the held contacts are kept.
 
 Figures are checked against closed forms (a Gaussian filter's gain on a sine) and against
@@ -9,7 +9,7 @@ import numpy as np
 import pinocchio as pin
 
 from planner.characters import load_character
-from planner.smoothing import Hold, eased_off, filter_tangent, low_pass, smooth_frames
+from planner.wholebody.smoothing import Hold, eased_off, filter_tangent, low_pass, smooth_frames
 
 
 def test_the_filter_removes_a_frame_rate_zigzag_and_passes_a_slow_sine_with_the_gaussian_gain():
@@ -100,8 +100,8 @@ def test_smoothed_frames_hold_the_feet_where_they_are_held():
 
 
 def test_follow_com_puts_the_com_on_its_target_with_the_feet_held_and_the_fingers_and_head_still():
-    from planner.motion import _mobility
-    from planner.smoothing import follow_com
+    from planner.wholebody.motion import _mobility
+    from planner.wholebody.smoothing import follow_com
 
     ch = load_character("talos")
     model = ch.model
@@ -131,8 +131,8 @@ def test_frames_whose_com_follows_a_smooth_curve_pass_the_independent_force_chec
     frame-to-frame error): the finite-difference COM acceleration breaks eq (1) (checked by
     planner.bench.physics's own force LP); after _follow_com every frame passes."""
     from planner.bench.physics import check_move
-    from planner.motion import _mobility
-    from planner.smoothing import follow_com, low_pass
+    from planner.wholebody.motion import _mobility
+    from planner.wholebody.smoothing import follow_com, low_pass
 
     ch = load_character("talos")
     model = ch.model

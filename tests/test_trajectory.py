@@ -1,13 +1,13 @@
 import numpy as np
 import pytest
 
-from planner.contacts import Phase, point_contact, surface_contact
-from planner.polytopes import Polytope, intersection
-from planner.trajectory import Timing, plan, quasi_static, two_pac, windows
-from planner.transition import chain_transitions
+from planner.centroidal.contacts import Phase, point_contact, surface_contact
+from planner.centroidal.polytopes import Polytope, intersection
+from planner.centroidal.trajectory import Timing, plan, quasi_static, two_pac, windows
+from planner.centroidal.transition import chain_transitions
 
-equilibrium = pytest.importorskip("planner.equilibrium")
-from planner.validation import validate  # noqa: E402
+equilibrium = pytest.importorskip("planner.centroidal.equilibrium")
+from planner.centroidal.validation import validate  # noqa: E402
 
 MASS = 60.0
 
@@ -205,8 +205,8 @@ def _one_move():
 
 def test_configuration_time_is_the_slowest_joint_at_its_share_of_its_velocity_limit():
     pin = pytest.importorskip("pinocchio")
+    from planner.centroidal.trajectory import configuration_time
     from planner.characters import load_character
-    from planner.trajectory import configuration_time
 
     model = load_character("talos").model
     q0 = load_character("talos").q_ref.copy()

@@ -3,12 +3,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from planner.centroidal.contacts import point_contact, surface_contact
+from planner.centroidal.equilibrium import support_region
+from planner.centroidal.kinematics import phase_polytope, reference_phase
+from planner.centroidal.trajectory import plan
+from planner.centroidal.transition import TransitionInfeasible
 from planner.characters import load_character
-from planner.contacts import point_contact, surface_contact
-from planner.equilibrium import support_region
-from planner.kinematics import phase_polytope, reference_phase
-from planner.trajectory import plan
-from planner.transition import TransitionInfeasible
 
 
 def _moved(character, contact, rng, step):

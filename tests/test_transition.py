@@ -3,9 +3,9 @@ import pytest
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
-from planner.contacts import Phase, surface_contact
-from planner.polytopes import Polytope
-from planner.transition import (
+from planner.centroidal.contacts import Phase, surface_contact
+from planner.centroidal.polytopes import Polytope
+from planner.centroidal.transition import (
     Cost,
     TransitionInfeasible,
     chain_transitions,
@@ -205,7 +205,7 @@ def test_cost_variants_need_their_data():
 
 
 def test_force_margin_keeps_the_point_strictly_static():
-    equilibrium = pytest.importorskip("planner.equilibrium")
+    equilibrium = pytest.importorskip("planner.centroidal.equilibrium")
     rng = np.random.default_rng(8)
     for _ in range(10):
         phase, kin, c_prev = random_problem(rng)
@@ -215,7 +215,7 @@ def test_force_margin_keeps_the_point_strictly_static():
 
 
 def test_transition_point_uses_fewer_contacts_for_equilibrium_in_both_formulations():
-    pytest.importorskip("planner.equilibrium")
+    pytest.importorskip("planner.centroidal.equilibrium")
     rng = np.random.default_rng(9)
     four = flat_feet(rng, 4)
     three = four.without("e0")
@@ -237,7 +237,7 @@ def test_phases_must_differ_by_one_contact():
 
 
 def test_chained_transitions_move_from_one_to_the_next():
-    pytest.importorskip("planner.equilibrium")
+    pytest.importorskip("planner.centroidal.equilibrium")
     rng = np.random.default_rng(11)
     four = flat_feet(rng, 4)
     moved = surface_contact("e0", np.eye(3), four.contact("e0").translation + [0.1, 0, 0], 0.05, 0.03, 0.7)

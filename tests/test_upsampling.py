@@ -1,4 +1,4 @@
-"""The per-frame IK at a fraction of the playback rate (planner.motion._upsampled,
+"""The per-frame IK at a fraction of the playback rate (planner.wholebody.motion._upsampled,
 _resampled): the frames in between are checked against the path they interpolate, the
 contacts by forward kinematics and the speeds by finite differences, all recomputed here."""
 from __future__ import annotations
@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from planner import motion
-from planner.smoothing import project_holds
+from planner.wholebody import motion
+from planner.wholebody.smoothing import project_holds
 from tests.helpers import standing_frames
 
 DT_IK = 0.04      # 25 frames per second
@@ -103,7 +103,7 @@ def test_frames_too_fast_or_a_com_jolt_send_the_motion_back_to_full_rate_trackin
     # here on frames built to sit either side of each bound
     import types
 
-    from planner.balance import ACCELERATION
+    from planner.centroidal.balance import ACCELERATION
     from planner.characters import load_character
 
     ch = load_character("hyq")

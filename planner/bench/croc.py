@@ -260,7 +260,7 @@ def _same_curve(curve, rec_curve) -> bool:
 
 def game_problems(games: int = GAMES, turns: int = TURNS) -> tuple[list[dict], dict]:
     """The moves played in seeded Talos-HyQ games, with the com_curve arguments behind them."""
-    from planner import game, turn
+    from planner.game import engine as game, turn
 
     original = turn.com_curve
     calls: list = []
@@ -308,7 +308,7 @@ def _unpack(p: dict):
 
 def step_problem(phases, K, c0, goal, mass: float, character: str, source: str = "random") -> dict:
     """A one-step problem given directly: our 2PAC curve is planned here (None on failure)."""
-    from planner.trajectory import plan
+    from planner.centroidal.trajectory import plan
 
     goals = [None] * (len(phases) - 1) + [goal]
     try:
@@ -335,8 +335,8 @@ def random_problems(steps: int = RANDOM_STEPS, seed: int = 3) -> list[dict]:
 
 def _prepare(p: dict) -> None:
     """Fill in the problem's common fields and our timed solver."""
-    from planner import turn
-    from planner.trajectory import plan
+    from planner.centroidal.trajectory import plan
+    from planner.game import turn
 
     if p["source"] == "game":
         b = _unpack(p)

@@ -12,9 +12,9 @@ import time
 
 import numpy as np
 
-from planner import equilibrium as eq
 from planner.bench import cmeel_environment, figure, run_child
-from planner.contacts import Phase, surface_contact
+from planner.centroidal import equilibrium as eq
+from planner.centroidal.contacts import Phase, surface_contact
 
 MASS = 90.0
 FOOT_HALF = (0.1, 0.05)          # Talos-sized sole, 4 corners per contact

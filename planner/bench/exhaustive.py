@@ -3,7 +3,7 @@ game's planner answers (issue 10).
 
 It replays the bench's seeded Talos-HyQ games (planner.bench.game: seeds 0 to MAX_GAMES - 1,
 default options), keeps every draw with the state it was drawn in, and asks the offline
-exhaustive planner (planner.exhaustive) about the draws the game failed; a draw the game
+exhaustive planner (planner.game.exhaustive) about the draws the game failed; a draw the game
 played is solvable by definition and is counted, not searched again.  To stay bounded the
 sample is deterministic: the draws of the first SAMPLED_TURNS turns of each game (the
 first turns of a game do not depend on its turn cap, so only those are replayed).
@@ -33,9 +33,9 @@ import time
 from collections import Counter
 from typing import Any
 
-from planner import exhaustive, game
 from planner.bench import figure
 from planner.bench.game import MAX_GAMES
+from planner.game import engine as game, exhaustive
 
 PLAYERS = ("talos", "hyq")
 SAMPLED_TURNS = 10

@@ -29,9 +29,9 @@ import math
 import statistics
 import time
 
-from planner import game
 from planner.bench import figure
 from planner.bench.physics import check_move, summarise
+from planner.game import engine as game
 
 MAX_TURNS = 30
 BUDGET_S = math.inf   # s: stop starting turns after this (callers wanting a quick look)

@@ -6,7 +6,7 @@ linear or better (exponent <= LINEAR).
 - `growth.duration.CHARACTER` (exponent), `.ms_per_second_4x` (against 1x) and
   `.marginal_ms_per_second` (slope of a straight-line fit, its intercept the fixed cost):
   one move the game played (its MotionRequest,
-  captured around planner.motion.generate_motion during seeded Talos-HyQ turns) animated
+  captured around planner.wholebody.motion.generate_motion during seeded Talos-HyQ turns) animated
   with its COM curve time-scaled 1x, 2x, 4x (the same Bezier control points and transition
   points, every piece and switch time stretched: the move is otherwise the same); extras:
   ms of generate_motion per second of motion and per frame at each.
@@ -19,7 +19,7 @@ linear or better (exponent <= LINEAR).
   the collision code unchanged. Motions stopped before 90 % of the frames of the longest
   (their cost is the set-up's) are reported, not fitted.
 - `growth.contacts.region` and `growth.contacts.2pac` (exponents of ms against the number
-  of contacts): planner.equilibrium.support_region for 1, 2, 3, 4, 6 flat contacts on the
+  of contacts): planner.centroidal.equilibrium.support_region for 1, 2, 3, 4, 6 flat contacts on the
   mat, and the transition + 2PAC stage (trajectory.plan, mode 2pac, as turn.com_curve calls
   it) for a move lifting one of 2, 3, 4, 6 contacts and putting it down 15 cm further.
 
@@ -67,7 +67,7 @@ def _verdict(exponent: float) -> str:
 class PairCounter:
     """Counts collision queries and the pairs they evaluate (exact distance calls), by kind,
     by wrapping CollisionScene.query, CollisionScene._fixed_pair and the two distance entry
-    points the query uses (planner.collision._witness and pinocchio.computeDistance); the
+    points the query uses (planner.wholebody.collision._witness and pinocchio.computeDistance); the
     collision code itself is unchanged. Use as a context manager; counts add up across
     scenes."""
 
@@ -85,7 +85,7 @@ class PairCounter:
     def __enter__(self):
         import pinocchio as pin
 
-        from planner import collision
+        from planner.wholebody import collision
 
         self._saved = (collision.CollisionScene.query, collision.CollisionScene._fixed_pair,
                        collision._witness, pin.computeDistance)
@@ -126,7 +126,7 @@ class PairCounter:
     def __exit__(self, *exc):
         import pinocchio as pin
 
-        from planner import collision
+        from planner.wholebody import collision
 
         (collision.CollisionScene.query, collision.CollisionScene._fixed_pair,
          collision._witness, pin.computeDistance) = self._saved
@@ -138,7 +138,8 @@ class PairCounter:
 def capture_moves(characters=("talos", "hyq"), seeds=SEEDS, max_turns=MAX_TURNS) -> dict:
     """character -> (MotionRequest, Motion, game state, seed, turn) of the first move of
     seeded Talos-HyQ games whose motion the game generated and that tracked (ok)."""
-    from planner import game, motion
+    from planner.game import engine as game
+    from planner.wholebody import motion
 
     found: dict = {}
     original = motion.generate_motion
@@ -199,7 +200,7 @@ def interleaved_times(fns, repeat: int) -> tuple[list[float], list[float]]:
 def _time_motions(requests, repeat=REPEAT):
     """[(median wall s, median CPU s, Motion, PairCounter of one run)] of generate_motion
     on each request (a fresh CollisionScene per call, built outside the timed part)."""
-    from planner.motion import generate_motion
+    from planner.wholebody.motion import generate_motion
 
     scenes = [_scene_for(r) for r in requests]
     motions: list = [None] * len(requests)
@@ -220,13 +221,13 @@ def _time_motions(requests, repeat=REPEAT):
 
 
 def _scene_for(request):
-    from planner.collision import CollisionScene
+    from planner.wholebody.collision import CollisionScene
 
     return lambda: CollisionScene(request.character, request.obstacles, request.other)
 
 
 def _duration_figures(moves):
-    from planner.motion import generate_motion
+    from planner.wholebody.motion import generate_motion
 
     for name, (request, _m, _state, seed, turn) in moves.items():
         generate_motion(request)                      # warm caches
@@ -315,7 +316,7 @@ def _pairs_figures(moves):
 
 def flat_phase(n: int, radius: float = 0.3):
     """n sole-sized contacts flat on the mat, on a circle (Twister dots under hands and feet)."""
-    from planner.contacts import Phase, surface_contact
+    from planner.centroidal.contacts import Phase, surface_contact
 
     ang = 2 * np.pi * np.arange(n) / n + 0.3
     return Phase(tuple(surface_contact(f"e{i}", np.eye(3), [radius * np.cos(a), radius * np.sin(a), 0.0],
@@ -323,7 +324,7 @@ def flat_phase(n: int, radius: float = 0.3):
 
 
 def _box(lo, hi):
-    from planner.polytopes import Polytope
+    from planner.centroidal.polytopes import Polytope
 
     return Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.concatenate([hi, -np.asarray(lo)]))
 
@@ -331,8 +332,8 @@ def _box(lo, hi):
 def _step_problem(n: int, mass: float):
     """A move lifting contact n-1 of flat_phase(n) and putting it 15 cm outward: phases,
     kinematic polytopes (one box per contact, intersected), start and goal COM."""
-    from planner.contacts import Contact
-    from planner.polytopes import intersection
+    from planner.centroidal.contacts import Contact
+    from planner.centroidal.polytopes import intersection
 
     ph = flat_phase(n)
     c = ph.contacts[-1]
@@ -351,8 +352,8 @@ def _step_problem(n: int, mass: float):
 
 
 def _contact_figures():
-    from planner import trajectory
-    from planner.equilibrium import support_region
+    from planner.centroidal import trajectory
+    from planner.centroidal.equilibrium import support_region
 
     mass = 90.0
     counts = (1, 2, 3, 4, 6)
@@ -364,7 +365,8 @@ def _contact_figures():
     yield figure("growth.contacts.region", round(e, 2), "exponent", target=f"<= {LINEAR}",
                  linear=e <= LINEAR, note=_verdict(e), points=rows,
                  clock="CPU",
-                 problem="planner.equilibrium.support_region, n flat sole contacts on the mat, mass 90 kg")
+                 problem="planner.centroidal.equilibrium.support_region, n flat sole contacts on the "
+                         "mat, mass 90 kg")
     rows, plans = [], []
     for n in (2, 3, 4, 6):
         phases_n, K, start, goal = _step_problem(n, mass)

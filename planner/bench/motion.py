@@ -8,7 +8,7 @@
 - `table5.with.N`, `table5.without.N` (%): random feasible transitions of Talos with N
   active contacts (feet, then hands on the mat), a transition point and 2PAC curve with or
   without the kinematic constraints, success when the whole motion is tracked within the
-  test tolerances (planner.motion's acceptance: COM 1 cm, stance drift 1 mm, touch-down
+  test tolerances (planner.wholebody.motion's acceptance: COM 1 cm, stance drift 1 mm, touch-down
   5 mm, no collision, joint limits). Paper: 97 / 88 / 73 % with, 77 / 67 / 42 % without.
   As many problems as fit in the time box; the count is reported with each figure.
 """
@@ -30,12 +30,12 @@ TABLE5_BUDGET = 110.0     # s for the Table 5 protocol (the section must end wit
 def _setup():
     import pinocchio as pin
 
+    from planner.centroidal.kinematics import effector_contact
     from planner.characters import load_character
-    from planner.collision import mat_obstacle
-    from planner.kinematics import effector_contact
+    from planner.wholebody.collision import mat_obstacle
 
     def reference_phase(ch):
-        from planner.contacts import Phase
+        from planner.centroidal.contacts import Phase
         data = ch.model.createData()
         pin.framesForwardKinematics(ch.model, data, ch.q_ref)
         return Phase(tuple(effector_contact(ch, e, data) for e in ch.reference_contacts))
@@ -45,13 +45,13 @@ def _setup():
 def _step(name, effector, offset, mat, reference_phase, speed=1.0):
     import pinocchio as pin
 
-    from planner import trajectory
+    from planner.centroidal import trajectory
+    from planner.centroidal.contacts import Contact
+    from planner.centroidal.kinematics import phase_polytope
     from planner.characters import load_character
-    from planner.contact_planner import static_com_target
-    from planner.contacts import Contact
-    from planner.ik import solve_posture
-    from planner.kinematics import phase_polytope
-    from planner.motion import MotionRequest
+    from planner.game.contact_planner import static_com_target
+    from planner.wholebody.ik import solve_posture
+    from planner.wholebody.motion import MotionRequest
 
     ch = load_character(name)
     p1 = reference_phase(ch)
@@ -69,9 +69,9 @@ def _step(name, effector, offset, mat, reference_phase, speed=1.0):
 
 
 def _speed_figures(mat, reference_phase):
-    from planner import ik
-    from planner.motion import generate_motion
     from planner.solvers import solve_qp
+    from planner.wholebody import ik
+    from planner.wholebody.motion import generate_motion
 
     moves = {"talos": ("right_foot", [0.2, -0.03, 0.0]), "hyq": ("lf_foot", [0.12, 0.02, 0.0])}
     for name, (effector, offset) in moves.items():
@@ -115,9 +115,9 @@ def _speed_figures(mat, reference_phase):
                          variables=int(args[0].shape[0]), status=r.status)
 
         # the target posture the contact planner asks for
-        from planner.contact_planner import static_com_target
-        from planner.ik import solve_posture
-        from planner.kinematics import phase_polytope
+        from planner.centroidal.kinematics import phase_polytope
+        from planner.game.contact_planner import static_com_target
+        from planner.wholebody.ik import solve_posture
         K = phase_polytope(name, phases[-1])
         com = static_com_target(phases[-1], K, ch.mass, goal.com)
         times = []
@@ -135,11 +135,11 @@ def _random_problem(rng, n_contacts, mat, reference_phase):
     """A feasible transition of Talos: a start posture on n contacts (feet, then the left and
     the right hand flat on the mat), one of them moved 5 to 20 cm. None when the random
     draw is not feasible (no static COM in reach, or no whole-body posture)."""
+    from planner.centroidal.contacts import Contact, surface_contact
+    from planner.centroidal.kinematics import phase_polytope
     from planner.characters import load_character
-    from planner.contact_planner import com_region
-    from planner.contacts import Contact, surface_contact
-    from planner.ik import solve_posture
-    from planner.kinematics import phase_polytope
+    from planner.game.contact_planner import com_region
+    from planner.wholebody.ik import solve_posture
 
     ch = load_character("talos")
     phase = reference_phase(ch)
@@ -184,11 +184,11 @@ def _random_problem(rng, n_contacts, mat, reference_phase):
 
 
 def _attempt(problem, kinematic: bool, mat) -> tuple[bool, str, np.ndarray | None]:
-    from planner import trajectory
+    from planner.centroidal import trajectory
+    from planner.centroidal.kinematics import phase_polytope
+    from planner.centroidal.polytopes import Polytope
     from planner.characters import load_character
-    from planner.kinematics import phase_polytope
-    from planner.motion import MotionRequest, generate_motion
-    from planner.polytopes import Polytope
+    from planner.wholebody.motion import MotionRequest, generate_motion
 
     phases, start, goal = problem
     ch = load_character("talos")

@@ -112,7 +112,7 @@ def force_residual(points, mus, com, acc, mass) -> float:
 
 def _accelerations(times, x) -> np.ndarray:
     """Second derivative by finite differences on a (possibly uneven) grid; the ends take
-    their neighbour's value. (planner.validation has its own: this check shares no code
+    their neighbour's value. (planner.centroidal.validation has its own: this check shares no code
     with what it checks.)"""
     x = np.asarray(x, float)
     t = np.asarray(times, float)

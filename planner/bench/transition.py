@@ -8,8 +8,8 @@ import time
 import numpy as np
 
 from planner.bench import figure, median_time
-from planner.contacts import Phase, point_contact, surface_contact
-from planner.polytopes import Polytope, intersection
+from planner.centroidal.contacts import Phase, point_contact, surface_contact
+from planner.centroidal.polytopes import Polytope, intersection
 
 MOVES = 200
 PAPER_QP6_US = 200.0      # section 8.1.1: 0.2 ms per QP (6)
@@ -20,7 +20,7 @@ PAPER_TWISTER_PCT = 82.0  # Table 3
 
 def _characters_ready() -> bool:
     return all(importlib.util.find_spec(m) is not None
-               for m in ("planner.characters", "planner.kinematics"))
+               for m in ("planner.characters", "planner.centroidal.kinematics"))
 
 
 def _box(lo, hi) -> Polytope:
@@ -36,8 +36,8 @@ class Player:
     def __init__(self, name: str, rng):
         import pinocchio as pin
 
+        from planner.centroidal.kinematics import reference_phase
         from planner.characters import load_character
-        from planner.kinematics import reference_phase
 
         self.name = name
         self.character = load_character(name)
@@ -50,7 +50,7 @@ class Player:
         self.resets = 0
 
     def polytope(self, phase):
-        from planner.kinematics import phase_polytope
+        from planner.centroidal.kinematics import phase_polytope
         return phase_polytope(self.name, phase)
 
     def _contact(self, effector, position):
@@ -97,8 +97,8 @@ class Player:
         with support regions of non-zero area (a quadruped on two point feet balances on
         a line only), and rests at the end a few centimetres inside the support region.
         """
-        from planner.equilibrium import support_region
-        from planner.transition import TransitionInfeasible, chain_transitions
+        from planner.centroidal.equilibrium import support_region
+        from planner.centroidal.transition import TransitionInfeasible, chain_transitions
 
         for _ in range(attempts):
             phases = self._draw()
@@ -152,7 +152,7 @@ def _rest_point(region, K, near):
 
 def _qp6_problem():
     """A real Talos transition if the character data exist, else a double of the same size."""
-    from planner.equilibrium import support_region
+    from planner.centroidal.equilibrium import support_region
 
     if _characters_ready():
         try:
@@ -170,7 +170,7 @@ def _qp6_problem():
 
 
 def _qp6_figures():
-    from planner.transition import qp6
+    from planner.centroidal.transition import qp6
 
     region, K, c, what = _qp6_problem()
     rows = region.A.shape[0] + K.A.shape[0] + 1
@@ -188,8 +188,8 @@ def _ring(n: int) -> Phase:
 
 
 def _qp13_figures():
-    from planner.equilibrium import wrench_equality
-    from planner.transition import qp13
+    from planner.centroidal.equilibrium import wrench_equality
+    from planner.centroidal.transition import qp13
 
     for n in range(1, 7):
         ph = _ring(n)
@@ -211,7 +211,7 @@ def _qp13_figures():
 def _trajectory_figures():
     if not _characters_ready():
         return
-    from planner.trajectory import plan
+    from planner.centroidal.trajectory import plan
 
     for name in ("hyq", "talos"):
         rng = np.random.default_rng(1)
@@ -235,9 +235,9 @@ def _trajectory_figures():
 def _validity_figures():
     if not _characters_ready():
         return
-    from planner.equilibrium import dynamic_margins
-    from planner.trajectory import two_pac
-    from planner.validation import validate
+    from planner.centroidal.equilibrium import dynamic_margins
+    from planner.centroidal.trajectory import two_pac
+    from planner.centroidal.validation import validate
 
     for name in ("talos", "hyq"):
         p = Player(name, np.random.default_rng(2))

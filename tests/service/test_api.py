@@ -324,7 +324,7 @@ def test_a_planner_failure_is_an_honest_error_and_the_game_is_unchanged(client, 
 def test_dots_say_what_the_player_to_move_may_choose(client, game):
     """GET .../dots: occupied (whose limb), blocked, and per limb why a dot is refused; the
     same verdicts as the planner's own rules (game.occupied_dots, turn.dot_blocked)."""
-    from planner import game as engine, turn
+    from planner.game import engine as engine, turn
 
     r = client.get(f"/api/games/{game['id']}/dots")
     assert r.status_code == 200

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from planner import game, play
+from planner.game import engine as game, scripted as play
 from server.client import Client, RemoteSession, ServiceError
 from server.process import LiveServer, free_port
 

@@ -35,5 +35,5 @@ def test_a_move_at_the_largest_allowed_options_stays_within_budget(client):
     print(f"move at the largest allowed options: {cpu:.2f} s CPU, "
           f"{time.perf_counter() - t0:.2f} s wall")
     # 4.0-4.3 CPU-s measured alone before the motion was retimed around its joint jolts
-    # (planner/retiming.py: an LP and the resampled frames' collision queries), 4.6-5.5 after
+    # (planner/wholebody/retiming.py: an LP and the resampled frames' collision queries), 4.6-5.5 after
     assert cpu < 6.0

@@ -13,7 +13,7 @@ import time
 import psutil
 from fastapi.testclient import TestClient
 
-from planner import game
+from planner.game import engine as game
 from server import budget
 from server.app import create_app
 from server.limits import Limits

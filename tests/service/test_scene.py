@@ -6,8 +6,8 @@ import pinocchio as pin
 import pytest
 import umsgpack
 
-from planner import mat as matlib
 from planner.characters import load_character
+from planner.game import mat as matlib
 from server import meshcat_wire as wire, scene
 
 
@@ -94,7 +94,7 @@ def test_phase_regions_follow_the_phase_in_force_during_playback():
     record = {"turn": 0, "player": 0, "phases": [], "transitions": [{"point": [0, 0, 0.5], "slack": 0}],
               "com_curve": {"pieces": [{"control_points": [[0, 0, 0.5], [0.1, 0, 0.5], [0.2, 0, 0.5]],
                                         "duration": 1.0}], "switch_times": [0.3, 0.6]}}
-    from planner.contacts import point_contact
+    from planner.centroidal.contacts import point_contact
 
     feet = [point_contact(e, np.eye(3), [x, y, 0.0], 0.6) for e, x, y in
             (("lf_foot", .35, .2), ("rf_foot", .35, -.2), ("lh_foot", -.35, .2), ("rh_foot", -.35, -.2))]

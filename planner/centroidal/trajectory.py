@@ -18,8 +18,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .bezier import Bezier, State, attractor_curve, boundary_points, prefix_points, segment, suffix_points
-from .transition import Transition, is_removal
+from planner.centroidal.bezier import (
+    Bezier,
+    State,
+    attractor_curve,
+    boundary_points,
+    prefix_points,
+    segment,
+    suffix_points,
+)
+from planner.centroidal.transition import Transition, is_removal
 
 KIN_TOL = 1e-7      # polytope membership tolerance (QP solutions sit on faces)
 GRID = 129          # candidate switch parameters per curve (u = k / 128)
@@ -454,19 +462,19 @@ def plan(phases, c_start, kinematic, mass: float, mode: str = "2pac", formulatio
     """Transition points and COM trajectory for a contact sequence in one call.
 
     `dynamics` lets the switch times (2PAC) or the time law (quasi-static) consult eq (1)
-    through `planner.equilibrium.dynamic_margins`. The quasi-static mode asks the
+    through `planner.centroidal.equilibrium.dynamic_margins`. The quasi-static mode asks the
     transitions for a force margin (default 2e-3 of the weight per generator) so that an
     exact time law exists. `com_margin` (m) keeps the transition points that deep inside
     the static regions where reach allows (transition.deep_transition); `min_durations`
     floors the quasi-static segments' durations.
     """
-    from .transition import NEAREST, chain_transitions
+    from planner.centroidal.transition import NEAREST, chain_transitions
 
     phases = tuple(phases)
     K = _kinematic_list(phases, kinematic)
     margins = None
     if dynamics:
-        from .equilibrium import dynamic_margins
+        from planner.centroidal.equilibrium import dynamic_margins
 
         def margins(phase, coms, accs):
             return dynamic_margins(phase, coms, accs, mass)

@@ -15,7 +15,7 @@ ends on the one the contact planner validated. The filter's effect is blended in
 two standard deviations from either end.
 
 `follow_com` moves one frame's whole-body COM to a target with its contacts held, for the
-motion's COM polishing (planner.motion._follow_com).
+motion's COM polishing (planner.wholebody.motion._follow_com).
 """
 from __future__ import annotations
 

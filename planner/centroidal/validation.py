@@ -57,12 +57,12 @@ def validate(curve, mass: float, rate: float = 200.0, tol: float = TOL,
     """Check eq (1) along `curve` (a ComCurve) at `rate` samples per second.
 
     `margins(phase, coms, accs) -> array` defaults to
-    `planner.equilibrium.dynamic_margins`; a sample is valid when its margin >= -tol.
+    `planner.centroidal.equilibrium.dynamic_margins`; a sample is valid when its margin >= -tol.
     """
     if rate < MIN_RATE:
         raise ValueError(f"validation needs at least {MIN_RATE:g} samples per second")
     if margins is None:
-        from .equilibrium import dynamic_margins
+        from planner.centroidal.equilibrium import dynamic_margins
 
         def margins(phase, coms, accs):
             return dynamic_margins(phase, coms, accs, mass)
@@ -135,11 +135,11 @@ def validate_motion(times, coms, frame_contacts, phases, mass: float, tol: float
     since a moved effector makes two phases with the same effectors). `margins` as in
     `validate`.
     """
-    from .equilibrium import support_region
-    from .transition import region_depth
+    from planner.centroidal.equilibrium import support_region
+    from planner.centroidal.transition import region_depth
 
     if margins is None:
-        from .equilibrium import dynamic_margins
+        from planner.centroidal.equilibrium import dynamic_margins
 
         def margins(phase, c, a):
             return dynamic_margins(phase, c, a, mass)

@@ -1,6 +1,6 @@
 """Kinematic COM constraints at run time (paper section 4.2, equations (3) and (4)).
 
-`twister build-constraints NAME` (planner/build_constraints.py) stores, for every effector,
+`twister build-constraints NAME` (planner/centroidal/build_constraints.py) stores, for every effector,
 a polytope K_i of the COM positions the character can reach, expressed in a contact frame:
 
 - surface effector (a sole, a palm): the effector's contact frame itself, z = contact normal.
@@ -29,9 +29,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from planner.centroidal.contacts import Contact, Phase, point_contact, surface_contact
+from planner.centroidal.polytopes import Polytope, intersection
 from planner.characters import CHARACTERS_DIR, Character, load_character
-from planner.contacts import Contact, Phase, point_contact, surface_contact
-from planner.polytopes import Polytope, intersection
 
 
 class MissingConstraintsError(FileNotFoundError):

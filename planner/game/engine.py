@@ -85,8 +85,8 @@ import re
 
 import numpy as np
 
-from planner import mat as matlib
-from planner.mat import occupied_dots  # the engine's rules read it; defined with the mat
+from planner.game import mat as matlib
+from planner.game.mat import occupied_dots  # the engine's rules read it; defined with the mat
 
 VERSION = 1
 
@@ -347,7 +347,7 @@ def new_game(players=("talos", "hyq"), seed=0, options: dict | None = None) -> d
     chars = [_character(p, "players") for p in players]
     seed = _check_seed(seed)
     opts = _check_options(options)
-    from planner import turn
+    from planner.game import turn
 
     mat = matlib.layout(opts["spacing"], opts["dot_radius"], floor_margin=opts["floor_margin"])
     placed = []
@@ -370,7 +370,7 @@ def dot_status(state: dict) -> dict:
     {"turn", "player", "dots": {id: {"occupied": {"player", "effector"} | None,
     "blocked": bool}}, "reach": {effector: {id: plain reason or None}}}. A dot whose reason
     is None may still fail when planned; one with a reason is refused if chosen."""
-    from planner import turn
+    from planner.game import turn
 
     _check_state(state)
     me = state["to_move"]
@@ -406,7 +406,7 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
     solution (an effector and dot, a lift, or -- without `respin` -- an effector on the
     spinner's colour); in both cases nothing was played.
     """
-    from planner import turn
+    from planner.game import turn
 
     _check_state(state)
     if not isinstance(respin, bool):
@@ -451,7 +451,7 @@ def _draws(ctx, st, ch, rng, explicit, effector, dot, respin):
     the chosen one first, then the spinner's until one is answered or none is left; the
     deferred remedies last (see Two passes). A chosen move with no solution raises
     MoveInfeasible (nothing played)."""
-    from planner import turn
+    from planner.game import turn
 
     opts = st["options"]
     attempts, tried, failed, deferred = [], set(), set(), []
@@ -504,7 +504,7 @@ def _chosen_text(effector, dot, explicit, spin) -> str:
 
 def _fell(st, record, attempts, ctx) -> None:
     """The turn's record and the game's end when no draw could be played: the player falls."""
-    from planner import turn
+    from planner.game import turn
 
     me = st["to_move"]
     player = st["players"][me]
@@ -527,7 +527,7 @@ def _fell(st, record, attempts, ctx) -> None:
 def _played_record(spin, res, k, attempts, ctx) -> dict:
     """The record's fields of a played move (the draw, whether and why it was respun, the
     move itself and the turn's timings)."""
-    from planner import turn
+    from planner.game import turn
 
     first = attempts[0]
     out = {"spin": spin, "attempts": attempts,
@@ -546,7 +546,7 @@ def _played_record(spin, res, k, attempts, ctx) -> dict:
 def _second_pass(ctx, deferred: list, attempts: list):
     """(spin, result, draw index) of the first deferred draw that its remedies answer, the
     attempts updated with what each now gave; None when none does (see Two passes)."""
-    from planner import turn
+    from planner.game import turn
 
     for k, spin in deferred:
         res = turn.attempt(ctx, spin, None, retries=True)
@@ -589,7 +589,7 @@ def _explicit_draw(st, ch, effector, dot, action):
         who, e = occ[dot]
         whose = "its own" if who == st["to_move"] else "the other player's"
         raise GameInputError("dot", f"{dot} is occupied by {whose} {e}")
-    from planner import turn
+    from planner.game import turn
 
     if turn.dot_blocked(st, st["to_move"], dot):
         raise GameInputError("dot", f"{dot} is blocked: the other player stands over it")

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.contacts import Phase
+from planner.centroidal.contacts import Phase
 from planner.solvers import solve_lp, solve_lps
 
 GRAVITY = np.array([0.0, 0.0, -9.81])

@@ -1,6 +1,6 @@
 """Whole-body motion along a COM trajectory and its contact schedule (paper section 7.2).
 
-`generate_motion(request)` runs the per-frame differential IK of planner.ik at a fixed rate
+`generate_motion(request)` runs the per-frame differential IK of planner.wholebody.ik at a fixed rate
 (default 50 Hz): the stance contacts of the active phase are held exactly, the COM follows
 the reference, each swinging effector follows a swing curve, the posture is regularised
 toward an interpolation of the start and goal postures, joint position and velocity limits
@@ -14,15 +14,15 @@ touch-down); the orientation stays that of the start contact during lift-off and
 the target during touch-down (flat feet, palms down), and is slerped in between.
 
 A motion that passes its checks is then polished: a temporal filter takes the per-frame
-IK's zigzag (_smooth, planner.smoothing), and the whole-body COM is moved onto its curve
+IK's zigzag (_smooth, planner.wholebody.smoothing), and the whole-body COM is moved onto its curve
 plus the slow part of its tracking error (_follow_com), each eased off wherever it would
 break a frame or exceed 90 % of a joint's speed limit. Last, where the finite differences of
 the frames still break eq (1) (the zero-moment point off the support) or accelerate the COM
 beyond 5 m/s^2, the whole-body COM of the frames around them is moved back over the support
-and smoothed by small QPs (_rebalance, planner.balance). Then where a joint still
+and smoothed by small QPs (_rebalance, planner.centroidal.balance). Then where a joint still
 accelerates beyond 40 rad/s^2 (an IK step that set it in motion at once), the frames are
 slowed down around it, the path kept, under eq (1), and resampled at the frame rate
-(_retime, planner.retiming): the motion gets a few hundredths of a second longer.
+(_retime, planner.wholebody.retiming): the motion gets a few hundredths of a second longer.
 
 Root collisions (section 7.2): `generate_with_root_adaptation` moves the transition point
 nearest the first root penetration (deeper than 5 cm) along the obstacle normal by the
@@ -48,13 +48,14 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from . import balance, retiming
-from .characters import load_character
-from .collision import OBSTACLE, OTHER, SELF, CollisionScene, Obstacle, body_displacements
-from .contacts import Contact, Phase
-from .ik import (FrameIK, IKSettings, contact_error, contact_frame_target, posture_weights,
+from planner.centroidal import balance
+from planner.wholebody import retiming
+from planner.characters import load_character
+from planner.wholebody.collision import OBSTACLE, OTHER, SELF, CollisionScene, Obstacle, body_displacements
+from planner.centroidal.contacts import Contact, Phase
+from planner.wholebody.ik import (FrameIK, IKSettings, contact_error, contact_frame_target, posture_weights,
                  repair_collisions)
-from .smoothing import (Hold, clip_joints, eased_off, follow_com, low_pass, movable_columns,
+from planner.wholebody.smoothing import (Hold, clip_joints, eased_off, follow_com, low_pass, movable_columns,
                         project_holds, smooth_frames, spread_corrections)
 
 # Acceptance tolerances of a motion (checked on every move; see turn._move for the engine's own).
@@ -76,7 +77,7 @@ PENETRATION_TOLERANCE = 1e-4  # m: touching within round-off is not a collision
 # depth below the mat plane is measured on its own and limited to this (m).
 FOOT_PENETRATION_TOLERANCE = 2e-3
 REUSE_DISTANCE = 5e-4        # m: see _frame_figures
-# m, per axis: how far from its curve planner.balance may move a frame's COM (within
+# m, per axis: how far from its curve planner.centroidal.balance may move a frame's COM (within
 # COM_TOLERANCE in norm, so that a rebalanced motion still tracks its curve)
 BALANCE_TOLERANCE = 0.007
 BALANCE_HEIGHT_TOLERANCE = 0.02   # m: the same for its height (within COM_HEIGHT_TOLERANCE)
@@ -95,7 +96,7 @@ RETIME_ATTEMPTS = 3
 # 2 m/s^2 at most, alone 10 (see _spread_repairs)
 RETIME_REPAIR_REACH = 4
 ROOT_COLUMNS = 6          # the free flyer's velocity columns
-MAT_TOP = 0.0                 # m: the mat's top face (planner.collision.mat_obstacle)
+MAT_TOP = 0.0                 # m: the mat's top face (planner.wholebody.collision.mat_obstacle)
 ROOT_THRESHOLD = 0.05         # m: deeper root penetrations move a transition point
 LIFT_TIME = 0.5               # s: a lift released at the end of its curve is animated after it
 MIN_FLIGHT = 0.1              # s: an effector needs at least this long to fly to a contact
@@ -147,7 +148,7 @@ class Swing:
 
 @dataclass(frozen=True, eq=False)
 class MotionRequest:
-    """What to animate. Give either `curve` (a planner.trajectory.ComCurve: COM reference,
+    """What to animate. Give either `curve` (a planner.centroidal.trajectory.ComCurve: COM reference,
     phases and switch times, from which stance phases and swings are derived) or `com`
     (a callable t -> com, or t -> (com, velocity), or ComSamples) with `phases` and
     `swings` (and `duration` when `com` is a callable)."""
@@ -285,7 +286,7 @@ def _validate_schedule(ch, stance, swings, duration):
         raise ValueError("phases: at least one stance phase is needed")
     for s in stance:
         if not isinstance(s.phase, Phase):
-            raise TypeError("phases: each StancePhase needs a planner.contacts.Phase")
+            raise TypeError("phases: each StancePhase needs a planner.centroidal.contacts.Phase")
         for c in s.phase.contacts:
             ch.effector(c.effector)
     for sw in swings:
@@ -689,7 +690,7 @@ def _touchdowns(kin, Q, frames: _FrameContext) -> dict:
 
 def _smooth(scene, kin, settings, Q, raw_figures, frames: _FrameContext, sigma: float,
             speed_cap: float):
-    """The tracked frames Q smoothed over time (planner.smoothing). A smoothed frame in a
+    """The tracked frames Q smoothed over time (planner.wholebody.smoothing). A smoothed frame in a
     collision its tracked frame did not have (a hand sweeping past a thigh: the average of
     points on an arc cuts the corner) is pushed back out (_repaired); where the filter
     still breaks a frame, or makes a joint faster than `speed_cap` of its limit (or than the
@@ -788,7 +789,7 @@ def _follow_com(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R, 
 
 
 def _supports(frames: _FrameContext) -> list:
-    """planner.balance supports of each frame's held contacts (None: no area)."""
+    """planner.centroidal.balance supports of each frame's held contacts (None: no area)."""
     out = []
     for contacts in frames.contacts:
         if not contacts:
@@ -803,7 +804,7 @@ def _rebalance(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R,
                speed_cap: float):
     """Frames Q whose whole-body COM is moved back over the support where the finite
     differences of the frames break eq (1), and smoothed where they accelerate it beyond
-    planner.balance.ACCELERATION (planner.balance), each moved frame's joints carried
+    planner.centroidal.balance.ACCELERATION (planner.centroidal.balance), each moved frame's joints carried
     along the COM Jacobian as in _follow_com. Each stretch of moved frames is kept only if
     it breaks no frame, keeps to `speed_cap` and leaves fewer frames at fault and none
     that was not (else it keeps the frames it had). Returns (frames, their figures,
@@ -874,7 +875,7 @@ class _Retimed:
 def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times, reference,
             limit: float, speed_cap: float) -> _Retimed | None:
     """The frames slowed down where their joints accelerate beyond `limit` (rad/s^2;
-    planner.retiming), resampled at the frame rate, or None when no frame does or no
+    planner.wholebody.retiming), resampled at the frame rate, or None when no frame does or no
     slower time law helps (new frames as _resampled_frames makes them).
     `curve_times`: the COM curve's time of each frame, `reference`: the COM curve (a function
     of its time)."""
@@ -1037,7 +1038,7 @@ def _kept_retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_
                  speed_cap: float) -> tuple[_Retimed, dict] | None:
     """(_retime's frames, their quality figures) when they pass the motion's checks, lower
     its peak joint acceleration, keep to the speed cap and leave no more frames out of
-    balance (planner.balance) than it had; else None."""
+    balance (planner.centroidal.balance) than it had; else None."""
     retimed = _retime(scene, kin, settings, Q, figures, frames, curve_times, reference, limit,
                       speed_cap)
     if retimed is None:
@@ -1144,7 +1145,7 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
 
     A motion tracked at a fraction of the frame rate ([motion] ik_rate) whose frames in
     between come out faster than the speed cap or with the whole-body COM accelerating
-    beyond planner.balance.ACCELERATION (the interpolation takes the tracked frames'
+    beyond planner.centroidal.balance.ACCELERATION (the interpolation takes the tracked frames'
     millimetres of COM jitter at the full rate's finite differences) is tracked again at
     the full rate."""
     t_start = time.perf_counter()
@@ -1159,7 +1160,7 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
 
 def _rough(ch, motion: Motion, speed_cap: float) -> bool:
     """Frames faster than `speed_cap` of the joints' limits, or a whole-body COM
-    accelerating beyond planner.balance.ACCELERATION (finite differences)."""
+    accelerating beyond planner.centroidal.balance.ACCELERATION (finite differences)."""
     model, Q, t = ch.model, np.asarray(motion.q), np.asarray(motion.times)
     if len(Q) < 3:
         return False
@@ -1678,8 +1679,8 @@ def two_pac_rebuilder(curve, c_start, kinematic, mass: float, goals=None, timing
     had)."""
     from dataclasses import replace
 
-    from . import trajectory
-    from .equilibrium import dynamic_margins, static_margin
+    from planner.centroidal import trajectory
+    from planner.centroidal.equilibrium import dynamic_margins, static_margin
 
     phases = list(curve.phases)
     K = [kinematic(p) for p in phases] if callable(kinematic) else list(kinematic)

@@ -2,7 +2,7 @@
 
 `twister build-constraints CHARACTER` samples whole-body configurations uniformly within the
 joint limits, keeps the self-collision-free ones and records, for every effector, the centre
-of mass expressed in that effector's contact frame (see `planner.kinematics` for the frame
+of mass expressed in that effector's contact frame (see `planner.centroidal.kinematics` for the frame
 convention). The convex hull of each cloud is stored as inequalities `K c <= k` and vertices
 in `characters/<file>` (the TOML's `[kinematics] file`).
 
@@ -100,7 +100,7 @@ def com_in_contact_frames(character: Character, data: pin.Data) -> np.ndarray:
     point, axes of the base (joint 1), since a point contact does not fix the foot's
     orientation. A spherical foot's contact point is its lowest point along the base's z
     (the mat normal at run time, when the base stands on the heading frame), wherever the
-    shin points: the point the planner puts on the dot (planner.kinematics).
+    shin points: the point the planner puts on the dot (planner.centroidal.kinematics).
     """
     com = data.com[0]
     base_R = data.oMi[1].rotation

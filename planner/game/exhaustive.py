@@ -1,6 +1,6 @@
 """An offline, exhaustive planner for one draw: is the draw possible at all?
 
-The game's planner (planner.turn) answers a draw within a bounded effort: the dots of the
+The game's planner (planner.game.turn) answers a draw within a bounded effort: the dots of the
 colour that the reachability LPs accept, at most `max_candidates` of them, one contact
 position per dot, one posture seed, POSTURE_ITERATIONS Gauss-Newton iterations.  When it
 fails, the draw may be impossible or the planner may have missed it.  `solve_exhaustively`
@@ -34,8 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from planner import contact_planner as cplan, mat as matlib, turn
-from planner.polytopes import Polytope
+from planner.centroidal.polytopes import Polytope
+from planner.game import contact_planner as cplan, mat as matlib, turn
 
 ITERATIONS = 150            # Gauss-Newton iterations per posture (the game: 25)
 POSITIONS_ON_CIRCLE = 4     # contact positions on the dot's play circle, besides home and centre
@@ -148,7 +148,7 @@ def _com_region(ch, target, hold):
     polytopes, on the stance alone when a free limb lands) when it is not empty, else the
     static one alone -- the polytopes are sampled approximations, so the whole-body IK,
     not them, decides what is out of reach here.  None when no COM is static."""
-    from planner.kinematics import phase_polytope
+    from planner.centroidal.kinematics import phase_polytope
 
     for K in (phase_polytope(ch.name, target), _WHOLE_SPACE):
         for h in ((hold, None) if hold is not None else (None,)):

@@ -35,11 +35,11 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pinocchio as pin
 
-from .collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Workspace, body_displacements,
-                        cross3)
-from .contacts import Contact, Phase
-from .kinematics import heading_of, heading_rotation
-from .solvers import solve_qp
+from planner.wholebody.collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Workspace,
+                                        body_displacements, cross3)
+from planner.centroidal.contacts import Contact, Phase
+from planner.centroidal.kinematics import heading_of, heading_rotation
+from planner.solvers import solve_qp
 
 
 @dataclass(frozen=True)
@@ -519,7 +519,7 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
       point contacts 3D);
     - com_target: a world point the COM must reach (within `com_tolerance`), and/or
       com_polytope: a region ({x: A x <= b} with A of 2 (xy) or 3 columns; a
-      planner.polytopes.Polytope or an equilibrium Region) the COM must lie in;
+      planner.centroidal.polytopes.Polytope or an equilibrium Region) the COM must lie in;
     - obstacles (the mat), other = (character name, q) or None: the posture keeps clear of
       them and of itself; the bodies of contact effectors may touch support obstacles;
     - free_effectors: effectors without contact whose limb may move freely; the limbs of
@@ -539,7 +539,7 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
         scene = CollisionScene(character_name, obstacles, other)
     q = _check_q(scene.character.model, q_init, "q_init")
     if not isinstance(contacts, Phase):
-        raise TypeError("contacts: expected a planner.contacts.Phase")
+        raise TypeError("contacts: expected a planner.centroidal.contacts.Phase")
     pb = _posture_problem(scene, q, contacts, com_target, com_polytope, free_effectors, lift,
                           lift_clearance, max_iter, com_tolerance, contact_tolerance)
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .solvers import solve_qp
+from planner.solvers import solve_qp
 
 GRAVITY = 9.81
 MARGIN = 0.002          # m: the zero-moment point kept this far inside the support

@@ -4,14 +4,14 @@
 
 1. planning: the free, unblocked dots of the drawn colour ranked by
    contact_planner.rank_candidates; for the first `max_candidates` tryable ones a
-   whole-body target posture (planner.ik.solve_posture: all contacts, a static COM,
+   whole-body target posture (planner.wholebody.ik.solve_posture: all contacts, a static COM,
    joint limits, no collision with the mat, itself or the other player), accepted only
    when an independent check agrees (static margin of its COM, signed distances);
 2. transition: the phases P1 (now) -> P2 (effector lifted) -> P3 (effector placed), the
    transition points (QP (13)) and the 2PAC curve (removal then creation: one window, two
    attractors), ending at rest at the target posture's COM; a free effector lands late,
    when the body is nearly in its verified target posture;
-3. ik: the motion generator (planner.motion) tracks that curve with the contacts of each
+3. ik: the motion generator (planner.wholebody.motion) tracks that curve with the contacts of each
    phase, avoiding the mat, itself and the other player's current posture; when it cannot
    track the COM curve (a kinematic false positive, section 8.2) the transition points move
    toward the centre of their feasible sets and the curve is rebuilt, two rounds at most;
@@ -30,10 +30,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from planner import contact_planner as cplan
-from planner import mat as matlib
+from planner.game import contact_planner as cplan
+from planner.game import mat as matlib
 from planner.characters import load_character
-from planner.kinematics import heading_of, phase_polytope
+from planner.centroidal.kinematics import heading_of, phase_polytope
 
 # Acceptance of a motion (checked on every move's frames).
 PENETRATION_TOL = 1e-4       # m: touching within round-off is not a collision
@@ -75,7 +75,7 @@ def _com(ch, q) -> np.ndarray:
 
 
 def mat_obstacles(mat: dict):
-    from planner.collision import mat_obstacle
+    from planner.wholebody.collision import mat_obstacle
 
     return (mat_obstacle(*matlib.collision_extents(mat)),)
 
@@ -135,10 +135,10 @@ def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=No
     it), not to a point: the IK picks its height.  The IK runs to its iteration limit
     without a wall-clock budget, so that the same game replays identically on any machine.
     `max_iter` and `region` (a COM region given instead of the phase's) are for the
-    offline search of planner.exhaustive; the game leaves them at their defaults.
+    offline search of planner.game.exhaustive; the game leaves them at their defaults.
     """
-    from planner import ik
-    from planner.equilibrium import static_margin
+    from planner.wholebody import ik
+    from planner.centroidal.equilibrium import static_margin
 
     if region is None:
         K = phase_polytope(ch.name, phase)
@@ -192,7 +192,7 @@ class TurnContext:
     def build(cls, state: dict, me: int) -> "TurnContext":
         player = state["players"][me]
         other = state["players"][1 - me]
-        from planner.collision import CollisionScene
+        from planner.wholebody.collision import CollisionScene
 
         ch = load_character(player["character"])
         obstacles = mat_obstacles(state["mat"])
@@ -215,7 +215,7 @@ class TurnContext:
     def liftable(self) -> set[str]:
         """Effectors in contact whose removal leaves a static, reachable stance."""
         if self._liftable is None:
-            from planner.equilibrium import support_region
+            from planner.centroidal.equilibrium import support_region
 
             out = set()
             phase = self.phase()
@@ -441,7 +441,7 @@ def _slower(ctx, request, phases, c0, K, goals, timing_law, effector, q_now, fac
             current):
     """(curve, motion, validation) of the move at 1/factor of its pace when that motion
     tracks, else `current`."""
-    from planner.motion import generate_motion, slowed
+    from planner.wholebody.motion import generate_motion, slowed
 
     ch = ctx.character
     t1 = time.perf_counter()
@@ -462,12 +462,12 @@ class _Base:
     """A move's COM curve and the motion tracked along it at the first try, with what a
     retry needs to rebuild either."""
 
-    request: object           # planner.motion.MotionRequest
+    request: object           # planner.wholebody.motion.MotionRequest
     phases: list
     c0: np.ndarray
     K: list
     goals: list
-    timing_law: object        # planner.trajectory.Timing
+    timing_law: object        # planner.centroidal.trajectory.Timing
     curve: object
     motion: object
     val: object
@@ -482,8 +482,8 @@ class _Base:
 def _base_motion(ctx, phases, q_now, q_goal, effector, timing):
     """_Base of the move from q_now to q_goal through `phases`, or a failed _Move when it
     has no COM curve."""
-    from planner import trajectory
-    from planner.motion import MotionRequest, generate_motion
+    from planner.centroidal import trajectory
+    from planner.wholebody.motion import MotionRequest, generate_motion
 
     ch = ctx.character
     t1 = time.perf_counter()
@@ -520,8 +520,8 @@ def _retried(ctx, base: _Base, effector, q_now, timing):
     """(curve, motion, validation, slowed_from) after the remedies for a motion that
     cannot keep up with its COM curve; slowed_from is the reason the motion at the full
     pace failed when the slow retry is the one returned, else None."""
-    from planner import validation
-    from planner.motion import generate_motion, two_pac_rebuilder
+    from planner.centroidal import validation
+    from planner.wholebody.motion import generate_motion, two_pac_rebuilder
 
     ch = ctx.character
     curve, motion, val = base.curve, base.motion, base.val
@@ -577,7 +577,7 @@ def _move(ctx, phases, q_now, q_goal, effector, timing, key=None, retries=True) 
     _Move says it may be (`deferred`), and its first try is kept in the context under
     `key`, so that asking again with retries goes on from it (see game.play_turn's two
     passes)."""
-    from planner import validation
+    from planner.centroidal import validation
 
     ch = ctx.character
     base = ctx.bases.get(key) if key is not None else None
@@ -649,7 +649,7 @@ def _jerk_fault(ch, motion) -> str | None:
     holds every move to (the retiming may fall short of it: measured on the 265 draws of
     the bench's Talos-HyQ seeds 0-3 replayed, 1 move at 41 rad/s^2, whose draw then went
     to its next dot)."""
-    from planner.motion import peak_joint_acceleration
+    from planner.wholebody.motion import peak_joint_acceleration
 
     limit = float(ch.config.get("motion", {}).get("joint_acceleration", 0.0))
     if limit <= 0.0:
@@ -661,7 +661,7 @@ def _jerk_fault(ch, motion) -> str | None:
 # Acceptance of the whole-body motion's physics (eq (1) on its own frames): no frame whose
 # COM is outside the static region of its contacts (beyond round-off and the IK's COM
 # tracking), and no frame whose acceleration breaks eq (1). The motion's last polishing
-# pass (planner.motion._rebalance) repairs the frames it can; a move keeping one it could
+# pass (planner.wholebody.motion._rebalance) repairs the frames it can; a move keeping one it could
 # not is not played. Measured on the bench's Talos-HyQ games (seeds 0-5 x 30 turns) against
 # allowing a tenth of the frames: moves with every frame valid 99.4 -> 100 %, peak COM
 # acceleration 23.7 -> 4.7 m/s^2 (a touch-down that snapped), spins 41.4 -> 40.9 %.
@@ -690,7 +690,7 @@ def transition_cost(ctx, c_goal):
     """The transition points' cost of the move's style (transition.Cost): 'nearest' (the
     game's default), 'tired' (least travel toward the goal COM), 'groovy' (largest sideways
     swing), 'lowest', 'right' (to the character's right, from its heading)."""
-    from planner.transition import NEAREST, Cost
+    from planner.centroidal.transition import NEAREST, Cost
 
     if ctx.style == "nearest":
         return NEAREST
@@ -714,7 +714,7 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
     lifts, the COM moves to the second point while it is in the air (both points are deep
     in the swing phase's convex static region, so the segment is too), then on to the goal.
     """
-    from planner import trajectory, validation
+    from planner.centroidal import trajectory, validation
 
     creation = len(phases) == 2 and len(phases[1]) > len(phases[0])
     # a free hand lands late, on a target whose COM the stance holds alone (plan_targets):
@@ -766,8 +766,8 @@ def _toward_centres(curve, K, mass, share):
     """The curve's transition points moved `share` of the way toward the deepest point of
     the set each must lie in: the static region of the phase with fewer contacts and the
     kinematic polytopes of the two phases it joins.  None when a set is empty."""
-    from planner.equilibrium import support_region
-    from planner.polytopes import Polytope
+    from planner.centroidal.equilibrium import support_region
+    from planner.centroidal.polytopes import Polytope
 
     phases = curve.phases
     out = []
@@ -792,7 +792,7 @@ def _containing(polytope, com):
     (or the target just solved) proves its COM reachable even when it falls a few
     millimetres outside.  Without this, 2PAC refuses to start from where the body is.
     """
-    from planner.polytopes import Polytope
+    from planner.centroidal.polytopes import Polytope
 
     b = np.maximum(polytope.b, polytope.A @ np.asarray(com, float) + 1e-6)
     return Polytope(polytope.A, b, polytope.vertices)
@@ -803,7 +803,7 @@ def _containing(polytope, com):
 LATE_TOUCHDOWN = 0.85
 
 
-# Peak over average speed of the minimum-jerk swing law (planner.motion's swing curves).
+# Peak over average speed of the minimum-jerk swing law (planner.wholebody.motion's swing curves).
 MIN_JERK_PEAK = 1.875
 
 
@@ -848,7 +848,7 @@ def _with_flight_time(curve, ch, q_now, contact, timing_law):
     """
     import dataclasses
 
-    from planner.bezier import Bezier
+    from planner.centroidal.bezier import Bezier
 
     spec = ch.effector(contact.effector)
     start = _fk(ch, q_now).oMf[spec.frame_id].translation

@@ -15,7 +15,7 @@ class Contact:
     contact points in that frame: the 4 corners of a surface contact, or the origin alone
     for a point contact. A spherical foot rolls, so its contact point is not fixed in the
     foot: the contact is placed at the sphere's lowest point (on the mat), and the IK holds
-    the sphere's centre r above it along the normal (planner.ik.contact_frame_target).
+    the sphere's centre r above it along the normal (planner.wholebody.ik.contact_frame_target).
     """
 
     effector: str

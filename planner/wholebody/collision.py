@@ -31,7 +31,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from .characters import Character, load_character
+from planner.characters import Character, load_character
 
 SELF, OBSTACLE, OTHER = "self", "obstacle", "other"
 KINDS = (SELF, OBSTACLE, OTHER)

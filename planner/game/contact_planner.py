@@ -6,7 +6,7 @@ the next phase's support region and its kinematic polytope intersect, and so do 
 region of the swing phase (the effector lifted) and that kinematic polytope, where 2PAC
 puts the second transition point -- then by the distance the effector travels.  Each test
 is a 4-variable LP (the depth of the deepest point of the intersection), a few
-microseconds through planner.solvers.  The turn (planner.turn) then asks the whole-body IK for a
+microseconds through planner.solvers.  The turn (planner.game.turn) then asks the whole-body IK for a
 posture with every contact held, the COM at a static point of the next phase, joint limits,
 and no collision with the mat, itself or the other player; the caller takes the first
 candidate that works.
@@ -17,7 +17,7 @@ Surface contacts lie
 flat: feet with the yaw they have in the reference posture relative to the heading, other
 surface effectors (hands) turned toward the dot from the base, with their reference yaw
 offset (so a hand lands as it would reaching straight out); point contacts take
-Rz(heading), the convention of planner.kinematics.
+Rz(heading), the convention of planner.centroidal.kinematics.
 """
 from __future__ import annotations
 
@@ -28,10 +28,10 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from planner.centroidal.contacts import Contact, Phase, point_contact, surface_contact
+from planner.centroidal.kinematics import heading_of, heading_rotation, phase_polytope
+from planner.centroidal.polytopes import Polytope
 from planner.characters import load_character
-from planner.contacts import Contact, Phase, point_contact, surface_contact
-from planner.kinematics import heading_of, heading_rotation, phase_polytope
-from planner.polytopes import Polytope
 from planner.solvers import INF, solve_lp, solve_qp
 
 # Depth (m) below which an intersection counts as empty: solver round-off only.
@@ -173,7 +173,7 @@ def rank_candidates(character, placements: dict, heading: float, base_xy, effect
     the effector's travel plus the distance from its home, so that a limb prefers short
     moves that keep the stance natural.
     """
-    from planner.equilibrium import support_region
+    from planner.centroidal.equilibrium import support_region
 
     mass = character.mass
     current = phase_of(character, placements, heading)
@@ -213,7 +213,7 @@ def rank_candidates(character, placements: dict, heading: float, base_xy, effect
 def static_com_target(phase: Phase, polytope: Polytope, mass: float, near) -> np.ndarray | None:
     """COM nearest to `near` inside the support region and the kinematic polytope, kept
     COM_MARGINS inside both when possible; None when they do not meet."""
-    from planner.equilibrium import support_region
+    from planner.centroidal.equilibrium import support_region
 
     region = support_region(phase, mass)
     if region.empty:
@@ -243,7 +243,7 @@ def com_region(phase: Phase, polytope: Polytope, mass: float, depth: float | Non
     polytopes (an approximation) may wrongly allow.
     Returns None when the intersection is empty.
     """
-    from planner.equilibrium import support_region
+    from planner.centroidal.equilibrium import support_region
 
     region = support_region(phase, mass)
     if region.empty:

@@ -14,7 +14,7 @@ import statistics
 import sys
 from typing import Protocol
 
-from planner import game
+from planner.game import engine as game
 
 
 class Session(Protocol):

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .polytopes import Polytope
-from .solvers import INF, solve_qp
+from planner.centroidal.polytopes import Polytope
+from planner.solvers import INF, solve_qp
 
 W_SLACK = 1000.0
 SLACK_REG = 10.0           # quadratic term on s (see above); small against w
@@ -217,7 +217,7 @@ def region_depth(region, point) -> float:
 def deepest_depth(region, kinematic: Polytope, cap: float = 1.0, backend: str | None = None) -> float:
     """Largest depth (m) a kinematically feasible COM can reach inside the static region;
     -inf when the kinematic polytope is empty, < 0 when the two sets do not meet."""
-    from .solvers import solve_lp
+    from planner.solvers import solve_lp
 
     norms = np.linalg.norm(region.A, axis=1)
     C = np.vstack([np.hstack([region.A, norms[:, None]]),
@@ -261,17 +261,17 @@ def transition_point(before, after, c_prev, kinematic: Polytope, mass: float,
     fewer = after if is_removal(before, after) else before
     if com_margin > 0.0:
         if region is None:
-            from .equilibrium import support_region
+            from planner.centroidal.equilibrium import support_region
             region = support_region(fewer, mass)
         if not region.empty:
             return deep_transition(region, kinematic, c_prev, com_margin, cost, w, backend)
     if formulation == "qp6":
         if region is None:
-            from .equilibrium import support_region
+            from planner.centroidal.equilibrium import support_region
             region = support_region(fewer, mass, margin=margin)
         return qp6(region.A, region.a, kinematic, c_prev, cost, w, backend)
     if formulation == "qp13":
-        from .equilibrium import wrench_equality
+        from planner.centroidal.equilibrium import wrench_equality
         G, D, d = wrench_equality(fewer, mass)
         return qp13(G, D, d, kinematic, c_prev, cost, w, margin, backend)
     raise ValueError(f"unknown formulation {formulation!r} (qp6 or qp13)")

@@ -14,7 +14,7 @@ and, at frame k, the acceleration of any quantity with differences d is, to seco
 in the change of y,
     [ y_k (3 d_k - d_{k-1}) + y_{k-1} (d_k - 3 d_{k-1}) ] / (4 dt^2),
 linear in y: joint accelerations, and the COM acceleration that decides eq (1) (the
-zero-moment point in the support and the friction condition of planner.balance, linear in
+zero-moment point in the support and the friction condition of planner.centroidal.balance, linear in
 the COM acceleration at a frame's fixed COM), are linear constraints, and slowing down as
 little as possible is an LP. Slowing down also moves the zero-moment point (the COM
 decelerates), which is why balance is part of the LP and not checked afterwards only.
@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .balance import GRAVITY, MARGIN, Support
-from .solvers import solve_lp
+from planner.centroidal.balance import GRAVITY, MARGIN, Support
+from planner.solvers import solve_lp
 
 REACH = 50            # segments retimed on either side of a frame accelerating too fast
 MIN_RATE = 0.02       # y >= this: a segment lasts at most ~7 frames' time
@@ -73,7 +73,7 @@ def segment_rates(D: np.ndarray, C: np.ndarray, dt: float, supports, limit: floa
     at frame interval dt: 1 away from the frames whose joints accelerate beyond `limit`,
     less around them (the least slowing that brings them within it, or as close as balance
     allows), every frame keeping its zero-moment point MARGIN inside its `supports`
-    (planner.balance.Support or None), or no less inside than it was, and its COM
+    (planner.centroidal.balance.Support or None), or no less inside than it was, and its COM
     acceleration within `com_limits` (horizontal per axis, vertical), or no larger than it
     was. None when no frame exceeds `limit` or no slower time law helps."""
     bad = over_limit(D, dt, limit)
