@@ -35,8 +35,9 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, create_model
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from typing_extensions import TypedDict
 
-from planner.game import engine as game
+from planner.game import engine as game, records
 from server import budget, cluster, dbcall, export, live, reaper, routes_play, store as store_mod, tokens
 from server.errors import WORKER_FAILURES, ApiError, worker_error
 from server.guard import Guard
@@ -440,8 +441,12 @@ def _game_routes(app: FastAPI, svc) -> None:
                 "updated": row.updated}
 
 
+class MoveList(TypedDict):
+    moves: list[records.MoveSummary]
+
+
 def _move_routes(app: FastAPI, svc) -> None:
-    @app.post("/api/games/{game_id}/moves", tags=["moves"])
+    @app.post("/api/games/{game_id}/moves", tags=["moves"], response_model=records.MoveSummary)
     async def play_move(game_id: GameId,
                         body: Annotated[MoveRequest | None, Body()] = None,
                         creds: HTTPAuthorizationCredentials | None = Depends(bearer)):
@@ -464,13 +469,13 @@ def _move_routes(app: FastAPI, svc) -> None:
             return await s.cluster.play_move(game_id, state, req)
         return await _play_here(s, game_id, state, req)
 
-    @app.get("/api/games/{game_id}/moves", tags=["moves"])
+    @app.get("/api/games/{game_id}/moves", tags=["moves"], response_model=MoveList)
     async def list_moves(game_id: GameId):
         s = svc()
         await s.game_row(game_id)
         return {"moves": await asyncio.to_thread(s.store.list_moves, game_id)}
 
-    @app.get("/api/games/{game_id}/moves/{turn}", tags=["moves"])
+    @app.get("/api/games/{game_id}/moves/{turn}", tags=["moves"], response_model=records.MoveSummary)
     async def get_move(game_id: GameId, turn: Turn):
         s = svc()
         await s.game_row(game_id)
@@ -479,7 +484,8 @@ def _move_routes(app: FastAPI, svc) -> None:
             raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
         return record
 
-    @app.get("/api/games/{game_id}/moves/{turn}/motion", tags=["moves"])
+    @app.get("/api/games/{game_id}/moves/{turn}/motion", tags=["moves"],
+             response_model=records.MotionRecord)
     async def get_motion(game_id: GameId, turn: Turn):
         """The frames of a move: {rate, times, curve_times (the COM curve's time each frame was made for), q (one configuration per frame), com}."""  # noqa: E501 - /docs text
         s = svc()

@@ -20,7 +20,9 @@ equilibrium or validation modules:
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -147,7 +149,7 @@ def _lowest_point(geometry, M: pin.SE3) -> float:
     return float((pts @ M.rotation.T + M.translation)[:, 2].min())
 
 
-def check_move(record: dict, character: str) -> FrameCheck:
+def check_move(record: Mapping[str, Any], character: str) -> FrameCheck:
     ch = load_character(character)
     model, gmodel = ch.model, ch.collision_model
     data = model.createData()

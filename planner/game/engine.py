@@ -82,10 +82,11 @@ from __future__ import annotations
 import copy
 import math
 import re
+import typing
 
 import numpy as np
 
-from planner.game import mat as matlib
+from planner.game import mat as matlib, records
 from planner.game.mat import occupied_dots  # the engine's rules read it; defined with the mat
 
 VERSION = 1
@@ -399,7 +400,7 @@ STYLES = {
 
 def play_turn(state: dict, effector: str | None = None, dot: str | None = None, *,
               action: str | None = None, respin: bool = False,
-              style: str = "nearest") -> tuple[dict, dict]:
+              style: str = "nearest") -> tuple[dict, records.MoveRecord]:
     """Play one turn for the player to move.  Never mutates `state`.
 
     Raises GameInputError for bad input and MoveInfeasible for a chosen move with no
@@ -509,13 +510,14 @@ def _fell(st, record, attempts, ctx) -> None:
     me = st["to_move"]
     player = st["players"][me]
     spin = attempts[0]
+    # the keys in the order of a played move's record (planner/game/records.py)
     record.update({"spin": {k: spin[k] for k in ("effector", "colour", "action", "explicit")},
-                   "attempts": attempts, "outcome": "fell", "respun_because": None, "dot": None,
+                   "attempts": attempts, "outcome": "fell", "respun_because": None,
                    "phases": [], "transitions": [], "com_curve": {"pieces": [], "switch_times": []},
                    "motion": {"rate": st["options"]["motion_rate"], "times": [], "curve_times": [],
                               "q": [], "com": []},
-                   "timings_ms": turn.sum_timings([a for a in ctx.timings]),
-                   "validation": {}})
+                   "validation": {}, "dot": None,
+                   "timings_ms": turn.sum_timings([a for a in ctx.timings])})
     player["fallen"] = True
     st["status"] = "finished"
     st["result"] = {"winner": 1 - me, "loser": me,
@@ -601,6 +603,6 @@ def public_state(state: dict) -> dict:
     return {k: copy.deepcopy(v) for k, v in state.items() if k != "rng"}
 
 
-def move_record_summary(record: dict) -> dict:
+def move_record_summary(record: records.MoveRecord) -> records.MoveSummary:
     """The record without its frames (for API replies)."""
-    return {k: v for k, v in record.items() if k != "motion"}
+    return typing.cast(records.MoveSummary, {k: v for k, v in record.items() if k != "motion"})

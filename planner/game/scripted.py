@@ -12,14 +12,15 @@ from __future__ import annotations
 import json
 import statistics
 import sys
-from typing import Protocol
+from collections.abc import Mapping
+from typing import Any, Protocol
 
 from planner.game import engine as game
 
 
 class Session(Protocol):
     def start(self, players, seed: int, options: dict) -> dict: ...
-    def turn(self) -> tuple[dict, dict]: ...
+    def turn(self) -> tuple[dict, Mapping[str, Any]]: ...
 
 
 class LocalSession:
@@ -33,7 +34,7 @@ class LocalSession:
         return game.public_state(self.state)
 
     def turn(self, effector: str | None = None, dot: str | None = None, action: str | None = None,
-             respin: bool = False) -> tuple[dict, dict]:
+             respin: bool = False) -> tuple[dict, Mapping[str, Any]]:
         """One turn (a spin by default); a chosen move with no solution raises
         game.MoveInfeasible and leaves the session's game unchanged."""
         kwargs = {} if action is None else {"action": action}
@@ -70,7 +71,7 @@ def parse_options(items: list[str]) -> dict:
     return out
 
 
-def turn_line(record: dict) -> str:
+def turn_line(record: Mapping[str, Any]) -> str:
     spin = record["spin"]
     what = (f"{spin['effector']} {spin['colour'] or ''}".strip() if spin["action"] == "place"
             else f"lift {spin['effector']}")
@@ -95,7 +96,7 @@ def turn_line(record: dict) -> str:
             + (f"  respun: {record['respun_because']['text']}" if record.get("respun_because") else ""))
 
 
-def summary(records: list[dict], state: dict) -> dict:
+def summary(records: list[Mapping[str, Any]], state: dict) -> dict:
     draws = sum(len(r["attempts"]) for r in records)
     moved = [r for r in records if r["outcome"] != "fell"]
     totals = sorted(r["timings_ms"]["total"] for r in records if "total" in r.get("timings_ms", {}))
