@@ -94,8 +94,8 @@ def test_blocked_dots_are_those_under_the_other_body_checked_by_brute_force_samp
         gm = pin.GeometryModel()
         for go in ch.collision_model.geometryObjects:
             gm.addGeometryObject(go)
-        cyl = pin.GeometryObject("column", 0, 0, pin.SE3(np.eye(3), np.array(d["position"]) + [0, 0, height / 2]),
-                                 coal.Cylinder(0.13, height))
+        at = pin.SE3(np.eye(3), np.array(d["position"]) + [0, 0, height / 2])
+        cyl = pin.GeometryObject("column", 0, 0, at, coal.Cylinder(0.13, height))
         k = gm.addGeometryObject(cyl)
         for i in range(k):
             gm.addCollisionPair(pin.CollisionPair(i, k))
@@ -387,7 +387,8 @@ def test_a_seeded_game_plays_to_its_cap_or_a_fall_and_every_move_passes_the_moti
             # the COM follows its curve within the motion's tolerances (2 cm across, 5 cm
             # in height: balance itself is checked on the frames, tests/test_move_physics)
             gap = com - curve_position(rec["com_curve"], t)
-            assert np.linalg.norm(gap[:2]) < COM_TOLERANCE and abs(gap[2]) < COM_HEIGHT_TOLERANCE, (rec["turn"], t)
+            assert np.linalg.norm(gap[:2]) < COM_TOLERANCE, (rec["turn"], t)
+            assert abs(gap[2]) < COM_HEIGHT_TOLERANCE, (rec["turn"], t)
             pin.framesForwardKinematics(ch.model, data, q)
             # contacts held through the frame: those of the phase active at t, but a contact
             # about to be created is only checked once it is (its own phase)
@@ -627,9 +628,12 @@ def test_planner_reasons_read_as_player_words():
     cases = {
         "no reachable dot of that colour": "no dot of that colour is within reach",
         "no free dot of that colour": "every dot of that colour is taken or blocked",
-        "gripper_right_fingertip_3_link_0 collides with an obstacle (mat, -0.3 mm)": "the body would touch the mat",
-        "arm_left_4_link_0 collides with the other character (base_link, -2.0 mm)": "the body would touch the other player",
-        "COM tracking error 2.3 cm (tracking stopped at 2.54 s of 6.61 s)": "the body cannot follow a balanced path there",
+        "gripper_right_fingertip_3_link_0 collides with an obstacle (mat, -0.3 mm)":
+            "the body would touch the mat",
+        "arm_left_4_link_0 collides with the other character (base_link, -2.0 mm)":
+            "the body would touch the other player",
+        "COM tracking error 2.3 cm (tracking stopped at 2.54 s of 6.61 s)":
+            "the body cannot follow a balanced path there",
         "lifted effector only 41 mm clear of the mat": "the limb cannot lift clear of the mat",
         "no COM trajectory: 2PAC control point outside the window's kinematic polytope":
             "no balanced path for the body within the limbs' reach",

@@ -106,7 +106,8 @@ def test_unreachable_contact_fails_with_a_reason_naming_the_effector():
     ch = load_character("talos")
     phase = reference_phase(ch)
     c = phase.contact("right_foot")
-    far = phase.with_contact(surface_contact("right_foot", c.rotation, c.translation + [1.5, 0.0, 0.0], 0.1, 0.065, 0.6))
+    far = phase.with_contact(surface_contact("right_foot", c.rotation, c.translation + [1.5, 0.0, 0.0],
+                                             0.1, 0.065, 0.6))
     res = solve_posture("talos", ch.q_ref, far, com_target=com_of(ch, ch.q_ref), obstacles=[MAT])
     assert not res.ok
     assert "right_foot" in res.reason
@@ -144,14 +145,16 @@ def test_posture_keeps_clear_of_the_other_character():
     q_hyq[0] = 0.85          # HyQ's hind legs 48 cm in front of Talos, its trunk's end 35 cm
     phase = reference_phase(talos)
     com_goal = com_of(talos, talos.q_ref) + [0.05, 0.0, -0.1]
-    res = solve_posture("talos", talos.q_ref, phase, com_target=com_goal, obstacles=[MAT], other=("hyq", q_hyq))
+    res = solve_posture("talos", talos.q_ref, phase, com_target=com_goal, obstacles=[MAT],
+                        other=("hyq", q_hyq))
     assert res.ok, res.reason
     assert min_between(talos, res.q, hyq, q_hyq) >= 0.0
     assert res.distances["other"] == pytest.approx(min_between(talos, res.q, hyq, q_hyq), abs=1e-6)
     # a posture that would have to go through HyQ is refused, not returned as if valid
     c = phase.contact("right_foot")
     into = phase.with_contact(surface_contact("right_foot", c.rotation, [0.38, -0.32, 0.0], 0.1, 0.065, 0.6))
-    res2 = solve_posture("talos", talos.q_ref, into, com_target=com_goal, obstacles=[MAT], other=("hyq", q_hyq))
+    res2 = solve_posture("talos", talos.q_ref, into, com_target=com_goal, obstacles=[MAT],
+                         other=("hyq", q_hyq))
     if res2.ok:
         assert min_between(talos, res2.q, hyq, q_hyq) >= 0.0
     else:

@@ -30,7 +30,8 @@ def step_move(name, effector, offset, other=None, height=None, speed=1.0):
     ch = load_character(name)
     p1 = reference_phase(ch)
     c = p1.contact(effector)
-    moved = Contact(effector, c.rotation, c.translation + np.asarray(offset, float), c.local_points, c.friction)
+    moved = Contact(effector, c.rotation, c.translation + np.asarray(offset, float), c.local_points,
+                    c.friction)
     phases = [p1, p1.without(effector), p1.with_contact(moved)]
     K = [phase_polytope(name, p) for p in phases]
     c0 = com_of(ch, ch.q_ref)
@@ -134,7 +135,8 @@ def test_step_along_a_2pac_curve_passes_the_checks(name, effector, offset):
     assert np.all(np.diff(motion.times) <= 1.0 / 50 + 1e-12)
     assert [s.kind for s in motion.switches] == ["lift", "touch"]
     # (to within the interpolation between frames of the clocks' piecewise-linear map)
-    assert np.interp(motion.switch_times, motion.times, motion.curve_times) == pytest.approx(curve.switch_times, abs=1e-3)
+    at = np.interp(motion.switch_times, motion.times, motion.curve_times)
+    assert at == pytest.approx(curve.switch_times, abs=1e-3)
     k = np.searchsorted(motion.times, motion.switch_times[0] + 1e-9)
     assert effector not in motion.contacts[k] and effector in motion.contacts[-1]
     # the effector was lifted clear of the mat
@@ -142,7 +144,8 @@ def test_step_along_a_2pac_curve_passes_the_checks(name, effector, offset):
     # quality figures agree with an independent recomputation
     # (horizontal: the height is checked on its own, with its own tolerance)
     gaps = np.array([com_of(ch, q) - curve.position(t) for t, q in zip(motion.curve_times, motion.q)])
-    assert motion.quality["max_com_error"] == pytest.approx(np.linalg.norm(gaps[:, :2], axis=1).max(), abs=1e-9)
+    horizontal = np.linalg.norm(gaps[:, :2], axis=1).max()
+    assert motion.quality["max_com_error"] == pytest.approx(horizontal, abs=1e-9)
     assert motion.quality["max_com_height_error"] == pytest.approx(np.abs(gaps[:, 2]).max(), abs=1e-9)
 
 
@@ -150,7 +153,8 @@ def hyq_doing_the_splits(front_left_foot_xy):
     """HyQ, legs splayed sideways, its front-left foot on the mat at the given point."""
     hyq = load_character("hyq")
     q = hyq.q_ref.copy()
-    for joint, spread in (("lf_haa_joint", -0.7), ("lh_haa_joint", -0.7), ("rf_haa_joint", 0.7), ("rh_haa_joint", 0.7)):
+    for joint, spread in (("lf_haa_joint", -0.7), ("lh_haa_joint", -0.7), ("rf_haa_joint", 0.7),
+                          ("rh_haa_joint", 0.7)):
         q[hyq.model.joints[hyq.model.getJointId(joint)].idx_q] += spread
     # front-left shin upright in the sagittal plane (knee bent as much as the hip)
     q[hyq.model.joints[hyq.model.getJointId("lf_kfe_joint")].idx_q] = -0.75
@@ -172,7 +176,8 @@ def test_swing_goes_over_the_other_character_in_its_way():
     # a 5 cm swing would hit HyQ's shin half way: check the premise
     hyq = load_character("hyq")
     shin = [(g, M) for n, g, M in world_bodies(hyq, q_hyq) if n in ("lf_lowerleg_0", "lf_foot_0")]
-    sole = talos.collision_model.geometryObjects[talos.collision_model.getGeometryId("leg_right_6_link_0")].geometry
+    cm = talos.collision_model
+    sole = cm.geometryObjects[cm.getGeometryId("leg_right_6_link_0")].geometry
     data = talos.model.createData()
     pin.framesForwardKinematics(talos.model, data, talos.q_ref)
     gdata = pin.GeometryData(talos.collision_model)
@@ -224,13 +229,15 @@ def test_explicit_schedule_with_a_straight_com_line():
     com = c0 + np.outer(np.clip(times / 0.5, 0, 1), c1 - c0)
     from planner.wholebody.motion import ComSamples
     request = MotionRequest("hyq", ch.q_ref, com=ComSamples(times, com), obstacles=[MAT],
-                            phases=[StancePhase(0.0, 0.6, p1), StancePhase(0.6, 1.2, p2), StancePhase(1.2, 1.5, p3)],
+                            phases=[StancePhase(0.0, 0.6, p1), StancePhase(0.6, 1.2, p2),
+                                    StancePhase(1.2, 1.5, p3)],
                             swings=[Swing("lh_foot", 0.6, 1.2, c, moved)])
     motion = generate_motion(request)
     assert motion.ok, motion.reason
     model, data = ch.model, ch.model.createData()
     for t, q in zip(motion.curve_times, motion.q):
-        assert np.linalg.norm(com_of(ch, q) - np.array([np.interp(t, times, com[:, i]) for i in range(3)])) < 1e-2
+        expected = np.array([np.interp(t, times, com[:, i]) for i in range(3)])
+        assert np.linalg.norm(com_of(ch, q) - expected) < 1e-2
     pin.framesForwardKinematics(model, data, motion.q[-1])
     M = data.oMf[ch.effector("lh_foot").frame_id]
     assert np.linalg.norm(ch.effector("lh_foot").contact_points(M)[0] - moved.translation) < 5e-3

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.wholebody import retiming
 from planner.centroidal.balance import GRAVITY, support_of
+from planner.wholebody import retiming
 from tests.helpers import standing_frames
 
 DT = 0.02
@@ -115,6 +115,7 @@ def test_a_resampled_frame_pushed_out_of_a_collision_carries_its_neighbours_alon
     # the retimed motion was rejected and the move kept its 97 rad/s^2 jolt. Here a frame
     # of a standing HyQ takes such a correction (the base 2 mm forward, the feet held)
     import pinocchio as pin
+
     from planner.wholebody import motion
     from planner.wholebody.smoothing import project_holds
 

@@ -20,9 +20,10 @@ What the states and records carry beyond the basic game:
 - state["rng"] stores the PCG64 integers as decimal strings (they exceed 2**53, which JSON
   readers outside Python would round).
 - play_turn takes a keyword-only `style` (STYLES: the transition cost of the move, recorded
-  in the move record's "style"; "nearest" is the game as before) and a keyword-only `action` ("place" | "lift"); "lift" needs the option
-  lift_spins and an effector in contact, and no dot; and a keyword-only `respin` (default
-  False) for an effector given without a dot (see Turn semantics).
+  in the move record's "style"; "nearest" is the game as before) and a keyword-only `action`
+  ("place" | "lift"); "lift" needs the option lift_spins and an effector in contact, and no dot;
+  and a keyword-only `respin` (default False) for an effector given without a dot (see Turn
+  semantics).
 - Move records carry "attempts": every draw of the turn in order, each with its result
   ("moved" for the one played) and the dots tried with the reason each was rejected, and
   "respun_because": for a respun move, the first draw (effector, colour or lift) and why it
@@ -83,6 +84,7 @@ import copy
 import math
 import re
 import typing
+from collections.abc import Set as AbstractSet
 
 import numpy as np
 
@@ -146,8 +148,8 @@ class MoveInfeasible(GameInputError):
                                            "game is unchanged: choose again or spin")
 
 
-# Planner reasons (regular expressions) -> what a player reads; first match wins (the planner's words stay in the
-# record's "planner_reason" and in the attempts).
+# Planner reasons (regular expressions) -> what a player reads; first match wins (the
+# planner's words stay in the record's "planner_reason" and in the attempts).
 _PLAIN = (
     ("no free dot of that colour", "every dot of that colour is taken or blocked"),
     ("no reachable dot of that colour", "no dot of that colour is within reach"),
@@ -301,8 +303,8 @@ def draw_key(draw: dict) -> tuple[str, str]:
 
 
 def draw_spin(rng: np.random.Generator, effectors: list[str], colours: list[str],
-              liftable: set[str], lift_probability: float, exclude: set[str] = frozenset(),
-              exclude_pairs: set[tuple[str, str]] = frozenset()) -> dict:
+              liftable: set[str], lift_probability: float, exclude: AbstractSet[str] = frozenset(),
+              exclude_pairs: AbstractSet[tuple[str, str]] = frozenset()) -> dict:
     """One draw of the spinner: an effector (not in `exclude` while any is left), a colour,
     and "lift" with probability `lift_probability` when the effector is liftable.
 
@@ -351,7 +353,7 @@ def new_game(players=("talos", "hyq"), seed=0, options: dict | None = None) -> d
     from planner.game import turn
 
     mat = matlib.layout(opts["spacing"], opts["dot_radius"], floor_margin=opts["floor_margin"])
-    placed = []
+    placed: list[dict] = []
     for i, ch in enumerate(chars):
         heading = 0.0 if i == 0 else math.pi
         taken = {d for p in placed for d in p["contacts"].values() if d}
@@ -444,7 +446,7 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
     st["turn"] += 1
     if st["status"] == "playing":
         st["to_move"] = 1 - me
-    return st, record
+    return st, typing.cast(records.MoveRecord, record)
 
 
 def _draws(ctx, st, ch, rng, explicit, effector, dot, respin):
@@ -517,7 +519,7 @@ def _fell(st, record, attempts, ctx) -> None:
                    "motion": {"rate": st["options"]["motion_rate"], "times": [], "curve_times": [],
                               "q": [], "com": []},
                    "validation": {}, "dot": None,
-                   "timings_ms": turn.sum_timings([a for a in ctx.timings])})
+                   "timings_ms": turn.sum_timings(list(ctx.timings))})
     player["fallen"] = True
     st["status"] = "finished"
     st["result"] = {"winner": 1 - me, "loser": me,

@@ -26,14 +26,21 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 
-from planner.game import contact_planner as cplan
-from planner.game import mat as matlib
-from planner.characters import load_character
 from planner.centroidal.kinematics import heading_of, phase_polytope
+from planner.characters import load_character
+
+if TYPE_CHECKING:     # annotations only: the stages below are imported where they run
+    from planner.centroidal.trajectory import ComCurve, Timing
+    from planner.centroidal.validation import Validation
+    from planner.characters import Character
+    from planner.wholebody.collision import CollisionScene
+    from planner.wholebody.motion import Motion, MotionRequest
+from planner.game import contact_planner as cplan, mat as matlib
 
 # Acceptance of a motion (checked on every move's frames).
 PENETRATION_TOL = 1e-4       # m: touching within round-off is not a collision
@@ -49,7 +56,7 @@ class StartError(Exception):
 
 
 def sum_timings(timings: list[dict]) -> dict:
-    out = {k: 0.0 for k in TIMING_KEYS}
+    out = dict.fromkeys(TIMING_KEYS, 0.0)
     for t in timings:
         for k in TIMING_KEYS:
             out[k] += t.get(k, 0.0)
@@ -93,7 +100,7 @@ def start_player(ch, index: int, heading: float, mat: dict, opts: dict, taken: s
     R2 = np.array([[c, -s], [s, c]])
     offsets = np.array([data.oMf[ch.effector(e).frame_id].translation[:2] - base
                         for e in ch.reference_contacts]) @ R2.T
-    rows = range(0, mat["rows"] // 2) if index == 0 else range(mat["rows"] // 2, mat["rows"])
+    rows = range(mat["rows"] // 2) if index == 0 else range(mat["rows"] // 2, mat["rows"])
     placed = matlib.stance_on_dots(offsets, mat, rows, -1 if index == 0 else 1, taken)
     if placed is None:
         raise StartError("not enough free dots at its end of the mat")
@@ -108,7 +115,8 @@ def start_player(ch, index: int, heading: float, mat: dict, opts: dict, taken: s
     for e, d, off in zip(ch.reference_contacts, dots, offsets):
         yaw_ref = heading_of(data.oMf[ch.effector(e).frame_id].rotation)
         # as near the reference stance as the dot allows
-        pos = cplan.placement_on_dot(table[d]["position"], cplan.play_radius(ch, e, mat["dot_radius"]), t + off)
+        pos = cplan.placement_on_dot(table[d]["position"], cplan.play_radius(ch, e, mat["dot_radius"]),
+                                     t + off)
         placements[e] = {"position": pos.tolist(), "yaw": float(heading + yaw_ref)}
     phase = cplan.phase_of(ch, placements, heading)
     other_pair = None if other is None else (other["character"], np.array(other["q"]))
@@ -116,7 +124,7 @@ def start_player(ch, index: int, heading: float, mat: dict, opts: dict, taken: s
     if not res[0]:
         raise StartError(f"no posture on dots {', '.join(dots)}: {res[2]}")
     q = res[1]
-    contacts = {e: None for e in ch.effector_names}
+    contacts = dict.fromkeys(ch.effector_names)
     contacts.update(dict(zip(ch.reference_contacts, dots)))
     return {"index": index, "character": ch.name, "heading": float(base_yaw(q)), "q": q.tolist(),
             "contacts": contacts, "placements": placements, "com": _com(ch, q).tolist(),
@@ -137,8 +145,8 @@ def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=No
     `max_iter` and `region` (a COM region given instead of the phase's) are for the
     offline search of planner.game.exhaustive; the game leaves them at their defaults.
     """
-    from planner.wholebody import ik
     from planner.centroidal.equilibrium import static_margin
+    from planner.wholebody import ik
 
     if region is None:
         K = phase_polytope(ch.name, phase)
@@ -171,7 +179,7 @@ def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=No
 class TurnContext:
     state: dict
     me: int
-    character: object
+    character: Character
     player: dict
     other: dict
     mat: dict
@@ -179,7 +187,7 @@ class TurnContext:
     heading: float
     timings: list = field(default_factory=list)
     obstacles: tuple = ()
-    scene: object = None          # CollisionScene of this player vs mat and other player
+    scene: CollisionScene | None = None    # this player vs mat and other player
     _liftable: set | None = None
     _blocked: dict = field(default_factory=dict)
     # what a turn's second pass reuses of its first (game.play_turn): target postures by
@@ -189,7 +197,7 @@ class TurnContext:
     style: str = "nearest"        # the transition cost (paper section 7.3), see transition_cost
 
     @classmethod
-    def build(cls, state: dict, me: int) -> "TurnContext":
+    def build(cls, state: dict, me: int) -> TurnContext:
         player = state["players"][me]
         other = state["players"][1 - me]
         from planner.wholebody.collision import CollisionScene
@@ -263,7 +271,7 @@ def attempt(ctx: TurnContext, spin: dict, dot: str | None = None,
     """Play one draw. Without `retries` the remedies of a motion that cannot keep up with
     its COM curve are left out (the result says `deferred`); the same draw asked again
     with them in the same context goes on from what the first call computed."""
-    timing = {k: 0.0 for k in TIMING_KEYS}
+    timing = dict.fromkeys(TIMING_KEYS, 0.0)
     ctx.timings.append(timing)
     t0 = time.perf_counter()
     if spin["action"] == "lift":
@@ -282,7 +290,8 @@ def excluded_dots(ctx: TurnContext, effector: str, dots: list[dict]) -> dict[str
             if who == ctx.me and e == effector:
                 excluded[d["id"]] = f"{effector} is already there"
             else:
-                excluded[d["id"]] = "occupied by " + ("its own " if who == ctx.me else "the other player's ") + e
+                whose = "its own " if who == ctx.me else "the other player's "
+                excluded[d["id"]] = "occupied by " + whose + e
         elif ctx.blocked(d["id"]):
             excluded[d["id"]] = "blocked by the other player"
     return excluded
@@ -331,7 +340,7 @@ def plan_targets(ctx: TurnContext, effector: str, colour: str, dot: str | None =
     `max_candidates` tries.  `tried` (a list) receives the candidate entries tried.
     """
     ch = ctx.character
-    timing = {k: 0.0 for k in TIMING_KEYS} if timing is None else timing
+    timing = dict.fromkeys(TIMING_KEYS, 0.0) if timing is None else timing
     t0 = time.perf_counter()
     ranked = _candidates(ctx, effector, colour, dot)
     cands = [{"dot": c.dot, "result": c.reason} for c in ranked]
@@ -365,7 +374,7 @@ def plan_targets(ctx: TurnContext, effector: str, colour: str, dot: str | None =
 
 def _attempt_place(ctx, spin, dot, timing, t0, retries) -> AttemptResult:
     e = spin["effector"]
-    tried = []
+    tried: list[dict] = []
     gen = plan_targets(ctx, e, spin["colour"], dot, timing, tried)
     cands = next(gen)
     if not any(c["result"] is None for c in cands):
@@ -386,6 +395,7 @@ def _attempt_place(ctx, spin, dot, timing, t0, retries) -> AttemptResult:
         contacts[e] = target.dot
         placements = {k: v for k, v in ctx.player["placements"].items() if k != e}
         placements[e] = target.placement
+        assert move.record is not None     # an ok move has its record
         move.record["dot"] = target.dot
         # The motion's last frame is the posture the character ends in.
         q_end = move.record["motion"]["q"][-1]
@@ -404,7 +414,7 @@ def _attempt_lift(ctx, spin, timing, t0, retries) -> AttemptResult:
     current = ctx.phase()
     rest = current.without(e)
     q_now = np.asarray(ctx.player["q"], float)
-    cands = []
+    cands: list[dict] = []
     if (e, None) not in ctx.postures:
         ctx.postures[(e, None)] = _solve_posture(ch, q_now, rest, ctx.mat, ctx.options, ctx.other_pair,
                                                  lift=e, scene=ctx.scene)
@@ -418,6 +428,7 @@ def _attempt_lift(ctx, spin, timing, t0, retries) -> AttemptResult:
     contacts = dict(ctx.player["contacts"])
     contacts[e] = None
     placements = {k: v for k, v in ctx.player["placements"].items() if k != e}
+    assert move.record is not None     # an ok move has its record
     move.record["dot"] = None
     q_end = move.record["motion"]["q"][-1]
     player = dict(ctx.player, q=q_end, contacts=contacts, placements=placements,
@@ -462,15 +473,15 @@ class _Base:
     """A move's COM curve and the motion tracked along it at the first try, with what a
     retry needs to rebuild either."""
 
-    request: object           # planner.wholebody.motion.MotionRequest
+    request: MotionRequest
     phases: list
     c0: np.ndarray
     K: list
     goals: list
-    timing_law: object        # planner.centroidal.trajectory.Timing
-    curve: object
-    motion: object
-    val: object
+    timing_law: Timing
+    curve: ComCurve
+    motion: Motion
+    val: Validation
 
     @property
     def retryable(self) -> bool:

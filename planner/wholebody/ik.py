@@ -35,11 +35,19 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pinocchio as pin
 
-from planner.wholebody.collision import (KINDS, OBSTACLE, OTHER, SELF, CollisionScene, Workspace,
-                                        body_displacements, cross3)
 from planner.centroidal.contacts import Contact, Phase
 from planner.centroidal.kinematics import heading_of, heading_rotation
 from planner.solvers import solve_qp
+from planner.wholebody.collision import (
+    KINDS,
+    OBSTACLE,
+    OTHER,
+    SELF,
+    CollisionScene,
+    QueryResult,
+    Workspace,
+    body_displacements,
+)
 
 
 @dataclass(frozen=True)
@@ -82,7 +90,7 @@ class IKSettings:
     w_free_posture: float = 1e-3       # limbs neither in contact nor swinging: posture weight
 
     @classmethod
-    def for_character(cls, character) -> "IKSettings":
+    def for_character(cls, character) -> IKSettings:
         cfg = character.config.get("ik", {}) if hasattr(character, "config") else {}
         known = {k: float(v) for k, v in cfg.items() if k in cls.__dataclass_fields__}
         return cls(**known)
@@ -137,10 +145,10 @@ def _region_rows(region):
     """(A, b) of a COM region given as a Polytope (A, b) or an equilibrium Region (A, a)."""
     if region is None:
         return None
-    A = np.asarray(getattr(region, "A"), float)
+    A = np.asarray(region.A, float)
     b = getattr(region, "b", None)
     if b is None:
-        b = getattr(region, "a")
+        b = region.a
     b = np.asarray(b, float).ravel()
     if A.ndim != 2 or A.shape[1] not in (2, 3) or A.shape[0] != b.size:
         raise ValueError("com_polytope: expected A of shape (m, 2) or (m, 3) and b of size m")
@@ -255,12 +263,17 @@ class Kinematics:
             d_s = safety_other if p.kind == OTHER else safety
             if extra_safety is not None and p.kind == OBSTACLE and extra_safety.get(p.geom) is not None:
                 d_s = max(d_s, extra_safety[p.geom])
-            pa.append(p.point), nrm.append(p.normal), ja.append(p.joint)
-            pb.append(p.other_point), jb.append(p.other_joint), gap.append(p.distance), ds.append(d_s)
+            rows = [(p.point, p.distance)]
             if id(p) in patched:
-                for v, s in self._patch_points(p):
-                    pa.append(v), nrm.append(p.normal), ja.append(p.joint)
-                    pb.append(p.other_point), jb.append(p.other_joint), gap.append(s), ds.append(d_s)
+                rows += list(self._patch_points(p))
+            for point, distance in rows:
+                pa.append(point)
+                nrm.append(p.normal)
+                ja.append(p.joint)
+                pb.append(p.other_point)
+                jb.append(p.other_joint)
+                gap.append(distance)
+                ds.append(d_s)
         # All rows at once from the world-frame joint Jacobians (data.J after
         # computeJointJacobians): a point p on joint j moves with v = v_O + w x p over the
         # columns of j's support, so dd/dq = (n' Jv + (p x n)' Jw) masked by that support.
@@ -294,6 +307,7 @@ class Kinematics:
         pts = self.scene.local_points(p.geom)
         if pts is None:
             return ()
+        assert self.ws.body_poses is not None   # compute() updated them
         T = self.ws.body_poses[p.geom]
         R, t = T[:3, :3], T[:3, 3]
         n = p.normal
@@ -635,9 +649,9 @@ def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
     where it converged, else the best configuration it visited."""
     kin, model = pb.kin, pb.kin.model
     it, best_err, stall, far, converged = 0, np.inf, 0, None, False
-    best_visit = [np.inf, None]
+    best_visit: list = [np.inf, None]
     radius, made_before = TRUST_RADIUS, None
-    for it in range(1, pb.max_iter + 1):
+    for it in range(1, pb.max_iter + 1):  # noqa: B007 - the count is returned after the loop
         kin.compute(q)
         # contacts that start far are tasks until they come within FAR_CONTACT, then
         # equalities for good (a contact once made is never loosened again)
@@ -728,7 +742,7 @@ def _check_posture(scene, kin, q, specs, contacts, com_target, rows, com_tol, co
     min_d = min(dist.values())
     reason = ""
     if err > contact_tol:
-        worst = max(errs, key=errs.get)
+        worst = max(errs, key=lambda e: errs[e])
         reason = f"{worst} cannot reach its contact ({1000 * errs[worst]:.1f} mm off)"
         # a contact missed by millimetres is usually held back by a body kept clear
         tight = [(dist[k], r.closest[k]) for k in KINDS if r.closest[k] is not None and dist[k] < 0.01]
@@ -794,7 +808,7 @@ class FrameResult:
     status: str             # "optimal", "relaxed", "failed"
     iterations: int
     com: np.ndarray
-    query: object           # collision query at the returned q (exact minima per kind)
+    query: QueryResult      # collision query at the returned q (exact minima per kind)
 
 
 class FrameIK:
@@ -812,9 +826,9 @@ class FrameIK:
         self.max_newton = max_newton
         self.iterations = 0
         self.qp_status = {"optimal": 0, "relaxed": 0, "failed": 0}
-        self._poses = None               # body poses at the end of the previous frame
-        self._reach = None               # how far each body moved during it
-        self._last = None                # (q, displacement over x, COM displacement) of it
+        self._poses: np.ndarray | None = None    # body poses at the end of the previous frame
+        self._reach: np.ndarray | None = None    # how far each body moved during it
+        self._last: tuple | None = None          # (q, displacement over x, COM displacement) of it
 
     def step(self, q_prev, contacts, com_ref, effector_targets=(), q_post=None, w_post=None,
              exempt=None, query=None) -> FrameResult:
@@ -837,8 +851,8 @@ class FrameIK:
         previous, com_step = self._previous(q_prev)
         com_start = kin.com.copy()
         # (an infinite setting turns a bound off)
-        accel = s.max_joint_acceleration * self.dt ** 2
-        accel = accel if math.isfinite(accel) else None
+        accel_step = s.max_joint_acceleration * self.dt ** 2
+        accel = accel_step if math.isfinite(accel_step) else None
         com_box = _com_box(com_start + com_step, s.max_com_acceleration * self.dt ** 2) \
             if math.isfinite(s.max_com_acceleration) else None
         # Bodies may move this frame about as far as they did in the last one: widen their
@@ -886,6 +900,7 @@ class FrameIK:
         self.iterations += k
         self._last = (q, offset, kin.com - com_start)
         poses = kin.ws.body_poses
+        assert poses is not None   # kin.compute updated them
         if self._poses is not None:
             self._reach = body_displacements(self.scene, self._poses, poses)
         self._poses = poses.copy()

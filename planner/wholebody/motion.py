@@ -41,22 +41,46 @@ import dataclasses
 import functools
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import coal
 import numpy as np
 import pinocchio as pin
 
 from planner.centroidal import balance
-from planner.wholebody import retiming
-from planner.characters import load_character
-from planner.wholebody.collision import OBSTACLE, OTHER, SELF, CollisionScene, Obstacle, body_displacements
 from planner.centroidal.contacts import Contact, Phase
-from planner.wholebody.ik import (FrameIK, IKSettings, contact_error, contact_frame_target, posture_weights,
-                 repair_collisions)
-from planner.wholebody.smoothing import (Hold, clip_joints, eased_off, follow_com, low_pass, movable_columns,
-                        project_holds, smooth_frames, spread_corrections)
+from planner.centroidal.trajectory import ComCurve
+from planner.characters import load_character
+from planner.wholebody import retiming
+from planner.wholebody.collision import (
+    OBSTACLE,
+    OTHER,
+    SELF,
+    CollisionScene,
+    Obstacle,
+    QueryResult,
+    body_displacements,
+)
+from planner.wholebody.ik import (
+    FrameIK,
+    IKSettings,
+    contact_error,
+    contact_frame_target,
+    posture_weights,
+    repair_collisions,
+)
+from planner.wholebody.smoothing import (
+    Hold,
+    clip_joints,
+    eased_off,
+    follow_com,
+    low_pass,
+    movable_columns,
+    project_holds,
+    smooth_frames,
+    spread_corrections,
+)
 
 # Acceptance tolerances of a motion (checked on every move; see turn._move for the engine's own).
 # How far the whole-body COM may stray from its 2PAC curve. Balance is not what these keep:
@@ -155,7 +179,7 @@ class MotionRequest:
 
     character: str
     q_start: np.ndarray
-    curve: object | None = None
+    curve: ComCurve | None = None
     com: Callable | ComSamples | None = None
     phases: Sequence[StancePhase] | None = None
     swings: Sequence[Swing] = ()
@@ -496,13 +520,15 @@ class _Soles:
 
 def _soles(scene: CollisionScene) -> _Soles:
     """The effectors' soles; bodies without vertices (capsules) are left out."""
-    spheres, names, verts, bodies, starts = [], [], [], [], []
+    spheres, names, starts = [], [], []
+    verts: list[np.ndarray] = []
+    bodies: list[np.ndarray] = []
     for n, sp in scene.character.effectors.items():
         if sp.is_sphere:
             spheres.append((n, sp.frame_id, sp.sphere_radius))
             continue
-        found = [(int(i), scene.local_points(int(i))) for i in scene.body_indices(sp.bodies)]
-        found = [(i, P) for i, P in found if P is not None]
+        found = [(int(i), P) for i in scene.body_indices(sp.bodies)
+                 if (P := scene.local_points(int(i))) is not None]
         if not found:
             continue
         names.append(n)
@@ -669,10 +695,10 @@ def _repaired(scene, kin, settings, S, raw_figures, frames: _FrameContext, sigma
         q = pin.integrate(kin.model, S[k], D[k])
         S[k] = q if collided[k] else \
             clip_joints(kin.model, project_holds(kin.model, data, q, frames.holds[k]))
-        f = _frame_figures(scene, kin, influence, S[k], frames, k)
+        f = _frame_figures(scene, kin, influence, S[k], frames, int(k))
         if _collided(f, raw_figures[k]):
             S[k] = repair_collisions(kin, S[k], frames.contacts[k], frames.exempts[k], settings)
-            f = _frame_figures(scene, kin, influence, S[k], frames, k)
+            f = _frame_figures(scene, kin, influence, S[k], frames, int(k))
         figures[k] = f
     return S, figures
 
@@ -719,7 +745,7 @@ def _smooth(scene, kin, settings, Q, raw_figures, frames: _FrameContext, sigma: 
     return Q, raw_figures, _touchdowns(kin, Q, frames)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _mobility(character: str) -> np.ndarray:
     """How freely _follow_com moves each velocity column: in proportion to the square of
     its speed limit (a slow joint takes little of a correction, so none nears its cap), the
@@ -790,7 +816,7 @@ def _follow_com(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R, 
 
 def _supports(frames: _FrameContext) -> list:
     """planner.centroidal.balance supports of each frame's held contacts (None: no area)."""
-    out = []
+    out: list = []
     for contacts in frames.contacts:
         if not contacts:
             out.append(None)
@@ -1027,7 +1053,7 @@ def _resampled(kin, Q, T, seg, u, holds, speed_cap: float) -> np.ndarray:
                                                                           chord[seg[1:]])) + 1e-9
     fast = np.zeros(len(Q) - 1, bool)
     fast[seg[:-1][over]] = fast[seg[1:][over]] = True
-    for m in np.flatnonzero(fast[seg]):
+    for m in np.flatnonzero(fast[seg]).tolist():
         q = clip_joints(model, pin.interpolate(model, Q[seg[m]], Q[seg[m] + 1], float(u[m])))
         out[m] = clip_joints(model, project_holds(model, data, q, holds[m], iterations=8))
     return out
@@ -1127,7 +1153,8 @@ def _assess(tracked: _Tracked, figures, R, touchdown: dict, counts: dict) -> tup
         **counts,
     }
     swings, duration = tracked.swings, tracked.duration
-    short = [sw.effector for sw in swings if sw.target is not None and sw.touch_down - sw.lift_off < MIN_FLIGHT]
+    short = [sw.effector for sw in swings
+             if sw.target is not None and sw.touch_down - sw.lift_off < MIN_FLIGHT]
     if short:
         return quality, f"{', '.join(short)} has no time to reach its contact (under {MIN_FLIGHT:.1f} s)"
     if tracked.stopped is not None:
@@ -1293,7 +1320,8 @@ def _track(scene, ik: FrameIK, times, plan: _Plan, opts: _Settings, request: Mot
     soles = _soles(scene) if np.any(scene.fixed_obstacles.support) else NO_SOLES
     q = plan.q0
     kin.compute(q)
-    last_query = last_exempt = None
+    last_query: QueryResult | None = None
+    last_exempt: np.ndarray | None = None
     frames_q, refs, active_list = [], [], []
     figures, holds, exempts, frame_contacts = [], [], [], []
     touchdown: dict = {}
@@ -1368,12 +1396,14 @@ def _filtered(scene, kin, settings, p: _Polished, opts: _Settings, counts: dict)
     (_smooth, _follow_com), each stage only on a motion that passed the last."""
     if not p.reason and opts.smoothing > 0.0 and len(p.Q) > 2:
         dt = float(p.frames.times[1] - p.frames.times[0])
-        p = _reassessed(p, *_smooth(scene, kin, settings, p.Q, p.figures, p.frames,
-                                    opts.smoothing / dt, opts.speed_cap), counts)
+        Q, figures, touchdown = _smooth(scene, kin, settings, p.Q, p.figures, p.frames,
+                                        opts.smoothing / dt, opts.speed_cap)
+        p = _reassessed(p, Q, figures, touchdown, counts)
     if not p.reason and opts.com_follow > 0.0 and len(p.Q) > 2:
         dt = float(p.frames.times[1] - p.frames.times[0])
-        p = _reassessed(p, *_follow_com(scene, kin, settings, p.Q, p.figures, p.frames, p.R,
-                                        opts.com_follow / dt, opts.speed_cap), counts)
+        Q, figures, touchdown = _follow_com(scene, kin, settings, p.Q, p.figures, p.frames, p.R,
+                                            opts.com_follow / dt, opts.speed_cap)
+        p = _reassessed(p, Q, figures, touchdown, counts)
     return p
 
 
@@ -1390,8 +1420,9 @@ def _played(scene, kin, settings, p: _Polished, opts: _Settings, com_at, counts:
                                 tracked=tracked)
         p = _reassessed(p, up.Q, up.figures, _touchdowns(kin, up.Q, up.frames), counts)
     if not p.reason and opts.rebalance and len(p.Q) > 4:
-        p = _reassessed(p, *_rebalance(scene, kin, settings, p.Q, p.figures, p.frames, p.R,
-                                       opts.speed_cap), counts)
+        Q, figures, touchdown = _rebalance(scene, kin, settings, p.Q, p.figures, p.frames, p.R,
+                                           opts.speed_cap)
+        p = _reassessed(p, Q, figures, touchdown, counts)
     if not p.reason and opts.joint_acceleration > 0.0 and len(p.Q) > 4:
         # twice: a frame the first pass pushed out of a collision or back into balance
         # may have a jolt of its own
@@ -1569,6 +1600,7 @@ def root_penetration(motion: Motion, scene: CollisionScene, threshold: float = R
                 deepest = -d
             if first is None and d < -threshold:
                 p = r.closest[kind]
+                assert p is not None   # a kind with a finite minimum has its closest pair
                 first = RootContact(k, float(motion.times[k]), -float(d), np.asarray(p.normal, float),
                                     p.other_body, np.asarray(motion.com_reference[k], float))
     return first, float(deepest)
