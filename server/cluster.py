@@ -11,14 +11,11 @@ import logging
 import secrets
 import sqlite3
 import time
-from typing import TYPE_CHECKING, TypeGuard
 
 from server import dbcall, pubsub
+from server.errors import ApiError, worker_error
 from server.metrics import METRICS
 from server.workers import InputError, MoveInfeasible, PlannerError, WorkerLost
-
-if TYPE_CHECKING:
-    from server.app import ApiError  # app imports this module: a runtime import would be a cycle
 
 log = logging.getLogger("twister.cluster")
 LEASE_MARGIN = 5.0   # a lease outlives the turn timeout by this much, when its replica died
@@ -118,7 +115,7 @@ class Cluster:
             took = await dbcall.call(s.store, "begin_turn", game_id, state["turn"], token, info,
                                      s.turn_timeout + LEASE_MARGIN)
         except sqlite3.Error as exc:
-            raise _api(503, "storage_error", f"the database failed: {exc}; nothing was changed, "
+            raise ApiError(503, "storage_error", f"the database failed: {exc}; nothing was changed, "
                        "retry later", None, {"Retry-After": "5"}) from None
         if not took:
             raise await self._refused(game_id, state["turn"])
@@ -131,7 +128,7 @@ class Cluster:
             else:
                 record = await self._local_turn(game_id, state, req, token)
         except Exception as exc:
-            err = exc if _is_api(exc) else _api(500, "internal", f"unexpected: {exc!r}")
+            err = exc if isinstance(exc, ApiError) else ApiError(500, "internal", f"unexpected: {exc!r}")
             await self._release(game_id, token)
             await self.emit(game_id, pubsub.event_message(
                 "turn_failed", turn=info["turn"], error=err.error, field=err.field,
@@ -145,11 +142,11 @@ class Cluster:
     async def _refused(self, game_id: str, turn: int):
         row = await self.s.game_row(game_id)
         if row.computing is not None:
-            return _api(409, "busy", f"turn {row.computing.get('turn')} of this game is being "
+            return ApiError(409, "busy", f"turn {row.computing.get('turn')} of this game is being "
                                      "computed", "game")
         if row.status != "playing":
-            return _api(409, "finished", "the game is finished", "game")
-        return _api(409, "stale_turn", f"the game is at turn {row.turn}, not {turn}", "turn")
+            return ApiError(409, "finished", "the game is finished", "game")
+        return ApiError(409, "stale_turn", f"the game is at turn {row.turn}, not {turn}", "turn")
 
     async def _release(self, game_id: str, token: str) -> bool:
         try:
@@ -183,7 +180,7 @@ class Cluster:
             await asyncio.to_thread(self.s.store.record_move, game_id, from_turn, out["state"],
                                     out["record"], out["motion_blob"], token)
         except StaleTurn as exc:
-            raise _api(409, "stale_turn", str(exc), "turn") from None
+            raise ApiError(409, "stale_turn", str(exc), "turn") from None
         except sqlite3.Error as exc:
             raise _outcome_error({"storage_error": str(exc)}) from None
 
@@ -194,11 +191,11 @@ class Cluster:
         try:
             out = await self._outcome(game_id, job)
         except WorkerGone as exc:
-            return await self._settle(game_id, state["turn"], token, _api(
+            return await self._settle(game_id, state["turn"], token, ApiError(
                 503, "worker_lost", f"{exc}; the game is unchanged, retry", None,
                 {"Retry-After": "1"}))
         except Exception as exc:   # Redis unreachable, before or after the task was sent
-            return await self._settle(game_id, state["turn"], token, _api(
+            return await self._settle(game_id, state["turn"], token, ApiError(
                 503, "broker_error", f"the turn queue failed: {exc}; the game is unchanged, "
                 "retry later", None, {"Retry-After": "5"}))
         if out is None:
@@ -295,45 +292,33 @@ def _as_outcome(exc) -> dict:
     return {"worker_lost": str(exc)}
 
 
-def _outcome_error(out: dict):
-    """The API error for a worker's outcome that is not a move (same answers as server/app.py)."""
+def _outcome_error(out: dict) -> ApiError:
+    """The API error for a worker's outcome that is not a move: the worker's failure made an
+    exception again and answered by server/errors.worker_error, as in-process turns are."""
+    if "storage_error" in out:
+        return ApiError(503, "storage_error", f"the database failed: {out['storage_error']}; "
+                        "nothing was changed, retry later", None, {"Retry-After": "5"})
+    if "stale" in out:
+        return ApiError(409, "stale_turn", out["stale"], "turn")
+    return worker_error(_outcome_exception(out), turn=True,
+                        planner="the planner failed on this turn; the game is unchanged: ")
+
+
+def _outcome_exception(out: dict) -> Exception:
+    """The server.workers exception a worker's outcome stands for (see _as_outcome)."""
     if "infeasible" in out:
         e = out["infeasible"]
-        return _api(422, "infeasible", e["message"], e["field"],
-                    extra={"reason": e["plain"], "planner_reason": e["reason"],
-                           "attempts": e["attempts"]})
+        return MoveInfeasible(e["field"], e["message"], e["reason"], e["plain"], e["attempts"])
     if "input_error" in out:
         e = out["input_error"]
-        return _api(409 if e["field"] == "game" else 422, "invalid", e["message"], e["field"])
+        return InputError(e["field"], e["message"])
     if "planner_error" in out:
-        return _api(422, "planner_failed", "the planner failed on this turn; the game is "
-                    f"unchanged: {out['planner_error']}")
-    if "storage_error" in out:
-        return _api(503, "storage_error", f"the database failed: {out['storage_error']}; "
-                    "nothing was changed, retry later", None, {"Retry-After": "5"})
-    if "stale" in out:
-        return _api(409, "stale_turn", out["stale"], "turn")
-    if "lost" in out:
-        return _api(503, "worker_lost", out["lost"], None, {"Retry-After": "1"})
-    return _api(503, "worker_lost", out.get("worker_lost", "the worker failed"), None,
-                {"Retry-After": "1"})
+        return PlannerError(out["planner_error"])
+    return WorkerLost(out.get("lost") or out.get("worker_lost", "the worker failed"))
 
 
-def _timeout(seconds: float):
-    return _api(504, "turn_timeout", f"the turn took longer than {seconds:g} s; the game is "
-                "unchanged, try again")
-
-
-def _api(*args, **kwargs):
-    from server.app import ApiError  # app imports this module: imported when first needed
-
-    return ApiError(*args, **kwargs)
-
-
-def _is_api(exc) -> TypeGuard[ApiError]:
-    from server.app import ApiError
-
-    return isinstance(exc, ApiError)
+def _timeout(seconds: float) -> ApiError:
+    return worker_error(TimeoutError(), turn=True, turn_timeout=seconds)
 
 
 # -- health and metrics -----------------------------------------------------------------------

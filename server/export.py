@@ -25,6 +25,7 @@ from fastapi import FastAPI, Path as PathParam
 from fastapi.responses import Response
 
 from server import dbcall, live
+from server.errors import ApiError
 
 GameId = Annotated[str, PathParam(pattern=live.GAME_ID, description="game id")]
 Turn = Annotated[int, PathParam(ge=0, le=live.MAX_TURN, description="turn number, from 0")]
@@ -233,8 +234,6 @@ def initial_q(players, seed, options, index):
 
 # -- routes ---------------------------------------------------------------------------------------
 async def _move_and_motion(s, game_id: str, turn: int):
-    from server.app import ApiError
-
     row = await s.game_row(game_id)
     record = await dbcall.call(s.store, "get_move", game_id, turn)
     if record is None:

@@ -17,6 +17,7 @@ from fastapi.responses import FileResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from server import dbcall, live, meshcat_wire as wire
+from server.errors import ApiError
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 SWAGGER = "/static/swagger"
@@ -54,7 +55,6 @@ class DotCache:
 
 def register(app: FastAPI, svc, call) -> None:
     """`call(coro)` maps worker failures to JSON errors (server.app._call)."""
-    from server.app import ApiError
     dots_cache = DotCache()
 
     @app.get("/api/games/{game_id}/dots", tags=["games"])
