@@ -2,7 +2,7 @@
 with `--broker` Celery workers and Redis live streams): the turn lock in the database, turns
 sent to the queue, live events through Redis; plus /healthz's status of those parts.
 
-With the SQLite default none of this runs: server/app.py plays turns as it always did.
+With the SQLite default none of this runs: server/routes/moves.py plays turns in this process.
 """
 from __future__ import annotations
 

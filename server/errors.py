@@ -1,7 +1,7 @@
 """The service's JSON errors: `ApiError` (an HTTP status, an error code, the field at fault and a
 message, answered as `{"error": code, "field": name-or-null, "message": text}`) and the one
 mapping from a worker call's failures (server.workers) to it, used by every route that calls a
-worker: creating a game, playing a turn, and the read-only routes (server.app._call), and by
+worker: creating a game, playing a turn, and the read-only routes (server.api.call), and by
 the turns remote workers compute (server/cluster.py makes their outcomes exceptions again).
 """
 from __future__ import annotations

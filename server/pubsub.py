@@ -8,7 +8,7 @@ a viewer on any replica sees every move live. A move's view (overlay, one Meshca
 frame, the final pose) is published once, whole; each replica paces its frames to its viewers
 at the motion's rate, so Redis carries a move once per subscribed replica, not once per frame
 per viewer. Late joiners get the current scene from their replica's channel, or from the
-database when their replica had none (server/app.py: ensure_scene).
+database when their replica had none (server/service.py: Service.ensure_scene).
 
 Wire format (never pickle: anyone who can publish on Redis would run code in every replica):
 a JSON header line, then the concatenated binary parts whose lengths the header lists.

@@ -2,7 +2,7 @@
 a move's packed view for the page's timeline, the favicon and the API docs served with local
 Swagger UI assets (no CDN).
 
-`register(app, svc)` adds them; `svc()` returns the running server.app.Service. Kept out of
+`register(app, svc)` adds them; `svc()` returns the running server.service.Service. Kept out of
 server/app.py so that module only wires things together.
 """
 from __future__ import annotations
@@ -54,7 +54,7 @@ class DotCache:
 
 
 def register(app: FastAPI, svc, call) -> None:
-    """`call(coro)` maps worker failures to JSON errors (server.app._call)."""
+    """`call(coro)` maps worker failures to JSON errors (server.api.call)."""
     dots_cache = DotCache()
 
     @app.get("/api/games/{game_id}/dots", tags=["games"])

@@ -1,0 +1,1 @@
+"""The API's routers: service (health, metrics), games, moves, pages (and the live stream)."""
