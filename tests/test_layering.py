@@ -43,7 +43,7 @@ ALLOWED_CYCLES: list[set[str]] = []
 
 # planner's layers, lowest first: a module's layer is its first package under planner/ (or
 # its own name for the base modules)
-LAYERS = (("characters", "solvers"), ("centroidal",), ("wholebody",), ("game",), ("bench", "cli"))
+LAYERS = (("characters", "errors", "solvers"), ("centroidal",), ("wholebody",), ("game",), ("bench", "cli"))
 
 
 def layer_of(module: str) -> int | None:

@@ -28,6 +28,7 @@ from planner.centroidal.bezier import (
     suffix_points,
 )
 from planner.centroidal.transition import Transition, is_removal
+from planner.errors import PlannerOutcome
 
 KIN_TOL = 1e-7      # polytope membership tolerance (QP solutions sit on faces)
 GRID = 129          # candidate switch parameters per curve (u = k / 128)
@@ -299,13 +300,13 @@ def _sub_curves_inside(K, P, u, sub_points) -> np.ndarray:
     return np.all(sub_points(P, u) @ A.T - b <= KIN_TOL, axis=(1, 2))
 
 
-class OutsidePolytope(Exception):
+class OutsidePolytope(PlannerOutcome):
     """A window's attractor curve has a control point outside its kinematic polytope: the
     2PAC trajectory is infeasible (the caller reports it or tries other transition points).
     Not a ValueError, so that a caller catching ValueError alone lets it through, as before."""
 
 
-class SwingInvalid(ValueError):
+class SwingInvalid(PlannerOutcome, ValueError):
     """No swing interval of a window's curve keeps the COM in the swing phase's dynamic
     equilibrium (eq (1)): the caller repairs the curve (e.g. a quasi-static detour)."""
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.centroidal.polytopes import Polytope
+from planner.errors import PlannerOutcome
 from planner.solvers import INF, solve_qp
 
 W_SLACK = 1000.0
@@ -32,7 +33,7 @@ SLACK_TOL = 1e-7           # s below this counts as a quasi-static solution
 COST_KINDS = ("nearest", "tired", "groovy", "lowest", "right", "target")
 
 
-class TransitionInfeasible(ValueError):
+class TransitionInfeasible(PlannerOutcome, ValueError):
     """No kinematically feasible point exists (the kinematic polytope is empty), or the
     solver failed; `status` is the solver's."""
 

@@ -88,6 +88,7 @@ from collections.abc import Set as AbstractSet
 
 import numpy as np
 
+from planner.errors import PlannerOutcome
 from planner.game import mat as matlib, records
 from planner.game.mat import occupied_dots  # the engine's rules read it; defined with the mat
 
@@ -131,7 +132,7 @@ class GameInputError(ValueError):
         self.message = message
 
 
-class MoveInfeasible(GameInputError):
+class MoveInfeasible(GameInputError, PlannerOutcome):
     """A chosen move that has no solution: the game is unchanged (HTTP 422, error "infeasible").
 
     `field` names what the player chose ("dot" for an effector and dot, "effector" for a

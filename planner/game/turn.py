@@ -33,6 +33,7 @@ import pinocchio as pin
 
 from planner.centroidal.kinematics import heading_of, phase_polytope
 from planner.characters import load_character
+from planner.errors import PlannerOutcome
 
 if TYPE_CHECKING:     # annotations only: the stages below are imported where they run
     from planner.centroidal.trajectory import ComCurve, Timing
@@ -51,7 +52,7 @@ TIMING_KEYS = ("planning", "transition", "ik", "validation")
 POSTURE_ITERATIONS = 25
 
 
-class StartError(Exception):
+class StartError(PlannerOutcome):
     """A character cannot stand on its start dots."""
 
 
