@@ -33,7 +33,7 @@ class LiveServer:
         env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
         self.log = open(self.log_path or self.db + f".{self.port}.log", "ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "planner.cli", "serve", "--port", str(self.port), "--db", self.db,
+            [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port), "--db", self.db,
              "--workers", str(self.workers), "--log-level", "warning", *self.options],
             cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
         deadline = time.time() + timeout
@@ -83,7 +83,7 @@ class LiveWorker:
         env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
         self.log = open(self.log_path or os.devnull, "ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "planner.cli", "worker", "--db", self.db, "--broker",
+            [sys.executable, "-m", "server.cli", "worker", "--db", self.db, "--broker",
              self.broker, "--concurrency", str(self.concurrency), "--log-level", "info",
              *self.options],
             cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)

@@ -3,14 +3,11 @@
 `if TYPE_CHECKING:` alike, since each is still a dependency.
 
 - `planner/` knows nothing of the service (README: "the computation (no HTTP)"): no planner
-  module imports `server`, except the few listed in ALLOWED_SERVER_IMPORTS.
-- No import cycle among planner modules, except those in ALLOWED_CYCLES.
+  module imports `server`, nor names a `server.` module in a string (an `importlib` target).
+- No import cycle among planner modules.
 - The stages are layers (LAYERS): a module imports its own layer and the ones below only
-  (game -> wholebody -> centroidal -> base: characters, solvers); bench and the command
-  line sit on top and may use any.
-
-Both lists are the state before the planner redesign (issue 11), which removes them: a new
-entry fails, and an entry that no longer happens fails too, so that the list only shrinks.
+  (game -> wholebody -> centroidal -> base: characters, errors, solvers); bench sits on top
+  and may use any.
 """
 from __future__ import annotations
 
@@ -22,28 +19,9 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("planner", "server")
 
-# (planner module, server module) pairs that exist today
-ALLOWED_SERVER_IMPORTS = {
-    # `twister play --url`: the scripted game played against a running service
-    ("planner.game.scripted", "server.client"),
-    # the service benchmarks start a server (and a cluster) and drive it
-    ("planner.bench.service", "server.client"),
-    ("planner.bench.service", "server.process"),
-    ("planner.bench.hardening", "server.process"),
-    ("planner.bench.hardening", "server.limits"),
-    ("planner.bench.service_cluster", "server.backing"),
-    ("planner.bench.service_cluster", "server.process"),
-    ("planner.bench.service_cluster", "server.pubsub"),
-}
-
-# Known cycles the redesign has still to remove. None left: game <-> turn went when
-# occupied_dots moved to planner.game.mat, bench.service <-> service_cluster when run_sessions
-# moved to planner.bench.sessions. Any cycle fails.
-ALLOWED_CYCLES: list[set[str]] = []
-
 # planner's layers, lowest first: a module's layer is its first package under planner/ (or
 # its own name for the base modules)
-LAYERS = (("characters", "errors", "solvers"), ("centroidal",), ("wholebody",), ("game",), ("bench", "cli"))
+LAYERS = (("characters", "errors", "solvers"), ("centroidal",), ("wholebody",), ("game",), ("bench",))
 
 
 def layer_of(module: str) -> int | None:
@@ -81,9 +59,12 @@ def _resolve(name: str, modules: dict[str, Path]) -> str | None:
 
 def imports_of(module: str, path: Path, modules: dict[str, Path]) -> set[str]:
     """Our modules that `module` imports, anywhere in its source."""
-    is_package = path.name == "__init__.py"
+    return imports_in(module, path.read_text(), path.name == "__init__.py", modules)
+
+
+def imports_in(module: str, source: str, is_package: bool, modules) -> set[str]:
     out = set()
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
             names = [alias.name for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -116,6 +97,13 @@ def graph() -> dict[str, set[str]]:
 def server_imports(graph) -> set[tuple[str, str]]:
     return {(m, t) for m, targets in graph.items() if m.split(".")[0] == "planner"
             for t in targets if t.split(".")[0] == "server"}
+
+
+def server_strings(source: str) -> list[str]:
+    """String constants that name a server module (what importlib would load)."""
+    return [node.value for node in ast.walk(ast.parse(source))
+            if isinstance(node, ast.Constant) and isinstance(node.value, str)
+            and (node.value == "server" or node.value.startswith("server."))]
 
 
 def cycles(graph, package: str = "planner") -> list[set[str]]:
@@ -162,21 +150,38 @@ def cycles(graph, package: str = "planner") -> list[set[str]]:
     return out
 
 
-def test_the_graph_sees_imports_inside_functions(graph):
-    # planner.game.scripted imports server.client inside a function only
-    assert "server.client" in graph["planner.game.scripted"]
-    # and `from planner import x` (inside play_turn) is the module planner.x
-    assert "planner.game.turn" in graph["planner.game.engine"]
+def test_the_graph_sees_imports_inside_functions_and_relative_ones():
+    modules = {m: Path() for m in ("planner.game.engine", "planner.game.turn", "server.client",
+                                   "planner.centroidal.bezier")}
+    source = ("from . import turn\n"
+              "def f():\n    from server.client import Client\n"
+              "if TYPE_CHECKING:\n    import planner.centroidal.bezier\n")
+    assert imports_in("planner.game.engine", source, False, modules) == {
+        "planner.game.turn", "server.client", "planner.centroidal.bezier"}
+    # `from planner.game import turn` imports the module planner.game.turn
+    assert "planner.game.turn" in imports_in(
+        "planner.game.engine", "from planner.game import turn", False, modules)
 
 
 def test_planner_does_not_import_server(graph):
-    new = server_imports(graph) - ALLOWED_SERVER_IMPORTS
-    assert not new, ("planner/ must not import server/ (the planner has no HTTP): "
-                     + ", ".join(f"{m} imports {t}" for m, t in sorted(new)))
+    found = server_imports(graph)
+    assert not found, ("planner/ must not import server/ (the planner has no HTTP): "
+                       + ", ".join(f"{m} imports {t}" for m, t in sorted(found)))
+
+
+def test_planner_names_no_server_module():
+    for module, path in module_files().items():
+        if module.split(".")[0] == "planner":
+            assert not server_strings(path.read_text()), f"{path} names a server module"
+
+
+def test_a_server_module_named_in_a_string_is_found():
+    assert server_strings('SECTIONS = {"service": "server.bench.service"}') == ["server.bench.service"]
+    assert server_strings('x = "serverless"') == []
 
 
 def test_no_import_cycle_in_planner(graph):
-    new = [c for c in cycles(graph) if c not in ALLOWED_CYCLES]
+    new = cycles(graph)
     assert not new, "import cycles among planner modules: " + "; ".join(
         " <-> ".join(sorted(c)) for c in new)
 
@@ -207,15 +212,6 @@ def test_an_upward_import_is_found():
     g = {"planner.centroidal.bezier": {"planner.wholebody.motion"}, "planner.wholebody.motion": set(),
          "planner.game.turn": {"planner.centroidal.bezier", "planner.characters"}}
     assert upward_imports(g) == [("planner.centroidal.bezier", "planner.wholebody.motion")]
-
-
-def test_the_allowed_exceptions_still_exist(graph):
-    """When the redesign removes one, delete its entry above: the lists only shrink."""
-    gone = ALLOWED_SERVER_IMPORTS - server_imports(graph)
-    assert not gone, f"no longer imported, remove from ALLOWED_SERVER_IMPORTS: {sorted(gone)}"
-    found = cycles(graph)
-    stale = [c for c in ALLOWED_CYCLES if c not in found]
-    assert not stale, f"no longer a cycle, remove from ALLOWED_CYCLES: {stale}"
 
 
 def test_cycles_finds_a_cycle_and_only_cycles():

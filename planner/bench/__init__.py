@@ -1,7 +1,8 @@
 """Run the benchmarks and print one JSON object per figure.
 
-Each section is a module `planner.bench.<section>` with a function
-`run() -> Iterable[dict]` yielding figures made by `figure(...)`.
+Each section is a module with a function `run() -> Iterable[dict]` yielding figures made by
+`figure(...)`. The planner's sections are `planner.bench.<section>`; the service's live in
+`server.bench`, which runs them all as `twister bench` (the planner knows nothing of HTTP).
 """
 from __future__ import annotations
 
@@ -10,10 +11,11 @@ import json
 import sys
 import time
 
-SECTIONS = ["equilibrium", "transition", "croc", "motion", "game", "service", "hardening", "growth",
-            "exhaustive"]
-# run when no section is named: `exhaustive` (an offline search, see its module) only on demand
-DEFAULT_SECTIONS = [s for s in SECTIONS if s != "exhaustive"]
+# section -> module; run in this order
+SECTIONS = {name: f"planner.bench.{name}"
+            for name in ("equilibrium", "transition", "croc", "motion", "game", "growth", "exhaustive")}
+# `exhaustive` (an offline search, see its module) runs only when named
+ON_DEMAND = ("exhaustive",)
 
 
 def figure(name: str, value: float, unit: str, baseline: str | None = None,
@@ -75,26 +77,21 @@ def run_child(script: str, payload: dict, env: dict, name: str, timeout: float):
     return json.loads(proc.stdout), None
 
 
-def add_arguments(parser) -> None:
+def add_arguments(parser, sections: dict[str, str] = SECTIONS) -> None:
+    default = [s for s in sections if s not in ON_DEMAND]
     parser.add_argument("sections", nargs="*", metavar="SECTION",
-                        help=f"sections to run (default: {', '.join(DEFAULT_SECTIONS)}; "
-                             f"also: {', '.join(s for s in SECTIONS if s not in DEFAULT_SECTIONS)})")
+                        help=f"sections to run (default: {', '.join(default)}; "
+                             f"also: {', '.join(s for s in sections if s in ON_DEMAND)})")
 
 
-def main(args) -> int:
-    wanted = args.sections or DEFAULT_SECTIONS
-    unknown = [s for s in wanted if s not in SECTIONS]
+def main(args, sections: dict[str, str] = SECTIONS) -> int:
+    wanted = args.sections or [s for s in sections if s not in ON_DEMAND]
+    unknown = [s for s in wanted if s not in sections]
     if unknown:
-        print(f"unknown section(s): {', '.join(unknown)}; known: {', '.join(SECTIONS)}", file=sys.stderr)
+        print(f"unknown section(s): {', '.join(unknown)}; known: {', '.join(sections)}", file=sys.stderr)
         return 2
     for section in wanted:
-        try:
-            mod = importlib.import_module(f"planner.bench.{section}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"planner.bench.{section}":
-                print(json.dumps({"section": section, "skipped": "not built yet"}), flush=True)
-                continue
-            raise
+        mod = importlib.import_module(sections[section])
         t0 = time.perf_counter()
         for fig in mod.run():
             print(json.dumps(fig), flush=True)

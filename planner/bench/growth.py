@@ -26,7 +26,7 @@ linear or better (exponent <= LINEAR).
 Times are CPU seconds of this process (time.process_time; wall times in the points), each
 size's runs interleaved with the others' (`interleaved_times`), so that other engineers'
 load on the shared cores weighs on every point alike. 40 s on the 2-core machine when idle,
-up to 90 s when it is shared: within the ~90 s budget, so it is in DEFAULT_SECTIONS (alone:
+up to 90 s when it is shared: within the ~90 s budget, so it runs by default (alone:
 `twister bench growth`).
 """
 from __future__ import annotations

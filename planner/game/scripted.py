@@ -1,11 +1,11 @@
-"""Play a scripted game of Twister, in-process or against a service: `twister play [--players A B] [--turns N] [--seed S] [--json] [--url URL]`.
+"""Play a scripted game of Twister in this process: `twister play [--players A B] [--turns N] [--seed S] [--json]`.
 
 One line per turn (player, spin, dot, outcome, timings, validity) and a summary; with
 --json, every move record as one JSON line on stdout and the summary on stderr.
 
 The game is driven through a `Session` (start, then one turn per call), so that playing
-against the service (`--url`, `server.client.RemoteSession`) is another Session, not
-another loop: both print the same lines.
+against the service (`twister play --url`, which `server.play` adds with its
+`server.client.RemoteSession`) is another Session, not another loop: both print the same lines.
 """  # noqa: E501 - its first line is the CLI help
 from __future__ import annotations
 
@@ -51,9 +51,6 @@ def add_arguments(parser) -> None:
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="game option (repeatable), e.g. --option lift_spins=true; "
                              "known: " + ", ".join(game.default_options()))
-    parser.add_argument("--url", default=None, metavar="URL",
-                        help="play through a running service (e.g. http://127.0.0.1:8000) "
-                             "instead of in this process")
     parser.add_argument("--json", action="store_true",
                         help="print every move record as a JSON line (summary on stderr)")
 
@@ -145,23 +142,20 @@ def run(session: Session, players, seed: int, options: dict, turns: int, as_json
     return 0
 
 
-def main(args) -> int:
+def main(args, session: Session | None = None, where: str = "",
+         service_error: type[Exception] = game.GameInputError) -> int:
+    """Play in this process, or through `session` (a service at `where`, whose failures are
+    `service_error`)."""
     if args.turns < 0:
         print("twister play: --turns must be >= 0", file=sys.stderr)
         return 2
-    session: Session = LocalSession()
-    service_error: type[Exception] = game.GameInputError
-    if args.url:
-        # The service's client is imported only here: in-process play needs no HTTP.
-        from server.client import RemoteSession, ServiceError
-
-        session, service_error = RemoteSession(args.url), ServiceError
     try:
         options = parse_options(args.option)
-        return run(session, args.players, args.seed, options, args.turns, args.json)
+        return run(session or LocalSession(), args.players, args.seed, options, args.turns,
+                   args.json)
     except game.GameInputError as exc:
         print(f"twister play: {exc.field}: {exc.message}", file=sys.stderr)
         return 2
     except service_error as exc:
-        print(f"twister play: {args.url}: {exc}", file=sys.stderr)
+        print(f"twister play: {where}: {exc}", file=sys.stderr)
         return 1

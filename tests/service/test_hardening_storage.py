@@ -44,7 +44,7 @@ def test_a_locked_database_gives_503_naming_it_and_watchers_get_turn_failed(tmp_
 
 
 def _serve(db: str):
-    return subprocess.run([sys.executable, "-m", "planner.cli", "serve", "--db", db, "--port",
+    return subprocess.run([sys.executable, "-m", "server.cli", "serve", "--db", db, "--port",
                            str(free_port()), "--workers", "1"], cwd=ROOT, capture_output=True,
                           text=True, timeout=60)
 

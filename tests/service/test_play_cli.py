@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import re
 
-from planner.cli import main
+from server.cli import main
 from server.process import LiveServer
 
 

@@ -68,7 +68,7 @@ def test_the_commands_refuse_a_broker_without_a_shared_database_with_one_line(ar
 
     from server.process import ROOT
 
-    p = subprocess.run([sys.executable, "-m", "planner.cli", *argv], cwd=ROOT, timeout=60,
+    p = subprocess.run([sys.executable, "-m", "server.cli", *argv], cwd=ROOT, timeout=60,
                        capture_output=True, text=True)
     assert p.returncode == 2
     assert words in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr

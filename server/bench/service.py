@@ -6,7 +6,7 @@
   viewer, as counted by the server: GET /api/stats), two viewers watching a replay;
 - `service.moves_per_minute`: turns played per minute by one server for 4 concurrent
   scripted games (new games started as games end);
-- then the issue-14 figures on PostgreSQL, Redis and Celery workers (planner/bench/service_cluster.py).
+- then the issue-14 figures on PostgreSQL, Redis and Celery workers (server/bench/service_cluster.py).
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from planner.bench import figure
-from planner.bench.sessions import run_sessions
+from server.bench.sessions import run_sessions
 
 STATE_TARGET_MS = 50.0     # a page polling the state stays interactive
 FRAME_TARGET_MS = 2.0      # the issue's budget per frame, two characters
@@ -37,7 +37,7 @@ def run():
             yield from _state_latency(client)
             yield from _stream_frame(client, srv.url)
             yield from _moves_per_minute(client)
-    from planner.bench import service_cluster
+    from server.bench import service_cluster
 
     yield from service_cluster.run()
 

@@ -28,7 +28,7 @@ import urllib.request
 from pathlib import Path
 
 from planner.bench import figure
-from planner.bench.sessions import run_sessions
+from server.bench.sessions import run_sessions
 
 GAMES = 4
 TURNS_PER_GAME = 8

@@ -1,4 +1,8 @@
-"""`twister` command line: each subcommand lives in the module that owns it."""
+"""`twister` command line: each subcommand lives in the module that owns it.
+
+It sits in `server/`, the top of the stack, because it reaches both packages; the planner's
+own subcommands (`build-constraints`, the benches and scripted play) need no HTTP.
+"""
 from __future__ import annotations
 
 import argparse
@@ -7,9 +11,9 @@ import sys
 
 # subcommand -> module exposing `add_arguments(parser)` and `main(args) -> int`
 SUBCOMMANDS = {
-    "bench": "planner.bench",
+    "bench": "server.bench",
     "build-constraints": "planner.centroidal.build_constraints",
-    "play": "planner.game.scripted",
+    "play": "server.play",
     "serve": "server.main",
     "worker": "server.worker_main",
 }
