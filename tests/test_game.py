@@ -17,7 +17,7 @@ import pytest
 from planner.centroidal.kinematics import effector_contact
 from planner.characters import load_character
 from planner.game import engine as game, mat as matlib
-from planner.wholebody.motion import COM_HEIGHT_TOLERANCE, COM_TOLERANCE
+from planner.wholebody.settings import COM_HEIGHT_TOLERANCE, COM_TOLERANCE
 
 # ---------------------------------------------------------------------------
 # mat

@@ -382,7 +382,7 @@ def test_table5_protocol_full_run():
 
 
 def test_tracking_stops_at_the_first_frame_that_fails_the_motion_with_the_same_frames():
-    from planner.wholebody.motion import COM_HEIGHT_TOLERANCE, COM_TOLERANCE
+    from planner.wholebody.settings import COM_HEIGHT_TOLERANCE, COM_TOLERANCE
 
     ch, bar, c0, mid, through, request = hyq_under_a_bar(0.04)
     full = generate_motion(replace(request, stop_early=False))

@@ -12,6 +12,7 @@ import numpy as np
 
 from planner.centroidal.balance import GRAVITY, support_of
 from planner.wholebody import retiming
+from planner.wholebody.settings import DRIFT_TOLERANCE
 from tests.helpers import standing_frames
 
 DT = 0.02
@@ -148,7 +149,7 @@ def test_a_resampled_frame_pushed_out_of_a_collision_carries_its_neighbours_alon
     assert _joint_accelerations(ch, out).max() <= bound * alone_joints
     # the feet stay where they were, and the figures are those of the new frames
     for k in range(n):
-        assert figs[k].drift <= motion.DRIFT_TOLERANCE
+        assert figs[k].drift <= DRIFT_TOLERANCE
         assert np.allclose(figs[k].com, pin.centerOfMass(model, data, out[k]))
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pinocchio as pin
 
 from planner.wholebody import motion
+from planner.wholebody.settings import DRIFT_TOLERANCE
 from planner.wholebody.smoothing import project_holds
 from tests.helpers import standing_frames
 
@@ -63,7 +64,7 @@ def test_frames_between_the_tracked_ones_follow_the_path_with_the_feet_held():
     assert cubic.max() < 0.1 * chord.max(), (cubic.max(), chord.max())
     # every foot where it is held, and the figures those of the new frames
     for k, q in enumerate(up.Q):
-        assert _feet_error(ch, frames, q) <= motion.DRIFT_TOLERANCE
+        assert _feet_error(ch, frames, q) <= DRIFT_TOLERANCE
         assert np.allclose(up.figures[k].com, pin.centerOfMass(ch.model, ch.model.createData(), q))
 
 

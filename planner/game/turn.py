@@ -42,9 +42,8 @@ if TYPE_CHECKING:     # annotations only: the stages below are imported where th
     from planner.wholebody.collision import CollisionScene
     from planner.wholebody.motion import Motion, MotionRequest
 from planner.game import contact_planner as cplan, mat as matlib
+from planner.wholebody.settings import MAX_OUTSIDE, PENETRATION_TOLERANCE
 
-# Acceptance of a motion (checked on every move's frames).
-PENETRATION_TOL = 1e-4       # m: touching within round-off is not a collision
 TIMING_KEYS = ("planning", "transition", "ik", "validation")
 # Gauss-Newton iterations of a target posture: accepted postures converge in < 20 here; the
 # cap bounds what an unreachable candidate costs (an iteration count, not a clock, so games
@@ -167,7 +166,8 @@ def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=No
     com = _com(ch, q)
     if static_margin(phase, com, ch.mass) < 0.0:
         return False, None, "posture not in static equilibrium"
-    if other_pair is not None and res.distances.get("other", math.inf) < opts["clearance"] - PENETRATION_TOL:
+    clear = res.distances.get("other", math.inf)
+    if other_pair is not None and clear < opts["clearance"] - PENETRATION_TOLERANCE:
         return False, None, f"closer than {100 * opts['clearance']:.0f} cm to the other player"
     return True, q, None
 
@@ -670,14 +670,6 @@ def _jerk_fault(ch, motion) -> str | None:
     return f"joint accelerations of {peak:.0f} rad/s^2 (at most {limit:.0f})" if peak > limit else None
 
 
-# Acceptance of the whole-body motion's physics (eq (1) on its own frames): no frame whose
-# COM is outside the static region of its contacts (beyond round-off and the IK's COM
-# tracking), and no frame whose acceleration breaks eq (1). The motion's last polishing
-# pass (planner.wholebody.motion._rebalance) repairs the frames it can; a move keeping one it could
-# not is not played. Measured on the bench's Talos-HyQ games (seeds 0-5 x 30 turns) against
-# allowing a tenth of the frames: moves with every frame valid 99.4 -> 100 %, peak COM
-# acceleration 23.7 -> 4.7 m/s^2 (a touch-down that snapped), spins 41.4 -> 40.9 %.
-MAX_OUTSIDE = 1e-3            # m
 
 
 def _balance_fault(frames, fs) -> str | None:

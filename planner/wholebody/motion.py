@@ -70,6 +70,14 @@ from planner.wholebody.ik import (
     posture_weights,
     repair_collisions,
 )
+from planner.wholebody.settings import (
+    COM_HEIGHT_TOLERANCE,
+    COM_TOLERANCE,
+    DRIFT_TOLERANCE,
+    FOOT_PENETRATION_TOLERANCE,
+    PENETRATION_TOLERANCE,
+    TOUCHDOWN_TOLERANCE,
+)
 from planner.wholebody.smoothing import (
     Hold,
     clip_joints,
@@ -82,24 +90,6 @@ from planner.wholebody.smoothing import (
     spread_corrections,
 )
 
-# Acceptance tolerances of a motion (checked on every move; see turn._move for the engine's own).
-# How far the whole-body COM may stray from its 2PAC curve. Balance is not what these keep:
-# eq (1) is checked on the frames' own COM (validation.validate_motion, turn._balance_fault).
-# They keep the motion the plan's: horizontally within the transition points' depth in their
-# static regions ([transition] com_margin, 2 cm), so that near a switch the body is where
-# the plan found margin. Measured on 265 draws of the bench's Talos-HyQ games (seeds 0-3,
-# each replayed on its own state) against 1 cm and 3 cm: 96 -> 105 draws answered (9 of the
-# 61 that stopped on tracking; 3 cm / 6 cm: 13), none lost, every new move's frames valid by
-# the bench's independent check (planner.bench.physics).
-COM_TOLERANCE = 0.02          # m, horizontal
-COM_HEIGHT_TOLERANCE = 0.05   # m, vertical: the height is the posture's to adjust (a lifted
-#                               leg raises the COM)
-DRIFT_TOLERANCE = 1e-3        # m
-TOUCHDOWN_TOLERANCE = 5e-3    # m
-PENETRATION_TOLERANCE = 1e-4  # m: touching within round-off is not a collision
-# Feet and hands may rest on the mat, so the collision checks exempt them near contacts; their
-# depth below the mat plane is measured on its own and limited to this (m).
-FOOT_PENETRATION_TOLERANCE = 2e-3
 REUSE_DISTANCE = 5e-4        # m: see _frame_figures
 # m, per axis: how far from its curve planner.centroidal.balance may move a frame's COM (within
 # COM_TOLERANCE in norm, so that a rebalanced motion still tracks its curve)
