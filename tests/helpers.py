@@ -10,7 +10,8 @@ from planner.centroidal.kinematics import effector_contact
 from planner.characters import load_character
 from planner.wholebody import motion
 from planner.wholebody.collision import CollisionScene, mat_obstacle
-from planner.wholebody.ik import IKSettings, Kinematics
+from planner.wholebody.ik import Kinematics
+from planner.wholebody.settings import IKSettings
 
 MAT = mat_obstacle(2.0, 2.0, 0.02)
 

@@ -12,7 +12,12 @@ import numpy as np
 
 from planner.centroidal.balance import GRAVITY, support_of
 from planner.wholebody import retiming
-from planner.wholebody.settings import DRIFT_TOLERANCE
+from planner.wholebody.settings import (
+    DRIFT_TOLERANCE,
+    RETIME_MAX_RATE_STEP,
+    RETIME_REACH,
+    RETIME_REPAIR_REACH,
+)
 from tests.helpers import standing_frames
 
 DT = 0.02
@@ -47,8 +52,8 @@ def test_a_joint_set_in_motion_at_once_is_slowed_down_to_the_bound():
     # the LP's rows are exact to second order in the change of y between segments
     assert acc.max() <= LIMIT * 1.03, acc.max()
     # slowed only around the jolt: far from it the frames keep their rate
-    assert np.allclose(y[:100 - retiming.REACH], 1.0) and y[98:102].min() < 0.9
-    assert np.all(np.abs(np.diff(y)) <= retiming.MAX_RATE_STEP + 1e-9)
+    assert np.allclose(y[:100 - RETIME_REACH], 1.0) and y[98:102].min() < 0.9
+    assert np.all(np.abs(np.diff(y)) <= RETIME_MAX_RATE_STEP + 1e-9)
 
 
 def test_a_smooth_path_keeps_its_time_law():
@@ -135,7 +140,7 @@ def test_a_resampled_frame_pushed_out_of_a_collision_carries_its_neighbours_alon
     out, figs = motion._spread_repairs(scene, kin, settings, S, figures, frames, repairs)
     # the repaired frame keeps its correction, the others take a share falling off linearly
     assert np.allclose(out[j], S[j])
-    reach = motion.RETIME_REPAIR_REACH
+    reach = RETIME_REPAIR_REACH
     shares = [np.linalg.norm(pin.difference(model, ch.q_ref, out[k])) / np.linalg.norm(repairs[j])
               for k in range(n)]
     for k in range(n):

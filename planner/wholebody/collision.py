@@ -32,6 +32,14 @@ import numpy as np
 import pinocchio as pin
 
 from planner.characters import Character, load_character
+from planner.wholebody.settings import (
+    CAPSULE_PADDING,
+    MINIMUM_SLACK,
+    OTHER_BODIES_CACHE,
+    ROUND_OFF,
+    SPHERE_PASS,
+    TINY,
+)
 
 SELF, OBSTACLE, OTHER = "self", "obstacle", "other"
 KINDS = (SELF, OBSTACLE, OTHER)
@@ -138,7 +146,7 @@ def _local_capsule(geometry) -> tuple[np.ndarray, np.ndarray, float]:
     s = (pts - mid) @ axis
     perp = np.linalg.norm((pts - mid) - np.outer(s, axis), axis=1)
     # every point projects inside [s.min, s.max], so its distance to the segment is `perp`
-    return mid + s.min() * axis, mid + s.max() * axis, float(perp.max()) + 1e-9
+    return mid + s.min() * axis, mid + s.max() * axis, float(perp.max()) + CAPSULE_PADDING
 
 
 def segment_distances(p1, q1, p2, q2) -> np.ndarray:
@@ -150,7 +158,7 @@ def segment_distances(p1, q1, p2, q2) -> np.ndarray:
     G = np.einsum("anx,bnx->abn", (d1, d2, r), (d1, d2), optimize=False)   # all dot products
     a, b, c = G[0, 0], G[0, 1], G[2, 0]
     e, f = G[1, 1], G[2, 1]
-    eps = 1e-12
+    eps = TINY
     a_ok, e_ok = a > eps, e > eps
     a_safe, e_safe = np.where(a_ok, a, 1.0), np.where(e_ok, e, 1.0)
     denom = a * e - b * b
@@ -210,7 +218,7 @@ def _fixed_set(items) -> _Fixed:
                   np.array(los).reshape(k, 3), np.array(his).reshape(k, 3), np.array(sup, bool))
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=OTHER_BODIES_CACHE)
 def _other_bodies(name: str, q_bytes: bytes) -> _Fixed:
     ch = load_character(name)
     bodies = character_bodies(name)
@@ -325,8 +333,8 @@ def _unit_normal(nrm, p1, p2):
     if not length > 0.5:     # also catches NaN
         diff = p1 - p2
         nd = math.sqrt(diff.dot(diff))
-        return diff / nd if nd > 1e-12 else np.array([0.0, 0.0, 1.0])
-    if abs(length - 1.0) > 1e-9:
+        return diff / nd if nd > TINY else np.array([0.0, 0.0, 1.0])
+    if abs(length - 1.0) > ROUND_OFF:
         return nrm / length
     return nrm
 
@@ -453,7 +461,7 @@ class CollisionScene:
                      None if geoms is None else np.isin(np.arange(len(self.names)), geoms))
         moved, moved_rel = self._moved_since(ws, T, at.mid) if coherent else (None, None)
         found = _Found(minimum)
-        slack = 0.05 if minimum else 0.0
+        slack = MINIMUM_SLACK if minimum else 0.0
         if SELF in kinds and len(self.pairs):
             self._query_self(ws, found, at, margin, reach, moved, moved_rel, coherent, slack)
         exempt = np.zeros(len(self.names), bool) if exempt is None else np.asarray(exempt, bool)
@@ -513,7 +521,7 @@ class CollisionScene:
         # Cheap bounds first: the previous distance minus the motion since; then, for
         # the pairs it leaves in doubt only, the bounding spheres and the capsules.
         doubt = np.flatnonzero(lower < pair_margin + slack)
-        if doubt.size > 128:
+        if doubt.size > SPHERE_PASS:
             # many pairs (a first query): spheres first, capsules for those they keep
             da, db = a[doubt], b[doubt]
             dm = at.mid[da] - at.mid[db]

@@ -37,7 +37,7 @@ import pinocchio as pin
 
 from planner.centroidal.contacts import Contact, Phase
 from planner.centroidal.kinematics import heading_of, heading_rotation
-from planner.solvers import solve_qp
+from planner.solvers import INF, solve_qp
 from planner.wholebody.collision import (
     KINDS,
     OBSTACLE,
@@ -48,52 +48,44 @@ from planner.wholebody.collision import (
     Workspace,
     body_displacements,
 )
-
-
-@dataclass(frozen=True)
-class IKSettings:
-    """Weights and tolerances; a character's TOML may override any of them in `[ik]`."""
-
-    w_com: float = 100.0
-    w_effector: float = 100.0          # swing position (rotation: w_effector * w_rotation)
-    w_rotation: float = 0.3
-    w_posture: float = 1e-3            # toward the posture reference, per joint
-    w_base_rotation: float = 1e-3      # toward an upright base
-    w_damping: float = 1e-2            # on the displacement of one frame / one iteration
-    w_soft_contact: float = 1e5        # contacts when the hard problem is infeasible
-    w_slack: float = 1e6               # slack of relaxed inequalities
-    influence: float = 0.03            # m: pairs closer than this get a constraint
-    safety: float = 0.005              # m: distance the damper keeps (self, mat)
-    safety_other: float = 0.01         # m: distance kept from the other character
-    damper: float = 0.5                # xi: share of the gap to d_s closable per iteration
-    limit_margin: float = 1e-4         # rad: stay this far inside joint limits
-    contact_tolerance: float = 1e-4    # m (and rad / m for rotation) for Newton convergence
-    correction_step: float = 0.03      # rad (m for the base): bound of the Newton corrections
-    base_rotation_step: float = 0.03   # rad: bound of the base rotation per iteration
-    com_tolerance: float = 2e-3        # m (the motion checks allow 1 cm)
-    com_vertical_share: float = 1.0    # weight of the COM task's vertical row, share of w_com
-    effector_tolerance: float = 1e-3   # m (touch-down checks allow 5 mm)
-    # Smoothness of the per-frame IK (FrameIK). Off by default (the values below reproduce
-    # the unbounded IK) until the plans are trackable with them: with joint accelerations
-    # bounded at 38 rad/s^2, swings of 0.13 s (tests/test_motion step_move, default Timing)
-    # cannot follow their curve, and holding free arms (w_free_posture 1) loses COM tracking
-    # where the 2PAC curve is reachable only by moving them. Measured settings that meet
-    # the smoothness targets: frame_com_tolerance 1e-3, velocity_share 0.88,
-    # max_joint_acceleration 38, max_com_acceleration 4.5, w_free_posture 0.03.
-    # Frames whose Newton iterations stop anywhere within a 2 mm COM tolerance make the
-    # COM jitter by millimetres from frame to frame, i.e. finite-difference accelerations
-    # of several m/s^2 at 50 Hz; the COM box bounds them outright.
-    frame_com_tolerance: float = 2e-3  # m: COM tolerance of the per-frame Newton iterations
-    velocity_share: float = 1.0        # joint speeds at most this share of the URDF limits
-    max_joint_acceleration: float = math.inf   # rad/s^2: bound on a frame's change of joint speed
-    max_com_acceleration: float = math.inf     # m/s^2: bound on the COM's (inequality, may give way)
-    w_free_posture: float = 1e-3       # limbs neither in contact nor swinging: posture weight
-
-    @classmethod
-    def for_character(cls, character) -> IKSettings:
-        cfg = character.config.get("ik", {}) if hasattr(character, "config") else {}
-        known = {k: float(v) for k, v in cfg.items() if k in cls.__dataclass_fields__}
-        return cls(**known)
+from planner.wholebody.settings import (
+    BASE_TRUST_SHARE,
+    COM_BOX_TOLERANCE,
+    FAR_CONTACT,
+    JOINT_LIMIT_SLACK,
+    LIFT_CLEARANCE,
+    LIFT_SHORTFALL,
+    MAX_PATCHES,
+    MAX_PUSH,
+    MAX_SLACKS,
+    NEAR_MISS,
+    PATCH_BAND,
+    PATCH_DEPTH,
+    PATCH_DISTANCE,
+    PATCH_SPREAD_SQUARED,
+    PENETRATION_TOLERANCE,
+    POSTURE_COM_TOLERANCE,
+    POSTURE_CONTACT_TOLERANCE,
+    POSTURE_CONVERGED_SHARE,
+    POSTURE_DAMPER,
+    POSTURE_DAMPING,
+    POSTURE_MAX_ITER,
+    POSTURE_PROGRESS,
+    POSTURE_PROGRESS_FLOOR,
+    POSTURE_STILL,
+    REGION_TOLERANCE,
+    REPAIR_GAP,
+    REPAIR_ITERATIONS,
+    ROW_TOLERANCE,
+    STALL,
+    STEP_REGULARISATION,
+    TANGENT_SWITCH,
+    TIGHT_CLEARANCE,
+    TRUST_GROWTH,
+    TRUST_MIN,
+    TRUST_RADIUS,
+    IKSettings,
+)
 
 
 @dataclass(frozen=True)
@@ -123,12 +115,6 @@ class StepResult:
     status: str              # "optimal", "relaxed" (soft contacts / slack used) or "failed"
 
 
-STALL = 8              # solve_posture gives up after this many iterations without progress
-MAX_PUSH = 0.01        # m: how far one iteration is asked to push bodies apart
-MAX_SLACKS = 40        # relaxed QPs: one slack per inequality up to this many rows
-PATCH_DISTANCE = 0.015 # m: pairs closer than this get their contact patch linearised
-MAX_PATCHES = 8        # pairs whose contact patch gets extra rows (see collision_rows)
-FAR_CONTACT = 0.02     # m: in solve_posture, contacts farther than this are tasks, not equalities
 
 # ---------------------------------------------------------------------------- helpers
 
@@ -256,7 +242,7 @@ class Kinematics:
             return np.zeros((0, self.n)), np.zeros(0)
         # patches for the closest pairs only, not deep inside each other (there the witness
         # points are not a surface to linearise), so that rows stay few
-        patched = {id(p) for p in sorted((p for p in near if -0.01 <= p.distance < PATCH_DISTANCE),
+        patched = {id(p) for p in sorted((p for p in near if -PATCH_DEPTH <= p.distance < PATCH_DISTANCE),
                                          key=lambda p: p.distance)[:MAX_PATCHES]} if patches else set()
         pa, nrm, ja, pb, jb, gap, ds = [], [], [], [], [], [], []
         for p in near:
@@ -300,7 +286,7 @@ class Kinematics:
             return -rows, h
         return -rows[keep], h[keep]
 
-    def _patch_points(self, p, band: float = 0.01):
+    def _patch_points(self, p, band: float = PATCH_BAND):
         """Vertices of p's body within `band` of its closest one along the normal (the
         extremes of that patch along two tangents), with their gaps to the other body's
         tangent plane at its witness point."""
@@ -319,7 +305,7 @@ class Kinematics:
             return ()
         # two tangents: n x e_x (or n x e_y when n is along x), then n x t1
         nx, ny, nz = n.tolist()
-        t1 = (0.0, nz, -ny) if abs(nx) < 0.9 else (-nz, 0.0, nx)
+        t1 = (0.0, nz, -ny) if abs(nx) < TANGENT_SWITCH else (-nz, 0.0, nx)
         norm = math.sqrt(t1[0] * t1[0] + t1[1] * t1[1] + t1[2] * t1[2])
         t1 = (t1[0] / norm, t1[1] / norm, t1[2] / norm)
         t2 = (ny * t1[2] - nz * t1[1], nz * t1[0] - nx * t1[2], nx * t1[1] - ny * t1[0])
@@ -328,7 +314,7 @@ class Kinematics:
         picks = sorted(set(close[ends].tolist()))
         V = pts[picks] @ R.T + t
         D = V - p.point
-        far = (D * D).sum(axis=1) > 1e-4                   # beyond 1 cm of the witness
+        far = (D * D).sum(axis=1) > PATCH_SPREAD_SQUARED
         return [(V[k], float(s[i])) for k, i in enumerate(picks) if far[k]]
 
 
@@ -371,7 +357,7 @@ def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
     if damping_offset is None:
         damping_offset = np.zeros(n)
     cost.add_diagonal(-damping_offset, s.w_damping)
-    cost.H[cost.diag] += 1e-9
+    cost.H[cost.diag] += STEP_REGULARISATION
     C, u = _step_inequalities(kin, collision, com_rows)
     res, status = _solved_or_relaxed(cost.H, cost.g, C, u, E, b, lb, ub, s)
     if res is None:
@@ -432,8 +418,8 @@ def _solved_or_relaxed(H, g, C, u, E, b, lb, ub, s: IKSettings):
         return res, "optimal"
     n, rows = H.shape[0], C.shape[0]
     m = rows if rows <= MAX_SLACKS else 1
-    lb2 = np.concatenate([np.full(n, -1e20) if lb is None else lb, np.zeros(m)])
-    ub2 = np.concatenate([np.full(n, 1e20) if ub is None else ub, np.full(m, 1e20)])
+    lb2 = np.concatenate([np.full(n, -INF) if lb is None else lb, np.zeros(m)])
+    ub2 = np.concatenate([np.full(n, INF) if ub is None else ub, np.full(m, INF)])
     H2 = np.zeros((n + m, n + m))
     H2[:n, :n] = H
     H2[n:, n:] = s.w_slack * np.eye(m)
@@ -464,8 +450,8 @@ def joint_bounds(kin: Kinematics, q, step: float | None, limit_margin: float,
     within `accel` of the previous one: bounded joint accelerations. Joints then also slow
     down ahead of their limits, so that a limit never demands a stop in one frame."""
     n = kin.n
-    lb = np.full(n, -1e20)
-    ub = np.full(n, 1e20)
+    lb = np.full(n, -INF)
+    ub = np.full(n, INF)
     if step is not None:
         lb[:] = -step
         ub[:] = step
@@ -524,8 +510,10 @@ def posture_reference(character, q_base_from, q_joints_from=None) -> np.ndarray:
 
 def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=None,
                   com_polytope=None, obstacles=(), other=None, free_effectors=(),
-                  lift=None, lift_clearance: float = 0.05, max_iter: int = 60,
-                  com_tolerance: float = 2e-3, contact_tolerance: float = 1e-3,
+                  lift=None, lift_clearance: float = LIFT_CLEARANCE,
+                  max_iter: int = POSTURE_MAX_ITER,
+                  com_tolerance: float = POSTURE_COM_TOLERANCE,
+                  contact_tolerance: float = POSTURE_CONTACT_TOLERANCE,
                   time_budget: float | None = None, scene: CollisionScene | None = None) -> PostureResult:
     """A static whole-body posture with every contact of `contacts` satisfied.
 
@@ -578,13 +566,6 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
     return retry if retry.ok else result
 
 
-# solve_posture's Gauss-Newton passes
-POSTURE_DAMPER = 0.8        # collision damper (IKSettings.damper is the per-frame IK's)
-TRUST_RADIUS = 0.25         # rad (or m) per iteration: the trust region's largest size
-TRUST_MIN = 0.02            # its smallest
-BASE_TRUST_SHARE = 0.4      # the base turns the whole body: this share of the region
-
-
 @dataclass(frozen=True, eq=False)
 class _PostureProblem:
     """What every Gauss-Newton pass of solve_posture works with."""
@@ -625,7 +606,7 @@ def _posture_problem(scene, q, contacts: Phase, com_target, com_polytope, free_e
     # Levenberg-Marquardt: damping of the order of the posture weight lets the posture
     # converge in a few steps, yet keeps the steps short near singular limbs (a straight
     # knee on a long stride), where undamped Gauss-Newton steps oscillate.
-    settings = replace(IKSettings.for_character(ch), w_damping=1e-3)
+    settings = replace(IKSettings.for_character(ch), w_damping=POSTURE_DAMPING)
     kin = Kinematics(scene)
     extra = None
     if lift is not None:
@@ -664,8 +645,9 @@ def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
         # back while they hold.
         made = max([v for e, v in errs.items() if e not in far] or [0.0])
         if made_before is not None:
-            radius = max(TRUST_MIN, 0.5 * radius) if made > max(2.0 * made_before, 1e-4) \
-                else min(TRUST_RADIUS, 1.5 * radius)
+            radius = max(TRUST_MIN, 0.5 * radius) \
+                if made > max(2.0 * made_before, POSTURE_PROGRESS_FLOOR) \
+                else min(TRUST_RADIUS, TRUST_GROWTH * radius)
         made_before = made
         step, h = _posture_step(pb, q, kinds, far, radius)
         if step.status == "failed":
@@ -682,14 +664,15 @@ def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
         # they are smaller still (the linearisation error is second order in the step).
         # The posture regularisation is left unconverged: it only shapes the null space.
         moved = float(np.max(np.abs(step.dq)))
-        clear = h.size == 0 or float(h.min()) > -1e-4      # every pair beyond its d_s
-        if (err < 0.1 * pb.contact_tolerance and com_err < 0.1 * pb.com_tolerance and moved < 0.02
-                and step.status == "optimal" and clear):
+        clear = h.size == 0 or float(h.min()) > -ROW_TOLERANCE      # every pair beyond its d_s
+        share = POSTURE_CONVERGED_SHARE
+        if (err < share * pb.contact_tolerance and com_err < share * pb.com_tolerance
+                and moved < POSTURE_STILL and step.status == "optimal" and clear):
             converged = True
             break
         # stalled: unreachable from here, stop early
         score = err + com_err
-        if score < 0.9 * best_err:
+        if score < POSTURE_PROGRESS * best_err:
             best_err, stall = score, 0
         else:
             stall += 1
@@ -745,19 +728,21 @@ def _check_posture(scene, kin, q, specs, contacts, com_target, rows, com_tol, co
         worst = max(errs, key=lambda e: errs[e])
         reason = f"{worst} cannot reach its contact ({1000 * errs[worst]:.1f} mm off)"
         # a contact missed by millimetres is usually held back by a body kept clear
-        tight = [(dist[k], r.closest[k]) for k in KINDS if r.closest[k] is not None and dist[k] < 0.01]
-        if tight and err < 0.02:
+        tight = [(dist[k], r.closest[k]) for k in KINDS
+                 if r.closest[k] is not None and dist[k] < TIGHT_CLEARANCE]
+        if tight and err < NEAR_MISS:
             d, p = min(tight, key=lambda x: x[0])
             reason += f", held back by {p.body} against {p.other_body} ({1000 * d:.0f} mm)"
     elif com_target is not None and np.linalg.norm(com - com_target) > com_tol:
         reason = f"COM cannot reach its target ({1000 * np.linalg.norm(com - com_target):.1f} mm off)"
-    elif rows is not None and np.max(rows[0] @ com[: rows[0].shape[1]] - rows[1]) > 1e-4:
+    elif rows is not None and np.max(rows[0] @ com[: rows[0].shape[1]] - rows[1]) > REGION_TOLERANCE:
         reason = "COM outside its region"
-    elif np.any(q[kin.lim_q] < kin.lower - 1e-6) or np.any(q[kin.lim_q] > kin.upper + 1e-6):
+    elif (np.any(q[kin.lim_q] < kin.lower - JOINT_LIMIT_SLACK)
+          or np.any(q[kin.lim_q] > kin.upper + JOINT_LIMIT_SLACK)):
         reason = "joint limits exceeded"
     else:
         for kind, what in ((OTHER, "the other character"), (OBSTACLE, "an obstacle"), (SELF, "itself")):
-            if dist[kind] < -1e-4:
+            if dist[kind] < -PENETRATION_TOLERANCE:
                 p = r.closest[kind]
                 reason = f"{p.body} collides with {what} ({p.other_body}, {1000 * dist[kind]:.1f} mm)"
                 break
@@ -765,7 +750,7 @@ def _check_posture(scene, kin, q, specs, contacts, com_target, rows, com_tol, co
         r2 = scene.query(ws, 0.0, geoms=np.array(sorted(extra)), kinds=(OBSTACLE,))
         lifted = r2.minimum[OBSTACLE]
         need = min(extra.values())
-        if lifted < need - 1e-3:
+        if lifted < need - LIFT_SHORTFALL:
             reason = f"lifted effector only {1000 * lifted:.0f} mm clear of the mat"
     return PostureResult(q=q, ok=not reason, reason=reason, com=com, contact_error=err,
                          min_distance=min_d, iterations=iterations, distances=dist,
@@ -784,7 +769,7 @@ def _com_box(center, radius: float):
 
 
 def repair_collisions(kin: Kinematics, q, contacts, exempt, settings: IKSettings,
-                      gap: float = 1e-3, iterations: int = 5):
+                      gap: float = REPAIR_GAP, iterations: int = REPAIR_ITERATIONS):
     """q moved as little as it takes for every pair to stand `gap` apart, contacts held:
     the nearest collision-free configuration, for a frame that a filter or a blend pushed
     into a collision."""
@@ -922,7 +907,7 @@ class FrameIK:
         if com_ref is not None and np.linalg.norm(kin.com - com_ref) > s.frame_com_tolerance:
             return True
         # the COM box is linearised: iterate when the true COM came out of it
-        if com_box is not None and np.max(com_box[0] @ kin.com - com_box[1]) > 1e-5:
+        if com_box is not None and np.max(com_box[0] @ kin.com - com_box[1]) > COM_BOX_TOLERANCE:
             return True
         for spec, M in targets:
             if np.linalg.norm(d.oMf[spec.frame_id].translation - M.translation) > s.effector_tolerance:

@@ -71,12 +71,42 @@ from planner.wholebody.ik import (
     repair_collisions,
 )
 from planner.wholebody.settings import (
+    BALANCE_HEIGHT_TOLERANCE,
+    BALANCE_TOLERANCE,
+    BISECTIONS,
     COM_HEIGHT_TOLERANCE,
     COM_TOLERANCE,
     DRIFT_TOLERANCE,
     FOOT_PENETRATION_TOLERANCE,
+    JOINT_ACCELERATION,
+    JOINT_LIMIT_SLACK,
+    LIFT_TIME,
+    MAX_REPAIR,
+    MAX_SWING_HEIGHT,
+    MIN_FLIGHT,
     PENETRATION_TOLERANCE,
+    RAISE_STEP,
+    REBUILD_KIN_TOLERANCE,
+    RETIME_ATTEMPTS,
+    RETIME_REPAIR_REACH,
+    RETIME_SHARE,
+    REUSE_DISTANCE,
+    ROOT_ADAPTATION_ROUNDS,
+    ROOT_ADAPTATION_SECONDS,
+    ROOT_THRESHOLD,
+    ROUND_OFF,
+    SAME_PLACE,
+    SPEED_CAP,
+    SWEEP_END_MARGIN,
+    SWEEP_END_SHARE,
+    SWEEP_HORIZON,
+    SWEEP_SAMPLES,
+    SWING_CLEARANCE,
+    SWING_HEIGHT,
+    TINY,
+    TOUCH_ZONE,
     TOUCHDOWN_TOLERANCE,
+    TURN_START,
 )
 from planner.wholebody.smoothing import (
     Hold,
@@ -90,31 +120,12 @@ from planner.wholebody.smoothing import (
     spread_corrections,
 )
 
-REUSE_DISTANCE = 5e-4        # m: see _frame_figures
-# m, per axis: how far from its curve planner.centroidal.balance may move a frame's COM (within
-# COM_TOLERANCE in norm, so that a rebalanced motion still tracks its curve)
-BALANCE_TOLERANCE = 0.007
-BALANCE_HEIGHT_TOLERANCE = 0.02   # m: the same for its height (within COM_HEIGHT_TOLERANCE)
-MAX_REPAIR = 0.01            # rad: largest correction _repaired applies to a smoothed frame
-# Share of the URDF joint speed limits that smoothing may reach (issue 9: at most 90 %);
-# the per-frame IK keeps to its own, lower velocity_share, and the filter's ramps where it
-# is eased off add a little speed of their own.
-SPEED_CAP = 0.9
-# rad/s^2: issue 9's bound on joint accelerations (0.8 rad/s per frame at 50 Hz), and the
-# share of it the retiming LP aims at (its linearisation and the resampling cost a few %)
-JOINT_ACCELERATION = 40.0
-RETIME_SHARE = 0.9
-RETIME_ATTEMPTS = 3
-# frames on either side of a resampled frame pushed out of a collision that take a share of
-# its correction (as _repaired's at the default smoothing): a 2 mm COM shift spread so is
-# 2 m/s^2 at most, alone 10 (see _spread_repairs)
-RETIME_REPAIR_REACH = 4
 ROOT_COLUMNS = 6          # the free flyer's velocity columns
+# s(u) = 10 u^3 - 15 u^4 + 6 u^5: the minimum-jerk law's coefficients
+_MIN_JERK = (10.0, -15.0, 6.0)
+# a cubic Bezier curve reaches 3/4 of its middle control points' offset at its middle
+CUBIC_MIDPOINT_REACH = 0.75
 MAT_TOP = 0.0                 # m: the mat's top face (planner.wholebody.collision.mat_obstacle)
-ROOT_THRESHOLD = 0.05         # m: deeper root penetrations move a transition point
-LIFT_TIME = 0.5               # s: a lift released at the end of its curve is animated after it
-MIN_FLIGHT = 0.1              # s: an effector needs at least this long to fly to a contact
-RAISE_STEP = 0.03             # m: how much a swing is raised at a time to clear the other player
 # Early stop (counted in frames, never timed, so that replays are identical): tracking stops
 # at the first frame whose own figures already fail the motion (_fails_now): its QP failed,
 # or its COM, a stance contact, a body or a foot sphere is beyond the tolerance _judge
@@ -275,7 +286,7 @@ def _schedule_from_curve(curve, duration):
         before, after = set(phases[j].effectors), set(phases[j + 1].effectors)
         for e in before & after:
             a, b = phases[j].contact(e), phases[j + 1].contact(e)
-            if np.linalg.norm(a.translation - b.translation) > 1e-6:
+            if np.linalg.norm(a.translation - b.translation) > SAME_PLACE:
                 raise ValueError(f"phases {j} and {j + 1}: {e} moves without leaving the mat")
         for e in sorted(before - after):
             land = next((k for k in range(j + 2, len(phases)) if e in phases[k].effectors), None)
@@ -305,7 +316,7 @@ def _validate_schedule(ch, stance, swings, duration):
             ch.effector(c.effector)
     for sw in swings:
         ch.effector(sw.effector)
-        if not (0.0 <= sw.lift_off <= sw.touch_down <= duration + 1e-9):
+        if not (0.0 <= sw.lift_off <= sw.touch_down <= duration + ROUND_OFF):
             raise ValueError(f"swings: {sw.effector} needs 0 <= lift_off <= touch_down <= duration")
 
 
@@ -313,7 +324,8 @@ def _validate_schedule(ch, stance, swings, duration):
 
 def _min_jerk(u):
     u = min(max(u, 0.0), 1.0)
-    return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+    a, b, c = _MIN_JERK
+    return u * u * u * (a + u * (b + c * u))
 
 
 def _smoothstep(u):
@@ -336,14 +348,14 @@ class SwingCurve:
     lands: bool
 
     def _points(self):
-        k = self.height / 0.75      # a cubic Bezier reaches 3/4 of its middle control points
+        k = self.height / CUBIC_MIDPOINT_REACH
         p0, p3 = self.M0.translation, self.M1.translation
         p1 = p0 + (k * self.n0 if self.n0 is not None else (p3 - p0) / 3.0)
         p2 = p3 + (k * self.n1 if self.n1 is not None else (p0 - p3) / 3.0)
         return p0, p1, p2, p3
 
     def parameter(self, t) -> float:
-        return _min_jerk((t - self.t0) / max(self.t1 - self.t0, 1e-9))
+        return _min_jerk((t - self.t0) / max(self.t1 - self.t0, ROUND_OFF))
 
     def position_at(self, s) -> np.ndarray:
         p0, p1, p2, p3 = self._points()
@@ -354,7 +366,7 @@ class SwingCurve:
         s = self.parameter(t)
         p = self.position_at(s)
         # flat at both ends: rotate only in the middle of the path
-        w = _smoothstep((s - 0.25) / 0.5)
+        w = _smoothstep((s - TURN_START) / (1.0 - 2.0 * TURN_START))
         R0, R1 = self.M0.rotation, self.M1.rotation
         R = R0 @ pin.exp3(w * pin.log3(R0.T @ R1))
         return pin.SE3(R, p)
@@ -402,7 +414,7 @@ def _shape_distance(shape, M, groups) -> float:
                 if not keep[k]:
                     continue
                 gap = np.linalg.norm(np.clip(c, group.lo[k], group.hi[k]) - c) - radius
-                if gap > best or gap > 0.3:
+                if gap > best or gap > SWEEP_HORIZON:
                     continue
                 res.clear()
                 best = min(best, coal.distance(geom, Mb, group.geometries[k], group.placements[k], req, res))
@@ -410,7 +422,7 @@ def _shape_distance(shape, M, groups) -> float:
 
 
 def _is_clear(scene: CollisionScene, shape, curve: SwingCurve, clearance: float,
-              samples: int = 15) -> bool:
+              samples: int = SWEEP_SAMPLES) -> bool:
     """Whether the effector's rigid bodies, swept along the curve, keep `clearance` from the
     other character and from obstacles that are not supports (the mat is cleared by the
     lift along the normal). Near either end the requirement is capped by the clearance the
@@ -420,9 +432,9 @@ def _is_clear(scene: CollisionScene, shape, curve: SwingCurve, clearance: float,
     if not any(keep.any() for _, keep in groups):
         return True
     ends = (_shape_distance(shape, curve.M0, groups), _shape_distance(shape, curve.M1, groups))
-    for s in np.linspace(0.05, 0.95, samples):
+    for s in np.linspace(SWEEP_END_SHARE, 1.0 - SWEEP_END_SHARE, samples):
         t = curve.t0 + (curve.t1 - curve.t0) * _inverse_min_jerk(s)
-        need = min(clearance, ends[0 if s < 0.5 else 1] - 0.002)
+        need = min(clearance, ends[0 if s < 0.5 else 1] - SWEEP_END_MARGIN)
         if _shape_distance(shape, curve.placement(t), groups) < need:
             return False
     return True
@@ -430,7 +442,7 @@ def _is_clear(scene: CollisionScene, shape, curve: SwingCurve, clearance: float,
 
 def _inverse_min_jerk(s):
     lo, hi = 0.0, 1.0
-    for _ in range(30):
+    for _ in range(BISECTIONS):
         mid = 0.5 * (lo + hi)
         if _min_jerk(mid) < s:
             lo = mid
@@ -458,7 +470,7 @@ class _Settings:
 def _motion_settings(ch, request) -> _Settings:
     cfg = ch.config.get("motion", {})
     h = request.swing_height if request.swing_height is not None else \
-        float(cfg.get("swing_height", 0.08))
+        float(cfg.get("swing_height", SWING_HEIGHT))
     return _Settings(smoothing=float(cfg.get("smoothing", 0.0)),
                      com_follow=float(cfg.get("com_follow", 0.0)),
                      speed_cap=float(cfg.get("speed_cap", SPEED_CAP)),
@@ -466,9 +478,9 @@ def _motion_settings(ch, request) -> _Settings:
                      rebalance=bool(cfg.get("rebalance", True)),
                      ik_stride=max(1, int(round(request.rate / _ik_rate(ch, request)))),
                      swing_height=h,
-                     clearance=float(cfg.get("swing_clearance", 0.04)),
-                     touch_zone=float(cfg.get("touch_zone", 0.03)),
-                     max_height=float(cfg.get("max_swing_height", 0.6)))
+                     clearance=float(cfg.get("swing_clearance", SWING_CLEARANCE)),
+                     touch_zone=float(cfg.get("touch_zone", TOUCH_ZONE)),
+                     max_height=float(cfg.get("max_swing_height", MAX_SWING_HEIGHT)))
 
 
 def _ik_rate(ch, request) -> float:
@@ -588,7 +600,7 @@ def _landing(swings, in_contact, t, touchdown: dict) -> list:
     """The swings whose effector is held for the first time at this frame (the schedule
     alone decides, not the configuration)."""
     return [sw for sw in swings if sw.target is not None and sw.effector in in_contact
-            and sw.touch_down <= t + 1e-12 and (sw.effector, sw.touch_down) not in touchdown]
+            and sw.touch_down <= t + TINY and (sw.effector, sw.touch_down) not in touchdown]
 
 
 def _record_touchdowns(kin, swings, in_contact, t, touchdown: dict) -> None:
@@ -725,9 +737,9 @@ def _smooth(scene, kin, settings, Q, raw_figures, frames: _FrameContext, sigma: 
             # of its own: a longer ramp, or the tracked frames, rather than a motion
             # faster than the IK's speed cap
             speed = _speed_ratios(kin, S, dt)
-            if speed.max() <= cap + 1e-9:
+            if speed.max() <= cap + ROUND_OFF:
                 return S, figures, _touchdowns(kin, S, frames)
-            broken = np.concatenate([speed, [0.0]]) > cap + 1e-9
+            broken = np.concatenate([speed, [0.0]]) > cap + ROUND_OFF
             broken[1:] |= broken[:-1].copy()
             ramp *= 2.0
         broken_all |= broken
@@ -794,7 +806,7 @@ def _follow_com(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R, 
         figures = [_frame_figures(scene, kin, settings.influence, q, frames, k, raw_figures[k])
                    for k, q in enumerate(S)]
         broken = np.array([_worse(f, r) for f, r in zip(figures, raw_figures)])
-        fast = np.concatenate([_speed_ratios(kin, S, dt), [0.0]]) > cap + 1e-9
+        fast = np.concatenate([_speed_ratios(kin, S, dt), [0.0]]) > cap + ROUND_OFF
         fast[1:] |= fast[:-1].copy()
         broken |= fast
         if not broken.any():
@@ -835,14 +847,14 @@ def _rebalance(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R,
     S, figures = Q.copy(), list(raw_figures)
     faulty = balance.faults(C, dt, supports)
     data = kin.model.createData()
-    moved = np.flatnonzero(np.any(np.abs(goal - C) > 1e-9, axis=1))
+    moved = np.flatnonzero(np.any(np.abs(goal - C) > ROUND_OFF, axis=1))
     for stretch in np.split(moved, np.flatnonzero(np.diff(moved) > 1) + 1):
         trial = _moved_stretch(scene, kin, settings, data, S, figures, frames, goal, stretch)
         if trial is None:
             continue
         T, figs = trial
         lo, hi = max(stretch[0] - 1, 0), min(stretch[-1] + 2, len(Q))
-        if _speed_ratios(kin, T[lo:hi], dt).max() > cap + 1e-9:
+        if _speed_ratios(kin, T[lo:hi], dt).max() > cap + ROUND_OFF:
             continue
         after = balance.faults(np.array([f.com for f in figs]), dt, supports)
         if np.any(after & ~faulty) or after.sum() >= faulty.sum():
@@ -906,7 +918,7 @@ def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times
         if y is None:
             return None
         T = retiming.frame_times(y, dt)
-        times = np.linspace(0.0, T[-1], max(2, int(math.ceil(T[-1] / dt - 1e-9)) + 1))
+        times = np.linspace(0.0, T[-1], max(2, int(math.ceil(T[-1] / dt - ROUND_OFF)) + 1))
         seg = np.clip(np.searchsorted(T, times, side="right") - 1, 0, len(Q) - 2)
         u = np.clip((times - T[seg]) / (T[seg + 1] - T[seg]), 0.0, 1.0)
         src = [_source_frame(frames, int(k), float(w)) for k, w in zip(seg, u)]
@@ -1040,7 +1052,7 @@ def _resampled(kin, Q, T, seg, u, holds, speed_cap: float) -> np.ndarray:
     dt = (T[-1] - T[0]) / (len(out) - 1)
     chord = np.max(np.abs(V[:, kin.cols][:, kin.lim_x]) / kin.vmax, axis=1)
     over = _speed_ratios(kin, out, dt) > np.maximum(speed_cap, np.maximum(chord[seg[:-1]],
-                                                                          chord[seg[1:]])) + 1e-9
+                                                                          chord[seg[1:]])) + ROUND_OFF
     fast = np.zeros(len(Q) - 1, bool)
     fast[seg[:-1][over]] = fast[seg[1:][over]] = True
     for m in np.flatnonzero(fast[seg]).tolist():
@@ -1079,7 +1091,7 @@ def _kept_retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_
     # a frame pushed out of a collision moves faster than its neighbours: within the cap
     # (or the frames' own speed) as every other pass
     cap = max(speed_cap, float(_speed_ratios(kin, Q, dt).max()))
-    if float(_speed_ratios(kin, retimed.Q, dt2).max()) > cap + 1e-9:
+    if float(_speed_ratios(kin, retimed.Q, dt2).max()) > cap + ROUND_OFF:
         return None
     touchdown = _touchdowns(kin, retimed.Q, retimed.frames)
     duration = retimed.clock(tracked.duration)
@@ -1151,7 +1163,7 @@ def _assess(tracked: _Tracked, figures, R, touchdown: dict, counts: dict) -> tup
         # swings after the stop never had the chance to land: judge what was tracked
         return quality, (_judge(quality) or "tracking failed") + \
             f" (tracking stopped at {tracked.times[-1]:.2f} s of {duration:.2f} s)"
-    missing = [sw.effector for sw in swings if sw.target is not None and sw.touch_down <= duration + 1e-9
+    missing = [sw.effector for sw in swings if sw.target is not None and sw.touch_down <= duration + ROUND_OFF
                and not any(key[0] == sw.effector and key[1] == sw.touch_down for key in touchdown)]
     return quality, _judge(quality, missing)
 
@@ -1184,7 +1196,7 @@ def _rough(ch, motion: Motion, speed_cap: float) -> bool:
     h = np.diff(t)
     V = _joint_differences(model, Q)
     limit = model.velocityLimit[ROOT_COLUMNS:]
-    fast = np.max(np.abs(V) / h[:, None] / np.where(limit > 0, limit, np.inf)) > speed_cap + 1e-9
+    fast = np.max(np.abs(V) / h[:, None] / np.where(limit > 0, limit, np.inf)) > speed_cap + ROUND_OFF
     C = np.asarray(motion.com)
     acc = np.diff(np.diff(C, axis=0) / h[:, None], axis=0) / (0.5 * (h[1:] + h[:-1]))[:, None]
     return bool(fast or np.max(np.linalg.norm(acc, axis=1)) > balance.ACCELERATION)
@@ -1293,7 +1305,7 @@ class _Tracking:
 
 def _tracked_times(request: MotionRequest, plan: _Plan, opts: _Settings) -> np.ndarray:
     """Times of the per-frame IK's frames: 1/ik_stride of the request's rate."""
-    n_frames = max(2, int(math.ceil(request.rate * plan.duration / opts.ik_stride - 1e-9)) + 1)
+    n_frames = max(2, int(math.ceil(request.rate * plan.duration / opts.ik_stride - ROUND_OFF)) + 1)
     return np.linspace(0.0, plan.duration, n_frames)
 
 
@@ -1475,7 +1487,7 @@ def _fails_now(fig: _FrameFigures, gap: np.ndarray) -> bool:
             or fig.drift > DRIFT_TOLERANCE
             or fig.min_distance < -PENETRATION_TOLERANCE
             or -min(fig.soles.values(), default=0.0) > FOOT_PENETRATION_TOLERANCE
-            or fig.limit_margin < -1e-6)
+            or fig.limit_margin < -JOINT_LIMIT_SLACK)
 
 
 def _judge(quality, missing=()) -> str:
@@ -1498,7 +1510,7 @@ def _judge(quality, missing=()) -> str:
         return f"COM height tracking error {100 * quality['max_com_height_error']:.1f} cm"
     if quality["touchdown_error"] > TOUCHDOWN_TOLERANCE:
         return f"touch-down {1000 * quality['touchdown_error']:.1f} mm off target"
-    if quality["joint_limit_margin"] < -1e-6:
+    if quality["joint_limit_margin"] < -JOINT_LIMIT_SLACK:
         return "joint limits exceeded"
     return ""
 
@@ -1602,8 +1614,9 @@ def _score(motion: Motion, root_depth: float, threshold: float):
 
 
 def generate_with_root_adaptation(request: MotionRequest, transition_points, rebuild: Callable,
-                                  *, threshold: float = ROOT_THRESHOLD, max_rounds: int = 6,
-                                  time_budget: float | None = 2.0) -> Motion:
+                                  *, threshold: float = ROOT_THRESHOLD,
+                                  max_rounds: int = ROOT_ADAPTATION_ROUNDS,
+                                  time_budget: float | None = ROOT_ADAPTATION_SECONDS) -> Motion:
     """Section 7.2's local adaptation of the COM curve to root collisions.
 
     `transition_points` (m, 3): the points the COM curve of `request` passes through;
@@ -1694,7 +1707,7 @@ def _with(request: MotionRequest, **changes) -> MotionRequest:
 
 
 def two_pac_rebuilder(curve, c_start, kinematic, mass: float, goals=None, timing=None,
-                      dynamics: bool = True, tolerance: float = 1e-6) -> Callable:
+                      dynamics: bool = True, tolerance: float = REBUILD_KIN_TOLERANCE) -> Callable:
     """`rebuild(points)` for a 2PAC ComCurve: the same phases, goals and timing through moved
     transition points, or None when a point leaves its phase constraints (outside the
     kinematic polytopes of the two phases it joins, or losing static equilibrium that it
@@ -1722,7 +1735,7 @@ def two_pac_rebuilder(curve, c_start, kinematic, mass: float, goals=None, timing
         for j, (t, p) in enumerate(zip(transitions, points)):
             if not (trajectory.inside(K[j], p, tolerance) and trajectory.inside(K[j + 1], p, tolerance)):
                 return None
-            if static_margin(fewer[j], p, mass) < min(0.0, base_margin[j]) - 1e-9:
+            if static_margin(fewer[j], p, mass) < min(0.0, base_margin[j]) - ROUND_OFF:
                 return None
             new.append(replace(t, point=p.copy()))
         try:

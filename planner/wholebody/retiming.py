@@ -25,13 +25,16 @@ import numpy as np
 
 from planner.centroidal.balance import GRAVITY, MARGIN, Support
 from planner.solvers import solve_lp
-
-REACH = 50            # segments retimed on either side of a frame accelerating too fast
-MIN_RATE = 0.02       # y >= this: a segment lasts at most ~7 frames' time
-# largest change of y from a segment to the next: the linearisation above holds to second
-# order in it, and a gentle time law keeps resampled frames close to it
-MAX_RATE_STEP = 0.1
-SLACK_COST = 1e4      # per unit of excess acceleration (rad/s^2 * dt^2): last resort
+from planner.wholebody.settings import (
+    RETIME_KEEP_SHARE,
+    RETIME_LP_ITERATIONS,
+    RETIME_MAX_RATE_STEP,
+    RETIME_MIN_RATE,
+    RETIME_REACH,
+    RETIME_SLACK_COST,
+    ROUND_OFF,
+    TINY,
+)
 
 
 def _coefficients(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -59,7 +62,7 @@ def _windows(bad: np.ndarray, n_segments: int) -> list[tuple[int, int]]:
     overlap)."""
     out: list[list[int]] = []
     for k in np.flatnonzero(bad):
-        a, b = max(0, int(k) - REACH), min(n_segments - 1, int(k) + REACH - 1)
+        a, b = max(0, int(k) - RETIME_REACH), min(n_segments - 1, int(k) + RETIME_REACH - 1)
         if out and a <= out[-1][1] + 1:
             out[-1][1] = max(out[-1][1], b)
         else:
@@ -85,7 +88,7 @@ def segment_rates(D: np.ndarray, C: np.ndarray, dt: float, supports, limit: floa
         window = _window_rates(D, E, C, dt, supports, limit, com_limits, a, b)
         if window is not None:
             y[a:b + 1] = window
-    return None if np.all(y >= 1.0 - 1e-9) else y
+    return None if np.all(y >= 1.0 - ROUND_OFF) else y
 
 
 def _window_rates(D, E, C, dt, supports, limit, com_limits, a, b):
@@ -98,7 +101,7 @@ def _window_rates(D, E, C, dt, supports, limit, com_limits, a, b):
     for k in range(max(1, a), min(len(D) - 1, b + 1) + 1):
         G, g0 = _linear_rows(alpha[k - 1], beta[k - 1], k, a, b, m)
         # only the joints that could exceed the bound at some rates of the box y <= 1
-        keep = np.abs(alpha[k - 1]) + np.abs(beta[k - 1]) > 4.0 * limit * dt ** 2 * 0.999
+        keep = np.abs(alpha[k - 1]) + np.abs(beta[k - 1]) > 4.0 * limit * dt ** 2 * RETIME_KEEP_SHARE
         for sign in (1.0, -1.0):
             rows.append(np.hstack([sign * G[keep], -np.ones((int(keep.sum()), 1))]))
             rhs.append(4.0 * limit * dt ** 2 - sign * g0[keep])
@@ -111,19 +114,19 @@ def _window_rates(D, E, C, dt, supports, limit, com_limits, a, b):
     steps[np.arange(m - 1), np.arange(m - 1)] = -1.0
     steps[np.arange(m - 1), np.arange(1, m)] = 1.0
     rows += [steps, -steps]
-    rhs += [np.full(m - 1, MAX_RATE_STEP)] * 2
+    rhs += [np.full(m - 1, RETIME_MAX_RATE_STEP)] * 2
     G, u = np.vstack(rows), np.concatenate(rhs)
-    cost = np.concatenate([-np.ones(m), [SLACK_COST]])
-    lb = np.concatenate([np.full(m, MIN_RATE), [0.0]])
+    cost = np.concatenate([-np.ones(m), [RETIME_SLACK_COST]])
+    lb = np.concatenate([np.full(m, RETIME_MIN_RATE), [0.0]])
     ub = np.concatenate([np.ones(m), [1e3]])
     # exact LP: the proximal default leaves rows broken by a few rad/s^2 here
     # rows no rates of the box can break (most of the balance rows) only slow the solver
     reach = np.clip(G, 0.0, None) @ ub + np.clip(G, None, 0.0) @ lb
-    G, u = G[reach > u - 1e-12], u[reach > u - 1e-12]
-    res = solve_lp(cost, G, u, lb=lb, ub=ub, max_iter=20000, regularisation=0.0)
+    G, u = G[reach > u - TINY], u[reach > u - TINY]
+    res = solve_lp(cost, G, u, lb=lb, ub=ub, max_iter=RETIME_LP_ITERATIONS, regularisation=0.0)
     if not res.ok:
         return None
-    return np.clip(np.asarray(res.x, float)[:m], MIN_RATE, 1.0)
+    return np.clip(np.asarray(res.x, float)[:m], RETIME_MIN_RATE, 1.0)
 
 
 def _linear_rows(alpha: np.ndarray, beta: np.ndarray, k: int, a: int, b: int, m: int):

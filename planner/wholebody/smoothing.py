@@ -24,6 +24,15 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from planner.wholebody.settings import (
+    FOLLOW_REGULARISATION,
+    HOLD_ITERATIONS,
+    HOLD_REGULARISATION,
+    HOLD_TOLERANCE,
+    OTHER_WEIGHT,
+    ROUND_OFF,
+)
+
 
 @dataclass(frozen=True)
 class Hold:
@@ -61,7 +70,7 @@ def filter_tangent(X: np.ndarray, sigma_frames: float, share=None) -> np.ndarray
     """X (frames, nv) low-passed along the frames, blended back to X near both ends and
     where `share` (per frame, 0 to 1) is below 1."""
     n = X.shape[0]
-    ramp = np.minimum(np.arange(n), np.arange(n)[::-1]) / max(2.0 * sigma_frames, 1e-9)
+    ramp = np.minimum(np.arange(n), np.arange(n)[::-1]) / max(2.0 * sigma_frames, ROUND_OFF)
     blend = np.clip(ramp, 0.0, 1.0)
     if share is not None:
         blend = blend * np.asarray(share, float)
@@ -86,11 +95,8 @@ def _hold_residual(model, data, hold: Hold):
     return M.rotation @ J[:3], hold.placement.translation - M.translation
 
 
-OTHER_WEIGHT = 100.0   # weight of the base and the other limbs' joints in project_holds
-
-
 def project_holds(model, data, q: np.ndarray, holds, other_weight: float = OTHER_WEIGHT,
-                  iterations: int = 3, tolerance: float = 1e-7) -> np.ndarray:
+                  iterations: int = HOLD_ITERATIONS, tolerance: float = HOLD_TOLERANCE) -> np.ndarray:
     """q moved to meet `holds` (weighted minimum-norm Gauss-Newton steps)."""
     if not holds:
         return q
@@ -106,7 +112,7 @@ def project_holds(model, data, q: np.ndarray, holds, other_weight: float = OTHER
             break
         J = np.vstack([r[0] for r in rows])
         Jw = J / w
-        dq = Jw.T @ np.linalg.solve(Jw @ J.T + 1e-10 * np.eye(e.size), e)
+        dq = Jw.T @ np.linalg.solve(Jw @ J.T + HOLD_REGULARISATION * np.eye(e.size), e)
         q = pin.integrate(model, q, dq)
     return q
 
@@ -174,7 +180,7 @@ def movable_columns(model, frame_ids) -> np.ndarray:
 
 
 def follow_com(model, data, q: np.ndarray, com_target: np.ndarray, holds, keep, mobility: np.ndarray,
-               iterations: int = 3) -> np.ndarray:
+               iterations: int = HOLD_ITERATIONS) -> np.ndarray:
     """q moved so that its whole-body COM is at `com_target`, its `holds` met and the
     positions of the frames `keep` (limbs in flight) kept where they are:
     weighted minimum-norm Gauss-Newton steps, joint j moved in proportion to
@@ -190,9 +196,9 @@ def follow_com(model, data, q: np.ndarray, com_target: np.ndarray, holds, keep, 
         rows = [_hold_residual(model, data, h) for h in rows_of]
         J = np.vstack([r[0] for r in rows] + [Jc])
         e = np.concatenate([r[1] for r in rows] + [np.asarray(com_target, float) - c])
-        if np.max(np.abs(e)) < 1e-7:
+        if np.max(np.abs(e)) < HOLD_TOLERANCE:
             break
         Jw = J * mobility
-        dq = Jw.T @ np.linalg.solve(Jw @ J.T + 1e-9 * np.eye(e.size), e)
+        dq = Jw.T @ np.linalg.solve(Jw @ J.T + FOLLOW_REGULARISATION * np.eye(e.size), e)
         q = pin.integrate(model, q, dq)
     return q
