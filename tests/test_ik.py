@@ -16,7 +16,9 @@ def fk(ch, q):
     return data
 
 
-def reference_phase(ch):
+def flat_reference_phase(ch):
+    """The reference stance's contacts built here, not by the planner's effector_contact: each
+    effector's placement at q_ref dropped onto the mat plane, turned by its yaw only."""
     data = fk(ch, ch.q_ref)
     contacts = []
     for e in ch.reference_contacts:
@@ -70,7 +72,7 @@ def contact_bodies(ch, phase):
 
 def test_hyq_steps_a_foot_forward_with_its_com_on_target():
     ch = load_character("hyq")
-    phase = reference_phase(ch)
+    phase = flat_reference_phase(ch)
     c = phase.contact("lf_foot")
     target = phase.with_contact(point_contact("lf_foot", c.rotation, c.translation + [0.12, 0.03, 0.0], 0.6))
     com_goal = com_of(ch, ch.q_ref) + [0.04, -0.02, -0.03]
@@ -86,7 +88,7 @@ def test_hyq_steps_a_foot_forward_with_its_com_on_target():
 
 def test_talos_puts_a_hand_flat_on_the_mat():
     ch = load_character("talos")
-    phase = reference_phase(ch)
+    phase = flat_reference_phase(ch)
     hand = surface_contact("left_hand", np.eye(3), [0.45, 0.25, 0.0], 0.035, 0.05, 0.6)
     target = phase.with_contact(hand)
     com_goal = np.array([0.1, 0.05, 0.65])
@@ -104,7 +106,7 @@ def test_talos_puts_a_hand_flat_on_the_mat():
 
 def test_unreachable_contact_fails_with_a_reason_naming_the_effector():
     ch = load_character("talos")
-    phase = reference_phase(ch)
+    phase = flat_reference_phase(ch)
     c = phase.contact("right_foot")
     far = phase.with_contact(surface_contact("right_foot", c.rotation, c.translation + [1.5, 0.0, 0.0],
                                              0.1, 0.065, 0.6))
@@ -116,7 +118,7 @@ def test_unreachable_contact_fails_with_a_reason_naming_the_effector():
 
 def test_com_region_is_respected():
     ch = load_character("hyq")
-    phase = reference_phase(ch)
+    phase = flat_reference_phase(ch)
     # COM x must be >= 0.12: a half-space in the horizontal plane (2 columns)
     region = Polytope(np.array([[-1.0, 0.0]]), np.array([-0.12]))
     res = solve_posture("hyq", ch.q_ref, phase, com_polytope=region, obstacles=[MAT])
@@ -128,7 +130,7 @@ def test_com_region_is_respected():
 
 def test_lifted_foot_clears_the_mat():
     ch = load_character("hyq")
-    phase = reference_phase(ch)
+    phase = flat_reference_phase(ch)
     rest = phase.without("lf_foot")
     com_goal = com_of(ch, ch.q_ref) + [-0.08, -0.08, 0.0]
     res = solve_posture("hyq", ch.q_ref, rest, com_target=com_goal, obstacles=[MAT], lift="lf_foot")
@@ -143,7 +145,7 @@ def test_posture_keeps_clear_of_the_other_character():
     talos, hyq = load_character("talos"), load_character("hyq")
     q_hyq = hyq.q_ref.copy()
     q_hyq[0] = 0.85          # HyQ's hind legs 48 cm in front of Talos, its trunk's end 35 cm
-    phase = reference_phase(talos)
+    phase = flat_reference_phase(talos)
     com_goal = com_of(talos, talos.q_ref) + [0.05, 0.0, -0.1]
     res = solve_posture("talos", talos.q_ref, phase, com_target=com_goal, obstacles=[MAT],
                         other=("hyq", q_hyq))
@@ -163,7 +165,7 @@ def test_posture_keeps_clear_of_the_other_character():
 
 def test_bad_inputs_are_clear_errors():
     ch = load_character("hyq")
-    phase = reference_phase(ch)
+    phase = flat_reference_phase(ch)
     with pytest.raises(ValueError, match="q_init"):
         solve_posture("hyq", np.zeros(5), phase)
     with pytest.raises(ValueError, match="com_target"):

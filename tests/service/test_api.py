@@ -10,12 +10,9 @@ import pytest
 
 from planner.characters import CHARACTERS_DIR, load_character
 from server.store import decode, encode
+from tests.service.helpers import bearer
 
 AUTH = "Authorization"
-
-
-def _bearer(token):
-    return {AUTH: f"Bearer {token}"}
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +66,7 @@ def test_metrics_count_turns_their_seconds_and_errors_by_kind(client):
     assert client.get("/api/games/nosuchgame").status_code == 404
     assert client.post(f"/api/games/{g['id']}/moves", json={"dot": 7}).status_code in (401, 422)
     t0 = time.perf_counter()
-    assert client.post(f"/api/games/{g['id']}/moves", headers=_bearer(g["token"])).status_code == 200
+    assert client.post(f"/api/games/{g['id']}/moves", headers=bearer(g["token"])).status_code == 200
     wall = time.perf_counter() - t0
     after = _metrics(client)
 
@@ -150,7 +147,7 @@ def test_malformed_new_game_body_gets_422(client, content):
     ("GET", "/api/games/nope/moves/0/motion"), ("POST", "/api/games/nope/moves"),
     ("POST", "/api/games/nope/moves/0/replay"), ("GET", "/games/nope")])
 def test_unknown_game_is_404(client, method, path):
-    r = client.request(method, path, headers=_bearer("x"))
+    r = client.request(method, path, headers=bearer("x"))
     assert r.status_code == 404
 
 
@@ -165,9 +162,9 @@ def test_move_without_token_is_401_and_with_a_wrong_token_403(client, game):
     url = f"/api/games/{game['id']}/moves"
     _error(client.post(url), 401, AUTH)
     assert client.post(url).headers.get("www-authenticate") == "Bearer"
-    _error(client.post(url, headers=_bearer("not-the-token")), 403, AUTH)
+    _error(client.post(url, headers=bearer("not-the-token")), 403, AUTH)
     other = _fresh(client)
-    _error(client.post(url, headers=_bearer(other["token"])), 403, AUTH)
+    _error(client.post(url, headers=bearer(other["token"])), 403, AUTH)
     assert client.get(f"/api/games/{game['id']}").json()["state"]["turn"] == 0
 
 
@@ -185,7 +182,7 @@ def test_move_without_token_is_401_and_with_a_wrong_token_403(client, game):
 ])
 def test_bad_move_gets_an_error_naming_the_field_and_leaves_the_game(client, body, status, field):
     g = _fresh(client)
-    r = client.post(f"/api/games/{g['id']}/moves", json=body, headers=_bearer(g["token"]))
+    r = client.post(f"/api/games/{g['id']}/moves", json=body, headers=bearer(g["token"]))
     _error(r, status, field)
     after = client.get(f"/api/games/{g['id']}").json()["state"]
     assert after == g["state"]
@@ -198,7 +195,7 @@ def test_occupied_dot_is_refused_naming_dot(client):
     taken = next(d for d in p0["contacts"].values() if d)
     free_effector = next(e for e, d in p0["contacts"].items() if d is None)
     r = client.post(f"/api/games/{g['id']}/moves", json={"effector": free_effector, "dot": taken},
-                    headers=_bearer(g["token"]))
+                    headers=bearer(g["token"]))
     _error(r, 422, "dot")
 
 
@@ -214,7 +211,7 @@ def test_an_impossible_chosen_move_is_422_with_its_reason_and_the_game_unchanged
     assert "red-5" not in {d for p in before["players"] for d in p["contacts"].values()}
     # red-5, at the far end of the mat, is free and unblocked but far out of Talos's reach
     r = client.post(f"{url}/moves", json={"effector": "left_foot", "dot": "red-5", "turn": 0},
-                    headers=_bearer(g["token"]))
+                    headers=bearer(g["token"]))
     body = _error(r, 422, "dot")
     assert body["error"] == "infeasible" and "red-5" in body["message"] and "reach" in body["reason"]
     assert body["planner_reason"] and body["attempts"][0]["effector"] == "left_foot"
@@ -225,7 +222,7 @@ def test_an_impossible_chosen_move_is_422_with_its_reason_and_the_game_unchanged
     assert client.get(url).json()["computing"] is None
     # the player chooses again: a legal move is played at the same turn
     r = client.post(f"{url}/moves", json={"effector": "left_foot", "dot": "blue-1", "turn": 0},
-                    headers=_bearer(g["token"]))
+                    headers=bearer(g["token"]))
     assert r.status_code == 200, r.text
     assert r.json()["outcome"] == "moved" and r.json()["dot"] == "blue-1"
     assert r.json()["respun_because"] is None
@@ -239,14 +236,14 @@ def test_an_effector_alone_is_422_unless_respins_are_asked_then_the_record_says_
     g = _fresh(client, seed=seed)
     url = f"/api/games/{g['id']}"
     before = _stored(client, g["id"])
-    r = client.post(f"{url}/moves", json={"effector": effector}, headers=_bearer(g["token"]))
+    r = client.post(f"{url}/moves", json={"effector": effector}, headers=bearer(g["token"]))
     body = _error(r, 422, "effector")
     assert body["error"] == "infeasible" and body["planner_reason"] == reason
     assert body["attempts"][0]["colour"] == colour and colour in body["message"]
     assert _stored(client, g["id"]) == before
     assert client.get(f"{url}/moves").json()["moves"] == []
     r = client.post(f"{url}/moves", json={"effector": effector, "respin": True},
-                    headers=_bearer(g["token"]))
+                    headers=bearer(g["token"]))
     assert r.status_code == 200, r.text
     record = r.json()
     assert record["attempts"][0]["colour"] == colour and record["attempts"][0]["result"] == reason
@@ -263,7 +260,7 @@ def test_an_effector_alone_is_422_unless_respins_are_asked_then_the_record_says_
 def test_a_move_is_played_recorded_and_its_frames_fetched(client):
     g = _fresh(client)
     url = f"/api/games/{g['id']}"
-    r = client.post(f"{url}/moves", headers=_bearer(g["token"]))
+    r = client.post(f"{url}/moves", headers=bearer(g["token"]))
     assert r.status_code == 200, r.text
     record = r.json()
     assert record["turn"] == 0 and record["player"] == 0 and "motion" not in record
@@ -294,11 +291,11 @@ def test_a_finished_game_refuses_moves_with_409(client):
     g = _fresh(client, max_respins=0, max_candidates=1)
     url = f"/api/games/{g['id']}/moves"
     for _ in range(60):
-        r = client.post(url, headers=_bearer(g["token"]))
+        r = client.post(url, headers=bearer(g["token"]))
         if r.status_code != 200:
             break
         if client.get(f"/api/games/{g['id']}").json()["state"]["status"] == "finished":
-            _error(client.post(url, headers=_bearer(g["token"])), 409, "game")
+            _error(client.post(url, headers=bearer(g["token"])), 409, "game")
             return
     pytest.fail(f"no game end in 60 turns ({r.status_code} {r.text})")
 
@@ -313,7 +310,7 @@ def test_a_planner_failure_is_an_honest_error_and_the_game_is_unchanged(client, 
     con.execute("UPDATE games SET state = ? WHERE id = ?", (encode(state), g["id"]))
     con.commit()
     con.close()
-    r = client.post(f"/api/games/{g['id']}/moves", headers=_bearer(g["token"]))
+    r = client.post(f"/api/games/{g['id']}/moves", headers=bearer(g["token"]))
     assert 400 <= r.status_code < 500, r.text
     assert r.json()["error"] in ("planner_failed", "invalid")
     after = client.get(f"/api/games/{g['id']}").json()["state"]

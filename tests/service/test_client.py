@@ -8,13 +8,7 @@ import pytest
 
 from planner.game import engine as game, scripted as play
 from server.client import Client, RemoteSession, ServiceError
-from server.process import LiveServer, free_port
-
-
-@pytest.fixture(scope="module")
-def live(tmp_path_factory):
-    with LiveServer(tmp_path_factory.mktemp("db") / "client.sqlite") as srv:
-        yield srv
+from server.process import free_port
 
 
 def _discrete(record):

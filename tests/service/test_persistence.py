@@ -8,10 +8,7 @@ import httpx
 import pytest
 
 from server.process import LiveServer
-
-
-def _bearer(token):
-    return {"Authorization": f"Bearer {token}"}
+from tests.service.helpers import bearer
 
 
 def _new(url, seed=2):
@@ -26,7 +23,7 @@ def test_two_moves_at_once_one_plays_the_other_gets_409_and_reads_go_on(tmp_path
         results = []
 
         def move():
-            r = httpx.post(f"{srv.url}/api/games/{g['id']}/moves", headers=_bearer(g["token"]),
+            r = httpx.post(f"{srv.url}/api/games/{g['id']}/moves", headers=bearer(g["token"]),
                            timeout=120)
             results.append(r)
 
@@ -52,7 +49,7 @@ def test_games_and_moves_survive_a_restart_and_a_kill_mid_turn(tmp_path):
     db = tmp_path / "t.sqlite"
     with LiveServer(db) as srv:
         g = _new(srv.url)
-        r = httpx.post(f"{srv.url}/api/games/{g['id']}/moves", headers=_bearer(g["token"]), timeout=120)
+        r = httpx.post(f"{srv.url}/api/games/{g['id']}/moves", headers=bearer(g["token"]), timeout=120)
         assert r.status_code == 200
         first = r.json()
         state1 = httpx.get(f"{srv.url}/api/games/{g['id']}").json()["state"]
@@ -69,7 +66,7 @@ def test_games_and_moves_survive_a_restart_and_a_kill_mid_turn(tmp_path):
         def move():
             started.set()
             try:
-                httpx.post(f"{srv.url}/api/games/{other['id']}/moves", headers=_bearer(other["token"]),
+                httpx.post(f"{srv.url}/api/games/{other['id']}/moves", headers=bearer(other["token"]),
                            timeout=120)
             except httpx.HTTPError:
                 pass
@@ -91,10 +88,10 @@ def test_games_and_moves_survive_a_restart_and_a_kill_mid_turn(tmp_path):
         # the interrupted turn is simply not recorded, and the game is not locked
         assert got["state"] == other["state"] and got["computing"] is None
         assert httpx.get(f"{srv.url}/api/games/{g['id']}").json()["state"] == state1
-        r = httpx.post(f"{srv.url}/api/games/{other['id']}/moves", headers=_bearer(other["token"]),
+        r = httpx.post(f"{srv.url}/api/games/{other['id']}/moves", headers=bearer(other["token"]),
                        timeout=120)
         assert r.status_code == 200 and r.json()["turn"] == 0
         if state1["status"] == "playing":
-            r = httpx.post(f"{srv.url}/api/games/{g['id']}/moves", headers=_bearer(g["token"]),
+            r = httpx.post(f"{srv.url}/api/games/{g['id']}/moves", headers=bearer(g["token"]),
                            timeout=120)
             assert r.status_code == 200 and r.json()["turn"] == 1

@@ -4,20 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-import umsgpack
 
 from planner.characters import load_character
 from planner.game import mat as matlib
-from server import meshcat_wire as wire, scene
-
-
-def _decoded(blob):
-    return [umsgpack.unpackb(m) for m in wire.unbundle(blob)]
-
-
-def _matrices(blob):
-    return {d["path"]: np.array(d["matrix"]).reshape(4, 4).T
-            for d in _decoded(blob) if d["type"] == "set_transform"}
+from server import scene
+from tests.service.helpers import decoded, matrices
 
 
 @pytest.mark.parametrize("name", ["hyq", "talos"])
@@ -26,8 +17,8 @@ def test_pose_places_every_visual_geometry_where_pinocchio_puts_it(name):
     rng = np.random.default_rng(1)
     q = pin.randomConfiguration(ch.model, -np.ones(ch.model.nq), np.ones(ch.model.nq))
     q[:3] = rng.normal(size=3)
-    joints = _matrices(scene.pose_bundle(name, 1, q))
-    objects = _decoded(scene.player_objects(name, 1))
+    joints = matrices(scene.pose_bundle(name, 1, q))
+    objects = decoded(scene.player_objects(name, 1))
     local = {d["path"]: np.array(d["matrix"]).reshape(4, 4).T for d in objects
              if d["type"] == "set_transform"}
     # independent: geometry placements from Pinocchio's GeometryData
@@ -49,7 +40,7 @@ def test_pose_places_every_visual_geometry_where_pinocchio_puts_it(name):
 
 def test_player_meshes_carry_all_triangles_of_the_visual_model():
     ch = load_character("hyq")
-    objs = [d for d in _decoded(scene.player_objects("hyq", 0)) if d["type"] == "set_object"]
+    objs = [d for d in decoded(scene.player_objects("hyq", 0)) if d["type"] == "set_object"]
     tris = 0
     for d in objs:
         for geom in d["object"]["geometries"]:
@@ -64,9 +55,9 @@ def test_player_meshes_carry_all_triangles_of_the_visual_model():
 
 def test_mat_draws_each_dot_at_its_position_in_its_colour():
     m = matlib.layout(0.36, 0.13)
-    decoded = _decoded(scene.mat_objects(m))
-    objects = {d["path"]: d for d in decoded if d["type"] == "set_object"}
-    transforms = {d["path"]: np.array(d["matrix"]).reshape(4, 4).T for d in decoded
+    commands = decoded(scene.mat_objects(m))
+    objects = {d["path"]: d for d in commands if d["type"] == "set_object"}
+    transforms = {d["path"]: np.array(d["matrix"]).reshape(4, 4).T for d in commands
                   if d["type"] == "set_transform"}
     for dot in m["dots"]:
         p = f"/twister/mat/dots/{dot['id']}"
@@ -109,12 +100,12 @@ def test_phase_regions_follow_the_phase_in_force_during_playback():
     shown = []
     current = None
     for f in view["frames"]:
-        for d in _decoded(f):
+        for d in decoded(f):
             if d["type"] == "set_property" and d["property"] == "visible" and d["value"]:
                 current = int(d["path"].rsplit("phase", 1)[1])
         shown.append(current)
     assert shown == [0, 0, 0, 1, 1, 1, 2, 2, 2, 2, 2]
-    overlay = {d["path"]: d for d in _decoded(view["overlay"])}
+    overlay = {d["path"]: d for d in decoded(view["overlay"])}
     assert "/twister/move/com_curve" in overlay and "/twister/move/transitions/0" in overlay
     # the support region of the three-foot phase lies inside the triangle of its feet
     sup = overlay["/twister/move/phase1/support"]["object"]["geometries"][0]

@@ -6,15 +6,11 @@ import json
 import numpy as np
 import pinocchio as pin
 import pytest
-import umsgpack
 from starlette.websockets import WebSocketDisconnect
 
 from planner.characters import load_character
-from server import meshcat_wire as wire, scene
-
-
-def _bearer(token):
-    return {"Authorization": f"Bearer {token}"}
+from server import scene
+from tests.service.helpers import bearer, decoded, matrices
 
 
 def _receive_until(ws, kind, limit=20000):
@@ -30,15 +26,6 @@ def _receive_until(ws, kind, limit=20000):
         elif msg.get("bytes") is not None:
             bundles.append((len(events), msg["bytes"]))
     raise AssertionError(f"no {kind} event")
-
-
-def _decoded(blob):
-    return [umsgpack.unpackb(m) for m in wire.unbundle(blob)]
-
-
-def _joint_matrices(bundle):
-    return {d["path"]: np.array(d["matrix"]).reshape(4, 4).T for d in _decoded(bundle)
-            if d["type"] == "set_transform"}
 
 
 def _fk(name, q):
@@ -68,13 +55,13 @@ def test_a_viewer_gets_the_scene_then_the_frames_of_a_move_then_a_replay(client,
     with client.websocket_connect(f"/api/games/{gid}/stream") as ws:
         events, bundles = _receive_until(ws, "scene")
         assert events[0]["type"] == "hello" and events[0]["state"] == game["state"]
-        paths = {d["path"] for _, b in bundles for d in _decoded(b)}
+        paths = {d["path"] for _, b in bundles for d in decoded(b)}
         assert "/twister/mat/base" in paths
         assert any(p.startswith("/twister/players/0/") for p in paths)
         assert any(p.startswith("/twister/players/1/") for p in paths)
         assert {f"/twister/mat/dots/{d['id']}" for d in game["state"]["mat"]["dots"]} <= paths
 
-        r = client.post(f"/api/games/{gid}/moves", headers=_bearer(game["token"]))
+        r = client.post(f"/api/games/{gid}/moves", headers=bearer(game["token"]))
         assert r.status_code == 200
         record = r.json()
         motion = client.get(f"/api/games/{gid}/moves/0/motion").json()
@@ -89,7 +76,7 @@ def test_a_viewer_gets_the_scene_then_the_frames_of_a_move_then_a_replay(client,
         if not motion["q"]:
             pytest.skip(f"the engine played no motion on this turn ({record['outcome']})")
         for k in (0, len(motion["q"]) // 2, len(motion["q"]) - 1):
-            got = _joint_matrices(frames[k])
+            got = matrices(frames[k])
             want = _fk("talos", motion["q"][k])
             assert got and all(np.allclose(got[p], want[p], atol=1e-9) for p in got)
 
