@@ -7,6 +7,7 @@ import re
 from pathlib import Path
 from typing import Annotated, Literal
 
+import meshcat
 from fastapi import Path as PathParam
 from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -24,7 +25,6 @@ GAME_ID, MAX_TURN = live.GAME_ID, live.MAX_TURN
 
 
 def meshcat_viewer_js() -> Path:
-    import meshcat
 
     return Path(meshcat.__file__).resolve().parent / "viewer" / "dist" / "main.min.js"
 

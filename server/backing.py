@@ -124,8 +124,7 @@ class BackingPostgres(_Served):
         return self
 
     def _wait_ready(self, timeout: float) -> None:
-        import psycopg
-
+        import psycopg  # the scale extra: only a PostgreSQL/Redis deployment loads it
         deadline = time.time() + timeout
         while True:
             try:
@@ -157,8 +156,7 @@ class BackingPostgres(_Served):
         self._signal_all(signal.SIGCONT)
 
     def _signal_all(self, sig) -> None:
-        import psutil
-
+        import psutil  # test and bench fixtures only
         root = psutil.Process(self.proc.pid)  # type: ignore[union-attr]  # started by start()
         for p in (root, *root.children(recursive=True)):
             try:

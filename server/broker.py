@@ -26,12 +26,23 @@ Why nothing is lost or recorded twice:
 """
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import json
+import logging
 import os
 import socket
+import sqlite3
 import threading
 import time
 from typing import TYPE_CHECKING
+
+from planner.characters import load_character
+from planner.game import engine as game
+from server import pubsub
+from server.pubsub import Publisher
+from server.store import StaleTurn, decode, open_store
+from server.workers import _guarded, _move_view, _play_turn
 
 if TYPE_CHECKING:
     from server.pubsub import Publisher
@@ -44,8 +55,7 @@ TASK = "twister.play_turn"
 
 
 def celery_app(broker_url: str, turn_timeout: float = 120.0):
-    from celery import Celery
-
+    from celery import Celery  # the scale extra: only a PostgreSQL/Redis deployment loads it
     app = Celery("twister", broker=broker_url, set_as_current=False)
     app.conf.update(
         task_serializer="json", accept_content=["json"], task_ignore_result=True,
@@ -78,9 +88,6 @@ CTX = _WorkerContext()
 def init_worker_process() -> None:
     """In each worker process: its own database connection and Redis publisher, its heartbeat,
     the characters loaded (instant when the parent loaded them before forking)."""
-    from planner.characters import load_character
-    from server.pubsub import Publisher
-    from server.store import open_store
 
     # set from the command line before the workers fork
     CTX.store = open_store(CTX.db)  # type: ignore[arg-type]
@@ -117,9 +124,7 @@ def _task(self, job: dict) -> None:
 def compute_and_record(store, job: dict) -> tuple[dict, dict | None]:
     """Compute the job's turn and record it under its lease: (the outcome as plain data, the
     computed move when it was recorded by this call)."""
-    import sqlite3
 
-    from server.store import StaleTurn
 
     gid, from_turn, lease = job["game"], job["from_turn"], job["lease"]
     ms = {"queue": 1e3 * (time.time() - job.get("sent", time.time()))}   # clocks of two hosts
@@ -154,23 +159,17 @@ def compute_and_record(store, job: dict) -> tuple[dict, dict | None]:
 
 
 def _compute(state: dict, job: dict) -> dict:
-    from server.workers import _guarded, _play_turn
 
     return _guarded(_play_turn, state, job.get("effector"), job.get("dot"), job.get("action"),
                     job.get("respin", False), job.get("style", "nearest"))
 
 
 def _moved(res: dict) -> bytes:
-    from planner.game import engine as game
-    from server import pubsub
 
     return pubsub.moved_message(res["record"], game.public_state(res["state"]), None)
 
 
 def _view(res: dict) -> bytes:
-    from server import pubsub
-    from server.store import decode
-    from server.workers import _move_view
 
     record, state = res["record"], res["state"]
     index = record["player"]
@@ -182,7 +181,6 @@ def _publish(publisher, gid: str, message) -> None:
     try:
         publisher.publish(gid, message())
     except Exception:   # the move is recorded: a lost live message must not fail the turn
-        import logging
 
         logging.getLogger("twister.worker").exception("could not publish a move of %s", gid)
 
@@ -192,8 +190,7 @@ class Remote:
     """A replica's handle on the queue: send a turn, wait for its outcome, revoke it."""
 
     def __init__(self, broker_url: str, turn_timeout: float):
-        import redis.asyncio as aioredis
-
+        import redis.asyncio as aioredis  # the scale extra: only a PostgreSQL/Redis deployment loads it
         self.celery = celery_app(broker_url, turn_timeout)
         # no read timeout: BLPOP waits as long as the turn may take (its own timeout)
         self.redis = aioredis.Redis.from_url(broker_url, socket_connect_timeout=5,
@@ -202,7 +199,6 @@ class Remote:
     async def run(self, job: dict, timeout: float) -> dict | None:
         """The worker's outcome, or None when none came within `timeout` seconds."""
         job = dict(job, reply=REPLY + job["lease"])
-        import asyncio
 
         # in a thread: with Redis down, kombu's connection attempts would stall the event loop
         await asyncio.to_thread(self.celery.send_task, TASK, args=[job], task_id=job["lease"])
@@ -211,7 +207,6 @@ class Remote:
 
     async def revoke(self, lease: str) -> None:
         """Stop a turn the requester gave up on (its process is killed if it computes it)."""
-        import asyncio
 
         await asyncio.to_thread(self.celery.control.revoke, lease, terminate=True,
                                 signal="SIGKILL")
@@ -232,7 +227,6 @@ class Remote:
         return n
 
     async def close(self) -> None:
-        import contextlib
 
         with contextlib.suppress(Exception):
             await self.redis.aclose()

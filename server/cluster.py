@@ -12,9 +12,14 @@ import secrets
 import sqlite3
 import time
 
+from fastapi.responses import JSONResponse
+
+from planner.game import engine as game
 from server import dbcall, pubsub
+from server.broker import Remote
 from server.errors import ApiError, worker_error
 from server.metrics import METRICS
+from server.store import DatabaseUnavailable, StaleTurn
 from server.workers import InputError, MoveInfeasible, PlannerError, WorkerLost
 
 log = logging.getLogger("twister.cluster")
@@ -29,7 +34,6 @@ class WorkerGone(Exception):
 
 class Cluster:
     def __init__(self, service, broker_url: str | None):
-        from server.broker import Remote
 
         self.s = service
         self.broker_url = broker_url
@@ -166,7 +170,6 @@ class Cluster:
         except (InputError, PlannerError, WorkerLost) as exc:
             raise _outcome_error(_as_outcome(exc)) from None
         await self._record(game_id, state["turn"], out, token)
-        from planner.game import engine as game
 
         await self.emit(game_id, pubsub.moved_message(out["record"],
                                                       game.public_state(out["state"]), None))
@@ -174,7 +177,6 @@ class Cluster:
         return out["record"]
 
     async def _record(self, game_id, from_turn, out, token) -> None:
-        from server.store import StaleTurn
 
         try:
             await asyncio.to_thread(self.s.store.record_move, game_id, from_turn, out["state"],
@@ -273,7 +275,6 @@ def _answer(record: dict, timing: dict | None):
     """The record; when a worker computed it, a Server-Timing header with the turn's own wall
     (`compute`) and CPU time in its process, and the worker's queue wait, game load and record
     times, so a client can tell the turn from what the service adds around it."""
-    from fastapi.responses import JSONResponse
 
     if not timing:
         return record
@@ -367,7 +368,6 @@ async def _count_games(s) -> int:
         return await asyncio.wait_for(asyncio.shield(check),
                                       max(0.0, cl.db_check_started + HEALTH_DB_WAIT - now))
     except TimeoutError:
-        from server.store import DatabaseUnavailable
 
         raise DatabaseUnavailable(f"no answer within {HEALTH_DB_WAIT:g} s") from None
 

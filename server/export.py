@@ -20,11 +20,15 @@ import io
 import time
 from typing import Annotated
 
+import coal
 import numpy as np
+import pinocchio as pin
 from fastapi import FastAPI, Path as PathParam
 from fastapi.responses import Response
 
-from server import dbcall, live
+from planner.characters import load_character
+from planner.game import engine as game
+from server import dbcall, live, scene
 from server.errors import ApiError
 
 GameId = Annotated[str, PathParam(pattern=live.GAME_ID, description="game id")]
@@ -69,7 +73,6 @@ def _sphere(radius, n=12):
 
 def triangles(geom):
     """(vertices (n, 3), faces (m, 3)) of a coal geometry, None if it has none to draw."""
-    import coal
 
     if isinstance(geom, coal.BVHModelBase):
         v = np.asarray(geom.vertices(), float)
@@ -89,8 +92,7 @@ class _Gltf:
     """A pygltflib document and its one binary buffer, filled array by array."""
 
     def __init__(self):
-        import pygltflib as g
-
+        import pygltflib as g  # only an export loads it
         self.g = g
         self.doc = g.GLTF2(scene=0, scenes=[g.Scene(nodes=[])], asset=g.Asset(generator="twister"))
         self.blob = bytearray()
@@ -149,7 +151,6 @@ class _Gltf:
 
 def _trs(M):
     """(translation, rotation quaternion x y z w) of a 4x4 placement."""
-    import pinocchio as pin
 
     q = pin.Quaternion(np.asarray(M[:3, :3], float))
     q.normalize()
@@ -158,8 +159,6 @@ def _trs(M):
 
 def _character_nodes(doc: _Gltf, character: str, index: int, q, world: int) -> list[int]:
     """Joint nodes of one character at configuration q (each with its geometry children)."""
-    from planner.characters import load_character
-    from server import scene
 
     ch = load_character(character)
     tint = scene.PLAYER_TINTS[index % 2]
@@ -184,7 +183,6 @@ def _character_nodes(doc: _Gltf, character: str, index: int, q, world: int) -> l
 
 def motion_glb(record: dict, motion: dict, other_character: str, other_q) -> bytes:
     """The glTF binary of one move (see the module docstring)."""
-    from server import scene
 
     doc = _Gltf()
     me, character = record["player"], record["character"]
@@ -213,7 +211,6 @@ def motion_glb(record: dict, motion: dict, other_character: str, other_q) -> byt
 
 def motion_csv(character: str, motion: dict) -> str:
     """time, base pose, joint angles (by name), COM: one row per frame."""
-    from planner.characters import load_character
 
     model = load_character(character).model
     names = [model.names[j] for j in range(2, model.njoints)]   # 1 is the floating base
@@ -227,7 +224,6 @@ def motion_csv(character: str, motion: dict) -> str:
 
 def initial_q(players, seed, options, index):
     """A player's configuration before its first move (the game replays from its seed)."""
-    from planner.game import engine as game
 
     return game.new_game(players, seed, options)["players"][index]["q"]
 

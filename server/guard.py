@@ -14,6 +14,8 @@ from __future__ import annotations
 import json
 import re
 
+from server.metrics import METRICS
+
 PLAYS = re.compile(r"^/api/games/([A-Za-z0-9_-]{1,64})/moves(?:/[0-9]{1,7}/replay)?$")
 
 
@@ -102,7 +104,6 @@ def _replay(body: bytes, receive):
 
 
 async def _json(send, status, error, message, field=None, headers=None):
-    from server.metrics import METRICS
 
     METRICS.error(error)
     payload = json.dumps({"error": error, "field": field, "message": message}).encode()

@@ -2,9 +2,13 @@
 
 Binds to loopback unless told otherwise. Games and moves live in an SQLite file (default
 ./twister.sqlite); open http://HOST:PORT/ to play in a browser, /docs for the API.
+
+The service's imports are inside `main`: `twister` imports every subcommand's module to build
+its parser, and only `twister serve` should pay for FastAPI, uvicorn and the planner.
 """
 from __future__ import annotations
 
+import faulthandler
 import sys
 
 from server import limits
@@ -31,8 +35,6 @@ def add_arguments(parser) -> None:
 
 
 def main(args) -> int:
-    import faulthandler
-
     import uvicorn
 
     # A fatal signal (SIGSEGV, SIGBUS, SIGFPE, SIGABRT) prints its cause and every thread's

@@ -91,8 +91,7 @@ class LiveWorker:
 
     def children(self) -> list[int]:
         """The pids of its pool processes (those computing turns)."""
-        import psutil
-
+        import psutil  # tests and benches only
         # started by start()
         return [p.pid for p in psutil.Process(self.proc.pid).children()]  # type: ignore[union-attr]
 

@@ -125,8 +125,7 @@ class Publisher:
     """Synchronous publishing, for worker processes."""
 
     def __init__(self, url: str):
-        import redis
-
+        import redis  # the scale extra: only a PostgreSQL/Redis deployment loads it
         self.redis = redis.Redis.from_url(url, socket_timeout=10, socket_connect_timeout=5)
 
     def watched(self, game_id: str) -> bool:
@@ -141,8 +140,7 @@ class Bus:
     """A replica's side: publishes asynchronously and applies what it receives to its hub."""
 
     def __init__(self, url: str, hub, on_view=None, metrics=None):
-        import redis.asyncio as aioredis
-
+        import redis.asyncio as aioredis  # the scale extra: only a PostgreSQL/Redis deployment loads it
         self.redis = aioredis.Redis.from_url(url, socket_connect_timeout=5)
         self.hub = hub
         self.on_view = on_view          # (game_id, view) -> None: keep a published view

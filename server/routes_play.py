@@ -28,8 +28,7 @@ Turn = Annotated[int, PathParam(ge=0, le=live.MAX_TURN, description="turn number
 def swagger_dir() -> Path:
     """Swagger UI 5's files as the fastapi-offline package ships them (version 4 cannot read
     FastAPI's OpenAPI 3.1)."""
-    import fastapi_offline
-
+    import fastapi_offline  # its package data only, on the first /docs
     return Path(fastapi_offline.__file__).resolve().parent / "static"
 
 

@@ -18,10 +18,15 @@ from __future__ import annotations
 
 import functools
 
+import coal
 import numpy as np
 import pinocchio as pin
 from meshcat import geometry as mg
 
+from planner.centroidal.bezier import Bezier
+from planner.centroidal.contacts import Contact, Phase
+from planner.centroidal.equilibrium import support_region
+from planner.centroidal.kinematics import phase_polytope
 from planner.characters import load_character
 from server import meshcat_wire as wire
 
@@ -83,7 +88,6 @@ def _tinted(tint: int, mesh_colour) -> int:
 
 def _geometry(geom):
     """(meshcat geometry, local transform) for a coal geometry, None if not drawable."""
-    import coal
 
     eye = np.eye(4)
     if isinstance(geom, coal.BVHModelBase):
@@ -186,7 +190,6 @@ def _translation(t) -> np.ndarray:
 # -- the last move: COM curve, transitions, constraint regions --------------------------------
 def phases_from_record(record: dict):
     """The record's contact phases as planner Phase objects (local points from world points)."""
-    from planner.centroidal.contacts import Contact, Phase
 
     phases = []
     for contacts in record.get("phases") or []:
@@ -201,7 +204,6 @@ def phases_from_record(record: dict):
 
 
 def com_curve_points(com_curve: dict | None, samples_per_piece: int = 40) -> np.ndarray:
-    from planner.centroidal.bezier import Bezier
 
     pts = []
     for piece in (com_curve or {}).get("pieces", []):
@@ -233,7 +235,6 @@ def overlay_messages(record: dict, character: str, motion: dict | None) -> tuple
 
 
 def _phase_regions(k: int, phase, character: str, mass: float) -> list[bytes]:
-    from planner.centroidal.equilibrium import support_region
 
     base = f"{ROOT}/move/phase{k}"
     msgs = []
@@ -254,18 +255,13 @@ def _phase_regions(k: int, phase, character: str, mass: float) -> list[bytes]:
 
 
 def _kinematic_polytope(character: str, phase):
-    try:
-        from planner.centroidal.kinematics import phase_polytope
-    except ImportError:  # kinematics not built (yet): the scene simply has no polytope
-        return None
     poly = phase_polytope(character, phase)
     v = getattr(poly, "vertices", None)
     return None if v is None else np.asarray(v, float)
 
 
 def _hull_faces(points: np.ndarray):
-    from scipy.spatial import ConvexHull, QhullError
-
+    from scipy.spatial import ConvexHull, QhullError  # ~0.1 s to import: only a region overlay needs it
     try:
         return ConvexHull(points).simplices.astype(np.uint32)
     except (QhullError, ValueError):

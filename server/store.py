@@ -93,8 +93,7 @@ def is_server_url(db: str) -> bool:
 def open_store(db: str):
     """Store for a file path, PgStore for a postgresql:// URL (psycopg imported only then)."""
     if is_server_url(db):
-        from server.store_pg import PgStore
-
+        from server.store_pg import PgStore  # needs psycopg, the scale extra
         return PgStore(db)
     return Store(db)
 

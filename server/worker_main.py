@@ -4,9 +4,13 @@
 A Celery worker (server/broker.py) with N prefork processes. The characters are loaded once in
 the parent before it forks, so every process starts warm and a process that died is replaced
 without reloading them; each process opens its own database connection.
+
+Celery, the planner and the broker are imported inside the functions: `twister` imports every
+subcommand's module to build its parser, and only `twister worker` should pay for them.
 """
 from __future__ import annotations
 
+import faulthandler
 import os
 import socket
 import sys
@@ -46,14 +50,14 @@ def check(args) -> str | None:
 
 
 def main(args) -> int:
-    import faulthandler
-
     faulthandler.enable()
     problem = check(args)
     if problem:
         print(f"twister worker: {problem}", file=sys.stderr)
         return 2
-    from celery.signals import worker_process_init
+    from celery.signals import (
+        worker_process_init,  # the scale extra: only a PostgreSQL/Redis deployment loads it
+    )
 
     from planner.characters import load_character
     from server import broker

@@ -19,12 +19,19 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures as cf
 import contextlib
+import ctypes
 import multiprocessing
 import os
+import signal
+import threading
 import time
 import traceback
 
-from server import reaper
+from planner.characters import available_characters, load_character
+from planner.game import engine as game
+from planner.game.engine import GameInputError, MoveInfeasible as Infeasible
+from server import reaper, scene
+from server.store import encode
 
 # -- errors seen by the service -----------------------------------------------------------------
 
@@ -75,9 +82,6 @@ def _serve(conn, preload: tuple[str, ...], parent: int, nice: int = 0) -> None:
 def _die_with(parent: int) -> None:
     """A worker never outlives its server: the kernel kills it when the server dies (Linux
     PR_SET_PDEATHSIG), and a thread checks the parent every half second everywhere."""
-    import ctypes
-    import signal
-    import threading
 
     try:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)   # 1: PR_SET_PDEATHSIG
@@ -96,11 +100,9 @@ def _die_with(parent: int) -> None:
 
 def _init_worker(preload: tuple[str, ...], parent: int) -> None:
     # Ctrl-C in the terminal goes to the whole process group: let the server shut workers down.
-    import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with(parent)
-    from planner.characters import load_character
 
     for name in preload:
         try:
@@ -110,7 +112,6 @@ def _init_worker(preload: tuple[str, ...], parent: int) -> None:
 
 
 def _guarded(fn, *args, **kwargs):
-    from planner.game.engine import GameInputError, MoveInfeasible as Infeasible
 
     try:
         return {"ok": fn(*args, **kwargs)}
@@ -128,8 +129,6 @@ def _play_turn(state, effector, dot, action, respin=False, style="nearest", view
     """`view`: also pack the move's view (server/scene.py) here, where the motion already is,
     so that a watched move starts playing as soon as its result is stored instead of waiting
     for the views worker (a hop and a queue)."""
-    from planner.game import engine as game
-    from server.store import encode
 
     kwargs = {} if action is None else {"action": action}
     if respin:
@@ -148,20 +147,16 @@ def _play_turn(state, effector, dot, action, respin=False, style="nearest", view
 
 
 def _dot_status(state):
-    from planner.game import engine as game
 
     return game.dot_status(state)
 
 
 def _new_game(players, seed, options):
-    from planner.game import engine as game
 
     return game.new_game(players, seed, options)
 
 
 def _characters():
-    from planner.characters import available_characters, load_character
-    from planner.game import engine as game
 
     out = []
     for name in available_characters():
@@ -183,20 +178,17 @@ def _characters():
 
 
 def _player_scene(character, index, q):
-    from server import scene
 
     return {"objects": scene.player_objects(character, index),
             "pose": scene.pose_bundle(character, index, q)}
 
 
 def _static_scene(mat):
-    from server import scene
 
     return scene.mat_objects(mat) + scene.camera_messages(mat)
 
 
 def _move_view(record, motion, character, index, final_q):
-    from server import scene
 
     view = scene.move_view(record, motion, character, index)
     if final_q is not None:
@@ -347,9 +339,7 @@ class Workers:
     def pool_for(self, options: dict) -> _Pool:
         """The pool that computes the turns of a game with these options."""
         if self._heavy is None:
-            from planner.game import engine as game
-            from server import budget
-
+            from server import budget  # server.budget imports this module
             defaults = game.default_options()
             self._heavy = lambda opts: budget.heavy(opts, defaults)
         return self.heavy if self._heavy(options or {}) else self.turns
