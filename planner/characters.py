@@ -15,6 +15,9 @@ import numpy as np
 import pinocchio as pin
 
 CHARACTERS_DIR = Path(__file__).resolve().parent.parent / "characters"
+# m: how closely a TOML foot sphere (radius, centre) must match the foot's collision sphere:
+# loose enough for the decimals a TOML is written with, tight enough that another sphere fails.
+SPHERE_TOL = 1e-4
 
 
 @dataclass(frozen=True)
@@ -183,7 +186,7 @@ def _add_effector(model, collision, e) -> EffectorSpec:
         local_points=pts, bodies=bodies, sphere_radius=radius)
 
 
-def _check_sphere(collision, name, parent, offset, radius, bodies, tol=1e-4):
+def _check_sphere(collision, name, parent, offset, radius, bodies, tol=SPHERE_TOL):
     """The TOML's foot sphere must be a collision sphere of the foot: the contact frame
     (`offset_xyz` from the frame) at its centre, same radius. A mismatch would hold the
     wrong point on the mat; the message gives the offsets that would be right."""

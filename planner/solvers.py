@@ -16,9 +16,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-INF = 1e20
+INF = 1e20                  # a bound that stands for none: far beyond any variable here
 # daqp's proximal weight for pure LPs (H = 0): exact optimum, any positive value works.
 _LP_PROX = 1e-3
+# solve_lp's default proximal term: a definite Hessian for every backend, for a bias of the
+# optimum (~1e-6 relative seen on equilibrium LPs); 0 asks for the exact LP.
+LP_REGULARISATION = 1e-9
+# proxsuite's absolute accuracy: tighter costs iterations, looser stops farther from the optimum.
+PROXSUITE_EPS_ABS = 1e-9
+# The default infeasibility thresholds (1e-4) flagged feasible transition QPs as
+# infeasible (~1 in 3 QP (13) on random problems); 1e-12 still detects true ones.
+PROXSUITE_EPS_INFEASIBLE = 1e-12
 
 
 @dataclass(frozen=True)
@@ -70,7 +78,7 @@ def solve_qp(H, g, C=None, u=None, E=None, b=None, lb=None, ub=None,
 
 def solve_lp(g, C=None, u=None, E=None, b=None, lb=None, ub=None,
              backend: str | None = None, max_iter: int = 1000,
-             regularisation: float = 1e-9) -> QPResult:
+             regularisation: float = LP_REGULARISATION) -> QPResult:
     """Linear programme, solved as a QP with a vanishing proximal term.
 
     The default term biases the optimum (~1e-6 relative seen on equilibrium LPs);
@@ -141,11 +149,9 @@ def _solve_proxsuite(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
     n = H.shape[0]
     qp = proxsuite.proxqp.dense.QP(n, E.shape[0], C.shape[0], lb is not None or ub is not None)
     qp.settings.max_iter = max_iter
-    qp.settings.eps_abs = 1e-9
-    # The default infeasibility thresholds (1e-4) flagged feasible transition QPs as
-    # infeasible (~1 in 3 QP (13) on random problems); 1e-12 still detects true ones.
-    qp.settings.eps_primal_inf = 1e-12
-    qp.settings.eps_dual_inf = 1e-12
+    qp.settings.eps_abs = PROXSUITE_EPS_ABS
+    qp.settings.eps_primal_inf = PROXSUITE_EPS_INFEASIBLE
+    qp.settings.eps_dual_inf = PROXSUITE_EPS_INFEASIBLE
     qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
     box = {}
     if lb is not None or ub is not None:

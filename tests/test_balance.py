@@ -7,6 +7,7 @@ import numpy as np
 
 from planner.bench.physics import force_residual
 from planner.centroidal import balance
+from planner.centroidal.settings import ACCELERATION
 
 DT = 0.02
 MASS = 90.0
@@ -84,7 +85,7 @@ def test_a_com_snapping_down_is_smoothed_within_its_height_tolerance():
     assert out is not None
     acc = _accelerations(out)
     assert all(_lp_valid(SOLE, c, a) for c, a in zip(out, acc))
-    assert np.linalg.norm(acc, axis=1).max() <= balance.ACCELERATION + 1e-6
+    assert np.linalg.norm(acc, axis=1).max() <= ACCELERATION + 1e-6
     assert np.all(np.abs(out - R)[:, 2] <= np.maximum(np.abs(C - R)[:, 2], 0.02) + 1e-9)
 
 

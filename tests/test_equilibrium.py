@@ -14,6 +14,7 @@ from scipy.spatial import ConvexHull
 from planner.bench.equilibrium import hpp_case, random_phase
 from planner.centroidal import equilibrium as eq
 from planner.centroidal.contacts import Phase, point_contact, surface_contact
+from planner.centroidal.settings import CLIP_HALF_SIZE
 from tests.oracles import hpp_or_skip
 
 MASS = 75.0
@@ -296,7 +297,7 @@ def test_two_facing_walls_give_an_unbounded_region_clipped_to_a_box():
     region = eq.support_region(phase, MASS)
     assert region.clipped
     assert region.contains(far)
-    assert np.max(np.abs(region.vertices)) >= eq.CLIP_HALF_SIZE - 1.0
+    assert np.max(np.abs(region.vertices)) >= CLIP_HALF_SIZE - 1.0
     assert eq.is_static(phase, far, MASS)
 
 

@@ -9,6 +9,7 @@ from scipy.optimize import linprog
 
 from planner.centroidal import build_constraints as bc, kinematics
 from planner.centroidal.contacts import Phase, point_contact, surface_contact
+from planner.centroidal.settings import CHUNK, DEFAULT_MAX_FACETS
 from planner.characters import available_characters, load_character
 
 CHARACTERS = available_characters()
@@ -74,7 +75,7 @@ def test_polytope_rows_are_unit_distinct_and_each_touches_a_sample(name):
     arrays, s = small_build(name)
     for k, eff in enumerate(s.effectors):
         A, b = arrays[f"{eff}.A"], arrays[f"{eff}.b"]
-        assert A.shape[0] <= bc.DEFAULT_MAX_FACETS
+        assert A.shape[0] <= DEFAULT_MAX_FACETS
         assert np.allclose(np.linalg.norm(A, axis=1), 1.0)
         rows = np.hstack([A, b[:, None]])
         gaps = np.linalg.norm(rows[:, None] - rows[None], axis=2) + np.eye(len(rows))
@@ -119,8 +120,8 @@ def test_rejected_share_matches_an_independent_collision_count():
 
 
 def test_workers_do_not_change_the_samples():
-    a = bc.sample("hyq", samples=2 * bc.CHUNK + 100, seed=3, workers=1)
-    b = bc.sample("hyq", samples=2 * bc.CHUNK + 100, seed=3, workers=2)
+    a = bc.sample("hyq", samples=2 * CHUNK + 100, seed=3, workers=1)
+    b = bc.sample("hyq", samples=2 * CHUNK + 100, seed=3, workers=2)
     assert a.kept == b.kept and np.array_equal(a.com, b.com)
 
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.centroidal.balance import GRAVITY, support_of
+from planner.centroidal.balance import support_of
+from planner.centroidal.settings import GRAVITY
 from planner.wholebody import retiming
 from planner.wholebody.settings import DRIFT_TOLERANCE
 from tests.helpers import standing_frames

@@ -104,7 +104,7 @@ def test_frames_too_fast_or_a_com_jolt_send_the_motion_back_to_full_rate_trackin
     # here on frames built to sit either side of each bound
     import types
 
-    from planner.centroidal.balance import ACCELERATION
+    from planner.centroidal.settings import ACCELERATION
     from planner.characters import load_character
 
     ch = load_character("hyq")

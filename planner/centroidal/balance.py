@@ -28,17 +28,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.centroidal.settings import (
+    ACCELERATION,
+    ACCELERATION_TOL,
+    BALANCE_MARGIN,
+    BALANCE_REACH,
+    GRAVITY,
+    HORIZONTAL,
+    SMOOTHNESS,
+    SUPPORT_COLLINEAR_TOL,
+    SUPPORT_DIGITS,
+    SUPPORT_EDGE_TOL,
+    VERTICAL,
+)
 from planner.solvers import solve_qp
-
-GRAVITY = 9.81
-MARGIN = 0.002          # m: the zero-moment point kept this far inside the support
-REACH = 10              # frames moved on either side of a frame out of balance
-SMOOTHNESS = 10.0       # weight of the displacements' second differences (against 1)
-# m/s^2: bound on the whole-body COM's acceleration (issue 9's figure), kept as a box: the
-# vertical axis gets VERTICAL of it, each horizontal axis what keeps the norm within it
-ACCELERATION = 5.0
-VERTICAL = 3.0
-HORIZONTAL = float(np.sqrt((ACCELERATION ** 2 - VERTICAL ** 2) / 2.0))
 
 
 @dataclass(frozen=True)
@@ -62,7 +65,7 @@ def support_of(points: np.ndarray, mu: float) -> Support | None:
     edges = np.roll(hull, -1, axis=0) - hull
     normals = np.column_stack([edges[:, 1], -edges[:, 0]])     # outward for a CCW hull
     norms = np.linalg.norm(normals, axis=1)
-    keep = norms > 1e-9
+    keep = norms > SUPPORT_EDGE_TOL
     A = normals[keep] / norms[keep, None]
     b = np.einsum("ij,ij->i", A, hull[keep])
     return Support(A, b, float(P[:, 2].mean()), float(mu))
@@ -71,7 +74,7 @@ def support_of(points: np.ndarray, mu: float) -> Support | None:
 def _hull(P: np.ndarray) -> np.ndarray:
     """Convex hull of 2D points, counter-clockwise, without collinear points (monotone
     chain)."""
-    pts = sorted({(round(float(x), 12), round(float(y), 12)) for x, y in P})
+    pts = sorted({(round(float(x), SUPPORT_DIGITS), round(float(y), SUPPORT_DIGITS)) for x, y in P})
     if len(pts) < 3:
         return np.array(pts, float).reshape(-1, 2)
 
@@ -80,11 +83,11 @@ def _hull(P: np.ndarray) -> np.ndarray:
 
     lower, upper = [], []  # type: ignore[var-annotated]
     for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 1e-15:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= SUPPORT_COLLINEAR_TOL:
             lower.pop()
         lower.append(p)
     for p in reversed(pts):
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 1e-15:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= SUPPORT_COLLINEAR_TOL:
             upper.pop()
         upper.append(p)
     return np.array(lower[:-1] + upper[:-1], float)
@@ -127,7 +130,7 @@ def balance_margins(com: np.ndarray, dt: float, supports) -> np.ndarray:
 
 def faults(com: np.ndarray, dt: float, supports) -> np.ndarray:
     """Frames that break eq (1) or whose COM acceleration exceeds ACCELERATION."""
-    return _at_fault(np.asarray(com, float), dt, supports, 0.0, ACCELERATION + 1e-9)
+    return _at_fault(np.asarray(com, float), dt, supports, 0.0, ACCELERATION + ACCELERATION_TOL)
 
 
 def _at_fault(C: np.ndarray, dt: float, supports, margin: float, limit: float) -> np.ndarray:
@@ -138,7 +141,7 @@ def _at_fault(C: np.ndarray, dt: float, supports, margin: float, limit: float) -
 
 
 def _windows(bad: np.ndarray, n: int) -> list[tuple[int, int]]:
-    """Ranges [a, b] of frames to move: REACH frames around each run of bad frames (runs
+    """Ranges [a, b] of frames to move: BALANCE_REACH frames around each run of bad frames (runs
     less than 4 frames apart are one), two frames at either end of the motion kept (its
     first and last postures are given). Windows may overlap."""
     runs: list[list[int]] = []
@@ -149,7 +152,7 @@ def _windows(bad: np.ndarray, n: int) -> list[tuple[int, int]]:
             runs.append([int(k), int(k)])
     out = []
     for first, last in runs:
-        a, b = max(2, first - REACH), min(n - 3, last + REACH)
+        a, b = max(2, first - BALANCE_REACH), min(n - 3, last + BALANCE_REACH)
         if a <= b:
             out.append((a, b))
     return out
@@ -159,7 +162,7 @@ def rebalanced_com(com: np.ndarray, dt: float, supports, reference: np.ndarray,
                    tolerance: float, height_tolerance: float) -> np.ndarray | None:
     """COM per frame (n, 3) moved (least squares, smoothly) around the frames out of
     balance or accelerating faster than ACCELERATION, so that every frame of those windows
-    keeps its zero-moment point MARGIN inside its support and its acceleration within the
+    keeps its zero-moment point BALANCE_MARGIN inside its support and its acceleration within the
     bound, each moved frame within `tolerance` (m, per horizontal axis) and
     `height_tolerance` (m) of its `reference` (the COM curve), or no farther than it was.
 
@@ -169,7 +172,7 @@ def rebalanced_com(com: np.ndarray, dt: float, supports, reference: np.ndarray,
     single point or a segment, the support too far from the curve) keeps its frames.
     None when nothing moved."""
     C = np.asarray(com, float)
-    bad = _at_fault(C, dt, supports, MARGIN, ACCELERATION)
+    bad = _at_fault(C, dt, supports, BALANCE_MARGIN, ACCELERATION)
     bad[[0, -1]] = False          # their accelerations are their neighbours'
     R = np.asarray(reference, float)
     out, moved = C.copy(), False
@@ -269,12 +272,12 @@ def _window_qp(C, dt, supports, R, tolerance, a, b, acc_max):
         zmp0 = C[k, :2] - h * acc[k, :2]
         Z = E[i] - h * D2[i] / dt ** 2              # zmp displacement per displacement
         rows.append(np.hstack([s.A[:, :1] * Z, s.A[:, 1:] * Z]))
-        rhs.append(s.b - MARGIN - s.A @ zmp0)
+        rhs.append(s.b - BALANCE_MARGIN - s.A @ zmp0)
         A2 = D2[i] / dt ** 2
         for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
             rows.append(np.hstack([sx * A2, sy * A2])[None, :])
             # the margin of balance_margins' friction slack (scaled by h there)
-            rhs.append(np.array([s.mu * lift - MARGIN / h - sx * acc[k, 0] - sy * acc[k, 1]]))
+            rhs.append(np.array([s.mu * lift - BALANCE_MARGIN / h - sx * acc[k, 0] - sy * acc[k, 1]]))
         if acc_max is not None:
             zero = np.zeros(m)
             for axis, row in ((0, np.hstack([A2, zero])), (1, np.hstack([zero, A2]))):

@@ -31,13 +31,20 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from planner.centroidal.settings import (
+    CHUNK,
+    DEFAULT_MAX_FACETS,
+    DEFAULT_SAMPLES,
+    DEFAULT_SEED,
+    DEFAULT_TOLERANCE,
+    FACET_MERGE_TOL,
+    HULL_INSIDE_TOL,
+    MIN_FACETS,
+    REDUNDANT_TOL,
+    VERTEX_DIGITS,
+)
 from planner.characters import CHARACTERS_DIR, Character, load_character
 
-DEFAULT_SAMPLES = 1_000_000
-DEFAULT_SEED = 0
-DEFAULT_MAX_FACETS = 100
-DEFAULT_TOLERANCE = 0.002   # m: stop adding planes once the approximation is this close
-CHUNK = 5000                # samples per task; chunk i always uses rng(seed, i)
 FORMAT_VERSION = 1
 POINT_FRAME = ("point contact frame: origin at the foot's contact point (a foot sphere's lowest "
                "point along the base z), axes of the base (heading frame at run time)")
@@ -221,7 +228,7 @@ class Hull:
     vertices: np.ndarray
 
 
-def convex_hull(points: np.ndarray, merge_tol: float = 1e-9) -> Hull:
+def convex_hull(points: np.ndarray, merge_tol: float = FACET_MERGE_TOL) -> Hull:
     from scipy.spatial import ConvexHull
 
     points = np.asarray(points, float)
@@ -237,7 +244,7 @@ def convex_hull(points: np.ndarray, merge_tol: float = 1e-9) -> Hull:
     return Hull(A, b, points[hull.vertices])
 
 
-def merge_facets(A: np.ndarray, b: np.ndarray, tol: float = 1e-9):
+def merge_facets(A: np.ndarray, b: np.ndarray, tol: float = FACET_MERGE_TOL):
     """Merge rows of a unit-normal H-representation that describe the same plane.
 
     qhull triangulates coplanar facets; the triangles share one plane. Rows within `tol`
@@ -269,7 +276,7 @@ def halfspace_vertices(A: np.ndarray, b: np.ndarray, interior: np.ndarray) -> np
     hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), interior)
     V = hs.intersections
     # intersections lists a vertex once per triple of planes through it
-    return np.unique(np.round(V, 12), axis=0)
+    return np.unique(np.round(V, VERTEX_DIGITS), axis=0)
 
 
 @dataclass
@@ -293,8 +300,8 @@ def reduce_hull(hull: Hull, max_facets: int = DEFAULT_MAX_FACETS,
     """
     if hull.A.shape[0] <= max_facets:
         return Reduced(hull.A.copy(), hull.b.copy(), hull.vertices.copy(), 0.0)
-    if max_facets < 26:
-        raise ValueError(f"--max-facets must be at least 26, got {max_facets}")
+    if max_facets < MIN_FACETS:
+        raise ValueError(f"--max-facets must be at least {MIN_FACETS}, got {max_facets}")
     interior = hull.vertices.mean(axis=0)
     D = _box_directions()
     A = D.copy()
@@ -314,14 +321,14 @@ def reduce_hull(hull: Hull, max_facets: int = DEFAULT_MAX_FACETS,
     return Reduced(A, b, V, float(excess))
 
 
-def _drop_redundant(A, b, V, tol=1e-9):
+def _drop_redundant(A, b, V, tol=REDUNDANT_TOL):
     """Rows no vertex of the polytope lies on bound nothing."""
     tight = np.any(np.abs(V @ A.T - b) <= tol * max(1.0, np.abs(b).max()), axis=0)
     return A[tight], b[tight]
 
 
 def _distance_to_hull(v: np.ndarray, hull: Hull) -> float:
-    if np.all(hull.A @ v <= hull.b + 1e-12):
+    if np.all(hull.A @ v <= hull.b + HULL_INSIDE_TOL):
         return 0.0
     from planner.solvers import solve_qp
 
@@ -470,8 +477,8 @@ def main(args) -> int:
     try:
         character = load_character(args.character)
         path = output_path(character, args.out)
-        if args.max_facets < 26:
-            raise ValueError(f"--max-facets must be at least 26, got {args.max_facets}")
+        if args.max_facets < MIN_FACETS:
+            raise ValueError(f"--max-facets must be at least {MIN_FACETS}, got {args.max_facets}")
         if not args.tolerance >= 0:
             raise ValueError(f"--tolerance must be >= 0, got {args.tolerance}")
         arrays, s = build(args.character, args.samples, args.seed, args.workers,

@@ -5,6 +5,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.centroidal.settings import FRICTION_RAYS
+
 
 @dataclass(frozen=True, eq=False)
 class Contact:
@@ -57,7 +59,7 @@ def point_contact(effector: str, rotation, translation, friction: float) -> Cont
                    np.zeros((1, 3)), float(friction))
 
 
-def friction_generators(contact: Contact, rays: int = 4) -> np.ndarray:
+def friction_generators(contact: Contact, rays: int = FRICTION_RAYS) -> np.ndarray:
     """Unit generating rays of the linearised friction cone at each contact point.
 
     Returns V of shape (3, rays * k): columns for point 0 first, then point 1, ...
@@ -110,7 +112,7 @@ class Phase:
             return np.zeros((0, 3))
         return np.vstack([c.points for c in self.contacts])
 
-    def generators(self, rays: int = 4) -> np.ndarray:
+    def generators(self, rays: int = FRICTION_RAYS) -> np.ndarray:
         """Friction-cone generating rays of all points, shape (3, rays * n), same point order."""
         if not self.contacts:
             return np.zeros((3, 0))

@@ -20,11 +20,12 @@ Unbounded regions (e.g. opposing walls allowing internal forces) are clipped to 
 half-size CLIP_HALF_SIZE around the contacts and marked `clipped`; empty ones come back
 as a Region with no vertices whose inequality 0 <= -1 holds nowhere.
 
-Tolerances.  The walk's pivots use 1e-9 on primal values and reduced costs (units of
-m|g| and metres); walk points closer than 1e-9 m are merged and vertices whose turning
-angle has sine below 1e-9 dropped.  The tests find the polygon's support function equal
-to an independent LP's to ~1e-13 m.  `is_static` / `is_dynamically_feasible` accept a
-margin down to -1e-9.
+Tolerances (planner.centroidal.settings).  The walk's pivots use EQUILIBRIUM_TOL = 1e-9 on
+primal values and reduced costs (units of m|g| and metres); walk points closer than
+POLYGON_MERGE_TOL = 1e-9 m are merged and vertices whose turning angle has sine below
+COLLINEAR_SINE = 1e-9 dropped.  The tests find the polygon's support function equal to an
+independent LP's to ~1e-13 m.  `is_static` / `is_dynamically_feasible` accept a margin
+down to -EQUILIBRIUM_TOL.
 
 Point checks solve the robustness LP through its 6-variable dual on daqp (exact LP mode);
 `twister bench equilibrium` carries the measurements behind these choices.
@@ -38,13 +39,31 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.centroidal.contacts import Phase
+from planner.centroidal.settings import (
+    CLIP_HALF_SIZE,
+    COLLINEAR_SINE,
+    CONTAINS_TOL,
+    CROSSING_TOL,
+    DANTZIG_PIVOTS,
+    EQUILIBRIUM_TOL,
+    GRAVITY,
+    MARGIN_CAP,
+    MARGIN_CAP_TOL,
+    PHASE1_TOL,
+    POLYGON_MERGE_TOL,
+    PRIMAL_MAX_ITER,
+    RANGE_TOL,
+    RATIO_TIE_TOL,
+    REFACTOR_EVERY,
+    SIMPLEX_MAX_ITER,
+    TURN_TOL,
+    WALK_PIVOTS,
+    WALK_PIVOTS_PER_COLUMN,
+    ZERO_REDUCED_COST,
+)
 from planner.solvers import solve_lp, solve_lps
 
-GRAVITY = np.array([0.0, 0.0, -9.81])
-_G = float(np.linalg.norm(GRAVITY))
-
-CLIP_HALF_SIZE = 100.0   # m; only used when the exact region is unbounded
-_TOL = 1e-9              # primal/dual feasibility tolerance of the small simplex
+_GRAVITY_VECTOR = np.array([0.0, 0.0, -GRAVITY])   # m/s^2, world z up
 _TWO_PI = 2.0 * math.pi
 
 
@@ -61,7 +80,7 @@ class Region:
     vertices: np.ndarray
     clipped: bool = False
 
-    def contains(self, com, tol: float = 1e-9) -> bool:
+    def contains(self, com, tol: float = CONTAINS_TOL) -> bool:
         return bool(np.all(self.A @ np.asarray(com, float) <= self.a + tol))
 
     @property
@@ -134,10 +153,10 @@ def gravito_inertial_wrench(com, acc, mass: float, angular_momentum_rate=None) -
     cx, cy, cz = (float(v) for v in com)
     ax, ay, az = (float(v) for v in acc)
     # Scalar arithmetic: np.cross on 3-vectors costs more than the LP's setup.
-    fx, fy, fz = ax / _G, ay / _G, (az - GRAVITY[2]) / _G
+    fx, fy, fz = ax / GRAVITY, ay / GRAVITY, (az - _GRAVITY_VECTOR[2]) / GRAVITY
     w = np.array([fx, fy, fz, cy * fz - cz * fy, cz * fx - cx * fz, cx * fy - cy * fx])
     if angular_momentum_rate is not None:
-        w[3:] += np.asarray(angular_momentum_rate, float) / (mass * _G)
+        w[3:] += np.asarray(angular_momentum_rate, float) / (mass * GRAVITY)
     return w
 
 
@@ -166,23 +185,20 @@ def _margin_from_dual(data: _PhaseData, w: np.ndarray, r) -> float:
     return _primal_margin(data, w)
 
 
-_MARGIN_CAP = 1e3
-
-
 def _primal_margin(data: _PhaseData, w: np.ndarray) -> float:
     """max b0 with G beta' + b0 G 1 = w, beta' >= 0, b0 capped: the slow, sure way."""
     G = data.G
     n = G.shape[1]
     cost = np.zeros(n + 1)
     cost[-1] = -1.0
-    lb = np.r_[np.zeros(n), -_MARGIN_CAP]
-    ub = np.r_[np.full(n, np.inf), _MARGIN_CAP]
+    lb = np.r_[np.zeros(n), -MARGIN_CAP]
+    ub = np.r_[np.full(n, np.inf), MARGIN_CAP]
     r = solve_lp(cost, E=np.hstack([G, data.dual_E.T]), b=w, lb=lb, ub=ub, regularisation=0.0,
-                 max_iter=10000)
+                 max_iter=PRIMAL_MAX_ITER)
     if not r.ok:
         return -math.inf
     b0 = float(r.x[-1])  # type: ignore[index]  # r.ok: x is set
-    return math.inf if b0 >= _MARGIN_CAP * (1 - 1e-9) else b0
+    return math.inf if b0 >= MARGIN_CAP * (1 - MARGIN_CAP_TOL) else b0
 
 
 _ONE = np.ones(1)
@@ -190,7 +206,7 @@ _ONE = np.ones(1)
 
 def _in_range(G: np.ndarray, w: np.ndarray) -> bool:
     x, *_ = np.linalg.lstsq(G, w, rcond=None)
-    return bool(np.linalg.norm(G @ x - w) <= 1e-9 * (1.0 + np.linalg.norm(w)))
+    return bool(np.linalg.norm(G @ x - w) <= RANGE_TOL * (1.0 + np.linalg.norm(w)))
 
 
 def static_margin(phase: Phase, com, mass: float) -> float:
@@ -203,7 +219,7 @@ def static_margin(phase: Phase, com, mass: float) -> float:
 
 
 def is_static(phase: Phase, com, mass: float, margin: float = 0.0) -> bool:
-    return static_margin(phase, com, mass) >= margin - _TOL
+    return static_margin(phase, com, mass) >= margin - EQUILIBRIUM_TOL
 
 
 def dynamic_margin(phase: Phase, com, acc, mass: float, angular_momentum_rate=None) -> float:
@@ -214,7 +230,7 @@ def dynamic_margin(phase: Phase, com, acc, mass: float, angular_momentum_rate=No
 
 def is_dynamically_feasible(phase: Phase, com, acc, mass: float, margin: float = 0.0,
                             angular_momentum_rate=None) -> bool:
-    return dynamic_margin(phase, com, acc, mass, angular_momentum_rate) >= margin - _TOL
+    return dynamic_margin(phase, com, acc, mass, angular_momentum_rate) >= margin - EQUILIBRIUM_TOL
 
 
 def dynamic_margins(phase: Phase, coms, accs, mass: float, angular_momentum_rates=None) -> np.ndarray:
@@ -222,10 +238,10 @@ def dynamic_margins(phase: Phase, coms, accs, mass: float, angular_momentum_rate
     coms = np.atleast_2d(np.asarray(coms, float))
     accs = np.broadcast_to(np.asarray(accs, float), coms.shape)
     data = _phase_data(phase)
-    f = (accs - GRAVITY) / _G
+    f = (accs - _GRAVITY_VECTOR) / GRAVITY
     W = np.hstack([f, np.cross(coms, f)])
     if angular_momentum_rates is not None:
-        W[:, 3:] += np.broadcast_to(np.asarray(angular_momentum_rates, float), coms.shape) / (mass * _G)
+        W[:, 3:] += np.broadcast_to(np.asarray(angular_momentum_rates, float), coms.shape) / (mass * GRAVITY)
     if data.G.shape[1] == 0:
         return np.full(len(W), -math.inf)
     results = solve_lps(W, C=data.dual_C, u=data.dual_u, E=data.dual_E, b=_ONE)
@@ -270,24 +286,24 @@ def _ratio_test(M, m, j):
     """Leaving row of the primal ratio test on column j, or None if the edge is unbounded."""
     best, leave, best_piv = math.inf, None, 0.0
     for i, (ai, xi) in enumerate(M[:m, [j, -1]].tolist()):
-        if ai > _TOL:
+        if ai > EQUILIBRIUM_TOL:
             r = max(xi, 0.0) / ai
             # Among ties take the largest pivot: better-conditioned degenerate steps.
-            if r < best - 1e-12 or (r <= best + 1e-12 and ai > best_piv):
+            if r < best - RATIO_TIE_TOL or (r <= best + RATIO_TIE_TOL and ai > best_piv):
                 best, leave, best_piv = r, i, ai
     return leave
 
 
-def _maximise(M, m, basis, row, max_iter=500):
+def _maximise(M, m, basis, row, max_iter=SIMPLEX_MAX_ITER):
     """Primal simplex on objective row `row` of the tableau (Dantzig, then Bland's rule)."""
     for it in range(max_iter):
         r = M[row, :-1]
-        if it < 50:
+        if it < DANTZIG_PIVOTS:
             j = int(np.argmax(r))
-            if r[j] <= _TOL:
+            if r[j] <= EQUILIBRIUM_TOL:
                 return "optimal"
         else:   # Bland's rule cannot cycle; only reached on stubborn degeneracy
-            cand = np.flatnonzero(r > _TOL)
+            cand = np.flatnonzero(r > EQUILIBRIUM_TOL)
             if cand.size == 0:
                 return "optimal"
             j = int(cand[0])
@@ -318,14 +334,14 @@ def _initial_basis(A, b, P):
     basis = list(range(n, n + m))
     if _maximise(M, m, basis, m) != "optimal":
         raise RuntimeError("phase 1 did not converge")
-    if M[m, -1] > 1e-8:
+    if M[m, -1] > PHASE1_TOL:
         return None        # the artificials cannot all vanish: infeasible
     keep = []
     for l in range(m):
         if basis[l] >= n:
             row = np.abs(M[l, :n])
             j = int(np.argmax(row))
-            if row[j] <= 1e-9:
+            if row[j] <= EQUILIBRIUM_TOL:
                 continue
             _pivot(M, basis, l, j)
         keep.append(l)
@@ -362,11 +378,11 @@ def _shadow_vertices(A, b, P, basis):
     basis = list(basis)
     verts = []
     turned = theta = 0.0
-    dead_level = (1e-12 * (1.0 + np.abs(P).max())) ** 2
+    dead_level = (ZERO_REDUCED_COST * (1.0 + np.abs(P).max())) ** 2
     basic = np.zeros(n)                 # +inf on basic columns: they never enter
     basic[basis] = np.inf
-    for pivots in range(20 * n + 200):
-        if pivots % 25 == 0:
+    for pivots in range(WALK_PIVOTS_PER_COLUMN * n + WALK_PIVOTS):
+        if pivots % REFACTOR_EVERY == 0:
             # Refactor from scratch now and then, so rank-one updates cannot drift.
             M = _fresh_tableau(A, b, P, basis)
         verts.append(-M[m:, n])
@@ -375,7 +391,7 @@ def _shadow_vertices(A, b, P, basis):
         # derivative in theta.  atan2 of the two is the angle to the upward zero crossing.
         VD = np.array([[-c, -s], [-s, c]]) @ M[m:, :n]
         delta = np.arctan2(VD[0], VD[1]) % _TWO_PI
-        delta[delta > _TWO_PI - 1e-10] = 0.0   # already (numerically) crossing
+        delta[delta > _TWO_PI - CROSSING_TOL] = 0.0   # already (numerically) crossing
         delta += basic
         while True:
             j = int(np.argmin(delta))
@@ -387,7 +403,7 @@ def _shadow_vertices(A, b, P, basis):
         if step == math.inf:
             break                               # a single point
         turned += step
-        if turned >= _TWO_PI - 1e-12:
+        if turned >= _TWO_PI - TURN_TOL:
             break
         theta += step
         l = _ratio_test(M, m, j)
@@ -431,7 +447,7 @@ class _Unbounded(Exception):
     pass
 
 
-def clean_polygon(points: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+def clean_polygon(points: np.ndarray, tol: float = POLYGON_MERGE_TOL) -> np.ndarray:
     """Drop repeated and collinear vertices of a closed counter-clockwise walk."""
     v = np.asarray(points, float)
     while len(v) > 1:
@@ -447,7 +463,7 @@ def clean_polygon(points: np.ndarray, tol: float = 1e-9) -> np.ndarray:
         e_out = np.roll(v, -1, axis=0) - v
         cross = e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0]
         scale = np.linalg.norm(e_in, axis=1) * np.linalg.norm(e_out, axis=1)
-        keep = cross > 1e-9 * scale
+        keep = cross > COLLINEAR_SINE * scale
         if keep.all():
             break
         if keep.sum() < 2:

@@ -5,6 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.centroidal.settings import CONTAINS_TOL
+
 
 @dataclass(frozen=True, eq=False)
 class Polytope:
@@ -14,7 +16,7 @@ class Polytope:
     b: np.ndarray
     vertices: np.ndarray | None = None
 
-    def contains(self, x, tol: float = 1e-9) -> bool:
+    def contains(self, x, tol: float = CONTAINS_TOL) -> bool:
         return bool(np.all(self.A @ np.asarray(x, float) <= self.b + tol))
 
     def violation(self, x) -> float:

@@ -27,13 +27,29 @@ from planner.centroidal.bezier import (
     segment,
     suffix_points,
 )
+from planner.centroidal.settings import (
+    BASE_SPEED,
+    BASE_TURN_SPEED,
+    GRID,
+    JOINT_SPEED_SHARE,
+    JUNCTION,
+    KIN_PRECONDITION_TOL,
+    KIN_TOL,
+    MARGIN_TOL,
+    MAX_SLOWDOWN,
+    QS_FORCE_MARGIN,
+    QS_MAX_STRETCHES,
+    QS_STRETCH,
+    REST_TOL,
+    SLOW_TOL,
+    STRICT_SLOW_TOL,
+    SWING_TOL,
+    TIE_CENTRE,
+    TIE_LENGTH,
+    VALIDATION_RATE,
+)
 from planner.centroidal.transition import Transition, is_removal
 from planner.errors import PlannerOutcome
-
-KIN_TOL = 1e-7      # polytope membership tolerance (QP solutions sit on faces)
-GRID = 129          # candidate switch parameters per curve (u = k / 128)
-MAX_SLOWDOWN = 2.5  # a window slows down at most this much for its swing to fit
-MARGIN_TOL = 1e-6   # dynamic margin below -MARGIN_TOL is a violation
 
 
 @dataclass(frozen=True)
@@ -65,18 +81,6 @@ class Timing:
         t = (com_distance / self.com_speed + effector_distance / self.effector_speed
              + switches * self.switch_time)
         return max(t, self.min_duration, self.configuration_time) / self.speed
-
-
-# Share of a joint's velocity limit that the average speed of a move may use. The time law
-# is rest to rest (a degree-7 attractor curve; the posture reference follows a smoothstep),
-# so the peak speed is about twice the average, and the joints travel more than their
-# start-to-goal difference (a swinging limb goes up and down, the arms balance). Measured on
-# the bench games (6 seeded Talos-HyQ games): share 0.4 never bound and changed no game;
-# 0.15 gave 42 turns before the falls instead of 36 (median 7 instead of 5), 0.1 was no
-# better. A character may set its own in its [motion] table (joint_speed_share).
-JOINT_SPEED_SHARE = 0.15
-BASE_SPEED = 0.3          # m/s of the floating base (it carries the COM, see com_speed)
-BASE_TURN_SPEED = 0.8     # rad/s of the floating base's orientation
 
 
 def configuration_time(model, q_start, q_goal, joint_share: float = JOINT_SPEED_SHARE,
@@ -211,13 +215,13 @@ def _swing_distances(phases) -> np.ndarray:
 # quasi-static polyline
 
 def quasi_static(phases, c_start, transitions, goal=None, timing: Timing = Timing(),
-                 margins=None, rate: float = 200.0, max_stretch: int = 10,
+                 margins=None, rate: float = VALIDATION_RATE, max_stretch: int = QS_MAX_STRETCHES,
                  min_durations=None) -> ComCurve:
     """Polyline c_start -> transition points -> goal, stopping at each transition.
 
     Segment j lies in phase j (both its ends satisfy phase j's constraints, section 5.2).
     With `margins(phase, coms, accs) -> array` the duration of each segment is stretched
-    (x1.5) until eq (1) holds at every sample (`rate` per second): the quasi-static
+    (by QS_STRETCH) until eq (1) holds at every sample (`rate` per second): the quasi-static
     argument only says some slow enough time law exists, so it is searched, not assumed.
     For this to terminate the transition points need a positive margin (QP (13) with
     `margin` > 0): a COM at rest on the boundary of the static region cannot start moving
@@ -240,7 +244,7 @@ def quasi_static(phases, c_start, transitions, goal=None, timing: Timing = Timin
                 m = margins(phases[j], piece(ts), piece.acceleration(ts))
                 if np.all(m >= -MARGIN_TOL):
                     break
-                piece = segment(a, b, 1.5 * piece.duration)
+                piece = segment(a, b, QS_STRETCH * piece.duration)
         pieces.append(piece)
         t0 += piece.duration
         ends.append(t0)
@@ -274,7 +278,7 @@ def _make_windows(phases, transitions, goals, K) -> list[_Window]:
     for f, l in windows(phases):
         goal = None if goals is None else goals[l]
         goal = transitions[l - 1].point if goal is None else np.asarray(goal, float)
-        if not inside(K[l], goal, 1e-6):
+        if not inside(K[l], goal, KIN_PRECONDITION_TOL):
             raise ValueError(f"goal COM of phase {l} is outside its kinematic polytope")
         out.append(_Window(f, l, np.array([t.point for t in transitions[f:l]]), goal,
                            float(swing[f:l].sum())))
@@ -355,8 +359,8 @@ def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins,
     delta = min(timing.min_swing / timing.speed / curve.duration, 0.5)
     B, C = np.meshgrid(brk, cre, indexing="ij")
     # ties: the shortest swing, centred on the attractors (u = 3/7 and 4/7)
-    tie = 1e-3 * (C - B) + 1e-6 * np.abs(0.5 * (B + C) - 0.5)
-    long_enough = C - B >= delta - 1e-12
+    tie = TIE_LENGTH * (C - B) + TIE_CENTRE * np.abs(0.5 * (B + C) - 0.5)
+    long_enough = C - B >= delta - SWING_TOL
     def best(score, slow=1.0):
         i, k = np.unravel_index(np.argmin(score), B.shape)
         return [float(B[i, k]), float(C[i, k])], slow
@@ -397,7 +401,7 @@ def _junction(curve: Bezier, after: float, nxt: _Window, K_next, timing: Timing,
     u0 = max(preferred, after + 1.0 / (GRID - 1))
     for u in np.linspace(u0, 1.0, 6)[:-1] if u0 < 1.0 else []:
         st = curve.state(u * curve.duration)
-        if np.linalg.norm(st.velocity) < 1e-9:
+        if np.linalg.norm(st.velocity) < REST_TOL:
             continue
         T = nxt.duration(st.position, timing)
         head, _ = boundary_points(nxt.degree, T, st, State.at_rest(nxt.goal))
@@ -408,7 +412,7 @@ def _junction(curve: Bezier, after: float, nxt: _Window, K_next, timing: Timing,
 
 
 def two_pac(phases, c_start, kinematic, transitions, goals=None, timing: Timing = Timing(),
-            margins=None, junction: float = 0.7, strict: bool = False) -> ComCurve:
+            margins=None, junction: float = JUNCTION, strict: bool = False) -> ComCurve:
     """2PAC trajectory over a sequence of any length (sections 6.2 and 6.4).
 
     `kinematic` is a list (one Polytope per phase) or a callable phase -> Polytope;
@@ -425,7 +429,7 @@ def two_pac(phases, c_start, kinematic, transitions, goals=None, timing: Timing 
         goal = start if goals is None or goals[0] is None else np.asarray(goals[0], float)
         T = timing.duration(float(np.linalg.norm(goal - start)), 0.0, 0)
         return ComCurve((segment(start, goal, T),), phases, np.zeros(0), (), "2pac")
-    if not inside(K[0], start, 1e-6):
+    if not inside(K[0], start, KIN_PRECONDITION_TOL):
         raise ValueError("start COM is outside the kinematic polytope of the first phase")
     wins = _make_windows(phases, transitions, goals, K)
     state = State.at_rest(start)
@@ -434,17 +438,17 @@ def two_pac(phases, c_start, kinematic, transitions, goals=None, timing: Timing 
     for i, w in enumerate(wins):
         curve = attractor_curve(state, State.at_rest(w.goal), w.attractors, T)
         hull = K[_hull_index(phases, w)]
-        if not inside(hull, curve.points, 1e-6).all():
+        if not inside(hull, curve.points, KIN_PRECONDITION_TOL).all():
             raise OutsidePolytope("2PAC control point outside the window's kinematic polytope")
         us, slow = _switches(curve, phases, w, K, timing, margins, strict)
-        if slow > 1.0 + 1e-9:
+        if slow > 1.0 + SLOW_TOL:
             # a curve from rest to rest keeps its control points when slowed down, so the
             # kinematic guarantees hold and accelerations only shrink
-            at_rest = np.linalg.norm(state.velocity) + np.linalg.norm(state.acceleration) <= 1e-9
+            at_rest = np.linalg.norm(state.velocity) + np.linalg.norm(state.acceleration) <= REST_TOL
             if at_rest and slow <= MAX_SLOWDOWN:
                 curve = Bezier(curve.points, curve.duration * slow)
                 us, slow = _switches(curve, phases, w, K, timing, margins, strict)
-            if strict and slow > 1.0 + 1e-6:
+            if strict and slow > 1.0 + STRICT_SLOW_TOL:
                 raise SwingInvalid(f"the valid swing interval is {slow:.1f}x too short")
         switch.extend(t0 + np.array(us) * curve.duration)
         if i + 1 < len(wins):
@@ -458,13 +462,13 @@ def two_pac(phases, c_start, kinematic, transitions, goals=None, timing: Timing 
 
 def plan(phases, c_start, kinematic, mass: float, mode: str = "2pac", formulation: str = "qp13",
          cost=None, goals=None, timing: Timing = Timing(), dynamics: bool = True,
-         margin: float | None = None, junction: float = 0.7, com_margin: float = 0.0,
+         margin: float | None = None, junction: float = JUNCTION, com_margin: float = 0.0,
          min_durations=None, strict: bool = False) -> ComCurve:
     """Transition points and COM trajectory for a contact sequence in one call.
 
     `dynamics` lets the switch times (2PAC) or the time law (quasi-static) consult eq (1)
     through `planner.centroidal.equilibrium.dynamic_margins`. The quasi-static mode asks the
-    transitions for a force margin (default 2e-3 of the weight per generator) so that an
+    transitions for a force margin (default QS_FORCE_MARGIN of the weight per generator) so that an
     exact time law exists. `com_margin` (m) keeps the transition points that deep inside
     the static regions where reach allows (transition.deep_transition); `min_durations`
     floors the quasi-static segments' durations.
@@ -480,7 +484,7 @@ def plan(phases, c_start, kinematic, mass: float, mode: str = "2pac", formulatio
         def margins(phase, coms, accs):
             return dynamic_margins(phase, coms, accs, mass)
     if mode == "quasi_static":
-        m = 2e-3 if margin is None else margin
+        m = QS_FORCE_MARGIN if margin is None else margin
         tr = chain_transitions(phases, c_start, K, mass, formulation, cost or NEAREST, margin=m,
                                com_margin=com_margin)
         goal = None if goals is None else goals[-1]

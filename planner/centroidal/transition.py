@@ -22,14 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.centroidal.polytopes import Polytope
+from planner.centroidal.settings import DEPTH_SHARE, FORCE_REG, LINEAR_REG, SLACK_REG, SLACK_TOL, W_SLACK
 from planner.errors import PlannerOutcome
 from planner.solvers import INF, solve_qp
 
-W_SLACK = 1000.0
-SLACK_REG = 10.0           # quadratic term on s (see above); small against w
-FORCE_REG = 1e-8           # proximal term on beta: definite Hessian, O(1e-8) bias on c
-LINEAR_REG = 1e-3          # pull toward c_prev that makes linear costs well posed
-SLACK_TOL = 1e-7           # s below this counts as a quasi-static solution
 COST_KINDS = ("nearest", "tired", "groovy", "lowest", "right", "target")
 
 
@@ -240,7 +236,7 @@ def deep_transition(region, kinematic: Polytope, c_prev, com_margin: float,
     shrunk set keeps an interior for the QP). `depth` reports what was obtained."""
     norms = np.linalg.norm(region.A, axis=1)
     best = deepest_depth(region, kinematic, backend=backend)
-    ask = min(com_margin, 0.98 * best) if best > 0.0 else 0.0
+    ask = min(com_margin, DEPTH_SHARE * best) if best > 0.0 else 0.0
     t = qp6(region.A, region.a - ask * norms, kinematic, c_prev, cost, w, backend)
     return Transition(t.point, t.slack, t.formulation, t.cost, t.backend,
                       depth=region_depth(region, t.point))

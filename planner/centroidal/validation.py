@@ -11,8 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-MIN_RATE = 100.0
-TOL = 1e-6
+from planner.centroidal.settings import VALIDATION_MIN_RATE, VALIDATION_RATE, VALIDATION_TOL
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,15 +51,15 @@ class Validation:
         return out
 
 
-def validate(curve, mass: float, rate: float = 200.0, tol: float = TOL,
+def validate(curve, mass: float, rate: float = VALIDATION_RATE, tol: float = VALIDATION_TOL,
              margins=None) -> Validation:
     """Check eq (1) along `curve` (a ComCurve) at `rate` samples per second.
 
     `margins(phase, coms, accs) -> array` defaults to
     `planner.centroidal.equilibrium.dynamic_margins`; a sample is valid when its margin >= -tol.
     """
-    if rate < MIN_RATE:
-        raise ValueError(f"validation needs at least {MIN_RATE:g} samples per second")
+    if rate < VALIDATION_MIN_RATE:
+        raise ValueError(f"validation needs at least {VALIDATION_MIN_RATE:g} samples per second")
     if margins is None:
         from planner.centroidal.equilibrium import dynamic_margins
 
@@ -125,7 +124,7 @@ def finite_difference_accelerations(times, x) -> np.ndarray:
     return out
 
 
-def validate_motion(times, coms, frame_contacts, phases, mass: float, tol: float = TOL,
+def validate_motion(times, coms, frame_contacts, phases, mass: float, tol: float = VALIDATION_TOL,
                     margins=None) -> FrameValidation:
     """Check eq (1) on each frame of a motion.
 

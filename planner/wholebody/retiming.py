@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.centroidal.balance import GRAVITY, MARGIN, Support
+from planner.centroidal.balance import Support
+from planner.centroidal.settings import BALANCE_MARGIN as MARGIN, GRAVITY
 from planner.solvers import solve_lp
 
 REACH = 50            # segments retimed on either side of a frame accelerating too fast
