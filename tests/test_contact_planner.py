@@ -18,6 +18,7 @@ from planner.centroidal.kinematics import phase_polytope
 from planner.centroidal.polytopes import Polytope
 from planner.characters import load_character
 from planner.game import contact_planner as cp, mat as matlib
+from planner.game.settings import LATE_TOUCHDOWN
 
 G = 9.81
 
@@ -307,4 +308,4 @@ def test_a_free_hand_target_is_held_by_the_feet_alone(opening, effector, colour)
     assert rec.ok, rec.reason
     t_touch = rec.record["com_curve"]["switch_times"][0]
     duration = sum(p["duration"] for p in rec.record["com_curve"]["pieces"])
-    assert t_touch >= turn.LATE_TOUCHDOWN * duration - 1e-9
+    assert t_touch >= LATE_TOUCHDOWN * duration - 1e-9

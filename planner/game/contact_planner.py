@@ -32,13 +32,18 @@ from planner.centroidal.contacts import Contact, Phase, point_contact, surface_c
 from planner.centroidal.kinematics import heading_of, heading_rotation, phase_polytope
 from planner.centroidal.polytopes import Polytope
 from planner.characters import load_character
+from planner.game.settings import (
+    DEPTH_CAP,
+    DEPTH_TOL,
+    DOT_MARGIN,
+    FACING_MIN_DISTANCE,
+    POINT_FOOT_RADIUS,
+    RANK_DIGITS,
+    SHALLOW_MARGIN_SHARE,
+    TARGET_COM_MARGINS,
+    ZERO_ROW_NORM,
+)
 from planner.solvers import INF, solve_lp, solve_qp
-
-# Depth (m) below which an intersection counts as empty: solver round-off only.
-DEPTH_TOL = -1e-6
-# Static margin of the target COM: the COM is kept this far inside the support region and
-# the kinematic polytope (shrunk by the same amount) when they allow it.
-COM_MARGINS = (0.04, 0.02, 0.0)
 
 
 @dataclass(frozen=True)
@@ -85,7 +90,7 @@ def contact_yaw(character, effector: str, dot_position, base_xy, heading: float)
     offset = reference_yaw(character.name, effector) if spec.is_surface else 0.0
     if spec.is_surface and effector not in character.reference_contacts:
         d = np.asarray(dot_position, float)[:2] - np.asarray(base_xy, float)[:2]
-        if np.linalg.norm(d) > 1e-6:
+        if np.linalg.norm(d) > FACING_MIN_DISTANCE:
             return _wrap(math.atan2(d[1], d[0]) + offset)
     return _wrap(heading + offset)
 
@@ -96,7 +101,7 @@ def _wrap(a: float) -> float:
 
 def _row_norms(A: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(A, axis=1)
-    return np.where(n > 1e-12, n, 1.0)
+    return np.where(n > ZERO_ROW_NORM, n, 1.0)
 
 
 def _offsets(h) -> np.ndarray:
@@ -104,7 +109,7 @@ def _offsets(h) -> np.ndarray:
     return h.a if hasattr(h, "a") else h.b
 
 
-def intersection_depth(region, polytope: Polytope, cap: float = 0.5) -> tuple[float, np.ndarray | None]:
+def intersection_depth(region, polytope: Polytope, cap: float = DEPTH_CAP) -> tuple[float, np.ndarray | None]:
     """Largest t such that a point lies t deep (Euclidean, per facet) in both sets.
 
     `region` is a support Region (a vertical prism) or a Polytope.  Returns (t, point);
@@ -119,12 +124,6 @@ def intersection_depth(region, polytope: Polytope, cap: float = 0.5) -> tuple[fl
     if not r.ok:
         return -math.inf, None
     return float(r.x[3]), r.x[:3].copy()  # type: ignore[index]  # r.ok: x is set
-
-
-# A contact is on a dot when all its contact points lie in the disc; point feet have a
-# rounded sole of a couple of centimetres, kept inside as well.
-POINT_FOOT_RADIUS = 0.02
-DOT_MARGIN = 0.005
 
 
 def play_radius(character, effector: str, dot_radius: float) -> float:
@@ -205,14 +204,14 @@ def rank_candidates(character, placements: dict, heading: float, base_xy, effect
             reason = "no contact left to stand on while the effector moves"
         out.append(Candidate(d["id"], pos, yaw, dist, depth, reason))
     tryable = sorted((c for c in out if c.reason is None),
-                     key=lambda c: (round(c.distance, 9), -c.depth, c.dot))
+                     key=lambda c: (round(c.distance, RANK_DIGITS), -c.depth, c.dot))
     rest = [c for c in out if c.reason is not None]
     return tryable + rest
 
 
 def static_com_target(phase: Phase, polytope: Polytope, mass: float, near) -> np.ndarray | None:
     """COM nearest to `near` inside the support region and the kinematic polytope, kept
-    COM_MARGINS inside both when possible; None when they do not meet."""
+    TARGET_COM_MARGINS inside both when possible; None when they do not meet."""
     from planner.centroidal.equilibrium import support_region
 
     region = support_region(phase, mass)
@@ -222,7 +221,7 @@ def static_com_target(phase: Phase, polytope: Polytope, mass: float, near) -> np
     b = np.concatenate([region.a, polytope.b])
     norms = _row_norms(A)
     near = np.asarray(near, float)
-    for m in COM_MARGINS:
+    for m in TARGET_COM_MARGINS:
         r = solve_qp(2.0 * np.eye(3), -2.0 * near, C=A, u=b - m * norms)
         if r.ok:
             return r.x.copy()  # type: ignore[union-attr]  # r.ok: x is set
@@ -230,7 +229,7 @@ def static_com_target(phase: Phase, polytope: Polytope, mass: float, near) -> np
 
 
 def com_region(phase: Phase, polytope: Polytope, mass: float, depth: float | None = None,
-               margin: float = COM_MARGINS[0], hold: Phase | None = None) -> Polytope | None:
+               margin: float = TARGET_COM_MARGINS[0], hold: Phase | None = None) -> Polytope | None:
     """Static COMs within reach, kept `margin` (m) inside the support region and the
     kinematic polytope -- or half the intersection's depth when it is shallower.
 
@@ -260,7 +259,7 @@ def com_region(phase: Phase, polytope: Polytope, mass: float, depth: float | Non
         depth, _ = intersection_depth(region, polytope)
     if depth < DEPTH_TOL:
         return None
-    m = min(margin, max(depth, 0.0) / 2.0)
+    m = min(margin, max(depth, 0.0) * SHALLOW_MARGIN_SHARE)
     A = np.vstack([RA, polytope.A])
     norms = _row_norms(A)
     b = np.concatenate([Ra, polytope.b]) / norms - m

@@ -91,27 +91,43 @@ import numpy as np
 from planner.errors import PlannerOutcome
 from planner.game import mat as matlib, records
 from planner.game.mat import occupied_dots  # the engine's rules read it; defined with the mat
+from planner.game.settings import (
+    DEFAULT_BLOCK_HEIGHT,
+    DEFAULT_CLEARANCE,
+    DEFAULT_DOT_RADIUS,
+    DEFAULT_FLOOR_MARGIN,
+    DEFAULT_LIFT_MARGIN,
+    DEFAULT_LIFT_PROBABILITY,
+    DEFAULT_LIFT_SPINS,
+    DEFAULT_MAX_CANDIDATES,
+    DEFAULT_MAX_RESPINS,
+    DEFAULT_MOTION_RATE,
+    DEFAULT_SPACING,
+    DEFAULT_SPEED,
+    SEED_BOUND,
+)
 
 VERSION = 1
 
-# name -> (default, doc); validated in _check_options.
+# name -> (default, doc); validated in _check_options. The defaults, with why each is what
+# it is, live in planner.game.settings.
 _OPTION_DOCS = {
-    "spacing": (0.36, "distance between neighbouring dot centres (m), rows and columns"),
-    "dot_radius": (0.13, "radius of a dot (m); must be below spacing / 2"),
-    "floor_margin": (1.0, "floor around the printed mat that also counts as mat for falls (m)"),
-    "lift_spins": (False, "the paper's variant: a spin may say 'lift' an effector in contact"),
-    "lift_probability": (0.25, "chance that a draw says 'lift' when lift_spins is on"),
-    "lift_margin": (0.03, "depth (m) of the static, reachable COM region the remaining contacts "
-                          "must offer for a lift to be drawn"),
-    # 10 of the 15 other (effector, colour) pairs of a four-limbed player: measured on six
-    # seeded Talos-HyQ games, 5 respins gave a median of 8 turns before a fall, 10 gave 30
-    # (the cap), 15 the same games as 10.
-    "max_respins": (10, "draws after the first one before the player falls"),
-    "max_candidates": (3, "dots of the drawn colour tried for a whole-body posture, per draw"),
-    "block_height": (2.0, "height of the column above a dot that the other player blocks (m)"),
-    "clearance": (0.01, "minimum distance kept to the other player and the mat (m)"),
-    "motion_rate": (50, "frames per second of the generated motions"),
-    "speed": (1.0, "speed factor of the motions' time law"),
+    "spacing": (DEFAULT_SPACING, "distance between neighbouring dot centres (m), rows and columns"),
+    "dot_radius": (DEFAULT_DOT_RADIUS, "radius of a dot (m); must be below spacing / 2"),
+    "floor_margin": (DEFAULT_FLOOR_MARGIN, "floor around the printed mat that also counts as mat for "
+                                           "falls (m)"),
+    "lift_spins": (DEFAULT_LIFT_SPINS, "the paper's variant: a spin may say 'lift' an effector in contact"),
+    "lift_probability": (DEFAULT_LIFT_PROBABILITY, "chance that a draw says 'lift' when lift_spins is on"),
+    "lift_margin": (DEFAULT_LIFT_MARGIN, "depth (m) of the static, reachable COM region the remaining "
+                                         "contacts must offer for a lift to be drawn"),
+    "max_respins": (DEFAULT_MAX_RESPINS, "draws after the first one before the player falls"),
+    "max_candidates": (DEFAULT_MAX_CANDIDATES, "dots of the drawn colour tried for a whole-body posture, "
+                                               "per draw"),
+    "block_height": (DEFAULT_BLOCK_HEIGHT, "height of the column above a dot that the other player "
+                                           "blocks (m)"),
+    "clearance": (DEFAULT_CLEARANCE, "minimum distance kept to the other player and the mat (m)"),
+    "motion_rate": (DEFAULT_MOTION_RATE, "frames per second of the generated motions"),
+    "speed": (DEFAULT_SPEED, "speed factor of the motions' time law"),
 }
 _INT_OPTIONS = {"max_respins", "max_candidates", "motion_rate"}
 _BOOL_OPTIONS = {"lift_spins"}
@@ -259,7 +275,7 @@ def _check_options(options) -> dict:
 
 
 def _check_seed(seed) -> int:
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < 2 ** 63:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < SEED_BOUND:
         raise GameInputError("seed", f"must be an integer in [0, 2**63), got {seed!r}")
     return int(seed)
 

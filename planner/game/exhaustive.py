@@ -10,7 +10,7 @@ separates the two cases by searching much harder under the same rules:
   exactly as the game excludes them, turn.excluded_dots), those the LPs reject included;
 - several contact positions on each dot: the game's point (nearest the limb's home), the
   centre, and POSITIONS_ON_CIRCLE points on the circle the contact may sit on;
-- several deterministic posture seeds (see _seeds) and ITERATIONS iterations of the
+- several deterministic posture seeds (see _seeds) and EXHAUSTIVE_ITERATIONS iterations of the
   game's own posture search (turn._solve_posture, with its acceptance checks); where the
   kinematic polytopes see no static COM within reach (they are approximations), the COM
   region is the static one alone, and the whole-body IK decides reachability;
@@ -36,13 +36,15 @@ import pinocchio as pin
 
 from planner.centroidal.polytopes import Polytope
 from planner.game import contact_planner as cplan, mat as matlib, turn
-
-ITERATIONS = 150            # Gauss-Newton iterations per posture (the game: 25)
-POSITIONS_ON_CIRCLE = 4     # contact positions on the dot's play circle, besides home and centre
-PERTURBATIONS = 2           # randomly perturbed posture seeds per position
-PERTURBATION_RAD = 0.15     # std of the joint perturbation (rad)
-SAME_POSTURE = 1e-3         # max |dq| under which two goal postures are one (motion tried once)
-REACH_SLACK = 0.05          # m added to the limb-length bound (foot spheres, round-off)
+from planner.game.settings import (
+    EXHAUSTIVE_ITERATIONS,
+    PERTURBATION_RAD,
+    PERTURBATIONS,
+    POSITION_GAP,
+    POSITIONS_ON_CIRCLE,
+    REACH_SLACK,
+    SAME_POSTURE,
+)
 
 # Stages of a try, in the order a draw gets through them; an unsolvable draw's reason
 # starts with the furthest one reached.
@@ -119,7 +121,7 @@ def _try_position(ctx, e, dot, pos_name, pos, current, swing, perturbations, tri
     goals = []
     for seed_name, q_seed in _seeds(ctx, e, current, target, perturbations):
         ok, q_goal, why = turn._solve_posture(ch, q_seed, target, ctx.mat, ctx.options, ctx.other_pair,
-                                              scene=ctx.scene, max_iter=ITERATIONS, region=region)
+                                              scene=ctx.scene, max_iter=EXHAUSTIVE_ITERATIONS, region=region)
         name = f"{pos_name}/{seed_name}"
         if not ok:
             tries.append((dot, name, why))
@@ -163,7 +165,8 @@ _WHOLE_SPACE = Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.full(6, 100.0))
 
 def _positions(ctx, e, dot):
     """(name, point) of the contact positions tried on a dot: the game's, the centre, and
-    points of the circle the contact frame may sit on (contact_planner.play_radius), 5 mm apart at least."""
+    points of the circle the contact frame may sit on (contact_planner.play_radius), POSITION_GAP apart
+    at least."""
     ch = ctx.character
     centre = np.asarray(dot["position"], float)
     play = cplan.play_radius(ch, e, ctx.mat["dot_radius"])
@@ -176,7 +179,7 @@ def _positions(ctx, e, dot):
                     np.array([centre[0] + play * math.cos(a), centre[1] + play * math.sin(a), 0.0])))
     kept = []
     for name, p in out:
-        if all(np.linalg.norm(p - q) > 5e-3 for _, q in kept):
+        if all(np.linalg.norm(p - q) > POSITION_GAP for _, q in kept):
             kept.append((name, p))
     return kept
 
@@ -201,7 +204,7 @@ def _solve_lift(ctx, spin) -> ExhaustiveResult:
     tries, stage, detail = [], 3, ""
     for seed_name, q_seed in _seeds(ctx, e, current, rest, perturbations):
         ok, q_goal, why = turn._solve_posture(ch, q_seed, rest, ctx.mat, ctx.options, ctx.other_pair,
-                                              lift=e, scene=ctx.scene, max_iter=ITERATIONS)
+                                              lift=e, scene=ctx.scene, max_iter=EXHAUSTIVE_ITERATIONS)
         if not ok:
             tries.append((None, seed_name, why))
             detail = detail or why

@@ -6,12 +6,8 @@ pitch `spacing`, centred on the world origin, top face at z = 0.  A dot is the d
 radius `dot_radius` around its centre; an effector "on a dot" has its contact frame origin
 at the dot centre.
 
-Defaults (game options, see game.default_options): spacing 0.36 m, radius 0.13 m.  Why:
-HyQ's standing stance is 0.74 x 0.65 m, i.e. two pitches each way within 4 cm per foot,
-so it starts on a 2 x 2 block of dots two apart; Talos's sole (20 x 13 cm, half diagonal
-0.119 m) fits inside a 0.13 m disc, and its two feet stand on two neighbouring colours
-(0.36 m apart).  Dots 0.36 apart with r = 0.13 leave a 10 cm gap, so one foot never
-overlaps two dots.
+Defaults (game options, see game.default_options): spacing 0.36 m, radius 0.13 m; why:
+planner.game.settings (DEFAULT_SPACING, DEFAULT_DOT_RADIUS).
 
 The mat as a collision body is a thin box whose top face is z = 0; it extends
 `floor_margin` beyond the printed mat so that a knee touching the floor next to the mat
@@ -21,13 +17,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner.game.settings import DEFAULT_FLOOR_MARGIN, ROWS, STANCE_TIE_DIGITS, THICKNESS
+
 COLOURS = ("red", "yellow", "blue", "green")
-ROWS = 6
-THICKNESS = 0.02
 
 
 def layout(spacing: float, dot_radius: float, rows: int = ROWS,
-           colours: tuple[str, ...] = COLOURS, floor_margin: float = 1.0) -> dict:
+           colours: tuple[str, ...] = COLOURS, floor_margin: float = DEFAULT_FLOOR_MARGIN) -> dict:
     """The mat as JSON-ready data (the `mat` field of the game state)."""
     ncol = len(colours)
     dots = []
@@ -161,8 +157,8 @@ def stance_on_dots(offsets_xy, mat: dict, rows: range, end: int, taken=frozenset
                 chosen = centres[pick]
                 t_fit = (chosen - offsets).mean(axis=0)
                 cost = float(np.sum((chosen - offsets - t_fit) ** 2))
-                key = (round(cost / (s * s), 6), round(-end * t_fit[0], 6), round(abs(t_fit[1]), 6),
-                       round(-t_fit[1], 6))
+                key = (round(cost / (s * s), STANCE_TIE_DIGITS), round(-end * t_fit[0], STANCE_TIE_DIGITS),
+                       round(abs(t_fit[1]), STANCE_TIE_DIGITS), round(-t_fit[1], STANCE_TIE_DIGITS))
                 if best is None or key < best[0]:
                     best = (key, [table[j]["id"] for j in pick], t_fit)
     if best is None:

@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from typing import Any, Protocol
 
 from planner.game import engine as game
+from planner.game.settings import SCRIPTED_TURNS, SLOW_TURN_QUANTILE
 
 
 class Session(Protocol):
@@ -45,8 +46,8 @@ class LocalSession:
 def add_arguments(parser) -> None:
     parser.add_argument("--players", nargs=2, default=["talos", "hyq"], metavar=("A", "B"),
                         help="the two characters (files in characters/), default talos hyq")
-    parser.add_argument("--turns", type=int, default=20, metavar="N",
-                        help="stop after N turns (default 20) unless a player falls first")
+    parser.add_argument("--turns", type=int, default=SCRIPTED_TURNS, metavar="N",
+                        help=f"stop after N turns (default {SCRIPTED_TURNS}) unless a player falls first")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="spinner seed (default 0)")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="game option (repeatable), e.g. --option lift_spins=true; "
@@ -103,7 +104,7 @@ def summary(records: list[Mapping[str, Any]], state: dict) -> dict:
            "status": state["status"], "result": state["result"]}
     if totals:
         out["turn_ms_p50"] = statistics.median(totals)
-        out["turn_ms_p95"] = totals[min(len(totals) - 1, int(round(0.95 * (len(totals) - 1))))]
+        out["turn_ms_p95"] = totals[min(len(totals) - 1, int(round(SLOW_TURN_QUANTILE * (len(totals) - 1))))]
     if moved:
         out["dynamic_validity_mean"] = statistics.fmean(r["validation"]["dynamic_validity"] for r in moved)
     return out

@@ -42,13 +42,17 @@ if TYPE_CHECKING:     # annotations only: the stages below are imported where th
     from planner.wholebody.collision import CollisionScene
     from planner.wholebody.motion import Motion, MotionRequest
 from planner.game import contact_planner as cplan, mat as matlib
+from planner.game.settings import (
+    COM_MARGIN,
+    CONTAINING_SLACK,
+    FALSE_POSITIVE_SHARES,
+    LATE_TOUCHDOWN,
+    MIN_JERK_PEAK,
+    POSTURE_ITERATIONS,
+)
 from planner.wholebody.settings import MAX_OUTSIDE, PENETRATION_TOLERANCE
 
 TIMING_KEYS = ("planning", "transition", "ik", "validation")
-# Gauss-Newton iterations of a target posture: accepted postures converge in < 20 here; the
-# cap bounds what an unreachable candidate costs (an iteration count, not a clock, so games
-# replay identically).
-POSTURE_ITERATIONS = 25
 
 
 class StartError(PlannerOutcome):
@@ -685,11 +689,6 @@ def _balance_fault(frames, fs) -> str | None:
     return None
 
 
-# m of COM a transition point keeps inside the static region of the phase with fewer
-# contacts, unless a character's [transition] table sets its own com_margin.
-COM_MARGIN = 0.03
-
-
 def transition_cost(ctx, c_goal):
     """The transition points' cost of the move's style (transition.Cost): 'nearest' (the
     game's default), 'tired' (least travel toward the goal COM), 'groovy' (largest sideways
@@ -761,11 +760,6 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
     return curve, val, None
 
 
-# Shares of the way from each transition point to the centre of its feasible set, one
-# round each, tried when the motion cannot track its COM curve (see _move).
-FALSE_POSITIVE_SHARES = (0.5, 1.0)
-
-
 def _toward_centres(curve, K, mass, share):
     """The curve's transition points moved `share` of the way toward the deepest point of
     the set each must lie in: the static region of the phase with fewer contacts and the
@@ -798,17 +792,8 @@ def _containing(polytope, com):
     """
     from planner.centroidal.polytopes import Polytope
 
-    b = np.maximum(polytope.b, polytope.A @ np.asarray(com, float) + 1e-6)
+    b = np.maximum(polytope.b, polytope.A @ np.asarray(com, float) + CONTAINING_SLACK)
     return Polytope(polytope.A, b, polytope.vertices)
-
-
-# A free effector (a hand in the air) lands when the COM has covered this share of its
-# curve's duration; see _with_flight_time.
-LATE_TOUCHDOWN = 0.85
-
-
-# Peak over average speed of the minimum-jerk swing law (planner.wholebody.motion's swing curves).
-MIN_JERK_PEAK = 1.875
 
 
 def _with_swing_time(timing_law, phases, effector):
