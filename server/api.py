@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, Stri
 from typing_extensions import TypedDict
 
 from planner.game import engine as game, records
+from planner.game.settings import SEED_BOUND
 from server import live
 from server.errors import WORKER_FAILURES, ApiError, worker_error
 
@@ -50,7 +51,7 @@ def _new_game_model():
         "players": (list[Annotated[str, Field(min_length=1, max_length=64)]],
                     Field(default=["talos", "hyq"], min_length=2, max_length=2,
                           description="the two characters, player 0 first (see /api/characters)")),
-        "seed": (StrictInt, Field(default=0, ge=0, lt=2 ** 63,
+        "seed": (StrictInt, Field(default=0, ge=0, lt=SEED_BOUND,
                                   description="seed of the spinner: same seed, same game")),
     }
     for key, default in game.default_options().items():

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from planner.bench import figure
+from planner.centroidal.settings import JOINT_SPEED_SHARE
 
 PAPER_MS_PER_SECOND = 2000.0
 PAPER_TABLE5 = {"with": {2: 97.0, 3: 88.0, 4: 73.0}, "without": {2: 77.0, 3: 67.0, 4: 42.0}}
@@ -199,7 +200,7 @@ def _attempt(problem, kinematic: bool, mat) -> tuple[bool, str, np.ndarray | Non
         K = [free] * len(phases)
     # the game's time law (section 6.4.2): the move lasts as long as the joints need to go
     # from the start to the goal posture, not only as long as the COM and effector travel
-    share = float(ch.config.get("motion", {}).get("joint_speed_share", trajectory.JOINT_SPEED_SHARE))
+    share = float(ch.config.get("motion", {}).get("joint_speed_share", JOINT_SPEED_SHARE))
     timing = trajectory.Timing(configuration_time=trajectory.configuration_time(
         ch.model, start.q, goal.q, joint_share=share))
     try:

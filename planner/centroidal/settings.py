@@ -150,6 +150,15 @@ JOINT_SPEED_SHARE = 0.15
 BASE_SPEED = 0.3           # m/s of the floating base (it carries the COM, see Timing.com_speed)
 BASE_TURN_SPEED = 0.8      # rad/s of the floating base's orientation
 
+# Defaults of the time law (trajectory.Timing, section 6.4.2; the game passes its speed
+# option as Timing.speed). No measurement is recorded for these: slower nominal speeds
+# give longer, easier-to-track moves and slower turns to watch.
+COM_SPEED = 0.25          # m/s of the COM
+EFFECTOR_SPEED = 0.6      # m/s of the moving effector
+SWITCH_TIME = 0.5         # s per contact break or creation
+MIN_SWING = 0.4           # s an effector spends in the air within one curve
+MIN_DURATION = 0.3        # s: the shortest move
+
 # ------------------------------------------------------------------ validation (section 8.2)
 VALIDATION_MIN_RATE = 100.0   # samples/s at least: sparser samples could step over a violation
 VALIDATION_RATE = 200.0       # samples/s by default; the quasi-static time law checks eq (1) at it too

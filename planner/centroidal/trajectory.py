@@ -30,6 +30,8 @@ from planner.centroidal.bezier import (
 from planner.centroidal.settings import (
     BASE_SPEED,
     BASE_TURN_SPEED,
+    COM_SPEED,
+    EFFECTOR_SPEED,
     GRID,
     JOINT_SPEED_SHARE,
     JUNCTION,
@@ -37,6 +39,8 @@ from planner.centroidal.settings import (
     KIN_TOL,
     MARGIN_TOL,
     MAX_SLOWDOWN,
+    MIN_DURATION,
+    MIN_SWING,
     QS_FORCE_MARGIN,
     QS_MAX_STRETCHES,
     QS_STRETCH,
@@ -44,6 +48,7 @@ from planner.centroidal.settings import (
     SLOW_TOL,
     STRICT_SLOW_TOL,
     SWING_TOL,
+    SWITCH_TIME,
     TIE_CENTRE,
     TIE_LENGTH,
     VALIDATION_RATE,
@@ -70,11 +75,11 @@ class Timing:
     """
 
     speed: float = 1.0
-    com_speed: float = 0.25       # m/s
-    effector_speed: float = 0.6   # m/s
-    switch_time: float = 0.5      # s per contact break or creation
-    min_swing: float = 0.4        # s an effector spends in the air within one curve
-    min_duration: float = 0.3     # s
+    com_speed: float = COM_SPEED              # m/s
+    effector_speed: float = EFFECTOR_SPEED    # m/s
+    switch_time: float = SWITCH_TIME          # s per contact break or creation
+    min_swing: float = MIN_SWING              # s an effector spends in the air within one curve
+    min_duration: float = MIN_DURATION        # s
     configuration_time: float = 0.0   # s the joints need for the move (at speed 1)
 
     def duration(self, com_distance: float, effector_distance: float, switches: int) -> float:

@@ -125,7 +125,7 @@ _OPTION_DOCS = {
                                                "per draw"),
     "block_height": (DEFAULT_BLOCK_HEIGHT, "height of the column above a dot that the other player "
                                            "blocks (m)"),
-    "clearance": (DEFAULT_CLEARANCE, "minimum distance kept to the other player and the mat (m)"),
+    "clearance": (DEFAULT_CLEARANCE, "minimum distance a target posture keeps from the other player (m)"),
     "motion_rate": (DEFAULT_MOTION_RATE, "frames per second of the generated motions"),
     "speed": (DEFAULT_SPEED, "speed factor of the motions' time law"),
 }

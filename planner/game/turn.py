@@ -499,6 +499,7 @@ def _base_motion(ctx, phases, q_now, q_goal, effector, timing):
     """_Base of the move from q_now to q_goal through `phases`, or a failed _Move when it
     has no COM curve."""
     from planner.centroidal import trajectory
+    from planner.centroidal.settings import JOINT_SPEED_SHARE
     from planner.wholebody.motion import MotionRequest, generate_motion
 
     ch = ctx.character
@@ -514,7 +515,7 @@ def _base_motion(ctx, phases, q_now, q_goal, effector, timing):
     cfg = ch.config.get("motion", {})
     joint_time = trajectory.configuration_time(
         ch.model, q_now, q_goal,
-        joint_share=float(cfg.get("joint_speed_share", trajectory.JOINT_SPEED_SHARE)))
+        joint_share=float(cfg.get("joint_speed_share", JOINT_SPEED_SHARE)))
     timing_law = trajectory.Timing(speed=ctx.options["speed"], configuration_time=joint_time)
     timing_law = _with_swing_time(timing_law, phases, effector)
     goals = [None] * (len(phases) - 1) + [c_goal]

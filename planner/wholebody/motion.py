@@ -50,6 +50,7 @@ import pinocchio as pin
 
 from planner.centroidal import balance
 from planner.centroidal.contacts import Contact, Phase
+from planner.centroidal.settings import ACCELERATION, HORIZONTAL, VERTICAL
 from planner.centroidal.trajectory import ComCurve
 from planner.characters import load_character
 from planner.wholebody import retiming
@@ -832,7 +833,7 @@ def _rebalance(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R,
                speed_cap: float):
     """Frames Q whose whole-body COM is moved back over the support where the finite
     differences of the frames break eq (1), and smoothed where they accelerate it beyond
-    planner.centroidal.balance.ACCELERATION (planner.centroidal.balance), each moved frame's joints carried
+    planner.centroidal.settings.ACCELERATION, each moved frame's joints carried
     along the COM Jacobian as in _follow_com. Each stretch of moved frames is kept only if
     it breaks no frame, keeps to `speed_cap` and leaves fewer frames at fault and none
     that was not (else it keeps the frames it had). Returns (frames, their figures,
@@ -914,7 +915,7 @@ def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times
         return None
     target = limit * RETIME_SHARE
     for _ in range(RETIME_ATTEMPTS):
-        y = retiming.segment_rates(D, C, dt, supports, target, (balance.HORIZONTAL, balance.VERTICAL))
+        y = retiming.segment_rates(D, C, dt, supports, target, (HORIZONTAL, VERTICAL))
         if y is None:
             return None
         T = retiming.frame_times(y, dt)
@@ -1174,7 +1175,7 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
 
     A motion tracked at a fraction of the frame rate ([motion] ik_rate) whose frames in
     between come out faster than the speed cap or with the whole-body COM accelerating
-    beyond planner.centroidal.balance.ACCELERATION (the interpolation takes the tracked frames'
+    beyond planner.centroidal.settings.ACCELERATION (the interpolation takes the tracked frames'
     millimetres of COM jitter at the full rate's finite differences) is tracked again at
     the full rate."""
     t_start = time.perf_counter()
@@ -1189,7 +1190,7 @@ def generate_motion(request: MotionRequest, scene: CollisionScene | None = None)
 
 def _rough(ch, motion: Motion, speed_cap: float) -> bool:
     """Frames faster than `speed_cap` of the joints' limits, or a whole-body COM
-    accelerating beyond planner.centroidal.balance.ACCELERATION (finite differences)."""
+    accelerating beyond planner.centroidal.settings.ACCELERATION (finite differences)."""
     model, Q, t = ch.model, np.asarray(motion.q), np.asarray(motion.times)
     if len(Q) < 3:
         return False
@@ -1199,7 +1200,7 @@ def _rough(ch, motion: Motion, speed_cap: float) -> bool:
     fast = np.max(np.abs(V) / h[:, None] / np.where(limit > 0, limit, np.inf)) > speed_cap + ROUND_OFF
     C = np.asarray(motion.com)
     acc = np.diff(np.diff(C, axis=0) / h[:, None], axis=0) / (0.5 * (h[1:] + h[:-1]))[:, None]
-    return bool(fast or np.max(np.linalg.norm(acc, axis=1)) > balance.ACCELERATION)
+    return bool(fast or np.max(np.linalg.norm(acc, axis=1)) > ACCELERATION)
 
 
 @dataclass(frozen=True)
