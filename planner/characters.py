@@ -11,8 +11,10 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+import coal
 import numpy as np
 import pinocchio as pin
+from example_robot_data.robots_loader import ROBOTS
 
 CHARACTERS_DIR = Path(__file__).resolve().parent.parent / "characters"
 # m: how closely a TOML foot sphere (radius, centre) must match the foot's collision sphere:
@@ -116,7 +118,6 @@ def load_character(name: str) -> Character:
 
 
 def _load_robot(mcfg):
-    from example_robot_data.robots_loader import ROBOTS
 
     loader_cls = ROBOTS[mcfg["robot"]]
     loader = loader_cls()
@@ -220,7 +221,6 @@ def _contact_bodies(model, collision, e) -> tuple[str, ...]:
 
 def _convexify(collision):
     """Replace mesh geometries by their convex hulls: distance queries get ~100x cheaper."""
-    import coal
 
     for go in collision.geometryObjects:
         geom = go.geometry

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import daqp
 import numpy as np
+import proxsuite
 
 INF = 1e20                  # a bound that stands for none: far beyond any variable here
 # daqp's proximal weight for pure LPs (H = 0): exact optimum, any positive value works.
@@ -94,7 +96,6 @@ def solve_lps(costs, C=None, u=None, E=None, b=None, max_iter: int = 1000) -> li
     row of `costs`: the constraint arrays are built once, which is most of the per-call
     time of a small LP.  daqp only.
     """
-    import daqp
 
     costs = np.atleast_2d(np.asarray(costs, dtype=float))
     n = costs.shape[1]
@@ -118,7 +119,6 @@ def solve_lps(costs, C=None, u=None, E=None, b=None, max_iter: int = 1000) -> li
 
 
 def _solve_daqp(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
-    import daqp
 
     n = H.shape[0]
     rows = [C, E]
@@ -144,7 +144,6 @@ def _solve_daqp(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
 
 
 def _solve_proxsuite(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
-    import proxsuite
 
     n = H.shape[0]
     qp = proxsuite.proxqp.dense.QP(n, E.shape[0], C.shape[0], lb is not None or ub is not None)

@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
+import statistics
+import subprocess
 import sys
 import time
 
@@ -31,7 +34,6 @@ def figure(name: str, value: float, unit: str, baseline: str | None = None,
 
 def median_time(fn, repeat: int, warmup: int = 3) -> float:
     """Median wall time of `fn()` in seconds."""
-    import statistics
 
     for _ in range(warmup):
         fn()
@@ -46,8 +48,6 @@ def median_time(fn, repeat: int, warmup: int = 3) -> float:
 def cmeel_environment(library: str) -> dict | None:
     """Environment letting a child process load the authors' C++ library whose shared
     object starts with `library` (installed by pip under cmeel.prefix/lib), or None."""
-    import os
-    import sys
 
     for entry in sys.path:
         lib = os.path.join(entry, "cmeel.prefix", "lib")
@@ -62,9 +62,6 @@ def run_child(script: str, payload: dict, env: dict, name: str, timeout: float):
     """(the JSON that `script`, run by this interpreter in a child process with `env` and
     `payload` as JSON on its stdin, prints; None) or (None, why it failed): how the benches
     time the authors' C++ libraries without loading them here."""
-    import json
-    import subprocess
-    import sys
 
     try:
         proc = subprocess.run([sys.executable, "-c", script], input=json.dumps(payload), env=env,

@@ -71,6 +71,10 @@ import statistics
 import numpy as np
 
 from planner.bench import cmeel_environment, figure, median_time, run_child
+from planner.bench.physics import RESIDUAL_TOL, force_residual
+from planner.bench.transition import Player
+from planner.centroidal.trajectory import plan
+from planner.game import engine as game, turn
 
 GAMES = 2
 TURNS = 10
@@ -233,7 +237,6 @@ def active_phase(durations, times) -> np.ndarray:
 
 def sample_validity(phases, durations, times, coms, accs, mass: float) -> np.ndarray:
     """eq. (1) at each sample with the contacts active there: physics.force_residual."""
-    from planner.bench.physics import RESIDUAL_TOL, force_residual
 
     idx = active_phase(durations, times)
     out = np.empty(len(times), bool)
@@ -260,7 +263,6 @@ def _same_curve(curve, rec_curve) -> bool:
 
 def game_problems(games: int = GAMES, turns: int = TURNS) -> tuple[list[dict], dict]:
     """The moves played in seeded Talos-HyQ games, with the com_curve arguments behind them."""
-    from planner.game import engine as game, turn
 
     original = turn.com_curve
     calls: list = []
@@ -308,7 +310,6 @@ def _unpack(p: dict):
 
 def step_problem(phases, K, c0, goal, mass: float, character: str, source: str = "random") -> dict:
     """A one-step problem given directly: our 2PAC curve is planned here (None on failure)."""
-    from planner.centroidal.trajectory import plan
 
     goals = [None] * (len(phases) - 1) + [goal]
     try:
@@ -322,7 +323,6 @@ def step_problem(phases, K, c0, goal, mass: float, character: str, source: str =
 
 def random_problems(steps: int = RANDOM_STEPS, seed: int = 3) -> list[dict]:
     """Random Twister-like steps of section `transition`'s Player, per character."""
-    from planner.bench.transition import Player
 
     out = []
     for name in CHARACTERS:
@@ -335,8 +335,6 @@ def random_problems(steps: int = RANDOM_STEPS, seed: int = 3) -> list[dict]:
 
 def _prepare(p: dict) -> None:
     """Fill in the problem's common fields and our timed solver."""
-    from planner.centroidal.trajectory import plan
-    from planner.game import turn
 
     if p["source"] == "game":
         b = _unpack(p)

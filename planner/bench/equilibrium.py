@@ -15,6 +15,7 @@ import numpy as np
 from planner.bench import cmeel_environment, figure, run_child
 from planner.centroidal import equilibrium as eq
 from planner.centroidal.contacts import Phase, surface_contact
+from planner.solvers import solve_lp
 
 MASS = 90.0
 FOOT_HALF = (0.1, 0.05)          # Talos-sized sole, 4 corners per contact
@@ -181,7 +182,6 @@ def _solver_choice(rng):
     against proxsuite.  Region: one extreme-point LP per direction (what an iterative
     polygon expansion needs ~2 x vertices of) against our whole shadow-vertex walk.
     """
-    from planner.solvers import solve_lp
 
     phases = [random_phase(rng, 4) for _ in range(8)]
     check = {"daqp_dual": [], "proxsuite_dual": [], "daqp_primal": []}

@@ -35,8 +35,17 @@ import dataclasses
 import time
 
 import numpy as np
+import pinocchio as pin
 
 from planner.bench import figure
+from planner.centroidal import trajectory
+from planner.centroidal.contacts import Contact, Phase, surface_contact
+from planner.centroidal.equilibrium import support_region
+from planner.centroidal.polytopes import Polytope, intersection
+from planner.game import engine as game
+from planner.wholebody import collision, motion
+from planner.wholebody.collision import CollisionScene
+from planner.wholebody.motion import generate_motion
 
 LINEAR = 1.1            # an exponent up to this counts as linear (timing noise)
 SCALES = (1.0, 2.0, 4.0)
@@ -83,9 +92,7 @@ class PairCounter:
         return self.evaluated / self.queries if self.queries else 0.0
 
     def __enter__(self):
-        import pinocchio as pin
 
-        from planner.wholebody import collision
 
         self._saved = (collision.CollisionScene.query, collision.CollisionScene._fixed_pair,
                        collision._witness, pin.computeDistance)
@@ -124,9 +131,7 @@ class PairCounter:
         return self
 
     def __exit__(self, *exc):
-        import pinocchio as pin
 
-        from planner.wholebody import collision
 
         (collision.CollisionScene.query, collision.CollisionScene._fixed_pair,
          collision._witness, pin.computeDistance) = self._saved
@@ -138,8 +143,6 @@ class PairCounter:
 def capture_moves(characters=("talos", "hyq"), seeds=SEEDS, max_turns=MAX_TURNS) -> dict:
     """character -> (MotionRequest, Motion, game state, seed, turn) of the first move of
     seeded Talos-HyQ games whose motion the game generated and that tracked (ok)."""
-    from planner.game import engine as game
-    from planner.wholebody import motion
 
     found: dict = {}
     original = motion.generate_motion
@@ -200,7 +203,6 @@ def interleaved_times(fns, repeat: int) -> tuple[list[float], list[float]]:
 def _time_motions(requests, repeat=REPEAT):
     """[(median wall s, median CPU s, Motion, PairCounter of one run)] of generate_motion
     on each request (a fresh CollisionScene per call, built outside the timed part)."""
-    from planner.wholebody.motion import generate_motion
 
     scenes = [_scene_for(r) for r in requests]
     motions: list = [None] * len(requests)
@@ -221,13 +223,11 @@ def _time_motions(requests, repeat=REPEAT):
 
 
 def _scene_for(request):
-    from planner.wholebody.collision import CollisionScene
 
     return lambda: CollisionScene(request.character, request.obstacles, request.other)
 
 
 def _duration_figures(moves):
-    from planner.wholebody.motion import generate_motion
 
     for name, (request, _m, _state, seed, turn) in moves.items():
         generate_motion(request)                      # warm caches
@@ -316,7 +316,6 @@ def _pairs_figures(moves):
 
 def flat_phase(n: int, radius: float = 0.3):
     """n sole-sized contacts flat on the mat, on a circle (Twister dots under hands and feet)."""
-    from planner.centroidal.contacts import Phase, surface_contact
 
     ang = 2 * np.pi * np.arange(n) / n + 0.3
     return Phase(tuple(surface_contact(f"e{i}", np.eye(3), [radius * np.cos(a), radius * np.sin(a), 0.0],
@@ -324,7 +323,6 @@ def flat_phase(n: int, radius: float = 0.3):
 
 
 def _box(lo, hi):
-    from planner.centroidal.polytopes import Polytope
 
     return Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.concatenate([hi, -np.asarray(lo)]))
 
@@ -332,8 +330,6 @@ def _box(lo, hi):
 def _step_problem(n: int, mass: float):
     """A move lifting contact n-1 of flat_phase(n) and putting it 15 cm outward: phases,
     kinematic polytopes (one box per contact, intersected), start and goal COM."""
-    from planner.centroidal.contacts import Contact
-    from planner.centroidal.polytopes import intersection
 
     ph = flat_phase(n)
     c = ph.contacts[-1]
@@ -352,8 +348,6 @@ def _step_problem(n: int, mass: float):
 
 
 def _contact_figures():
-    from planner.centroidal import trajectory
-    from planner.centroidal.equilibrium import support_region
 
     mass = 90.0
     counts = (1, 2, 3, 4, 6)

@@ -19,9 +19,21 @@ import time
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from planner.bench import figure
+from planner.centroidal import trajectory
+from planner.centroidal.contacts import Contact, Phase, surface_contact
+from planner.centroidal.kinematics import effector_contact, phase_polytope
+from planner.centroidal.polytopes import Polytope
 from planner.centroidal.settings import JOINT_SPEED_SHARE
+from planner.characters import load_character
+from planner.game.contact_planner import com_region, static_com_target
+from planner.solvers import solve_qp
+from planner.wholebody import ik
+from planner.wholebody.collision import mat_obstacle
+from planner.wholebody.ik import solve_posture
+from planner.wholebody.motion import MotionRequest, generate_motion
 
 PAPER_MS_PER_SECOND = 2000.0
 PAPER_TABLE5 = {"with": {2: 97.0, 3: 88.0, 4: 73.0}, "without": {2: 77.0, 3: 67.0, 4: 42.0}}
@@ -29,14 +41,9 @@ TABLE5_BUDGET = 110.0     # s for the Table 5 protocol (the section must end wit
 
 
 def _setup():
-    import pinocchio as pin
 
-    from planner.centroidal.kinematics import effector_contact
-    from planner.characters import load_character
-    from planner.wholebody.collision import mat_obstacle
 
     def reference_phase(ch):
-        from planner.centroidal.contacts import Phase
         data = ch.model.createData()
         pin.framesForwardKinematics(ch.model, data, ch.q_ref)
         return Phase(tuple(effector_contact(ch, e, data) for e in ch.reference_contacts))
@@ -44,15 +51,7 @@ def _setup():
 
 
 def _step(name, effector, offset, mat, reference_phase, speed=1.0):
-    import pinocchio as pin
 
-    from planner.centroidal import trajectory
-    from planner.centroidal.contacts import Contact
-    from planner.centroidal.kinematics import phase_polytope
-    from planner.characters import load_character
-    from planner.game.contact_planner import static_com_target
-    from planner.wholebody.ik import solve_posture
-    from planner.wholebody.motion import MotionRequest
 
     ch = load_character(name)
     p1 = reference_phase(ch)
@@ -70,9 +69,6 @@ def _step(name, effector, offset, mat, reference_phase, speed=1.0):
 
 
 def _speed_figures(mat, reference_phase):
-    from planner.solvers import solve_qp
-    from planner.wholebody import ik
-    from planner.wholebody.motion import generate_motion
 
     moves = {"talos": ("right_foot", [0.2, -0.03, 0.0]), "hyq": ("lf_foot", [0.12, 0.02, 0.0])}
     for name, (effector, offset) in moves.items():
@@ -116,9 +112,6 @@ def _speed_figures(mat, reference_phase):
                          variables=int(args[0].shape[0]), status=r.status)
 
         # the target posture the contact planner asks for
-        from planner.centroidal.kinematics import phase_polytope
-        from planner.game.contact_planner import static_com_target
-        from planner.wholebody.ik import solve_posture
         K = phase_polytope(name, phases[-1])
         com = static_com_target(phases[-1], K, ch.mass, goal.com)
         times = []
@@ -136,11 +129,6 @@ def _random_problem(rng, n_contacts, mat, reference_phase):
     """A feasible transition of Talos: a start posture on n contacts (feet, then the left and
     the right hand flat on the mat), one of them moved 5 to 20 cm. None when the random
     draw is not feasible (no static COM in reach, or no whole-body posture)."""
-    from planner.centroidal.contacts import Contact, surface_contact
-    from planner.centroidal.kinematics import phase_polytope
-    from planner.characters import load_character
-    from planner.game.contact_planner import com_region
-    from planner.wholebody.ik import solve_posture
 
     ch = load_character("talos")
     phase = reference_phase(ch)
@@ -185,11 +173,6 @@ def _random_problem(rng, n_contacts, mat, reference_phase):
 
 
 def _attempt(problem, kinematic: bool, mat) -> tuple[bool, str, np.ndarray | None]:
-    from planner.centroidal import trajectory
-    from planner.centroidal.kinematics import phase_polytope
-    from planner.centroidal.polytopes import Polytope
-    from planner.characters import load_character
-    from planner.wholebody.motion import MotionRequest, generate_motion
 
     phases, start, goal = problem
     ch = load_character("talos")

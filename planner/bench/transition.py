@@ -6,10 +6,18 @@ import importlib.util
 import time
 
 import numpy as np
+import pinocchio as pin
 
 from planner.bench import figure, median_time
 from planner.centroidal.contacts import Phase, point_contact, surface_contact
+from planner.centroidal.equilibrium import dynamic_margins, support_region, wrench_equality
+from planner.centroidal.kinematics import phase_polytope, reference_phase
 from planner.centroidal.polytopes import Polytope, intersection
+from planner.centroidal.trajectory import plan, two_pac
+from planner.centroidal.transition import TransitionInfeasible, chain_transitions, qp6, qp13
+from planner.centroidal.validation import validate
+from planner.characters import load_character
+from planner.solvers import solve_qp
 
 MOVES = 200
 PAPER_QP6_US = 200.0      # section 8.1.1: 0.2 ms per QP (6)
@@ -34,10 +42,7 @@ class Player:
     """A character's contacts and rest COM, moved by random Twister-like turns."""
 
     def __init__(self, name: str, rng):
-        import pinocchio as pin
 
-        from planner.centroidal.kinematics import reference_phase
-        from planner.characters import load_character
 
         self.name = name
         self.character = load_character(name)
@@ -50,7 +55,6 @@ class Player:
         self.resets = 0
 
     def polytope(self, phase):
-        from planner.centroidal.kinematics import phase_polytope
         return phase_polytope(self.name, phase)
 
     def _contact(self, effector, position):
@@ -97,8 +101,6 @@ class Player:
         with support regions of non-zero area (a quadruped on two point feet balances on
         a line only), and rests at the end a few centimetres inside the support region.
         """
-        from planner.centroidal.equilibrium import support_region
-        from planner.centroidal.transition import TransitionInfeasible, chain_transitions
 
         for _ in range(attempts):
             phases = self._draw()
@@ -136,7 +138,6 @@ def _area(v: np.ndarray) -> float:
 
 def _rest_point(region, K, near):
     """The COM nearest `near` inside K and the support region shrunk by a margin."""
-    from planner.solvers import solve_qp
 
     for m in REST_MARGINS:
         C = np.vstack([region.A, K.A])
@@ -152,7 +153,6 @@ def _rest_point(region, K, near):
 
 def _qp6_problem():
     """A real Talos transition if the character data exist, else a double of the same size."""
-    from planner.centroidal.equilibrium import support_region
 
     if _characters_ready():
         try:
@@ -170,7 +170,6 @@ def _qp6_problem():
 
 
 def _qp6_figures():
-    from planner.centroidal.transition import qp6
 
     region, K, c, what = _qp6_problem()
     rows = region.A.shape[0] + K.A.shape[0] + 1
@@ -188,8 +187,6 @@ def _ring(n: int) -> Phase:
 
 
 def _qp13_figures():
-    from planner.centroidal.equilibrium import wrench_equality
-    from planner.centroidal.transition import qp13
 
     for n in range(1, 7):
         ph = _ring(n)
@@ -211,7 +208,6 @@ def _qp13_figures():
 def _trajectory_figures():
     if not _characters_ready():
         return
-    from planner.centroidal.trajectory import plan
 
     for name in ("hyq", "talos"):
         rng = np.random.default_rng(1)
@@ -235,9 +231,6 @@ def _trajectory_figures():
 def _validity_figures():
     if not _characters_ready():
         return
-    from planner.centroidal.equilibrium import dynamic_margins
-    from planner.centroidal.trajectory import two_pac
-    from planner.centroidal.validation import validate
 
     for name in ("talos", "hyq"):
         p = Player(name, np.random.default_rng(2))

@@ -44,6 +44,7 @@ from planner.centroidal.settings import (
     VERTEX_DIGITS,
 )
 from planner.characters import CHARACTERS_DIR, Character, load_character
+from planner.solvers import solve_qp
 
 FORMAT_VERSION = 1
 POINT_FRAME = ("point contact frame: origin at the foot's contact point (a foot sphere's lowest "
@@ -229,8 +230,7 @@ class Hull:
 
 
 def convex_hull(points: np.ndarray, merge_tol: float = FACET_MERGE_TOL) -> Hull:
-    from scipy.spatial import ConvexHull
-
+    from scipy.spatial import ConvexHull  # ~0.1 s to import: only building needs it
     points = np.asarray(points, float)
     if points.shape[0] < 4:
         raise ValueError(f"only {points.shape[0]} collision-free samples: too few for a 3D hull "
@@ -271,8 +271,7 @@ def _box_directions() -> np.ndarray:
 
 
 def halfspace_vertices(A: np.ndarray, b: np.ndarray, interior: np.ndarray) -> np.ndarray:
-    from scipy.spatial import HalfspaceIntersection
-
+    from scipy.spatial import HalfspaceIntersection  # ~0.1 s to import: only building needs it
     hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), interior)
     V = hs.intersections
     # intersections lists a vertex once per triple of planes through it
@@ -330,7 +329,6 @@ def _drop_redundant(A, b, V, tol=REDUNDANT_TOL):
 def _distance_to_hull(v: np.ndarray, hull: Hull) -> float:
     if np.all(hull.A @ v <= hull.b + HULL_INSIDE_TOL):
         return 0.0
-    from planner.solvers import solve_qp
 
     res = solve_qp(np.eye(3), -v, hull.A, hull.b)
     if not res.ok:

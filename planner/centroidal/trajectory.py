@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from planner.centroidal.bezier import (
     Bezier,
@@ -27,6 +28,7 @@ from planner.centroidal.bezier import (
     segment,
     suffix_points,
 )
+from planner.centroidal.equilibrium import dynamic_margins
 from planner.centroidal.settings import (
     BASE_SPEED,
     BASE_TURN_SPEED,
@@ -53,7 +55,7 @@ from planner.centroidal.settings import (
     TIE_LENGTH,
     VALIDATION_RATE,
 )
-from planner.centroidal.transition import Transition, is_removal
+from planner.centroidal.transition import NEAREST, Transition, chain_transitions, is_removal
 from planner.errors import PlannerOutcome
 
 
@@ -97,7 +99,6 @@ def configuration_time(model, q_start, q_goal, joint_share: float = JOINT_SPEED_
     v_max_j), and for a free-flyer root its translation / base_speed and its rotation
     angle / base_turn_speed. Joints the goal leaves where they are cost nothing.
     """
-    import pinocchio as pin
 
     if not 0.0 < joint_share <= 1.0:
         raise ValueError(f"joint_share: must be in (0, 1], got {joint_share!r}")
@@ -478,13 +479,11 @@ def plan(phases, c_start, kinematic, mass: float, mode: str = "2pac", formulatio
     the static regions where reach allows (transition.deep_transition); `min_durations`
     floors the quasi-static segments' durations.
     """
-    from planner.centroidal.transition import NEAREST, chain_transitions
 
     phases = tuple(phases)
     K = _kinematic_list(phases, kinematic)
     margins = None
     if dynamics:
-        from planner.centroidal.equilibrium import dynamic_margins
 
         def margins(phase, coms, accs):
             return dynamic_margins(phase, coms, accs, mass)

@@ -21,10 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.centroidal.equilibrium import support_region, wrench_equality
 from planner.centroidal.polytopes import Polytope
 from planner.centroidal.settings import DEPTH_SHARE, FORCE_REG, LINEAR_REG, SLACK_REG, SLACK_TOL, W_SLACK
 from planner.errors import PlannerOutcome
-from planner.solvers import INF, solve_qp
+from planner.solvers import INF, solve_lp, solve_qp
 
 COST_KINDS = ("nearest", "tired", "groovy", "lowest", "right", "target")
 
@@ -214,7 +215,6 @@ def region_depth(region, point) -> float:
 def deepest_depth(region, kinematic: Polytope, cap: float = 1.0, backend: str | None = None) -> float:
     """Largest depth (m) a kinematically feasible COM can reach inside the static region;
     -inf when the kinematic polytope is empty, < 0 when the two sets do not meet."""
-    from planner.solvers import solve_lp
 
     norms = np.linalg.norm(region.A, axis=1)
     C = np.vstack([np.hstack([region.A, norms[:, None]]),
@@ -258,17 +258,14 @@ def transition_point(before, after, c_prev, kinematic: Polytope, mass: float,
     fewer = after if is_removal(before, after) else before
     if com_margin > 0.0:
         if region is None:
-            from planner.centroidal.equilibrium import support_region
             region = support_region(fewer, mass)
         if not region.empty:
             return deep_transition(region, kinematic, c_prev, com_margin, cost, w, backend)
     if formulation == "qp6":
         if region is None:
-            from planner.centroidal.equilibrium import support_region
             region = support_region(fewer, mass, margin=margin)
         return qp6(region.A, region.a, kinematic, c_prev, cost, w, backend)
     if formulation == "qp13":
-        from planner.centroidal.equilibrium import wrench_equality
         G, D, d = wrench_equality(fewer, mass)
         return qp13(G, D, d, kinematic, c_prev, cost, w, margin, backend)
     raise ValueError(f"unknown formulation {formulation!r} (qp6 or qp13)")

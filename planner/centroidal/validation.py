@@ -11,7 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.centroidal.equilibrium import dynamic_margins, support_region
 from planner.centroidal.settings import VALIDATION_MIN_RATE, VALIDATION_RATE, VALIDATION_TOL
+from planner.centroidal.transition import region_depth
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,7 +63,6 @@ def validate(curve, mass: float, rate: float = VALIDATION_RATE, tol: float = VAL
     if rate < VALIDATION_MIN_RATE:
         raise ValueError(f"validation needs at least {VALIDATION_MIN_RATE:g} samples per second")
     if margins is None:
-        from planner.centroidal.equilibrium import dynamic_margins
 
         def margins(phase, coms, accs):
             return dynamic_margins(phase, coms, accs, mass)
@@ -134,11 +135,8 @@ def validate_motion(times, coms, frame_contacts, phases, mass: float, tol: float
     since a moved effector makes two phases with the same effectors). `margins` as in
     `validate`.
     """
-    from planner.centroidal.equilibrium import support_region
-    from planner.centroidal.transition import region_depth
 
     if margins is None:
-        from planner.centroidal.equilibrium import dynamic_margins
 
         def margins(phase, c, a):
             return dynamic_margins(phase, c, a, mass)

@@ -29,6 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from planner.centroidal.contacts import Contact, Phase, point_contact, surface_contact
+from planner.centroidal.equilibrium import support_region
 from planner.centroidal.kinematics import heading_of, heading_rotation, phase_polytope
 from planner.centroidal.polytopes import Polytope
 from planner.characters import load_character
@@ -172,7 +173,6 @@ def rank_candidates(character, placements: dict, heading: float, base_xy, effect
     the effector's travel plus the distance from its home, so that a limb prefers short
     moves that keep the stance natural.
     """
-    from planner.centroidal.equilibrium import support_region
 
     mass = character.mass
     current = phase_of(character, placements, heading)
@@ -212,7 +212,6 @@ def rank_candidates(character, placements: dict, heading: float, base_xy, effect
 def static_com_target(phase: Phase, polytope: Polytope, mass: float, near) -> np.ndarray | None:
     """COM nearest to `near` inside the support region and the kinematic polytope, kept
     TARGET_COM_MARGINS inside both when possible; None when they do not meet."""
-    from planner.centroidal.equilibrium import support_region
 
     region = support_region(phase, mass)
     if region.empty:
@@ -242,7 +241,6 @@ def com_region(phase: Phase, polytope: Polytope, mass: float, depth: float | Non
     polytopes (an approximation) may wrongly allow.
     Returns None when the intersection is empty.
     """
-    from planner.centroidal.equilibrium import support_region
 
     region = support_region(phase, mass)
     if region.empty:

@@ -88,8 +88,9 @@ from collections.abc import Set as AbstractSet
 
 import numpy as np
 
+from planner.characters import available_characters, load_character
 from planner.errors import PlannerOutcome
-from planner.game import mat as matlib, records
+from planner.game import mat as matlib, records, turn
 from planner.game.mat import occupied_dots  # the engine's rules read it; defined with the mat
 from planner.game.settings import (
     DEFAULT_BLOCK_HEIGHT,
@@ -235,7 +236,6 @@ def effectors_of(character: str) -> list[str]:
 # validation
 
 def _character(name, field):
-    from planner.characters import available_characters, load_character
 
     if not isinstance(name, str) or name not in available_characters():
         raise GameInputError(field, f"unknown character {name!r}; known: "
@@ -367,7 +367,6 @@ def new_game(players=("talos", "hyq"), seed=0, options: dict | None = None) -> d
     chars = [_character(p, "players") for p in players]
     seed = _check_seed(seed)
     opts = _check_options(options)
-    from planner.game import turn
 
     mat = matlib.layout(opts["spacing"], opts["dot_radius"], floor_margin=opts["floor_margin"])
     placed: list[dict] = []
@@ -390,7 +389,6 @@ def dot_status(state: dict) -> dict:
     {"turn", "player", "dots": {id: {"occupied": {"player", "effector"} | None,
     "blocked": bool}}, "reach": {effector: {id: plain reason or None}}}. A dot whose reason
     is None may still fail when planned; one with a reason is refused if chosen."""
-    from planner.game import turn
 
     _check_state(state)
     me = state["to_move"]
@@ -426,7 +424,6 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
     solution (an effector and dot, a lift, or -- without `respin` -- an effector on the
     spinner's colour); in both cases nothing was played.
     """
-    from planner.game import turn
 
     _check_state(state)
     if not isinstance(respin, bool):
@@ -471,7 +468,6 @@ def _draws(ctx, st, ch, rng, explicit, effector, dot, respin):
     the chosen one first, then the spinner's until one is answered or none is left; the
     deferred remedies last (see Two passes). A chosen move with no solution raises
     MoveInfeasible (nothing played)."""
-    from planner.game import turn
 
     opts = st["options"]
     attempts, tried, failed, deferred = [], set(), set(), []
@@ -524,7 +520,6 @@ def _chosen_text(effector, dot, explicit, spin) -> str:
 
 def _fell(st, record, attempts, ctx) -> None:
     """The turn's record and the game's end when no draw could be played: the player falls."""
-    from planner.game import turn
 
     me = st["to_move"]
     player = st["players"][me]
@@ -548,7 +543,6 @@ def _fell(st, record, attempts, ctx) -> None:
 def _played_record(spin, res, k, attempts, ctx) -> dict:
     """The record's fields of a played move (the draw, whether and why it was respun, the
     move itself and the turn's timings)."""
-    from planner.game import turn
 
     first = attempts[0]
     out = {"spin": spin, "attempts": attempts,
@@ -567,7 +561,6 @@ def _played_record(spin, res, k, attempts, ctx) -> dict:
 def _second_pass(ctx, deferred: list, attempts: list):
     """(spin, result, draw index) of the first deferred draw that its remedies answer, the
     attempts updated with what each now gave; None when none does (see Two passes)."""
-    from planner.game import turn
 
     for k, spin in deferred:
         res = turn.attempt(ctx, spin, None, retries=True)
@@ -610,7 +603,6 @@ def _explicit_draw(st, ch, effector, dot, action):
         who, e = occ[dot]
         whose = "its own" if who == st["to_move"] else "the other player's"
         raise GameInputError("dot", f"{dot} is occupied by {whose} {e}")
-    from planner.game import turn
 
     if turn.dot_blocked(st, st["to_move"], dot):
         raise GameInputError("dot", f"{dot} is blocked: the other player stands over it")

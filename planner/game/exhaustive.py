@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from planner.centroidal.kinematics import phase_polytope
 from planner.centroidal.polytopes import Polytope
 from planner.game import contact_planner as cplan, mat as matlib, turn
 from planner.game.settings import (
@@ -150,7 +151,6 @@ def _com_region(ch, target, hold):
     polytopes, on the stance alone when a free limb lands) when it is not empty, else the
     static one alone -- the polytopes are sampled approximations, so the whole-body IK,
     not them, decides what is out of reach here.  None when no COM is static."""
-    from planner.centroidal.kinematics import phase_polytope
 
     for K in (phase_polytope(ch.name, target), _WHOLE_SPACE):
         for h in ((hold, None) if hold is not None else (None,)):

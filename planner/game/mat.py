@@ -15,7 +15,9 @@ is a fall as well.
 """
 from __future__ import annotations
 
+import coal
 import numpy as np
+import pinocchio as pin
 
 from planner.game.settings import DEFAULT_FLOOR_MARGIN, ROWS, STANCE_TIE_DIGITS, THICKNESS
 
@@ -93,8 +95,6 @@ def blocked_dots(mat: dict, dots: list[str], model, collision_model, q, height: 
     the column: the player stands on it, or hangs over it.  A bounding-sphere test
     discards far geometry before the exact coal distance query.
     """
-    import coal
-    import pinocchio as pin
 
     data = model.createData()
     gdata = pin.GeometryData(collision_model)
@@ -140,8 +140,7 @@ def stance_on_dots(offsets_xy, mat: dict, rows: range, end: int, taken=frozenset
     table = [d for d in mat["dots"] if d["row"] in rows and d["id"] not in taken]
     if len(table) < len(offsets):
         return None
-    from scipy.optimize import linear_sum_assignment
-
+    from scipy.optimize import linear_sum_assignment  # ~0.1 s to import: only a new game's stance needs it
     centres = np.array([d["position"][:2] for d in table])
     s = mat["spacing"]
     # Optimal stances put some offset on a dot or halfway between two: try those

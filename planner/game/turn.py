@@ -41,6 +41,12 @@ if TYPE_CHECKING:     # annotations only: the stages below are imported where th
     from planner.characters import Character
     from planner.wholebody.collision import CollisionScene
     from planner.wholebody.motion import Motion, MotionRequest
+from planner.centroidal import trajectory, validation
+from planner.centroidal.bezier import Bezier
+from planner.centroidal.equilibrium import static_margin, support_region
+from planner.centroidal.polytopes import Polytope
+from planner.centroidal.settings import JOINT_SPEED_SHARE
+from planner.centroidal.transition import NEAREST, Cost
 from planner.game import contact_planner as cplan, mat as matlib
 from planner.game.settings import (
     COM_MARGIN,
@@ -49,6 +55,15 @@ from planner.game.settings import (
     LATE_TOUCHDOWN,
     MIN_JERK_PEAK,
     POSTURE_ITERATIONS,
+)
+from planner.wholebody import ik
+from planner.wholebody.collision import CollisionScene, mat_obstacle
+from planner.wholebody.motion import (
+    MotionRequest,
+    generate_motion,
+    peak_joint_acceleration,
+    slowed,
+    two_pac_rebuilder,
 )
 from planner.wholebody.settings import MAX_OUTSIDE, PENETRATION_TOLERANCE
 
@@ -86,7 +101,6 @@ def _com(ch, q) -> np.ndarray:
 
 
 def mat_obstacles(mat: dict):
-    from planner.wholebody.collision import mat_obstacle
 
     return (mat_obstacle(*matlib.collision_extents(mat)),)
 
@@ -149,8 +163,6 @@ def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=No
     `max_iter` and `region` (a COM region given instead of the phase's) are for the
     offline search of planner.game.exhaustive; the game leaves them at their defaults.
     """
-    from planner.centroidal.equilibrium import static_margin
-    from planner.wholebody import ik
 
     if region is None:
         K = phase_polytope(ch.name, phase)
@@ -205,7 +217,6 @@ class TurnContext:
     def build(cls, state: dict, me: int) -> TurnContext:
         player = state["players"][me]
         other = state["players"][1 - me]
-        from planner.wholebody.collision import CollisionScene
 
         ch = load_character(player["character"])
         obstacles = mat_obstacles(state["mat"])
@@ -228,7 +239,6 @@ class TurnContext:
     def liftable(self) -> set[str]:
         """Effectors in contact whose removal leaves a static, reachable stance."""
         if self._liftable is None:
-            from planner.centroidal.equilibrium import support_region
 
             out = set()
             phase = self.phase()
@@ -457,7 +467,6 @@ def _slower(ctx, request, phases, c0, K, goals, timing_law, effector, q_now, fac
             current):
     """(curve, motion, validation) of the move at 1/factor of its pace when that motion
     tracks, else `current`."""
-    from planner.wholebody.motion import generate_motion, slowed
 
     ch = ctx.character
     t1 = time.perf_counter()
@@ -498,9 +507,6 @@ class _Base:
 def _base_motion(ctx, phases, q_now, q_goal, effector, timing):
     """_Base of the move from q_now to q_goal through `phases`, or a failed _Move when it
     has no COM curve."""
-    from planner.centroidal import trajectory
-    from planner.centroidal.settings import JOINT_SPEED_SHARE
-    from planner.wholebody.motion import MotionRequest, generate_motion
 
     ch = ctx.character
     t1 = time.perf_counter()
@@ -537,8 +543,6 @@ def _retried(ctx, base: _Base, effector, q_now, timing):
     """(curve, motion, validation, slowed_from) after the remedies for a motion that
     cannot keep up with its COM curve; slowed_from is the reason the motion at the full
     pace failed when the slow retry is the one returned, else None."""
-    from planner.centroidal import validation
-    from planner.wholebody.motion import generate_motion, two_pac_rebuilder
 
     ch = ctx.character
     curve, motion, val = base.curve, base.motion, base.val
@@ -594,7 +598,6 @@ def _move(ctx, phases, q_now, q_goal, effector, timing, key=None, retries=True) 
     _Move says it may be (`deferred`), and its first try is kept in the context under
     `key`, so that asking again with retries goes on from it (see game.play_turn's two
     passes)."""
-    from planner.centroidal import validation
 
     ch = ctx.character
     base = ctx.bases.get(key) if key is not None else None
@@ -666,7 +669,6 @@ def _jerk_fault(ch, motion) -> str | None:
     holds every move to (the retiming may fall short of it: measured on the 265 draws of
     the bench's Talos-HyQ seeds 0-3 replayed, 1 move at 41 rad/s^2, whose draw then went
     to its next dot)."""
-    from planner.wholebody.motion import peak_joint_acceleration
 
     limit = float(ch.config.get("motion", {}).get("joint_acceleration", 0.0))
     if limit <= 0.0:
@@ -694,7 +696,6 @@ def transition_cost(ctx, c_goal):
     """The transition points' cost of the move's style (transition.Cost): 'nearest' (the
     game's default), 'tired' (least travel toward the goal COM), 'groovy' (largest sideways
     swing), 'lowest', 'right' (to the character's right, from its heading)."""
-    from planner.centroidal.transition import NEAREST, Cost
 
     if ctx.style == "nearest":
         return NEAREST
@@ -718,7 +719,6 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
     lifts, the COM moves to the second point while it is in the air (both points are deep
     in the swing phase's convex static region, so the segment is too), then on to the goal.
     """
-    from planner.centroidal import trajectory, validation
 
     creation = len(phases) == 2 and len(phases[1]) > len(phases[0])
     # a free hand lands late, on a target whose COM the stance holds alone (plan_targets):
@@ -765,8 +765,6 @@ def _toward_centres(curve, K, mass, share):
     """The curve's transition points moved `share` of the way toward the deepest point of
     the set each must lie in: the static region of the phase with fewer contacts and the
     kinematic polytopes of the two phases it joins.  None when a set is empty."""
-    from planner.centroidal.equilibrium import support_region
-    from planner.centroidal.polytopes import Polytope
 
     phases = curve.phases
     out = []
@@ -791,7 +789,6 @@ def _containing(polytope, com):
     (or the target just solved) proves its COM reachable even when it falls a few
     millimetres outside.  Without this, 2PAC refuses to start from where the body is.
     """
-    from planner.centroidal.polytopes import Polytope
 
     b = np.maximum(polytope.b, polytope.A @ np.asarray(com, float) + CONTAINING_SLACK)
     return Polytope(polytope.A, b, polytope.vertices)
@@ -836,9 +833,7 @@ def _with_flight_time(curve, ch, q_now, contact, timing_law):
     curve slows down (same control points, longer pieces: it still starts and ends at
     rest) when the move is too short for the flight.
     """
-    import dataclasses
 
-    from planner.centroidal.bezier import Bezier
 
     spec = ch.effector(contact.effector)
     start = _fk(ch, q_now).oMf[spec.frame_id].translation

@@ -42,14 +42,15 @@ import functools
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import coal
 import numpy as np
 import pinocchio as pin
 
-from planner.centroidal import balance
+from planner.centroidal import balance, trajectory
 from planner.centroidal.contacts import Contact, Phase
+from planner.centroidal.equilibrium import dynamic_margins, static_margin
 from planner.centroidal.settings import ACCELERATION, HORIZONTAL, VERTICAL
 from planner.centroidal.trajectory import ComCurve
 from planner.characters import load_character
@@ -1702,7 +1703,6 @@ def _is_curve(x) -> bool:
 
 
 def _with(request: MotionRequest, **changes) -> MotionRequest:
-    from dataclasses import replace
 
     return replace(request, **changes)
 
@@ -1713,10 +1713,7 @@ def two_pac_rebuilder(curve, c_start, kinematic, mass: float, goals=None, timing
     transition points, or None when a point leaves its phase constraints (outside the
     kinematic polytopes of the two phases it joins, or losing static equilibrium that it
     had)."""
-    from dataclasses import replace
 
-    from planner.centroidal import trajectory
-    from planner.centroidal.equilibrium import dynamic_margins, static_margin
 
     phases = list(curve.phases)
     K = [kinematic(p) for p in phases] if callable(kinematic) else list(kinematic)

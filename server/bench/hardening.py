@@ -30,10 +30,17 @@ import statistics
 import tempfile
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import httpx
+import psutil
+from websockets.sync.client import connect
+
 from planner.bench import figure
+from server.limits import Limits
+from server.process import LiveServer
 
 MB = 1 << 20
 HEAVY = {"motion_rate": 100, "speed": 1.0, "max_candidates": 6, "max_respins": 10}
@@ -42,7 +49,6 @@ GAMES = 200    # games watched once in hardening.idle_games_rss
 
 
 def run():
-    from server.process import LiveServer
 
     with tempfile.TemporaryDirectory(prefix="twister-bench-") as tmp:
         with LiveServer(Path(tmp) / "i.sqlite", workers=2) as srv:
@@ -70,7 +76,6 @@ def _status(pid: int, key: str) -> int:
 def _rss(srv) -> tuple[int, int, int]:
     """(server RSS, summed RSS of its child processes: the turn and view workers and
     multiprocessing's resource tracker, how many children), bytes."""
-    import psutil
 
     server = psutil.Process(srv.proc.pid)
     workers = 0
@@ -86,7 +91,6 @@ def _rss(srv) -> tuple[int, int, int]:
 
 def _watch_once(ws_url: str) -> int:
     """Open a game's stream, read until its scene has arrived, close: bytes received."""
-    from websockets.sync.client import connect
 
     got = 0
     with connect(ws_url, max_size=None, open_timeout=60) as ws:
@@ -98,7 +102,6 @@ def _watch_once(ws_url: str) -> int:
 
 
 def _settle(srv, seconds: float) -> None:
-    import httpx
 
     deadline = time.perf_counter() + 30
     while (httpx.get(f"{srv.url}/healthz", timeout=30).json().get("viewers", 0)
@@ -111,9 +114,7 @@ def _idle_games_rss(srv, games: int = GAMES, clients: int = 2):
     """200 games watched once take some 50 s here (2 cores): 0.07 s to create one, 0.18 s to
     build and send its scene, two clients at once. The server cannot be asked to collect
     garbage (no endpoint does): the figure is what it holds after 5 s idle."""
-    from concurrent.futures import ThreadPoolExecutor
 
-    import httpx
 
     ws = srv.url.replace("http", "ws")
     _settle(srv, 1.0)
@@ -185,14 +186,12 @@ def _body_rss(srv):
 
 
 def _established(srv) -> int:
-    import psutil
 
     return sum(1 for c in psutil.Process(srv.proc.pid).net_connections("tcp")
                if c.status == psutil.CONN_ESTABLISHED and c.laddr and c.laddr.port == srv.port)
 
 
 def _silent_sockets(srv):
-    from server.limits import Limits
 
     wait = Limits().header_timeout + 2.0
     socks = [socket.create_connection(("127.0.0.1", srv.port)) for _ in range(300)]
@@ -210,8 +209,6 @@ def _silent_sockets(srv):
 
 
 def _replay_flood(srv):
-    import httpx
-    from websockets.sync.client import connect
 
     g = _played(srv.url)
     ws = connect(srv.url.replace("http", "ws") + f"/api/games/{g['id']}/stream", max_size=None)
@@ -248,7 +245,6 @@ def _replay_flood(srv):
 
 
 def _played(url: str) -> dict:
-    import httpx
 
     for seed in range(1, 11):
         g = httpx.post(f"{url}/api/games", json={"seed": seed}, timeout=60).json()
@@ -262,7 +258,6 @@ def _played(url: str) -> dict:
 def _moves(url: str, seed: int, turns: int) -> tuple[list[float], list[dict]]:
     """A default game of `seed` played for at most `turns` turns, as a user's client plays it
     (POST the move, GET the game): each turn's wall time and record (without its timings)."""
-    import httpx
 
     g = httpx.post(f"{url}/api/games", json={"seed": seed}, timeout=60).json()
     times, records = [], []
@@ -298,7 +293,6 @@ class _HeavyPlayers:
             t.start()
 
     def _play(self, seed: int) -> None:
-        import httpx
 
         with httpx.Client(timeout=300) as c:
             while not self.stop.is_set():
@@ -380,14 +374,12 @@ def _turn_ratio(srv, turns: int = TURNS, per_game: int = 8):
 
 
 def _worker_pids(srv) -> set[int]:
-    import psutil
 
     return {p.pid for p in psutil.Process(srv.proc.pid).children(recursive=True)
             if "python" in (p.name() or "")}
 
 
 def _gone(pid: int) -> bool:
-    import psutil
 
     try:
         return psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
@@ -396,7 +388,6 @@ def _gone(pid: int) -> bool:
 
 
 def _worker_freed(srv):
-    import httpx
 
     g = httpx.post(f"{srv.url}/api/games", json={"seed": 7, **HEAVY}, timeout=60).json()
     for _ in range(5):
@@ -416,8 +407,6 @@ def _worker_freed(srv):
 
 
 def _orphans(srv):
-    import httpx
-    import psutil
 
     httpx.post(f"{srv.url}/api/games", json={"seed": 1}, timeout=60)
     workers = _worker_pids(srv)

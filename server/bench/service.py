@@ -17,8 +17,13 @@ import threading
 import time
 from pathlib import Path
 
+from websockets.sync.client import connect
+
 from planner.bench import figure
+from server.bench import service_cluster
 from server.bench.sessions import run_sessions
+from server.client import Client
+from server.process import LiveServer
 
 STATE_TARGET_MS = 50.0     # a page polling the state stays interactive
 FRAME_TARGET_MS = 2.0      # the budget per frame, two characters
@@ -27,8 +32,6 @@ GAMES = 4
 
 
 def run():
-    from server.client import Client
-    from server.process import LiveServer
 
     with tempfile.TemporaryDirectory(prefix="twister-bench-") as tmp:
         with LiveServer(Path(tmp) / "bench.sqlite", workers=2) as srv:
@@ -37,7 +40,6 @@ def run():
             yield from _state_latency(client)
             yield from _stream_frame(client, srv.url)
             yield from _moves_per_minute(client)
-    from server.bench import service_cluster
 
     yield from service_cluster.run()
 
@@ -89,7 +91,6 @@ def _quiet_play(client, g) -> None:
 
 
 def _stream_frame(client, url: str):
-    from websockets.sync.client import connect
 
     # a move with frames to replay
     found = None

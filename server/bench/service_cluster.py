@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import multiprocessing
 import os
 import statistics
 import tempfile
@@ -27,8 +28,16 @@ import time
 import urllib.request
 from pathlib import Path
 
+import psutil
+import psycopg
+import redis as redis_mod
+from websockets.asyncio.client import connect
+
 from planner.bench import figure
+from server.backing import BackingPostgres, BackingRedis
 from server.bench.sessions import run_sessions
+from server.process import LiveServer, LiveWorker
+from server.pubsub import channel_name
 
 GAMES = 4
 TURNS_PER_GAME = 8
@@ -37,7 +46,6 @@ OVERHEAD_TURNS = 24
 
 
 def missing() -> str | None:
-    from server.backing import BackingPostgres, BackingRedis
 
     for mod in ("psycopg", "redis", "celery"):
         try:
@@ -52,7 +60,6 @@ def run():
     if why:
         yield {"name": "service.cluster", "skipped": why}
         return
-    from server.backing import BackingPostgres, BackingRedis
 
     with tempfile.TemporaryDirectory(prefix="twister-bench-") as tmp, \
             BackingPostgres() as pg, BackingRedis() as redis:
@@ -81,7 +88,6 @@ class _Cluster:
         self.n_replicas, self.n_workers, self.concurrency = replicas, workers, concurrency
 
     def __enter__(self):
-        from server.process import LiveServer, LiveWorker
 
         self.workers = [LiveWorker(self.pg.url, self.redis.url, self.concurrency,
                                    self.tmp / f"w{k}.log", options=["--nice", str(self.nice)])
@@ -274,11 +280,8 @@ def _fanout(c: _Cluster, redis):
 
 
 def _watch_one_move(c: _Cluster, g: dict, redis):
-    import multiprocessing
 
-    import redis as redis_mod
 
-    from server.pubsub import channel_name
 
     sub = redis_mod.Redis.from_url(redis.url).pubsub()
     sub.subscribe(channel_name(g["id"]))
@@ -341,7 +344,6 @@ def _drift_ms(stamps: list[float], rate: float) -> float:
 def _watchers(url: str, game_id: str, n: int, ready, results) -> None:
     """In its own process: n viewers of the game on one replica, until one playback ends."""
     async def main():
-        from websockets.asyncio.client import connect
 
         ws_url = url.replace("http", "ws", 1) + f"/api/games/{game_id}/stream"
         sockets = [await connect(ws_url, max_size=None) for _ in range(n)]
@@ -382,7 +384,6 @@ async def _one_playback(ws):
 
 
 def _worker_memory(c: _Cluster):
-    import psutil
 
     rss, pss = [], []
     for w in c.workers:
@@ -396,7 +397,6 @@ def _worker_memory(c: _Cluster):
 
 
 def _db_bytes(pg):
-    import psycopg
 
     with psycopg.connect(pg.url) as conn:
         moves = conn.execute("SELECT count(*) FROM moves").fetchone()[0]
@@ -411,8 +411,6 @@ def _load_per_turn(c: _Cluster, pg, redis, turns: int = 12):
     """Database transactions and rows, Redis commands, per turn, counted by the servers
     themselves (pg_stat_database, INFO commandstats) over `turns` sequential turns with nobody
     watching. Includes the workers' heartbeats and Celery's own polling over that time."""
-    import psycopg
-    import redis as redis_mod
 
     r = redis_mod.Redis.from_url(redis.url)
     url = c.urls[0]
