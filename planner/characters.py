@@ -4,6 +4,7 @@
 their convex hulls, SRDF-disabled pairs removed), the visual model and the effector specs,
 cached per process. Adding a character is adding a TOML file, not code.
 """
+
 from __future__ import annotations
 
 import functools
@@ -25,15 +26,15 @@ SPHERE_TOL = 1e-4
 @dataclass(frozen=True)
 class EffectorSpec:
     name: str
-    frame: str              # name of the contact frame added to the model (z = contact normal)
-    parent_frame: str       # the model frame it is attached to
+    frame: str  # name of the contact frame added to the model (z = contact normal)
+    parent_frame: str  # the model frame it is attached to
     frame_id: int
-    kind: str               # "surface" or "point"
+    kind: str  # "surface" or "point"
     half_size: tuple[float, float] | None
     friction: float
     joints: tuple[str, ...]
     local_points: np.ndarray  # contact points in the contact frame, (4, 3) or (1, 3)
-    bodies: tuple[str, ...]   # collision geometries allowed to touch the mat at this contact
+    bodies: tuple[str, ...]  # collision geometries allowed to touch the mat at this contact
     # Point feet ending in a collision sphere: its radius; the contact frame's origin is then
     # the sphere's centre and the contact point is not fixed in the foot (see contact_points).
     sphere_radius: float | None = None
@@ -65,11 +66,11 @@ class Character:
     model: pin.Model
     collision_model: pin.GeometryModel
     visual_model: pin.GeometryModel
-    q_ref: np.ndarray            # standing posture, reference contacts on z = 0
+    q_ref: np.ndarray  # standing posture, reference contacts on z = 0
     reference_contacts: tuple[str, ...]
     effectors: dict[str, EffectorSpec]
     mass: float
-    config: dict                 # the parsed TOML, for settings read by later stages
+    config: dict  # the parsed TOML, for settings read by later stages
     source: Path
 
     @property
@@ -80,8 +81,9 @@ class Character:
         try:
             return self.effectors[name]
         except KeyError:
-            raise KeyError(f"{self.name} has no effector {name!r}; "
-                           f"it has {', '.join(self.effectors)}") from None
+            raise KeyError(
+                f"{self.name} has no effector {name!r}; it has {', '.join(self.effectors)}"
+            ) from None
 
 
 def available_characters() -> list[str]:
@@ -111,10 +113,18 @@ def load_character(name: str) -> Character:
     q_ref = _put_on_ground(model, q_ref, [effectors[n] for n in ref_contacts])
     _disable_pairs(model, collision, q_ref, cfg.get("collision", {}))
     return Character(
-        name=cfg.get("name", name), kind=cfg.get("kind", "legged"), model=model,
-        collision_model=collision, visual_model=visual, q_ref=q_ref,
-        reference_contacts=ref_contacts, effectors=effectors,
-        mass=float(pin.computeTotalMass(model)), config=cfg, source=path)
+        name=cfg.get("name", name),
+        kind=cfg.get("kind", "legged"),
+        model=model,
+        collision_model=collision,
+        visual_model=visual,
+        q_ref=q_ref,
+        reference_contacts=ref_contacts,
+        effectors=effectors,
+        mass=float(pin.computeTotalMass(model)),
+        config=cfg,
+        source=path,
+    )
 
 
 def _load_robot(mcfg):
@@ -132,13 +142,11 @@ def _narrow_joint_limits(model, limits):
             raise ValueError(f"[model] joint_limits: joint {name!r} is not in the model")
         joint = model.joints[model.getJointId(name)]
         if joint.nq != 1 or len(bounds) != 2 or not float(bounds[0]) < float(bounds[1]):
-            raise ValueError(f"[model] joint_limits.{name}: {bounds} must be [lower, upper] "
-                             "of a 1-dof joint")
+            raise ValueError(f"[model] joint_limits.{name}: {bounds} must be [lower, upper] of a 1-dof joint")
         lo = max(float(bounds[0]), float(model.lowerPositionLimit[joint.idx_q]))
         hi = min(float(bounds[1]), float(model.upperPositionLimit[joint.idx_q]))
         if not lo < hi:
-            raise ValueError(f"[model] joint_limits.{name}: {bounds} does not overlap the "
-                             "model's own limits")
+            raise ValueError(f"[model] joint_limits.{name}: {bounds} does not overlap the model's own limits")
         model.lowerPositionLimit[joint.idx_q] = lo
         model.upperPositionLimit[joint.idx_q] = hi
 
@@ -157,11 +165,20 @@ def _add_effector(model, collision, e) -> EffectorSpec:
     if not model.existFrame(parent_name):
         raise ValueError(f"effector {e['name']}: frame {parent_name!r} is not in the model")
     parent = model.frames[model.getFrameId(parent_name)]
-    offset = pin.SE3(pin.rpy.rpyToMatrix(np.array(e.get("offset_rpy", [0.0, 0.0, 0.0]), float)),
-                     np.array(e.get("offset_xyz", [0.0, 0.0, 0.0]), float))
+    offset = pin.SE3(
+        pin.rpy.rpyToMatrix(np.array(e.get("offset_rpy", [0.0, 0.0, 0.0]), float)),
+        np.array(e.get("offset_xyz", [0.0, 0.0, 0.0]), float),
+    )
     frame_name = f"contact_{e['name']}"
-    fid = model.addFrame(pin.Frame(frame_name, parent.parentJoint, model.getFrameId(parent_name),
-                                   parent.placement * offset, pin.FrameType.OP_FRAME))
+    fid = model.addFrame(
+        pin.Frame(
+            frame_name,
+            parent.parentJoint,
+            model.getFrameId(parent_name),
+            parent.placement * offset,
+            pin.FrameType.OP_FRAME,
+        )
+    )
     kind = e["kind"]
     if kind == "surface":
         hx, hy = (float(v) for v in e["half_size"])
@@ -182,9 +199,18 @@ def _add_effector(model, collision, e) -> EffectorSpec:
         radius = float(e["sphere_radius"])
         _check_sphere(collision, e["name"], parent, offset, radius, bodies)
     return EffectorSpec(
-        name=e["name"], frame=frame_name, parent_frame=parent_name, frame_id=fid, kind=kind,
-        half_size=half, friction=float(e["friction"]), joints=tuple(e["joints"]),
-        local_points=pts, bodies=bodies, sphere_radius=radius)
+        name=e["name"],
+        frame=frame_name,
+        parent_frame=parent_name,
+        frame_id=fid,
+        kind=kind,
+        half_size=half,
+        friction=float(e["friction"]),
+        joints=tuple(e["joints"]),
+        local_points=pts,
+        bodies=bodies,
+        sphere_radius=radius,
+    )
 
 
 def _check_sphere(collision, name, parent, offset, radius, bodies, tol=SPHERE_TOL):
@@ -194,17 +220,26 @@ def _check_sphere(collision, name, parent, offset, radius, bodies, tol=SPHERE_TO
     frame_in_joint = parent.placement * offset
     found = []
     for g in collision.geometryObjects:
-        if g.name not in bodies or type(g.geometry).__name__ != "Sphere" \
-                or g.parentJoint != parent.parentJoint:
+        if (
+            g.name not in bodies
+            or type(g.geometry).__name__ != "Sphere"
+            or g.parentJoint != parent.parentJoint
+        ):
             continue
-        if abs(float(g.geometry.radius) - radius) <= tol and \
-                np.linalg.norm(g.placement.translation - frame_in_joint.translation) <= tol:
+        if (
+            abs(float(g.geometry.radius) - radius) <= tol
+            and np.linalg.norm(g.placement.translation - frame_in_joint.translation) <= tol
+        ):
             return
         centre = (parent.placement.inverse() * g.placement).translation
-        found.append(f"{g.name} (radius {float(g.geometry.radius):.5f}, centre "
-                     f"offset_xyz = {np.round(centre, 6).tolist()})")
-    raise ValueError(f"effector {name}: no collision sphere of radius {radius} centred on the "
-                     f"contact frame; spheres of the foot: {', '.join(found) or 'none'}")
+        found.append(
+            f"{g.name} (radius {float(g.geometry.radius):.5f}, centre "
+            f"offset_xyz = {np.round(centre, 6).tolist()})"
+        )
+    raise ValueError(
+        f"effector {name}: no collision sphere of radius {radius} centred on the "
+        f"contact frame; spheres of the foot: {', '.join(found) or 'none'}"
+    )
 
 
 def _contact_bodies(model, collision, e) -> tuple[str, ...]:

@@ -10,6 +10,7 @@ measurements in `twister bench` (active-set `daqp` for the tiny dense
 problems of transition points and equilibrium checks, `proxsuite` where the
 bench shows it wins).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -18,7 +19,7 @@ import daqp
 import numpy as np
 import proxsuite
 
-INF = 1e20                  # a bound that stands for none: far beyond any variable here
+INF = 1e20  # a bound that stands for none: far beyond any variable here
 # daqp's proximal weight for pure LPs (H = 0): exact optimum, any positive value works.
 _LP_PROX = 1e-3
 # solve_lp's default proximal term: a definite Hessian for every backend, for a bias of the
@@ -62,8 +63,9 @@ def _as1d(v):
     return np.asarray(v, dtype=float).ravel()
 
 
-def solve_qp(H, g, C=None, u=None, E=None, b=None, lb=None, ub=None,
-             backend: str | None = None, max_iter: int = 1000) -> QPResult:
+def solve_qp(
+    H, g, C=None, u=None, E=None, b=None, lb=None, ub=None, backend: str | None = None, max_iter: int = 1000
+) -> QPResult:
     H = np.asarray(H, dtype=float)
     n = H.shape[0]
     g = np.zeros(n) if g is None else np.asarray(g, dtype=float).ravel()
@@ -78,9 +80,18 @@ def solve_qp(H, g, C=None, u=None, E=None, b=None, lb=None, ub=None,
     raise ValueError(f"unknown QP backend {backend!r}")
 
 
-def solve_lp(g, C=None, u=None, E=None, b=None, lb=None, ub=None,
-             backend: str | None = None, max_iter: int = 1000,
-             regularisation: float = LP_REGULARISATION) -> QPResult:
+def solve_lp(
+    g,
+    C=None,
+    u=None,
+    E=None,
+    b=None,
+    lb=None,
+    ub=None,
+    backend: str | None = None,
+    max_iter: int = 1000,
+    regularisation: float = LP_REGULARISATION,
+) -> QPResult:
     """Linear programme, solved as a QP with a vanishing proximal term.
 
     The default term biases the optimum (~1e-6 relative seen on equilibrium LPs);
@@ -108,8 +119,9 @@ def solve_lps(costs, C=None, u=None, E=None, b=None, max_iter: int = 1000) -> li
     H = np.zeros((n, n))
     out = []
     for g in costs:
-        x, fval, flag, _info = daqp.solve(H, np.ascontiguousarray(g), A, bu, bl, sense,
-                                          iter_limit=max_iter, eps_prox=_LP_PROX)
+        x, fval, flag, _info = daqp.solve(
+            H, np.ascontiguousarray(g), A, bu, bl, sense, iter_limit=max_iter, eps_prox=_LP_PROX
+        )
         if flag >= 1:
             out.append(QPResult(np.asarray(x), "optimal", float(fval), "daqp"))
         else:
@@ -125,8 +137,7 @@ def _solve_daqp(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
     A = np.vstack(rows) if (C.size or E.size) else np.zeros((0, n))
     bu = np.concatenate([u, b])
     bl = np.concatenate([np.full(u.size, -INF), b])
-    sense = np.concatenate([np.zeros(u.size, dtype=np.int32),
-                            np.full(b.size, 5, dtype=np.int32)])
+    sense = np.concatenate([np.zeros(u.size, dtype=np.int32), np.full(b.size, 5, dtype=np.int32)])
     if lb is not None or ub is not None:
         lbv = np.full(n, -INF) if lb is None else np.asarray(lb, dtype=float).ravel()
         ubv = np.full(n, INF) if ub is None else np.asarray(ub, dtype=float).ravel()
@@ -134,9 +145,15 @@ def _solve_daqp(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
         bl = np.concatenate([lbv, bl])
         sense = np.concatenate([np.zeros(n, dtype=np.int32), sense])
     x, fval, flag, _info = daqp.solve(
-        np.ascontiguousarray(H), np.ascontiguousarray(g), np.ascontiguousarray(A),
-        np.ascontiguousarray(bu), np.ascontiguousarray(bl), sense,
-        iter_limit=max_iter, eps_prox=-1 if H.any() else _LP_PROX)
+        np.ascontiguousarray(H),
+        np.ascontiguousarray(g),
+        np.ascontiguousarray(A),
+        np.ascontiguousarray(bu),
+        np.ascontiguousarray(bl),
+        sense,
+        iter_limit=max_iter,
+        eps_prox=-1 if H.any() else _LP_PROX,
+    )
     if flag >= 1:
         return QPResult(np.asarray(x), "optimal", float(fval), "daqp")
     status = {-1: "infeasible", -3: "max_iter"}.get(flag, "error")
@@ -156,10 +173,18 @@ def _solve_proxsuite(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
     if lb is not None or ub is not None:
         box = {
             "l_box": np.full(n, -INF) if lb is None else np.asarray(lb, dtype=float),
-            "u_box": np.full(n, INF) if ub is None else np.asarray(ub, dtype=float)}
-    qp.init(H, g, E if E.size else None, b if b.size else None,
-            C if C.size else None, np.full(u.size, -INF) if u.size else None,
-            u if u.size else None, **box)
+            "u_box": np.full(n, INF) if ub is None else np.asarray(ub, dtype=float),
+        }
+    qp.init(
+        H,
+        g,
+        E if E.size else None,
+        b if b.size else None,
+        C if C.size else None,
+        np.full(u.size, -INF) if u.size else None,
+        u if u.size else None,
+        **box,
+    )
     qp.solve()
     st = qp.results.info.status
     S = proxsuite.proxqp.QPSolverOutput

@@ -1,5 +1,6 @@
 """What the routes share: request bodies and path parameters, the token check's pieces, the
 JSON error body, and the mapping of worker failures for read-only routes (`call`)."""
+
 from __future__ import annotations
 
 import hashlib
@@ -31,8 +32,11 @@ def meshcat_viewer_js() -> Path:
 
 
 def error_response(status, error, message, field=None, headers=None, extra=None):
-    return JSONResponse({"error": error, "field": field, "message": message, **(extra or {})},
-                        status_code=status, headers=headers)
+    return JSONResponse(
+        {"error": error, "field": field, "message": message, **(extra or {})},
+        status_code=status,
+        headers=headers,
+    )
 
 
 GameId = Annotated[str, PathParam(pattern=GAME_ID, description="game id")]
@@ -48,16 +52,26 @@ _OPTION_TYPES = {bool: StrictBool, int: StrictInt, float: StrictFloat}  # Strict
 def _new_game_model():
     docs = game.option_docs()
     fields = {
-        "players": (list[Annotated[str, Field(min_length=1, max_length=64)]],
-                    Field(default=["talos", "hyq"], min_length=2, max_length=2,
-                          description="the two characters, player 0 first (see /api/characters)")),
-        "seed": (StrictInt, Field(default=0, ge=0, lt=SEED_BOUND,
-                                  description="seed of the spinner: same seed, same game")),
+        "players": (
+            list[Annotated[str, Field(min_length=1, max_length=64)]],
+            Field(
+                default=["talos", "hyq"],
+                min_length=2,
+                max_length=2,
+                description="the two characters, player 0 first (see /api/characters)",
+            ),
+        ),
+        "seed": (
+            StrictInt,
+            Field(default=0, ge=0, lt=SEED_BOUND, description="seed of the spinner: same seed, same game"),
+        ),
     }
     for key, default in game.default_options().items():
         typ = _OPTION_TYPES[type(default)]
-        fields[key] = (typ | None, Field(default=None, description=f"{docs.get(key, '')} "
-                                                                      f"(default {default})"))
+        fields[key] = (
+            typ | None,
+            Field(default=None, description=f"{docs.get(key, '')} (default {default})"),
+        )
     return create_model("NewGame", __config__=ConfigDict(extra="forbid"), **fields)
 
 
@@ -72,32 +86,44 @@ class MoveRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     effector: Annotated[str, Field(min_length=1, max_length=64)] | None = Field(
-        default=None, description="effector of the player to move; without dot the spinner "
-                                  "picks the colour")
+        default=None, description="effector of the player to move; without dot the spinner picks the colour"
+    )
     dot: Annotated[str, Field(min_length=1, max_length=64)] | None = Field(
-        default=None, description="dot id '<colour>-<row>', e.g. red-2 (needs effector)")
+        default=None, description="dot id '<colour>-<row>', e.g. red-2 (needs effector)"
+    )
     action: Literal["place", "lift"] | None = Field(
-        default=None, description="'lift' takes the effector off the mat (option lift_spins)")
+        default=None, description="'lift' takes the effector off the mat (option lift_spins)"
+    )
     respin: StrictBool = Field(
-        default=False, description="with an effector and no dot: when the spinner's colour has "
-                                   "no solution, let the spinner respin (another effector and "
-                                   "colour, as for a spin) instead of answering 422 infeasible; "
-                                   "the move record's respun_because then says why. Not with a "
-                                   "dot or a lift")
+        default=False,
+        description="with an effector and no dot: when the spinner's colour has "
+        "no solution, let the spinner respin (another effector and "
+        "colour, as for a spin) instead of answering 422 infeasible; "
+        "the move record's respun_because then says why. Not with a "
+        "dot or a lift",
+    )
     # the styles are read from game.STYLES at run time; pydantic takes it
     style: Literal[tuple(game.STYLES)] | None = Field(  # type: ignore[valid-type]
-        default=None, description="the move's style, the transition points' cost of the paper "
-                                  "(section 7.3): " + "; ".join(f"{k}: {v}" for k, v in
-                                                               game.STYLES.items()) +
-                                  ". Recorded in the move record's style")
+        default=None,
+        description="the move's style, the transition points' cost of the paper "
+        "(section 7.3): "
+        + "; ".join(f"{k}: {v}" for k, v in game.STYLES.items())
+        + ". Recorded in the move record's style",
+    )
     turn: Annotated[StrictInt, Field(ge=0, le=MAX_TURN)] | None = Field(
-        default=None, description="expected turn number: 409 if the game is elsewhere (safe "
-                                  "retries for scripts)")
+        default=None,
+        description="expected turn number: 409 if the game is elsewhere (safe retries for scripts)",
+    )
 
 
 def storage_error(exc: Exception) -> ApiError:
-    return ApiError(503, "storage_error", f"the database failed: {' '.join(str(exc).split())}; "
-                    "nothing was changed, retry later", None, {"Retry-After": "5"})
+    return ApiError(
+        503,
+        "storage_error",
+        f"the database failed: {' '.join(str(exc).split())}; nothing was changed, retry later",
+        None,
+        {"Retry-After": "5"},
+    )
 
 
 def bearer_credentials(header: str | None) -> HTTPAuthorizationCredentials | None:
@@ -114,7 +140,7 @@ def token_hash(token: str) -> str:
 
 def field_of(error: dict) -> str | None:
     if error.get("type") == "json_invalid":
-        return "body"   # its loc holds a character position, not a field
+        return "body"  # its loc holds a character position, not a field
     parts = [str(p) for p in error.get("loc", ()) if p not in ("body", "query", "path", "header")]
     return ".".join(parts) or ("body" if "body" in error.get("loc", ()) else None)
 
@@ -132,7 +158,7 @@ async def call(coro):
 
 def option_field(field: str) -> str:
     # options are top-level fields of POST /api/games
-    return field[len("options."):] if field.startswith("options.") else field
+    return field[len("options.") :] if field.startswith("options.") else field
 
 
 def valid_id(game_id: str) -> bool:

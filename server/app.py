@@ -15,6 +15,7 @@ move, 409 a turn of this game is already computing / the game is finished / `tur
 422 planner_failed (the planner raised; the game is unchanged), 503 worker_lost (retry) or
 storage_error (the database failed, its reason given; nothing was changed).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -40,9 +41,13 @@ from server.service import Service
 log = logging.getLogger("twister.server")
 
 
-def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
-               turn_timeout: float = 120.0, limits: Limits | None = None,
-               broker: str | None = None) -> FastAPI:
+def create_app(
+    db_path: str = "twister.sqlite",
+    turn_workers: int | None = None,
+    turn_timeout: float = 120.0,
+    limits: Limits | None = None,
+    broker: str | None = None,
+) -> FastAPI:
     service_box: dict = {}
 
     @contextlib.asynccontextmanager
@@ -58,9 +63,15 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
             await svc.close()
 
     # /docs with Swagger UI's files from this server (server/routes_play.py), no CDN
-    app = FastAPI(title="twister", version="1", lifespan=lifespan, docs_url=None, redoc_url=None,
-                  description="Legged characters play Twister; every move synthesised by 2PAC. "
-                              "Errors are JSON {error, field, message}.")
+    app = FastAPI(
+        title="twister",
+        version="1",
+        lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
+        description="Legged characters play Twister; every move synthesised by 2PAC. "
+        "Errors are JSON {error, field, message}.",
+    )
 
     def svc() -> Service:
         return service_box["svc"]
@@ -78,7 +89,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
     _error_handlers(app)
     for r in (service_routes, games, moves, pages):
         app.include_router(r.router)
-    routes_play.register(app, svc, call)   # before /static: it mounts /static/swagger
+    routes_play.register(app, svc, call)  # before /static: it mounts /static/swagger
     export.register(app, svc, call)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app
@@ -86,6 +97,7 @@ def create_app(db_path: str = "twister.sqlite", turn_workers: int | None = None,
 
 def _error_handlers(app: FastAPI) -> None:
     """Every error is JSON and names what is wrong."""
+
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError):
         METRICS.error(exc.error)
@@ -98,15 +110,20 @@ def _error_handlers(app: FastAPI) -> None:
         field = field_of(first)
         detail = [{"field": field_of(e), "message": e.get("msg", "")} for e in errors]
         METRICS.error("invalid")
-        return JSONResponse({"error": "invalid", "field": field,
-                             "message": f"{field or 'body'}: {first.get('msg', 'invalid')}",
-                             "errors": detail}, status_code=422)
+        return JSONResponse(
+            {
+                "error": "invalid",
+                "field": field,
+                "message": f"{field or 'body'}: {first.get('msg', 'invalid')}",
+                "errors": detail,
+            },
+            status_code=422,
+        )
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException):
         code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
-        return error_response(exc.status_code, code, str(exc.detail), None,
-                               getattr(exc, "headers", None))
+        return error_response(exc.status_code, code, str(exc.detail), None, getattr(exc, "headers", None))
 
     @app.exception_handler(sqlite3.Error)
     async def _storage(request: Request, exc: sqlite3.Error):

@@ -4,6 +4,7 @@ keeps them in /usr/lib/postgresql/N/bin, off PATH) or says why it cannot (`missi
 can skip with that reason. Nothing is persisted beyond the object's life: Redis runs with
 --save '' and no append-only file, PostgreSQL's data directory is removed at stop.
 """
+
 from __future__ import annotations
 
 import glob
@@ -56,7 +57,7 @@ class _Served:
     def __enter__(self):
         try:
             return self.start()
-        except BaseException:   # a server that did not come up is not left running
+        except BaseException:  # a server that did not come up is not left running
             self.close()
             raise
 
@@ -94,8 +95,7 @@ class BackingPostgres(_Served):
 
     def _popen(self, args, **kw):
         user = self._user()
-        extra = {} if user is None else {"user": user.pw_uid, "group": user.pw_gid,
-                                         "extra_groups": []}
+        extra = {} if user is None else {"user": user.pw_uid, "group": user.pw_gid, "extra_groups": []}
         return subprocess.Popen(args, cwd=self.dir, start_new_session=True, **extra, **kw)
 
     def init(self) -> None:
@@ -103,9 +103,21 @@ class BackingPostgres(_Served):
         user = self._user()
         if user is not None:
             os.chown(self.dir, user.pw_uid, user.pw_gid)
-        p = self._popen([_pg_bin("initdb"), "-D", f"{self.dir}/data", "-U", "twister",
-                         "--auth=trust", "-E", "UTF8", "--no-sync"],
-                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        p = self._popen(
+            [
+                _pg_bin("initdb"),
+                "-D",
+                f"{self.dir}/data",
+                "-U",
+                "twister",
+                "--auth=trust",
+                "-E",
+                "UTF8",
+                "--no-sync",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+        )
         out = p.communicate(timeout=120)[0]
         if p.returncode != 0:
             raise RuntimeError(f"initdb failed: {out.decode(errors='replace')[-2000:]}")
@@ -115,22 +127,37 @@ class BackingPostgres(_Served):
             self.init()
         self.log = open(f"{self.dir}/postgres.log", "ab")
         self.proc = self._popen(
-            [_pg_bin("postgres"), "-D", f"{self.dir}/data", "-p", str(self.port),
-             "-c", "listen_addresses=127.0.0.1", "-c", f"unix_socket_directories={self.dir}",
-             "-c", "fsync=off", "-c", "max_connections=200"],
-            stdout=self.log, stderr=subprocess.STDOUT)
+            [
+                _pg_bin("postgres"),
+                "-D",
+                f"{self.dir}/data",
+                "-p",
+                str(self.port),
+                "-c",
+                "listen_addresses=127.0.0.1",
+                "-c",
+                f"unix_socket_directories={self.dir}",
+                "-c",
+                "fsync=off",
+                "-c",
+                "max_connections=200",
+            ],
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+        )
         _wait_port(self.port, self.proc, timeout, "postgres")
         self._wait_ready(timeout)
         return self
 
     def _wait_ready(self, timeout: float) -> None:
         import psycopg  # the scale extra: only a PostgreSQL/Redis deployment loads it
+
         deadline = time.time() + timeout
         while True:
             try:
                 psycopg.connect(self.url, connect_timeout=2).close()
                 return
-            except psycopg.OperationalError:   # "the database system is starting up"
+            except psycopg.OperationalError:  # "the database system is starting up"
                 if time.time() > deadline:
                     raise
                 time.sleep(0.1)
@@ -157,6 +184,7 @@ class BackingPostgres(_Served):
 
     def _signal_all(self, sig) -> None:
         import psutil  # test and bench fixtures only
+
         root = psutil.Process(self.proc.pid)  # type: ignore[union-attr]  # started by start()
         for p in (root, *root.children(recursive=True)):
             try:
@@ -173,7 +201,6 @@ class BackingPostgres(_Served):
         self.stop()
         if self.dir:
             shutil.rmtree(self.dir, ignore_errors=True)
-
 
 
 class BackingRedis(_Served):
@@ -193,9 +220,25 @@ class BackingRedis(_Served):
     def start(self, timeout: float = 20.0) -> BackingRedis:
         self.dir = tempfile.mkdtemp(prefix="twister-redis-")
         self.proc = subprocess.Popen(
-            ["redis-server", "--port", str(self.port), "--bind", "127.0.0.1", "--save", "",
-             "--appendonly", "no", "--dir", self.dir, "--logfile", f"{self.dir}/redis.log"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
+            [
+                "redis-server",
+                "--port",
+                str(self.port),
+                "--bind",
+                "127.0.0.1",
+                "--save",
+                "",
+                "--appendonly",
+                "no",
+                "--dir",
+                self.dir,
+                "--logfile",
+                f"{self.dir}/redis.log",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         _wait_port(self.port, self.proc, timeout, "redis-server")
         return self
 
@@ -208,4 +251,3 @@ class BackingRedis(_Served):
                 self.proc.kill()
                 self.proc.wait(5)
         shutil.rmtree(getattr(self, "dir", ""), ignore_errors=True)
-

@@ -24,6 +24,7 @@ Why nothing is lost or recorded twice:
   ever claimed it). The redelivery then records nothing: it finds its turn played since, or its
   lease released.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -49,23 +50,31 @@ if TYPE_CHECKING:
 
 QUEUE = "twister.turns"
 REPLY = "twister:reply:"
-WORKER_KEY = "twister:worker:"     # one key per live worker process, refreshed by a heartbeat
+WORKER_KEY = "twister:worker:"  # one key per live worker process, refreshed by a heartbeat
 HEARTBEAT = 5.0
 TASK = "twister.play_turn"
 
 
 def celery_app(broker_url: str, turn_timeout: float = 120.0):
     from celery import Celery  # the scale extra: only a PostgreSQL/Redis deployment loads it
+
     app = Celery("twister", broker=broker_url, set_as_current=False)
     app.conf.update(
-        task_serializer="json", accept_content=["json"], task_ignore_result=True,
-        task_acks_late=True, task_reject_on_worker_lost=True, worker_prefetch_multiplier=1,
+        task_serializer="json",
+        accept_content=["json"],
+        task_ignore_result=True,
+        task_acks_late=True,
+        task_reject_on_worker_lost=True,
+        worker_prefetch_multiplier=1,
         task_default_queue=QUEUE,
         # a message whose whole worker died is looked for every 10 s (kombu's default scans
         # every 100 s), once it is older than the visibility timeout
-        broker_transport_options={"visibility_timeout": int(turn_timeout) + 30,
-                                  "unacked_restore_throttle": 1},
-        broker_connection_retry_on_startup=True, worker_hijack_root_logger=False,
+        broker_transport_options={
+            "visibility_timeout": int(turn_timeout) + 30,
+            "unacked_restore_throttle": 1,
+        },
+        broker_connection_retry_on_startup=True,
+        worker_hijack_root_logger=False,
         # loading the characters in a fresh process takes a few seconds: past celery's default
         # 4 s a replaced process would be killed as if it hung
         worker_proc_alive_timeout=120.0,
@@ -104,14 +113,14 @@ def _heartbeat() -> None:
     while True:
         try:
             CTX.publisher.redis.set(key, info, ex=int(3 * HEARTBEAT))
-        except Exception:   # Redis away: the key expires, /healthz counts this worker out
+        except Exception:  # Redis away: the key expires, /healthz counts this worker out
             pass
         time.sleep(HEARTBEAT)
 
 
 def _task(self, job: dict) -> None:
     out, res = compute_and_record(CTX.store, job)
-    if res is not None:   # the move event before the answer: the next turn_started follows it
+    if res is not None:  # the move event before the answer: the next turn_started follows it
         _publish(CTX.publisher, job["game"], lambda: _moved(res))
     r = CTX.publisher.redis
     r.rpush(job["reply"], json.dumps(out, allow_nan=False))
@@ -125,18 +134,16 @@ def compute_and_record(store, job: dict) -> tuple[dict, dict | None]:
     """Compute the job's turn and record it under its lease: (the outcome as plain data, the
     computed move when it was recorded by this call)."""
 
-
     gid, from_turn, lease = job["game"], job["from_turn"], job["lease"]
-    ms = {"queue": 1e3 * (time.time() - job.get("sent", time.time()))}   # clocks of two hosts
+    ms = {"queue": 1e3 * (time.time() - job.get("sent", time.time()))}  # clocks of two hosts
     try:
         t = time.perf_counter()
         row = store.get_game(gid)
         if row is not None and row.turn > from_turn:
-            done = store.get_move(gid, from_turn)   # an earlier delivery of this task recorded it
+            done = store.get_move(gid, from_turn)  # an earlier delivery of this task recorded it
             if done is not None:
                 return {"ok": done, "redelivered": True}, None
-        if row is None or not store.claim(gid, lease, {"worker": f"{socket.gethostname()}:"
-                                                                f"{os.getpid()}"}):
+        if row is None or not store.claim(gid, lease, {"worker": f"{socket.gethostname()}:{os.getpid()}"}):
             return {"lost": "the turn's lock was released (the request gave up)"}, None
         ms["load"] = 1e3 * (time.perf_counter() - t)
         t, cpu = time.perf_counter(), time.process_time()
@@ -148,20 +155,26 @@ def compute_and_record(store, job: dict) -> tuple[dict, dict | None]:
             return out, None
         res = out["ok"]
         t = time.perf_counter()
-        store.record_move(gid, from_turn, res["state"], res["record"], res["motion_blob"],
-                          lease=lease)
+        store.record_move(gid, from_turn, res["state"], res["record"], res["motion_blob"], lease=lease)
         ms["record"] = 1e3 * (time.perf_counter() - t)
     except StaleTurn as exc:
         return {"stale": str(exc)}, None
-    except sqlite3.Error as exc:   # store.DatabaseUnavailable
+    except sqlite3.Error as exc:  # store.DatabaseUnavailable
         return {"storage_error": str(exc)}, None
     return {"ok": res["record"], "timing_ms": ms}, res
 
 
 def _compute(state: dict, job: dict) -> dict:
 
-    return _guarded(_play_turn, state, job.get("effector"), job.get("dot"), job.get("action"),
-                    job.get("respin", False), job.get("style", "nearest"))
+    return _guarded(
+        _play_turn,
+        state,
+        job.get("effector"),
+        job.get("dot"),
+        job.get("action"),
+        job.get("respin", False),
+        job.get("style", "nearest"),
+    )
 
 
 def _moved(res: dict) -> bytes:
@@ -173,15 +186,17 @@ def _view(res: dict) -> bytes:
 
     record, state = res["record"], res["state"]
     index = record["player"]
-    return pubsub.view_message(_move_view(record, decode(res["motion_blob"]), record["character"],
-                                          index, state["players"][index]["q"]))
+    return pubsub.view_message(
+        _move_view(
+            record, decode(res["motion_blob"]), record["character"], index, state["players"][index]["q"]
+        )
+    )
 
 
 def _publish(publisher, gid: str, message) -> None:
     try:
         publisher.publish(gid, message())
-    except Exception:   # the move is recorded: a lost live message must not fail the turn
-
+    except Exception:  # the move is recorded: a lost live message must not fail the turn
         logging.getLogger("twister.worker").exception("could not publish a move of %s", gid)
 
 
@@ -191,10 +206,10 @@ class Remote:
 
     def __init__(self, broker_url: str, turn_timeout: float):
         import redis.asyncio as aioredis  # the scale extra: only a PostgreSQL/Redis deployment loads it
+
         self.celery = celery_app(broker_url, turn_timeout)
         # no read timeout: BLPOP waits as long as the turn may take (its own timeout)
-        self.redis = aioredis.Redis.from_url(broker_url, socket_connect_timeout=5,
-                                             socket_timeout=None)
+        self.redis = aioredis.Redis.from_url(broker_url, socket_connect_timeout=5, socket_timeout=None)
 
     async def run(self, job: dict, timeout: float) -> dict | None:
         """The worker's outcome, or None when none came within `timeout` seconds."""
@@ -208,8 +223,7 @@ class Remote:
     async def revoke(self, lease: str) -> None:
         """Stop a turn the requester gave up on (its process is killed if it computes it)."""
 
-        await asyncio.to_thread(self.celery.control.revoke, lease, terminate=True,
-                                signal="SIGKILL")
+        await asyncio.to_thread(self.celery.control.revoke, lease, terminate=True, signal="SIGKILL")
 
     async def alive(self, worker: str) -> bool:
         """Whether the worker process `host:pid` (as a turn lease names it) has a fresh

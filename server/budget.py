@@ -7,6 +7,7 @@ for `1 + max_respins` draws. The planner accepts far more than a shared server s
 are held to two budgets, `twister serve --frame-budget` and `--posture-budget` (defaults: twice
 the default game's). Past one, the game is refused with a 422 naming the option.
 """
+
 from __future__ import annotations
 
 from server.workers import InputError
@@ -17,18 +18,26 @@ def check(options: dict, defaults: dict, frame_budget: float, posture_budget: in
     opts = {**defaults, **options}
     rate, speed = opts["motion_rate"], opts["speed"]
     if rate > frame_budget:
-        raise InputError("motion_rate", f"at most {frame_budget:g} frames per second on this "
-                                        "server (twister serve --frame-budget)")
+        raise InputError(
+            "motion_rate",
+            f"at most {frame_budget:g} frames per second on this server (twister serve --frame-budget)",
+        )
     if speed > 0 and rate / speed > frame_budget:
-        raise InputError("speed", f"motion_rate / speed is {rate / speed:g}, at most "
-                                  f"{frame_budget:g} on this server: speed at least "
-                                  f"{rate / frame_budget:g} (twister serve --frame-budget)")
+        raise InputError(
+            "speed",
+            f"motion_rate / speed is {rate / speed:g}, at most "
+            f"{frame_budget:g} on this server: speed at least "
+            f"{rate / frame_budget:g} (twister serve --frame-budget)",
+        )
     postures = opts["max_candidates"] * (1 + opts["max_respins"])
     if postures > posture_budget:
         field = "max_candidates" if "max_candidates" in options else "max_respins"
-        raise InputError(field, f"max_candidates * (1 + max_respins) is {postures}, at most "
-                                f"{posture_budget} on this server (twister serve "
-                                "--posture-budget)")
+        raise InputError(
+            field,
+            f"max_candidates * (1 + max_respins) is {postures}, at most "
+            f"{posture_budget} on this server (twister serve "
+            "--posture-budget)",
+        )
 
 
 def heavy(options: dict, defaults: dict) -> bool:

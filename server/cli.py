@@ -3,6 +3,7 @@
 It sits in `server/`, the top of the stack, because it reaches both packages; the planner's
 own subcommands (`build-constraints`, the benches and scripted play) need no HTTP.
 """
+
 from __future__ import annotations
 
 import argparse

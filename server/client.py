@@ -7,6 +7,7 @@ planner.game.engine.GameInputError (the field the server named), a chosen move w
 as planner.game.engine.MoveInfeasible (the game unchanged); anything else the service or the
 network refuses is a ServiceError. Standard library only.
 """
+
 from __future__ import annotations
 
 import json
@@ -35,8 +36,7 @@ class Client:
         self.timeout = timeout
         self.retries = retries
 
-    def request(self, method: str, path: str, body=None, token: str | None = None,
-                raw: bool = False):
+    def request(self, method: str, path: str, body=None, token: str | None = None, raw: bool = False):
         data = None if body is None else json.dumps(body).encode()
         headers = {"Accept": "application/json"}
         if data is not None:
@@ -56,13 +56,17 @@ class Client:
                     time.sleep(float(exc.headers.get("Retry-After") or 1))
                     continue
                 if exc.code == 422 and err.get("error") == "infeasible":
-                    raise MoveInfeasible(err.get("field") or "effector",
-                                         err.get("planner_reason") or err.get("reason") or "",
-                                         err.get("attempts"), message=err.get("message")) from None
+                    raise MoveInfeasible(
+                        err.get("field") or "effector",
+                        err.get("planner_reason") or err.get("reason") or "",
+                        err.get("attempts"),
+                        message=err.get("message"),
+                    ) from None
                 if exc.code in (400, 422) and err.get("field"):
                     raise GameInputError(err["field"], err.get("message", "")) from None
-                raise ServiceError(exc.code, err.get("error", "http_error"),
-                                   err.get("message", exc.reason), err.get("field")) from None
+                raise ServiceError(
+                    exc.code, err.get("error", "http_error"), err.get("message", exc.reason), err.get("field")
+                ) from None
             except (urllib.error.URLError, ConnectionError, TimeoutError) as exc:
                 reason = getattr(exc, "reason", exc)
                 raise ServiceError(None, "unreachable", f"{self.base}: {reason}") from None
@@ -81,12 +85,23 @@ class Client:
     def game(self, game_id: str) -> dict:
         return self.request("GET", f"/api/games/{_q(game_id)}")
 
-    def play(self, game_id: str, token: str, effector: str | None = None, dot: str | None = None,
-             action: str | None = None, turn: int | None = None, respin: bool = False) -> dict:
+    def play(
+        self,
+        game_id: str,
+        token: str,
+        effector: str | None = None,
+        dot: str | None = None,
+        action: str | None = None,
+        turn: int | None = None,
+        respin: bool = False,
+    ) -> dict:
         """One turn; a chosen move with no solution raises MoveInfeasible (game unchanged).
         `respin`: an effector without a dot may be respun by the spinner."""
-        body = {k: v for k, v in (("effector", effector), ("dot", dot), ("action", action),
-                                  ("turn", turn)) if v is not None}
+        body = {
+            k: v
+            for k, v in (("effector", effector), ("dot", dot), ("action", action), ("turn", turn))
+            if v is not None
+        }
         if respin:
             body["respin"] = True
         return self.request("POST", f"/api/games/{_q(game_id)}/moves", body, token)
@@ -117,14 +132,26 @@ class RemoteSession:
         self.game_id, self.token, self.state = out["id"], out["token"], out["state"]
         return self.state
 
-    def turn(self, effector: str | None = None, dot: str | None = None, action: str | None = None,
-             respin: bool = False) -> tuple[dict, dict]:
+    def turn(
+        self,
+        effector: str | None = None,
+        dot: str | None = None,
+        action: str | None = None,
+        respin: bool = False,
+    ) -> tuple[dict, dict]:
         if self.game_id is None:
             raise RuntimeError("start() the session first")
         # `turn` makes a retried request harmless: the server answers 409 instead of playing twice
         # (the ignores: game_id, token and state are set by start())
-        record = self.client.play(self.game_id, self.token, effector, dot, action,  # type: ignore[arg-type]
-                                  turn=self.state["turn"], respin=respin)  # type: ignore[index]
+        record = self.client.play(
+            self.game_id,
+            self.token,  # type: ignore[arg-type]
+            effector,
+            dot,
+            action,
+            turn=self.state["turn"],  # type: ignore[index]
+            respin=respin,
+        )
         if self.with_motion:
             record = _with_motion(record, self.client.motion(self.game_id, record["turn"]))
         self.state = self.client.game(self.game_id)["state"]

@@ -4,6 +4,7 @@ sent to the queue, live events through Redis; plus /healthz's status of those pa
 
 With the SQLite default none of this runs: server/routes/moves.py plays turns in this process.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -23,9 +24,9 @@ from server.store import DatabaseUnavailable, StaleTurn
 from server.workers import InputError, MoveInfeasible, PlannerError, WorkerLost
 
 log = logging.getLogger("twister.cluster")
-LEASE_MARGIN = 5.0   # a lease outlives the turn timeout by this much, when its replica died
+LEASE_MARGIN = 5.0  # a lease outlives the turn timeout by this much, when its replica died
 HEALTH_DB_WAIT = 1.0  # /healthz waits this long for PostgreSQL before reporting it unreachable
-WORKER_CHECK = 2.0   # seconds between two looks at the heartbeat of the worker computing a turn
+WORKER_CHECK = 2.0  # seconds between two looks at the heartbeat of the worker computing a turn
 
 
 class WorkerGone(Exception):
@@ -39,13 +40,13 @@ class Cluster:
         self.broker_url = broker_url
         self.remote = Remote(broker_url, service.turn_timeout) if broker_url else None
         self.bus = pubsub.Bus(broker_url, service.hub, self._keep_view) if broker_url else None
-        self.waiting = 0   # turns this replica took and waits for
-        self.last_timing: dict[str, dict] = {}   # lease -> the worker's timings (ms)
-        self.db_check: asyncio.Future | None = None   # /healthz's count of games, in flight
+        self.waiting = 0  # turns this replica took and waits for
+        self.last_timing: dict[str, dict] = {}  # lease -> the worker's timings (ms)
+        self.db_check: asyncio.Future | None = None  # /healthz's count of games, in flight
         self.db_check_started = 0.0
 
     def _keep_view(self, game_id: str, view: dict) -> None:
-        self.s._views.put((game_id, view["turn"]), view)   # ready for replays here
+        self.s._views.put((game_id, view["turn"]), view)  # ready for replays here
 
     def start(self) -> None:
         if self.bus:
@@ -102,7 +103,7 @@ class Cluster:
         if self.bus:
             try:
                 await self.bus.publish(game_id, data)
-            except Exception as exc:   # viewers miss an event; the move itself is not at stake
+            except Exception as exc:  # viewers miss an event; the move itself is not at stake
                 log.warning("could not publish to game %s: %s", game_id, exc)
             return
         channel = self.s.hub.find(game_id)
@@ -116,11 +117,17 @@ class Cluster:
         info = {"turn": state["turn"], "player": state["to_move"], "started": time.time()}
         try:
             # in the store's threads: an unreachable database must not stall the event loop
-            took = await dbcall.call(s.store, "begin_turn", game_id, state["turn"], token, info,
-                                     s.turn_timeout + LEASE_MARGIN)
+            took = await dbcall.call(
+                s.store, "begin_turn", game_id, state["turn"], token, info, s.turn_timeout + LEASE_MARGIN
+            )
         except sqlite3.Error as exc:
-            raise ApiError(503, "storage_error", f"the database failed: {exc}; nothing was changed, "
-                       "retry later", None, {"Retry-After": "5"}) from None
+            raise ApiError(
+                503,
+                "storage_error",
+                f"the database failed: {exc}; nothing was changed, retry later",
+                None,
+                {"Retry-After": "5"},
+            ) from None
         if not took:
             raise await self._refused(game_id, state["turn"])
         # the viewers' notice goes out alongside the turn, not before it
@@ -134,9 +141,12 @@ class Cluster:
         except Exception as exc:
             err = exc if isinstance(exc, ApiError) else ApiError(500, "internal", f"unexpected: {exc!r}")
             await self._release(game_id, token)
-            await self.emit(game_id, pubsub.event_message(
-                "turn_failed", turn=info["turn"], error=err.error, field=err.field,
-                message=err.message))
+            await self.emit(
+                game_id,
+                pubsub.event_message(
+                    "turn_failed", turn=info["turn"], error=err.error, field=err.field, message=err.message
+                ),
+            )
             raise
         finally:
             self.waiting -= 1
@@ -146,8 +156,9 @@ class Cluster:
     async def _refused(self, game_id: str, turn: int):
         row = await self.s.game_row(game_id)
         if row.computing is not None:
-            return ApiError(409, "busy", f"turn {row.computing.get('turn')} of this game is being "
-                                     "computed", "game")
+            return ApiError(
+                409, "busy", f"turn {row.computing.get('turn')} of this game is being computed", "game"
+            )
         if row.status != "playing":
             return ApiError(409, "finished", "the game is finished", "game")
         return ApiError(409, "stale_turn", f"the game is at turn {row.turn}, not {turn}", "turn")
@@ -156,50 +167,80 @@ class Cluster:
         try:
             return await asyncio.to_thread(self.s.store.end_turn, game_id, token)
         except sqlite3.Error:
-            return False   # the lease expires by itself
+            return False  # the lease expires by itself
 
     async def _local_turn(self, game_id, state, req, token) -> dict:
         s = self.s
         try:
             out = await asyncio.wait_for(
-                s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin,
-                                    req.style or "nearest"),
-                timeout=s.turn_timeout)
+                s.workers.play_turn(
+                    state, req.effector, req.dot, req.action, req.respin, req.style or "nearest"
+                ),
+                timeout=s.turn_timeout,
+            )
         except TimeoutError:
             raise _timeout(s.turn_timeout) from None
         except (InputError, PlannerError, WorkerLost) as exc:
             raise _outcome_error(_as_outcome(exc)) from None
         await self._record(game_id, state["turn"], out, token)
 
-        await self.emit(game_id, pubsub.moved_message(out["record"],
-                                                      game.public_state(out["state"]), None))
+        await self.emit(game_id, pubsub.moved_message(out["record"], game.public_state(out["state"]), None))
         s.spawn(s.show_move(game_id, out["record"]["turn"], out["state"]))
         return out["record"]
 
     async def _record(self, game_id, from_turn, out, token) -> None:
 
         try:
-            await asyncio.to_thread(self.s.store.record_move, game_id, from_turn, out["state"],
-                                    out["record"], out["motion_blob"], token)
+            await asyncio.to_thread(
+                self.s.store.record_move,
+                game_id,
+                from_turn,
+                out["state"],
+                out["record"],
+                out["motion_blob"],
+                token,
+            )
         except StaleTurn as exc:
             raise ApiError(409, "stale_turn", str(exc), "turn") from None
         except sqlite3.Error as exc:
             raise _outcome_error({"storage_error": str(exc)}) from None
 
     async def _remote_turn(self, game_id, state, req, token) -> dict:
-        job = {"game": game_id, "from_turn": state["turn"], "lease": token, "sent": time.time(),
-               "effector": req.effector, "dot": req.dot, "action": req.action,
-               "respin": req.respin, "style": req.style or "nearest"}
+        job = {
+            "game": game_id,
+            "from_turn": state["turn"],
+            "lease": token,
+            "sent": time.time(),
+            "effector": req.effector,
+            "dot": req.dot,
+            "action": req.action,
+            "respin": req.respin,
+            "style": req.style or "nearest",
+        }
         try:
             out = await self._outcome(game_id, job)
         except WorkerGone as exc:
-            return await self._settle(game_id, state["turn"], token, ApiError(
-                503, "worker_lost", f"{exc}; the game is unchanged, retry", None,
-                {"Retry-After": "1"}))
-        except Exception as exc:   # Redis unreachable, before or after the task was sent
-            return await self._settle(game_id, state["turn"], token, ApiError(
-                503, "broker_error", f"the turn queue failed: {exc}; the game is unchanged, "
-                "retry later", None, {"Retry-After": "5"}))
+            return await self._settle(
+                game_id,
+                state["turn"],
+                token,
+                ApiError(
+                    503, "worker_lost", f"{exc}; the game is unchanged, retry", None, {"Retry-After": "1"}
+                ),
+            )
+        except Exception as exc:  # Redis unreachable, before or after the task was sent
+            return await self._settle(
+                game_id,
+                state["turn"],
+                token,
+                ApiError(
+                    503,
+                    "broker_error",
+                    f"the turn queue failed: {exc}; the game is unchanged, retry later",
+                    None,
+                    {"Retry-After": "5"},
+                ),
+            )
         if out is None:
             return await self._settle(game_id, state["turn"], token, _timeout(self.s.turn_timeout))
         if "ok" not in out:
@@ -214,7 +255,7 @@ class Cluster:
         tree was killed leaves its task in Redis's unacknowledged set until the visibility
         timeout, so nothing would come before the turn timeout."""
         remote = self.remote
-        assert remote is not None   # only called with a broker
+        assert remote is not None  # only called with a broker
         run = asyncio.ensure_future(remote.run(job, self.s.turn_timeout))
         watch = asyncio.ensure_future(self._watch_worker(game_id, job["from_turn"]))
         try:
@@ -241,14 +282,15 @@ class Cluster:
             await asyncio.sleep(WORKER_CHECK)
             try:
                 row = await dbcall.call(self.s.store, "get_game", game_id)
-                worker = ((row.computing or {}).get("worker")
-                          if row is not None and row.turn == from_turn else None)
+                worker = (
+                    (row.computing or {}).get("worker") if row is not None and row.turn == from_turn else None
+                )
                 alive = worker is None or await remote.alive(worker)
-            except Exception:   # the database or Redis cannot tell: not a verdict
+            except Exception:  # the database or Redis cannot tell: not a verdict
                 continue
             if alive:
                 gone = None
-            elif gone == worker:   # seen dead twice in a row, the lease still naming it
+            elif gone == worker:  # seen dead twice in a row, the lease still naming it
                 return f"the worker process computing this turn ({worker}) stopped"
             else:
                 gone = worker
@@ -278,14 +320,23 @@ def _answer(record: dict, timing: dict | None):
 
     if not timing:
         return record
-    return JSONResponse(record, headers={"Server-Timing": ", ".join(
-        f"{name};dur={value:.1f}" for name, value in timing.items())})
+    return JSONResponse(
+        record,
+        headers={"Server-Timing": ", ".join(f"{name};dur={value:.1f}" for name, value in timing.items())},
+    )
 
 
 def _as_outcome(exc) -> dict:
     if isinstance(exc, MoveInfeasible):
-        return {"infeasible": {"field": exc.field, "message": exc.message, "reason": exc.reason,
-                               "plain": exc.plain, "attempts": exc.attempts}}
+        return {
+            "infeasible": {
+                "field": exc.field,
+                "message": exc.message,
+                "reason": exc.reason,
+                "plain": exc.plain,
+                "attempts": exc.attempts,
+            }
+        }
     if isinstance(exc, InputError):
         return {"input_error": {"field": exc.field, "message": exc.message}}
     if isinstance(exc, PlannerError):
@@ -297,12 +348,18 @@ def _outcome_error(out: dict) -> ApiError:
     """The API error for a worker's outcome that is not a move: the worker's failure made an
     exception again and answered by server/errors.worker_error, as in-process turns are."""
     if "storage_error" in out:
-        return ApiError(503, "storage_error", f"the database failed: {out['storage_error']}; "
-                        "nothing was changed, retry later", None, {"Retry-After": "5"})
+        return ApiError(
+            503,
+            "storage_error",
+            f"the database failed: {out['storage_error']}; nothing was changed, retry later",
+            None,
+            {"Retry-After": "5"},
+        )
     if "stale" in out:
         return ApiError(409, "stale_turn", out["stale"], "turn")
-    return worker_error(_outcome_exception(out), turn=True,
-                        planner="the planner failed on this turn; the game is unchanged: ")
+    return worker_error(
+        _outcome_exception(out), turn=True, planner="the planner failed on this turn; the game is unchanged: "
+    )
 
 
 def _outcome_exception(out: dict) -> Exception:
@@ -325,8 +382,12 @@ def _timeout(seconds: float) -> ApiError:
 # -- health and metrics -----------------------------------------------------------------------
 async def health(s) -> tuple[int, dict]:
     """(HTTP status, body): 503 when the database or the broker cannot be reached."""
-    body = {"status": "ok", "computing": len(s.computing), "turn_workers": s.workers.turns.workers,
-            "viewers": sum(len(c.viewers) for c in s.hub.channels.values())}
+    body = {
+        "status": "ok",
+        "computing": len(s.computing),
+        "turn_workers": s.workers.turns.workers,
+        "viewers": sum(len(c.viewers) for c in s.hub.channels.values()),
+    }
     kind = "postgresql" if s.store.shared else "sqlite"
     try:
         body["games"] = await _count_games(s)
@@ -340,7 +401,8 @@ async def health(s) -> tuple[int, dict]:
         return (200 if body["status"] == "ok" else 503), body
     try:
         depth, workers = await asyncio.wait_for(
-            asyncio.gather(cl.remote.queue_depth(), cl.remote.workers()), 3.0)
+            asyncio.gather(cl.remote.queue_depth(), cl.remote.workers()), 3.0
+        )
         body["broker"] = {"ok": True, "queue_depth": depth, "live_stream": cl.bus.connected}
         body["workers"] = {"alive": workers}
         if workers == 0 and body["status"] == "ok":
@@ -362,27 +424,32 @@ async def _count_games(s) -> int:
     check = cl.db_check
     if check is None or check.done():
         check = cl.db_check = asyncio.ensure_future(s.store.call("count_games"))
-        check.add_done_callback(lambda t: t.cancelled() or t.exception())   # retrieved
+        check.add_done_callback(lambda t: t.cancelled() or t.exception())  # retrieved
         cl.db_check_started = now
-    try:   # a check already late is not waited for again
-        return await asyncio.wait_for(asyncio.shield(check),
-                                      max(0.0, cl.db_check_started + HEALTH_DB_WAIT - now))
+    try:  # a check already late is not waited for again
+        return await asyncio.wait_for(
+            asyncio.shield(check), max(0.0, cl.db_check_started + HEALTH_DB_WAIT - now)
+        )
     except TimeoutError:
-
         raise DatabaseUnavailable(f"no answer within {HEALTH_DB_WAIT:g} s") from None
 
 
 async def metrics_text(s) -> str:
     gauges = {
-        "twister_websocket_clients": ("Viewers connected to this replica.",
-                                      sum(len(c.viewers) for c in s.hub.channels.values())),
-        "twister_turns_computing": ("Turns this replica is waiting for.",
-                                    len(s.computing) + s.cluster.waiting),
+        "twister_websocket_clients": (
+            "Viewers connected to this replica.",
+            sum(len(c.viewers) for c in s.hub.channels.values()),
+        ),
+        "twister_turns_computing": (
+            "Turns this replica is waiting for.",
+            len(s.computing) + s.cluster.waiting,
+        ),
     }
     if s.cluster.remote is not None:
         try:
             depth, workers = await asyncio.wait_for(
-                asyncio.gather(s.cluster.remote.queue_depth(), s.cluster.remote.workers()), 3.0)
+                asyncio.gather(s.cluster.remote.queue_depth(), s.cluster.remote.workers()), 3.0
+            )
         except Exception:
             depth = workers = None
         gauges["twister_queue_depth"] = ("Turns waiting in the queue for a worker.", depth)

@@ -20,6 +20,7 @@ to drain what is already buffered). So, per connection:
   meshes: 3 MB) is sent in fragments, each once the previous has drained: uvicorn would copy all
   of it into the transport's buffer at once, 3 MB held per viewer that does not read.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -35,9 +36,9 @@ from websockets.exceptions import InvalidState
 
 from server.limits import Limits
 
-DROP_GRACE = 2.0          # seconds a dropped WebSocket has to read its close frame
-WS_SNDBUF = 64 * 1024     # kernel send buffer of a WebSocket (bytes; Linux doubles it)
-FRAGMENT = 64 * 1024      # a larger WebSocket message is sent as fragments of this size
+DROP_GRACE = 2.0  # seconds a dropped WebSocket has to read its close frame
+WS_SNDBUF = 64 * 1024  # kernel send buffer of a WebSocket (bytes; Linux doubles it)
+FRAGMENT = 64 * 1024  # a larger WebSocket message is sent as fragments of this size
 
 
 class Registry:
@@ -68,11 +69,22 @@ class Registry:
                 del self.by_client[client]
 
 
-def _refuse(transport, status: int, phrase: str, error: str, message: str, field: str | None,
-            retry_after: int | None = None) -> None:
+def _refuse(
+    transport,
+    status: int,
+    phrase: str,
+    error: str,
+    message: str,
+    field: str | None,
+    retry_after: int | None = None,
+) -> None:
     body = json.dumps({"error": error, "field": field, "message": message}).encode()
-    head = [f"HTTP/1.1 {status} {phrase}", "content-type: application/json",
-            f"content-length: {len(body)}", "connection: close"]
+    head = [
+        f"HTTP/1.1 {status} {phrase}",
+        "content-type: application/json",
+        f"content-length: {len(body)}",
+        "connection: close",
+    ]
     if retry_after is not None:
         head.append(f"retry-after: {retry_after}")
     transport.write(("\r\n".join(head) + "\r\n\r\n").encode() + body)
@@ -92,21 +104,36 @@ class _LimitedHTTP(H11Protocol):
 
     limits: Limits
     registry: Registry
+
     def connection_made(self, transport) -> None:
         super().connection_made(transport)
         self._client_key = self.client[0] if self.client else "?"
         self._header_timer: asyncio.TimerHandle | None = None
         if self.registry.total() >= self.limits.limit_concurrency:
-            self.logger.warning("refused a connection: %d open (--limit-concurrency)",
-                                self.limits.limit_concurrency)
-            return _refuse(transport, 503, "Service Unavailable", "too_many_connections",
-                           f"the server has {self.limits.limit_concurrency} connections open "
-                           "(twister serve --limit-concurrency); retry later", None, 1)
+            self.logger.warning(
+                "refused a connection: %d open (--limit-concurrency)", self.limits.limit_concurrency
+            )
+            return _refuse(
+                transport,
+                503,
+                "Service Unavailable",
+                "too_many_connections",
+                f"the server has {self.limits.limit_concurrency} connections open "
+                "(twister serve --limit-concurrency); retry later",
+                None,
+                1,
+            )
         if self.registry.count(self._client_key) >= self.limits.client_connections:
-            return _refuse(transport, 429, "Too Many Requests", "too_many_connections",
-                           f"this client has {self.limits.client_connections} connections open "
-                           "(twister serve --client-connections); close some and retry",
-                           "client", 1)
+            return _refuse(
+                transport,
+                429,
+                "Too Many Requests",
+                "too_many_connections",
+                f"this client has {self.limits.client_connections} connections open "
+                "(twister serve --client-connections); close some and retry",
+                "client",
+                1,
+            )
         self.registry.add(self._client_key, transport)
         self._arm()
 
@@ -118,9 +145,9 @@ class _LimitedHTTP(H11Protocol):
     def data_received(self, data: bytes) -> None:
         super().data_received(data)
         if self.transport.is_closing() or self.transport.get_protocol() is not self:
-            self._disarm()    # closed, or upgraded to a WebSocket
+            self._disarm()  # closed, or upgraded to a WebSocket
         elif self.conn.their_state is h11.IDLE:
-            self._arm()       # a request started but its headers are not all here
+            self._arm()  # a request started but its headers are not all here
         else:
             self._disarm()
 
@@ -153,9 +180,15 @@ class _LimitedHTTP(H11Protocol):
             return
         if self.transport.get_protocol() is not self:
             return
-        _refuse(self.transport, 408, "Request Timeout", "request_timeout",
-                f"the request's headers did not arrive within {self.limits.header_timeout:g} s "
-                "(twister serve --header-timeout)", "headers")
+        _refuse(
+            self.transport,
+            408,
+            "Request Timeout",
+            "request_timeout",
+            f"the request's headers did not arrive within {self.limits.header_timeout:g} s "
+            "(twister serve --header-timeout)",
+            "headers",
+        )
 
 
 class _LimitedWS(WebSocketsSansIOProtocol):
@@ -179,7 +212,7 @@ class _LimitedWS(WebSocketsSansIOProtocol):
             return await super().send(message)
         if not hasattr(self, "_send_lock"):
             self._send_lock = asyncio.Lock()
-        async with self._send_lock:   # a fragmented message is never interleaved
+        async with self._send_lock:  # a fragmented message is never interleaved
             data = message.get("bytes")
             binary = data is not None
             if not binary:
@@ -195,7 +228,7 @@ class _LimitedWS(WebSocketsSansIOProtocol):
                 raise ClientDisconnected()
             if self.close_sent:
                 raise RuntimeError("the WebSocket is closing")
-            piece, fin = data[start:start + FRAGMENT], start + FRAGMENT >= len(data)
+            piece, fin = data[start : start + FRAGMENT], start + FRAGMENT >= len(data)
             try:
                 if start == 0:
                     (self.conn.send_binary if binary else self.conn.send_text)(piece, fin=fin)
@@ -227,15 +260,14 @@ class _LimitedWS(WebSocketsSansIOProtocol):
         buffered output, and the connection is aborted DROP_GRACE s later."""
         if self.transport.is_closing() or self.close_sent:
             return
-        self.queue.put_nowait({"type": "websocket.disconnect", "code": code,
-                               "reason": reason})
+        self.queue.put_nowait({"type": "websocket.disconnect", "code": code, "reason": reason})
         try:
             self.conn.send_close(code, reason)
             self.transport.write(b"".join(self.conn.data_to_send()))
-        except Exception:   # the protocol state refuses: abort without the frame
+        except Exception:  # the protocol state refuses: abort without the frame
             pass
         self.close_sent = True
-        self.writable.set()   # a send waiting for the peer to drain: it fails now
+        self.writable.set()  # a send waiting for the peer to drain: it fails now
         if self.close_timer is not None:
             self.close_timer.cancel()
         self.close_timer = self.loop.call_later(DROP_GRACE, self.transport.abort)

@@ -6,6 +6,7 @@ store's own threads (server/store_pg.py: PgStore.call), each call bounded by its
 that a database that stops answering never stalls the replica's event loop: its other requests
 (/healthz, pages, static files) go on answering while those that need the database get 503.
 """
+
 from __future__ import annotations
 
 

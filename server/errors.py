@@ -4,6 +4,7 @@ mapping from a worker call's failures (server.workers) to it, used by every rout
 worker: creating a game, playing a turn, and the read-only routes (server.api.call), and by
 the turns remote workers compute (server/cluster.py makes their outcomes exceptions again).
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -12,8 +13,15 @@ from server.workers import InputError, MoveInfeasible, PlannerError, WorkerLost
 
 
 class ApiError(Exception):
-    def __init__(self, status: int, error: str, message: str, field: str | None = None,
-                 headers: dict | None = None, extra: dict | None = None):
+    def __init__(
+        self,
+        status: int,
+        error: str,
+        message: str,
+        field: str | None = None,
+        headers: dict | None = None,
+        extra: dict | None = None,
+    ):
         super().__init__(message)
         self.status, self.error, self.message, self.field = status, error, message, field
         self.headers = headers or {}
@@ -24,8 +32,14 @@ class ApiError(Exception):
 WORKER_FAILURES = (InputError, PlannerError, WorkerLost)
 
 
-def worker_error(exc: Exception, *, planner: str = "", field: Callable[[str], str] | None = None,
-                 turn: bool = False, turn_timeout: float | None = None) -> ApiError:
+def worker_error(
+    exc: Exception,
+    *,
+    planner: str = "",
+    field: Callable[[str], str] | None = None,
+    turn: bool = False,
+    turn_timeout: float | None = None,
+) -> ApiError:
     """The ApiError answering a worker call's failure `exc`.
 
     `planner` prefixes a PlannerError's text; `field` renames an InputError's field (the new
@@ -35,12 +49,20 @@ def worker_error(exc: Exception, *, planner: str = "", field: Callable[[str], st
     (field "game") is a conflict (409).
     """
     if turn and isinstance(exc, TimeoutError):
-        return ApiError(504, "turn_timeout", f"the turn took longer than {turn_timeout:g} s; the game "
-                        "is unchanged, try again", None)
+        return ApiError(
+            504,
+            "turn_timeout",
+            f"the turn took longer than {turn_timeout:g} s; the game is unchanged, try again",
+            None,
+        )
     if turn and isinstance(exc, MoveInfeasible):
-        return ApiError(422, "infeasible", exc.message, exc.field,
-                        extra={"reason": exc.plain, "planner_reason": exc.reason,
-                               "attempts": exc.attempts})
+        return ApiError(
+            422,
+            "infeasible",
+            exc.message,
+            exc.field,
+            extra={"reason": exc.plain, "planner_reason": exc.reason, "attempts": exc.attempts},
+        )
     if isinstance(exc, InputError):
         status = 409 if turn and exc.field == "game" else 422
         return ApiError(status, "invalid", exc.message, field(exc.field) if field else exc.field)

@@ -13,6 +13,7 @@ joint angle by its model name, and the whole-body COM.
 
 Building either loads the characters (Pinocchio), so it runs in a worker process.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -39,17 +40,33 @@ Turn = Annotated[int, PathParam(ge=0, le=live.MAX_TURN, description="turn number
 def _box(half):
     x, y, z = half
     v = np.array([[sx * x, sy * y, sz * z] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    f = [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-         [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
+    f = [
+        [0, 1, 3],
+        [0, 3, 2],
+        [4, 6, 7],
+        [4, 7, 5],
+        [0, 4, 5],
+        [0, 5, 1],
+        [2, 3, 7],
+        [2, 7, 6],
+        [0, 2, 6],
+        [0, 6, 4],
+        [1, 5, 7],
+        [1, 7, 3],
+    ]
     return v, np.array(f)
 
 
 def _cylinder(radius, half_length, n=24):
     a = np.linspace(0, 2 * np.pi, n, endpoint=False)
     ring = np.column_stack([radius * np.cos(a), radius * np.sin(a)])
-    v = np.vstack([np.column_stack([ring, np.full(n, -half_length)]),
-                   np.column_stack([ring, np.full(n, half_length)]),
-                   [[0, 0, -half_length], [0, 0, half_length]]])
+    v = np.vstack(
+        [
+            np.column_stack([ring, np.full(n, -half_length)]),
+            np.column_stack([ring, np.full(n, half_length)]),
+            [[0, 0, -half_length], [0, 0, half_length]],
+        ]
+    )
     f = []
     for i in range(n):
         j = (i + 1) % n
@@ -58,10 +75,12 @@ def _cylinder(radius, half_length, n=24):
 
 
 def _sphere(radius, n=12):
-    th, ph = np.meshgrid(np.linspace(0, np.pi, n + 1), np.linspace(0, 2 * np.pi, 2 * n, endpoint=False),
-                         indexing="ij")
-    v = radius * np.column_stack([(np.sin(th) * np.cos(ph)).ravel(), (np.sin(th) * np.sin(ph)).ravel(),
-                                  np.cos(th).ravel()])
+    th, ph = np.meshgrid(
+        np.linspace(0, np.pi, n + 1), np.linspace(0, 2 * np.pi, 2 * n, endpoint=False), indexing="ij"
+    )
+    v = radius * np.column_stack(
+        [(np.sin(th) * np.cos(ph)).ravel(), (np.sin(th) * np.sin(ph)).ravel(), np.cos(th).ravel()]
+    )
     m = 2 * n
     f = []
     for i in range(n):
@@ -93,6 +112,7 @@ class _Gltf:
 
     def __init__(self):
         import pygltflib as g  # only an export loads it
+
         self.g = g
         self.doc = g.GLTF2(scene=0, scenes=[g.Scene(nodes=[])], asset=g.Asset(generator="twister"))
         self.blob = bytearray()
@@ -107,8 +127,9 @@ class _Gltf:
         self.doc.bufferViews.append(view)
         ctype = g.UNSIGNED_INT if kind == "SCALAR_U" else g.FLOAT
         gtype = {"SCALAR_U": g.SCALAR, "SCALAR": g.SCALAR, "VEC3": g.VEC3, "VEC4": g.VEC4}[kind]
-        acc = g.Accessor(bufferView=len(self.doc.bufferViews) - 1, componentType=ctype,
-                         count=len(arr), type=gtype)
+        acc = g.Accessor(
+            bufferView=len(self.doc.bufferViews) - 1, componentType=ctype, count=len(arr), type=gtype
+        )
         if bounds:
             flat = arr.reshape(len(arr), -1)
             acc.min, acc.max = flat.min(axis=0).tolist(), flat.max(axis=0).tolist()
@@ -117,16 +138,26 @@ class _Gltf:
 
     def material(self, rgba) -> int:
         g = self.g
-        self.doc.materials.append(g.Material(pbrMetallicRoughness=g.PbrMetallicRoughness(
-            baseColorFactor=[float(c) for c in rgba], metallicFactor=0.0, roughnessFactor=0.8)))
+        self.doc.materials.append(
+            g.Material(
+                pbrMetallicRoughness=g.PbrMetallicRoughness(
+                    baseColorFactor=[float(c) for c in rgba], metallicFactor=0.0, roughnessFactor=0.8
+                )
+            )
+        )
         return len(self.doc.materials) - 1
 
     def mesh(self, vertices, faces, material) -> int:
         g = self.g
         pos = self.accessor(vertices, "VEC3", g.ARRAY_BUFFER, bounds=True)
         idx = self.accessor(np.asarray(faces).ravel(), "SCALAR_U", g.ELEMENT_ARRAY_BUFFER)
-        self.doc.meshes.append(g.Mesh(primitives=[g.Primitive(attributes=g.Attributes(POSITION=pos),
-                                                              indices=idx, material=material)]))
+        self.doc.meshes.append(
+            g.Mesh(
+                primitives=[
+                    g.Primitive(attributes=g.Attributes(POSITION=pos), indices=idx, material=material)
+                ]
+            )
+        )
         return len(self.doc.meshes) - 1
 
     def node(self, name, parent=None, **kw) -> int:
@@ -192,20 +223,25 @@ def motion_glb(record: dict, motion: dict, other_character: str, other_q) -> byt
     _character_nodes(doc, other_character, 1 - me, np.asarray(other_q, float), world)
     times = np.asarray(motion["times"], float)
     kin = scene._kinematics(character)
-    frames = np.stack([kin.placements(q) for q in qs])          # (frames, joints, 4, 4)
+    frames = np.stack([kin.placements(q) for q in qs])  # (frames, joints, 4, 4)
     g = doc.g
     t_acc = doc.accessor(times, "SCALAR", bounds=True)
     samplers, channels = [], []
     for k, node in enumerate(moving):
         trs = [_trs(M) for M in frames[:, k]]
-        for path, values, kind in (("translation", [a for a, _ in trs], "VEC3"),
-                                   ("rotation", [b for _, b in trs], "VEC4")):
-            samplers.append(g.AnimationSampler(input=t_acc, output=doc.accessor(values, kind),
-                                               interpolation="LINEAR"))
-            channels.append(g.AnimationChannel(sampler=len(samplers) - 1,
-                                               target=g.AnimationChannelTarget(node=node, path=path)))
-    doc.doc.animations.append(g.Animation(name=f"turn{record['turn']}", samplers=samplers,
-                                          channels=channels))
+        for path, values, kind in (
+            ("translation", [a for a, _ in trs], "VEC3"),
+            ("rotation", [b for _, b in trs], "VEC4"),
+        ):
+            samplers.append(
+                g.AnimationSampler(input=t_acc, output=doc.accessor(values, kind), interpolation="LINEAR")
+            )
+            channels.append(
+                g.AnimationChannel(
+                    sampler=len(samplers) - 1, target=g.AnimationChannelTarget(node=node, path=path)
+                )
+            )
+    doc.doc.animations.append(g.Animation(name=f"turn{record['turn']}", samplers=samplers, channels=channels))
     return doc.glb()
 
 
@@ -213,10 +249,27 @@ def motion_csv(character: str, motion: dict) -> str:
     """time, base pose, joint angles (by name), COM: one row per frame."""
 
     model = load_character(character).model
-    names = [model.names[j] for j in range(2, model.njoints)]   # 1 is the floating base
+    names = [model.names[j] for j in range(2, model.njoints)]  # 1 is the floating base
     out = io.StringIO()
-    out.write(",".join(["time", "base_x", "base_y", "base_z", "base_qx", "base_qy", "base_qz",
-                        "base_qw", *names, "com_x", "com_y", "com_z"]) + "\n")
+    out.write(
+        ",".join(
+            [
+                "time",
+                "base_x",
+                "base_y",
+                "base_z",
+                "base_qx",
+                "base_qy",
+                "base_qz",
+                "base_qw",
+                *names,
+                "com_x",
+                "com_y",
+                "com_z",
+            ]
+        )
+        + "\n"
+    )
     for t, q, c in zip(motion["times"], motion["q"], motion["com"]):
         out.write(",".join(f"{x:.6g}" for x in [t, *q, *c]) + "\n")
     return out.getvalue()
@@ -236,8 +289,9 @@ async def _move_and_motion(s, game_id: str, turn: int):
         raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
     motion = await asyncio.to_thread(s.store.get_motion, game_id, turn)
     if not motion or not motion.get("q"):
-        raise ApiError(404, "not_found", f"move {turn} of game {game_id} has no motion (the "
-                       "player fell)", "turn")
+        raise ApiError(
+            404, "not_found", f"move {turn} of game {game_id} has no motion (the player fell)", "turn"
+        )
     return row, record, motion
 
 
@@ -251,14 +305,18 @@ async def _other_q(s, row, game_id: str, turn: int, other: int):
         if motion and motion.get("q"):
             return motion["q"][-1]
     st = row.state
-    return await s.workers.views.run(initial_q, [p["character"] for p in st["players"]],
-                                     st["seed"], st["options"], other)
+    return await s.workers.views.run(
+        initial_q, [p["character"] for p in st["players"]], st["seed"], st["options"], other
+    )
 
 
 def register(app: FastAPI, svc, call) -> None:
-    @app.get("/api/games/{game_id}/moves/{turn}/motion.glb", tags=["moves"],
-             response_class=Response,
-             responses={200: {"content": {"model/gltf-binary": {}}}})
+    @app.get(
+        "/api/games/{game_id}/moves/{turn}/motion.glb",
+        tags=["moves"],
+        response_class=Response,
+        responses={200: {"content": {"model/gltf-binary": {}}}},
+    )
     async def motion_glb_route(game_id: GameId, turn: Turn):
         """The move as a glTF binary: both characters' meshes as nodes, one animation moving
         every link of the moving player at the motion's frame times (Blender, three.js)."""
@@ -267,20 +325,33 @@ def register(app: FastAPI, svc, call) -> None:
         other = 1 - record["player"]
         t0 = time.perf_counter()
         other_q = await call(_other_q(s, row, game_id, turn, other))
-        body = await call(s.workers.views.run(motion_glb, record, motion,
-                                              row.state["players"][other]["character"], other_q))
+        body = await call(
+            s.workers.views.run(motion_glb, record, motion, row.state["players"][other]["character"], other_q)
+        )
         ms = 1000.0 * (time.perf_counter() - t0)
-        return Response(body, media_type="model/gltf-binary", headers={
-            "Content-Disposition": f'attachment; filename="twister-{game_id}-{turn}.glb"',
-            "Server-Timing": f"export;dur={ms:.1f}"})
+        return Response(
+            body,
+            media_type="model/gltf-binary",
+            headers={
+                "Content-Disposition": f'attachment; filename="twister-{game_id}-{turn}.glb"',
+                "Server-Timing": f"export;dur={ms:.1f}",
+            },
+        )
 
-    @app.get("/api/games/{game_id}/moves/{turn}/motion.csv", tags=["moves"],
-             response_class=Response, responses={200: {"content": {"text/csv": {}}}})
+    @app.get(
+        "/api/games/{game_id}/moves/{turn}/motion.csv",
+        tags=["moves"],
+        response_class=Response,
+        responses={200: {"content": {"text/csv": {}}}},
+    )
     async def motion_csv_route(game_id: GameId, turn: Turn):
         """The move's frames as CSV: time, base pose (x y z, quaternion x y z w), joint angles
         by name (radians), whole-body COM (m)."""
         s = svc()
         _row, record, motion = await _move_and_motion(s, game_id, turn)
         body = await call(s.workers.views.run(motion_csv, record["character"], motion))
-        return Response(body, media_type="text/csv", headers={
-            "Content-Disposition": f'attachment; filename="twister-{game_id}-{turn}.csv"'})
+        return Response(
+            body,
+            media_type="text/csv",
+            headers={"Content-Disposition": f'attachment; filename="twister-{game_id}-{turn}.csv"'},
+        )

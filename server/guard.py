@@ -9,6 +9,7 @@
 4. The body is read up to the limit (a chunked body without a length too): past it, 413.
 Refusals close the connection, so the unread rest of a body is never read.
 """
+
 from __future__ import annotations
 
 import json
@@ -44,15 +45,20 @@ class Guard:
             return None
         try:
             await self.authorize(match.group(1), _header(scope, b"authorization"))
-        except Exception as exc:   # the route's ApiError, or anything with its attributes
+        except Exception as exc:  # the route's ApiError, or anything with its attributes
             if not hasattr(exc, "status"):
                 raise
             return exc.status, exc.error, exc.message, exc.field, exc.headers
         return None
 
     async def _too_large(self, send):
-        await _json(send, 413, "too_large", f"the request body is larger than {self.max_body} "
-                    f"bytes (twister serve --max-body)", "body")
+        await _json(
+            send,
+            413,
+            "too_large",
+            f"the request body is larger than {self.max_body} bytes (twister serve --max-body)",
+            "body",
+        )
 
 
 def _check_origin(scope):
@@ -64,8 +70,13 @@ def _check_origin(scope):
     host = _header(scope, b"host") or ""
     if origin.lower() in (f"http://{host}".lower(), f"https://{host}".lower()):
         return None
-    return (403, "forbidden_origin", f"requests from the page at {origin!r} may not change "
-            "games on this server", "Origin", None)
+    return (
+        403,
+        "forbidden_origin",
+        f"requests from the page at {origin!r} may not change games on this server",
+        "Origin",
+        None,
+    )
 
 
 def _header(scope, name: bytes) -> str | None:
@@ -80,7 +91,7 @@ async def _read_body(receive, limit: int) -> tuple[bytes, bool]:
     while True:
         msg = await receive()
         if msg["type"] != "http.request":
-            return b"", True   # the client went away; the app sees an empty body, then that
+            return b"", True  # the client went away; the app sees an empty body, then that
         chunk = msg.get("body", b"")
         size += len(chunk)
         if size > limit:
@@ -107,8 +118,11 @@ async def _json(send, status, error, message, field=None, headers=None):
 
     METRICS.error(error)
     payload = json.dumps({"error": error, "field": field, "message": message}).encode()
-    head = [(b"content-type", b"application/json"), (b"content-length", str(len(payload)).encode()),
-            (b"connection", b"close")]
+    head = [
+        (b"content-type", b"application/json"),
+        (b"content-length", str(len(payload)).encode()),
+        (b"connection", b"close"),
+    ]
     head += [(k.lower().encode(), str(v).encode()) for k, v in (headers or {}).items()]
     await send({"type": "http.response.start", "status": status, "headers": head})
     await send({"type": "http.response.body", "body": payload})

@@ -7,6 +7,7 @@ Every refusal is a close code with a reason, never an HTTP error or a traceback:
 --ws-send-buffer bytes waiting to be sent: server/stream.py). A viewer has at most one replay
 running: a new one cancels the previous one.
 """
+
 from __future__ import annotations
 
 import json
@@ -20,15 +21,14 @@ from server.limits import RateLimit
 from server.workers import InputError, PlannerError, WorkerLost
 
 GAME_ID = r"^[A-Za-z0-9_-]{1,64}$"
-MAX_TURN = 10 ** 6
+MAX_TURN = 10**6
 HELP = 'expected {"type": "replay", "turn": N} or {"type": "ping"}'
 
 
 async def serve_viewer(s, websocket: WebSocket, game_id: str) -> None:
-    await websocket.accept()   # a close before accept would be an HTTP 403 without a reason
+    await websocket.accept()  # a close before accept would be an HTTP 403 without a reason
     try:
-        row = await dbcall.call(s.store, "get_game", game_id) \
-            if re.fullmatch(GAME_ID, game_id) else None
+        row = await dbcall.call(s.store, "get_game", game_id) if re.fullmatch(GAME_ID, game_id) else None
     except sqlite3.Error:
         await websocket.close(code=1011, reason="the database failed; retry later")
         return
@@ -61,8 +61,9 @@ async def _read(s, websocket, channel, viewer, game_id) -> None:
             await websocket.close(code=1003, reason="binary frames are not accepted; send JSON text")
             return
         if not limit.allow():
-            await websocket.close(code=1008, reason=f"too many messages: at most "
-                                  f"{s.limits.ws_rate:g} per second")
+            await websocket.close(
+                code=1008, reason=f"too many messages: at most {s.limits.ws_rate:g} per second"
+            )
             return
         await _message(s, channel, viewer, game_id, msg["text"])
 

@@ -11,6 +11,7 @@ Streaming poses needs thousands of SetTransform messages per move; `TransformPac
 byte-for-byte what umsgpack produces for `SetTransform(matrix, path).lower()` (tests check it),
 from a per-path prefix and the 16 matrix entries written as msgpack doubles by numpy.
 """
+
 from __future__ import annotations
 
 import struct
@@ -20,8 +21,17 @@ import umsgpack
 from meshcat.commands import Delete, SetObject, SetProperty, SetTransform
 from meshcat.path import Path
 
-__all__ = ["path", "pack", "set_object", "set_transform", "set_property", "delete", "bundle",
-           "unbundle", "TransformPacker"]
+__all__ = [
+    "path",
+    "pack",
+    "set_object",
+    "set_transform",
+    "set_property",
+    "delete",
+    "bundle",
+    "unbundle",
+    "TransformPacker",
+]
 
 _LEN = struct.Struct(">I")
 # msgpack float64: tag 0xcb then the big-endian double
@@ -64,7 +74,7 @@ def unbundle(data: bytes) -> list[bytes]:
         i += 4
         if i + size > n:
             raise ValueError("truncated Meshcat bundle")
-        out.append(data[i:i + size])
+        out.append(data[i : i + size])
         i += size
     return out
 
@@ -89,7 +99,7 @@ class TransformPacker:
         m = np.asarray(matrices, float)
         raw = _doubles(np.transpose(m, (0, 2, 1)).reshape(len(self.paths), 16))
         step = _MATRIX_BYTES
-        return b"".join(h + raw[k * step:(k + 1) * step] for k, h in enumerate(self._heads))
+        return b"".join(h + raw[k * step : (k + 1) * step] for k, h in enumerate(self._heads))
 
 
 def _doubles(values: np.ndarray) -> bytes:

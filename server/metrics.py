@@ -4,6 +4,7 @@ than with a client library: counters, one histogram, and gauges read when scrape
 Per process: each replica counts what it served (the turns it took, the errors it answered);
 a Prometheus server sums the replicas. Queue depth and live workers are the shared Redis's.
 """
+
 from __future__ import annotations
 
 import threading
@@ -36,17 +37,22 @@ class Metrics:
     def render(self, gauges: dict[str, tuple[str, float | None]]) -> str:
         """The text exposition; `gauges`: name -> (help, value or None when unknown)."""
         with self._lock:
-            out = ["# HELP twister_turns_total Turns computed and recorded by this replica.",
-                   "# TYPE twister_turns_total counter", f"twister_turns_total {self.turns}",
-                   "# HELP twister_turn_seconds Time from a move request to its record.",
-                   "# TYPE twister_turn_seconds histogram"]
+            out = [
+                "# HELP twister_turns_total Turns computed and recorded by this replica.",
+                "# TYPE twister_turns_total counter",
+                f"twister_turns_total {self.turns}",
+                "# HELP twister_turn_seconds Time from a move request to its record.",
+                "# TYPE twister_turn_seconds histogram",
+            ]
             for bound, n in zip(TURN_BUCKETS, self.turn_buckets, strict=True):
                 out.append(f'twister_turn_seconds_bucket{{le="{bound:g}"}} {n}')
-            out += [f'twister_turn_seconds_bucket{{le="+Inf"}} {self.turns}',
-                    f"twister_turn_seconds_sum {self.turn_sum:.6f}",
-                    f"twister_turn_seconds_count {self.turns}",
-                    "# HELP twister_errors_total Error answers by kind (the JSON error code).",
-                    "# TYPE twister_errors_total counter"]
+            out += [
+                f'twister_turn_seconds_bucket{{le="+Inf"}} {self.turns}',
+                f"twister_turn_seconds_sum {self.turn_sum:.6f}",
+                f"twister_turn_seconds_count {self.turns}",
+                "# HELP twister_errors_total Error answers by kind (the JSON error code).",
+                "# TYPE twister_errors_total counter",
+            ]
             for kind, n in sorted(self.errors.items()):
                 out.append(f'twister_errors_total{{kind="{_label(kind)}"}} {n}')
         for name, (text, value) in gauges.items():

@@ -1,5 +1,6 @@
 """A real `twister serve` in a subprocess (its own process group), for the tests that need real
 concurrency or a kill -9, and for the service benchmark."""
+
 from __future__ import annotations
 
 import os
@@ -20,8 +21,9 @@ def free_port() -> int:
 
 
 class LiveServer:
-    def __init__(self, db, workers: int = 2, port: int | None = None, log_path=None,
-                 options: list[str] | tuple = ()):
+    def __init__(
+        self, db, workers: int = 2, port: int | None = None, log_path=None, options: list[str] | tuple = ()
+    ):
         """`options`: more `twister serve` arguments, e.g. ["--header-timeout", "2"]."""
         self.db, self.workers, self.options = str(db), workers, list(options)
         self.port = port or free_port()
@@ -33,9 +35,27 @@ class LiveServer:
         env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
         self.log = open(self.log_path or self.db + f".{self.port}.log", "ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port), "--db", self.db,
-             "--workers", str(self.workers), "--log-level", "warning", *self.options],
-            cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
+            [
+                sys.executable,
+                "-m",
+                "server.cli",
+                "serve",
+                "--port",
+                str(self.port),
+                "--db",
+                self.db,
+                "--workers",
+                str(self.workers),
+                "--log-level",
+                "warning",
+                *self.options,
+            ],
+            cwd=ROOT,
+            env=env,
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         deadline = time.time() + timeout
         while time.time() < deadline:
             if self.proc.poll() is not None:
@@ -73,8 +93,9 @@ class LiveServer:
 class LiveWorker:
     """A real `twister worker` (Celery, prefork) in its own process group."""
 
-    def __init__(self, db: str, broker: str, concurrency: int = 1, log_path=None,
-                 options: list[str] | tuple = ()):
+    def __init__(
+        self, db: str, broker: str, concurrency: int = 1, log_path=None, options: list[str] | tuple = ()
+    ):
         self.db, self.broker, self.concurrency = db, broker, concurrency
         self.log_path, self.options = log_path, list(options)
         self.proc: subprocess.Popen | None = None
@@ -83,15 +104,33 @@ class LiveWorker:
         env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
         self.log = open(self.log_path or os.devnull, "ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "server.cli", "worker", "--db", self.db, "--broker",
-             self.broker, "--concurrency", str(self.concurrency), "--log-level", "info",
-             *self.options],
-            cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
+            [
+                sys.executable,
+                "-m",
+                "server.cli",
+                "worker",
+                "--db",
+                self.db,
+                "--broker",
+                self.broker,
+                "--concurrency",
+                str(self.concurrency),
+                "--log-level",
+                "info",
+                *self.options,
+            ],
+            cwd=ROOT,
+            env=env,
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         return self
 
     def children(self) -> list[int]:
         """The pids of its pool processes (those computing turns)."""
         import psutil  # tests and benches only
+
         # started by start()
         return [p.pid for p in psutil.Process(self.proc.pid).children()]  # type: ignore[union-attr]
 

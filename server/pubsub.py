@@ -13,6 +13,7 @@ database when their replica had none (server/service.py: Service.ensure_scene).
 Wire format (never pickle: anyone who can publish on Redis would run code in every replica):
 a JSON header line, then the concatenated binary parts whose lengths the header lists.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -36,8 +37,7 @@ def channel_name(game_id: str) -> str:
 
 def pack(header: dict, parts: Sequence[bytes] = ()) -> bytes:
     header = dict(header, parts=[len(p) for p in parts])
-    return json.dumps(header, separators=(",", ":"), allow_nan=False).encode() + b"\n" + \
-        b"".join(parts)
+    return json.dumps(header, separators=(",", ":"), allow_nan=False).encode() + b"\n" + b"".join(parts)
 
 
 def unpack(data: bytes) -> tuple[dict, list[bytes]]:
@@ -45,7 +45,7 @@ def unpack(data: bytes) -> tuple[dict, list[bytes]]:
     header = json.loads(head)
     parts, at = [], 0
     for n in header.pop("parts", []):
-        parts.append(body[at:at + n])
+        parts.append(body[at : at + n])
         at += n
     return header, parts
 
@@ -75,8 +75,13 @@ def _with_view(header: dict, view: dict | None) -> bytes:
         return pack(header)
     frames = list(view["frames"])
     final = view.get("final") or b""
-    header["view"] = {"turn": view["turn"], "player": view["player"], "rate": view["rate"],
-                      "frames": len(frames), "final": bool(final)}
+    header["view"] = {
+        "turn": view["turn"],
+        "player": view["player"],
+        "rate": view["rate"],
+        "frames": len(frames),
+        "final": bool(final),
+    }
     return pack(header, [view["overlay"], *frames, final])
 
 
@@ -85,8 +90,13 @@ def view_of(header: dict, parts: list[bytes]) -> dict | None:
     if meta is None:
         return None
     n = meta["frames"]
-    view = {"turn": meta["turn"], "player": meta["player"], "rate": meta["rate"],
-            "overlay": parts[0], "frames": parts[1:1 + n]}
+    view = {
+        "turn": meta["turn"],
+        "player": meta["player"],
+        "rate": meta["rate"],
+        "overlay": parts[0],
+        "frames": parts[1 : 1 + n],
+    }
     if meta["final"]:
         view["final"] = parts[1 + n]
     return view
@@ -94,7 +104,7 @@ def view_of(header: dict, parts: list[bytes]) -> dict | None:
 
 def apply(channel, header: dict, parts: list[bytes], on_view=None) -> None:
     """Show one published message to this replica's viewers of the game."""
-    channel.messages += 1   # ensure_scene re-reads the game when one came while it read it
+    channel.messages += 1  # ensure_scene re-reads the game when one came while it read it
     if header["k"] == "replay":
         view = view_of(header, parts)
         if view is not None and channel.ready.is_set():
@@ -126,6 +136,7 @@ class Publisher:
 
     def __init__(self, url: str):
         import redis  # the scale extra: only a PostgreSQL/Redis deployment loads it
+
         self.redis = redis.Redis.from_url(url, socket_timeout=10, socket_connect_timeout=5)
 
     def watched(self, game_id: str) -> bool:
@@ -141,9 +152,10 @@ class Bus:
 
     def __init__(self, url: str, hub, on_view=None, metrics=None):
         import redis.asyncio as aioredis  # the scale extra: only a PostgreSQL/Redis deployment loads it
+
         self.redis = aioredis.Redis.from_url(url, socket_connect_timeout=5)
         self.hub = hub
-        self.on_view = on_view          # (game_id, view) -> None: keep a published view
+        self.on_view = on_view  # (game_id, view) -> None: keep a published view
         self.metrics = metrics
         self.subscribed: set[str] = set()
         self._pubsub: PubSub | None = None
@@ -160,7 +172,7 @@ class Bus:
             return
         self.subscribed.add(game_id)
         if self._pubsub is not None:
-            with contextlib.suppress(Exception):   # the listener resubscribes after a failure
+            with contextlib.suppress(Exception):  # the listener resubscribes after a failure
                 await self._pubsub.subscribe(channel_name(game_id))
 
     def start(self) -> None:
@@ -180,7 +192,7 @@ class Bus:
                 await self._session()
             except asyncio.CancelledError:
                 raise
-            except Exception as exc:   # Redis went away: reconnect and resubscribe
+            except Exception as exc:  # Redis went away: reconnect and resubscribe
                 self.connected = False
                 log.warning("live stream subscription lost (%s); reconnecting", exc)
                 await asyncio.sleep(0.5)
@@ -197,7 +209,7 @@ class Bus:
                 if msg is None:
                     await self._forget_idle(pubsub)
                     continue
-                self._deliver(msg["channel"].decode()[len(PREFIX):], msg["data"])
+                self._deliver(msg["channel"].decode()[len(PREFIX) :], msg["data"])
         finally:
             self._pubsub = None
             with contextlib.suppress(Exception):

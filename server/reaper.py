@@ -7,6 +7,7 @@ line per live worker, `start` being the process's start time in clock ticks sinc
 (/proc/PID/stat), so a pid reused since by another process is never killed. Linux only; a no-op
 elsewhere.
 """
+
 from __future__ import annotations
 
 import os
@@ -31,7 +32,7 @@ def record(path: str | None, pids) -> None:
         Path(tmp).write_text("".join(line + "\n" for line in lines))
         os.replace(tmp, path)
     except OSError:
-        pass   # best effort: the workers die with the server anyway
+        pass  # best effort: the workers die with the server anyway
 
 
 def reap(path: str | None) -> list[int]:

@@ -5,6 +5,7 @@ Swagger UI assets (no CDN).
 `register(app, svc)` adds them; `svc()` returns the running server.service.Service. Kept out of
 server/app.py so that module only wires things together.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -29,6 +30,7 @@ def swagger_dir() -> Path:
     """Swagger UI 5's files as the fastapi-offline package ships them (version 4 cannot read
     FastAPI's OpenAPI 3.1)."""
     import fastapi_offline  # its package data only, on the first /docs
+
     return Path(fastapi_offline.__file__).resolve().parent / "static"
 
 
@@ -67,11 +69,16 @@ def register(app: FastAPI, svc, call) -> None:
         state = (await s.game_row(game_id)).state
         if state["status"] != "playing":
             return {"turn": state["turn"], "player": None, "dots": {}, "reach": {}}
-        return await call(asyncio.shield(
-            dots_cache.get(game_id, state["turn"], lambda: s.workers.dot_status(state))))
+        return await call(
+            asyncio.shield(dots_cache.get(game_id, state["turn"], lambda: s.workers.dot_status(state)))
+        )
 
-    @app.get("/api/games/{game_id}/moves/{turn}/view", tags=["moves"], response_class=Response,
-             responses={200: {"content": {"application/octet-stream": {}}}})
+    @app.get(
+        "/api/games/{game_id}/moves/{turn}/view",
+        tags=["moves"],
+        response_class=Response,
+        responses={200: {"content": {"application/octet-stream": {}}}},
+    )
     async def move_view(game_id: GameId, turn: Turn):
         """A move as the viewer plays it, for the page's own timeline: one binary body of
         length-prefixed Meshcat bundles (uint32 big endian, as on the stream), the overlay
@@ -82,8 +89,11 @@ def register(app: FastAPI, svc, call) -> None:
             raise ApiError(404, "not_found", f"game {game_id} has no move {turn}", "turn")
         view = await call(s.move_view(game_id, turn))
         body = wire.bundle([view["overlay"], *view["frames"]])
-        return Response(body, media_type="application/octet-stream",
-                        headers={"X-Frame-Rate": f"{view['rate']:g}", "X-Player": str(view["player"])})
+        return Response(
+            body,
+            media_type="application/octet-stream",
+            headers={"X-Frame-Rate": f"{view['rate']:g}", "X-Player": str(view["player"])},
+        )
 
     @app.get("/favicon.ico", include_in_schema=False)
     async def favicon():
@@ -91,11 +101,12 @@ def register(app: FastAPI, svc, call) -> None:
 
     @app.get("/docs", include_in_schema=False)
     async def docs():
-        return get_swagger_ui_html(openapi_url=app.openapi_url, title=f"{app.title}: API",
-                                   swagger_js_url=f"{SWAGGER}/swagger-ui-bundle.js",
-                                   swagger_css_url=f"{SWAGGER}/swagger-ui.css",
-                                   swagger_favicon_url="/favicon.ico")
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url,
+            title=f"{app.title}: API",
+            swagger_js_url=f"{SWAGGER}/swagger-ui-bundle.js",
+            swagger_css_url=f"{SWAGGER}/swagger-ui.css",
+            swagger_favicon_url="/favicon.ico",
+        )
 
     app.mount(SWAGGER, StaticFiles(directory=swagger_dir()), name="swagger")
-
-

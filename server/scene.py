@@ -14,6 +14,7 @@ During playback only the regions of the phase in force at that frame are visible
 These functions load characters (Pinocchio) and run the planner's public functions, so the
 server calls them in a worker process, never on its event loop.
 """
+
 from __future__ import annotations
 
 import functools
@@ -92,8 +93,9 @@ def _geometry(geom):
     eye = np.eye(4)
     if isinstance(geom, coal.BVHModelBase):
         vertices = np.asarray(geom.vertices(), dtype=np.float32)
-        faces = np.array([[t[0], t[1], t[2]] for t in (geom.tri_indices(i) for i in range(geom.num_tris))],
-                         dtype=np.uint32).reshape(-1, 3)
+        faces = np.array(
+            [[t[0], t[1], t[2]] for t in (geom.tri_indices(i) for i in range(geom.num_tris))], dtype=np.uint32
+        ).reshape(-1, 3)
         if len(vertices) == 0 or len(faces) == 0:
             return None
         return mg.TriangularMeshGeometry(vertices, faces), eye
@@ -103,8 +105,9 @@ def _geometry(geom):
         return mg.Sphere(float(geom.radius)), eye
     if isinstance(geom, coal.Capsule):
         # drawn as its cylinder; the rounded caps are a few millimetres of difference
-        return mg.Cylinder(2.0 * float(geom.halfLength) + 2.0 * float(geom.radius),
-                           float(geom.radius)), _Y_TO_Z
+        return mg.Cylinder(
+            2.0 * float(geom.halfLength) + 2.0 * float(geom.radius), float(geom.radius)
+        ), _Y_TO_Z
     if isinstance(geom, coal.Cylinder):
         return mg.Cylinder(2.0 * float(geom.halfLength), float(geom.radius)), _Y_TO_Z
     if isinstance(geom, coal.Ellipsoid):
@@ -156,10 +159,13 @@ def mat_objects(mat: dict) -> bytes:
     size = hi - lo
     centre = (lo + hi) / 2.0
     thickness = 0.01
-    msgs = [wire.delete(f"{ROOT}/mat"),
-            wire.set_object(f"{ROOT}/mat/base", mg.Box([size[0], size[1], thickness]),
-                            mg.MeshLambertMaterial(color=0xF4F4F0)),
-            wire.set_transform(f"{ROOT}/mat/base", _translation([centre[0], centre[1], -thickness / 2]))]
+    msgs = [
+        wire.delete(f"{ROOT}/mat"),
+        wire.set_object(
+            f"{ROOT}/mat/base", mg.Box([size[0], size[1], thickness]), mg.MeshLambertMaterial(color=0xF4F4F0)
+        ),
+        wire.set_transform(f"{ROOT}/mat/base", _translation([centre[0], centre[1], -thickness / 2])),
+    ]
     for d in dots:
         p = f"{ROOT}/mat/dots/{d['id']}"
         colour = DOT_COLOURS.get(d["colour"], 0x888888)
@@ -174,10 +180,13 @@ def camera_messages(mat: dict) -> bytes:
     pos = np.array([d["position"] for d in mat["dots"]], float)
     centre = pos.mean(axis=0)
     extent = float(np.max(pos.max(axis=0) - pos.min(axis=0))) + 1.0
-    msgs = [wire.set_transform("/Cameras/default", _translation([centre[0], centre[1], 0.5])),
-            # the camera object lives in three.js's y-up frame: (x, z_world, -y_world)
-            wire.set_property("/Cameras/default/rotated/<object>", "position",
-                              [0.55 * extent, 0.6 * extent, 0.75 * extent])]
+    msgs = [
+        wire.set_transform("/Cameras/default", _translation([centre[0], centre[1], 0.5])),
+        # the camera object lives in three.js's y-up frame: (x, z_world, -y_world)
+        wire.set_property(
+            "/Cameras/default/rotated/<object>", "position", [0.55 * extent, 0.6 * extent, 0.75 * extent]
+        ),
+    ]
     return wire.bundle(msgs)
 
 
@@ -242,15 +251,24 @@ def _phase_regions(k: int, phase, character: str, mass: float) -> list[bytes]:
     if not region.empty:
         v = np.asarray(region.vertices, float)[:, :2]
         # a flat prism just above the mat: the COM ground projections that are in equilibrium
-        msgs.append(wire.set_object(f"{base}/support", _prism(v, 0.004, 0.03),
-                                    mg.MeshLambertMaterial(color=SUPPORT_COLOUR, opacity=0.45)))
+        msgs.append(
+            wire.set_object(
+                f"{base}/support",
+                _prism(v, 0.004, 0.03),
+                mg.MeshLambertMaterial(color=SUPPORT_COLOUR, opacity=0.45),
+            )
+        )
     poly = _kinematic_polytope(character, phase)
     if poly is not None and len(poly) >= 4:
         faces = _hull_faces(poly)
         if faces is not None:
-            msgs.append(wire.set_object(
-                f"{base}/kinematic", mg.TriangularMeshGeometry(poly, faces),
-                mg.MeshLambertMaterial(color=KINEMATIC_COLOUR, opacity=0.18)))
+            msgs.append(
+                wire.set_object(
+                    f"{base}/kinematic",
+                    mg.TriangularMeshGeometry(poly, faces),
+                    mg.MeshLambertMaterial(color=KINEMATIC_COLOUR, opacity=0.18),
+                )
+            )
     return msgs
 
 
@@ -262,6 +280,7 @@ def _kinematic_polytope(character: str, phase):
 
 def _hull_faces(points: np.ndarray):
     from scipy.spatial import ConvexHull, QhullError  # ~0.1 s to import: only a region overlay needs it
+
     try:
         return ConvexHull(points).simplices.astype(np.uint32)
     except (QhullError, ValueError):
@@ -285,20 +304,19 @@ def _prism(poly2d: np.ndarray, z0: float, z1: float):
 
 
 def _line(points: np.ndarray, colour: int):
-    return mg.Line(mg.PointsGeometry(np.asarray(points, np.float32).T),
-                   mg.LineBasicMaterial(color=colour, linewidth=3))
+    return mg.Line(
+        mg.PointsGeometry(np.asarray(points, np.float32).T), mg.LineBasicMaterial(color=colour, linewidth=3)
+    )
 
 
 def phase_visibility(k: int | None, phases: int) -> bytes:
     """Show the regions of phase k only (all hidden when k is None)."""
-    return wire.bundle(wire.set_property(f"{ROOT}/move/phase{i}", "visible", i == k)
-                       for i in range(phases))
+    return wire.bundle(wire.set_property(f"{ROOT}/move/phase{i}", "visible", i == k) for i in range(phases))
 
 
 def phase_at(times, switch_times) -> np.ndarray:
     """Index of the contact phase in force at each time (switch_times end phase 0, 1, ...)."""
-    return np.searchsorted(np.asarray(switch_times or [], float), np.asarray(times, float),
-                           side="right")
+    return np.searchsorted(np.asarray(switch_times or [], float), np.asarray(times, float), side="right")
 
 
 def move_view(record: dict, motion: dict | None, character: str, index: int) -> dict:
@@ -326,5 +344,10 @@ def move_view(record: dict, motion: dict | None, character: str, index: int) -> 
                 current = k
             frames.append(pose)
     last = nphases - 1 if nphases else None
-    return {"turn": record["turn"], "player": index, "rate": rate, "frames": frames,
-            "overlay": overlay + phase_visibility(last, nphases)}
+    return {
+        "turn": record["turn"],
+        "player": index,
+        "rate": rate,
+        "frames": frames,
+        "overlay": overlay + phase_visibility(last, nphases),
+    }

@@ -1,5 +1,6 @@
 """The service's shared state (store, workers, live channels, turn locks) and the route
 dependency that hands it to a route (`ServiceDep`)."""
+
 from __future__ import annotations
 
 import asyncio
@@ -26,9 +27,14 @@ log = logging.getLogger("twister.server")
 class Service:
     """Everything the routes share: the store, the workers, the live channels, the locks."""
 
-    def __init__(self, db_path: str, turn_workers: int | None = None,
-                 turn_timeout: float = 120.0, limits: Limits | None = None,
-                 broker: str | None = None):
+    def __init__(
+        self,
+        db_path: str,
+        turn_workers: int | None = None,
+        turn_timeout: float = 120.0,
+        limits: Limits | None = None,
+        broker: str | None = None,
+    ):
         self.limits = limits or Limits()
         self.store = store_mod.open_store(db_path)
         self.turn_timeout = turn_timeout
@@ -36,18 +42,20 @@ class Service:
         pidfile = None if local else f"{db_path}.workers"
         leftovers = reaper.reap(pidfile)
         if leftovers:
-            log.warning("killed %d worker processes a previous server left: %s", len(leftovers),
-                        leftovers)
-        self.workers = Workers(turn_workers, pidfile=pidfile,
-                               heavy_workers=self.limits.heavy_workers,
-                               heavy_nice=self.limits.heavy_nice)
+            log.warning("killed %d worker processes a previous server left: %s", len(leftovers), leftovers)
+        self.workers = Workers(
+            turn_workers,
+            pidfile=pidfile,
+            heavy_workers=self.limits.heavy_workers,
+            heavy_nice=self.limits.heavy_nice,
+        )
         self.hub = Hub()
-        self.computing: dict[str, dict] = {}      # in-memory turn locks: a crash frees them
+        self.computing: dict[str, dict] = {}  # in-memory turn locks: a crash frees them
         self._characters: dict | None = None
         self._player_objects: dict[tuple[str, int], bytes] = {}
-        self._views = ViewCache(8, self.limits.view_cache_bytes)   # (game, turn) -> move view
+        self._views = ViewCache(8, self.limits.view_cache_bytes)  # (game, turn) -> move view
         self.tasks: set[asyncio.Task] = set()
-        self.cluster = cluster.Cluster(self, broker)   # shared store, queue, live streams
+        self.cluster = cluster.Cluster(self, broker)  # shared store, queue, live streams
 
     def spawn(self, coro) -> asyncio.Task:
         t = asyncio.create_task(coro)
@@ -74,21 +82,29 @@ class Service:
             raise ApiError(404, "not_found", f"no game {game_id!r}", "id")
         return row
 
-    def authorize(self, row, creds: HTTPAuthorizationCredentials | None,
-                  side: int | None = None) -> None:
+    def authorize(self, row, creds: HTTPAuthorizationCredentials | None, side: int | None = None) -> None:
         """The game's token, or a player's token (server/tokens.py) for `side` (any side
         when None)."""
         if creds is None or not creds.credentials:
-            raise ApiError(401, "unauthorized", "send the game's token as 'Authorization: Bearer "
-                           "<token>'", "Authorization", {"WWW-Authenticate": "Bearer"})
+            raise ApiError(
+                401,
+                "unauthorized",
+                "send the game's token as 'Authorization: Bearer <token>'",
+                "Authorization",
+                {"WWW-Authenticate": "Bearer"},
+            )
         if hmac.compare_digest(token_hash(creds.credentials), row.token_hash):
             return
         player = tokens.side_of(creds.credentials, row.token_hash)
         if player is None:
             raise ApiError(403, "forbidden", "this token does not play this game", "Authorization")
         if side is not None and player != side:
-            raise ApiError(403, "forbidden", f"this token plays player {player}; it is player "
-                           f"{side}'s turn", "Authorization")
+            raise ApiError(
+                403,
+                "forbidden",
+                f"this token plays player {player}; it is player {side}'s turn",
+                "Authorization",
+            )
 
     async def characters(self) -> dict:
         if self._characters is None:
@@ -102,7 +118,7 @@ class Service:
         channel = self.hub.get(game_id)
         channel.joining += 1
         try:
-            await self.cluster.watch(game_id)   # before the scene is read: no move missed
+            await self.cluster.watch(game_id)  # before the scene is read: no move missed
             async with channel.scene_lock:
                 if not channel.ready.is_set():
                     state = await self.cluster.current(game_id, channel, state)
@@ -145,8 +161,7 @@ class Service:
         final_q = None
         if state_after is not None:
             final_q = state_after["players"][record["player"]]["q"]
-        view = await self.workers.move_view(record, motion, record["character"], record["player"],
-                                            final_q)
+        view = await self.workers.move_view(record, motion, record["character"], record["player"], final_q)
         self._views.put(key, view)
         return view
 

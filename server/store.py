@@ -10,6 +10,7 @@ database instead, as a lease that expires.) `open_store` picks the store from th
 Blobs are zlib-compressed JSON: Python's float repr round-trips exactly, so states and motions
 come back bit for bit.
 """
+
 from __future__ import annotations
 
 import json
@@ -83,7 +84,7 @@ class GameRow:
     created: float
     updated: float
     state: dict
-    computing: dict | None = None   # the turn being computed (held in the database: PgStore)
+    computing: dict | None = None  # the turn being computed (held in the database: PgStore)
 
 
 def is_server_url(db: str) -> bool:
@@ -94,6 +95,7 @@ def open_store(db: str):
     """Store for a file path, PgStore for a postgresql:// URL (psycopg imported only then)."""
     if is_server_url(db):
         from server.store_pg import PgStore  # needs psycopg, the scale extra
+
         return PgStore(db)
     return Store(db)
 
@@ -101,7 +103,7 @@ def open_store(db: str):
 class Store:
     """One SQLite file; safe to call from several threads (one connection behind a lock)."""
 
-    shared = False   # one server process owns the file: its turn lock may live in memory
+    shared = False  # one server process owns the file: its turn lock may live in memory
 
     def __init__(self, path: str | Path):
         """Raises StorageError unless the file can be read and written and is a sound database."""
@@ -134,8 +136,7 @@ class Store:
         if check != "ok":
             raise sqlite3.DatabaseError(f"the database is corrupt ({check})")
         # a real write, so that a file we may read but not write is refused now, not mid-game
-        db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('opened', ?)",
-                   (str(time.time()),))
+        db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('opened', ?)", (str(time.time()),))
 
     def close(self) -> None:
         with self._lock:
@@ -149,34 +150,56 @@ class Store:
             self._db.execute(
                 "INSERT INTO games (id, token_hash, players, status, turn, created, updated, state)"
                 " VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                (game_id, token_hash, json.dumps(players), state["status"], int(state["turn"]),
-                 now, now, encode(state)))
+                (
+                    game_id,
+                    token_hash,
+                    json.dumps(players),
+                    state["status"],
+                    int(state["turn"]),
+                    now,
+                    now,
+                    encode(state),
+                ),
+            )
 
     def get_game(self, game_id: str) -> GameRow | None:
         with self._lock:
             row = self._db.execute(
                 "SELECT id, token_hash, players, status, turn, created, updated, state"
-                " FROM games WHERE id = ?", (game_id,)).fetchone()
+                " FROM games WHERE id = ?",
+                (game_id,),
+            ).fetchone()
         if row is None:
             return None
-        return GameRow(row[0], row[1], json.loads(row[2]), row[3], row[4], row[5], row[6],
-                       decode(row[7]))
+        return GameRow(row[0], row[1], json.loads(row[2]), row[3], row[4], row[5], row[6], decode(row[7]))
 
     def list_games(self, limit: int = 50, offset: int = 0) -> list[dict]:
         with self._lock:
             rows = self._db.execute(
                 "SELECT id, players, status, turn, created, updated FROM games"
-                " ORDER BY updated DESC, id LIMIT ? OFFSET ?", (limit, offset)).fetchall()
-        return [{"id": r[0], "players": json.loads(r[1]), "status": r[2], "turn": r[3],
-                 "created": r[4], "updated": r[5]} for r in rows]
+                " ORDER BY updated DESC, id LIMIT ? OFFSET ?",
+                (limit, offset),
+            ).fetchall()
+        return [
+            {
+                "id": r[0],
+                "players": json.loads(r[1]),
+                "status": r[2],
+                "turn": r[3],
+                "created": r[4],
+                "updated": r[5],
+            }
+            for r in rows
+        ]
 
     def count_games(self) -> int:
         with self._lock:
             return self._db.execute("SELECT COUNT(*) FROM games").fetchone()[0]
 
     # -- moves -----------------------------------------------------------------------------
-    def record_move(self, game_id: str, from_turn: int, new_state: dict, record: dict,
-                    motion_blob: bytes | None) -> None:
+    def record_move(
+        self, game_id: str, from_turn: int, new_state: dict, record: dict, motion_blob: bytes | None
+    ) -> None:
         """Store a move (keyed by `record["turn"]`) and the state after it, atomically.
 
         Raises StaleTurn unless the stored game is still at `from_turn`, the turn count of the
@@ -191,15 +214,17 @@ class Store:
             try:
                 row = db.execute("SELECT turn FROM games WHERE id = ?", (game_id,)).fetchone()
                 if row is None or row[0] != from_turn:
-                    raise StaleTurn(f"game {game_id} is at turn {None if row is None else row[0]},"
-                                    f" not {from_turn}")
-                db.execute("INSERT INTO moves (game_id, turn, created, record, motion)"
-                           " VALUES (?, ?, ?, ?, ?)",
-                           (game_id, turn, now, encode(record), motion_blob))
-                db.execute("UPDATE games SET state = ?, status = ?, turn = ?, updated = ?"
-                           " WHERE id = ?",
-                           (encode(new_state), new_state["status"], int(new_state["turn"]), now,
-                            game_id))
+                    raise StaleTurn(
+                        f"game {game_id} is at turn {None if row is None else row[0]}, not {from_turn}"
+                    )
+                db.execute(
+                    "INSERT INTO moves (game_id, turn, created, record, motion) VALUES (?, ?, ?, ?, ?)",
+                    (game_id, turn, now, encode(record), motion_blob),
+                )
+                db.execute(
+                    "UPDATE games SET state = ?, status = ?, turn = ?, updated = ? WHERE id = ?",
+                    (encode(new_state), new_state["status"], int(new_state["turn"]), now, game_id),
+                )
                 db.execute("COMMIT")
             except BaseException:
                 db.execute("ROLLBACK")
@@ -207,15 +232,17 @@ class Store:
 
     def get_move(self, game_id: str, turn: int) -> dict | None:
         with self._lock:
-            row = self._db.execute("SELECT record FROM moves WHERE game_id = ? AND turn = ?",
-                                   (game_id, turn)).fetchone()
+            row = self._db.execute(
+                "SELECT record FROM moves WHERE game_id = ? AND turn = ?", (game_id, turn)
+            ).fetchone()
         return None if row is None else decode(row[0])
 
     def get_motion_blob(self, game_id: str, turn: int) -> tuple[bool, bytes | None]:
         """(move exists, compressed motion or None)."""
         with self._lock:
-            row = self._db.execute("SELECT motion FROM moves WHERE game_id = ? AND turn = ?",
-                                   (game_id, turn)).fetchone()
+            row = self._db.execute(
+                "SELECT motion FROM moves WHERE game_id = ? AND turn = ?", (game_id, turn)
+            ).fetchone()
         return (False, None) if row is None else (True, row[0])
 
     def get_motion(self, game_id: str, turn: int) -> dict | None:
@@ -223,6 +250,7 @@ class Store:
 
     def list_moves(self, game_id: str) -> list[dict]:
         with self._lock:
-            rows = self._db.execute("SELECT record FROM moves WHERE game_id = ? ORDER BY turn",
-                                    (game_id,)).fetchall()
+            rows = self._db.execute(
+                "SELECT record FROM moves WHERE game_id = ? ORDER BY turn", (game_id,)
+            ).fetchall()
         return [decode(r[0]) for r in rows]

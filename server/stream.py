@@ -11,6 +11,7 @@ viewer has its own send queue and writer task, so a slow browser drops pose fram
 absolute: the next one repairs it) instead of holding back the others; the last frame of a
 move is never dropped.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -20,7 +21,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 
-MAX_PENDING_FRAMES = 25   # frames queued for one viewer beyond which its frames are dropped
+MAX_PENDING_FRAMES = 25  # frames queued for one viewer beyond which its frames are dropped
 
 
 @dataclass
@@ -39,9 +40,12 @@ class FrameStats:
     def summary(self) -> dict:
         r = sorted(self.recent)
         pick = (lambda q: 1e3 * r[min(len(r) - 1, int(q * len(r)))]) if r else (lambda q: None)
-        return {"frames": self.frames,
-                "mean_ms": 1e3 * self.seconds / self.frames if self.frames else None,
-                "p50_ms": pick(0.5), "p99_ms": pick(0.99)}
+        return {
+            "frames": self.frames,
+            "mean_ms": 1e3 * self.seconds / self.frames if self.frames else None,
+            "p50_ms": pick(0.5),
+            "p99_ms": pick(0.99),
+        }
 
 
 STATS = FrameStats()
@@ -62,7 +66,7 @@ class Viewer:
         self.frames_sent = 0
         self.dropped = 0
         self.replaying = False
-        self.replay: asyncio.Task | None = None   # this viewer's one replay, if any
+        self.replay: asyncio.Task | None = None  # this viewer's one replay, if any
         self.task: asyncio.Task | None = None
         self.closed = False
 
@@ -87,7 +91,7 @@ class Viewer:
         reason = f"reading too slowly: more than {self.send_buffer} bytes waiting"
         drop = self.ws.scope.get("extensions", {}).get("twister.drop")
         if drop is not None:
-            drop(1008, reason)   # past what the peer has not read, then abort
+            drop(1008, reason)  # past what the peer has not read, then abort
         else:
             asyncio.get_running_loop().create_task(self._close(reason))
 
@@ -121,20 +125,20 @@ class Channel:
 
     def __init__(self, game_id: str, on_idle=lambda: None):
         self.game_id = game_id
-        self.on_idle = on_idle                # called when the last viewer or playback ends
-        self.joining = 0                      # viewers waiting for the scene to be built
+        self.on_idle = on_idle  # called when the last viewer or playback ends
+        self.joining = 0  # viewers waiting for the scene to be built
         self.scene_lock = asyncio.Lock()
         self.viewers: set[Viewer] = set()
-        self.static: bytes = b""              # mat and camera
-        self.players: dict[int, bytes] = {}   # meshes per player
-        self.poses: dict[int, bytes] = {}     # current pose bundle per player
-        self.overlay: bytes = b""             # last move's curve, points, regions
+        self.static: bytes = b""  # mat and camera
+        self.players: dict[int, bytes] = {}  # meshes per player
+        self.poses: dict[int, bytes] = {}  # current pose bundle per player
+        self.overlay: bytes = b""  # last move's curve, points, regions
         self.last_state: dict | None = None
         self.computing: dict | None = None
-        self.messages = 0                     # live messages applied (server/pubsub.py)
-        self.playing: dict | None = None      # {"turn", "frame", "frames"} while a move plays
+        self.messages = 0  # live messages applied (server/pubsub.py)
+        self.playing: dict | None = None  # {"turn", "frame", "frames"} while a move plays
         self.playback: asyncio.Task | None = None
-        self.ready = asyncio.Event()          # the scene has been built once
+        self.ready = asyncio.Event()  # the scene has been built once
 
     # -- viewers ---------------------------------------------------------------------------
     def join(self, websocket, send_buffer: int | None = None) -> Viewer:
@@ -159,8 +163,10 @@ class Channel:
         return not self.viewers and not self.joining and self.computing is None and not playing
 
     def send_scene(self, v: Viewer) -> None:
-        v.put("text", self._event("hello", state=self.last_state, computing=self.computing,
-                                  playing=self.playing))
+        v.put(
+            "text",
+            self._event("hello", state=self.last_state, computing=self.computing, playing=self.playing),
+        )
         for blob in (self.static, *self.players.values(), *self.poses.values(), self.overlay):
             if blob:
                 v.put("bytes", blob)
@@ -232,10 +238,12 @@ class Channel:
         frames, rate, player = view["frames"], view["rate"], view["player"]
         n = len(frames)
         loop = asyncio.get_running_loop()
-        start_event = self._event("playback", turn=view["turn"], player=player, frames=n,
-                                  rate=rate, replay=only is not None)
-        targets = (lambda: [only]) if only is not None else (
-            lambda: [v for v in self.viewers if not v.replaying])
+        start_event = self._event(
+            "playback", turn=view["turn"], player=player, frames=n, rate=rate, replay=only is not None
+        )
+        targets = (
+            (lambda: [only]) if only is not None else (lambda: [v for v in self.viewers if not v.replaying])
+        )
         for v in targets():
             v.put("text", start_event)
         if only is None:
@@ -258,7 +266,7 @@ class Channel:
                     self.playing["frame"] = k + 1  # type: ignore[index]  # set while a move plays
                 produced = time.perf_counter() - t_start
                 await asyncio.sleep(max(0.0, t0 + (k + 1) / rate - loop.time()))
-                STATS.add(produced + token[0])   # token: the sends of this frame, by now done
+                STATS.add(produced + token[0])  # token: the sends of this frame, by now done
         finally:
             if only is None:
                 self.playing = None

@@ -4,6 +4,7 @@ A player's token is an HMAC of the player index keyed by the hash of the game's 
 only the database holds: the server recomputes it to check one, so nothing new is stored, and
 nobody without the game's token or the database can make one.
 """
+
 from __future__ import annotations
 
 import base64

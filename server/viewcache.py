@@ -5,6 +5,7 @@ its motion's frames -- a default move 1.3 MB, one at the largest allowed options
 that -- so eight of them from heavy games would hold 20 MB or more. The oldest views go first;
 a view larger than the whole budget is returned but not kept.
 """
+
 from __future__ import annotations
 
 from collections import OrderedDict
@@ -26,7 +27,7 @@ def view_bytes(value) -> int:
 class ViewCache:
     def __init__(self, max_entries: int = 8, max_bytes: int = 16 << 20):
         self.max_entries, self.max_bytes = max_entries, max_bytes
-        self._items: OrderedDict = OrderedDict()   # key -> (view, size)
+        self._items: OrderedDict = OrderedDict()  # key -> (view, size)
         self.bytes = 0
 
     def __contains__(self, key) -> bool:

@@ -14,6 +14,7 @@ idle one found dead is replaced before it is used. Workers die with their server
 Workers receive and return plain data only. Errors cross the process boundary as tagged
 dicts, not exceptions, so nothing depends on an exception class being picklable.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -48,8 +49,9 @@ class InputError(Exception):
 class MoveInfeasible(InputError):
     """A chosen move has no solution (planner.game.engine.MoveInfeasible): 422, the game unchanged."""
 
-    def __init__(self, field: str, message: str, reason: str = "", plain: str = "",
-                 attempts: list | None = None):
+    def __init__(
+        self, field: str, message: str, reason: str = "", plain: str = "", attempts: list | None = None
+    ):
         super().__init__(field, message)
         self.reason, self.plain, self.attempts = reason, plain, list(attempts or [])
 
@@ -84,7 +86,7 @@ def _die_with(parent: int) -> None:
     PR_SET_PDEATHSIG), and a thread checks the parent every half second everywhere."""
 
     try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)   # 1: PR_SET_PDEATHSIG
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
 
@@ -93,7 +95,7 @@ def _die_with(parent: int) -> None:
             time.sleep(0.5)
         os._exit(1)
 
-    if os.getppid() != parent:   # the server died before the prctl
+    if os.getppid() != parent:  # the server died before the prctl
         os._exit(1)
     threading.Thread(target=watch, name="twister-parent-watch", daemon=True).start()
 
@@ -116,13 +118,19 @@ def _guarded(fn, *args, **kwargs):
     try:
         return {"ok": fn(*args, **kwargs)}
     except Infeasible as exc:
-        return {"infeasible": {"field": exc.field, "message": exc.message, "reason": exc.reason,
-                               "plain": exc.plain, "attempts": exc.attempts}}
+        return {
+            "infeasible": {
+                "field": exc.field,
+                "message": exc.message,
+                "reason": exc.reason,
+                "plain": exc.plain,
+                "attempts": exc.attempts,
+            }
+        }
     except GameInputError as exc:
         return {"input_error": {"field": exc.field, "message": exc.message}}
     except Exception as exc:
-        return {"planner_error": f"{type(exc).__name__}: {exc}",
-                "traceback": traceback.format_exc(limit=8)}
+        return {"planner_error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=8)}
 
 
 def _play_turn(state, effector, dot, action, respin=False, style="nearest", view=False):
@@ -141,8 +149,7 @@ def _play_turn(state, effector, dot, action, respin=False, style="nearest", view
     out = {"state": new_state, "record": summary, "motion_blob": None if not motion else encode(motion)}
     if view:
         me = record["player"]
-        out["view"] = _move_view(summary, motion, record["character"], me,
-                                 new_state["players"][me]["q"])
+        out["view"] = _move_view(summary, motion, record["character"], me, new_state["players"][me]["q"])
     return out
 
 
@@ -165,22 +172,32 @@ def _characters():
         except Exception as exc:  # a broken TOML is reported, not fatal to the listing
             out.append({"name": name, "error": f"{type(exc).__name__}: {exc}"})
             continue
-        out.append({"name": name, "kind": ch.kind,
-                    "description": ch.config.get("description", ""),
-                    "mass": ch.mass, "effectors": game.effectors_of(name),
-                    # the joint carrying each limb's end: its node in the viewer's scene tree
-                    "effector_joints": {
-                        e: ch.model.names[ch.model.frames[ch.effector(e).frame_id].parentJoint]
-                        for e in ch.effector_names},
-                    "reference_contacts": list(ch.reference_contacts)})
-    return {"characters": out, "options": game.default_options(), "option_docs": game.option_docs(),
-            "styles": dict(game.STYLES)}
+        out.append(
+            {
+                "name": name,
+                "kind": ch.kind,
+                "description": ch.config.get("description", ""),
+                "mass": ch.mass,
+                "effectors": game.effectors_of(name),
+                # the joint carrying each limb's end: its node in the viewer's scene tree
+                "effector_joints": {
+                    e: ch.model.names[ch.model.frames[ch.effector(e).frame_id].parentJoint]
+                    for e in ch.effector_names
+                },
+                "reference_contacts": list(ch.reference_contacts),
+            }
+        )
+    return {
+        "characters": out,
+        "options": game.default_options(),
+        "option_docs": game.option_docs(),
+        "styles": dict(game.STYLES),
+    }
 
 
 def _player_scene(character, index, q):
 
-    return {"objects": scene.player_objects(character, index),
-            "pose": scene.pose_bundle(character, index, q)}
+    return {"objects": scene.player_objects(character, index), "pose": scene.pose_bundle(character, index, q)}
 
 
 def _static_scene(mat):
@@ -206,8 +223,9 @@ class _Worker:
         # spawn, not fork: the server process has threads (SQLite, uvicorn) that fork would copy
         ctx = multiprocessing.get_context("spawn")
         self.conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=_serve, args=(child, preload, os.getpid(), nice),
-                                   name="twister-worker", daemon=True)
+        self.process = ctx.Process(
+            target=_serve, args=(child, preload, os.getpid(), nice), name="twister-worker", daemon=True
+        )
         self.process.start()
         child.close()
 
@@ -236,15 +254,14 @@ class _Pool:
     turn timeout) kills its process at once, and a process that died is replaced, so neither
     touches the calls running in the others."""
 
-    def __init__(self, workers: int, preload: tuple[str, ...], on_change=lambda: None,
-                 nice: int = 0):
+    def __init__(self, workers: int, preload: tuple[str, ...], on_change=lambda: None, nice: int = 0):
         self.workers = workers
         self.preload = preload
-        self.nice = nice                # every process of the pool computes at this niceness
-        self.on_change = on_change      # called when a worker starts or is dropped
+        self.nice = nice  # every process of the pool computes at this niceness
+        self.on_change = on_change  # called when a worker starts or is dropped
         self._idle: asyncio.Queue = asyncio.Queue()
         for _ in range(workers):
-            self._idle.put_nowait(None)         # None: started on first use
+            self._idle.put_nowait(None)  # None: started on first use
         self._live: set[_Worker] = set()
         self._threads = cf.ThreadPoolExecutor(workers, thread_name_prefix="twister-pool")
 
@@ -263,7 +280,7 @@ class _Pool:
         w = await self._idle.get()
         keep = None
         try:
-            if w is None or not w.alive():      # an idle worker that died: replaced, no 503
+            if w is None or not w.alive():  # an idle worker that died: replaced, no 503
                 if w is not None:
                     self._drop(w)
                 w = self._start()
@@ -271,7 +288,7 @@ class _Pool:
             out = await loop.run_in_executor(self._threads, w.call, _guarded, (fn, *args))
             keep = w
         finally:
-            if keep is None and w is not None:   # lost, or cancelled mid-call: free its CPU now
+            if keep is None and w is not None:  # lost, or cancelled mid-call: free its CPU now
                 self._drop(w)
                 keep = self._start()
             self._idle.put_nowait(keep)
@@ -311,9 +328,15 @@ class Workers:
     cycle nothing cheaper wants. A game has one turn computing at a time (the service's lock),
     so each pool's first-come queue is already fair between games."""
 
-    def __init__(self, turn_workers: int | None = None, preload=("talos", "hyq"),
-                 pidfile: str | None = None, heavy_workers: int | None = None,
-                 heavy_nice: int = 10, heavy=None):
+    def __init__(
+        self,
+        turn_workers: int | None = None,
+        preload=("talos", "hyq"),
+        pidfile: str | None = None,
+        heavy_workers: int | None = None,
+        heavy_nice: int = 10,
+        heavy=None,
+    ):
         """`pidfile`: where the live workers' pids are kept for server/reaper.py. `heavy`:
         options -> bool, whether a game's turns go to the heavy pool (default: budget.heavy
         against the default game's options)."""
@@ -326,8 +349,7 @@ class Workers:
 
     def _record(self) -> None:
         if hasattr(self, "views"):
-            reaper.record(self.pidfile,
-                          self.turns.pids() + self.heavy.pids() + self.views.pids())
+            reaper.record(self.pidfile, self.turns.pids() + self.heavy.pids() + self.views.pids())
 
     def warm(self, turns: bool = True) -> None:
         """Start the processes now; `turns` false: only the views pool (turns go to Celery)."""
@@ -340,12 +362,21 @@ class Workers:
         """The pool that computes the turns of a game with these options."""
         if self._heavy is None:
             from server import budget  # server.budget imports this module
+
             defaults = game.default_options()
             self._heavy = lambda opts: budget.heavy(opts, defaults)
         return self.heavy if self._heavy(options or {}) else self.turns
 
-    async def play_turn(self, state: dict, effector=None, dot=None, action=None,
-                        respin: bool = False, style: str = "nearest", view: bool = False) -> dict:
+    async def play_turn(
+        self,
+        state: dict,
+        effector=None,
+        dot=None,
+        action=None,
+        respin: bool = False,
+        style: str = "nearest",
+        view: bool = False,
+    ) -> dict:
         pool = self.pool_for(state.get("options") or {})
         return await pool.run(_play_turn, state, effector, dot, action, respin, style, view)
 
@@ -367,8 +398,9 @@ class Workers:
     async def static_scene(self, mat: dict) -> bytes:
         return await self.views.run(_static_scene, mat)
 
-    async def move_view(self, record: dict, motion: dict | None, character: str, index: int,
-                        final_q=None) -> dict:
+    async def move_view(
+        self, record: dict, motion: dict | None, character: str, index: int, final_q=None
+    ) -> dict:
         return await self.views.run(_move_view, record, motion, character, index, final_q)
 
     def close(self) -> None:

@@ -4,6 +4,7 @@ Each section is a module with a function `run() -> Iterable[dict]` yielding figu
 `figure(...)`. The planner's sections are `planner.bench.<section>`; the service's live in
 `server.bench`, which runs them all as `twister bench` (the planner knows nothing of HTTP).
 """
+
 from __future__ import annotations
 
 import importlib
@@ -15,14 +16,22 @@ import sys
 import time
 
 # section -> module; run in this order
-SECTIONS = {name: f"planner.bench.{name}"
-            for name in ("equilibrium", "transition", "croc", "motion", "game", "growth", "exhaustive")}
+SECTIONS = {
+    name: f"planner.bench.{name}"
+    for name in ("equilibrium", "transition", "croc", "motion", "game", "growth", "exhaustive")
+}
 # `exhaustive` (an offline search, see its module) runs only when named
 ON_DEMAND = ("exhaustive",)
 
 
-def figure(name: str, value: float, unit: str, baseline: str | None = None,
-           baseline_value: float | None = None, **extra) -> dict:
+def figure(
+    name: str,
+    value: float,
+    unit: str,
+    baseline: str | None = None,
+    baseline_value: float | None = None,
+    **extra,
+) -> dict:
     out = {"name": name, "value": value, "unit": unit}
     if baseline is not None and baseline_value is not None:
         out["baseline"] = baseline
@@ -64,8 +73,14 @@ def run_child(script: str, payload: dict, env: dict, name: str, timeout: float):
     time the authors' C++ libraries without loading them here."""
 
     try:
-        proc = subprocess.run([sys.executable, "-c", script], input=json.dumps(payload), env=env,
-                              capture_output=True, text=True, timeout=timeout)
+        proc = subprocess.run(
+            [sys.executable, "-c", script],
+            input=json.dumps(payload),
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
     except (OSError, subprocess.TimeoutExpired) as exc:
         return None, f"{name} worker failed: {exc}"
     if proc.returncode != 0:
@@ -76,9 +91,13 @@ def run_child(script: str, payload: dict, env: dict, name: str, timeout: float):
 
 def add_arguments(parser, sections: dict[str, str] = SECTIONS) -> None:
     default = [s for s in sections if s not in ON_DEMAND]
-    parser.add_argument("sections", nargs="*", metavar="SECTION",
-                        help=f"sections to run (default: {', '.join(default)}; "
-                             f"also: {', '.join(s for s in sections if s in ON_DEMAND)})")
+    parser.add_argument(
+        "sections",
+        nargs="*",
+        metavar="SECTION",
+        help=f"sections to run (default: {', '.join(default)}; "
+        f"also: {', '.join(s for s in sections if s in ON_DEMAND)})",
+    )
 
 
 def main(args, sections: dict[str, str] = SECTIONS) -> int:

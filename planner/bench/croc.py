@@ -64,6 +64,7 @@ Figures (medians over problems), for all problems, then suffixed `.game`, `.rand
   normal with rays along world x and y), valid when the residual is <= its RESIDUAL_TOL;
   `curves_fully_valid` alongside. Only problems both solved enter validity.
 """
+
 from __future__ import annotations
 
 import statistics
@@ -78,12 +79,12 @@ from planner.game import engine as game, turn
 
 GAMES = 2
 TURNS = 10
-RANDOM_STEPS = 20        # per character
+RANDOM_STEPS = 20  # per character
 SAMPLES = 100
 REPEAT = 5
 WARMUP = 2
 CHARACTERS = ("talos", "hyq")
-MIN_PHASE = 0.02         # s: the shortest timing their problem gets for a phase
+MIN_PHASE = 0.02  # s: the shortest timing their problem gets for a phase
 
 
 # ---------------------------------------------------------------------------
@@ -177,8 +178,9 @@ def croc_environment() -> dict | None:
     return cmeel_environment("libhpp-bezier-com-traj")
 
 
-def run_croc(cases: list[dict], repeat: int = REPEAT, warmup: int = WARMUP, timing: bool = True,
-             timeout: float = 900.0):
+def run_croc(
+    cases: list[dict], repeat: int = REPEAT, warmup: int = WARMUP, timing: bool = True, timeout: float = 900.0
+):
     """Run computeCOMTraj on `cases` (see croc_case); returns (results, None) or (None, reason)."""
     env = croc_environment()
     if env is None:
@@ -210,16 +212,28 @@ def croc_case(phases, K, c0, c1, durations, mass: float, times) -> dict:
     for ph, k in zip(phases, K):
         pts = ph.points()
         normals = np.vstack([np.tile(c.normal, (len(c.local_points), 1)) for c in ph.contacts])
-        out.append({"points": pts.tolist(), "normals": normals.tolist(),
-                    "mu": float(min(c.friction for c in ph.contacts)),
-                    "A": np.asarray(k.A, float).tolist(), "b": np.asarray(k.b, float).tolist()})
-    return {"phases": out, "mass": float(mass), "c0": np.asarray(c0, float).tolist(),
-            "c1": np.asarray(c1, float).tolist(), "Ts": [float(d) for d in durations],
-            "times": [float(t) for t in times]}
+        out.append(
+            {
+                "points": pts.tolist(),
+                "normals": normals.tolist(),
+                "mu": float(min(c.friction for c in ph.contacts)),
+                "A": np.asarray(k.A, float).tolist(),
+                "b": np.asarray(k.b, float).tolist(),
+            }
+        )
+    return {
+        "phases": out,
+        "mass": float(mass),
+        "c0": np.asarray(c0, float).tolist(),
+        "c1": np.asarray(c1, float).tolist(),
+        "Ts": [float(d) for d in durations],
+        "times": [float(t) for t in times],
+    }
 
 
 # ---------------------------------------------------------------------------
 # the independent check, the same for both curves
+
 
 def phase_durations(curve) -> np.ndarray:
     return np.diff(np.concatenate([[0.0], np.asarray(curve.switch_times, float), [curve.duration]]))
@@ -252,13 +266,15 @@ def sample_validity(phases, durations, times, coms, accs, mass: float) -> np.nda
 # problems
 
 
-
 def _same_curve(curve, rec_curve) -> bool:
     pieces = rec_curve["pieces"]
     if len(pieces) != len(curve.pieces):
         return False
-    return all(np.allclose(p.points, q["control_points"], atol=1e-12, rtol=0.0)
-               and abs(p.duration - q["duration"]) <= 1e-12 for p, q in zip(curve.pieces, pieces))
+    return all(
+        np.allclose(p.points, q["control_points"], atol=1e-12, rtol=0.0)
+        and abs(p.duration - q["duration"]) <= 1e-12
+        for p, q in zip(curve.pieces, pieces)
+    )
 
 
 def game_problems(games: int = GAMES, turns: int = TURNS) -> tuple[list[dict], dict]:
@@ -285,15 +301,24 @@ def game_problems(games: int = GAMES, turns: int = TURNS) -> tuple[list[dict], d
                 if "com_curve" not in rec:
                     continue
                 info["moves"] += 1
-                match = [(a, kw, c) for a, kw, c in calls
-                         if c is not None and _same_curve(c, rec["com_curve"])]
+                match = [
+                    (a, kw, c) for a, kw, c in calls if c is not None and _same_curve(c, rec["com_curve"])
+                ]
                 if not match:
                     info["unmatched"] += 1
                     continue
                 args, kwargs, curve = match[-1]
-                problems.append({"source": "game", "seed": seed, "turn": rec["turn"],
-                                 "character": rec["character"], "args": args, "kwargs": kwargs,
-                                 "curve": curve})
+                problems.append(
+                    {
+                        "source": "game",
+                        "seed": seed,
+                        "turn": rec["turn"],
+                        "character": rec["character"],
+                        "args": args,
+                        "kwargs": kwargs,
+                        "curve": curve,
+                    }
+                )
     finally:
         turn.com_curve = original
     return problems, info
@@ -316,9 +341,16 @@ def step_problem(phases, K, c0, goal, mass: float, character: str, source: str =
         curve = plan(phases, c0, K, mass, mode="2pac", goals=goals)
     except (ValueError, AssertionError):
         curve = None
-    return {"source": source, "character": character, "phases": tuple(phases), "K": list(K),
-            "c0": np.asarray(c0, float), "goal": np.asarray(goal, float), "mass": float(mass),
-            "curve": curve}
+    return {
+        "source": source,
+        "character": character,
+        "phases": tuple(phases),
+        "K": list(K),
+        "c0": np.asarray(c0, float),
+        "goal": np.asarray(goal, float),
+        "mass": float(mass),
+        "curve": curve,
+    }
 
 
 def random_problems(steps: int = RANDOM_STEPS, seed: int = 3) -> list[dict]:
@@ -339,8 +371,13 @@ def _prepare(p: dict) -> None:
     if p["source"] == "game":
         b = _unpack(p)
         ch = b["ch"]
-        p.update(phases=tuple(b["phases"]), K=list(b["K"]), c0=np.asarray(b["c0"], float),
-                 goal=np.asarray(b["goals"][-1], float), mass=ch.mass)
+        p.update(
+            phases=tuple(b["phases"]),
+            K=list(b["K"]),
+            c0=np.asarray(b["c0"], float),
+            goal=np.asarray(b["goals"][-1], float),
+            mass=ch.mass,
+        )
         args, kwargs = p["args"], p["kwargs"]
         phases = tuple(b["phases"])
         creation = len(phases) == 2 and len(phases[1]) > len(phases[0])
@@ -348,8 +385,18 @@ def _prepare(p: dict) -> None:
 
         def ours_plan():
             # com_curve's first and usual call: transition points (QP (13)) + 2PAC curve
-            return plan(phases, b["c0"], b["K"], ch.mass, mode="2pac", goals=b["goals"],
-                        timing=b["timing_law"], com_margin=margin, strict=True, cost=b.get("cost"))
+            return plan(
+                phases,
+                b["c0"],
+                b["K"],
+                ch.mass,
+                mode="2pac",
+                goals=b["goals"],
+                timing=b["timing_law"],
+                com_margin=margin,
+                strict=True,
+                cost=b.get("cost"),
+            )
 
         def ours_com_curve():
             return turn.com_curve(*args, **kwargs)[0]
@@ -358,10 +405,10 @@ def _prepare(p: dict) -> None:
         ours = ours_com_curve if p["detour"] else ours_plan
         p["ours_com_curve"] = ours_com_curve
     else:
+
         def ours():
             goals = [None] * (len(p["phases"]) - 1) + [p["goal"]]
             return plan(p["phases"], p["c0"], p["K"], p["mass"], mode="2pac", goals=goals)
-
 
         p["detour"] = False
         p["ours_com_curve"] = None
@@ -378,6 +425,7 @@ def _safe_time(fn) -> float | None:
 # ---------------------------------------------------------------------------
 # the section
 
+
 def measure(problems: list[dict], timing: bool = True) -> tuple[list[dict], str | None]:
     """Both solvers on every problem: times, success, sampled validity. Adds to each problem."""
     for p in problems:
@@ -387,13 +435,14 @@ def measure(problems: list[dict], timing: bool = True) -> tuple[list[dict], str 
         curve = p["curve"]
         if curve is not None:
             durations = phase_durations(curve)
-        else:   # ours failed: theirs gets the durations of the default timing law
+        else:  # ours failed: theirs gets the durations of the default timing law
             durations = np.full(len(p["phases"]), 1.0)
         p["durations"] = durations
         p["their_durations"] = their_durations(durations)
         p["times"] = sample_times(float(durations.sum()))
-        cases.append(croc_case(p["phases"], p["K"], p["c0"], p["goal"], p["their_durations"], p["mass"],
-                               p["times"]))
+        cases.append(
+            croc_case(p["phases"], p["K"], p["c0"], p["goal"], p["their_durations"], p["mass"], p["times"])
+        )
     if timing:
         for p in problems:
             p["ours_time"] = _safe_time(p["ours"])
@@ -406,11 +455,18 @@ def measure(problems: list[dict], timing: bool = True) -> tuple[list[dict], str 
         curve = p["curve"]
         if curve is not None:
             t = p["times"]
-            p["ours_valid"] = sample_validity(p["phases"], p["durations"], t, curve.position(t),
-                                              curve.acceleration(t), p["mass"])
+            p["ours_valid"] = sample_validity(
+                p["phases"], p["durations"], t, curve.position(t), curve.acceleration(t), p["mass"]
+            )
         if r.get("success"):
-            p["theirs_valid"] = sample_validity(p["phases"], p["their_durations"], p["times"],
-                                                np.array(r["com"]), np.array(r["acc"]), p["mass"])
+            p["theirs_valid"] = sample_validity(
+                p["phases"],
+                p["their_durations"],
+                p["times"],
+                np.array(r["com"]),
+                np.array(r["acc"]),
+                p["mass"],
+            )
     return problems, None
 
 
@@ -428,38 +484,67 @@ def _figures(problems: list[dict], label: str, extra: dict):
         cc_ms = [p["ours_com_curve_time"] for p in timed if p.get("ours_com_curve_time")]
         two = [p["ours_time"] for p in timed if not p["detour"]]
         direct = [r for r, p in zip(ratios, timed) if not p["detour"]]
-        yield figure(f"transition.croc.time_ratio{suffix}", round(statistics.median(ratios), 4),
-                     "ours/theirs",
-                     target="<= 0.1", timed=len(timed),
-                     ratio_2pac_only=round(statistics.median(direct), 4) if direct else None,
-                     ratio_p10=round(float(np.percentile(ratios, 10)), 4),
-                     ratio_p90=round(float(np.percentile(ratios, 90)), 4), **common)
-        yield figure(f"transition.croc.ours_ms{suffix}", round(ours_ms, 3), "ms", baseline=base,
-                     baseline_value=round(theirs_ms, 3),
-                     ours_com_curve_ms=round(1e3 * statistics.median(cc_ms), 3) if cc_ms else None,
-                     detours=sum(bool(p["detour"]) for p in timed),
-                     ours_2pac_only_ms=(round(1e3 * statistics.median(two), 3) if two else None),
-                     timed=len(timed), **common)
+        yield figure(
+            f"transition.croc.time_ratio{suffix}",
+            round(statistics.median(ratios), 4),
+            "ours/theirs",
+            target="<= 0.1",
+            timed=len(timed),
+            ratio_2pac_only=round(statistics.median(direct), 4) if direct else None,
+            ratio_p10=round(float(np.percentile(ratios, 10)), 4),
+            ratio_p90=round(float(np.percentile(ratios, 90)), 4),
+            **common,
+        )
+        yield figure(
+            f"transition.croc.ours_ms{suffix}",
+            round(ours_ms, 3),
+            "ms",
+            baseline=base,
+            baseline_value=round(theirs_ms, 3),
+            ours_com_curve_ms=round(1e3 * statistics.median(cc_ms), 3) if cc_ms else None,
+            detours=sum(bool(p["detour"]) for p in timed),
+            ours_2pac_only_ms=(round(1e3 * statistics.median(two), 3) if two else None),
+            timed=len(timed),
+            **common,
+        )
         solve_ms = 1e3 * statistics.median(p["theirs"]["solve_time"] for p in timed)
-        yield figure(f"transition.croc.theirs_ms{suffix}", round(theirs_ms, 3), "ms",
-                     theirs_solve_ms=round(solve_ms, 3),
-                     timed=len(timed), **common)
+        yield figure(
+            f"transition.croc.theirs_ms{suffix}",
+            round(theirs_ms, 3),
+            "ms",
+            theirs_solve_ms=round(solve_ms, 3),
+            timed=len(timed),
+            **common,
+        )
     if n:
         ours_ok = sum(p["curve"] is not None for p in problems)
         theirs_ok = sum(bool(p["theirs"].get("success")) for p in problems)
-        yield figure(f"transition.croc.success{suffix}", round(100.0 * ours_ok / n, 2), "%", baseline=base,
-                     baseline_value=round(100.0 * theirs_ok / n, 2), ours=ours_ok, theirs=theirs_ok,
-                     **common)
+        yield figure(
+            f"transition.croc.success{suffix}",
+            round(100.0 * ours_ok / n, 2),
+            "%",
+            baseline=base,
+            baseline_value=round(100.0 * theirs_ok / n, 2),
+            ours=ours_ok,
+            theirs=theirs_ok,
+            **common,
+        )
     if solved:
         ov = np.concatenate([p["ours_valid"] for p in solved])
         tv = np.concatenate([p["theirs_valid"] for p in solved])
-        yield figure(f"transition.croc.validity{suffix}", round(100.0 * float(ov.mean()), 2), "% samples",
-                     baseline=base,
-                     baseline_value=round(100.0 * float(tv.mean()), 2),
-                     ours_curves_fully_valid=sum(bool(p["ours_valid"].all()) for p in solved),
-                     theirs_curves_fully_valid=sum(bool(p["theirs_valid"].all()) for p in solved),
-                     curves=len(solved), samples_per_curve=SAMPLES,
-                     checker="planner.bench.physics.force_residual", **common)
+        yield figure(
+            f"transition.croc.validity{suffix}",
+            round(100.0 * float(ov.mean()), 2),
+            "% samples",
+            baseline=base,
+            baseline_value=round(100.0 * float(tv.mean()), 2),
+            ours_curves_fully_valid=sum(bool(p["ours_valid"].all()) for p in solved),
+            theirs_curves_fully_valid=sum(bool(p["theirs_valid"].all()) for p in solved),
+            curves=len(solved),
+            samples_per_curve=SAMPLES,
+            checker="planner.bench.physics.force_residual",
+            **common,
+        )
 
 
 def run():
@@ -478,6 +563,9 @@ def run():
     for name in CHARACTERS:
         groups[name] = [p for p in problems if p["character"] == name]
     for label, group in groups.items():
-        extra = {"game_moves_played": info["moves"], "game_moves_unmatched": info["unmatched"]} \
-            if label.startswith("game") or label == "all" else {}
+        extra = (
+            {"game_moves_played": info["moves"], "game_moves_unmatched": info["unmatched"]}
+            if label.startswith("game") or label == "all"
+            else {}
+        )
         yield from _figures(group, label, extra)

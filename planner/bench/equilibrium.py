@@ -5,6 +5,7 @@ region, its dual LP for the check).  It loads only with LD_LIBRARY_PATH pointing
 cmeel prefix when the process starts, and `planner/` must not import it, so it runs in a
 child process (`run_hpp`) that times itself; nothing of it enters this process.
 """
+
 from __future__ import annotations
 
 import statistics
@@ -18,7 +19,7 @@ from planner.centroidal.contacts import Phase, surface_contact
 from planner.solvers import solve_lp
 
 MASS = 90.0
-FOOT_HALF = (0.1, 0.05)          # Talos-sized sole, 4 corners per contact
+FOOT_HALF = (0.1, 0.05)  # Talos-sized sole, 4 corners per contact
 REGION_CASES = {1: 300, 2: 300, 3: 200, 4: 200, 5: 150, 6: 150}
 BASELINE_REGION_CASES = {1: 200, 2: 150, 3: 100, 4: 80, 5: 40, 6: 30}
 CHECK_CASES, CHECK_POINTS = 30, 20
@@ -26,6 +27,7 @@ CHECK_CASES, CHECK_POINTS = 30, 20
 
 # ---------------------------------------------------------------------------
 # random phases, generated so the C++ library sees exactly the same friction pyramids
+
 
 def hpp_aligned_rotation(normal) -> np.ndarray:
     """Contact rotation whose 4 friction rays coincide with hpp-centroidal-dynamics' rays.
@@ -52,8 +54,9 @@ def random_normal(rng, max_tilt_deg: float) -> np.ndarray:
     return np.array([np.sin(tilt) * np.cos(yaw), np.sin(tilt) * np.sin(yaw), np.cos(tilt)])
 
 
-def random_phase(rng, n_contacts: int, max_tilt_deg: float = 40.0, friction=None,
-                 spread: float = 1.0) -> Phase:
+def random_phase(
+    rng, n_contacts: int, max_tilt_deg: float = 40.0, friction=None, spread: float = 1.0
+) -> Phase:
     """n non-coplanar surface contacts within a ~1 m box, one friction coefficient."""
     mu = rng.uniform(0.5, 1.0) if friction is None else friction
     contacts = []
@@ -67,8 +70,7 @@ def random_phase(rng, n_contacts: int, max_tilt_deg: float = 40.0, friction=None
 def hpp_case(phase: Phase) -> dict:
     """The phase in the library's input format (points, per-point normals, one mu)."""
     normals = np.vstack([np.tile(c.normal, (len(c.local_points), 1)) for c in phase.contacts])
-    return {"points": phase.points().tolist(), "normals": normals.tolist(),
-            "mu": phase.contacts[0].friction}
+    return {"points": phase.points().tolist(), "normals": normals.tolist(), "mu": phase.contacts[0].friction}
 
 
 # ---------------------------------------------------------------------------
@@ -146,8 +148,9 @@ def run_hpp(cases: list[dict], want: list[str], mass: float = MASS, timeout: flo
 # ---------------------------------------------------------------------------
 # the section
 
+
 def _time_regions(phases) -> list[float]:
-    eq.support_region(random_phase(np.random.default_rng(99), 3), MASS)   # warm imports
+    eq.support_region(random_phase(np.random.default_rng(99), 3), MASS)  # warm imports
     times = []
     for ph in phases:
         t0 = time.perf_counter()
@@ -167,7 +170,7 @@ def _check_points(rng, phase: Phase, k: int) -> np.ndarray:
 def _time_checks(phases, coms) -> list[float]:
     times = []
     for ph, cs in zip(phases, coms):
-        eq.static_margin(ph, cs[0], MASS)    # builds the phase's generators once
+        eq.static_margin(ph, cs[0], MASS)  # builds the phase's generators once
         for c in cs:
             t0 = time.perf_counter()
             eq.static_margin(ph, c, MASS)
@@ -192,8 +195,15 @@ def _solver_choice(rng):
             w = eq.gravito_inertial_wrench(c, np.zeros(3), MASS)
             for name, backend in (("daqp_dual", "daqp"), ("proxsuite_dual", "proxsuite")):
                 t0 = time.perf_counter()
-                solve_lp(w, C=data.dual_C, u=data.dual_u, E=data.dual_E, b=np.ones(1),
-                         regularisation=0.0, backend=backend)
+                solve_lp(
+                    w,
+                    C=data.dual_C,
+                    u=data.dual_u,
+                    E=data.dual_E,
+                    b=np.ones(1),
+                    regularisation=0.0,
+                    backend=backend,
+                )
                 check[name].append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             eq._primal_margin(data, w)
@@ -203,8 +213,15 @@ def _solver_choice(rng):
             d = np.array([np.cos(ang), np.sin(ang)])
             for backend in direction:
                 t0 = time.perf_counter()
-                solve_lp(-(d @ P), E=A, b=b, lb=np.zeros(A.shape[1]), regularisation=0.0,
-                         backend=backend, max_iter=10000)
+                solve_lp(
+                    -(d @ P),
+                    E=A,
+                    b=b,
+                    lb=np.zeros(A.shape[1]),
+                    regularisation=0.0,
+                    backend=backend,
+                    max_iter=10000,
+                )
                 direction[backend].append(time.perf_counter() - t0)
     for name, ts in check.items():
         yield figure(f"equilibrium.solver.check4.{name}", 1e6 * statistics.median(ts), "us")
@@ -219,19 +236,27 @@ def run():
         phases = [random_phase(rng, n) for _ in range(REGION_CASES[n])]
         ours = _time_regions(phases)
         regions = [eq.support_region(ph, MASS) for ph in phases]
-        base, why = run_hpp([hpp_case(ph) for ph in phases[:BASELINE_REGION_CASES[n]]], ["region_time"])
-        extra = {"cases": len(phases),
-                 "median_vertices": float(np.median([len(r.vertices) for r in regions])),
-                 "empty_fraction": float(np.mean([r.empty for r in regions]))}
+        base, why = run_hpp([hpp_case(ph) for ph in phases[: BASELINE_REGION_CASES[n]]], ["region_time"])
+        extra = {
+            "cases": len(phases),
+            "median_vertices": float(np.median([len(r.vertices) for r in regions])),
+            "empty_fraction": float(np.mean([r.empty for r in regions])),
+        }
         if base is None:
-            yield figure(f"equilibrium.region.{n}", 1e3 * statistics.median(ours), "ms",
-                         baseline_skipped=why, **extra)
+            yield figure(
+                f"equilibrium.region.{n}", 1e3 * statistics.median(ours), "ms", baseline_skipped=why, **extra
+            )
         else:
             theirs = [r["region_time"] for r in base]
-            yield figure(f"equilibrium.region.{n}", 1e3 * statistics.median(ours), "ms",
-                         baseline=f"{baseline} (double description)",
-                         baseline_value=1e3 * statistics.median(theirs),
-                         baseline_cases=len(theirs), **extra)
+            yield figure(
+                f"equilibrium.region.{n}",
+                1e3 * statistics.median(ours),
+                "ms",
+                baseline=f"{baseline} (double description)",
+                baseline_value=1e3 * statistics.median(theirs),
+                baseline_cases=len(theirs),
+                **extra,
+            )
 
         check_phases = phases[:CHECK_CASES]
         coms = [_check_points(rng, ph, CHECK_POINTS) for ph in check_phases]
@@ -239,13 +264,16 @@ def run():
         cases = [dict(hpp_case(ph), coms=cs.tolist()) for ph, cs in zip(check_phases, coms)]
         base, why = run_hpp(cases, ["check_time"])
         if base is None:
-            yield figure(f"equilibrium.check.{n}", 1e6 * statistics.median(ours), "us",
-                         baseline_skipped=why)
+            yield figure(f"equilibrium.check.{n}", 1e6 * statistics.median(ours), "us", baseline_skipped=why)
         else:
             theirs = [t for r in base for t in r["check_times"]]
-            yield figure(f"equilibrium.check.{n}", 1e6 * statistics.median(ours), "us",
-                         baseline=f"{baseline} (dual LP, qpOASES)",
-                         baseline_value=1e6 * statistics.median(theirs))
+            yield figure(
+                f"equilibrium.check.{n}",
+                1e6 * statistics.median(ours),
+                "us",
+                baseline=f"{baseline} (dual LP, qpOASES)",
+                baseline_value=1e6 * statistics.median(theirs),
+            )
 
     yield from _solver_choice(rng)
 

@@ -25,6 +25,7 @@ but whose motions all
 fail, each motion tried with every remedy (up to 3 minutes for one draw); seeds 0, 4 and
 5 take under a minute each, seed 3 ten.  Not run by default: `twister bench exhaustive`.
 """
+
 from __future__ import annotations
 
 import copy
@@ -54,9 +55,15 @@ def sampled_draws(seeds=range(MAX_GAMES), turns: int = SAMPLED_TURNS, players=PL
             attempts = record["attempts"]
             for i, a in enumerate(attempts):
                 draw = {k: a[k] for k in ("effector", "colour", "action", "explicit")}
-                yield {"seed": seed, "turn": before["turn"], "character": record["character"],
-                       "draw": draw, "result": a["result"], "state": before,
-                       "remedies_skipped": _remedies_skipped(attempts, i)}
+                yield {
+                    "seed": seed,
+                    "turn": before["turn"],
+                    "character": record["character"],
+                    "draw": draw,
+                    "result": a["result"],
+                    "state": before,
+                    "remedies_skipped": _remedies_skipped(attempts, i),
+                }
 
 
 def _remedies_skipped(attempts: list, i: int) -> bool:
@@ -84,9 +91,9 @@ def _group(reason: str) -> str:
     stage, _, detail = reason.partition(": ")
     if stage == "out of reach":
         return stage
-    detail = re.sub(r"^[a-z]+-\d+: ", "", detail)             # the dot
-    detail = detail.split(", held back by")[0]                 # which bodies touched
-    detail = re.sub(r"\s*\([^)]*\)", "", detail)               # (28.3 mm off), (t = 1.2 s)
+    detail = re.sub(r"^[a-z]+-\d+: ", "", detail)  # the dot
+    detail = detail.split(", held back by")[0]  # which bodies touched
+    detail = re.sub(r"\s*\([^)]*\)", "", detail)  # (28.3 mm off), (t = 1.2 s)
     detail = re.sub(r"\b\d+(\.\d+)?\b", "#", detail)
     return f"{stage}: {detail}"
 
@@ -96,21 +103,47 @@ def figures(judged: list, seconds: float, turns: int = SAMPLED_TURNS):
     solvable = [d for d in judged if d["solvable"]]
     solved = [d for d in solvable if d["game_solved"]]
     searched = sum(d["exhaustive"] is not None for d in judged)
-    sample: dict[str, Any] = {"draws": n, "searched": searched, "turns_per_game": turns,
-                              "seconds": round(seconds, 1)}
-    yield figure("spins.solvable", round(100.0 * len(solvable) / n, 1) if n else float("nan"), "%",
-                 target="report", solvable=len(solvable), **sample)
-    yield figure("spins.solved_of_solvable",
-                 round(100.0 * len(solved) / len(solvable), 1) if solvable else float("nan"), "%",
-                 target=">= 97", solved=len(solved), solvable=len(solvable), **sample)
+    sample: dict[str, Any] = {
+        "draws": n,
+        "searched": searched,
+        "turns_per_game": turns,
+        "seconds": round(seconds, 1),
+    }
+    yield figure(
+        "spins.solvable",
+        round(100.0 * len(solvable) / n, 1) if n else float("nan"),
+        "%",
+        target="report",
+        solvable=len(solvable),
+        **sample,
+    )
+    yield figure(
+        "spins.solved_of_solvable",
+        round(100.0 * len(solved) / len(solvable), 1) if solvable else float("nan"),
+        "%",
+        target=">= 97",
+        solved=len(solved),
+        solvable=len(solvable),
+        **sample,
+    )
     impossible = [d for d in judged if not d["solvable"]]
     reasons = Counter(_group(d["exhaustive"].reason) for d in impossible)
     yield figure("spins.impossible", len(impossible), "draws", reasons=dict(reasons.most_common()), **sample)
-    misses = [{"seed": d["seed"], "turn": d["turn"], "character": d["character"],
-               "effector": d["draw"]["effector"], "colour": d["draw"]["colour"],
-               "action": d["draw"]["action"], "dot": d["exhaustive"].dot, "game_reason": d["result"],
-               "remedies_skipped": d["remedies_skipped"]}
-              for d in solvable if not d["game_solved"]]
+    misses = [
+        {
+            "seed": d["seed"],
+            "turn": d["turn"],
+            "character": d["character"],
+            "effector": d["draw"]["effector"],
+            "colour": d["draw"]["colour"],
+            "action": d["draw"]["action"],
+            "dot": d["exhaustive"].dot,
+            "game_reason": d["result"],
+            "remedies_skipped": d["remedies_skipped"],
+        }
+        for d in solvable
+        if not d["game_solved"]
+    ]
     yield figure("spins.planner_misses", len(misses), "draws", misses=misses, **sample)
 
 

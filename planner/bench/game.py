@@ -23,6 +23,7 @@ that every figure but the timings replays exactly whatever the machine's load (a
 budget made the games played, and so the peak figures, depend on it). About 5 minutes on
 an idle 2-core machine, the ANYmal-HyQ games included.
 """
+
 from __future__ import annotations
 
 import math
@@ -34,9 +35,9 @@ from planner.bench.physics import check_move, summarise
 from planner.game import engine as game
 
 MAX_TURNS = 30
-BUDGET_S = math.inf   # s: stop starting turns after this (callers wanting a quick look)
+BUDGET_S = math.inf  # s: stop starting turns after this (callers wanting a quick look)
 MAX_GAMES = 6
-OTHER_PAIR_GAMES = 4   # ANYmal-HyQ games, for its win rate and spins
+OTHER_PAIR_GAMES = 4  # ANYmal-HyQ games, for its win rate and spins
 
 
 def _percentile(sorted_values, p):
@@ -47,8 +48,13 @@ def _percentile(sorted_values, p):
     return sorted_values[lo] + (sorted_values[hi] - sorted_values[lo]) * (k - lo)
 
 
-def play_games(players=("talos", "hyq"), budget_s: float = BUDGET_S, max_games: int = MAX_GAMES,
-               max_turns: int = MAX_TURNS, options: dict | None = None):
+def play_games(
+    players=("talos", "hyq"),
+    budget_s: float = BUDGET_S,
+    max_games: int = MAX_GAMES,
+    max_turns: int = MAX_TURNS,
+    options: dict | None = None,
+):
     t_start = time.perf_counter()
     turn_ms, draws, valid, lengths, censored = [], 0, 0, [], 0
     checks, depths, winners = {}, [], []  # type: ignore[var-annotated]
@@ -72,15 +78,28 @@ def play_games(players=("talos", "hyq"), budget_s: float = BUDGET_S, max_games: 
             depths += [t["depth"] for t in record["transitions"] if t.get("depth") is not None]
         lengths.append(played)
         censored += not fell
-    return {"turn_ms": sorted(turn_ms), "draws": draws, "valid": valid, "lengths": lengths,
-            "censored": censored, "seconds": time.perf_counter() - t_start,
-            "checks": checks, "depths": sorted(depths), "winners": winners}
+    return {
+        "turn_ms": sorted(turn_ms),
+        "draws": draws,
+        "valid": valid,
+        "lengths": lengths,
+        "censored": censored,
+        "seconds": time.perf_counter() - t_start,
+        "checks": checks,
+        "depths": sorted(depths),
+        "winners": winners,
+    }
 
 
-PHYSICS = (("frames_valid", "%", ">= 99"), ("swing_frames_valid", "%", ">= 99"),
-           ("moves_fully_valid", "%", ">= 95"), ("max_penetration_mm", "mm", "<= 2"),
-           ("max_joint_speed_ratio", "", "<= 0.9"), ("max_joint_accel", "rad/s^2", "<= 40"),
-           ("max_com_accel", "m/s^2", "<= 5"))
+PHYSICS = (
+    ("frames_valid", "%", ">= 99"),
+    ("swing_frames_valid", "%", ">= 99"),
+    ("moves_fully_valid", "%", ">= 95"),
+    ("max_penetration_mm", "mm", "<= 2"),
+    ("max_joint_speed_ratio", "", "<= 0.9"),
+    ("max_joint_accel", "rad/s^2", "<= 40"),
+    ("max_com_accel", "m/s^2", "<= 5"),
+)
 NAMES = {"max_penetration_mm": "max_foot_penetration"}
 
 
@@ -91,11 +110,23 @@ def physics_figures(r):
         s = summarise(checks)
         for key, unit, target in PHYSICS:
             name = "game." + NAMES.get(key, key) + ("" if who == "all" else f".{who}")
-            yield figure(name, round(s[key], 3), unit, target=target, moves=s["moves"],
-                         frames=s["frames"], source="the bench games' played moves, independent check")
+            yield figure(
+                name,
+                round(s[key], 3),
+                unit,
+                target=target,
+                moves=s["moves"],
+                frames=s["frames"],
+                source="the bench games' played moves, independent check",
+            )
     d = r["depths"]
-    yield figure("game.transition_depth.p10", round(1000.0 * _percentile(d, 0.1), 1), "mm",
-                 target="report", points=len(d))
+    yield figure(
+        "game.transition_depth.p10",
+        round(1000.0 * _percentile(d, 0.1), 1),
+        "mm",
+        target="report",
+        points=len(d),
+    )
 
 
 def run():
@@ -103,22 +134,41 @@ def run():
     t = r["turn_ms"]
     yield figure("turn.p50", round(_percentile(t, 0.5), 1), "ms", turns=len(t))
     yield figure("turn.p95", round(_percentile(t, 0.95), 1), "ms", turns=len(t))
-    yield figure("spins.valid", round(100.0 * r["valid"] / r["draws"], 1) if r["draws"] else float("nan"),
-                 "%", spins=r["draws"])
-    yield figure("game.turns_before_fall", statistics.median(r["lengths"]) if r["lengths"] else float("nan"),
-                 "turns", games=len(r["lengths"]), censored=r["censored"], lengths=r["lengths"],
-                 cap=MAX_TURNS)
+    yield figure(
+        "spins.valid",
+        round(100.0 * r["valid"] / r["draws"], 1) if r["draws"] else float("nan"),
+        "%",
+        spins=r["draws"],
+    )
+    yield figure(
+        "game.turns_before_fall",
+        statistics.median(r["lengths"]) if r["lengths"] else float("nan"),
+        "turns",
+        games=len(r["lengths"]),
+        censored=r["censored"],
+        lengths=r["lengths"],
+        cap=MAX_TURNS,
+    )
     yield _win_rate("talos", r["winners"])
     yield from physics_figures(r)
     # the other pairing, fewer games: its win rate (issue 10's fairness figure) and its spins
     a = play_games(("anymal", "hyq"), max_games=OTHER_PAIR_GAMES)
-    yield figure("spins.valid.anymal_hyq", round(100.0 * a["valid"] / a["draws"], 1) if a["draws"]
-                 else float("nan"), "%", spins=a["draws"], games=OTHER_PAIR_GAMES)
+    yield figure(
+        "spins.valid.anymal_hyq",
+        round(100.0 * a["valid"] / a["draws"], 1) if a["draws"] else float("nan"),
+        "%",
+        spins=a["draws"],
+        games=OTHER_PAIR_GAMES,
+    )
     yield _win_rate("anymal", a["winners"])
 
 
 def _win_rate(character: str, winners: list):
-    return figure(f"game.win_rate.{character}_vs_hyq",
-                  round(100.0 * winners.count(character) / len(winners), 1) if winners else float("nan"),
-                  "%", target="35-65", ended=len(winners),
-                  note=f"{character}'s share of the wins among the games that ended")
+    return figure(
+        f"game.win_rate.{character}_vs_hyq",
+        round(100.0 * winners.count(character) / len(winners), 1) if winners else float("nan"),
+        "%",
+        target="35-65",
+        ended=len(winners),
+        note=f"{character}'s share of the wins among the games that ended",
+    )

@@ -29,6 +29,7 @@ load on the shared cores weighs on every point alike. 40 s on the 2-core machine
 up to 90 s when it is shared: within the ~90 s budget, so it runs by default (alone:
 `twister bench growth`).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -47,10 +48,10 @@ from planner.wholebody import collision, motion
 from planner.wholebody.collision import CollisionScene
 from planner.wholebody.motion import generate_motion
 
-LINEAR = 1.1            # an exponent up to this counts as linear (timing noise)
+LINEAR = 1.1  # an exponent up to this counts as linear (timing noise)
 SCALES = (1.0, 2.0, 4.0)
-REPEAT = 3              # generate_motion runs per point (median)
-SEEDS = (0, 1, 2, 3)    # games searched for the captured moves
+REPEAT = 3  # generate_motion runs per point (median)
+SEEDS = (0, 1, 2, 3)  # games searched for the captured moves
 MAX_TURNS = 6
 
 
@@ -65,13 +66,16 @@ def growth_exponent(sizes, costs) -> float:
 
 def _verdict(exponent: float) -> str:
     if exponent < 0.0:
-        return (f"the cost falls as the size grows (exponent {exponent:.2f}): it is not this "
-                "size that drives it")
-    return ("linear or better" if exponent <= LINEAR else "worse than linear") + \
-        f" (exponent {exponent:.2f}; <= {LINEAR} counts as linear)"
+        return (
+            f"the cost falls as the size grows (exponent {exponent:.2f}): it is not this size that drives it"
+        )
+    return (
+        "linear or better" if exponent <= LINEAR else "worse than linear"
+    ) + f" (exponent {exponent:.2f}; <= {LINEAR} counts as linear)"
 
 
 # ---------------------------------------------------------------------------- pair counter
+
 
 class PairCounter:
     """Counts collision queries and the pairs they evaluate (exact distance calls), by kind,
@@ -82,9 +86,9 @@ class PairCounter:
 
     def __init__(self):
         self.queries = 0
-        self.evaluated = 0          # every exact distance computed inside a query
-        self.fixed: dict = {}       # kind -> pairs against fixed bodies (obstacle, other)
-        self.near: dict = {}        # kind -> near pairs (under the query's margin) returned
+        self.evaluated = 0  # every exact distance computed inside a query
+        self.fixed: dict = {}  # kind -> pairs against fixed bodies (obstacle, other)
+        self.near: dict = {}  # kind -> near pairs (under the query's margin) returned
         self._depth = 0
 
     @property
@@ -93,9 +97,12 @@ class PairCounter:
 
     def __enter__(self):
 
-
-        self._saved = (collision.CollisionScene.query, collision.CollisionScene._fixed_pair,
-                       collision._witness, pin.computeDistance)
+        self._saved = (
+            collision.CollisionScene.query,
+            collision.CollisionScene._fixed_pair,
+            collision._witness,
+            pin.computeDistance,
+        )
         query, fixed_pair, witness, compute = self._saved
         counter = self
 
@@ -132,13 +139,17 @@ class PairCounter:
 
     def __exit__(self, *exc):
 
-
-        (collision.CollisionScene.query, collision.CollisionScene._fixed_pair,
-         collision._witness, pin.computeDistance) = self._saved
+        (
+            collision.CollisionScene.query,
+            collision.CollisionScene._fixed_pair,
+            collision._witness,
+            pin.computeDistance,
+        ) = self._saved
         return False
 
 
 # ---------------------------------------------------------------------------- captured moves
+
 
 def capture_moves(characters=("talos", "hyq"), seeds=SEEDS, max_turns=MAX_TURNS) -> dict:
     """character -> (MotionRequest, Motion, game state, seed, turn) of the first move of
@@ -152,6 +163,7 @@ def capture_moves(characters=("talos", "hyq"), seeds=SEEDS, max_turns=MAX_TURNS)
         m = original(request, scene=scene)
         calls.append((request, m))
         return m
+
     motion.generate_motion = capture
     try:
         for seed in seeds:
@@ -211,7 +223,9 @@ def _time_motions(requests, repeat=REPEAT):
         def fn():
             scene = scenes[i]()
             motions[i] = generate_motion(requests[i], scene=scene)
+
         return fn
+
     # the scene is cheap next to a motion (its bodies are cached): timed with it
     wall, cpu = interleaved_times([runner(i) for i in range(len(requests))], repeat)
     out = []
@@ -230,30 +244,56 @@ def _scene_for(request):
 def _duration_figures(moves):
 
     for name, (request, _m, _state, seed, turn) in moves.items():
-        generate_motion(request)                      # warm caches
+        generate_motion(request)  # warm caches
         requests = [dataclasses.replace(request, curve=scaled_curve(request.curve, k)) for k in SCALES]
         rows = []
         for k, (w, c, m, _) in zip(SCALES, _time_motions(requests)):
             duration = float(m.times[-1])
-            rows.append({"scale": k, "duration_s": round(duration, 3), "frames": len(m.times),
-                         "cpu_ms": round(1e3 * c, 1), "wall_ms": round(1e3 * w, 1),
-                         "ms_per_second": round(1e3 * c / duration, 1),
-                         "ms_per_frame": round(1e3 * c / len(m.times), 2), "ok": m.ok,
-                         "newton_iterations": m.quality.get("newton_iterations")})
+            rows.append(
+                {
+                    "scale": k,
+                    "duration_s": round(duration, 3),
+                    "frames": len(m.times),
+                    "cpu_ms": round(1e3 * c, 1),
+                    "wall_ms": round(1e3 * w, 1),
+                    "ms_per_second": round(1e3 * c / duration, 1),
+                    "ms_per_frame": round(1e3 * c / len(m.times), 2),
+                    "ok": m.ok,
+                    "newton_iterations": m.quality.get("newton_iterations"),
+                }
+            )
         e = growth_exponent([r["duration_s"] for r in rows], [r["cpu_ms"] for r in rows])
-        yield figure(f"growth.duration.{name}", round(e, 2), "exponent", target=f"<= {LINEAR}",
-                     linear=e <= LINEAR, note=_verdict(e) + " (CPU ms of generate_motion against the "
-                     "motion's duration; ms per second and per frame are CPU ms)", points=rows,
-                     problem=f"the move {name} played in seeded game {seed}, turn {turn}, "
-                             "its COM curve time-scaled 1x, 2x, 4x")
-        yield figure(f"growth.duration.{name}.ms_per_second_4x", rows[-1]["ms_per_second"], "ms",
-                     baseline="1x", baseline_value=rows[0]["ms_per_second"], clock="CPU")
+        yield figure(
+            f"growth.duration.{name}",
+            round(e, 2),
+            "exponent",
+            target=f"<= {LINEAR}",
+            linear=e <= LINEAR,
+            note=_verdict(e) + " (CPU ms of generate_motion against the "
+            "motion's duration; ms per second and per frame are CPU ms)",
+            points=rows,
+            problem=f"the move {name} played in seeded game {seed}, turn {turn}, "
+            "its COM curve time-scaled 1x, 2x, 4x",
+        )
+        yield figure(
+            f"growth.duration.{name}.ms_per_second_4x",
+            rows[-1]["ms_per_second"],
+            "ms",
+            baseline="1x",
+            baseline_value=rows[0]["ms_per_second"],
+            clock="CPU",
+        )
         # total = fixed + marginal * duration, least squares: why the exponent is under 1
         marginal, fixed = np.polyfit([r["duration_s"] for r in rows], [r["cpu_ms"] for r in rows], 1)
-        yield figure(f"growth.duration.{name}.marginal_ms_per_second", round(float(marginal), 1), "ms",
-                     fixed_ms=round(float(fixed), 1), clock="CPU",
-                     note="slope and intercept of a straight-line fit of CPU ms against duration: "
-                          "the cost of a second more of the same move, and what does not scale with it")
+        yield figure(
+            f"growth.duration.{name}.marginal_ms_per_second",
+            round(float(marginal), 1),
+            "ms",
+            fixed_ms=round(float(fixed), 1),
+            clock="CPU",
+            note="slope and intercept of a straight-line fit of CPU ms against duration: "
+            "the cost of a second more of the same move, and what does not scale with it",
+        )
 
 
 def _moved_other(q_other, q_me, gap):
@@ -267,8 +307,8 @@ def _moved_other(q_other, q_me, gap):
     return q
 
 
-GAPS = (5.0, None, 1.2, 1.1, 1.0, 0.9)   # m between the bases (None: as in the game)
-TRACKED = 0.9     # share of the frames a motion must reach to count (one stopped at once is
+GAPS = (5.0, None, 1.2, 1.1, 1.0, 0.9)  # m between the bases (None: as in the game)
+TRACKED = 0.9  # share of the frames a motion must reach to count (one stopped at once is
 #                   its set-up cost, not a per-frame one)
 
 
@@ -283,43 +323,66 @@ def _pairs_figures(moves):
     for q, (w, cpu, m, c) in zip(others, _time_motions(requests)):
         base_gap = float(np.linalg.norm(q[:2] - np.asarray(request.q_start[:2])))
         frames = len(m.times)
-        rows.append({"base_gap_m": round(base_gap, 3), "frames": frames, "ok": m.ok,
-                     "reason": m.reason[:60],
-                     "min_distance_other_m": round(float(m.quality["min_distance_other"]), 3),
-                     "queries": c.queries, "pairs_per_query": round(c.per_query, 2),
-                     "other_pairs_per_query": round(c.fixed.get("other", 0) / max(c.queries, 1), 2),
-                     "near_other_per_query": round(c.near.get("other", 0) / max(c.queries, 1), 3),
-                     "pairs_per_frame": round(c.evaluated / frames, 1),
-                     "queries_per_frame": round(c.queries / frames, 2),
-                     "near_pairs_per_frame": round(sum(c.near.values()) / frames, 2),
-                     "newton_iterations": m.quality.get("newton_iterations"),
-                     "ms_per_frame": round(1e3 * cpu / frames, 2),
-                     "wall_ms_per_frame": round(1e3 * w / frames, 2)})
+        rows.append(
+            {
+                "base_gap_m": round(base_gap, 3),
+                "frames": frames,
+                "ok": m.ok,
+                "reason": m.reason[:60],
+                "min_distance_other_m": round(float(m.quality["min_distance_other"]), 3),
+                "queries": c.queries,
+                "pairs_per_query": round(c.per_query, 2),
+                "other_pairs_per_query": round(c.fixed.get("other", 0) / max(c.queries, 1), 2),
+                "near_other_per_query": round(c.near.get("other", 0) / max(c.queries, 1), 3),
+                "pairs_per_frame": round(c.evaluated / frames, 1),
+                "queries_per_frame": round(c.queries / frames, 2),
+                "near_pairs_per_frame": round(sum(c.near.values()) / frames, 2),
+                "newton_iterations": m.quality.get("newton_iterations"),
+                "ms_per_frame": round(1e3 * cpu / frames, 2),
+                "wall_ms_per_frame": round(1e3 * w / frames, 2),
+            }
+        )
     full = max(r["frames"] for r in rows)
     kept = [r for r in rows if r["frames"] >= TRACKED * full]
     for key, suffix, what in (
-            ("pairs_per_query", "", "pairs evaluated per collision query"),
-            ("pairs_per_frame", ".per_frame", "pairs evaluated per frame (all its queries)"),
-            ("near_pairs_per_frame", ".near", "near pairs per frame (within the influence distance: "
-                                              "the IK's collision rows, self pairs included)")):
+        ("pairs_per_query", "", "pairs evaluated per collision query"),
+        ("pairs_per_frame", ".per_frame", "pairs evaluated per frame (all its queries)"),
+        (
+            "near_pairs_per_frame",
+            ".near",
+            "near pairs per frame (within the influence distance: "
+            "the IK's collision rows, self pairs included)",
+        ),
+    ):
         e = growth_exponent([r[key] for r in kept], [r["ms_per_frame"] for r in kept])
-        yield figure(f"growth.pairs.talos{suffix}", round(e, 2), "exponent", target=f"<= {LINEAR}",
-                     linear=e <= LINEAR, note=_verdict(e) + f" (ms per frame against {what}; "
-                     f"over the {len(kept)} motions tracked through {100 * TRACKED:.0f} % of their frames; "
-                     "CPU ms)",
-                     points=rows,
-                     problem=f"Talos's move of seeded game {seed}, turn {turn}, with HyQ 5 m away, where "
-                             "the game had it, and its base moved toward Talos's (base gaps in the points)")
+        yield figure(
+            f"growth.pairs.talos{suffix}",
+            round(e, 2),
+            "exponent",
+            target=f"<= {LINEAR}",
+            linear=e <= LINEAR,
+            note=_verdict(e) + f" (ms per frame against {what}; "
+            f"over the {len(kept)} motions tracked through {100 * TRACKED:.0f} % of their frames; "
+            "CPU ms)",
+            points=rows,
+            problem=f"Talos's move of seeded game {seed}, turn {turn}, with HyQ 5 m away, where "
+            "the game had it, and its base moved toward Talos's (base gaps in the points)",
+        )
 
 
 # ---------------------------------------------------------------------------- contacts
+
 
 def flat_phase(n: int, radius: float = 0.3):
     """n sole-sized contacts flat on the mat, on a circle (Twister dots under hands and feet)."""
 
     ang = 2 * np.pi * np.arange(n) / n + 0.3
-    return Phase(tuple(surface_contact(f"e{i}", np.eye(3), [radius * np.cos(a), radius * np.sin(a), 0.0],
-                                       0.1, 0.05, 0.6) for i, a in enumerate(ang)))
+    return Phase(
+        tuple(
+            surface_contact(f"e{i}", np.eye(3), [radius * np.cos(a), radius * np.sin(a), 0.0], 0.1, 0.05, 0.6)
+            for i, a in enumerate(ang)
+        )
+    )
 
 
 def _box(lo, hi):
@@ -339,8 +402,10 @@ def _step_problem(n: int, mass: float):
     phases = [ph, lifted, lifted.with_contact(moved)]
 
     def K(p):
-        return intersection([_box(x.translation + [-0.8, -0.8, 0.5], x.translation + [0.8, 0.8, 1.0])
-                             for x in p.contacts])
+        return intersection(
+            [_box(x.translation + [-0.8, -0.8, 0.5], x.translation + [0.8, 0.8, 1.0]) for x in p.contacts]
+        )
+
     centre = np.mean([x.translation for x in lifted.contacts], axis=0)
     start = np.r_[centre[:2], 0.75]
     goal = np.r_[np.mean([x.translation for x in phases[-1].contacts], axis=0)[:2], 0.75]
@@ -353,21 +418,38 @@ def _contact_figures():
     counts = (1, 2, 3, 4, 6)
     phases = [flat_phase(n) for n in counts]
     wall, cpu = interleaved_times([lambda ph=ph: support_region(ph, mass) for ph in phases], 30)
-    rows = [{"contacts": n, "ms": round(1e3 * c, 3), "wall_ms": round(1e3 * w, 3)}
-            for n, w, c in zip(counts, wall, cpu)]
+    rows = [
+        {"contacts": n, "ms": round(1e3 * c, 3), "wall_ms": round(1e3 * w, 3)}
+        for n, w, c in zip(counts, wall, cpu)
+    ]
     e = growth_exponent([r["contacts"] for r in rows], [r["ms"] for r in rows])
-    yield figure("growth.contacts.region", round(e, 2), "exponent", target=f"<= {LINEAR}",
-                 linear=e <= LINEAR, note=_verdict(e), points=rows,
-                 clock="CPU",
-                 problem="planner.centroidal.equilibrium.support_region, n flat sole contacts on the "
-                         "mat, mass 90 kg")
+    yield figure(
+        "growth.contacts.region",
+        round(e, 2),
+        "exponent",
+        target=f"<= {LINEAR}",
+        linear=e <= LINEAR,
+        note=_verdict(e),
+        points=rows,
+        clock="CPU",
+        problem="planner.centroidal.equilibrium.support_region, n flat sole contacts on the mat, mass 90 kg",
+    )
     rows, plans = [], []
     for n in (2, 3, 4, 6):
         phases_n, K, start, goal = _step_problem(n, mass)
 
         def plan(phases=phases_n, K=K, start=start, goal=goal):
-            return trajectory.plan(phases, start, K, mass, mode="2pac", goals=[None, None, goal],
-                                   timing=trajectory.Timing(), strict=True)
+            return trajectory.plan(
+                phases,
+                start,
+                K,
+                mass,
+                mode="2pac",
+                goals=[None, None, goal],
+                timing=trajectory.Timing(),
+                strict=True,
+            )
+
         try:
             curve = plan()
         except (ValueError, AssertionError) as exc:
@@ -380,10 +462,17 @@ def _contact_figures():
         r.update(ms=round(1e3 * c, 3), wall_ms=round(1e3 * w, 3))
     timed = [r for r in rows if "ms" in r]
     e = growth_exponent([r["contacts"] for r in timed], [r["ms"] for r in timed])
-    yield figure("growth.contacts.2pac", round(e, 2), "exponent", target=f"<= {LINEAR}",
-                 linear=e <= LINEAR, note=_verdict(e), points=rows,
-                 problem="trajectory.plan(mode 2pac, strict) as turn.com_curve calls it: lift one of n "
-                         "flat contacts and put it down 15 cm outward (n = contacts before the move)")
+    yield figure(
+        "growth.contacts.2pac",
+        round(e, 2),
+        "exponent",
+        target=f"<= {LINEAR}",
+        linear=e <= LINEAR,
+        note=_verdict(e),
+        points=rows,
+        problem="trajectory.plan(mode 2pac, strict) as turn.com_curve calls it: lift one of n "
+        "flat contacts and put it down 15 cm outward (n = contacts before the move)",
+    )
 
 
 def run():

@@ -12,6 +12,7 @@
   5 mm, no collision, joint limits). Paper: 97 / 88 / 73 % with, 77 / 67 / 42 % without.
   As many problems as fit in the time box; the count is reported with each figure.
 """
+
 from __future__ import annotations
 
 import re
@@ -37,34 +38,41 @@ from planner.wholebody.motion import MotionRequest, generate_motion
 
 PAPER_MS_PER_SECOND = 2000.0
 PAPER_TABLE5 = {"with": {2: 97.0, 3: 88.0, 4: 73.0}, "without": {2: 77.0, 3: 67.0, 4: 42.0}}
-TABLE5_BUDGET = 110.0     # s for the Table 5 protocol (the section must end within 3 min)
+TABLE5_BUDGET = 110.0  # s for the Table 5 protocol (the section must end within 3 min)
 
 
 def _setup():
-
 
     def reference_phase(ch):
         data = ch.model.createData()
         pin.framesForwardKinematics(ch.model, data, ch.q_ref)
         return Phase(tuple(effector_contact(ch, e, data) for e in ch.reference_contacts))
+
     return load_character, mat_obstacle(2.5, 2.5, 0.02), reference_phase
 
 
 def _step(name, effector, offset, mat, reference_phase, speed=1.0):
 
-
     ch = load_character(name)
     p1 = reference_phase(ch)
     c = p1.contact(effector)
-    moved = Contact(effector, c.rotation, c.translation + np.asarray(offset, float), c.local_points,
-                    c.friction)
+    moved = Contact(
+        effector, c.rotation, c.translation + np.asarray(offset, float), c.local_points, c.friction
+    )
     phases = [p1, p1.without(effector), p1.with_contact(moved)]
     K = [phase_polytope(name, p) for p in phases]
     c0 = pin.centerOfMass(ch.model, ch.model.createData(), ch.q_ref).copy()
     goal_com = static_com_target(phases[-1], K[-1], ch.mass, c0)
     goal = solve_posture(name, ch.q_ref, phases[-1], com_target=goal_com, obstacles=[mat])
-    curve = trajectory.plan(phases, c0, K, ch.mass, mode="2pac", goals=[None, None, goal_com],
-                            timing=trajectory.Timing(speed=speed))
+    curve = trajectory.plan(
+        phases,
+        c0,
+        K,
+        ch.mass,
+        mode="2pac",
+        goals=[None, None, goal_com],
+        timing=trajectory.Timing(speed=speed),
+    )
     return ch, phases, goal, MotionRequest(name, ch.q_ref, curve=curve, q_goal=goal.q, obstacles=[mat])
 
 
@@ -73,7 +81,7 @@ def _speed_figures(mat, reference_phase):
     moves = {"talos": ("right_foot", [0.2, -0.03, 0.0]), "hyq": ("lf_foot", [0.12, 0.02, 0.0])}
     for name, (effector, offset) in moves.items():
         ch, phases, goal, request = _step(name, effector, offset, mat, reference_phase)
-        generate_motion(request)                       # warm caches
+        generate_motion(request)  # warm caches
         runs = []
         for _ in range(5):
             t0 = time.perf_counter()
@@ -81,12 +89,22 @@ def _speed_figures(mat, reference_phase):
             runs.append(time.perf_counter() - t0)
         best = float(np.median(runs))
         duration = float(m.times[-1])
-        yield figure(f"ik.frame.{name}", round(1e6 * best / len(m.times), 1), "us",
-                     frames=len(m.times), newton_iterations=m.quality["newton_iterations"],
-                     motion_ok=m.ok)
-        yield figure(f"motion.per_second.{name}", round(1e3 * best / duration, 1), "ms",
-                     baseline="paper Twister, 2 s per s of animation", baseline_value=PAPER_MS_PER_SECOND,
-                     target=50.0)
+        yield figure(
+            f"ik.frame.{name}",
+            round(1e6 * best / len(m.times), 1),
+            "us",
+            frames=len(m.times),
+            newton_iterations=m.quality["newton_iterations"],
+            motion_ok=m.ok,
+        )
+        yield figure(
+            f"motion.per_second.{name}",
+            round(1e3 * best / duration, 1),
+            "ms",
+            baseline="paper Twister, 2 s per s of animation",
+            baseline_value=PAPER_MS_PER_SECOND,
+            target=50.0,
+        )
 
         # one per-frame QP, captured from the IK, on both backends
         captured = []
@@ -96,6 +114,7 @@ def _speed_figures(mat, reference_phase):
             if not captured:
                 captured.append((args, kwargs))
             return original(*args, **kwargs)
+
         ik.solve_qp = capture
         try:
             generate_motion(request)
@@ -108,8 +127,13 @@ def _speed_figures(mat, reference_phase):
                 t0 = time.perf_counter()
                 r = solve_qp(*args, **dict(kwargs, backend=backend))
                 times.append(time.perf_counter() - t0)
-            yield figure(f"qp.ik.{name}.{backend}", round(1e6 * float(np.median(times)), 1), "us",
-                         variables=int(args[0].shape[0]), status=r.status)
+            yield figure(
+                f"qp.ik.{name}.{backend}",
+                round(1e6 * float(np.median(times)), 1),
+                "us",
+                variables=int(args[0].shape[0]),
+                status=r.status,
+            )
 
         # the target posture the contact planner asks for
         K = phase_polytope(name, phases[-1])
@@ -119,11 +143,18 @@ def _speed_figures(mat, reference_phase):
             t0 = time.perf_counter()
             r = solve_posture(name, ch.q_ref, phases[-1], com_target=com, obstacles=[mat])
             times.append(time.perf_counter() - t0)
-        yield figure(f"posture.{name}", round(1e3 * float(np.median(times)), 1), "ms",
-                     ok=r.ok, iterations=r.iterations, target=30.0)
+        yield figure(
+            f"posture.{name}",
+            round(1e3 * float(np.median(times)), 1),
+            "ms",
+            ok=r.ok,
+            iterations=r.iterations,
+            target=30.0,
+        )
 
 
 # ---------------------------------------------------------------------------- Table 5
+
 
 def _random_problem(rng, n_contacts, mat, reference_phase):
     """A feasible transition of Talos: a start posture on n contacts (feet, then the left and
@@ -184,27 +215,43 @@ def _attempt(problem, kinematic: bool, mat) -> tuple[bool, str, np.ndarray | Non
     # the game's time law (section 6.4.2): the move lasts as long as the joints need to go
     # from the start to the goal posture, not only as long as the COM and effector travel
     share = float(ch.config.get("motion", {}).get("joint_speed_share", JOINT_SPEED_SHARE))
-    timing = trajectory.Timing(configuration_time=trajectory.configuration_time(
-        ch.model, start.q, goal.q, joint_share=share))
+    timing = trajectory.Timing(
+        configuration_time=trajectory.configuration_time(ch.model, start.q, goal.q, joint_share=share)
+    )
     try:
-        curve = trajectory.plan(phases, start.com, K, ch.mass, mode="2pac", goals=[None, None, goal.com],
-                                timing=timing)
+        curve = trajectory.plan(
+            phases, start.com, K, ch.mass, mode="2pac", goals=[None, None, goal.com], timing=timing
+        )
     except (ValueError, AssertionError) as exc:
         return False, f"no curve: {exc}", None
     m = generate_motion(MotionRequest("talos", start.q, curve=curve, q_goal=goal.q, obstacles=[mat]))
     return m.ok, m.reason, curve.transition_points
 
 
-def table5(mat=None, reference_phase=None, budget: float | None = TABLE5_BUDGET,
-           problems: int | None = None, seed: int = 5) -> dict:
+def table5(
+    mat=None,
+    reference_phase=None,
+    budget: float | None = TABLE5_BUDGET,
+    problems: int | None = None,
+    seed: int = 5,
+) -> dict:
     """Run the Table 5 protocol until `budget` seconds pass or every N has `problems`
     feasible problems. Returns {N: {"problems", "draws", "with", "without", "changed",
     "reasons": {"with": {...}, "without": {...}}}} (success counts, not percentages)."""
     if mat is None:
         _, mat, reference_phase = _setup()
     rng = np.random.default_rng(seed)
-    counts: dict[int, dict[str, Any]] = {n: {"problems": 0, "with": 0, "without": 0, "draws": 0, "changed": 0,
-                  "reasons": {"with": {}, "without": {}}} for n in (2, 3, 4)}
+    counts: dict[int, dict[str, Any]] = {
+        n: {
+            "problems": 0,
+            "with": 0,
+            "without": 0,
+            "draws": 0,
+            "changed": 0,
+            "reasons": {"with": {}, "without": {}},
+        }
+        for n in (2, 3, 4)
+    }
     t0 = time.perf_counter()
 
     def more(n):
@@ -230,8 +277,11 @@ def table5(mat=None, reference_phase=None, budget: float | None = TABLE5_BUDGET,
                     key = re.sub(r"\s*[\d.]+\s*(cm|mm|s)?$", "", why.split(" (")[0].split(":")[0])[:60]
                     c["reasons"][mode][key] = c["reasons"][mode].get(key, 0) + 1
             # did the kinematic constraints change the transition points at all?
-            if points["with"] is None or points["without"] is None or \
-                    np.max(np.abs(points["with"] - points["without"])) > 1e-3:
+            if (
+                points["with"] is None
+                or points["without"] is None
+                or np.max(np.abs(points["with"] - points["without"])) > 1e-3
+            ):
                 c["changed"] += 1
     return counts
 
@@ -242,11 +292,17 @@ def _table5_figures(mat, reference_phase, budget=TABLE5_BUDGET, seed=5):
         for n in (2, 3, 4):
             c = counts[n]
             pct = 100.0 * c[mode] / c["problems"] if c["problems"] else float("nan")
-            yield figure(f"table5.{mode}.{n}", round(pct, 1), "%",
-                         baseline=f"paper Table 5 ({mode} kinematic constraints)",
-                         baseline_value=PAPER_TABLE5[mode][n], problems=c["problems"],
-                         draws=c["draws"], kinematics_changed_points=c["changed"],
-                         failures=c["reasons"][mode])
+            yield figure(
+                f"table5.{mode}.{n}",
+                round(pct, 1),
+                "%",
+                baseline=f"paper Table 5 ({mode} kinematic constraints)",
+                baseline_value=PAPER_TABLE5[mode][n],
+                problems=c["problems"],
+                draws=c["draws"],
+                kinematics_changed_points=c["changed"],
+                failures=c["reasons"][mode],
+            )
 
 
 def run():

@@ -17,6 +17,7 @@ equilibrium or validation modules:
 - the lowest point of every collision body (penetration into the mat, z = 0), joint
   speeds against the URDF limits, joint accelerations and COM accelerations.
 """
+
 from __future__ import annotations
 
 import functools
@@ -31,7 +32,7 @@ from scipy.optimize import linprog
 from planner.characters import load_character
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
-RESIDUAL_TOL = 1e-6       # weight units: a frame is valid when its LP residual is below this
+RESIDUAL_TOL = 1e-6  # weight units: a frame is valid when its LP residual is below this
 
 
 @dataclass(frozen=True)
@@ -39,12 +40,12 @@ class FrameCheck:
     times: np.ndarray
     com: np.ndarray
     com_acc: np.ndarray
-    residual: np.ndarray          # force-LP L1 residual per frame / (m g); 0 when valid
-    swing: np.ndarray             # bool: a limb of this character is in the air
-    penetration: np.ndarray       # deepest body into the mat per frame (m, >= 0)
+    residual: np.ndarray  # force-LP L1 residual per frame / (m g); 0 when valid
+    swing: np.ndarray  # bool: a limb of this character is in the air
+    penetration: np.ndarray  # deepest body into the mat per frame (m, >= 0)
     joint_speed_ratio: float
-    joint_accel: float            # rad/s^2
-    com_accel: float              # m/s^2
+    joint_accel: float  # rad/s^2
+    com_accel: float  # m/s^2
 
     @property
     def valid(self) -> np.ndarray:
@@ -92,7 +93,7 @@ def contact_points(ch, data, effectors) -> tuple[np.ndarray, np.ndarray]:
 
 def force_residual(points, mus, com, acc, mass) -> float:
     """Smallest L1 wrench residual (weight units) of eq. (1) with forces in the cones."""
-    w = mass * (np.asarray(acc, float) - GRAVITY)            # force the contacts must supply
+    w = mass * (np.asarray(acc, float) - GRAVITY)  # force the contacts must supply
     wrench = np.concatenate([w, np.cross(com, w)])
     if len(points) == 0:
         return float(np.abs(wrench).sum() / (mass * 9.81))
@@ -100,7 +101,7 @@ def force_residual(points, mus, com, acc, mass) -> float:
     for p, mu in zip(points, mus):
         for r in _rays(mu):
             cols.append(np.concatenate([r, np.cross(p, r)]))
-    G = np.array(cols).T                                      # (6, n)
+    G = np.array(cols).T  # (6, n)
     n = G.shape[1]
     scale = mass * 9.81
     # G l + s+ - s- = wrench / scale, l, s >= 0, min sum s
@@ -163,8 +164,9 @@ def check_move(record: Mapping[str, Any], character: str) -> FrameCheck:
         coms[k] = pin.centerOfMass(model, data, q)
         pin.framesForwardKinematics(model, data, q)
         contacts.append(contact_points(ch, data, active[k]))
-        low = min(_lowest_point(g.geometry, data.oMi[g.parentJoint] * g.placement)
-                  for g in gmodel.geometryObjects)
+        low = min(
+            _lowest_point(g.geometry, data.oMi[g.parentJoint] * g.placement) for g in gmodel.geometryObjects
+        )
         pen[k] = max(0.0, -low)
     acc = _accelerations(times, coms)
     residual = np.array([force_residual(p, m, coms[k], acc[k], ch.mass) for k, (p, m) in enumerate(contacts)])
@@ -175,15 +177,24 @@ def check_move(record: Mapping[str, Any], character: str) -> FrameCheck:
     dt = np.diff(times)[:, None]
     v = dq / dt
     vmax = np.asarray(model.velocityLimit, float)
-    joints = (slice(6, model.nv) if model.joints[1].shortname() == "JointModelFreeFlyer"
-              else slice(0, model.nv))
+    joints = (
+        slice(6, model.nv) if model.joints[1].shortname() == "JointModelFreeFlyer" else slice(0, model.nv)
+    )
     vj = v[:, joints]
     lim = vmax[joints]
     ratio = float(np.max(np.abs(vj) / lim)) if vj.size else 0.0
     acc_j = np.abs(np.diff(vj, axis=0)) / dt[1:] if len(vj) > 1 else np.zeros((0, 1))
-    return FrameCheck(times, coms, acc, residual, swing, pen, ratio,
-                      float(acc_j.max()) if acc_j.size else 0.0,
-                      float(np.linalg.norm(acc, axis=1).max()))
+    return FrameCheck(
+        times,
+        coms,
+        acc,
+        residual,
+        swing,
+        pen,
+        ratio,
+        float(acc_j.max()) if acc_j.size else 0.0,
+        float(np.linalg.norm(acc, axis=1).max()),
+    )
 
 
 def summarise(checks: list[FrameCheck]) -> dict:
@@ -196,8 +207,9 @@ def summarise(checks: list[FrameCheck]) -> dict:
         "frames_valid": 100.0 * float(valid.mean()) if valid.size else float("nan"),
         "swing_frames": int(swing.sum()),
         "swing_frames_valid": 100.0 * float(valid[swing].mean()) if swing.any() else float("nan"),
-        "moves_fully_valid": (100.0 * float(np.mean([c.valid.all() for c in checks])) if checks
-                              else float("nan")),
+        "moves_fully_valid": (
+            100.0 * float(np.mean([c.valid.all() for c in checks])) if checks else float("nan")
+        ),
         "max_residual": float(max((c.residual.max() for c in checks), default=0.0)),
         "max_penetration_mm": 1000.0 * float(max((c.penetration.max() for c in checks), default=0.0)),
         "max_joint_speed_ratio": float(max((c.joint_speed_ratio for c in checks), default=0.0)),

@@ -1,5 +1,6 @@
 """Bench section `transition`: transition QPs, a 10-phase 2PAC trajectory, and the
 dynamic validity of random Twister-like moves (paper sections 8.1 and 8.2)."""
+
 from __future__ import annotations
 
 import importlib.util
@@ -20,15 +21,17 @@ from planner.characters import load_character
 from planner.solvers import solve_qp
 
 MOVES = 200
-PAPER_QP6_US = 200.0      # section 8.1.1: 0.2 ms per QP (6)
-PAPER_QP13_US = 1000.0    # "less than 1 ms in the worst case (6 contacts)"
+PAPER_QP6_US = 200.0  # section 8.1.1: 0.2 ms per QP (6)
+PAPER_QP13_US = 1000.0  # "less than 1 ms in the worst case (6 contacts)"
 PAPER_10PHASES_MS = 10.0  # "less than 10 ms for a sequence of 10 contact phases" with (13)
 PAPER_TWISTER_PCT = 82.0  # Table 3
 
 
 def _characters_ready() -> bool:
-    return all(importlib.util.find_spec(m) is not None
-               for m in ("planner.characters", "planner.centroidal.kinematics"))
+    return all(
+        importlib.util.find_spec(m) is not None
+        for m in ("planner.characters", "planner.centroidal.kinematics")
+    )
 
 
 def _box(lo, hi) -> Polytope:
@@ -38,18 +41,21 @@ def _box(lo, hi) -> Polytope:
 # ---------------------------------------------------------------------------
 # random Twister-like moves on a character (a stand-in for the contact planner)
 
+
 class Player:
     """A character's contacts and rest COM, moved by random Twister-like turns."""
 
     def __init__(self, name: str, rng):
 
-
         self.name = name
         self.character = load_character(name)
         self.mass = self.character.mass
-        self.reference = (reference_phase(name),
-                          pin.centerOfMass(self.character.model, self.character.model.createData(),
-                                           self.character.q_ref).copy())
+        self.reference = (
+            reference_phase(name),
+            pin.centerOfMass(
+                self.character.model, self.character.model.createData(), self.character.q_ref
+            ).copy(),
+        )
         self.phase, self.com = self.reference
         self.rng = rng
         self.resets = 0
@@ -61,8 +67,7 @@ class Player:
         spec = self.character.effector(effector)
         R = self.phase.contacts[0].rotation  # heading of the stance
         if spec.is_surface:
-            return surface_contact(effector, R, position, spec.half_size[0], spec.half_size[1],
-                                   spec.friction)
+            return surface_contact(effector, R, position, spec.half_size[0], spec.half_size[1], spec.friction)
         return point_contact(effector, R, position, spec.friction)
 
     def _draw(self):
@@ -125,7 +130,7 @@ class Player:
         raise RuntimeError(f"no feasible random move found for {self.name}")
 
 
-MIN_REGION_AREA = 0.005        # m^2
+MIN_REGION_AREA = 0.005  # m^2
 REST_MARGINS = (0.04, 0.02, 0.0)  # m inside the support region, as a contact planner would
 
 
@@ -151,6 +156,7 @@ def _rest_point(region, K, near):
 # ---------------------------------------------------------------------------
 # figures
 
+
 def _qp6_problem():
     """A real Talos transition if the character data exist, else a double of the same size."""
 
@@ -162,8 +168,11 @@ def _qp6_problem():
             return region, p.polytope(ph), p.com, "talos foot lift"
         except Exception:  # data files may not be built yet
             pass
-    feet = Phase(tuple(surface_contact(n, np.eye(3), [0.0, y, 0.0], 0.1, 0.05, 0.6)
-                       for n, y in (("l", 0.1), ("r", -0.1))))
+    feet = Phase(
+        tuple(
+            surface_contact(n, np.eye(3), [0.0, y, 0.0], 0.1, 0.05, 0.6) for n, y in (("l", 0.1), ("r", -0.1))
+        )
+    )
     region = support_region(feet.without("r"), 60.0)
     K = intersection([_box([-0.4, -0.4, 0.6], [0.4, 0.4, 0.95])] * 12)  # 72 rows
     return region, K, np.array([0.0, 0.0, 0.85]), "double"
@@ -176,14 +185,25 @@ def _qp6_figures():
     for backend in ("daqp", "proxsuite"):
         us = 1e6 * median_time(lambda: qp6(region.A, region.a, K, c, backend=backend), 300)
         name = "transition.qp6" if backend == "daqp" else f"transition.qp6.{backend}"
-        yield figure(name, round(us, 1), "us", baseline="paper", baseline_value=PAPER_QP6_US,
-                     target="<= 50", problem=f"{what}, 4 variables, {rows} inequalities")
+        yield figure(
+            name,
+            round(us, 1),
+            "us",
+            baseline="paper",
+            baseline_value=PAPER_QP6_US,
+            target="<= 50",
+            problem=f"{what}, 4 variables, {rows} inequalities",
+        )
 
 
 def _ring(n: int) -> Phase:
     ang = 2 * np.pi * np.arange(n) / max(n, 1) + 0.3
-    return Phase(tuple(surface_contact(f"e{i}", np.eye(3), [0.15 * np.cos(a), 0.15 * np.sin(a), 0.0],
-                                       0.08, 0.04, 0.6) for i, a in enumerate(ang)))
+    return Phase(
+        tuple(
+            surface_contact(f"e{i}", np.eye(3), [0.15 * np.cos(a), 0.15 * np.sin(a), 0.0], 0.08, 0.04, 0.6)
+            for i, a in enumerate(ang)
+        )
+    )
 
 
 def _qp13_figures():
@@ -191,18 +211,24 @@ def _qp13_figures():
     for n in range(1, 7):
         ph = _ring(n)
         # kinematic polytope: one 6-face box per contact (eq (4)), centred over the ring
-        K = intersection([_box(c.translation + [-0.6, -0.6, 0.5], c.translation + [0.6, 0.6, 1.0])
-                          for c in ph.contacts])
+        K = intersection(
+            [_box(c.translation + [-0.6, -0.6, 0.5], c.translation + [0.6, 0.6, 1.0]) for c in ph.contacts]
+        )
         c_prev = np.array([0.3, 0.2, 0.8])
 
         def solve():
             return qp13(*wrench_equality(ph, 60.0), K, c_prev)
 
         us = 1e6 * median_time(solve, 200)
-        yield figure(f"transition.qp13.{n}", round(us, 1), "us", baseline="paper",
-                     baseline_value=PAPER_QP13_US, target="<= 300",
-                     problem=f"{n} surface contacts, {3 + 16 * n + 1} variables, "
-                             "constraints built in the loop")
+        yield figure(
+            f"transition.qp13.{n}",
+            round(us, 1),
+            "us",
+            baseline="paper",
+            baseline_value=PAPER_QP13_US,
+            target="<= 300",
+            problem=f"{n} surface contacts, {3 + 16 * n + 1} variables, constraints built in the loop",
+        )
 
 
 def _trajectory_figures():
@@ -217,15 +243,23 @@ def _trajectory_figures():
             phases += p.move()[0][1:]
         phases = phases[:10]
         for dynamics, suffix in ((False, ""), (True, ".dynamic_switches")):
+
             def run_once():
                 K = [p.polytope(ph) for ph in phases]
                 return plan(phases, start, K, p.mass, dynamics=dynamics)
 
             ms = 1e3 * median_time(run_once, 40, warmup=3)
             label = "trajectory.10phases" + ("" if name == "hyq" else f".{name}") + suffix
-            yield figure(label, round(ms, 2), "ms", baseline="paper", baseline_value=PAPER_10PHASES_MS,
-                         target="<= 5", problem=f"{name}, 10 phases, QP (13) transitions, "
-                         f"switch times {'with' if dynamics else 'without'} eq (1) checks")
+            yield figure(
+                label,
+                round(ms, 2),
+                "ms",
+                baseline="paper",
+                baseline_value=PAPER_10PHASES_MS,
+                target="<= 5",
+                problem=f"{name}, 10 phases, QP (13) transitions, "
+                f"switch times {'with' if dynamics else 'without'} eq (1) checks",
+            )
 
 
 def _validity_figures():
@@ -240,18 +274,27 @@ def _validity_figures():
         for _ in range(MOVES):
             phases, K, start, goal, tr = p.move()
             goals = [None] * (len(phases) - 1) + [goal]
-            curve = two_pac(phases, start, K, tr, goals,
-                            margins=lambda ph, c, a: dynamic_margins(ph, c, a, p.mass))
+            curve = two_pac(
+                phases, start, K, tr, goals, margins=lambda ph, c, a: dynamic_margins(ph, c, a, p.mass)
+            )
             rep = validate(curve, p.mass, rate=200.0)
             valid += int(rep.valid.sum())
             total += rep.valid.size
             worst.append(rep.ratio)
-        yield figure(f"validity.{name}", round(100.0 * valid / total, 2), "%", baseline="paper twister",
-                     baseline_value=PAPER_TWISTER_PCT, target=">= 95", moves=MOVES,
-                     moves_fully_valid=int(sum(r == 1.0 for r in worst)), restarts=p.resets,
-                     source="this section's random Twister-like moves, COM curve only; the game's "
-                            "own moves, frame by frame, are section game's game.frames_valid",
-                     seconds=round(time.perf_counter() - t0, 1))
+        yield figure(
+            f"validity.{name}",
+            round(100.0 * valid / total, 2),
+            "%",
+            baseline="paper twister",
+            baseline_value=PAPER_TWISTER_PCT,
+            target=">= 95",
+            moves=MOVES,
+            moves_fully_valid=int(sum(r == 1.0 for r in worst)),
+            restarts=p.resets,
+            source="this section's random Twister-like moves, COM curve only; the game's "
+            "own moves, frame by frame, are section game's game.frames_valid",
+            seconds=round(time.perf_counter() - t0, 1),
+        )
 
 
 def run():

@@ -22,6 +22,7 @@ zero-moment point by centimetres (h / g = 9 cm per m/s^2): measured on the bench
 the frames out of balance of Talos's played moves had COM accelerations of 0.4-5 m/s^2,
 all with a limb in the air.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -63,7 +64,7 @@ def support_of(points: np.ndarray, mu: float) -> Support | None:
     if len(hull) < 3:
         return None
     edges = np.roll(hull, -1, axis=0) - hull
-    normals = np.column_stack([edges[:, 1], -edges[:, 0]])     # outward for a CCW hull
+    normals = np.column_stack([edges[:, 1], -edges[:, 0]])  # outward for a CCW hull
     norms = np.linalg.norm(normals, axis=1)
     keep = norms > SUPPORT_EDGE_TOL
     A = normals[keep] / norms[keep, None]
@@ -95,7 +96,7 @@ def _hull(P: np.ndarray) -> np.ndarray:
 
 def _second_differences(X: np.ndarray, dt: float) -> np.ndarray:
     out = np.zeros_like(X)
-    out[1:-1] = (X[2:] - 2.0 * X[1:-1] + X[:-2]) / dt ** 2
+    out[1:-1] = (X[2:] - 2.0 * X[1:-1] + X[:-2]) / dt**2
     return out
 
 
@@ -119,7 +120,7 @@ def balance_margins(com: np.ndarray, dt: float, supports) -> np.ndarray:
         if s is None:
             continue
         lift = GRAVITY + acc[k, 2]
-        if lift <= 0.0:           # falling faster than g: no contact force can do that
+        if lift <= 0.0:  # falling faster than g: no contact force can do that
             out[k] = -np.inf
             continue
         zmp = C[k, :2] - (C[k, 2] - s.z0) * acc[k, :2] / lift
@@ -136,8 +137,9 @@ def faults(com: np.ndarray, dt: float, supports) -> np.ndarray:
 def _at_fault(C: np.ndarray, dt: float, supports, margin: float, limit: float) -> np.ndarray:
     """Frames whose zero-moment point is less than `margin` inside the support or whose
     COM accelerates faster than `limit`."""
-    return ((balance_margins(C, dt, supports) < margin)
-            | (np.linalg.norm(_accelerations(C, dt), axis=1) > limit))
+    return (balance_margins(C, dt, supports) < margin) | (
+        np.linalg.norm(_accelerations(C, dt), axis=1) > limit
+    )
 
 
 def _windows(bad: np.ndarray, n: int) -> list[tuple[int, int]]:
@@ -158,8 +160,9 @@ def _windows(bad: np.ndarray, n: int) -> list[tuple[int, int]]:
     return out
 
 
-def rebalanced_com(com: np.ndarray, dt: float, supports, reference: np.ndarray,
-                   tolerance: float, height_tolerance: float) -> np.ndarray | None:
+def rebalanced_com(
+    com: np.ndarray, dt: float, supports, reference: np.ndarray, tolerance: float, height_tolerance: float
+) -> np.ndarray | None:
     """COM per frame (n, 3) moved (least squares, smoothly) around the frames out of
     balance or accelerating faster than ACCELERATION, so that every frame of those windows
     keeps its zero-moment point BALANCE_MARGIN inside its support and its acceleration within the
@@ -173,7 +176,7 @@ def rebalanced_com(com: np.ndarray, dt: float, supports, reference: np.ndarray,
     None when nothing moved."""
     C = np.asarray(com, float)
     bad = _at_fault(C, dt, supports, BALANCE_MARGIN, ACCELERATION)
-    bad[[0, -1]] = False          # their accelerations are their neighbours'
+    bad[[0, -1]] = False  # their accelerations are their neighbours'
     R = np.asarray(reference, float)
     out, moved = C.copy(), False
     for group in _overlapping(_windows(bad, len(C))):
@@ -195,14 +198,14 @@ def _moved(out, dt, supports, R, tolerances, window) -> bool:
     trial = out.copy()
     dz = _vertical_qp(trial, dt, R, tolerances[1], a, b)
     if dz is not None:
-        trial[a:b + 1, 2] += dz
+        trial[a : b + 1, 2] += dz
     d = _window_qp(trial, dt, supports, R, tolerances[0], a, b, HORIZONTAL)
     if d is None:
         trial = out.copy()
         d = _window_qp(trial, dt, supports, R, tolerances[0], a, b, None)
     if d is None:
         return False
-    trial[a:b + 1, :2] += d
+    trial[a : b + 1, :2] += d
     out[:] = trial
     return True
 
@@ -211,7 +214,7 @@ def _differences(a: int, b: int):
     """(frames a-1 .. b+1, D2, E): the second differences of displacements of frames
     a..b at those frames, and the displacement of each of those frames itself."""
     m = b - a + 1
-    frames = range(a - 1, b + 2)          # every frame whose acceleration a move changes
+    frames = range(a - 1, b + 2)  # every frame whose acceleration a move changes
     D2 = np.zeros((len(frames), m))
     E = np.zeros((len(frames), m))
     for i, k in enumerate(frames):
@@ -235,10 +238,10 @@ def _vertical_qp(C, dt, R, tolerance, a, b):
     acc = _second_differences(C, dt)[list(frames), 2]
     if np.all(np.abs(acc) <= VERTICAL):
         return None
-    G = np.vstack([D2, -D2]) / dt ** 2
+    G = np.vstack([D2, -D2]) / dt**2
     u = np.concatenate([VERTICAL - acc, VERTICAL + acc])
     m = b - a + 1
-    lb, ub = _box(R[a:b + 1, 2] - C[a:b + 1, 2], tolerance)
+    lb, ub = _box(R[a : b + 1, 2] - C[a : b + 1, 2], tolerance)
     res = solve_qp(np.eye(m) + SMOOTHNESS * D2.T @ D2, np.zeros(m), G, u, None, None, lb, ub)
     return np.asarray(res.x, float) if res.ok else None
 
@@ -270,10 +273,10 @@ def _window_qp(C, dt, supports, R, tolerance, a, b, acc_max):
             return None
         h = (C[k, 2] - s.z0) / lift
         zmp0 = C[k, :2] - h * acc[k, :2]
-        Z = E[i] - h * D2[i] / dt ** 2              # zmp displacement per displacement
+        Z = E[i] - h * D2[i] / dt**2  # zmp displacement per displacement
         rows.append(np.hstack([s.A[:, :1] * Z, s.A[:, 1:] * Z]))
         rhs.append(s.b - BALANCE_MARGIN - s.A @ zmp0)
-        A2 = D2[i] / dt ** 2
+        A2 = D2[i] / dt**2
         for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
             rows.append(np.hstack([sx * A2, sy * A2])[None, :])
             # the margin of balance_margins' friction slack (scaled by h there)
@@ -287,7 +290,7 @@ def _window_qp(C, dt, supports, R, tolerance, a, b, acc_max):
     u = np.concatenate(rhs)
     Hq = np.eye(m) + SMOOTHNESS * D2.T @ D2
     H = np.block([[Hq, np.zeros((m, m))], [np.zeros((m, m)), Hq]])
-    lb, ub = _box((R[a:b + 1, :2] - C[a:b + 1, :2]).T.ravel(), tolerance)   # x, then y
+    lb, ub = _box((R[a : b + 1, :2] - C[a : b + 1, :2]).T.ravel(), tolerance)  # x, then y
     res = solve_qp(H, np.zeros(2 * m), G, u, None, None, lb, ub)
     if not res.ok:
         return None

@@ -4,6 +4,7 @@ and the one / two attractor curves of equations (8) and (9).
 A curve is defined on [0, T]; internally u = t / T in [0, 1]. Derivatives are with
 respect to real time, hence the 1/T factors.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -42,7 +43,7 @@ def bernstein(n: int, u) -> np.ndarray:
     else:
         k = np.arange(n + 1)
         binom = np.array([comb(n, i) for i in k], float)
-    return binom * u ** k * (1.0 - u) ** (n - k)
+    return binom * u**k * (1.0 - u) ** (n - k)
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,8 +134,7 @@ def suffix_points(points: np.ndarray, u) -> np.ndarray:
     return prefix_points(points[::-1], 1.0 - np.atleast_1d(np.asarray(u, float)))[:, ::-1]
 
 
-def boundary_points(degree: int, duration: float, start: State, end: State
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def boundary_points(degree: int, duration: float, start: State, end: State) -> tuple[np.ndarray, np.ndarray]:
     """(P0, P1, P2) and (P_{n-2}, P_{n-1}, P_n) fixing position, velocity and acceleration
     at both ends of a curve of the given degree and duration (section 6.1).
 
@@ -143,8 +143,9 @@ def boundary_points(degree: int, duration: float, start: State, end: State
     """
     n, T = degree, duration
     if n < 5:
-        raise ValueError("boundary conditions on position, velocity and acceleration "
-                         "at both ends need a degree >= 5")
+        raise ValueError(
+            "boundary conditions on position, velocity and acceleration at both ends need a degree >= 5"
+        )
     p0, v0, a0 = (np.asarray(x, float) for x in (start.position, start.velocity, start.acceleration))
     p1, v1, a1 = (np.asarray(x, float) for x in (end.position, end.velocity, end.acceleration))
     P1 = p0 + T * v0 / n

@@ -15,6 +15,7 @@ contact, so each hull is replaced by an outer approximation made of at most `--m
 its own supporting planes (greedy cutting planes, below). Every sample stays inside; the
 approximation's largest distance outside the exact hull is measured and stored.
 """
+
 from __future__ import annotations
 
 import datetime as _dt
@@ -47,19 +48,22 @@ from planner.characters import CHARACTERS_DIR, Character, load_character
 from planner.solvers import solve_qp
 
 FORMAT_VERSION = 1
-POINT_FRAME = ("point contact frame: origin at the foot's contact point (a foot sphere's lowest "
-               "point along the base z), axes of the base (heading frame at run time)")
+POINT_FRAME = (
+    "point contact frame: origin at the foot's contact point (a foot sphere's lowest "
+    "point along the base z), axes of the base (heading frame at run time)"
+)
 SURFACE_FRAME = "surface contact frame: the effector's contact frame, z = contact normal"
 
 
 # ----------------------------------------------------------------------------------------
 # sampling
 
+
 @dataclass(frozen=True)
 class SamplingSpace:
     """Which configuration coordinates are drawn, and between which bounds."""
 
-    idx_q: np.ndarray        # coordinates of q drawn uniformly
+    idx_q: np.ndarray  # coordinates of q drawn uniformly
     lower: np.ndarray
     upper: np.ndarray
     joint_names: tuple[str, ...]
@@ -83,13 +87,17 @@ def sampling_space(character: Character) -> SamplingSpace:
         joint = model.joints[j]
         name = model.names[j]
         if joint.nq != 1 or joint.nv != 1:
-            raise ValueError(f"joint {name!r} ({joint.shortname()}) has nq={joint.nq}: only "
-                             "1-dof joints below the root can be sampled")
+            raise ValueError(
+                f"joint {name!r} ({joint.shortname()}) has nq={joint.nq}: only "
+                "1-dof joints below the root can be sampled"
+            )
         a = float(model.lowerPositionLimit[joint.idx_q])
         b = float(model.upperPositionLimit[joint.idx_q])
         if not (np.isfinite(a) and np.isfinite(b) and a < b):
-            raise ValueError(f"joint {name!r} has no finite limits [{a}, {b}]: add them in "
-                             "the character's [model] joint_limits")
+            raise ValueError(
+                f"joint {name!r} has no finite limits [{a}, {b}]: add them in "
+                "the character's [model] joint_limits"
+            )
         idx.append(joint.idx_q)
         lo.append(a)
         hi.append(b)
@@ -122,8 +130,9 @@ def com_in_contact_frames(character: Character, data: pin.Data) -> np.ndarray:
     return out
 
 
-def _sample_chunk(character: Character, space: SamplingSpace, seed: int, chunk: int, n: int,
-                  keep_configurations: bool):
+def _sample_chunk(
+    character: Character, space: SamplingSpace, seed: int, chunk: int, n: int, keep_configurations: bool
+):
     model, geom = character.model, character.collision_model
     data = model.createData()
     gdata = pin.GeometryData(geom)
@@ -165,8 +174,8 @@ class Samples:
 
     effectors: tuple[str, ...]
     drawn: int
-    com: np.ndarray                       # (kept, n_effectors, 3)
-    configurations: np.ndarray | None     # (kept, nq) when asked for
+    com: np.ndarray  # (kept, n_effectors, 3)
+    configurations: np.ndarray | None  # (kept, nq) when asked for
     seconds: float
     workers: int
 
@@ -175,8 +184,14 @@ class Samples:
         return int(self.com.shape[0])
 
 
-def sample(name: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT_SEED, workers: int = 1,
-           keep_configurations: bool = False, progress=None) -> Samples:
+def sample(
+    name: str,
+    samples: int = DEFAULT_SAMPLES,
+    seed: int = DEFAULT_SEED,
+    workers: int = 1,
+    keep_configurations: bool = False,
+    progress=None,
+) -> Samples:
     """Draw `samples` configurations and keep the collision-free ones.
 
     The result depends on (samples, seed) only, not on `workers`: chunk i of CHUNK samples is
@@ -220,6 +235,7 @@ def sample(name: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT_SEED, 
 # ----------------------------------------------------------------------------------------
 # hulls
 
+
 @dataclass
 class Hull:
     """Exact convex hull: unit-normal facets `A x <= b` (duplicates merged) and vertices."""
@@ -231,10 +247,12 @@ class Hull:
 
 def convex_hull(points: np.ndarray, merge_tol: float = FACET_MERGE_TOL) -> Hull:
     from scipy.spatial import ConvexHull  # ~0.1 s to import: only building needs it
+
     points = np.asarray(points, float)
     if points.shape[0] < 4:
-        raise ValueError(f"only {points.shape[0]} collision-free samples: too few for a 3D hull "
-                         "(raise --samples)")
+        raise ValueError(
+            f"only {points.shape[0]} collision-free samples: too few for a 3D hull (raise --samples)"
+        )
     hull = ConvexHull(points)
     A = hull.equations[:, :3]
     b = -hull.equations[:, 3]
@@ -265,13 +283,16 @@ def merge_facets(A: np.ndarray, b: np.ndarray, tol: float = FACET_MERGE_TOL):
 
 def _box_directions() -> np.ndarray:
     """The 26 directions of a cube's faces, edges and corners."""
-    d = np.array([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)
-                  if (x, y, z) != (0, 0, 0)], float)
+    d = np.array(
+        [[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1) if (x, y, z) != (0, 0, 0)],
+        float,
+    )
     return d / np.linalg.norm(d, axis=1)[:, None]
 
 
 def halfspace_vertices(A: np.ndarray, b: np.ndarray, interior: np.ndarray) -> np.ndarray:
     from scipy.spatial import HalfspaceIntersection  # ~0.1 s to import: only building needs it
+
     hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), interior)
     V = hs.intersections
     # intersections lists a vertex once per triple of planes through it
@@ -283,11 +304,12 @@ class Reduced:
     A: np.ndarray
     b: np.ndarray
     vertices: np.ndarray
-    excess: float          # largest distance of a vertex outside the exact hull (m)
+    excess: float  # largest distance of a vertex outside the exact hull (m)
 
 
-def reduce_hull(hull: Hull, max_facets: int = DEFAULT_MAX_FACETS,
-                tolerance: float = DEFAULT_TOLERANCE) -> Reduced:
+def reduce_hull(
+    hull: Hull, max_facets: int = DEFAULT_MAX_FACETS, tolerance: float = DEFAULT_TOLERANCE
+) -> Reduced:
     """Outer approximation of `hull` with at most `max_facets` supporting planes.
 
     Starts from the 26 supporting planes of the cube's face, edge and corner directions, then
@@ -307,7 +329,7 @@ def reduce_hull(hull: Hull, max_facets: int = DEFAULT_MAX_FACETS,
     b = (hull.vertices @ D.T).max(axis=0)
     while True:
         V = halfspace_vertices(A, b, interior)
-        viol = V @ hull.A.T - hull.b            # (n_vertices, n_facets)
+        viol = V @ hull.A.T - hull.b  # (n_vertices, n_facets)
         worst = viol.max(axis=1)
         i = int(np.argmax(worst))
         if worst[i] <= tolerance or A.shape[0] >= max_facets:
@@ -340,6 +362,7 @@ def _distance_to_hull(v: np.ndarray, hull: Hull) -> float:
 # ----------------------------------------------------------------------------------------
 # data file
 
+
 def output_path(character: Character, out: str | os.PathLike | None = None) -> Path:
     if out is not None:
         return Path(out)
@@ -357,9 +380,16 @@ def _version(dist: str) -> str:
         return "unknown"
 
 
-def build(name: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT_SEED, workers: int = 1,
-          max_facets: int = DEFAULT_MAX_FACETS, tolerance: float = DEFAULT_TOLERANCE,
-          keep_configurations: bool = False, progress=None):
+def build(
+    name: str,
+    samples: int = DEFAULT_SAMPLES,
+    seed: int = DEFAULT_SEED,
+    workers: int = 1,
+    max_facets: int = DEFAULT_MAX_FACETS,
+    tolerance: float = DEFAULT_TOLERANCE,
+    keep_configurations: bool = False,
+    progress=None,
+):
     """Sample, hull and reduce. Returns (arrays for the .npz, Samples)."""
     character = load_character(name)
     space = sampling_space(character)
@@ -391,9 +421,9 @@ def build(name: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT_SEED, w
         "format": FORMAT_VERSION,
         "character": character.name,
         "sampling": "uniform within joint limits, root at identity; one collision-free sample "
-                    "is recorded for every effector",
+        "is recorded for every effector",
         "collision": "pinocchio.computeCollisions, convex-hull geometries, disabled pairs removed, "
-                     "stop at first collision",
+        "stop at first collision",
         "collision_pairs": len(character.collision_model.collisionPairs),
         "joints": list(space.joint_names),
         "lower": space.lower.tolist(),
@@ -402,16 +432,20 @@ def build(name: str, samples: int = DEFAULT_SAMPLES, seed: int = DEFAULT_SEED, w
         "max_facets": max_facets,
         "tolerance_m": tolerance,
         "reduction": "outer approximation by supporting planes of the exact hull (26 box "
-                     "directions, then greedy worst-vertex cuts); contains every sample",
+        "directions, then greedy worst-vertex cuts); contains every sample",
         "effectors": per_effector,
         "workers": s.workers,
         "sampling_seconds": round(s.seconds, 2),
         "hull_seconds": round(hull_seconds, 2),
         "versions": {d: _version(d) for d in ("pin", "coal", "example-robot-data", "scipy")},
     }
-    source = {"robot": model_cfg["robot"], "reference_state": model_cfg.get("reference_state"),
-              "nq": character.model.nq, "mass": character.mass,
-              "toml": character.source.name}
+    source = {
+        "robot": model_cfg["robot"],
+        "reference_state": model_cfg.get("reference_state"),
+        "nq": character.model.nq,
+        "mass": character.mass,
+        "toml": character.source.name,
+    }
     arrays.update(
         effectors=np.array(s.effectors),
         samples=np.int64(s.drawn),
@@ -434,6 +468,7 @@ def write(path: Path, arrays: dict) -> None:
 # ----------------------------------------------------------------------------------------
 # command line
 
+
 class _Progress:
     def __init__(self, name, stream=None, every=2.0):
         self.name, self.every = name, every
@@ -448,27 +483,44 @@ class _Progress:
         self.last = now
         rate = done / elapsed if elapsed > 0 else 0.0
         left = (total - done) / rate if rate > 0 else float("nan")
-        msg = (f"{self.name}: {done}/{total} samples ({100.0 * done / total:.0f}%), "
-               f"{kept} collision-free ({100.0 * kept / max(done, 1):.1f}%), "
-               f"{elapsed:.0f} s elapsed, ~{left:.0f} s left")
+        msg = (
+            f"{self.name}: {done}/{total} samples ({100.0 * done / total:.0f}%), "
+            f"{kept} collision-free ({100.0 * kept / max(done, 1):.1f}%), "
+            f"{elapsed:.0f} s elapsed, ~{left:.0f} s left"
+        )
         end = "\r" if self.tty and done < total else "\n"
         print(msg, end=end, file=self.stream, flush=True)
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("character", help="character name (a TOML file in characters/)")
-    parser.add_argument("--samples", type=int, default=DEFAULT_SAMPLES,
-                        help=f"configurations to draw (default {DEFAULT_SAMPLES})")
+    parser.add_argument(
+        "--samples",
+        type=int,
+        default=DEFAULT_SAMPLES,
+        help=f"configurations to draw (default {DEFAULT_SAMPLES})",
+    )
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help="random seed")
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                        help="processes to sample with (default: all cores)")
-    parser.add_argument("--out", default=None,
-                        help="output .npz (default: characters/<[kinematics] file>)")
-    parser.add_argument("--max-facets", type=int, default=DEFAULT_MAX_FACETS,
-                        help=f"facets per effector polytope (default {DEFAULT_MAX_FACETS})")
-    parser.add_argument("--tolerance", type=float, default=DEFAULT_TOLERANCE,
-                        help="stop reducing once the approximation is within this distance "
-                             f"(m) of the exact hull (default {DEFAULT_TOLERANCE})")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="processes to sample with (default: all cores)",
+    )
+    parser.add_argument("--out", default=None, help="output .npz (default: characters/<[kinematics] file>)")
+    parser.add_argument(
+        "--max-facets",
+        type=int,
+        default=DEFAULT_MAX_FACETS,
+        help=f"facets per effector polytope (default {DEFAULT_MAX_FACETS})",
+    )
+    parser.add_argument(
+        "--tolerance",
+        type=float,
+        default=DEFAULT_TOLERANCE,
+        help="stop reducing once the approximation is within this distance "
+        f"(m) of the exact hull (default {DEFAULT_TOLERANCE})",
+    )
 
 
 def main(args) -> int:
@@ -479,17 +531,29 @@ def main(args) -> int:
             raise ValueError(f"--max-facets must be at least {MIN_FACETS}, got {args.max_facets}")
         if not args.tolerance >= 0:
             raise ValueError(f"--tolerance must be >= 0, got {args.tolerance}")
-        arrays, s = build(args.character, args.samples, args.seed, args.workers,
-                          args.max_facets, args.tolerance, progress=_Progress(args.character))
+        arrays, s = build(
+            args.character,
+            args.samples,
+            args.seed,
+            args.workers,
+            args.max_facets,
+            args.tolerance,
+            progress=_Progress(args.character),
+        )
     except (KeyError, ValueError) as exc:
         print(f"twister build-constraints: {exc.args[0] if exc.args else exc}", file=sys.stderr)
         return 2
     write(path, arrays)
     settings = json.loads(str(arrays["settings"]))
-    print(f"{args.character}: {s.kept}/{s.drawn} collision-free samples in {s.seconds:.1f} s "
-          f"({s.workers} workers), hulls in {settings['hull_seconds']:.1f} s -> {path}",
-          file=sys.stderr)
+    print(
+        f"{args.character}: {s.kept}/{s.drawn} collision-free samples in {s.seconds:.1f} s "
+        f"({s.workers} workers), hulls in {settings['hull_seconds']:.1f} s -> {path}",
+        file=sys.stderr,
+    )
     for ename, e in settings["effectors"].items():
-        print(f"  {ename}: exact hull {e['exact_hull_facets']} facets -> {e['facets']} "
-              f"(excess {1000 * e['excess_m']:.1f} mm)", file=sys.stderr)
+        print(
+            f"  {ename}: exact hull {e['exact_hull_facets']} facets -> {e['facets']} "
+            f"(excess {1000 * e['excess_m']:.1f} mm)",
+            file=sys.stderr,
+        )
     return 0

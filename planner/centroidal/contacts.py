@@ -1,4 +1,5 @@
 """Contacts and contact phases: plain data shared by every stage of a turn."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -44,19 +45,31 @@ class Contact:
 
 
 def rectangle_corners(half_x: float, half_y: float) -> np.ndarray:
-    return np.array([[half_x, half_y, 0.0], [-half_x, half_y, 0.0],
-                     [-half_x, -half_y, 0.0], [half_x, -half_y, 0.0]])
+    return np.array(
+        [[half_x, half_y, 0.0], [-half_x, half_y, 0.0], [-half_x, -half_y, 0.0], [half_x, -half_y, 0.0]]
+    )
 
 
-def surface_contact(effector: str, rotation, translation, half_x: float, half_y: float,
-                    friction: float) -> Contact:
-    return Contact(effector, np.asarray(rotation, float), np.asarray(translation, float),
-                   rectangle_corners(half_x, half_y), float(friction))
+def surface_contact(
+    effector: str, rotation, translation, half_x: float, half_y: float, friction: float
+) -> Contact:
+    return Contact(
+        effector,
+        np.asarray(rotation, float),
+        np.asarray(translation, float),
+        rectangle_corners(half_x, half_y),
+        float(friction),
+    )
 
 
 def point_contact(effector: str, rotation, translation, friction: float) -> Contact:
-    return Contact(effector, np.asarray(rotation, float), np.asarray(translation, float),
-                   np.zeros((1, 3)), float(friction))
+    return Contact(
+        effector,
+        np.asarray(rotation, float),
+        np.asarray(translation, float),
+        np.zeros((1, 3)),
+        float(friction),
+    )
 
 
 def friction_generators(contact: Contact, rays: int = FRICTION_RAYS) -> np.ndarray:

@@ -30,6 +30,7 @@ down to -EQUILIBRIUM_TOL.
 Point checks solve the robustness LP through its 6-variable dual on daqp (exact LP mode);
 `twister bench equilibrium` carries the measurements behind these choices.
 """
+
 from __future__ import annotations
 
 import math
@@ -63,7 +64,7 @@ from planner.centroidal.settings import (
 )
 from planner.solvers import solve_lp, solve_lps
 
-_GRAVITY_VECTOR = np.array([0.0, 0.0, -GRAVITY])   # m/s^2, world z up
+_GRAVITY_VECTOR = np.array([0.0, 0.0, -GRAVITY])  # m/s^2, world z up
 _TWO_PI = 2.0 * math.pi
 
 
@@ -91,14 +92,15 @@ class Region:
 # ---------------------------------------------------------------------------
 # wrench generators
 
+
 @dataclass(frozen=True, eq=False)
 class _PhaseData:
-    G: np.ndarray          # 6 x 4n: beta -> contact wrench at the origin (unit rays)
-    dual_C: np.ndarray     # -G', the dual LP's inequality rows
-    dual_u: np.ndarray     # zeros
-    dual_E: np.ndarray     # (G 1)' as a 1-row matrix
-    eq_rows: np.ndarray    # G rows (f_x, f_y, f_z, tau_z): the projection LP's equalities
-    com_rows: np.ndarray   # (-tau_y, tau_x): beta -> COM (x, y) when static
+    G: np.ndarray  # 6 x 4n: beta -> contact wrench at the origin (unit rays)
+    dual_C: np.ndarray  # -G', the dual LP's inequality rows
+    dual_u: np.ndarray  # zeros
+    dual_E: np.ndarray  # (G 1)' as a 1-row matrix
+    eq_rows: np.ndarray  # G rows (f_x, f_y, f_z, tau_z): the projection LP's equalities
+    com_rows: np.ndarray  # (-tau_y, tau_x): beta -> COM (x, y) when static
 
 
 # Keyed by the (immutable) phase so that validating many samples of one phase builds its
@@ -121,8 +123,14 @@ def _phase_data(phase: Phase) -> _PhaseData:
     G[3] = py * vz - pz * vy
     G[4] = pz * vx - px * vz
     G[5] = px * vy - py * vx
-    data = _PhaseData(G, np.ascontiguousarray(-G.T), np.zeros(G.shape[1]),
-                      G.sum(axis=1)[None, :], G[[0, 1, 2, 5]], np.vstack([-G[4], G[3]]))
+    data = _PhaseData(
+        G,
+        np.ascontiguousarray(-G.T),
+        np.zeros(G.shape[1]),
+        G.sum(axis=1)[None, :],
+        G[[0, 1, 2, 5]],
+        np.vstack([-G[4], G[3]]),
+    )
     for arr in (data.G, data.dual_C, data.dual_E, data.eq_rows, data.com_rows):
         arr.setflags(write=False)
     try:
@@ -166,6 +174,7 @@ def gravito_inertial_wrench(com, acc, mass: float, angular_momentum_rate=None) -
 # (same optimum by LP duality; the dual has 6 unknowns whatever the number of contacts,
 # which is what the active-set solver is fast at).
 
+
 def _margin_of_wrench(data: _PhaseData, w: np.ndarray) -> float:
     if data.G.shape[1] == 0:
         return -math.inf
@@ -181,7 +190,7 @@ def _margin_from_dual(data: _PhaseData, w: np.ndarray, r) -> float:
         # dual is unbounded and the solver gives up.
         return -math.inf
     if r.status == "infeasible":
-        return math.inf     # dual infeasible, primal unbounded: internal forces squeeze
+        return math.inf  # dual infeasible, primal unbounded: internal forces squeeze
     return _primal_margin(data, w)
 
 
@@ -193,8 +202,9 @@ def _primal_margin(data: _PhaseData, w: np.ndarray) -> float:
     cost[-1] = -1.0
     lb = np.r_[np.zeros(n), -MARGIN_CAP]
     ub = np.r_[np.full(n, np.inf), MARGIN_CAP]
-    r = solve_lp(cost, E=np.hstack([G, data.dual_E.T]), b=w, lb=lb, ub=ub, regularisation=0.0,
-                 max_iter=PRIMAL_MAX_ITER)
+    r = solve_lp(
+        cost, E=np.hstack([G, data.dual_E.T]), b=w, lb=lb, ub=ub, regularisation=0.0, max_iter=PRIMAL_MAX_ITER
+    )
     if not r.ok:
         return -math.inf
     b0 = float(r.x[-1])  # type: ignore[index]  # r.ok: x is set
@@ -224,12 +234,14 @@ def is_static(phase: Phase, com, mass: float, margin: float = 0.0) -> bool:
 
 def dynamic_margin(phase: Phase, com, acc, mass: float, angular_momentum_rate=None) -> float:
     """Robustness of eq (1) for a COM state (L_dot = 0 by default)."""
-    return _margin_of_wrench(_phase_data(phase),
-                             gravito_inertial_wrench(com, acc, mass, angular_momentum_rate))
+    return _margin_of_wrench(
+        _phase_data(phase), gravito_inertial_wrench(com, acc, mass, angular_momentum_rate)
+    )
 
 
-def is_dynamically_feasible(phase: Phase, com, acc, mass: float, margin: float = 0.0,
-                            angular_momentum_rate=None) -> bool:
+def is_dynamically_feasible(
+    phase: Phase, com, acc, mass: float, margin: float = 0.0, angular_momentum_rate=None
+) -> bool:
     return dynamic_margin(phase, com, acc, mass, angular_momentum_rate) >= margin - EQUILIBRIUM_TOL
 
 
@@ -251,6 +263,7 @@ def dynamic_margins(phase: Phase, coms, accs, mass: float, angular_momentum_rate
 # ---------------------------------------------------------------------------
 # support region
 
+
 def _empty_region() -> Region:
     # 0 <= -1: contains nothing, and keeps downstream "A c <= a" code working.
     return Region(np.zeros((1, 3)), -np.ones(1), np.zeros((0, 2)))
@@ -260,7 +273,7 @@ def _projection_problem(phase: Phase, margin: float):
     """Standard-form LP data: A x = b, x >= 0, COM_xy = P x + offset, x = beta - margin."""
     data = _phase_data(phase)
     A, P = data.eq_rows, data.com_rows
-    b = np.array([0.0, 0.0, 1.0, 0.0])   # unit vertical force, zero vertical moment
+    b = np.array([0.0, 0.0, 1.0, 0.0])  # unit vertical force, zero vertical moment
     if margin == 0.0:
         return A, b, P, np.zeros(2)
     ones = np.ones(A.shape[1])
@@ -275,9 +288,10 @@ def _projection_problem(phase: Phase, margin: float):
 # walk needs.  The last column of the objective rows holds minus the objective values,
 # i.e. minus the projected vertex for the two rows of P.
 
+
 def _pivot(M, basis, l, j):
     row = M[l] / M[l, j]
-    M -= M[:, j:j + 1] * row
+    M -= M[:, j : j + 1] * row
     M[l] = row
     basis[l] = j
 
@@ -302,7 +316,7 @@ def _maximise(M, m, basis, row, max_iter=SIMPLEX_MAX_ITER):
             j = int(np.argmax(r))
             if r[j] <= EQUILIBRIUM_TOL:
                 return "optimal"
-        else:   # Bland's rule cannot cycle; only reached on stubborn degeneracy
+        else:  # Bland's rule cannot cycle; only reached on stubborn degeneracy
             cand = np.flatnonzero(r > EQUILIBRIUM_TOL)
             if cand.size == 0:
                 return "optimal"
@@ -325,17 +339,17 @@ def _initial_basis(A, b, P):
     sign = np.where(b < 0, -1.0, 1.0)
     M = np.zeros((m + 3, n + m + 1))
     M[:m, :n] = A * sign[:, None]
-    M[:m, n:n + m] = np.eye(m)
+    M[:m, n : n + m] = np.eye(m)
     M[:m, -1] = b * sign
     # Objective "maximise -sum(artificials)" in reduced form, then the two rows of P.
     M[m, :n] = M[:m, :n].sum(axis=0)
     M[m, -1] = M[:m, -1].sum()
-    M[m + 1:, :n] = P
+    M[m + 1 :, :n] = P
     basis = list(range(n, n + m))
     if _maximise(M, m, basis, m) != "optimal":
         raise RuntimeError("phase 1 did not converge")
     if M[m, -1] > PHASE1_TOL:
-        return None        # the artificials cannot all vanish: infeasible
+        return None  # the artificials cannot all vanish: infeasible
     keep = []
     for l in range(m):
         if basis[l] >= n:
@@ -379,7 +393,7 @@ def _shadow_vertices(A, b, P, basis):
     verts = []
     turned = theta = 0.0
     dead_level = (ZERO_REDUCED_COST * (1.0 + np.abs(P).max())) ** 2
-    basic = np.zeros(n)                 # +inf on basic columns: they never enter
+    basic = np.zeros(n)  # +inf on basic columns: they never enter
     basic[basis] = np.inf
     for pivots in range(WALK_PIVOTS_PER_COLUMN * n + WALK_PIVOTS):
         if pivots % REFACTOR_EVERY == 0:
@@ -391,7 +405,7 @@ def _shadow_vertices(A, b, P, basis):
         # derivative in theta.  atan2 of the two is the angle to the upward zero crossing.
         VD = np.array([[-c, -s], [-s, c]]) @ M[m:, :n]
         delta = np.arctan2(VD[0], VD[1]) % _TWO_PI
-        delta[delta > _TWO_PI - CROSSING_TOL] = 0.0   # already (numerically) crossing
+        delta[delta > _TWO_PI - CROSSING_TOL] = 0.0  # already (numerically) crossing
         delta += basic
         while True:
             j = int(np.argmin(delta))
@@ -399,9 +413,9 @@ def _shadow_vertices(A, b, P, basis):
             r0, r1 = M[m, j], M[m + 1, j]
             if step == math.inf or r0 * r0 + r1 * r1 > dead_level:
                 break
-            delta[j] = math.inf                # zero reduced cost: entering changes nothing
+            delta[j] = math.inf  # zero reduced cost: entering changes nothing
         if step == math.inf:
-            break                               # a single point
+            break  # a single point
         turned += step
         if turned >= _TWO_PI - TURN_TOL:
             break
@@ -422,8 +436,8 @@ def _boxed(A, b, P, offset, centre, half):
     m, n = A.shape
     A2 = np.zeros((m + 4, n + 4))
     A2[:m, :n] = A
-    A2[m:m + 2, :n] = P
-    A2[m + 2:, :n] = -P
+    A2[m : m + 2, :n] = P
+    A2[m + 2 :, :n] = -P
     A2[m:, n:] = np.eye(4)
     hi = centre + half - offset
     lo = centre - half - offset

@@ -18,6 +18,7 @@ A contact at (R, p) moves K_i to the world: c in K_i  <=>  K_i R^T (c - p) <= k_
 kinematic polytope is the intersection of its contacts' polytopes (equation (4)), assuming the
 limbs independent as the paper does.
 """
+
 from __future__ import annotations
 
 import functools
@@ -65,7 +66,8 @@ def _load(character_name: str) -> dict:
     if not path.is_file():
         raise MissingConstraintsError(
             f"no kinematic constraints for {character_name!r} at {path}: "
-            f"run `twister build-constraints {character_name}`")
+            f"run `twister build-constraints {character_name}`"
+        )
     with np.load(path, allow_pickle=False) as z:
         raw = {k: z[k] for k in z.files}
     settings = json.loads(str(raw["settings"]))
@@ -73,18 +75,31 @@ def _load(character_name: str) -> dict:
     stored = settings.get("effectors", {})
     # the polytopes are relative to the contact point: a foot sphere added, resized or
     # removed in the TOML moves it as surely as another frame does
-    stale = [n for n, spec in character.effectors.items()
-             if n in stored and (stored[n]["frame"], stored[n]["kind"], stored[n].get("sphere_radius"))
-             != (spec.frame, spec.kind, spec.sphere_radius)]
+    stale = [
+        n
+        for n, spec in character.effectors.items()
+        if n in stored
+        and (stored[n]["frame"], stored[n]["kind"], stored[n].get("sphere_radius"))
+        != (spec.frame, spec.kind, spec.sphere_radius)
+    ]
     if stale:
-        warnings.warn(f"{path.name} was built for other effector frames ({', '.join(stale)}): "
-                      f"run `twister build-constraints {character_name}`", stacklevel=3)
+        warnings.warn(
+            f"{path.name} was built for other effector frames ({', '.join(stale)}): "
+            f"run `twister build-constraints {character_name}`",
+            stacklevel=3,
+        )
     polytopes = {}
     for name in (str(e) for e in raw["effectors"]):
         polytopes[name] = Polytope(raw[f"{name}.A"], raw[f"{name}.b"], raw[f"{name}.vertices"])
-    return {"path": path, "polytopes": polytopes, "settings": settings,
-            "samples": int(raw["samples"]), "kept": int(raw["kept"]), "seed": int(raw["seed"]),
-            "date": str(raw["date"])}
+    return {
+        "path": path,
+        "polytopes": polytopes,
+        "settings": settings,
+        "samples": int(raw["samples"]),
+        "kept": int(raw["kept"]),
+        "seed": int(raw["seed"]),
+        "date": str(raw["date"]),
+    }
 
 
 def constraints_info(character_name: str) -> dict:
@@ -100,14 +115,17 @@ def effector_polytope(character_name: str, effector: str) -> Polytope:
         return polytopes[effector]
     except KeyError:
         load_character(character_name).effector(effector)  # unknown effector: names the choices
-        raise KeyError(f"{_load(character_name)['path'].name} has no polytope for {effector!r}: "
-                       f"run `twister build-constraints {character_name}`") from None
+        raise KeyError(
+            f"{_load(character_name)['path'].name} has no polytope for {effector!r}: "
+            f"run `twister build-constraints {character_name}`"
+        ) from None
 
 
 def contact_polytope(character_name: str, contact: Contact) -> Polytope:
     """K_i moved to the contact placement: c in it iff K_i R^T (c - p) <= k_i."""
     return effector_polytope(character_name, contact.effector).transformed(
-        contact.rotation, contact.translation)
+        contact.rotation, contact.translation
+    )
 
 
 def phase_polytope(character_name: str, phase: Phase) -> Polytope:
@@ -126,9 +144,15 @@ def effector_contact(character: Character, effector: str, data: pin.Data) -> Con
     spec = character.effector(effector)
     M = data.oMf[spec.frame_id]
     if spec.is_surface:
-        return surface_contact(spec.name, M.rotation.copy(), M.translation.copy(),
-                               # a surface effector has a half size
-                               spec.half_size[0], spec.half_size[1], spec.friction)  # type: ignore[index]
+        return surface_contact(
+            spec.name,
+            M.rotation.copy(),
+            M.translation.copy(),
+            # a surface effector has a half size
+            spec.half_size[0],  # type: ignore[index]
+            spec.half_size[1],  # type: ignore[index]
+            spec.friction,
+        )
     R = heading_rotation(heading_of(data.oMi[1].rotation))
     return point_contact(spec.name, R, spec.contact_points(M, R[:, 2])[0], spec.friction)
 

@@ -1,4 +1,5 @@
 """H-polytopes {x : A x <= b} in 3D and 2D, as plain data."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -42,5 +43,4 @@ def intersection(polytopes) -> Polytope:
     polytopes = list(polytopes)
     if not polytopes:
         return Polytope(np.zeros((0, 3)), np.zeros(0), None)
-    return Polytope(np.vstack([p.A for p in polytopes]),
-                    np.concatenate([p.b for p in polytopes]), None)
+    return Polytope(np.vstack([p.A for p in polytopes]), np.concatenate([p.b for p in polytopes]), None)

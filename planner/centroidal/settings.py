@@ -6,12 +6,13 @@ One home per stage: `planner.wholebody.settings` holds the whole-body stage's, t
 modules (`planner.solvers`, `planner.characters`) keep theirs at their top. GRAVITY is
 physics, not tuning: it is defined here once for the stage's modules.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 # ------------------------------------------------------------------ physics
-GRAVITY = 9.81                # m/s^2, magnitude (the world's z points up)
+GRAVITY = 9.81  # m/s^2, magnitude (the world's z points up)
 
 # ------------------------------------------------------------------ contacts
 # Rays of each contact point's linearised friction cone: the paper's pyramid, inscribed in the
@@ -50,12 +51,12 @@ RANGE_TOL = 1e-9
 # dense tableau of at most 8 rows and ~100 columns. Its budgets bound the time a degenerate
 # problem may take before it is reported (larger: slower failures; smaller: failures of
 # problems that would have closed); its thresholds separate round-off from real values.
-SIMPLEX_MAX_ITER = 500        # pivots of one simplex run before it reports max_iter
-DANTZIG_PIVOTS = 50           # Dantzig's rule this long, then Bland's (cannot cycle): only on
+SIMPLEX_MAX_ITER = 500  # pivots of one simplex run before it reports max_iter
+DANTZIG_PIVOTS = 50  # Dantzig's rule this long, then Bland's (cannot cycle): only on
 #                               stubborn degeneracy
-RATIO_TIE_TOL = 1e-12         # ratios this close are ties, taken by the largest pivot (better
+RATIO_TIE_TOL = 1e-12  # ratios this close are ties, taken by the largest pivot (better
 #                               conditioned degenerate steps)
-PHASE1_TOL = 1e-8             # artificials summing above this after phase 1: no COM is held
+PHASE1_TOL = 1e-8  # artificials summing above this after phase 1: no COM is held
 # Relative to 1 + max |P| (m): a column whose two reduced costs are both below this changes
 # nothing when it enters, so the walk passes it by.
 ZERO_REDUCED_COST = 1e-12
@@ -63,20 +64,20 @@ ZERO_REDUCED_COST = 1e-12
 # reports a polygon that does not close.
 WALK_PIVOTS_PER_COLUMN = 20
 WALK_PIVOTS = 200
-REFACTOR_EVERY = 25           # pivots between fresh tableaus: rank-one updates drift, an inverse costs
-CROSSING_TOL = 1e-10          # rad: a reduced cost crossing zero within this of a full turn is crossing now
-TURN_TOL = 1e-12              # rad: the walk has closed the polygon within this of a full turn
-POLYGON_MERGE_TOL = 1e-9      # m: walk points closer than this are one vertex
-COLLINEAR_SINE = 1e-9         # a vertex whose turning angle has a smaller sine is dropped
+REFACTOR_EVERY = 25  # pivots between fresh tableaus: rank-one updates drift, an inverse costs
+CROSSING_TOL = 1e-10  # rad: a reduced cost crossing zero within this of a full turn is crossing now
+TURN_TOL = 1e-12  # rad: the walk has closed the polygon within this of a full turn
+POLYGON_MERGE_TOL = 1e-9  # m: walk points closer than this are one vertex
+COLLINEAR_SINE = 1e-9  # a vertex whose turning angle has a smaller sine is dropped
 
 # ------------------------------------------------------------------ kinematic constraints (section 4.2)
 # `twister build-constraints` (planner.centroidal.build_constraints).
-DEFAULT_SAMPLES = 1_000_000   # configurations drawn: more fill the hull better, for a longer build
+DEFAULT_SAMPLES = 1_000_000  # configurations drawn: more fill the hull better, for a longer build
 DEFAULT_SEED = 0
 # Facets per effector polytope: every transition QP stacks one polytope per contact, so fewer
 # facets make faster QPs, for an outer approximation farther outside the exact hull.
 DEFAULT_MAX_FACETS = 100
-DEFAULT_TOLERANCE = 0.002     # m: stop adding planes once the approximation is this close
+DEFAULT_TOLERANCE = 0.002  # m: stop adding planes once the approximation is this close
 # Not tuning: the reduction starts from the supporting planes of a cube's 26 face, edge and
 # corner directions (build_constraints._box_directions), so --max-facets cannot be less.
 MIN_FACETS = 26
@@ -84,38 +85,38 @@ MIN_FACETS = 26
 # polytopes) depend on it: larger chunks cut the tasks' overhead, smaller ones share the work
 # among workers more evenly.
 CHUNK = 5000
-FACET_MERGE_TOL = 1e-9        # qhull's coplanar triangles: normals and offsets (m) this close are one plane
-VERTEX_DIGITS = 12            # decimals (m) a halfspace intersection's vertices are rounded to, so
+FACET_MERGE_TOL = 1e-9  # qhull's coplanar triangles: normals and offsets (m) this close are one plane
+VERTEX_DIGITS = 12  # decimals (m) a halfspace intersection's vertices are rounded to, so
 #                               that a vertex listed once per triple of planes is one
-REDUNDANT_TOL = 1e-9          # relative to the largest offset: a row no vertex is this close to
+REDUNDANT_TOL = 1e-9  # relative to the largest offset: a row no vertex is this close to
 #                               bounds nothing
-HULL_INSIDE_TOL = 1e-12       # m: a vertex this far outside the exact hull is on it (round-off)
+HULL_INSIDE_TOL = 1e-12  # m: a vertex this far outside the exact hull is on it (round-off)
 
 # ------------------------------------------------------------------ transition points (QP (6) and (13))
 # Why the slack is penalised linearly and the regularisations are what they are: the module
 # docstring of planner.centroidal.transition.
-W_SLACK = 1000.0           # weight w of the linear slack penalty: exact (s = 0 whenever a quasi-
+W_SLACK = 1000.0  # weight w of the linear slack penalty: exact (s = 0 whenever a quasi-
 #                            static point exists) only above the constraint multipliers
-SLACK_REG = 10.0           # quadratic term on s; small against w, O(10) on purpose (1e-6 made daqp
+SLACK_REG = 10.0  # quadratic term on s; small against w, O(10) on purpose (1e-6 made daqp
 #                            cycle on a third of random problems, 1 let proxsuite stop early)
-FORCE_REG = 1e-8           # proximal term on beta: definite Hessian, O(1e-8) bias on c (measured:
+FORCE_REG = 1e-8  # proximal term on beta: definite Hessian, O(1e-8) bias on c (measured:
 #                            1e-6 -> 6e-6 m, 1e-8 -> 6e-8 m)
-LINEAR_REG = 1e-3          # pull toward c_prev that makes linear costs well posed
-SLACK_TOL = 1e-7           # s below this counts as a quasi-static solution
+LINEAR_REG = 1e-3  # pull toward c_prev that makes linear costs well posed
+SLACK_TOL = 1e-7  # s below this counts as a quasi-static solution
 # Share of the deepest depth within reach that deep_transition asks for when that depth is
 # below com_margin: a hair less, so that the shrunk region keeps an interior for the QP.
 DEPTH_SHARE = 0.98
 
 # ------------------------------------------------------------------ COM trajectory (sections 5.2, 6)
-KIN_TOL = 1e-7             # m: polytope membership tolerance (QP solutions sit on faces)
+KIN_TOL = 1e-7  # m: polytope membership tolerance (QP solutions sit on faces)
 # m: how far outside its kinematic polytope the start COM, a goal COM or a 2PAC control point
 # may be before the plan is refused (trajectory._candidates takes the switches at u = 0 and 1
 # as feasible on this check). Looser than KIN_TOL: fewer plans refused for round-off, for a
 # convex-hull guarantee that much less exact.
 KIN_PRECONDITION_TOL = 1e-6
-GRID = 129                 # candidate switch parameters per curve (u = k / 128)
-MAX_SLOWDOWN = 2.5         # a window slows down at most this much for its swing to fit
-MARGIN_TOL = 1e-6          # m|g|: dynamic margin below -MARGIN_TOL is a violation
+GRID = 129  # candidate switch parameters per curve (u = k / 128)
+MAX_SLOWDOWN = 2.5  # a window slows down at most this much for its swing to fit
+MARGIN_TOL = 1e-6  # m|g|: dynamic margin below -MARGIN_TOL is a violation
 # Preferred u at which a window's curve is left for the next one (section 6.4.1): earlier blends
 # the windows more (the COM leaves sooner, faster), later leaves nearer the goal, slower, where
 # the next curve's first control points fit their polytope more readily (u = 1, a stop at the
@@ -126,10 +127,10 @@ JUNCTION = 0.7
 # swing, then the most central; together below 1, so they never outweigh an invalid sample.
 TIE_LENGTH = 1e-3
 TIE_CENTRE = 1e-6
-SWING_TOL = 1e-12          # normalised u: a swing this much short of min_swing is long enough (round-off)
-REST_TOL = 1e-9            # m/s, and m/s^2: a state this slow is at rest
-SLOW_TOL = 1e-9            # a slowdown factor within this of 1 is none
-STRICT_SLOW_TOL = 1e-6     # strict: a window slowed once may still ask this much more (round-off)
+SWING_TOL = 1e-12  # normalised u: a swing this much short of min_swing is long enough (round-off)
+REST_TOL = 1e-9  # m/s, and m/s^2: a state this slow is at rest
+SLOW_TOL = 1e-9  # a slowdown factor within this of 1 is none
+STRICT_SLOW_TOL = 1e-6  # strict: a window slowed once may still ask this much more (round-off)
 #                            before SwingInvalid
 # Quasi-static mode: the transitions' force margin (of the weight per generator), since a COM at
 # rest on the boundary of the static region cannot start moving inward; larger makes the time
@@ -147,34 +148,34 @@ QS_MAX_STRETCHES = 10
 # 0.15 gave 42 turns before the falls instead of 36 (median 7 instead of 5), 0.1 was no
 # better. A character may set its own in its [motion] table (joint_speed_share).
 JOINT_SPEED_SHARE = 0.15
-BASE_SPEED = 0.3           # m/s of the floating base (it carries the COM, see Timing.com_speed)
-BASE_TURN_SPEED = 0.8      # rad/s of the floating base's orientation
+BASE_SPEED = 0.3  # m/s of the floating base (it carries the COM, see Timing.com_speed)
+BASE_TURN_SPEED = 0.8  # rad/s of the floating base's orientation
 
 # Defaults of the time law (trajectory.Timing, section 6.4.2; the game passes its speed
 # option as Timing.speed). No measurement is recorded for these: slower nominal speeds
 # give longer, easier-to-track moves and slower turns to watch.
-COM_SPEED = 0.25          # m/s of the COM
-EFFECTOR_SPEED = 0.6      # m/s of the moving effector
-SWITCH_TIME = 0.5         # s per contact break or creation
-MIN_SWING = 0.4           # s an effector spends in the air within one curve
-MIN_DURATION = 0.3        # s: the shortest move
+COM_SPEED = 0.25  # m/s of the COM
+EFFECTOR_SPEED = 0.6  # m/s of the moving effector
+SWITCH_TIME = 0.5  # s per contact break or creation
+MIN_SWING = 0.4  # s an effector spends in the air within one curve
+MIN_DURATION = 0.3  # s: the shortest move
 
 # ------------------------------------------------------------------ validation (section 8.2)
-VALIDATION_MIN_RATE = 100.0   # samples/s at least: sparser samples could step over a violation
-VALIDATION_RATE = 200.0       # samples/s by default; the quasi-static time law checks eq (1) at it too
-VALIDATION_TOL = 1e-6         # m|g|: a sample is valid when its eq (1) margin is >= -VALIDATION_TOL
+VALIDATION_MIN_RATE = 100.0  # samples/s at least: sparser samples could step over a violation
+VALIDATION_RATE = 200.0  # samples/s by default; the quasi-static time law checks eq (1) at it too
+VALIDATION_TOL = 1e-6  # m|g|: a sample is valid when its eq (1) margin is >= -VALIDATION_TOL
 
 # ------------------------------------------------------------------ balance of the whole-body COM
 # planner.centroidal.balance: the frames of a tracked motion moved back over their support.
-BALANCE_MARGIN = 0.002     # m: the zero-moment point kept this far inside the support
-BALANCE_REACH = 10         # frames moved on either side of a frame out of balance
-SMOOTHNESS = 10.0          # weight of the displacements' second differences (against 1)
+BALANCE_MARGIN = 0.002  # m: the zero-moment point kept this far inside the support
+BALANCE_REACH = 10  # frames moved on either side of a frame out of balance
+SMOOTHNESS = 10.0  # weight of the displacements' second differences (against 1)
 # m/s^2: bound on the whole-body COM's acceleration (issue 9's figure), kept as a box: the
 # vertical axis gets VERTICAL of it, each horizontal axis what keeps the norm within it
 ACCELERATION = 5.0
 VERTICAL = 3.0
-HORIZONTAL = float(np.sqrt((ACCELERATION ** 2 - VERTICAL ** 2) / 2.0))
-ACCELERATION_TOL = 1e-9    # m/s^2: round-off above ACCELERATION is no fault (balance.faults)
-SUPPORT_DIGITS = 12        # decimals (m) the contact points are rounded to, so that repeats are one
-SUPPORT_COLLINEAR_TOL = 1e-15   # m^2: a hull turn of smaller cross product is collinear, dropped
-SUPPORT_EDGE_TOL = 1e-9    # m: a shorter hull edge has no direction, so no facet
+HORIZONTAL = float(np.sqrt((ACCELERATION**2 - VERTICAL**2) / 2.0))
+ACCELERATION_TOL = 1e-9  # m/s^2: round-off above ACCELERATION is no fault (balance.faults)
+SUPPORT_DIGITS = 12  # decimals (m) the contact points are rounded to, so that repeats are one
+SUPPORT_COLLINEAR_TOL = 1e-15  # m^2: a hull turn of smaller cross product is collinear, dropped
+SUPPORT_EDGE_TOL = 1e-9  # m: a shorter hull edge has no direction, so no facet

@@ -12,6 +12,7 @@ control point of a window's curve lies in the kinematic polytope of the window's
 with fewest contacts, and a contact is kept only while the control points of the
 sub-curve it spans lie in the polytope of the phase that contains it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -77,21 +78,30 @@ class Timing:
     """
 
     speed: float = 1.0
-    com_speed: float = COM_SPEED              # m/s
-    effector_speed: float = EFFECTOR_SPEED    # m/s
-    switch_time: float = SWITCH_TIME          # s per contact break or creation
-    min_swing: float = MIN_SWING              # s an effector spends in the air within one curve
-    min_duration: float = MIN_DURATION        # s
-    configuration_time: float = 0.0   # s the joints need for the move (at speed 1)
+    com_speed: float = COM_SPEED  # m/s
+    effector_speed: float = EFFECTOR_SPEED  # m/s
+    switch_time: float = SWITCH_TIME  # s per contact break or creation
+    min_swing: float = MIN_SWING  # s an effector spends in the air within one curve
+    min_duration: float = MIN_DURATION  # s
+    configuration_time: float = 0.0  # s the joints need for the move (at speed 1)
 
     def duration(self, com_distance: float, effector_distance: float, switches: int) -> float:
-        t = (com_distance / self.com_speed + effector_distance / self.effector_speed
-             + switches * self.switch_time)
+        t = (
+            com_distance / self.com_speed
+            + effector_distance / self.effector_speed
+            + switches * self.switch_time
+        )
         return max(t, self.min_duration, self.configuration_time) / self.speed
 
 
-def configuration_time(model, q_start, q_goal, joint_share: float = JOINT_SPEED_SHARE,
-                       base_speed: float = BASE_SPEED, base_turn_speed: float = BASE_TURN_SPEED) -> float:
+def configuration_time(
+    model,
+    q_start,
+    q_goal,
+    joint_share: float = JOINT_SPEED_SHARE,
+    base_speed: float = BASE_SPEED,
+    base_turn_speed: float = BASE_TURN_SPEED,
+) -> float:
     """Time (s) for a Pinocchio `model` to go from `q_start` to `q_goal` (section 6.4.2's
     whole-body distance, weighted by the inverse joint speeds).
 
@@ -111,9 +121,9 @@ def configuration_time(model, q_start, q_goal, joint_share: float = JOINT_SPEED_
     for j in range(1, model.njoints):
         jm = model.joints[j]
         if jm.shortname() == "JointModelFreeFlyer":
-            R0 = pin.Quaternion(q0[jm.idx_q + 3: jm.idx_q + 7]).normalized().toRotationMatrix()
-            R1 = pin.Quaternion(q1[jm.idx_q + 3: jm.idx_q + 7]).normalized().toRotationMatrix()
-            move = float(np.linalg.norm(q1[jm.idx_q: jm.idx_q + 3] - q0[jm.idx_q: jm.idx_q + 3]))
+            R0 = pin.Quaternion(q0[jm.idx_q + 3 : jm.idx_q + 7]).normalized().toRotationMatrix()
+            R1 = pin.Quaternion(q1[jm.idx_q + 3 : jm.idx_q + 7]).normalized().toRotationMatrix()
+            move = float(np.linalg.norm(q1[jm.idx_q : jm.idx_q + 3] - q0[jm.idx_q : jm.idx_q + 3]))
             turn = float(np.linalg.norm(pin.log3(R0.T @ R1)))
             t = max(t, move / base_speed, turn / base_turn_speed)
         elif jm.nv == 1:
@@ -126,10 +136,10 @@ def configuration_time(model, q_start, q_goal, joint_share: float = JOINT_SPEED_
 @dataclass(frozen=True, eq=False)
 class ComCurve:
     pieces: tuple[Bezier, ...]
-    phases: tuple            # the contact phases, in order
+    phases: tuple  # the contact phases, in order
     switch_times: np.ndarray  # switch_times[j]: time phase j ends and phase j + 1 starts
     transitions: tuple[Transition, ...]
-    mode: str                # "quasi_static" or "2pac"
+    mode: str  # "quasi_static" or "2pac"
 
     @property
     def starts(self) -> np.ndarray:
@@ -188,8 +198,11 @@ def windows(phases) -> list[tuple[int, int]]:
     followed by a creation (two attractors), two phases otherwise (one attractor)."""
     out, j, n = [], 0, len(phases)
     while j < n - 1:
-        if (j + 2 < n and is_removal(phases[j], phases[j + 1])
-                and not is_removal(phases[j + 1], phases[j + 2])):
+        if (
+            j + 2 < n
+            and is_removal(phases[j], phases[j + 1])
+            and not is_removal(phases[j + 1], phases[j + 2])
+        ):
             out.append((j, j + 2))
             j += 2
         else:
@@ -220,9 +233,18 @@ def _swing_distances(phases) -> np.ndarray:
 # ---------------------------------------------------------------------------
 # quasi-static polyline
 
-def quasi_static(phases, c_start, transitions, goal=None, timing: Timing = Timing(),
-                 margins=None, rate: float = VALIDATION_RATE, max_stretch: int = QS_MAX_STRETCHES,
-                 min_durations=None) -> ComCurve:
+
+def quasi_static(
+    phases,
+    c_start,
+    transitions,
+    goal=None,
+    timing: Timing = Timing(),
+    margins=None,
+    rate: float = VALIDATION_RATE,
+    max_stretch: int = QS_MAX_STRETCHES,
+    min_durations=None,
+) -> ComCurve:
     """Polyline c_start -> transition points -> goal, stopping at each transition.
 
     Segment j lies in phase j (both its ends satisfy phase j's constraints, section 5.2).
@@ -261,21 +283,21 @@ def quasi_static(phases, c_start, transitions, goal=None, timing: Timing = Timin
 # ---------------------------------------------------------------------------
 # 2PAC
 
+
 @dataclass(frozen=True, eq=False)
 class _Window:
     first: int
     last: int
     attractors: np.ndarray
     goal: np.ndarray
-    swing: float       # effector travel within the window
+    swing: float  # effector travel within the window
 
     @property
     def degree(self) -> int:
         return 5 + self.attractors.shape[0]
 
     def duration(self, start, timing: Timing) -> float:
-        return timing.duration(float(np.linalg.norm(self.goal - start)), self.swing,
-                               self.last - self.first)
+        return timing.duration(float(np.linalg.norm(self.goal - start)), self.swing, self.last - self.first)
 
 
 def _make_windows(phases, transitions, goals, K) -> list[_Window]:
@@ -286,8 +308,9 @@ def _make_windows(phases, transitions, goals, K) -> list[_Window]:
         goal = transitions[l - 1].point if goal is None else np.asarray(goal, float)
         if not inside(K[l], goal, KIN_PRECONDITION_TOL):
             raise ValueError(f"goal COM of phase {l} is outside its kinematic polytope")
-        out.append(_Window(f, l, np.array([t.point for t in transitions[f:l]]), goal,
-                           float(swing[f:l].sum())))
+        out.append(
+            _Window(f, l, np.array([t.point for t in transitions[f:l]]), goal, float(swing[f:l].sum()))
+        )
     return out
 
 
@@ -343,8 +366,9 @@ def _candidates(curve: Bezier, phases, w: _Window, K, u):
     return brk, cre
 
 
-def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins,
-              strict: bool = False) -> tuple[list[float], float]:
+def _switches(
+    curve: Bezier, phases, w: _Window, K, timing: Timing, margins, strict: bool = False
+) -> tuple[list[float], float]:
     """Normalised switch parameters of a window's curve, and the factor by which the
     window must slow down for its swing to fit (1 when it fits as it is).
 
@@ -367,6 +391,7 @@ def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins,
     # ties: the shortest swing, centred on the attractors (u = 3/7 and 4/7)
     tie = TIE_LENGTH * (C - B) + TIE_CENTRE * np.abs(0.5 * (B + C) - 0.5)
     long_enough = C - B >= delta - SWING_TOL
+
     def best(score, slow=1.0):
         i, k = np.unravel_index(np.argmin(score), B.shape)
         return [float(B[i, k]), float(C[i, k])], slow
@@ -383,20 +408,22 @@ def _switches(curve: Bezier, phases, w: _Window, K, timing: Timing, margins,
     if not valid.any() and not strict:
         return best(fewest_invalid)
     if not valid.any():
-        raise SwingInvalid("the COM leaves the swing phase's support wherever the effector "
-                           "could be in the air")
+        raise SwingInvalid(
+            "the COM leaves the swing phase's support wherever the effector could be in the air"
+        )
     if (valid & long_enough).any():
         return best(np.where(valid & long_enough, tie, np.inf))
     # the longest valid swing, slowed down to last delta
     length = np.where(valid, C - B, -np.inf)
     slow = float(delta / length.max())
     if slow > MAX_SLOWDOWN and not strict:
-        return best(fewest_invalid)     # too short to slow down for
+        return best(fewest_invalid)  # too short to slow down for
     return best(-length, slow)
 
 
-def _junction(curve: Bezier, after: float, nxt: _Window, K_next, timing: Timing,
-              preferred: float) -> tuple[float, State, float]:
+def _junction(
+    curve: Bezier, after: float, nxt: _Window, K_next, timing: Timing, preferred: float
+) -> tuple[float, State, float]:
     """Where to leave `curve` for the next window (section 6.4.1).
 
     Returns (u, state, next duration). The next curve starts with the state of
@@ -417,8 +444,17 @@ def _junction(curve: Bezier, after: float, nxt: _Window, K_next, timing: Timing,
     return 1.0, st, nxt.duration(st.position, timing)
 
 
-def two_pac(phases, c_start, kinematic, transitions, goals=None, timing: Timing = Timing(),
-            margins=None, junction: float = JUNCTION, strict: bool = False) -> ComCurve:
+def two_pac(
+    phases,
+    c_start,
+    kinematic,
+    transitions,
+    goals=None,
+    timing: Timing = Timing(),
+    margins=None,
+    junction: float = JUNCTION,
+    strict: bool = False,
+) -> ComCurve:
     """2PAC trajectory over a sequence of any length (sections 6.2 and 6.4).
 
     `kinematic` is a list (one Polytope per phase) or a callable phase -> Polytope;
@@ -466,10 +502,23 @@ def two_pac(phases, c_start, kinematic, transitions, goals=None, timing: Timing 
     return ComCurve(tuple(pieces), phases, np.array(switch), tuple(transitions), "2pac")
 
 
-def plan(phases, c_start, kinematic, mass: float, mode: str = "2pac", formulation: str = "qp13",
-         cost=None, goals=None, timing: Timing = Timing(), dynamics: bool = True,
-         margin: float | None = None, junction: float = JUNCTION, com_margin: float = 0.0,
-         min_durations=None, strict: bool = False) -> ComCurve:
+def plan(
+    phases,
+    c_start,
+    kinematic,
+    mass: float,
+    mode: str = "2pac",
+    formulation: str = "qp13",
+    cost=None,
+    goals=None,
+    timing: Timing = Timing(),
+    dynamics: bool = True,
+    margin: float | None = None,
+    junction: float = JUNCTION,
+    com_margin: float = 0.0,
+    min_durations=None,
+    strict: bool = False,
+) -> ComCurve:
     """Transition points and COM trajectory for a contact sequence in one call.
 
     `dynamics` lets the switch times (2PAC) or the time law (quasi-static) consult eq (1)
@@ -487,14 +536,24 @@ def plan(phases, c_start, kinematic, mass: float, mode: str = "2pac", formulatio
 
         def margins(phase, coms, accs):
             return dynamic_margins(phase, coms, accs, mass)
+
     if mode == "quasi_static":
         m = QS_FORCE_MARGIN if margin is None else margin
-        tr = chain_transitions(phases, c_start, K, mass, formulation, cost or NEAREST, margin=m,
-                               com_margin=com_margin)
+        tr = chain_transitions(
+            phases, c_start, K, mass, formulation, cost or NEAREST, margin=m, com_margin=com_margin
+        )
         goal = None if goals is None else goals[-1]
         return quasi_static(phases, c_start, tr, goal, timing, margins, min_durations=min_durations)
     if mode == "2pac":
-        tr = chain_transitions(phases, c_start, K, mass, formulation, cost or NEAREST,
-                               margin=margin or 0.0, com_margin=com_margin)
+        tr = chain_transitions(
+            phases,
+            c_start,
+            K,
+            mass,
+            formulation,
+            cost or NEAREST,
+            margin=margin or 0.0,
+            com_margin=com_margin,
+        )
         return two_pac(phases, c_start, K, tr, goals, timing, margins, junction, strict)
     raise ValueError(f"unknown mode {mode!r} (quasi_static or 2pac)")

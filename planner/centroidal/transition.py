@@ -15,6 +15,7 @@ beta keep the Hessian positive definite: the one on s is O(10) on purpose (1e-6 
 daqp cycle on a third of random problems, 1 let proxsuite stop early), the one on beta
 is tiny because it biases c (measured: 1e-6 -> 6e-6 m, 1e-8 -> 6e-8 m).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -73,13 +74,13 @@ NEAREST = Cost()
 
 @dataclass(frozen=True, eq=False)
 class Transition:
-    point: np.ndarray          # (3,) the transition COM, always kinematically feasible
-    slack: float               # 0 when quasi-static feasible, else the violation
-    formulation: str           # "qp6" or "qp13"
+    point: np.ndarray  # (3,) the transition COM, always kinematically feasible
+    slack: float  # 0 when quasi-static feasible, else the violation
+    formulation: str  # "qp6" or "qp13"
     cost: str
     backend: str
     forces: np.ndarray | None = None  # beta of QP (13), in units of the weight m|g|
-    depth: float = float("nan")       # m inside the static region of the phase with fewer
+    depth: float = float("nan")  # m inside the static region of the phase with fewer
     #                                   contacts (Euclidean, per facet); nan: not computed
 
     @property
@@ -132,7 +133,9 @@ def _solve(terms, extra: int, C, u, E, b, w, backend, c_prev, cost: Cost, lb=Non
         if not r.ok:
             raise TransitionInfeasible(
                 f"transition QP failed ({r.status}): the kinematic polytope is empty or "
-                f"the problem is ill posed", r.status)
+                f"the problem is ill posed",
+                r.status,
+            )
         if best is None:
             best = r
         elif cost.kind == "groovy":
@@ -146,8 +149,15 @@ def _solve(terms, extra: int, C, u, E, b, w, backend, c_prev, cost: Cost, lb=Non
     return best
 
 
-def qp6(A: np.ndarray, a: np.ndarray, kinematic: Polytope, c_prev, cost: Cost = NEAREST,
-        w: float = W_SLACK, backend: str | None = None) -> Transition:
+def qp6(
+    A: np.ndarray,
+    a: np.ndarray,
+    kinematic: Polytope,
+    c_prev,
+    cost: Cost = NEAREST,
+    w: float = W_SLACK,
+    backend: str | None = None,
+) -> Transition:
     """QP (6): variables [c, s]; A c - s <= a (support region), K c <= k, s >= 0."""
     c_prev = np.asarray(c_prev, float)
     K, k = kinematic.A, kinematic.b
@@ -156,16 +166,24 @@ def qp6(A: np.ndarray, a: np.ndarray, kinematic: Polytope, c_prev, cost: Cost = 
     C = np.zeros((m + q + 1, 4))
     C[:m, :3] = A
     C[:m, 3] = -1.0
-    C[m:m + q, :3] = K
+    C[m : m + q, :3] = K
     C[m + q, 3] = -1.0
     u = np.concatenate([a, k, [0.0]])
     r = _solve(_cost_terms(cost, c_prev), 0, C, u, None, None, w, backend, c_prev, cost)
     return Transition(r.x[:3].copy(), max(float(r.x[3]), 0.0), "qp6", cost.kind, r.backend)
 
 
-def qp13(G: np.ndarray, D: np.ndarray, d: np.ndarray, kinematic: Polytope, c_prev,
-         cost: Cost = NEAREST, w: float = W_SLACK, margin: float = 0.0,
-         backend: str | None = None) -> Transition:
+def qp13(
+    G: np.ndarray,
+    D: np.ndarray,
+    d: np.ndarray,
+    kinematic: Polytope,
+    c_prev,
+    cost: Cost = NEAREST,
+    w: float = W_SLACK,
+    margin: float = 0.0,
+    backend: str | None = None,
+) -> Transition:
     """QP (13): variables [c, beta, s]; G beta - D c = d, beta + s >= margin, K c <= k.
 
     `margin` > 0 asks every force generator to carry at least that fraction of the
@@ -190,8 +208,7 @@ def qp13(G: np.ndarray, D: np.ndarray, d: np.ndarray, kinematic: Polytope, c_pre
     s = float(r.x[n - 1])
     # beta >= margin - s: the equilibrium itself (beta >= 0) is violated only past margin
     slack = max(s - margin, 0.0)
-    return Transition(r.x[:3].copy(), slack, "qp13", cost.kind, r.backend,
-                      forces=r.x[3:3 + nb] - s)
+    return Transition(r.x[:3].copy(), slack, "qp13", cost.kind, r.backend, forces=r.x[3 : 3 + nb] - s)
 
 
 def is_removal(before, after) -> bool:
@@ -201,8 +218,7 @@ def is_removal(before, after) -> bool:
         return True
     if len(ea) == len(eb) + 1 and eb < ea:
         return False
-    raise ValueError(f"consecutive phases must differ by exactly one contact: "
-                     f"{sorted(eb)} -> {sorted(ea)}")
+    raise ValueError(f"consecutive phases must differ by exactly one contact: {sorted(eb)} -> {sorted(ea)}")
 
 
 def region_depth(region, point) -> float:
@@ -217,8 +233,9 @@ def deepest_depth(region, kinematic: Polytope, cap: float = 1.0, backend: str | 
     -inf when the kinematic polytope is empty, < 0 when the two sets do not meet."""
 
     norms = np.linalg.norm(region.A, axis=1)
-    C = np.vstack([np.hstack([region.A, norms[:, None]]),
-                   np.hstack([kinematic.A, np.zeros((kinematic.A.shape[0], 1))])])
+    C = np.vstack(
+        [np.hstack([region.A, norms[:, None]]), np.hstack([kinematic.A, np.zeros((kinematic.A.shape[0], 1))])]
+    )
     u = np.concatenate([region.a, kinematic.b])
     lb = np.array([-INF, -INF, -INF, -cap])
     ub = np.array([INF, INF, INF, cap])
@@ -226,9 +243,15 @@ def deepest_depth(region, kinematic: Polytope, cap: float = 1.0, backend: str | 
     return float(r.x[3]) if r.ok else -np.inf  # type: ignore[index]  # r.ok: x is set
 
 
-def deep_transition(region, kinematic: Polytope, c_prev, com_margin: float,
-                    cost: Cost = NEAREST, w: float = W_SLACK,
-                    backend: str | None = None) -> Transition:
+def deep_transition(
+    region,
+    kinematic: Polytope,
+    c_prev,
+    com_margin: float,
+    cost: Cost = NEAREST,
+    w: float = W_SLACK,
+    backend: str | None = None,
+) -> Transition:
     """QP (6) on the support region shrunk by `com_margin` (m, per facet), so that the
     transition point has that much room for the COM to move and accelerate (section 4.1's
     robustness, in metres of COM rather than newtons); when the region within reach is
@@ -238,14 +261,23 @@ def deep_transition(region, kinematic: Polytope, c_prev, com_margin: float,
     best = deepest_depth(region, kinematic, backend=backend)
     ask = min(com_margin, DEPTH_SHARE * best) if best > 0.0 else 0.0
     t = qp6(region.A, region.a - ask * norms, kinematic, c_prev, cost, w, backend)
-    return Transition(t.point, t.slack, t.formulation, t.cost, t.backend,
-                      depth=region_depth(region, t.point))
+    return Transition(t.point, t.slack, t.formulation, t.cost, t.backend, depth=region_depth(region, t.point))
 
 
-def transition_point(before, after, c_prev, kinematic: Polytope, mass: float,
-                     formulation: str = "qp13", cost: Cost = NEAREST, region=None,
-                     w: float = W_SLACK, margin: float = 0.0, com_margin: float = 0.0,
-                     backend: str | None = None) -> Transition:
+def transition_point(
+    before,
+    after,
+    c_prev,
+    kinematic: Polytope,
+    mass: float,
+    formulation: str = "qp13",
+    cost: Cost = NEAREST,
+    region=None,
+    w: float = W_SLACK,
+    margin: float = 0.0,
+    com_margin: float = 0.0,
+    backend: str | None = None,
+) -> Transition:
     """Transition point between phases `before` and `after` (one contact apart).
 
     `kinematic` is the kinematic polytope of the phase with more contacts. The
@@ -271,9 +303,18 @@ def transition_point(before, after, c_prev, kinematic: Polytope, mass: float,
     raise ValueError(f"unknown formulation {formulation!r} (qp6 or qp13)")
 
 
-def chain_transitions(phases, c_start, kinematic, mass: float, formulation: str = "qp13",
-                      cost=NEAREST, regions=None, margin: float = 0.0, com_margin: float = 0.0,
-                      backend: str | None = None) -> tuple[Transition, ...]:
+def chain_transitions(
+    phases,
+    c_start,
+    kinematic,
+    mass: float,
+    formulation: str = "qp13",
+    cost=NEAREST,
+    regions=None,
+    margin: float = 0.0,
+    com_margin: float = 0.0,
+    backend: str | None = None,
+) -> tuple[Transition, ...]:
     """Transition points of a whole sequence, each nearest (per `cost`) to the previous one.
 
     `kinematic[j]` is the kinematic polytope of phase j; `cost` is one Cost or one per
@@ -287,8 +328,19 @@ def chain_transitions(phases, c_start, kinematic, mass: float, formulation: str 
         fewer = j + 1 if more == j else j
         cj = cost[j] if isinstance(cost, (list, tuple)) else cost
         region = None if regions is None else regions[fewer]
-        t = transition_point(before, after, c_prev, kinematic[more], mass, formulation, cj,
-                             region, margin=margin, com_margin=com_margin, backend=backend)
+        t = transition_point(
+            before,
+            after,
+            c_prev,
+            kinematic[more],
+            mass,
+            formulation,
+            cj,
+            region,
+            margin=margin,
+            com_margin=com_margin,
+            backend=backend,
+        )
         out.append(t)
         c_prev = t.point
     return tuple(out)

@@ -19,6 +19,7 @@ surface effectors (hands) turned toward the dot from the base, with their refere
 offset (so a hand lands as it would reaching straight out); point contacts take
 Rz(heading), the convention of planner.centroidal.kinematics.
 """
+
 from __future__ import annotations
 
 import functools
@@ -50,11 +51,11 @@ from planner.solvers import INF, solve_lp, solve_qp
 @dataclass(frozen=True)
 class Candidate:
     dot: str
-    position: np.ndarray   # dot centre (world)
-    yaw: float             # yaw of the contact frame
-    distance: float        # effector travel in the plane (m)
-    depth: float           # reachability LP depth (m); < 0: no quasi-static move through it
-    reason: str | None     # None for a candidate to try, else why it is excluded
+    position: np.ndarray  # dot centre (world)
+    yaw: float  # yaw of the contact frame
+    distance: float  # effector travel in the plane (m)
+    depth: float  # reachability LP depth (m); < 0: no quasi-static move through it
+    reason: str | None  # None for a candidate to try, else why it is excluded
 
 
 def contact_at(character, effector: str, position, yaw: float, heading: float) -> Contact:
@@ -63,15 +64,21 @@ def contact_at(character, effector: str, position, yaw: float, heading: float) -
     spec = character.effector(effector)
     p = np.asarray(position, float)
     if spec.is_surface:
-        return surface_contact(effector, heading_rotation(yaw), p, spec.half_size[0],
-                               spec.half_size[1], spec.friction)
+        return surface_contact(
+            effector, heading_rotation(yaw), p, spec.half_size[0], spec.half_size[1], spec.friction
+        )
     return point_contact(effector, heading_rotation(heading), p, spec.friction)
 
 
 def phase_of(character, placements: dict, heading: float) -> Phase:
     """The phase of a player's placements {effector: {"position", "yaw"}} (table order)."""
-    return Phase(tuple(contact_at(character, e, placements[e]["position"], placements[e]["yaw"], heading)
-                       for e in character.effector_names if e in placements))
+    return Phase(
+        tuple(
+            contact_at(character, e, placements[e]["position"], placements[e]["yaw"], heading)
+            for e in character.effector_names
+            if e in placements
+        )
+    )
 
 
 @functools.cache
@@ -161,9 +168,17 @@ def placement_on_dot(centre, radius: float, preferred_xy) -> np.ndarray:
     return np.array([xy[0], xy[1], 0.0])
 
 
-def rank_candidates(character, placements: dict, heading: float, base_xy, effector: str,
-                    dots: list[dict], excluded: dict[str, str], effector_position,
-                    dot_radius: float = 0.0) -> list[Candidate]:
+def rank_candidates(
+    character,
+    placements: dict,
+    heading: float,
+    base_xy,
+    effector: str,
+    dots: list[dict],
+    excluded: dict[str, str],
+    effector_position,
+    dot_radius: float = 0.0,
+) -> list[Candidate]:
     """Dots of the drawn colour, tryable ones first, then the excluded ones with their
     reasons (`excluded` maps dot id -> reason: occupied, blocked).
 
@@ -203,8 +218,9 @@ def rank_candidates(character, placements: dict, heading: float, base_xy, effect
         elif swing_region is None:
             reason = "no contact left to stand on while the effector moves"
         out.append(Candidate(d["id"], pos, yaw, dist, depth, reason))
-    tryable = sorted((c for c in out if c.reason is None),
-                     key=lambda c: (round(c.distance, RANK_DIGITS), -c.depth, c.dot))
+    tryable = sorted(
+        (c for c in out if c.reason is None), key=lambda c: (round(c.distance, RANK_DIGITS), -c.depth, c.dot)
+    )
     rest = [c for c in out if c.reason is not None]
     return tryable + rest
 
@@ -227,8 +243,14 @@ def static_com_target(phase: Phase, polytope: Polytope, mass: float, near) -> np
     return None
 
 
-def com_region(phase: Phase, polytope: Polytope, mass: float, depth: float | None = None,
-               margin: float = TARGET_COM_MARGINS[0], hold: Phase | None = None) -> Polytope | None:
+def com_region(
+    phase: Phase,
+    polytope: Polytope,
+    mass: float,
+    depth: float | None = None,
+    margin: float = TARGET_COM_MARGINS[0],
+    hold: Phase | None = None,
+) -> Polytope | None:
     """Static COMs within reach, kept `margin` (m) inside the support region and the
     kinematic polytope -- or half the intersection's depth when it is shallower.
 

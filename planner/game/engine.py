@@ -78,6 +78,7 @@ Determinism: the whole game is a function of (players, seed, options) and of the
 moves given; the spinner's generator state lives in the state, and no planning stage
 depends on wall-clock time (timings are reported, never used to decide).
 """
+
 from __future__ import annotations
 
 import copy
@@ -115,17 +116,26 @@ VERSION = 1
 _OPTION_DOCS = {
     "spacing": (DEFAULT_SPACING, "distance between neighbouring dot centres (m), rows and columns"),
     "dot_radius": (DEFAULT_DOT_RADIUS, "radius of a dot (m); must be below spacing / 2"),
-    "floor_margin": (DEFAULT_FLOOR_MARGIN, "floor around the printed mat that also counts as mat for "
-                                           "falls (m)"),
+    "floor_margin": (
+        DEFAULT_FLOOR_MARGIN,
+        "floor around the printed mat that also counts as mat for falls (m)",
+    ),
     "lift_spins": (DEFAULT_LIFT_SPINS, "the paper's variant: a spin may say 'lift' an effector in contact"),
     "lift_probability": (DEFAULT_LIFT_PROBABILITY, "chance that a draw says 'lift' when lift_spins is on"),
-    "lift_margin": (DEFAULT_LIFT_MARGIN, "depth (m) of the static, reachable COM region the remaining "
-                                         "contacts must offer for a lift to be drawn"),
+    "lift_margin": (
+        DEFAULT_LIFT_MARGIN,
+        "depth (m) of the static, reachable COM region the remaining "
+        "contacts must offer for a lift to be drawn",
+    ),
     "max_respins": (DEFAULT_MAX_RESPINS, "draws after the first one before the player falls"),
-    "max_candidates": (DEFAULT_MAX_CANDIDATES, "dots of the drawn colour tried for a whole-body posture, "
-                                               "per draw"),
-    "block_height": (DEFAULT_BLOCK_HEIGHT, "height of the column above a dot that the other player "
-                                           "blocks (m)"),
+    "max_candidates": (
+        DEFAULT_MAX_CANDIDATES,
+        "dots of the drawn colour tried for a whole-body posture, per draw",
+    ),
+    "block_height": (
+        DEFAULT_BLOCK_HEIGHT,
+        "height of the column above a dot that the other player blocks (m)",
+    ),
     "clearance": (DEFAULT_CLEARANCE, "minimum distance a target posture keeps from the other player (m)"),
     "motion_rate": (DEFAULT_MOTION_RATE, "frames per second of the generated motions"),
     "speed": (DEFAULT_SPEED, "speed factor of the motions' time law"),
@@ -133,10 +143,17 @@ _OPTION_DOCS = {
 _INT_OPTIONS = {"max_respins", "max_candidates", "motion_rate"}
 _BOOL_OPTIONS = {"lift_spins"}
 _RANGES = {
-    "spacing": (0.15, 1.5), "dot_radius": (0.03, 0.75), "floor_margin": (0.0, 10.0),
-    "lift_probability": (0.0, 1.0), "lift_margin": (0.005, 0.3), "max_respins": (0, 20),
-    "max_candidates": (1, 24), "block_height": (0.05, 5.0), "clearance": (0.0, 0.2),
-    "motion_rate": (10, 500), "speed": (0.1, 10.0),
+    "spacing": (0.15, 1.5),
+    "dot_radius": (0.03, 0.75),
+    "floor_margin": (0.0, 10.0),
+    "lift_probability": (0.0, 1.0),
+    "lift_margin": (0.005, 0.3),
+    "max_respins": (0, 20),
+    "max_candidates": (1, 24),
+    "block_height": (0.05, 5.0),
+    "clearance": (0.0, 0.2),
+    "motion_rate": (10, 500),
+    "speed": (0.1, 10.0),
 }
 
 
@@ -157,13 +174,23 @@ class MoveInfeasible(GameInputError, PlannerOutcome):
     in player words, `attempts` the draw tried (as in a move record's "attempts").
     """
 
-    def __init__(self, field: str, reason: str, attempts: list | None = None, what: str = "that move",
-                 message: str | None = None):
+    def __init__(
+        self,
+        field: str,
+        reason: str,
+        attempts: list | None = None,
+        what: str = "that move",
+        message: str | None = None,
+    ):
         self.reason = reason
         self.plain = plain_reason(reason)
         self.attempts = list(attempts or [])
-        super().__init__(field, message or f"{what} has no solution: {self.plain} ({reason}); the "
-                                           "game is unchanged: choose again or spin")
+        super().__init__(
+            field,
+            message
+            or f"{what} has no solution: {self.plain} ({reason}); the "
+            "game is unchanged: choose again or spin",
+        )
 
 
 # Planner reasons (regular expressions) -> what a player reads; first match wins (the
@@ -184,7 +211,7 @@ _PLAIN = (
     ("no static support without it", "the other limbs cannot hold the body without it"),
     ("collides with an obstacle", "the body would touch the mat"),
     ("no com trajectory", "no balanced path for the body within the limbs' reach"),
-    (r"\bmat\b", "the body would touch the mat"),      # not the "mat" of "kinematic"
+    (r"\bmat\b", "the body would touch the mat"),  # not the "mat" of "kinematic"
     ("collision", "the body would collide"),
     ("cannot reach its contact", "the limb cannot reach that dot"),
     ("off target", "the limb cannot reach that dot"),
@@ -235,11 +262,11 @@ def effectors_of(character: str) -> list[str]:
 # ---------------------------------------------------------------------------
 # validation
 
+
 def _character(name, field):
 
     if not isinstance(name, str) or name not in available_characters():
-        raise GameInputError(field, f"unknown character {name!r}; known: "
-                                    f"{', '.join(available_characters())}")
+        raise GameInputError(field, f"unknown character {name!r}; known: {', '.join(available_characters())}")
     return load_character(name)
 
 
@@ -269,8 +296,10 @@ def _check_options(options) -> dict:
                 raise GameInputError(field, f"must be between {lo} and {hi}, got {value}")
         out[key] = value
     if out["dot_radius"] >= out["spacing"] / 2.0:
-        raise GameInputError("options.dot_radius",
-                             f"must be below spacing / 2 = {out['spacing'] / 2.0:g} so dots do not overlap")
+        raise GameInputError(
+            "options.dot_radius",
+            f"must be below spacing / 2 = {out['spacing'] / 2.0:g} so dots do not overlap",
+        )
     return out
 
 
@@ -293,25 +322,32 @@ def _check_state(state) -> None:
 # ---------------------------------------------------------------------------
 # spinner
 
+
 def _rng_to_json(rng: np.random.Generator) -> dict:
     st = rng.bit_generator.state
-    return {"bit_generator": st["bit_generator"],
-            "state": {"state": str(st["state"]["state"]), "inc": str(st["state"]["inc"])},
-            "has_uint32": int(st["has_uint32"]), "uinteger": int(st["uinteger"])}
+    return {
+        "bit_generator": st["bit_generator"],
+        "state": {"state": str(st["state"]["state"]), "inc": str(st["state"]["inc"])},
+        "has_uint32": int(st["has_uint32"]),
+        "uinteger": int(st["uinteger"]),
+    }
 
 
 def _rng_from_json(data: dict) -> np.random.Generator:
     try:
         bg = np.random.PCG64()
-        bg.state = {"bit_generator": data["bit_generator"],
-                    "state": {"state": int(data["state"]["state"]), "inc": int(data["state"]["inc"])},
-                    "has_uint32": int(data["has_uint32"]), "uinteger": int(data["uinteger"])}
+        bg.state = {
+            "bit_generator": data["bit_generator"],
+            "state": {"state": int(data["state"]["state"]), "inc": int(data["state"]["inc"])},
+            "has_uint32": int(data["has_uint32"]),
+            "uinteger": int(data["uinteger"]),
+        }
     except (KeyError, TypeError, ValueError) as exc:
         raise GameInputError("game", f"corrupt spinner state: {exc}") from None
     return np.random.Generator(bg)
 
 
-LIFT = "lift"   # the second item of a failed lift's key in draw_spin's exclude_pairs
+LIFT = "lift"  # the second item of a failed lift's key in draw_spin's exclude_pairs
 
 
 def draw_key(draw: dict) -> tuple[str, str]:
@@ -319,9 +355,15 @@ def draw_key(draw: dict) -> tuple[str, str]:
     return (draw["effector"], LIFT if draw["action"] == "lift" else draw["colour"])
 
 
-def draw_spin(rng: np.random.Generator, effectors: list[str], colours: list[str],
-              liftable: set[str], lift_probability: float, exclude: AbstractSet[str] = frozenset(),
-              exclude_pairs: AbstractSet[tuple[str, str]] = frozenset()) -> dict:
+def draw_spin(
+    rng: np.random.Generator,
+    effectors: list[str],
+    colours: list[str],
+    liftable: set[str],
+    lift_probability: float,
+    exclude: AbstractSet[str] = frozenset(),
+    exclude_pairs: AbstractSet[tuple[str, str]] = frozenset(),
+) -> dict:
     """One draw of the spinner: an effector (not in `exclude` while any is left), a colour,
     and "lift" with probability `lift_probability` when the effector is liftable.
 
@@ -334,6 +376,7 @@ def draw_spin(rng: np.random.Generator, effectors: list[str], colours: list[str]
     Always consumes the same three numbers, so the sequence of draws depends on the seed and
     on how many draws were made, not on which lifts happened to be allowed.
     """
+
     def open_colours(e):
         return [c for c in colours if (e, c) not in exclude_pairs]
 
@@ -349,9 +392,9 @@ def draw_spin(rng: np.random.Generator, effectors: list[str], colours: list[str]
     colour = palette[int(rng.integers(len(palette)))]
     lift = e in liftable and u < lift_probability
     if lift and (e, LIFT) in exclude_pairs and places:
-        lift = False              # its lift failed this turn: a colour still open instead
+        lift = False  # its lift failed this turn: a colour still open instead
     elif not places and lift_open(e):
-        lift = True               # every colour failed: its lift is what is left
+        lift = True  # every colour failed: its lift is what is left
     if lift:
         return {"effector": e, "colour": None, "action": "lift", "explicit": False}
     return {"effector": e, "colour": colour, "action": "place", "explicit": False}
@@ -359,6 +402,7 @@ def draw_spin(rng: np.random.Generator, effectors: list[str], colours: list[str]
 
 # ---------------------------------------------------------------------------
 # game
+
 
 def new_game(players=("talos", "hyq"), seed=0, options: dict | None = None) -> dict:
     """A fresh game: mat, both players standing on dots at their ends, spinner seeded."""
@@ -374,13 +418,23 @@ def new_game(players=("talos", "hyq"), seed=0, options: dict | None = None) -> d
         heading = 0.0 if i == 0 else math.pi
         taken = {d for p in placed for d in p["contacts"].values() if d}
         try:
-            placed.append(turn.start_player(ch, i, heading, mat, opts, taken,
-                                            other=placed[0] if placed else None))
+            placed.append(
+                turn.start_player(ch, i, heading, mat, opts, taken, other=placed[0] if placed else None)
+            )
         except turn.StartError as exc:
             raise GameInputError("options.spacing", f"{ch.name} cannot start on this mat: {exc}") from None
-    return {"version": VERSION, "seed": seed, "options": opts, "turn": 0, "to_move": 0,
-            "status": "playing", "result": None, "mat": mat, "players": placed,
-            "rng": _rng_to_json(np.random.Generator(np.random.PCG64(seed)))}
+    return {
+        "version": VERSION,
+        "seed": seed,
+        "options": opts,
+        "turn": 0,
+        "to_move": 0,
+        "status": "playing",
+        "result": None,
+        "mat": mat,
+        "players": placed,
+        "rng": _rng_to_json(np.random.Generator(np.random.PCG64(seed))),
+    }
 
 
 def dot_status(state: dict) -> dict:
@@ -397,11 +451,14 @@ def dot_status(state: dict) -> dict:
     dots = {}
     for d in state["mat"]["dots"]:
         who = occ.get(d["id"])
-        dots[d["id"]] = {"occupied": None if who is None else {"player": who[0], "effector": who[1]},
-                         "blocked": who is None and ctx.blocked(d["id"])}
-    reach = {e: {dot: None if why is None else plain_reason(why)
-                 for dot, why in turn.dot_reasons(ctx, e).items()}
-             for e in ctx.character.effector_names}
+        dots[d["id"]] = {
+            "occupied": None if who is None else {"player": who[0], "effector": who[1]},
+            "blocked": who is None and ctx.blocked(d["id"]),
+        }
+    reach = {
+        e: {dot: None if why is None else plain_reason(why) for dot, why in turn.dot_reasons(ctx, e).items()}
+        for e in ctx.character.effector_names
+    }
     return {"turn": state["turn"], "player": me, "dots": dots, "reach": reach}
 
 
@@ -415,9 +472,15 @@ STYLES = {
 }
 
 
-def play_turn(state: dict, effector: str | None = None, dot: str | None = None, *,
-              action: str | None = None, respin: bool = False,
-              style: str = "nearest") -> tuple[dict, records.MoveRecord]:
+def play_turn(
+    state: dict,
+    effector: str | None = None,
+    dot: str | None = None,
+    *,
+    action: str | None = None,
+    respin: bool = False,
+    style: str = "nearest",
+) -> tuple[dict, records.MoveRecord]:
     """Play one turn for the player to move.  Never mutates `state`.
 
     Raises GameInputError for bad input and MoveInfeasible for a chosen move with no
@@ -437,17 +500,24 @@ def play_turn(state: dict, effector: str | None = None, dot: str | None = None, 
     opts = st["options"]
     explicit = _explicit_draw(st, ch, effector, dot, action)
     if respin and (explicit is not None):
-        raise GameInputError("respin", "a chosen dot or lift is played as chosen or refused; "
-                                       "respin applies to an effector given without a dot")
+        raise GameInputError(
+            "respin",
+            "a chosen dot or lift is played as chosen or refused; "
+            "respin applies to an effector given without a dot",
+        )
     rng = _rng_from_json(st["rng"])
     ctx = turn.TurnContext.build(st, me)
     ctx.style = style
     if explicit is not None and explicit["action"] == "lift" and effector not in ctx.liftable():
         # the rule the spinner follows for lifts (see the module docstring), told, not planned
         attempt = {**explicit, "result": "no static support without it", "candidates": []}
-        raise MoveInfeasible("effector", f"the remaining contacts offer no static support without it "
-                                         f"(a COM region {100 * opts['lift_margin']:.0f} cm deep)",
-                             [attempt], f"lifting {effector}")
+        raise MoveInfeasible(
+            "effector",
+            f"the remaining contacts offer no static support without it "
+            f"(a COM region {100 * opts['lift_margin']:.0f} cm deep)",
+            [attempt],
+            f"lifting {effector}",
+        )
     attempts, played = _draws(ctx, st, ch, rng, explicit, effector, dot, respin)
     st["rng"] = _rng_to_json(rng)
     record = {"turn": st["turn"], "player": me, "character": player["character"], "style": style}
@@ -479,31 +549,45 @@ def _draws(ctx, st, ch, rng, explicit, effector, dot, respin):
             spin = draw_spin(rng, [effector], st["mat"]["columns"], set(), 0.0)
             spin["explicit"] = True
         else:
-            spin = draw_spin(rng, list(ch.effector_names), st["mat"]["columns"],
-                             ctx.liftable(), opts["lift_probability"] if opts["lift_spins"] else 0.0,
-                             exclude=tried, exclude_pairs=failed)
+            spin = draw_spin(
+                rng,
+                list(ch.effector_names),
+                st["mat"]["columns"],
+                ctx.liftable(),
+                opts["lift_probability"] if opts["lift_spins"] else 0.0,
+                exclude=tried,
+                exclude_pairs=failed,
+            )
             if draw_key(spin) in failed:
-                break             # every draw failed already: nothing new to ask this turn
+                break  # every draw failed already: nothing new to ask this turn
         tried.add(spin["effector"])
         # A draw the player chose gets every remedy at once; the spinner's get the cheap
         # first pass (see the module docstring: Two passes)
         chosen = k == 0 and effector is not None
-        res = turn.attempt(ctx, spin, dot if (k == 0 and explicit is not None) else None,
-                           retries=chosen)
+        res = turn.attempt(ctx, spin, dot if (k == 0 and explicit is not None) else None, retries=chosen)
         reason = res.reason
         if not res.ok and k == 0 and explicit is not None and dot is not None:
             # the chosen dot's own reason (occupied, blocked, out of reach, ...) when it has one
-            reason = next((c["result"] for c in res.candidates if c["dot"] == dot and c["result"]),
-                          reason)
-        attempts.append({"effector": spin["effector"], "colour": spin["colour"],
-                         "action": spin["action"], "explicit": spin["explicit"],
-                         "result": "moved" if res.ok else reason,
-                         "candidates": res.candidates})
+            reason = next((c["result"] for c in res.candidates if c["dot"] == dot and c["result"]), reason)
+        attempts.append(
+            {
+                "effector": spin["effector"],
+                "colour": spin["colour"],
+                "action": spin["action"],
+                "explicit": spin["explicit"],
+                "result": "moved" if res.ok else reason,
+                "candidates": res.candidates,
+            }
+        )
         if res.ok:
             return attempts, (spin, res, k)
         if k == 0 and effector is not None and (explicit is not None or not respin):
-            raise MoveInfeasible("dot" if dot is not None else "effector", reason or "no solution",
-                                 attempts, _chosen_text(effector, dot, explicit, spin))
+            raise MoveInfeasible(
+                "dot" if dot is not None else "effector",
+                reason or "no solution",
+                attempts,
+                _chosen_text(effector, dot, explicit, spin),
+            )
         failed.add(draw_key(spin))
         if res.deferred:
             deferred.append((k, spin))
@@ -525,19 +609,35 @@ def _fell(st, record, attempts, ctx) -> None:
     player = st["players"][me]
     spin = attempts[0]
     # the keys in the order of a played move's record (planner/game/records.py)
-    record.update({"spin": {k: spin[k] for k in ("effector", "colour", "action", "explicit")},
-                   "attempts": attempts, "outcome": "fell", "respun_because": None,
-                   "phases": [], "transitions": [], "com_curve": {"pieces": [], "switch_times": []},
-                   "motion": {"rate": st["options"]["motion_rate"], "times": [], "curve_times": [],
-                              "q": [], "com": []},
-                   "validation": {}, "dot": None,
-                   "timings_ms": turn.sum_timings(list(ctx.timings))})
+    record.update(
+        {
+            "spin": {k: spin[k] for k in ("effector", "colour", "action", "explicit")},
+            "attempts": attempts,
+            "outcome": "fell",
+            "respun_because": None,
+            "phases": [],
+            "transitions": [],
+            "com_curve": {"pieces": [], "switch_times": []},
+            "motion": {
+                "rate": st["options"]["motion_rate"],
+                "times": [],
+                "curve_times": [],
+                "q": [],
+                "com": [],
+            },
+            "validation": {},
+            "dot": None,
+            "timings_ms": turn.sum_timings(list(ctx.timings)),
+        }
+    )
     player["fallen"] = True
     st["status"] = "finished"
-    st["result"] = {"winner": 1 - me, "loser": me,
-                    "reason": f"{player['character']} (player {me}) has no feasible move: "
-                              + "; ".join(f"{a['effector']} {a['colour'] or a['action']}: {a['result']}"
-                                          for a in attempts)}
+    st["result"] = {
+        "winner": 1 - me,
+        "loser": me,
+        "reason": f"{player['character']} (player {me}) has no feasible move: "
+        + "; ".join(f"{a['effector']} {a['colour'] or a['action']}: {a['result']}" for a in attempts),
+    }
 
 
 def _played_record(spin, res, k, attempts, ctx) -> dict:
@@ -545,14 +645,22 @@ def _played_record(spin, res, k, attempts, ctx) -> dict:
     move itself and the turn's timings)."""
 
     first = attempts[0]
-    out = {"spin": spin, "attempts": attempts,
-           "outcome": "moved" if k == 0 else "respun",
-           "respun_because": None if k == 0 else {
-               "effector": first["effector"], "colour": first["colour"],
-               "action": first["action"], "explicit": first["explicit"],
-               "reason": plain_reason(first["result"]),
-               "planner_reason": first["result"],
-               "text": f"{draw_text(first)}: {plain_reason(first['result'])}"}}
+    out = {
+        "spin": spin,
+        "attempts": attempts,
+        "outcome": "moved" if k == 0 else "respun",
+        "respun_because": None
+        if k == 0
+        else {
+            "effector": first["effector"],
+            "colour": first["colour"],
+            "action": first["action"],
+            "explicit": first["explicit"],
+            "reason": plain_reason(first["result"]),
+            "planner_reason": first["result"],
+            "text": f"{draw_text(first)}: {plain_reason(first['result'])}",
+        },
+    }
     out.update(res.record)
     out["timings_ms"] = turn.sum_timings(ctx.timings)
     return out
@@ -582,8 +690,9 @@ def _explicit_draw(st, ch, effector, dot, action):
             raise GameInputError("effector", "an action was given without an effector")
         return None
     if effector not in ch.effectors:
-        raise GameInputError("effector", f"{ch.name} has no effector {effector!r}; it has "
-                                         f"{', '.join(ch.effector_names)}")
+        raise GameInputError(
+            "effector", f"{ch.name} has no effector {effector!r}; it has {', '.join(ch.effector_names)}"
+        )
     player = st["players"][st["to_move"]]
     if action == "lift":
         if not opts["lift_spins"]:

@@ -23,6 +23,7 @@ is bounded only by these counts, never by a clock, so it is deterministic.  A dr
 exhaustive planner cannot solve is "impossible" only up to this search: a sound bound
 (limb lengths) proves some dots out of reach, the others were searched hard, not proven.
 """
+
 from __future__ import annotations
 
 import copy
@@ -55,9 +56,9 @@ STAGES = ("rules", "out of reach", "no static COM", "no posture", "no motion")
 @dataclass(frozen=True)
 class ExhaustiveResult:
     solvable: bool
-    dot: str | None          # the dot of the move found (None for a lift or no move)
-    reason: str | None       # for an unsolvable draw: "<stage>: <detail>" (see STAGES)
-    tries: tuple = ()        # (dot, "position/seed" or "-", result) of every try, in order
+    dot: str | None  # the dot of the move found (None for a lift or no move)
+    reason: str | None  # for an unsolvable draw: "<stage>: <detail>" (see STAGES)
+    tries: tuple = ()  # (dot, "position/seed" or "-", result) of every try, in order
 
 
 def solve_exhaustively(state: dict, spin: dict) -> ExhaustiveResult:
@@ -82,8 +83,9 @@ def _solve_place(ctx, spin) -> ExhaustiveResult:
     current = ctx.phase()
     swing = current.without(e) if e in current.effectors else current
     if not allowed:
-        return ExhaustiveResult(False, None, "rules: every dot of the colour is taken or blocked",
-                                tuple(tries))
+        return ExhaustiveResult(
+            False, None, "rules: every dot of the colour is taken or blocked", tuple(tries)
+        )
     if not len(swing):
         return ExhaustiveResult(False, None, "no static COM: no contact left to stand on", tuple(tries))
     q_now = np.asarray(ctx.player["q"], float)
@@ -91,7 +93,7 @@ def _solve_place(ctx, spin) -> ExhaustiveResult:
     allowed.sort(key=lambda d: (float(np.linalg.norm(np.asarray(d["position"])[:2] - start[:2])), d["id"]))
     rng = np.random.default_rng(_draw_seed(ctx.state, spin))
     perturbations = [rng.normal(0.0, PERTURBATION_RAD, ch.model.nq - 7) for _ in range(PERTURBATIONS)]
-    best = (0, "")   # furthest stage reached, its detail
+    best = (0, "")  # furthest stage reached, its detail
     for d in allowed:
         far = _out_of_reach(ch, e, swing, d["position"], ctx.mat["dot_radius"])
         if far is not None:
@@ -99,8 +101,9 @@ def _solve_place(ctx, spin) -> ExhaustiveResult:
             best = _further(best, 1, f"{d['id']} {far}")
             continue
         for pos_name, pos in _positions(ctx, e, d):
-            found, stage, detail = _try_position(ctx, e, d["id"], pos_name, pos, current, swing,
-                                                 perturbations, tries)
+            found, stage, detail = _try_position(
+                ctx, e, d["id"], pos_name, pos, current, swing, perturbations, tries
+            )
             if found:
                 return ExhaustiveResult(True, d["id"], None, tuple(tries))
             best = _further(best, stage, f"{d['id']}: {detail}")
@@ -121,8 +124,17 @@ def _try_position(ctx, e, dot, pos_name, pos, current, swing, perturbations, tri
     stage, detail = 3, ""
     goals = []
     for seed_name, q_seed in _seeds(ctx, e, current, target, perturbations):
-        ok, q_goal, why = turn._solve_posture(ch, q_seed, target, ctx.mat, ctx.options, ctx.other_pair,
-                                              scene=ctx.scene, max_iter=EXHAUSTIVE_ITERATIONS, region=region)
+        ok, q_goal, why = turn._solve_posture(
+            ch,
+            q_seed,
+            target,
+            ctx.mat,
+            ctx.options,
+            ctx.other_pair,
+            scene=ctx.scene,
+            max_iter=EXHAUSTIVE_ITERATIONS,
+            region=region,
+        )
         name = f"{pos_name}/{seed_name}"
         if not ok:
             tries.append((dot, name, why))
@@ -153,7 +165,7 @@ def _com_region(ch, target, hold):
     not them, decides what is out of reach here.  None when no COM is static."""
 
     for K in (phase_polytope(ch.name, target), _WHOLE_SPACE):
-        for h in ((hold, None) if hold is not None else (None,)):
+        for h in (hold, None) if hold is not None else (None,):
             region = cplan.com_region(target, K, ch.mass, hold=h)
             if region is not None:
                 return region
@@ -171,12 +183,15 @@ def _positions(ctx, e, dot):
     centre = np.asarray(dot["position"], float)
     play = cplan.play_radius(ch, e, ctx.mat["dot_radius"])
     home = cplan.home_position(ch, e, ctx.player["q"][:2], ctx.heading)
-    out = [("home", cplan.placement_on_dot(centre, play, home)),
-           ("centre", np.array([centre[0], centre[1], 0.0]))]
+    out = [
+        ("home", cplan.placement_on_dot(centre, play, home)),
+        ("centre", np.array([centre[0], centre[1], 0.0])),
+    ]
     for k in range(POSITIONS_ON_CIRCLE):
         a = ctx.heading + 2.0 * math.pi * k / POSITIONS_ON_CIRCLE
-        out.append((f"circle{k}",
-                    np.array([centre[0] + play * math.cos(a), centre[1] + play * math.sin(a), 0.0])))
+        out.append(
+            (f"circle{k}", np.array([centre[0] + play * math.cos(a), centre[1] + play * math.sin(a), 0.0]))
+        )
     kept = []
     for name, p in out:
         if all(np.linalg.norm(p - q) > POSITION_GAP for _, q in kept):
@@ -203,8 +218,17 @@ def _solve_lift(ctx, spin) -> ExhaustiveResult:
     perturbations = [rng.normal(0.0, PERTURBATION_RAD, ch.model.nq - 7) for _ in range(PERTURBATIONS)]
     tries, stage, detail = [], 3, ""
     for seed_name, q_seed in _seeds(ctx, e, current, rest, perturbations):
-        ok, q_goal, why = turn._solve_posture(ch, q_seed, rest, ctx.mat, ctx.options, ctx.other_pair,
-                                              lift=e, scene=ctx.scene, max_iter=EXHAUSTIVE_ITERATIONS)
+        ok, q_goal, why = turn._solve_posture(
+            ch,
+            q_seed,
+            rest,
+            ctx.mat,
+            ctx.options,
+            ctx.other_pair,
+            lift=e,
+            scene=ctx.scene,
+            max_iter=EXHAUSTIVE_ITERATIONS,
+        )
         if not ok:
             tries.append((None, seed_name, why))
             detail = detail or why
@@ -224,8 +248,9 @@ def _solve_lift(ctx, spin) -> ExhaustiveResult:
 def _motion(ctx, phases, q_goal, e):
     """The game's motion stage with every remedy (a fresh first try: no key)."""
     timing = dict.fromkeys(turn.TIMING_KEYS, 0.0)
-    return turn._move(ctx, phases, np.asarray(ctx.player["q"], float), q_goal, e, timing,
-                      key=None, retries=True)
+    return turn._move(
+        ctx, phases, np.asarray(ctx.player["q"], float), q_goal, e, timing, key=None, retries=True
+    )
 
 
 def _seeds(ctx, e, current, target, perturbations):
@@ -263,8 +288,9 @@ def _centroid(phase) -> np.ndarray:
 def _draw_seed(state: dict, spin: dict) -> int:
     """A seed for the perturbations that depends on the draw only (game seed, turn,
     effector, colour or lift): the same draw is searched the same way every time."""
-    key = json.dumps([state.get("seed"), state.get("turn"), spin["effector"], spin.get("colour"),
-                      spin["action"]])
+    key = json.dumps(
+        [state.get("seed"), state.get("turn"), spin["effector"], spin.get("colour"), spin["action"]]
+    )
     return zlib.crc32(key.encode())
 
 

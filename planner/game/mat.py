@@ -13,6 +13,7 @@ The mat as a collision body is a thin box whose top face is z = 0; it extends
 `floor_margin` beyond the printed mat so that a knee touching the floor next to the mat
 is a fall as well.
 """
+
 from __future__ import annotations
 
 import coal
@@ -24,8 +25,13 @@ from planner.game.settings import DEFAULT_FLOOR_MARGIN, ROWS, STANCE_TIE_DIGITS,
 COLOURS = ("red", "yellow", "blue", "green")
 
 
-def layout(spacing: float, dot_radius: float, rows: int = ROWS,
-           colours: tuple[str, ...] = COLOURS, floor_margin: float = DEFAULT_FLOOR_MARGIN) -> dict:
+def layout(
+    spacing: float,
+    dot_radius: float,
+    rows: int = ROWS,
+    colours: tuple[str, ...] = COLOURS,
+    floor_margin: float = DEFAULT_FLOOR_MARGIN,
+) -> dict:
     """The mat as JSON-ready data (the `mat` field of the game state)."""
     ncol = len(colours)
     dots = []
@@ -33,11 +39,25 @@ def layout(spacing: float, dot_radius: float, rows: int = ROWS,
         for r in range(rows):
             x = (r - (rows - 1) / 2.0) * spacing
             y = (c - (ncol - 1) / 2.0) * spacing
-            dots.append({"id": dot_id(colour, r), "colour": colour, "row": r, "column": c,
-                         "position": [float(x), float(y), 0.0]})
-    return {"rows": rows, "columns": list(colours), "dot_radius": float(dot_radius),
-            "spacing": float(spacing), "half_size": [rows * spacing / 2.0, ncol * spacing / 2.0],
-            "floor_margin": float(floor_margin), "thickness": THICKNESS, "dots": dots}
+            dots.append(
+                {
+                    "id": dot_id(colour, r),
+                    "colour": colour,
+                    "row": r,
+                    "column": c,
+                    "position": [float(x), float(y), 0.0],
+                }
+            )
+    return {
+        "rows": rows,
+        "columns": list(colours),
+        "dot_radius": float(dot_radius),
+        "spacing": float(spacing),
+        "half_size": [rows * spacing / 2.0, ncol * spacing / 2.0],
+        "floor_margin": float(floor_margin),
+        "thickness": THICKNESS,
+        "dots": dots,
+    }
 
 
 def dot_id(colour: str, row: int) -> str:
@@ -86,8 +106,9 @@ def nearest_dots(mat: dict, points: np.ndarray) -> list[str]:
     return out
 
 
-def blocked_dots(mat: dict, dots: list[str], model, collision_model, q, height: float,
-                 clearance: float = 0.0) -> set[str]:
+def blocked_dots(
+    mat: dict, dots: list[str], model, collision_model, q, height: float, clearance: float = 0.0
+) -> set[str]:
     """Dots whose column (the disc extruded from z = 0 up to `height`) a body touches.
 
     The body is a character (model, collision model) in posture q: the other player.
@@ -109,16 +130,18 @@ def blocked_dots(mat: dict, dots: list[str], model, collision_model, q, height: 
         if geom.aabb_radius <= 0.0:
             geom.computeLocalAABB()
         centre = M.rotation @ np.array(geom.aabb_center) + M.translation
-        spheres.append((geom, coal.Transform3s(M.rotation, M.translation), centre,
-                        float(geom.aabb_radius)))
+        spheres.append((geom, coal.Transform3s(M.rotation, M.translation), centre, float(geom.aabb_radius)))
     blocked = set()
     for dot in dots:
         c = np.array(table[dot]["position"], float)
         tf_col = coal.Transform3s(np.eye(3), c + np.array([0.0, 0.0, height / 2.0]))
         for geom, tf, centre, radius in spheres:
             # bounding sphere vs column: far geometry costs no exact query
-            if (np.hypot(centre[0] - c[0], centre[1] - c[1]) > r + radius + clearance
-                    or centre[2] - radius > height + clearance or centre[2] + radius < -clearance):
+            if (
+                np.hypot(centre[0] - c[0], centre[1] - c[1]) > r + radius + clearance
+                or centre[2] - radius > height + clearance
+                or centre[2] + radius < -clearance
+            ):
                 continue
             req = coal.DistanceRequest()
             res = coal.DistanceResult()
@@ -141,6 +164,7 @@ def stance_on_dots(offsets_xy, mat: dict, rows: range, end: int, taken=frozenset
     if len(table) < len(offsets):
         return None
     from scipy.optimize import linear_sum_assignment  # ~0.1 s to import: only a new game's stance needs it
+
     centres = np.array([d["position"][:2] for d in table])
     s = mat["spacing"]
     # Optimal stances put some offset on a dot or halfway between two: try those
@@ -156,8 +180,12 @@ def stance_on_dots(offsets_xy, mat: dict, rows: range, end: int, taken=frozenset
                 chosen = centres[pick]
                 t_fit = (chosen - offsets).mean(axis=0)
                 cost = float(np.sum((chosen - offsets - t_fit) ** 2))
-                key = (round(cost / (s * s), STANCE_TIE_DIGITS), round(-end * t_fit[0], STANCE_TIE_DIGITS),
-                       round(abs(t_fit[1]), STANCE_TIE_DIGITS), round(-t_fit[1], STANCE_TIE_DIGITS))
+                key = (
+                    round(cost / (s * s), STANCE_TIE_DIGITS),
+                    round(-end * t_fit[0], STANCE_TIE_DIGITS),
+                    round(abs(t_fit[1]), STANCE_TIE_DIGITS),
+                    round(-t_fit[1], STANCE_TIE_DIGITS),
+                )
                 if best is None or key < best[0]:
                     best = (key, [table[j]["id"] for j in pick], t_fit)
     if best is None:

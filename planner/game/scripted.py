@@ -7,6 +7,7 @@ The game is driven through a `Session` (start, then one turn per call), so that 
 against the service (`twister play --url`, which `server.play` adds with its
 `server.client.RemoteSession`) is another Session, not another loop: both print the same lines.
 """  # noqa: E501 - its first line is the CLI help
+
 from __future__ import annotations
 
 import json
@@ -34,8 +35,13 @@ class LocalSession:
         self.state = game.new_game(players, seed, options)
         return game.public_state(self.state)
 
-    def turn(self, effector: str | None = None, dot: str | None = None, action: str | None = None,
-             respin: bool = False) -> tuple[dict, Mapping[str, Any]]:
+    def turn(
+        self,
+        effector: str | None = None,
+        dot: str | None = None,
+        action: str | None = None,
+        respin: bool = False,
+    ) -> tuple[dict, Mapping[str, Any]]:
         """One turn (a spin by default); a chosen move with no solution raises
         game.MoveInfeasible and leaves the session's game unchanged."""
         kwargs = {} if action is None else {"action": action}
@@ -44,16 +50,32 @@ class LocalSession:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--players", nargs=2, default=["talos", "hyq"], metavar=("A", "B"),
-                        help="the two characters (files in characters/), default talos hyq")
-    parser.add_argument("--turns", type=int, default=SCRIPTED_TURNS, metavar="N",
-                        help=f"stop after N turns (default {SCRIPTED_TURNS}) unless a player falls first")
+    parser.add_argument(
+        "--players",
+        nargs=2,
+        default=["talos", "hyq"],
+        metavar=("A", "B"),
+        help="the two characters (files in characters/), default talos hyq",
+    )
+    parser.add_argument(
+        "--turns",
+        type=int,
+        default=SCRIPTED_TURNS,
+        metavar="N",
+        help=f"stop after N turns (default {SCRIPTED_TURNS}) unless a player falls first",
+    )
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="spinner seed (default 0)")
-    parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
-                        help="game option (repeatable), e.g. --option lift_spins=true; "
-                             "known: " + ", ".join(game.default_options()))
-    parser.add_argument("--json", action="store_true",
-                        help="print every move record as a JSON line (summary on stderr)")
+    parser.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="game option (repeatable), e.g. --option lift_spins=true; "
+        "known: " + ", ".join(game.default_options()),
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print every move record as a JSON line (summary on stderr)"
+    )
 
 
 def parse_options(items: list[str]) -> dict:
@@ -71,37 +93,53 @@ def parse_options(items: list[str]) -> dict:
 
 def turn_line(record: Mapping[str, Any]) -> str:
     spin = record["spin"]
-    what = (f"{spin['effector']} {spin['colour'] or ''}".strip() if spin["action"] == "place"
-            else f"lift {spin['effector']}")
+    what = (
+        f"{spin['effector']} {spin['colour'] or ''}".strip()
+        if spin["action"] == "place"
+        else f"lift {spin['effector']}"
+    )
     if spin.get("explicit"):
         what += " (chosen)"
     t = record.get("timings_ms", {})
-    times = " ".join(f"{k} {t[k]:.0f}" for k in ("planning", "transition", "ik", "validation", "total")
-                     if k in t)
+    times = " ".join(
+        f"{k} {t[k]:.0f}" for k in ("planning", "transition", "ik", "validation", "total") if k in t
+    )
     v = record.get("validation") or {}
     if record["outcome"] == "fell":
         validity = "no move"
     else:
-        validity = (f"valid {100 * v.get('dynamic_validity', float('nan')):.0f}% "
-                    f"drift {1000 * v.get('max_stance_drift', float('nan')):.2f}mm "
-                    f"clear {100 * v.get('min_distance_other', float('nan')):.1f}cm"
-                    + (" COLLISION" if v.get("collisions") else ""))
+        validity = (
+            f"valid {100 * v.get('dynamic_validity', float('nan')):.0f}% "
+            f"drift {1000 * v.get('max_stance_drift', float('nan')):.2f}mm "
+            f"clear {100 * v.get('min_distance_other', float('nan')):.1f}cm"
+            + (" COLLISION" if v.get("collisions") else "")
+        )
     respins = len(record.get("attempts", [])) - 1
-    extra = (f" after {respins} respin{'s' * (respins != 1)}" if respins > 0 and record["outcome"] != "fell"
-             else "")
-    return (f"turn {record['turn']:3d}  player {record['player']} {record['character']:<8s} "
-            f"{what:<22s} -> {record['dot'] or '-':<9s} {record['outcome']}{extra}  [{times} ms]  {validity}"
-            + (f"  respun: {record['respun_because']['text']}" if record.get("respun_because") else ""))
+    extra = (
+        f" after {respins} respin{'s' * (respins != 1)}"
+        if respins > 0 and record["outcome"] != "fell"
+        else ""
+    )
+    return (
+        f"turn {record['turn']:3d}  player {record['player']} {record['character']:<8s} "
+        f"{what:<22s} -> {record['dot'] or '-':<9s} {record['outcome']}{extra}  [{times} ms]  {validity}"
+        + (f"  respun: {record['respun_because']['text']}" if record.get("respun_because") else "")
+    )
 
 
 def summary(records: list[Mapping[str, Any]], state: dict) -> dict:
     draws = sum(len(r["attempts"]) for r in records)
     moved = [r for r in records if r["outcome"] != "fell"]
     totals = sorted(r["timings_ms"]["total"] for r in records if "total" in r.get("timings_ms", {}))
-    out = {"turns": len(records), "moves": len(moved),
-           "respun": sum(r["outcome"] == "respun" for r in records),
-           "spins": draws, "spins_valid_percent": 100.0 * len(moved) / draws if draws else None,
-           "status": state["status"], "result": state["result"]}
+    out = {
+        "turns": len(records),
+        "moves": len(moved),
+        "respun": sum(r["outcome"] == "respun" for r in records),
+        "spins": draws,
+        "spins_valid_percent": 100.0 * len(moved) / draws if draws else None,
+        "status": state["status"],
+        "result": state["result"],
+    }
     if totals:
         out["turn_ms_p50"] = statistics.median(totals)
         out["turn_ms_p95"] = totals[min(len(totals) - 1, int(round(SLOW_TURN_QUANTILE * (len(totals) - 1))))]
@@ -110,8 +148,9 @@ def summary(records: list[Mapping[str, Any]], state: dict) -> dict:
     return out
 
 
-def run(session: Session, players, seed: int, options: dict, turns: int, as_json: bool,
-        out=None, err=None) -> int:
+def run(
+    session: Session, players, seed: int, options: dict, turns: int, as_json: bool, out=None, err=None
+) -> int:
     # Resolved per call, not at import: callers (and tests) may have redirected them since.
     out = out or sys.stdout
     err = err or sys.stderr
@@ -134,17 +173,25 @@ def run(session: Session, players, seed: int, options: dict, turns: int, as_json
         print(json.dumps({"summary": summ}), file=err, flush=True)
     else:
         res = summ["result"]
-        end = (f"player {res['loser']} fell: {res['reason']}" if res else "nobody fell")
+        end = f"player {res['loser']} fell: {res['reason']}" if res else "nobody fell"
         p50 = summ.get("turn_ms_p50")
-        print(f"{summ['turns']} turns, {summ['moves']} moves ({summ['respun']} after a respin), "
-              f"{summ['spins_valid_percent'] or 0:.0f}% of {summ['spins']} spins answered; "
-              + (f"turn p50 {p50:.0f} ms, p95 {summ['turn_ms_p95']:.0f} ms; " if p50 is not None else "")
-              + end, file=out, flush=True)
+        print(
+            f"{summ['turns']} turns, {summ['moves']} moves ({summ['respun']} after a respin), "
+            f"{summ['spins_valid_percent'] or 0:.0f}% of {summ['spins']} spins answered; "
+            + (f"turn p50 {p50:.0f} ms, p95 {summ['turn_ms_p95']:.0f} ms; " if p50 is not None else "")
+            + end,
+            file=out,
+            flush=True,
+        )
     return 0
 
 
-def main(args, session: Session | None = None, where: str = "",
-         service_error: type[Exception] = game.GameInputError) -> int:
+def main(
+    args,
+    session: Session | None = None,
+    where: str = "",
+    service_error: type[Exception] = game.GameInputError,
+) -> int:
     """Play in this process, or through `session` (a service at `where`, whose failures are
     `service_error`)."""
     if args.turns < 0:
@@ -152,8 +199,7 @@ def main(args, session: Session | None = None, where: str = "",
         return 2
     try:
         options = parse_options(args.option)
-        return run(session or LocalSession(), args.players, args.seed, options, args.turns,
-                   args.json)
+        return run(session or LocalSession(), args.players, args.seed, options, args.turns, args.json)
     except game.GameInputError as exc:
         print(f"twister play: {exc.field}: {exc.message}", file=sys.stderr)
         return 2

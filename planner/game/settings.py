@@ -8,6 +8,7 @@ take their defaults from the "game options" section, and a game may set its own.
 Where no reason is recorded, the comment says what the value trades off: those are not
 measured.
 """
+
 from __future__ import annotations
 
 # ---- the mat (planner.game.mat)
@@ -138,7 +139,7 @@ DEFAULT_SPEED = 1.0
 # ---- engine (planner.game.engine)
 # A seed is an integer in [0, SEED_BOUND): a signed 64-bit integer. No reason is recorded;
 # the service's request body (server/api.py) has the same bound.
-SEED_BOUND = 2 ** 63
+SEED_BOUND = 2**63
 
 # ---- scripted games (planner.game.scripted)
 # Turns of `twister play` unless a player falls first. No reason is recorded; it trades a

@@ -20,6 +20,7 @@
 
 A failure at any stage is a reason, not an exception: the caller respins.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -35,7 +36,7 @@ from planner.centroidal.kinematics import heading_of, phase_polytope
 from planner.characters import load_character
 from planner.errors import PlannerOutcome
 
-if TYPE_CHECKING:     # annotations only: the stages below are imported where they run
+if TYPE_CHECKING:  # annotations only: the stages below are imported where they run
     from planner.centroidal.trajectory import ComCurve, Timing
     from planner.centroidal.validation import Validation
     from planner.characters import Character
@@ -109,15 +110,18 @@ def mat_obstacles(mat: dict):
 # start
 
 
-def start_player(ch, index: int, heading: float, mat: dict, opts: dict, taken: set,
-                 other: dict | None) -> dict:
+def start_player(
+    ch, index: int, heading: float, mat: dict, opts: dict, taken: set, other: dict | None
+) -> dict:
     """Player `index` standing on the dots nearest its reference stance at its end."""
     data = _fk(ch, ch.q_ref)
     base = ch.q_ref[:2]
     c, s = math.cos(heading), math.sin(heading)
     R2 = np.array([[c, -s], [s, c]])
-    offsets = np.array([data.oMf[ch.effector(e).frame_id].translation[:2] - base
-                        for e in ch.reference_contacts]) @ R2.T
+    offsets = (
+        np.array([data.oMf[ch.effector(e).frame_id].translation[:2] - base for e in ch.reference_contacts])
+        @ R2.T
+    )
     rows = range(mat["rows"] // 2) if index == 0 else range(mat["rows"] // 2, mat["rows"])
     placed = matlib.stance_on_dots(offsets, mat, rows, -1 if index == 0 else 1, taken)
     if placed is None:
@@ -133,8 +137,9 @@ def start_player(ch, index: int, heading: float, mat: dict, opts: dict, taken: s
     for e, d, off in zip(ch.reference_contacts, dots, offsets):
         yaw_ref = heading_of(data.oMf[ch.effector(e).frame_id].rotation)
         # as near the reference stance as the dot allows
-        pos = cplan.placement_on_dot(table[d]["position"], cplan.play_radius(ch, e, mat["dot_radius"]),
-                                     t + off)
+        pos = cplan.placement_on_dot(
+            table[d]["position"], cplan.play_radius(ch, e, mat["dot_radius"]), t + off
+        )
         placements[e] = {"position": pos.tolist(), "yaw": float(heading + yaw_ref)}
     phase = cplan.phase_of(ch, placements, heading)
     other_pair = None if other is None else (other["character"], np.array(other["q"]))
@@ -144,17 +149,35 @@ def start_player(ch, index: int, heading: float, mat: dict, opts: dict, taken: s
     q = res[1]
     contacts = dict.fromkeys(ch.effector_names)
     contacts.update(dict(zip(ch.reference_contacts, dots)))
-    return {"index": index, "character": ch.name, "heading": float(base_yaw(q)), "q": q.tolist(),
-            "contacts": contacts, "placements": placements, "com": _com(ch, q).tolist(),
-            "fallen": False}
+    return {
+        "index": index,
+        "character": ch.name,
+        "heading": float(base_yaw(q)),
+        "q": q.tolist(),
+        "contacts": contacts,
+        "placements": placements,
+        "com": _com(ch, q).tolist(),
+        "fallen": False,
+    }
 
 
 # ---------------------------------------------------------------------------
 # target posture
 
 
-def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=None, hold=None,
-                   max_iter=POSTURE_ITERATIONS, region=None):
+def _solve_posture(
+    ch,
+    q_init,
+    phase,
+    mat,
+    opts,
+    other_pair,
+    lift=None,
+    scene=None,
+    hold=None,
+    max_iter=POSTURE_ITERATIONS,
+    region=None,
+):
     """Whole-body posture for `phase` with a static COM; (ok, q, reason).
 
     The COM is constrained to the static, reachable region of the phase (a margin inside
@@ -171,9 +194,18 @@ def _solve_posture(ch, q_init, phase, mat, opts, other_pair, lift=None, scene=No
             region = cplan.com_region(phase, K, ch.mass)
     if region is None:
         return False, None, "no static COM within reach"
-    res = ik.solve_posture(ch.name, np.asarray(q_init, float), phase, com_polytope=region,
-                           obstacles=mat_obstacles(mat), other=other_pair, lift=lift,
-                           max_iter=max_iter, time_budget=math.inf, scene=scene)
+    res = ik.solve_posture(
+        ch.name,
+        np.asarray(q_init, float),
+        phase,
+        com_polytope=region,
+        obstacles=mat_obstacles(mat),
+        other=other_pair,
+        lift=lift,
+        max_iter=max_iter,
+        time_budget=math.inf,
+        scene=scene,
+    )
     if not res.ok:
         return False, None, res.reason or "no whole-body posture"
     q = np.asarray(res.q, float)
@@ -204,14 +236,14 @@ class TurnContext:
     heading: float
     timings: list = field(default_factory=list)
     obstacles: tuple = ()
-    scene: CollisionScene | None = None    # this player vs mat and other player
+    scene: CollisionScene | None = None  # this player vs mat and other player
     _liftable: set | None = None
     _blocked: dict = field(default_factory=dict)
     # what a turn's second pass reuses of its first (game.play_turn): target postures by
     # (effector, dot or None for a lift), first tries of moves by (effector, dot)
     postures: dict = field(default_factory=dict)
     bases: dict = field(default_factory=dict)
-    style: str = "nearest"        # the transition cost (paper section 7.3), see transition_cost
+    style: str = "nearest"  # the transition cost (paper section 7.3), see transition_cost
 
     @classmethod
     def build(cls, state: dict, me: int) -> TurnContext:
@@ -221,8 +253,18 @@ class TurnContext:
         ch = load_character(player["character"])
         obstacles = mat_obstacles(state["mat"])
         scene = CollisionScene(ch.name, obstacles, (other["character"], np.asarray(other["q"], float)))
-        return cls(state, me, ch, player, other, state["mat"], state["options"],
-                   base_yaw(player["q"]), obstacles=obstacles, scene=scene)
+        return cls(
+            state,
+            me,
+            ch,
+            player,
+            other,
+            state["mat"],
+            state["options"],
+            base_yaw(player["q"]),
+            obstacles=obstacles,
+            scene=scene,
+        )
 
     @property
     def other_pair(self):
@@ -239,7 +281,6 @@ class TurnContext:
     def liftable(self) -> set[str]:
         """Effectors in contact whose removal leaves a static, reachable stance."""
         if self._liftable is None:
-
             out = set()
             phase = self.phase()
             for e in phase.effectors:
@@ -263,15 +304,21 @@ def dot_blocked(state: dict, me: int, dot: str) -> bool:
     the option block_height)."""
     other = state["players"][1 - me]
     och = load_character(other["character"])
-    return dot in matlib.blocked_dots(state["mat"], [dot], och.model, och.collision_model,
-                                      np.asarray(other["q"], float), state["options"]["block_height"])
+    return dot in matlib.blocked_dots(
+        state["mat"],
+        [dot],
+        och.model,
+        och.collision_model,
+        np.asarray(other["q"], float),
+        state["options"]["block_height"],
+    )
 
 
 @dataclass
 class AttemptResult:
     ok: bool
     reason: str | None
-    candidates: list        # [{"dot", "result"}]
+    candidates: list  # [{"dot", "result"}]
     record: dict | None = None
     player: dict | None = None
     deferred: bool = False  # a motion's remedies were left for a second pass (see _move)
@@ -281,8 +328,7 @@ class AttemptResult:
 # one draw
 
 
-def attempt(ctx: TurnContext, spin: dict, dot: str | None = None,
-            retries: bool = True) -> AttemptResult:
+def attempt(ctx: TurnContext, spin: dict, dot: str | None = None, retries: bool = True) -> AttemptResult:
     """Play one draw. Without `retries` the remedies of a motion that cannot keep up with
     its COM curve are left out (the result says `deferred`); the same draw asked again
     with them in the same context goes on from what the first call computed."""
@@ -331,8 +377,17 @@ def _candidates(ctx: TurnContext, effector: str, colour: str, dot: str | None):
     excluded = excluded_dots(ctx, effector, dots)
     data = _fk(ch, ctx.player["q"])
     start = data.oMf[ch.effector(effector).frame_id].translation.copy()
-    return cplan.rank_candidates(ch, ctx.player["placements"], ctx.heading, ctx.player["q"][:2],
-                                 effector, dots, excluded, start, ctx.mat["dot_radius"])
+    return cplan.rank_candidates(
+        ch,
+        ctx.player["placements"],
+        ctx.heading,
+        ctx.player["q"][:2],
+        effector,
+        dots,
+        excluded,
+        start,
+        ctx.mat["dot_radius"],
+    )
 
 
 @dataclass
@@ -341,13 +396,19 @@ class Target:
 
     dot: str
     effector: str
-    phases: list           # [P1, P2, P3], or [P1, P3] when the effector was free
+    phases: list  # [P1, P2, P3], or [P1, P3] when the effector was free
     q: np.ndarray
-    placement: dict        # {"position", "yaw"} of the new contact
+    placement: dict  # {"position", "yaw"} of the new contact
 
 
-def plan_targets(ctx: TurnContext, effector: str, colour: str, dot: str | None = None,
-                 timing: dict | None = None, tried: list | None = None):
+def plan_targets(
+    ctx: TurnContext,
+    effector: str,
+    colour: str,
+    dot: str | None = None,
+    timing: dict | None = None,
+    tried: list | None = None,
+):
     """Candidates of the draw, then each accepted target posture in rank order (a generator).
 
     First yields the candidate list ([{"dot", "result"}], results filled in as the
@@ -375,8 +436,16 @@ def plan_targets(ctx: TurnContext, effector: str, colour: str, dot: str | None =
         target = swing.with_contact(cplan.contact_at(ch, effector, c.position, c.yaw, ctx.heading))
         key = (effector, c.dot)
         if key not in ctx.postures:
-            ctx.postures[key] = _solve_posture(ch, q_now, target, ctx.mat, ctx.options, ctx.other_pair,
-                                               scene=ctx.scene, hold=current if swing is current else None)
+            ctx.postures[key] = _solve_posture(
+                ch,
+                q_now,
+                target,
+                ctx.mat,
+                ctx.options,
+                ctx.other_pair,
+                scene=ctx.scene,
+                hold=current if swing is current else None,
+            )
         ok, q_goal, why = ctx.postures[key]
         timing["planning"] += _ms(t1)
         if not ok:
@@ -393,8 +462,11 @@ def _attempt_place(ctx, spin, dot, timing, t0, retries) -> AttemptResult:
     gen = plan_targets(ctx, e, spin["colour"], dot, timing, tried)
     cands = next(gen)
     if not any(c["result"] is None for c in cands):
-        why = ("no free dot of that colour" if all("reach" not in c["result"] for c in cands)
-               else "no reachable dot of that colour")
+        why = (
+            "no free dot of that colour"
+            if all("reach" not in c["result"] for c in cands)
+            else "no reachable dot of that colour"
+        )
         return AttemptResult(False, why, cands)
     q_now = np.asarray(ctx.player["q"], float)
     last_reason, deferred = None, False
@@ -410,12 +482,18 @@ def _attempt_place(ctx, spin, dot, timing, t0, retries) -> AttemptResult:
         contacts[e] = target.dot
         placements = {k: v for k, v in ctx.player["placements"].items() if k != e}
         placements[e] = target.placement
-        assert move.record is not None     # an ok move has its record
+        assert move.record is not None  # an ok move has its record
         move.record["dot"] = target.dot
         # The motion's last frame is the posture the character ends in.
         q_end = move.record["motion"]["q"][-1]
-        player = dict(ctx.player, q=q_end, contacts=contacts, placements=placements,
-                      com=move.record["motion"]["com"][-1], heading=float(base_yaw(q_end)))
+        player = dict(
+            ctx.player,
+            q=q_end,
+            contacts=contacts,
+            placements=placements,
+            com=move.record["motion"]["com"][-1],
+            heading=float(base_yaw(q_end)),
+        )
         return AttemptResult(True, None, cands, move.record, player)
     if last_reason is None:
         # the nearest candidate's reason is the one a player wants to read
@@ -431,8 +509,9 @@ def _attempt_lift(ctx, spin, timing, t0, retries) -> AttemptResult:
     q_now = np.asarray(ctx.player["q"], float)
     cands: list[dict] = []
     if (e, None) not in ctx.postures:
-        ctx.postures[(e, None)] = _solve_posture(ch, q_now, rest, ctx.mat, ctx.options, ctx.other_pair,
-                                                 lift=e, scene=ctx.scene)
+        ctx.postures[(e, None)] = _solve_posture(
+            ch, q_now, rest, ctx.mat, ctx.options, ctx.other_pair, lift=e, scene=ctx.scene
+        )
     ok, q_goal, why = ctx.postures[(e, None)]
     timing["planning"] += _ms(t0)
     if not ok:
@@ -443,11 +522,17 @@ def _attempt_lift(ctx, spin, timing, t0, retries) -> AttemptResult:
     contacts = dict(ctx.player["contacts"])
     contacts[e] = None
     placements = {k: v for k, v in ctx.player["placements"].items() if k != e}
-    assert move.record is not None     # an ok move has its record
+    assert move.record is not None  # an ok move has its record
     move.record["dot"] = None
     q_end = move.record["motion"]["q"][-1]
-    player = dict(ctx.player, q=q_end, contacts=contacts, placements=placements,
-                  com=move.record["motion"]["com"][-1], heading=float(base_yaw(q_end)))
+    player = dict(
+        ctx.player,
+        q=q_end,
+        contacts=contacts,
+        placements=placements,
+        com=move.record["motion"]["com"][-1],
+        heading=float(base_yaw(q_end)),
+    )
     return AttemptResult(True, None, cands, move.record, player)
 
 
@@ -456,23 +541,23 @@ class _Move:
     ok: bool
     reason: str | None
     record: dict | None
-    deferred: bool = False    # its remedies were not tried (see _move)
+    deferred: bool = False  # its remedies were not tried (see _move)
 
 
 def _ms(t0: float) -> float:
     return 1000.0 * (time.perf_counter() - t0)
 
 
-def _slower(ctx, request, phases, c0, K, goals, timing_law, effector, q_now, factor, timing,
-            current):
+def _slower(ctx, request, phases, c0, K, goals, timing_law, effector, q_now, factor, timing, current):
     """(curve, motion, validation) of the move at 1/factor of its pace when that motion
     tracks, else `current`."""
 
     ch = ctx.character
     t1 = time.perf_counter()
     slow = dataclasses.replace(timing_law, speed=timing_law.speed / factor)
-    curve, val, _ = com_curve(ch, phases, c0, K, goals, slow, effector, q_now,
-                              transition_cost(ctx, goals[-1]))
+    curve, val, _ = com_curve(
+        ch, phases, c0, K, goals, slow, effector, q_now, transition_cost(ctx, goals[-1])
+    )
     timing["transition"] += _ms(t1)
     if curve is None:
         return current
@@ -501,7 +586,8 @@ class _Base:
     def retryable(self) -> bool:
         """A motion that could not keep up with its curve: what _retried remedies."""
         return not self.motion.ok and (self.motion.reason or "").startswith(
-            ("COM tracking", "COM height tracking"))
+            ("COM tracking", "COM height tracking")
+        )
 
 
 def _base_motion(ctx, phases, q_now, q_goal, effector, timing):
@@ -520,20 +606,27 @@ def _base_motion(ctx, phases, q_now, q_goal, effector, timing):
     # whole-body motion can keep up with the COM curve.
     cfg = ch.config.get("motion", {})
     joint_time = trajectory.configuration_time(
-        ch.model, q_now, q_goal,
-        joint_share=float(cfg.get("joint_speed_share", JOINT_SPEED_SHARE)))
+        ch.model, q_now, q_goal, joint_share=float(cfg.get("joint_speed_share", JOINT_SPEED_SHARE))
+    )
     timing_law = trajectory.Timing(speed=ctx.options["speed"], configuration_time=joint_time)
     timing_law = _with_swing_time(timing_law, phases, effector)
     goals = [None] * (len(phases) - 1) + [c_goal]
-    curve, val, why = com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now,
-                                transition_cost(ctx, c_goal))
+    curve, val, why = com_curve(
+        ch, phases, c0, K, goals, timing_law, effector, q_now, transition_cost(ctx, c_goal)
+    )
     timing["transition"] += _ms(t1)
     if curve is None:
         return _Move(False, why, None)
     t2 = time.perf_counter()
-    request = MotionRequest(character=ch.name, q_start=q_now, curve=curve, q_goal=q_goal,
-                            rate=float(ctx.options["motion_rate"]), obstacles=ctx.obstacles,
-                            other=ctx.other_pair)
+    request = MotionRequest(
+        character=ch.name,
+        q_start=q_now,
+        curve=curve,
+        q_goal=q_goal,
+        rate=float(ctx.options["motion_rate"]),
+        obstacles=ctx.obstacles,
+        other=ctx.other_pair,
+    )
     motion = generate_motion(request, scene=ctx.scene)
     timing["ik"] += _ms(t2)
     return _Base(request, phases, c0, K, goals, timing_law, curve, motion, val)
@@ -559,8 +652,7 @@ def _retried(ctx, base: _Base, effector, q_now, timing):
         moved = _toward_centres(curve, K, ch.mass, share)
         rebuilt = None
         if moved is not None:
-            rebuilt = two_pac_rebuilder(curve, c0, K, ch.mass, goals=base.goals,
-                                        timing=timing_law)(moved)
+            rebuilt = two_pac_rebuilder(curve, c0, K, ch.mass, goals=base.goals, timing=timing_law)(moved)
         timing["transition"] += _ms(t1)
         if rebuilt is None:
             break
@@ -568,7 +660,7 @@ def _retried(ctx, base: _Base, effector, q_now, timing):
             rebuilt = _with_flight_time(rebuilt, ch, q_now, phases[1].contact(effector), timing_law)
         rebuilt_val = validation.validate(rebuilt, ch.mass)
         if not rebuilt_val.valid.all():
-            break      # the remedy must not trade tracking for a swing out of balance
+            break  # the remedy must not trade tracking for a swing out of balance
         t2 = time.perf_counter()
         retry = generate_motion(dataclasses.replace(base.request, curve=rebuilt), scene=ctx.scene)
         timing["ik"] += _ms(t2)
@@ -584,8 +676,20 @@ def _retried(ctx, base: _Base, effector, q_now, timing):
     slowed_from = None
     if not motion.ok and slow_retry > 1.0:
         slowed_from = motion.reason
-        curve, motion, val = _slower(ctx, base.request, phases, c0, K, base.goals, timing_law,
-                                     effector, q_now, slow_retry, timing, (curve, motion, val))
+        curve, motion, val = _slower(
+            ctx,
+            base.request,
+            phases,
+            c0,
+            K,
+            base.goals,
+            timing_law,
+            effector,
+            q_now,
+            slow_retry,
+            timing,
+            (curve, motion, val),
+        )
         if not motion.ok:
             slowed_from = None
     return curve, motion, val, slowed_from
@@ -624,43 +728,68 @@ def _move(ctx, phases, q_now, q_goal, effector, timing, key=None, retries=True) 
     why = _balance_fault(frames, fs) or _jerk_fault(ch, motion)
     if why is not None:
         return _Move(False, why, None)
+    figures = _validation_figures(val, fs, curve, motion)
+    return _Move(True, None, _move_record(ctx, phases, curve, motion, figures))
+
+
+def _validation_figures(val, fs: dict, curve, motion) -> dict:
+    """The move record's `validation`: the curve's and the frames' figures, the motion's
+    quality (non-finite figures as None)."""
     qf = motion.quality
-    figures = {"dynamic_validity": float(val.ratio),
-               "frames_valid": fs["frames_valid"],
-               "swing_frames_valid": fs["swing_frames_valid"],
-               "invalid_frames": fs["invalid_frames"],
-               "worst_frame_margin": fs["worst_margin"],
-               "worst_frame_outside": fs["worst_outside"],
-               "worst_frame_time": fs["worst_time"],
-               "min_transition_depth": float(min([t.depth for t in curve.transitions] or [math.inf])),
-               "com_curve": curve.mode,
-               "min_distance_other": qf["min_distance_other"],
-               "min_distance_mat": qf["min_distance_mat"],
-               "min_distance_self": qf["min_distance_self"],
-               "max_stance_drift": qf["max_stance_drift"],
-               "max_com_error": qf["max_com_error"],
-               "touchdown_error": qf["touchdown_error"],
-               "joint_limit_margin": qf["joint_limit_margin"],
-               "collisions": bool(qf["any_collision"]),
-               "collision_frames": int(qf["collisions"]),
-               "max_slack": float(max([t.slack for t in curve.transitions] or [0.0])),
-               "duration": float(curve.duration)}
+    figures = {
+        "dynamic_validity": float(val.ratio),
+        "frames_valid": fs["frames_valid"],
+        "swing_frames_valid": fs["swing_frames_valid"],
+        "invalid_frames": fs["invalid_frames"],
+        "worst_frame_margin": fs["worst_margin"],
+        "worst_frame_outside": fs["worst_outside"],
+        "worst_frame_time": fs["worst_time"],
+        "min_transition_depth": float(min([t.depth for t in curve.transitions] or [math.inf])),
+        "com_curve": curve.mode,
+        "min_distance_other": qf["min_distance_other"],
+        "min_distance_mat": qf["min_distance_mat"],
+        "min_distance_self": qf["min_distance_self"],
+        "max_stance_drift": qf["max_stance_drift"],
+        "max_com_error": qf["max_com_error"],
+        "touchdown_error": qf["touchdown_error"],
+        "joint_limit_margin": qf["joint_limit_margin"],
+        "collisions": bool(qf["any_collision"]),
+        "collision_frames": int(qf["collisions"]),
+        "max_slack": float(max([t.slack for t in curve.transitions] or [0.0])),
+        "duration": float(curve.duration),
+    }
     figures = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in figures.items()}
-    record = {"phases": [_phase_json(p) for p in phases],
-              "transitions": [{"point": t.point.tolist(), "slack": float(t.slack),
-                               "depth": None if not math.isfinite(t.depth) else float(t.depth)}
-                              for t in curve.transitions],
-              "com_curve": {"pieces": [{"control_points": p.points.tolist(), "duration": float(p.duration)}
-                                       for p in curve.pieces],
-                            "switch_times": np.asarray(curve.switch_times).tolist()},
-              "motion": {"rate": ctx.options["motion_rate"],
-                         "times": np.asarray(motion.times).tolist(),
-                         "curve_times": np.asarray(motion.curve_times).tolist(),
-                         "q": np.asarray(motion.q).tolist(),
-                         "com": np.asarray(motion.com).tolist(),
-                         "contacts": [list(c) for c in motion.contacts]},
-              "validation": figures}
-    return _Move(True, None, record)
+    return figures
+
+
+def _move_record(ctx, phases, curve, motion, figures: dict) -> dict:
+    """The played move as the record keeps it: phases, transitions, COM curve, frames."""
+    return {
+        "phases": [_phase_json(p) for p in phases],
+        "transitions": [
+            {
+                "point": t.point.tolist(),
+                "slack": float(t.slack),
+                "depth": None if not math.isfinite(t.depth) else float(t.depth),
+            }
+            for t in curve.transitions
+        ],
+        "com_curve": {
+            "pieces": [
+                {"control_points": p.points.tolist(), "duration": float(p.duration)} for p in curve.pieces
+            ],
+            "switch_times": np.asarray(curve.switch_times).tolist(),
+        },
+        "motion": {
+            "rate": ctx.options["motion_rate"],
+            "times": np.asarray(motion.times).tolist(),
+            "curve_times": np.asarray(motion.curve_times).tolist(),
+            "q": np.asarray(motion.q).tolist(),
+            "com": np.asarray(motion.com).tolist(),
+            "contacts": [list(c) for c in motion.contacts],
+        },
+        "validation": figures,
+    }
 
 
 def _jerk_fault(ch, motion) -> str | None:
@@ -677,18 +806,20 @@ def _jerk_fault(ch, motion) -> str | None:
     return f"joint accelerations of {peak:.0f} rad/s^2 (at most {limit:.0f})" if peak > limit else None
 
 
-
-
 def _balance_fault(frames, fs) -> str | None:
     """Why the motion's own frames are not physically valid enough to play, or None."""
     if fs["worst_outside"] > MAX_OUTSIDE:
         k = int(np.argmax(frames.outside))
         where = "while the limb is in the air" if frames.swing[k] else "with every contact held"
-        return (f"the body's COM leaves its support by {1000 * fs['worst_outside']:.0f} mm "
-                f"{where} (t = {frames.times[k]:.2f} s)")
+        return (
+            f"the body's COM leaves its support by {1000 * fs['worst_outside']:.0f} mm "
+            f"{where} (t = {frames.times[k]:.2f} s)"
+        )
     if fs["invalid_frames"]:
-        return (f"the motion is out of dynamic balance on {fs['invalid_frames']} frames "
-                f"(worst at t = {fs['worst_time']:.2f} s)")
+        return (
+            f"the motion is out of dynamic balance on {fs['invalid_frames']} frames "
+            f"(worst at t = {fs['worst_time']:.2f} s)"
+        )
     return None
 
 
@@ -732,9 +863,20 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
         return (curve, val) if val.valid.all() else (None, None)
 
     try:
-        curve, val = finish(trajectory.plan(phases, c0, K, ch.mass, mode="2pac", goals=goals,
-                                            timing=timing_law, com_margin=margin, strict=True,
-                                            cost=cost))
+        curve, val = finish(
+            trajectory.plan(
+                phases,
+                c0,
+                K,
+                ch.mass,
+                mode="2pac",
+                goals=goals,
+                timing=timing_law,
+                com_margin=margin,
+                strict=True,
+                cost=cost,
+            )
+        )
         if curve is not None:
             return curve, val, None
     except (trajectory.SwingInvalid, trajectory.OutsidePolytope):
@@ -751,9 +893,20 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
     if len(phases) == 3:
         floors[1] = timing_law.min_swing / timing_law.speed
     try:
-        curve, val = finish(trajectory.plan(phases, c0, K, ch.mass, mode="quasi_static", goals=goals,
-                                            timing=detour_law, com_margin=margin, min_durations=floors,
-                                            cost=cost))
+        curve, val = finish(
+            trajectory.plan(
+                phases,
+                c0,
+                K,
+                ch.mass,
+                mode="quasi_static",
+                goals=goals,
+                timing=detour_law,
+                com_margin=margin,
+                min_durations=floors,
+                cost=cost,
+            )
+        )
     except (ValueError, trajectory.OutsidePolytope) as exc:
         return None, None, f"no COM trajectory: {exc}"
     if curve is None:
@@ -810,8 +963,9 @@ def _with_swing_time(timing_law, phases, effector):
     """
     if len(phases) != 3 or effector not in phases[0].effectors or effector not in phases[2].effectors:
         return timing_law
-    travel = float(np.linalg.norm(phases[2].contact(effector).translation
-                                  - phases[0].contact(effector).translation))
+    travel = float(
+        np.linalg.norm(phases[2].contact(effector).translation - phases[0].contact(effector).translation)
+    )
     swing = MIN_JERK_PEAK * travel / timing_law.effector_speed
     return dataclasses.replace(timing_law, min_swing=max(timing_law.min_swing, swing))
 
@@ -834,7 +988,6 @@ def _with_flight_time(curve, ch, q_now, contact, timing_law):
     rest) when the move is too short for the flight.
     """
 
-
     spec = ch.effector(contact.effector)
     start = _fk(ch, q_now).oMf[spec.frame_id].translation
     dist = float(np.linalg.norm(contact.translation - start))
@@ -842,11 +995,18 @@ def _with_flight_time(curve, ch, q_now, contact, timing_law):
     scale = max(1.0, flight / (LATE_TOUCHDOWN * curve.duration))
     pieces = tuple(Bezier(p.points, p.duration * scale) for p in curve.pieces)
     duration = curve.duration * scale
-    switch = np.maximum(np.asarray(curve.switch_times, float) * scale,
-                        max(flight, LATE_TOUCHDOWN * duration))
+    switch = np.maximum(np.asarray(curve.switch_times, float) * scale, max(flight, LATE_TOUCHDOWN * duration))
     return dataclasses.replace(curve, pieces=pieces, switch_times=switch)
 
 
 def _phase_json(phase) -> list[dict]:
-    return [{"effector": c.effector, "rotation": c.rotation.tolist(), "translation": c.translation.tolist(),
-             "points": c.points.tolist(), "friction": c.friction} for c in phase.contacts]
+    return [
+        {
+            "effector": c.effector,
+            "rotation": c.rotation.tolist(),
+            "translation": c.translation.tolist(),
+            "points": c.points.tolist(),
+            "friction": c.friction,
+        }
+        for c in phase.contacts
+    ]

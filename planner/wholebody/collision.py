@@ -21,6 +21,7 @@ character.
 Scenes are immutable once built and may be shared across threads; the mutable Pinocchio
 data lives in a `Workspace` that each caller creates with `scene.workspace()`.
 """
+
 from __future__ import annotations
 
 import functools
@@ -55,8 +56,9 @@ class Obstacle:
     support: bool = True
 
 
-def mat_obstacle(half_x: float, half_y: float, thickness: float, center_xy=(0.0, 0.0),
-                 name: str = "mat") -> Obstacle:
+def mat_obstacle(
+    half_x: float, half_y: float, thickness: float, center_xy=(0.0, 0.0), name: str = "mat"
+) -> Obstacle:
     """A thin box whose top face is the plane z = 0, centred on `center_xy`."""
     for field_name, v in (("half_x", half_x), ("half_y", half_y), ("thickness", thickness)):
         if not np.isfinite(v) or v <= 0:
@@ -96,7 +98,7 @@ class QueryResult:
     the scene has none); `closest[kind]` the Proximity that realises it.
     """
 
-    near: list[Proximity]      # pairs under their margin (see `reach`)
+    near: list[Proximity]  # pairs under their margin (see `reach`)
     minimum: dict[str, float]
     closest: dict[str, Proximity | None]
 
@@ -106,18 +108,18 @@ class Workspace:
     """Per-caller mutable state: Pinocchio data of the character, body poses, coal buffers."""
 
     data: pin.Data
-    body_poses: np.ndarray | None = None     # (n, 4, 4) world placements of the bodies
+    body_poses: np.ndarray | None = None  # (n, 4, 4) world placements of the bodies
     request: coal.DistanceRequest = field(default_factory=coal.DistanceRequest)
     result: coal.DistanceResult = field(default_factory=coal.DistanceResult)
     # Temporal coherence of successive queries (see CollisionScene.query): body poses at the
     # previous query and, per pair, a lower bound on its current distance.
     poses: np.ndarray | None = None
-    centres: np.ndarray | None = None        # (n, 3) capsule centres at the previous query
-    relative: tuple | None = None            # their centres and rotations in the root's frame
+    centres: np.ndarray | None = None  # (n, 3) capsule centres at the previous query
+    relative: tuple | None = None  # their centres and rotations in the root's frame
     # Pinocchio's geometry data, once the workspace is used for more than one query: self
     # distances then run in one C++ call each, on placements updated with the body poses.
     geometry_data: pin.GeometryData | None = None
-    geometry_poses: np.ndarray | None = None # the body poses geometry_data was updated for
+    geometry_poses: np.ndarray | None = None  # the body poses geometry_data was updated for
     updates: int = 0
     bounds: dict = field(default_factory=dict)
 
@@ -155,7 +157,7 @@ def segment_distances(p1, q1, p2, q2) -> np.ndarray:
     Few array operations (it runs on every query, over a few tens of pairs, where each
     operation costs more than its arithmetic)."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    G = np.einsum("anx,bnx->abn", (d1, d2, r), (d1, d2), optimize=False)   # all dot products
+    G = np.einsum("anx,bnx->abn", (d1, d2, r), (d1, d2), optimize=False)  # all dot products
     a, b, c = G[0, 0], G[0, 1], G[2, 0]
     e, f = G[1, 1], G[2, 1]
     eps = TINY
@@ -198,9 +200,9 @@ class _Fixed:
     names: tuple[str, ...]
     geometries: tuple
     placements: tuple[pin.SE3, ...]
-    lo: np.ndarray        # (k, 3) world AABBs
+    lo: np.ndarray  # (k, 3) world AABBs
     hi: np.ndarray
-    support: np.ndarray   # (k,) bool: contacts may rest on it
+    support: np.ndarray  # (k,) bool: contacts may rest on it
 
 
 def _fixed_set(items) -> _Fixed:
@@ -214,8 +216,14 @@ def _fixed_set(items) -> _Fixed:
         his.append(hi)
         sup.append(bool(support))
     k = len(names)
-    return _Fixed(tuple(names), tuple(geoms), tuple(places),
-                  np.array(los).reshape(k, 3), np.array(his).reshape(k, 3), np.array(sup, bool))
+    return _Fixed(
+        tuple(names),
+        tuple(geoms),
+        tuple(places),
+        np.array(los).reshape(k, 3),
+        np.array(his).reshape(k, 3),
+        np.array(sup, bool),
+    )
 
 
 @functools.lru_cache(maxsize=OTHER_BODIES_CACHE)
@@ -226,8 +234,10 @@ def _other_bodies(name: str, q_bytes: bytes) -> _Fixed:
     data = ch.model.createData()
     pin.forwardKinematics(ch.model, data, q)
     T = bodies.poses(data)
-    return _fixed_set((f"{name}/{bodies.names[i]}", bodies.geometries[i],
-                       pin.SE3(T[i, :3, :3], T[i, :3, 3]), False) for i in range(len(bodies.names)))
+    return _fixed_set(
+        (f"{name}/{bodies.names[i]}", bodies.geometries[i], pin.SE3(T[i, :3, :3], T[i, :3, 3]), False)
+        for i in range(len(bodies.names))
+    )
 
 
 def other_character_bodies(name: str, q) -> _Fixed:
@@ -259,20 +269,20 @@ class CharacterBodies:
 
     names: tuple[str, ...]
     geometries: tuple
-    parent_joints: np.ndarray      # (n,)
-    local: np.ndarray              # (n, 4, 4) placement of each body in its parent joint
-    cap_a: np.ndarray              # (n, 3) capsule segment ends and radius, body frame
+    parent_joints: np.ndarray  # (n,)
+    local: np.ndarray  # (n, 4, 4) placement of each body in its parent joint
+    cap_a: np.ndarray  # (n, 3) capsule segment ends and radius, body frame
     cap_b: np.ndarray
     cap_r: np.ndarray
-    pairs: np.ndarray              # (P, 2) self pairs that the IK can change
-    pair_ids: np.ndarray           # (P,) their indices in the collision model's pairs
+    pairs: np.ndarray  # (P, 2) self pairs that the IK can change
+    pair_ids: np.ndarray  # (P,) their indices in the collision model's pairs
     driven: frozenset[int]
-    points: tuple                  # per body: its vertices (k, 3) if it has flat faces, else None
+    points: tuple  # per body: its vertices (k, 3) if it has flat faces, else None
     # cap_h and rho: always given by character_bodies below; None only as the dataclass default
     # (n, 4, 3) capsule ends and centre, homogeneous columns
     cap_h: np.ndarray = None  # type: ignore[assignment]
     # (n,) bounding-sphere radii about the capsule centres
-    rho: np.ndarray = None    # type: ignore[assignment]
+    rho: np.ndarray = None  # type: ignore[assignment]
 
     def poses(self, data: pin.Data) -> np.ndarray:
         """World placements (n, 4, 4) of the bodies from the joint placements in data."""
@@ -295,20 +305,29 @@ def character_bodies(name: str) -> CharacterBodies:
             c.add(k)
             k = int(ch.model.parents[k])
         chains[j] = c
-    ids = [i for i, p in enumerate(gm.collisionPairs)
-           if (chains[int(parents[p.first])] ^ chains[int(parents[p.second])]) & driven]
+    ids = [
+        i
+        for i, p in enumerate(gm.collisionPairs)
+        if (chains[int(parents[p.first])] ^ chains[int(parents[p.second])]) & driven
+    ]
     pairs = [(gm.collisionPairs[i].first, gm.collisionPairs[i].second) for i in ids]
     return CharacterBodies(
-        names=tuple(go.name for go in objs), geometries=tuple(go.geometry for go in objs),
-        parent_joints=parents, local=np.array([go.placement.homogeneous for go in objs]).reshape(-1, 4, 4),
+        names=tuple(go.name for go in objs),
+        geometries=tuple(go.geometry for go in objs),
+        parent_joints=parents,
+        local=np.array([go.placement.homogeneous for go in objs]).reshape(-1, 4, 4),
         cap_a=np.array([c[0] for c in caps]).reshape(-1, 3),
         cap_b=np.array([c[1] for c in caps]).reshape(-1, 3),
         cap_r=np.array([c[2] for c in caps]),
-        pairs=np.array(pairs, int).reshape(-1, 2), pair_ids=np.array(ids, int), driven=driven,
+        pairs=np.array(pairs, int).reshape(-1, 2),
+        pair_ids=np.array(ids, int),
+        driven=driven,
         points=tuple(_vertices(go.geometry) for go in objs),
-        cap_h=np.array([np.vstack([np.column_stack([c[0], c[1], 0.5 * (c[0] + c[1])]), np.ones(3)])
-                        for c in caps]).reshape(-1, 4, 3),
-        rho=np.array([0.5 * np.linalg.norm(c[1] - c[0]) + c[2] for c in caps]))
+        cap_h=np.array(
+            [np.vstack([np.column_stack([c[0], c[1], 0.5 * (c[0] + c[1])]), np.ones(3)]) for c in caps]
+        ).reshape(-1, 4, 3),
+        rho=np.array([0.5 * np.linalg.norm(c[1] - c[0]) + c[2] for c in caps]),
+    )
 
 
 def _vertices(geometry):
@@ -325,12 +344,12 @@ def _witness(g1, M1, g2, M2, request, res):
     res.clear()
     d = coal.distance(g1, M1, g2, M2, request, res)
     p1, p2 = res.getNearestPoint1(), res.getNearestPoint2()
-    return d, p1, p2, _unit_normal(-res.normal, p1, p2)    # coal's normal goes from 1 to 2
+    return d, p1, p2, _unit_normal(-res.normal, p1, p2)  # coal's normal goes from 1 to 2
 
 
 def _unit_normal(nrm, p1, p2):
     length = math.sqrt(nrm.dot(nrm))
-    if not length > 0.5:     # also catches NaN
+    if not length > 0.5:  # also catches NaN
         diff = p1 - p2
         nd = math.sqrt(diff.dot(diff))
         return diff / nd if nd > TINY else np.array([0.0, 0.0, 1.0])
@@ -364,8 +383,9 @@ class CollisionScene:
         for ob in self.obstacles:
             if not isinstance(ob, Obstacle):
                 raise TypeError(f"obstacles: expected Obstacle, got {type(ob).__name__}")
-        self.fixed_obstacles = _fixed_set((o.name, o.geometry, o.placement, o.support)
-                                          for o in self.obstacles)
+        self.fixed_obstacles = _fixed_set(
+            (o.name, o.geometry, o.placement, o.support) for o in self.obstacles
+        )
         if other is None:
             self.other_name = None
             self.other_q = None
@@ -394,8 +414,10 @@ class CollisionScene:
         self._parents_list = self.parent_joints.tolist()
         self._margin_cache: dict = {}
         n = len(self.names)
-        self._grids = {kind: (np.repeat(np.arange(n), len(f.names)), np.tile(np.arange(len(f.names)), n))
-                       for kind, f in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other))}
+        self._grids = {
+            kind: (np.repeat(np.arange(n), len(f.names)), np.tile(np.arange(len(f.names)), n))
+            for kind, f in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other))
+        }
 
     # ---------------------------------------------------------------- workspace
     def workspace(self) -> Workspace:
@@ -432,12 +454,22 @@ class CollisionScene:
             # worth its ~1 ms of allocation only for a workspace that keeps being used
             ws.geometry_data = pin.GeometryData(self.character.collision_model)
         if ws.geometry_data is not None:
-            pin.updateGeometryPlacements(self.model, ws.data, self.character.collision_model,
-                                         ws.geometry_data)
+            pin.updateGeometryPlacements(
+                self.model, ws.data, self.character.collision_model, ws.geometry_data
+            )
             ws.geometry_poses = ws.body_poses
 
-    def query(self, ws: Workspace, margin: float, exempt=None, kinds=KINDS,
-              minimum: bool = True, geoms=None, shift=None, reach=None) -> QueryResult:
+    def query(
+        self,
+        ws: Workspace,
+        margin: float,
+        exempt=None,
+        kinds=KINDS,
+        minimum: bool = True,
+        geoms=None,
+        shift=None,
+        reach=None,
+    ) -> QueryResult:
         """Near pairs (signed distance < margin) and per-kind minimum distances.
 
         Call `update` first. `exempt` is a boolean mask of bodies allowed on support
@@ -457,8 +489,13 @@ class CollisionScene:
             T[:, :3, 3] += np.asarray(shift, float)
         # capsule ends and centres in the world, one product for all bodies
         E = T[:, :3, :] @ self.bodies.cap_h
-        at = _Placed(_LazySE3(T), E[:, :, 0], E[:, :, 1], E[:, :, 2],
-                     None if geoms is None else np.isin(np.arange(len(self.names)), geoms))
+        at = _Placed(
+            _LazySE3(T),
+            E[:, :, 0],
+            E[:, :, 1],
+            E[:, :, 2],
+            None if geoms is None else np.isin(np.arange(len(self.names)), geoms),
+        )
         moved, moved_rel = self._moved_since(ws, T, at.mid) if coherent else (None, None)
         found = _Found(minimum)
         slack = MINIMUM_SLACK if minimum else 0.0
@@ -467,8 +504,7 @@ class CollisionScene:
         exempt = np.zeros(len(self.names), bool) if exempt is None else np.asarray(exempt, bool)
         for kind, fixed in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other)):
             if kind in kinds and fixed.names:
-                self._query_fixed(ws, found, at, kind, fixed, margin, reach, moved, exempt,
-                                  coherent, slack)
+                self._query_fixed(ws, found, at, kind, fixed, margin, reach, moved, exempt, coherent, slack)
         return QueryResult(found.near, found.mins, found.closest)
 
     def _moved_since(self, ws: Workspace, T, mid):
@@ -500,15 +536,17 @@ class CollisionScene:
             if relative is not None and ws.relative is not None:
                 trace = np.einsum("gij,gij->g", ws.relative[1], relative[1])
                 dc = relative[0] - ws.relative[0]
-                moved_rel = (np.sqrt(np.einsum("ij,ij->i", dc, dc))
-                             + rho * np.sqrt(np.maximum(0.0, 3.0 - trace)))
+                moved_rel = np.sqrt(np.einsum("ij,ij->i", dc, dc)) + rho * np.sqrt(
+                    np.maximum(0.0, 3.0 - trace)
+                )
         ws.poses = T
         ws.centres = mid.copy()
         ws.relative = relative
         return moved, moved_rel
 
-    def _query_self(self, ws, found: _Found, at: _Placed, margin, reach, moved, moved_rel,
-                    coherent: bool, slack: float) -> None:
+    def _query_self(
+        self, ws, found: _Found, at: _Placed, margin, reach, moved, moved_rel, coherent: bool, slack: float
+    ) -> None:
         a, b = self._first, self._second
         pair_margin = self._margins(margin) if reach is None else margin + reach[a] + reach[b]
         bound = ws.bounds.get(SELF) if coherent else None
@@ -531,16 +569,19 @@ class CollisionScene:
         if doubt.size:
             # capsules (tighter than the spheres, which contain them)
             da, db = a[doubt], b[doubt]
-            lower[doubt] = np.maximum(lower[doubt], segment_distances(at.pa[da], at.pb[da], at.pa[db],
-                                                                      at.pb[db]) - self._pair_r[doubt])
+            lower[doubt] = np.maximum(
+                lower[doubt],
+                segment_distances(at.pa[da], at.pb[da], at.pa[db], at.pb[db]) - self._pair_r[doubt],
+            )
         if coherent:
             # kept for the next query; evaluated pairs overwrite theirs with the exact
             # distance in `consider`
             bound = lower
             ws.bounds[SELF] = bound
         candidates = self._all_pairs if at.active is None else np.flatnonzero(at.active[a] | at.active[b])
-        found.consider(SELF, lower, candidates, self._self_evaluator(ws, at.placements, coherent),
-                       bound, pair_margin)
+        found.consider(
+            SELF, lower, candidates, self._self_evaluator(ws, at.placements, coherent), bound, pair_margin
+        )
 
     def _self_evaluator(self, ws, placements, coherent: bool):
         """Proximity of self pair j, by coal on the query's placements or, when the
@@ -550,26 +591,52 @@ class CollisionScene:
         if coherent and ws.geometry_data is not None and ws.geometry_poses is ws.body_poses:
             gm, gd, ids = self.character.collision_model, ws.geometry_data, self._pair_id_list
 
-            def evaluate(j):     # runs some ten times per query: kept inline
+            def evaluate(j):  # runs some ten times per query: kept inline
                 i, k = first_[j], second_[j]
                 res = pin.computeDistance(gm, gd, ids[j])
                 pi, pk = res.getNearestPoint1(), res.getNearestPoint2()
-                return Proximity(SELF, names[i], i, parents[i], pi, names[k], k, parents[k], pk,
-                                 _unit_normal(-res.normal, pi, pk), res.min_distance)
+                return Proximity(
+                    SELF,
+                    names[i],
+                    i,
+                    parents[i],
+                    pi,
+                    names[k],
+                    k,
+                    parents[k],
+                    pk,
+                    _unit_normal(-res.normal, pi, pk),
+                    res.min_distance,
+                )
+
             return evaluate
         request, result = ws.request, ws.result
 
         def evaluate_coal(j):
             i, k = first_[j], second_[j]
-            d, pi, pk, nrm = _witness(geometries[i], placements[i], geometries[k], placements[k],
-                                      request, result)
+            d, pi, pk, nrm = _witness(
+                geometries[i], placements[i], geometries[k], placements[k], request, result
+            )
             return Proximity(SELF, names[i], i, parents[i], pi, names[k], k, parents[k], pk, nrm, d)
+
         return evaluate_coal
 
-    def _query_fixed(self, ws, found: _Found, at: _Placed, kind, fixed: _Fixed, margin, reach, moved,
-                     exempt, coherent: bool, slack: float) -> None:
+    def _query_fixed(
+        self,
+        ws,
+        found: _Found,
+        at: _Placed,
+        kind,
+        fixed: _Fixed,
+        margin,
+        reach,
+        moved,
+        exempt,
+        coherent: bool,
+        slack: float,
+    ) -> None:
         k = len(fixed.names)
-        bi, fi = self._grid(kind, k)             # body and fixed body of each entry
+        bi, fi = self._grid(kind, k)  # body and fixed body of each entry
         r, rho = self.cap_r, self.bodies.rho
         pair_margin = self._margins(margin, kind) if reach is None else margin + reach[bi]
         bound = ws.bounds.get(kind) if coherent else None
@@ -591,9 +658,14 @@ class CollisionScene:
         allowed = ~(exempt[bi] & fixed.support[fi])
         if at.active is not None:
             allowed &= at.active[bi]
-        found.consider(kind, lower, np.flatnonzero(allowed),
-                       lambda j: self._fixed_pair(ws, at.placements, j // k, fixed, j % k, kind),
-                       bound, pair_margin)
+        found.consider(
+            kind,
+            lower,
+            np.flatnonzero(allowed),
+            lambda j: self._fixed_pair(ws, at.placements, j // k, fixed, j % k, kind),
+            bound,
+            pair_margin,
+        )
 
     def _margins(self, margin: float, kind: str = SELF) -> np.ndarray:
         """The same margin for every pair of a kind (read-only: callers index it, never
@@ -615,20 +687,21 @@ class CollisionScene:
         return _witness(g1, M1, g2, M2, ws.request, ws.result)
 
     def _fixed_pair(self, ws, placements, a, fixed: _Fixed, k, kind) -> Proximity:
-        d, pa, pb, n = self._distance(ws, self.geometries[a], placements[a],
-                                      fixed.geometries[k], fixed.placements[k])
-        return Proximity(kind, self.names[a], int(a), self._parents_list[a], pa,
-                         fixed.names[k], int(k), -1, pb, n, d)
+        d, pa, pb, n = self._distance(
+            ws, self.geometries[a], placements[a], fixed.geometries[k], fixed.placements[k]
+        )
+        return Proximity(
+            kind, self.names[a], int(a), self._parents_list[a], pa, fixed.names[k], int(k), -1, pb, n, d
+        )
 
 
 def body_displacements(scene: CollisionScene, before: np.ndarray, after: np.ndarray) -> np.ndarray:
     """Upper bound (per body, m) on how far any point of each body moved between two sets
     of body poses (n, 4, 4): its capsule centre's travel plus its rotation times its radius."""
-    centre = scene.bodies.cap_h[:, :, 2:]                  # homogeneous capsule centres
+    centre = scene.bodies.cap_h[:, :, 2:]  # homogeneous capsule centres
     dc = ((after[:, :3, :] - before[:, :3, :]) @ centre)[:, :, 0]
     trace = np.einsum("gij,gij->g", before[:, :3, :3], after[:, :3, :3])
-    return (np.sqrt(np.einsum("ij,ij->i", dc, dc))
-            + scene.bodies.rho * np.sqrt(np.maximum(0.0, 3.0 - trace)))
+    return np.sqrt(np.einsum("ij,ij->i", dc, dc)) + scene.bodies.rho * np.sqrt(np.maximum(0.0, 3.0 - trace))
 
 
 class _LazySE3:
@@ -651,7 +724,7 @@ class _Placed:
     """The character's bodies where a query looks at them."""
 
     placements: _LazySE3
-    pa: np.ndarray             # (n, 3) capsule ends and centres, world
+    pa: np.ndarray  # (n, 3) capsule ends and centres, world
     pb: np.ndarray
     mid: np.ndarray
     active: np.ndarray | None  # bodies the query considers (None: all)
@@ -675,7 +748,7 @@ class _Found:
         distance of every pair evaluated."""
         if candidates.size == 0:
             return
-        whole = candidates.size == lower.size       # every pair: no gathering
+        whole = candidates.size == lower.size  # every pair: no gathering
         lc = lower if whole else lower[candidates]
         must = lc < (pair_margin if whole else pair_margin[candidates])
         first = candidates[must]
@@ -712,8 +785,10 @@ def joint_jacobian(model, data, joint, cache=None):
     (a dict valid for one linearisation) shares them between pairs."""
     if cache is not None and joint in cache:
         return cache[joint]
-    out = (pin.getJointJacobian(model, data, joint, pin.LOCAL_WORLD_ALIGNED),
-           data.oMi[joint].translation.copy())
+    out = (
+        pin.getJointJacobian(model, data, joint, pin.LOCAL_WORLD_ALIGNED),
+        data.oMi[joint].translation.copy(),
+    )
     if cache is not None:
         cache[joint] = out
     return out

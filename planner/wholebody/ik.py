@@ -26,6 +26,7 @@ is checked independently of the solver's bookkeeping (contact points, COM, limit
 signed distances). `FrameIK` runs up to a few Newton iterations per animation frame within
 the velocity limits of one frame, the first one free, the next ones small corrections.
 """
+
 from __future__ import annotations
 
 import math
@@ -100,23 +101,23 @@ class EffectorTarget:
 class PostureResult:
     q: np.ndarray
     ok: bool
-    reason: str              # "" when ok, else why the posture was rejected
+    reason: str  # "" when ok, else why the posture was rejected
     com: np.ndarray
-    contact_error: float     # m: largest distance of a contact point from its target
-    min_distance: float      # m: smallest signed distance (self, mat except contacts, other)
+    contact_error: float  # m: largest distance of a contact point from its target
+    min_distance: float  # m: smallest signed distance (self, mat except contacts, other)
     iterations: int = 0
-    distances: dict = field(default_factory=dict)   # per kind: "self", "obstacle", "other"
+    distances: dict = field(default_factory=dict)  # per kind: "self", "obstacle", "other"
     seconds: float = 0.0
 
 
 @dataclass
 class StepResult:
     dq: np.ndarray
-    status: str              # "optimal", "relaxed" (soft contacts / slack used) or "failed"
-
+    status: str  # "optimal", "relaxed" (soft contacts / slack used) or "failed"
 
 
 # ---------------------------------------------------------------------------- helpers
+
 
 def _check_q(model, q, name="q"):
     q = np.asarray(q, dtype=float).ravel()
@@ -161,8 +162,11 @@ def contact_error(model, data, spec, contact: Contact) -> float:
     spherical foot: between its centre and the point r above the contact)."""
     M = data.oMf[spec.frame_id]
     target = contact_frame_target(spec, contact)
-    diff = (spec.local_points @ M.rotation.T - contact.local_points @ contact.rotation.T
-            + (M.translation - target.translation))
+    diff = (
+        spec.local_points @ M.rotation.T
+        - contact.local_points @ contact.rotation.T
+        + (M.translation - target.translation)
+    )
     return math.sqrt(float((diff * diff).sum(axis=1).max()))
 
 
@@ -186,9 +190,9 @@ class Kinematics:
             cols.extend(range(jm.idx_v, jm.idx_v + jm.nv))
             if jm.nq == 1 and jm.nv == 1:
                 lim.append((len(cols) - 1, jm.idx_q, jm.idx_v))
-        self.cols = np.array(cols, int)          # velocity indices the QP moves
+        self.cols = np.array(cols, int)  # velocity indices the QP moves
         self.n = len(cols)
-        self.lim_x = np.array([a for a, _, _ in lim], int)   # their positions in x
+        self.lim_x = np.array([a for a, _, _ in lim], int)  # their positions in x
         self.lim_q = np.array([b for _, b, _ in lim], int)
         self.lim_v = np.array([c for _, _, c in lim], int)
         self.lower = model.lowerPositionLimit[self.lim_q]
@@ -228,8 +232,7 @@ class Kinematics:
             J = pin.getFrameJacobian(m, d, spec.frame_id, pin.LOCAL_WORLD_ALIGNED)[:3]
         return J[:, self.cols], e
 
-    def collision_rows(self, query, safety, safety_other, damper, extra_safety=None,
-                       patches: bool = True):
+    def collision_rows(self, query, safety, safety_other, damper, extra_safety=None, patches: bool = True):
         """(G, h) with G dq <= h for every near pair: -dd/dq dq <= xi (d - d_s).
 
         One witness point does not linearise a face resting on a face (a trunk under a
@@ -242,8 +245,16 @@ class Kinematics:
             return np.zeros((0, self.n)), np.zeros(0)
         # patches for the closest pairs only, not deep inside each other (there the witness
         # points are not a surface to linearise), so that rows stay few
-        patched = {id(p) for p in sorted((p for p in near if -PATCH_DEPTH <= p.distance < PATCH_DISTANCE),
-                                         key=lambda p: p.distance)[:MAX_PATCHES]} if patches else set()
+        patched = (
+            {
+                id(p)
+                for p in sorted(
+                    (p for p in near if -PATCH_DEPTH <= p.distance < PATCH_DISTANCE), key=lambda p: p.distance
+                )[:MAX_PATCHES]
+            }
+            if patches
+            else set()
+        )
         pa, nrm, ja, pb, jb, gap, ds = [], [], [], [], [], [], []
         for p in near:
             d_s = safety_other if p.kind == OTHER else safety
@@ -293,7 +304,7 @@ class Kinematics:
         pts = self.scene.local_points(p.geom)
         if pts is None:
             return ()
-        assert self.ws.body_poses is not None   # compute() updated them
+        assert self.ws.body_poses is not None  # compute() updated them
         T = self.ws.body_poses[p.geom]
         R, t = T[:3, :3], T[:3, 3]
         n = p.normal
@@ -309,7 +320,7 @@ class Kinematics:
         norm = math.sqrt(t1[0] * t1[0] + t1[1] * t1[1] + t1[2] * t1[2])
         t1 = (t1[0] / norm, t1[1] / norm, t1[2] / norm)
         t2 = (ny * t1[2] - nz * t1[1], nz * t1[0] - nx * t1[2], nx * t1[1] - ny * t1[0])
-        W = pts[close] @ (np.array([t1, t2]) @ R).T          # (k, 2): along t1, t2
+        W = pts[close] @ (np.array([t1, t2]) @ R).T  # (k, 2): along t1, t2
         ends = np.concatenate([W.argmax(axis=0), W.argmin(axis=0)])
         picks = sorted(set(close[ends].tolist()))
         V = pts[picks] @ R.T + t
@@ -318,10 +329,23 @@ class Kinematics:
         return [(V[k], float(s[i])) for k, i in enumerate(picks) if far[k]]
 
 
-def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
-               effector_targets=(), q_post=None, w_post=None, settings: IKSettings,
-               collision=None, lb=None, ub=None, damping_offset=None,
-               far=(), com_vertical_share: float = 1.0) -> StepResult:
+def solve_step(
+    kin: Kinematics,
+    *,
+    contacts=(),
+    com_target=None,
+    com_rows=None,
+    effector_targets=(),
+    q_post=None,
+    w_post=None,
+    settings: IKSettings,
+    collision=None,
+    lb=None,
+    ub=None,
+    damping_offset=None,
+    far=(),
+    com_vertical_share: float = 1.0,
+) -> StepResult:
     """One linearised QP at kin.q. Returns dq over the full velocity vector (nv).
 
     `com_vertical_share` weighs the COM task's vertical row (the per-frame IK tracks the
@@ -344,12 +368,18 @@ def solve_step(kin: Kinematics, *, contacts=(), com_target=None, com_rows=None,
     E = np.vstack(Ec) if Ec else np.zeros((0, n))
     b = np.concatenate(ec) if ec else np.zeros(0)
     if com_target is not None:
-        cost.add(kin.Jcom, np.asarray(com_target, float) - kin.com,
-                 s.w_com * np.array([1.0, 1.0, com_vertical_share]))
+        cost.add(
+            kin.Jcom,
+            np.asarray(com_target, float) - kin.com,
+            s.w_com * np.array([1.0, 1.0, com_vertical_share]),
+        )
     for spec, placement in effector_targets:
         J, e = kin.frame_task(spec, placement, spec.is_surface)
-        w = s.w_effector if not spec.is_surface else \
-            s.w_effector * np.array([1, 1, 1, s.w_rotation, s.w_rotation, s.w_rotation])
+        w = (
+            s.w_effector
+            if not spec.is_surface
+            else s.w_effector * np.array([1, 1, 1, s.w_rotation, s.w_rotation, s.w_rotation])
+        )
         cost.add(J, e, w)
     if q_post is not None:
         diff = pin.difference(kin.model, kin.q, q_post)[kin.cols]
@@ -441,8 +471,16 @@ def _braking(a, room):
     return a * (np.sqrt(1.0 + 2.0 * np.maximum(room, 0.0) / a) - 1.0)
 
 
-def joint_bounds(kin: Kinematics, q, step: float | None, limit_margin: float,
-                 velocity=None, offset=None, previous=None, accel=None):
+def joint_bounds(
+    kin: Kinematics,
+    q,
+    step: float | None,
+    limit_margin: float,
+    velocity=None,
+    offset=None,
+    previous=None,
+    accel=None,
+):
     """Bounds on x: joint limits, and either a trust region `step` or per-frame velocity.
 
     With `previous` (the last frame's displacement over x) and `accel` (how much a joint's
@@ -508,13 +546,25 @@ def posture_reference(character, q_base_from, q_joints_from=None) -> np.ndarray:
 
 # ---------------------------------------------------------------------------- postures
 
-def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=None,
-                  com_polytope=None, obstacles=(), other=None, free_effectors=(),
-                  lift=None, lift_clearance: float = LIFT_CLEARANCE,
-                  max_iter: int = POSTURE_MAX_ITER,
-                  com_tolerance: float = POSTURE_COM_TOLERANCE,
-                  contact_tolerance: float = POSTURE_CONTACT_TOLERANCE,
-                  time_budget: float | None = None, scene: CollisionScene | None = None) -> PostureResult:
+
+def solve_posture(
+    character_name: str,
+    q_init,
+    contacts: Phase,
+    *,
+    com_target=None,
+    com_polytope=None,
+    obstacles=(),
+    other=None,
+    free_effectors=(),
+    lift=None,
+    lift_clearance: float = LIFT_CLEARANCE,
+    max_iter: int = POSTURE_MAX_ITER,
+    com_tolerance: float = POSTURE_COM_TOLERANCE,
+    contact_tolerance: float = POSTURE_CONTACT_TOLERANCE,
+    time_budget: float | None = None,
+    scene: CollisionScene | None = None,
+) -> PostureResult:
     """A static whole-body posture with every contact of `contacts` satisfied.
 
     - contacts: the Phase to realise (surface contacts 6D, i.e. flat with the given yaw;
@@ -542,13 +592,22 @@ def solve_posture(character_name: str, q_init, contacts: Phase, *, com_target=No
     q = _check_q(scene.character.model, q_init, "q_init")
     if not isinstance(contacts, Phase):
         raise TypeError("contacts: expected a planner.centroidal.contacts.Phase")
-    pb = _posture_problem(scene, q, contacts, com_target, com_polytope, free_effectors, lift,
-                          lift_clearance, max_iter, com_tolerance, contact_tolerance)
+    pb = _posture_problem(
+        scene,
+        q,
+        contacts,
+        com_target,
+        com_polytope,
+        free_effectors,
+        lift,
+        lift_clearance,
+        max_iter,
+        com_tolerance,
+        contact_tolerance,
+    )
 
     def checked(q_end, iterations):
-        return _check_posture(scene, pb.kin, q_end, pb.specs, contacts, pb.com_target, pb.rows,
-                              com_tolerance, contact_tolerance, pb.exempt, pb.extra, iterations,
-                              t_start)
+        return _check_posture(pb, q_end, contacts, iterations, t_start)
 
     # Iteration counts bound the work; a time budget (off by default) would make the
     # answer depend on the machine's load, and the game must replay identically.
@@ -573,11 +632,11 @@ class _PostureProblem:
     scene: CollisionScene
     kin: Kinematics
     settings: IKSettings
-    specs: list               # [(effector spec, Contact)] to make
+    specs: list  # [(effector spec, Contact)] to make
     com_target: np.ndarray | None
-    rows: tuple | None        # (A, b): the COM region, or None
+    rows: tuple | None  # (A, b): the COM region, or None
     exempt: np.ndarray
-    extra: dict | None        # body -> clearance from the mat (a lifted limb's bodies)
+    extra: dict | None  # body -> clearance from the mat (a lifted limb's bodies)
     w_post: np.ndarray
     q_post: np.ndarray
     margin: float
@@ -586,8 +645,19 @@ class _PostureProblem:
     contact_tolerance: float
 
 
-def _posture_problem(scene, q, contacts: Phase, com_target, com_polytope, free_effectors, lift,
-                     lift_clearance, max_iter, com_tolerance, contact_tolerance) -> _PostureProblem:
+def _posture_problem(
+    scene,
+    q,
+    contacts: Phase,
+    com_target,
+    com_polytope,
+    free_effectors,
+    lift,
+    lift_clearance,
+    max_iter,
+    com_tolerance,
+    contact_tolerance,
+) -> _PostureProblem:
     ch = scene.character
     model = ch.model
     specs = [(ch.effector(c.effector), c) for c in contacts.contacts]
@@ -614,15 +684,26 @@ def _posture_problem(scene, q, contacts: Phase, com_target, com_polytope, free_e
     keep = [e for e in ch.effector_names if e not in contacts.effectors and e not in free]
     q_post = posture_reference(ch, q, None)
     q_post[7:] = ch.q_ref[7:]
-    for e in keep:          # held limbs are regularised toward where they are
+    for e in keep:  # held limbs are regularised toward where they are
         for jn in ch.effector(e).joints:
             jm = model.joints[model.getJointId(jn)]
-            q_post[jm.idx_q:jm.idx_q + jm.nq] = q[jm.idx_q:jm.idx_q + jm.nq]
+            q_post[jm.idx_q : jm.idx_q + jm.nq] = q[jm.idx_q : jm.idx_q + jm.nq]
     return _PostureProblem(
-        scene, kin, settings, specs, com_target, _region_rows(com_polytope),
-        scene.exempt_mask(contacts.effectors), extra, posture_weights(kin, settings, keep=keep),
-        q_post, max(settings.influence, lift_clearance + settings.influence if lift else 0.0),
-        max_iter, com_tolerance, contact_tolerance)
+        scene,
+        kin,
+        settings,
+        specs,
+        com_target,
+        _region_rows(com_polytope),
+        scene.exempt_mask(contacts.effectors),
+        extra,
+        posture_weights(kin, settings, keep=keep),
+        q_post,
+        max(settings.influence, lift_clearance + settings.influence if lift else 0.0),
+        max_iter,
+        com_tolerance,
+        contact_tolerance,
+    )
 
 
 def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
@@ -645,9 +726,11 @@ def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
         # back while they hold.
         made = max([v for e, v in errs.items() if e not in far] or [0.0])
         if made_before is not None:
-            radius = max(TRUST_MIN, 0.5 * radius) \
-                if made > max(2.0 * made_before, POSTURE_PROGRESS_FLOOR) \
+            radius = (
+                max(TRUST_MIN, 0.5 * radius)
+                if made > max(2.0 * made_before, POSTURE_PROGRESS_FLOOR)
                 else min(TRUST_RADIUS, TRUST_GROWTH * radius)
+            )
         made_before = made
         step, h = _posture_step(pb, q, kinds, far, radius)
         if step.status == "failed":
@@ -664,10 +747,15 @@ def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
         # they are smaller still (the linearisation error is second order in the step).
         # The posture regularisation is left unconverged: it only shapes the null space.
         moved = float(np.max(np.abs(step.dq)))
-        clear = h.size == 0 or float(h.min()) > -ROW_TOLERANCE      # every pair beyond its d_s
+        clear = h.size == 0 or float(h.min()) > -ROW_TOLERANCE  # every pair beyond its d_s
         share = POSTURE_CONVERGED_SHARE
-        if (err < share * pb.contact_tolerance and com_err < share * pb.com_tolerance
-                and moved < POSTURE_STILL and step.status == "optimal" and clear):
+        if (
+            err < share * pb.contact_tolerance
+            and com_err < share * pb.com_tolerance
+            and moved < POSTURE_STILL
+            and step.status == "optimal"
+            and clear
+        ):
             converged = True
             break
         # stalled: unreachable from here, stop early
@@ -694,24 +782,39 @@ def _posture_step(pb: _PostureProblem, q, kinds, far: set, radius: float):
     # Only the final posture must be collision-free: while a contact is still far,
     # the body may pass through itself (an arm in front of a thigh) and only the
     # mat is avoided; once every contact is made the damper pushes bodies apart.
-    query = pb.scene.query(kin.ws, pb.margin, exempt=pb.exempt,
-                           kinds=tuple(k for k in kinds if k == OBSTACLE) if far else kinds,
-                           minimum=False)
-    G, h = kin.collision_rows(query, s.safety, s.safety_other, POSTURE_DAMPER, pb.extra,
-                              patches=False)
+    query = pb.scene.query(
+        kin.ws,
+        pb.margin,
+        exempt=pb.exempt,
+        kinds=tuple(k for k in kinds if k == OBSTACLE) if far else kinds,
+        minimum=False,
+    )
+    G, h = kin.collision_rows(query, s.safety, s.safety_other, POSTURE_DAMPER, pb.extra, patches=False)
     lb, ub = joint_bounds(kin, q, radius, s.limit_margin)
     lb[3:6] = np.maximum(lb[3:6], -BASE_TRUST_SHARE * radius)
     ub[3:6] = np.minimum(ub[3:6], BASE_TRUST_SHARE * radius)
     # reach the contacts first, then place the COM: a COM region of the final
     # contacts means little while a hand is still in the air
-    step = solve_step(kin, contacts=pb.specs, com_target=None if far else pb.com_target,
-                      com_rows=None if far else pb.rows, q_post=pb.q_post, w_post=pb.w_post,
-                      settings=s, collision=(G, h), lb=lb, ub=ub, far=far)
+    step = solve_step(
+        kin,
+        contacts=pb.specs,
+        com_target=None if far else pb.com_target,
+        com_rows=None if far else pb.rows,
+        q_post=pb.q_post,
+        w_post=pb.w_post,
+        settings=s,
+        collision=(G, h),
+        lb=lb,
+        ub=ub,
+        far=far,
+    )
     return step, h
 
 
-def _check_posture(scene, kin, q, specs, contacts, com_target, rows, com_tol, contact_tol,
-                   exempt, extra, iterations, t_start) -> PostureResult:
+def _check_posture(pb: _PostureProblem, q, contacts, iterations: int, t_start: float) -> PostureResult:
+    """The posture at q judged afresh: contact points, COM, joint limits, exact distances."""
+    scene, kin, specs, com_target, rows = pb.scene, pb.kin, pb.specs, pb.com_target, pb.rows
+    com_tol, contact_tol, exempt, extra = pb.com_tolerance, pb.contact_tolerance, pb.exempt, pb.extra
     model = scene.model
     data = model.createData()
     pin.framesForwardKinematics(model, data, q)
@@ -728,22 +831,26 @@ def _check_posture(scene, kin, q, specs, contacts, com_target, rows, com_tol, co
         worst = max(errs, key=lambda e: errs[e])
         reason = f"{worst} cannot reach its contact ({1000 * errs[worst]:.1f} mm off)"
         # a contact missed by millimetres is usually held back by a body kept clear
-        tight = [(dist[k], r.closest[k]) for k in KINDS
-                 if r.closest[k] is not None and dist[k] < TIGHT_CLEARANCE]
+        tight = [
+            (dist[k], r.closest[k]) for k in KINDS if r.closest[k] is not None and dist[k] < TIGHT_CLEARANCE
+        ]
         if tight and err < NEAR_MISS:
             d, p = min(tight, key=lambda x: x[0])
+            assert p is not None  # only pairs with a closest point are tight
             reason += f", held back by {p.body} against {p.other_body} ({1000 * d:.0f} mm)"
     elif com_target is not None and np.linalg.norm(com - com_target) > com_tol:
         reason = f"COM cannot reach its target ({1000 * np.linalg.norm(com - com_target):.1f} mm off)"
     elif rows is not None and np.max(rows[0] @ com[: rows[0].shape[1]] - rows[1]) > REGION_TOLERANCE:
         reason = "COM outside its region"
-    elif (np.any(q[kin.lim_q] < kin.lower - JOINT_LIMIT_SLACK)
-          or np.any(q[kin.lim_q] > kin.upper + JOINT_LIMIT_SLACK)):
+    elif np.any(q[kin.lim_q] < kin.lower - JOINT_LIMIT_SLACK) or np.any(
+        q[kin.lim_q] > kin.upper + JOINT_LIMIT_SLACK
+    ):
         reason = "joint limits exceeded"
     else:
         for kind, what in ((OTHER, "the other character"), (OBSTACLE, "an obstacle"), (SELF, "itself")):
             if dist[kind] < -PENETRATION_TOLERANCE:
                 p = r.closest[kind]
+                assert p is not None  # a negative distance has its closest pair
                 reason = f"{p.body} collides with {what} ({p.other_body}, {1000 * dist[kind]:.1f} mm)"
                 break
     if not reason and extra:
@@ -752,12 +859,21 @@ def _check_posture(scene, kin, q, specs, contacts, com_target, rows, com_tol, co
         need = min(extra.values())
         if lifted < need - LIFT_SHORTFALL:
             reason = f"lifted effector only {1000 * lifted:.0f} mm clear of the mat"
-    return PostureResult(q=q, ok=not reason, reason=reason, com=com, contact_error=err,
-                         min_distance=min_d, iterations=iterations, distances=dist,
-                         seconds=time.perf_counter() - t_start)
+    return PostureResult(
+        q=q,
+        ok=not reason,
+        reason=reason,
+        com=com,
+        contact_error=err,
+        min_distance=min_d,
+        iterations=iterations,
+        distances=dist,
+        seconds=time.perf_counter() - t_start,
+    )
 
 
 # ---------------------------------------------------------------------------- frames
+
 
 def _com_box(center, radius: float):
     """Rows (A, b) of A com <= b: the COM within a box inscribed in the sphere of `radius`
@@ -768,8 +884,15 @@ def _com_box(center, radius: float):
     return A, np.concatenate([center + h, h - center])
 
 
-def repair_collisions(kin: Kinematics, q, contacts, exempt, settings: IKSettings,
-                      gap: float = REPAIR_GAP, iterations: int = REPAIR_ITERATIONS):
+def repair_collisions(
+    kin: Kinematics,
+    q,
+    contacts,
+    exempt,
+    settings: IKSettings,
+    gap: float = REPAIR_GAP,
+    iterations: int = REPAIR_ITERATIONS,
+):
     """q moved as little as it takes for every pair to stand `gap` apart, contacts held:
     the nearest collision-free configuration, for a frame that a filter or a blend pushed
     into a collision."""
@@ -790,10 +913,10 @@ def repair_collisions(kin: Kinematics, q, contacts, exempt, settings: IKSettings
 @dataclass
 class FrameResult:
     q: np.ndarray
-    status: str             # "optimal", "relaxed", "failed"
+    status: str  # "optimal", "relaxed", "failed"
     iterations: int
     com: np.ndarray
-    query: QueryResult      # collision query at the returned q (exact minima per kind)
+    query: QueryResult  # collision query at the returned q (exact minima per kind)
 
 
 class FrameIK:
@@ -802,8 +925,9 @@ class FrameIK:
     Not thread-safe (it owns a Pinocchio workspace): build one per motion.
     """
 
-    def __init__(self, scene: CollisionScene, dt: float, settings: IKSettings | None = None,
-                 max_newton: int = 3):
+    def __init__(
+        self, scene: CollisionScene, dt: float, settings: IKSettings | None = None, max_newton: int = 3
+    ):
         self.scene = scene
         self.dt = float(dt)
         self.settings = settings or IKSettings.for_character(scene.character)
@@ -811,12 +935,21 @@ class FrameIK:
         self.max_newton = max_newton
         self.iterations = 0
         self.qp_status = {"optimal": 0, "relaxed": 0, "failed": 0}
-        self._poses: np.ndarray | None = None    # body poses at the end of the previous frame
-        self._reach: np.ndarray | None = None    # how far each body moved during it
-        self._last: tuple | None = None          # (q, displacement over x, COM displacement) of it
+        self._poses: np.ndarray | None = None  # body poses at the end of the previous frame
+        self._reach: np.ndarray | None = None  # how far each body moved during it
+        self._last: tuple | None = None  # (q, displacement over x, COM displacement) of it
 
-    def step(self, q_prev, contacts, com_ref, effector_targets=(), q_post=None, w_post=None,
-             exempt=None, query=None) -> FrameResult:
+    def step(
+        self,
+        q_prev,
+        contacts,
+        com_ref,
+        effector_targets=(),
+        q_post=None,
+        w_post=None,
+        exempt=None,
+        query=None,
+    ) -> FrameResult:
         """Next frame from q_prev: contacts [(spec, Contact)] held, COM toward com_ref,
         effector_targets [(spec, SE3)] tracked, posture toward q_post (weights w_post).
 
@@ -835,11 +968,7 @@ class FrameIK:
         offset = np.zeros(kin.n)
         previous, com_step = self._previous(q_prev)
         com_start = kin.com.copy()
-        # (an infinite setting turns a bound off)
-        accel_step = s.max_joint_acceleration * self.dt ** 2
-        accel = accel_step if math.isfinite(accel_step) else None
-        com_box = _com_box(com_start + com_step, s.max_com_acceleration * self.dt ** 2) \
-            if math.isfinite(s.max_com_acceleration) else None
+        accel, com_box = self._acceleration_bounds(com_start + com_step)
         # Bodies may move this frame about as far as they did in the last one: widen their
         # pairs' margins by that, so a fast limb is constrained before it is
         # within reach of what it would hit.
@@ -847,23 +976,24 @@ class FrameIK:
         k = 0
         for k in range(1, self.max_newton + 1):
             if query is None:
-                query = self.scene.query(kin.ws, s.influence, exempt=exempt, minimum=False,
-                                         reach=reach)
+                query = self.scene.query(kin.ws, s.influence, exempt=exempt, minimum=False, reach=reach)
             G, h = kin.collision_rows(query, s.safety, s.safety_other, s.damper)
-            # The first iteration moves the frame; the next ones only correct what the
-            # linearisation missed. Bounding them keeps them from chasing a changing set of
-            # active collision constraints back and forth (which loosens the contacts).
-            lb, ub = joint_bounds(kin, q, None if k == 1 else s.correction_step, s.limit_margin,
-                                  velocity=s.velocity_share * kin.vmax * self.dt, offset=offset,
-                                  previous=previous, accel=accel)
-            # The base has no velocity limit, and its rotation has the longest lever arms:
-            # bound it per iteration so that the linearisation stays faithful.
-            lb[3:6] = np.maximum(lb[3:6], -s.base_rotation_step)
-            ub[3:6] = np.minimum(ub[3:6], s.base_rotation_step)
-            res = solve_step(kin, contacts=contacts, com_target=com_ref, com_rows=com_box,
-                             effector_targets=effector_targets, q_post=q_post, w_post=w_post,
-                             settings=s, collision=(G, h), lb=lb, ub=ub, damping_offset=offset,
-                             com_vertical_share=s.com_vertical_share)
+            lb, ub = self._step_bounds(q, k, offset, previous, accel)
+            res = solve_step(
+                kin,
+                contacts=contacts,
+                com_target=com_ref,
+                com_rows=com_box,
+                effector_targets=effector_targets,
+                q_post=q_post,
+                w_post=w_post,
+                settings=s,
+                collision=(G, h),
+                lb=lb,
+                ub=ub,
+                damping_offset=offset,
+                com_vertical_share=s.com_vertical_share,
+            )
             self.qp_status[res.status] += 1
             if res.status == "failed":
                 status = "failed"
@@ -877,19 +1007,59 @@ class FrameIK:
             # figures and the next frame. A pair that was beyond the influence distance
             # can cross it and penetrate within one step (a fast knee): then iterate again,
             # the damper pushes it back out.
-            query = self.scene.query(kin.ws, s.influence, exempt=exempt, minimum=True,
-                                     reach=reach)
-            if not self._needs_more(kin, contacts, com_ref, effector_targets, com_box) and \
-                    min(query.minimum.values()) >= 0.0:
+            query = self.scene.query(kin.ws, s.influence, exempt=exempt, minimum=True, reach=reach)
+            if (
+                not self._needs_more(kin, contacts, com_ref, effector_targets, com_box)
+                and min(query.minimum.values()) >= 0.0
+            ):
                 break
         self.iterations += k
-        self._last = (q, offset, kin.com - com_start)
-        poses = kin.ws.body_poses
-        assert poses is not None   # kin.compute updated them
+        self._remember(q, offset, kin.com - com_start)
+        return FrameResult(q, status, k, kin.com, query)
+
+    def _acceleration_bounds(self, com_expected):
+        """(per-joint bound on the change of joint displacement, COM box) of this frame; None
+        where the setting is infinite (the bound is off)."""
+        s = self.settings
+        accel_step = s.max_joint_acceleration * self.dt**2
+        accel = accel_step if math.isfinite(accel_step) else None
+        com_box = (
+            _com_box(com_expected, s.max_com_acceleration * self.dt**2)
+            if math.isfinite(s.max_com_acceleration)
+            else None
+        )
+        return accel, com_box
+
+    def _step_bounds(self, q, k: int, offset, previous, accel):
+        """Bounds of Newton iteration k's displacement."""
+        s, kin = self.settings, self.kin
+        # The first iteration moves the frame; the next ones only correct what the
+        # linearisation missed. Bounding them keeps them from chasing a changing set of
+        # active collision constraints back and forth (which loosens the contacts).
+        lb, ub = joint_bounds(
+            kin,
+            q,
+            None if k == 1 else s.correction_step,
+            s.limit_margin,
+            velocity=s.velocity_share * kin.vmax * self.dt,
+            offset=offset,
+            previous=previous,
+            accel=accel,
+        )
+        # The base has no velocity limit, and its rotation has the longest lever arms:
+        # bound it per iteration so that the linearisation stays faithful.
+        lb[3:6] = np.maximum(lb[3:6], -s.base_rotation_step)
+        ub[3:6] = np.minimum(ub[3:6], s.base_rotation_step)
+        return lb, ub
+
+    def _remember(self, q, offset, com_moved) -> None:
+        """What the next frame starts from: this one's displacement and its bodies' reach."""
+        self._last = (q, offset, com_moved)
+        poses = self.kin.ws.body_poses
+        assert poses is not None  # kin.compute updated them
         if self._poses is not None:
             self._reach = body_displacements(self.scene, self._poses, poses)
         self._poses = poses.copy()
-        return FrameResult(q, status, k, kin.com, query)
 
     def _previous(self, q_prev):
         """(displacement over x, COM displacement) of the frame that ended at q_prev; at

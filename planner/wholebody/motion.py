@@ -35,6 +35,7 @@ The returned `Motion` is plain data: frame times, Pinocchio q vectors (base incl
 per frame, active contacts per frame, switch times and quality figures recomputed from the
 final frames.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -122,12 +123,12 @@ from planner.wholebody.smoothing import (
     spread_corrections,
 )
 
-ROOT_COLUMNS = 6          # the free flyer's velocity columns
+ROOT_COLUMNS = 6  # the free flyer's velocity columns
 # s(u) = 10 u^3 - 15 u^4 + 6 u^5: the minimum-jerk law's coefficients
 _MIN_JERK = (10.0, -15.0, 6.0)
 # a cubic Bezier curve reaches 3/4 of its middle control points' offset at its middle
 CUBIC_MIDPOINT_REACH = 0.75
-MAT_TOP = 0.0                 # m: the mat's top face (planner.wholebody.collision.mat_obstacle)
+MAT_TOP = 0.0  # m: the mat's top face (planner.wholebody.collision.mat_obstacle)
 # Early stop (counted in frames, never timed, so that replays are identical): tracking stops
 # at the first frame whose own figures already fail the motion (_fails_now): its QP failed,
 # or its COM, a stance contact, a body or a foot sphere is beyond the tolerance _judge
@@ -137,6 +138,7 @@ MAT_TOP = 0.0                 # m: the mat's top face (planner.wholebody.collisi
 
 
 # ---------------------------------------------------------------------------- request
+
 
 @dataclass(frozen=True, eq=False)
 class ComSamples:
@@ -189,11 +191,11 @@ class MotionRequest:
     q_goal: np.ndarray | None = None
     rate: float = 50.0
     obstacles: Sequence[Obstacle] = ()
-    other: tuple | None = None            # (character name, q) of the other player
+    other: tuple | None = None  # (character name, q) of the other player
     duration: float | None = None
-    swing_height: float | None = None     # m; default from the character's [motion] table
+    swing_height: float | None = None  # m; default from the character's [motion] table
     max_newton: int = 4
-    stop_early: bool = True               # stop tracking once the motion is bound to fail
+    stop_early: bool = True  # stop tracking once the motion is bound to fail
     # frames per second of the per-frame IK (see _upsampled); None: the character's
     # [motion] ik_rate, or `rate`
     ik_rate: float | None = None
@@ -201,30 +203,31 @@ class MotionRequest:
 
 # ---------------------------------------------------------------------------- output
 
+
 @dataclass(frozen=True)
 class Switch:
     time: float
     effector: str
-    kind: str                # "lift" or "touch"
+    kind: str  # "lift" or "touch"
 
 
 @dataclass(frozen=True, eq=False)
 class Motion:
     character: str
-    times: np.ndarray                     # (N,)
+    times: np.ndarray  # (N,)
     # (N,) the time of the COM curve and contact schedule each frame was made for: `times`
     # unless the motion was slowed down (see _retime)
     curve_times: np.ndarray
-    q: np.ndarray                         # (N, nq)
-    com: np.ndarray                       # (N, 3)
-    com_reference: np.ndarray             # (N, 3)
-    contacts: tuple                       # per frame: effectors in contact
+    q: np.ndarray  # (N, nq)
+    com: np.ndarray  # (N, 3)
+    com_reference: np.ndarray  # (N, 3)
+    contacts: tuple  # per frame: effectors in contact
     switches: tuple[Switch, ...]
     quality: dict
-    status: str                           # "ok", "failed" or "best_effort"
-    reason: str                           # "" when ok
+    status: str  # "ok", "failed" or "best_effort"
+    reason: str  # "" when ok
     seconds: float
-    adaptation: dict | None = None        # root-collision adaptation record, when run
+    adaptation: dict | None = None  # root-collision adaptation record, when run
 
     @property
     def ok(self) -> bool:
@@ -236,6 +239,7 @@ class Motion:
 
 
 # ---------------------------------------------------------------------------- COM reference
+
 
 def _com_function(request: MotionRequest):
     """(duration, f) with f(t) -> COM position."""
@@ -264,6 +268,7 @@ def _com_function(request: MotionRequest):
             h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
             h01, h11 = -2 * u**3 + 3 * u**2, u**3 - u**2
             return h00 * cs[i] + h10 * h * vs[i] + h01 * cs[i + 1] + h11 * h * vs[i + 1]
+
         return float(ts[-1] - ts[0]) if request.duration is None else float(request.duration), f
     if callable(com):
         if request.duration is None:
@@ -274,6 +279,7 @@ def _com_function(request: MotionRequest):
             if isinstance(out, tuple):
                 out = out[0]
             return np.asarray(out, float).ravel()
+
         return float(request.duration), f
     raise TypeError("com: expected a callable or ComSamples")
 
@@ -299,8 +305,9 @@ def _schedule_from_curve(curve, duration):
                 end = max(duration, switch[j] + LIFT_TIME)
                 swings.append(Swing(e, switch[j], end, phases[j].contact(e), None))
             else:
-                swings.append(Swing(e, switch[j], switch[land - 1], phases[j].contact(e),
-                                    phases[land].contact(e)))
+                swings.append(
+                    Swing(e, switch[j], switch[land - 1], phases[j].contact(e), phases[land].contact(e))
+                )
         for e in sorted(after - before):
             if not any(e in phases[k].effectors for k in range(j + 1)):
                 # first contact of an effector that was free: it flies during phase j
@@ -324,6 +331,7 @@ def _validate_schedule(ch, stance, swings, duration):
 
 # ---------------------------------------------------------------------------- swing curves
 
+
 def _min_jerk(u):
     u = min(max(u, 0.0), 1.0)
     a, b, c = _MIN_JERK
@@ -344,9 +352,9 @@ class SwingCurve:
     t1: float
     M0: pin.SE3
     M1: pin.SE3
-    n0: np.ndarray | None       # lift-off direction (None: starts in the air)
-    n1: np.ndarray | None       # touch-down direction (None: ends in the air)
-    height: float               # apex of the lift above the contact, m
+    n0: np.ndarray | None  # lift-off direction (None: starts in the air)
+    n1: np.ndarray | None  # touch-down direction (None: ends in the air)
+    height: float  # apex of the lift above the contact, m
     lands: bool
 
     def _points(self):
@@ -423,14 +431,17 @@ def _shape_distance(shape, M, groups) -> float:
     return best
 
 
-def _is_clear(scene: CollisionScene, shape, curve: SwingCurve, clearance: float,
-              samples: int = SWEEP_SAMPLES) -> bool:
+def _is_clear(
+    scene: CollisionScene, shape, curve: SwingCurve, clearance: float, samples: int = SWEEP_SAMPLES
+) -> bool:
     """Whether the effector's rigid bodies, swept along the curve, keep `clearance` from the
     other character and from obstacles that are not supports (the mat is cleared by the
     lift along the normal). Near either end the requirement is capped by the clearance the
     contact itself has: a dot next to the other player's foot is still reachable."""
-    groups = [(scene.fixed_other, np.ones(len(scene.fixed_other.names), bool)),
-              (scene.fixed_obstacles, ~scene.fixed_obstacles.support)]
+    groups = [
+        (scene.fixed_other, np.ones(len(scene.fixed_other.names), bool)),
+        (scene.fixed_obstacles, ~scene.fixed_obstacles.support),
+    ]
     if not any(keep.any() for _, keep in groups):
         return True
     ends = (_shape_distance(shape, curve.M0, groups), _shape_distance(shape, curve.M1, groups))
@@ -455,14 +466,15 @@ def _inverse_min_jerk(s):
 
 # ---------------------------------------------------------------------------- generator
 
+
 @dataclass
 class _Settings:
-    smoothing: float          # s: standard deviation of the temporal filter (0: off)
-    com_follow: float         # s: see _follow_com (0: off)
-    speed_cap: float          # share of the URDF speed limits the polished frames keep to
+    smoothing: float  # s: standard deviation of the temporal filter (0: off)
+    com_follow: float  # s: see _follow_com (0: off)
+    speed_cap: float  # share of the URDF speed limits the polished frames keep to
     joint_acceleration: float  # rad/s^2 the retimed frames keep to (see _retime; 0: off)
-    rebalance: bool           # see _rebalance
-    ik_stride: int            # playback frames per frame of the per-frame IK (see _upsampled)
+    rebalance: bool  # see _rebalance
+    ik_stride: int  # playback frames per frame of the per-frame IK (see _upsampled)
     swing_height: float
     clearance: float
     touch_zone: float
@@ -471,18 +483,23 @@ class _Settings:
 
 def _motion_settings(ch, request) -> _Settings:
     cfg = ch.config.get("motion", {})
-    h = request.swing_height if request.swing_height is not None else \
-        float(cfg.get("swing_height", SWING_HEIGHT))
-    return _Settings(smoothing=float(cfg.get("smoothing", 0.0)),
-                     com_follow=float(cfg.get("com_follow", 0.0)),
-                     speed_cap=float(cfg.get("speed_cap", SPEED_CAP)),
-                     joint_acceleration=float(cfg.get("joint_acceleration", JOINT_ACCELERATION)),
-                     rebalance=bool(cfg.get("rebalance", True)),
-                     ik_stride=max(1, int(round(request.rate / _ik_rate(ch, request)))),
-                     swing_height=h,
-                     clearance=float(cfg.get("swing_clearance", SWING_CLEARANCE)),
-                     touch_zone=float(cfg.get("touch_zone", TOUCH_ZONE)),
-                     max_height=float(cfg.get("max_swing_height", MAX_SWING_HEIGHT)))
+    h = (
+        request.swing_height
+        if request.swing_height is not None
+        else float(cfg.get("swing_height", SWING_HEIGHT))
+    )
+    return _Settings(
+        smoothing=float(cfg.get("smoothing", 0.0)),
+        com_follow=float(cfg.get("com_follow", 0.0)),
+        speed_cap=float(cfg.get("speed_cap", SPEED_CAP)),
+        joint_acceleration=float(cfg.get("joint_acceleration", JOINT_ACCELERATION)),
+        rebalance=bool(cfg.get("rebalance", True)),
+        ik_stride=max(1, int(round(request.rate / _ik_rate(ch, request)))),
+        swing_height=h,
+        clearance=float(cfg.get("swing_clearance", SWING_CLEARANCE)),
+        touch_zone=float(cfg.get("touch_zone", TOUCH_ZONE)),
+        max_height=float(cfg.get("max_swing_height", MAX_SWING_HEIGHT)),
+    )
 
 
 def _ik_rate(ch, request) -> float:
@@ -515,11 +532,11 @@ class _Soles:
     sphere's, `radius` below its centre frame) or the vertices of its collision bodies,
     stacked for all effectors (one product per frame)."""
 
-    spheres: tuple                 # (name, frame id, radius)
-    names: tuple                   # the other effectors
-    vertices: np.ndarray           # (N, 3) in their bodies' frames
-    bodies: np.ndarray             # (N,) the body of each vertex
-    starts: np.ndarray             # first vertex of each of `names`
+    spheres: tuple  # (name, frame id, radius)
+    names: tuple  # the other effectors
+    vertices: np.ndarray  # (N, 3) in their bodies' frames
+    bodies: np.ndarray  # (N,) the body of each vertex
+    starts: np.ndarray  # first vertex of each of `names`
 
 
 def _soles(scene: CollisionScene) -> _Soles:
@@ -531,8 +548,11 @@ def _soles(scene: CollisionScene) -> _Soles:
         if sp.is_sphere:
             spheres.append((n, sp.frame_id, sp.sphere_radius))
             continue
-        found = [(int(i), P) for i in scene.body_indices(sp.bodies)
-                 if (P := scene.local_points(int(i))) is not None]
+        found = [
+            (int(i), P)
+            for i in scene.body_indices(sp.bodies)
+            if (P := scene.local_points(int(i))) is not None
+        ]
         if not found:
             continue
         names.append(n)
@@ -540,9 +560,13 @@ def _soles(scene: CollisionScene) -> _Soles:
         for i, P in found:
             verts.append(P)
             bodies.append(np.full(len(P), i))
-    return _Soles(tuple(spheres), tuple(names),
-                  np.vstack(verts) if verts else np.zeros((0, 3)),
-                  np.concatenate(bodies) if bodies else np.zeros(0, int), np.array(starts, int))
+    return _Soles(
+        tuple(spheres),
+        tuple(names),
+        np.vstack(verts) if verts else np.zeros((0, 3)),
+        np.concatenate(bodies) if bodies else np.zeros(0, int),
+        np.array(starts, int),
+    )
 
 
 NO_SOLES = _Soles((), (), np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int))
@@ -566,13 +590,13 @@ class _FrameFigures:
 
     com: np.ndarray
     dist_self: float
-    dist_mat: float           # every obstacle, the mat included
+    dist_mat: float  # every obstacle, the mat included
     dist_other: float
     closest_obstacle: str
-    drift: float              # m: largest distance of a held contact from its target
-    soles: dict               # effectors' lowest points above the mat (see _sole_heights)
-    limit_margin: float       # rad: closest approach to a joint limit
-    poses: np.ndarray         # the collision bodies' poses (n, 4, 4)
+    drift: float  # m: largest distance of a held contact from its target
+    soles: dict  # effectors' lowest points above the mat (see _sole_heights)
+    limit_margin: float  # rad: closest approach to a joint limit
+    poses: np.ndarray  # the collision bodies' poses (n, 4, 4)
 
     @property
     def min_distance(self) -> float:
@@ -583,26 +607,35 @@ def _figures(kin, query, contacts, soles) -> _FrameFigures:
     """Figures of the frame at kin.q (computed), from a collision query made there."""
     model, data = kin.model, kin.data
     qj = kin.q[kin.lim_q]
-    if query is None:          # distances to be filled in by the caller
+    if query is None:  # distances to be filled in by the caller
         mins, closest = {SELF: math.inf, OBSTACLE: math.inf, OTHER: math.inf}, None
     else:
         mins = query.minimum
         closest = query.closest.get(OBSTACLE) if mins[OBSTACLE] < math.inf else None
     return _FrameFigures(
-        com=kin.com.copy(), dist_self=float(mins[SELF]),
-        dist_mat=float(mins[OBSTACLE]), dist_other=float(mins[OTHER]),
+        com=kin.com.copy(),
+        dist_self=float(mins[SELF]),
+        dist_mat=float(mins[OBSTACLE]),
+        dist_other=float(mins[OTHER]),
         closest_obstacle=closest.other_body if closest is not None else "",
         drift=max([contact_error(model, data, sp, c) for sp, c in contacts] or [0.0]),
         soles=_sole_heights(data, kin.ws.body_poses, soles),
         limit_margin=float(np.min(np.minimum(qj - kin.lower, kin.upper - qj))) if qj.size else math.inf,
-        poses=kin.ws.body_poses.copy())
+        poses=kin.ws.body_poses.copy(),
+    )
 
 
 def _landing(swings, in_contact, t, touchdown: dict) -> list:
     """The swings whose effector is held for the first time at this frame (the schedule
     alone decides, not the configuration)."""
-    return [sw for sw in swings if sw.target is not None and sw.effector in in_contact
-            and sw.touch_down <= t + TINY and (sw.effector, sw.touch_down) not in touchdown]
+    return [
+        sw
+        for sw in swings
+        if sw.target is not None
+        and sw.effector in in_contact
+        and sw.touch_down <= t + TINY
+        and (sw.effector, sw.touch_down) not in touchdown
+    ]
 
 
 def _record_touchdowns(kin, swings, in_contact, t, touchdown: dict) -> None:
@@ -612,21 +645,22 @@ def _record_touchdowns(kin, swings, in_contact, t, touchdown: dict) -> None:
         key = (sw.effector, sw.touch_down)
         sp = specs[sw.effector]
         M = kin.data.oMf[sp.frame_id]
-        tilt = 0.0 if not sp.is_surface else \
-            math.acos(min(1.0, max(-1.0, float(M.rotation[:, 2] @ sw.target.rotation[:, 2]))))
+        tilt = (
+            0.0
+            if not sp.is_surface
+            else math.acos(min(1.0, max(-1.0, float(M.rotation[:, 2] @ sw.target.rotation[:, 2]))))
+        )
         touchdown[key] = (contact_error(kin.model, kin.data, sp, sw.target), tilt)
 
 
 def _limb_columns(ch) -> dict:
     """Velocity columns of each effector's own joints (its TOML `joints`)."""
     m = ch.model
-    return {n: tuple(m.joints[m.getJointId(j)].idx_v for j in sp.joints)
-            for n, sp in ch.effectors.items()}
+    return {n: tuple(m.joints[m.getJointId(j)].idx_v for j in sp.joints) for n, sp in ch.effectors.items()}
 
 
 def _hold(spec, contact: Contact, columns) -> Hold:
-    return Hold(spec.frame_id, contact_frame_target(spec, contact), spec.is_surface,
-                columns[spec.name])
+    return Hold(spec.frame_id, contact_frame_target(spec, contact), spec.is_surface, columns[spec.name])
 
 
 @dataclass(frozen=True)
@@ -637,7 +671,7 @@ class _FrameContext:
     holds: list
     contacts: list
     exempts: list
-    active: list              # effectors in contact per frame (sorted tuples)
+    active: list  # effectors in contact per frame (sorted tuples)
     swings: Sequence[Swing]
     soles: _Soles
 
@@ -652,10 +686,13 @@ def _frame_figures(scene, kin, influence, q, frames: _FrameContext, k: int, near
         moved = float(body_displacements(scene, near.poses, kin.ws.body_poses).max())
         if moved < REUSE_DISTANCE:
             f = _figures(kin, None, frames.contacts[k], frames.soles)
-            return dataclasses.replace(f, dist_self=near.dist_self - 2.0 * moved,
-                                       dist_mat=near.dist_mat - moved,
-                                       dist_other=near.dist_other - moved,
-                                       closest_obstacle=near.closest_obstacle)
+            return dataclasses.replace(
+                f,
+                dist_self=near.dist_self - 2.0 * moved,
+                dist_mat=near.dist_mat - moved,
+                dist_other=near.dist_other - moved,
+                closest_obstacle=near.closest_obstacle,
+            )
     query = scene.query(kin.ws, influence, exempt=frames.exempts[k], minimum=True)
     return _figures(kin, query, frames.contacts[k], frames.soles)
 
@@ -663,9 +700,11 @@ def _frame_figures(scene, kin, influence, q, frames: _FrameContext, k: int, near
 def _worse(smoothed: _FrameFigures, raw: _FrameFigures) -> bool:
     """A frame the filter broke: a collision, a drifting contact or a sunk foot that the
     tracked frame did not have."""
+
     def faults(f):
         sunk = min(f.soles.values(), default=0.0) < -FOOT_PENETRATION_TOLERANCE
         return (f.min_distance < -PENETRATION_TOLERANCE, f.drift > DRIFT_TOLERANCE, sunk)
+
     return any(s and not r for s, r in zip(faults(smoothed), faults(raw)))
 
 
@@ -679,8 +718,7 @@ def _repaired(scene, kin, settings, S, raw_figures, frames: _FrameContext, sigma
     motion, the neighbours of those frames carried along (spread_corrections), and the
     figures of every frame."""
     influence = settings.influence
-    figures = [_frame_figures(scene, kin, influence, q, frames, k, raw_figures[k])
-               for k, q in enumerate(S)]
+    figures = [_frame_figures(scene, kin, influence, q, frames, k, raw_figures[k]) for k, q in enumerate(S)]
     collided = np.array([_collided(f, r) for f, r in zip(figures, raw_figures)])
     if not collided.any():
         return S, figures
@@ -697,8 +735,9 @@ def _repaired(scene, kin, settings, S, raw_figures, frames: _FrameContext, sigma
     data = kin.model.createData()
     for k in np.flatnonzero(np.any(D != 0.0, axis=1)):
         q = pin.integrate(kin.model, S[k], D[k])
-        S[k] = q if collided[k] else \
-            clip_joints(kin.model, project_holds(kin.model, data, q, frames.holds[k]))
+        S[k] = (
+            q if collided[k] else clip_joints(kin.model, project_holds(kin.model, data, q, frames.holds[k]))
+        )
         f = _frame_figures(scene, kin, influence, S[k], frames, int(k))
         if _collided(f, raw_figures[k]):
             S[k] = repair_collisions(kin, S[k], frames.contacts[k], frames.exempts[k], settings)
@@ -718,8 +757,7 @@ def _touchdowns(kin, Q, frames: _FrameContext) -> dict:
     return touchdown
 
 
-def _smooth(scene, kin, settings, Q, raw_figures, frames: _FrameContext, sigma: float,
-            speed_cap: float):
+def _smooth(scene, kin, settings, Q, raw_figures, frames: _FrameContext, sigma: float, speed_cap: float):
     """The tracked frames Q smoothed over time (planner.wholebody.smoothing). A smoothed frame in a
     collision its tracked frame did not have (a hand sweeping past a thigh: the average of
     points on an arc cuts the corner) is pushed back out (_repaired); where the filter
@@ -768,13 +806,18 @@ def _mobility(character: str) -> np.ndarray:
 def _flying(frames: _FrameContext, k: int, specs) -> list:
     """Frame ids of the effectors in flight at frame k (between lift-off and touch-down)."""
     t = frames.times[k]
-    return [specs[sw.effector].frame_id for sw in frames.swings
-            if sw.effector not in frames.active[k] and sw.lift_off <= t
-            and (sw.target is None or t < sw.touch_down)]
+    return [
+        specs[sw.effector].frame_id
+        for sw in frames.swings
+        if sw.effector not in frames.active[k]
+        and sw.lift_off <= t
+        and (sw.target is None or t < sw.touch_down)
+    ]
 
 
-def _follow_com(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R, sigma: float,
-                speed_cap: float):
+def _follow_com(
+    scene, kin, settings, Q, raw_figures, frames: _FrameContext, R, sigma: float, speed_cap: float
+):
     """Frames Q whose whole-body COM follows the COM curve R plus the low-passed part of
     their tracking error (standard deviation `sigma` frames).
 
@@ -803,10 +846,14 @@ def _follow_com(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R, 
         for k in range(1, n - 1):
             if share[k] > 0.0:
                 goal = C[k] + share[k] * (targets[k] - C[k])
-                S[k] = clip_joints(model, follow_com(model, data, Q[k], goal, frames.holds[k],
-                                                     _flying(frames, k, specs), mobility))
-        figures = [_frame_figures(scene, kin, settings.influence, q, frames, k, raw_figures[k])
-                   for k, q in enumerate(S)]
+                S[k] = clip_joints(
+                    model,
+                    follow_com(model, data, Q[k], goal, frames.holds[k], _flying(frames, k, specs), mobility),
+                )
+        figures = [
+            _frame_figures(scene, kin, settings.influence, q, frames, k, raw_figures[k])
+            for k, q in enumerate(S)
+        ]
         broken = np.array([_worse(f, r) for f, r in zip(figures, raw_figures)])
         fast = np.concatenate([_speed_ratios(kin, S, dt), [0.0]]) > cap + ROUND_OFF
         fast[1:] |= fast[:-1].copy()
@@ -830,8 +877,7 @@ def _supports(frames: _FrameContext) -> list:
     return out
 
 
-def _rebalance(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R,
-               speed_cap: float):
+def _rebalance(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R, speed_cap: float):
     """Frames Q whose whole-body COM is moved back over the support where the finite
     differences of the frames break eq (1), and smoothed where they accelerate it beyond
     planner.centroidal.settings.ACCELERATION, each moved frame's joints carried
@@ -874,8 +920,10 @@ def _moved_stretch(scene, kin, settings, data, S, figures, frames: _FrameContext
     specs = scene.character.effectors
     T, figs = S.copy(), list(figures)
     for k in stretch:
-        T[k] = clip_joints(model, follow_com(model, data, S[k], goal[k], frames.holds[k],
-                                             _flying(frames, k, specs), mobility))
+        T[k] = clip_joints(
+            model,
+            follow_com(model, data, S[k], goal[k], frames.holds[k], _flying(frames, k, specs), mobility),
+        )
         figs[k] = _frame_figures(scene, kin, settings.influence, T[k], frames, k, figures[k])
         if _worse(figs[k], figures[k]):
             return None
@@ -897,13 +945,23 @@ class _Retimed:
     figures: list
     frames: _FrameContext
     R: np.ndarray
-    times: np.ndarray          # the new frames'
-    clock: Callable            # old time -> new time
-    curve_times: np.ndarray    # per new frame, the COM curve's time it was made for
+    times: np.ndarray  # the new frames'
+    clock: Callable  # old time -> new time
+    curve_times: np.ndarray  # per new frame, the COM curve's time it was made for
 
 
-def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times, reference,
-            limit: float, speed_cap: float) -> _Retimed | None:
+def _retime(
+    scene,
+    kin,
+    settings,
+    Q,
+    figures,
+    frames: _FrameContext,
+    curve_times,
+    reference,
+    limit: float,
+    speed_cap: float,
+) -> _Retimed | None:
     """The frames slowed down where their joints accelerate beyond `limit` (rad/s^2;
     planner.wholebody.retiming), resampled at the frame rate, or None when no frame does or no
     slower time law helps (new frames as _resampled_frames makes them).
@@ -937,13 +995,26 @@ def _retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times
 
     def clock(t):
         return float(np.interp(t, frames.times, T))
-    swings = [dataclasses.replace(sw, lift_off=clock(sw.lift_off), touch_down=clock(sw.touch_down))
-              for sw in frames.swings]
+
+    swings = [
+        dataclasses.replace(sw, lift_off=clock(sw.lift_off), touch_down=clock(sw.touch_down))
+        for sw in frames.swings
+    ]
     return _Retimed(S, figs, dataclasses.replace(new, swings=swings), R2, times, clock, ct)
 
 
-def _upsampled(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times, reference,
-               stride: int, speed_cap: float) -> _Retimed:
+def _upsampled(
+    scene,
+    kin,
+    settings,
+    Q,
+    figures,
+    frames: _FrameContext,
+    curve_times,
+    reference,
+    stride: int,
+    speed_cap: float,
+) -> _Retimed:
     """The tracked frames with `stride - 1` frames inserted in every interval (cubic
     Hermite, as the retiming resamples), the tracked ones kept as they are: the per-frame IK
     runs at 1/stride of the playback rate, the frames played at the full rate."""
@@ -956,15 +1027,15 @@ def _upsampled(scene, kin, settings, Q, figures, frames: _FrameContext, curve_ti
     src = [int(j) if j >= 0 else _source_frame(frames, int(k), float(w)) for j, k, w in zip(keep, seg, u)]
     S = _resampled(kin, Q, T, seg, u, [frames.holds[k] for k in src], speed_cap)
     S[keep >= 0] = Q[keep[keep >= 0]]
-    S, figs, new = _resampled_frames(scene, kin, settings, Q, figures, frames, times, seg, u, S, src,
-                                     keep)
+    S, figs, new = _resampled_frames(scene, kin, settings, Q, figures, frames, times, seg, u, S, src, keep)
     ct = curve_times[seg] + u * (curve_times[seg + 1] - curve_times[seg])
     R = np.array([reference(t) for t in ct])
     return _Retimed(S, figs, new, R, times, lambda t: float(t), ct)
 
 
-def _resampled_frames(scene, kin, settings, Q, figures, frames: _FrameContext, times, seg, u, S,
-                      src, keep=None):
+def _resampled_frames(
+    scene, kin, settings, Q, figures, frames: _FrameContext, times, seg, u, S, src, keep=None
+):
     """(S, figures, context) of the frames S resampled at `times` between frames Q (frame m
     u[m] of the way through segment seg[m]), each taking the contacts of its frame `src[m]`
     (_source_frame: a foot lifting or landing between two frames is in the air). A new frame in a
@@ -973,9 +1044,15 @@ def _resampled_frames(scene, kin, settings, Q, figures, frames: _FrameContext, t
     figures are reused, or -1."""
     if keep is None:
         keep = np.full(len(times), -1)
-    new = _FrameContext(times, [frames.holds[k] for k in src], [frames.contacts[k] for k in src],
-                        [frames.exempts[k] for k in src], [frames.active[k] for k in src],
-                        frames.swings, frames.soles)
+    new = _FrameContext(
+        times,
+        [frames.holds[k] for k in src],
+        [frames.contacts[k] for k in src],
+        [frames.exempts[k] for k in src],
+        [frames.active[k] for k in src],
+        frames.swings,
+        frames.soles,
+    )
     figs, data = [], kin.model.createData()
     repairs = np.zeros((len(S), kin.model.nv))
     for m, q in enumerate(S):
@@ -989,9 +1066,16 @@ def _resampled_frames(scene, kin, settings, Q, figures, frames: _FrameContext, t
             # the cubic overshoots a joint limit the frames lean on (an arm stretched to
             # the mat: the clipped joint cannot hold the contact), or bulges into a body
             # the frames pass close to: the chord between the frames may not
-            q = clip_joints(kin.model, project_holds(
-                kin.model, data, pin.interpolate(kin.model, Q[seg[m]], Q[seg[m] + 1], u[m]),
-                new.holds[m], iterations=8))
+            q = clip_joints(
+                kin.model,
+                project_holds(
+                    kin.model,
+                    data,
+                    pin.interpolate(kin.model, Q[seg[m]], Q[seg[m] + 1], u[m]),
+                    new.holds[m],
+                    iterations=8,
+                ),
+            )
             S[m] = q
             f = _frame_figures(scene, kin, settings.influence, q, new, m)
         if _collided(f, figures[src[m]]):
@@ -1040,8 +1124,7 @@ def _resampled(kin, Q, T, seg, u, holds, speed_cap: float) -> np.ndarray:
     D = np.array([pin.difference(model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])
     H = np.diff(T)
     V = D / H[:, None]
-    M = np.vstack([V[:1], (H[1:, None] * V[:-1] + H[:-1, None] * V[1:]) / (H[1:] + H[:-1])[:, None],
-                   V[-1:]])
+    M = np.vstack([V[:1], (H[1:, None] * V[:-1] + H[:-1, None] * V[1:]) / (H[1:] + H[:-1])[:, None], V[-1:]])
     data = model.createData()
     out = np.empty((len(seg), model.nq))
     for m, (k, w) in enumerate(zip(seg, u)):
@@ -1053,8 +1136,10 @@ def _resampled(kin, Q, T, seg, u, holds, speed_cap: float) -> np.ndarray:
         return out
     dt = (T[-1] - T[0]) / (len(out) - 1)
     chord = np.max(np.abs(V[:, kin.cols][:, kin.lim_x]) / kin.vmax, axis=1)
-    over = _speed_ratios(kin, out, dt) > np.maximum(speed_cap, np.maximum(chord[seg[:-1]],
-                                                                          chord[seg[1:]])) + ROUND_OFF
+    over = (
+        _speed_ratios(kin, out, dt)
+        > np.maximum(speed_cap, np.maximum(chord[seg[:-1]], chord[seg[1:]])) + ROUND_OFF
+    )
     fast = np.zeros(len(Q) - 1, bool)
     fast[seg[:-1][over]] = fast[seg[1:][over]] = True
     for m in np.flatnonzero(fast[seg]).tolist():
@@ -1063,25 +1148,35 @@ def _resampled(kin, Q, T, seg, u, holds, speed_cap: float) -> np.ndarray:
     return out
 
 
-def _kept_retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_times, reference,
-                 tracked: _Tracked, counts: dict, limit: float,
-                 speed_cap: float) -> tuple[_Retimed, dict] | None:
+def _kept_retime(
+    scene,
+    kin,
+    settings,
+    Q,
+    figures,
+    frames: _FrameContext,
+    curve_times,
+    reference,
+    tracked: _Tracked,
+    counts: dict,
+    limit: float,
+    speed_cap: float,
+) -> tuple[_Retimed, dict] | None:
     """(_retime's frames, their quality figures) when they pass the motion's checks, lower
     its peak joint acceleration, keep to the speed cap and leave no more frames out of
     balance (planner.centroidal.balance) than it had; else None."""
-    retimed = _retime(scene, kin, settings, Q, figures, frames, curve_times, reference, limit,
-                      speed_cap)
+    retimed = _retime(scene, kin, settings, Q, figures, frames, curve_times, reference, limit, speed_cap)
     if retimed is None:
         return None
     dt, dt2 = frames.times[1] - frames.times[0], retimed.times[1] - retimed.times[0]
     before = balance.faults(np.array([f.com for f in figures]), dt, _supports(frames)).sum()
-    after = balance.faults(np.array([f.com for f in retimed.figures]), dt2,
-                           _supports(retimed.frames)).sum()
+    after = balance.faults(np.array([f.com for f in retimed.figures]), dt2, _supports(retimed.frames)).sum()
     if after > before:
         # the resampled frames' COM accelerations are the LP's to within a few hundredths
         # of m/s^2, a few millimetres of zero-moment point: the rebalancing pass's to mend
-        S, figs, _ = _rebalance(scene, kin, settings, retimed.Q, retimed.figures, retimed.frames,
-                                retimed.R, speed_cap)
+        S, figs, _ = _rebalance(
+            scene, kin, settings, retimed.Q, retimed.figures, retimed.frames, retimed.R, speed_cap
+        )
         # the pass reuses distances as lower bounds; the record's figures are exact
         for m in np.flatnonzero(np.any(S != retimed.Q, axis=1)):
             figs[m] = _frame_figures(scene, kin, settings.influence, S[m], retimed.frames, int(m))
@@ -1097,10 +1192,10 @@ def _kept_retime(scene, kin, settings, Q, figures, frames: _FrameContext, curve_
         return None
     touchdown = _touchdowns(kin, retimed.Q, retimed.frames)
     duration = retimed.clock(tracked.duration)
-    new_tracked = _Tracked(retimed.times, duration, retimed.frames.swings,
-                           list(retimed.frames.active), None)
-    quality, reason = _assess(new_tracked, retimed.figures, retimed.R, touchdown,
-                              {**counts, "frames": len(retimed.times)})
+    new_tracked = _Tracked(retimed.times, duration, retimed.frames.swings, list(retimed.frames.active), None)
+    quality, reason = _assess(
+        new_tracked, retimed.figures, retimed.R, touchdown, {**counts, "frames": len(retimed.times)}
+    )
     return None if reason else (retimed, quality)
 
 
@@ -1126,8 +1221,8 @@ class _Tracked:
     times: np.ndarray
     duration: float
     swings: Sequence[Swing]
-    active: list              # effectors in contact per frame
-    stopped: int | None       # frame tracking stopped at, if it stopped early
+    active: list  # effectors in contact per frame
+    stopped: int | None  # frame tracking stopped at, if it stopped early
 
 
 def _assess(tracked: _Tracked, figures, R, touchdown: dict, counts: dict) -> tuple[dict, str]:
@@ -1144,29 +1239,36 @@ def _assess(tracked: _Tracked, figures, R, touchdown: dict, counts: dict) -> tup
         "max_com_height_error": float(np.abs(C[:, 2] - R[:, 2]).max()),
         "max_stance_drift": float(max(f.drift for f in figures)),
         "min_distance_other": float(min(f.dist_other for f in figures)),
-        "min_distance_mat": float(min(f.dist_mat for f in figures)),   # every obstacle, the mat included
+        "min_distance_mat": float(min(f.dist_mat for f in figures)),  # every obstacle, the mat included
         "closest_obstacle": closest[1],
         "min_distance_self": float(min(f.dist_self for f in figures)),
         "joint_limit_margin": float(min(f.limit_margin for f in figures)),
         "collisions": colliding,
         "any_collision": colliding > 0,
-        "max_foot_penetration": foot_depth,     # soles (feet, hands) below the mat plane, m
+        "max_foot_penetration": foot_depth,  # soles (feet, hands) below the mat plane, m
         "min_swing_foot_clearance": swing_clear,  # lifted soles, lift-off/touch-down frames aside
         "touchdown_error": float(max((v[0] for v in touchdown.values()), default=0.0)),
         "touchdown_tilt": float(max((v[1] for v in touchdown.values()), default=0.0)),
         **counts,
     }
     swings, duration = tracked.swings, tracked.duration
-    short = [sw.effector for sw in swings
-             if sw.target is not None and sw.touch_down - sw.lift_off < MIN_FLIGHT]
+    short = [
+        sw.effector for sw in swings if sw.target is not None and sw.touch_down - sw.lift_off < MIN_FLIGHT
+    ]
     if short:
         return quality, f"{', '.join(short)} has no time to reach its contact (under {MIN_FLIGHT:.1f} s)"
     if tracked.stopped is not None:
         # swings after the stop never had the chance to land: judge what was tracked
-        return quality, (_judge(quality) or "tracking failed") + \
-            f" (tracking stopped at {tracked.times[-1]:.2f} s of {duration:.2f} s)"
-    missing = [sw.effector for sw in swings if sw.target is not None and sw.touch_down <= duration + ROUND_OFF
-               and not any(key[0] == sw.effector and key[1] == sw.touch_down for key in touchdown)]
+        return quality, (
+            _judge(quality) or "tracking failed"
+        ) + f" (tracking stopped at {tracked.times[-1]:.2f} s of {duration:.2f} s)"
+    missing = [
+        sw.effector
+        for sw in swings
+        if sw.target is not None
+        and sw.touch_down <= duration + ROUND_OFF
+        and not any(key[0] == sw.effector and key[1] == sw.touch_down for key in touchdown)
+    ]
     return quality, _judge(quality, missing)
 
 
@@ -1212,9 +1314,9 @@ class _Plan:
     q0: np.ndarray
     q_goal: np.ndarray | None
     duration: float
-    com_at: Callable           # time -> COM reference
-    stance: list               # StancePhase per stretch of the schedule
-    swings: list               # Swing per effector moved
+    com_at: Callable  # time -> COM reference
+    stance: list  # StancePhase per stretch of the schedule
+    swings: list  # Swing per effector moved
 
 
 def _plan_of(request: MotionRequest, ch) -> _Plan:
@@ -1256,7 +1358,7 @@ class _Limbs:
         self.scene, self.kin, self.settings, self.opts = scene, kin, settings, opts
         self.swings = plan.swings
         self.specs = scene.character.effectors
-        self.goal_data = None        # goal placements of effectors that end in the air
+        self.goal_data = None  # goal placements of effectors that end in the air
         if plan.q_goal is not None:
             self.goal_data = kin.model.createData()
             pin.framesForwardKinematics(kin.model, self.goal_data, plan.q_goal)
@@ -1271,11 +1373,10 @@ class _Limbs:
             if sw.effector in in_contact or t < sw.lift_off:
                 continue
             if i not in self.curves:
-                self.curves[i] = _make_swing(self.scene, self.kin, sw, self.opts, self.goal_data,
-                                             self.shapes)
+                self.curves[i] = _make_swing(self.scene, self.kin, sw, self.opts, self.goal_data, self.shapes)
             cv = self.curves[i]
             if t >= sw.touch_down and sw.target is not None:
-                continue      # landed; the next phase holds it
+                continue  # landed; the next phase holds it
             targets.append((self.specs[sw.effector], cv.placement(min(t, cv.t1))))
             if cv.height_at(min(t, cv.t1)) < self.opts.touch_zone:
                 near_mat.add(sw.effector)
@@ -1286,8 +1387,9 @@ class _Limbs:
         # reference: with the bare regularisation the COM task, which costs nothing to move
         # a light limb, flings a free arm overhead to shift the COM by a few millimetres.
         if free not in self.weights:
-            self.weights[free] = posture_weights(self.kin, self.settings, keep=free,
-                                                 w_keep=self.settings.w_free_posture)
+            self.weights[free] = posture_weights(
+                self.kin, self.settings, keep=free, w_keep=self.settings.w_free_posture
+            )
         return self.weights[free]
 
 
@@ -1297,7 +1399,7 @@ class _Tracking:
 
     times: np.ndarray
     Q: np.ndarray
-    R: np.ndarray              # the COM reference per frame
+    R: np.ndarray  # the COM reference per frame
     figures: list
     frames: _FrameContext
     touchdown: dict
@@ -1330,7 +1432,7 @@ def _track(scene, ik: FrameIK, times, plan: _Plan, opts: _Settings, request: Mot
     figures, holds, exempts, frame_contacts = [], [], [], []
     touchdown: dict = {}
     relaxed = failed = 0
-    stopped = None        # frame tracking stopped at, when it stopped early
+    stopped = None  # frame tracking stopped at, when it stopped early
     for k, t in enumerate(times):
         j = int(np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(plan.stance) - 1))
         phase = plan.stance[j].phase
@@ -1339,11 +1441,15 @@ def _track(scene, ik: FrameIK, times, plan: _Plan, opts: _Settings, request: Mot
         targets, near_mat = limbs.targets(t, in_contact)
         exempt = scene.exempt_mask(sorted(in_contact | near_mat))
         swinging = {sp.name for sp, _ in targets}
-        w_post = limbs.posture_weights(tuple(e for e in ch.effector_names
-                                             if e not in in_contact and e not in swinging))
+        w_post = limbs.posture_weights(
+            tuple(e for e in ch.effector_names if e not in in_contact and e not in swinging)
+        )
         c_ref = plan.com_at(t)
-        q_post = plan.q0 if plan.q_goal is None else \
-            pin.interpolate(model, plan.q0, plan.q_goal, _smoothstep(t / plan.duration))
+        q_post = (
+            plan.q0
+            if plan.q_goal is None
+            else pin.interpolate(model, plan.q0, plan.q_goal, _smoothstep(t / plan.duration))
+        )
         reuse = last_query if last_exempt is not None and np.array_equal(last_exempt, exempt) else None
         res = ik.step(q, contacts, c_ref, targets, q_post, w_post, exempt, query=reuse)
         q = res.q
@@ -1368,12 +1474,25 @@ def _track(scene, ik: FrameIK, times, plan: _Plan, opts: _Settings, request: Mot
     if stopped is not None:
         times = times[: stopped + 1]
         n_frames = stopped + 1
-    counts = {"relaxed_frames": int(relaxed), "failed_frames": int(failed), "frames": int(n_frames),
-              "planned_frames": int(planned_frames), "stopped_early": stopped is not None,
-              "newton_iterations": int(ik.iterations)}
+    counts = {
+        "relaxed_frames": int(relaxed),
+        "failed_frames": int(failed),
+        "frames": int(n_frames),
+        "planned_frames": int(planned_frames),
+        "stopped_early": stopped is not None,
+        "newton_iterations": int(ik.iterations),
+    }
     frames = _FrameContext(times, holds, frame_contacts, exempts, active_list, plan.swings, soles)
-    return _Tracking(times, np.array(frames_q), np.array(refs), figures, frames, touchdown, counts,
-                     _Tracked(times, plan.duration, plan.swings, active_list, stopped))
+    return _Tracking(
+        times,
+        np.array(frames_q),
+        np.array(refs),
+        figures,
+        frames,
+        touchdown,
+        counts,
+        _Tracked(times, plan.duration, plan.swings, active_list, stopped),
+    )
 
 
 @dataclass(frozen=True)
@@ -1384,7 +1503,7 @@ class _Polished:
     R: np.ndarray
     figures: list
     frames: _FrameContext
-    curve_times: np.ndarray    # per frame, the COM curve's time it was made for
+    curve_times: np.ndarray  # per frame, the COM curve's time it was made for
     tracked: _Tracked
     quality: dict
     reason: str
@@ -1400,13 +1519,15 @@ def _filtered(scene, kin, settings, p: _Polished, opts: _Settings, counts: dict)
     (_smooth, _follow_com), each stage only on a motion that passed the last."""
     if not p.reason and opts.smoothing > 0.0 and len(p.Q) > 2:
         dt = float(p.frames.times[1] - p.frames.times[0])
-        Q, figures, touchdown = _smooth(scene, kin, settings, p.Q, p.figures, p.frames,
-                                        opts.smoothing / dt, opts.speed_cap)
+        Q, figures, touchdown = _smooth(
+            scene, kin, settings, p.Q, p.figures, p.frames, opts.smoothing / dt, opts.speed_cap
+        )
         p = _reassessed(p, Q, figures, touchdown, counts)
     if not p.reason and opts.com_follow > 0.0 and len(p.Q) > 2:
         dt = float(p.frames.times[1] - p.frames.times[0])
-        Q, figures, touchdown = _follow_com(scene, kin, settings, p.Q, p.figures, p.frames, p.R,
-                                            opts.com_follow / dt, opts.speed_cap)
+        Q, figures, touchdown = _follow_com(
+            scene, kin, settings, p.Q, p.figures, p.frames, p.R, opts.com_follow / dt, opts.speed_cap
+        )
         p = _reassessed(p, Q, figures, touchdown, counts)
     return p
 
@@ -1416,28 +1537,51 @@ def _played(scene, kin, settings, p: _Polished, opts: _Settings, com_at, counts:
     fraction of it), rebalanced and retimed (_upsampled, _rebalance, _kept_retime), each
     stage only on a motion that passed the last."""
     if not p.reason and opts.ik_stride > 1:
-        up = _upsampled(scene, kin, settings, p.Q, p.figures, p.frames, p.curve_times, com_at,
-                        opts.ik_stride, opts.speed_cap)
+        up = _upsampled(
+            scene,
+            kin,
+            settings,
+            p.Q,
+            p.figures,
+            p.frames,
+            p.curve_times,
+            com_at,
+            opts.ik_stride,
+            opts.speed_cap,
+        )
         tracked = _Tracked(up.times, p.tracked.duration, p.tracked.swings, list(up.frames.active), None)
         counts.update(frames=len(up.times), planned_frames=len(up.times))
-        p = dataclasses.replace(p, R=up.R, frames=up.frames, curve_times=up.curve_times,
-                                tracked=tracked)
+        p = dataclasses.replace(p, R=up.R, frames=up.frames, curve_times=up.curve_times, tracked=tracked)
         p = _reassessed(p, up.Q, up.figures, _touchdowns(kin, up.Q, up.frames), counts)
     if not p.reason and opts.rebalance and len(p.Q) > 4:
-        Q, figures, touchdown = _rebalance(scene, kin, settings, p.Q, p.figures, p.frames, p.R,
-                                           opts.speed_cap)
+        Q, figures, touchdown = _rebalance(
+            scene, kin, settings, p.Q, p.figures, p.frames, p.R, opts.speed_cap
+        )
         p = _reassessed(p, Q, figures, touchdown, counts)
     if not p.reason and opts.joint_acceleration > 0.0 and len(p.Q) > 4:
         # twice: a frame the first pass pushed out of a collision or back into balance
         # may have a jolt of its own
         for _ in range(2):
-            kept = _kept_retime(scene, kin, settings, p.Q, p.figures, p.frames, p.curve_times,
-                                com_at, p.tracked, counts, opts.joint_acceleration, opts.speed_cap)
+            kept = _kept_retime(
+                scene,
+                kin,
+                settings,
+                p.Q,
+                p.figures,
+                p.frames,
+                p.curve_times,
+                com_at,
+                p.tracked,
+                counts,
+                opts.joint_acceleration,
+                opts.speed_cap,
+            )
             if kept is None:
                 break
             r, quality = kept
-            tracked = _Tracked(r.times, r.clock(p.tracked.duration), r.frames.swings,
-                               list(r.frames.active), None)
+            tracked = _Tracked(
+                r.times, r.clock(p.tracked.duration), r.frames.swings, list(r.frames.active), None
+            )
             p = _Polished(r.Q, r.R, r.figures, r.frames, r.curve_times, tracked, quality, p.reason)
     return p
 
@@ -1461,17 +1605,27 @@ def _generate(request: MotionRequest, scene: CollisionScene) -> Motion:
     ik = FrameIK(scene, times[1] - times[0], IKSettings.for_character(ch), max_newton=request.max_newton)
     tr = _track(scene, ik, times, plan, opts, request)
     quality, reason = _assess(tr.tracked, tr.figures, tr.R, tr.touchdown, tr.counts)
-    p = _Polished(tr.Q, tr.R, tr.figures, tr.frames, np.asarray(tr.frames.times, float), tr.tracked,
-                  quality, reason)
+    p = _Polished(
+        tr.Q, tr.R, tr.figures, tr.frames, np.asarray(tr.frames.times, float), tr.tracked, quality, reason
+    )
     # only a motion that passes is polished: one bound to be rejected keeps its frames
     p = _filtered(scene, ik.kin, ik.settings, p, opts, tr.counts)
     p = _played(scene, ik.kin, ik.settings, p, opts, plan.com_at, tr.counts)
     C = np.array([f.com for f in p.figures])
-    return Motion(character=ch.name, times=p.frames.times, curve_times=p.curve_times, q=p.Q, com=C,
-                  com_reference=p.R, contacts=tuple(p.frames.active),
-                  switches=_switches_of(p.frames.swings), quality=p.quality,
-                  status="ok" if not p.reason else "failed", reason=p.reason,
-                  seconds=time.perf_counter() - t_start)
+    return Motion(
+        character=ch.name,
+        times=p.frames.times,
+        curve_times=p.curve_times,
+        q=p.Q,
+        com=C,
+        com_reference=p.R,
+        contacts=tuple(p.frames.active),
+        switches=_switches_of(p.frames.swings),
+        quality=p.quality,
+        status="ok" if not p.reason else "failed",
+        reason=p.reason,
+        seconds=time.perf_counter() - t_start,
+    )
 
 
 def peak_joint_acceleration(model, Q, times) -> float:
@@ -1484,12 +1638,14 @@ def peak_joint_acceleration(model, Q, times) -> float:
 
 def _fails_now(fig: _FrameFigures, gap: np.ndarray) -> bool:
     """A tracked frame that alone fails the motion by _judge's tolerances."""
-    return (float(np.linalg.norm(gap[:2])) > COM_TOLERANCE
-            or abs(float(gap[2])) > COM_HEIGHT_TOLERANCE
-            or fig.drift > DRIFT_TOLERANCE
-            or fig.min_distance < -PENETRATION_TOLERANCE
-            or -min(fig.soles.values(), default=0.0) > FOOT_PENETRATION_TOLERANCE
-            or fig.limit_margin < -JOINT_LIMIT_SLACK)
+    return (
+        float(np.linalg.norm(gap[:2])) > COM_TOLERANCE
+        or abs(float(gap[2])) > COM_HEIGHT_TOLERANCE
+        or fig.drift > DRIFT_TOLERANCE
+        or fig.min_distance < -PENETRATION_TOLERANCE
+        or -min(fig.soles.values(), default=0.0) > FOOT_PENETRATION_TOLERANCE
+        or fig.limit_margin < -JOINT_LIMIT_SLACK
+    )
 
 
 def _judge(quality, missing=()) -> str:
@@ -1498,9 +1654,12 @@ def _judge(quality, missing=()) -> str:
     if quality["failed_frames"]:
         return f"the IK failed on {quality['failed_frames']} frames"
     if quality["any_collision"]:
-        worst = min(("itself", quality["min_distance_self"]),
-                    (quality.get("closest_obstacle") or "an obstacle", quality["min_distance_mat"]),
-                    ("the other character", quality["min_distance_other"]), key=lambda x: x[1])
+        worst = min(
+            ("itself", quality["min_distance_self"]),
+            (quality.get("closest_obstacle") or "an obstacle", quality["min_distance_mat"]),
+            ("the other character", quality["min_distance_other"]),
+            key=lambda x: x[1],
+        )
         return f"collision with {worst[0]} ({1000 * worst[1]:.1f} mm) on {quality['collisions']} frames"
     if quality.get("max_foot_penetration", 0.0) > FOOT_PENETRATION_TOLERANCE:
         return f"a foot or hand sinks {1000 * quality['max_foot_penetration']:.1f} mm into the mat"
@@ -1562,12 +1721,22 @@ def _make_swing(scene, kin, sw: Swing, opts: _Settings, goal_data, shapes) -> Sw
     while curve.height < opts.max_height:
         if _is_clear(scene, shapes[sw.effector], curve, opts.clearance):
             break
-        curve = SwingCurve(sw.effector, sw.lift_off, sw.touch_down, M0, M1, n0, n1,
-                           min(curve.height + RAISE_STEP, opts.max_height), lands)
+        curve = SwingCurve(
+            sw.effector,
+            sw.lift_off,
+            sw.touch_down,
+            M0,
+            M1,
+            n0,
+            n1,
+            min(curve.height + RAISE_STEP, opts.max_height),
+            lands,
+        )
     return curve
 
 
 # ---------------------------------------------------------------------------- root collisions
+
 
 @dataclass(frozen=True)
 class RootContact:
@@ -1576,8 +1745,8 @@ class RootContact:
 
     frame: int
     time: float
-    depth: float            # m, > 0
-    normal: np.ndarray      # repulsion direction (from the obstacle toward the root)
+    depth: float  # m, > 0
+    normal: np.ndarray  # repulsion direction (from the obstacle toward the root)
     obstacle: str
     com_reference: np.ndarray
 
@@ -1604,9 +1773,15 @@ def root_penetration(motion: Motion, scene: CollisionScene, threshold: float = R
                 deepest = -d
             if first is None and d < -threshold:
                 p = r.closest[kind]
-                assert p is not None   # a kind with a finite minimum has its closest pair
-                first = RootContact(k, float(motion.times[k]), -float(d), np.asarray(p.normal, float),
-                                    p.other_body, np.asarray(motion.com_reference[k], float))
+                assert p is not None  # a kind with a finite minimum has its closest pair
+                first = RootContact(
+                    k,
+                    float(motion.times[k]),
+                    -float(d),
+                    np.asarray(p.normal, float),
+                    p.other_body,
+                    np.asarray(motion.com_reference[k], float),
+                )
     return first, float(deepest)
 
 
@@ -1615,10 +1790,15 @@ def _score(motion: Motion, root_depth: float, threshold: float):
     return (root_depth > threshold, not motion.ok, root_depth, motion.quality["max_com_error"])
 
 
-def generate_with_root_adaptation(request: MotionRequest, transition_points, rebuild: Callable,
-                                  *, threshold: float = ROOT_THRESHOLD,
-                                  max_rounds: int = ROOT_ADAPTATION_ROUNDS,
-                                  time_budget: float | None = ROOT_ADAPTATION_SECONDS) -> Motion:
+def generate_with_root_adaptation(
+    request: MotionRequest,
+    transition_points,
+    rebuild: Callable,
+    *,
+    threshold: float = ROOT_THRESHOLD,
+    max_rounds: int = ROOT_ADAPTATION_ROUNDS,
+    time_budget: float | None = ROOT_ADAPTATION_SECONDS,
+) -> Motion:
     """Section 7.2's local adaptation of the COM curve to root collisions.
 
     `transition_points` (m, 3): the points the COM curve of `request` passes through;
@@ -1653,8 +1833,7 @@ def generate_with_root_adaptation(request: MotionRequest, transition_points, reb
         return m, hit, depth
 
     motion, hit, depth = animate(request)
-    rounds = [{"points": points.tolist(), "root_penetration": depth,
-               "status": motion.status, "reason": motion.reason}]
+    rounds = [_round(points, depth, motion)]
     best, best_score = motion, _score(motion, depth, threshold)
     current = request
     stop = "root clear"
@@ -1680,22 +1859,50 @@ def generate_with_root_adaptation(request: MotionRequest, transition_points, reb
         else:
             current = _with(current, com=new_ref, curve=None)
         motion, hit, depth = animate(current)
-        rounds.append({"points": points.tolist(), "root_penetration": depth,
-                       "status": motion.status, "reason": motion.reason, "moved": i})
+        rounds.append(_round(points, depth, motion, moved=i))
         score = _score(motion, depth, threshold)
         if score < best_score:
             best, best_score = motion, score
+    return _adapted(best, best_score, rounds, stop, threshold, t0)
+
+
+def _round(points, depth: float, motion: Motion, moved: int | None = None) -> dict:
+    """One round of the root adaptation as its record keeps it."""
+    out = {
+        "points": points.tolist(),
+        "root_penetration": depth,
+        "status": motion.status,
+        "reason": motion.reason,
+    }
+    if moved is not None:
+        out["moved"] = moved
+    return out
+
+
+def _adapted(best: Motion, best_score, rounds: list, stop: str, threshold: float, t0: float) -> Motion:
+    """The best motion of the adaptation, marked best_effort while its root collides."""
     root_clear = not best_score[0]
     status = best.status if root_clear else "best_effort"
     reason = best.reason
     if not root_clear:
-        reason = (f"the root still penetrates {1000 * best_score[2]:.0f} mm after adaptation ({stop})"
-                  + (f"; {best.reason}" if best.reason else ""))
-    record = {"rounds": rounds, "stopped": stop, "seconds": time.perf_counter() - t0,
-              "threshold": threshold, "root_clear": root_clear}
-    return dataclasses.replace(best, quality=dict(best.quality, max_root_penetration=best_score[2]),
-                               status=status, reason=reason, seconds=time.perf_counter() - t0,
-                               adaptation=record)
+        reason = f"the root still penetrates {1000 * best_score[2]:.0f} mm after adaptation ({stop})" + (
+            f"; {best.reason}" if best.reason else ""
+        )
+    record = {
+        "rounds": rounds,
+        "stopped": stop,
+        "seconds": time.perf_counter() - t0,
+        "threshold": threshold,
+        "root_clear": root_clear,
+    }
+    return dataclasses.replace(
+        best,
+        quality=dict(best.quality, max_root_penetration=best_score[2]),
+        status=status,
+        reason=reason,
+        seconds=time.perf_counter() - t0,
+        adaptation=record,
+    )
 
 
 def _is_curve(x) -> bool:
@@ -1707,23 +1914,32 @@ def _with(request: MotionRequest, **changes) -> MotionRequest:
     return replace(request, **changes)
 
 
-def two_pac_rebuilder(curve, c_start, kinematic, mass: float, goals=None, timing=None,
-                      dynamics: bool = True, tolerance: float = REBUILD_KIN_TOLERANCE) -> Callable:
+def two_pac_rebuilder(
+    curve,
+    c_start,
+    kinematic,
+    mass: float,
+    goals=None,
+    timing=None,
+    dynamics: bool = True,
+    tolerance: float = REBUILD_KIN_TOLERANCE,
+) -> Callable:
     """`rebuild(points)` for a 2PAC ComCurve: the same phases, goals and timing through moved
     transition points, or None when a point leaves its phase constraints (outside the
     kinematic polytopes of the two phases it joins, or losing static equilibrium that it
     had)."""
 
-
     phases = list(curve.phases)
     K = [kinematic(p) for p in phases] if callable(kinematic) else list(kinematic)
     transitions = list(curve.transitions)
     timing = timing or trajectory.Timing()
-    fewer = [phases[j] if len(phases[j]) <= len(phases[j + 1]) else phases[j + 1]
-             for j in range(len(transitions))]
+    fewer = [
+        phases[j] if len(phases[j]) <= len(phases[j + 1]) else phases[j + 1] for j in range(len(transitions))
+    ]
     base_margin = [static_margin(fewer[j], t.point, mass) for j, t in enumerate(transitions)]
     margins = None
     if dynamics:
+
         def margins(phase, coms, accs):
             return dynamic_margins(phase, coms, accs, mass)
 
@@ -1740,4 +1956,5 @@ def two_pac_rebuilder(curve, c_start, kinematic, mass: float, goals=None, timing
             return trajectory.two_pac(phases, c_start, K, new, goals, timing, margins)
         except (ValueError, trajectory.OutsidePolytope):
             return None
+
     return rebuild

@@ -19,6 +19,7 @@ the COM acceleration at a frame's fixed COM), are linear constraints, and slowin
 little as possible is an LP. Slowing down also moves the zero-moment point (the COM
 decelerates), which is why balance is part of the LP and not checked afterwards only.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -47,7 +48,7 @@ def _coefficients(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def over_limit(D: np.ndarray, dt: float, limit: float) -> np.ndarray:
     """Frames 0..n-1 whose finite-difference acceleration of some column of D exceeds
     `limit` (end frames: False)."""
-    acc = np.abs(np.diff(D, axis=0)) / dt ** 2
+    acc = np.abs(np.diff(D, axis=0)) / dt**2
     out = np.zeros(len(D) + 1, bool)
     out[1:-1] = acc.max(axis=1) > limit
     return out
@@ -55,7 +56,7 @@ def over_limit(D: np.ndarray, dt: float, limit: float) -> np.ndarray:
 
 def peak_acceleration(D: np.ndarray, dt: float) -> float:
     """Largest finite-difference acceleration of any column of D (0 for two frames)."""
-    return float(np.abs(np.diff(D, axis=0)).max() / dt ** 2) if len(D) > 1 else 0.0
+    return float(np.abs(np.diff(D, axis=0)).max() / dt**2) if len(D) > 1 else 0.0
 
 
 def _windows(bad: np.ndarray, n_segments: int) -> list[tuple[int, int]]:
@@ -71,8 +72,9 @@ def _windows(bad: np.ndarray, n_segments: int) -> list[tuple[int, int]]:
     return [(a, b) for a, b in out]
 
 
-def segment_rates(D: np.ndarray, C: np.ndarray, dt: float, supports, limit: float,
-                  com_limits: tuple[float, float]) -> np.ndarray | None:
+def segment_rates(
+    D: np.ndarray, C: np.ndarray, dt: float, supports, limit: float, com_limits: tuple[float, float]
+) -> np.ndarray | None:
     """y per segment (n-1,) of frames with joint differences D (n-1, m) and COM C (n, 3)
     at frame interval dt: 1 away from the frames whose joints accelerate beyond `limit`,
     less around them (the least slowing that brings them within it, or as close as balance
@@ -88,7 +90,7 @@ def segment_rates(D: np.ndarray, C: np.ndarray, dt: float, supports, limit: floa
     for a, b in _windows(bad, len(D)):
         window = _window_rates(D, E, C, dt, supports, limit, com_limits, a, b)
         if window is not None:
-            y[a:b + 1] = window
+            y[a : b + 1] = window
     return None if np.all(y >= 1.0 - ROUND_OFF) else y
 
 
@@ -102,10 +104,10 @@ def _window_rates(D, E, C, dt, supports, limit, com_limits, a, b):
     for k in range(max(1, a), min(len(D) - 1, b + 1) + 1):
         G, g0 = _linear_rows(alpha[k - 1], beta[k - 1], k, a, b, m)
         # only the joints that could exceed the bound at some rates of the box y <= 1
-        keep = np.abs(alpha[k - 1]) + np.abs(beta[k - 1]) > 4.0 * limit * dt ** 2 * RETIME_KEEP_SHARE
+        keep = np.abs(alpha[k - 1]) + np.abs(beta[k - 1]) > 4.0 * limit * dt**2 * RETIME_KEEP_SHARE
         for sign in (1.0, -1.0):
             rows.append(np.hstack([sign * G[keep], -np.ones((int(keep.sum()), 1))]))
-            rhs.append(4.0 * limit * dt ** 2 - sign * g0[keep])
+            rhs.append(4.0 * limit * dt**2 - sign * g0[keep])
         com = _linear_rows(calpha[k - 1], cbeta[k - 1], k, a, b, m)
         balance = _balance_rows(com, C[k], supports[k], dt, com_limits)
         if balance is not None:
@@ -147,8 +149,8 @@ def _balance_rows(com, c: np.ndarray, support: Support | None, dt: float, com_li
     """Rows (G, u) keeping one frame in balance (see segment_rates) for its COM
     acceleration acc = (G_c y + g_c) / (4 dt^2); None for a frame without support area."""
     Gc, gc = com
-    Gc, gc = Gc / (4.0 * dt ** 2), gc / (4.0 * dt ** 2)
-    acc0 = Gc.sum(axis=1) + gc                    # the acceleration at today's time law
+    Gc, gc = Gc / (4.0 * dt**2), gc / (4.0 * dt**2)
+    acc0 = Gc.sum(axis=1) + gc  # the acceleration at today's time law
     rows, rhs = [], []
     for axis, bound in ((0, com_limits[0]), (1, com_limits[0]), (2, com_limits[1])):
         top = max(bound, abs(float(acc0[axis])))
@@ -160,7 +162,7 @@ def _balance_rows(com, c: np.ndarray, support: Support | None, dt: float, com_li
     h = float(c[2] - s.z0)
     lift0 = GRAVITY + acc0[2]
     zmp0 = c[:2] - h * acc0[:2] / lift0 if lift0 > 0 else c[:2]
-    margin = np.minimum(MARGIN, s.b - s.A @ zmp0)     # no less inside than it was
+    margin = np.minimum(MARGIN, s.b - s.A @ zmp0)  # no less inside than it was
     # A (c_xy (g + a_z) - h a_xy) <= (b - margin) (g + a_z)
     for i in range(len(s.A)):
         w = float(s.A[i] @ c[:2] - (s.b[i] - margin[i]))

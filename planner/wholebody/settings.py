@@ -4,6 +4,7 @@ One home per stage: `planner.centroidal.settings` holds the centroidal plan's,
 `planner.game.settings` the game's; values a character may override live in its TOML
 (`[ik]`, `[motion]`, `[collision]`) with the defaults here.
 """
+
 from __future__ import annotations
 
 import math
@@ -20,8 +21,8 @@ from dataclasses import dataclass
 # each replayed on its own state) against 1 cm and 3 cm: 96 -> 105 draws answered (9 of the
 # 61 that stopped on tracking; 3 cm / 6 cm: 13), none lost, every new move's frames valid by
 # the bench's independent check (planner.bench.physics).
-COM_TOLERANCE = 0.02          # m, horizontal
-COM_HEIGHT_TOLERANCE = 0.05   # m, vertical: the height is the posture's to adjust (a lifted
+COM_TOLERANCE = 0.02  # m, horizontal
+COM_HEIGHT_TOLERANCE = 0.05  # m, vertical: the height is the posture's to adjust (a lifted
 #                               leg raises the COM)
 # m: how far a held contact may slip over the motion: a sliding foot is what a viewer
 # would see; a millimetre is not, and the IK holds contacts to 1e-4 m (contact_tolerance)
@@ -41,14 +42,14 @@ FOOT_PENETRATION_TOLERANCE = 2e-3
 # not is not played. Measured on the bench's Talos-HyQ games (seeds 0-5 x 30 turns) against
 # allowing a tenth of the frames: moves with every frame valid 99.4 -> 100 %, peak COM
 # acceleration 23.7 -> 4.7 m/s^2 (a touch-down that snapped), spins 41.4 -> 40.9 %.
-MAX_OUTSIDE = 1e-3            # m
+MAX_OUTSIDE = 1e-3  # m
 
 # ------------------------------------------------------------------ numerical round-off
 # Not tolerances anyone tunes: what separates "equal" from "different" for float results.
-ROUND_OFF = 1e-9          # times (s), speed ratios, positions (m) compared after arithmetic
-TINY = 1e-12              # a norm or a time (s) below this is zero: no direction, no interval
+ROUND_OFF = 1e-9  # times (s), speed ratios, positions (m) compared after arithmetic
+TINY = 1e-12  # a norm or a time (s) below this is zero: no direction, no interval
 JOINT_LIMIT_SLACK = 1e-6  # rad: a joint this far past its limit is at it (QP round-off)
-SAME_PLACE = 1e-6         # m: an effector moved less than this between phases stayed put
+SAME_PLACE = 1e-6  # m: an effector moved less than this between phases stayed put
 
 # ------------------------------------------------------------------ collision scenes
 # (planner.wholebody.collision)
@@ -70,10 +71,10 @@ SPHERE_PASS = 128
 
 # ------------------------------------------------------------------ per-frame IK and its rows
 # (planner.wholebody.ik: collision_rows, solve_step; IKSettings below are the weights)
-MAX_PUSH = 0.01        # m: how far one iteration is asked to push bodies apart
-MAX_SLACKS = 40        # relaxed QPs: one slack per inequality up to this many rows
+MAX_PUSH = 0.01  # m: how far one iteration is asked to push bodies apart
+MAX_SLACKS = 40  # relaxed QPs: one slack per inequality up to this many rows
 PATCH_DISTANCE = 0.015  # m: pairs closer than this get their contact patch linearised
-MAX_PATCHES = 8        # pairs whose contact patch gets extra rows (see collision_rows)
+MAX_PATCHES = 8  # pairs whose contact patch gets extra rows (see collision_rows)
 # m: pairs deeper than this get no patch rows: deep inside each other the witness points
 # are no surface to linearise
 PATCH_DEPTH = 0.01
@@ -98,24 +99,24 @@ class IKSettings:
     """Weights and tolerances; a character's TOML may override any of them in `[ik]`."""
 
     w_com: float = 100.0
-    w_effector: float = 100.0          # swing position (rotation: w_effector * w_rotation)
+    w_effector: float = 100.0  # swing position (rotation: w_effector * w_rotation)
     w_rotation: float = 0.3
-    w_posture: float = 1e-3            # toward the posture reference, per joint
-    w_base_rotation: float = 1e-3      # toward an upright base
-    w_damping: float = 1e-2            # on the displacement of one frame / one iteration
-    w_soft_contact: float = 1e5        # contacts when the hard problem is infeasible
-    w_slack: float = 1e6               # slack of relaxed inequalities
-    influence: float = 0.03            # m: pairs closer than this get a constraint
-    safety: float = 0.005              # m: distance the damper keeps (self, mat)
-    safety_other: float = 0.01         # m: distance kept from the other character
-    damper: float = 0.5                # xi: share of the gap to d_s closable per iteration
-    limit_margin: float = 1e-4         # rad: stay this far inside joint limits
-    contact_tolerance: float = 1e-4    # m (and rad / m for rotation) for Newton convergence
-    correction_step: float = 0.03      # rad (m for the base): bound of the Newton corrections
-    base_rotation_step: float = 0.03   # rad: bound of the base rotation per iteration
-    com_tolerance: float = 2e-3        # m (the motion's acceptance: COM_TOLERANCE)
-    com_vertical_share: float = 1.0    # weight of the COM task's vertical row, share of w_com
-    effector_tolerance: float = 1e-3   # m (touch-down acceptance: TOUCHDOWN_TOLERANCE)
+    w_posture: float = 1e-3  # toward the posture reference, per joint
+    w_base_rotation: float = 1e-3  # toward an upright base
+    w_damping: float = 1e-2  # on the displacement of one frame / one iteration
+    w_soft_contact: float = 1e5  # contacts when the hard problem is infeasible
+    w_slack: float = 1e6  # slack of relaxed inequalities
+    influence: float = 0.03  # m: pairs closer than this get a constraint
+    safety: float = 0.005  # m: distance the damper keeps (self, mat)
+    safety_other: float = 0.01  # m: distance kept from the other character
+    damper: float = 0.5  # xi: share of the gap to d_s closable per iteration
+    limit_margin: float = 1e-4  # rad: stay this far inside joint limits
+    contact_tolerance: float = 1e-4  # m (and rad / m for rotation) for Newton convergence
+    correction_step: float = 0.03  # rad (m for the base): bound of the Newton corrections
+    base_rotation_step: float = 0.03  # rad: bound of the base rotation per iteration
+    com_tolerance: float = 2e-3  # m (the motion's acceptance: COM_TOLERANCE)
+    com_vertical_share: float = 1.0  # weight of the COM task's vertical row, share of w_com
+    effector_tolerance: float = 1e-3  # m (touch-down acceptance: TOUCHDOWN_TOLERANCE)
     # Smoothness of the per-frame IK (FrameIK). Off by default (the values below reproduce
     # the unbounded IK) until the plans are trackable with them: with joint accelerations
     # bounded at 38 rad/s^2, swings of 0.13 s (tests/test_motion step_move, default Timing)
@@ -127,10 +128,10 @@ class IKSettings:
     # COM jitter by millimetres from frame to frame, i.e. finite-difference accelerations
     # of several m/s^2 at 50 Hz; the COM box bounds them outright.
     frame_com_tolerance: float = 2e-3  # m: COM tolerance of the per-frame Newton iterations
-    velocity_share: float = 1.0        # joint speeds at most this share of the URDF limits
-    max_joint_acceleration: float = math.inf   # rad/s^2: bound on a frame's change of joint speed
-    max_com_acceleration: float = math.inf     # m/s^2: bound on the COM's (inequality, may give way)
-    w_free_posture: float = 1e-3       # limbs neither in contact nor swinging: posture weight
+    velocity_share: float = 1.0  # joint speeds at most this share of the URDF limits
+    max_joint_acceleration: float = math.inf  # rad/s^2: bound on a frame's change of joint speed
+    max_com_acceleration: float = math.inf  # m/s^2: bound on the COM's (inequality, may give way)
+    w_free_posture: float = 1e-3  # limbs neither in contact nor swinging: posture weight
 
     @classmethod
     def for_character(cls, character) -> IKSettings:
@@ -141,12 +142,12 @@ class IKSettings:
 
 # ------------------------------------------------------------------ posture search
 # (planner.wholebody.ik.solve_posture: a static, collision-free target posture)
-STALL = 8              # solve_posture gives up after this many iterations without progress
-FAR_CONTACT = 0.02     # m: contacts farther than this are tasks, not equalities
-POSTURE_DAMPER = 0.8        # collision damper (IKSettings.damper is the per-frame IK's)
-TRUST_RADIUS = 0.25         # rad (or m) per iteration: the trust region's largest size
-TRUST_MIN = 0.02            # its smallest
-BASE_TRUST_SHARE = 0.4      # the base turns the whole body: this share of the region
+STALL = 8  # solve_posture gives up after this many iterations without progress
+FAR_CONTACT = 0.02  # m: contacts farther than this are tasks, not equalities
+POSTURE_DAMPER = 0.8  # collision damper (IKSettings.damper is the per-frame IK's)
+TRUST_RADIUS = 0.25  # rad (or m) per iteration: the trust region's largest size
+TRUST_MIN = 0.02  # its smallest
+BASE_TRUST_SHARE = 0.4  # the base turns the whole body: this share of the region
 # the trust region halves after an iteration that more than doubled the contact error (and
 # the error is above POSTURE_PROGRESS_FLOOR, m, below which doubling is noise), and grows by
 # TRUST_GROWTH after one that did not
@@ -165,10 +166,10 @@ REGION_TOLERANCE = 1e-4
 # an iteration is progress when it lowers the best error to this share of it
 POSTURE_PROGRESS = 0.9
 # defaults of solve_posture's keyword arguments (the turn passes its own)
-POSTURE_MAX_ITER = 60           # Gauss-Newton iterations
-POSTURE_COM_TOLERANCE = 2e-3    # m
+POSTURE_MAX_ITER = 60  # Gauss-Newton iterations
+POSTURE_COM_TOLERANCE = 2e-3  # m
 POSTURE_CONTACT_TOLERANCE = 1e-3  # m
-LIFT_CLEARANCE = 0.05           # m: a lifted effector's height above the mat
+LIFT_CLEARANCE = 0.05  # m: a lifted effector's height above the mat
 # the rejection message blames a body kept clear when a body is within TIGHT_CLEARANCE (m)
 # of another and the contact is missed by less than NEAR_MISS (m)
 TIGHT_CLEARANCE = 0.01
@@ -182,12 +183,12 @@ REPAIR_ITERATIONS = 5
 
 # ------------------------------------------------------------------ retiming
 # (planner.wholebody.retiming: the time law that bounds joint accelerations)
-RETIME_REACH = 50            # segments retimed on either side of a frame accelerating too fast
-RETIME_MIN_RATE = 0.02       # y >= this: a segment lasts at most ~7 frames' time
+RETIME_REACH = 50  # segments retimed on either side of a frame accelerating too fast
+RETIME_MIN_RATE = 0.02  # y >= this: a segment lasts at most ~7 frames' time
 # largest change of y from a segment to the next: the retiming's linearisation holds to
 # second order in it, and a gentle time law keeps resampled frames close to it
 RETIME_MAX_RATE_STEP = 0.1
-RETIME_SLACK_COST = 1e4      # per unit of excess acceleration (rad/s^2 * dt^2): last resort
+RETIME_SLACK_COST = 1e4  # per unit of excess acceleration (rad/s^2 * dt^2): last resort
 # a joint's acceleration row is kept when it could exceed the bound anywhere in the box
 # y <= 1; this share (just under 1) also keeps the rows that reach it only within round-off
 RETIME_KEEP_SHARE = 0.999
@@ -197,7 +198,7 @@ RETIME_LP_ITERATIONS = 20000
 
 # ------------------------------------------------------------------ smoothing
 # (planner.wholebody.smoothing: the temporal filter and the projections that follow it)
-OTHER_WEIGHT = 100.0   # weight of the base and the other limbs' joints in project_holds
+OTHER_WEIGHT = 100.0  # weight of the base and the other limbs' joints in project_holds
 # Gauss-Newton iterations and residual (m, rad) of the projections of a smoothed frame back
 # onto its contacts (project_holds) and its COM (follow_com): the filter moves a frame by
 # millimetres; the loops stop once the residual is below HOLD_TOLERANCE, and the cap
@@ -219,8 +220,8 @@ REUSE_DISTANCE = 5e-4
 # m, per axis: how far from its curve planner.centroidal.balance may move a frame's COM (within
 # COM_TOLERANCE in norm, so that a rebalanced motion still tracks its curve)
 BALANCE_TOLERANCE = 0.007
-BALANCE_HEIGHT_TOLERANCE = 0.02   # m: the same for its height (within COM_HEIGHT_TOLERANCE)
-MAX_REPAIR = 0.01            # rad: largest correction _repaired applies to a smoothed frame
+BALANCE_HEIGHT_TOLERANCE = 0.02  # m: the same for its height (within COM_HEIGHT_TOLERANCE)
+MAX_REPAIR = 0.01  # rad: largest correction _repaired applies to a smoothed frame
 # Share of the URDF joint speed limits that smoothing may reach (issue 9: at most 90 %);
 # the per-frame IK keeps to its own, lower velocity_share, and the filter's ramps where it
 # is eased off add a little speed of their own.
@@ -237,18 +238,18 @@ RETIME_ATTEMPTS = 3
 RETIME_REPAIR_REACH = 4
 
 # ------------------------------------------------------------------ motion: swings and root adaptation
-ROOT_THRESHOLD = 0.05         # m: deeper root penetrations move a transition point
-LIFT_TIME = 0.5               # s: a lift released at the end of its curve is animated after it
-MIN_FLIGHT = 0.1              # s: an effector needs at least this long to fly to a contact
-RAISE_STEP = 0.03             # m: how much a swing is raised at a time to clear the other player
+ROOT_THRESHOLD = 0.05  # m: deeper root penetrations move a transition point
+LIFT_TIME = 0.5  # s: a lift released at the end of its curve is animated after it
+MIN_FLIGHT = 0.1  # s: an effector needs at least this long to fly to a contact
+RAISE_STEP = 0.03  # m: how much a swing is raised at a time to clear the other player
 # Defaults of a character's [motion] table (characters/*.toml set their own, with the
 # measurements behind them); used by a character whose table leaves a key out.
-SWING_HEIGHT = 0.08       # m: apex of a swing's lift above its contact
-SWING_CLEARANCE = 0.04    # m: a swing is raised until its limb keeps this from the other
+SWING_HEIGHT = 0.08  # m: apex of a swing's lift above its contact
+SWING_CLEARANCE = 0.04  # m: a swing is raised until its limb keeps this from the other
 #                           player and from obstacles that are not supports
-TOUCH_ZONE = 0.03         # m: a swinging limb lower than this is near the mat: exempt from the
+TOUCH_ZONE = 0.03  # m: a swinging limb lower than this is near the mat: exempt from the
 #                           mat's collision rows, as a contact is (lift-off, touch-down)
-MAX_SWING_HEIGHT = 0.6    # m: swings are raised by RAISE_STEP up to this, then given up on
+MAX_SWING_HEIGHT = 0.6  # m: swings are raised by RAISE_STEP up to this, then given up on
 # the sweep check of a swing (motion._is_clear): SWEEP_SAMPLES placements along the middle of
 # the path (SWEEP_END_SHARE of it left out at either end, where the contact's own clearance
 # rules), bodies farther than SWEEP_HORIZON (m) not measured, and near an end the need

@@ -17,6 +17,7 @@ two standard deviations from either end.
 `follow_com` moves one frame's whole-body COM to a target with its contacts held, for the
 motion's COM polishing (planner.wholebody.motion._follow_com).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -62,7 +63,7 @@ def low_pass(X: np.ndarray, sigma_frames: float) -> np.ndarray:
     padded = np.concatenate([np.repeat(X[:1], half, axis=0), X, np.repeat(X[-1:], half, axis=0)])
     Y = np.zeros_like(X, dtype=float)
     for i, wi in enumerate(w):
-        Y += wi * padded[i:i + n]
+        Y += wi * padded[i : i + n]
     return Y
 
 
@@ -95,8 +96,15 @@ def _hold_residual(model, data, hold: Hold):
     return M.rotation @ J[:3], hold.placement.translation - M.translation
 
 
-def project_holds(model, data, q: np.ndarray, holds, other_weight: float = OTHER_WEIGHT,
-                  iterations: int = HOLD_ITERATIONS, tolerance: float = HOLD_TOLERANCE) -> np.ndarray:
+def project_holds(
+    model,
+    data,
+    q: np.ndarray,
+    holds,
+    other_weight: float = OTHER_WEIGHT,
+    iterations: int = HOLD_ITERATIONS,
+    tolerance: float = HOLD_TOLERANCE,
+) -> np.ndarray:
     """q moved to meet `holds` (weighted minimum-norm Gauss-Newton steps)."""
     if not holds:
         return q
@@ -126,8 +134,9 @@ def clip_joints(model, q: np.ndarray) -> np.ndarray:
     return q
 
 
-def smooth_frames(model, Q: np.ndarray, holds, sigma_frames: float,
-                  other_weight: float = OTHER_WEIGHT, share=None) -> np.ndarray:
+def smooth_frames(
+    model, Q: np.ndarray, holds, sigma_frames: float, other_weight: float = OTHER_WEIGHT, share=None
+) -> np.ndarray:
     """Frames Q (n, nq) smoothed over time (by `share` of the filter per frame, default
     all), frame k's `holds[k]` met again, joints within the model's limits."""
     if sigma_frames <= 0.0 or len(Q) < 3:
@@ -174,13 +183,21 @@ def movable_columns(model, frame_ids) -> np.ndarray:
         j = model.frames[fid].parentJoint
         while j > 0:
             jm = model.joints[j]
-            mask[jm.idx_v:jm.idx_v + jm.nv] = True
+            mask[jm.idx_v : jm.idx_v + jm.nv] = True
             j = model.parents[j]
     return mask
 
 
-def follow_com(model, data, q: np.ndarray, com_target: np.ndarray, holds, keep, mobility: np.ndarray,
-               iterations: int = HOLD_ITERATIONS) -> np.ndarray:
+def follow_com(
+    model,
+    data,
+    q: np.ndarray,
+    com_target: np.ndarray,
+    holds,
+    keep,
+    mobility: np.ndarray,
+    iterations: int = HOLD_ITERATIONS,
+) -> np.ndarray:
     """q moved so that its whole-body COM is at `com_target`, its `holds` met and the
     positions of the frames `keep` (limbs in flight) kept where they are:
     weighted minimum-norm Gauss-Newton steps, joint j moved in proportion to

@@ -3,6 +3,7 @@
 The service's sections (`service`, `hardening`) start real servers and drive them over HTTP,
 so they live here rather than in `planner.bench`; the runner and `figure` are the planner's.
 """
+
 from __future__ import annotations
 
 import planner.bench as planner_bench

@@ -20,6 +20,7 @@
   process alone, and (`with_workers`) with its worker processes' RSS summed, since the views are
   built in a worker (their first view loads the planner: `after_one_game_*`).
 """
+
 from __future__ import annotations
 
 import json
@@ -44,8 +45,8 @@ from server.process import LiveServer
 
 MB = 1 << 20
 HEAVY = {"motion_rate": 100, "speed": 1.0, "max_candidates": 6, "max_respins": 10}
-TURNS = 24     # default-game turns on each side of hardening.turn.p95
-GAMES = 200    # games watched once in hardening.idle_games_rss
+TURNS = 24  # default-game turns on each side of hardening.turn.p95
+GAMES = 200  # games watched once in hardening.idle_games_rss
 
 
 def run():
@@ -53,8 +54,7 @@ def run():
     with tempfile.TemporaryDirectory(prefix="twister-bench-") as tmp:
         with LiveServer(Path(tmp) / "i.sqlite", workers=2) as srv:
             yield from _idle_games_rss(srv)
-        with LiveServer(Path(tmp) / "h.sqlite", workers=2,
-                        options=["--client-connections", "400"]) as srv:
+        with LiveServer(Path(tmp) / "h.sqlite", workers=2, options=["--client-connections", "400"]) as srv:
             yield from _body_rss(srv)
             yield from _silent_sockets(srv)
             yield from _replay_flood(srv)
@@ -104,8 +104,10 @@ def _watch_once(ws_url: str) -> int:
 def _settle(srv, seconds: float) -> None:
 
     deadline = time.perf_counter() + 30
-    while (httpx.get(f"{srv.url}/healthz", timeout=30).json().get("viewers", 0)
-           and time.perf_counter() < deadline):
+    while (
+        httpx.get(f"{srv.url}/healthz", timeout=30).json().get("viewers", 0)
+        and time.perf_counter() < deadline
+    ):
         time.sleep(0.1)
     time.sleep(seconds)
 
@@ -115,10 +117,9 @@ def _idle_games_rss(srv, games: int = GAMES, clients: int = 2):
     build and send its scene, two clients at once. The server cannot be asked to collect
     garbage (no endpoint does): the figure is what it holds after 5 s idle."""
 
-
     ws = srv.url.replace("http", "ws")
     _settle(srv, 1.0)
-    fresh: Any = _rss(srv)        # warm: until the workers' imports are done (RSS steady 1 s)
+    fresh: Any = _rss(srv)  # warm: until the workers' imports are done (RSS steady 1 s)
     for _ in range(30):
         time.sleep(1.0)
         now = _rss(srv)
@@ -134,33 +135,43 @@ def _idle_games_rss(srv, games: int = GAMES, clients: int = 2):
         assert r.status_code == 201, r.text
         return r.json()["id"]
 
-    with ThreadPoolExecutor(clients) as pool:   # clients at once: the 2 cores' workers busy
+    with ThreadPoolExecutor(clients) as pool:  # clients at once: the 2 cores' workers busy
         ids = list(pool.map(create, range(games)))
         created = time.perf_counter() - t0
         received = _watch_once(f"{ws}/api/games/{ids[0]}/stream")
         first = _rss(srv)
-        received += sum(pool.map(lambda gid: _watch_once(f"{ws}/api/games/{gid}/stream"),
-                                 ids[1:]))
+        received += sum(pool.map(lambda gid: _watch_once(f"{ws}/api/games/{gid}/stream"), ids[1:]))
     watched = time.perf_counter() - t0 - created
     _settle(srv, 5.0)
     after, after_w, nw_after = _rss(srv)
-    yield figure("hardening.idle_games_rss", after / fresh, "x fresh", target=1.2, games=games,
-                 server_mb=round(after / MB, 1), fresh_mb=round(fresh / MB, 1),
-                 with_workers=round((after + after_w) / (fresh + fresh_w), 3),
-                 with_workers_mb=round((after + after_w) / MB, 1),
-                 with_workers_fresh_mb=round((fresh + fresh_w) / MB, 1),
-                 workers=nw, workers_after=nw_after,
-                 after_one_game_mb=round(first[0] / MB, 1),
-                 after_one_game_with_workers_mb=round((first[0] + first[1]) / MB, 1),
-                 create_s=round(created, 1), watch_s=round(watched, 1),
-                 received_mb=round(received / MB, 1))
+    yield figure(
+        "hardening.idle_games_rss",
+        after / fresh,
+        "x fresh",
+        target=1.2,
+        games=games,
+        server_mb=round(after / MB, 1),
+        fresh_mb=round(fresh / MB, 1),
+        with_workers=round((after + after_w) / (fresh + fresh_w), 3),
+        with_workers_mb=round((after + after_w) / MB, 1),
+        with_workers_fresh_mb=round((fresh + fresh_w) / MB, 1),
+        workers=nw,
+        workers_after=nw_after,
+        after_one_game_mb=round(first[0] / MB, 1),
+        after_one_game_with_workers_mb=round((first[0] + first[1]) / MB, 1),
+        create_s=round(created, 1),
+        watch_s=round(watched, 1),
+        received_mb=round(received / MB, 1),
+    )
 
 
 def _chunked(port: int, total: int) -> int:
     chunk = b"x" * MB
     with socket.create_connection(("127.0.0.1", port), timeout=60) as s:
-        s.sendall(b"POST /api/games HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
-                  b"Transfer-Encoding: chunked\r\n\r\n")
+        s.sendall(
+            b"POST /api/games HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            b"Transfer-Encoding: chunked\r\n\r\n"
+        )
         try:
             for _ in range(total // MB):
                 s.sendall(b"%x\r\n%s\r\n" % (len(chunk), chunk))
@@ -174,21 +185,32 @@ def _body_rss(srv):
     pid = srv.proc.pid
     idle = _status(pid, "VmRSS")
     statuses: list[int] = []
-    threads = [threading.Thread(target=lambda: statuses.append(_chunked(srv.port, 100 * MB)))
-               for _ in range(4)]
+    threads = [
+        threading.Thread(target=lambda: statuses.append(_chunked(srv.port, 100 * MB))) for _ in range(4)
+    ]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
     peak = _status(pid, "VmHWM")
-    yield figure("hardening.body_rss", peak / idle, "x idle", target=1.1,
-                 peak_mb=round(peak / MB, 1), idle_mb=round(idle / MB, 1), statuses=statuses)
+    yield figure(
+        "hardening.body_rss",
+        peak / idle,
+        "x idle",
+        target=1.1,
+        peak_mb=round(peak / MB, 1),
+        idle_mb=round(idle / MB, 1),
+        statuses=statuses,
+    )
 
 
 def _established(srv) -> int:
 
-    return sum(1 for c in psutil.Process(srv.proc.pid).net_connections("tcp")
-               if c.status == psutil.CONN_ESTABLISHED and c.laddr and c.laddr.port == srv.port)
+    return sum(
+        1
+        for c in psutil.Process(srv.proc.pid).net_connections("tcp")
+        if c.status == psutil.CONN_ESTABLISHED and c.laddr and c.laddr.port == srv.port
+    )
 
 
 def _silent_sockets(srv):
@@ -204,8 +226,7 @@ def _silent_sockets(srv):
     left = _established(srv)
     for s in socks:
         s.close()
-    yield figure("hardening.silent_sockets", left, "sockets", target=0, after_s=wait,
-                 open_at_start=opened)
+    yield figure("hardening.silent_sockets", left, "sockets", target=0, after_s=wait, open_at_start=opened)
 
 
 def _replay_flood(srv):
@@ -231,7 +252,7 @@ def _replay_flood(srv):
         for _ in range(10_000):
             ws.send(msg)
             sent += 1
-    except Exception:   # closed by the server past the rate limit
+    except Exception:  # closed by the server past the rate limit
         pass
     flood = time.perf_counter() - t0
     time.sleep(3.0)
@@ -240,16 +261,24 @@ def _replay_flood(srv):
     ws.close()
     samples.sort()
     p99 = samples[min(len(samples) - 1, int(0.99 * len(samples)))]
-    yield figure("hardening.healthz.p99", 1e3 * p99, "ms", target=50, samples=len(samples),
-                 messages_sent=sent, flood_s=round(flood, 2))
+    yield figure(
+        "hardening.healthz.p99",
+        1e3 * p99,
+        "ms",
+        target=50,
+        samples=len(samples),
+        messages_sent=sent,
+        flood_s=round(flood, 2),
+    )
 
 
 def _played(url: str) -> dict:
 
     for seed in range(1, 11):
         g = httpx.post(f"{url}/api/games", json={"seed": seed}, timeout=60).json()
-        r = httpx.post(f"{url}/api/games/{g['id']}/moves", timeout=120,
-                       headers={"Authorization": f"Bearer {g['token']}"})
+        r = httpx.post(
+            f"{url}/api/games/{g['id']}/moves", timeout=120, headers={"Authorization": f"Bearer {g['token']}"}
+        )
         if r.status_code == 200 and r.json().get("frames", 1):
             return g
     return g
@@ -264,8 +293,7 @@ def _moves(url: str, seed: int, turns: int) -> tuple[list[float], list[dict]]:
     with httpx.Client(timeout=300) as c:
         for _ in range(turns):
             t0 = time.perf_counter()
-            r = c.post(f"{url}/api/games/{g['id']}/moves",
-                       headers={"Authorization": f"Bearer {g['token']}"})
+            r = c.post(f"{url}/api/games/{g['id']}/moves", headers={"Authorization": f"Bearer {g['token']}"})
             times.append(time.perf_counter() - t0)
             if r.status_code != 200:
                 records.append({"status": r.status_code})
@@ -287,8 +315,7 @@ class _HeavyPlayers:
         self.busy = 0
         self.lock = threading.Condition()
         self.times: list[float] = []
-        self.threads = [threading.Thread(target=self._play, args=(500 + k,), daemon=True)
-                        for k in range(n)]
+        self.threads = [threading.Thread(target=self._play, args=(500 + k,), daemon=True) for k in range(n)]
         for t in self.threads:
             t.start()
 
@@ -306,15 +333,19 @@ class _HeavyPlayers:
                         self.lock.notify_all()
                     try:
                         t0 = time.perf_counter()
-                        r = c.post(f"{self.url}/api/games/{g['id']}/moves",
-                                   headers={"Authorization": f"Bearer {g['token']}"})
+                        r = c.post(
+                            f"{self.url}/api/games/{g['id']}/moves",
+                            headers={"Authorization": f"Bearer {g['token']}"},
+                        )
                         self.times.append(time.perf_counter() - t0)
                     finally:
                         with self.lock:
                             self.busy -= 1
                             self.lock.notify_all()
-                    if r.status_code != 200 or c.get(
-                            f"{self.url}/api/games/{g['id']}").json()["state"]["status"] != "playing":
+                    if (
+                        r.status_code != 200
+                        or c.get(f"{self.url}/api/games/{g['id']}").json()["state"]["status"] != "playing"
+                    ):
                         break
 
     def resume(self) -> None:
@@ -364,19 +395,29 @@ def _turn_ratio(srv, turns: int = TURNS, per_game: int = 8):
     finally:
         heavy.close()
     pairs = sorted(c / a for a, c in zip(alone, crowded))
-    yield figure("hardening.turn.p95", _p95(crowded), "s", "alone", _p95(alone), target=1.5,
-                 turns=len(crowded), games=seed - 41, same_records=same,
-                 per_turn_ratio_median=round(statistics.median(pairs), 2),
-                 alone_s=[round(x, 2) for x in alone], crowded_s=[round(x, 2) for x in crowded],
-                 heavy_turns=len(heavy.times),
-                 heavy_turn_median_s=round(statistics.median(heavy.times), 2)
-                 if heavy.times else None)
+    yield figure(
+        "hardening.turn.p95",
+        _p95(crowded),
+        "s",
+        "alone",
+        _p95(alone),
+        target=1.5,
+        turns=len(crowded),
+        games=seed - 41,
+        same_records=same,
+        per_turn_ratio_median=round(statistics.median(pairs), 2),
+        alone_s=[round(x, 2) for x in alone],
+        crowded_s=[round(x, 2) for x in crowded],
+        heavy_turns=len(heavy.times),
+        heavy_turn_median_s=round(statistics.median(heavy.times), 2) if heavy.times else None,
+    )
 
 
 def _worker_pids(srv) -> set[int]:
 
-    return {p.pid for p in psutil.Process(srv.proc.pid).children(recursive=True)
-            if "python" in (p.name() or "")}
+    return {
+        p.pid for p in psutil.Process(srv.proc.pid).children(recursive=True) if "python" in (p.name() or "")
+    }
 
 
 def _gone(pid: int) -> bool:
@@ -392,16 +433,25 @@ def _worker_freed(srv):
     g = httpx.post(f"{srv.url}/api/games", json={"seed": 7, **HEAVY}, timeout=60).json()
     for _ in range(5):
         before = _worker_pids(srv)
-        r = httpx.post(f"{srv.url}/api/games/{g['id']}/moves", timeout=60,
-                       headers={"Authorization": f"Bearer {g['token']}"})
+        r = httpx.post(
+            f"{srv.url}/api/games/{g['id']}/moves",
+            timeout=60,
+            headers={"Authorization": f"Bearer {g['token']}"},
+        )
         if r.status_code != 504:
             continue
         t0 = time.perf_counter()
         while not any(_gone(p) for p in before) and time.perf_counter() - t0 < 10:
             time.sleep(0.005)
         freed = time.perf_counter() - t0
-        yield figure("hardening.worker_freed", freed, "s", target=1.0,
-                     killed=sum(_gone(p) for p in before), timeout_s=0.5)
+        yield figure(
+            "hardening.worker_freed",
+            freed,
+            "s",
+            target=1.0,
+            killed=sum(_gone(p) for p in before),
+            timeout_s=0.5,
+        )
         return
     yield figure("hardening.worker_freed", None, "s", target=1.0, note="no turn timed out")
 
@@ -410,11 +460,12 @@ def _orphans(srv):
 
     httpx.post(f"{srv.url}/api/games", json={"seed": 1}, timeout=60)
     workers = _worker_pids(srv)
-    os.kill(srv.proc.pid, signal.SIGKILL)     # the server alone, as an OOM kill would
+    os.kill(srv.proc.pid, signal.SIGKILL)  # the server alone, as an OOM kill would
     srv.proc.wait(10)
     time.sleep(5.0)
-    alive = [p for p in workers if psutil.pid_exists(p) and
-             psutil.Process(p).status() != psutil.STATUS_ZOMBIE]
+    alive = [
+        p for p in workers if psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE
+    ]
     for p in alive:
         os.kill(p, signal.SIGKILL)
     yield figure("hardening.orphans", len(alive), "processes", target=0, workers=len(workers))

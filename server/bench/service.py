@@ -8,6 +8,7 @@
   scripted games (new games started as games end);
 - then the issue-14 figures on PostgreSQL, Redis and Celery workers (server/bench/service_cluster.py).
 """
+
 from __future__ import annotations
 
 import json
@@ -25,8 +26,8 @@ from server.bench.sessions import run_sessions
 from server.client import Client
 from server.process import LiveServer
 
-STATE_TARGET_MS = 50.0     # a page polling the state stays interactive
-FRAME_TARGET_MS = 2.0      # the issue's budget per frame, two characters
+STATE_TARGET_MS = 50.0  # a page polling the state stays interactive
+FRAME_TARGET_MS = 2.0  # the issue's budget per frame, two characters
 RATE_SECONDS = 60.0
 GAMES = 4
 
@@ -68,7 +69,7 @@ def _state_latency(client):
         time.sleep(0.02)
         while any(t.is_alive() for t in threads):
             if sum(client.game(g["id"])["computing"] is not None for g in live) < 2:
-                time.sleep(0.005)   # count only while both turns compute
+                time.sleep(0.005)  # count only while both turns compute
                 continue
             t0 = time.perf_counter()
             client.game(live[0]["id"])
@@ -78,9 +79,16 @@ def _state_latency(client):
         turns += 2
     samples.sort()
     p99 = samples[min(len(samples) - 1, int(0.99 * len(samples)))] if samples else float("nan")
-    yield figure("api.state.p99.single", p99, "ms", baseline="interactive page budget",
-                 baseline_value=STATE_TARGET_MS, samples=len(samples),
-                 p50=statistics.median(samples) if samples else None, turns=turns)
+    yield figure(
+        "api.state.p99.single",
+        p99,
+        "ms",
+        baseline="interactive page budget",
+        baseline_value=STATE_TARGET_MS,
+        samples=len(samples),
+        p50=statistics.median(samples) if samples else None,
+        turns=turns,
+    )
 
 
 def _quiet_play(client, g) -> None:
@@ -124,11 +132,22 @@ def _stream_frame(client, url: str):
         v.close()
     after = client.request("GET", "/api/stats")["stream"]
     frames = after["frames"] - before["frames"]
-    mean = after["mean_ms"] if before["frames"] == 0 else (
-        (after["mean_ms"] * after["frames"] - before["mean_ms"] * before["frames"]) / frames)
-    yield figure("stream.frame", mean, "ms", baseline="issue budget (2 characters, 50 fps)",
-                 baseline_value=FRAME_TARGET_MS, frames=frames, viewers=len(viewers),
-                 p99_ms=after["p99_ms"], bundles_received=received)
+    mean = (
+        after["mean_ms"]
+        if before["frames"] == 0
+        else ((after["mean_ms"] * after["frames"] - before["mean_ms"] * before["frames"]) / frames)
+    )
+    yield figure(
+        "stream.frame",
+        mean,
+        "ms",
+        baseline="issue budget (2 characters, 50 fps)",
+        baseline_value=FRAME_TARGET_MS,
+        frames=frames,
+        viewers=len(viewers),
+        p99_ms=after["p99_ms"],
+        bundles_received=received,
+    )
 
 
 def _until(ws, kind: str) -> int:
@@ -159,7 +178,7 @@ def _moves_per_minute(client):
                 continue
             try:
                 rec = client.play(g["id"], g["token"], turn=st["turn"])
-            except Exception:   # counted, not fatal: the figure says how many turns failed
+            except Exception:  # counted, not fatal: the figure says how many turns failed
                 errors[k] += 1
                 seed += 1
                 g = client.create_game(seed=seed)
@@ -169,5 +188,12 @@ def _moves_per_minute(client):
                 outcomes[rec["outcome"]] = outcomes.get(rec["outcome"], 0) + 1
 
     minutes = run_sessions(session, GAMES) / 60.0
-    yield figure("service.moves_per_minute", sum(counts) / minutes, "moves/min",
-                 games=GAMES, per_game=counts, outcomes=outcomes, errors=sum(errors))
+    yield figure(
+        "service.moves_per_minute",
+        sum(counts) / minutes,
+        "moves/min",
+        games=GAMES,
+        per_game=counts,
+        outcomes=outcomes,
+        errors=sum(errors),
+    )

@@ -15,6 +15,7 @@ workers, all on this machine (real servers in temporary directories, server/back
   process_time), memory per worker process, bytes published per move and received per watcher,
   database bytes per move.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -61,16 +62,24 @@ def run():
         yield {"name": "service.cluster", "skipped": why}
         return
 
-    with tempfile.TemporaryDirectory(prefix="twister-bench-") as tmp, \
-            BackingPostgres() as pg, BackingRedis() as redis:
+    with (
+        tempfile.TemporaryDirectory(prefix="twister-bench-") as tmp,
+        BackingPostgres() as pg,
+        BackingRedis() as redis,
+    ):
         rates = {}
         for n in (1, 2):
             with _Cluster(pg, redis, Path(tmp), replicas=1, workers=n) as c:
                 fig = _moves_per_minute(c, n)
                 rates[n] = fig["value"]
                 yield fig
-        yield figure("service.moves_per_minute.ratio", rates[2] / rates[1], "x",
-                     baseline="issue target", baseline_value=1.6)
+        yield figure(
+            "service.moves_per_minute.ratio",
+            rates[2] / rates[1],
+            "x",
+            baseline="issue target",
+            baseline_value=1.6,
+        )
         # workers niced as a machine running replicas next to them should: the API first
         with _Cluster(pg, redis, Path(tmp), replicas=2, workers=2, concurrency=2, nice=10) as c:
             yield from _overhead(c)
@@ -82,27 +91,37 @@ def run():
 
 
 class _Cluster:
-    def __init__(self, pg, redis, tmp: Path, replicas: int, workers: int, concurrency: int = 1,
-                 nice: int = 0):
+    def __init__(
+        self, pg, redis, tmp: Path, replicas: int, workers: int, concurrency: int = 1, nice: int = 0
+    ):
         self.pg, self.redis, self.tmp, self.nice = pg, redis, tmp, nice
         self.n_replicas, self.n_workers, self.concurrency = replicas, workers, concurrency
 
     def __enter__(self):
 
-        self.workers = [LiveWorker(self.pg.url, self.redis.url, self.concurrency,
-                                   self.tmp / f"w{k}.log", options=["--nice", str(self.nice)])
-                        .start()
-                        for k in range(self.n_workers)]
-        self.replicas = [LiveServer(self.pg.url, workers=1, log_path=self.tmp / f"r{k}.log",
-                                    options=["--broker", self.redis.url]).start()
-                         for k in range(self.n_replicas)]
+        self.workers = [
+            LiveWorker(
+                self.pg.url,
+                self.redis.url,
+                self.concurrency,
+                self.tmp / f"w{k}.log",
+                options=["--nice", str(self.nice)],
+            ).start()
+            for k in range(self.n_workers)
+        ]
+        self.replicas = [
+            LiveServer(
+                self.pg.url, workers=1, log_path=self.tmp / f"r{k}.log", options=["--broker", self.redis.url]
+            ).start()
+            for k in range(self.n_replicas)
+        ]
         want = self.n_workers * self.concurrency
         deadline = time.time() + 180
         while _get(self.replicas[0].url + "/healthz")[0]["workers"]["alive"] < want:
             if time.time() > deadline:
                 raise RuntimeError("the workers did not come up")
             time.sleep(0.2)
-        time.sleep(16)   # heartbeats of the previous run's processes have expired
+        time.sleep(16)  # heartbeats of the previous run's processes have expired
         self.urls = [r.url for r in self.replicas]
         return self
 
@@ -167,11 +186,20 @@ def _moves_per_minute(c: _Cluster, n: int):
 
     seconds = run_sessions(session, GAMES)
     cpu.sort()
-    return figure(f"service.moves_per_minute.workers{n}", len(cpu) / (seconds / 60.0),
-                  "moves/min", games=GAMES, worker_processes=n, turns=len(cpu),
-                  seconds=seconds, errors=sum(errors), cpu_s_total=sum(cpu),
-                  cpu_s_per_turn_p50=_pick(cpu, 0.5), cpu_s_per_turn_p95=_pick(cpu, 0.95),
-                  load_average=[round(x, 2) for x in os.getloadavg()])
+    return figure(
+        f"service.moves_per_minute.workers{n}",
+        len(cpu) / (seconds / 60.0),
+        "moves/min",
+        games=GAMES,
+        worker_processes=n,
+        turns=len(cpu),
+        seconds=seconds,
+        errors=sum(errors),
+        cpu_s_total=sum(cpu),
+        cpu_s_per_turn_p50=_pick(cpu, 0.5),
+        cpu_s_per_turn_p95=_pick(cpu, 0.95),
+        load_average=[round(x, 2) for x in os.getloadavg()],
+    )
 
 
 def _pick(xs: list[float], q: float):
@@ -201,20 +229,36 @@ def _overhead(c: _Cluster):
             g = _new_game(url, seed)
     over.sort()
     cpu.sort()
-    yield figure("service.turn_overhead.p50", statistics.median(over), "ms",
-                 baseline="issue target", baseline_value=30.0, p95=_pick(over, 0.95),
-                 turns=len(over), compute_ms_p50=statistics.median(compute),
-                 **{f"{k}_ms_p50": statistics.median(p[k] for p in parts)
-                    for k in ("queue", "load", "record")},
-                 wall_ms_p50=statistics.median(walls))
+    yield figure(
+        "service.turn_overhead.p50",
+        statistics.median(over),
+        "ms",
+        baseline="issue target",
+        baseline_value=30.0,
+        p95=_pick(over, 0.95),
+        turns=len(over),
+        compute_ms_p50=statistics.median(compute),
+        **{f"{k}_ms_p50": statistics.median(p[k] for p in parts) for k in ("queue", "load", "record")},
+        wall_ms_p50=statistics.median(walls),
+    )
     # a browser player spins again once the move has played: a turn lasts its wall time plus
     # its playback (no thinking time counted: an upper bound)
     per_turn = statistics.fmean(walls) / 1e3 + statistics.fmean(plays)
-    yield figure("service.browser_turns_per_game_minute", 60.0 / per_turn, "turns/min",
-                 wall_s_mean=statistics.fmean(walls) / 1e3,
-                 playback_s_mean=statistics.fmean(plays))
-    yield figure("service.cpu_per_turn.p50", _pick(cpu, 0.5) / 1e3, "CPU-s",
-                 p95=_pick(cpu, 0.95) / 1e3, mean=statistics.fmean(cpu) / 1e3, turns=len(cpu))
+    yield figure(
+        "service.browser_turns_per_game_minute",
+        60.0 / per_turn,
+        "turns/min",
+        wall_s_mean=statistics.fmean(walls) / 1e3,
+        playback_s_mean=statistics.fmean(plays),
+    )
+    yield figure(
+        "service.cpu_per_turn.p50",
+        _pick(cpu, 0.5) / 1e3,
+        "CPU-s",
+        p95=_pick(cpu, 0.95) / 1e3,
+        mean=statistics.fmean(cpu) / 1e3,
+        turns=len(cpu),
+    )
 
 
 def _state_latency(c: _Cluster):
@@ -224,21 +268,21 @@ def _state_latency(c: _Cluster):
     rounds = 0
     deadline = time.time() + 60
     while len(samples) < 400 and time.time() < deadline:
-        live = [g for g in games if _get(f"{url}/api/games/{g['id']}")[0]["state"]["status"]
-                == "playing"]
+        live = [g for g in games if _get(f"{url}/api/games/{g['id']}")[0]["state"]["status"] == "playing"]
         if len(live) < 4:
             games = [_new_game(c.urls[0], 400 + 4 * rounds + k) for k in range(4)]
             rounds += 1
             continue
-        threads = [threading.Thread(target=_post, args=(f"{c.urls[0]}/api/games/{g['id']}/moves",
-                                                         None, g["token"])) for g in live]
+        threads = [
+            threading.Thread(target=_post, args=(f"{c.urls[0]}/api/games/{g['id']}/moves", None, g["token"]))
+            for g in live
+        ]
         for t in threads:
             t.start()
         while any(t.is_alive() for t in threads):
             states = [_get(f"{url}/api/games/{g['id']}")[0] for g in live]
-            if sum(s["computing"] is not None and "worker" in s["computing"]
-                   for s in states) < 4:
-                time.sleep(0.005)   # counted only while all four compute on a worker
+            if sum(s["computing"] is not None and "worker" in s["computing"] for s in states) < 4:
+                time.sleep(0.005)  # counted only while all four compute on a worker
                 continue
             t0 = time.perf_counter()
             _get(f"{url}/api/games/{live[0]['id']}")
@@ -247,10 +291,16 @@ def _state_latency(c: _Cluster):
             t.join()
         rounds += 1
     samples.sort()
-    yield figure("api.state.p99", _pick(samples, 0.99) or float("nan"), "ms",
-                 baseline="interactive page budget", baseline_value=50.0, samples=len(samples),
-                 p50=statistics.median(samples) if samples else None,
-                 setup="2 replicas, 2 workers x 2 processes, 4 turns computing")
+    yield figure(
+        "api.state.p99",
+        _pick(samples, 0.99) or float("nan"),
+        "ms",
+        baseline="interactive page budget",
+        baseline_value=50.0,
+        samples=len(samples),
+        p50=statistics.median(samples) if samples else None,
+        setup="2 replicas, 2 workers x 2 processes, 4 turns computing",
+    )
 
 
 def _fanout(c: _Cluster, redis):
@@ -267,29 +317,43 @@ def _fanout(c: _Cluster, redis):
         yield figure("service.stream.fanout", float("nan"), "fps", note="no move with frames")
         return
     fps, frames, rate, per_viewer_bytes, published, received, span_fps, drift = got
-    yield figure("service.stream.fanout", min(fps), "fps", baseline="issue target",
-                 baseline_value=50.0, watchers=len(fps), replicas=2, frames=frames,
-                 motion_rate=rate, median_fps=statistics.median(fps),
-                 frames_received_min=min(received),
-                 # what this figure was before (first to last frame), and the pacing's drift
-                 span_fps_min=min(span_fps), span_fps_median=statistics.median(span_fps),
-                 drift_ms_max=max(drift), drift_ms_median=statistics.median(drift))
-    yield figure("service.stream.bytes_per_move", published, "bytes",
-                 note="published on Redis once per move (view: overlay, frames, final pose)",
-                 per_watcher_bytes=statistics.median(per_viewer_bytes))
+    yield figure(
+        "service.stream.fanout",
+        min(fps),
+        "fps",
+        baseline="issue target",
+        baseline_value=50.0,
+        watchers=len(fps),
+        replicas=2,
+        frames=frames,
+        motion_rate=rate,
+        median_fps=statistics.median(fps),
+        frames_received_min=min(received),
+        # what this figure was before (first to last frame), and the pacing's drift
+        span_fps_min=min(span_fps),
+        span_fps_median=statistics.median(span_fps),
+        drift_ms_max=max(drift),
+        drift_ms_median=statistics.median(drift),
+    )
+    yield figure(
+        "service.stream.bytes_per_move",
+        published,
+        "bytes",
+        note="published on Redis once per move (view: overlay, frames, final pose)",
+        per_watcher_bytes=statistics.median(per_viewer_bytes),
+    )
 
 
 def _watch_one_move(c: _Cluster, g: dict, redis):
-
-
 
     sub = redis_mod.Redis.from_url(redis.url).pubsub()
     sub.subscribe(channel_name(g["id"]))
     ctx = multiprocessing.get_context("spawn")
     ready, results = ctx.Queue(), ctx.Queue()
     per = WATCHERS // len(c.urls)
-    procs = [ctx.Process(target=_watchers, args=(u, g["id"], per, ready, results), daemon=True)
-             for u in c.urls]
+    procs = [
+        ctx.Process(target=_watchers, args=(u, g["id"], per, ready, results), daemon=True) for u in c.urls
+    ]
     for p in procs:
         p.start()
     for _ in procs:
@@ -315,8 +379,16 @@ def _watch_one_move(c: _Cluster, g: dict, redis):
     fps = [_rate(stamps) for stamps, _b, _r in out]
     span_fps = [(len(stamps) - 1) / (stamps[-1] - stamps[0]) for stamps, _b, _r in out]
     drift = [_drift_ms(stamps, r) for stamps, _b, r in out]
-    return (fps, frames, out[0][2], [b for _s, b, _r in out], published,
-            [len(stamps) for stamps, _b, _r in out], span_fps, drift)
+    return (
+        fps,
+        frames,
+        out[0][2],
+        [b for _s, b, _r in out],
+        published,
+        [len(stamps) for stamps, _b, _r in out],
+        span_fps,
+        drift,
+    )
 
 
 def _rate(stamps: list[float]) -> float:
@@ -343,6 +415,7 @@ def _drift_ms(stamps: list[float], rate: float) -> float:
 
 def _watchers(url: str, game_id: str, n: int, ready, results) -> None:
     """In its own process: n viewers of the game on one replica, until one playback ends."""
+
     async def main():
 
         ws_url = url.replace("http", "ws", 1) + f"/api/games/{game_id}/stream"
@@ -389,22 +462,34 @@ def _worker_memory(c: _Cluster):
     for w in c.workers:
         for pid in w.children():
             info = psutil.Process(pid).memory_full_info()
-            rss.append(info.rss / 2 ** 20)
-            pss.append(info.pss / 2 ** 20)
-    yield figure("service.worker_memory.rss", statistics.median(rss), "MiB",
-                 pss_median=statistics.median(pss), processes=len(rss),
-                 note="pss: the process's share, pages shared with its forking parent divided")
+            rss.append(info.rss / 2**20)
+            pss.append(info.pss / 2**20)
+    yield figure(
+        "service.worker_memory.rss",
+        statistics.median(rss),
+        "MiB",
+        pss_median=statistics.median(pss),
+        processes=len(rss),
+        note="pss: the process's share, pages shared with its forking parent divided",
+    )
 
 
 def _db_bytes(pg):
 
     with psycopg.connect(pg.url) as conn:
         moves = conn.execute("SELECT count(*) FROM moves").fetchone()[0]
-        size = conn.execute("SELECT pg_total_relation_size('moves') + "
-                            "pg_total_relation_size('games')").fetchone()[0]
+        size = conn.execute(
+            "SELECT pg_total_relation_size('moves') + pg_total_relation_size('games')"
+        ).fetchone()[0]
         games = conn.execute("SELECT count(*) FROM games").fetchone()[0]
-    yield figure("service.db_bytes_per_move", size / max(1, moves), "bytes", moves=moves,
-                 games=games, note="tables moves+games with indexes and TOAST, over moves")
+    yield figure(
+        "service.db_bytes_per_move",
+        size / max(1, moves),
+        "bytes",
+        moves=moves,
+        games=games,
+        note="tables moves+games with indexes and TOAST, over moves",
+    )
 
 
 def _load_per_turn(c: _Cluster, pg, redis, turns: int = 12):
@@ -416,10 +501,13 @@ def _load_per_turn(c: _Cluster, pg, redis, turns: int = 12):
     url = c.urls[0]
     g = _new_game(url, 700)
     with psycopg.connect(pg.url, autocommit=True) as conn:
+
         def db_stats():
-            return conn.execute("SELECT xact_commit, tup_inserted, tup_updated, tup_fetched"
-                                " FROM pg_stat_database WHERE datname = current_database()"
-                                ).fetchone()
+            return conn.execute(
+                "SELECT xact_commit, tup_inserted, tup_updated, tup_fetched"
+                " FROM pg_stat_database WHERE datname = current_database()"
+            ).fetchone()
+
         conn.execute("SELECT pg_stat_clear_snapshot()")
         before = db_stats()
         r.config_resetstat()
@@ -430,17 +518,30 @@ def _load_per_turn(c: _Cluster, pg, redis, turns: int = 12):
             if status != 200 or rec.get("outcome") == "fell":
                 g = _new_game(url, 701 + done)
         seconds = time.time() - t0
-        time.sleep(0.6)   # pg_stat_database is updated at most every 500 ms
+        time.sleep(0.6)  # pg_stat_database is updated at most every 500 ms
         conn.execute("SELECT pg_stat_clear_snapshot()")
         after = db_stats()
     calls = {k.removeprefix("cmdstat_"): v["calls"] for k, v in r.info("commandstats").items()}
     calls.pop("info", None)
     calls.pop("config|resetstat", None)
     d = [(b - a) / turns for a, b in zip(before, after, strict=True)]
-    yield figure("service.db_per_turn.transactions", d[0], "commits/turn", rows_inserted=d[1],
-                 rows_updated=d[2], rows_fetched=d[3], turns=turns, seconds=seconds,
-                 note="includes the replica's game reads of the request and game creations")
-    yield figure("service.redis_per_turn.commands", sum(calls.values()) / turns, "commands/turn",
-                 by_command={k: round(v / turns, 2) for k, v in sorted(calls.items())},
-                 turns=turns, seconds=seconds,
-                 note="includes heartbeats and Celery's polling during those seconds")
+    yield figure(
+        "service.db_per_turn.transactions",
+        d[0],
+        "commits/turn",
+        rows_inserted=d[1],
+        rows_updated=d[2],
+        rows_fetched=d[3],
+        turns=turns,
+        seconds=seconds,
+        note="includes the replica's game reads of the request and game creations",
+    )
+    yield figure(
+        "service.redis_per_turn.commands",
+        sum(calls.values()) / turns,
+        "commands/turn",
+        by_command={k: round(v / turns, 2) for k, v in sorted(calls.items())},
+        turns=turns,
+        seconds=seconds,
+        note="includes heartbeats and Celery's polling during those seconds",
+    )

@@ -1,4 +1,5 @@
 """Concurrent scripted sessions for the service benches (bench.service, bench.service_cluster)."""
+
 from __future__ import annotations
 
 import threading

@@ -1,4 +1,5 @@
 """Moves: play one, list them, read one and its frames, replay one."""
+
 from __future__ import annotations
 
 import asyncio
@@ -22,24 +23,27 @@ router = APIRouter()
 
 
 @router.post("/api/games/{game_id}/moves", tags=["moves"], response_model=records.MoveSummary)
-async def play_move(s: ServiceDep, game_id: GameId,
-                    body: Annotated[MoveRequest | None, Body()] = None,
-                    creds: HTTPAuthorizationCredentials | None = Depends(bearer)):
+async def play_move(
+    s: ServiceDep,
+    game_id: GameId,
+    body: Annotated[MoveRequest | None, Body()] = None,
+    creds: HTTPAuthorizationCredentials | None = Depends(bearer),
+):
     """Play one turn for the player to move: empty body = spin and play. Returns the move
     record without its frames (GET .../motion)."""
     row = await s.game_row(game_id)
     s.authorize(row, creds, row.state["to_move"])
     req = body or MoveRequest()
     if game_id in s.computing:
-        raise ApiError(409, "busy", f"turn {s.computing[game_id]['turn']} of this game is "
-                                    "being computed", "game")
+        raise ApiError(
+            409, "busy", f"turn {s.computing[game_id]['turn']} of this game is being computed", "game"
+        )
     state = row.state
     if state["status"] != "playing":
         raise ApiError(409, "finished", "the game is finished", "game")
     if req.turn is not None and req.turn != state["turn"]:
-        raise ApiError(409, "stale_turn", f"the game is at turn {state['turn']}, not "
-                                          f"{req.turn}", "turn")
-    if s.store.shared:   # other processes play this game too: the lock is the database's
+        raise ApiError(409, "stale_turn", f"the game is at turn {state['turn']}, not {req.turn}", "turn")
+    if s.store.shared:  # other processes play this game too: the lock is the database's
         return await s.cluster.play_move(game_id, state, req)
     return await _play_here(s, game_id, state, req)
 
@@ -59,8 +63,7 @@ async def get_move(s: ServiceDep, game_id: GameId, turn: Turn):
     return record
 
 
-@router.get("/api/games/{game_id}/moves/{turn}/motion", tags=["moves"],
-         response_model=records.MotionRecord)
+@router.get("/api/games/{game_id}/moves/{turn}/motion", tags=["moves"], response_model=records.MotionRecord)
 async def get_motion(s: ServiceDep, game_id: GameId, turn: Turn):
     """The frames of a move: {rate, times, curve_times (the COM curve's time each frame was made for), q (one configuration per frame), com}."""  # noqa: E501 - /docs text
     await s.game_row(game_id)
@@ -73,8 +76,9 @@ async def get_motion(s: ServiceDep, game_id: GameId, turn: Turn):
 
 
 @router.post("/api/games/{game_id}/moves/{turn}/replay", status_code=202, tags=["moves"])
-async def replay_move(s: ServiceDep, game_id: GameId, turn: Turn,
-                      creds: HTTPAuthorizationCredentials | None = Depends(bearer)):
+async def replay_move(
+    s: ServiceDep, game_id: GameId, turn: Turn, creds: HTTPAuthorizationCredentials | None = Depends(bearer)
+):
     """Replay a past move to every viewer of the game (one viewer alone: send
     {"type": "replay", "turn": N} on the stream)."""
     row = await s.game_row(game_id)
@@ -87,8 +91,12 @@ async def replay_move(s: ServiceDep, game_id: GameId, turn: Turn,
     final = (await call(s.workers.player_scene(character, view["player"], current)))["pose"]
     channel = await call(s.ensure_scene(game_id, row.state))
     await s.cluster.replay(game_id, channel, view, final)
-    return {"turn": turn, "frames": len(view["frames"]), "rate": view["rate"],
-            "viewers": len(channel.viewers)}
+    return {
+        "turn": turn,
+        "frames": len(view["frames"]),
+        "rate": view["rate"],
+        "viewers": len(channel.viewers),
+    }
 
 
 async def _play_here(s: Service, game_id: str, state: dict, req: MoveRequest) -> dict:
@@ -104,8 +112,9 @@ async def _play_here(s: Service, game_id: str, state: dict, req: MoveRequest) ->
         out = await _computed_and_recorded(s, game_id, state, req, info, view=channel is not None)
     except ApiError as exc:
         if channel:
-            channel.broadcast_event("turn_failed", turn=info["turn"], error=exc.error,
-                                    field=exc.field, message=exc.message)
+            channel.broadcast_event(
+                "turn_failed", turn=info["turn"], error=exc.error, field=exc.field, message=exc.message
+            )
         raise
     finally:
         s.computing.pop(game_id, None)
@@ -113,7 +122,7 @@ async def _play_here(s: Service, game_id: str, state: dict, req: MoveRequest) ->
             channel.computing = None
             s.hub.release(game_id)
     record = out["record"]
-    if out.get("view") is not None:   # packed by the turn's worker (someone watches)
+    if out.get("view") is not None:  # packed by the turn's worker (someone watches)
         s._views.put((game_id, record["turn"]), out["view"])
     if channel:
         channel.set_state(game.public_state(out["state"]))
@@ -122,21 +131,29 @@ async def _play_here(s: Service, game_id: str, state: dict, req: MoveRequest) ->
     return record
 
 
-async def _computed_and_recorded(s: Service, game_id: str, state: dict, req: MoveRequest, info: dict,
-                                 view: bool) -> dict:
+async def _computed_and_recorded(
+    s: Service, game_id: str, state: dict, req: MoveRequest, info: dict, view: bool
+) -> dict:
     try:
         # A turn that never returns must not hold the game's lock forever; its
         # worker's late result is dropped and the game stays where it was.
         out = await asyncio.wait_for(
-            s.workers.play_turn(state, req.effector, req.dot, req.action, req.respin,
-                                req.style or "nearest", view=view),
-            timeout=s.turn_timeout)
+            s.workers.play_turn(
+                state, req.effector, req.dot, req.action, req.respin, req.style or "nearest", view=view
+            ),
+            timeout=s.turn_timeout,
+        )
     except (TimeoutError, *WORKER_FAILURES) as exc:
-        raise worker_error(exc, planner="the planner failed on this turn; the game is "
-                           "unchanged: ", turn=True, turn_timeout=s.turn_timeout) from None
+        raise worker_error(
+            exc,
+            planner="the planner failed on this turn; the game is unchanged: ",
+            turn=True,
+            turn_timeout=s.turn_timeout,
+        ) from None
     try:
-        await asyncio.to_thread(s.store.record_move, game_id, state["turn"], out["state"],
-                                out["record"], out["motion_blob"])
+        await asyncio.to_thread(
+            s.store.record_move, game_id, state["turn"], out["state"], out["record"], out["motion_blob"]
+        )
         METRICS.turn(time.time() - info["started"])
     except store_mod.StaleTurn as exc:
         raise ApiError(409, "stale_turn", str(exc), "turn") from None

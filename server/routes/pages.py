@@ -1,4 +1,5 @@
 """The browser pages, the Meshcat viewer's script and each game's live stream."""
+
 from __future__ import annotations
 
 from fastapi import APIRouter, WebSocket
@@ -24,8 +25,11 @@ async def index():
 @router.get("/games/{game_id}", include_in_schema=False)
 async def game_page(s: ServiceDep, game_id: str):
     if not valid_id(game_id) or await dbcall.call(s.store, "get_game", game_id) is None:
-        return HTMLResponse("<!doctype html><title>twister: no such game</title>"
-                            "<p>No such game. <a href='/'>Start one</a>.</p>", status_code=404)
+        return HTMLResponse(
+            "<!doctype html><title>twister: no such game</title>"
+            "<p>No such game. <a href='/'>Start one</a>.</p>",
+            status_code=404,
+        )
     return FileResponse(STATIC_DIR / "game.html")
 
 

@@ -1,4 +1,5 @@
 """Health, metrics and stream statistics."""
+
 from __future__ import annotations
 
 from fastapi import APIRouter
@@ -26,8 +27,7 @@ async def healthz(s: ServiceDep):
 @router.get("/metrics", tags=["service"], response_class=Response)
 async def metrics(s: ServiceDep):
     """Prometheus text format: turns, turn seconds, queue depth, viewers, errors by kind."""
-    return Response(await cluster.metrics_text(s),
-                    media_type="text/plain; version=0.0.4; charset=utf-8")
+    return Response(await cluster.metrics_text(s), media_type="text/plain; version=0.0.4; charset=utf-8")
 
 
 @router.get("/api/stats", tags=["service"])
