@@ -308,8 +308,9 @@ def _moved_other(q_other, q_me, gap):
 
 
 GAPS = (5.0, None, 1.2, 1.1, 1.0, 0.9)  # m between the bases (None: as in the game)
-TRACKED = 0.9  # share of the frames a motion must reach to count (one stopped at once is
-#                   its set-up cost, not a per-frame one)
+# share of the frames a motion must reach to count (one stopped at once is its set-up cost, not a
+# per-frame one)
+TRACKED = 0.9
 
 
 def _pairs_figures(moves):

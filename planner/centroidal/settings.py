@@ -52,10 +52,10 @@ RANGE_TOL = 1e-9
 # problem may take before it is reported (larger: slower failures; smaller: failures of
 # problems that would have closed); its thresholds separate round-off from real values.
 SIMPLEX_MAX_ITER = 500  # pivots of one simplex run before it reports max_iter
-DANTZIG_PIVOTS = 50  # Dantzig's rule this long, then Bland's (cannot cycle): only on
-#                               stubborn degeneracy
-RATIO_TIE_TOL = 1e-12  # ratios this close are ties, taken by the largest pivot (better
-#                               conditioned degenerate steps)
+# Dantzig's rule this long, then Bland's (cannot cycle): only on stubborn degeneracy
+DANTZIG_PIVOTS = 50
+# ratios this close are ties, taken by the largest pivot (better conditioned degenerate steps)
+RATIO_TIE_TOL = 1e-12
 PHASE1_TOL = 1e-8  # artificials summing above this after phase 1: no COM is held
 # Relative to 1 + max |P| (m): a column whose two reduced costs are both below this changes
 # nothing when it enters, so the walk passes it by.
@@ -86,21 +86,25 @@ MIN_FACETS = 26
 # among workers more evenly.
 CHUNK = 5000
 FACET_MERGE_TOL = 1e-9  # qhull's coplanar triangles: normals and offsets (m) this close are one plane
-VERTEX_DIGITS = 12  # decimals (m) a halfspace intersection's vertices are rounded to, so
-#                               that a vertex listed once per triple of planes is one
-REDUNDANT_TOL = 1e-9  # relative to the largest offset: a row no vertex is this close to
-#                               bounds nothing
+# decimals (m) a halfspace intersection's vertices are rounded to, so that a vertex listed once per
+# triple of planes is one
+VERTEX_DIGITS = 12
+# relative to the largest offset: a row no vertex is this close to bounds nothing
+REDUNDANT_TOL = 1e-9
 HULL_INSIDE_TOL = 1e-12  # m: a vertex this far outside the exact hull is on it (round-off)
 
 # ------------------------------------------------------------------ transition points (QP (6) and (13))
 # Why the slack is penalised linearly and the regularisations are what they are: the module
 # docstring of planner.centroidal.transition.
-W_SLACK = 1000.0  # weight w of the linear slack penalty: exact (s = 0 whenever a quasi-
-#                            static point exists) only above the constraint multipliers
-SLACK_REG = 10.0  # quadratic term on s; small against w, O(10) on purpose (1e-6 made daqp
-#                            cycle on a third of random problems, 1 let proxsuite stop early)
-FORCE_REG = 1e-8  # proximal term on beta: definite Hessian, O(1e-8) bias on c (measured:
-#                            1e-6 -> 6e-6 m, 1e-8 -> 6e-8 m)
+# weight w of the linear slack penalty: exact (s = 0 whenever a quasi-static point exists) only
+# above the constraint multipliers
+W_SLACK = 1000.0
+# quadratic term on s; small against w, O(10) on purpose (1e-6 made daqp cycle on a third of random
+# problems, 1 let proxsuite stop early)
+SLACK_REG = 10.0
+# proximal term on beta: definite Hessian, O(1e-8) bias on c (measured: 1e-6 -> 6e-6 m, 1e-8 -> 6e-8
+# m)
+FORCE_REG = 1e-8
 LINEAR_REG = 1e-3  # pull toward c_prev that makes linear costs well posed
 SLACK_TOL = 1e-7  # s below this counts as a quasi-static solution
 # Share of the deepest depth within reach that deep_transition asks for when that depth is
@@ -130,8 +134,8 @@ TIE_CENTRE = 1e-6
 SWING_TOL = 1e-12  # normalised u: a swing this much short of min_swing is long enough (round-off)
 REST_TOL = 1e-9  # m/s, and m/s^2: a state this slow is at rest
 SLOW_TOL = 1e-9  # a slowdown factor within this of 1 is none
-STRICT_SLOW_TOL = 1e-6  # strict: a window slowed once may still ask this much more (round-off)
-#                            before SwingInvalid
+# strict: a window slowed once may still ask this much more (round-off) before SwingInvalid
+STRICT_SLOW_TOL = 1e-6
 # Quasi-static mode: the transitions' force margin (of the weight per generator), since a COM at
 # rest on the boundary of the static region cannot start moving inward; larger makes the time
 # law easier to find, in a smaller region.

@@ -80,8 +80,9 @@ class Transition:
     cost: str
     backend: str
     forces: np.ndarray | None = None  # beta of QP (13), in units of the weight m|g|
-    depth: float = float("nan")  # m inside the static region of the phase with fewer
-    #                                   contacts (Euclidean, per facet); nan: not computed
+    # m inside the static region of the phase with fewer contacts (Euclidean, per facet); nan: not
+    # computed
+    depth: float = float("nan")
 
     @property
     def quasi_static(self) -> bool:

@@ -138,7 +138,7 @@ DEFAULT_SPEED = 1.0
 
 # ---- engine (planner.game.engine)
 # A seed is an integer in [0, SEED_BOUND): a signed 64-bit integer. No reason is recorded;
-# the service's request body (server/api.py) has the same bound.
+# the service's request body (server/api.py) takes its bound from here.
 SEED_BOUND = 2**63
 
 # ---- scripted games (planner.game.scripted)

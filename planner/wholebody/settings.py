@@ -22,8 +22,8 @@ from dataclasses import dataclass
 # 61 that stopped on tracking; 3 cm / 6 cm: 13), none lost, every new move's frames valid by
 # the bench's independent check (planner.bench.physics).
 COM_TOLERANCE = 0.02  # m, horizontal
-COM_HEIGHT_TOLERANCE = 0.05  # m, vertical: the height is the posture's to adjust (a lifted
-#                               leg raises the COM)
+# m, vertical: the height is the posture's to adjust (a lifted leg raises the COM)
+COM_HEIGHT_TOLERANCE = 0.05
 # m: how far a held contact may slip over the motion: a sliding foot is what a viewer
 # would see; a millimetre is not, and the IK holds contacts to 1e-4 m (contact_tolerance)
 DRIFT_TOLERANCE = 1e-3
@@ -245,10 +245,12 @@ RAISE_STEP = 0.03  # m: how much a swing is raised at a time to clear the other 
 # Defaults of a character's [motion] table (characters/*.toml set their own, with the
 # measurements behind them); used by a character whose table leaves a key out.
 SWING_HEIGHT = 0.08  # m: apex of a swing's lift above its contact
-SWING_CLEARANCE = 0.04  # m: a swing is raised until its limb keeps this from the other
-#                           player and from obstacles that are not supports
-TOUCH_ZONE = 0.03  # m: a swinging limb lower than this is near the mat: exempt from the
-#                           mat's collision rows, as a contact is (lift-off, touch-down)
+# m: a swing is raised until its limb keeps this from the other player and from obstacles that are
+# not supports
+SWING_CLEARANCE = 0.04
+# m: a swinging limb lower than this is near the mat: exempt from the mat's collision rows, as a
+# contact is (lift-off, touch-down)
+TOUCH_ZONE = 0.03
 MAX_SWING_HEIGHT = 0.6  # m: swings are raised by RAISE_STEP up to this, then given up on
 # the sweep check of a swing (motion._is_clear): SWEEP_SAMPLES placements along the middle of
 # the path (SWEEP_END_SHARE of it left out at either end, where the contact's own clearance
