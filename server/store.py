@@ -100,6 +100,18 @@ def open_store(db: str):
     return Store(db)
 
 
+def game_summary(row) -> dict:
+    """A game of the list: (id, players JSON, status, turn, created, updated) as a dict."""
+    return {
+        "id": row[0],
+        "players": json.loads(row[1]),
+        "status": row[2],
+        "turn": row[3],
+        "created": row[4],
+        "updated": row[5],
+    }
+
+
 class Store:
     """One SQLite file; safe to call from several threads (one connection behind a lock)."""
 
@@ -180,17 +192,7 @@ class Store:
                 " ORDER BY updated DESC, id LIMIT ? OFFSET ?",
                 (limit, offset),
             ).fetchall()
-        return [
-            {
-                "id": r[0],
-                "players": json.loads(r[1]),
-                "status": r[2],
-                "turn": r[3],
-                "created": r[4],
-                "updated": r[5],
-            }
-            for r in rows
-        ]
+        return [game_summary(r) for r in rows]
 
     def count_games(self) -> int:
         with self._lock:

@@ -43,7 +43,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import psycopg
 
-from server.store import DatabaseUnavailable, GameRow, StaleTurn, StorageError, decode, encode
+from server.store import DatabaseUnavailable, GameRow, StaleTurn, StorageError, decode, encode, game_summary
 
 MIGRATIONS = [
     (
@@ -323,17 +323,7 @@ class PgStore:
             ).fetchall(),
             retry=True,
         )
-        return [
-            {
-                "id": r[0],
-                "players": json.loads(r[1]),
-                "status": r[2],
-                "turn": r[3],
-                "created": r[4],
-                "updated": r[5],
-            }
-            for r in rows
-        ]
+        return [game_summary(r) for r in rows]
 
     def count_games(self) -> int:
         return self._run(lambda c: c.execute("SELECT count(*) FROM games").fetchone()[0], retry=True)
