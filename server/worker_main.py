@@ -73,9 +73,8 @@ def main(args) -> int:
     if problem:
         print(f"twister worker: {problem}", file=sys.stderr)
         return 2
-    from celery.signals import (
-        worker_process_init,  # the scale extra: only a PostgreSQL/Redis deployment loads it
-    )
+    # the scale extra: only a PostgreSQL/Redis deployment loads it
+    from celery.signals import worker_process_init
 
     from planner.characters import load_character
     from server import broker
