@@ -83,3 +83,19 @@ def test_zero_duration_phase_gets_the_shortest_timing():
     d = croc.their_durations([0.0, 0.5, 1.0])
     assert d.tolist() == pytest.approx([croc.MIN_PHASE, 0.5, 1.0 - croc.MIN_PHASE])
     assert croc.their_durations([0.4, 0.5]).tolist() == [0.4, 0.5]
+
+
+def test_a_recorded_curve_matches_only_the_curve_with_the_same_pieces():
+    from planner.centroidal.bezier import Bezier
+
+    class Curve:
+        def __init__(self, pieces):
+            self.pieces = pieces
+
+    cubic = Bezier(np.arange(12, dtype=float).reshape(4, 3), 0.5)
+    quartic = Bezier(np.arange(15, dtype=float).reshape(5, 3), 0.5)
+    record = {"pieces": [{"control_points": cubic.points.tolist(), "duration": 0.5}]}
+    assert croc._same_curve(Curve([cubic]), record)
+    # a piece of another degree is another curve, not an error
+    assert not croc._same_curve(Curve([quartic]), record)
+    assert not croc._same_curve(Curve([cubic, cubic]), record)

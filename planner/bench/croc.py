@@ -270,8 +270,10 @@ def _same_curve(curve, rec_curve) -> bool:
     pieces = rec_curve["pieces"]
     if len(pieces) != len(curve.pieces):
         return False
+    # pieces of another degree (a curve planned for another draw) are another curve
     return all(
-        np.allclose(p.points, q["control_points"], atol=1e-12, rtol=0.0)
+        np.shape(p.points) == np.shape(q["control_points"])
+        and np.allclose(p.points, q["control_points"], atol=1e-12, rtol=0.0)
         and abs(p.duration - q["duration"]) <= 1e-12
         for p, q in zip(curve.pieces, pieces)
     )
