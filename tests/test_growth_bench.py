@@ -110,3 +110,14 @@ def test_scaled_curve_is_the_same_path_slower():
     t = np.linspace(0.0, curve.duration, 7)
     assert np.allclose(slow.position(2.0 * t), curve.position(t))
     assert np.allclose(slow.velocity(2.0 * t), 0.5 * curve.velocity(t))
+
+
+def test_the_growth_bench_captures_the_games_own_motion_requests():
+    """capture_moves observes planner.wholebody.motion.generate_motion as the turn calls it:
+    the captured motion is the one the game played (same frames)."""
+    from planner.bench.growth import capture_moves
+
+    found = capture_moves(characters=("talos",), seeds=(0,), max_turns=4)
+    assert "talos" in found, "no Talos move captured from the game's motion requests"
+    request, motion, state, seed, turn = found["talos"]
+    assert motion.ok and request.character == "talos" and seed == 0

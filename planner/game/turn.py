@@ -57,15 +57,13 @@ from planner.game.settings import (
     MIN_JERK_PEAK,
     POSTURE_ITERATIONS,
 )
-from planner.wholebody import ik
+
+# generate_motion is called through its module (wholebody.motion.generate_motion): what the
+# turn asks of the motion stage is then observable where it is defined (planner.bench.growth
+# records the game's own motion requests there)
+from planner.wholebody import ik, motion as wholebody_motion
 from planner.wholebody.collision import CollisionScene, mat_obstacle
-from planner.wholebody.motion import (
-    MotionRequest,
-    generate_motion,
-    peak_joint_acceleration,
-    slowed,
-    two_pac_rebuilder,
-)
+from planner.wholebody.motion import MotionRequest, peak_joint_acceleration, slowed, two_pac_rebuilder
 from planner.wholebody.settings import MAX_OUTSIDE, PENETRATION_TOLERANCE
 
 TIMING_KEYS = ("planning", "transition", "ik", "validation")
@@ -562,7 +560,7 @@ def _slower(ctx, request, phases, c0, K, goals, timing_law, effector, q_now, fac
     if curve is None:
         return current
     t2 = time.perf_counter()
-    motion = generate_motion(slowed(request, curve, factor), scene=ctx.scene)
+    motion = wholebody_motion.generate_motion(slowed(request, curve, factor), scene=ctx.scene)
     timing["ik"] += _ms(t2)
     return (curve, motion, val) if motion.ok else current
 
@@ -627,7 +625,7 @@ def _base_motion(ctx, phases, q_now, q_goal, effector, timing):
         obstacles=ctx.obstacles,
         other=ctx.other_pair,
     )
-    motion = generate_motion(request, scene=ctx.scene)
+    motion = wholebody_motion.generate_motion(request, scene=ctx.scene)
     timing["ik"] += _ms(t2)
     return _Base(request, phases, c0, K, goals, timing_law, curve, motion, val)
 
@@ -662,7 +660,9 @@ def _retried(ctx, base: _Base, effector, q_now, timing):
         if not rebuilt_val.valid.all():
             break  # the remedy must not trade tracking for a swing out of balance
         t2 = time.perf_counter()
-        retry = generate_motion(dataclasses.replace(base.request, curve=rebuilt), scene=ctx.scene)
+        retry = wholebody_motion.generate_motion(
+            dataclasses.replace(base.request, curve=rebuilt), scene=ctx.scene
+        )
         timing["ik"] += _ms(t2)
         # the motion tracked further along its curve is the better failure
         if retry.ok or len(retry.times) > len(motion.times):
