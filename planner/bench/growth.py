@@ -479,5 +479,9 @@ def _contact_figures():
 def run():
     yield from _contact_figures()
     moves = capture_moves()
+    missing = [c for c in ("talos", "hyq") if c not in moves]
+    if missing:
+        # a silent section would read as "nothing to report": say what could not be measured
+        raise RuntimeError(f"growth: no played move of {', '.join(missing)} captured from the seeded games")
     yield from _duration_figures(moves)
     yield from _pairs_figures(moves)
