@@ -128,7 +128,6 @@ def load_character(name: str) -> Character:
 
 
 def _load_robot(mcfg):
-
     loader_cls = ROBOTS[mcfg["robot"]]
     loader = loader_cls()
     robot = loader.robot

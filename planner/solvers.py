@@ -131,7 +131,6 @@ def solve_lps(costs, C=None, u=None, E=None, b=None, max_iter: int = 1000) -> li
 
 
 def _solve_daqp(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
-
     n = H.shape[0]
     rows = [C, E]
     A = np.vstack(rows) if (C.size or E.size) else np.zeros((0, n))
@@ -161,7 +160,6 @@ def _solve_daqp(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
 
 
 def _solve_proxsuite(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:
-
     n = H.shape[0]
     qp = proxsuite.proxqp.dense.QP(n, E.shape[0], C.shape[0], lb is not None or ub is not None)
     qp.settings.max_iter = max_iter

@@ -27,7 +27,6 @@ GAME_ID, MAX_TURN = live.GAME_ID, live.MAX_TURN
 
 
 def meshcat_viewer_js() -> Path:
-
     return Path(meshcat.__file__).resolve().parent / "viewer" / "dist" / "main.min.js"
 
 

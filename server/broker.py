@@ -165,7 +165,6 @@ def compute_and_record(store, job: dict) -> tuple[dict, dict | None]:
 
 
 def _compute(state: dict, job: dict) -> dict:
-
     return _guarded(
         _play_turn,
         state,
@@ -178,12 +177,10 @@ def _compute(state: dict, job: dict) -> dict:
 
 
 def _moved(res: dict) -> bytes:
-
     return pubsub.moved_message(res["record"], game.public_state(res["state"]), None)
 
 
 def _view(res: dict) -> bytes:
-
     record, state = res["record"], res["state"]
     index = record["player"]
     return pubsub.view_message(
@@ -241,6 +238,5 @@ class Remote:
         return n
 
     async def close(self) -> None:
-
         with contextlib.suppress(Exception):
             await self.redis.aclose()

@@ -35,7 +35,6 @@ class WorkerGone(Exception):
 
 class Cluster:
     def __init__(self, service, broker_url: str | None):
-
         self.s = service
         self.broker_url = broker_url
         self.remote = Remote(broker_url, service.turn_timeout) if broker_url else None
@@ -189,7 +188,6 @@ class Cluster:
         return out["record"]
 
     async def _record(self, game_id, from_turn, out, token) -> None:
-
         try:
             await asyncio.to_thread(
                 self.s.store.record_move,

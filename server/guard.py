@@ -115,7 +115,6 @@ def _replay(body: bytes, receive):
 
 
 async def _json(send, status, error, message, field=None, headers=None):
-
     METRICS.error(error)
     payload = json.dumps({"error": error, "field": field, "message": message}).encode()
     head = [

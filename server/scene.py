@@ -213,7 +213,6 @@ def phases_from_record(record: dict):
 
 
 def com_curve_points(com_curve: dict | None, samples_per_piece: int = 40) -> np.ndarray:
-
     pts = []
     for piece in (com_curve or {}).get("pieces", []):
         curve = Bezier(np.asarray(piece["control_points"], float), float(piece["duration"]))
@@ -244,7 +243,6 @@ def overlay_messages(record: dict, character: str, motion: dict | None) -> tuple
 
 
 def _phase_regions(k: int, phase, character: str, mass: float) -> list[bytes]:
-
     base = f"{ROOT}/move/phase{k}"
     msgs = []
     region = support_region(phase, mass)

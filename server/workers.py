@@ -114,7 +114,6 @@ def _init_worker(preload: tuple[str, ...], parent: int) -> None:
 
 
 def _guarded(fn, *args, **kwargs):
-
     try:
         return {"ok": fn(*args, **kwargs)}
     except Infeasible as exc:
@@ -154,17 +153,14 @@ def _play_turn(state, effector, dot, action, respin=False, style="nearest", view
 
 
 def _dot_status(state):
-
     return game.dot_status(state)
 
 
 def _new_game(players, seed, options):
-
     return game.new_game(players, seed, options)
 
 
 def _characters():
-
     out = []
     for name in available_characters():
         try:
@@ -196,17 +192,14 @@ def _characters():
 
 
 def _player_scene(character, index, q):
-
     return {"objects": scene.player_objects(character, index), "pose": scene.pose_bundle(character, index, q)}
 
 
 def _static_scene(mat):
-
     return scene.mat_objects(mat) + scene.camera_messages(mat)
 
 
 def _move_view(record, motion, character, index, final_q):
-
     view = scene.move_view(record, motion, character, index)
     if final_q is not None:
         view["final"] = scene.pose_bundle(character, index, final_q)

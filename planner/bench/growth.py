@@ -96,7 +96,6 @@ class PairCounter:
         return self.evaluated / self.queries if self.queries else 0.0
 
     def __enter__(self):
-
         self._saved = (
             collision.CollisionScene.query,
             collision.CollisionScene._fixed_pair,
@@ -138,7 +137,6 @@ class PairCounter:
         return self
 
     def __exit__(self, *exc):
-
         (
             collision.CollisionScene.query,
             collision.CollisionScene._fixed_pair,
@@ -237,12 +235,10 @@ def _time_motions(requests, repeat=REPEAT):
 
 
 def _scene_for(request):
-
     return lambda: CollisionScene(request.character, request.obstacles, request.other)
 
 
 def _duration_figures(moves):
-
     for name, (request, _m, _state, seed, turn) in moves.items():
         generate_motion(request)  # warm caches
         requests = [dataclasses.replace(request, curve=scaled_curve(request.curve, k)) for k in SCALES]
@@ -387,7 +383,6 @@ def flat_phase(n: int, radius: float = 0.3):
 
 
 def _box(lo, hi):
-
     return Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.concatenate([hi, -np.asarray(lo)]))
 
 
@@ -414,7 +409,6 @@ def _step_problem(n: int, mass: float):
 
 
 def _contact_figures():
-
     mass = 90.0
     counts = (1, 2, 3, 4, 6)
     phases = [flat_phase(n) for n in counts]

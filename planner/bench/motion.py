@@ -42,7 +42,6 @@ TABLE5_BUDGET = 110.0  # s for the Table 5 protocol (the section must end within
 
 
 def _setup():
-
     def reference_phase(ch):
         data = ch.model.createData()
         pin.framesForwardKinematics(ch.model, data, ch.q_ref)
@@ -52,7 +51,6 @@ def _setup():
 
 
 def _step(name, effector, offset, mat, reference_phase, speed=1.0):
-
     ch = load_character(name)
     p1 = reference_phase(ch)
     c = p1.contact(effector)
@@ -77,7 +75,6 @@ def _step(name, effector, offset, mat, reference_phase, speed=1.0):
 
 
 def _speed_figures(mat, reference_phase):
-
     moves = {"talos": ("right_foot", [0.2, -0.03, 0.0]), "hyq": ("lf_foot", [0.12, 0.02, 0.0])}
     for name, (effector, offset) in moves.items():
         ch, phases, goal, request = _step(name, effector, offset, mat, reference_phase)
@@ -204,7 +201,6 @@ def _random_problem(rng, n_contacts, mat, reference_phase):
 
 
 def _attempt(problem, kinematic: bool, mat) -> tuple[bool, str, np.ndarray | None]:
-
     phases, start, goal = problem
     ch = load_character("talos")
     if kinematic:

@@ -46,7 +46,6 @@ class Player:
     """A character's contacts and rest COM, moved by random Twister-like turns."""
 
     def __init__(self, name: str, rng):
-
         self.name = name
         self.character = load_character(name)
         self.mass = self.character.mass
@@ -179,7 +178,6 @@ def _qp6_problem():
 
 
 def _qp6_figures():
-
     region, K, c, what = _qp6_problem()
     rows = region.A.shape[0] + K.A.shape[0] + 1
     for backend in ("daqp", "proxsuite"):
@@ -207,7 +205,6 @@ def _ring(n: int) -> Phase:
 
 
 def _qp13_figures():
-
     for n in range(1, 7):
         ph = _ring(n)
         # kinematic polytope: one 6-face box per contact (eq (4)), centred over the ring

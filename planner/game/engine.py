@@ -264,7 +264,6 @@ def effectors_of(character: str) -> list[str]:
 
 
 def _character(name, field):
-
     if not isinstance(name, str) or name not in available_characters():
         raise GameInputError(field, f"unknown character {name!r}; known: {', '.join(available_characters())}")
     return load_character(name)

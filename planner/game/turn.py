@@ -100,7 +100,6 @@ def _com(ch, q) -> np.ndarray:
 
 
 def mat_obstacles(mat: dict):
-
     return (mat_obstacle(*matlib.collision_extents(mat)),)
 
 

@@ -1910,7 +1910,6 @@ def _is_curve(x) -> bool:
 
 
 def _with(request: MotionRequest, **changes) -> MotionRequest:
-
     return replace(request, **changes)
 
 

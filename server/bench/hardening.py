@@ -50,7 +50,6 @@ GAMES = 200  # games watched once in hardening.idle_games_rss
 
 
 def run():
-
     with tempfile.TemporaryDirectory(prefix="twister-bench-") as tmp:
         with LiveServer(Path(tmp) / "i.sqlite", workers=2) as srv:
             yield from _idle_games_rss(srv)
@@ -102,7 +101,6 @@ def _watch_once(ws_url: str) -> int:
 
 
 def _settle(srv, seconds: float) -> None:
-
     deadline = time.perf_counter() + 30
     while (
         httpx.get(f"{srv.url}/healthz", timeout=30).json().get("viewers", 0)
@@ -205,7 +203,6 @@ def _body_rss(srv):
 
 
 def _established(srv) -> int:
-
     return sum(
         1
         for c in psutil.Process(srv.proc.pid).net_connections("tcp")
@@ -214,7 +211,6 @@ def _established(srv) -> int:
 
 
 def _silent_sockets(srv):
-
     wait = Limits().header_timeout + 2.0
     socks = [socket.create_connection(("127.0.0.1", srv.port)) for _ in range(300)]
     for i, s in enumerate(socks):
@@ -230,7 +226,6 @@ def _silent_sockets(srv):
 
 
 def _replay_flood(srv):
-
     g = _played(srv.url)
     ws = connect(srv.url.replace("http", "ws") + f"/api/games/{g['id']}/stream", max_size=None)
     samples: list[float] = []
@@ -273,7 +268,6 @@ def _replay_flood(srv):
 
 
 def _played(url: str) -> dict:
-
     for seed in range(1, 11):
         g = httpx.post(f"{url}/api/games", json={"seed": seed}, timeout=60).json()
         r = httpx.post(
@@ -320,7 +314,6 @@ class _HeavyPlayers:
             t.start()
 
     def _play(self, seed: int) -> None:
-
         with httpx.Client(timeout=300) as c:
             while not self.stop.is_set():
                 g = c.post(f"{self.url}/api/games", json={"seed": seed, **HEAVY}).json()
@@ -414,14 +407,12 @@ def _turn_ratio(srv, turns: int = TURNS, per_game: int = 8):
 
 
 def _worker_pids(srv) -> set[int]:
-
     return {
         p.pid for p in psutil.Process(srv.proc.pid).children(recursive=True) if "python" in (p.name() or "")
     }
 
 
 def _gone(pid: int) -> bool:
-
     try:
         return psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
     except psutil.NoSuchProcess:
@@ -429,7 +420,6 @@ def _gone(pid: int) -> bool:
 
 
 def _worker_freed(srv):
-
     g = httpx.post(f"{srv.url}/api/games", json={"seed": 7, **HEAVY}, timeout=60).json()
     for _ in range(5):
         before = _worker_pids(srv)
@@ -457,7 +447,6 @@ def _worker_freed(srv):
 
 
 def _orphans(srv):
-
     httpx.post(f"{srv.url}/api/games", json={"seed": 1}, timeout=60)
     workers = _worker_pids(srv)
     os.kill(srv.proc.pid, signal.SIGKILL)  # the server alone, as an OOM kill would

@@ -33,7 +33,6 @@ GAMES = 4
 
 
 def run():
-
     with tempfile.TemporaryDirectory(prefix="twister-bench-") as tmp:
         with LiveServer(Path(tmp) / "bench.sqlite", workers=2) as srv:
             client = Client(srv.url)
@@ -99,7 +98,6 @@ def _quiet_play(client, g) -> None:
 
 
 def _stream_frame(client, url: str):
-
     # a move with frames to replay
     found = None
     for seed in range(20, 40):

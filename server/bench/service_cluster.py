@@ -47,7 +47,6 @@ OVERHEAD_TURNS = 24
 
 
 def missing() -> str | None:
-
     for mod in ("psycopg", "redis", "celery"):
         try:
             __import__(mod)
@@ -98,7 +97,6 @@ class _Cluster:
         self.n_replicas, self.n_workers, self.concurrency = replicas, workers, concurrency
 
     def __enter__(self):
-
         self.workers = [
             LiveWorker(
                 self.pg.url,
@@ -345,7 +343,6 @@ def _fanout(c: _Cluster, redis):
 
 
 def _watch_one_move(c: _Cluster, g: dict, redis):
-
     sub = redis_mod.Redis.from_url(redis.url).pubsub()
     sub.subscribe(channel_name(g["id"]))
     ctx = multiprocessing.get_context("spawn")
@@ -417,7 +414,6 @@ def _watchers(url: str, game_id: str, n: int, ready, results) -> None:
     """In its own process: n viewers of the game on one replica, until one playback ends."""
 
     async def main():
-
         ws_url = url.replace("http", "ws", 1) + f"/api/games/{game_id}/stream"
         sockets = [await connect(ws_url, max_size=None) for _ in range(n)]
         for ws in sockets:
@@ -457,7 +453,6 @@ async def _one_playback(ws):
 
 
 def _worker_memory(c: _Cluster):
-
     rss, pss = [], []
     for w in c.workers:
         for pid in w.children():
@@ -475,7 +470,6 @@ def _worker_memory(c: _Cluster):
 
 
 def _db_bytes(pg):
-
     with psycopg.connect(pg.url) as conn:
         moves = conn.execute("SELECT count(*) FROM moves").fetchone()[0]
         size = conn.execute(
