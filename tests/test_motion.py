@@ -364,7 +364,7 @@ def test_talos_hand_flies_to_the_mat_and_lands_flat():
 
 @pytest.mark.slow
 def test_table5_protocol_full_run():
-    """The paper's Table 5 protocol at full size (about 1000 transitions, ~15 min).
+    """The paper's Table 5 protocol at full size (about 1000 transitions, ~20 min).
 
     Guards the measured level (bench: 97 / 100 / 80 % on 89 / 94 / 75 problems; the paper
     reports 97 / 88 / 73 % with the kinematic constraints): at least 95 % of 2- and
