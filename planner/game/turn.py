@@ -481,17 +481,7 @@ def _attempt_place(ctx, spin, dot, timing, t0, retries) -> AttemptResult:
         placements[e] = target.placement
         assert move.record is not None  # an ok move has its record
         move.record["dot"] = target.dot
-        # The motion's last frame is the posture the character ends in.
-        q_end = move.record["motion"]["q"][-1]
-        player = dict(
-            ctx.player,
-            q=q_end,
-            contacts=contacts,
-            placements=placements,
-            com=move.record["motion"]["com"][-1],
-            heading=float(base_yaw(q_end)),
-        )
-        return AttemptResult(True, None, cands, move.record, player)
+        return AttemptResult(True, None, cands, move.record, _moved(ctx, move.record, contacts, placements))
     if last_reason is None:
         # the nearest candidate's reason is the one a player wants to read
         last_reason = tried[0]["result"] if tried else "no whole-body posture"
@@ -521,16 +511,20 @@ def _attempt_lift(ctx, spin, timing, t0, retries) -> AttemptResult:
     placements = {k: v for k, v in ctx.player["placements"].items() if k != e}
     assert move.record is not None  # an ok move has its record
     move.record["dot"] = None
-    q_end = move.record["motion"]["q"][-1]
-    player = dict(
+    return AttemptResult(True, None, cands, move.record, _moved(ctx, move.record, contacts, placements))
+
+
+def _moved(ctx, record, contacts, placements) -> dict:
+    """The player after its move: the motion's last frame is the posture it ends in."""
+    q_end = record["motion"]["q"][-1]
+    return dict(
         ctx.player,
         q=q_end,
         contacts=contacts,
         placements=placements,
-        com=move.record["motion"]["com"][-1],
+        com=record["motion"]["com"][-1],
         heading=float(base_yaw(q_end)),
     )
-    return AttemptResult(True, None, cands, move.record, player)
 
 
 @dataclass
