@@ -1,4 +1,6 @@
 """Target postures and per-frame IK, checked with forward kinematics and coal in the test."""
+from dataclasses import replace
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -6,7 +8,9 @@ import pytest
 from planner.centroidal.contacts import Phase, point_contact, surface_contact
 from planner.centroidal.polytopes import Polytope
 from planner.characters import load_character
-from planner.wholebody.ik import solve_posture
+from planner.wholebody.collision import CollisionScene
+from planner.wholebody.ik import Kinematics, solve_posture, solve_step
+from planner.wholebody.settings import IKSettings
 from tests.helpers import MAT, com_of, dist, world_bodies
 
 
@@ -172,3 +176,35 @@ def test_bad_inputs_are_clear_errors():
         solve_posture("hyq", ch.q_ref, phase, com_target=[0.0, np.nan, 0.5])
     with pytest.raises(KeyError, match="no effector"):
         solve_posture("hyq", ch.q_ref, phase.without("lf_foot"), lift="tail")
+
+
+def test_a_limb_near_the_mat_holds_its_path_against_the_com_with_the_touch_weight():
+    """Per-frame IK steps where the COM target and a lifted foot's target pull apart (the foot
+    asks the base forward, the COM backward): in the touch zone its weight (w_effector_touch)
+    keeps the foot on its path, away from it the COM wins. Checked by forward kinematics."""
+    ch = load_character("hyq")
+    phase = flat_reference_phase(ch)
+    swing = phase.effectors[0]
+    stance = [(ch.effector(c.effector), c) for c in phase.contacts if c.effector != swing]
+    spec = ch.effector(swing)
+    goal = pin.SE3(fk(ch, ch.q_ref).oMf[spec.frame_id])
+    goal.translation = goal.translation + np.array([0.6, 0.0, 0.05])
+    com_goal = com_of(ch, ch.q_ref) - np.array([0.15, 0.0, 0.0])
+    settings = replace(IKSettings.for_character(ch), w_com=1000.0, w_effector=10.0, w_effector_touch=1000.0)
+
+    def errors(touching):
+        kin = Kinematics(CollisionScene(ch.name, [MAT], None))
+        q = ch.q_ref.copy()
+        for _ in range(30):
+            kin.compute(q)
+            step = solve_step(
+                kin, contacts=stance, com_target=com_goal, effector_targets=[(spec, goal)],
+                settings=settings, touching=touching, lb=-0.05 * np.ones(kin.n), ub=0.05 * np.ones(kin.n),
+            )
+            q = pin.integrate(ch.model, q, step.dq)
+        foot = np.linalg.norm(fk(ch, q).oMf[spec.frame_id].translation - goal.translation)
+        return foot, np.linalg.norm(com_of(ch, q) - com_goal)
+
+    (foot_free, com_free), (foot_touch, com_touch) = errors(frozenset()), errors(frozenset({swing}))
+    assert foot_touch < 0.5 * foot_free, (foot_touch, foot_free)
+    assert com_free < 0.5 * com_touch, (com_free, com_touch)

@@ -345,6 +345,7 @@ def solve_step(
     damping_offset=None,
     far=(),
     com_vertical_share: float = 1.0,
+    touching=frozenset(),
 ) -> StepResult:
     """One linearised QP at kin.q. Returns dq over the full velocity vector (nv).
 
@@ -352,7 +353,8 @@ def solve_step(
     COM height more loosely than its horizontal position; a posture target keeps it whole).
 
     Contacts of effectors in `far` are heavy tasks rather than equalities: a hand still
-    70 cm from the mat is pulled toward it without loosening the feet, which stay exact."""
+    70 cm from the mat is pulled toward it without loosening the feet, which stay exact.
+    Effector targets of the effectors in `touching` (near the mat) weigh w_effector_touch."""
     s = settings
     n = kin.n
     cost = _StepCost(n)
@@ -375,10 +377,13 @@ def solve_step(
         )
     for spec, placement in effector_targets:
         J, e = kin.frame_task(spec, placement, spec.is_surface)
+        w_eff = s.w_effector
+        if spec.name in touching and s.w_effector_touch is not None:
+            w_eff = s.w_effector_touch
         w = (
-            s.w_effector
+            w_eff
             if not spec.is_surface
-            else s.w_effector * np.array([1, 1, 1, s.w_rotation, s.w_rotation, s.w_rotation])
+            else w_eff * np.array([1, 1, 1, s.w_rotation, s.w_rotation, s.w_rotation])
         )
         cost.add(J, e, w)
     if q_post is not None:
@@ -949,6 +954,7 @@ class FrameIK:
         w_post=None,
         exempt=None,
         query=None,
+        touching=frozenset(),
     ) -> FrameResult:
         """Next frame from q_prev: contacts [(spec, Contact)] held, COM toward com_ref,
         effector_targets [(spec, SE3)] tracked, posture toward q_post (weights w_post).
@@ -993,6 +999,7 @@ class FrameIK:
                 ub=ub,
                 damping_offset=offset,
                 com_vertical_share=s.com_vertical_share,
+                touching=touching,
             )
             self.qp_status[res.status] += 1
             if res.status == "failed":

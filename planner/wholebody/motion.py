@@ -868,12 +868,17 @@ def _follow_com(
 def _supports(frames: _FrameContext) -> list:
     """planner.centroidal.balance supports of each frame's held contacts (None: no area)."""
     out: list = []
+    # the frames of one stance phase hold the same contacts: one hull per contact set
+    seen: dict = {}
     for contacts in frames.contacts:
         if not contacts:
             out.append(None)
             continue
-        points = np.vstack([c.points for _, c in contacts])
-        out.append(balance.support_of(points, min(sp.friction for sp, _ in contacts)))
+        key = tuple(id(c) for _, c in contacts)
+        if key not in seen:
+            points = np.vstack([c.points for _, c in contacts])
+            seen[key] = balance.support_of(points, min(sp.friction for sp, _ in contacts))
+        out.append(seen[key])
     return out
 
 
@@ -1451,7 +1456,7 @@ def _track(scene, ik: FrameIK, times, plan: _Plan, opts: _Settings, request: Mot
             else pin.interpolate(model, plan.q0, plan.q_goal, _smoothstep(t / plan.duration))
         )
         reuse = last_query if last_exempt is not None and np.array_equal(last_exempt, exempt) else None
-        res = ik.step(q, contacts, c_ref, targets, q_post, w_post, exempt, query=reuse)
+        res = ik.step(q, contacts, c_ref, targets, q_post, w_post, exempt, query=reuse, touching=near_mat)
         q = res.q
         relaxed += res.status == "relaxed"
         failed += res.status == "failed"

@@ -100,6 +100,9 @@ class IKSettings:
 
     w_com: float = 100.0
     w_effector: float = 100.0  # swing position (rotation: w_effector * w_rotation)
+    # a swinging effector within the touch zone of the mat (lift-off, touch-down), where
+    # the mat's collision rows exempt it and only this task keeps it out; None: w_effector
+    w_effector_touch: float | None = None
     w_rotation: float = 0.3
     w_posture: float = 1e-3  # toward the posture reference, per joint
     w_base_rotation: float = 1e-3  # toward an upright base
