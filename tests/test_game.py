@@ -372,9 +372,12 @@ def test_a_seeded_game_plays_to_its_cap_or_a_fall_and_every_move_passes_the_moti
         times, Q, C = np.array(m["times"]), np.array(m["q"]), np.array(m["com"])
         assert len(times) >= 2 and Q.shape == (len(times), ch.model.nq)
         # The motion starts where the player stood: its first frame only re-projects that
-        # pose onto the held contacts (the stance drift left by the previous move, < 1 mm),
-        # seen up to 2e-4 rad over a 20-turn game.
-        assert np.allclose(Q[0], before["players"][me]["q"], atol=1e-3)
+        # pose onto the held contacts (the stance drift left by the previous move, < 1 mm)
+        # and pushes a pair of its bodies that ended that move inside the IK damper's
+        # safety distance back toward it: Talos's left gripper 3.0 mm from its thigh (3.5
+        # mm kept) moved the body by 2.75e-3 rad at most over this game (from rest in one
+        # 50 Hz frame, 7 rad/s^2, within the 40 of the motion).
+        assert np.allclose(Q[0], before["players"][me]["q"], atol=5e-3)
         switch = np.array(rec["com_curve"]["switch_times"])
         phases = rec["phases"]
         data = ch.model.createData()
