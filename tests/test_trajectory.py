@@ -151,6 +151,30 @@ def test_a_fast_quasi_static_time_law_is_caught_by_the_dynamic_check():
     assert all(v.worst_margin < 0 for v in report.violations)
 
 
+def test_a_quasi_static_segment_out_of_the_static_region_is_not_slowed_in_vain():
+    """A segment whose path leaves the phase's static region fails at every pace: the
+    stretching search stops at its first try (before, ten stretches to some 20,000
+    samples), and the curve it returns still fails the validation."""
+    phases = [Phase(tuple(contact(n, x, y, True) for n, (x, y) in QUADRUPED.items()))]
+    far = np.array([0.9, 0.0, 0.5])  # 60 cm beyond the front feet
+    calls = []
+
+    def margins(phase, coms, accs):
+        calls.append(len(coms))
+        return equilibrium.dynamic_margins(phase, coms, accs, MASS)
+
+    timing = Timing(com_speed=0.2, switch_time=0.0, min_duration=0.5)
+    curve = quasi_static(phases, start_com(phases), [], far, timing, margins)
+    # one try and the static check of its failing samples
+    assert len(calls) == 2, calls
+    unstretched = timing.duration(float(np.linalg.norm(far - start_com(phases))), 0.0, 1)
+    assert curve.duration == pytest.approx(unstretched)
+    # the independent check at rest: the end of the segment holds no static equilibrium
+    rest = equilibrium.dynamic_margins(phases[0], far[None], np.zeros((1, 3)), MASS)
+    assert rest[0] < 0
+    assert validate(curve, MASS).ratio < 1.0
+
+
 def test_speed_factor_scales_every_duration():
     phases, K = sequences(QUADRUPED, True, 1, 8)[0]
     slow = plan(phases, start_com(phases), K, MASS, dynamics=False)

@@ -272,12 +272,23 @@ def quasi_static(
                 m = margins(phases[j], piece(ts), piece.acceleration(ts))
                 if np.all(m >= -MARGIN_TOL):
                     break
+                if _statically_out(margins, phases[j], piece(ts[m < -MARGIN_TOL])):
+                    # slower laws tend to the static margins there: none can hold it
+                    break
                 piece = segment(a, b, QS_STRETCH * piece.duration)
         pieces.append(piece)
         t0 += piece.duration
         ends.append(t0)
     switch = np.array(ends[: len(phases) - 1])
     return ComCurve(tuple(pieces), tuple(phases), switch, tuple(transitions), "quasi_static")
+
+
+def _statically_out(margins, phase, coms) -> bool:
+    """Whether some of these COM positions are out of the phase's static region (eq (1) at
+    rest violated): a quasi-static segment through them fails at every pace (measured:
+    ANYmal swings stretched ten times over to 22,620 samples, 3-4 s a draw, for nothing)."""
+    coms = np.atleast_2d(coms)
+    return bool(np.any(margins(phase, coms, np.zeros_like(coms)) < -MARGIN_TOL))
 
 
 # ---------------------------------------------------------------------------
