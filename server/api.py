@@ -166,3 +166,34 @@ def valid_id(game_id: str) -> bool:
 
 class MoveList(TypedDict):
     moves: list[records.MoveSummary]
+
+
+# -- GET /api/games/{id}/dots -------------------------------------------------------------------
+class DotOccupant(BaseModel):
+    player: int = Field(description="the player (0 or 1) whose limb is on the dot")
+    effector: str = Field(description="that limb (see /api/characters)")
+
+
+class DotInfo(BaseModel):
+    occupied: DotOccupant | None = Field(description="whose limb is on the dot; null when free")
+    blocked: bool = Field(description="the other player stands or hangs over the dot")
+
+
+class DotStatus(BaseModel):
+    """What the player to move may choose, before anything is planned (game.dot_status): the
+    rules and the planner's cheap checks, so a dot or lift with null may still be refused
+    when planned; one with a reason is refused if chosen."""
+
+    turn: int = Field(description="the turn these verdicts are for")
+    player: int | None = Field(description="the player to move; null when the game is finished")
+    dots: dict[str, DotInfo] = Field(description="every dot by id ('<colour>-<row>')")
+    reach: dict[str, dict[str, str | None]] = Field(
+        description="per limb, per dot id: why that limb cannot go there (player words), or null "
+        "for a dot it may try"
+    )
+    lifts: dict[str, str | None] = Field(
+        description="per limb: null when it may be lifted now (game option lift_spins), else why "
+        "not (player words): it is not on the mat, lifting is off in this game, or the other "
+        "limbs would not leave a balanced stance at least lift_margin deep (the rule a lift is "
+        "refused by)"
+    )

@@ -18,6 +18,7 @@ from fastapi.responses import FileResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from server import dbcall, live, meshcat_wire as wire
+from server.api import DotStatus
 from server.errors import ApiError
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
@@ -58,17 +59,18 @@ def register(app: FastAPI, svc, call) -> None:
     """`call(coro)` maps worker failures to JSON errors (server.api.call)."""
     dots_cache = DotCache()
 
-    @app.get("/api/games/{game_id}/dots", tags=["games"])
+    @app.get("/api/games/{game_id}/dots", tags=["games"], response_model=DotStatus)
     async def dots(game_id: GameId):
         """Every dot as the player to move sees it before choosing: occupied (by which
         player's limb), blocked (the other player stands over it), and per limb the reason it
-        cannot go there (out of reach, taken) or null for a dot it may try. The rules and the
-        planner's cheap reachability checks only: a dot with null may still be refused when
-        planned. A finished game has no dots to choose: `dots` and `reach` are empty."""
+        cannot go there (out of reach, taken) or null for a dot it may try; `lifts`: per limb,
+        null when it may be lifted now, else why not. The rules and the planner's cheap
+        reachability checks only: a dot or lift with null may still be refused when planned.
+        A finished game has nothing to choose: `dots`, `reach` and `lifts` are empty."""
         s = svc()
         state = (await s.game_row(game_id)).state
         if state["status"] != "playing":
-            return {"turn": state["turn"], "player": None, "dots": {}, "reach": {}}
+            return {"turn": state["turn"], "player": None, "dots": {}, "reach": {}, "lifts": {}}
         return await call(
             asyncio.shield(dots_cache.get(game_id, state["turn"], lambda: s.workers.dot_status(state)))
         )

@@ -74,6 +74,7 @@ function render() {
   if (!waiting.hidden) waiting.textContent = `You play ${playerLabel(mySide)}: waiting for ${playerName(st.to_move)}'s move.`;
   renderInvites();
   renderEffectors();
+  renderLifts();
   renderMat();
   setBusy(!!app.computing);
 }
@@ -179,6 +180,45 @@ function renderEffectors() {
   updateButtons();
 }
 
+// Why a limb of the player to move cannot be lifted now, null when it may: the engine's rule
+// from GET .../dots (the other limbs must still hold the body); before that answer only
+// what the state tells (a limb in the air), the rest left to the server to refuse.
+function liftReason(name) {
+  const d = app.dots && app.dots.turn === app.state.turn ? app.dots : null;
+  if (d && d.lifts && name in d.lifts) return d.lifts[name];
+  const p = app.state.players[app.state.to_move];
+  return p.contacts && p.contacts[name] ? null : "it is not on the mat";
+}
+
+// One button per limb; a limb that cannot be lifted is disabled, its reason shown beside it
+// and given as the button's description for screen readers.
+function renderLifts() {
+  const box = $("lift-box");
+  box.hidden = !(app.state.options || {}).lift_spins;
+  const list = $("lifts");
+  list.textContent = "";
+  if (box.hidden) return;
+  const ch = app.state.players[app.state.to_move].character;
+  for (const name of app.effectors[ch] || []) {
+    const why = liftReason(name);
+    const li = make("li");
+    const b = make("button", "", `Lift ${limbWords(name)}`);
+    b.id = `lift-${name}`;
+    b.dataset.effector = name;
+    b.dataset.why = why || "";
+    b.addEventListener("click", () => playMove({effector: name, action: "lift"}));
+    li.appendChild(b);
+    if (why) {
+      const note = make("span", "small muted", why);
+      note.id = `lift-why-${name}`;
+      b.setAttribute("aria-describedby", note.id);
+      li.append(" ", note);
+    }
+    list.appendChild(li);
+  }
+  updateButtons();
+}
+
 // The mat as seen from behind the player to move (the 3D mat from that side): player 0
 // stands at -x facing +x, so far rows (high x) are on top and +y (green) is on the left;
 // player 1 faces -x, so row 0 is on top and red (-y) is on the left.
@@ -258,6 +298,7 @@ function updateButtons() {
   const busy = !!app.computing;
   $("spin").disabled = busy;
   $("play-effector").disabled = busy || !app.selected;
+  for (const b of $("lifts").querySelectorAll("button")) b.disabled = busy || !!b.dataset.why;
 }
 
 function setBusy(busy) {
@@ -456,7 +497,7 @@ async function refreshDots() {
   if (app.dots && app.dots.turn === st.turn) return;
   try {
     const d = await api("GET", `${gamePath}/dots`);
-    if (app.state && d.turn === app.state.turn) { app.dots = d; renderMat(); }
+    if (app.state && d.turn === app.state.turn) { app.dots = d; renderLifts(); renderMat(); }
   } catch (e) { /* the picker works without it: the planner still refuses with the reason */ }
 }
 

@@ -6,6 +6,7 @@ What the service (server/) calls -- pure functions on plain JSON data:
     play_turn(state, effector=None, dot=None, *, action=None) -> (new_state, move_record)
     public_state(state) -> dict;  effectors_of(character) -> list[str]
     dot_status(state) -> dict (what the player to move may choose, before planning)
+    lift_status(state) -> {effector: None | why not} (which limbs may be lifted now)
     default_options() -> dict;  move_record_summary(record) -> dict;  GameInputError(field, message)
     MoveInfeasible(field, reason, attempts): a GameInputError for a chosen move with no solution
 
@@ -440,8 +441,9 @@ def dot_status(state: dict) -> dict:
     """Every dot as the player to move sees it before choosing, from the rules and the
     planner's cheap reachability checks (no posture is solved, nothing is played):
     {"turn", "player", "dots": {id: {"occupied": {"player", "effector"} | None,
-    "blocked": bool}}, "reach": {effector: {id: plain reason or None}}}. A dot whose reason
-    is None may still fail when planned; one with a reason is refused if chosen."""
+    "blocked": bool}}, "reach": {effector: {id: plain reason or None}}, "lifts": lift_status}.
+    A dot whose reason is None may still fail when planned; one with a reason is refused if
+    chosen."""
 
     _check_state(state)
     me = state["to_move"]
@@ -458,7 +460,39 @@ def dot_status(state: dict) -> dict:
         e: {dot: None if why is None else plain_reason(why) for dot, why in turn.dot_reasons(ctx, e).items()}
         for e in ctx.character.effector_names
     }
-    return {"turn": state["turn"], "player": me, "dots": dots, "reach": reach}
+    return {"turn": state["turn"], "player": me, "dots": dots, "reach": reach, "lifts": _lift_reasons(ctx)}
+
+
+def lift_status(state: dict) -> dict[str, str | None]:
+    """{effector: None if the player to move may lift it now, else why not (player words)}.
+
+    The rule play_turn applies to a lift, told before anything is planned: the limb is on
+    the mat, and the other contacts still offer a static COM region within reach at least
+    the option `lift_margin` deep. A lift with None may still fail when planned."""
+    _check_state(state)
+    return _lift_reasons(turn.TurnContext.build(state, state["to_move"]))
+
+
+def _lift_reasons(ctx: turn.TurnContext) -> dict[str, str | None]:
+    names = ctx.character.effector_names
+    if not ctx.options["lift_spins"]:
+        return dict.fromkeys(names, "lifting is off in this game")
+    depths, liftable = ctx.lift_depths(), ctx.liftable()
+    out: dict[str, str | None] = {}
+    for e in names:
+        depth = depths.get(e)
+        if e not in depths:
+            out[e] = "it is not on the mat"
+        elif e in liftable:
+            out[e] = None
+        elif depth is None or depth <= 0.0:
+            out[e] = "the other limbs cannot hold the body up without it"
+        else:
+            out[e] = (
+                f"the other limbs cannot hold the body up without it (they leave {100 * depth:.1f} cm "
+                f"of room for its balance, {100 * ctx.options['lift_margin']:g} cm needed)"
+            )
+    return out
 
 
 # The paper's motion styles (section 7.3): which transition points the COM goes through.

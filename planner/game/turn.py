@@ -234,7 +234,7 @@ class TurnContext:
     timings: list = field(default_factory=list)
     obstacles: tuple = ()
     scene: CollisionScene | None = None  # this player vs mat and other player
-    _liftable: set | None = None
+    _lift_depths: dict | None = None
     _blocked: dict = field(default_factory=dict)
     # what a turn's second pass reuses of its first (game.play_turn): target postures by
     # (effector, dot or None for a lift), first tries of moves by (effector, dot)
@@ -275,25 +275,29 @@ class TurnContext:
             self._blocked[dot] = dot_blocked(self.state, self.me, dot)
         return self._blocked[dot]
 
-    def liftable(self) -> set[str]:
-        """Effectors in contact whose removal leaves a static, reachable stance."""
-        if self._liftable is None:
-            out = set()
+    def lift_depths(self) -> dict[str, float | None]:
+        """Per effector in contact, how deep (m) a COM may sit in the static, reachable
+        region the other contacts offer without it; None when they offer none at all."""
+        if self._lift_depths is None:
+            out: dict[str, float | None] = {}
             phase = self.phase()
             for e in phase.effectors:
                 rest = phase.without(e)
-                if not len(rest):
+                region = support_region(rest, self.character.mass) if len(rest) else None
+                if region is None or region.empty:
+                    out[e] = None
                     continue
-                region = support_region(rest, self.character.mass)
-                if region.empty:
-                    continue
-                # A region of zero width (two point feet: a segment) holds a COM only
-                # exactly on it: not a stance.  Ask for a COM `lift_margin` deep in it.
                 depth, _ = cplan.intersection_depth(region, phase_polytope(self.character.name, rest))
-                if depth >= self.options["lift_margin"]:
-                    out.add(e)
-            self._liftable = out
-        return self._liftable
+                out[e] = depth
+            self._lift_depths = out
+        return self._lift_depths
+
+    def liftable(self) -> set[str]:
+        """Effectors in contact whose removal leaves a static, reachable stance."""
+        # A region of zero width (two point feet: a segment) holds a COM only exactly on
+        # it: not a stance.  Ask for a COM `lift_margin` deep in it.
+        margin = self.options["lift_margin"]
+        return {e for e, depth in self.lift_depths().items() if depth is not None and depth >= margin}
 
 
 def dot_blocked(state: dict, me: int, dot: str) -> bool:

@@ -125,7 +125,58 @@ def test_start_page_options_reach_the_game(server, browser):
     st = httpx.get(f"{server.url}/api/games/{gid}", timeout=60).json()["state"]
     assert st["seed"] == 7 and st["options"]["lift_spins"] is True
     assert st["options"]["spacing"] == 0.42 and st["options"]["speed"] == 1.5
+    # the lift variant: Talos may lift either foot, not a hand in the air (it says why)
+    page.wait_for_function("() => window.twister.dots && window.twister.dots.turn === 0", timeout=60000)
+    shown = _lift_buttons(page)
+    assert shown == {"left_foot": [False, None], "right_foot": [False, None],
+                     "left_hand": [True, "it is not on the mat"], "right_hand": [True, "it is not on the mat"]}
+    # a lift button plays that lift
+    with page.expect_request(lambda r: r.method == "POST" and r.url.endswith("/moves")) as req:
+        page.click("#lift-left_foot")
+    assert req.value.post_data_json == {"effector": "left_foot", "action": "lift", "turn": 0}
+    page.wait_for_function("() => !window.twister.computing && (window.twister.moves.length"
+                           " || window.twister.lastError)", timeout=120000, polling=100)
+    moves = page.evaluate("window.twister.moves")
+    if moves:
+        assert moves[0]["spin"] == {"effector": "left_foot", "colour": None, "action": "lift", "explicit": True}
+    else:   # the planner found no lift: refused with its reason, the game unchanged
+        assert page.evaluate("window.twister.lastError.error") == "infeasible"
     page.close()
+
+
+def _lift_buttons(page) -> dict:
+    """{limb: [disabled, accessible description]} of the page's lift buttons."""
+    return page.evaluate("""() => Object.fromEntries([...document.querySelectorAll('#lifts button')].map((b) => {
+        const d = b.getAttribute('aria-describedby');
+        return [b.dataset.effector, [b.disabled, d ? document.getElementById(d).textContent : null]]; }))""")
+
+
+def _open_as_creator(page, server, g):
+    """The game page of `g` (made through the API), in a browser that holds its token."""
+    page.goto(server.url + "/", wait_until="load")
+    page.evaluate(f"localStorage.setItem('twister.token.{g['id']}', {g['token']!r})")
+    page.goto(f"{server.url}/games/{g['id']}", wait_until="load")
+    page.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
+
+
+def test_lift_buttons_say_why_a_limb_cannot_be_lifted(server, browser, session):
+    # a margin deeper than one sole offers: neither of Talos's feet may be lifted, by rule
+    g = httpx.post(f"{server.url}/api/games", json={"seed": 1, "lift_spins": True, "lift_margin": 0.07},
+                   timeout=60).json()
+    page = browser.new_page()
+    errors = _watch_errors(page)
+    _open_as_creator(page, server, g)
+    page.wait_for_function("() => window.twister.dots && window.twister.dots.turn === 0", timeout=60000)
+    api = httpx.get(f"{server.url}/api/games/{g['id']}/dots", timeout=60).json()["lifts"]
+    shown = _lift_buttons(page)
+    assert shown == {limb: [True, why] for limb, why in api.items()}, (shown, api)
+    assert "7 cm needed" in shown["left_foot"][1]
+    assert page.is_visible("#lift-why-left_foot")   # for every reader, not only screen readers
+    page.locator("#lift-box").screenshot(path=str(ARTIFACTS / "browser-lifts.png"))
+    page.close()
+    # without the lift variant there is nothing to lift
+    assert session[0].is_hidden("#lift-box")
+    assert not errors, errors
 
 
 def _dot_box(page, dot):
@@ -526,10 +577,7 @@ def test_game_over_says_who_fell_keeps_the_mat_and_offers_a_rematch(server, brow
     g = httpx.post(f"{server.url}/api/games", json={"seed": 2, "max_respins": 0}, timeout=60).json()
     page = browser.new_page()
     errors = _watch_errors(page)
-    page.goto(server.url + "/", wait_until="load")
-    page.evaluate(f"localStorage.setItem('twister.token.{g['id']}', {g['token']!r})")
-    page.goto(f"{server.url}/games/{g['id']}", wait_until="load")
-    page.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
+    _open_as_creator(page, server, g)
     joint = "/twister/players/0/leg_left_4_joint"
     before = _joint_matrix(page, joint)
     page.locator("body").press("Space")

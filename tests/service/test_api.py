@@ -347,6 +347,39 @@ def test_dots_say_what_the_player_to_move_may_choose(client, game):
     assert client.get("/api/games/nope/dots").status_code == 404
 
 
+def test_dots_say_which_limbs_may_be_lifted_and_why_not(client):
+    """GET .../dots `lifts`: the engine's lift rule told before anything is planned -- null for
+    the limbs the spinner may lift (TurnContext.liftable), a reason for the others; a lift
+    the endpoint refuses is refused by the game too."""
+    from planner.game import turn
+
+    def lifts(g):
+        r = client.get(f"/api/games/{g['id']}/dots")
+        assert r.status_code == 200, r.text
+        return r.json()["lifts"]
+
+    g = _fresh(client, lift_spins=True)
+    state = client.get(f"/api/games/{g['id']}").json()["state"]
+    liftable = turn.TurnContext.build(dict(state, rng={}), 0).liftable()
+    got = lifts(g)
+    assert set(got) == {"left_foot", "right_foot", "left_hand", "right_hand"}
+    assert {e for e, why in got.items() if why is None} == liftable == {"left_foot", "right_foot"}
+    assert got["left_hand"] == got["right_hand"] == "it is not on the mat"
+    # a margin deeper than one sole offers: neither foot, with the depth it lacks
+    deep = _fresh(client, lift_spins=True, lift_margin=0.07)
+    got = lifts(deep)
+    for foot in ("left_foot", "right_foot"):
+        assert got[foot].startswith("the other limbs cannot hold the body up without it")
+        assert "7 cm needed" in got[foot], got[foot]
+    r = client.post(f"/api/games/{deep['id']}/moves", json={"effector": "left_foot", "action": "lift"},
+                    headers=bearer(deep["token"]))
+    assert _error(r, 422, "effector")["error"] == "infeasible"
+    # without the lift variant nothing may be lifted, and the schema documents the field
+    assert set(lifts(_fresh(client)).values()) == {"lifting is off in this game"}
+    schema = client.get("/openapi.json").json()["components"]["schemas"]["DotStatus"]
+    assert "lift_margin" in schema["properties"]["lifts"]["description"]
+
+
 def test_favicon_is_served(client):
     r = client.get("/favicon.ico")
     assert r.status_code == 200 and r.headers["content-type"].startswith("image/svg")
