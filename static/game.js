@@ -91,16 +91,18 @@ function renderTitle(st) {
 
 function renderStatus(st) {
   const status = $("status");
+  const open = {why: !!status.querySelector(".why[open]"), details: !!status.querySelector(".planner-details[open]")};
   status.classList.toggle("finished", st.status === "finished");
   status.textContent = "";
-  if (st.status === "finished") return renderGameOver(st, status);
+  if (st.status === "finished") return renderGameOver(st, status, open);
   status.appendChild(document.createTextNode(`Turn ${st.turn}: `));
   status.appendChild(make("span", PLAYER_CLASS[st.to_move], playerLabel(st.to_move)));
   status.appendChild(document.createTextNode(" to move."));
 }
 
-// One sentence for who lost and why; the planner's words behind a toggle.
-function renderGameOver(st, box) {
+// One sentence for who lost; why in player words behind a toggle, the planner's own words
+// behind a further one. The toggles stay as the reader left them when the state is drawn again.
+function renderGameOver(st, box, open = {}) {
   const r = st.result || {};
   box.appendChild(make("strong", "gameover-title", "Game over. "));
   if (r.loser !== undefined && r.loser !== null) {
@@ -110,8 +112,18 @@ function renderGameOver(st, box) {
     box.appendChild(document.createTextNode(" wins."));
   }
   const why = make("details", "why");
+  why.open = !!open.why;
   why.appendChild(make("summary", "", "why"));
-  why.appendChild(make("div", "small", r.reason || ""));
+  const fell = app.moves.find((m) => m.outcome === "fell");
+  why.appendChild(make("p", "small", "No draw of the spinner could be played:"));
+  const list = make("ul", "small why-draws");
+  for (const line of fallLines(r, fell)) list.appendChild(make("li", "", line));
+  why.appendChild(list);
+  const details = make("details", "planner-details");
+  details.open = !!open.details;
+  details.appendChild(make("summary", "small", "details for the curious"));
+  details.appendChild(make("div", "small planner-reason", r.reason || ""));
+  why.appendChild(details);
   box.appendChild(why);
   const buttons = make("div", "controls");
   const rematch = make("button", "primary", "Rematch");
@@ -121,6 +133,13 @@ function renderGameOver(st, box) {
   fresh.href = "/";
   buttons.append(rematch, fresh);
   box.appendChild(buttons);
+}
+
+// Each draw of the last turn and why it failed; without the turn's record (not loaded yet),
+// the reason as a whole.
+function fallLines(r, fell) {
+  if (fell && fell.attempts && fell.attempts.length) return fell.attempts.map(attemptWords);
+  return [reasonWords(r.reason)];
 }
 
 // The same characters and options, the next seed; its token kept like the start page does.
@@ -431,6 +450,8 @@ function addMove(m, live) {
   addMoveRow(m);
   renderMove(m);
   if (live) showBanner(m);
+  // the game-over screen says why from this record: drawn again if the state came first
+  if (m.outcome === "fell" && app.state && app.state.status === "finished") renderStatus(app.state);
   return true;
 }
 

@@ -572,6 +572,110 @@ def test_invite_links_play_one_side_and_watchers_see_it_live(server, browser, se
         other.close()
 
 
+# Every family of reasons the planner gives for a draw it could not play: (a piece of its
+# wording, as it stands in planner/, an instance of it, what the game-over screen says)
+REASONS = [
+    ("no free dot of that colour", "no free dot of that colour",
+     "every dot of that colour was taken or under the other player"),
+    ("no reachable dot of that colour", "no reachable dot of that colour", "could not reach a free dot of that colour"),
+    ("out of reach of", "out of reach of left_foot (0.81 m away, limbs reach 0.74 m)",
+     "could not reach a free dot of that colour"),
+    ("is already there", "left_foot is already there", "that limb was already on that dot"),
+    ("occupied by", "occupied by the other player's lf_foot", "that dot was taken"),
+    ("blocked by the other player", "blocked by the other player", "the other player was over that dot"),
+    ("no contact left to stand on", "no contact left to stand on while the effector moves",
+     "the other limbs could not hold it up while this one moved"),
+    ("no static COM on the other contacts", "no static COM on the other contacts within reach of red-3",
+     "the other limbs could not hold it up while this one moved"),
+    ("no static support without it", "no static support without it", "the other limbs could not hold it up without this one"),
+    ("offer no static support without it", "the remaining contacts offer no static support without it (a COM region 3 cm deep)",
+     "the other limbs could not hold it up without this one"),
+    ("no static COM within reach", "no static COM within reach", "could not find a balanced stance with the limb there"),
+    ("no static COM within reach of every contact", "no static COM within reach of every contact",
+     "could not find a balanced stance with the limb there"),
+    ("cm to the other player", "closer than 3 cm to the other player", "would have come closer than 3 cm to the other player"),
+    ("the other character", "arm_left_4_link_0 collides with the other character (base_link, -2.0 mm)",
+     "would have hit the other player"),
+    ("the other character", "collision with the other character (-4.1 mm) on 3 frames", "would have hit the other player"),
+    ("itself", "leg_left_3_link_0 collides with itself (leg_right_3_link_0, -1.2 mm)", "its limbs would have hit each other"),
+    ("collision with ", "collision with itself (-2.0 mm) on 5 frames", "its limbs would have hit each other"),
+    ("an obstacle", "gripper_right_fingertip_3_link_0 collides with an obstacle (mat, -0.3 mm)", "would have hit the mat"),
+    ("collision with ", "collision with mat (-3.2 mm) on 12 frames", "would have hit the mat"),
+    ("an obstacle", "collision with an obstacle (-3.2 mm) on 12 frames", "would have hit the mat"),
+    ("the root still penetrates", "the root still penetrates 12 mm after adaptation (no progress); COM tracking error 2.1 cm",
+     "would have hit the mat"),
+    ("clear of the mat", "lifted effector only 41 mm clear of the mat", "could not lift the limb clear of the mat"),
+    ("into the mat", "a foot or hand sinks 2.5 mm into the mat", "a hand or foot would have pushed into the mat"),
+    ("has no time to reach its contact", "left_foot, right_hand has no time to reach its contact (under 0.4 s)",
+     "had no time to reach the dot"),
+    ("cannot reach its contact", "right_hand cannot reach its contact (12.3 mm off)", "could not reach the dot with that limb"),
+    ("held back by", "left_foot cannot reach its contact (3.2 mm off), held back by leg_left_1_link against "
+     "leg_right_1_link (4 mm)", "could not reach the dot with that limb"),
+    ("off target", "touch-down 5.1 mm off target", "could not reach the dot with that limb"),
+    ("never landed", "left_foot never landed (tracking stopped at 2.10 s of 4.00 s)", "could not reach the dot with that limb"),
+    ("joint limits exceeded", "joint limits exceeded", "its joints could not bend that far"),
+    ("joint accelerations of", "joint accelerations of 41 rad/s^2 (at most 40)", "would have had to move too jerkily"),
+    ("stance contacts drift", "stance contacts drift 3.4 mm", "its other hands and feet would have slipped on their dots"),
+    ("tracking stopped at", "stance contacts drift 3.4 mm (tracking stopped at 1.00 s of 3.00 s)",
+     "its other hands and feet would have slipped on their dots"),
+    ("out of dynamic balance", "the motion is out of dynamic balance on 4 frames (worst at t = 1.20 s)",
+     "would have lost its balance on the way"),
+    ("leaves its support by", "the body's COM leaves its support by 12 mm while the limb is in the air (t = 1.20 s)",
+     "would have lost its balance on the way"),
+    ("the IK failed on", "the IK failed on 3 frames", "could not find a posture for its whole body on the way"),
+    ("COM tracking error", "COM tracking error 2.1 cm (tracking stopped at 2.54 s of 6.61 s)",
+     "could not keep its balance on the way"),
+    ("COM height tracking error", "COM height tracking error 2.5 cm", "could not keep its balance on the way"),
+    ("tracking failed", "tracking failed (tracking stopped at 0.50 s of 3.00 s)", "could not keep its balance on the way"),
+    ("the motion could not be tracked", "the motion could not be tracked", "could not keep its balance on the way"),
+    ("no COM trajectory: ", "no COM trajectory: goal COM of phase 1 is outside its kinematic polytope",
+     "found no balanced way for its body to get there"),
+    ("start COM is outside the kinematic polytope", "no COM trajectory: start COM is outside the kinematic polytope "
+     "of the first phase", "found no balanced way for its body to get there"),
+    ("no COM trajectory in dynamic equilibrium", "no COM trajectory in dynamic equilibrium while the limb is in the air",
+     "found no balanced way for its body to get there"),
+    ("COM outside its region", "COM outside its region", "could not find a balanced posture with the limb there"),
+    ("COM cannot reach its target", "COM cannot reach its target (8.2 mm off)",
+     "could not find a balanced posture with the limb there"),
+    ("posture not in static equilibrium", "posture not in static equilibrium",
+     "could not find a balanced posture with the limb there"),
+    ("no whole-body posture", "no whole-body posture", "could not find a posture for its whole body there"),
+]
+
+
+def test_planner_reasons_read_as_player_words(browser):
+    """static/words.js reasonWords, run in the browser: every family of the planner's reasons
+    has its player words (none falls to the catch-all, none keeps planner jargon), every rule
+    of the table is used, and each family's wording is still the planner's (a reworded
+    reason would slip past the table)."""
+    source = "\n".join(p.read_text() for p in (Path(__file__).resolve().parents[2] / "planner").rglob("*.py"))
+    stale = [piece for piece, _, _ in REASONS if piece not in source]
+    assert not stale, f"the planner no longer words these reasons so: {stale}"
+    page = browser.new_page()
+    page.goto("about:blank")
+    page.add_script_tag(path=str(Path(__file__).resolve().parents[2] / "static" / "words.js"))
+    out = page.evaluate("""(reasons) => {
+        const used = new Set();
+        const words = reasons.map((r) => {
+            const low = r.toLowerCase();
+            used.add(REASON_WORDS.findIndex(([p]) => p.test(low)));
+            return reasonWords(r); });
+        return {words, unused: REASON_WORDS.map((_, k) => k).filter((k) => !used.has(k)),
+                fallback: reasonWords("something the planner never said"), empty: reasonWords(null),
+                attempt: attemptWords({effector: "left_foot", colour: "red", action: "place",
+                                       result: "no reachable dot of that colour"})}; }""",
+                        [r for _, r, _ in REASONS])
+    page.close()
+    got = {r: w for (_, r, _), w in zip(REASONS, out["words"])}
+    want = {r: w for _, r, w in REASONS}
+    assert got == want
+    for words in got.values():
+        assert not any(j in words for j in ("_", "mm", "COM", "IK", "effector", "contact")), words
+    assert not out["unused"], f"rules of REASON_WORDS no sample uses: {out['unused']}"
+    assert out["fallback"] == out["empty"] == "found no way to move there"
+    assert out["attempt"] == "left foot on red: could not reach a free dot of that colour"
+
+
 def test_game_over_says_who_fell_keeps_the_mat_and_offers_a_rematch(server, browser):
     # seed 2 without respins: Talos's first draw has no solution, so he falls at once
     g = httpx.post(f"{server.url}/api/games", json={"seed": 2, "max_respins": 0}, timeout=60).json()
@@ -584,9 +688,21 @@ def test_game_over_says_who_fell_keeps_the_mat_and_offers_a_rematch(server, brow
     page.wait_for_function("() => window.twister.state.status === 'finished'", timeout=120000)
     status = page.inner_text("#status")
     assert status.startswith("Game over. Talos could not move and fell: HyQ wins.")
-    assert page.is_hidden(".why div")          # the planner's words behind the toggle
-    page.click(".why summary")
-    assert page.is_visible(".why div") and page.inner_text(".why div")
+    # why, in player words behind a toggle; the planner's own words behind a further one
+    fell = page.evaluate("window.twister.moves.find((m) => m.outcome === 'fell')")
+    assert page.is_hidden(".why-draws")
+    page.click(".why > summary")
+    lines = page.locator(".why-draws li").all_inner_texts()
+    assert len(lines) == len(fell["attempts"]) >= 1
+    for line, a in zip(lines, fell["attempts"]):
+        limb = a["effector"].replace("_", " ")
+        words = page.evaluate("(r) => reasonWords(r)", a["result"])
+        assert line == f"{limb} on {a['colour']}: {words}", (line, a)
+        assert words != "found no way to move there" and a["result"] not in line, (line, a)
+    reason = httpx.get(f"{server.url}/api/games/{g['id']}", timeout=60).json()["state"]["result"]["reason"]
+    assert page.is_hidden(".planner-reason")
+    page.click(".planner-details > summary")
+    assert page.inner_text(".planner-reason") == reason and fell["attempts"][0]["result"] in reason
     assert page.is_visible("#mat") and page.is_hidden("#spin")   # the mat as it ended
     final = httpx.get(f"{server.url}/api/games/{g['id']}", timeout=60).json()["state"]
     contacts = sum(d is not None for p in final["players"] for d in p["contacts"].values())
