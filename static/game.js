@@ -3,17 +3,25 @@
 const $ = (id) => document.getElementById(id);
 const gameId = decodeURIComponent(location.pathname.split("/").filter(Boolean).pop());
 const gamePath = `/api/games/${encodeURIComponent(gameId)}`;
-// An invite link carries a player's token in its fragment (never sent to the server): kept in
-// this browser like the start page keeps the game's token, and taken out of the address bar.
-(function takeInvite() {
+// "p0.…"/"p1.…": a player's token plays that side only; the game's token plays both
+const sideOf = (t) => (t && /^p[01]\./.test(t) ? Number(t[1]) : null);
+// What this browser keeps of a game, keyed by its id in localStorage: the token it plays
+// with (twister.token.<id>) and, in the browser that created it, both players' tokens for
+// the invite links (twister.players.<id>), so that a reload finds them again.
+// An invite link carries a player's token in its fragment (never sent to the server): kept
+// like that, and taken out of the address bar. The creator's own game token is never
+// replaced by it: following its own link would leave the creator one side and no links.
+const invitedHere = (function takeInvite() {
   const m = location.hash.match(/token=([A-Za-z0-9_.-]+)/);
-  if (!m) return;
-  localStorage.setItem(`twister.token.${gameId}`, m[1]);
+  if (!m) return false;
   history.replaceState(null, "", location.pathname + location.search);
+  const held = localStorage.getItem(`twister.token.${gameId}`);
+  if (held && sideOf(held) === null) return true;
+  localStorage.setItem(`twister.token.${gameId}`, m[1]);
+  return false;
 })();
 const token = localStorage.getItem(`twister.token.${gameId}`);
-// "p0.…"/"p1.…": a player's token plays that side only; the game's token plays both
-const mySide = token && /^p[01]\./.test(token) ? Number(token[1]) : null;
+const mySide = sideOf(token);
 const PLAYER_CLASS = ["p0", "p1"];
 const PLAYER_COLOUR = ["orange", "blue"];
 
@@ -730,6 +738,10 @@ if (window.PerformanceObserver && PerformanceObserver.supportedEntryTypes.includ
 }
 
 async function start() {
+  if (invitedHere) {
+    $("invite-note").hidden = false;
+    $("invite-note").textContent = "This browser created the game and plays both sides: the invite link is for the other player's browser.";
+  }
   app.viewer = new MeshCat.Viewer($("meshcat-pane"));
   buildViewPanel();
   buildTimeline();

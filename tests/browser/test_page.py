@@ -31,20 +31,35 @@ def server(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def browser():
+def playwright():
     from playwright.sync_api import sync_playwright
 
+    with sync_playwright() as pw:
+        yield pw
+
+
+@pytest.fixture(scope="module")
+def browser(playwright):
     ARTIFACTS.mkdir(exist_ok=True)
     profile = tempfile.mkdtemp(prefix="twister-chromium-")
-    with sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(
-            profile, executable_path=CHROMIUM, headless=True, args=ARGS,
-            viewport={"width": 1280, "height": 800})
-        try:
-            yield ctx
-        finally:
-            ctx.close()
-            shutil.rmtree(profile, ignore_errors=True)
+    ctx = playwright.chromium.launch_persistent_context(
+        profile, executable_path=CHROMIUM, headless=True, args=ARGS,
+        viewport={"width": 1280, "height": 800})
+    try:
+        yield ctx
+    finally:
+        ctx.close()
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def second_browser(playwright):
+    """Another person's browser: its own Chromium, storage and cookies (none of the first's)."""
+    other = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+    try:
+        yield other.new_context(viewport={"width": 1280, "height": 800})
+    finally:
+        other.close()
 
 
 def _watch_errors(page) -> list:
@@ -537,30 +552,56 @@ def test_phone_layout_390x844(server, browser, session):
     assert not errors, errors
 
 
-def test_invite_links_play_one_side_and_watchers_see_it_live(server, browser, session):
-    page, _ = session
-    page.click("#invites summary")
-    links = [page.input_value(f"#invite-{i}") for i in (0, 1)]
+def _invite_links(page) -> list[str]:
+    page.wait_for_selector("#invites:not([hidden])", timeout=60000)
+    return [page.input_value(f"#invite-{i}") for i in (0, 1)]
+
+
+def _open(page, url) -> None:
+    page.goto(url, wait_until="load")
+    page.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+
+
+def test_invite_links_play_one_side_and_watchers_see_it_live(server, second_browser, session):
+    page, errors = session
+    links = _invite_links(page)
     assert all("#token=p" in link for link in links)
     gid = page.evaluate("location.pathname.split('/').pop()")
     state = httpx.get(f"{server.url}/api/games/{gid}").json()["state"]
     if state["status"] != "playing":
         pytest.skip("the session's game is over")
-    game_token = page.evaluate(f"localStorage.getItem('twister.token.{gid}')")
-    other = browser.new_page()
+    me, other_side = state["to_move"], 1 - state["to_move"]
+    # the creating browser keeps its tokens: after a reload the same links, and it still plays
+    page.reload(wait_until="load")
+    page.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
+    assert _invite_links(page) == links
+    assert page.is_visible("#play") and page.is_hidden("#spectator") and page.is_hidden("#waiting")
+    other = second_browser.new_page()
+    errs = _watch_errors(other)
     try:
         # the invited player of the side not to move: waits, cannot spin, token kept, link cleaned
-        other.goto(links[1 - state["to_move"]], wait_until="load")
-        other.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+        _open(other, links[other_side])
         assert other.evaluate("location.hash") == ""
-        assert other.is_visible("#waiting") and other.is_hidden("#play")
+        assert other.is_visible("#waiting") and other.is_hidden("#play") and other.is_hidden("#invites")
         other.locator("body").press("Space")
         other.wait_for_timeout(300)
         assert other.evaluate("window.twister.computing") is None
+        # ... and the server refuses that side's move on the other's turn, naming the field
+        refused = other.evaluate("""async (gid) => {
+            const token = localStorage.getItem(`twister.token.${gid}`);
+            const r = await fetch(`/api/games/${gid}/moves`, {method: 'POST',
+                headers: {'Authorization': `Bearer ${token}`, 'Content-Type': 'application/json'}, body: '{}'});
+            return [r.status, await r.json(), token]; }""", gid)
+        assert refused[0] == 403 and refused[1]["field"] == "Authorization", refused
+        assert f"it is player {me}'s turn" in refused[1]["message"] and refused[2].startswith(f"p{other_side}.")
+        assert httpx.get(f"{server.url}/api/games/{gid}").json()["state"]["turn"] == state["turn"]
+        # that browser's own side, after a reload too
+        other.reload(wait_until="load")
+        other.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+        assert other.is_visible("#waiting") and other.is_hidden("#play")
         # the invited player to move gets the controls (a page of its own: not a fragment change)
         other.goto("about:blank")
-        other.goto(links[state["to_move"]], wait_until="load")
-        other.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+        _open(other, links[me])
         assert other.is_visible("#play") and other.is_hidden("#waiting")
         # a watcher without a token sees the game, without controls
         other.evaluate(f"localStorage.removeItem('twister.token.{gid}')")
@@ -568,8 +609,29 @@ def test_invite_links_play_one_side_and_watchers_see_it_live(server, browser, se
         other.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
         assert other.is_visible("#spectator") and other.is_hidden("#play")
     finally:
-        other.evaluate(f"localStorage.setItem('twister.token.{gid}', {game_token!r})")
         other.close()
+    assert not errs, errs
+
+
+def test_an_invite_link_opened_by_the_creator_keeps_its_game_token(server, browser):
+    """The creating browser following one of its own invite links (to check it, say) keeps
+    the game's token: it still plays both sides and shows the links, after a reload too."""
+    page = browser.new_page()
+    errors = _watch_errors(page)
+    _create(page, server, 5)
+    gid = page.evaluate("location.pathname.split('/').pop()")
+    token = page.evaluate(f"localStorage.getItem('twister.token.{gid}')")
+    links = _invite_links(page)
+    page.goto("about:blank")
+    _open(page, links[1])
+    assert page.evaluate("location.hash") == ""
+    assert page.evaluate(f"localStorage.getItem('twister.token.{gid}')") == token
+    assert "plays both sides" in page.inner_text("#invite-note")
+    page.reload(wait_until="load")
+    page.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+    assert _invite_links(page) == links and page.is_visible("#play") and page.is_hidden("#waiting")
+    page.close()
+    assert not errors, errors
 
 
 # Every family of reasons the planner gives for a draw it could not play: (a piece of its
