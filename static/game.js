@@ -27,7 +27,7 @@ const PLAYER_COLOUR = ["orange", "blue"];
 
 // What the page knows; window.twister is also what the browser test reads.
 const app = window.twister = {
-  timeline: TL,
+  timeline: TL, fall: FALL,
   state: null, computing: null, moves: [], effectors: {}, selected: null, ws: null, dots: null,
   online: true, reconnects: 0,
   stats: {bundles: 0, messages: 0, frames: 0, playing: false, playbacks: 0, playbacksDone: 0, scene: false},
@@ -85,6 +85,8 @@ function render() {
   renderLifts();
   renderMat();
   setBusy(!!app.computing);
+  if (st.status === "playing") app.sawPlaying = true;
+  noteFall(st, !!app.sawPlaying);
 }
 
 function renderTitle(st) {
@@ -118,6 +120,8 @@ function renderGameOver(st, box, open = {}) {
     box.appendChild(document.createTextNode(" could not move and fell: "));
     box.appendChild(make("span", PLAYER_CLASS[r.winner], playerName(r.winner)));
     box.appendChild(document.createTextNode(" wins."));
+    box.appendChild(make("p", "small fall-note", `The fall is an illustration, not a planned motion: this page tips ` +
+      `${playerName(r.loser)} over the edge of what it stands on, on the side it leans to.`));
   }
   const why = make("details", "why");
   why.open = !!open.why;

@@ -142,6 +142,7 @@ function buildViewPanel() {
 function viewUpdate() {
   if (VIEW.follow) followMover();
   applyOverlays();
+  applyFall();   // a new scene or pose of the fallen player: it lies on the mat again
 }
 
 // -- dots picked in the 3D view: a click (not a drag) on a dot of the mat ---------------------
@@ -220,4 +221,151 @@ function glow(path, on) {
 function highlightMove(m) {
   highlightDot(m ? m.dot : null);
   highlightLimb(m ? m.player : null, m && m.spin ? m.spin.effector : null);
+}
+
+// -- the fall: an illustration, not a planned motion -----------------------------------------
+// A player who cannot move falls, and the planner plans no fall: this page tips the player's
+// whole model over the edge of what it stands on (the hull of its mesh points on the mat)
+// nearest its centre of mass (the planner's, from the state), i.e. the side it leans to,
+// about that horizontal edge, speeding up as a falling body does, until the first part of
+// its body away from that edge reaches the mat; it then lies there, raised if a part would
+// end under the mat. A page that opens the game after the fall shows that end at once.
+const FALL = {player: null, animate: false, start: null, plan: null, done: false, frames: [], ticking: false};
+const FALL_SECONDS = 1.0;
+const FALL_SOLE = 0.01;        // m above the lowest point that still counts as standing on the mat
+const FALL_FAR = 0.15;         // m from the edge: nearer parts (the feet on it) do not stop the fall
+const FALL_MAX = 0.55 * Math.PI;   // rad, should no part reach the mat earlier
+
+// Called on every render: the fallen player once the state says so, animated only if this
+// page saw the game being played.
+function noteFall(st, sawPlaying) {
+  if (FALL.player !== null || st.status !== "finished") return;
+  const i = st.players.findIndex((p) => p.fallen);
+  if (i < 0) return;
+  Object.assign(FALL, {player: i, animate: sawPlaying, start: null, plan: null, done: false, frames: []});
+  applyFall();
+}
+
+function applyFall() {
+  const i = FALL.player;
+  const node = i === null ? null : viewNode(`/twister/players/${i}`);
+  if (!node || !node.object) return;
+  // one of its own moves replayed is drawn upright, as it was played
+  const clip = TL.holding && TL.clip ? TL.clip.player : null;
+  const live = app.stats.playing && app.stats.lastPlayback ? app.stats.lastPlayback.player : null;
+  if (clip === i || live === i) { placeGroup(i, new MeshCat.THREE.Matrix4()); return; }
+  if (!FALL.plan) FALL.plan = planFall(node.object, app.state.players[i]);
+  if (!FALL.plan) return;
+  if (FALL.start === null) FALL.start = FALL.animate ? performance.now() : -Infinity;
+  const s = Math.min(1, (performance.now() - FALL.start) / 1000 / FALL_SECONDS);
+  const m = fallMatrix(FALL.plan, s * s);   // an accelerating ease: angle grows with t^2
+  placeGroup(i, m);
+  FALL.frames.push([Math.round(performance.now()), s]);
+  FALL.done = s >= 1;
+  if (!FALL.done && !FALL.ticking) {
+    FALL.ticking = true;
+    requestAnimationFrame(() => { FALL.ticking = false; applyFall(); });
+  }
+}
+
+function placeGroup(i, m) {
+  app.viewer.handle_command({type: "set_transform", path: `/twister/players/${i}`, matrix: new Float32Array(m.elements)});
+  app.viewer.set_dirty();
+}
+
+// The model's mesh points in the world frame (z up), the model upright as the state has it.
+function modelPoints(group) {
+  group.position.set(0, 0, 0); group.quaternion.identity(); group.scale.set(1, 1, 1);
+  group.updateMatrixWorld(true);
+  const toWorld = new MeshCat.THREE.Matrix4().copy(group.parent.matrixWorld).invert();
+  const pts = [];
+  const v = vec3();
+  group.traverse((o) => {
+    const pos = o.isMesh && o.geometry && o.geometry.attributes.position;
+    if (!pos) return;
+    const m = new MeshCat.THREE.Matrix4().multiplyMatrices(toWorld, o.matrixWorld);
+    for (let k = 0; k < pos.count; k++) { v.fromBufferAttribute(pos, k).applyMatrix4(m); pts.push([v.x, v.y, v.z]); }
+  });
+  return pts;
+}
+
+function planFall(group, player) {
+  const pts = modelPoints(group);
+  if (!pts.length) return null;
+  let low = Infinity;
+  for (const p of pts) low = Math.min(low, p[2]);
+  const feet = hull2d(pts.filter((p) => p[2] < low + FALL_SOLE));
+  const c = player.com || centroid(pts);
+  const {a, n} = tippingEdge(feet, c, player.heading || 0);
+  const pivot = [a[0], a[1], low];
+  const axis = vec3(-n[1], n[0], 0);   // z x n: the top tips toward n
+  let angle = FALL_MAX;
+  for (const p of pts) {
+    const d = n[0] * (p[0] - pivot[0]) + n[1] * (p[1] - pivot[1]), h = p[2] - low;
+    if (Math.hypot(d, h) < FALL_FAR) continue;
+    // the angle at which this point reaches the mat's top (z = 0): h cos t - d sin t = -low
+    const r = Math.hypot(d, h), t = Math.acos(Math.max(-1, Math.min(1, -low / r))) - Math.atan2(d, h);
+    if (t > 0.05 && t < angle) angle = t;
+  }
+  const plan = {pivot, axis, angle, lift: 0, normal: n};
+  const end = fallMatrix(plan, 1);
+  let lowest = Infinity;
+  for (const p of pts) lowest = Math.min(lowest, vec3(p[0], p[1], p[2]).applyMatrix4(end).z);
+  plan.lift = Math.max(0, -lowest);
+  return plan;
+}
+
+// Rotation by s * angle about the edge, and s of the final lift.
+function fallMatrix(plan, s) {
+  const T = MeshCat.THREE, [x, y, z] = plan.pivot;
+  return new T.Matrix4().makeTranslation(x, y, z + s * plan.lift)
+    .multiply(new T.Matrix4().makeRotationAxis(plan.axis, s * plan.angle))
+    .multiply(new T.Matrix4().makeTranslation(-x, -y, -z));
+}
+
+// The edge of the support the COM is nearest to (or beyond): a point on it and its outward
+// normal. One or two support points have no area: it falls toward the COM, else forward.
+function tippingEdge(hull, c, heading) {
+  if (hull.length >= 3) {
+    let best = null;
+    hull.forEach((a, k) => {
+      const b = hull[(k + 1) % hull.length], dx = b[0] - a[0], dy = b[1] - a[1], l = Math.hypot(dx, dy);
+      if (l < 1e-9) return;
+      const n = [dy / l, -dx / l];   // outward for a counter-clockwise hull
+      const out = n[0] * (c[0] - a[0]) + n[1] * (c[1] - a[1]);
+      if (!best || out > best.out) best = {a, n, out};
+    });
+    if (best) return best;
+  }
+  const a = hull[0] || [c[0], c[1]];
+  let n = [c[0] - a[0], c[1] - a[1]];
+  if (hull.length === 2) {
+    const u = [hull[1][0] - a[0], hull[1][1] - a[1]], l = Math.hypot(...u) || 1;
+    const along = (n[0] * u[0] + n[1] * u[1]) / l / l;
+    n = [n[0] - along * u[0], n[1] - along * u[1]];
+  }
+  const l = Math.hypot(...n);
+  return {a, n: l > 1e-6 ? [n[0] / l, n[1] / l] : [Math.cos(heading), Math.sin(heading)]};
+}
+
+// Convex hull (x, y) of points, counter-clockwise (Andrew's monotone chain).
+function hull2d(pts) {
+  const p = pts.map((q) => [q[0], q[1]]).sort((u, v) => u[0] - v[0] || u[1] - v[1]);
+  if (p.length < 3) return p;
+  const cross = (o, a, b) => (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]);
+  const half = (list) => {
+    const out = [];
+    for (const q of list) {
+      while (out.length >= 2 && cross(out[out.length - 2], out[out.length - 1], q) <= 0) out.pop();
+      out.push(q);
+    }
+    out.pop();
+    return out;
+  };
+  return [...half(p), ...half(p.slice().reverse())];
+}
+
+function centroid(pts) {
+  const s = pts.reduce((acc, p) => [acc[0] + p[0], acc[1] + p[1], acc[2] + p[2]], [0, 0, 0]);
+  return s.map((x) => x / pts.length);
 }

@@ -30,7 +30,8 @@ function drawWords(d) {
 // The planner's reasons for a draw that could not be played, in a player's words: what
 // follows "left foot on red: ". First match wins, so the specific families come before the
 // general ones (a reason may end in "(tracking stopped at ...)"; its first part says what
-// went wrong). The planner's own words stay available behind a "details" toggle.
+// went wrong). `limb`, the limb drawn, when known. The planner's own words stay available
+// behind a "details" toggle.
 const REASON_WORDS = [
   // the rules
   [/no free dot of that colour/, "every dot of that colour was taken or under the other player"],
@@ -51,6 +52,9 @@ const REASON_WORDS = [
   [/collides with an obstacle|collision with (the )?mat|collision with an obstacle|root still penetrates|\bmat\b/, "would have hit the mat"],
   // getting the limb to its dot
   [/no time to reach/, "had no time to reach the dot"],
+  // a limb that cannot reach its contact may be one it stands on, not the one drawn
+  [/^([a-z_]+) cannot reach its contact/, (m, limb) => (!limb || m[1] === limb ? "could not reach the dot with that limb"
+                                                         : `could not keep its ${limbWords(m[1])} on its dot`)],
   [/cannot reach its contact|off target|never landed/, "could not reach the dot with that limb"],
   [/joint limits/, "its joints could not bend that far"],
   [/joint accelerations/, "would have had to move too jerkily"],
@@ -65,16 +69,16 @@ const REASON_WORDS = [
 ];
 const REASON_FALLBACK = "found no way to move there";
 
-function reasonWords(reason) {
+function reasonWords(reason, limb) {
   const low = String(reason || "").toLowerCase();
   for (const [pattern, words] of REASON_WORDS) {
     const m = low.match(pattern);
-    if (m) return typeof words === "function" ? words(m) : words;
+    if (m) return typeof words === "function" ? words(m, limb) : words;
   }
   return REASON_FALLBACK;
 }
 
 // "left foot on red: could not reach a free dot of that colour"
 function attemptWords(a) {
-  return `${drawWords(a)}: ${reasonWords(a.result)}`;
+  return `${drawWords(a)}: ${reasonWords(a.result, a.effector)}`;
 }

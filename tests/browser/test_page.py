@@ -2,6 +2,7 @@
 (they run in file order), screenshots kept in test-artifacts/ (git-ignored)."""
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import statistics
@@ -725,7 +726,13 @@ def test_planner_reasons_read_as_player_words(browser):
         return {words, unused: REASON_WORDS.map((_, k) => k).filter((k) => !used.has(k)),
                 fallback: reasonWords("something the planner never said"), empty: reasonWords(null),
                 attempt: attemptWords({effector: "left_foot", colour: "red", action: "place",
-                                       result: "no reachable dot of that colour"})}; }""",
+                                       result: "no reachable dot of that colour"}),
+                // the limb that cannot reach its contact is one it stands on
+                stance: attemptWords({effector: "right_hand", colour: "yellow", action: "place",
+                    result: "left_foot cannot reach its contact (9.6 mm off), held back by a against b (-84 mm)"}),
+                drawn: reasonWords("right_hand cannot reach its contact (9.6 mm off)", "right_hand"),
+                lift: attemptWords({effector: "left_foot", colour: null, action: "lift",
+                                    result: "no static support without it"})}; }""",
                         [r for _, r, _ in REASONS])
     page.close()
     got = {r: w for (_, r, _), w in zip(REASONS, out["words"])}
@@ -736,6 +743,37 @@ def test_planner_reasons_read_as_player_words(browser):
     assert not out["unused"], f"rules of REASON_WORDS no sample uses: {out['unused']}"
     assert out["fallback"] == out["empty"] == "found no way to move there"
     assert out["attempt"] == "left foot on red: could not reach a free dot of that colour"
+    assert out["stance"] == "right hand on yellow: could not keep its left foot on its dot"
+    assert out["drawn"] == "could not reach the dot with that limb"
+    assert out["lift"] == "lift the left foot: the other limbs could not hold it up without this one"
+
+
+def _extent(page, player: int) -> dict:
+    """The player's lowest and highest mesh points and the mat's top (world z, from every
+    vertex the viewer draws), and its model's root transform (column-major)."""
+    return page.evaluate("""(i) => {
+        const T = MeshCat.THREE, v = new T.Vector3();
+        const world = new T.Matrix4().copy(window.twister.viewer.scene.matrixWorld).invert();
+        const zs = (path) => { const node = viewNode(path).object; node.updateMatrixWorld(true);
+            let low = Infinity, high = -Infinity;
+            node.traverse((o) => { const p = o.isMesh && o.geometry.attributes.position; if (!p) return;
+                const m = new T.Matrix4().multiplyMatrices(world, o.matrixWorld);
+                for (let k = 0; k < p.count; k++) { const z = v.fromBufferAttribute(p, k).applyMatrix4(m).z;
+                    low = Math.min(low, z); high = Math.max(high, z); } });
+            return [low, high]; };
+        const [low, high] = zs(`/twister/players/${i}`), group = viewNode(`/twister/players/${i}`).object;
+        group.updateMatrix();
+        return {low, high, mat: zs('/twister/mat/base')[1], matrix: Array.from(group.matrix.elements)}; }""", player)
+
+
+def _rotation(matrix):
+    """(angle, unit axis) of a column-major 4x4 transform's rotation."""
+    import numpy as np
+
+    r = np.asarray(matrix, float).reshape(4, 4).T[:3, :3]
+    angle = math.acos(max(-1.0, min(1.0, (np.trace(r) - 1) / 2)))
+    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    return angle, axis / (np.linalg.norm(axis) or 1.0)
 
 
 def test_game_over_says_who_fell_keeps_the_mat_and_offers_a_rematch(server, browser):
@@ -746,10 +784,29 @@ def test_game_over_says_who_fell_keeps_the_mat_and_offers_a_rematch(server, brow
     _open_as_creator(page, server, g)
     joint = "/twister/players/0/leg_left_4_joint"
     before = _joint_matrix(page, joint)
+    upright = _extent(page, 0)
+    assert upright["high"] - upright["low"] > 1.0 and abs(upright["low"] - upright["mat"]) < 0.01   # standing
     page.locator("body").press("Space")
     page.wait_for_function("() => window.twister.state.status === 'finished'", timeout=120000)
     status = page.inner_text("#status")
     assert status.startswith("Game over. Talos could not move and fell: HyQ wins.")
+    assert "illustration, not a planned motion" in status
+    # the fall, drawn by the page: the whole model tipped over an edge of its feet onto the mat
+    page.wait_for_function("() => window.twister.fall.done", timeout=60000)
+    fall = page.evaluate("window.twister.fall")
+    assert fall["player"] == 0 and fall["animate"]
+    (t0, s0), (t1, s1) = fall["frames"][0], fall["frames"][-1]
+    assert s0 < 0.2 and s1 == 1 and t1 - t0 >= 1000 * 0.95, fall["frames"]   # over about a second
+    fallen = _extent(page, 0)
+    angle, axis = _rotation(fallen["matrix"])
+    assert angle > math.radians(60) and abs(axis[2]) < 1e-6, (angle, axis)   # about a horizontal axis
+    pivot = fall["plan"]["pivot"]
+    assert abs(pivot[2] - upright["low"]) < 1e-6   # the axis runs along the mat, through the feet
+    assert fallen["low"] >= fallen["mat"] - 1e-3, fallen         # on the mat, not under it
+    assert fallen["high"] - fallen["mat"] < 0.5 * (upright["high"] - upright["mat"]), fallen   # lying
+    print(f"\nfall: {math.degrees(angle):.0f} deg about {axis.round(3).tolist()}, lowest point "
+          f"{1000 * (fallen['low'] - fallen['mat']):.1f} mm above the mat, top {fallen['high'] - fallen['mat']:.2f} m "
+          f"(standing {upright['high'] - upright['mat']:.2f} m), frames {fall['frames']}")
     # why, in player words behind a toggle; the planner's own words behind a further one
     fell = page.evaluate("window.twister.moves.find((m) => m.outcome === 'fell')")
     assert page.is_hidden(".why-draws")
@@ -758,7 +815,7 @@ def test_game_over_says_who_fell_keeps_the_mat_and_offers_a_rematch(server, brow
     assert len(lines) == len(fell["attempts"]) >= 1
     for line, a in zip(lines, fell["attempts"]):
         limb = a["effector"].replace("_", " ")
-        words = page.evaluate("(r) => reasonWords(r)", a["result"])
+        words = page.evaluate("(a) => reasonWords(a.result, a.effector)", a)
         assert line == f"{limb} on {a['colour']}: {words}", (line, a)
         assert words != "found no way to move there" and a["result"] not in line, (line, a)
     reason = httpx.get(f"{server.url}/api/games/{g['id']}", timeout=60).json()["state"]["result"]["reason"]
@@ -769,8 +826,16 @@ def test_game_over_says_who_fell_keeps_the_mat_and_offers_a_rematch(server, brow
     final = httpx.get(f"{server.url}/api/games/{g['id']}", timeout=60).json()["state"]
     contacts = sum(d is not None for p in final["players"] for d in p["contacts"].values())
     assert page.locator("#mat button[data-status=taken]").count() == contacts
-    assert _joint_matrix(page, joint) == before   # the final posture stays on the mat
+    assert _joint_matrix(page, joint) == before   # the final posture, tipped as a whole
     page.screenshot(path=str(ARTIFACTS / "browser-game-over.png"))
+    # a page opened after the fall shows the fallen robot lying there at once
+    page.reload(wait_until="load")
+    page.wait_for_function("() => window.twister && window.twister.stats.scene && window.twister.fall.done",
+                           timeout=60000)
+    assert page.evaluate("window.twister.fall.animate") is False
+    again = _extent(page, 0)
+    assert max(abs(x - y) for x, y in zip(again["matrix"], fallen["matrix"])) < 1e-5
+    assert again["low"] >= again["mat"] - 1e-3
     page.click("#rematch")
     page.wait_for_url(lambda url: g["id"] not in url, timeout=60000)
     new_id = page.evaluate("location.pathname.split('/').pop()")
