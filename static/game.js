@@ -5,12 +5,12 @@ const gameId = decodeURIComponent(location.pathname.split("/").filter(Boolean).p
 const gamePath = `/api/games/${encodeURIComponent(gameId)}`;
 // "p0.…"/"p1.…": a player's token plays that side only; the game's token plays both
 const sideOf = (t) => (t && /^p[01]\./.test(t) ? Number(t[1]) : null);
-// What this browser keeps of a game, keyed by its id in localStorage: the token it plays
-// with (twister.token.<id>) and, in the browser that created it, both players' tokens for
-// the invite links (twister.players.<id>), so that a reload finds them again.
-// An invite link carries a player's token in its fragment (never sent to the server): kept
-// like that, and taken out of the address bar. The creator's own game token is never
-// replaced by it: following its own link would leave the creator one side and no links.
+// What this browser keeps of a game, in localStorage by its id, so that a reload finds it
+// again: the token it plays with (twister.token.<id>) and, where the game was created, both
+// players' tokens for the invite links (twister.players.<id>). An invite link carries a
+// player's token in its fragment (never sent to the server): kept so, and taken out of the
+// address bar -- except in the creator's browser, whose game token it would replace (leaving
+// the creator one side and no links).
 const invitedHere = (function takeInvite() {
   const m = location.hash.match(/token=([A-Za-z0-9_.-]+)/);
   if (!m) return false;
