@@ -3,23 +3,31 @@
 const $ = (id) => document.getElementById(id);
 const gameId = decodeURIComponent(location.pathname.split("/").filter(Boolean).pop());
 const gamePath = `/api/games/${encodeURIComponent(gameId)}`;
-// An invite link carries a player's token in its fragment (never sent to the server): kept in
-// this browser like the start page keeps the game's token, and taken out of the address bar.
-(function takeInvite() {
+// "p0.…"/"p1.…": a player's token plays that side only; the game's token plays both
+const sideOf = (t) => (t && /^p[01]\./.test(t) ? Number(t[1]) : null);
+// What this browser keeps of a game, in localStorage by its id, so that a reload finds it
+// again: the token it plays with (twister.token.<id>) and, where the game was created, both
+// players' tokens for the invite links (twister.players.<id>). An invite link carries a
+// player's token in its fragment (never sent to the server): kept so, and taken out of the
+// address bar -- except in the creator's browser, whose game token it would replace (leaving
+// the creator one side and no links).
+const invitedHere = (function takeInvite() {
   const m = location.hash.match(/token=([A-Za-z0-9_.-]+)/);
-  if (!m) return;
-  localStorage.setItem(`twister.token.${gameId}`, m[1]);
+  if (!m) return false;
   history.replaceState(null, "", location.pathname + location.search);
+  const held = localStorage.getItem(`twister.token.${gameId}`);
+  if (held && sideOf(held) === null) return true;
+  localStorage.setItem(`twister.token.${gameId}`, m[1]);
+  return false;
 })();
 const token = localStorage.getItem(`twister.token.${gameId}`);
-// "p0.…"/"p1.…": a player's token plays that side only; the game's token plays both
-const mySide = token && /^p[01]\./.test(token) ? Number(token[1]) : null;
+const mySide = sideOf(token);
 const PLAYER_CLASS = ["p0", "p1"];
 const PLAYER_COLOUR = ["orange", "blue"];
 
 // What the page knows; window.twister is also what the browser test reads.
 const app = window.twister = {
-  timeline: TL,
+  timeline: TL, fall: FALL,
   state: null, computing: null, moves: [], effectors: {}, selected: null, ws: null, dots: null,
   online: true, reconnects: 0,
   stats: {bundles: 0, messages: 0, frames: 0, playing: false, playbacks: 0, playbacksDone: 0, scene: false},
@@ -74,8 +82,11 @@ function render() {
   if (!waiting.hidden) waiting.textContent = `You play ${playerLabel(mySide)}: waiting for ${playerName(st.to_move)}'s move.`;
   renderInvites();
   renderEffectors();
+  renderLifts();
   renderMat();
   setBusy(!!app.computing);
+  if (st.status === "playing") app.sawPlaying = true;
+  noteFall(st, !!app.sawPlaying);
 }
 
 function renderTitle(st) {
@@ -90,16 +101,18 @@ function renderTitle(st) {
 
 function renderStatus(st) {
   const status = $("status");
+  const open = {why: !!status.querySelector(".why[open]"), details: !!status.querySelector(".planner-details[open]")};
   status.classList.toggle("finished", st.status === "finished");
   status.textContent = "";
-  if (st.status === "finished") return renderGameOver(st, status);
+  if (st.status === "finished") return renderGameOver(st, status, open);
   status.appendChild(document.createTextNode(`Turn ${st.turn}: `));
   status.appendChild(make("span", PLAYER_CLASS[st.to_move], playerLabel(st.to_move)));
   status.appendChild(document.createTextNode(" to move."));
 }
 
-// One sentence for who lost and why; the planner's words behind a toggle.
-function renderGameOver(st, box) {
+// One sentence for who lost; why in player words behind a toggle, the planner's own words
+// behind a further one. The toggles stay as the reader left them when the state is drawn again.
+function renderGameOver(st, box, open = {}) {
   const r = st.result || {};
   box.appendChild(make("strong", "gameover-title", "Game over. "));
   if (r.loser !== undefined && r.loser !== null) {
@@ -107,10 +120,22 @@ function renderGameOver(st, box) {
     box.appendChild(document.createTextNode(" could not move and fell: "));
     box.appendChild(make("span", PLAYER_CLASS[r.winner], playerName(r.winner)));
     box.appendChild(document.createTextNode(" wins."));
+    box.appendChild(make("p", "small fall-note", `The fall is an illustration, not a planned motion: this page tips ` +
+      `${playerName(r.loser)} over the edge of what it stands on, on the side it leans to.`));
   }
   const why = make("details", "why");
+  why.open = !!open.why;
   why.appendChild(make("summary", "", "why"));
-  why.appendChild(make("div", "small", r.reason || ""));
+  const fell = app.moves.find((m) => m.outcome === "fell");
+  why.appendChild(make("p", "small", "No draw of the spinner could be played:"));
+  const list = make("ul", "small why-draws");
+  for (const line of fallLines(r, fell)) list.appendChild(make("li", "", line));
+  why.appendChild(list);
+  const details = make("details", "planner-details");
+  details.open = !!open.details;
+  details.appendChild(make("summary", "small", "details for the curious"));
+  details.appendChild(make("div", "small planner-reason", r.reason || ""));
+  why.appendChild(details);
   box.appendChild(why);
   const buttons = make("div", "controls");
   const rematch = make("button", "primary", "Rematch");
@@ -120,6 +145,13 @@ function renderGameOver(st, box) {
   fresh.href = "/";
   buttons.append(rematch, fresh);
   box.appendChild(buttons);
+}
+
+// Each draw of the last turn and why it failed; without the turn's record (not loaded yet),
+// the reason as a whole.
+function fallLines(r, fell) {
+  if (fell && fell.attempts && fell.attempts.length) return fell.attempts.map(attemptWords);
+  return [reasonWords(r.reason)];
 }
 
 // The same characters and options, the next seed; its token kept like the start page does.
@@ -176,6 +208,45 @@ function renderEffectors() {
     label.appendChild(document.createTextNode(`${k + 1} ${limbWords(name)}`));
     box.appendChild(label);
   });
+  updateButtons();
+}
+
+// Why a limb of the player to move cannot be lifted now, null when it may: the engine's rule
+// from GET .../dots (the other limbs must still hold the body); before that answer only
+// what the state tells (a limb in the air), the rest left to the server to refuse.
+function liftReason(name) {
+  const d = app.dots && app.dots.turn === app.state.turn ? app.dots : null;
+  if (d && d.lifts && name in d.lifts) return d.lifts[name];
+  const p = app.state.players[app.state.to_move];
+  return p.contacts && p.contacts[name] ? null : "it is not on the mat";
+}
+
+// One button per limb; a limb that cannot be lifted is disabled, its reason shown beside it
+// and given as the button's description for screen readers.
+function renderLifts() {
+  const box = $("lift-box");
+  box.hidden = !(app.state.options || {}).lift_spins;
+  const list = $("lifts");
+  list.textContent = "";
+  if (box.hidden) return;
+  const ch = app.state.players[app.state.to_move].character;
+  for (const name of app.effectors[ch] || []) {
+    const why = liftReason(name);
+    const li = make("li");
+    const b = make("button", "", `Lift ${limbWords(name)}`);
+    b.id = `lift-${name}`;
+    b.dataset.effector = name;
+    b.dataset.why = why || "";
+    b.addEventListener("click", () => playMove({effector: name, action: "lift"}));
+    li.appendChild(b);
+    if (why) {
+      const note = make("span", "small muted", why);
+      note.id = `lift-why-${name}`;
+      b.setAttribute("aria-describedby", note.id);
+      li.append(" ", note);
+    }
+    list.appendChild(li);
+  }
   updateButtons();
 }
 
@@ -258,6 +329,7 @@ function updateButtons() {
   const busy = !!app.computing;
   $("spin").disabled = busy;
   $("play-effector").disabled = busy || !app.selected;
+  for (const b of $("lifts").querySelectorAll("button")) b.disabled = busy || !!b.dataset.why;
 }
 
 function setBusy(busy) {
@@ -390,6 +462,8 @@ function addMove(m, live) {
   addMoveRow(m);
   renderMove(m);
   if (live) showBanner(m);
+  // the game-over screen says why from this record: drawn again if the state came first
+  if (m.outcome === "fell" && app.state && app.state.status === "finished") renderStatus(app.state);
   return true;
 }
 
@@ -456,7 +530,7 @@ async function refreshDots() {
   if (app.dots && app.dots.turn === st.turn) return;
   try {
     const d = await api("GET", `${gamePath}/dots`);
-    if (app.state && d.turn === app.state.turn) { app.dots = d; renderMat(); }
+    if (app.state && d.turn === app.state.turn) { app.dots = d; renderLifts(); renderMat(); }
   } catch (e) { /* the picker works without it: the planner still refuses with the reason */ }
 }
 
@@ -668,6 +742,10 @@ if (window.PerformanceObserver && PerformanceObserver.supportedEntryTypes.includ
 }
 
 async function start() {
+  if (invitedHere) {
+    $("invite-note").hidden = false;
+    $("invite-note").textContent = "This browser created the game and plays both sides: the invite link is for the other player's browser.";
+  }
   app.viewer = new MeshCat.Viewer($("meshcat-pane"));
   buildViewPanel();
   buildTimeline();

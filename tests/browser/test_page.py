@@ -2,6 +2,7 @@
 (they run in file order), screenshots kept in test-artifacts/ (git-ignored)."""
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import statistics
@@ -31,20 +32,35 @@ def server(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def browser():
+def playwright():
     from playwright.sync_api import sync_playwright
 
+    with sync_playwright() as pw:
+        yield pw
+
+
+@pytest.fixture(scope="module")
+def browser(playwright):
     ARTIFACTS.mkdir(exist_ok=True)
     profile = tempfile.mkdtemp(prefix="twister-chromium-")
-    with sync_playwright() as pw:
-        ctx = pw.chromium.launch_persistent_context(
-            profile, executable_path=CHROMIUM, headless=True, args=ARGS,
-            viewport={"width": 1280, "height": 800})
-        try:
-            yield ctx
-        finally:
-            ctx.close()
-            shutil.rmtree(profile, ignore_errors=True)
+    ctx = playwright.chromium.launch_persistent_context(
+        profile, executable_path=CHROMIUM, headless=True, args=ARGS,
+        viewport={"width": 1280, "height": 800})
+    try:
+        yield ctx
+    finally:
+        ctx.close()
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def second_browser(playwright):
+    """Another person's browser: its own Chromium, storage and cookies (none of the first's)."""
+    other = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+    try:
+        yield other.new_context(viewport={"width": 1280, "height": 800})
+    finally:
+        other.close()
 
 
 def _watch_errors(page) -> list:
@@ -125,7 +141,58 @@ def test_start_page_options_reach_the_game(server, browser):
     st = httpx.get(f"{server.url}/api/games/{gid}", timeout=60).json()["state"]
     assert st["seed"] == 7 and st["options"]["lift_spins"] is True
     assert st["options"]["spacing"] == 0.42 and st["options"]["speed"] == 1.5
+    # the lift variant: Talos may lift either foot, not a hand in the air (it says why)
+    page.wait_for_function("() => window.twister.dots && window.twister.dots.turn === 0", timeout=60000)
+    shown = _lift_buttons(page)
+    assert shown == {"left_foot": [False, None], "right_foot": [False, None],
+                     "left_hand": [True, "it is not on the mat"], "right_hand": [True, "it is not on the mat"]}
+    # a lift button plays that lift
+    with page.expect_request(lambda r: r.method == "POST" and r.url.endswith("/moves")) as req:
+        page.click("#lift-left_foot")
+    assert req.value.post_data_json == {"effector": "left_foot", "action": "lift", "turn": 0}
+    page.wait_for_function("() => !window.twister.computing && (window.twister.moves.length"
+                           " || window.twister.lastError)", timeout=120000, polling=100)
+    moves = page.evaluate("window.twister.moves")
+    if moves:
+        assert moves[0]["spin"] == {"effector": "left_foot", "colour": None, "action": "lift", "explicit": True}
+    else:   # the planner found no lift: refused with its reason, the game unchanged
+        assert page.evaluate("window.twister.lastError.error") == "infeasible"
     page.close()
+
+
+def _lift_buttons(page) -> dict:
+    """{limb: [disabled, accessible description]} of the page's lift buttons."""
+    return page.evaluate("""() => Object.fromEntries([...document.querySelectorAll('#lifts button')].map((b) => {
+        const d = b.getAttribute('aria-describedby');
+        return [b.dataset.effector, [b.disabled, d ? document.getElementById(d).textContent : null]]; }))""")
+
+
+def _open_as_creator(page, server, g):
+    """The game page of `g` (made through the API), in a browser that holds its token."""
+    page.goto(server.url + "/", wait_until="load")
+    page.evaluate(f"localStorage.setItem('twister.token.{g['id']}', {g['token']!r})")
+    page.goto(f"{server.url}/games/{g['id']}", wait_until="load")
+    page.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
+
+
+def test_lift_buttons_say_why_a_limb_cannot_be_lifted(server, browser, session):
+    # a margin deeper than one sole offers: neither of Talos's feet may be lifted, by rule
+    g = httpx.post(f"{server.url}/api/games", json={"seed": 1, "lift_spins": True, "lift_margin": 0.07},
+                   timeout=60).json()
+    page = browser.new_page()
+    errors = _watch_errors(page)
+    _open_as_creator(page, server, g)
+    page.wait_for_function("() => window.twister.dots && window.twister.dots.turn === 0", timeout=60000)
+    api = httpx.get(f"{server.url}/api/games/{g['id']}/dots", timeout=60).json()["lifts"]
+    shown = _lift_buttons(page)
+    assert shown == {limb: [True, why] for limb, why in api.items()}, (shown, api)
+    assert "7 cm needed" in shown["left_foot"][1]
+    assert page.is_visible("#lift-why-left_foot")   # for every reader, not only screen readers
+    page.locator("#lift-box").screenshot(path=str(ARTIFACTS / "browser-lifts.png"))
+    page.close()
+    # without the lift variant there is nothing to lift
+    assert session[0].is_hidden("#lift-box")
+    assert not errors, errors
 
 
 def _dot_box(page, dot):
@@ -486,30 +553,56 @@ def test_phone_layout_390x844(server, browser, session):
     assert not errors, errors
 
 
-def test_invite_links_play_one_side_and_watchers_see_it_live(server, browser, session):
-    page, _ = session
-    page.click("#invites summary")
-    links = [page.input_value(f"#invite-{i}") for i in (0, 1)]
+def _invite_links(page) -> list[str]:
+    page.wait_for_selector("#invites:not([hidden])", timeout=60000)
+    return [page.input_value(f"#invite-{i}") for i in (0, 1)]
+
+
+def _open(page, url) -> None:
+    page.goto(url, wait_until="load")
+    page.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+
+
+def test_invite_links_play_one_side_and_watchers_see_it_live(server, second_browser, session):
+    page, errors = session
+    links = _invite_links(page)
     assert all("#token=p" in link for link in links)
     gid = page.evaluate("location.pathname.split('/').pop()")
     state = httpx.get(f"{server.url}/api/games/{gid}").json()["state"]
     if state["status"] != "playing":
         pytest.skip("the session's game is over")
-    game_token = page.evaluate(f"localStorage.getItem('twister.token.{gid}')")
-    other = browser.new_page()
+    me, other_side = state["to_move"], 1 - state["to_move"]
+    # the creating browser keeps its tokens: after a reload the same links, and it still plays
+    page.reload(wait_until="load")
+    page.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
+    assert _invite_links(page) == links
+    assert page.is_visible("#play") and page.is_hidden("#spectator") and page.is_hidden("#waiting")
+    other = second_browser.new_page()
+    errs = _watch_errors(other)
     try:
         # the invited player of the side not to move: waits, cannot spin, token kept, link cleaned
-        other.goto(links[1 - state["to_move"]], wait_until="load")
-        other.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+        _open(other, links[other_side])
         assert other.evaluate("location.hash") == ""
-        assert other.is_visible("#waiting") and other.is_hidden("#play")
+        assert other.is_visible("#waiting") and other.is_hidden("#play") and other.is_hidden("#invites")
         other.locator("body").press("Space")
         other.wait_for_timeout(300)
         assert other.evaluate("window.twister.computing") is None
+        # ... and the server refuses that side's move on the other's turn, naming the field
+        refused = other.evaluate("""async (gid) => {
+            const token = localStorage.getItem(`twister.token.${gid}`);
+            const r = await fetch(`/api/games/${gid}/moves`, {method: 'POST',
+                headers: {'Authorization': `Bearer ${token}`, 'Content-Type': 'application/json'}, body: '{}'});
+            return [r.status, await r.json(), token]; }""", gid)
+        assert refused[0] == 403 and refused[1]["field"] == "Authorization", refused
+        assert f"it is player {me}'s turn" in refused[1]["message"] and refused[2].startswith(f"p{other_side}.")
+        assert httpx.get(f"{server.url}/api/games/{gid}").json()["state"]["turn"] == state["turn"]
+        # that browser's own side, after a reload too
+        other.reload(wait_until="load")
+        other.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+        assert other.is_visible("#waiting") and other.is_hidden("#play")
         # the invited player to move gets the controls (a page of its own: not a fragment change)
         other.goto("about:blank")
-        other.goto(links[state["to_move"]], wait_until="load")
-        other.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+        _open(other, links[me])
         assert other.is_visible("#play") and other.is_hidden("#waiting")
         # a watcher without a token sees the game, without controls
         other.evaluate(f"localStorage.removeItem('twister.token.{gid}')")
@@ -517,8 +610,170 @@ def test_invite_links_play_one_side_and_watchers_see_it_live(server, browser, se
         other.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
         assert other.is_visible("#spectator") and other.is_hidden("#play")
     finally:
-        other.evaluate(f"localStorage.setItem('twister.token.{gid}', {game_token!r})")
         other.close()
+    assert not errs, errs
+
+
+def test_an_invite_link_opened_by_the_creator_keeps_its_game_token(server, browser):
+    """The creating browser following one of its own invite links (to check it, say) keeps
+    the game's token: it still plays both sides and shows the links, after a reload too."""
+    page = browser.new_page()
+    errors = _watch_errors(page)
+    _create(page, server, 5)
+    gid = page.evaluate("location.pathname.split('/').pop()")
+    token = page.evaluate(f"localStorage.getItem('twister.token.{gid}')")
+    links = _invite_links(page)
+    page.goto("about:blank")
+    _open(page, links[1])
+    assert page.evaluate("location.hash") == ""
+    assert page.evaluate(f"localStorage.getItem('twister.token.{gid}')") == token
+    assert "plays both sides" in page.inner_text("#invite-note")
+    page.reload(wait_until="load")
+    page.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
+    assert _invite_links(page) == links and page.is_visible("#play") and page.is_hidden("#waiting")
+    page.close()
+    assert not errors, errors
+
+
+# Every family of reasons the planner gives for a draw it could not play: (a piece of its
+# wording, as it stands in planner/, an instance of it, what the game-over screen says)
+REASONS = [
+    ("no free dot of that colour", "no free dot of that colour",
+     "every dot of that colour was taken or under the other player"),
+    ("no reachable dot of that colour", "no reachable dot of that colour", "could not reach a free dot of that colour"),
+    ("out of reach of", "out of reach of left_foot (0.81 m away, limbs reach 0.74 m)",
+     "could not reach a free dot of that colour"),
+    ("is already there", "left_foot is already there", "that limb was already on that dot"),
+    ("occupied by", "occupied by the other player's lf_foot", "that dot was taken"),
+    ("blocked by the other player", "blocked by the other player", "the other player was over that dot"),
+    ("no contact left to stand on", "no contact left to stand on while the effector moves",
+     "the other limbs could not hold it up while this one moved"),
+    ("no static COM on the other contacts", "no static COM on the other contacts within reach of red-3",
+     "the other limbs could not hold it up while this one moved"),
+    ("no static support without it", "no static support without it", "the other limbs could not hold it up without this one"),
+    ("offer no static support without it", "the remaining contacts offer no static support without it (a COM region 3 cm deep)",
+     "the other limbs could not hold it up without this one"),
+    ("no static COM within reach", "no static COM within reach", "could not find a balanced stance with the limb there"),
+    ("no static COM within reach of every contact", "no static COM within reach of every contact",
+     "could not find a balanced stance with the limb there"),
+    ("cm to the other player", "closer than 3 cm to the other player", "would have come closer than 3 cm to the other player"),
+    ("the other character", "arm_left_4_link_0 collides with the other character (base_link, -2.0 mm)",
+     "would have hit the other player"),
+    ("the other character", "collision with the other character (-4.1 mm) on 3 frames", "would have hit the other player"),
+    ("itself", "leg_left_3_link_0 collides with itself (leg_right_3_link_0, -1.2 mm)", "its limbs would have hit each other"),
+    ("collision with ", "collision with itself (-2.0 mm) on 5 frames", "its limbs would have hit each other"),
+    ("an obstacle", "gripper_right_fingertip_3_link_0 collides with an obstacle (mat, -0.3 mm)", "would have hit the mat"),
+    ("collision with ", "collision with mat (-3.2 mm) on 12 frames", "would have hit the mat"),
+    ("an obstacle", "collision with an obstacle (-3.2 mm) on 12 frames", "would have hit the mat"),
+    ("the root still penetrates", "the root still penetrates 12 mm after adaptation (no progress); COM tracking error 2.1 cm",
+     "would have hit the mat"),
+    ("clear of the mat", "lifted effector only 41 mm clear of the mat", "could not lift the limb clear of the mat"),
+    ("into the mat", "a foot or hand sinks 2.5 mm into the mat", "a hand or foot would have pushed into the mat"),
+    ("has no time to reach its contact", "left_foot, right_hand has no time to reach its contact (under 0.4 s)",
+     "had no time to reach the dot"),
+    ("cannot reach its contact", "right_hand cannot reach its contact (12.3 mm off)", "could not reach the dot with that limb"),
+    ("held back by", "left_foot cannot reach its contact (3.2 mm off), held back by leg_left_1_link against "
+     "leg_right_1_link (4 mm)", "could not reach the dot with that limb"),
+    ("off target", "touch-down 5.1 mm off target", "could not reach the dot with that limb"),
+    ("never landed", "left_foot never landed (tracking stopped at 2.10 s of 4.00 s)", "could not reach the dot with that limb"),
+    ("joint limits exceeded", "joint limits exceeded", "its joints could not bend that far"),
+    ("joint accelerations of", "joint accelerations of 41 rad/s^2 (at most 40)", "would have had to move too jerkily"),
+    ("stance contacts drift", "stance contacts drift 3.4 mm", "its other hands and feet would have slipped on their dots"),
+    ("tracking stopped at", "stance contacts drift 3.4 mm (tracking stopped at 1.00 s of 3.00 s)",
+     "its other hands and feet would have slipped on their dots"),
+    ("out of dynamic balance", "the motion is out of dynamic balance on 4 frames (worst at t = 1.20 s)",
+     "would have lost its balance on the way"),
+    ("leaves its support by", "the body's COM leaves its support by 12 mm while the limb is in the air (t = 1.20 s)",
+     "would have lost its balance on the way"),
+    ("the IK failed on", "the IK failed on 3 frames", "could not find a posture for its whole body on the way"),
+    ("COM tracking error", "COM tracking error 2.1 cm (tracking stopped at 2.54 s of 6.61 s)",
+     "could not keep its balance on the way"),
+    ("COM height tracking error", "COM height tracking error 2.5 cm", "could not keep its balance on the way"),
+    ("tracking failed", "tracking failed (tracking stopped at 0.50 s of 3.00 s)", "could not keep its balance on the way"),
+    ("the motion could not be tracked", "the motion could not be tracked", "could not keep its balance on the way"),
+    ("no COM trajectory: ", "no COM trajectory: goal COM of phase 1 is outside its kinematic polytope",
+     "found no balanced way for its body to get there"),
+    ("start COM is outside the kinematic polytope", "no COM trajectory: start COM is outside the kinematic polytope "
+     "of the first phase", "found no balanced way for its body to get there"),
+    ("no COM trajectory in dynamic equilibrium", "no COM trajectory in dynamic equilibrium while the limb is in the air",
+     "found no balanced way for its body to get there"),
+    ("COM outside its region", "COM outside its region", "could not find a balanced posture with the limb there"),
+    ("COM cannot reach its target", "COM cannot reach its target (8.2 mm off)",
+     "could not find a balanced posture with the limb there"),
+    ("posture not in static equilibrium", "posture not in static equilibrium",
+     "could not find a balanced posture with the limb there"),
+    ("no whole-body posture", "no whole-body posture", "could not find a posture for its whole body there"),
+]
+
+
+def test_planner_reasons_read_as_player_words(browser):
+    """static/words.js reasonWords, run in the browser: every family of the planner's reasons
+    has its player words (none falls to the catch-all, none keeps planner jargon), every rule
+    of the table is used, and each family's wording is still the planner's (a reworded
+    reason would slip past the table)."""
+    source = "\n".join(p.read_text() for p in (Path(__file__).resolve().parents[2] / "planner").rglob("*.py"))
+    stale = [piece for piece, _, _ in REASONS if piece not in source]
+    assert not stale, f"the planner no longer words these reasons so: {stale}"
+    page = browser.new_page()
+    page.goto("about:blank")
+    page.add_script_tag(path=str(Path(__file__).resolve().parents[2] / "static" / "words.js"))
+    out = page.evaluate("""(reasons) => {
+        const used = new Set();
+        const words = reasons.map((r) => {
+            const low = r.toLowerCase();
+            used.add(REASON_WORDS.findIndex(([p]) => p.test(low)));
+            return reasonWords(r); });
+        return {words, unused: REASON_WORDS.map((_, k) => k).filter((k) => !used.has(k)),
+                fallback: reasonWords("something the planner never said"), empty: reasonWords(null),
+                attempt: attemptWords({effector: "left_foot", colour: "red", action: "place",
+                                       result: "no reachable dot of that colour"}),
+                // the limb that cannot reach its contact is one it stands on
+                stance: attemptWords({effector: "right_hand", colour: "yellow", action: "place",
+                    result: "left_foot cannot reach its contact (9.6 mm off), held back by a against b (-84 mm)"}),
+                drawn: reasonWords("right_hand cannot reach its contact (9.6 mm off)", "right_hand"),
+                lift: attemptWords({effector: "left_foot", colour: null, action: "lift",
+                                    result: "no static support without it"})}; }""",
+                        [r for _, r, _ in REASONS])
+    page.close()
+    got = {r: w for (_, r, _), w in zip(REASONS, out["words"])}
+    want = {r: w for _, r, w in REASONS}
+    assert got == want
+    for words in got.values():
+        assert not any(j in words for j in ("_", "mm", "COM", "IK", "effector", "contact")), words
+    assert not out["unused"], f"rules of REASON_WORDS no sample uses: {out['unused']}"
+    assert out["fallback"] == out["empty"] == "found no way to move there"
+    assert out["attempt"] == "left foot on red: could not reach a free dot of that colour"
+    assert out["stance"] == "right hand on yellow: could not keep its left foot on its dot"
+    assert out["drawn"] == "could not reach the dot with that limb"
+    assert out["lift"] == "lift the left foot: the other limbs could not hold it up without this one"
+
+
+def _extent(page, player: int) -> dict:
+    """The player's lowest and highest mesh points and the mat's top (world z, from every
+    vertex the viewer draws), and its model's root transform (column-major)."""
+    return page.evaluate("""(i) => {
+        const T = MeshCat.THREE, v = new T.Vector3();
+        const world = new T.Matrix4().copy(window.twister.viewer.scene.matrixWorld).invert();
+        const zs = (path) => { const node = viewNode(path).object; node.updateMatrixWorld(true);
+            let low = Infinity, high = -Infinity;
+            node.traverse((o) => { const p = o.isMesh && o.geometry.attributes.position; if (!p) return;
+                const m = new T.Matrix4().multiplyMatrices(world, o.matrixWorld);
+                for (let k = 0; k < p.count; k++) { const z = v.fromBufferAttribute(p, k).applyMatrix4(m).z;
+                    low = Math.min(low, z); high = Math.max(high, z); } });
+            return [low, high]; };
+        const [low, high] = zs(`/twister/players/${i}`), group = viewNode(`/twister/players/${i}`).object;
+        group.updateMatrix();
+        return {low, high, mat: zs('/twister/mat/base')[1], matrix: Array.from(group.matrix.elements)}; }""", player)
+
+
+def _rotation(matrix):
+    """(angle, unit axis) of a column-major 4x4 transform's rotation."""
+    import numpy as np
+
+    r = np.asarray(matrix, float).reshape(4, 4).T[:3, :3]
+    angle = math.acos(max(-1.0, min(1.0, (np.trace(r) - 1) / 2)))
+    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    return angle, axis / (np.linalg.norm(axis) or 1.0)
 
 
 def test_game_over_says_who_fell_keeps_the_mat_and_offers_a_rematch(server, browser):
@@ -526,25 +781,61 @@ def test_game_over_says_who_fell_keeps_the_mat_and_offers_a_rematch(server, brow
     g = httpx.post(f"{server.url}/api/games", json={"seed": 2, "max_respins": 0}, timeout=60).json()
     page = browser.new_page()
     errors = _watch_errors(page)
-    page.goto(server.url + "/", wait_until="load")
-    page.evaluate(f"localStorage.setItem('twister.token.{g['id']}', {g['token']!r})")
-    page.goto(f"{server.url}/games/{g['id']}", wait_until="load")
-    page.wait_for_function("() => window.twister && window.twister.stats.scene", timeout=60000)
+    _open_as_creator(page, server, g)
     joint = "/twister/players/0/leg_left_4_joint"
     before = _joint_matrix(page, joint)
+    upright = _extent(page, 0)
+    assert upright["high"] - upright["low"] > 1.0 and abs(upright["low"] - upright["mat"]) < 0.01   # standing
     page.locator("body").press("Space")
     page.wait_for_function("() => window.twister.state.status === 'finished'", timeout=120000)
     status = page.inner_text("#status")
     assert status.startswith("Game over. Talos could not move and fell: HyQ wins.")
-    assert page.is_hidden(".why div")          # the planner's words behind the toggle
-    page.click(".why summary")
-    assert page.is_visible(".why div") and page.inner_text(".why div")
+    assert "illustration, not a planned motion" in status
+    # the fall, drawn by the page: the whole model tipped over an edge of its feet onto the mat
+    page.wait_for_function("() => window.twister.fall.done", timeout=60000)
+    fall = page.evaluate("window.twister.fall")
+    assert fall["player"] == 0 and fall["animate"]
+    (t0, s0), (t1, s1) = fall["frames"][0], fall["frames"][-1]
+    assert s0 < 0.2 and s1 == 1 and t1 - t0 >= 1000 * 0.95, fall["frames"]   # over about a second
+    fallen = _extent(page, 0)
+    angle, axis = _rotation(fallen["matrix"])
+    assert angle > math.radians(60) and abs(axis[2]) < 1e-6, (angle, axis)   # about a horizontal axis
+    pivot = fall["plan"]["pivot"]
+    assert abs(pivot[2] - upright["low"]) < 1e-6   # the axis runs along the mat, through the feet
+    assert fallen["low"] >= fallen["mat"] - 1e-3, fallen         # on the mat, not under it
+    assert fallen["high"] - fallen["mat"] < 0.5 * (upright["high"] - upright["mat"]), fallen   # lying
+    print(f"\nfall: {math.degrees(angle):.0f} deg about {axis.round(3).tolist()}, lowest point "
+          f"{1000 * (fallen['low'] - fallen['mat']):.1f} mm above the mat, top {fallen['high'] - fallen['mat']:.2f} m "
+          f"(standing {upright['high'] - upright['mat']:.2f} m), frames {fall['frames']}")
+    # why, in player words behind a toggle; the planner's own words behind a further one
+    fell = page.evaluate("window.twister.moves.find((m) => m.outcome === 'fell')")
+    assert page.is_hidden(".why-draws")
+    page.click(".why > summary")
+    lines = page.locator(".why-draws li").all_inner_texts()
+    assert len(lines) == len(fell["attempts"]) >= 1
+    for line, a in zip(lines, fell["attempts"]):
+        limb = a["effector"].replace("_", " ")
+        words = page.evaluate("(a) => reasonWords(a.result, a.effector)", a)
+        assert line == f"{limb} on {a['colour']}: {words}", (line, a)
+        assert words != "found no way to move there" and a["result"] not in line, (line, a)
+    reason = httpx.get(f"{server.url}/api/games/{g['id']}", timeout=60).json()["state"]["result"]["reason"]
+    assert page.is_hidden(".planner-reason")
+    page.click(".planner-details > summary")
+    assert page.inner_text(".planner-reason") == reason and fell["attempts"][0]["result"] in reason
     assert page.is_visible("#mat") and page.is_hidden("#spin")   # the mat as it ended
     final = httpx.get(f"{server.url}/api/games/{g['id']}", timeout=60).json()["state"]
     contacts = sum(d is not None for p in final["players"] for d in p["contacts"].values())
     assert page.locator("#mat button[data-status=taken]").count() == contacts
-    assert _joint_matrix(page, joint) == before   # the final posture stays on the mat
+    assert _joint_matrix(page, joint) == before   # the final posture, tipped as a whole
     page.screenshot(path=str(ARTIFACTS / "browser-game-over.png"))
+    # a page opened after the fall shows the fallen robot lying there at once
+    page.reload(wait_until="load")
+    page.wait_for_function("() => window.twister && window.twister.stats.scene && window.twister.fall.done",
+                           timeout=60000)
+    assert page.evaluate("window.twister.fall.animate") is False
+    again = _extent(page, 0)
+    assert max(abs(x - y) for x, y in zip(again["matrix"], fallen["matrix"])) < 1e-5
+    assert again["low"] >= again["mat"] - 1e-3
     page.click("#rematch")
     page.wait_for_url(lambda url: g["id"] not in url, timeout=60000)
     new_id = page.evaluate("location.pathname.split('/').pop()")
