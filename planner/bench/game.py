@@ -15,8 +15,8 @@ Figures:
   each also per character; game.transition_depth.p10 (mm inside the static region, 10th
   percentile of the transition points the played moves went through);
 - game.win_rate.talos_vs_hyq (%): Talos's share of the wins among the games that ended;
-  game.win_rate.anymal_vs_hyq and spins.valid.anymal_hyq the same over OTHER_PAIR_GAMES
-  ANYmal-HyQ games.
+  game.win_rate.anymal_vs_hyq, spins.valid.anymal_hyq and turn.p50 / p95.anymal_hyq the same
+  over OTHER_PAIR_GAMES ANYmal-HyQ games.
 
 Games run seeds 0 to MAX_GAMES - 1, up to MAX_TURNS turns each: a fixed set of games, so
 that every figure but the timings replays exactly whatever the machine's load (a wall-clock
@@ -160,6 +160,9 @@ def run():
         spins=a["draws"],
         games=OTHER_PAIR_GAMES,
     )
+    t = a["turn_ms"]
+    yield figure("turn.p50.anymal_hyq", round(_percentile(t, 0.5), 1), "ms", turns=len(t))
+    yield figure("turn.p95.anymal_hyq", round(_percentile(t, 0.95), 1), "ms", turns=len(t))
     yield _win_rate("anymal", a["winners"])
 
 
