@@ -260,7 +260,7 @@ function applyFall() {
   const s = Math.min(1, (performance.now() - FALL.start) / 1000 / FALL_SECONDS);
   const m = fallMatrix(FALL.plan, s * s);   // an accelerating ease: angle grows with t^2
   placeGroup(i, m);
-  FALL.frames.push([Math.round(performance.now()), s]);
+  if (!FALL.done) FALL.frames.push([Math.round(performance.now()), s]);   // the animation's, not every redraw's
   FALL.done = s >= 1;
   if (!FALL.done && !FALL.ticking) {
     FALL.ticking = true;

@@ -131,9 +131,7 @@ def physics_figures(r):
 
 def run():
     r = play_games()
-    t = r["turn_ms"]
-    yield figure("turn.p50", round(_percentile(t, 0.5), 1), "ms", turns=len(t))
-    yield figure("turn.p95", round(_percentile(t, 0.95), 1), "ms", turns=len(t))
+    yield from _turn_figures(r["turn_ms"])
     yield figure(
         "spins.valid",
         round(100.0 * r["valid"] / r["draws"], 1) if r["draws"] else float("nan"),
@@ -160,10 +158,13 @@ def run():
         spins=a["draws"],
         games=OTHER_PAIR_GAMES,
     )
-    t = a["turn_ms"]
-    yield figure("turn.p50.anymal_hyq", round(_percentile(t, 0.5), 1), "ms", turns=len(t))
-    yield figure("turn.p95.anymal_hyq", round(_percentile(t, 0.95), 1), "ms", turns=len(t))
+    yield from _turn_figures(a["turn_ms"], ".anymal_hyq")
     yield _win_rate("anymal", a["winners"])
+
+
+def _turn_figures(turn_ms: list, suffix: str = ""):
+    for name, p in (("turn.p50", 0.5), ("turn.p95", 0.95)):
+        yield figure(name + suffix, round(_percentile(turn_ms, p), 1), "ms", turns=len(turn_ms))
 
 
 def _win_rate(character: str, winners: list):

@@ -269,10 +269,11 @@ def quasi_static(
         if margins is not None:
             for _ in range(max_stretch):
                 ts = np.linspace(0.0, piece.duration, max(2, int(np.ceil(rate * piece.duration)) + 1))
-                m = margins(phases[j], piece(ts), piece.acceleration(ts))
+                coms = piece(ts)
+                m = margins(phases[j], coms, piece.acceleration(ts))
                 if np.all(m >= -MARGIN_TOL):
                     break
-                if _statically_out(margins, phases[j], piece(ts[m < -MARGIN_TOL])):
+                if _statically_out(margins, phases[j], coms[m < -MARGIN_TOL]):
                     # slower laws tend to the static margins there: none can hold it
                     break
                 piece = segment(a, b, QS_STRETCH * piece.duration)
