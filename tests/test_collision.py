@@ -234,3 +234,83 @@ def test_bad_other_is_a_clear_error(mat):
         CollisionScene("talos", [mat], ("hyq", np.zeros(3)))
     with pytest.raises(KeyError, match="unknown character"):
         CollisionScene("talos", [mat], ("robot_that_is_not_there", np.zeros(3)))
+
+
+@pytest.mark.parametrize("name", ["talos", "hyq"])
+def test_bounded_kinds_are_lower_bounds_exact_within_the_margin(name, mat):
+    """A query that leaves the mat and the other character `bounded` skips the calls that make
+    their minima exact: what it reports must stay under the brute-force minimum, equal it
+    when a pair is under the margin (and then say it is exact), and the near pairs and the
+    self minimum must be those of a full query."""
+    ch = load_character(name)
+    other = load_character("hyq" if name == "talos" else "talos")
+    q_other = other.q_ref.copy()
+    q_other[0] = 1.1
+    scene = CollisionScene(name, [mat], (other.name, q_other))
+    ws, ws_full = scene.workspace(), scene.workspace()
+    exempt = scene.exempt_mask(ch.reference_contacts)
+    other_bodies = [(f"{other.name}/{n}", g, M) for n, g, M in world_bodies(other, q_other)]
+    rng = np.random.default_rng(7)
+    margin = 0.04
+    q = random_posture(ch, rng, 0.1)
+    q[2] += 0.1                          # from above the mat, away from the other character
+    loose = exact_near = 0
+    for k in range(10):
+        v = np.zeros(ch.model.nv)
+        v[:3] = [0.06, rng.normal(0, 0.02), -0.02]
+        v[6:] = rng.normal(0, 0.06, ch.model.nv - 6)
+        q = pin.integrate(ch.model, q, v)
+        scene.update(ws, q)
+        scene.update(ws_full, q)
+        res = scene.query(ws, margin, exempt=exempt, bounded=(OBSTACLE, OTHER))
+        full = scene.query(ws_full, margin, exempt=exempt)
+        skip = {scene.names[i] for i in np.flatnonzero(exempt)}
+        truth = {OBSTACLE: min(brute_fixed(ch, q, [(mat.name, mat.geometry, mat.placement)], skip).values()),
+                 OTHER: min(brute_fixed(ch, q, other_bodies).values())}
+        assert res.minimum[SELF] == pytest.approx(full.minimum[SELF], abs=1e-12)
+        assert {(p.kind, p.body, p.other_body) for p in res.near} == \
+            {(p.kind, p.body, p.other_body) for p in full.near}
+        for kind, d in truth.items():
+            assert res.minimum[kind] <= d + 1e-9, (k, kind)
+            if d < margin:
+                assert res.exact[kind] and res.minimum[kind] == pytest.approx(d, abs=1e-6), (k, kind)
+                exact_near += 1
+            elif not res.exact[kind]:
+                assert res.minimum[kind] >= margin - 1e-12   # bounds of pairs left out
+                loose += 1
+    assert loose > 0 and exact_near > 0, (loose, exact_near)
+
+
+def test_least_distance_over_frames_matches_brute_force(mat):
+    """The least distance to the other character and to the mat over a run of frames (what
+    a motion's record reports), searched at once over every frame's pairs, is the brute-force
+    minimum over frames and pairs, at the frame that holds it; contact bodies exempt on the
+    mat only."""
+    ch = load_character("hyq")
+    other = load_character("talos")
+    q_other = other.q_ref.copy()
+    q_other[0] = 0.9
+    scene = CollisionScene("hyq", [mat], ("talos", q_other))
+    ws = scene.workspace()
+    other_bodies = [(f"talos/{n}", g, M) for n, g, M in world_bodies(other, q_other)]
+    rng = np.random.default_rng(2)
+    feet = scene.exempt_mask(ch.reference_contacts)
+    skip = {scene.names[i] for i in np.flatnonzero(feet)}
+    poses, exempts, truth = [], [], {OBSTACLE: [], OTHER: []}
+    for k in range(12):
+        q = random_posture(ch, rng, 0.15)
+        q[0] += 0.04 * k                     # walking toward Talos
+        q[2] -= 0.01 * (k % 3)               # pressed into the mat now and then
+        scene.update(ws, q)
+        poses.append(ws.body_poses.copy())
+        exempt = feet if k % 2 else np.zeros_like(feet)
+        exempts.append(exempt)
+        truth[OBSTACLE].append(min(brute_fixed(ch, q, [(mat.name, mat.geometry, mat.placement)],
+                                               skip=skip if k % 2 else ()).values()))
+        truth[OTHER].append(min(brute_fixed(ch, q, other_bodies).values()))
+    for kind in (OBSTACLE, OTHER):
+        d, at, p = scene.least_distance(kind, poses, exempts)
+        assert d == pytest.approx(min(truth[kind]), abs=1e-6), kind
+        assert at == int(np.argmin(truth[kind])) and p is not None and p.kind == kind
+        # nothing under a bound already known: (bound, -1, None)
+        assert scene.least_distance(kind, poses, exempts, best=d - 1e-3) == (d - 1e-3, -1, None)

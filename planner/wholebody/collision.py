@@ -24,6 +24,7 @@ data lives in a `Workspace` that each caller creates with `scene.workspace()`.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass, field
@@ -101,6 +102,8 @@ class QueryResult:
     near: list[Proximity]  # pairs under their margin (see `reach`)
     minimum: dict[str, float]
     closest: dict[str, Proximity | None]
+    # per kind: whether minimum[kind] is exact or only a lower bound (see query's `bounded`)
+    exact: dict[str, bool] = field(default_factory=lambda: dict.fromkeys(KINDS, True))
 
 
 @dataclass(eq=False)
@@ -203,6 +206,9 @@ class _Fixed:
     lo: np.ndarray  # (k, 3) world AABBs
     hi: np.ndarray
     support: np.ndarray  # (k,) bool: contacts may rest on it
+    # the other character's bodies: their capsules in the world (ends (k, 3), radii (k,)),
+    # much tighter bounds than the AABBs where many frames are searched (least_distance)
+    capsules: tuple | None = None
 
 
 def _fixed_set(items) -> _Fixed:
@@ -234,10 +240,12 @@ def _other_bodies(name: str, q_bytes: bytes) -> _Fixed:
     data = ch.model.createData()
     pin.forwardKinematics(ch.model, data, q)
     T = bodies.poses(data)
-    return _fixed_set(
+    fixed = _fixed_set(
         (f"{name}/{bodies.names[i]}", bodies.geometries[i], pin.SE3(T[i, :3, :3], T[i, :3, 3]), False)
         for i in range(len(bodies.names))
     )
+    E = T[:, :3, :] @ bodies.cap_h
+    return dataclasses.replace(fixed, capsules=(E[:, :, 0], E[:, :, 1], bodies.cap_r))
 
 
 def other_character_bodies(name: str, q) -> _Fixed:
@@ -469,6 +477,7 @@ class CollisionScene:
         geoms=None,
         shift=None,
         reach=None,
+        bounded=(),
     ) -> QueryResult:
         """Near pairs (signed distance < margin) and per-kind minimum distances.
 
@@ -480,6 +489,11 @@ class CollisionScene:
         distance, which gives the exact minimum per kind at the cost of a few extra calls.
         `reach` (per body, m) widens the margin of every pair by how far its bodies may move
         before the next query, so that fast bodies are caught before they cross it.
+        Kinds in `bounded` skip the extra calls of `minimum`: their minimum is then a lower
+        bound (the least of the pairs evaluated and of the others' bounds), exact whenever a
+        pair is under the margin, and `exact[kind]` says which it is. A check against a
+        threshold under the margin needs no more; where the figure itself is recorded, it is
+        made exact afterwards for the few configurations that may hold it.
         """
         if ws.body_poses is None:
             raise RuntimeError("CollisionScene.query: call update(ws, q) first")
@@ -497,7 +511,7 @@ class CollisionScene:
             None if geoms is None else np.isin(np.arange(len(self.names)), geoms),
         )
         moved, moved_rel = self._moved_since(ws, T, at.mid) if coherent else (None, None)
-        found = _Found(minimum)
+        found = _Found(minimum, frozenset(bounded) if minimum else frozenset())
         slack = MINIMUM_SLACK if minimum else 0.0
         if SELF in kinds and len(self.pairs):
             self._query_self(ws, found, at, margin, reach, moved, moved_rel, coherent, slack)
@@ -505,7 +519,7 @@ class CollisionScene:
         for kind, fixed in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other)):
             if kind in kinds and fixed.names:
                 self._query_fixed(ws, found, at, kind, fixed, margin, reach, moved, exempt, coherent, slack)
-        return QueryResult(found.near, found.mins, found.closest)
+        return QueryResult(found.near, found.mins, found.closest, found.exact)
 
     def _moved_since(self, ws: Workspace, T, mid):
         """(per body, an upper bound on how far its points moved since the workspace's last
@@ -667,6 +681,59 @@ class CollisionScene:
             pair_margin,
         )
 
+    def least_distance(self, kind: str, poses, exempts, best: float = np.inf):
+        """(least distance, frame, Proximity) between the character and the fixed bodies of
+        `kind` (OBSTACLE or OTHER) over frames of body poses `poses` (F, n, 4, 4), each with
+        its mask of bodies exempt on support obstacles; (best, -1, None) when none is under
+        `best`. One search over every frame's pairs at once, in increasing order of their
+        lower bounds until one passes the least distance found: a motion's clearance
+        costs a few distance calls, not a query per frame."""
+        fixed = self.fixed_obstacles if kind == OBSTACLE else self.fixed_other
+        F, k = len(poses), len(fixed.names)
+        if F == 0 or k == 0:
+            return best, -1, None
+        P = np.asarray(poses)[:, :, :3, :] @ self.bodies.cap_h  # (F, n, 3, 3): ends, centre
+        pa, pb, mid = P[..., 0], P[..., 1], P[..., 2]
+        r, rho = self.cap_r, self.bodies.rho
+        if fixed.capsules is None:
+            lo, hi = np.minimum(pa, pb)[:, :, None], np.maximum(pa, pb)[:, :, None]
+            lower = (
+                np.maximum(
+                    _box_gap(lo, hi, fixed.lo, fixed.hi),
+                    np.linalg.norm(np.clip(mid[:, :, None], fixed.lo, fixed.hi) - mid[:, :, None], axis=-1)
+                    - (rho - r)[None, :, None],
+                )
+                - r[None, :, None]
+            )
+        else:
+            fa, fb, fr = fixed.capsules
+            fmid, frho = 0.5 * (fa + fb), 0.5 * np.linalg.norm(fb - fa, axis=1) + fr
+            lower = np.linalg.norm(mid[:, :, None] - fmid, axis=-1) - rho[None, :, None] - frho
+        allowed = ~(np.asarray(exempts, bool)[:, :, None] & fixed.support[None, None, :])
+        lower = np.where(allowed, lower, np.inf).reshape(-1)
+        # The bounds hold for pairs apart; a pair that overlaps has a bound <= 0 but may be
+        # deeper than it says: every such pair is evaluated.
+        doubt = np.flatnonzero((lower < best) | (lower <= 0.0))
+        if fixed.capsules is not None and doubt.size:
+            f, i, j = np.unravel_index(doubt, (F, len(self.names), k))
+            lower[doubt] = np.maximum(
+                lower[doubt], segment_distances(pa[f, i], pb[f, i], fa[j], fb[j]) - r[i] - fr[j]
+            )
+            doubt = doubt[(lower[doubt] < best) | (lower[doubt] <= 0.0)]
+        arg, at = None, -1
+        ws = Workspace(self.model.createData())
+        for e in doubt[np.argsort(lower[doubt])].tolist():
+            if lower[e] >= best and lower[e] > 0.0:
+                break
+            f, rest = divmod(e, len(self.names) * k)
+            i, j = divmod(rest, k)
+            T = poses[f]
+            M = coal.Transform3s(T[i, :3, :3], T[i, :3, 3])
+            p = self._fixed_pair(ws, {i: M}, i, fixed, j, kind)
+            if p.distance < best:
+                best, arg, at = p.distance, p, f
+        return best, at, arg
+
     def _margins(self, margin: float, kind: str = SELF) -> np.ndarray:
         """The same margin for every pair of a kind (read-only: callers index it, never
         write). Filled lazily; two threads racing here store equal arrays."""
@@ -734,11 +801,13 @@ class _Found:
     """What a query gathers: near pairs, and the minimum distance of each kind and the pair
     that realises it."""
 
-    def __init__(self, minimum: bool):
+    def __init__(self, minimum: bool, bounded=frozenset()):
         self.minimum = minimum
+        self.bounded = bounded
         self.near: list[Proximity] = []
         self.mins = dict.fromkeys(KINDS, np.inf)
         self.closest: dict[str, Proximity | None] = dict.fromkeys(KINDS)
+        self.exact = dict.fromkeys(KINDS, True)
 
     def consider(self, kind, lower, candidates, evaluate, bound, pair_margin) -> None:
         """Pairs whose lower bound is under their margin are evaluated (in increasing order of
@@ -763,7 +832,13 @@ class _Found:
                 best, arg = d, p
             if d < pm:
                 self.near.append(p)
-        if self.minimum:
+        if kind in self.bounded:
+            rest = lc[~must]
+            lowest = float(rest.min()) if rest.size else np.inf
+            if lowest < best:
+                best, arg = lowest, None
+                self.exact[kind] = False
+        elif self.minimum:
             keep = np.flatnonzero((lc < best) & ~must)
             if keep.size:
                 rest, lr = candidates[keep], lc[keep]

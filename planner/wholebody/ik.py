@@ -924,6 +924,11 @@ class FrameResult:
     query: QueryResult  # collision query at the returned q (exact minima per kind)
 
 
+# the exact minima of the mat and the other character are left to the caller's record
+# (planner.wholebody.motion makes its motion's least ones exact)
+BOUNDED = (OBSTACLE, OTHER)
+
+
 class FrameIK:
     """Differential IK of one character along a motion, one `step` per animation frame.
 
@@ -1011,10 +1016,9 @@ class FrameIK:
             offset = offset + res.dq[kin.cols]
             kin.compute(q)
             # The query at the new configuration serves the next iteration, the caller's
-            # figures and the next frame. A pair that was beyond the influence distance
-            # can cross it and penetrate within one step (a fast knee): then iterate again,
-            # the damper pushes it back out.
-            query = self.scene.query(kin.ws, s.influence, exempt=exempt, minimum=True, reach=reach)
+            # figures and the next frame. A pair beyond the influence distance can cross it
+            # and penetrate in one step (a fast knee): then iterate, the damper pushes it out.
+            query = self.scene.query(kin.ws, s.influence, exempt, minimum=True, reach=reach, bounded=BOUNDED)
             if (
                 not self._needs_more(kin, contacts, com_ref, effector_targets, com_box)
                 and min(query.minimum.values()) >= 0.0

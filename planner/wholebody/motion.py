@@ -597,6 +597,10 @@ class _FrameFigures:
     soles: dict  # effectors' lowest points above the mat (see _sole_heights)
     limit_margin: float  # rad: closest approach to a joint limit
     poses: np.ndarray  # the collision bodies' poses (n, 4, 4)
+    # dist_mat / dist_other exact, or lower bounds (at least the influence distance, or a
+    # reused frame's): _exact_clearances makes the motion's least ones exact
+    exact_mat: bool = True
+    exact_other: bool = True
 
     @property
     def min_distance(self) -> float:
@@ -609,8 +613,9 @@ def _figures(kin, query, contacts, soles) -> _FrameFigures:
     qj = kin.q[kin.lim_q]
     if query is None:  # distances to be filled in by the caller
         mins, closest = {SELF: math.inf, OBSTACLE: math.inf, OTHER: math.inf}, None
+        exact = dict.fromkeys((OBSTACLE, OTHER), True)
     else:
-        mins = query.minimum
+        mins, exact = query.minimum, query.exact
         closest = query.closest.get(OBSTACLE) if mins[OBSTACLE] < math.inf else None
     return _FrameFigures(
         com=kin.com.copy(),
@@ -622,6 +627,8 @@ def _figures(kin, query, contacts, soles) -> _FrameFigures:
         soles=_sole_heights(data, kin.ws.body_poses, soles),
         limit_margin=float(np.min(np.minimum(qj - kin.lower, kin.upper - qj))) if qj.size else math.inf,
         poses=kin.ws.body_poses.copy(),
+        exact_mat=exact[OBSTACLE],
+        exact_other=exact[OTHER],
     )
 
 
@@ -692,9 +699,42 @@ def _frame_figures(scene, kin, influence, q, frames: _FrameContext, k: int, near
                 dist_mat=near.dist_mat - moved,
                 dist_other=near.dist_other - moved,
                 closest_obstacle=near.closest_obstacle,
+                exact_mat=False,
+                exact_other=False,
             )
-    query = scene.query(kin.ws, influence, exempt=frames.exempts[k], minimum=True)
+    query = scene.query(kin.ws, influence, exempt=frames.exempts[k], minimum=True, bounded=BOUNDED)
     return _figures(kin, query, frames.contacts[k], frames.soles)
+
+
+# Kinds whose per-frame minimum distance may be a lower bound: no frame is judged by them
+# above the influence distance, and the record's figures are made exact at the end
+# (_exact_clearances). The other character and the mat are most often out of reach, where
+# an exact minimum costs a few calls of its own every frame.
+BOUNDED = (OBSTACLE, OTHER)
+
+
+def _exact_clearances(scene, figures, exempts) -> list:
+    """`figures` with the least distance to the mat and to the other character made exact
+    on the frame that holds it, when a frame's lower bound is under the least exact one
+    (CollisionScene.least_distance searches those frames)."""
+    figures = list(figures)
+    for kind, attr, flag in ((OBSTACLE, "dist_mat", "exact_mat"), (OTHER, "dist_other", "exact_other")):
+        best = min((getattr(f, attr) for f in figures if getattr(f, flag)), default=math.inf)
+        loose = [k for k, f in enumerate(figures) if not getattr(f, flag) and getattr(f, attr) < best]
+        if not loose:
+            continue
+        d, at, p = scene.least_distance(
+            kind, [figures[k].poses for k in loose], [exempts[k] for k in loose], best
+        )
+        # every loose frame is now known to be no closer than d: its bound rises to it
+        for k in loose:
+            figures[k] = dataclasses.replace(figures[k], **{attr: max(getattr(figures[k], attr), d)})
+        if p is not None:
+            change = {attr: d, flag: True}
+            if kind == OBSTACLE:
+                change["closest_obstacle"] = p.other_body
+            figures[loose[at]] = dataclasses.replace(figures[loose[at]], **change)
+    return figures
 
 
 def _worse(smoothed: _FrameFigures, raw: _FrameFigures) -> bool:
@@ -1230,22 +1270,31 @@ class _Tracked:
     stopped: int | None  # frame tracking stopped at, if it stopped early
 
 
+def _clearances(figures) -> dict:
+    """The quality figures of the least distances to the other character and the obstacles
+    over frames with these figures (lower bounds until _exact_clearances)."""
+    # a frame known to be no closer than the exact one may tie with it: the exact one names it
+    closest = min(figures, key=lambda f: (f.dist_mat, not f.exact_mat))
+    return {
+        "min_distance_other": float(min(f.dist_other for f in figures)),
+        "min_distance_mat": float(closest.dist_mat),  # every obstacle, the mat included
+        "closest_obstacle": closest.closest_obstacle,
+    }
+
+
 def _assess(tracked: _Tracked, figures, R, touchdown: dict, counts: dict) -> tuple[dict, str]:
     """(quality figures, reason the motion fails or "") of frames with these figures."""
     C = np.array([f.com for f in figures])
     err = np.linalg.norm((C - R)[:, :2], axis=1)
     dmin = np.array([f.min_distance for f in figures])
     colliding = int(np.sum(dmin < -PENETRATION_TOLERANCE))
-    closest = min(((f.dist_mat, f.closest_obstacle) for f in figures), key=lambda x: x[0])
     foot_depth, swing_clear = _sole_figures([f.soles for f in figures], tracked.active)
     quality = {
         "max_com_error": float(err.max()),
         "mean_com_error": float(err.mean()),
         "max_com_height_error": float(np.abs(C[:, 2] - R[:, 2]).max()),
         "max_stance_drift": float(max(f.drift for f in figures)),
-        "min_distance_other": float(min(f.dist_other for f in figures)),
-        "min_distance_mat": float(min(f.dist_mat for f in figures)),  # every obstacle, the mat included
-        "closest_obstacle": closest[1],
+        **_clearances(figures),
         "min_distance_self": float(min(f.dist_self for f in figures)),
         "joint_limit_margin": float(min(f.limit_margin for f in figures)),
         "collisions": colliding,
@@ -1616,6 +1665,8 @@ def _generate(request: MotionRequest, scene: CollisionScene) -> Motion:
     # only a motion that passes is polished: one bound to be rejected keeps its frames
     p = _filtered(scene, ik.kin, ik.settings, p, opts, tr.counts)
     p = _played(scene, ik.kin, ik.settings, p, opts, plan.com_at, tr.counts)
+    figures = _exact_clearances(scene, p.figures, p.frames.exempts)
+    p = dataclasses.replace(p, figures=figures, quality={**p.quality, **_clearances(figures)})
     C = np.array([f.com for f in p.figures])
     return Motion(
         character=ch.name,
