@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import heapq
 import math
 from dataclasses import dataclass, field
 
@@ -519,6 +520,7 @@ class CollisionScene:
         for kind, fixed in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other)):
             if kind in kinds and fixed.names:
                 self._query_fixed(ws, found, at, kind, fixed, margin, reach, moved, exempt, coherent, slack)
+        found.near.sort(key=lambda p: (p.kind, p.geom, p.other_geom))
         return QueryResult(found.near, found.mins, found.closest, found.exact)
 
     def _moved_since(self, ws: Workspace, T, mid):
@@ -686,53 +688,95 @@ class CollisionScene:
         `kind` (OBSTACLE or OTHER) over frames of body poses `poses` (F, n, 4, 4), each with
         its mask of bodies exempt on support obstacles; (best, -1, None) when none is under
         `best`. One search over every frame's pairs at once, in increasing order of their
-        lower bounds until one passes the least distance found: a motion's clearance
-        costs a few distance calls, not a query per frame."""
+        lower bounds until one passes the least distance found: a motion's clearance costs
+        a few distance calls, not a query per frame. The bounds hold for pairs apart; a
+        pair that overlaps has a bound <= 0 but may be deeper: every such pair is evaluated.
+        """
         fixed = self.fixed_obstacles if kind == OBSTACLE else self.fixed_other
-        F, k = len(poses), len(fixed.names)
-        if F == 0 or k == 0:
+        if len(poses) == 0 or len(fixed.names) == 0:
             return best, -1, None
         P = np.asarray(poses)[:, :, :3, :] @ self.bodies.cap_h  # (F, n, 3, 3): ends, centre
-        pa, pb, mid = P[..., 0], P[..., 1], P[..., 2]
-        r, rho = self.cap_r, self.bodies.rho
-        if fixed.capsules is None:
-            lo, hi = np.minimum(pa, pb)[:, :, None], np.maximum(pa, pb)[:, :, None]
-            lower = (
-                np.maximum(
-                    _box_gap(lo, hi, fixed.lo, fixed.hi),
-                    np.linalg.norm(np.clip(mid[:, :, None], fixed.lo, fixed.hi) - mid[:, :, None], axis=-1)
-                    - (rho - r)[None, :, None],
+        exempts = np.asarray(exempts, bool)
+        # (frame, body) first: each body's sphere against the box around every fixed body
+        # it may not touch
+        blocked = exempts if fixed.support.all() else np.zeros_like(exempts)
+        mid = P[..., 2]
+        coarse = (
+            np.linalg.norm(np.clip(mid, fixed.lo.min(0), fixed.hi.max(0)) - mid, axis=-1) - self.bodies.rho
+        )
+        coarse = np.where(blocked, np.inf, coarse).reshape(-1)
+        order = np.argsort(coarse)
+        arg, at = None, -1
+        ws = Workspace(self.model.createData())
+        # the nearest body first, so that `best` prunes the others
+        for entries in (order[:1], order[1:]):
+            entries = entries[(coarse[entries] < best) | (coarse[entries] <= 0.0)]
+            if not entries.size:
+                continue
+            f, i = np.divmod(entries, P.shape[1])
+            lower = self._fixed_bounds(P[f, i], i, fixed, exempts[f, i], best)
+            e, j = np.nonzero((lower < best) | (lower <= 0.0))
+            best, found = self._search(lower[e, j], f[e], i[e], j, poses, mid, fixed, kind, best, ws)
+            if found is not None:
+                arg, at = found
+        return best, at, arg
+
+    def _search(self, lower, frames, bodies, others, poses, mid, fixed: _Fixed, kind, best: float, ws):
+        """(best, (Proximity, frame) or None) over candidate pairs (bound, frame, body,
+        fixed body), pair by pair in increasing order of their least bound. A motion's
+        frames are close to one another: a pair's exact distance at one frame, less how far
+        its body moved since, bounds it at every other frame (distance is 1-Lipschitz while
+        positive), which leaves most frames of a pair unevaluated."""
+        found = None
+        if lower.size == 0:
+            return best, found
+        key = bodies * len(fixed.names) + others
+        groups = np.split(np.argsort(key, kind="stable"), np.flatnonzero(np.diff(np.sort(key))) + 1)
+        rho = self.bodies.rho
+        for least, g in sorted(((float(lower[g].min()), g) for g in groups), key=lambda x: x[0]):
+            if least >= best and least > 0.0:
+                break
+            L, F = lower[g].copy(), frames[g]
+            i, j = int(bodies[g[0]]), int(others[g[0]])
+            R = np.array([poses[f][i, :3, :3] for f in F])
+            while True:
+                m = int(np.argmin(L))
+                if L[m] >= best and L[m] > 0.0:
+                    break
+                f = int(F[m])
+                T = poses[f]
+                p = self._fixed_pair(ws, {i: coal.Transform3s(T[i, :3, :3], T[i, :3, 3])}, i, fixed, j, kind)
+                if p.distance < best:
+                    best, found = p.distance, (p, f)
+                L[m] = np.inf
+                moved = np.linalg.norm(mid[F, i] - mid[f, i], axis=1) + rho[i] * np.sqrt(
+                    np.maximum(0.0, 3.0 - np.einsum("gab,ab->g", R, R[m]))
                 )
-                - r[None, :, None]
+                reach = p.distance - moved
+                L = np.where(reach > 0.0, np.maximum(L, reach), L)
+        return best, found
+
+    def _fixed_bounds(self, P, bodies, fixed: _Fixed, exempt, best: float) -> np.ndarray:
+        """Lower bounds (m, k) on the distances of m placed bodies (P: (m, 3, 3) capsule
+        ends and centre, `bodies` their indices) to each fixed body: capsules against
+        the other character's capsules, else against the fixed bodies' boxes."""
+        pa, pb, mid = P[:, :, 0], P[:, :, 1], P[:, :, 2]
+        r, rho = self.cap_r[bodies][:, None], self.bodies.rho[bodies][:, None]
+        if fixed.capsules is None:
+            lo, hi = np.minimum(pa, pb)[:, None], np.maximum(pa, pb)[:, None]
+            off = np.clip(mid[:, None], fixed.lo, fixed.hi) - mid[:, None]
+            lower = (
+                np.maximum(_box_gap(lo, hi, fixed.lo, fixed.hi), np.linalg.norm(off, axis=-1) - (rho - r)) - r
             )
         else:
             fa, fb, fr = fixed.capsules
             fmid, frho = 0.5 * (fa + fb), 0.5 * np.linalg.norm(fb - fa, axis=1) + fr
-            lower = np.linalg.norm(mid[:, :, None] - fmid, axis=-1) - rho[None, :, None] - frho
-        allowed = ~(np.asarray(exempts, bool)[:, :, None] & fixed.support[None, None, :])
-        lower = np.where(allowed, lower, np.inf).reshape(-1)
-        # The bounds hold for pairs apart; a pair that overlaps has a bound <= 0 but may be
-        # deeper than it says: every such pair is evaluated.
-        doubt = np.flatnonzero((lower < best) | (lower <= 0.0))
-        if fixed.capsules is not None and doubt.size:
-            f, i, j = np.unravel_index(doubt, (F, len(self.names), k))
-            lower[doubt] = np.maximum(
-                lower[doubt], segment_distances(pa[f, i], pb[f, i], fa[j], fb[j]) - r[i] - fr[j]
-            )
-            doubt = doubt[(lower[doubt] < best) | (lower[doubt] <= 0.0)]
-        arg, at = None, -1
-        ws = Workspace(self.model.createData())
-        for e in doubt[np.argsort(lower[doubt])].tolist():
-            if lower[e] >= best and lower[e] > 0.0:
-                break
-            f, rest = divmod(e, len(self.names) * k)
-            i, j = divmod(rest, k)
-            T = poses[f]
-            M = coal.Transform3s(T[i, :3, :3], T[i, :3, 3])
-            p = self._fixed_pair(ws, {i: M}, i, fixed, j, kind)
-            if p.distance < best:
-                best, arg, at = p.distance, p, f
-        return best, at, arg
+            lower = np.linalg.norm(mid[:, None] - fmid, axis=-1) - rho - frho
+            e, j = np.nonzero((lower < best) | (lower <= 0.0))
+            if e.size:
+                caps = segment_distances(pa[e], pb[e], fa[j], fb[j]) - r[e, 0] - fr[j]
+                lower[e, j] = np.maximum(lower[e, j], caps)
+        return np.where(exempt[:, None] & fixed.support[None, :], np.inf, lower)
 
     def _margins(self, margin: float, kind: str = SELF) -> np.ndarray:
         """The same margin for every pair of a kind (read-only: callers index it, never
