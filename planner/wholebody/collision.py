@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import heapq
 import math
 from dataclasses import dataclass, field
 
@@ -883,12 +882,14 @@ class _Found:
                 best, arg = lowest, None
                 self.exact[kind] = False
         elif self.minimum:
-            keep = np.flatnonzero((lc < best) & ~must)
+            # a bound <= 0 may belong to a pair deeper than it says (the capsules' and boxes'
+            # gaps stop at 0): those are evaluated whatever the best
+            keep = np.flatnonzero(((lc < best) | (lc <= 0.0)) & ~must)
             if keep.size:
                 rest, lr = candidates[keep], lc[keep]
                 idx = np.argsort(lr)
                 for j, lb in zip(rest[idx].tolist(), lr[idx].tolist()):
-                    if lb >= best:
+                    if lb >= best and lb > 0.0:
                         break
                     p = evaluate(j)
                     if bound is not None:

@@ -80,6 +80,7 @@ from planner.wholebody.settings import (
     COM_HEIGHT_TOLERANCE,
     COM_TOLERANCE,
     DRIFT_TOLERANCE,
+    FIGURE_MARGIN,
     FOOT_PENETRATION_TOLERANCE,
     JOINT_ACCELERATION,
     JOINT_LIMIT_SLACK,
@@ -683,7 +684,7 @@ class _FrameContext:
     soles: _Soles
 
 
-def _frame_figures(scene, kin, influence, q, frames: _FrameContext, k: int, near=None):
+def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None):
     """Figures of frame k at q. Given `near`, the figures of a configuration whose bodies
     are all within REUSE_DISTANCE of q's, its distances serve, lowered by how far the
     bodies moved (distance is 1-Lipschitz in each body's displacement), instead of a new
@@ -702,7 +703,7 @@ def _frame_figures(scene, kin, influence, q, frames: _FrameContext, k: int, near
                 exact_mat=False,
                 exact_other=False,
             )
-    query = scene.query(kin.ws, influence, exempt=frames.exempts[k], minimum=True, bounded=BOUNDED)
+    query = scene.query(kin.ws, FIGURE_MARGIN, exempt=frames.exempts[k], minimum=True, bounded=BOUNDED)
     return _figures(kin, query, frames.contacts[k], frames.soles)
 
 
@@ -757,8 +758,7 @@ def _repaired(scene, kin, settings, S, raw_figures, frames: _FrameContext, sigma
     """S with every frame the filter pushed into a collision pushed back out by the least
     motion, the neighbours of those frames carried along (spread_corrections), and the
     figures of every frame."""
-    influence = settings.influence
-    figures = [_frame_figures(scene, kin, influence, q, frames, k, raw_figures[k]) for k, q in enumerate(S)]
+    figures = [_frame_figures(scene, kin, q, frames, k, raw_figures[k]) for k, q in enumerate(S)]
     collided = np.array([_collided(f, r) for f, r in zip(figures, raw_figures)])
     if not collided.any():
         return S, figures
@@ -778,10 +778,10 @@ def _repaired(scene, kin, settings, S, raw_figures, frames: _FrameContext, sigma
         S[k] = (
             q if collided[k] else clip_joints(kin.model, project_holds(kin.model, data, q, frames.holds[k]))
         )
-        f = _frame_figures(scene, kin, influence, S[k], frames, int(k))
+        f = _frame_figures(scene, kin, S[k], frames, int(k))
         if _collided(f, raw_figures[k]):
             S[k] = repair_collisions(kin, S[k], frames.contacts[k], frames.exempts[k], settings)
-            f = _frame_figures(scene, kin, influence, S[k], frames, int(k))
+            f = _frame_figures(scene, kin, S[k], frames, int(k))
         figures[k] = f
     return S, figures
 
@@ -890,10 +890,7 @@ def _follow_com(
                     model,
                     follow_com(model, data, Q[k], goal, frames.holds[k], _flying(frames, k, specs), mobility),
                 )
-        figures = [
-            _frame_figures(scene, kin, settings.influence, q, frames, k, raw_figures[k])
-            for k, q in enumerate(S)
-        ]
+        figures = [_frame_figures(scene, kin, q, frames, k, raw_figures[k]) for k, q in enumerate(S)]
         broken = np.array([_worse(f, r) for f, r in zip(figures, raw_figures)])
         fast = np.concatenate([_speed_ratios(kin, S, dt), [0.0]]) > cap + ROUND_OFF
         fast[1:] |= fast[:-1].copy()
@@ -969,7 +966,7 @@ def _moved_stretch(scene, kin, settings, data, S, figures, frames: _FrameContext
             model,
             follow_com(model, data, S[k], goal[k], frames.holds[k], _flying(frames, k, specs), mobility),
         )
-        figs[k] = _frame_figures(scene, kin, settings.influence, T[k], frames, k, figures[k])
+        figs[k] = _frame_figures(scene, kin, T[k], frames, k, figures[k])
         if _worse(figs[k], figures[k]):
             return None
     return T, figs
@@ -1106,7 +1103,7 @@ def _resampled_frames(
             continue
         # a fresh query each: reused distances are lower bounds, and the record's
         # figures are exact
-        f = _frame_figures(scene, kin, settings.influence, q, new, m)
+        f = _frame_figures(scene, kin, q, new, m)
         if f.drift > DRIFT_TOLERANCE >= figures[src[m]].drift or _collided(f, figures[src[m]]):
             # the cubic overshoots a joint limit the frames lean on (an arm stretched to
             # the mat: the clipped joint cannot hold the contact), or bulges into a body
@@ -1122,14 +1119,14 @@ def _resampled_frames(
                 ),
             )
             S[m] = q
-            f = _frame_figures(scene, kin, settings.influence, q, new, m)
+            f = _frame_figures(scene, kin, q, new, m)
         if _collided(f, figures[src[m]]):
             q = repair_collisions(kin, q, new.contacts[m], new.exempts[m], settings)
             # the repair holds contacts to first order only: a millimetre off, measured
             repaired = clip_joints(kin.model, project_holds(kin.model, data, q, new.holds[m], iterations=8))
             repairs[m] = pin.difference(kin.model, S[m], repaired)
             S[m] = repaired
-            f = _frame_figures(scene, kin, settings.influence, S[m], new, m)
+            f = _frame_figures(scene, kin, S[m], new, m)
         figs.append(f)
     S, figs = _spread_repairs(scene, kin, settings, S, figs, new, repairs)
     return S, figs, new
@@ -1151,7 +1148,7 @@ def _spread_repairs(scene, kin, settings, S, figures, frames: _FrameContext, rep
     for k in np.flatnonzero(np.any(D != 0.0, axis=1) & ~repaired):
         q = pin.integrate(kin.model, S[k], D[k])
         q = clip_joints(kin.model, project_holds(kin.model, data, q, frames.holds[k], iterations=8))
-        f = _frame_figures(scene, kin, settings.influence, q, frames, int(k))
+        f = _frame_figures(scene, kin, q, frames, int(k))
         if not _worse(f, figures[k]):
             S[k], figures[k] = q, f
     return S, figures
@@ -1224,7 +1221,7 @@ def _kept_retime(
         )
         # the pass reuses distances as lower bounds; the record's figures are exact
         for m in np.flatnonzero(np.any(S != retimed.Q, axis=1)):
-            figs[m] = _frame_figures(scene, kin, settings.influence, S[m], retimed.frames, int(m))
+            figs[m] = _frame_figures(scene, kin, S[m], retimed.frames, int(m))
         retimed = dataclasses.replace(retimed, Q=S, figures=figs)
         after = balance.faults(np.array([f.com for f in figs]), dt2, _supports(retimed.frames)).sum()
     peak = retiming.peak_acceleration(_joint_differences(kin.model, Q), dt)

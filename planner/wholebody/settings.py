@@ -220,6 +220,11 @@ FOLLOW_REGULARISATION = 1e-9
 # half a millimetre keeps the reused minimum within 1 mm (both bodies of a pair moved) of
 # the true one, and only ever below it (motion._frame_figures)
 REUSE_DISTANCE = 5e-4
+# m: the margin of the frames' own collision queries, which want minima, not constraint rows.
+# Distances to the mat and the other character above it are only bounded (at least this,
+# motion._exact_clearances makes the record's exact): a frame reusing such a bound, lowered
+# by twice REUSE_DISTANCE, must still be above PENETRATION_TOLERANCE's collision
+FIGURE_MARGIN = 2e-3
 # m, per axis: how far from its curve planner.centroidal.balance may move a frame's COM (within
 # COM_TOLERANCE in norm, so that a rebalanced motion still tracks its curve)
 BALANCE_TOLERANCE = 0.007
