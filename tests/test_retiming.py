@@ -134,7 +134,7 @@ def test_a_resampled_frame_pushed_out_of_a_collision_carries_its_neighbours_alon
     S[j] = project_holds(model, data, shifted, frames.holds[j], iterations=8)
     repairs = np.zeros((n, model.nv))
     repairs[j] = pin.difference(model, ch.q_ref, S[j])
-    figures = [motion._frame_figures(scene, kin, settings.influence, q, frames, k) for k, q in enumerate(S)]
+    figures = [motion._frame_figures(scene, kin, q, frames, k) for k, q in enumerate(S)]
     alone_com, alone_joints = _com_accelerations(ch, S).max(), _joint_accelerations(ch, S).max()
     assert alone_com > 5.0 and alone_joints > 10.0, (alone_com, alone_joints)
 

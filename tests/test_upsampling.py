@@ -47,7 +47,7 @@ def test_frames_between_the_tracked_ones_follow_the_path_with_the_feet_held():
     n = 26
     ch, scene, kin, settings, frames = standing_frames("hyq", n, DT_IK)
     Q = np.array([_swaying(ch, frames, t) for t in frames.times])
-    figures = [motion._frame_figures(scene, kin, settings.influence, q, frames, k) for k, q in enumerate(Q)]
+    figures = [motion._frame_figures(scene, kin, q, frames, k) for k, q in enumerate(Q)]
     up = motion._upsampled(scene, kin, settings, Q, figures, frames, frames.times,
                            lambda t: np.zeros(3), 2, 0.9)
     assert len(up.times) == 2 * n - 1
