@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,6 +36,13 @@ class Contact:
     def points(self) -> np.ndarray:
         """Contact points in world coordinates, shape (k, 3)."""
         return self.local_points @ self.rotation.T + self.translation
+
+    @functools.cached_property
+    def rotated_points(self) -> np.ndarray:
+        """The contact points relative to its origin, in world axes (k, 3): what each
+        frame's contact error compares an effector with (a contact is placed once and
+        checked on every frame it is held)."""
+        return self.local_points @ self.rotation.T
 
     @property
     def homogeneous(self) -> np.ndarray:

@@ -161,12 +161,12 @@ def contact_error(model, data, spec, contact: Contact) -> float:
     """Largest distance (m) between the effector's contact points and the contact's (for a
     spherical foot: between its centre and the point r above the contact)."""
     M = data.oMf[spec.frame_id]
-    target = contact_frame_target(spec, contact)
-    diff = (
-        spec.local_points @ M.rotation.T
-        - contact.local_points @ contact.rotation.T
-        + (M.translation - target.translation)
+    # contact_frame_target's translation, without building its SE3 (this runs per held
+    # contact on every frame of every pass)
+    target = (
+        contact.translation + spec.sphere_radius * contact.normal if spec.is_sphere else contact.translation
     )
+    diff = spec.local_points @ M.rotation.T - contact.rotated_points + (M.translation - target)
     return math.sqrt(float((diff * diff).sum(axis=1).max()))
 
 

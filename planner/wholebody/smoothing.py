@@ -88,12 +88,16 @@ def eased_off(frames: np.ndarray, sigma_frames: float) -> np.ndarray:
     return share
 
 
-def _hold_residual(model, data, hold: Hold):
+def _hold_error(data, hold: Hold) -> np.ndarray:
     M = data.oMf[hold.frame_id]
-    J = pin.getFrameJacobian(model, data, hold.frame_id, pin.LOCAL)
     if hold.full6:
-        return J, pin.log6(M.inverse() * hold.placement).vector
-    return M.rotation @ J[:3], hold.placement.translation - M.translation
+        return pin.log6(M.inverse() * hold.placement).vector
+    return hold.placement.translation - M.translation
+
+
+def _hold_jacobian(model, data, hold: Hold) -> np.ndarray:
+    J = pin.getFrameJacobian(model, data, hold.frame_id, pin.LOCAL)
+    return J if hold.full6 else data.oMf[hold.frame_id].rotation @ J[:3]
 
 
 def project_holds(
@@ -114,11 +118,10 @@ def project_holds(
     for _ in range(iterations):
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
-        rows = [_hold_residual(model, data, h) for h in holds]
-        e = np.concatenate([r[1] for r in rows])
+        e = np.concatenate([_hold_error(data, h) for h in holds])
         if np.max(np.abs(e)) < tolerance:
-            break
-        J = np.vstack([r[0] for r in rows])
+            break  # most frames already hold their contacts: no Jacobians for them
+        J = np.vstack([_hold_jacobian(model, data, h) for h in holds])
         Jw = J / w
         dq = Jw.T @ np.linalg.solve(Jw @ J.T + HOLD_REGULARISATION * np.eye(e.size), e)
         q = pin.integrate(model, q, dq)
@@ -209,12 +212,11 @@ def follow_com(
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
         c = pin.centerOfMass(model, data, q)
-        Jc = pin.jacobianCenterOfMass(model, data, q)
-        rows = [_hold_residual(model, data, h) for h in rows_of]
-        J = np.vstack([r[0] for r in rows] + [Jc])
-        e = np.concatenate([r[1] for r in rows] + [np.asarray(com_target, float) - c])
+        e = np.concatenate([_hold_error(data, h) for h in rows_of] + [np.asarray(com_target, float) - c])
         if np.max(np.abs(e)) < HOLD_TOLERANCE:
             break
+        Jc = pin.jacobianCenterOfMass(model, data, q)
+        J = np.vstack([_hold_jacobian(model, data, h) for h in rows_of] + [Jc])
         Jw = J * mobility
         dq = Jw.T @ np.linalg.solve(Jw @ J.T + FOLLOW_REGULARISATION * np.eye(e.size), e)
         q = pin.integrate(model, q, dq)
