@@ -9,8 +9,11 @@ workers, all on this machine (real servers in temporary directories, server/back
   watching, one turn at a time;
 - `api.state.p99`: GET /api/games/{id} on a replica while 4 turns compute (4 worker processes);
 - `service.stream.fanout`: frames per second each of 50 watchers (25 on each of two replicas)
-  receives while a move plays (the least-squares rate of its frames' arrival times, not the
-  first-to-last span: see _rate); the lowest over the watchers is the figure;
+  receives while a move plays (the least-squares rate of its frames' arrival times, with its
+  standard error); the lowest over the watchers is the figure, and `full_rate` the judgement
+  whether every watcher got every frame at the motion's rate within its measurement error
+  (server/bench/fanout.py: the motion's rate is the ceiling, so the lowest estimate of 50
+  lies below it by its jitter);
 - and what docs/scaling.md builds on: CPU seconds per turn (p50/p95, the workers' own
   process_time), memory per worker process, bytes published per move and received per watcher,
   database bytes per move.
@@ -18,10 +21,11 @@ workers, all on this machine (real servers in temporary directories, server/back
 
 from __future__ import annotations
 
-import asyncio
 import json
+import math
 import multiprocessing
 import os
+import queue
 import statistics
 import tempfile
 import threading
@@ -32,10 +36,10 @@ from pathlib import Path
 import psutil
 import psycopg
 import redis as redis_mod
-from websockets.asyncio.client import connect
 
 from planner.bench import figure
 from server.backing import BackingPostgres, BackingRedis
+from server.bench import fanout
 from server.bench.sessions import run_sessions
 from server.process import LiveServer, LiveWorker
 from server.pubsub import channel_name
@@ -302,10 +306,13 @@ def _state_latency(c: _Cluster):
 
 
 def _fanout(c: _Cluster, redis):
-    """One move played while 50 viewers watch on two replicas; frames each receives per second
-    of its playback, and the bytes Redis carried for it (counted by a subscriber of our own).
-    The watchers run in two processes, one per replica, so that one Python process receiving
-    2,500 messages a second is not what is measured."""
+    """One move played while 50 viewers watch on two replicas; the rate at which each receives
+    its frames, and the bytes Redis carried for it (counted by a subscriber of our own). The
+    figure is the lowest watcher's least-squares rate, with the judgement whether every watcher
+    got the move at the motion's full rate (complete, within its measurement error of the
+    motion's rate, the error small enough to tell): the motion's rate is the ceiling, so
+    `min >= 50` alone would fail a perfect stream on its estimate's jitter
+    (server/bench/fanout.py says why and what was measured)."""
     for seed in range(60, 80):
         g = _new_game(c.urls[0], seed)
         got = _watch_one_move(c, g, redis)
@@ -314,55 +321,75 @@ def _fanout(c: _Cluster, redis):
     else:
         yield figure("service.stream.fanout", float("nan"), "fps", note="no move with frames")
         return
-    fps, frames, rate, per_viewer_bytes, published, received, span_fps, drift = got
+    frames, rate, out, published = got
+    ds = [fanout.Delivery.of(stamps, rate) for stamps, _b, _r in out]
+    fps = [d.rate if math.isfinite(d.rate) else 0.0 for d in ds]  # under 3 frames: no stream
+    span_fps = [(len(s) - 1) / (s[-1] - s[0]) if len(s) > 1 else 0.0 for s, _b, _r in out]
     yield figure(
         "service.stream.fanout",
         min(fps),
         "fps",
         baseline="issue target",
         baseline_value=50.0,
-        watchers=len(fps),
-        replicas=2,
+        watchers=len(ds),
+        replicas=len(c.urls),
         frames=frames,
         motion_rate=rate,
         median_fps=statistics.median(fps),
-        frames_received_min=min(received),
-        # what this figure was before (first to last frame), and the pacing's drift
+        max_fps=max(fps),
+        fps_se_median=statistics.median(d.se for d in ds),
+        fps_se_max=max(d.se for d in ds),
+        frames_received_min=min(d.frames for d in ds),
+        # the judgement (fanout.judge): full_rate and, when not, why_not; frames_missing_max;
+        # z_lowest / z_highest, the watchers' (rate - motion_rate) / se; one_frame_fps
+        **fanout.judge(ds, frames, rate),
+        drift_ms_max=max(d.drift_ms for d in ds),
+        drift_ms_median=statistics.median(d.drift_ms for d in ds),
+        late_ms_max=max(d.late_ms_max for d in ds),
+        # what this figure was once (first to last frame: two arrivals' lateness)
         span_fps_min=min(span_fps),
         span_fps_median=statistics.median(span_fps),
-        drift_ms_max=max(drift),
-        drift_ms_median=statistics.median(drift),
     )
     yield figure(
         "service.stream.bytes_per_move",
         published,
         "bytes",
         note="published on Redis once per move (view: overlay, frames, final pose)",
-        per_watcher_bytes=statistics.median(per_viewer_bytes),
+        per_watcher_bytes=statistics.median(b for _s, b, _r in out),
     )
 
 
 def _watch_one_move(c: _Cluster, g: dict, redis):
+    """(frames of the motion, its rate, each watcher's (frame arrival times, bytes, rate),
+    bytes published), or None when the move had no frames. The watchers run
+    fanout.WATCHERS_PER_PROCESS to a process, the processes spread over the replicas; the
+    motion's length is read once the playback is over, so that the bench's own request does
+    not share the replica's loop and the machine with the frames it measures."""
     sub = redis_mod.Redis.from_url(redis.url).pubsub()
     sub.subscribe(channel_name(g["id"]))
     ctx = multiprocessing.get_context("spawn")
     ready, results = ctx.Queue(), ctx.Queue()
-    per = WATCHERS // len(c.urls)
+    n_procs = WATCHERS // fanout.WATCHERS_PER_PROCESS
     procs = [
-        ctx.Process(target=_watchers, args=(u, g["id"], per, ready, results), daemon=True) for u in c.urls
+        ctx.Process(
+            target=fanout.watchers,
+            args=(c.urls[k % len(c.urls)], g["id"], fanout.WATCHERS_PER_PROCESS, ready, results),
+            daemon=True,
+        )
+        for k in range(n_procs)
     ]
     for p in procs:
         p.start()
     for _ in procs:
         ready.get(timeout=120)
     status, rec, _h = _post(f"{c.urls[0]}/api/games/{g['id']}/moves", None, g["token"])
-    frames = 0
+    out, lost = [], 0
     if status == 200:
-        frames = len(_get(f"{c.urls[0]}/api/games/{g['id']}/moves/{rec['turn']}/motion")[0]["q"])
-    out = []
-    if frames:
         for _ in procs:
-            out += results.get(timeout=180)
+            try:  # a move plays in seconds; once one process has waited in vain, the rest not
+                out += results.get(timeout=1 if lost else 30)
+            except queue.Empty:  # no playback: a move without frames, or a stream that lost it
+                lost += 1
     for p in procs:
         p.kill()
         p.join(5)
@@ -371,85 +398,14 @@ def _watch_one_move(c: _Cluster, g: dict, redis):
         if msg["type"] == "message":
             published += len(msg["data"])
     sub.close()
-    if not frames:
+    if status != 200:
         return None
-    fps = [_rate(stamps) for stamps, _b, _r in out]
-    span_fps = [(len(stamps) - 1) / (stamps[-1] - stamps[0]) for stamps, _b, _r in out]
-    drift = [_drift_ms(stamps, r) for stamps, _b, r in out]
-    return (
-        fps,
-        frames,
-        out[0][2],
-        [b for _s, b, _r in out],
-        published,
-        [len(stamps) for stamps, _b, _r in out],
-        span_fps,
-        drift,
-    )
-
-
-def _rate(stamps: list[float]) -> float:
-    """Frames per second of arrival times: 1 / the least-squares slope of time over frame
-    index. Not (n - 1) / (last - first): a move's first frame goes out at once and every other
-    one after a timer wake-up (a few ms late, each on its own: the pacing is against an absolute
-    clock, so lateness does not add up), so the first-to-last span is one wake-up longer than
-    the schedule's, and that one frame's lateness is all it measures (9 ms over 3.9 s: 49.9
-    fps at exactly 50 delivered)."""
-    n = len(stamps)
-    mean_k, mean_t = (n - 1) / 2, sum(stamps) / n
-    num = sum((k - mean_k) * (t - mean_t) for k, t in enumerate(stamps))
-    den = sum((k - mean_k) ** 2 for k in range(n))
-    return den / num if num > 0 else float("nan")
-
-
-def _drift_ms(stamps: list[float], rate: float) -> float:
-    """How much later than the motion's schedule the last tenth of the frames arrived than the
-    first tenth (medians, frame 0 left out): near 0 when the pacing does not drift."""
-    late = [t - stamps[0] - k / rate for k, t in enumerate(stamps)][1:]
-    tenth = max(1, len(late) // 10)
-    return 1e3 * (statistics.median(late[-tenth:]) - statistics.median(late[:tenth]))
-
-
-def _watchers(url: str, game_id: str, n: int, ready, results) -> None:
-    """In its own process: n viewers of the game on one replica, until one playback ends."""
-
-    async def main():
-        ws_url = url.replace("http", "ws", 1) + f"/api/games/{game_id}/stream"
-        sockets = [await connect(ws_url, max_size=None) for _ in range(n)]
-        for ws in sockets:
-            await _until(ws, "scene")
-        ready.put(True)
-        out = await asyncio.gather(*(_one_playback(ws) for ws in sockets))
-        for ws in sockets:
-            await ws.close()
-        return out
-
-    results.put(asyncio.run(main()))
-
-
-async def _until(ws, kind: str) -> None:
-    while True:
-        msg = await ws.recv()
-        if isinstance(msg, str) and json.loads(msg)["type"] == kind:
-            return
-
-
-async def _one_playback(ws):
-    """(arrival times of the frames of the playback, bytes received, motion rate). The bundle
-    just before playback_done is the final pose, not a frame."""
-    stamps, nbytes, playing, rate = [], 0, False, None
-    while True:
-        msg = await ws.recv()
-        nbytes += len(msg)
-        if isinstance(msg, bytes):
-            if playing:
-                stamps.append(time.perf_counter())
-            continue
-        ev = json.loads(msg)
-        if ev["type"] == "playback" and not ev.get("replay"):
-            playing, rate = True, ev["rate"]
-        elif ev["type"] == "playback_done" and playing:
-            return stamps[:-1], nbytes, rate
+    motion = _get(f"{c.urls[0]}/api/games/{g['id']}/moves/{rec['turn']}/motion")[0]
+    if not motion["q"]:
+        return None
+    # watchers whose playback never ended received nothing here: every frame missing
+    out += [([], 0, motion["rate"])] * (lost * fanout.WATCHERS_PER_PROCESS)
+    return len(motion["q"]), float(motion["rate"]), out, published
 
 
 def _worker_memory(c: _Cluster):
