@@ -3,6 +3,7 @@ _resampled): the frames in between are checked against the path they interpolate
 contacts by forward kinematics and the speeds by finite differences, all recomputed here."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -126,3 +127,25 @@ def test_frames_too_fast_or_a_com_jolt_send_the_motion_back_to_full_rate_trackin
         C[6, 0] = -0.5 * jolt * ACCELERATION * dt ** 2     # second difference: jolt x bound
         m = types.SimpleNamespace(q=np.tile(ch.q_ref, (n, 1)), times=times, com=C)
         assert motion._rough(ch, m, 0.9) == rough, jolt
+
+
+def test_reused_distances_never_judge_a_frame_the_exact_ones_would_pass():
+    """A frame close to one with known figures reuses its distances, lowered by how far the
+    bodies moved: valid lower bounds. Where such a bound would read as a collision, a
+    strict reuse queries the exact distances instead, so that no frame is failed by a bound."""
+    ch, scene, kin, settings, frames = standing_frames("hyq", 3, DT_IK)
+    q0 = _swaying(ch, frames, 0.0)
+    exact = motion._frame_figures(scene, kin, q0, frames, 0)
+    q1 = pin.integrate(ch.model, q0, np.r_[1e-4, np.zeros(ch.model.nv - 1)])   # 0.1 mm
+    truth = motion._frame_figures(scene, kin, q1, frames, 0)
+    reused = motion._frame_figures(scene, kin, q1, frames, 0, exact)
+    assert reused.dist_self <= truth.dist_self and reused.dist_mat <= truth.dist_mat + 1e-12
+    assert reused.dist_self >= exact.dist_self - 2 * motion.REUSE_DISTANCE
+    # the same frame next to figures whose distances are at contact: the bound goes below the
+    # collision tolerance, the exact distances do not
+    touching = dataclasses.replace(exact, dist_self=0.0, dist_mat=0.0, dist_other=0.0)
+    loose = motion._frame_figures(scene, kin, q1, frames, 0, touching)
+    strict = motion._frame_figures(scene, kin, q1, frames, 0, touching, strict=True)
+    assert loose.min_distance < -motion.PENETRATION_TOLERANCE
+    assert abs(strict.dist_self - truth.dist_self) < 1e-9 and truth.dist_self > 0.0
+    assert strict.min_distance > 0.0

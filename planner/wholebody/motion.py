@@ -684,17 +684,18 @@ class _FrameContext:
     soles: _Soles
 
 
-def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None):
+def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, strict: bool = False):
     """Figures of frame k at q. Given `near`, the figures of a configuration whose bodies
     are all within REUSE_DISTANCE of q's, its distances serve, lowered by how far the
     bodies moved (distance is 1-Lipschitz in each body's displacement), instead of a new
-    collision query."""
+    collision query. `strict`: not where those bounds would make a collision (a frame
+    is then judged as the exact distances would judge it)."""
     kin.compute(q)
     if near is not None:
         moved = float(body_displacements(scene, near.poses, kin.ws.body_poses).max())
         if moved < REUSE_DISTANCE:
             f = _figures(kin, None, frames.contacts[k], frames.soles)
-            return dataclasses.replace(
+            f = dataclasses.replace(
                 f,
                 dist_self=near.dist_self - 2.0 * moved,
                 dist_mat=near.dist_mat - moved,
@@ -703,6 +704,8 @@ def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None):
                 exact_mat=False,
                 exact_other=False,
             )
+            if not (strict and f.min_distance < -PENETRATION_TOLERANCE):
+                return f
     query = scene.query(kin.ws, FIGURE_MARGIN, exempt=frames.exempts[k], minimum=True, bounded=BOUNDED)
     return _figures(kin, query, frames.contacts[k], frames.soles)
 
@@ -1101,9 +1104,9 @@ def _resampled_frames(
         if keep[m] >= 0:
             figs.append(figures[keep[m]])
             continue
-        # a fresh query each: reused distances are lower bounds, and the record's
-        # figures are exact
-        f = _frame_figures(scene, kin, q, new, m)
+        # the source frame's distances serve where the new one barely moved from it,
+        # unless as bounds they would fail it (then the exact ones judge)
+        f = _frame_figures(scene, kin, q, new, m, figures[src[m]], strict=True)
         if f.drift > DRIFT_TOLERANCE >= figures[src[m]].drift or _collided(f, figures[src[m]]):
             # the cubic overshoots a joint limit the frames lean on (an arm stretched to
             # the mat: the clipped joint cannot hold the contact), or bulges into a body
