@@ -421,11 +421,9 @@ def _shape_distance(shape, M, groups) -> float:
         Mb = M * off
         c = Mb.translation
         for group, keep in groups:
-            for k in range(len(group.names)):
-                if not keep[k]:
-                    continue
-                gap = np.linalg.norm(np.clip(c, group.lo[k], group.hi[k]) - c) - radius
-                if gap > best or gap > SWEEP_HORIZON:
+            gaps = np.linalg.norm(np.clip(c, group.lo, group.hi) - c, axis=1) - radius
+            for k in np.flatnonzero(keep & (gaps <= SWEEP_HORIZON)).tolist():
+                if gaps[k] > best:
                     continue
                 res.clear()
                 best = min(best, coal.distance(geom, Mb, group.geometries[k], group.placements[k], req, res))
