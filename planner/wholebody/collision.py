@@ -519,7 +519,6 @@ class CollisionScene:
         for kind, fixed in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other)):
             if kind in kinds and fixed.names:
                 self._query_fixed(ws, found, at, kind, fixed, margin, reach, moved, exempt, coherent, slack)
-        found.near.sort(key=lambda p: (p.kind, p.geom, p.other_geom))
         return QueryResult(found.near, found.mins, found.closest, found.exact)
 
     def _moved_since(self, ws: Workspace, T, mid):

@@ -600,6 +600,7 @@ class _FrameFigures:
     # reused frame's): _exact_clearances makes the motion's least ones exact
     exact_mat: bool = True
     exact_other: bool = True
+    exact_self: bool = True  # False: reused from a frame nearby (see _frame_figures)
 
     @property
     def min_distance(self) -> float:
@@ -689,7 +690,8 @@ def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, stri
     collision query. `strict`: not where those bounds would make a collision (a frame
     is then judged as the exact distances would judge it)."""
     kin.compute(q)
-    if near is not None:
+    # a strict reuse takes exact distances only, so that its bounds stay within 2 REUSE_DISTANCE
+    if near is not None and (near.exact_self or not strict):
         moved = float(body_displacements(scene, near.poses, kin.ws.body_poses).max())
         if moved < REUSE_DISTANCE:
             f = _figures(kin, None, frames.contacts[k], frames.soles)
@@ -701,6 +703,7 @@ def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, stri
                 closest_obstacle=near.closest_obstacle,
                 exact_mat=False,
                 exact_other=False,
+                exact_self=False,
             )
             if not (strict and f.min_distance < -PENETRATION_TOLERANCE):
                 return f
