@@ -921,7 +921,7 @@ class FrameResult:
     status: str  # "optimal", "relaxed", "failed"
     iterations: int
     com: np.ndarray
-    query: QueryResult  # collision query at the returned q (exact minima per kind)
+    query: QueryResult  # collision query at the returned q (exact self minimum; see BOUNDED)
 
 
 # the exact minima of the mat and the other character are left to the caller's record

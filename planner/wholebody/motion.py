@@ -596,8 +596,8 @@ class _FrameFigures:
     soles: dict  # effectors' lowest points above the mat (see _sole_heights)
     limit_margin: float  # rad: closest approach to a joint limit
     poses: np.ndarray  # the collision bodies' poses (n, 4, 4)
-    # dist_mat / dist_other exact, or lower bounds (at least the influence distance, or a
-    # reused frame's): _exact_clearances makes the motion's least ones exact
+    # dist_mat / dist_other exact, or lower bounds (at least the query's margin where no pair
+    # is under it, or a reused frame's): _exact_clearances makes the motion's least ones exact
     exact_mat: bool = True
     exact_other: bool = True
     exact_self: bool = True  # False: reused from a frame nearby (see _frame_figures)
