@@ -718,28 +718,29 @@ def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, stri
 BOUNDED = (OBSTACLE, OTHER)
 
 
-def _exact_clearances(scene, figures, exempts) -> list:
-    """`figures` with the least distance to the mat and to the other character made exact
-    on the frame that holds it, when a frame's lower bound is under the least exact one
-    (CollisionScene.least_distance searches those frames)."""
-    figures = list(figures)
-    for kind, attr, flag in ((OBSTACLE, "dist_mat", "exact_mat"), (OTHER, "dist_other", "exact_other")):
-        best = min((getattr(f, attr) for f in figures if getattr(f, flag)), default=math.inf)
+def _exact_clearances(scene, figures, exempts) -> dict:
+    """The record's least distances to the mat and to the other character (and the nearest
+    obstacle's name), exact: the frames whose lower bound is under the least exact distance
+    are searched at once (CollisionScene.least_distance)."""
+    out: dict = {}
+    for kind, attr, flag, key in (
+        (OBSTACLE, "dist_mat", "exact_mat", "min_distance_mat"),
+        (OTHER, "dist_other", "exact_other", "min_distance_other"),
+    ):
+        known = min((f for f in figures if getattr(f, flag)), key=lambda f: getattr(f, attr), default=None)
+        best = getattr(known, attr) if known is not None else math.inf
+        name = known.closest_obstacle if known is not None else ""
         loose = [k for k, f in enumerate(figures) if not getattr(f, flag) and getattr(f, attr) < best]
-        if not loose:
-            continue
-        d, at, p = scene.least_distance(
-            kind, [figures[k].poses for k in loose], [exempts[k] for k in loose], best
-        )
-        # every loose frame is now known to be no closer than d: its bound rises to it
-        for k in loose:
-            figures[k] = dataclasses.replace(figures[k], **{attr: max(getattr(figures[k], attr), d)})
-        if p is not None:
-            change = {attr: d, flag: True}
-            if kind == OBSTACLE:
-                change["closest_obstacle"] = p.other_body
-            figures[loose[at]] = dataclasses.replace(figures[loose[at]], **change)
-    return figures
+        if loose:
+            d, _, p = scene.least_distance(
+                kind, [figures[k].poses for k in loose], [exempts[k] for k in loose], best
+            )
+            if p is not None:
+                best, name = d, p.other_body
+        out[key] = float(best)
+        if kind == OBSTACLE:
+            out["closest_obstacle"] = name
+    return out
 
 
 def _worse(smoothed: _FrameFigures, raw: _FrameFigures) -> bool:
@@ -1274,8 +1275,7 @@ class _Tracked:
 def _clearances(figures) -> dict:
     """The quality figures of the least distances to the other character and the obstacles
     over frames with these figures (lower bounds until _exact_clearances)."""
-    # a frame known to be no closer than the exact one may tie with it: the exact one names it
-    closest = min(figures, key=lambda f: (f.dist_mat, not f.exact_mat))
+    closest = min(figures, key=lambda f: f.dist_mat)
     return {
         "min_distance_other": float(min(f.dist_other for f in figures)),
         "min_distance_mat": float(closest.dist_mat),  # every obstacle, the mat included
@@ -1666,8 +1666,7 @@ def _generate(request: MotionRequest, scene: CollisionScene) -> Motion:
     # only a motion that passes is polished: one bound to be rejected keeps its frames
     p = _filtered(scene, ik.kin, ik.settings, p, opts, tr.counts)
     p = _played(scene, ik.kin, ik.settings, p, opts, plan.com_at, tr.counts)
-    figures = _exact_clearances(scene, p.figures, p.frames.exempts)
-    p = dataclasses.replace(p, figures=figures, quality={**p.quality, **_clearances(figures)})
+    p = dataclasses.replace(p, quality={**p.quality, **_exact_clearances(scene, p.figures, p.frames.exempts)})
     C = np.array([f.com for f in p.figures])
     return Motion(
         character=ch.name,
