@@ -47,6 +47,11 @@ class EffectorSpec:
     def is_sphere(self) -> bool:
         return self.sphere_radius is not None
 
+    @functools.cached_property
+    def at_origin(self) -> bool:
+        """One contact point, at the contact frame's origin (a point foot's sphere centre)."""
+        return self.local_points.shape[0] == 1 and not self.local_points.any()
+
     def contact_points(self, placement: pin.SE3, normal=(0.0, 0.0, 1.0)) -> np.ndarray:
         """World contact points, (k, 3), with the contact frame at `placement`.
 

@@ -651,9 +651,22 @@ class CollisionScene:
     ) -> None:
         k = len(fixed.names)
         bi, fi = self._grid(kind, k)  # body and fixed body of each entry
+        bound = ws.bounds.get(kind) if coherent else None
+        if kind in found.bounded and not fixed.support.any():
+            # the other character out of every pair's reach: a box around every body against
+            # each of its bodies' boxes
+            r = self.cap_r[:, None]
+            lo, hi = (np.minimum(at.pa, at.pb) - r).min(0), (np.maximum(at.pa, at.pb) + r).max(0)
+            gap = float(_box_gap(lo, hi, fixed.lo, fixed.hi).min())
+            if gap >= margin + (0.0 if reach is None else float(reach.max())):
+                if coherent:
+                    ws.bounds[kind] = (
+                        np.full(len(bi), gap) if bound is None else np.maximum(bound - moved[bi], gap)
+                    )
+                found.bound_only(kind, gap)
+                return
         r, rho = self.cap_r, self.bodies.rho
         pair_margin = self._margins(margin, kind) if reach is None else margin + reach[bi]
-        bound = ws.bounds.get(kind) if coherent else None
         lower = np.full(len(bi), -np.inf) if bound is None else bound - moved[bi]
         doubt = np.flatnonzero(lower < pair_margin + slack)
         if doubt.size:
@@ -850,6 +863,11 @@ class _Found:
         self.mins = dict.fromkeys(KINDS, np.inf)
         self.closest: dict[str, Proximity | None] = dict.fromkeys(KINDS)
         self.exact = dict.fromkeys(KINDS, True)
+
+    def bound_only(self, kind, lower: float) -> None:
+        """No pair of a bounded kind is under its margin: its minimum is `lower` at least."""
+        if lower < self.mins[kind]:
+            self.mins[kind], self.closest[kind], self.exact[kind] = lower, None, False
 
     def consider(self, kind, lower, candidates, evaluate, bound, pair_margin) -> None:
         """Pairs whose lower bound is under their margin are evaluated (in increasing order of
