@@ -101,6 +101,24 @@ class TransformPacker:
         step = _MATRIX_BYTES
         return b"".join(h + raw[k * step : (k + 1) * step] for k, h in enumerate(self._heads))
 
+    def bundles(self, matrices) -> list[bytes]:
+        """One bundle per frame for matrices of shape (frames, len(paths), 4, 4): the same
+        bytes as `bundle` frame by frame, written into one array (a move's hundreds of
+        frames cost a few array operations instead of a join per path per frame)."""
+        m = np.asarray(matrices, float)
+        n = len(self.paths)
+        heads = [np.frombuffer(h, np.uint8) for h in self._heads]
+        sizes = np.array([len(h) + _MATRIX_BYTES for h in heads])
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        out = np.empty((len(m), int(sizes.sum())), np.uint8)
+        raw = np.frombuffer(_doubles(np.transpose(m, (0, 1, 3, 2)).reshape(len(m), n, 16)), np.uint8)
+        raw = raw.reshape(len(m), n, _MATRIX_BYTES)
+        for k, h in enumerate(heads):
+            s = int(starts[k])
+            out[:, s : s + len(h)] = h
+            out[:, s + len(h) : s + len(h) + _MATRIX_BYTES] = raw[:, k]
+        return [row.tobytes() for row in out]
+
 
 def _doubles(values: np.ndarray) -> bytes:
     rec = np.empty(values.shape, dtype=_DOUBLE)

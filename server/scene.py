@@ -145,9 +145,12 @@ def pose_bundle(character: str, index: int, q) -> bytes:
 
 
 def pose_bundles(character: str, index: int, qs) -> list[bytes]:
-    """One pose bundle per frame: forward kinematics once per frame, packed once."""
+    """One pose bundle per frame: forward kinematics once per frame, packed all at once."""
     kin, packer = _kinematics(character), _packer(character, index)
-    return [packer.bundle(kin.placements(q)) for q in np.asarray(qs, float)]
+    qs = np.asarray(qs, float)
+    if len(qs) == 0:
+        return []
+    return packer.bundles(np.array([kin.placements(q) for q in qs]))
 
 
 # -- the mat ----------------------------------------------------------------------------------

@@ -28,6 +28,17 @@ def test_transform_packer_bytes_equal_meshcat_settransform_packing():
             assert msg == expected
 
 
+def test_frames_packed_at_once_equal_meshcat_packing_frame_by_frame():
+    rng = np.random.default_rng(1)
+    paths = [f"/twister/players/1/j{k}" for k in range(5)] + ["/twister/players/1/a_longer_joint_name"]
+    frames = np.stack([_random_placements(rng, len(paths)) for _ in range(4)])
+    bundles = wire.TransformPacker(paths).bundles(frames)
+    assert len(bundles) == len(frames)
+    for Ms, blob in zip(frames, bundles):
+        for p, M, msg in zip(paths, Ms, wire.unbundle(blob)):
+            assert msg == umsgpack.packb(SetTransform(M, Path(tuple(p.strip("/").split("/")))).lower())
+
+
 def test_packed_transform_decodes_to_the_column_major_matrix():
     M = pin.SE3.Random().homogeneous
     (msg,) = wire.unbundle(wire.TransformPacker(["/x/y"]).bundle(M[None]))
