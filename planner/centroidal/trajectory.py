@@ -15,6 +15,7 @@ sub-curve it spans lie in the polytope of the phase that contains it.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -141,11 +142,13 @@ class ComCurve:
     transitions: tuple[Transition, ...]
     mode: str  # "quasi_static" or "2pac"
 
-    @property
+    @functools.cached_property
     def starts(self) -> np.ndarray:
-        return np.concatenate([[0.0], np.cumsum([p.duration for p in self.pieces])])
+        out = np.concatenate([[0.0], np.cumsum([p.duration for p in self.pieces])])
+        out.setflags(write=False)
+        return out
 
-    @property
+    @functools.cached_property
     def duration(self) -> float:
         return float(sum(p.duration for p in self.pieces))
 
@@ -162,6 +165,11 @@ class ComCurve:
         t = np.clip(np.atleast_1d(np.asarray(t, float)), 0.0, self.duration)
         starts = self.starts
         idx = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(self.pieces) - 1)
+        if t.size == 1:  # a frame's reference, the per-frame IK's case: no gathering
+            i = int(idx[0])
+            piece = self.pieces[i] if order == 0 else self.pieces[i].derivative(order)
+            one = piece(t - starts[i])
+            return one[0] if scalar else one
         out = np.empty((t.size, 3))
         for i in np.unique(idx):
             mask = idx == i
