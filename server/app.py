@@ -53,7 +53,7 @@ def create_app(
     @contextlib.asynccontextmanager
     async def lifespan(app):
         svc = Service(db_path, turn_workers, turn_timeout, limits, broker)
-        svc.workers.warm(turns=broker is None)
+        svc.workers.warm(turns=broker is None, prefetch=svc.prefetch.enabled)
         svc.cluster.start()
         service_box["svc"] = svc
         app.state.service = svc

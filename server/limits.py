@@ -27,6 +27,8 @@ class Limits:
     ws_send_buffer: int = 8 << 20  # bytes waiting for one viewer (its scene alone: 3.3 MB)
     heavy_nice: int = 10  # niceness of the workers computing heavy games' turns
     heavy_workers: int | None = None  # processes computing heavy games' turns (None: --workers)
+    prefetch: int = 1  # processes computing each game's next spin while its last move plays (0: off)
+    prefetch_nice: int = 5  # their niceness
 
 
 # (option, field, type, help) -- the help names the default
@@ -132,6 +134,19 @@ OPTIONS = [
         "apart from --workers (default: as many as "
         "--workers)",
     ),
+    (
+        "--prefetch",
+        "prefetch",
+        int,
+        "worker processes computing each game's next spin while its last move "
+        "plays, so that a spin answers at once (0: none, 1 at most; default {})",
+    ),
+    (
+        "--prefetch-nice",
+        "prefetch_nice",
+        int,
+        "niceness (1-19) of that process: it takes the CPU the turns being waited for leave (default {})",
+    ),
 ]
 
 
@@ -151,8 +166,14 @@ def from_args(args) -> Limits:
     """The limits given on the command line; ValueError naming the option if one is out of range."""
     values = {f.name: getattr(args, f.name) for f in fields(Limits) if hasattr(args, f.name)}
     for option, name, _typ, _text in OPTIONS:
+        if name == "prefetch":
+            continue
         if name in values and values[name] is not None and not values[name] > 0:
             raise ValueError(f"{option} must be > 0")
+    if values.get("prefetch", 0) not in (0, 1):
+        raise ValueError("--prefetch must be 0 or 1")
+    if values.get("prefetch_nice", 1) > 19:
+        raise ValueError("--prefetch-nice must be in 1..19")
     if values.get("heavy_nice", 1) > 19:
         raise ValueError("--heavy-nice must be in 1..19")
     if (values.get("heavy_workers") or 1) > 64:

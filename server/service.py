@@ -17,6 +17,7 @@ from server import cluster, dbcall, reaper, store as store_mod, tokens
 from server.api import token_hash
 from server.errors import ApiError
 from server.limits import Limits
+from server.prefetch import Prefetch
 from server.stream import Hub
 from server.viewcache import ViewCache
 from server.workers import Workers
@@ -48,6 +49,14 @@ class Service:
             pidfile=pidfile,
             heavy_workers=self.limits.heavy_workers,
             heavy_nice=self.limits.heavy_nice,
+            prefetch_nice=self.limits.prefetch_nice,
+        )
+        # next spins computed while moves play: only where this process alone plays its games
+        self.prefetch = Prefetch(
+            self.workers.prefetch_spin,
+            self.workers.prefetch.pids,
+            self.limits.prefetch_nice,
+            enabled=bool(self.limits.prefetch) and not self.store.shared and broker is None,
         )
         self.hub = Hub()
         self.computing: dict[str, dict] = {}  # in-memory turn locks: a crash frees them
@@ -69,11 +78,20 @@ class Service:
             log.error("background task failed", exc_info=t.exception())
 
     async def close(self) -> None:
+        self.prefetch.close()
         for t in list(self.tasks):
             t.cancel()
         await self.cluster.close()
         self.workers.close()
         self.store.close()
+
+    def prefetch_next(self, game_id: str, state: dict) -> None:
+        """Start computing the next spin of a game just created or moved (server/prefetch.py);
+        not for a game whose turns cost more than the default game's."""
+        if self.workers.pool_for(state.get("options") or {}) is self.workers.turns:
+            self.prefetch.start(game_id, state)
+        else:
+            self.prefetch.drop(game_id)
 
     # -- games -------------------------------------------------------------------------------
     async def game_row(self, game_id: str):

@@ -329,6 +329,7 @@ class Workers:
         heavy_workers: int | None = None,
         heavy_nice: int = 10,
         heavy=None,
+        prefetch_nice: int = 5,
     ):
         """`pidfile`: where the live workers' pids are kept for server/reaper.py. `heavy`:
         options -> bool, whether a game's turns go to the heavy pool (default: budget.heavy
@@ -339,16 +340,24 @@ class Workers:
         self.turns = _Pool(n, tuple(preload), self._record)
         self.heavy = _Pool(heavy_workers or n, tuple(preload), self._record, nice=heavy_nice)
         self.views = _Pool(1, tuple(preload), self._record)
+        # next spins computed ahead (server/prefetch.py), never in the way of a turn waited for
+        self.prefetch = _Pool(1, tuple(preload), self._record, nice=prefetch_nice)
 
     def _record(self) -> None:
         if hasattr(self, "views"):
-            reaper.record(self.pidfile, self.turns.pids() + self.heavy.pids() + self.views.pids())
+            pids = self.turns.pids() + self.heavy.pids() + self.views.pids()
+            if hasattr(self, "prefetch"):
+                pids += self.prefetch.pids()
+            reaper.record(self.pidfile, pids)
 
-    def warm(self, turns: bool = True) -> None:
-        """Start the processes now; `turns` false: only the views pool (turns go to Celery)."""
+    def warm(self, turns: bool = True, prefetch: bool = False) -> None:
+        """Start the processes now; `turns` false: only the views pool (turns go to Celery);
+        `prefetch`: the next spins' worker too."""
         if turns:
             self.turns.warm()
             self.heavy.warm()
+        if prefetch:
+            self.prefetch.warm()
         self.views.warm()
 
     def pool_for(self, options: dict) -> _Pool:
@@ -372,6 +381,10 @@ class Workers:
     ) -> dict:
         pool = self.pool_for(state.get("options") or {})
         return await pool.run(_play_turn, state, effector, dot, action, respin, style, view)
+
+    async def prefetch_spin(self, state: dict) -> dict:
+        """The spin of `state` (what play_turn(state, view=True) gives), on the prefetch worker."""
+        return await self.prefetch.run(_play_turn, state, None, None, None, False, "nearest", True)
 
     async def dot_status(self, state: dict) -> dict:
         # on the game's turn pool, not the one views worker: a move's playback never waits
@@ -400,6 +413,7 @@ class Workers:
         self.turns.close()
         self.heavy.close()
         self.views.close()
+        self.prefetch.close()
         if self.pidfile:
             with contextlib.suppress(OSError):
                 os.unlink(self.pidfile)

@@ -333,6 +333,8 @@ function updateButtons() {
 }
 
 function setBusy(busy) {
+  // counted: a spin the server computed ahead answers before the spinner is ever painted
+  if (busy && $("spinner").hidden) app.stats.spinnerShown = (app.stats.spinnerShown || 0) + 1;
   $("progress-box").hidden = !busy;
   $("spinner").hidden = !busy;
   updateButtons();
@@ -424,6 +426,7 @@ function showBanner(m) {
   else if (m.outcome === "fell") b.appendChild(make("div", "banner-why", `No draw of the spinner could be played (${drawWords(s)} first).`));
   else if (m.outcome === "moved" && !s.explicit) b.appendChild(make("div", "banner-why", `Spinner: ${drawWords(s)}`));
   b.hidden = false;
+  (app.stats.banners = app.stats.banners || []).push({turn: m.turn, text: b.innerText, visible: b.offsetParent !== null});
   clearTimeout(showBanner.timer);
   showBanner.timer = setTimeout(() => { b.hidden = true; }, 6000);
 }

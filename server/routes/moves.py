@@ -122,6 +122,7 @@ async def _play_here(s: Service, game_id: str, state: dict, req: MoveRequest) ->
             channel.computing = None
             s.hub.release(game_id)
     record = out["record"]
+    s.prefetch_next(game_id, out["state"])
     if out.get("view") is not None:  # packed by the turn's worker (someone watches)
         s._views.put((game_id, record["turn"]), out["view"])
     if channel:
@@ -131,18 +132,40 @@ async def _play_here(s: Service, game_id: str, state: dict, req: MoveRequest) ->
     return record
 
 
+async def _prefetched(s: Service, game_id: str, state: dict, req: MoveRequest) -> dict | None:
+    """The spin computed ahead for this very state (server/prefetch.py), or None: not a
+    plain spin, none computed, or it failed (then the turn is computed as usual, which gives
+    the failure its own answer)."""
+    spin = req.effector is None and req.dot is None and req.action is None and not req.respin
+    if not spin or (req.style or "nearest") != "nearest":
+        s.prefetch.drop(game_id)
+        return None
+    task = s.prefetch.take(game_id, state)
+    if task is None:
+        return None
+    try:
+        out = await asyncio.wait_for(asyncio.shield(task), timeout=s.turn_timeout)
+    except TimeoutError:
+        raise
+    except Exception:
+        return None
+    return out
+
+
 async def _computed_and_recorded(
     s: Service, game_id: str, state: dict, req: MoveRequest, info: dict, view: bool
 ) -> dict:
     try:
         # A turn that never returns must not hold the game's lock forever; its
         # worker's late result is dropped and the game stays where it was.
-        out = await asyncio.wait_for(
-            s.workers.play_turn(
-                state, req.effector, req.dot, req.action, req.respin, req.style or "nearest", view=view
-            ),
-            timeout=s.turn_timeout,
-        )
+        out = await _prefetched(s, game_id, state, req)
+        if out is None:
+            out = await asyncio.wait_for(
+                s.workers.play_turn(
+                    state, req.effector, req.dot, req.action, req.respin, req.style or "nearest", view=view
+                ),
+                timeout=s.turn_timeout,
+            )
     except (TimeoutError, *WORKER_FAILURES) as exc:
         raise worker_error(
             exc,

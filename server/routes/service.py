@@ -31,6 +31,7 @@ async def metrics(s: ServiceDep):
 
 
 @router.get("/api/stats", tags=["service"])
-async def stats():
-    """Server time spent per streamed frame, over the frames streamed so far."""
-    return {"stream": STATS.summary()}
+async def stats(s: ServiceDep):
+    """Server time spent per streamed frame, over the frames streamed so far; next spins
+    computed ahead (`prefetch`: started, used by a spin, dropped unused)."""
+    return {"stream": STATS.summary(), "prefetch": {"enabled": s.prefetch.enabled, **s.prefetch.stats}}

@@ -333,12 +333,15 @@ def test_every_control_has_a_name_for_screen_readers(session):
 
 
 def _spin_and_wait(page, k: int, focus_replay: bool) -> dict:
+    shown = page.evaluate("window.twister.stats.spinnerShown || 0")
     if focus_replay:
         page.focus("#moves button")   # Space must spin, not press the focused Replay button
         page.keyboard.press("Space")
     else:
         page.locator("body").press("Space")
-    page.wait_for_selector("#spinner:not([hidden])", timeout=5000)
+    # the spinner is put up at the press (a spin the server computed ahead may already be
+    # answered, and the spinner down again, before a poll would see it)
+    page.wait_for_function(f"() => (window.twister.stats.spinnerShown || 0) > {shown}", timeout=5000)
     # polled on a timer: requestAnimationFrame comes about once a second in this browser
     page.wait_for_function(f"() => window.twister.moves.length >= {k + 1} && !window.twister.computing",
                            timeout=120000, polling=50)
@@ -363,8 +366,11 @@ def test_spins_banner_space_and_latency(server, session):
         page.select_option("#style", "groovy" if k == 1 else "nearest")   # a style, once
         move = _spin_and_wait(page, k, focus_replay=k > 0)
         assert move["style"] == ("groovy" if k == 1 else "nearest")
-        assert page.is_visible("#banner")
-        banner = page.inner_text("#banner")
+        # the banner the page put up for this move (read from the page's log of them: while
+        # the move plays, the software-rendered frames can hold the page past the banner's 6 s)
+        shown = page.evaluate(f"(window.twister.stats.banners || []).filter((b) => b.turn === {move['turn']})")
+        assert len(shown) == 1 and shown[0]["visible"], shown
+        banner = shown[0]["text"]
         name = {"talos": "Talos", "hyq": "HyQ"}[move["character"]]
         assert name in banner
         if move["outcome"] == "fell":
@@ -431,8 +437,11 @@ def test_spins_banner_space_and_latency(server, session):
                "ui.spin_to_motion.p95": _pct(to_motion, 0.95),
                "ui.idle_after_result.p50": statistics.median(idle),
                "ui.idle_after_result.p95": _pct(idle, 0.95), "spins": len(spins)}
+    # the server computes each next spin while the last move plays (server/prefetch.py): the
+    # spins with the default style take it; the "groovy" one is computed at the press
+    figures["prefetch"] = httpx.get(f"{server.url}/api/stats", timeout=30).json()["prefetch"]
     print("\nspins:", [{k: round(v) for k, v in s.items() if k not in ("turn",) and v} for s in spins])
-    print("\nbrowser figures:", {k: round(v, 1) for k, v in figures.items()})
+    print("\nbrowser figures:", {k: (round(v, 1) if isinstance(v, float) else v) for k, v in figures.items()})
     (ARTIFACTS / "browser-figures.txt").write_text(repr(figures) + "\n")
     # The motion starts as soon as the result is there (target 100 ms; 150 here, where the
     # headless Chromium renders in software: one render of both robots is a long task of

@@ -1,0 +1,145 @@
+"""Each game's next spin, computed while its last move plays.
+
+A spin's outcome is a function of the game's state alone: the spinner's generator lives in
+the state, and the planner never looks at the clock. So once a move is recorded (or a game
+created), its next spin can be computed at once, in a worker of its own, while the viewers
+watch the move: a Talos move plays for 3 to 8 s and its turn takes 0.3 to 1.5 s to compute.
+When the player to move then spins -- an empty move request, or one asking for the default
+style -- the service takes that result (waiting for it if it is still computing) instead of
+computing the same turn again. Any other request (a chosen limb or dot, a style, a respin) is
+computed as before. What a turn gives never changes: the same function on the same state;
+the record's `timings_ms` are still those of its computation.
+
+The prefetch worker runs at `Limits.prefetch_nice`, so that under load it takes only the CPU
+the turns being waited for leave; the one a player is waiting for is brought back to
+niceness 0 for the rest of its computation, where the system allows it.
+
+Only for the embedded store (no other replica plays the game) and for games whose turns cost
+no more than the default game's (server/budget.py): a heavy game's spin is not worth computing
+before it is asked for.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import hashlib
+import json
+import logging
+import os
+from dataclasses import dataclass, field
+
+log = logging.getLogger("twister.server")
+
+CAPACITY = 16  # games whose next spin is kept (the oldest dropped first)
+# s after a move is recorded before its next spin starts computing: its first frames are
+# being packed, sent and drawn then, and the page's time from result to first frame must not
+# share the CPU with it (a move plays for 3 s at least, so nothing is lost)
+DELAY = 0.5
+
+
+def _digest(state: dict) -> str:
+    return hashlib.sha1(json.dumps(state, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+@dataclass(eq=False)
+class _Entry:
+    turn: int
+    digest: str
+    state: dict
+    task: asyncio.Task | None = None
+    started: bool = False
+    dropped: bool = False
+    done: asyncio.Event = field(default_factory=asyncio.Event)
+
+
+class Prefetch:
+    """Next spins by game. `run(state)`: an awaitable computing the spin (the prefetch pool's
+    _play_turn); `pids()`: the processes it may run in (to bring one back to niceness 0)."""
+
+    def __init__(self, run, pids=list, nice: int = 0, enabled: bool = True, delay: float = DELAY):
+        self._run = run
+        self.delay = delay
+        self._pids = pids
+        self.nice = nice
+        self.enabled = enabled
+        self._entries: collections.OrderedDict[str, _Entry] = collections.OrderedDict()
+        self._lock = asyncio.Lock()  # one spin computing at a time: the pool has one worker
+        self.stats = {"started": 0, "used": 0, "dropped": 0}
+
+    def start(self, game_id: str, state: dict) -> None:
+        """Compute the next spin of `state` now (replacing any the game had)."""
+        if not self.enabled or state.get("status") != "playing":
+            self.drop(game_id)
+            return
+        self.drop(game_id)
+        entry = _Entry(int(state["turn"]), _digest(state), state)
+        entry.task = asyncio.create_task(self._compute(entry))
+        entry.task.add_done_callback(_quiet)
+        self._entries[game_id] = entry
+        self.stats["started"] += 1
+        while len(self._entries) > CAPACITY:
+            _, old = self._entries.popitem(last=False)
+            self._discard(old)
+
+    async def _compute(self, entry: _Entry):
+        try:
+            await asyncio.sleep(self.delay)
+            async with self._lock:
+                if entry.dropped:
+                    return None
+                entry.started = True
+                return await self._run(entry.state)
+        finally:
+            entry.done.set()
+            self._renice(self.nice)
+
+    def take(self, game_id: str, state: dict) -> asyncio.Task | None:
+        """The computation of this state's spin, if one was started for exactly this state
+        (and is not still waiting for the worker: then computing it afresh is sooner)."""
+        entry = self._entries.pop(game_id, None)
+        if entry is None:
+            return None
+        if entry.turn != state.get("turn") or entry.digest != _digest(state) or not entry.started:
+            self._discard(entry)
+            return None
+        if not entry.done.is_set():
+            self._renice(0)
+        self.stats["used"] += 1
+        return entry.task
+
+    def settled(self) -> bool:
+        """Whether every next spin started has finished computing (for tests and benches)."""
+        return all(e.done.is_set() for e in self._entries.values())
+
+    def drop(self, game_id: str) -> None:
+        entry = self._entries.pop(game_id, None)
+        if entry is not None:
+            self._discard(entry)
+
+    def _discard(self, entry: _Entry) -> None:
+        # one still waiting for the worker is cancelled; one computing finishes unread
+        # (cancelling it would kill its process, whose replacement costs more)
+        entry.dropped = True
+        self.stats["dropped"] += 1
+        if entry.task is not None and not entry.started:
+            entry.task.cancel()
+
+    def _renice(self, nice: int) -> None:
+        for pid in self._pids():
+            with contextlib.suppress(OSError):  # lowering it needs the privilege: best effort
+                os.setpriority(os.PRIO_PROCESS, pid, nice)
+
+    def close(self) -> None:
+        for game_id in list(self._entries):
+            entry = self._entries.pop(game_id)
+            entry.dropped = True
+            if entry.task is not None:
+                entry.task.cancel()
+
+
+def _quiet(task: asyncio.Task) -> None:
+    """A prefetch's failure is only logged: the spin, when asked for, is computed as usual."""
+    if not task.cancelled() and task.exception() is not None:
+        log.info("a prefetched spin failed: %s", task.exception())
