@@ -88,9 +88,13 @@ class Service:
     def prefetch_next(self, game_id: str, state: dict) -> None:
         """Start computing the next spin of a game just created or moved (server/prefetch.py);
         not for a game whose turns cost more than the default game's."""
-        if self.workers.pool_for(state.get("options") or {}) is self.workers.turns:
-            self.prefetch.start(game_id, state)
-        else:
+        try:
+            if self.workers.pool_for(state.get("options") or {}) is self.workers.turns:
+                self.prefetch.start(game_id, state)
+            else:
+                self.prefetch.drop(game_id)
+        except Exception:  # an optimisation: it must never fail the request that recorded the move
+            log.exception("could not start the next spin of game %s", game_id)
             self.prefetch.drop(game_id)
 
     # -- games -------------------------------------------------------------------------------
