@@ -43,6 +43,7 @@ async def serve_viewer(s, websocket: WebSocket, game_id: str) -> None:
         return
     # no await since the scene: the channel is still there
     viewer = channel.join(websocket, s.limits.ws_send_buffer)
+    s.prefetch_next(game_id, row.state)  # someone watches: the next spin may be asked for soon
     try:
         await _read(s, websocket, channel, viewer, game_id)
     except (WebSocketDisconnect, RuntimeError):

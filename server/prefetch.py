@@ -14,9 +14,10 @@ The prefetch worker runs at `Limits.prefetch_nice`, so that under load it takes 
 the turns being waited for leave; the one a player is waiting for is brought back to
 niceness 0 for the rest of its computation, where the system allows it.
 
-Only for the embedded store (no other replica plays the game) and for games whose turns cost
-no more than the default game's (server/budget.py): a heavy game's spin is not worth computing
-before it is asked for.
+Only for games someone watches (the page: a live channel is open; a script's turns are
+computed when asked, so nothing is computed in vain for it, and a game's next spin is dropped
+when its last viewer leaves), for the embedded store (no other replica plays the game) and for
+games whose turns cost no more than the default game's (server/budget.py).
 """
 
 from __future__ import annotations
@@ -69,9 +70,14 @@ class Prefetch:
         self.stats = {"started": 0, "used": 0, "dropped": 0}
 
     def start(self, game_id: str, state: dict) -> None:
-        """Compute the next spin of `state` now (replacing any the game had)."""
+        """Compute the next spin of `state` now, replacing any the game had for an earlier
+        turn (one for this turn or a later one is kept: a viewer joining with the state it
+        read must not replace the spin of a move recorded meanwhile)."""
         if not self.enabled or state.get("status") != "playing":
             self.drop(game_id)
+            return
+        held = self._entries.get(game_id)
+        if held is not None and held.turn >= int(state["turn"]) and not held.dropped:
             return
         self.drop(game_id)
         entry = _Entry(int(state["turn"]), _digest(state), state)

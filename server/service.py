@@ -58,7 +58,8 @@ class Service:
             self.limits.prefetch_nice,
             enabled=bool(self.limits.prefetch) and not self.store.shared and broker is None,
         )
-        self.hub = Hub()
+        # a game nobody watches keeps no next spin (and has none computed: see prefetch_next)
+        self.hub = Hub(on_forget=self.prefetch.drop)
         self.computing: dict[str, dict] = {}  # in-memory turn locks: a crash frees them
         self._characters: dict | None = None
         self._player_objects: dict[tuple[str, int], bytes] = {}
@@ -86,10 +87,13 @@ class Service:
         self.store.close()
 
     def prefetch_next(self, game_id: str, state: dict) -> None:
-        """Start computing the next spin of a game just created or moved (server/prefetch.py);
-        not for a game whose turns cost more than the default game's."""
+        """Start computing the next spin of a watched game (server/prefetch.py): one just
+        moved, or one a viewer just joined (unless a spin of that turn or a later one is under
+        way). Not for a game nobody watches (a script's turns are computed when asked: nothing
+        in vain), nor for a game whose turns cost more than the default game's."""
         try:
-            if self.workers.pool_for(state.get("options") or {}) is self.workers.turns:
+            watched = self.hub.find(game_id) is not None
+            if watched and self.workers.pool_for(state.get("options") or {}) is self.workers.turns:
                 self.prefetch.start(game_id, state)
             else:
                 self.prefetch.drop(game_id)

@@ -281,8 +281,9 @@ class Hub:
     """Channels by game id, created on demand and forgotten when idle (a game nobody watches
     costs no memory here: its scene is built again when someone joins)."""
 
-    def __init__(self):
+    def __init__(self, on_forget=lambda game_id: None):
         self.channels: dict[str, Channel] = {}
+        self.on_forget = on_forget  # called with a game's id when its channel is forgotten
 
     def get(self, game_id: str) -> Channel:
         ch = self.channels.get(game_id)
@@ -294,6 +295,7 @@ class Hub:
         ch = self.channels.get(game_id)
         if ch is not None and ch.idle():
             del self.channels[game_id]
+            self.on_forget(game_id)
 
     def find(self, game_id: str) -> Channel | None:
         return self.channels.get(game_id)

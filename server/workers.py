@@ -20,18 +20,15 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures as cf
 import contextlib
-import ctypes
 import multiprocessing
 import os
 import signal
-import threading
-import time
 import traceback
 
 from planner.characters import available_characters, load_character
 from planner.game import engine as game
 from planner.game.engine import GameInputError, MoveInfeasible as Infeasible
-from server import reaper, scene
+from server import reaper, scene, worker_boot
 from server.store import encode
 
 # -- errors seen by the service -----------------------------------------------------------------
@@ -69,7 +66,7 @@ class WorkerLost(Exception):
 
 def _serve(conn, preload: tuple[str, ...], parent: int, nice: int = 0) -> None:
     """A worker's life: answer `(fn, args)` calls on the pipe until it closes. `nice`: the
-    niceness it computes at, raised once before anything else (it cannot be lowered again)."""
+    niceness it computes at, raised once before anything else (lowering it needs the privilege)."""
     if nice:
         os.nice(nice)
     _init_worker(preload, parent)
@@ -81,30 +78,10 @@ def _serve(conn, preload: tuple[str, ...], parent: int, nice: int = 0) -> None:
         conn.send(fn(*args))
 
 
-def _die_with(parent: int) -> None:
-    """A worker never outlives its server: the kernel kills it when the server dies (Linux
-    PR_SET_PDEATHSIG), and a thread checks the parent every half second everywhere."""
-
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-    def watch():
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(1)
-
-    if os.getppid() != parent:  # the server died before the prctl
-        os._exit(1)
-    threading.Thread(target=watch, name="twister-parent-watch", daemon=True).start()
-
-
 def _init_worker(preload: tuple[str, ...], parent: int) -> None:
     # Ctrl-C in the terminal goes to the whole process group: let the server shut workers down.
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with(parent)
 
     for name in preload:
         try:
@@ -217,7 +194,10 @@ class _Worker:
         ctx = multiprocessing.get_context("spawn")
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(
-            target=_serve, args=(child, preload, os.getpid(), nice), name="twister-worker", daemon=True
+            target=worker_boot.serve,
+            args=(child, preload, os.getpid(), nice),
+            name="twister-worker",
+            daemon=True,
         )
         self.process.start()
         child.close()

@@ -51,7 +51,6 @@ async def create_game(s: ServiceDep, body: Annotated[NewGame | None, Body()] = N
     game_id = secrets.token_urlsafe(9)
     token = secrets.token_urlsafe(24)
     await asyncio.to_thread(s.store.create_game, game_id, token_hash(token), state)
-    s.prefetch_next(game_id, state)
     return {
         "id": game_id,
         "token": token,

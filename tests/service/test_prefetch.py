@@ -120,36 +120,72 @@ def client(tmp_path_factory):
         yield c
 
 
-def test_a_spin_served_from_the_prefetch_is_the_engines_turn(client):
+def _watching(client, gid):
+    """A viewer on the game's stream, its scene received (the page's part)."""
+    ws = client.websocket_connect(f"/api/games/{gid}/stream")
+    ws.__enter__()
+    while True:
+        msg = ws.receive()
+        if msg.get("text") and json.loads(msg["text"])["type"] == "scene":
+            return ws
+
+
+def test_a_watched_games_spin_is_served_from_the_prefetch_and_is_the_engines_turn(client):
     g = client.post("/api/games", json={"players": ["talos", "hyq"], "seed": 1}).json()
     state = game.new_game(("talos", "hyq"), 1, None)
     stats = client.app.state.service.prefetch.stats
-    for turn in range(2):
-        _wait_prefetched(client, started=turn + 1)
-        used = stats["used"]
-        r = client.post(f"/api/games/{g['id']}/moves", json={}, headers=bearer(g["token"]))
-        assert r.status_code == 200, r.text
-        assert stats["used"] == used + 1
-        state, record = game.play_turn(state)
-        served = client.get(f"/api/games/{g['id']}").json()["state"]
-        assert served == json.loads(json.dumps(game.public_state(state)))
-        body = r.json()
-        keys = ("spin", "dot", "outcome")
-        assert [body[k] for k in keys] == [record[k] for k in keys]
+    started = stats["started"]
+    ws = _watching(client, g["id"])
+    try:
+        for turn in range(2):
+            _wait_prefetched(client, started=started + turn + 1)
+            used = stats["used"]
+            r = client.post(f"/api/games/{g['id']}/moves", json={}, headers=bearer(g["token"]))
+            assert r.status_code == 200, r.text
+            assert stats["used"] == used + 1
+            state, record = game.play_turn(state)
+            served = client.get(f"/api/games/{g['id']}").json()["state"]
+            assert served == json.loads(json.dumps(game.public_state(state)))
+            body = r.json()
+            keys = ("spin", "dot", "outcome")
+            assert [body[k] for k in keys] == [record[k] for k in keys]
+    finally:
+        ws.__exit__(None, None, None)
 
 
 def test_a_chosen_style_is_computed_at_the_request(client):
     g = client.post("/api/games", json={"players": ["talos", "hyq"], "seed": 2}).json()
-    _wait_prefetched(client, started=1)
     stats = client.app.state.service.prefetch.stats
-    used = stats["used"]
-    r = client.post(f"/api/games/{g['id']}/moves", json={"style": "groovy"}, headers=bearer(g["token"]))
-    assert r.status_code == 200, r.text
-    assert stats["used"] == used
+    started = stats["started"]
+    ws = _watching(client, g["id"])
+    try:
+        _wait_prefetched(client, started=started + 1)
+        used = stats["used"]
+        r = client.post(f"/api/games/{g['id']}/moves", json={"style": "groovy"}, headers=bearer(g["token"]))
+        assert r.status_code == 200, r.text
+        assert stats["used"] == used
+    finally:
+        ws.__exit__(None, None, None)
     state, record = game.play_turn(game.new_game(("talos", "hyq"), 2, None), style="groovy")
     served = client.get(f"/api/games/{g['id']}").json()["state"]
     assert served == json.loads(json.dumps(game.public_state(state)))
     assert r.json()["style"] == "groovy" == record["style"]
+
+
+def test_a_game_nobody_watches_has_no_spin_computed_ahead(client):
+    stats = client.app.state.service.prefetch.stats
+    started = stats["started"]
+    g = client.post("/api/games", json={"players": ["talos", "hyq"], "seed": 4}).json()
+    r = client.post(f"/api/games/{g['id']}/moves", json={}, headers=bearer(g["token"]))
+    assert r.status_code == 200, r.text
+    assert stats["started"] == started
+    # watched, then left: its next spin is dropped with its channel
+    ws = _watching(client, g["id"])
+    assert stats["started"] == started + 1
+    dropped = stats["dropped"]
+    ws.__exit__(None, None, None)
+    client.get("/healthz")  # the server has seen the viewer leave
+    assert stats["dropped"] == dropped + 1
 
 
 def test_no_prefetch_when_the_option_is_off(tmp_path):
