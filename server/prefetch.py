@@ -1,8 +1,8 @@
 """Each game's next spin, computed while its last move plays.
 
 A spin's outcome is a function of the game's state alone: the spinner's generator lives in
-the state, and the planner never looks at the clock. So once a move is recorded (or a game
-created), its next spin can be computed at once, in a worker of its own, while the viewers
+the state, and the planner never looks at the clock. So once a move is recorded (or a viewer
+joins a game), its next spin can be computed at once, in a worker of its own, while the viewers
 watch the move: a Talos move plays for 3 to 8 s and its turn takes 0.3 to 1.5 s to compute.
 When the player to move then spins -- an empty move request, or one asking for the default
 style -- the service takes that result (waiting for it if it is still computing) instead of
