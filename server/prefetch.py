@@ -29,6 +29,7 @@ import hashlib
 import json
 import logging
 import os
+import signal
 from dataclasses import dataclass, field
 
 log = logging.getLogger("twister.server")
@@ -68,6 +69,9 @@ class Prefetch:
         self._entries: collections.OrderedDict[str, _Entry] = collections.OrderedDict()
         self._lock = asyncio.Lock()  # one spin computing at a time: the pool has one worker
         self.stats = {"started": 0, "used": 0, "dropped": 0}
+        self._pauses = 0  # turns computing at a request (see paused)
+        self._waiting = 0  # requests waiting for a spin computed ahead (see awaited)
+        self._stopped = False
 
     def start(self, game_id: str, state: dict) -> None:
         """Compute the next spin of `state` now, replacing any the game had for an earlier
@@ -131,6 +135,39 @@ class Prefetch:
         self.stats["dropped"] += 1
         if entry.task is not None and not entry.started:
             entry.task.cancel()
+
+    @contextlib.contextmanager
+    def paused(self):
+        """While a turn is computed at a player's request: the prefetch worker is stopped
+        (SIGSTOP), so that a spin computed ahead in vain -- the player chose a style or a dot --
+        never shares the CPU with the turn being waited for; it goes on afterwards. Not
+        while a player waits for the prefetch worker's own result (see awaited)."""
+        self._pauses += 1
+        self._update()
+        try:
+            yield
+        finally:
+            self._pauses -= 1
+            self._update()
+
+    @contextlib.contextmanager
+    def awaited(self):
+        """While a player waits for a spin computed ahead: its worker runs, whatever else computes."""
+        self._waiting += 1
+        self._update()
+        try:
+            yield
+        finally:
+            self._waiting -= 1
+            self._update()
+
+    def _update(self) -> None:
+        stop = self._pauses > 0 and self._waiting == 0
+        if stop != self._stopped:
+            self._stopped = stop
+            for pid in self._pids():
+                with contextlib.suppress(OSError):
+                    os.kill(pid, signal.SIGSTOP if stop else signal.SIGCONT)
 
     def _renice(self, nice: int) -> None:
         for pid in self._pids():

@@ -144,7 +144,8 @@ async def _prefetched(s: Service, game_id: str, state: dict, req: MoveRequest) -
     if task is None:
         return None
     try:
-        out = await asyncio.wait_for(asyncio.shield(task), timeout=s.turn_timeout)
+        with s.prefetch.awaited():
+            out = await asyncio.wait_for(asyncio.shield(task), timeout=s.turn_timeout)
     except TimeoutError:
         raise
     except Exception:
@@ -160,12 +161,9 @@ async def _computed_and_recorded(
         # worker's late result is dropped and the game stays where it was.
         out = await _prefetched(s, game_id, state, req)
         if out is None:
-            out = await asyncio.wait_for(
-                s.workers.play_turn(
-                    state, req.effector, req.dot, req.action, req.respin, req.style or "nearest", view=view
-                ),
-                timeout=s.turn_timeout,
-            )
+            args = (state, req.effector, req.dot, req.action, req.respin, req.style or "nearest")
+            with s.prefetch.paused():
+                out = await asyncio.wait_for(s.workers.play_turn(*args, view=view), timeout=s.turn_timeout)
     except (TimeoutError, *WORKER_FAILURES) as exc:
         raise worker_error(
             exc,

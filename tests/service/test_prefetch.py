@@ -195,3 +195,31 @@ def test_no_prefetch_when_the_option_is_off(tmp_path):
         assert r.status_code == 200, r.text
         stats = c.get("/api/stats").json()["prefetch"]
         assert stats == {"enabled": False, "started": 0, "used": 0, "dropped": 0}
+
+
+def test_the_prefetch_worker_is_stopped_while_a_requested_turn_computes_unless_a_player_awaits_it():
+    import subprocess
+
+    import psutil
+
+    proc = subprocess.Popen(["sleep", "60"])
+    try:
+        p = Prefetch(None, pids=lambda: [proc.pid], delay=0.0)
+
+        def state():
+            time.sleep(0.05)
+            return psutil.Process(proc.pid).status()
+
+        assert state() != psutil.STATUS_STOPPED
+        with p.paused():
+            assert state() == psutil.STATUS_STOPPED
+            with p.paused():  # two requested turns at once
+                pass
+            assert state() == psutil.STATUS_STOPPED
+            with p.awaited():  # a player waits for the spin it computes
+                assert state() != psutil.STATUS_STOPPED
+            assert state() == psutil.STATUS_STOPPED
+        assert state() != psutil.STATUS_STOPPED
+    finally:
+        proc.kill()
+        proc.wait()
