@@ -84,37 +84,34 @@ class TransformPacker:
 
     def __init__(self, paths):
         self.paths = list(paths)
-        self._heads = []
+        heads = []
         eye = np.eye(4)
         for p in self.paths:
             msg = set_transform(p, eye)
             tail = _doubles(eye.T.reshape(1, 16))
             if not msg.endswith(tail):
                 raise AssertionError("unexpected msgpack layout for set_transform")
-            head = msg[:-_MATRIX_BYTES]
-            self._heads.append(_LEN.pack(len(msg)) + head)
+            heads.append(np.frombuffer(_LEN.pack(len(msg)) + msg[:-_MATRIX_BYTES], np.uint8))
+        # each path's message in a bundle: its head bytes, then its matrix's at `_starts`
+        self._heads = heads
+        sizes = np.array([len(h) + _MATRIX_BYTES for h in heads], int)
+        self._starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).tolist()
+        self._size = int(sizes.sum())
 
     def bundle(self, matrices) -> bytes:
         """One bundle setting path k to matrices[k] (shape (len(paths), 4, 4))."""
-        m = np.asarray(matrices, float)
-        raw = _doubles(np.transpose(m, (0, 2, 1)).reshape(len(self.paths), 16))
-        step = _MATRIX_BYTES
-        return b"".join(h + raw[k * step : (k + 1) * step] for k, h in enumerate(self._heads))
+        return self.bundles(np.asarray(matrices, float)[None])[0]
 
     def bundles(self, matrices) -> list[bytes]:
-        """One bundle per frame for matrices of shape (frames, len(paths), 4, 4): the same
-        bytes as `bundle` frame by frame, written into one array (a move's hundreds of
-        frames cost a few array operations instead of a join per path per frame)."""
+        """One bundle per frame for matrices of shape (frames, len(paths), 4, 4), written into
+        one array (a move's hundreds of frames cost a few array operations instead of a join
+        per path per frame)."""
         m = np.asarray(matrices, float)
         n = len(self.paths)
-        heads = [np.frombuffer(h, np.uint8) for h in self._heads]
-        sizes = np.array([len(h) + _MATRIX_BYTES for h in heads])
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        out = np.empty((len(m), int(sizes.sum())), np.uint8)
+        out = np.empty((len(m), self._size), np.uint8)
         raw = np.frombuffer(_doubles(np.transpose(m, (0, 1, 3, 2)).reshape(len(m), n, 16)), np.uint8)
         raw = raw.reshape(len(m), n, _MATRIX_BYTES)
-        for k, h in enumerate(heads):
-            s = int(starts[k])
+        for k, (h, s) in enumerate(zip(self._heads, self._starts)):
             out[:, s : s + len(h)] = h
             out[:, s + len(h) : s + len(h) + _MATRIX_BYTES] = raw[:, k]
         return [row.tobytes() for row in out]

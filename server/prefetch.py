@@ -30,7 +30,7 @@ import json
 import logging
 import os
 import signal
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 log = logging.getLogger("twister.server")
 
@@ -53,7 +53,9 @@ class _Entry:
     task: asyncio.Task | None = None
     started: bool = False
     dropped: bool = False
-    done: asyncio.Event = field(default_factory=asyncio.Event)
+
+    def done(self) -> bool:
+        return self.task is not None and self.task.done()
 
 
 class Prefetch:
@@ -102,7 +104,6 @@ class Prefetch:
                 entry.started = True
                 return await self._run(entry.state)
         finally:
-            entry.done.set()
             self._renice(self.nice)
 
     def take(self, game_id: str, state: dict) -> asyncio.Task | None:
@@ -114,14 +115,14 @@ class Prefetch:
         if entry.turn != state.get("turn") or entry.digest != _digest(state) or not entry.started:
             self._discard(entry)
             return None
-        if not entry.done.is_set():
+        if not entry.done():
             self._renice(0)
         self.stats["used"] += 1
         return entry.task
 
     def settled(self) -> bool:
         """Whether every next spin started has finished computing (for tests and benches)."""
-        return all(e.done.is_set() for e in self._entries.values())
+        return all(e.done() for e in self._entries.values())
 
     def drop(self, game_id: str) -> None:
         entry = self._entries.pop(game_id, None)

@@ -42,4 +42,4 @@ def serve(conn, preload: tuple[str, ...], parent: int, nice: int = 0) -> None:
     die_with(parent)
     from server import workers  # the planner, at last
 
-    workers._serve(conn, preload, parent, nice)
+    workers._serve(conn, preload, nice)

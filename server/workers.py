@@ -64,12 +64,12 @@ class WorkerLost(Exception):
 # -- functions run inside the workers -----------------------------------------------------------
 
 
-def _serve(conn, preload: tuple[str, ...], parent: int, nice: int = 0) -> None:
+def _serve(conn, preload: tuple[str, ...], nice: int = 0) -> None:
     """A worker's life: answer `(fn, args)` calls on the pipe until it closes. `nice`: the
     niceness it computes at, raised once before anything else (lowering it needs the privilege)."""
     if nice:
         os.nice(nice)
-    _init_worker(preload, parent)
+    _init_worker(preload)
     while True:
         try:
             fn, args = conn.recv()
@@ -78,7 +78,7 @@ def _serve(conn, preload: tuple[str, ...], parent: int, nice: int = 0) -> None:
         conn.send(fn(*args))
 
 
-def _init_worker(preload: tuple[str, ...], parent: int) -> None:
+def _init_worker(preload: tuple[str, ...]) -> None:
     # Ctrl-C in the terminal goes to the whole process group: let the server shut workers down.
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -324,11 +324,9 @@ class Workers:
         self.prefetch = _Pool(1, tuple(preload), self._record, nice=prefetch_nice)
 
     def _record(self) -> None:
-        if hasattr(self, "views"):
-            pids = self.turns.pids() + self.heavy.pids() + self.views.pids()
-            if hasattr(self, "prefetch"):
-                pids += self.prefetch.pids()
-            reaper.record(self.pidfile, pids)
+        if hasattr(self, "prefetch"):  # the last pool made: every pool is there
+            pools = (self.turns, self.heavy, self.views, self.prefetch)
+            reaper.record(self.pidfile, [pid for pool in pools for pid in pool.pids()])
 
     def warm(self, turns: bool = True, prefetch: bool = False) -> None:
         """Start the processes now; `turns` false: only the views pool (turns go to Celery);

@@ -44,6 +44,11 @@ class Contact:
         checked on every frame it is held)."""
         return self.local_points @ self.rotation.T
 
+    @functools.cached_property
+    def at_origin(self) -> bool:
+        """Every contact point at the contact's origin (a point foot's contact)."""
+        return not self.local_points.any()
+
     @property
     def homogeneous(self) -> np.ndarray:
         T = np.eye(4)

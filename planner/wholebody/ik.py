@@ -166,7 +166,7 @@ def contact_error(model, data, spec, contact: Contact) -> float:
     target = (
         contact.translation + spec.sphere_radius * contact.normal if spec.is_sphere else contact.translation
     )
-    if spec.at_origin and not contact.local_points.any():
+    if spec.at_origin and contact.at_origin:
         diff = M.translation - target  # what the general case adds to zeros
         return math.sqrt(float((diff * diff).sum()))
     diff = spec.local_points @ M.rotation.T - contact.rotated_points + (M.translation - target)
