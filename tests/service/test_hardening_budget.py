@@ -26,7 +26,10 @@ def test_a_move_at_the_largest_allowed_options_stays_within_budget(client):
                                         "max_candidates": 6, "max_respins": 10})
     assert r.status_code == 201, r.text
     g = r.json()
-    workers = psutil.Process().children()
+    # the processes that may compute the move (not the one that computes watched games' next
+    # spins ahead, which may still be starting up beside it)
+    ahead = set(client.app.state.service.workers.prefetch.pids())
+    workers = [p for p in psutil.Process().children() if p.pid not in ahead]
     cpu0 = sum(sum(p.cpu_times()[:2]) for p in workers)
     t0 = time.perf_counter()
     r = client.post(f"/api/games/{g['id']}/moves", headers={"Authorization": f"Bearer {g['token']}"})
