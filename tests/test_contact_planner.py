@@ -104,9 +104,11 @@ def test_ranking_puts_reachable_dots_first_nearest_first_and_agrees_with_a_force
         dots = matlib.dots_of_colour(mat, colour)
         ranked = cp.rank_candidates(ch, placements, 0.0, ch.q_ref[:2], eff, dots, dict(excluded), start)
         assert sorted(c.dot for c in ranked) == sorted(d["id"] for d in dots)
-        tryable = [c for c in ranked if c.reason is None]
-        assert ranked[:len(tryable)] == tryable
+        tryable = [c for c in ranked if c.reason is None and not c.beyond]
+        beyond = [c for c in ranked if c.beyond]
+        assert ranked[:len(tryable) + len(beyond)] == tryable + beyond
         assert [c.distance for c in tryable] == sorted(c.distance for c in tryable)
+        assert [c.depth for c in beyond] == sorted((c.depth for c in beyond), reverse=True)
         current = cp.phase_of(ch, placements, 0.0)
         swing = current.without(eff)
         for c in ranked:
@@ -117,9 +119,14 @@ def test_ranking_puts_reachable_dots_first_nearest_first_and_agrees_with_a_force
             K = phase_polytope("hyq", nxt)
             held_next = static_com_lp(nxt, ch.mass, K) is not None
             held_swing = static_com_lp(swing, ch.mass, K) is not None
-            # a dot is tryable iff both quasi-static transitions exist (away from ties)
+            # the LPs accept a dot iff both quasi-static transitions exist (away from ties)
             if abs(c.depth) > 1e-4 or c.reason is not None:
-                assert (c.reason is None) == (held_next and held_swing), (c, held_next, held_swing)
+                accepted = c.reason is None and not c.beyond
+                assert accepted == (held_next and held_swing), (c, held_next, held_swing)
+            # HyQ's TOML tries the others when forces alone hold a COM with and without the foot
+            if c.beyond:
+                assert c.reason is None and not (held_next and held_swing)
+                assert static_com_lp(nxt, ch.mass) is not None and static_com_lp(swing, ch.mass) is not None
 
 
 def test_static_com_target_is_held_by_forces_and_inside_the_kinematic_polytope(hyq_standing):

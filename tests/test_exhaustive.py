@@ -11,16 +11,12 @@ import pytest
 
 from planner.bench.exhaustive import sampled_draws
 from planner.characters import load_character
-from planner.game import engine as game, exhaustive, mat as matlib
+from planner.game import contact_planner as cp, engine as game, exhaustive, mat as matlib
 
 
 @functools.cache
 def _draws(seed: int, turns: int) -> tuple:
     return tuple(sampled_draws([seed], turns))
-
-
-def _first(draws, pred):
-    return next(d for d in draws if pred(d))
 
 
 def test_a_draw_the_game_played_is_solvable_and_the_search_replays():
@@ -35,20 +31,23 @@ def test_a_draw_the_game_played_is_solvable_and_the_search_replays():
 
 
 def test_every_dot_taken_or_blocked_is_unsolvable_by_the_rules():
-    # seed 0, turn 2: Talos draws a blue limb while its own limbs and HyQ hold every blue dot
-    d = _first(_draws(0, 3), lambda d: d["turn"] == 2 and d["result"] != "moved")
-    st = d["state"]
+    # seed 0, turn 2 (Talos to move) on a mat left with only the blue dots that the players'
+    # limbs hold or that HyQ stands over
+    st = copy.deepcopy(_draws(0, 3)[2]["state"])
     occupied = game.occupied_dots(st)
     other = st["players"][1 - st["to_move"]]
     och = load_character(other["character"])
-    blue = [x["id"] for x in matlib.dots_of_colour(st["mat"], d["draw"]["colour"])]
+    blue = [x["id"] for x in matlib.dots_of_colour(st["mat"], "blue")]
     blocked = matlib.blocked_dots(st["mat"], blue, och.model, och.collision_model,
                                   np.asarray(other["q"]), st["options"]["block_height"])
-    assert all(x in occupied or x in blocked for x in blue)   # the fact, from the rules
-    r = exhaustive.solve_exhaustively(st, d["draw"])
+    taken = {x for x in blue if x in occupied or x in blocked}
+    assert taken   # the fact, from the rules
+    st["mat"]["dots"] = [x for x in st["mat"]["dots"] if x["colour"] != "blue" or x["id"] in taken]
+    spin = {"effector": "left_hand", "colour": "blue", "action": "place", "explicit": False}
+    r = exhaustive.solve_exhaustively(st, spin)
     assert not r.solvable and r.dot is None
     assert r.reason.startswith("rules:")
-    assert {t[0] for t in r.tries} == set(blue)
+    assert {t[0] for t in r.tries} == taken
 
 
 def test_dots_beyond_any_limb_are_out_of_reach():
@@ -72,7 +71,7 @@ def test_limb_reach_bounds_the_reference_posture():
         pin.framesForwardKinematics(ch.model, data, ch.q_ref)
         for e in ch.effector_names:
             actual = np.linalg.norm(data.oMf[ch.effector(e).frame_id].translation - data.oMi[1].translation)
-            assert actual <= exhaustive.limb_reach(ch, e) < 2.0
+            assert actual <= cp.limb_reach(ch, e) < 2.0
 
 
 @pytest.mark.slow

@@ -35,12 +35,14 @@ from planner.centroidal.kinematics import heading_of, heading_rotation, phase_po
 from planner.centroidal.polytopes import Polytope
 from planner.characters import load_character
 from planner.game.settings import (
+    BEYOND_MIN_DEPTH,
     DEPTH_CAP,
     DEPTH_TOL,
     DOT_MARGIN,
     FACING_MIN_DISTANCE,
     POINT_FOOT_RADIUS,
     RANK_DIGITS,
+    REACH_SLACK,
     SHALLOW_MARGIN_SHARE,
     TARGET_COM_MARGINS,
     ZERO_ROW_NORM,
@@ -56,6 +58,9 @@ class Candidate:
     distance: float  # effector travel in the plane (m)
     depth: float  # reachability LP depth (m); < 0: no quasi-static move through it
     reason: str | None  # None for a candidate to try, else why it is excluded
+    # tried although the LPs see no static COM within the sampled kinematic polytopes:
+    # the character's TOML leaves reach to the whole-body IK (see beyond_polytopes)
+    beyond: bool = False
 
 
 def contact_at(character, effector: str, position, yaw: float, heading: float) -> Contact:
@@ -205,24 +210,81 @@ def rank_candidates(
             out.append(Candidate(d["id"], pos, yaw, dist, -math.inf, excluded[d["id"]]))
             continue
         nxt = swing.with_contact(contact_at(character, effector, pos, yaw, heading))
-        K = phase_polytope(character.name, nxt)
-        depth, _ = intersection_depth(support_region(nxt, mass), K)
-        reason = None
-        if depth < DEPTH_TOL:
-            reason = "no static COM within reach of every contact"
-        elif swing_region is not None:
-            d2, _ = intersection_depth(swing_region, K)
-            depth = min(depth, d2)
-            if d2 < DEPTH_TOL:
-                reason = f"no static COM on the other contacts within reach of {d['id']}"
-        elif swing_region is None:
-            reason = "no contact left to stand on while the effector moves"
-        out.append(Candidate(d["id"], pos, yaw, dist, depth, reason))
+        depth, reason = _reachability(character, nxt, swing_region, d["id"])
+        beyond = reason is not None and _beyond_polytopes(character, effector, pos, nxt, swing, swing_region)
+        out.append(Candidate(d["id"], pos, yaw, dist, depth, None if beyond else reason, beyond))
     tryable = sorted(
-        (c for c in out if c.reason is None), key=lambda c: (round(c.distance, RANK_DIGITS), -c.depth, c.dot)
+        (c for c in out if c.reason is None and not c.beyond),
+        key=lambda c: (round(c.distance, RANK_DIGITS), -c.depth, c.dot),
     )
+    # the LPs' nearest misses first: the shallowest gap between the polytopes and the regions
+    wider = sorted((c for c in out if c.beyond), key=lambda c: (-round(c.depth, RANK_DIGITS), c.dot))
     rest = [c for c in out if c.reason is not None]
-    return tryable + rest
+    return tryable + wider + rest
+
+
+def _reachability(character, nxt: Phase, swing_region, dot: str) -> tuple[float, str | None]:
+    """(depth, reason or None) of the two reachability LPs of a placement: a static COM of
+    the next phase within reach of its contacts, and one on the other contacts alone."""
+    K = phase_polytope(character.name, nxt)
+    depth, _ = intersection_depth(support_region(nxt, character.mass), K)
+    if depth < DEPTH_TOL:
+        return depth, "no static COM within reach of every contact"
+    if swing_region is None:
+        return depth, "no contact left to stand on while the effector moves"
+    d2, _ = intersection_depth(swing_region, K)
+    if d2 < DEPTH_TOL:
+        return min(depth, d2), f"no static COM on the other contacts within reach of {dot}"
+    return min(depth, d2), None
+
+
+def beyond_polytopes(character) -> bool:
+    """Whether the character's TOML ([planning] beyond_polytopes) has the game try dots that
+    the sampled kinematic polytopes reject, as long as a static COM exists and the limbs'
+    lengths allow: for point feet the polytopes are sampled with the base level (the COM in
+    the base's axes), while real postures tilt the base toward the new foot."""
+    return bool(character.config.get("planning", {}).get("beyond_polytopes", False))
+
+
+def _beyond_polytopes(character, effector: str, pos, nxt: Phase, swing: Phase, swing_region) -> bool:
+    """A placement the LPs reject that the game still tries (see beyond_polytopes): static
+    regions BEYOND_MIN_DEPTH deep with and without the effector, within the limbs' reach."""
+    if not beyond_polytopes(character) or swing_region is None:
+        return False
+    for region in (support_region(nxt, character.mass), swing_region):
+        if region.empty or intersection_depth(region, WHOLE_SPACE)[0] < BEYOND_MIN_DEPTH:
+            return False
+    return out_of_reach(character, effector, swing, pos, 0.0) is None
+
+
+# A polytope holding every COM of the game: the static region alone decides.
+WHOLE_SPACE = Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.full(6, 100.0))
+
+
+def limb_reach(ch, effector: str) -> float:
+    """An upper bound on the distance from the base (the root joint) to the effector's
+    frame in any configuration: the lengths of the links of its chain, summed."""
+    model = ch.model
+    frame = model.frames[ch.effector(effector).frame_id]
+    total = float(np.linalg.norm(frame.placement.translation))
+    j = frame.parentJoint
+    while j > 1:
+        total += float(np.linalg.norm(model.jointPlacements[j].translation))
+        j = model.parents[j]
+    return total
+
+
+def out_of_reach(ch, e, stance: Phase, dot_position, dot_radius) -> str | None:
+    """Why no posture can put `e` on the dot while the stance holds, by the limb-length
+    bound (sound: any posture must keep the base within reach of both limbs), or None."""
+    reach_e = limb_reach(ch, e)
+    centre = np.asarray(dot_position, float)
+    for c in stance.contacts:
+        gap = float(np.linalg.norm(centre[:2] - c.translation[:2])) - dot_radius
+        bound = reach_e + limb_reach(ch, c.effector) + REACH_SLACK
+        if gap > bound:
+            return f"out of reach of {c.effector} ({gap:.2f} m away, limbs reach {bound:.2f} m)"
+    return None
 
 
 def static_com_target(phase: Phase, polytope: Polytope, mass: float, near) -> np.ndarray | None:

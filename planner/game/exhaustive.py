@@ -1,10 +1,12 @@
 """An offline, exhaustive planner for one draw: is the draw possible at all?
 
 The game's planner (planner.game.turn) answers a draw within a bounded effort: the dots of the
-colour that the reachability LPs accept, at most `max_candidates` of them, one contact
-position per dot, one posture seed, POSTURE_ITERATIONS Gauss-Newton iterations.  When it
-fails, the draw may be impossible or the planner may have missed it.  `solve_exhaustively`
-separates the two cases by searching much harder under the same rules:
+colour that the reachability LPs accept (and, for a point-foot character, those they reject
+that a static COM and the limbs' lengths allow), at most `max_candidates` posture tries, two
+contact positions per dot (the point nearest the limb's home, then the centre), one posture
+seed, POSTURE_ITERATIONS Gauss-Newton iterations.  When it fails, the draw may be impossible
+or the planner may have missed it.  `solve_exhaustively` separates the two cases by searching
+much harder under the same rules:
 
 - every dot of the colour that the rules allow (occupied and blocked dots are excluded
   exactly as the game excludes them, turn.excluded_dots), those the LPs reject included;
@@ -36,7 +38,6 @@ import numpy as np
 import pinocchio as pin
 
 from planner.centroidal.kinematics import phase_polytope
-from planner.centroidal.polytopes import Polytope
 from planner.game import contact_planner as cplan, mat as matlib, turn
 from planner.game.settings import (
     EXHAUSTIVE_ITERATIONS,
@@ -44,7 +45,6 @@ from planner.game.settings import (
     PERTURBATIONS,
     POSITION_GAP,
     POSITIONS_ON_CIRCLE,
-    REACH_SLACK,
     SAME_POSTURE,
 )
 
@@ -95,7 +95,7 @@ def _solve_place(ctx, spin) -> ExhaustiveResult:
     perturbations = [rng.normal(0.0, PERTURBATION_RAD, ch.model.nq - 7) for _ in range(PERTURBATIONS)]
     best = (0, "")  # furthest stage reached, its detail
     for d in allowed:
-        far = _out_of_reach(ch, e, swing, d["position"], ctx.mat["dot_radius"])
+        far = cplan.out_of_reach(ch, e, swing, d["position"], ctx.mat["dot_radius"])
         if far is not None:
             tries.append((d["id"], "-", far))
             best = _further(best, 1, f"{d['id']} {far}")
@@ -164,15 +164,12 @@ def _com_region(ch, target, hold):
     static one alone -- the polytopes are sampled approximations, so the whole-body IK,
     not them, decides what is out of reach here.  None when no COM is static."""
 
-    for K in (phase_polytope(ch.name, target), _WHOLE_SPACE):
+    for K in (phase_polytope(ch.name, target), cplan.WHOLE_SPACE):
         for h in (hold, None) if hold is not None else (None,):
             region = cplan.com_region(target, K, ch.mass, hold=h)
             if region is not None:
                 return region
     return None
-
-
-_WHOLE_SPACE = Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.full(6, 100.0))
 
 
 def _positions(ctx, e, dot):
@@ -292,29 +289,3 @@ def _draw_seed(state: dict, spin: dict) -> int:
         [state.get("seed"), state.get("turn"), spin["effector"], spin.get("colour"), spin["action"]]
     )
     return zlib.crc32(key.encode())
-
-
-def limb_reach(ch, effector: str) -> float:
-    """An upper bound on the distance from the base (the root joint) to the effector's
-    frame in any configuration: the lengths of the links of its chain, summed."""
-    model = ch.model
-    frame = model.frames[ch.effector(effector).frame_id]
-    total = float(np.linalg.norm(frame.placement.translation))
-    j = frame.parentJoint
-    while j > 1:
-        total += float(np.linalg.norm(model.jointPlacements[j].translation))
-        j = model.parents[j]
-    return total
-
-
-def _out_of_reach(ch, e, stance, dot_position, dot_radius) -> str | None:
-    """Why no posture can put `e` on the dot while the stance holds, by the limb-length
-    bound (sound: any posture must keep the base within reach of both limbs), or None."""
-    reach_e = limb_reach(ch, e)
-    centre = np.asarray(dot_position, float)
-    for c in stance.contacts:
-        gap = float(np.linalg.norm(centre[:2] - c.translation[:2])) - dot_radius
-        bound = reach_e + limb_reach(ch, c.effector) + REACH_SLACK
-        if gap > bound:
-            return f"out of reach of {c.effector} ({gap:.2f} m away, limbs reach {bound:.2f} m)"
-    return None

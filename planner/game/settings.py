@@ -45,6 +45,12 @@ FACING_MIN_DISTANCE = 1e-6
 # Norm below which a row of an H-representation is a zero row (the constraint 0 <= b): it is
 # divided by 1, not by its norm. Round-off only.
 ZERO_ROW_NORM = 1e-12
+# m: depth of static region (support region alone) that a dot the kinematic polytopes reject
+# needs, with and without the moving effector, to be tried on a character whose TOML says
+# [planning] beyond_polytopes: a region of zero width (two point feet, a segment) holds a COM
+# only exactly on it, which no whole-body posture reaches. Not measured: a centimetre, half
+# the second of TARGET_COM_MARGINS.
+BEYOND_MIN_DEPTH = 0.01
 # m: bound on the depth the intersection LP looks for (an unbounded intersection has no
 # deepest point; a negative depth is then minus the missing overlap, up to it). Far beyond
 # the depths the game asks of a region (centimetres: TARGET_COM_MARGINS, lift_margin); not
@@ -164,7 +170,10 @@ PERTURBATION_RAD = 0.15
 # Largest |dq| (rad, m for prismatic joints) under which two goal postures are one, so the
 # motion is tried once.
 SAME_POSTURE = 1e-3
-# m added to the limb-length bound (foot spheres, round-off), so that the bound stays sound.
-REACH_SLACK = 0.05
-# m: contact positions on one dot closer than this are one (tried once).
+# m: contact positions on one dot closer than this are one (tried once; the game's second
+# position on a dot too, see turn.plan_targets).
 POSITION_GAP = 5e-3
+# m added to the limb-length bound (foot spheres, round-off), so that the bound stays sound
+# (contact_planner.out_of_reach: the exhaustive planner's proof of "out of reach", the game's
+# limit for dots beyond the polytopes).
+REACH_SLACK = 0.05

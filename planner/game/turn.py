@@ -3,8 +3,9 @@
 `attempt(ctx, spin)` plays one draw of the spinner (or an explicit move):
 
 1. planning: the free, unblocked dots of the drawn colour ranked by
-   contact_planner.rank_candidates; for the first `max_candidates` tryable ones a
-   whole-body target posture (planner.wholebody.ik.solve_posture: all contacts, a static COM,
+   contact_planner.rank_candidates; `max_candidates` tries of a whole-body target posture
+   (each tryable dot at the point nearest the limb's home, then the centres of those that
+   failed) (planner.wholebody.ik.solve_posture: all contacts, a static COM,
    joint limits, no collision with the mat, itself or the other player), accepted only
    when an independent check agrees (static margin of its COM, signed distances);
 2. transition: the phases P1 (now) -> P2 (effector lifted) -> P3 (effector placed), the
@@ -55,6 +56,7 @@ from planner.game.settings import (
     FALSE_POSITIVE_SHARES,
     LATE_TOUCHDOWN,
     MIN_JERK_PEAK,
+    POSITION_GAP,
     POSTURE_ITERATIONS,
 )
 
@@ -400,6 +402,7 @@ class Target:
     phases: list  # [P1, P2, P3], or [P1, P3] when the effector was free
     q: np.ndarray
     placement: dict  # {"position", "yaw"} of the new contact
+    where: str = "home"  # the contact's point on the dot: "home" or "centre" (plan_targets)
 
 
 def plan_targets(
@@ -413,8 +416,10 @@ def plan_targets(
     """Candidates of the draw, then each accepted target posture in rank order (a generator).
 
     First yields the candidate list ([{"dot", "result"}], results filled in as the
-    candidates are tried), then one Target per candidate whose posture passes, up to
-    `max_candidates` tries.  `tried` (a list) receives the candidate entries tried.
+    candidates are tried), then one Target per posture that passes, up to
+    `max_candidates` posture tries: every tryable dot at its first point, then the centre
+    of each whose posture failed (_second_position).  `tried` (a list) receives the
+    candidate entries tried.
     """
     ch = ctx.character
     timing = dict.fromkeys(TIMING_KEYS, 0.0) if timing is None else timing
@@ -429,13 +434,18 @@ def plan_targets(
     # A free effector (a hand in the air) gets a target whose COM the current stance holds
     # alone: it lands at the end of the move (_with_flight_time), so the body never shifts
     # its weight with the new contact held (see contact_planner.com_region).
-    for c in [c for c in ranked if c.reason is None][: ctx.options["max_candidates"]]:
+    hold = current if swing is current else None
+    queue = [(c, c.position, c.yaw, "home") for c in ranked if c.reason is None]
+    for _ in range(ctx.options["max_candidates"]):
+        if not queue:
+            break
+        c, pos, yaw, where = queue.pop(0)
         entry = next(x for x in cands if x["dot"] == c.dot)
-        if tried is not None:
+        if tried is not None and entry not in tried:
             tried.append(entry)
         t1 = time.perf_counter()
-        target = swing.with_contact(cplan.contact_at(ch, effector, c.position, c.yaw, ctx.heading))
-        key = (effector, c.dot)
+        target = swing.with_contact(cplan.contact_at(ch, effector, pos, yaw, ctx.heading))
+        key = (effector, c.dot, where)
         if key not in ctx.postures:
             ctx.postures[key] = _solve_posture(
                 ch,
@@ -445,16 +455,43 @@ def plan_targets(
                 ctx.options,
                 ctx.other_pair,
                 scene=ctx.scene,
-                hold=current if swing is current else None,
+                hold=hold,
+                region=_region_beyond(ch, target, hold) if c.beyond else None,
             )
         ok, q_goal, why = ctx.postures[key]
         timing["planning"] += _ms(t1)
         if not ok:
             entry["result"] = why
+            queue.extend(_second_position(ctx, effector, c, where))
             continue
         entry["result"] = "target posture found"
         phases = [current, swing, target] if swing is not current else [current, target]
-        yield Target(c.dot, effector, phases, q_goal, {"position": c.position.tolist(), "yaw": float(c.yaw)})
+        yield Target(c.dot, effector, phases, q_goal, {"position": pos.tolist(), "yaw": float(yaw)}, where)
+
+
+def _second_position(ctx, effector: str, c, where: str) -> list:
+    """[(candidate, position, yaw, "centre")]: where a dot whose posture failed at the point
+    nearest the limb's home is tried again, after every dot's first try and within the same
+    budget -- its centre, which leaves the contact the most room and the body another
+    stance (none when the home point is the centre, or for a second try)."""
+    if where != "home":
+        return []
+    x, y = next(d["position"][:2] for d in ctx.mat["dots"] if d["id"] == c.dot)
+    centre = np.array([x, y, 0.0])
+    if np.linalg.norm(centre - c.position) <= POSITION_GAP:
+        return []
+    yaw = cplan.contact_yaw(ctx.character, effector, centre, ctx.player["q"][:2], ctx.heading)
+    return [(c, centre, yaw, "centre")]
+
+
+def _region_beyond(ch, target, hold):
+    """The COM region of a dot tried beyond the kinematic polytopes: static (on the stance
+    alone first, as com_region does for a free limb), the whole-body IK deciding reach."""
+    for h in (hold, None) if hold is not None else (None,):
+        region = cplan.com_region(target, cplan.WHOLE_SPACE, ch.mass, hold=h)
+        if region is not None:
+            return region
+    return None
 
 
 def _attempt_place(ctx, spin, dot, timing, t0, retries) -> AttemptResult:
@@ -473,7 +510,7 @@ def _attempt_place(ctx, spin, dot, timing, t0, retries) -> AttemptResult:
     last_reason, deferred = None, False
     for target in gen:
         entry = next(x for x in cands if x["dot"] == target.dot)
-        move = _move(ctx, target.phases, q_now, target.q, e, timing, (e, target.dot), retries)
+        move = _move(ctx, target.phases, q_now, target.q, e, timing, (e, target.dot, target.where), retries)
         if not move.ok:
             entry["result"] = last_reason = move.reason
             deferred |= move.deferred
