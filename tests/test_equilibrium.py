@@ -193,6 +193,37 @@ def test_region_support_function_matches_independent_force_lp_on_noncoplanar_pha
     assert checked > 100
 
 
+def test_one_tilted_contact_region_is_its_sole_seen_from_above_when_its_pyramid_holds_gravity():
+    # the closed form (support_region's shortcut for one contact) against the force LP
+    rng = np.random.default_rng(11)
+    seen = {"empty": 0, "held": 0}
+    for _ in range(60):
+        phase = random_phase(rng, 1, max_tilt_deg=70.0)
+        region = eq.support_region(phase, MASS)
+        seen["empty" if region.empty else "held"] += 1
+        if not region.empty:
+            sole = ConvexHull(phase.points()[:, :2])
+            assert abs(ConvexHull(region.vertices).volume - sole.volume) < 1e-9
+        for ang in np.linspace(0, 2 * np.pi, 8, endpoint=False):
+            d = np.array([np.cos(ang), np.sin(ang)])
+            ref, _ = highs_extreme_com(phase, d)
+            assert (ref is None) == region.empty
+            if ref is not None:
+                assert abs(np.max(region.vertices @ d) - ref) < 1e-6
+    assert min(seen.values()) >= 10   # both cases met
+
+
+def test_contacts_on_one_level_plane_give_the_hull_whatever_their_friction():
+    rng = np.random.default_rng(12)
+    for trial in range(20):
+        phase = flat_phase(rng, 2 + trial % 4, height=0.3, friction=rng.uniform(0.05, 0.3))
+        region = eq.support_region(phase, MASS)
+        for ang in np.linspace(0, 2 * np.pi, 6, endpoint=False):
+            d = np.array([np.cos(ang), np.sin(ang)])
+            ref, _ = highs_extreme_com(phase, d)
+            assert ref is not None and abs(np.max(region.vertices @ d) - ref) < 1e-6
+
+
 def test_region_vertices_are_feasible_and_just_outside_is_not():
     rng = np.random.default_rng(4)
     for trial in range(10):

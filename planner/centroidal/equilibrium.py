@@ -47,6 +47,9 @@ from planner.centroidal.settings import (
     CROSSING_TOL,
     DANTZIG_PIVOTS,
     EQUILIBRIUM_TOL,
+    FLAT_MIN_AREA,
+    FLAT_TOL,
+    FRICTION_RAYS,
     GRAVITY,
     MARGIN_CAP,
     MARGIN_CAP_TOL,
@@ -515,6 +518,10 @@ def support_region(phase: Phase, mass: float, margin: float = 0.0) -> Region:
     """COM positions with static_margin >= margin, as A c <= a and polygon vertices."""
     if len(phase) == 0:
         return _empty_region()
+    if margin == 0.0:
+        flat = _polygon_region(phase)
+        if flat is not None:
+            return flat
     A, b, P, offset = _projection_problem(phase, margin)
     clipped = False
     try:
@@ -529,3 +536,99 @@ def support_region(phase: Phase, mass: float, margin: float = 0.0) -> Region:
     verts = clean_polygon(verts + offset)
     Ah, ah = halfplanes(verts)
     return Region(Ah, ah, verts, clipped)
+
+
+# ---------------------------------------------------------------------------
+# the region in closed form: one contact, or contacts flat on one horizontal plane
+
+
+def _polygon_region(phase: Phase) -> Region | None:
+    """The support region without the projection, where it is the vertical projection of
+    the contact polygon (the convex hull of the contact points), or None.
+
+    Gravity is a vertical force on the line through the COM; contact forces with that
+    resultant and no moment about the point p where the line meets the contact plane have
+    their centre of pressure (of the normal forces, inside the polygon) at p and no torsion.
+    For one contact every point has the same friction pyramid: the forces (nu_i / N) F do it
+    when the pyramid holds F, and nothing does otherwise. For contacts on one horizontal plane
+    F is normal to it: no friction is needed. Either way the COM's xy lies over the polygon.
+    Elsewhere (tilted contacts, several planes) friction shapes the region: None, and the
+    projection decides. Ties (gravity on the pyramid's boundary, a polygon of no area) are
+    the projection's too."""
+    contacts = phase.contacts
+    if len(contacts) == 1:
+        inside = _gravity_in_pyramid(contacts[0])
+        if inside is None:
+            return None
+        if not inside:
+            return _empty_region()
+    elif not _flat_horizontal(contacts):
+        return None
+    hull = _convex_hull_2d(phase.points()[:, :2].tolist())
+    if len(hull) < 3 or _area(hull) < FLAT_MIN_AREA:
+        return None
+    verts = np.array(hull)
+    edges = np.roll(verts, -1, axis=0) - verts
+    A2 = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+    A2 /= np.sqrt(np.einsum("ij,ij->i", A2, A2))[:, None]
+    A = np.zeros((len(hull), 3))
+    A[:, :2] = A2
+    return Region(A, np.einsum("ij,ij->i", A2, verts), verts, False)
+
+
+def _gravity_in_pyramid(contact) -> bool | None:
+    """Whether the contact's friction pyramid (friction_generators': rays at angles 2 pi k /
+    FRICTION_RAYS about the normal) holds a vertical force: True inside, False outside, None
+    within FLAT_TOL of a facet. Facet k's inward normal is g_k x g_k+1; in plain floats, as
+    the rays change with every contact's friction."""
+    mu = contact.friction
+    vx, vy, vz = contact.rotation[2].tolist()  # the world's z in the contact frame
+    sides = []
+    for k in range(FRICTION_RAYS):
+        a0, a1 = _TWO_PI * k / FRICTION_RAYS, _TWO_PI * (k + 1) / FRICTION_RAYS
+        x0, y0, x1, y1 = mu * math.cos(a0), mu * math.sin(a0), mu * math.cos(a1), mu * math.sin(a1)
+        nx, ny, nz = y0 - y1, x1 - x0, x0 * y1 - y0 * x1
+        sides.append((nx * vx + ny * vy + nz * vz) / math.sqrt(nx * nx + ny * ny + nz * nz))
+    if min(sides) > FLAT_TOL:
+        return True
+    if min(sides) < -FLAT_TOL:
+        return False
+    return None
+
+
+def _flat_horizontal(contacts) -> bool:
+    """Every contact normal vertical and every point at one height (within FLAT_TOL)."""
+    heights = []
+    for c in contacts:
+        n = c.rotation[:, 2]
+        if abs(n[0]) > FLAT_TOL or abs(n[1]) > FLAT_TOL or n[2] <= 0.0:
+            return False
+        heights.extend(c.points[:, 2].tolist())
+    return max(heights) - min(heights) <= FLAT_TOL
+
+
+def _convex_hull_2d(points: list) -> list:
+    """Counter-clockwise hull vertices of a handful of points (Andrew's monotone chain);
+    collinear and repeated points dropped."""
+    pts = sorted(set(map(tuple, points)))
+    if len(pts) < 3:
+        return pts
+
+    def half(seq):
+        out: list = []
+        for p in seq:
+            while len(out) >= 2 and _turn(out[-2], out[-1], p) <= POLYGON_MERGE_TOL**2:
+                out.pop()
+            out.append(p)
+        return out
+
+    lower, upper = half(pts), half(pts[::-1])
+    return lower[:-1] + upper[:-1]
+
+
+def _turn(o, a, b) -> float:
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+def _area(v: list) -> float:
+    return 0.5 * sum(v[i - 1][0] * v[i][1] - v[i][0] * v[i - 1][1] for i in range(len(v)))

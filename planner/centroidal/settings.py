@@ -68,6 +68,13 @@ REFACTOR_EVERY = 25  # pivots between fresh tableaus: rank-one updates drift, an
 CROSSING_TOL = 1e-10  # rad: a reduced cost crossing zero within this of a full turn is crossing now
 TURN_TOL = 1e-12  # rad: the walk has closed the polygon within this of a full turn
 POLYGON_MERGE_TOL = 1e-9  # m: walk points closer than this are one vertex
+# The support region in closed form (equilibrium._polygon_region: one contact, or contacts on
+# one horizontal plane): normals this close to vertical and heights this close are one plane,
+# a gravity this close to a pyramid facet a tie (the projection decides). Round-off only.
+FLAT_TOL = 1e-9
+# m^2: a contact polygon of less area (a segment, a point) is left to the projection.
+# Round-off only.
+FLAT_MIN_AREA = 1e-10
 COLLINEAR_SINE = 1e-9  # a vertex whose turning angle has a smaller sine is dropped
 
 # ------------------------------------------------------------------ kinematic constraints (section 4.2)

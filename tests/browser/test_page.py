@@ -786,8 +786,8 @@ def _rotation(matrix):
 
 
 def test_game_over_says_who_fell_keeps_the_mat_and_offers_a_rematch(server, browser):
-    # seed 2 without respins: Talos's first draw has no solution, so he falls at once
-    g = httpx.post(f"{server.url}/api/games", json={"seed": 2, "max_respins": 0}, timeout=60).json()
+    # seed 14 without respins: Talos's first draw has no solution, so he falls at once
+    g = httpx.post(f"{server.url}/api/games", json={"seed": 14, "max_respins": 0}, timeout=60).json()
     page = browser.new_page()
     errors = _watch_errors(page)
     _open_as_creator(page, server, g)
@@ -849,7 +849,7 @@ def test_game_over_says_who_fell_keeps_the_mat_and_offers_a_rematch(server, brow
     page.wait_for_url(lambda url: g["id"] not in url, timeout=60000)
     new_id = page.evaluate("location.pathname.split('/').pop()")
     st = httpx.get(f"{server.url}/api/games/{new_id}", timeout=60).json()["state"]
-    assert st["seed"] == 3 and st["options"]["max_respins"] == 0 and st["turn"] == 0
+    assert st["seed"] == 15 and st["options"]["max_respins"] == 0 and st["turn"] == 0   # the next seed
     page.wait_for_function("() => window.twister && window.twister.state", timeout=60000)
     assert page.is_visible("#spin")             # this browser plays the rematch
     page.close()
