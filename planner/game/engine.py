@@ -133,7 +133,8 @@ _OPTION_DOCS = {
     "max_respins": (DEFAULT_MAX_RESPINS, "draws after the first one before the player falls"),
     "max_candidates": (
         DEFAULT_MAX_CANDIDATES,
-        "dots of the drawn colour tried for a whole-body posture, per draw",
+        "whole-body postures tried per draw: the colour's dots, then the centres of those "
+        "whose posture failed",
     ),
     "block_height": (
         DEFAULT_BLOCK_HEIGHT,
