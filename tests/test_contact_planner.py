@@ -264,6 +264,7 @@ def test_a_dot_the_other_player_stands_over_is_never_chosen(opening):
     from planner.game import engine as game, turn
 
     st = copy.deepcopy(opening)
+    st["options"]["block_height"] = 2.0   # the rule's column reaching HyQ's head
     hyq = st["players"][1]
     q = np.array(hyq["q"])
     q[0] -= 0.66                     # HyQ walks up to Talos: its head over row 1

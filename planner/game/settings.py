@@ -126,10 +126,14 @@ DEFAULT_MAX_RESPINS = 10
 # with max_respins it sets a turn's CPU (max_candidates * (1 + max_respins) postures at most,
 # README: --posture-budget), against the chance that a later dot of the colour works.
 DEFAULT_MAX_CANDIDATES = 3
-# m: height of the column above a dot that the other player blocks. No reason is recorded;
-# a taller column blocks a dot under any part of the other body (a hand high over it), a
-# shorter one only under its lower limbs.
-DEFAULT_BLOCK_HEIGHT = 2.0
+# m: height of the column above a dot that the other player blocks: its feet, shins, hands
+# near the mat and a quadruped's trunk, not an arm or a chest high over the dot, which a limb
+# may reach under (the board game forbids only a dot another limb is on; the posture and the
+# motion keep their clearance from the other player either way). Measured on the bench's games
+# (6 Talos-HyQ and 4 ANYmal-HyQ seeded games of 30 turns): 2.0 -> 0.5 m took spins.valid from
+# 47.2 to 56.3 % (ANYmal-HyQ 63.5 to 64.9 %), every physics figure unchanged (all frames valid);
+# 0.2 m gave 57.4 % with one more game ended early by a fall.
+DEFAULT_BLOCK_HEIGHT = 0.5
 # m: minimum distance a target posture keeps from the other player (turn._solve_posture).
 # No reason is recorded; more keeps the bodies apart against what happens between postures,
 # at the cost of postures (and dots) refused.
