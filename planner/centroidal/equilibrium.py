@@ -568,12 +568,15 @@ def _polygon_region(phase: Phase) -> Region | None:
     if len(hull) < 3 or _area(hull) < FLAT_MIN_AREA:
         return None
     verts = np.array(hull)
-    edges = np.roll(verts, -1, axis=0) - verts
-    A2 = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
-    A2 /= np.sqrt(np.einsum("ij,ij->i", A2, A2))[:, None]
-    A = np.zeros((len(hull), 3))
-    A[:, :2] = A2
-    return Region(A, np.einsum("ij,ij->i", A2, verts), verts, False)
+    A, a = halfplanes(verts)
+    return Region(A, a, verts, False)
+
+
+# (cos, sin) of friction_generators' ray angles about the contact normal
+_RAY_DIRECTIONS = [
+    (math.cos(_TWO_PI * k / FRICTION_RAYS), math.sin(_TWO_PI * k / FRICTION_RAYS))
+    for k in range(FRICTION_RAYS)
+]
 
 
 def _gravity_in_pyramid(contact) -> bool | None:
@@ -584,9 +587,8 @@ def _gravity_in_pyramid(contact) -> bool | None:
     mu = contact.friction
     vx, vy, vz = contact.rotation[2].tolist()  # the world's z in the contact frame
     sides = []
-    for k in range(FRICTION_RAYS):
-        a0, a1 = _TWO_PI * k / FRICTION_RAYS, _TWO_PI * (k + 1) / FRICTION_RAYS
-        x0, y0, x1, y1 = mu * math.cos(a0), mu * math.sin(a0), mu * math.cos(a1), mu * math.sin(a1)
+    for (c0, s0), (c1, s1) in zip(_RAY_DIRECTIONS, _RAY_DIRECTIONS[1:] + _RAY_DIRECTIONS[:1]):
+        x0, y0, x1, y1 = mu * c0, mu * s0, mu * c1, mu * s1
         nx, ny, nz = y0 - y1, x1 - x0, x0 * y1 - y0 * x1
         sides.append((nx * vx + ny * vy + nz * vz) / math.sqrt(nx * nx + ny * ny + nz * nz))
     if min(sides) > FLAT_TOL:

@@ -210,8 +210,11 @@ def rank_candidates(
             out.append(Candidate(d["id"], pos, yaw, dist, -math.inf, excluded[d["id"]]))
             continue
         nxt = swing.with_contact(contact_at(character, effector, pos, yaw, heading))
-        depth, reason = _reachability(character, nxt, swing_region, d["id"])
-        beyond = reason is not None and _beyond_polytopes(character, effector, pos, nxt, swing, swing_region)
+        region = support_region(nxt, mass)
+        depth, reason = _reachability(character, nxt, region, swing_region, d["id"])
+        beyond = reason is not None and _beyond_polytopes(
+            character, effector, pos, region, swing, swing_region
+        )
         out.append(Candidate(d["id"], pos, yaw, dist, depth, None if beyond else reason, beyond))
     tryable = sorted(
         (c for c in out if c.reason is None and not c.beyond),
@@ -223,11 +226,12 @@ def rank_candidates(
     return tryable + wider + rest
 
 
-def _reachability(character, nxt: Phase, swing_region, dot: str) -> tuple[float, str | None]:
+def _reachability(character, nxt: Phase, region, swing_region, dot: str) -> tuple[float, str | None]:
     """(depth, reason or None) of the two reachability LPs of a placement: a static COM of
-    the next phase within reach of its contacts, and one on the other contacts alone."""
+    the next phase (support region `region`) within reach of its contacts, and one on the
+    other contacts alone."""
     K = phase_polytope(character.name, nxt)
-    depth, _ = intersection_depth(support_region(nxt, character.mass), K)
+    depth, _ = intersection_depth(region, K)
     if depth < DEPTH_TOL:
         return depth, "no static COM within reach of every contact"
     if swing_region is None:
@@ -246,13 +250,14 @@ def beyond_polytopes(character) -> bool:
     return bool(character.config.get("planning", {}).get("beyond_polytopes", False))
 
 
-def _beyond_polytopes(character, effector: str, pos, nxt: Phase, swing: Phase, swing_region) -> bool:
+def _beyond_polytopes(character, effector: str, pos, region, swing: Phase, swing_region) -> bool:
     """A placement the LPs reject that the game still tries (see beyond_polytopes): static
-    regions BEYOND_MIN_DEPTH deep with and without the effector, within the limbs' reach."""
+    regions (`region` with the effector, `swing_region` without) BEYOND_MIN_DEPTH deep,
+    within the limbs' reach."""
     if not beyond_polytopes(character) or swing_region is None:
         return False
-    for region in (support_region(nxt, character.mass), swing_region):
-        if region.empty or intersection_depth(region, WHOLE_SPACE)[0] < BEYOND_MIN_DEPTH:
+    for r in (region, swing_region):
+        if r.empty or intersection_depth(r, WHOLE_SPACE)[0] < BEYOND_MIN_DEPTH:
             return False
     return out_of_reach(character, effector, swing, pos, 0.0) is None
 
@@ -284,6 +289,16 @@ def out_of_reach(ch, e, stance: Phase, dot_position, dot_radius) -> str | None:
         bound = reach_e + limb_reach(ch, c.effector) + REACH_SLACK
         if gap > bound:
             return f"out of reach of {c.effector} ({gap:.2f} m away, limbs reach {bound:.2f} m)"
+    return None
+
+
+def target_com_region(phase: Phase, polytope: Polytope, mass: float, hold: Phase | None = None):
+    """The COM region of a target posture: com_region on the stance `hold` alone first (a free
+    limb that lands), then on the phase itself; None when neither has one."""
+    for h in (hold, None) if hold is not None else (None,):
+        region = com_region(phase, polytope, mass, hold=h)
+        if region is not None:
+            return region
     return None
 
 

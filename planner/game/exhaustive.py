@@ -165,10 +165,9 @@ def _com_region(ch, target, hold):
     not them, decides what is out of reach here.  None when no COM is static."""
 
     for K in (phase_polytope(ch.name, target), cplan.WHOLE_SPACE):
-        for h in (hold, None) if hold is not None else (None,):
-            region = cplan.com_region(target, K, ch.mass, hold=h)
-            if region is not None:
-                return region
+        region = cplan.target_com_region(target, K, ch.mass, hold)
+        if region is not None:
+            return region
     return None
 
 

@@ -187,10 +187,7 @@ def _solve_posture(
     """
 
     if region is None:
-        K = phase_polytope(ch.name, phase)
-        region = cplan.com_region(phase, K, ch.mass, hold=hold) if hold is not None else None
-        if region is None:
-            region = cplan.com_region(phase, K, ch.mass)
+        region = cplan.target_com_region(phase, phase_polytope(ch.name, phase), ch.mass, hold)
     if region is None:
         return False, None, "no static COM within reach"
     res = ik.solve_posture(
@@ -456,7 +453,10 @@ def plan_targets(
                 ctx.other_pair,
                 scene=ctx.scene,
                 hold=hold,
-                region=_region_beyond(ch, target, hold) if c.beyond else None,
+                # beyond the polytopes the static region alone: the whole-body IK decides reach
+                region=cplan.target_com_region(target, cplan.WHOLE_SPACE, ch.mass, hold)
+                if c.beyond
+                else None,
             )
         ok, q_goal, why = ctx.postures[key]
         timing["planning"] += _ms(t1)
@@ -476,22 +476,11 @@ def _second_position(ctx, effector: str, c, where: str) -> list:
     stance (none when the home point is the centre, or for a second try)."""
     if where != "home":
         return []
-    x, y = next(d["position"][:2] for d in ctx.mat["dots"] if d["id"] == c.dot)
-    centre = np.array([x, y, 0.0])
+    centre = matlib.dot_position(ctx.mat, c.dot) * np.array([1.0, 1.0, 0.0])
     if np.linalg.norm(centre - c.position) <= POSITION_GAP:
         return []
     yaw = cplan.contact_yaw(ctx.character, effector, centre, ctx.player["q"][:2], ctx.heading)
     return [(c, centre, yaw, "centre")]
-
-
-def _region_beyond(ch, target, hold):
-    """The COM region of a dot tried beyond the kinematic polytopes: static (on the stance
-    alone first, as com_region does for a free limb), the whole-body IK deciding reach."""
-    for h in (hold, None) if hold is not None else (None,):
-        region = cplan.com_region(target, cplan.WHOLE_SPACE, ch.mass, hold=h)
-        if region is not None:
-            return region
-    return None
 
 
 def _attempt_place(ctx, spin, dot, timing, t0, retries) -> AttemptResult:
