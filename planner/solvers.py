@@ -38,6 +38,7 @@ class QPResult:
     status: str  # "optimal", "infeasible", "max_iter", "error"
     objective: float
     backend: str
+    multipliers: np.ndarray | None = None  # solve_stacked only: one per bound, then per row
 
     @property
     def ok(self) -> bool:
@@ -128,6 +129,21 @@ def solve_lps(costs, C=None, u=None, E=None, b=None, max_iter: int = 1000) -> li
             status = {-1: "infeasible", -3: "max_iter"}.get(flag, "error")
             out.append(QPResult(None, status, float("nan"), "daqp"))
     return out
+
+
+def solve_stacked(H, g, A, upper, lower, sense, lp: bool = False, max_iter: int = 1000) -> QPResult:
+    """The lean path for small problems solved many times over (cutting planes): the
+    constraints already in daqp's layout, built once by the caller: `upper` / `lower` hold
+    one entry per variable (simple bounds) then one per row of A, `sense` 0 for an
+    inequality and 5 for an equality (int32), every array C-contiguous. `lp` solves the exact
+    LP of a zero H. daqp only; the result carries the multipliers."""
+    x, fval, flag, info = daqp.solve(
+        H, g, A, upper, lower, sense, iter_limit=max_iter, eps_prox=_LP_PROX if lp else 0.0
+    )
+    if flag >= 1:
+        return QPResult(np.asarray(x), "optimal", float(fval), "daqp", np.asarray(info["lam"]))
+    status = {-1: "infeasible", -3: "max_iter"}.get(flag, "error")
+    return QPResult(None, status, float("nan"), "daqp")
 
 
 def _solve_daqp(H, g, C, u, E, b, lb, ub, max_iter) -> QPResult:

@@ -3,7 +3,7 @@ import pytest
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
-from planner.centroidal.contacts import Phase, surface_contact
+from planner.centroidal.contacts import Phase, point_contact, surface_contact
 from planner.centroidal.polytopes import Polytope
 from planner.centroidal.transition import (
     Cost,
@@ -27,8 +27,9 @@ def flat_feet(rng, k):
     contacts = []
     for i, a in enumerate(ang):
         r = rng.uniform(0.2, 0.4)
-        contacts.append(surface_contact(f"e{i}", np.eye(3), [r * np.cos(a), r * np.sin(a), 0.0],
-                                        0.05, 0.03, 0.7))
+        contacts.append(
+            surface_contact(f"e{i}", np.eye(3), [r * np.cos(a), r * np.sin(a), 0.0], 0.05, 0.03, 0.7)
+        )
     return Phase(tuple(contacts))
 
 
@@ -46,7 +47,7 @@ def force_equality(phase):
     P = np.repeat(phase.points(), 4, axis=0)
     G = np.vstack([V, np.cross(P, V.T).T])
     D = np.zeros((6, 3))
-    D[3, 1], D[4, 0] = 1.0, -1.0          # e_z x c ... moment of the weight, (c_y, -c_x)
+    D[3, 1], D[4, 0] = 1.0, -1.0  # e_z x c ... moment of the weight, (c_y, -c_x)
     d = np.array([0, 0, 1.0, 0, 0, 0])
     return G, D, d
 
@@ -62,8 +63,9 @@ def random_problem(rng):
 
 def feasible_samples(A, a, kin, n=60):
     lo, hi = -kin.b[3:], kin.b[:3]
-    g = np.stack(np.meshgrid(*[np.linspace(lo[i], hi[i], n if i < 2 else 12) for i in range(3)],
-                             indexing="ij"), -1).reshape(-1, 3)
+    g = np.stack(
+        np.meshgrid(*[np.linspace(lo[i], hi[i], n if i < 2 else 12) for i in range(3)], indexing="ij"), -1
+    ).reshape(-1, 3)
     return g[np.all(g @ A.T <= a, axis=1)]
 
 
@@ -149,8 +151,13 @@ def test_nearest_point_is_optimal_against_dense_sampling():
 
 
 def _lp_optimum(c, A, a, kin):
-    res = linprog(c, A_ub=np.vstack([A, kin.A]), b_ub=np.concatenate([a, kin.b]),
-                  bounds=[(None, None)] * 3, method="highs")
+    res = linprog(
+        c,
+        A_ub=np.vstack([A, kin.A]),
+        b_ub=np.concatenate([a, kin.b]),
+        bounds=[(None, None)] * 3,
+        method="highs",
+    )
     assert res.status == 0
     return res.fun
 
@@ -250,3 +257,72 @@ def test_chained_transitions_move_from_one_to_the_next():
     A, a = hull_region(phases[1])
     if np.all(A @ tr[0].point <= a + 1e-9):
         assert np.allclose(tr[1].point, tr[0].point, atol=1e-6)
+
+
+# ---------------------------------------------------------------- QP (13) by cutting planes
+
+
+def test_cutting_planes_reach_the_support_hull_optimum_for_every_cost():
+    rng = np.random.default_rng(11)
+    heading = np.array([1.0, 0.4, 0.0])
+    checked = 0
+    for i in range(60):
+        phase = flat_feet(rng, int(rng.integers(3, 7)))
+        centre = phase.points().mean(axis=0)
+        kin = box(centre + [-0.4, -0.4, 0.6], centre + [0.4, 0.4, 1.0])
+        c_prev = centre + np.r_[rng.uniform(-0.8, 0.8, 2), 0.8]
+        cost = [
+            Cost(),
+            Cost("lowest"),
+            Cost("right", heading=heading),
+            Cost("target", target=centre + np.r_[rng.uniform(-1, 1, 2), 0.7]),
+        ][i % 4]
+        A, a = hull_region(phase)
+        ref = qp6(A, a, kin, c_prev, cost)
+        got = qp13(*force_equality(phase), kin, c_prev, cost, method="cuts")
+        assert got.backend == "daqp-cuts" and got.quasi_static == ref.quasi_static
+        assert np.allclose(got.point, ref.point, atol=1e-8)
+        checked += got.quasi_static
+    assert checked > 40
+
+
+def test_cutting_planes_report_forces_that_hold_the_weight_at_the_point():
+    rng = np.random.default_rng(12)
+    held = 0
+    for _ in range(20):
+        phase, kin, c_prev = random_problem(rng)
+        G, D, d = force_equality(phase)
+        for margin in (0.0, 0.01):
+            t = qp13(G, D, d, kin, c_prev, margin=margin, method="cuts")
+            direct = qp13(G, D, d, kin, c_prev, margin=margin, method="direct")
+            assert t.backend == "daqp-cuts"
+            assert np.allclose(t.point, direct.point, atol=1e-5)
+            assert np.allclose(G @ t.forces, D @ t.point + d, atol=1e-9)
+            if t.quasi_static:
+                assert t.forces.min() >= -1e-9
+                held += 1
+    assert held > 10
+
+
+def test_cutting_planes_and_the_direct_qp_agree_without_a_static_point():
+    rng = np.random.default_rng(2)
+    phase = flat_feet(rng, 4)
+    kin = box([2.0, 2.0, 0.4], [2.5, 2.5, 0.8])
+    cuts = qp13(*force_equality(phase), kin, [0, 0, 0.5], method="cuts")
+    direct = qp13(*force_equality(phase), kin, [0, 0, 0.5], method="direct")
+    assert cuts.backend == "daqp-cuts" and cuts.slack > 0.1
+    assert cuts.slack == pytest.approx(direct.slack, abs=1e-6)
+    assert np.allclose(cuts.point, direct.point, atol=1e-6)
+
+
+def test_generators_that_do_not_span_the_wrenches_leave_qp13_to_the_direct_qp():
+    # two point feet hold no moment about the line through them: no forces balance a COM
+    # off that line, the force dual is unbounded there
+    feet = Phase(
+        tuple(point_contact(f"f{i}", np.eye(3), [0.0, y, 0.0], 0.7) for i, y in enumerate((-0.2, 0.2)))
+    )
+    kin = box([-0.3, -0.3, 0.5], [0.3, 0.3, 0.7])
+    got = qp13(*force_equality(feet), kin, [0.2, 0.1, 0.6], method="cuts")
+    direct = qp13(*force_equality(feet), kin, [0.2, 0.1, 0.6], method="direct")
+    assert got.backend == "daqp"
+    assert np.allclose(got.point, direct.point, atol=1e-9) and abs(got.point[0]) < 1e-6

@@ -14,6 +14,7 @@ from planner.centroidal.contacts import Phase, point_contact, surface_contact
 from planner.centroidal.equilibrium import dynamic_margins, support_region, wrench_equality
 from planner.centroidal.kinematics import phase_polytope, reference_phase
 from planner.centroidal.polytopes import Polytope, intersection
+from planner.centroidal.settings import CUT_FROM_GENERATORS
 from planner.centroidal.trajectory import plan, two_pac
 from planner.centroidal.transition import TransitionInfeasible, chain_transitions, qp6, qp13
 from planner.centroidal.validation import validate
@@ -212,19 +213,31 @@ def _qp13_figures():
             [_box(c.translation + [-0.6, -0.6, 0.5], c.translation + [0.6, 0.6, 1.0]) for c in ph.contacts]
         )
         c_prev = np.array([0.3, 0.2, 0.8])
+        times = {}
+        for method in ("direct", "auto"):
 
-        def solve():
-            return qp13(*wrench_equality(ph, 60.0), K, c_prev)
+            def solve(method=method):
+                return qp13(*wrench_equality(ph, 60.0), K, c_prev, method=method)
 
-        us = 1e6 * median_time(solve, 200)
+            times[method] = 1e6 * median_time(solve, 200)
+        used = "cutting planes" if 16 * n >= CUT_FROM_GENERATORS else "the direct QP"
         yield figure(
             f"transition.qp13.{n}",
-            round(us, 1),
+            round(times["auto"], 1),
             "us",
             baseline="paper",
             baseline_value=PAPER_QP13_US,
-            target="<= 300",
-            problem=f"{n} surface contacts, {3 + 16 * n + 1} variables, constraints built in the loop",
+            target="<= 150" if n == 6 else "<= 300",
+            problem=f"{n} surface contacts, {3 + 16 * n + 1} variables, constraints built in the loop, "
+            f"solved by {used} (the default)",
+        )
+        yield figure(
+            f"transition.qp13.{n}.direct",
+            round(times["direct"], 1),
+            "us",
+            target="report",
+            problem=f"the same, as one QP in [c, beta, s] (ratio: cutting planes or default / direct "
+            f"{times['auto'] / times['direct']:.2f})",
         )
 
 

@@ -114,6 +114,15 @@ SLACK_REG = 10.0
 FORCE_REG = 1e-8
 LINEAR_REG = 1e-3  # pull toward c_prev that makes linear costs well posed
 SLACK_TOL = 1e-7  # s below this counts as a quasi-static solution
+# QP (13) by cutting planes (planner.centroidal.cutting_planes): rounds before the direct
+# formulation takes over (measured on the bench's ring phases and game phases: 1 to 4), and how
+# far (units of the weight) below margin - s the robustness LP's optimum may be at the answer
+CUT_ROUNDS = 12
+CUT_TOL = 1e-9
+# force generators (4 per contact point) from which QP (13) is solved by cutting planes by
+# default: measured on the bench's ring phases (median of 200, same run), cuts against the
+# direct QP: 3 surface contacts (48 generators) 281 / 267 us, 4 (64) 173 / 222, 6 (96) 142 / 472
+CUT_FROM_GENERATORS = 64
 # Share of the deepest depth within reach that deep_transition asks for when that depth is
 # below com_margin: a hair less, so that the shrunk region keeps an interior for the QP.
 DEPTH_SHARE = 0.98

@@ -22,12 +22,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.centroidal import cutting_planes
 from planner.centroidal.equilibrium import support_region, wrench_equality
 from planner.centroidal.polytopes import Polytope
-from planner.centroidal.settings import DEPTH_SHARE, FORCE_REG, LINEAR_REG, SLACK_REG, SLACK_TOL, W_SLACK
+from planner.centroidal.settings import (
+    CUT_FROM_GENERATORS,
+    DEPTH_SHARE,
+    FORCE_REG,
+    LINEAR_REG,
+    SLACK_REG,
+    SLACK_TOL,
+    W_SLACK,
+)
 from planner.errors import PlannerOutcome
 from planner.solvers import INF, solve_lp, solve_qp
 
+QP13_METHODS = ("auto", "cuts", "direct")
 COST_KINDS = ("nearest", "tired", "groovy", "lowest", "right", "target")
 
 
@@ -137,17 +147,18 @@ def _solve(terms, extra: int, C, u, E, b, w, backend, c_prev, cost: Cost, lb=Non
                 f"the problem is ill posed",
                 r.status,
             )
-        if best is None:
+        if best is None or _wider_swing(cost, c_prev, w, r.x, best.x):  # type: ignore[arg-type]  # r.ok
             best = r
-        elif cost.kind == "groovy":
-            left = lateral_axis(cost.heading)
-            # keep the larger swing; on a tie the smaller slack
-            sw = abs(left @ (r.x[:3] - c_prev)) - w * r.x[n - 1]  # type: ignore[index]  # r.ok: x is set
-            # r.ok: x is set
-            sb = abs(left @ (best.x[:3] - c_prev)) - w * best.x[n - 1]  # type: ignore[index]
-            if sw > sb:
-                best = r
     return best
+
+
+def _wider_swing(cost: Cost, c_prev, w: float, x: np.ndarray, best: np.ndarray) -> bool:
+    """Groovy's choice between its two sides ([c, ..., s] solutions): the larger swing, on a
+    tie the smaller slack; False for every other cost (one solve only)."""
+    if cost.kind != "groovy":
+        return False
+    left = lateral_axis(cost.heading)
+    return bool(abs(left @ (x[:3] - c_prev)) - w * x[-1] > abs(left @ (best[:3] - c_prev)) - w * best[-1])
 
 
 def qp6(
@@ -184,15 +195,27 @@ def qp13(
     w: float = W_SLACK,
     margin: float = 0.0,
     backend: str | None = None,
+    method: str = "auto",
 ) -> Transition:
     """QP (13): variables [c, beta, s]; G beta - D c = d, beta + s >= margin, K c <= k.
 
     `margin` > 0 asks every force generator to carry at least that fraction of the
     weight, which keeps the point strictly inside the static region (used by the
     quasi-static time law, which cannot start moving from the region's boundary).
+    `method` "cuts" solves it by cutting planes (planner.centroidal.cutting_planes: the same
+    optimum, without the force variables' QP) where it applies, "direct" as one QP in
+    [c, beta, s] (also the cuts' fallback, and the only method on proxsuite); "auto" takes
+    the cuts from CUT_FROM_GENERATORS force generators up, where they are the faster.
     """
     c_prev = np.asarray(c_prev, float)
     K, k = kinematic.A, kinematic.b
+    if method not in QP13_METHODS:
+        raise ValueError(f"unknown QP (13) method {method!r}; choose one of {QP13_METHODS}")
+    cuts = method == "cuts" or (method == "auto" and G.shape[1] >= CUT_FROM_GENERATORS)
+    if cuts and backend in (None, "daqp"):
+        t = _qp13_by_cuts(G, D, d, K, k, c_prev, cost, w, margin)
+        if t is not None:
+            return t
     nb = G.shape[1]
     n = 3 + nb + 1
     # Solved in gamma = beta + s: beta + s >= margin becomes the simple bound
@@ -210,6 +233,21 @@ def qp13(
     # beta >= margin - s: the equilibrium itself (beta >= 0) is violated only past margin
     slack = max(s - margin, 0.0)
     return Transition(r.x[:3].copy(), slack, "qp13", cost.kind, r.backend, forces=r.x[3 : 3 + nb] - s)
+
+
+def _qp13_by_cuts(G, D, d, K, k, c_prev, cost: Cost, w: float, margin: float) -> Transition | None:
+    best = None
+    for Hc, gc in _cost_terms(cost, c_prev):
+        sol = cutting_planes.solve(G, D, d, K, k, Hc, gc, w, margin)
+        if sol is None:
+            return None
+        if best is None or _wider_swing(cost, c_prev, w, sol.x, best.x):
+            best = sol
+    assert best is not None
+    s = float(best.x[3])
+    return Transition(
+        best.x[:3].copy(), max(s - margin, 0.0), "qp13", cost.kind, "daqp-cuts", forces=best.forces
+    )
 
 
 def is_removal(before, after) -> bool:
