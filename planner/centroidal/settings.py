@@ -119,10 +119,14 @@ SLACK_TOL = 1e-7  # s below this counts as a quasi-static solution
 # far (units of the weight) below margin - s the robustness LP's optimum may be at the answer
 CUT_ROUNDS = 12
 CUT_TOL = 1e-9
-# force generators (4 per contact point) from which QP (13) is solved by cutting planes by
-# default: measured on the bench's ring phases (median of 200, same run), cuts against the
-# direct QP: 3 surface contacts (48 generators) 281 / 267 us, 4 (64) 173 / 222, 6 (96) 142 / 472
+# QP (13) is solved by cutting planes by default from this many force generators (4 per contact
+# point) or kinematic rows up: the direct QP's work grows with both (its variables times its
+# rows), the cuts' with the rows alone. Measured, cuts against the direct QP (same run): the
+# bench's ring phases with 6 kinematic rows per contact, 3 surface contacts (48 generators, 18
+# rows) 281 / 267 us, 4 (64) 173 / 222, 6 (96) 142 / 472; the transitions of the bench's
+# Talos and HyQ sequences (12-48 generators, 300-400 rows) median 124 / 179 us (10 of each)
 CUT_FROM_GENERATORS = 64
+CUT_FROM_ROWS = 64
 # Share of the deepest depth within reach that deep_transition asks for when that depth is
 # below com_margin: a hair less, so that the shrunk region keeps an interior for the QP.
 DEPTH_SHARE = 0.98

@@ -27,6 +27,7 @@ from planner.centroidal.equilibrium import support_region, wrench_equality
 from planner.centroidal.polytopes import Polytope
 from planner.centroidal.settings import (
     CUT_FROM_GENERATORS,
+    CUT_FROM_ROWS,
     DEPTH_SHARE,
     FORCE_REG,
     LINEAR_REG,
@@ -205,13 +206,16 @@ def qp13(
     `method` "cuts" solves it by cutting planes (planner.centroidal.cutting_planes: the same
     optimum, without the force variables' QP) where it applies, "direct" as one QP in
     [c, beta, s] (also the cuts' fallback, and the only method on proxsuite); "auto" takes
-    the cuts from CUT_FROM_GENERATORS force generators up, where they are the faster.
+    the cuts from CUT_FROM_GENERATORS force generators or CUT_FROM_ROWS kinematic rows up, where
+    they are the faster.
     """
     c_prev = np.asarray(c_prev, float)
     K, k = kinematic.A, kinematic.b
     if method not in QP13_METHODS:
         raise ValueError(f"unknown QP (13) method {method!r}; choose one of {QP13_METHODS}")
-    cuts = method == "cuts" or (method == "auto" and G.shape[1] >= CUT_FROM_GENERATORS)
+    cuts = method == "cuts" or (
+        method == "auto" and (G.shape[1] >= CUT_FROM_GENERATORS or K.shape[0] >= CUT_FROM_ROWS)
+    )
     if cuts and backend in (None, "daqp"):
         t = _qp13_by_cuts(G, D, d, K, k, c_prev, cost, w, margin)
         if t is not None:
