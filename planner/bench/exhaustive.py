@@ -1,7 +1,7 @@
 """Bench section `exhaustive`: which draws are possible at all, and how many of those the
 game's planner answers (issue 10).
 
-It replays the bench's seeded Talos-HyQ games (planner.bench.game: seeds 0 to MAX_GAMES - 1,
+It replays the first MAX_GAMES of the bench's seeded Talos-HyQ games (planner.bench.game;
 default options), keeps every draw with the state it was drawn in, and asks the offline
 exhaustive planner (planner.game.exhaustive) about the draws the game failed; a draw the game
 played is solvable by definition and is counted, not searched again.  To stay bounded the
@@ -35,11 +35,12 @@ from collections import Counter
 from typing import Any
 
 from planner.bench import figure
-from planner.bench.game import MAX_GAMES
 from planner.game import engine as game, exhaustive
 
 PLAYERS = ("talos", "hyq")
 SAMPLED_TURNS = 10
+# the first six of the bench's games: each searched draw may take minutes
+MAX_GAMES = 6
 
 
 def sampled_draws(seeds=range(MAX_GAMES), turns: int = SAMPLED_TURNS, players=PLAYERS):

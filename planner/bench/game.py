@@ -20,8 +20,9 @@ Figures:
 
 Games run seeds 0 to MAX_GAMES - 1, up to MAX_TURNS turns each: a fixed set of games, so
 that every figure but the timings replays exactly whatever the machine's load (a wall-clock
-budget made the games played, and so the peak figures, depend on it). About 5 minutes on
-an idle 2-core machine, the ANYmal-HyQ games included.
+budget made the games played, and so the peak figures, depend on it). spins.valid carries a
+90 % bootstrap interval over the games (`ci90`). About 12 minutes on an idle 2-core machine,
+the ANYmal-HyQ games included.
 """
 
 from __future__ import annotations
@@ -30,14 +31,22 @@ import math
 import statistics
 import time
 
+import numpy as np
+
 from planner.bench import figure
 from planner.bench.physics import check_move, summarise
 from planner.game import engine as game
 
 MAX_TURNS = 30
 BUDGET_S = math.inf  # s: stop starting turns after this (callers wanting a quick look)
-MAX_GAMES = 6
-OTHER_PAIR_GAMES = 4  # ANYmal-HyQ games, for its win rate and spins
+# A game is chaotic: a transition point moved by 3e-10 m (QP (13) solved another way) changed
+# which draws seeds 0-5 played from turn 6 on, and their spins.valid from 56.3 to 45.8 %; one
+# game's own share of spins answered ranged from 28 to 79 % over seeds 6-19. Twenty games (and
+# the bootstrap interval over games beside the figure) make a difference of a few points
+# readable, and end enough games for a win rate.
+MAX_GAMES = 20
+OTHER_PAIR_GAMES = 8  # ANYmal-HyQ games, for its win rate and spins
+BOOTSTRAP_RESAMPLES = 2000
 
 
 def _percentile(sorted_values, p):
@@ -58,6 +67,7 @@ def play_games(
     t_start = time.perf_counter()
     turn_ms, draws, valid, lengths, censored = [], 0, 0, [], 0
     checks, depths, winners = {}, [], []  # type: ignore[var-annotated]
+    per_game: list[tuple[int, int]] = []  # (draws, draws played) of each game
     for seed in range(max_games):
         if time.perf_counter() - t_start > budget_s:
             break
@@ -78,6 +88,7 @@ def play_games(
             depths += [t["depth"] for t in record["transitions"] if t.get("depth") is not None]
         lengths.append(played)
         censored += not fell
+        per_game.append((draws - sum(d for d, _ in per_game), valid - sum(v for _, v in per_game)))
     return {
         "turn_ms": sorted(turn_ms),
         "draws": draws,
@@ -88,7 +99,19 @@ def play_games(
         "checks": checks,
         "depths": sorted(depths),
         "winners": winners,
+        "per_game": per_game,
     }
+
+
+def spin_interval(per_game, resamples: int = BOOTSTRAP_RESAMPLES) -> tuple[float, float]:
+    """90 % bootstrap interval (%) of the share of draws played, the games resampled (a game's
+    draws are not independent of one another: one stance may fail many)."""
+    if not per_game:
+        return float("nan"), float("nan")
+    g = np.array(per_game, float)
+    pick = np.random.default_rng(0).integers(0, len(g), (resamples, len(g)))
+    share = 100.0 * g[pick, 1].sum(axis=1) / np.maximum(g[pick, 0].sum(axis=1), 1.0)
+    return float(np.percentile(share, 5)), float(np.percentile(share, 95))
 
 
 PHYSICS = (
@@ -137,6 +160,8 @@ def run():
         round(100.0 * r["valid"] / r["draws"], 1) if r["draws"] else float("nan"),
         "%",
         spins=r["draws"],
+        games=len(r["per_game"]),
+        ci90=[round(v, 1) for v in spin_interval(r["per_game"])],
     )
     yield figure(
         "game.turns_before_fall",
@@ -157,6 +182,7 @@ def run():
         "%",
         spins=a["draws"],
         games=OTHER_PAIR_GAMES,
+        ci90=[round(v, 1) for v in spin_interval(a["per_game"])],
     )
     yield from _turn_figures(a["turn_ms"], ".anymal_hyq")
     yield _win_rate("anymal", a["winners"])
