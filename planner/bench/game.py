@@ -28,12 +28,13 @@ the ANYmal-HyQ games included.
 from __future__ import annotations
 
 import math
+import os
 import statistics
 import time
 
 import numpy as np
 
-from planner.bench import figure
+from planner.bench import baseline, figure
 from planner.bench.physics import check_move, summarise
 from planner.game import engine as game
 
@@ -47,6 +48,9 @@ BUDGET_S = math.inf  # s: stop starting turns after this (callers wanting a quic
 MAX_GAMES = 20
 OTHER_PAIR_GAMES = 8  # ANYmal-HyQ games, for its win rate and spins
 BOOTSTRAP_RESAMPLES = 2000
+# A git revision (e.g. the commit an issue was filed against) whose Talos-HyQ games are
+# played beside this run's: turn.p50 / p95.vs_baseline and spins.valid.baseline
+BASELINE_VARIABLE = "TWISTER_BENCH_BASELINE"
 
 
 def _percentile(sorted_values, p):
@@ -153,16 +157,19 @@ def physics_figures(r):
 
 
 def run():
+    revision = os.environ.get(BASELINE_VARIABLE)
+    base: baseline.Baseline | dict | None = None
+    if revision:
+        try:
+            base = baseline.start(revision, ("talos", "hyq"), MAX_GAMES, MAX_TURNS)
+        except ValueError as exc:
+            base = {"error": str(exc)}
     r = play_games()
     yield from _turn_figures(r["turn_ms"])
-    yield figure(
-        "spins.valid",
-        round(100.0 * r["valid"] / r["draws"], 1) if r["draws"] else float("nan"),
-        "%",
-        spins=r["draws"],
-        games=len(r["per_game"]),
-        ci90=[round(v, 1) for v in spin_interval(r["per_game"])],
-    )
+    yield _spins_figure("spins.valid", r["per_game"])
+    if revision and base is not None:
+        b = base if isinstance(base, dict) else baseline.collect(base)
+        yield from _baseline_figures(b, r, revision)
     yield figure(
         "game.turns_before_fall",
         statistics.median(r["lengths"]) if r["lengths"] else float("nan"),
@@ -176,14 +183,7 @@ def run():
     yield from physics_figures(r)
     # the other pairing, fewer games: its win rate (issue 10's fairness figure) and its spins
     a = play_games(("anymal", "hyq"), max_games=OTHER_PAIR_GAMES)
-    yield figure(
-        "spins.valid.anymal_hyq",
-        round(100.0 * a["valid"] / a["draws"], 1) if a["draws"] else float("nan"),
-        "%",
-        spins=a["draws"],
-        games=OTHER_PAIR_GAMES,
-        ci90=[round(v, 1) for v in spin_interval(a["per_game"])],
-    )
+    yield _spins_figure("spins.valid.anymal_hyq", a["per_game"])
     yield from _turn_figures(a["turn_ms"], ".anymal_hyq")
     yield _win_rate("anymal", a["winners"])
 
@@ -191,6 +191,40 @@ def run():
 def _turn_figures(turn_ms: list, suffix: str = ""):
     for name, p in (("turn.p50", 0.5), ("turn.p95", 0.95)):
         yield figure(name + suffix, round(_percentile(turn_ms, p), 1), "ms", turns=len(turn_ms))
+
+
+def _spins_figure(name: str, per_game: list) -> dict:
+    draws, valid = sum(d for d, _ in per_game), sum(v for _, v in per_game)
+    return figure(
+        name,
+        round(100.0 * valid / draws, 1) if draws else float("nan"),
+        "%",
+        spins=draws,
+        games=len(per_game),
+        ci90=[round(v, 1) for v in spin_interval(per_game)],
+    )
+
+
+def _baseline_figures(b: dict, r: dict, revision: str):
+    """The Talos-HyQ games' turn times and spins at the baseline revision, played beside
+    this run's (planner.bench.baseline), and this run's over them."""
+    if "error" in b:
+        yield {"name": "turn.baseline", "error": b["error"]}
+        return
+    where = f"{revision} ({b['commit'][:10]}), the same games in the same run"
+    for name, p in (("turn.p50", 0.5), ("turn.p95", 0.95)):
+        ours, theirs = _percentile(r["turn_ms"], p), _percentile(b["turn_ms"], p)
+        yield figure(
+            f"{name}.vs_baseline",
+            round(ours, 1),
+            "ms",
+            baseline=where,
+            baseline_value=round(theirs, 1),
+            target="ratio <= 1",
+            turns=len(r["turn_ms"]),
+            baseline_turns=len(b["turn_ms"]),
+        )
+    yield _spins_figure("spins.valid.baseline", [tuple(g) for g in b["per_game"]]) | {"revision": where}
 
 
 def _win_rate(character: str, winners: list):
