@@ -4,6 +4,8 @@ Physics checked with the independent force LP of tests/test_contact_planner.py a
 from __future__ import annotations
 
 import copy
+import json
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -94,3 +96,38 @@ def test_a_draw_tries_second_positions_after_every_first_within_its_budget(hyq_t
     assert len(calls) == 2 and np.allclose(calls[0][:2], one[0].position[:2])
     # the second try: the dot's centre (the contact point of a point foot, on the mat)
     assert np.allclose(calls[1][:2], centre[:2]) and np.linalg.norm(centre[:2] - one[0].position[:2]) > 1e-3
+
+
+# Talos to move at seed 1, turn 12 (the state the game had there, stored): its left hand to
+# red-3 stops 1.1 mm short, its thighs held at the IK's clearance from each other.
+HELD_BACK_STATE = Path(__file__).parent / "data" / "talos_held_back.json"
+
+
+def test_a_posture_held_back_by_a_body_is_found_again_with_the_moving_limb_unfolded():
+    st = json.loads(HELD_BACK_STATE.read_text())
+    ctx = turn.TurnContext.build(copy.deepcopy(st), st["to_move"])
+    ch = ctx.character
+    c = next(c for c in turn._candidates(ctx, "left_hand", "red", None) if c.dot == "red-3")
+    swing, target = _placement_phases(ctx, "left_hand", c)
+    q_now = np.asarray(ctx.player["q"], float)
+    args = (ch, q_now, target, ctx.mat, ctx.options, ctx.other_pair)
+    ok, _, why = turn._solve_posture(*args, scene=ctx.scene)
+    assert not ok and "held back by" in why   # from where the body is: stuck against its legs
+    ok, q, why = turn._solve_posture(*args, scene=ctx.scene, moving="left_hand")
+    assert ok, why
+    unfolded = turn.limb_at_reference(ch, q_now, "left_hand")
+    moved = np.flatnonzero(unfolded != q_now)
+    assert moved.size and all(
+        any(ch.model.joints[ch.model.getJointId(n)].idx_q == i for n in ch.effector("left_hand").joints)
+        for i in moved
+    )   # the seed differs from the body only in the moving arm's joints
+    data = ch.model.createData()
+    pin.framesForwardKinematics(ch.model, data, q)
+    hand = ch.effector("left_hand")
+    M = data.oMf[hand.frame_id]
+    dot = np.asarray(next(d for d in st["mat"]["dots"] if d["id"] == "red-3")["position"], float)
+    for p in hand.local_points:   # the hand's contact points on the dot, on the mat
+        w = M.act(np.asarray(p, float))
+        assert np.linalg.norm(w[:2] - dot[:2]) <= st["mat"]["dot_radius"] and abs(w[2]) < 2e-3
+    com = pin.centerOfMass(ch.model, ch.model.createData(), q)
+    assert static_com_lp(target, ch.mass, com=com) is not None   # held by contact forces

@@ -259,11 +259,7 @@ def _seeds(ctx, e, current, target, perturbations):
     model = ch.model
     q_now = np.asarray(ctx.player["q"], float)
     yield "current", q_now
-    q = q_now.copy()
-    for name in ch.effector(e).joints:
-        i = model.joints[model.getJointId(name)].idx_q
-        q[i] = ch.q_ref[i]
-    yield "limb at reference", q
+    yield "limb at reference", turn.limb_at_reference(ch, q_now, e)
     q = ch.q_ref.copy()
     shift = _centroid(target) - _centroid(current)
     q[:2] = q_now[:2] + shift[:2]

@@ -176,12 +176,16 @@ def _solve_posture(
     hold=None,
     max_iter=POSTURE_ITERATIONS,
     region=None,
+    moving=None,
 ):
     """Whole-body posture for `phase` with a static COM; (ok, q, reason).
 
     The COM is constrained to the static, reachable region of the phase (a margin inside
     it), not to a point: the IK picks its height.  The IK runs to its iteration limit
     without a wall-clock budget, so that the same game replays identically on any machine.
+    A search from q_init that stops against a body kept clear, millimetres short of the
+    contact (PostureResult.held_back), is run again with the `moving` limb unfolded to its
+    reference joints (limb_at_reference): the limb then comes at the contact another way.
     `max_iter` and `region` (a COM region given instead of the phase's) are for the
     offline search of planner.game.exhaustive; the game leaves them at their defaults.
     """
@@ -190,18 +194,26 @@ def _solve_posture(
         region = cplan.target_com_region(phase, phase_polytope(ch.name, phase), ch.mass, hold)
     if region is None:
         return False, None, "no static COM within reach"
-    res = ik.solve_posture(
-        ch.name,
-        np.asarray(q_init, float),
-        phase,
-        com_polytope=region,
-        obstacles=mat_obstacles(mat),
-        other=other_pair,
-        lift=lift,
-        max_iter=max_iter,
-        time_budget=math.inf,
-        scene=scene,
-    )
+
+    def solve(q_seed):
+        return ik.solve_posture(
+            ch.name,
+            q_seed,
+            phase,
+            com_polytope=region,
+            obstacles=mat_obstacles(mat),
+            other=other_pair,
+            lift=lift,
+            max_iter=max_iter,
+            time_budget=math.inf,
+            scene=scene,
+        )
+
+    q_init = np.asarray(q_init, float)
+    res = solve(q_init)
+    if not res.ok and res.held_back and moving is not None:
+        again = solve(limb_at_reference(ch, q_init, moving))
+        res = again if again.ok else res
     if not res.ok:
         return False, None, res.reason or "no whole-body posture"
     q = np.asarray(res.q, float)
@@ -214,6 +226,15 @@ def _solve_posture(
     if other_pair is not None and clear < opts["clearance"] - PENETRATION_TOLERANCE:
         return False, None, f"closer than {100 * opts['clearance']:.0f} cm to the other player"
     return True, q, None
+
+
+def limb_at_reference(ch, q, effector: str) -> np.ndarray:
+    """q with the joints of `effector`'s limb at the character's reference posture."""
+    out = np.asarray(q, float).copy()
+    for name in ch.effector(effector).joints:
+        jm = ch.model.joints[ch.model.getJointId(name)]
+        out[jm.idx_q : jm.idx_q + jm.nq] = ch.q_ref[jm.idx_q : jm.idx_q + jm.nq]
+    return out
 
 
 # ---------------------------------------------------------------------------
@@ -457,6 +478,7 @@ def plan_targets(
                 region=cplan.target_com_region(target, cplan.WHOLE_SPACE, ch.mass, hold)
                 if c.beyond
                 else None,
+                moving=effector,
             )
         ok, q_goal, why = ctx.postures[key]
         timing["planning"] += _ms(t1)

@@ -108,6 +108,9 @@ class PostureResult:
     iterations: int = 0
     distances: dict = field(default_factory=dict)  # per kind: "self", "obstacle", "other"
     seconds: float = 0.0
+    # a contact missed by less than NEAR_MISS with a body kept within TIGHT_CLEARANCE of
+    # another: the search stopped against that body (a local minimum), not at the limb's reach
+    held_back: bool = False
 
 
 @dataclass
@@ -834,7 +837,7 @@ def _check_posture(pb: _PostureProblem, q, contacts, iterations: int, t_start: f
     r = scene.query(ws, 0.0, exempt=exempt)
     dist = {k: float(r.minimum[k]) for k in KINDS}
     min_d = min(dist.values())
-    reason = ""
+    reason, held_back = "", False
     if err > contact_tol:
         worst = max(errs, key=lambda e: errs[e])
         reason = f"{worst} cannot reach its contact ({1000 * errs[worst]:.1f} mm off)"
@@ -846,6 +849,7 @@ def _check_posture(pb: _PostureProblem, q, contacts, iterations: int, t_start: f
             d, p = min(tight, key=lambda x: x[0])
             assert p is not None  # only pairs with a closest point are tight
             reason += f", held back by {p.body} against {p.other_body} ({1000 * d:.0f} mm)"
+            held_back = True
     elif com_target is not None and np.linalg.norm(com - com_target) > com_tol:
         reason = f"COM cannot reach its target ({1000 * np.linalg.norm(com - com_target):.1f} mm off)"
     elif rows is not None and np.max(rows[0] @ com[: rows[0].shape[1]] - rows[1]) > REGION_TOLERANCE:
@@ -877,6 +881,7 @@ def _check_posture(pb: _PostureProblem, q, contacts, iterations: int, t_start: f
         iterations=iterations,
         distances=dist,
         seconds=time.perf_counter() - t_start,
+        held_back=held_back,
     )
 
 
