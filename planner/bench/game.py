@@ -21,8 +21,8 @@ Figures:
 Games run seeds 0 to MAX_GAMES - 1, up to MAX_TURNS turns each: a fixed set of games, so
 that every figure but the timings replays exactly whatever the machine's load (a wall-clock
 budget made the games played, and so the peak figures, depend on it). spins.valid carries a
-90 % bootstrap interval over the games (`ci90`). About 12 minutes on an idle 2-core machine,
-the ANYmal-HyQ games included.
+90 % bootstrap interval over the games (`ci90`). About 15 minutes on an idle 2-core machine,
+the ANYmal-HyQ games included (20 with a baseline revision: see BASELINE_VARIABLE).
 """
 
 from __future__ import annotations
