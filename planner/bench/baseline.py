@@ -51,6 +51,7 @@ print(json.dumps({"turn_ms": sorted(turn_ms), "per_game": per_game}))
 class Baseline:
     revision: str
     commit: str
+    root: Path  # the repository the worktree belongs to
     worktree: Path
     process: subprocess.Popen
     log: typing.IO[str]
@@ -94,7 +95,7 @@ def start(revision: str, players, games: int, turns: int) -> Baseline:
     assert process.stdin is not None
     process.stdin.write(json.dumps({"players": list(players), "games": games, "turns": turns}))
     process.stdin.close()
-    return Baseline(revision, commit, worktree, process, log)
+    return Baseline(revision, commit, root, worktree, process, log)
 
 
 def collect(b: Baseline) -> dict:
@@ -112,9 +113,8 @@ def collect(b: Baseline) -> dict:
     finally:
         b.log.close()
         shutil.rmtree(b.worktree, ignore_errors=True)
-        root = repository_root()
-        if root is not None:  # forget the worktree whose folder is gone
-            subprocess.run(["git", "-C", str(root), "worktree", "prune"], capture_output=True)
+        # forget the worktree whose folder is gone
+        subprocess.run(["git", "-C", str(b.root), "worktree", "prune"], capture_output=True)
 
 
 def _git(root: Path, *args: str) -> str:

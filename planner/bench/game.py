@@ -167,7 +167,7 @@ def run():
     r = play_games()
     yield from _turn_figures(r["turn_ms"])
     yield _spins_figure("spins.valid", r["per_game"])
-    if revision and base is not None:
+    if base is not None:
         b = base if isinstance(base, dict) else baseline.collect(base)
         yield from _baseline_figures(b, r, revision)
     yield figure(
@@ -224,7 +224,7 @@ def _baseline_figures(b: dict, r: dict, revision: str):
             turns=len(r["turn_ms"]),
             baseline_turns=len(b["turn_ms"]),
         )
-    yield _spins_figure("spins.valid.baseline", [tuple(g) for g in b["per_game"]]) | {"revision": where}
+    yield _spins_figure("spins.valid.baseline", b["per_game"]) | {"revision": where}
 
 
 def _win_rate(character: str, winners: list):

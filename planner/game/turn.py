@@ -194,6 +194,7 @@ def _solve_posture(
         region = cplan.target_com_region(phase, phase_polytope(ch.name, phase), ch.mass, hold)
     if region is None:
         return False, None, "no static COM within reach"
+    obstacles = mat_obstacles(mat)
 
     def solve(q_seed):
         return ik.solve_posture(
@@ -201,7 +202,7 @@ def _solve_posture(
             q_seed,
             phase,
             com_polytope=region,
-            obstacles=mat_obstacles(mat),
+            obstacles=obstacles,
             other=other_pair,
             lift=lift,
             max_iter=max_iter,
