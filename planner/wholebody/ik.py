@@ -386,6 +386,7 @@ def solve_step(
         w_eff = s.w_effector
         if spec.name in touching and s.w_effector_touch is not None:
             w_eff = s.w_effector_touch
+            e = _clamped_position(e, s.touch_step)
         w = (
             w_eff
             if not spec.is_surface
@@ -406,6 +407,16 @@ def solve_step(
     dq = np.zeros(kin.model.nv)
     dq[kin.cols] = res.x[:n]
     return StepResult(dq, status)
+
+
+def _clamped_position(e: np.ndarray, longest: float) -> np.ndarray:
+    """Task error e with its position part (the first three rows) no longer than `longest`."""
+    norm = float(np.linalg.norm(e[:3]))
+    if norm <= longest:
+        return e
+    out = np.array(e, float)
+    out[:3] *= longest / norm
+    return out
 
 
 class _StepCost:

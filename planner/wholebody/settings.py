@@ -103,6 +103,10 @@ class IKSettings:
     # a swinging effector within the touch zone of the mat (lift-off, touch-down), where
     # the mat's collision rows exempt it and only this task keeps it out; None: w_effector
     w_effector_touch: float | None = None
+    # m: longest position error of that task per iteration (ik.solve_step): a hand whose
+    # path enters the touch zone centimetres away from it is brought in over frames, not
+    # yanked in one (which throws the COM off its curve)
+    touch_step: float = math.inf
     w_rotation: float = 0.3
     w_posture: float = 1e-3  # toward the posture reference, per joint
     w_base_rotation: float = 1e-3  # toward an upright base
