@@ -8,6 +8,7 @@ import numpy as np
 from planner.bench.physics import force_residual
 from planner.centroidal import balance
 from planner.centroidal.settings import ACCELERATION
+from planner.wholebody.motion import runs
 
 DT = 0.02
 MASS = 90.0
@@ -119,3 +120,9 @@ def test_a_com_shaken_faster_than_friction_allows_is_calmed_within_its_tolerance
     # a frame farther than the tolerance from its curve (the shaking) moves no farther
     before, after = np.abs(C - R)[:, :2], np.abs(out - R)[:, :2]
     assert np.all(after <= np.maximum(before, 0.007) + 1e-9)
+
+
+def test_frames_moved_by_a_rebalance_come_in_runs_and_no_frame_makes_no_run():
+    assert runs(np.array([], int)) == []
+    got = runs(np.array([2, 3, 4, 9, 11, 12]))
+    assert [r.tolist() for r in got] == [[2, 3, 4], [9], [11, 12]]

@@ -943,7 +943,7 @@ def _rebalance(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R, s
     faulty = balance.faults(C, dt, supports)
     data = kin.model.createData()
     moved = np.flatnonzero(np.any(np.abs(goal - C) > ROUND_OFF, axis=1))
-    for stretch in np.split(moved, np.flatnonzero(np.diff(moved) > 1) + 1):
+    for stretch in runs(moved):
         trial = _moved_stretch(scene, kin, settings, data, S, figures, frames, goal, stretch)
         if trial is None:
             continue
@@ -956,6 +956,15 @@ def _rebalance(scene, kin, settings, Q, raw_figures, frames: _FrameContext, R, s
             continue
         S, figures, faulty = T, figs, after
     return S, figures, _touchdowns(kin, S, frames)
+
+
+def runs(indices: np.ndarray) -> list[np.ndarray]:
+    """The runs of consecutive integers of sorted `indices`; none when there are none
+    (np.split would give one empty run: a rebalanced COM within round-off of the frames
+    moves none of them, and a stretch needs a first frame)."""
+    if indices.size == 0:
+        return []
+    return np.split(indices, np.flatnonzero(np.diff(indices) > 1) + 1)
 
 
 def _moved_stretch(scene, kin, settings, data, S, figures, frames: _FrameContext, goal, stretch):
