@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from planner.bench import baseline
+from planner.bench import baseline, game as game_bench
 from planner.game import engine as game
 
 ROOT = baseline.repository_root()
@@ -42,3 +42,25 @@ def test_the_checked_out_revision_as_baseline_plays_the_same_games_and_leaves_no
 def test_an_unknown_revision_is_refused_naming_it():
     with pytest.raises(ValueError, match="no-such-revision"):
         baseline.start("no-such-revision", ("talos", "hyq"), games=1, turns=1)
+
+
+def test_a_section_that_fails_stops_its_baseline_and_removes_the_worktree(monkeypatch):
+    started = []
+
+    def start(*args):
+        b = real_start(*args)
+        started.append(b)
+        return b
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("our games failed")
+
+    real_start = baseline.start
+    monkeypatch.setattr(baseline, "start", start)
+    monkeypatch.setattr(game_bench, "play_games", fail)
+    monkeypatch.setenv(game_bench.BASELINE_VARIABLE, "HEAD")
+    with pytest.raises(RuntimeError, match="our games failed"):
+        list(game_bench.run())
+    (b,) = started
+    assert b.process.poll() is not None   # the child plays no more
+    assert not Path(b.worktree).exists() and str(b.worktree) not in _worktrees()

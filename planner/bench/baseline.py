@@ -111,10 +111,22 @@ def collect(b: Baseline) -> dict:
             return {"error": f"baseline {b.revision} failed: {tail[0]}"}
         return {**json.loads(out), "commit": b.commit}
     finally:
-        b.log.close()
-        shutil.rmtree(b.worktree, ignore_errors=True)
-        # forget the worktree whose folder is gone
-        subprocess.run(["git", "-C", str(b.root), "worktree", "prune"], capture_output=True)
+        _remove(b)
+
+
+def stop(b: Baseline) -> None:
+    """End the baseline's games unfinished (the caller's own failed) and remove the worktree:
+    the child would otherwise play on for the section's whole length."""
+    b.process.kill()
+    b.process.wait()
+    _remove(b)
+
+
+def _remove(b: Baseline) -> None:
+    b.log.close()
+    shutil.rmtree(b.worktree, ignore_errors=True)
+    # forget the worktree whose folder is gone
+    subprocess.run(["git", "-C", str(b.root), "worktree", "prune"], capture_output=True)
 
 
 def _git(root: Path, *args: str) -> str:

@@ -164,7 +164,12 @@ def run():
             base = baseline.start(revision, ("talos", "hyq"), MAX_GAMES, MAX_TURNS)
         except ValueError as exc:
             base = {"error": str(exc)}
-    r = play_games()
+    try:
+        r = play_games()
+    except BaseException:
+        if isinstance(base, baseline.Baseline):
+            baseline.stop(base)
+        raise
     yield from _turn_figures(r["turn_ms"])
     yield _spins_figure("spins.valid", r["per_game"])
     if base is not None:
