@@ -53,6 +53,8 @@ from planner.wholebody.settings import (
     BASE_TRUST_SHARE,
     COM_BOX_TOLERANCE,
     FAR_CONTACT,
+    FLOOR_BAND,
+    FLOOR_REACH,
     JOINT_LIMIT_SLACK,
     LIFT_CLEARANCE,
     LIFT_SHORTFALL,
@@ -111,6 +113,20 @@ class PostureResult:
     # a contact missed by less than NEAR_MISS with a body kept within TIGHT_CLEARANCE of
     # another: the search stopped against that body (a local minimum), not at the limb's reach
     held_back: bool = False
+
+
+@dataclass(frozen=True, eq=False)
+class Floor:
+    """A horizontal plane (the mat's top) that the soles of limbs flying near it keep above:
+    their collision rows against the mat are exempt there, as a contact's are, so that they
+    may meet it at touch-down and leave it at lift-off.
+
+    `spheres`: (frame id, radius) of point feet, whose lowest point is `radius` under the
+    frame; `bodies`: (collision body index, (k, 3) vertices in the body's frame)."""
+
+    height: float
+    spheres: tuple = ()
+    bodies: tuple = ()
 
 
 @dataclass
@@ -302,6 +318,41 @@ class Kinematics:
         if keep.all():
             return -rows, h
         return -rows[keep], h[keep]
+
+    def floor_rows(self, floor: Floor, damper: float):
+        """(G, h) with G dq <= h keeping the floor's points above its plane, damped as the
+        collision rows are (-dz/dq dq <= xi z): a sphere's lowest point, and per body the
+        lowest vertex and the extremes of the vertices within FLOOR_BAND of it."""
+        points, joints, gaps = [], [], []
+        for fid, radius in floor.spheres:
+            p = self.data.oMf[fid].translation
+            points.append(p)
+            joints.append(self.model.frames[fid].parentJoint)
+            gaps.append(float(p[2]) - radius - floor.height)
+        poses = self.ws.body_poses
+        assert poses is not None  # compute() updated them
+        for geom, V in floor.bodies:
+            T = poses[geom]
+            W = V @ T[:3, :3].T + T[:3, 3]
+            z = W[:, 2] - floor.height
+            low = int(np.argmin(z))
+            if z[low] > FLOOR_REACH:
+                continue
+            near = np.flatnonzero(z < z[low] + FLOOR_BAND)
+            Wn = W[near]
+            ends = [Wn[:, 0].argmin(), Wn[:, 0].argmax(), Wn[:, 1].argmin(), Wn[:, 1].argmax()]
+            picks = {low, *near[ends].tolist()}
+            for i in sorted(picks):
+                points.append(W[i])
+                joints.append(int(self.scene.parent_joints[geom]))
+                gaps.append(float(z[i]))
+        if not points:
+            return np.zeros((0, self.n)), np.zeros(0)
+        # dz/dq of a point p on a joint: the z row of v_O + w x p over the joint's support
+        P = np.array(points)
+        J = self.data.J[:, self.cols]
+        rows = (J[2] + P[:, 1:2] * J[3] - P[:, 0:1] * J[4]) * self.support[joints]
+        return -rows, np.maximum(damper * np.array(gaps), -MAX_PUSH)
 
     def _patch_points(self, p, band: float = PATCH_BAND):
         """Vertices of p's body within `band` of its closest one along the normal (the
@@ -979,6 +1030,7 @@ class FrameIK:
         exempt=None,
         query=None,
         touching=frozenset(),
+        floor: Floor | None = None,
     ) -> FrameResult:
         """Next frame from q_prev: contacts [(spec, Contact)] held, COM toward com_ref,
         effector_targets [(spec, SE3)] tracked, posture toward q_post (weights w_post).
@@ -987,6 +1039,7 @@ class FrameIK:
         under the tolerances; that evaluation is the linearisation the next frame starts
         from, so it is not wasted. `query`: a collision query already made at q_prev with
         the same exemptions and at least the influence margin (saves the first one).
+        `floor`: the plane the soles of the limbs near it keep above (Floor).
         """
         s = self.settings
         kin = self.kin
@@ -1008,6 +1061,9 @@ class FrameIK:
             if query is None:
                 query = self.scene.query(kin.ws, s.influence, exempt=exempt, minimum=False, reach=reach)
             G, h = kin.collision_rows(query, s.safety, s.safety_other, s.damper)
+            if floor is not None:
+                Gf, hf = kin.floor_rows(floor, s.damper)
+                G, h = np.vstack([G, Gf]), np.concatenate([h, hf])
             lb, ub = self._step_bounds(q, k, offset, previous, accel)
             res = solve_step(
                 kin,

@@ -66,6 +66,7 @@ from planner.wholebody.collision import (
     body_displacements,
 )
 from planner.wholebody.ik import (
+    Floor,
     FrameIK,
     IKSettings,
     contact_error,
@@ -569,6 +570,30 @@ def _soles(scene: CollisionScene) -> _Soles:
 
 
 NO_SOLES = _Soles((), (), np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int))
+
+
+class _Floors:
+    """The ik.Floor of each set of limbs near the mat, built once per motion."""
+
+    def __init__(self):
+        self._made: dict = {}
+
+    def get(self, scene: CollisionScene, effectors) -> Floor | None:
+        if not effectors:
+            return None
+        key = frozenset(effectors)
+        if key not in self._made:
+            specs = [scene.character.effector(e) for e in sorted(key)]
+            bodies = tuple(
+                (int(i), P)
+                for sp in specs
+                if not sp.is_sphere
+                for i in scene.body_indices(sp.bodies)
+                if (P := scene.local_points(int(i))) is not None
+            )
+            spheres = tuple((sp.frame_id, sp.sphere_radius) for sp in specs if sp.is_sphere)
+            self._made[key] = Floor(MAT_TOP, spheres, bodies)
+        return self._made[key]
 
 
 def _sole_heights(data, poses, soles: _Soles) -> dict:
@@ -1488,6 +1513,7 @@ def _track(scene, ik: FrameIK, times, plan: _Plan, opts: _Settings, request: Mot
     limb_columns = _limb_columns(ch)
     # effectors' soles against the mat plane, when the scene has a mat to stand on
     soles = _soles(scene) if np.any(scene.fixed_obstacles.support) else NO_SOLES
+    floors = _Floors()
     q = plan.q0
     kin.compute(q)
     last_query: QueryResult | None = None
@@ -1515,7 +1541,18 @@ def _track(scene, ik: FrameIK, times, plan: _Plan, opts: _Settings, request: Mot
             else pin.interpolate(model, plan.q0, plan.q_goal, _smoothstep(t / plan.duration))
         )
         reuse = last_query if last_exempt is not None and np.array_equal(last_exempt, exempt) else None
-        res = ik.step(q, contacts, c_ref, targets, q_post, w_post, exempt, query=reuse, touching=near_mat)
+        res = ik.step(
+            q,
+            contacts,
+            c_ref,
+            targets,
+            q_post,
+            w_post,
+            exempt,
+            query=reuse,
+            touching=near_mat,
+            floor=floors.get(scene, near_mat) if soles is not NO_SOLES else None,
+        )
         q = res.q
         relaxed += res.status == "relaxed"
         failed += res.status == "failed"

@@ -263,6 +263,13 @@ SWING_CLEARANCE = 0.04
 # m: a swinging limb lower than this is near the mat: exempt from the mat's collision rows, as a
 # contact is (lift-off, touch-down)
 TOUCH_ZONE = 0.03
+# The soles of limbs in that zone keep above the mat plane by hard rows instead (ik.Floor): a
+# body at most FLOOR_REACH (m) above it gets rows, for its lowest vertex and the extremes along x
+# and y of those within FLOOR_BAND (m) of it (a tilted sole's low corners; a flat sole's four).
+# Without them a foot that could not keep up with its swing near touch-down was pressed 2-7 mm into
+# the mat to make up the distance, and the move was rejected (7 draws of seeds 0-3).
+FLOOR_REACH = 0.02
+FLOOR_BAND = 0.003
 MAX_SWING_HEIGHT = 0.6  # m: swings are raised by RAISE_STEP up to this, then given up on
 # the sweep check of a swing (motion._is_clear): SWEEP_SAMPLES placements along the middle of
 # the path (SWEEP_END_SHARE of it left out at either end, where the contact's own clearance
