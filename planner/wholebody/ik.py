@@ -1060,10 +1060,7 @@ class FrameIK:
         for k in range(1, self.max_newton + 1):
             if query is None:
                 query = self.scene.query(kin.ws, s.influence, exempt=exempt, minimum=False, reach=reach)
-            G, h = kin.collision_rows(query, s.safety, s.safety_other, s.damper)
-            if floor is not None:
-                Gf, hf = kin.floor_rows(floor, s.damper)
-                G, h = np.vstack([G, Gf]), np.concatenate([h, hf])
+            G, h = self._rows(query, floor)
             lb, ub = self._step_bounds(q, k, offset, previous, accel)
             res = solve_step(
                 kin,
@@ -1102,6 +1099,16 @@ class FrameIK:
         self.iterations += k
         self._remember(q, offset, kin.com - com_start)
         return FrameResult(q, status, k, kin.com, query)
+
+    def _rows(self, query, floor: Floor | None):
+        """(G, h) of the iteration's inequalities G dq <= h: the collision rows, and the
+        floor's when there is one."""
+        s = self.settings
+        G, h = self.kin.collision_rows(query, s.safety, s.safety_other, s.damper)
+        if floor is None:
+            return G, h
+        Gf, hf = self.kin.floor_rows(floor, s.damper)
+        return np.vstack([G, Gf]), np.concatenate([h, hf])
 
     def _acceleration_bounds(self, com_expected):
         """(per-joint bound on the change of joint displacement, COM box) of this frame; None

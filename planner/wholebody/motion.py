@@ -575,11 +575,12 @@ NO_SOLES = _Soles((), (), np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int))
 class _Floors:
     """The ik.Floor of each set of limbs near the mat, built once per motion."""
 
-    def __init__(self):
+    def __init__(self, mat: bool):
+        self._mat = mat  # a scene without a mat to stand on has no floor
         self._made: dict = {}
 
     def get(self, scene: CollisionScene, effectors) -> Floor | None:
-        if not effectors:
+        if not effectors or not self._mat:
             return None
         key = frozenset(effectors)
         if key not in self._made:
@@ -1407,6 +1408,12 @@ class _Plan:
     stance: list  # StancePhase per stretch of the schedule
     swings: list  # Swing per effector moved
 
+    def posture_at(self, model, t: float) -> np.ndarray:
+        """The posture reference at time t: the start eased into the goal, when there is one."""
+        if self.q_goal is None:
+            return self.q0
+        return pin.interpolate(model, self.q0, self.q_goal, _smoothstep(t / self.duration))
+
 
 def _plan_of(request: MotionRequest, ch) -> _Plan:
     """The request's configurations, COM reference and schedule, or ValueError naming the
@@ -1513,7 +1520,7 @@ def _track(scene, ik: FrameIK, times, plan: _Plan, opts: _Settings, request: Mot
     limb_columns = _limb_columns(ch)
     # effectors' soles against the mat plane, when the scene has a mat to stand on
     soles = _soles(scene) if np.any(scene.fixed_obstacles.support) else NO_SOLES
-    floors = _Floors()
+    floors = _Floors(soles is not NO_SOLES)
     q = plan.q0
     kin.compute(q)
     last_query: QueryResult | None = None
@@ -1535,24 +1542,10 @@ def _track(scene, ik: FrameIK, times, plan: _Plan, opts: _Settings, request: Mot
             tuple(e for e in ch.effector_names if e not in in_contact and e not in swinging)
         )
         c_ref = plan.com_at(t)
-        q_post = (
-            plan.q0
-            if plan.q_goal is None
-            else pin.interpolate(model, plan.q0, plan.q_goal, _smoothstep(t / plan.duration))
-        )
+        q_post = plan.posture_at(model, t)
         reuse = last_query if last_exempt is not None and np.array_equal(last_exempt, exempt) else None
-        res = ik.step(
-            q,
-            contacts,
-            c_ref,
-            targets,
-            q_post,
-            w_post,
-            exempt,
-            query=reuse,
-            touching=near_mat,
-            floor=floors.get(scene, near_mat) if soles is not NO_SOLES else None,
-        )
+        floor = floors.get(scene, near_mat)
+        res = ik.step(q, contacts, c_ref, targets, q_post, w_post, exempt, reuse, near_mat, floor)
         q = res.q
         relaxed += res.status == "relaxed"
         failed += res.status == "failed"
