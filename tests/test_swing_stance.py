@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+import pytest
 
 from planner.bench.physics import check_move
 from planner.characters import load_character
@@ -22,6 +23,14 @@ from planner.game import turn
 # quasi-static detour has a balanced swing from it.
 STATE = Path(__file__).parent / "data" / "hyq_swing_stance.json"
 SPIN = {"effector": "lh_foot", "colour": "red", "action": "place", "explicit": False}
+
+
+@pytest.fixture(autouse=True)
+def _first_target_lags(monkeypatch):
+    """The first target's move, without its lift-off posture (turn._through_lift_off), which
+    answers this draw too, from the first target: what is pinned here is the second target's
+    path alone, which the draws without a lift-off posture need."""
+    monkeypatch.setattr(turn, "_through_lift_off", lambda ctx, base, effector, q_now, timing: None)
 
 
 def _played():

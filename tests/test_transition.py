@@ -259,6 +259,29 @@ def test_chained_transitions_move_from_one_to_the_next():
         assert np.allclose(tr[1].point, tr[0].point, atol=1e-6)
 
 
+def test_chained_transitions_kept_within_given_boxes_are_the_nearest_points_there():
+    rng = np.random.default_rng(5)
+    four = flat_feet(rng, 4)
+    moved = surface_contact("e0", np.eye(3), four.contact("e0").translation + [0.1, 0, 0], 0.05, 0.03, 0.7)
+    phases = [four, four.without("e0"), four.without("e0").with_contact(moved)]
+    kin = [box([-0.5, -0.5, 0.4], [0.5, 0.5, 0.9])] * 3
+    A, a = hull_region(phases[1])
+    # a box deep in the three feet's hull (its Chebyshev centre, by scipy's LP)
+    norms = np.linalg.norm(A[:, :2], axis=1)
+    lp = linprog([0, 0, -1], A_ub=np.hstack([A[:, :2], norms[:, None]]), b_ub=a, bounds=[(None, None)] * 3)
+    centre = np.r_[lp.x[:2], 0.6]
+    half = 0.25 * lp.x[2]
+    within = box(centre - half, centre + half)
+    c_start = np.r_[centre[:2] + 1.0, 0.6]  # far outside the box
+    tr = chain_transitions(phases, c_start, kin, 60.0, within=[within, within])
+    samples = feasible_samples(A, a, within, n=40)  # the box lies inside the kinematic one
+    for t in tr:
+        assert within.contains(t.point, tol=1e-7) and np.all(A @ t.point <= a + 1e-7)
+    # no sampled point of the box is nearer to where the COM came from than the first one
+    d = np.linalg.norm(samples - c_start, axis=1).min()
+    assert np.linalg.norm(tr[0].point - c_start) <= d + 1e-6
+
+
 # ---------------------------------------------------------------- QP (13) by cutting planes
 
 

@@ -538,6 +538,7 @@ def plan(
     com_margin: float = 0.0,
     min_durations=None,
     strict: bool = False,
+    within=None,
 ) -> ComCurve:
     """Transition points and COM trajectory for a contact sequence in one call.
 
@@ -546,7 +547,8 @@ def plan(
     transitions for a force margin (default QS_FORCE_MARGIN of the weight per generator) so that an
     exact time law exists. `com_margin` (m) keeps the transition points that deep inside
     the static regions where reach allows (transition.deep_transition); `min_durations`
-    floors the quasi-static segments' durations.
+    floors the quasi-static segments' durations; `within[j]` (optional) a polytope
+    transition j must lie in besides its kinematic one (transition.chain_transitions).
     """
 
     phases = tuple(phases)
@@ -560,7 +562,15 @@ def plan(
     if mode == "quasi_static":
         m = QS_FORCE_MARGIN if margin is None else margin
         tr = chain_transitions(
-            phases, c_start, K, mass, formulation, cost or NEAREST, margin=m, com_margin=com_margin
+            phases,
+            c_start,
+            K,
+            mass,
+            formulation,
+            cost or NEAREST,
+            margin=m,
+            com_margin=com_margin,
+            within=within,
         )
         goal = None if goals is None else goals[-1]
         return quasi_static(phases, c_start, tr, goal, timing, margins, min_durations=min_durations)
@@ -574,6 +584,7 @@ def plan(
             cost or NEAREST,
             margin=margin or 0.0,
             com_margin=com_margin,
+            within=within,
         )
         return two_pac(phases, c_start, K, tr, goals, timing, margins, junction, strict)
     raise ValueError(f"unknown mode {mode!r} (quasi_static or 2pac)")

@@ -357,11 +357,13 @@ def chain_transitions(
     margin: float = 0.0,
     com_margin: float = 0.0,
     backend: str | None = None,
+    within=None,
 ) -> tuple[Transition, ...]:
     """Transition points of a whole sequence, each nearest (per `cost`) to the previous one.
 
     `kinematic[j]` is the kinematic polytope of phase j; `cost` is one Cost or one per
-    transition; `regions[j]` (optional, QP (6) only) the support region of phase j.
+    transition; `regions[j]` (optional, QP (6) only) the support region of phase j;
+    `within[j]` (optional) a polytope transition j must lie in as well.
     """
     out = []
     c_prev = np.asarray(c_start, float)
@@ -371,11 +373,12 @@ def chain_transitions(
         fewer = j + 1 if more == j else j
         cj = cost[j] if isinstance(cost, (list, tuple)) else cost
         region = None if regions is None else regions[fewer]
+        reach = kinematic[more] if within is None else kinematic[more].intersect(within[j])
         t = transition_point(
             before,
             after,
             c_prev,
-            kinematic[more],
+            reach,
             mass,
             formulation,
             cj,

@@ -83,6 +83,11 @@ FALSE_POSITIVE_SHARES = (0.5, 1.0)
 # m: how far a kinematic polytope is grown beyond the COM it must hold (turn._containing):
 # round-off only, so that the COM the body stands at is inside, not on a face.
 CONTAINING_SLACK = 1e-6
+# m: half-side of the box around a lift-off posture's COM that holds the swing phase's COM
+# curve (turn._through_lift_off): both transition points and the curve between them stay
+# within this of a COM the whole body reached with every old contact held, its region deep
+# in the swing stance's support (TARGET_COM_MARGINS), so the box keeps inside it.
+KEY_BOX = 0.01
 # Share of its curve's duration that the COM has covered when a free effector (a hand in
 # the air) lands (turn._with_flight_time): late, so that the body is nearly in its verified
 # target posture when the contact is created; a move whose flight does not fit in this share

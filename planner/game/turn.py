@@ -54,6 +54,7 @@ from planner.game.settings import (
     COM_MARGIN,
     CONTAINING_SLACK,
     FALSE_POSITIVE_SHARES,
+    KEY_BOX,
     LATE_TOUCHDOWN,
     MIN_JERK_PEAK,
     POSITION_GAP,
@@ -71,6 +72,7 @@ from planner.wholebody.settings import MAX_OUTSIDE, PENETRATION_TOLERANCE
 TIMING_KEYS = ("planning", "transition", "ik", "validation")
 # a lift-and-place's reason when no COM curve keeps the swing in balance (com_curve)
 UNBALANCED_SWING = "no COM trajectory in dynamic equilibrium while the limb is in the air"
+LIFT_OFF = "+lift-off"  # the ctx.postures key of a move's lift-off posture (_through_lift_off)
 HELD = "+held"  # a Target's `where` for its posture over the stance alone (_held_again)
 
 
@@ -726,7 +728,12 @@ def _base_motion(ctx, phases, q_now, q_goal, effector, timing):
     )
     motion = wholebody_motion.generate_motion(request, scene=ctx.scene)
     timing["ik"] += _ms(t2)
-    return _Base(request, phases, c0, K, goals, timing_law, curve, motion, val)
+    base = _Base(request, phases, c0, K, goals, timing_law, curve, motion, val)
+    if base.retryable and len(phases) == 3:
+        keyed = _through_lift_off(ctx, base, effector, q_now, timing)
+        if keyed is not None and keyed[1].ok:
+            base = dataclasses.replace(base, curve=keyed[0], motion=keyed[1], val=keyed[2])
+    return base
 
 
 def _retried(ctx, base: _Base, effector, q_now, timing):
@@ -792,6 +799,56 @@ def _retried(ctx, base: _Base, effector, q_now, timing):
         if not motion.ok:
             slowed_from = None
     return curve, motion, val, slowed_from
+
+
+def _box_around(c, half: float) -> Polytope:
+    c = np.asarray(c, float)
+    return Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.concatenate([c + half, half - c]))
+
+
+def _through_lift_off(ctx, base: _Base, effector, q_now, timing):
+    """(curve, motion, validation) of a lift-and-place replanned through a lift-off posture,
+    or None when there is none or no curve through it.
+
+    The body that cannot follow its COM toward the first transition point is pinned by its
+    stance (joints at their limits): the kinematic polytopes, sampled approximations, let
+    the transition QP place the point where no posture holding every old contact reaches
+    (section 8.2's false positive). A whole-body posture with those contacts held and its
+    COM over the swing stance alone is a point the body does reach; the swing phase's curve
+    is kept within KEY_BOX of it, so both transition points are where the body was shown
+    to stand, and the COM waits there while the limb is in the air."""
+    phases = base.phases
+    ch = ctx.character
+    t1 = time.perf_counter()
+    key = (effector, LIFT_OFF)
+    if key not in ctx.postures:
+        region = cplan.com_region(phases[0], cplan.WHOLE_SPACE, ch.mass, hold=phases[1])
+        ctx.postures[key] = (
+            _solve_posture(
+                ch, q_now, phases[0], ctx.mat, ctx.options, ctx.other_pair, scene=ctx.scene, region=region
+            )
+            if region is not None
+            else (False, None, "no COM over the stance")
+        )
+    ok, q_key, _ = ctx.postures[key]
+    if not ok:
+        timing["planning"] += _ms(t1)
+        return None
+    c_key = _com(ch, q_key)
+    box = _box_around(c_key, KEY_BOX)
+    K = [_containing(k, c_key) for k in base.K]
+    K[1] = K[1].intersect(box)
+    cost = transition_cost(ctx, base.goals[-1])
+    curve, val, _ = com_curve(
+        ch, phases, base.c0, K, base.goals, base.timing_law, effector, q_now, cost, within=(box, box)
+    )
+    timing["transition"] += _ms(t1)
+    if curve is None:
+        return None
+    t2 = time.perf_counter()
+    motion = wholebody_motion.generate_motion(dataclasses.replace(base.request, curve=curve), scene=ctx.scene)
+    timing["ik"] += _ms(t2)
+    return curve, motion, val
 
 
 def _move(ctx, phases, q_now, q_goal, effector, timing, key=None, retries=True) -> _Move:
@@ -937,7 +994,7 @@ def com_margin(ch) -> float:
     return float(ch.config.get("transition", {}).get("com_margin", COM_MARGIN))
 
 
-def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
+def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None, within=None):
     """(curve, its validation, None) or (None, None, why): the move's COM curve, in dynamic
     equilibrium (eq (1)) at every sample for the contacts active there.
 
@@ -948,6 +1005,7 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
     detour of section 5.2: the COM goes to the first transition point, stops, the effector
     lifts, the COM moves to the second point while it is in the air (both points are deep
     in the swing phase's convex static region, so the segment is too), then on to the goal.
+    `within`: per transition, a polytope it must lie in besides its kinematic one.
     """
 
     creation = len(phases) == 2 and len(phases[1]) > len(phases[0])
@@ -974,6 +1032,7 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
                 com_margin=margin,
                 strict=True,
                 cost=cost,
+                within=within,
             )
         )
         if curve is not None:
@@ -1004,6 +1063,7 @@ def com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost=None):
                 com_margin=margin,
                 min_durations=floors,
                 cost=cost,
+                within=within,
             )
         )
     except (ValueError, trajectory.OutsidePolytope) as exc:

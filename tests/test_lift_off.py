@@ -1,0 +1,72 @@
+"""A lift-and-place whose body cannot follow its COM curve to the first transition point is
+replanned through a lift-off posture (turn._through_lift_off): the stored state of a draw
+the game used to reject is played, and its motion checked independently of the planner."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from planner.bench.physics import check_move
+from planner.characters import load_character
+from planner.game import turn
+
+# HyQ to move at seed 1, turn 15 (the state the game had there, stored): its left front foot
+# to blue. Its hip joints already at their limits, the body could not bring its COM to where
+# the transition QP put the lift-off point (2 cm behind at 0.39 s): "COM tracking error".
+STATE = Path(__file__).parent / "data" / "hyq_lift_off.json"
+SPIN = {"effector": "lf_foot", "colour": "blue", "action": "place", "explicit": False}
+LIMIT_MM = 2.0  # issue 9: no foot deeper than 2 mm in the mat, lifted ones clear of it
+AIRBORNE = 0.002  # m: a sphere whose lowest point is higher than this is off the mat
+
+
+def _played():
+    st = json.loads(STATE.read_text())
+    ctx = turn.TurnContext.build(copy.deepcopy(st), st["to_move"])
+    return turn.attempt(ctx, dict(SPIN), None, retries=False)
+
+
+def _inside_triangle(p, tri) -> float:
+    """Least signed distance (m) of the point p to the edges of triangle tri, inward > 0."""
+    out = np.inf
+    for k in range(3):
+        a, b, c = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
+        edge = b - a
+        normal = np.array([-edge[1], edge[0]]) / np.linalg.norm(edge)
+        if normal @ (c - a) < 0.0:
+            normal = -normal
+        out = min(out, float(normal @ (p - a)))
+    return out
+
+
+def test_a_foot_whose_body_lagged_its_curve_is_played_through_a_lift_off_posture():
+    res = _played()
+    assert res.ok, res.reason
+    rec = res.record
+    check = check_move(rec, "hyq")  # pinocchio's COM of the recorded q, scipy's force LP
+    assert check.valid.all()
+    assert 1000.0 * float(check.penetration.max()) <= LIMIT_MM
+    ch = load_character("hyq")
+    data = ch.model.createData()
+    moved = ch.effector(SPIN["effector"])
+    stance = [ch.effector(e) for e in ch.effector_names if e != SPIN["effector"]]
+    airborne = 0
+    for q in np.asarray(rec["motion"]["q"], float):
+        pin.framesForwardKinematics(ch.model, data, q)
+        if data.oMf[moved.frame_id].translation[2] - moved.sphere_radius <= AIRBORNE:
+            continue
+        airborne += 1
+        tri = np.array([data.oMf[s.frame_id].translation[:2] for s in stance])
+        # flat ground: while the foot is in the air the COM stands over the other three
+        assert _inside_triangle(pin.centerOfMass(ch.model, data, q)[:2], tri) > 0.0
+    assert airborne > 10  # the foot did leave the mat
+
+
+def test_the_same_draw_without_the_lift_off_posture_lags_its_curve(monkeypatch):
+    monkeypatch.setattr(turn, "_through_lift_off", lambda ctx, base, effector, q_now, timing: None)
+    res = _played()
+    assert not res.ok and res.reason.startswith("COM tracking")
