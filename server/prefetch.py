@@ -120,6 +120,10 @@ class Prefetch:
         self.stats["used"] += 1
         return entry.task
 
+    def holds(self, game_id: str) -> bool:
+        """Whether a next spin of the game is kept (computing, waiting or done)."""
+        return game_id in self._entries
+
     def settled(self) -> bool:
         """Whether every next spin started has finished computing (for tests and benches)."""
         return all(e.done() for e in self._entries.values())

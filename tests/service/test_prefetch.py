@@ -1,6 +1,7 @@
 """Next spins computed while the last move plays (server/prefetch.py): a spin takes the
 prefetched result only for exactly the state it was computed from, and what it gives is
 what the engine gives for that state."""
+
 from __future__ import annotations
 
 import asyncio
@@ -182,10 +183,14 @@ def test_a_game_nobody_watches_has_no_spin_computed_ahead(client):
     # watched, then left: its next spin is dropped with its channel
     ws = _watching(client, g["id"])
     assert stats["started"] == started + 1
+    prefetch = client.app.state.service.prefetch
+    assert prefetch.holds(g["id"])
     dropped = stats["dropped"]
     ws.__exit__(None, None, None)
     client.get("/healthz")  # the server has seen the viewer leave
-    assert stats["dropped"] == dropped + 1
+    # this game's spin is gone; the count may also take in an earlier test's game whose
+    # viewer's leaving the server saw only now
+    assert not prefetch.holds(g["id"]) and stats["dropped"] >= dropped + 1
 
 
 def test_no_prefetch_when_the_option_is_off(tmp_path):
