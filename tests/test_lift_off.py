@@ -1,6 +1,7 @@
-"""A lift-and-place whose body cannot follow its COM curve to the first transition point is
-replanned through a lift-off posture (turn._through_lift_off): the stored state of a draw
-the game used to reject is played, and its motion checked independently of the planner."""
+"""A lift-and-place whose body cannot follow its COM curve to the first transition point, or
+that has no curve in balance while the limb is in the air, is planned through a lift-off
+posture (turn._lift_off_curve): the stored states of two draws the game used to reject are
+played, and their motions checked independently of the planner."""
 
 from __future__ import annotations
 
@@ -20,14 +21,19 @@ from planner.game import turn
 # the transition QP put the lift-off point (2 cm behind at 0.39 s): "COM tracking error".
 STATE = Path(__file__).parent / "data" / "hyq_lift_off.json"
 SPIN = {"effector": "lf_foot", "colour": "blue", "action": "place", "explicit": False}
+# HyQ to move at seed 3, turn 19: its left front foot to green. The kinematic polytope of the
+# four-foot stance met the three feet's static region nowhere: no transition point, no curve
+# in balance while the foot is up, and the target over the three feet (_held_again) neither.
+BALANCE_STATE = Path(__file__).parent / "data" / "hyq_lift_off_balance.json"
+BALANCE_SPIN = {"effector": "lf_foot", "colour": "green", "action": "place", "explicit": False}
 LIMIT_MM = 2.0  # issue 9: no foot deeper than 2 mm in the mat, lifted ones clear of it
 AIRBORNE = 0.002  # m: a sphere whose lowest point is higher than this is off the mat
 
 
-def _played():
-    st = json.loads(STATE.read_text())
+def _played(state=STATE, spin=SPIN):
+    st = json.loads(state.read_text())
     ctx = turn.TurnContext.build(copy.deepcopy(st), st["to_move"])
-    return turn.attempt(ctx, dict(SPIN), None, retries=False)
+    return turn.attempt(ctx, dict(spin), None, retries=False)
 
 
 def _inside_triangle(p, tri) -> float:
@@ -43,8 +49,7 @@ def _inside_triangle(p, tri) -> float:
     return out
 
 
-def test_a_foot_whose_body_lagged_its_curve_is_played_through_a_lift_off_posture():
-    res = _played()
+def _check_played(res, effector: str) -> None:
     assert res.ok, res.reason
     rec = res.record
     check = check_move(rec, "hyq")  # pinocchio's COM of the recorded q, scipy's force LP
@@ -52,8 +57,8 @@ def test_a_foot_whose_body_lagged_its_curve_is_played_through_a_lift_off_posture
     assert 1000.0 * float(check.penetration.max()) <= LIMIT_MM
     ch = load_character("hyq")
     data = ch.model.createData()
-    moved = ch.effector(SPIN["effector"])
-    stance = [ch.effector(e) for e in ch.effector_names if e != SPIN["effector"]]
+    moved = ch.effector(effector)
+    stance = [ch.effector(e) for e in ch.effector_names if e != effector]
     airborne = 0
     for q in np.asarray(rec["motion"]["q"], float):
         pin.framesForwardKinematics(ch.model, data, q)
@@ -66,7 +71,21 @@ def test_a_foot_whose_body_lagged_its_curve_is_played_through_a_lift_off_posture
     assert airborne > 10  # the foot did leave the mat
 
 
+def test_a_foot_whose_body_lagged_its_curve_is_played_through_a_lift_off_posture():
+    _check_played(_played(), SPIN["effector"])
+
+
+def test_a_foot_with_no_balanced_swing_is_played_through_a_lift_off_posture():
+    _check_played(_played(BALANCE_STATE, BALANCE_SPIN), BALANCE_SPIN["effector"])
+
+
 def test_the_same_draw_without_the_lift_off_posture_lags_its_curve(monkeypatch):
-    monkeypatch.setattr(turn, "_through_lift_off", lambda ctx, base, effector, q_now, timing: None)
+    monkeypatch.setattr(turn, "_lift_off_curve", lambda *args: None)
     res = _played()
     assert not res.ok and res.reason.startswith("COM tracking")
+
+
+def test_the_draw_without_a_balanced_swing_is_refused_without_the_lift_off_posture(monkeypatch):
+    monkeypatch.setattr(turn, "_lift_off_curve", lambda *args: None)
+    res = _played(BALANCE_STATE, BALANCE_SPIN)
+    assert not res.ok and res.reason.startswith(turn.UNBALANCED_SWING)

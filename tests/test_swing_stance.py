@@ -30,7 +30,7 @@ def _first_target_lags(monkeypatch):
     """The first target's move, without its lift-off posture (turn._through_lift_off), which
     answers this draw too, from the first target: what is pinned here is the second target's
     path alone, which the draws without a lift-off posture need."""
-    monkeypatch.setattr(turn, "_through_lift_off", lambda ctx, base, effector, q_now, timing: None)
+    monkeypatch.setattr(turn, "_lift_off_curve", lambda *args: None)
 
 
 def _played():

@@ -713,6 +713,9 @@ def _base_motion(ctx, phases, q_now, q_goal, effector, timing):
     curve, val, why = com_curve(
         ch, phases, c0, K, goals, timing_law, effector, q_now, transition_cost(ctx, c_goal)
     )
+    lifted = curve is None and len(phases) == 3 and (why or "").startswith(UNBALANCED_SWING)
+    if lifted:
+        curve, val = _lift_off_curve(ctx, phases, c0, K, goals, timing_law, effector, q_now) or (None, None)
     timing["transition"] += _ms(t1)
     if curve is None:
         return _Move(False, why, None)
@@ -728,12 +731,11 @@ def _base_motion(ctx, phases, q_now, q_goal, effector, timing):
     )
     motion = wholebody_motion.generate_motion(request, scene=ctx.scene)
     timing["ik"] += _ms(t2)
+    if lifted and not motion.ok:
+        # what the turn remedies next is the missing balanced swing (_held_again)
+        return _Move(False, why, None)
     base = _Base(request, phases, c0, K, goals, timing_law, curve, motion, val)
-    if base.retryable and len(phases) == 3:
-        keyed = _through_lift_off(ctx, base, effector, q_now, timing)
-        if keyed is not None and keyed[1].ok:
-            base = dataclasses.replace(base, curve=keyed[0], motion=keyed[1], val=keyed[2])
-    return base
+    return _through_lift_off(ctx, base, effector, q_now, timing) if not lifted else base
 
 
 def _retried(ctx, base: _Base, effector, q_now, timing):
@@ -806,20 +808,19 @@ def _box_around(c, half: float) -> Polytope:
     return Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.concatenate([c + half, half - c]))
 
 
-def _through_lift_off(ctx, base: _Base, effector, q_now, timing):
-    """(curve, motion, validation) of a lift-and-place replanned through a lift-off posture,
-    or None when there is none or no curve through it.
+def _lift_off_curve(ctx, phases, c0, K, goals, timing_law, effector, q_now):
+    """(curve, validation) of a lift-and-place through a lift-off posture, or None when
+    there is no such posture or no curve through it.
 
-    The body that cannot follow its COM toward the first transition point is pinned by its
-    stance (joints at their limits): the kinematic polytopes, sampled approximations, let
-    the transition QP place the point where no posture holding every old contact reaches
-    (section 8.2's false positive). A whole-body posture with those contacts held and its
-    COM over the swing stance alone is a point the body does reach; the swing phase's curve
-    is kept within KEY_BOX of it, so both transition points are where the body was shown
-    to stand, and the COM waits there while the limb is in the air."""
-    phases = base.phases
+    The kinematic polytopes, sampled approximations, may place the first transition point
+    where no posture holding every old contact reaches (section 8.2's false positive: the
+    body, pinned by its stance with joints at their limits, then lags its curve), or meet
+    the swing stance's static region nowhere (no curve in balance while the limb is up). A
+    whole-body posture with those contacts held and its COM over the swing stance alone is
+    a point the body does reach; the swing phase's curve is kept within KEY_BOX of it, so
+    both transition points are where the body was shown to stand, and the COM waits there
+    while the limb is in the air."""
     ch = ctx.character
-    t1 = time.perf_counter()
     key = (effector, LIFT_OFF)
     if key not in ctx.postures:
         region = cplan.com_region(phases[0], cplan.WHOLE_SPACE, ch.mass, hold=phases[1])
@@ -832,23 +833,32 @@ def _through_lift_off(ctx, base: _Base, effector, q_now, timing):
         )
     ok, q_key, _ = ctx.postures[key]
     if not ok:
-        timing["planning"] += _ms(t1)
         return None
     c_key = _com(ch, q_key)
     box = _box_around(c_key, KEY_BOX)
-    K = [_containing(k, c_key) for k in base.K]
+    K = [_containing(k, c_key) for k in K]
     K[1] = K[1].intersect(box)
-    cost = transition_cost(ctx, base.goals[-1])
-    curve, val, _ = com_curve(
-        ch, phases, base.c0, K, base.goals, base.timing_law, effector, q_now, cost, within=(box, box)
-    )
+    cost = transition_cost(ctx, goals[-1])
+    curve, val, _ = com_curve(ch, phases, c0, K, goals, timing_law, effector, q_now, cost, within=(box, box))
+    return None if curve is None else (curve, val)
+
+
+def _through_lift_off(ctx, base: _Base, effector, q_now, timing) -> _Base:
+    """The base, or its lift-and-place through a lift-off posture (_lift_off_curve) when the
+    body could not follow the first curve and can follow that one."""
+    if not base.retryable or len(base.phases) != 3:
+        return base
+    t1 = time.perf_counter()
+    keyed = _lift_off_curve(ctx, base.phases, base.c0, base.K, base.goals, base.timing_law, effector, q_now)
     timing["transition"] += _ms(t1)
-    if curve is None:
-        return None
+    if keyed is None:
+        return base
     t2 = time.perf_counter()
-    motion = wholebody_motion.generate_motion(dataclasses.replace(base.request, curve=curve), scene=ctx.scene)
+    motion = wholebody_motion.generate_motion(
+        dataclasses.replace(base.request, curve=keyed[0]), scene=ctx.scene
+    )
     timing["ik"] += _ms(t2)
-    return curve, motion, val
+    return dataclasses.replace(base, curve=keyed[0], motion=motion, val=keyed[1]) if motion.ok else base
 
 
 def _move(ctx, phases, q_now, q_goal, effector, timing, key=None, retries=True) -> _Move:
