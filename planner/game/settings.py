@@ -86,7 +86,9 @@ CONTAINING_SLACK = 1e-6
 # m: half-side of the box around a lift-off posture's COM that holds the swing phase's COM
 # curve (turn._through_lift_off): both transition points and the curve between them stay
 # within this of a COM the whole body reached with every old contact held, its region deep
-# in the swing stance's support (TARGET_COM_MARGINS), so the box keeps inside it.
+# in the swing stance's support (TARGET_COM_MARGINS), so the box keeps inside it. Measured
+# against 2 cm on the first passes of seeds 0-5 replayed (the 216 draws refused without the
+# posture): 18 against 17 answered.
 KEY_BOX = 0.01
 # Share of its curve's duration that the COM has covered when a free effector (a hand in
 # the air) lands (turn._with_flight_time): late, so that the body is nearly in its verified
