@@ -2,6 +2,10 @@
 kinematics and coal distances computed in the test, independently of the planner's own."""
 from __future__ import annotations
 
+import copy
+import json
+from pathlib import Path
+
 import coal
 import numpy as np
 import pinocchio as pin
@@ -50,3 +54,26 @@ def standing_frames(name: str, n: int, dt: float):
     frames = motion._FrameContext(np.arange(n) * dt, [holds] * n, [contacts] * n, [exempt] * n,
                                   [active] * n, [], motion._soles(scene))
     return ch, scene, Kinematics(scene), IKSettings.for_character(ch), frames
+
+
+def inside_triangle(p, tri) -> float:
+    """Least signed distance (m) of the point p to the edges of triangle tri, inward > 0."""
+    out = np.inf
+    for k in range(3):
+        a, b, c = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
+        edge = b - a
+        normal = np.array([-edge[1], edge[0]]) / np.linalg.norm(edge)
+        if normal @ (c - a) < 0.0:
+            normal = -normal
+        out = min(out, float(normal @ (p - a)))
+    return out
+
+
+def first_try(state_file, spin: dict, dot=None):
+    """The game's first pass (turn.attempt without its deferred remedies) at a stored state,
+    for the player to move there."""
+    from planner.game import turn
+
+    st = json.loads(Path(state_file).read_text())
+    ctx = turn.TurnContext.build(copy.deepcopy(st), st["to_move"])
+    return turn.attempt(ctx, dict(spin), dot, retries=False)

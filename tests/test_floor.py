@@ -4,15 +4,13 @@ up with its swing was pressed millimetres into the mat to make up the distance."
 
 from __future__ import annotations
 
-import copy
-import json
 from pathlib import Path
 
 import numpy as np
 
 from planner.bench.physics import check_move
-from planner.game import turn
 from planner.wholebody import ik
+from tests.helpers import first_try
 
 # Talos to move at seed 0, turn 16 (the state the game had there, stored): its right foot to
 # green-0, a stretch at the edge of the leg's reach; the game's own first pass without the
@@ -24,9 +22,7 @@ LIMIT_MM = 2.0  # issue 9: no foot deeper than 2 mm in the mat on any frame
 
 
 def _played():
-    st = json.loads(STATE.read_text())
-    ctx = turn.TurnContext.build(copy.deepcopy(st), st["to_move"])
-    return turn.attempt(ctx, dict(SPIN), DOT, retries=False)
+    return first_try(STATE, SPIN, DOT)
 
 
 def test_a_foot_stretching_to_its_dot_lands_without_sinking_into_the_mat():

@@ -5,8 +5,6 @@ played, and their motions checked independently of the planner."""
 
 from __future__ import annotations
 
-import copy
-import json
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +13,7 @@ import pinocchio as pin
 from planner.bench.physics import check_move
 from planner.characters import load_character
 from planner.game import turn
+from tests.helpers import first_try, inside_triangle
 
 # HyQ to move at seed 1, turn 15 (the state the game had there, stored): its left front foot
 # to blue. Its hip joints already at their limits, the body could not bring its COM to where
@@ -31,22 +30,7 @@ AIRBORNE = 0.002  # m: a sphere whose lowest point is higher than this is off th
 
 
 def _played(state=STATE, spin=SPIN):
-    st = json.loads(state.read_text())
-    ctx = turn.TurnContext.build(copy.deepcopy(st), st["to_move"])
-    return turn.attempt(ctx, dict(spin), None, retries=False)
-
-
-def _inside_triangle(p, tri) -> float:
-    """Least signed distance (m) of the point p to the edges of triangle tri, inward > 0."""
-    out = np.inf
-    for k in range(3):
-        a, b, c = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
-        edge = b - a
-        normal = np.array([-edge[1], edge[0]]) / np.linalg.norm(edge)
-        if normal @ (c - a) < 0.0:
-            normal = -normal
-        out = min(out, float(normal @ (p - a)))
-    return out
+    return first_try(state, spin)
 
 
 def _check_played(res, effector: str) -> None:
@@ -67,7 +51,7 @@ def _check_played(res, effector: str) -> None:
         airborne += 1
         tri = np.array([data.oMf[s.frame_id].translation[:2] for s in stance])
         # flat ground: while the foot is in the air the COM stands over the other three
-        assert _inside_triangle(pin.centerOfMass(ch.model, data, q)[:2], tri) > 0.0
+        assert inside_triangle(pin.centerOfMass(ch.model, data, q)[:2], tri) > 0.0
     assert airborne > 10  # the foot did leave the mat
 
 

@@ -5,8 +5,6 @@ motion checked independently."""
 
 from __future__ import annotations
 
-import copy
-import json
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +14,7 @@ import pytest
 from planner.bench.physics import check_move
 from planner.characters import load_character
 from planner.game import turn
+from tests.helpers import first_try, inside_triangle
 
 # HyQ to move at seed 0, turn 25 (the state the game had there, stored): its left hind foot
 # to red. The first target's COM leans onto the new foot, out of reach of the other three
@@ -34,22 +33,7 @@ def _first_target_lags(monkeypatch):
 
 
 def _played():
-    st = json.loads(STATE.read_text())
-    ctx = turn.TurnContext.build(copy.deepcopy(st), st["to_move"])
-    return turn.attempt(ctx, dict(SPIN), None, retries=False)
-
-
-def _inside_triangle(p, tri) -> float:
-    """Least signed distance (m) of the point p to the edges of triangle tri, inward > 0."""
-    out = np.inf
-    for k in range(3):
-        a, b, c = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
-        edge = b - a
-        normal = np.array([-edge[1], edge[0]]) / np.linalg.norm(edge)
-        if normal @ (c - a) < 0.0:
-            normal = -normal
-        out = min(out, float(normal @ (p - a)))
-    return out
+    return first_try(STATE, SPIN)
 
 
 def test_a_foot_with_no_balanced_swing_from_its_first_target_is_played_from_one_over_the_stance():
@@ -66,7 +50,7 @@ def test_a_foot_with_no_balanced_swing_from_its_first_target_is_played_from_one_
     tri = np.array([data.oMf[ch.effector(e).frame_id].translation[:2] for e in stance])
     # on flat ground the static region is the feet's convex hull: the end posture stands
     # on the three feet alone, the moved one only touching
-    assert _inside_triangle(com[:2], tri) > 0.005
+    assert inside_triangle(com[:2], tri) > 0.005
 
 
 def test_the_same_draw_without_the_second_target_has_no_balanced_swing(monkeypatch):

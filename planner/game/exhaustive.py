@@ -124,17 +124,7 @@ def _try_position(ctx, e, dot, pos_name, pos, current, swing, perturbations, tri
     stage, detail = 3, ""
     goals = []
     for seed_name, q_seed in _seeds(ctx, e, current, target, perturbations):
-        ok, q_goal, why = turn._solve_posture(
-            ch,
-            q_seed,
-            target,
-            ctx.mat,
-            ctx.options,
-            ctx.other_pair,
-            scene=ctx.scene,
-            max_iter=EXHAUSTIVE_ITERATIONS,
-            region=region,
-        )
+        ok, q_goal, why = turn._posture_in(ctx, q_seed, target, max_iter=EXHAUSTIVE_ITERATIONS, region=region)
         name = f"{pos_name}/{seed_name}"
         if not ok:
             tries.append((dot, name, why))
@@ -214,17 +204,7 @@ def _solve_lift(ctx, spin) -> ExhaustiveResult:
     perturbations = [rng.normal(0.0, PERTURBATION_RAD, ch.model.nq - 7) for _ in range(PERTURBATIONS)]
     tries, stage, detail = [], 3, ""
     for seed_name, q_seed in _seeds(ctx, e, current, rest, perturbations):
-        ok, q_goal, why = turn._solve_posture(
-            ch,
-            q_seed,
-            rest,
-            ctx.mat,
-            ctx.options,
-            ctx.other_pair,
-            lift=e,
-            scene=ctx.scene,
-            max_iter=EXHAUSTIVE_ITERATIONS,
-        )
+        ok, q_goal, why = turn._posture_in(ctx, q_seed, rest, lift=e, max_iter=EXHAUSTIVE_ITERATIONS)
         if not ok:
             tries.append((None, seed_name, why))
             detail = detail or why

@@ -234,6 +234,13 @@ def _solve_posture(
     return True, q, None
 
 
+def _posture_in(ctx, q_init, phase, **kwargs):
+    """_solve_posture for the player to move, on the turn's mat, against the other player."""
+    return _solve_posture(
+        ctx.character, q_init, phase, ctx.mat, ctx.options, ctx.other_pair, scene=ctx.scene, **kwargs
+    )
+
+
 def limb_at_reference(ch, q, effector: str) -> np.ndarray:
     """q with the joints of `effector`'s limb at the character's reference posture."""
     out = np.asarray(q, float).copy()
@@ -471,14 +478,10 @@ def plan_targets(
         target = swing.with_contact(cplan.contact_at(ch, effector, pos, yaw, ctx.heading))
         key = (effector, c.dot, where)
         if key not in ctx.postures:
-            ctx.postures[key] = _solve_posture(
-                ch,
+            ctx.postures[key] = _posture_in(
+                ctx,
                 q_now,
                 target,
-                ctx.mat,
-                ctx.options,
-                ctx.other_pair,
-                scene=ctx.scene,
                 hold=hold,
                 # beyond the polytopes the static region alone: the whole-body IK decides reach
                 region=cplan.target_com_region(target, cplan.WHOLE_SPACE, ch.mass, hold)
@@ -572,17 +575,7 @@ def _held_again(ctx, target: Target, q_now, timing, retries, failed: tuple) -> t
     if key not in ctx.postures:
         region = cplan.com_region(goal, cplan.WHOLE_SPACE, ch.mass, hold=swing)
         ctx.postures[key] = (
-            _solve_posture(
-                ch,
-                q_now,
-                goal,
-                ctx.mat,
-                ctx.options,
-                ctx.other_pair,
-                scene=ctx.scene,
-                region=region,
-                moving=target.effector,
-            )
+            _posture_in(ctx, q_now, goal, region=region, moving=target.effector)
             if region is not None
             else (False, None, "no COM over the stance within reach")
         )
@@ -597,16 +590,13 @@ def _held_again(ctx, target: Target, q_now, timing, retries, failed: tuple) -> t
 
 
 def _attempt_lift(ctx, spin, timing, t0, retries) -> AttemptResult:
-    ch = ctx.character
     e = spin["effector"]
     current = ctx.phase()
     rest = current.without(e)
     q_now = np.asarray(ctx.player["q"], float)
     cands: list[dict] = []
     if (e, None) not in ctx.postures:
-        ctx.postures[(e, None)] = _solve_posture(
-            ch, q_now, rest, ctx.mat, ctx.options, ctx.other_pair, lift=e, scene=ctx.scene
-        )
+        ctx.postures[(e, None)] = _posture_in(ctx, q_now, rest, lift=e)
     ok, q_goal, why = ctx.postures[(e, None)]
     timing["planning"] += _ms(t0)
     if not ok:
@@ -825,9 +815,7 @@ def _lift_off_curve(ctx, phases, c0, K, goals, timing_law, effector, q_now):
     if key not in ctx.postures:
         region = cplan.com_region(phases[0], cplan.WHOLE_SPACE, ch.mass, hold=phases[1])
         ctx.postures[key] = (
-            _solve_posture(
-                ch, q_now, phases[0], ctx.mat, ctx.options, ctx.other_pair, scene=ctx.scene, region=region
-            )
+            _posture_in(ctx, q_now, phases[0], region=region)
             if region is not None
             else (False, None, "no COM over the stance")
         )
