@@ -42,7 +42,7 @@ from planner.bench import figure
 from planner.centroidal import trajectory
 from planner.centroidal.contacts import Contact, Phase, surface_contact
 from planner.centroidal.equilibrium import support_region
-from planner.centroidal.polytopes import Polytope, intersection
+from planner.centroidal.polytopes import box as _box, intersection
 from planner.game import engine as game
 from planner.wholebody import collision, motion
 from planner.wholebody.collision import CollisionScene
@@ -380,10 +380,6 @@ def flat_phase(n: int, radius: float = 0.3):
             for i, a in enumerate(ang)
         )
     )
-
-
-def _box(lo, hi):
-    return Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.concatenate([hi, -np.asarray(lo)]))
 
 
 def _step_problem(n: int, mass: float):

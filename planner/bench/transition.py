@@ -13,7 +13,7 @@ from planner.bench import figure, median_time
 from planner.centroidal.contacts import Phase, point_contact, surface_contact
 from planner.centroidal.equilibrium import dynamic_margins, support_region, wrench_equality
 from planner.centroidal.kinematics import phase_polytope, reference_phase
-from planner.centroidal.polytopes import Polytope, intersection
+from planner.centroidal.polytopes import box as _box, intersection
 from planner.centroidal.settings import CUT_FROM_GENERATORS
 from planner.centroidal.trajectory import plan, two_pac
 from planner.centroidal.transition import TransitionInfeasible, chain_transitions, qp6, qp13
@@ -33,10 +33,6 @@ def _characters_ready() -> bool:
         importlib.util.find_spec(m) is not None
         for m in ("planner.characters", "planner.centroidal.kinematics")
     )
-
-
-def _box(lo, hi) -> Polytope:
-    return Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.concatenate([hi, -np.asarray(lo)]))
 
 
 # ---------------------------------------------------------------------------

@@ -39,6 +39,11 @@ class Polytope:
         return Polytope(np.vstack([self.A, other.A]), np.concatenate([self.b, other.b]), None)
 
 
+def box(lo, hi) -> Polytope:
+    """The axis-aligned box {lo <= x <= hi}."""
+    return Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.concatenate([hi, -np.asarray(lo, float)]))
+
+
 def intersection(polytopes) -> Polytope:
     polytopes = list(polytopes)
     if not polytopes:

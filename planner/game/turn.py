@@ -46,7 +46,7 @@ if TYPE_CHECKING:  # annotations only: the stages below are imported where they 
 from planner.centroidal import trajectory, validation
 from planner.centroidal.bezier import Bezier
 from planner.centroidal.equilibrium import static_margin, support_region
-from planner.centroidal.polytopes import Polytope
+from planner.centroidal.polytopes import Polytope, box as polytope_box
 from planner.centroidal.settings import JOINT_SPEED_SHARE
 from planner.centroidal.transition import NEAREST, Cost
 from planner.game import contact_planner as cplan, mat as matlib
@@ -793,11 +793,6 @@ def _retried(ctx, base: _Base, effector, q_now, timing):
     return curve, motion, val, slowed_from
 
 
-def _box_around(c, half: float) -> Polytope:
-    c = np.asarray(c, float)
-    return Polytope(np.vstack([np.eye(3), -np.eye(3)]), np.concatenate([c + half, half - c]))
-
-
 def _lift_off_curve(ctx, phases, c0, K, goals, timing_law, effector, q_now):
     """(curve, validation) of a lift-and-place through a lift-off posture, or None when
     there is no such posture or no curve through it.
@@ -823,7 +818,7 @@ def _lift_off_curve(ctx, phases, c0, K, goals, timing_law, effector, q_now):
     if not ok:
         return None
     c_key = _com(ch, q_key)
-    box = _box_around(c_key, KEY_BOX)
+    box = polytope_box(c_key - KEY_BOX, c_key + KEY_BOX)
     K = [_containing(k, c_key) for k in K]
     K[1] = K[1].intersect(box)
     cost = transition_cost(ctx, goals[-1])

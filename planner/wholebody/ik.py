@@ -348,7 +348,8 @@ class Kinematics:
                 gaps.append(float(z[i]))
         if not points:
             return np.zeros((0, self.n)), np.zeros(0)
-        # dz/dq of a point p on a joint: the z row of v_O + w x p over the joint's support
+        # dz/dq of a point p on a joint: collision_rows' n' Jv + (p x n)' Jw with n = z, written
+        # out (its product over all six rows gives the same rows to round-off only)
         P = np.array(points)
         J = self.data.J[:, self.cols]
         rows = (J[2] + P[:, 1:2] * J[3] - P[:, 0:1] * J[4]) * self.support[joints]

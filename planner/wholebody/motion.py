@@ -573,27 +573,27 @@ NO_SOLES = _Soles((), (), np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int))
 
 
 class _Floors:
-    """The ik.Floor of each set of limbs near the mat, built once per motion."""
+    """The ik.Floor of each set of limbs near the mat, built once per motion from the
+    effectors' soles (none without a mat to stand on: NO_SOLES)."""
 
-    def __init__(self, mat: bool):
-        self._mat = mat  # a scene without a mat to stand on has no floor
+    def __init__(self, soles: _Soles):
+        self._soles = soles
         self._made: dict = {}
 
-    def get(self, scene: CollisionScene, effectors) -> Floor | None:
-        if not effectors or not self._mat:
+    def get(self, effectors) -> Floor | None:
+        soles = self._soles
+        if not effectors or soles is NO_SOLES:
             return None
         key = frozenset(effectors)
         if key not in self._made:
-            specs = [scene.character.effector(e) for e in sorted(key)]
-            bodies = tuple(
-                (int(i), P)
-                for sp in specs
-                if not sp.is_sphere
-                for i in scene.body_indices(sp.bodies)
-                if (P := scene.local_points(int(i))) is not None
-            )
-            spheres = tuple((sp.frame_id, sp.sphere_radius) for sp in specs if sp.is_sphere)
-            self._made[key] = Floor(MAT_TOP, spheres, bodies)
+            spheres = tuple((fid, r) for n, fid, r in sorted(soles.spheres) if n in key)
+            ends = np.append(soles.starts[1:], len(soles.vertices))
+            bodies = []
+            for n, a, b in sorted(zip(soles.names, soles.starts, ends)):
+                if n in key:
+                    V, B = soles.vertices[a:b], soles.bodies[a:b]
+                    bodies += [(int(i), V[B == i]) for i in dict.fromkeys(B.tolist())]
+            self._made[key] = Floor(MAT_TOP, spheres, tuple(bodies))
         return self._made[key]
 
 
@@ -1520,7 +1520,7 @@ def _track(scene, ik: FrameIK, times, plan: _Plan, opts: _Settings, request: Mot
     limb_columns = _limb_columns(ch)
     # effectors' soles against the mat plane, when the scene has a mat to stand on
     soles = _soles(scene) if np.any(scene.fixed_obstacles.support) else NO_SOLES
-    floors = _Floors(soles is not NO_SOLES)
+    floors = _Floors(soles)
     q = plan.q0
     kin.compute(q)
     last_query: QueryResult | None = None
@@ -1544,7 +1544,7 @@ def _track(scene, ik: FrameIK, times, plan: _Plan, opts: _Settings, request: Mot
         c_ref = plan.com_at(t)
         q_post = plan.posture_at(model, t)
         reuse = last_query if last_exempt is not None and np.array_equal(last_exempt, exempt) else None
-        floor = floors.get(scene, near_mat)
+        floor = floors.get(near_mat)
         res = ik.step(q, contacts, c_ref, targets, q_post, w_post, exempt, reuse, near_mat, floor)
         q = res.q
         relaxed += res.status == "relaxed"
