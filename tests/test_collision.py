@@ -314,3 +314,43 @@ def test_least_distance_over_frames_matches_brute_force(mat):
         assert at == int(np.argmin(truth[kind])) and p is not None and p.kind == kind
         # nothing under a bound already known: (bound, -1, None)
         assert scene.least_distance(kind, poses, exempts, best=d - 1e-3) == (d - 1e-3, -1, None)
+
+
+@pytest.mark.parametrize("name", ["talos", "hyq"])
+def test_queries_resumed_from_another_configuration_match_brute_force(name, mat):
+    """A query may start from the bounds an earlier query left at another configuration
+    (a polishing pass resumes the tracked frame's): interleaved with queries elsewhere, and
+    after a query restricted to the mat at a new configuration, every near pair and the
+    exact minima must still be found."""
+    ch = load_character(name)
+    scene = CollisionScene(name, [mat])
+    ws = scene.workspace()
+    rng = np.random.default_rng(11)
+    home = random_posture(ch, rng, 0.1)
+    scene.update(ws, home)
+    scene.query(ws, 0.03)
+    state = ws.coherence()
+    assert state is not None
+    kept = {kind: b.copy() for kind, b in state.bounds.items()}
+
+    def check(q, res):
+        truth = {SELF: brute_self(ch, q), OBSTACLE: brute_fixed(ch, q, [(mat.name, mat.geometry, mat.placement)])}
+        for kind, dists in truth.items():
+            assert res.minimum[kind] == pytest.approx(min(dists.values()), abs=1e-6), kind
+            want = {pair for pair, d in dists.items() if d < 0.03}
+            got = {(p.body, p.other_body) for p in res.near if p.kind == kind}
+            got |= {(b, a) for a, b in got} if kind == SELF else set()
+            assert want <= got, (kind, want - got)
+
+    for k in range(6):
+        q = pin.integrate(ch.model, home, rng.normal(0, 0.05, ch.model.nv))
+        scene.update(ws, q)
+        ws.resume(state)
+        check(q, scene.query(ws, 0.03, minimum=True))
+        # elsewhere, first for the mat alone: the self bounds of q are not the far posture's
+        far = random_posture(ch, rng, 0.6)
+        scene.update(ws, far)
+        scene.query(ws, 0.03, kinds=(OBSTACLE,))
+        check(far, scene.query(ws, 0.03, minimum=True))
+    # the state resumed is still the one left at `home`: the queries since wrote elsewhere
+    assert all(np.array_equal(state.bounds[kind], b) for kind, b in kept.items())

@@ -126,6 +126,31 @@ class Workspace:
     updates: int = 0
     bounds: dict = field(default_factory=dict)
 
+    def coherence(self) -> Coherence | None:
+        """What the last query left for the next one (None before any)."""
+        if self.poses is None or self.centres is None:
+            return None
+        return Coherence(self.poses, self.centres, self.relative, dict(self.bounds))
+
+    def resume(self, state: Coherence) -> None:
+        """The next query starts from `state`'s poses and bounds, as if it had come right
+        after the query that left it: where that query was made at a configuration nearer
+        the next one than the workspace's last (a polishing pass's frame and the tracked
+        frame it came from), its bounds leave fewer pairs in doubt."""
+        self.poses, self.centres, self.relative = state.poses, state.centres, state.relative
+        self.bounds = dict(state.bounds)
+
+
+@dataclass(frozen=True, eq=False)
+class Coherence:
+    """A query's body poses and per-pair lower bounds (see Workspace.coherence); its arrays
+    are never written to, so that it stays valid for the poses it holds."""
+
+    poses: np.ndarray
+    centres: np.ndarray
+    relative: tuple | None
+    bounds: dict
+
 
 def _local_capsule(geometry) -> tuple[np.ndarray, np.ndarray, float]:
     """A capsule (segment a-b, radius r) containing the body, in the geometry frame.
@@ -519,6 +544,11 @@ class CollisionScene:
         for kind, fixed in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other)):
             if kind in kinds and fixed.names:
                 self._query_fixed(ws, found, at, kind, fixed, margin, reach, moved, exempt, coherent, slack)
+        if moved is not None and len(kinds) < len(KINDS) and bool(np.any(moved > 0.0)):
+            # the bounds of a kind left out are of the poses before: no longer any
+            for kind in KINDS:
+                if kind not in kinds:
+                    ws.bounds.pop(kind, None)
         return QueryResult(found.near, found.mins, found.closest, found.exact)
 
     def _moved_since(self, ws: Workspace, T, mid):
@@ -881,7 +911,7 @@ class _Found:
         lc = lower if whole else lower[candidates]
         must = lc < (pair_margin if whole else pair_margin[candidates])
         first = candidates[must]
-        order = first[np.argsort(lc[must])]
+        order = first  # index order: near pairs come out in an order of their own, not of the bounds
         best, arg = np.inf, None
         for j, pm in zip(order.tolist(), pair_margin[order].tolist()):
             p = evaluate(j)

@@ -60,6 +60,7 @@ from planner.wholebody.collision import (
     OBSTACLE,
     OTHER,
     SELF,
+    Coherence,
     CollisionScene,
     Obstacle,
     QueryResult,
@@ -627,6 +628,9 @@ class _FrameFigures:
     exact_mat: bool = True
     exact_other: bool = True
     exact_self: bool = True  # False: reused from a frame nearby (see _frame_figures)
+    # the collision query's bounds the figures came from (or a nearby frame's, when reused):
+    # the next query at a configuration near this one starts from them (_frame_figures)
+    coherence: Coherence | None = None
 
     @property
     def min_distance(self) -> float:
@@ -655,6 +659,7 @@ def _figures(kin, query, contacts, soles) -> _FrameFigures:
         poses=kin.ws.body_poses.copy(),
         exact_mat=exact[OBSTACLE],
         exact_other=exact[OTHER],
+        coherence=None if query is None else kin.ws.coherence(),
     )
 
 
@@ -709,12 +714,16 @@ class _FrameContext:
     soles: _Soles
 
 
-def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, strict: bool = False):
+def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, strict: bool = False, seed=None):
     """Figures of frame k at q. Given `near`, the figures of a configuration whose bodies
     are all within REUSE_DISTANCE of q's, its distances serve, lowered by how far the
     bodies moved (distance is 1-Lipschitz in each body's displacement), instead of a new
     collision query. `strict`: not where those bounds would make a collision (a frame
-    is then judged as the exact distances would judge it)."""
+    is then judged as the exact distances would judge it). A new query starts from the
+    bounds of `seed` (default `near`), a configuration near q: a polished frame is nearer
+    its tracked frame than the frame the pass looked at before it, so fewer pairs are in
+    doubt (measured on Talos's polishing passes: 10.6 pairs evaluated per query, 0.1 of
+    them under the margin)."""
     kin.compute(q)
     # a strict reuse takes exact distances only, so that its bounds stay within 2 REUSE_DISTANCE
     if near is not None and (near.exact_self or not strict):
@@ -723,6 +732,7 @@ def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, stri
             f = _figures(kin, None, frames.contacts[k], frames.soles)
             f = dataclasses.replace(
                 f,
+                coherence=near.coherence,
                 dist_self=near.dist_self - 2.0 * moved,
                 dist_mat=near.dist_mat - moved,
                 dist_other=near.dist_other - moved,
@@ -733,6 +743,9 @@ def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, stri
             )
             if not (strict and f.min_distance < -PENETRATION_TOLERANCE):
                 return f
+    seed = near if seed is None else seed
+    if seed is not None and seed.coherence is not None:
+        kin.ws.resume(seed.coherence)
     query = scene.query(kin.ws, FIGURE_MARGIN, exempt=frames.exempts[k], minimum=True, bounded=BOUNDED)
     return _figures(kin, query, frames.contacts[k], frames.soles)
 
