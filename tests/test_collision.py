@@ -334,15 +334,15 @@ def test_queries_resumed_from_another_configuration_match_brute_force(name, mat)
     kept = {kind: b.copy() for kind, b in state.bounds.items()}
 
     def check(q, res):
-        truth = {SELF: brute_self(ch, q), OBSTACLE: brute_fixed(ch, q, [(mat.name, mat.geometry, mat.placement)])}
-        for kind, dists in truth.items():
+        on_mat = brute_fixed(ch, q, [(mat.name, mat.geometry, mat.placement)])
+        for kind, dists in ((SELF, brute_self(ch, q)), (OBSTACLE, on_mat)):
             assert res.minimum[kind] == pytest.approx(min(dists.values()), abs=1e-6), kind
             want = {pair for pair, d in dists.items() if d < 0.03}
             got = {(p.body, p.other_body) for p in res.near if p.kind == kind}
             got |= {(b, a) for a, b in got} if kind == SELF else set()
             assert want <= got, (kind, want - got)
 
-    for k in range(6):
+    for _ in range(6):
         q = pin.integrate(ch.model, home, rng.normal(0, 0.05, ch.model.nv))
         scene.update(ws, q)
         ws.resume(state)
