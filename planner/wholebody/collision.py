@@ -443,6 +443,7 @@ class CollisionScene:
         # per pair: sums of the bodies' sphere and capsule radii
         self._pair_rho = bodies.rho[self._first] + bodies.rho[self._second]
         self._pair_r = self.cap_r[self._first] + self.cap_r[self._second]
+        self._rho_r = bodies.rho - self.cap_r  # per body: its sphere beyond its capsule
         self._pair_id_list = bodies.pair_ids.tolist()
         self._parents_list = self.parent_joints.tolist()
         self._margin_cache: dict = {}
@@ -528,12 +529,15 @@ class CollisionScene:
             T[:, :3, 3] += np.asarray(shift, float)
         # capsule ends and centres in the world, one product for all bodies
         E = T[:, :3, :] @ self.bodies.cap_h
+        pa, pb = E[:, :, 0], E[:, :, 1]
         at = _Placed(
             _LazySE3(T),
-            E[:, :, 0],
-            E[:, :, 1],
+            pa,
+            pb,
             E[:, :, 2],
             None if geoms is None else np.isin(np.arange(len(self.names)), geoms),
+            np.minimum(pa, pb),
+            np.maximum(pa, pb),
         )
         moved, moved_rel = self._moved_since(ws, T, at.mid) if coherent else (None, None)
         found = _Found(minimum, frozenset(bounded) if minimum else frozenset())
@@ -686,7 +690,7 @@ class CollisionScene:
             # the other character out of every pair's reach: a box around every body against
             # each of its bodies' boxes
             r = self.cap_r[:, None]
-            lo, hi = (np.minimum(at.pa, at.pb) - r).min(0), (np.maximum(at.pa, at.pb) + r).max(0)
+            lo, hi = (at.lo - r).min(0), (at.hi + r).max(0)
             gap = float(_box_gap(lo, hi, fixed.lo, fixed.hi).min())
             if gap >= margin + (0.0 if reach is None else float(reach.max())):
                 if coherent:
@@ -702,12 +706,13 @@ class CollisionScene:
         if doubt.size:
             # capsule vs AABB: the larger of two lower bounds, the capsule's own AABB
             # and its bounding sphere
-            db, df = bi[doubt], fi[doubt]
-            lo, hi = np.minimum(at.pa[db], at.pb[db]), np.maximum(at.pa[db], at.pb[db])
-            box = _box_gap(lo, hi, fixed.lo[df], fixed.hi[df])
+            # (one fixed body, the mat: its box for every entry, not gathered per entry)
+            db = bi[doubt] if k > 1 else doubt
+            flo, fhi = (fixed.lo[fi[doubt]], fixed.hi[fi[doubt]]) if k > 1 else (fixed.lo[0], fixed.hi[0])
+            box = _box_gap(at.lo[db], at.hi[db], flo, fhi)
             c = at.mid[db]
-            off = np.clip(c, fixed.lo[df], fixed.hi[df]) - c
-            sph = np.sqrt(np.einsum("ij,ij->i", off, off)) - (rho[db] - r[db])
+            off = np.minimum(np.maximum(c, flo), fhi) - c
+            sph = np.sqrt(np.einsum("ij,ij->i", off, off)) - self._rho_r[db]
             lower[doubt] = np.maximum(lower[doubt], np.maximum(box, sph) - r[db])
         if coherent:
             bound = lower
@@ -880,6 +885,8 @@ class _Placed:
     pb: np.ndarray
     mid: np.ndarray
     active: np.ndarray | None  # bodies the query considers (None: all)
+    lo: np.ndarray  # (n, 3) corners of the boxes around the capsules' segments
+    hi: np.ndarray
 
 
 class _Found:
