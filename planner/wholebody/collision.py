@@ -699,7 +699,7 @@ class CollisionScene:
                     )
                 found.bound_only(kind, gap)
                 return
-        r, rho = self.cap_r, self.bodies.rho
+        r = self.cap_r
         pair_margin = self._margins(margin, kind) if reach is None else margin + reach[bi]
         lower = np.full(len(bi), -np.inf) if bound is None else bound - moved[bi]
         doubt = np.flatnonzero(lower < pair_margin + slack)
