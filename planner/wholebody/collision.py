@@ -319,7 +319,8 @@ class CharacterBodies:
 
     def poses(self, data: pin.Data) -> np.ndarray:
         """World placements (n, 4, 4) of the bodies from the joint placements in data."""
-        joints = np.array([M.homogeneous for M in data.oMi])
+        # tolist hands out the placements in one call (iterating the vector converts each)
+        joints = np.array([M.homogeneous for M in data.oMi.tolist()])
         return joints[self.parent_joints] @ self.local
 
 
