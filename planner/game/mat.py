@@ -116,26 +116,37 @@ def blocked_dots(
     the column: the player stands on it, or hangs over it.  A bounding-sphere test
     discards far geometry before the exact coal distance query.
     """
+    return blocked_by(placed_geometries(model, collision_model, q), mat, dots, height, clearance)
 
+
+def placed_geometries(model, collision_model, q) -> list:
+    """The character's collision geometries in posture q, each with its bounding sphere,
+    for blocked_by: placing them once serves every dot a turn asks about (the geometry data
+    alone is a millisecond for Talos)."""
     data = model.createData()
     gdata = pin.GeometryData(collision_model)
     pin.updateGeometryPlacements(model, data, collision_model, gdata, np.asarray(q, float))
-    r = float(mat["dot_radius"])
-    column = coal.Cylinder(r, height)
-    table = dot_table(mat)
-    spheres = []
+    placed = []
     for k, go in enumerate(collision_model.geometryObjects):
         M = gdata.oMg[k]
         geom = go.geometry
         if geom.aabb_radius <= 0.0:
             geom.computeLocalAABB()
         centre = M.rotation @ np.array(geom.aabb_center) + M.translation
-        spheres.append((geom, coal.Transform3s(M.rotation, M.translation), centre, float(geom.aabb_radius)))
+        placed.append((geom, coal.Transform3s(M.rotation, M.translation), centre, float(geom.aabb_radius)))
+    return placed
+
+
+def blocked_by(placed: list, mat: dict, dots: list[str], height: float, clearance: float = 0.0) -> set[str]:
+    """blocked_dots for geometries already placed (placed_geometries)."""
+    r = float(mat["dot_radius"])
+    column = coal.Cylinder(r, height)
+    table = dot_table(mat)
     blocked = set()
     for dot in dots:
         c = np.array(table[dot]["position"], float)
         tf_col = coal.Transform3s(np.eye(3), c + np.array([0.0, 0.0, height / 2.0]))
-        for geom, tf, centre, radius in spheres:
+        for geom, tf, centre, radius in placed:
             # bounding sphere vs column: far geometry costs no exact query
             if (
                 np.hypot(centre[0] - c[0], centre[1] - c[1]) > r + radius + clearance

@@ -269,6 +269,7 @@ class TurnContext:
     scene: CollisionScene | None = None  # this player vs mat and other player
     _lift_depths: dict | None = None
     _blocked: dict = field(default_factory=dict)
+    _other_placed: list | None = None  # the other player's geometries (mat.placed_geometries)
     # what a turn's second pass reuses of its first (game.play_turn): target postures by
     # (effector, dot or None for a lift), first tries of moves by (effector, dot)
     postures: dict = field(default_factory=dict)
@@ -305,7 +306,13 @@ class TurnContext:
 
     def blocked(self, dot: str) -> bool:
         if dot not in self._blocked:
-            self._blocked[dot] = dot_blocked(self.state, self.me, dot)
+            if self._other_placed is None:
+                och = load_character(self.other["character"])
+                self._other_placed = matlib.placed_geometries(
+                    och.model, och.collision_model, np.asarray(self.other["q"], float)
+                )
+            height = self.options["block_height"]
+            self._blocked[dot] = dot in matlib.blocked_by(self._other_placed, self.mat, [dot], height)
         return self._blocked[dot]
 
     def lift_depths(self) -> dict[str, float | None]:
