@@ -77,3 +77,29 @@ def first_try(state_file, spin: dict, dot=None):
     st = json.loads(Path(state_file).read_text())
     ctx = turn.TurnContext.build(copy.deepcopy(st), st["to_move"])
     return turn.attempt(ctx, dict(spin), dot, retries=False)
+
+
+def _nearest_driven(ch, joint):
+    """The body's rigid group once the joints outside the effector chains are locked."""
+    driven = set()
+    for spec in ch.effectors.values():
+        j = ch.model.frames[spec.frame_id].parentJoint
+        while j > 0:
+            driven.add(j)
+            j = ch.model.parents[j]
+    while joint > 0 and joint not in driven:
+        joint = ch.model.parents[joint]
+    return joint
+
+
+def brute_self(ch, q):
+    bodies = world_bodies(ch, q)
+    gm = ch.collision_model
+    out = {}
+    for p in gm.collisionPairs:
+        ga, gb = gm.geometryObjects[p.first], gm.geometryObjects[p.second]
+        if _nearest_driven(ch, ga.parentJoint) == _nearest_driven(ch, gb.parentJoint):
+            continue    # no driven joint between them: a constant distance
+        (na, a, Ma), (nb, b, Mb) = bodies[p.first], bodies[p.second]
+        out[(na, nb)] = dist(a, Ma, b, Mb)
+    return out

@@ -14,7 +14,7 @@ from planner.characters import load_character
 from planner.game.contact_planner import static_com_target
 from planner.wholebody.ik import solve_posture
 from planner.wholebody.motion import MotionRequest, StancePhase, Swing, generate_motion
-from tests.helpers import MAT, com_of, dist, world_bodies
+from tests.helpers import MAT, brute_self, com_of, dist, world_bodies
 
 TOUCH_ZONE = 0.03   # an effector this close to the mat is at its contact (lifting or landing)
 
@@ -147,6 +147,10 @@ def test_step_along_a_2pac_curve_passes_the_checks(name, effector, offset):
     horizontal = np.linalg.norm(gaps[:, :2], axis=1).max()
     assert motion.quality["max_com_error"] == pytest.approx(horizontal, abs=1e-9)
     assert motion.quality["max_com_height_error"] == pytest.approx(np.abs(gaps[:, 2]).max(), abs=1e-9)
+    # the least self distance over the played frames, exact although most frames only hold
+    # a bound (those that reused a nearby frame's distances)
+    least = min(min(brute_self(ch, q).values()) for q in motion.q)
+    assert motion.quality["min_distance_self"] == pytest.approx(least, abs=1e-6)
 
 
 def hyq_doing_the_splits(front_left_foot_xy):

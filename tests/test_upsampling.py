@@ -8,8 +8,10 @@ import math
 
 import numpy as np
 import pinocchio as pin
+import pytest
 
 from planner.wholebody import motion
+from planner.wholebody.collision import body_displacements
 from planner.wholebody.settings import DRIFT_TOLERANCE
 from planner.wholebody.smoothing import project_holds
 from tests.helpers import standing_frames
@@ -149,3 +151,24 @@ def test_reused_distances_never_judge_a_frame_the_exact_ones_would_pass():
     assert loose.min_distance < -motion.PENETRATION_TOLERANCE
     assert abs(strict.dist_self - truth.dist_self) < 1e-9 and truth.dist_self > 0.0
     assert strict.min_distance > 0.0
+
+
+def test_a_frame_further_away_reuses_distances_only_while_no_pair_can_be_within_the_margin():
+    """Beyond REUSE_DISTANCE a frame reuses a nearby frame's distances only where, lowered by
+    the motion, they all stay above the query's margin (what a query would find, its self
+    distance then a bound); otherwise it is queried."""
+    ch, scene, kin, settings, frames = standing_frames("hyq", 3, DT_IK)
+    q0 = _swaying(ch, frames, 0.0)
+    exact = motion._frame_figures(scene, kin, q0, frames, 0)
+    q1 = pin.integrate(ch.model, q0, np.r_[5e-3, np.zeros(ch.model.nv - 1)])   # 5 mm
+    truth = motion._frame_figures(scene, kin, q1, frames, 0)
+    moved = float(body_displacements(scene, exact.poses, truth.poses).max())
+    assert moved > motion.REUSE_DISTANCE
+    assert min(exact.dist_self - 2 * moved, exact.dist_mat - moved) > motion.FIGURE_MARGIN
+    reused = motion._frame_figures(scene, kin, q1, frames, 0, exact, strict=True)
+    assert not reused.exact_self and reused.dist_self == pytest.approx(exact.dist_self - 2 * moved)
+    assert reused.dist_self <= truth.dist_self and reused.dist_mat <= truth.dist_mat + 1e-12
+    # the nearby frame's self distance just short of keeping the margin: a query
+    short = dataclasses.replace(exact, dist_self=motion.FIGURE_MARGIN + 2 * moved - 1e-6)
+    queried = motion._frame_figures(scene, kin, q1, frames, 0, short)
+    assert queried.exact_self and queried.dist_self == pytest.approx(truth.dist_self, abs=1e-12)

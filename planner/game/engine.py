@@ -17,9 +17,9 @@ What the states and records carry beyond the basic game:
   so that the next turn holds stance contacts where they were put, not where FK drifted to.
 - Move-record "validation" also carries min_distance_mat / min_distance_self,
   max_com_error, touchdown_error, joint_limit_margin, collision_frames, max_slack and the
-  move's duration; "collisions" is a bool. min_distance_other / _mat are exact; min_distance_self
-  may be a lower bound by up to 1 mm (frames that barely moved from one with known distances
-  reuse them, lowered by the motion: planner.wholebody.motion._frame_figures).
+  move's duration; "collisions" is a bool. min_distance_other / _mat / _self are exact (frames
+  that reuse a nearby frame's distances, lowered by the motion, hold bounds; the record's least
+  distances are made exact: planner.wholebody.motion._exact_clearances).
 - state["rng"] stores the PCG64 integers as decimal strings (they exceed 2**53, which JSON
   readers outside Python would round).
 - play_turn takes a keyword-only `style` (STYLES: the transition cost of the move, recorded

@@ -715,33 +715,37 @@ class _FrameContext:
 
 
 def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, strict: bool = False, seed=None):
-    """Figures of frame k at q. Given `near`, the figures of a configuration whose bodies
-    are all within REUSE_DISTANCE of q's, its distances serve, lowered by how far the
-    bodies moved (distance is 1-Lipschitz in each body's displacement), instead of a new
-    collision query. `strict`: not where those bounds would make a collision (a frame
-    is then judged as the exact distances would judge it). A new query starts from the
-    bounds of `seed` (default `near`), a configuration near q: a polished frame is nearer
-    its tracked frame than the frame the pass looked at before it, so fewer pairs are in
-    doubt (measured on Talos's polishing passes: 10.6 pairs evaluated per query, 0.1 of
-    them under the margin)."""
+    """Figures of frame k at q. Given `near`, the figures of a configuration nearby, its
+    distances serve, lowered by how far the bodies moved (distance is 1-Lipschitz in each
+    body's displacement), instead of a new collision query: where the bodies all moved
+    less than REUSE_DISTANCE, or wherever the lowered distances all stay above the query's
+    margin (no pair can be within it: what a query would find, but for the self distance,
+    then a bound that _exact_clearances makes exact for the record). `strict`: not where
+    those bounds would make a collision (a frame is then judged as the exact distances
+    would judge it). A new query starts from the bounds of `seed` (default `near`), a
+    configuration near q: a polished frame is nearer its tracked frame than the frame the
+    pass looked at before it, so fewer pairs are in doubt (measured on Talos's polishing
+    passes: 10.6 pairs evaluated per query, 0.1 of them under the margin)."""
     kin.compute(q)
-    # a strict reuse takes exact distances only, so that its bounds stay within 2 REUSE_DISTANCE
-    if near is not None and (near.exact_self or not strict):
+    if near is not None:
         moved = float(body_displacements(scene, near.poses, kin.ws.body_poses).max())
-        if moved < REUSE_DISTANCE:
-            f = _figures(kin, None, frames.contacts[k], frames.soles)
+        lowered = (near.dist_self - 2.0 * moved, near.dist_mat - moved, near.dist_other - moved)
+        clear = min(lowered) >= FIGURE_MARGIN
+        # a strict reuse of a nearby frame takes exact distances only, so that its bounds
+        # stay within 2 REUSE_DISTANCE
+        if clear or (moved < REUSE_DISTANCE and (near.exact_self or not strict)):
             f = dataclasses.replace(
-                f,
+                _figures(kin, None, frames.contacts[k], frames.soles),
                 coherence=near.coherence,
-                dist_self=near.dist_self - 2.0 * moved,
-                dist_mat=near.dist_mat - moved,
-                dist_other=near.dist_other - moved,
+                dist_self=lowered[0],
+                dist_mat=lowered[1],
+                dist_other=lowered[2],
                 closest_obstacle=near.closest_obstacle,
                 exact_mat=False,
                 exact_other=False,
                 exact_self=False,
             )
-            if not (strict and f.min_distance < -PENETRATION_TOLERANCE):
+            if clear or not (strict and f.min_distance < -PENETRATION_TOLERANCE):
                 return f
     seed = near if seed is None else seed
     if seed is not None and seed.coherence is not None:
@@ -779,7 +783,23 @@ def _exact_clearances(scene, figures, exempts) -> dict:
         out[key] = float(best)
         if kind == OBSTACLE:
             out["closest_obstacle"] = name
+    out["min_distance_self"] = _exact_self(scene, figures)
     return out
+
+
+def _exact_self(scene, figures) -> float:
+    """The least self distance over frames with these figures, exact: the frames whose
+    bound is under the least exact one are queried, lowest bound first, until the bounds
+    pass it (a frame that reused a nearby frame's distances holds only a bound)."""
+    best = min((f.dist_self for f in figures if f.exact_self), default=math.inf)
+    loose = sorted((f.dist_self, k) for k, f in enumerate(figures) if not f.exact_self and f.dist_self < best)
+    for lower, k in loose:
+        if lower >= best:
+            break
+        ws = scene.workspace()
+        ws.body_poses = figures[k].poses
+        best = min(best, float(scene.query(ws, FIGURE_MARGIN, kinds=(SELF,)).minimum[SELF]))
+    return float(best)
 
 
 def _worse(smoothed: _FrameFigures, raw: _FrameFigures) -> bool:

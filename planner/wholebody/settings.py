@@ -222,7 +222,9 @@ FOLLOW_REGULARISATION = 1e-9
 # m: a frame whose bodies all moved less than this since a frame with known distances reuses
 # them (lowered by the displacement: distance is 1-Lipschitz in it) instead of a new query;
 # half a millimetre keeps the reused minimum within 1 mm (both bodies of a pair moved) of
-# the true one, and only ever below it (motion._frame_figures)
+# the true one, and only ever below it (motion._frame_figures). Further away, a frame reuses
+# them only while, so lowered, they all stay above FIGURE_MARGIN (no pair can be within it);
+# the record's least distances are made exact at the end either way
 REUSE_DISTANCE = 5e-4
 # m: the margin of the frames' own collision queries, which want minima, not constraint rows.
 # Distances to the mat and the other character above it are only bounded (at least this,
