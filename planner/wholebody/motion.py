@@ -57,6 +57,7 @@ from planner.centroidal.trajectory import ComCurve
 from planner.characters import load_character
 from planner.wholebody import retiming
 from planner.wholebody.collision import (
+    KINDS,
     OBSTACLE,
     OTHER,
     SELF,
@@ -727,6 +728,7 @@ def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, stri
     pass looked at before it, so fewer pairs are in doubt (measured on Talos's polishing
     passes: 10.6 pairs evaluated per query, 0.1 of them under the margin)."""
     kin.compute(q)
+    lowered = None
     if near is not None:
         moved = float(body_displacements(scene, near.poses, kin.ws.body_poses).max())
         lowered = (near.dist_self - 2.0 * moved, near.dist_mat - moved, near.dist_other - moved)
@@ -750,8 +752,25 @@ def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, stri
     seed = near if seed is None else seed
     if seed is not None and seed.coherence is not None:
         kin.ws.resume(seed.coherence)
-    query = scene.query(kin.ws, FIGURE_MARGIN, exempt=frames.exempts[k], minimum=True, bounded=BOUNDED)
-    return _figures(kin, query, frames.contacts[k], frames.soles)
+    # the mat and the other player kept beyond the margin by the nearby frame's bounds: the
+    # query asks about the body itself alone (a third of a Talos query's cost is theirs)
+    fixed_clear = lowered is not None and min(lowered[1:]) >= FIGURE_MARGIN
+    kinds = (SELF,) if fixed_clear else KINDS
+    query = scene.query(
+        kin.ws, FIGURE_MARGIN, exempt=frames.exempts[k], kinds=kinds, minimum=True, bounded=BOUNDED
+    )
+    f = _figures(kin, query, frames.contacts[k], frames.soles)
+    if not fixed_clear:
+        return f
+    assert lowered is not None and near is not None  # fixed_clear says so
+    return dataclasses.replace(
+        f,
+        dist_mat=lowered[1],
+        dist_other=lowered[2],
+        closest_obstacle=near.closest_obstacle,
+        exact_mat=False,
+        exact_other=False,
+    )
 
 
 # Kinds whose per-frame minimum distance may be a lower bound: no frame is judged by them
