@@ -307,12 +307,8 @@ class TurnContext:
     def blocked(self, dot: str) -> bool:
         if dot not in self._blocked:
             if self._other_placed is None:
-                och = load_character(self.other["character"])
-                self._other_placed = matlib.placed_geometries(
-                    och.model, och.collision_model, np.asarray(self.other["q"], float)
-                )
-            height = self.options["block_height"]
-            self._blocked[dot] = dot in matlib.blocked_by(self._other_placed, self.mat, [dot], height)
+                self._other_placed = other_geometries(self.state, self.me)
+            self._blocked[dot] = dot_blocked(self.state, self.me, dot, self._other_placed)
         return self._blocked[dot]
 
     def lift_depths(self) -> dict[str, float | None]:
@@ -340,19 +336,19 @@ class TurnContext:
         return {e for e, depth in self.lift_depths().items() if depth is not None and depth >= margin}
 
 
-def dot_blocked(state: dict, me: int, dot: str) -> bool:
-    """Whether the other player stands over `dot` (its body in the column above it, up to
-    the option block_height)."""
+def other_geometries(state: dict, me: int) -> list:
+    """The other player's collision geometries where it stands (mat.placed_geometries)."""
     other = state["players"][1 - me]
     och = load_character(other["character"])
-    return dot in matlib.blocked_dots(
-        state["mat"],
-        [dot],
-        och.model,
-        och.collision_model,
-        np.asarray(other["q"], float),
-        state["options"]["block_height"],
-    )
+    return matlib.placed_geometries(och.model, och.collision_model, np.asarray(other["q"], float))
+
+
+def dot_blocked(state: dict, me: int, dot: str, placed: list | None = None) -> bool:
+    """Whether the other player stands over `dot` (its body in the column above it, up to
+    the option block_height). `placed`: its geometries already placed (other_geometries),
+    which a turn asking about several dots places once."""
+    placed = other_geometries(state, me) if placed is None else placed
+    return dot in matlib.blocked_by(placed, state["mat"], [dot], state["options"]["block_height"])
 
 
 @dataclass

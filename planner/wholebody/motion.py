@@ -736,17 +736,8 @@ def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, stri
         # a strict reuse of a nearby frame takes exact distances only, so that its bounds
         # stay within 2 REUSE_DISTANCE
         if clear or (moved < REUSE_DISTANCE and (near.exact_self or not strict)):
-            f = dataclasses.replace(
-                _figures(kin, None, frames.contacts[k], frames.soles),
-                coherence=near.coherence,
-                dist_self=lowered[0],
-                dist_mat=lowered[1],
-                dist_other=lowered[2],
-                closest_obstacle=near.closest_obstacle,
-                exact_mat=False,
-                exact_other=False,
-                exact_self=False,
-            )
+            f = _lowered(_figures(kin, None, frames.contacts[k], frames.soles), near, lowered)
+            f = dataclasses.replace(f, coherence=near.coherence, dist_self=lowered[0], exact_self=False)
             if clear or not (strict and f.min_distance < -PENETRATION_TOLERANCE):
                 return f
     seed = near if seed is None else seed
@@ -763,6 +754,12 @@ def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, stri
     if not fixed_clear:
         return f
     assert lowered is not None and near is not None  # fixed_clear says so
+    return _lowered(f, near, lowered)
+
+
+def _lowered(f: _FrameFigures, near: _FrameFigures, lowered) -> _FrameFigures:
+    """f with the mat's and the other player's distances those of `near` lowered by the
+    motion (`lowered`: self, mat, other), bounds."""
     return dataclasses.replace(
         f,
         dist_mat=lowered[1],
@@ -812,10 +809,12 @@ def _exact_self(scene, figures) -> float:
     pass it (a frame that reused a nearby frame's distances holds only a bound)."""
     best = min((f.dist_self for f in figures if f.exact_self), default=math.inf)
     loose = sorted((f.dist_self, k) for k, f in enumerate(figures) if not f.exact_self and f.dist_self < best)
+    if not loose:
+        return float(best)
+    ws = scene.workspace()  # one for every frame: each query's bounds serve the next
     for lower, k in loose:
         if lower >= best:
             break
-        ws = scene.workspace()
         ws.body_poses = figures[k].poses
         best = min(best, float(scene.query(ws, FIGURE_MARGIN, kinds=(SELF,)).minimum[SELF]))
     return float(best)
