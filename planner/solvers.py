@@ -38,7 +38,9 @@ class QPResult:
     status: str  # "optimal", "infeasible", "max_iter", "error"
     objective: float
     backend: str
-    multipliers: np.ndarray | None = None  # solve_stacked only: one per bound, then per row
+    # solve_stacked: one per bound, then per row; solve_lps: one per row (daqp's working set
+    # is where they are non-zero)
+    multipliers: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -120,11 +122,11 @@ def solve_lps(costs, C=None, u=None, E=None, b=None, max_iter: int = 1000) -> li
     H = np.zeros((n, n))
     out = []
     for g in costs:
-        x, fval, flag, _info = daqp.solve(
+        x, fval, flag, info = daqp.solve(
             H, np.ascontiguousarray(g), A, bu, bl, sense, iter_limit=max_iter, eps_prox=_LP_PROX
         )
         if flag >= 1:
-            out.append(QPResult(np.asarray(x), "optimal", float(fval), "daqp"))
+            out.append(QPResult(np.asarray(x), "optimal", float(fval), "daqp", np.asarray(info["lam"])))
         else:
             status = {-1: "infeasible", -3: "max_iter"}.get(flag, "error")
             out.append(QPResult(None, status, float("nan"), "daqp"))

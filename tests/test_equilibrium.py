@@ -99,11 +99,11 @@ def highs_feasible(phase, com, acc=np.zeros(3), mass=MASS):  # noqa: B008 - read
     return res.status == 0
 
 
-def highs_margin(phase, com, mass=MASS):
+def highs_margin(phase, com, mass=MASS, acc=np.zeros(3)):  # noqa: B008 - read only
     """max t such that every ray weight >= t m|g| (the robustness the module documents)."""
     E, _ = newton_euler_rows(phase, mass)
     E = E[:, :-3]
-    total = -mass * g
+    total = mass * (np.asarray(acc, float) - g)
     rhs = np.concatenate([total, np.cross(com, total)])
     # weights = free part (>= 0) + t m|g|, so t multiplies the row sums.
     A = np.hstack([E, (E.sum(axis=1) * mass * 9.81)[:, None]])
@@ -377,6 +377,43 @@ def test_flat_feet_accelerating_com_is_feasible_iff_zmp_in_hull():
             assert eq.is_dynamically_feasible(phase, c, a, MASS, angular_momentum_rate=L) == expected
             assert (m >= -1e-9) == expected
     assert compared > 800
+
+
+def highs_dynamic_margin(phase, com, acc):
+    """highs_margin for an accelerating COM: -inf where no forces balance it, inf where the
+    contacts can squeeze without bound (t capped far beyond any real margin)."""
+    E, _ = newton_euler_rows(phase, MASS)
+    E = E[:, :-3]
+    total = MASS * (np.asarray(acc, float) - g)
+    rhs = np.concatenate([total, np.cross(com, total)])
+    A = np.hstack([E, (E.sum(axis=1) * MASS * 9.81)[:, None]])
+    res = linprog(np.r_[np.zeros(E.shape[1]), -1.0], A_eq=A, b_eq=rhs,
+                  bounds=[(0, None)] * E.shape[1] + [(None, 1e3)], method="highs")
+    if res.status == 2:
+        return -np.inf
+    assert res.status == 0
+    return np.inf if -res.fun > 1e2 else -res.fun
+
+
+def test_margins_along_smooth_curves_equal_one_independent_lp_per_sample():
+    # a batch along a curve takes one LP per optimal vertex of the dual and proves the rest
+    # optimal from it: every sample's margin must still be the LP's, feasible or not
+    rng = np.random.default_rng(12)
+    compared = signs = 0
+    for trial in range(8):
+        phase = random_phase(rng, 1 + trial % 4)
+        pts = phase.points()
+        t = np.linspace(0.0, 1.0, 60)[:, None]
+        a, b = (np.r_[rng.uniform(pts[:, :2].min(0) - 0.2, pts[:, :2].max(0) + 0.2), 0.9] for _ in range(2))
+        coms = a + (b - a) * (3 * t**2 - 2 * t**3) + np.r_[0.0, 0.0, 0.1] * np.sin(np.pi * t)
+        accs = (b - a) * (6 - 12 * t) * rng.uniform(0.5, 3.0) + np.r_[0.0, 0.0, -0.5] * np.sin(np.pi * t)
+        batch = eq.dynamic_margins(phase, coms, accs, MASS)
+        for c, acc, m in zip(coms, accs, batch):
+            ref = highs_dynamic_margin(phase, c, acc)
+            assert (m == ref) if np.isinf(ref) else abs(m - ref) < 1e-6, (trial, m, ref)
+            compared += 1
+            signs += (m >= 0) != (batch[0] >= 0)
+    assert compared == 480 and signs > 20  # both sides of the boundary are on the curves
 
 
 def test_contacts_only_push_so_falling_faster_than_gravity_is_never_feasible():

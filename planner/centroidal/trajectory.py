@@ -421,7 +421,8 @@ def _switches(
     ts = u * curve.duration
     bad = margins(phases[w.first + 1], curve(ts), curve.acceleration(ts)) < -MARGIN_TOL
     csum = np.concatenate([[0.0], np.cumsum(bad)])
-    invalid = csum[np.searchsorted(u, C) + 1] - csum[np.searchsorted(u, B)]
+    # the candidates' grid indices, found once per axis of the (break, creation) table
+    invalid = csum[np.searchsorted(u, cre)[None, :] + 1] - csum[np.searchsorted(u, brk)[:, None]]
     valid = (invalid == 0) & (C > B)
     # the paper's choice, the fewest invalid samples (2PAC accepts some invalid frames)
     fewest_invalid = np.where(long_enough, invalid + tie, np.inf)
