@@ -8,7 +8,8 @@ import pytest
 from planner.centroidal.contacts import Phase, point_contact, surface_contact
 from planner.centroidal.polytopes import Polytope
 from planner.characters import load_character
-from planner.wholebody.collision import CollisionScene
+from planner.wholebody import ik as ik_module
+from planner.wholebody.collision import KINDS, OBSTACLE, SELF, CollisionScene
 from planner.wholebody.ik import Kinematics, solve_posture, solve_step
 from planner.wholebody.settings import IKSettings
 from tests.helpers import MAT, com_of, dist, world_bodies
@@ -165,6 +166,35 @@ def test_posture_keeps_clear_of_the_other_character():
         assert min_between(talos, res2.q, hyq, q_hyq) >= 0.0
     else:
         assert res2.reason
+
+
+def test_the_search_without_the_other_character_runs_only_when_it_was_in_the_way(monkeypatch):
+    # a failed first pass gets a pass without the other character, then one with it from
+    # there; a first pass that never came within its margin of it was that pass already
+    passes = []
+    real = ik_module._posture_pass
+
+    def spy(pb, q, kinds, end):
+        out = real(pb, q, kinds, end)
+        passes.append(tuple(kinds))
+        return out
+
+    monkeypatch.setattr(ik_module, "_posture_pass", spy)
+    talos, hyq = load_character("talos"), load_character("hyq")
+    phase = flat_reference_phase(talos)
+    com_goal = com_of(talos, talos.q_ref) + [0.05, 0.0, -0.1]
+    c = phase.contact("right_foot")
+    for x_hyq, foot, expected in (
+        (0.85, [0.38, -0.32, 0.0], [KINDS, (SELF, OBSTACLE), KINDS]),  # into HyQ's hind legs
+        (3.0, [1.5, -0.1, 0.0], [KINDS, KINDS]),  # out of reach, HyQ 3 m away
+    ):
+        q_hyq = hyq.q_ref.copy()
+        q_hyq[0] = x_hyq
+        target = phase.with_contact(surface_contact("right_foot", c.rotation, foot, 0.1, 0.065, 0.6))
+        passes.clear()
+        res = solve_posture("talos", talos.q_ref, target, com_target=com_goal, obstacles=[MAT],
+                            other=("hyq", q_hyq))
+        assert not res.ok and passes == expected, (res.reason, passes)
 
 
 def test_bad_inputs_are_clear_errors():

@@ -686,15 +686,17 @@ def solve_posture(
     # Iteration counts bound the work; a time budget (off by default) would make the
     # answer depend on the machine's load, and the game must replay identically.
     deadline = math.inf if time_budget is None else t_start + time_budget
-    q1, it = _posture_pass(pb, q, KINDS, deadline)
+    q1, it, met_other = _posture_pass(pb, q, KINDS, deadline)
     result = checked(q1, it)
     if result.ok or scene.other_name is None or time.perf_counter() > deadline:
         return result
     # The iterations follow a path from q_init, and the other character can stand across
     # it (a foot to put beyond its shin). Only the final posture has to be clear of it:
     # converge without it, then again with it from there, which pushes out what overlaps.
-    q2, it2 = _posture_pass(pb, q, (SELF, OBSTACLE), deadline)
-    q3, it3 = _posture_pass(pb, q2, KINDS, deadline + (0.0 if time_budget is None else 0.5 * time_budget))
+    # A first pass that never came within its margin of the other character was that pass
+    # without it already (the same rows at every iteration).
+    q2, it2, _ = _posture_pass(pb, q, (SELF, OBSTACLE), deadline) if met_other else (q1, it, False)
+    q3, it3, _ = _posture_pass(pb, q2, KINDS, deadline + (0.0 if time_budget is None else 0.5 * time_budget))
     retry = checked(q3, it + it2 + it3)
     return retry if retry.ok else result
 
@@ -781,10 +783,11 @@ def _posture_problem(
 
 
 def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
-    """(posture, iterations) of one Gauss-Newton pass from q, clear of the pairs of `kinds`:
-    where it converged, else the best configuration it visited."""
+    """(posture, iterations, met_other) of one Gauss-Newton pass from q, clear of the pairs
+    of `kinds`: where it converged, else the best configuration it visited; met_other says
+    whether a pair with the other character was ever within the margin (had rows)."""
     kin, model = pb.kin, pb.kin.model
-    it, best_err, stall, far, converged = 0, np.inf, 0, None, False
+    it, best_err, stall, far, converged, met_other = 0, np.inf, 0, None, False, False
     best_visit: list = [np.inf, None]
     radius, made_before = TRUST_RADIUS, None
     for it in range(1, pb.max_iter + 1):  # noqa: B007 - the count is returned after the loop
@@ -806,7 +809,8 @@ def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
                 else min(TRUST_RADIUS, TRUST_GROWTH * radius)
             )
         made_before = made
-        step, h = _posture_step(pb, q, kinds, far, radius)
+        step, h, near_other = _posture_step(pb, q, kinds, far, radius)
+        met_other |= near_other
         if step.status == "failed":
             break
         q_before = q
@@ -844,13 +848,13 @@ def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
             break
     # not converged: the best configuration visited, not wherever the last step went
     if not converged and best_visit[1] is not None:
-        return best_visit[1], it
-    return q, it
+        return best_visit[1], it, met_other
+    return q, it, met_other
 
 
 def _posture_step(pb: _PostureProblem, q, kinds, far: set, radius: float):
-    """(step, collision rows' h) of one Gauss-Newton iteration at q (kinematics computed)
-    within the trust region `radius`."""
+    """(step, collision rows' h, whether a pair with the other character had rows) of one
+    Gauss-Newton iteration at q (kinematics computed) within the trust region `radius`."""
     kin = pb.kin
     s = pb.settings
     # Only the final posture must be collision-free: while a contact is still far,
@@ -882,7 +886,7 @@ def _posture_step(pb: _PostureProblem, q, kinds, far: set, radius: float):
         ub=ub,
         far=far,
     )
-    return step, h
+    return step, h, any(p.kind == OTHER for p in query.near)
 
 
 def _check_posture(pb: _PostureProblem, q, contacts, iterations: int, t_start: float) -> PostureResult:
