@@ -99,16 +99,21 @@ def highs_feasible(phase, com, acc=np.zeros(3), mass=MASS):  # noqa: B008 - read
     return res.status == 0
 
 
-def highs_margin(phase, com, mass=MASS, acc=np.zeros(3)):  # noqa: B008 - read only
-    """max t such that every ray weight >= t m|g| (the robustness the module documents)."""
+def highs_robustness(phase, com, acc=np.zeros(3), mass=MASS, cap=None):  # noqa: B008 - read only
+    """HiGHS on max t such that every ray weight >= t m|g| (the robustness the module
+    documents), for a COM accelerating at acc; t at most `cap` when given."""
     E, _ = newton_euler_rows(phase, mass)
     E = E[:, :-3]
     total = mass * (np.asarray(acc, float) - g)
     rhs = np.concatenate([total, np.cross(com, total)])
     # weights = free part (>= 0) + t m|g|, so t multiplies the row sums.
     A = np.hstack([E, (E.sum(axis=1) * mass * 9.81)[:, None]])
-    res = linprog(np.r_[np.zeros(E.shape[1]), -1.0], A_eq=A, b_eq=rhs,
-                  bounds=[(0, None)] * E.shape[1] + [(None, None)], method="highs")
+    return linprog(np.r_[np.zeros(E.shape[1]), -1.0], A_eq=A, b_eq=rhs,
+                   bounds=[(0, None)] * E.shape[1] + [(None, cap)], method="highs")
+
+
+def highs_margin(phase, com, mass=MASS):
+    res = highs_robustness(phase, com, mass=mass)
     assert res.status == 0
     return -res.fun
 
@@ -380,15 +385,9 @@ def test_flat_feet_accelerating_com_is_feasible_iff_zmp_in_hull():
 
 
 def highs_dynamic_margin(phase, com, acc):
-    """highs_margin for an accelerating COM: -inf where no forces balance it, inf where the
-    contacts can squeeze without bound (t capped far beyond any real margin)."""
-    E, _ = newton_euler_rows(phase, MASS)
-    E = E[:, :-3]
-    total = MASS * (np.asarray(acc, float) - g)
-    rhs = np.concatenate([total, np.cross(com, total)])
-    A = np.hstack([E, (E.sum(axis=1) * MASS * 9.81)[:, None]])
-    res = linprog(np.r_[np.zeros(E.shape[1]), -1.0], A_eq=A, b_eq=rhs,
-                  bounds=[(0, None)] * E.shape[1] + [(None, 1e3)], method="highs")
+    """-inf where no forces balance the COM, inf where the contacts can squeeze without
+    bound (t capped far beyond any real margin)."""
+    res = highs_robustness(phase, com, acc, cap=1e3)
     if res.status == 2:
         return -np.inf
     assert res.status == 0
