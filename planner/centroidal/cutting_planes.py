@@ -133,7 +133,11 @@ def solve(G, D, d, K, k, Hc, gc, w: float, margin: float) -> CutSolution | None:
 def _unconstrained(K, k, Hc, gc) -> np.ndarray | None:
     """[c, s] of the cost's own minimum (s = 0) when c is kinematically feasible: the first
     round's QP would return it."""
-    c = np.linalg.solve(Hc, -gc)
-    if np.all(K @ c <= k):
+    h = np.diagonal(Hc)
+    # every cost of planner.centroidal.transition is a multiple of the identity on c: a
+    # division, where a 3 x 3 solve's call costs a sixth of the whole QP
+    diagonal = h.min() > 0.0 and np.count_nonzero(Hc) == h.size
+    c = -gc / h if diagonal else np.linalg.solve(Hc, -gc)
+    if (K @ c <= k).all():
         return np.array([c[0], c[1], c[2], 0.0])
     return None
