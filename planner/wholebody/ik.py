@@ -694,7 +694,8 @@ def solve_posture(
     # it (a foot to put beyond its shin). Only the final posture has to be clear of it:
     # converge without it, then again with it from there, which pushes out what overlaps.
     # A first pass that never came within its margin of the other character was that pass
-    # without it already (the same rows at every iteration).
+    # without it already: the same rows at every iteration, but for the round-off of coal's
+    # warm-started distances (which the iterations may amplify into another posture).
     q2, it2, _ = _posture_pass(pb, q, (SELF, OBSTACLE), deadline) if met_other else (q1, it, False)
     q3, it3, _ = _posture_pass(pb, q2, KINDS, deadline + (0.0 if time_budget is None else 0.5 * time_budget))
     retry = checked(q3, it + it2 + it3)
