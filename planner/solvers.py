@@ -13,6 +13,7 @@ bench shows it wins).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import daqp
@@ -38,7 +39,7 @@ class QPResult:
     status: str  # "optimal", "infeasible", "max_iter", "error"
     objective: float
     backend: str
-    # solve_stacked: one per bound, then per row; solve_lps: one per row (daqp's working set
+    # solve_stacked: one per bound, then per row; shared_lp: one per row (daqp's working set
     # is where they are non-zero)
     multipliers: np.ndarray | None = None
 
@@ -105,14 +106,13 @@ def solve_lp(
     return solve_qp(H, g, C, u, E, b, lb, ub, backend=backend, max_iter=max_iter)
 
 
-def solve_lps(costs, C=None, u=None, E=None, b=None, max_iter: int = 1000) -> list[QPResult]:
-    """Exact LPs (see solve_lp with regularisation=0) sharing their constraints, one per
-    row of `costs`: the constraint arrays are built once, which is most of the per-call
-    time of a small LP.  daqp only.
-    """
-
-    costs = np.atleast_2d(np.asarray(costs, dtype=float))
-    n = costs.shape[1]
+def shared_lp(
+    n: int, C=None, u=None, E=None, b=None, max_iter: int = 1000
+) -> Callable[[np.ndarray], QPResult]:
+    """A solver of exact LPs (see solve_lp with regularisation=0) in n variables sharing these
+    constraints, one call per cost vector: the constraint arrays are built once, which is
+    most of the per-call time of a small LP. Its optimal results carry daqp's multipliers.
+    daqp only."""
     C, u = _as2d(C, n), _as1d(u)
     E, b = _as2d(E, n), _as1d(b)
     A = np.ascontiguousarray(np.vstack([C, E]))
@@ -120,17 +120,24 @@ def solve_lps(costs, C=None, u=None, E=None, b=None, max_iter: int = 1000) -> li
     bl = np.ascontiguousarray(np.concatenate([np.full(u.size, -INF), b]))
     sense = np.concatenate([np.zeros(u.size, dtype=np.int32), np.full(b.size, 5, dtype=np.int32)])
     H = np.zeros((n, n))
-    out = []
-    for g in costs:
+
+    def solve(g) -> QPResult:
         x, fval, flag, info = daqp.solve(
-            H, np.ascontiguousarray(g), A, bu, bl, sense, iter_limit=max_iter, eps_prox=_LP_PROX
+            H, np.ascontiguousarray(g, dtype=float), A, bu, bl, sense, iter_limit=max_iter, eps_prox=_LP_PROX
         )
         if flag >= 1:
-            out.append(QPResult(np.asarray(x), "optimal", float(fval), "daqp", np.asarray(info["lam"])))
-        else:
-            status = {-1: "infeasible", -3: "max_iter"}.get(flag, "error")
-            out.append(QPResult(None, status, float("nan"), "daqp"))
-    return out
+            return QPResult(np.asarray(x), "optimal", float(fval), "daqp", np.asarray(info["lam"]))
+        status = {-1: "infeasible", -3: "max_iter"}.get(flag, "error")
+        return QPResult(None, status, float("nan"), "daqp")
+
+    return solve
+
+
+def solve_lps(costs, C=None, u=None, E=None, b=None, max_iter: int = 1000) -> list[QPResult]:
+    """shared_lp's LPs, one per row of `costs`."""
+    costs = np.atleast_2d(np.asarray(costs, dtype=float))
+    solve = shared_lp(costs.shape[1], C, u, E, b, max_iter)
+    return [solve(g) for g in costs]
 
 
 def solve_stacked(H, g, A, upper, lower, sense, lp: bool = False, max_iter: int = 1000) -> QPResult:

@@ -148,8 +148,9 @@ def test_step_along_a_2pac_curve_passes_the_checks(name, effector, offset):
     assert motion.quality["max_com_error"] == pytest.approx(horizontal, abs=1e-9)
     assert motion.quality["max_com_height_error"] == pytest.approx(np.abs(gaps[:, 2]).max(), abs=1e-9)
     # the least self distance over the played frames, exact although most frames only hold
-    # a bound (those that reused a nearby frame's distances); to within coal's GJK tolerance
-    # (1e-6 m: the frames' own queries and this check take different paths to the distance)
+    # a bound (those that reused a nearby frame's distances); to within 1e-5 m, a few times
+    # coal's GJK tolerance (the frames' own queries and this check take different paths to
+    # the distance)
     least = min(min(brute_self(ch, q).values()) for q in motion.q)
     assert motion.quality["min_distance_self"] == pytest.approx(least, abs=1e-5)
 

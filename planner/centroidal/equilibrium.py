@@ -66,7 +66,7 @@ from planner.centroidal.settings import (
     WALK_PIVOTS_PER_COLUMN,
     ZERO_REDUCED_COST,
 )
-from planner.solvers import solve_lp, solve_lps
+from planner.solvers import shared_lp, solve_lp
 
 _GRAVITY_VECTOR = np.array([0.0, 0.0, -GRAVITY])  # m/s^2, world z up
 _TWO_PI = 2.0 * math.pi
@@ -262,13 +262,14 @@ def dynamic_margins(phase: Phase, coms, accs, mass: float, angular_momentum_rate
         return np.full(len(W), -math.inf)
     out = np.empty(len(W))
     pending = np.arange(len(W))
+    solve = shared_lp(6, C=data.dual_C, u=data.dual_u, E=data.dual_E, b=_ONE)
     # Samples along a curve mostly share the dual's optimal vertex: each LP solved serves
     # every pending sample that vertex is provably optimal for (_optimal_for), so a curve
     # of 129 samples takes a handful of LPs (measured on the croc bench's one-step curves:
     # 44 LPs for 3612 samples, margins equal to 1e-16).
     while pending.size:
         s, rest = pending[0], pending[1:]
-        r = solve_lps(W[s : s + 1], C=data.dual_C, u=data.dual_u, E=data.dual_E, b=_ONE)[0]
+        r = solve(W[s])
         out[s] = _margin_from_dual(data, W[s], r)
         if r.ok and rest.size:
             took = _optimal_for(data, r, W[rest])
@@ -285,11 +286,11 @@ def _optimal_for(data: _PhaseData, r, W: np.ndarray) -> np.ndarray:
     stays feasible whatever w, so that certificate proves it optimal for w, with margin
     w . y (= mu). The rest need LPs of their own."""
     n = data.G.shape[1]
-    assert r.multipliers is not None and r.x is not None  # solve_lps' optimal results carry both
-    active = np.flatnonzero(r.multipliers[:n] != 0.0)
-    if np.any(np.abs(data.G[:, active].T @ r.x) > VERTEX_TOL):
+    assert r.multipliers is not None and r.x is not None  # shared_lp's optimal results carry both
+    Ga = data.G[:, np.flatnonzero(r.multipliers[:n] != 0.0)]
+    if np.any(np.abs(Ga.T @ r.x) > VERTEX_TOL):
         return np.zeros(len(W), bool)
-    M = np.column_stack([data.G[:, active], data.dual_E[0]])
+    M = np.column_stack([Ga, data.dual_E[0]])
     L, *_ = np.linalg.lstsq(M, W.T, rcond=None)
     residual = np.abs(M @ L - W.T).max(axis=0)
     scale = 1.0 + np.abs(W).max(axis=1)
