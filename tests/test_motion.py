@@ -155,6 +155,43 @@ def test_step_along_a_2pac_curve_passes_the_checks(name, effector, offset):
     assert motion.quality["min_distance_self"] == pytest.approx(least, abs=1e-5)
 
 
+def test_the_exact_least_self_distance_searches_each_frame_from_its_own_bounds(monkeypatch):
+    """A motion's least self distance is made exact over the frames that only hold a bound,
+    each searched from the collision bounds its figures came with: a couple of distance
+    calls per frame searched, where the last frame's bounds (the frames go in order of their
+    bounds, not of time) left some twenty pairs in doubt. The value is the brute-force one."""
+    from planner.wholebody import collision, motion as motion_module
+
+    ch, _, request = step_move("talos", "right_foot", [0.2, -0.03, 0.0])
+    calls = {"distance": 0, "queries": 0, "searching": False}
+    witness, exact_self, query = collision._witness, motion_module._exact_self, collision.CollisionScene.query
+
+    def counted_witness(*a, **k):
+        calls["distance"] += calls["searching"]
+        return witness(*a, **k)
+
+    def counted_query(self, *a, **k):
+        calls["queries"] += calls["searching"]
+        return query(self, *a, **k)
+
+    def searching(*a, **k):
+        calls["searching"] = True
+        try:
+            return exact_self(*a, **k)
+        finally:
+            calls["searching"] = False
+
+    monkeypatch.setattr(collision, "_witness", counted_witness)
+    monkeypatch.setattr(collision.CollisionScene, "query", counted_query)
+    monkeypatch.setattr(motion_module, "_exact_self", searching)
+    motion = generate_motion(request)
+    assert motion.ok, motion.reason
+    assert calls["queries"] > 0
+    assert calls["distance"] <= 4 * calls["queries"], calls
+    least = min(min(brute_self(ch, q).values()) for q in motion.q)
+    assert motion.quality["min_distance_self"] == pytest.approx(least, abs=1e-5)
+
+
 def hyq_doing_the_splits(front_left_foot_xy):
     """HyQ, legs splayed sideways, its front-left foot on the mat at the given point."""
     hyq = load_character("hyq")
@@ -411,3 +448,33 @@ def test_tracking_stops_at_the_first_frame_that_fails_the_motion_with_the_same_f
     # a motion that tracks is never stopped
     ok = generate_motion(replace(request, obstacles=[MAT]))
     assert ok.ok and not ok.quality["stopped_early"] and ok.times[-1] >= full.times[-1] - 1e-12
+
+
+def test_sole_heights_are_the_lowest_vertex_of_each_effectors_bodies():
+    """Per effector, the height above the mat of its lowest point: for Talos's soles and hands
+    the lowest vertex of their collision bodies, placed by Pinocchio's geometry placements and
+    coal's own vertex lists here; for HyQ's feet the sphere's bottom. Random configurations."""
+    from planner.wholebody import motion as motion_module
+    from planner.wholebody.collision import CollisionScene
+
+    rng = np.random.default_rng(3)
+    for name in ("talos", "hyq"):
+        ch = load_character(name)
+        scene = CollisionScene(name, [MAT], None)
+        soles = motion_module._soles(scene)
+        data = ch.model.createData()
+        for _ in range(20):
+            q = pin.randomConfiguration(ch.model)
+            q[:3] = rng.normal(size=3)
+            pin.framesForwardKinematics(ch.model, data, q)
+            pin.computeJointJacobians(ch.model, data, q)
+            heights = motion_module._sole_heights(data, scene.bodies.poses(data), soles)
+            bodies = {n: (g, M) for n, g, M in world_bodies(ch, q)}
+            for e, spec in ch.effectors.items():
+                if spec.is_sphere:
+                    lowest = data.oMf[spec.frame_id].translation[2] - spec.sphere_radius
+                else:
+                    placed = [bodies[b] for b in spec.bodies if hasattr(bodies[b][0], "points")]
+                    lowest = min(float(np.min(np.asarray(g.points()) @ M.rotation[2])) + M.translation[2]
+                                 for g, M in placed)
+                assert heights[e] == pytest.approx(lowest, abs=1e-12), (name, e)

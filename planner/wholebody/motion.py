@@ -539,6 +539,12 @@ class _Soles:
     vertices: np.ndarray  # (N, 3) in their bodies' frames
     bodies: np.ndarray  # (N,) the body of each vertex
     starts: np.ndarray  # first vertex of each of `names`
+    # per frame, one row of each body's pose per run of its vertices (stacked together),
+    # against the vertices' coordinates as rows: three products of length N, where the
+    # per-vertex gather and einsum took 47 us of a Talos frame's figures
+    run_bodies: np.ndarray  # (B,) the body of each run
+    run_lengths: np.ndarray  # (B,) its number of vertices
+    columns: np.ndarray  # (3, N) the vertices, transposed
 
 
 def _soles(scene: CollisionScene) -> _Soles:
@@ -568,10 +574,14 @@ def _soles(scene: CollisionScene) -> _Soles:
         np.vstack(verts) if verts else np.zeros((0, 3)),
         np.concatenate(bodies) if bodies else np.zeros(0, int),
         np.array(starts, int),
+        np.array([int(b[0]) for b in bodies], int),
+        np.array([len(b) for b in bodies], int),
+        np.ascontiguousarray(np.vstack(verts).T) if verts else np.zeros((3, 0)),
     )
 
 
-NO_SOLES = _Soles((), (), np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int))
+_NONE = np.zeros(0, int)
+NO_SOLES = _Soles((), (), np.zeros((0, 3)), _NONE, _NONE, _NONE, _NONE, np.zeros((3, 0)))
 
 
 class _Floors:
@@ -605,8 +615,9 @@ def _sole_heights(data, poses, soles: _Soles) -> dict:
     sinking in as the shin tilts, or a lifting foot pressed into the mat."""
     out = {n: float(data.oMf[fid].translation[2] - r - MAT_TOP) for n, fid, r in soles.spheres}
     if soles.names:
-        P = poses[soles.bodies]
-        z = np.einsum("ij,ij->i", soles.vertices, P[:, 2, :3]) + P[:, 2, 3]
+        r = np.repeat(poses[soles.run_bodies, 2, :].T, soles.run_lengths, axis=1)
+        v = soles.columns
+        z = v[0] * r[0] + v[1] * r[1] + v[2] * r[2] + r[3]
         out.update(zip(soles.names, (np.minimum.reduceat(z, soles.starts) - MAT_TOP).tolist()))
     return out
 
@@ -736,8 +747,8 @@ def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, stri
         # a strict reuse of a nearby frame takes exact distances only, so that its bounds
         # stay within 2 REUSE_DISTANCE
         if clear or (moved < REUSE_DISTANCE and (near.exact_self or not strict)):
-            f = _lowered(_figures(kin, None, frames.contacts[k], frames.soles), near, lowered)
-            f = dataclasses.replace(f, coherence=near.coherence, dist_self=lowered[0], exact_self=False)
+            f = _figures(kin, None, frames.contacts[k], frames.soles)
+            f = _lowered(f, near, lowered, coherence=near.coherence, dist_self=lowered[0], exact_self=False)
             if clear or not (strict and f.min_distance < -PENETRATION_TOLERANCE):
                 return f
     seed = near if seed is None else seed
@@ -757,9 +768,9 @@ def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, stri
     return _lowered(f, near, lowered)
 
 
-def _lowered(f: _FrameFigures, near: _FrameFigures, lowered) -> _FrameFigures:
+def _lowered(f: _FrameFigures, near: _FrameFigures, lowered, **more) -> _FrameFigures:
     """f with the mat's and the other player's distances those of `near` lowered by the
-    motion (`lowered`: self, mat, other), bounds."""
+    motion (`lowered`: self, mat, other), bounds (and the fields in `more`)."""
     return dataclasses.replace(
         f,
         dist_mat=lowered[1],
@@ -767,6 +778,7 @@ def _lowered(f: _FrameFigures, near: _FrameFigures, lowered) -> _FrameFigures:
         closest_obstacle=near.closest_obstacle,
         exact_mat=False,
         exact_other=False,
+        **more,
     )
 
 
@@ -811,10 +823,15 @@ def _exact_self(scene, figures) -> float:
     loose = sorted((f.dist_self, k) for k, f in enumerate(figures) if not f.exact_self and f.dist_self < best)
     if not loose:
         return float(best)
-    ws = scene.workspace()  # one for every frame: each query's bounds serve the next
+    ws = scene.workspace()
     for lower, k in loose:
         if lower >= best:
             break
+        # from the bounds the frame's figures came with (its own query's, or those of the
+        # frame nearby it reused): the frames are searched in order of their bounds, not of
+        # time, so that the last query's would leave more pairs in doubt
+        if figures[k].coherence is not None:
+            ws.resume(figures[k].coherence)
         ws.body_poses = figures[k].poses
         best = min(best, float(scene.query(ws, FIGURE_MARGIN, kinds=(SELF,)).minimum[SELF]))
     return float(best)
