@@ -34,6 +34,7 @@ def test_the_checked_out_revision_as_baseline_plays_the_same_games_and_leaves_no
         valid += record["outcome"] != "fell"
     assert [tuple(g) for g in out["per_game"]] == [(draws, valid)]
     assert len(out["turn_ms"]) == 2 and all(t > 0.0 for t in out["turn_ms"])
+    assert [sorted(g) for g in out["game_turn_ms"]] == [out["turn_ms"]]   # per game, for the ratio's interval
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
     assert out["commit"] == head.stdout.strip()
     assert not Path(b.worktree).exists() and str(b.worktree) not in _worktrees()

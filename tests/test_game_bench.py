@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from planner.bench.game import spin_interval
+from planner.bench.game import ratio_interval, spin_interval
 
 
 def test_games_that_all_answer_the_same_share_have_no_spread():
@@ -21,3 +21,29 @@ def test_the_interval_holds_the_pooled_share_and_narrows_with_more_games():
     # a game resampled keeps its own draws together: one long failing game cannot be split
     assert spin_interval([(100, 0), (10, 10)])[0] == 0.0
     assert np.isclose(spin_interval([(100, 0), (10, 10)])[1], 100.0)
+
+
+def test_runs_whose_games_take_twice_as_long_have_a_ratio_of_two_whatever_the_resample():
+    ours = [[200.0, 400.0, 600.0], [100.0, 300.0], [50.0]]
+    theirs = [[t / 2.0 for t in g] for g in ours]
+    assert ratio_interval(ours, theirs, 0.5) == (2.0, 2.0)
+    assert ratio_interval(ours, theirs, 0.95) == (2.0, 2.0)
+    assert all(np.isnan(ratio_interval([], theirs, 0.5)))
+
+
+def test_the_ratio_interval_spans_the_ratios_of_the_resampled_games_enumerated():
+    """Three paired games: every one of the 27 resamples enumerated here, the ratio of the
+    pooled medians of each; the bootstrap's 90 % interval lies within their range and holds
+    the middle of their distribution."""
+    import itertools
+
+    ours = [[300.0, 500.0], [800.0], [200.0, 250.0, 900.0]]
+    theirs = [[250.0, 450.0], [300.0], [400.0, 100.0, 350.0]]
+    ratios = []
+    for pick in itertools.product(range(3), repeat=3):
+        a = np.median([t for k in pick for t in ours[k]])
+        b = np.median([t for k in pick for t in theirs[k]])
+        ratios.append(a / b)
+    lo, hi = ratio_interval(ours, theirs, 0.5)
+    assert min(ratios) <= lo <= np.median(ratios) <= hi <= max(ratios)
+    assert lo < hi

@@ -30,20 +30,22 @@ try:
 except ImportError:
     from planner import game
 job = json.load(sys.stdin)
-turn_ms, per_game = [], []
+turn_ms, per_game, game_turn_ms = [], [], []
 for seed in range(job["games"]):
     state = game.new_game(tuple(job["players"]), seed, None)
     draws = valid = 0
+    game_turn_ms.append([])
     for _ in range(job["turns"]):
         t0 = time.perf_counter()
         state, record = game.play_turn(state)
         turn_ms.append(1000.0 * (time.perf_counter() - t0))
+        game_turn_ms[-1].append(turn_ms[-1])
         draws += len(record["attempts"])
         valid += record["outcome"] != "fell"
         if record["outcome"] == "fell":
             break
     per_game.append((draws, valid))
-print(json.dumps({"turn_ms": sorted(turn_ms), "per_game": per_game}))
+print(json.dumps({"turn_ms": sorted(turn_ms), "per_game": per_game, "game_turn_ms": game_turn_ms}))
 """
 
 
@@ -99,8 +101,8 @@ def start(revision: str, players, games: int, turns: int) -> Baseline:
 
 
 def collect(b: Baseline) -> dict:
-    """{"turn_ms", "per_game", "commit"} of the baseline's games, or {"error": why}; the
-    worktree is removed either way."""
+    """{"turn_ms", "per_game", "game_turn_ms" (each game's turn times), "commit"} of the
+    baseline's games, or {"error": why}; the worktree is removed either way."""
     try:
         assert b.process.stdout is not None
         out = b.process.stdout.read()

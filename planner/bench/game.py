@@ -72,15 +72,18 @@ def play_games(
     turn_ms, draws, valid, lengths, censored = [], 0, 0, [], 0
     checks, depths, winners = {}, [], []  # type: ignore[var-annotated]
     per_game: list[tuple[int, int]] = []  # (draws, draws played) of each game
+    game_turn_ms: list[list[float]] = []  # each game's turn times
     for seed in range(max_games):
         if time.perf_counter() - t_start > budget_s:
             break
         state = game.new_game(players, seed, options)
         played, fell = 0, False
+        game_turn_ms.append([])
         while played < max_turns and time.perf_counter() - t_start <= budget_s:
             t0 = time.perf_counter()
             state, record = game.play_turn(state)
             turn_ms.append(1000.0 * (time.perf_counter() - t0))
+            game_turn_ms[-1].append(turn_ms[-1])
             draws += len(record["attempts"])
             valid += record["outcome"] != "fell"
             if record["outcome"] == "fell":
@@ -104,6 +107,7 @@ def play_games(
         "depths": sorted(depths),
         "winners": winners,
         "per_game": per_game,
+        "game_turn_ms": game_turn_ms,
     }
 
 
@@ -116,6 +120,26 @@ def spin_interval(per_game, resamples: int = BOOTSTRAP_RESAMPLES) -> tuple[float
     pick = np.random.default_rng(0).integers(0, len(g), (resamples, len(g)))
     share = 100.0 * g[pick, 1].sum(axis=1) / np.maximum(g[pick, 0].sum(axis=1), 1.0)
     return float(np.percentile(share, 5)), float(np.percentile(share, 95))
+
+
+def ratio_interval(ours, theirs, p: float, resamples: int = BOOTSTRAP_RESAMPLES) -> tuple[float, float]:
+    """90 % bootstrap interval of the ratio of the p-th percentiles of two runs' turn times,
+    `ours` and `theirs` each a list of games' turn times, the games resampled in pairs (game
+    k of both runs starts from the same seed): how far the games played, not the machine's
+    load, can move the ratio. (nan, nan) without paired games."""
+    n = min(len(ours), len(theirs))
+    if n == 0:
+        return float("nan"), float("nan")
+    pick = np.random.default_rng(0).integers(0, n, (resamples, n))
+    ratios = []
+    for row in pick:
+        a = sorted(t for k in row for t in ours[k])
+        b = sorted(t for k in row for t in theirs[k])
+        if a and b:
+            ratios.append(_percentile(a, p) / _percentile(b, p))
+    if not ratios:
+        return float("nan"), float("nan")
+    return float(np.percentile(ratios, 5)), float(np.percentile(ratios, 95))
 
 
 PHYSICS = (
@@ -219,6 +243,7 @@ def _baseline_figures(b: dict, r: dict, revision: str):
     where = f"{revision} ({b['commit'][:10]}), the same games in the same run"
     for name, p in (("turn.p50", 0.5), ("turn.p95", 0.95)):
         ours, theirs = _percentile(r["turn_ms"], p), _percentile(b["turn_ms"], p)
+        interval = ratio_interval(r["game_turn_ms"], b["game_turn_ms"], p)
         yield figure(
             f"{name}.vs_baseline",
             round(ours, 1),
@@ -226,6 +251,7 @@ def _baseline_figures(b: dict, r: dict, revision: str):
             baseline=where,
             baseline_value=round(theirs, 1),
             target="ratio <= 1",
+            ratio_ci90=[round(v, 2) for v in interval],
             turns=len(r["turn_ms"]),
             baseline_turns=len(b["turn_ms"]),
         )
