@@ -1,4 +1,5 @@
-"""The bench game's spin interval: a bootstrap over games (planner.bench.game.spin_interval)."""
+"""The bench game's figures: bootstrap intervals over games (spin_interval, ratio_interval)
+and the turn times split by game and by character."""
 
 import numpy as np
 
@@ -47,3 +48,14 @@ def test_the_ratio_interval_spans_the_ratios_of_the_resampled_games_enumerated()
     lo, hi = ratio_interval(ours, theirs, 0.5)
     assert min(ratios) <= lo <= np.median(ratios) <= hi <= max(ratios)
     assert lo < hi
+
+
+def test_the_played_games_turn_times_split_by_game_and_by_character_add_up_to_the_whole():
+    from planner.bench.game import play_games
+
+    r = play_games(max_games=1, max_turns=2)
+    assert sorted(t for g in r["game_turn_ms"] for t in g) == r["turn_ms"]
+    by = r["turn_ms_by_character"]
+    assert sorted(t for ts in by.values() for t in ts) == r["turn_ms"]
+    # the players alternate, Talos first
+    assert {c: len(ts) for c, ts in by.items()} == {"talos": 1, "hyq": 1}

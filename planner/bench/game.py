@@ -2,7 +2,9 @@
 
 Figures:
 - turn.p50 / turn.p95 (ms): wall time of a whole turn (every draw of it: planning, 2PAC,
-  motion, validation), measured around play_turn;
+  motion, validation), measured around play_turn; turn.p50.talos (and so on) the same over
+  one character's turns; turn.p50 / p95.vs_baseline with `ratio_ci90`, a bootstrap interval
+  of the ratio over the paired games (ratio_interval);
 - spins.valid (%): draws answered with a valid move, over all draws (respins included);
 - game.turns_before_fall: median over games of the turns played before the first fall; a
   game still standing when its turn cap or the time budget stops it counts the turns it
@@ -73,6 +75,7 @@ def play_games(
     checks, depths, winners = {}, [], []  # type: ignore[var-annotated]
     per_game: list[tuple[int, int]] = []  # (draws, draws played) of each game
     game_turn_ms: list[list[float]] = []  # each game's turn times
+    by_character: dict[str, list[float]] = {}  # turn times of each character's turns
     for seed in range(max_games):
         if time.perf_counter() - t_start > budget_s:
             break
@@ -84,6 +87,7 @@ def play_games(
             state, record = game.play_turn(state)
             turn_ms.append(1000.0 * (time.perf_counter() - t0))
             game_turn_ms[-1].append(turn_ms[-1])
+            by_character.setdefault(record["character"], []).append(turn_ms[-1])
             draws += len(record["attempts"])
             valid += record["outcome"] != "fell"
             if record["outcome"] == "fell":
@@ -108,6 +112,7 @@ def play_games(
         "winners": winners,
         "per_game": per_game,
         "game_turn_ms": game_turn_ms,
+        "turn_ms_by_character": {c: sorted(t) for c, t in by_character.items()},
     }
 
 
@@ -195,6 +200,9 @@ def run():
             baseline.stop(base)
         raise
     yield from _turn_figures(r["turn_ms"])
+    # which character's turns the overall percentiles sit among (a turn is one player's)
+    for character, times in sorted(r["turn_ms_by_character"].items()):
+        yield from _turn_figures(times, f".{character}")
     yield _spins_figure("spins.valid", r["per_game"])
     if base is not None:
         b = base if isinstance(base, dict) else baseline.collect(base)
