@@ -30,7 +30,7 @@ try:
 except ImportError:
     from planner import game
 job = json.load(sys.stdin)
-turn_ms, per_game, game_turn_ms = [], [], []
+per_game, game_turn_ms = [], []
 for seed in range(job["games"]):
     state = game.new_game(tuple(job["players"]), seed, None)
     draws = valid = 0
@@ -38,14 +38,14 @@ for seed in range(job["games"]):
     for _ in range(job["turns"]):
         t0 = time.perf_counter()
         state, record = game.play_turn(state)
-        turn_ms.append(1000.0 * (time.perf_counter() - t0))
-        game_turn_ms[-1].append(turn_ms[-1])
+        game_turn_ms[-1].append(1000.0 * (time.perf_counter() - t0))
         draws += len(record["attempts"])
         valid += record["outcome"] != "fell"
         if record["outcome"] == "fell":
             break
     per_game.append((draws, valid))
-print(json.dumps({"turn_ms": sorted(turn_ms), "per_game": per_game, "game_turn_ms": game_turn_ms}))
+turn_ms = sorted(t for g in game_turn_ms for t in g)
+print(json.dumps({"turn_ms": turn_ms, "per_game": per_game, "game_turn_ms": game_turn_ms}))
 """
 
 

@@ -71,7 +71,7 @@ def play_games(
     options: dict | None = None,
 ):
     t_start = time.perf_counter()
-    turn_ms, draws, valid, lengths, censored = [], 0, 0, [], 0
+    draws, valid, lengths, censored = 0, 0, [], 0
     checks, depths, winners = {}, [], []  # type: ignore[var-annotated]
     per_game: list[tuple[int, int]] = []  # (draws, draws played) of each game
     game_turn_ms: list[list[float]] = []  # each game's turn times
@@ -85,9 +85,9 @@ def play_games(
         while played < max_turns and time.perf_counter() - t_start <= budget_s:
             t0 = time.perf_counter()
             state, record = game.play_turn(state)
-            turn_ms.append(1000.0 * (time.perf_counter() - t0))
-            game_turn_ms[-1].append(turn_ms[-1])
-            by_character.setdefault(record["character"], []).append(turn_ms[-1])
+            ms = 1000.0 * (time.perf_counter() - t0)
+            game_turn_ms[-1].append(ms)
+            by_character.setdefault(record["character"], []).append(ms)
             draws += len(record["attempts"])
             valid += record["outcome"] != "fell"
             if record["outcome"] == "fell":
@@ -101,7 +101,7 @@ def play_games(
         censored += not fell
         per_game.append((draws - sum(d for d, _ in per_game), valid - sum(v for _, v in per_game)))
     return {
-        "turn_ms": sorted(turn_ms),
+        "turn_ms": sorted(t for g in game_turn_ms for t in g),
         "draws": draws,
         "valid": valid,
         "lengths": lengths,
