@@ -156,3 +156,45 @@ def test_frames_whose_com_follows_a_smooth_curve_pass_the_independent_force_chec
     S[1:-1] = [follow_com(model, data, Q[k], targets[k], holds, [], mob) for k in range(1, n - 1)]
     after = check_move(dict(record, motion=dict(record["motion"], q=S.tolist())), "talos")
     assert after.valid.all() and after.com_accel < 1.0, (after.residual.max(), after.com_accel)
+
+
+def test_projected_holds_keep_the_joints_within_their_limits_and_still_meet_the_hold():
+    """An ankle 0.01 rad from its stop and a sole to turn by 0.05 rad: the plain
+    minimum-norm steps (computed here, limits ignored) take the ankle past its stop, and
+    clipping it afterwards would leave the sole off its target; the projection stops the
+    ankle at its limit and meets the hold with the other joints."""
+    from planner.wholebody.smoothing import project_holds
+
+    ch = load_character("talos")
+    model = ch.model
+    roll = model.joints[model.getJointId("leg_left_6_joint")].idx_q
+    upper = model.upperPositionLimit[roll]
+    q0 = ch.q_ref.copy()
+    q0[roll] = upper - 0.01
+    left, right = _feet_holds(ch, q0)
+
+    def plain(hold):  # Gauss-Newton on the held leg's own columns, no limits
+        data, q = model.createData(), q0.copy()
+        cols = list(hold.columns)
+        for _ in range(8):
+            pin.framesForwardKinematics(model, data, q)
+            e = pin.log6(data.oMf[hold.frame_id].inverse() * hold.placement).vector
+            J = pin.computeFrameJacobian(model, data, q, hold.frame_id, pin.LOCAL)[:, cols]
+            dq = np.zeros(model.nv)
+            dq[cols] = np.linalg.lstsq(J, e, rcond=None)[0]
+            q = pin.integrate(model, q, dq)
+        return q
+
+    def rolled(angle):
+        return left.placement * pin.SE3(pin.exp3(np.array([angle, 0.0, 0.0])), np.zeros(3))
+
+    turned = [Hold(left.frame_id, rolled(s), True, left.columns) for s in (0.05, -0.05)]
+    hold = next(h for h in turned if plain(h)[roll] > upper + 0.02)
+    q = project_holds(model, model.createData(), q0, [hold, right], iterations=8)
+    j0 = model.joints[1].idx_q + model.joints[1].nq
+    assert np.all(q[j0:] >= model.lowerPositionLimit[j0:]) and np.all(q[j0:] <= model.upperPositionLimit[j0:])
+    assert q[roll] == upper
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    for h in (hold, right):
+        assert np.linalg.norm(pin.log6(data.oMf[h.frame_id].inverse() * h.placement).vector) < 1e-6

@@ -109,12 +109,16 @@ def project_holds(
     iterations: int = HOLD_ITERATIONS,
     tolerance: float = HOLD_TOLERANCE,
 ) -> np.ndarray:
-    """q moved to meet `holds` (weighted minimum-norm Gauss-Newton steps)."""
+    """q moved to meet `holds` (weighted minimum-norm Gauss-Newton steps), its joints kept
+    within their limits: a joint a step takes past one stops there and the next steps move
+    the others (clipping afterwards would undo the hold: measured on upsampled frames with
+    a HyQ knee at its stop, 1.0-1.3 mm of stance drift)."""
     if not holds:
         return q
     w = np.full(model.nv, other_weight)
     for h in holds:
         w[list(h.columns)] = 1.0
+    mobility = 1.0 / w
     for _ in range(iterations):
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
@@ -122,9 +126,41 @@ def project_holds(
         if np.max(np.abs(e)) < tolerance:
             break  # most frames already hold their contacts: no Jacobians for them
         J = np.vstack([_hold_jacobian(model, data, h) for h in holds])
-        Jw = J / w
+        Jw = J * mobility
         dq = Jw.T @ np.linalg.solve(Jw @ J.T + HOLD_REGULARISATION * np.eye(e.size), e)
-        q = pin.integrate(model, q, dq)
+        q = _stopped_at_limits(model, pin.integrate(model, q, dq), mobility)
+    return q
+
+
+def _limited(model) -> tuple[np.ndarray, np.ndarray]:
+    """(configuration, velocity) indices of the one-dof joints past the root."""
+    key = (model.name, model.nq, model.nv)
+    if key not in _LIMITED:
+        qi, vi = [], []
+        for j in range(2 if model.joints[1].nq > 1 else 1, model.njoints):
+            jm = model.joints[j]
+            if jm.nq == 1 and jm.nv == 1:
+                qi.append(jm.idx_q)
+                vi.append(jm.idx_v)
+        _LIMITED[key] = (np.array(qi, int), np.array(vi, int))
+    return _LIMITED[key]
+
+
+_LIMITED: dict = {}  # a cache of _limited per model
+
+
+def _stopped_at_limits(model, q: np.ndarray, mobility: np.ndarray) -> np.ndarray:
+    """q with its one-dof joints clipped to their limits, and those it clipped made
+    immobile (`mobility` zeroed there, in place) for the steps that follow."""
+    qi, vi = _limited(model)
+    lo, hi = model.lowerPositionLimit[qi], model.upperPositionLimit[qi]
+    x = q[qi]
+    over = (x < lo) | (x > hi)
+    if not over.any():
+        return q
+    q = q.copy()
+    q[qi] = np.clip(x, lo, hi)
+    mobility[vi[over]] = 0.0
     return q
 
 
@@ -204,10 +240,11 @@ def follow_com(
     """q moved so that its whole-body COM is at `com_target`, its `holds` met and the
     positions of the frames `keep` (limbs in flight) kept where they are:
     weighted minimum-norm Gauss-Newton steps, joint j moved in proportion to
-    `mobility[j]` (0: not at all)."""
+    `mobility[j]` (0: not at all), its joints kept within their limits (as project_holds)."""
     pin.framesForwardKinematics(model, data, q)
     kept = [Hold(fid, data.oMf[fid].copy(), False, ()) for fid in keep]
     rows_of = list(holds) + kept
+    free = np.array(mobility, float)  # a copy: joints stopped at a limit are zeroed in it
     for _ in range(iterations):
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
@@ -217,7 +254,7 @@ def follow_com(
             break
         Jc = pin.jacobianCenterOfMass(model, data, q)
         J = np.vstack([_hold_jacobian(model, data, h) for h in rows_of] + [Jc])
-        Jw = J * mobility
+        Jw = J * free
         dq = Jw.T @ np.linalg.solve(Jw @ J.T + FOLLOW_REGULARISATION * np.eye(e.size), e)
-        q = pin.integrate(model, q, dq)
+        q = _stopped_at_limits(model, pin.integrate(model, q, dq), free)
     return q
