@@ -122,9 +122,17 @@ def spin_interval(per_game, resamples: int = BOOTSTRAP_RESAMPLES) -> tuple[float
     if not per_game:
         return float("nan"), float("nan")
     g = np.array(per_game, float)
-    pick = np.random.default_rng(0).integers(0, len(g), (resamples, len(g)))
-    share = 100.0 * g[pick, 1].sum(axis=1) / np.maximum(g[pick, 0].sum(axis=1), 1.0)
-    return float(np.percentile(share, 5)), float(np.percentile(share, 95))
+    pick = _resampled_games(len(g), resamples)
+    return _interval90(100.0 * g[pick, 1].sum(axis=1) / np.maximum(g[pick, 0].sum(axis=1), 1.0))
+
+
+def _resampled_games(n: int, resamples: int) -> np.ndarray:
+    """(resamples, n) game indices drawn with replacement, the same draws every run."""
+    return np.random.default_rng(0).integers(0, n, (resamples, n))
+
+
+def _interval90(values) -> tuple[float, float]:
+    return float(np.percentile(values, 5)), float(np.percentile(values, 95))
 
 
 def ratio_interval(ours, theirs, p: float, resamples: int = BOOTSTRAP_RESAMPLES) -> tuple[float, float]:
@@ -135,16 +143,15 @@ def ratio_interval(ours, theirs, p: float, resamples: int = BOOTSTRAP_RESAMPLES)
     n = min(len(ours), len(theirs))
     if n == 0:
         return float("nan"), float("nan")
-    pick = np.random.default_rng(0).integers(0, n, (resamples, n))
     ratios = []
-    for row in pick:
+    for row in _resampled_games(n, resamples):
         a = sorted(t for k in row for t in ours[k])
         b = sorted(t for k in row for t in theirs[k])
         if a and b:
             ratios.append(_percentile(a, p) / _percentile(b, p))
     if not ratios:
         return float("nan"), float("nan")
-    return float(np.percentile(ratios, 5)), float(np.percentile(ratios, 95))
+    return _interval90(ratios)
 
 
 PHYSICS = (

@@ -132,9 +132,15 @@ def project_holds(
     return q
 
 
-def _limited(model) -> tuple[np.ndarray, np.ndarray]:
-    """(configuration, velocity) indices of the one-dof joints past the root."""
-    key = (model.name, model.nq, model.nv)
+# _limited per model, keyed by identity: each entry holds its model, so that the id stays
+# its own (the models are the characters' loaded ones, cached for the process anyway)
+_LIMITED: dict = {}
+
+
+def _limited(model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(configuration indices, velocity indices, lower, upper limits) of the one-dof joints
+    past the root: read once per model, not on every Gauss-Newton step."""
+    key = id(model)
     if key not in _LIMITED:
         qi, vi = [], []
         for j in range(2 if model.joints[1].nq > 1 else 1, model.njoints):
@@ -142,18 +148,16 @@ def _limited(model) -> tuple[np.ndarray, np.ndarray]:
             if jm.nq == 1 and jm.nv == 1:
                 qi.append(jm.idx_q)
                 vi.append(jm.idx_v)
-        _LIMITED[key] = (np.array(qi, int), np.array(vi, int))
-    return _LIMITED[key]
-
-
-_LIMITED: dict = {}  # a cache of _limited per model
+        q_idx = np.array(qi, int)
+        lo, hi = model.lowerPositionLimit[q_idx], model.upperPositionLimit[q_idx]
+        _LIMITED[key] = (model, (q_idx, np.array(vi, int), lo, hi))
+    return _LIMITED[key][1]
 
 
 def _stopped_at_limits(model, q: np.ndarray, mobility: np.ndarray) -> np.ndarray:
     """q with its one-dof joints clipped to their limits, and those it clipped made
     immobile (`mobility` zeroed there, in place) for the steps that follow."""
-    qi, vi = _limited(model)
-    lo, hi = model.lowerPositionLimit[qi], model.upperPositionLimit[qi]
+    qi, vi, lo, hi = _limited(model)
     x = q[qi]
     over = (x < lo) | (x > hi)
     if not over.any():
