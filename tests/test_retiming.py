@@ -185,3 +185,70 @@ def test_a_move_whose_joints_still_jerk_after_retiming_is_refused_with_the_reaso
         assert bool(reason) == refused, (step, reason)
         if refused:
             assert f"{peak:.0f} rad/s^2" in reason
+
+
+def _two_jolt_path() -> np.ndarray:
+    """Joint 0 set in motion at once at frame 50 and stopped at once at frame 130, joint 1
+    at a steady 0.5 rad/s: two slowed runs, apart."""
+    n = 200
+    k = np.arange(n)
+    q0 = np.clip(k - 50, 0, 80) * 2.0 * DT
+    return np.column_stack([q0, 0.5 * k * DT])
+
+
+def test_each_slowed_run_is_rounded_to_whole_frames_so_the_frames_around_it_fall_on_old_ones():
+    Q = _two_jolt_path()
+    C = np.column_stack([np.zeros(len(Q)), np.zeros(len(Q)), np.full(len(Q), 0.9)])
+    y = retiming.segment_rates(np.diff(Q, axis=0), C, DT, [None] * len(Q), LIMIT, NO_COM_BOUND)
+    assert y is not None
+    z = retiming.whole_frames(y)
+    # the old time law and the new, in frames (each segment lasts 1 / sqrt(rate) frames)
+    old = np.concatenate([[0.0], np.cumsum(1.0 / np.sqrt(y))])
+    new = np.concatenate([[0.0], np.cumsum(1.0 / np.sqrt(z))])
+    assert old[-1] % 1.0 > 1e-3, "the LP's own law should not already end on a frame"
+    assert abs(new[-1] - round(new[-1])) < 1e-9
+    # only slower, by less than a frame per run, and no steeper than the LP's rates
+    assert np.all(z <= y + 1e-15)
+    assert 0.0 < new[-1] - old[-1] < 2.0
+    assert np.all(np.abs(np.diff(z)) <= RETIME_MAX_RATE_STEP + 1e-9)
+    # every frame between unscaled segments is a whole number of frames into the motion
+    # (so the resampling finds an old frame there), and most frames are such frames
+    outside = [k for k in range(1, len(z)) if z[k - 1] == 1.0 and z[k] == 1.0]
+    assert len(outside) > len(z) / 2
+    for k in outside:
+        assert abs(new[k] - round(new[k])) < 1e-9, k
+    # still within the bound, recomputed from the new frame times
+    acc = np.abs(_accelerations(Q, new * DT))
+    assert acc.max() <= LIMIT * 1.03, acc.max()
+
+
+def test_retimed_frames_that_fall_on_old_frames_are_those_frames_unchanged():
+    """planner.wholebody.motion._retime on a standing Talos whose arm is set in motion at
+    once: the frames before and after the slowed stretch are the old frames bit for bit,
+    with their figures, and the new frames keep the joints within the bound."""
+    import pinocchio as pin
+
+    from planner.wholebody import motion
+
+    n = 120
+    ch, scene, kin, settings, frames = standing_frames("talos", n, DT)
+    model = ch.model
+    joint = model.joints[model.getJointId("arm_left_1_joint")]
+    steady = model.joints[model.getJointId("arm_right_1_joint")]
+    Q = np.tile(ch.q_ref, (n, 1))
+    Q[60:, joint.idx_q] += np.arange(1, n - 59) * 0.5 * DT  # 0.5 rad/s from rest at once
+    Q[:, steady.idx_q] -= np.arange(n) * 0.1 * DT  # every frame a posture of its own
+    figures = [motion._frame_figures(scene, kin, q, frames, k) for k, q in enumerate(Q)]
+    com = np.array([f.com for f in figures])
+    limit = 10.0
+    out = motion._retime(scene, kin, settings, Q, figures, frames, frames.times, lambda t: com[0], limit, 1.0)
+    assert out is not None
+    kept = 0
+    for m, q in enumerate(out.Q):
+        old = np.flatnonzero(np.all(Q == q, axis=1))
+        if old.size:
+            kept += 1
+            assert any(out.figures[m] is figures[k] for k in old), m
+    assert kept > n / 2, kept
+    X = np.array([pin.difference(model, out.Q[0], q)[6:] for q in out.Q])
+    assert np.abs(_accelerations(X, out.times)).max() <= limit * 1.05

@@ -1127,19 +1127,20 @@ def _retime(
         y = retiming.segment_rates(D, C, dt, supports, target, (HORIZONTAL, VERTICAL))
         if y is None:
             return None
-        T = retiming.frame_times(y, dt)
+        T = retiming.frame_times(retiming.whole_frames(y), dt)
         times = np.linspace(0.0, T[-1], max(2, int(math.ceil(T[-1] / dt - ROUND_OFF)) + 1))
         seg = np.clip(np.searchsorted(T, times, side="right") - 1, 0, len(Q) - 2)
         u = np.clip((times - T[seg]) / (T[seg + 1] - T[seg]), 0.0, 1.0)
-        src = [_source_frame(frames, int(k), float(w)) for k, w in zip(seg, u)]
-        S = _resampled(kin, Q, T, seg, u, [frames.holds[k] for k in src], speed_cap)
+        keep = _on_frames(T, times, seg)
+        src = [int(j) if j >= 0 else _source_frame(frames, int(k), float(w)) for j, k, w in zip(keep, seg, u)]
+        S = _resampled(kin, Q, T, seg, u, [frames.holds[k] for k in src], speed_cap, keep)
         # the interpolation overshoots the LP's accelerations where a segment is slowed
         # most (by up to a quarter, measured): aim lower there
         peak = retiming.peak_acceleration(_joint_differences(kin.model, S), times[1] - times[0])
         if peak <= limit:
             break
         target *= RETIME_SHARE * limit / peak
-    S, figs, new = _resampled_frames(scene, kin, settings, Q, figures, frames, times, seg, u, S, src)
+    S, figs, new = _resampled_frames(scene, kin, settings, Q, figures, frames, times, seg, u, S, src, keep)
     ct = curve_times[seg] + u * (curve_times[seg + 1] - curve_times[seg])
     R2 = np.array([reference(t) for t in ct])
 
@@ -1175,8 +1176,7 @@ def _upsampled(
     u = (idx - seg * stride) / stride
     keep = np.where(idx % stride == 0, idx // stride, -1)
     src = [int(j) if j >= 0 else _source_frame(frames, int(k), float(w)) for j, k, w in zip(keep, seg, u)]
-    S = _resampled(kin, Q, T, seg, u, [frames.holds[k] for k in src], speed_cap)
-    S[keep >= 0] = Q[keep[keep >= 0]]
+    S = _resampled(kin, Q, T, seg, u, [frames.holds[k] for k in src], speed_cap, keep)
     S, figs, new = _resampled_frames(scene, kin, settings, Q, figures, frames, times, seg, u, S, src, keep)
     ct = curve_times[seg] + u * (curve_times[seg + 1] - curve_times[seg])
     R = np.array([reference(t) for t in ct])
@@ -1262,14 +1262,15 @@ def _spread_repairs(scene, kin, settings, S, figures, frames: _FrameContext, rep
     return S, figures
 
 
-def _resampled(kin, Q, T, seg, u, holds, speed_cap: float) -> np.ndarray:
+def _resampled(kin, Q, T, seg, u, holds, speed_cap: float, keep=None) -> np.ndarray:
     """Configurations between frames Q (at times T) by cubic Hermite interpolation in each
     segment's tangent space (the frames' velocities continuous: piecewise-linear
     interpolation would alias the frames' velocity steps into accelerations that come and
     go with the phase of the samples), joints clipped to their limits and held contacts
     projected back. The cubic runs faster than its chord mid-segment where the neighbouring
     segments are slower (by up to half as much again): a segment where that passes
-    `speed_cap` of the joints' limits (and its chord's speed) takes the chord."""
+    `speed_cap` of the joints' limits (and its chord's speed) takes the chord. `keep` (per
+    new frame, or None): the frame of Q it is, unchanged, or -1."""
     model = kin.model
     D = np.array([pin.difference(model, Q[k], Q[k + 1]) for k in range(len(Q) - 1)])
     H = np.diff(T)
@@ -1277,7 +1278,12 @@ def _resampled(kin, Q, T, seg, u, holds, speed_cap: float) -> np.ndarray:
     M = np.vstack([V[:1], (H[1:, None] * V[:-1] + H[:-1, None] * V[1:]) / (H[1:] + H[:-1])[:, None], V[-1:]])
     data = model.createData()
     out = np.empty((len(seg), model.nq))
+    kept = np.zeros(len(seg), bool) if keep is None else np.asarray(keep) >= 0
+    if kept.any():
+        out[kept] = Q[np.asarray(keep)[kept]]
     for m, (k, w) in enumerate(zip(seg, u)):
+        if kept[m]:
+            continue
         h10, h01, h11 = w * (1 - w) ** 2, w * w * (3 - 2 * w), w * w * (w - 1)
         delta = h10 * H[k] * M[k] + h01 * D[k] + h11 * H[k] * M[k + 1]
         q = clip_joints(model, pin.integrate(model, Q[k], delta))
@@ -1292,7 +1298,7 @@ def _resampled(kin, Q, T, seg, u, holds, speed_cap: float) -> np.ndarray:
     )
     fast = np.zeros(len(Q) - 1, bool)
     fast[seg[:-1][over]] = fast[seg[1:][over]] = True
-    for m in np.flatnonzero(fast[seg]).tolist():
+    for m in np.flatnonzero(fast[seg] & ~kept).tolist():
         q = clip_joints(model, pin.interpolate(model, Q[seg[m]], Q[seg[m] + 1], float(u[m])))
         out[m] = clip_joints(model, project_holds(model, data, q, holds[m], iterations=8))
     return out
@@ -1347,6 +1353,16 @@ def _kept_retime(
         new_tracked, retimed.figures, retimed.R, touchdown, {**counts, "frames": len(retimed.times)}
     )
     return None if reason else (retimed, quality)
+
+
+def _on_frames(T, times, seg) -> np.ndarray:
+    """Per new frame (at `times`, in segment seg of frames at times T): the old frame it
+    falls on (to round-off), or -1 (see retiming.whole_frames)."""
+    keep = np.full(len(times), -1)
+    start, end = np.abs(times - T[seg]) < ROUND_OFF, np.abs(T[seg + 1] - times) < ROUND_OFF
+    keep[end] = seg[end] + 1
+    keep[start] = seg[start]
+    return keep
 
 
 def _source_frame(frames: _FrameContext, k: int, w: float) -> int:

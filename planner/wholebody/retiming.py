@@ -22,6 +22,8 @@ decelerates), which is why balance is part of the LP and not checked afterwards 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from planner.centroidal.balance import Support
@@ -151,31 +153,72 @@ def _balance_rows(com, c: np.ndarray, support: Support | None, dt: float, com_li
     Gc, gc = com
     Gc, gc = Gc / (4.0 * dt**2), gc / (4.0 * dt**2)
     acc0 = Gc.sum(axis=1) + gc  # the acceleration at today's time law
-    rows, rhs = [], []
-    for axis, bound in ((0, com_limits[0]), (1, com_limits[0]), (2, com_limits[1])):
-        top = max(bound, abs(float(acc0[axis])))
-        rows += [Gc[axis], -Gc[axis]]
-        rhs += [top - gc[axis], top + gc[axis]]
+    # |acc| within the limits per axis (horizontal, horizontal, vertical), or no larger
+    # than today's: rows +axis, -axis in turn
+    top = np.maximum([com_limits[0], com_limits[0], com_limits[1]], np.abs(acc0))
+    rows = np.stack([Gc, -Gc], axis=1).reshape(6, -1)
+    rhs = np.stack([top - gc, top + gc], axis=1).reshape(6)
     if support is None:
-        return np.array(rows), np.array(rhs)
+        return rows, rhs
     s = support
     h = float(c[2] - s.z0)
     lift0 = GRAVITY + acc0[2]
     zmp0 = c[:2] - h * acc0[:2] / lift0 if lift0 > 0 else c[:2]
     margin = np.minimum(MARGIN, s.b - s.A @ zmp0)  # no less inside than it was
-    # A (c_xy (g + a_z) - h a_xy) <= (b - margin) (g + a_z)
-    for i in range(len(s.A)):
-        w = float(s.A[i] @ c[:2] - (s.b[i] - margin[i]))
-        row = w * Gc[2] - h * (s.A[i, 0] * Gc[0] + s.A[i, 1] * Gc[1])
-        rows.append(row)
-        rhs.append(-w * (GRAVITY + gc[2]) + h * (s.A[i, 0] * gc[0] + s.A[i, 1] * gc[1]))
-    for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-        # sx a_x + sy a_y - mu a_z <= mu g, no tighter than today's
-        slack0 = s.mu * lift0 - sx * acc0[0] - sy * acc0[1]
-        loosen = max(0.0, -float(slack0))
-        rows.append(sx * Gc[0] + sy * Gc[1] - s.mu * Gc[2])
-        rhs.append(s.mu * (GRAVITY + gc[2]) - sx * gc[0] - sy * gc[1] + loosen)
-    return np.array(rows), np.array(rhs)
+    # A (c_xy (g + a_z) - h a_xy) <= (b - margin) (g + a_z), a row per edge of the support
+    A0, A1 = s.A[:, :1], s.A[:, 1:2]
+    w = s.A @ c[:2] - (s.b - margin)
+    edges = w[:, None] * Gc[2] - h * (A0 * Gc[0] + A1 * Gc[1])
+    edges_rhs = -w * (GRAVITY + gc[2]) + h * (A0[:, 0] * gc[0] + A1[:, 0] * gc[1])
+    # sx a_x + sy a_y - mu a_z <= mu g, no tighter than today's
+    sx, sy = _SIGNS[:, :1], _SIGNS[:, 1:]
+    slack0 = s.mu * lift0 - sx[:, 0] * acc0[0] - sy[:, 0] * acc0[1]
+    friction = sx * Gc[0] + sy * Gc[1] - s.mu * Gc[2]
+    friction_rhs = s.mu * (GRAVITY + gc[2]) - sx[:, 0] * gc[0] - sy[:, 0] * gc[1] + np.maximum(0.0, -slack0)
+    return np.vstack([rows, edges, friction]), np.concatenate([rhs, edges_rhs, friction_rhs])
+
+
+# the four sign pairs (sx, sy) of the friction pyramid's faces
+_SIGNS = np.array([(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)])
+
+
+def whole_frames(y: np.ndarray) -> np.ndarray:
+    """y slowed a little further around each run of slowed segments, so that each run adds
+    a whole number of frames' time: the frames before, between and after the runs then
+    fall on frames of the old time law, where they are those frames unchanged (resampled
+    and checked again they would only cost time). The extra slowing, under a frame's time
+    per run, is spread over enough segments around the run that the rates step by no more
+    than RETIME_MAX_RATE_STEP where it starts and ends, as the LP's own rates."""
+    y = np.asarray(y, float).copy()
+    # a run's rates scaled by c keep their steps within the bound; its ends step by 1 - c
+    most = 1.0 / np.sqrt(1.0 - RETIME_MAX_RATE_STEP) - 1.0
+    slow = np.flatnonzero(y < 1.0 - ROUND_OFF)
+    runs = [[int(r[0]), int(r[-1])] for r in np.split(slow, np.flatnonzero(np.diff(slow) > 1) + 1) if r.size]
+    ranges: list[list[int]] = []
+    for a, b in runs:
+        if ranges and a <= ranges[-1][1] + 1:
+            a = ranges.pop()[0]  # the ranges met: one run
+        a, b = _spread(y, a, b, most)
+        while ranges and a <= ranges[-1][1] + 1:
+            a, b = _spread(y, ranges.pop()[0], b, most)
+        ranges.append([a, b])
+    for a, b in ranges:
+        inverse = 1.0 / np.sqrt(y[a : b + 1])
+        extra = float(inverse.sum()) - (b - a + 1)  # frames' time the range adds
+        short = math.ceil(extra - ROUND_OFF) - extra
+        if short > 0.0:
+            y[a : b + 1] /= (1.0 + short / float(inverse.sum())) ** 2
+    return y
+
+
+def _spread(y: np.ndarray, a: int, b: int, most: float) -> tuple[int, int]:
+    """Segments a..b widened (within the motion) by a segment of the old rate on either side
+    (where the scaled rates meet it, they step by 1 - c at most), then until their time, in
+    frames, is enough to take up to a frame more at a relative slowing of `most`."""
+    a, b = max(0, a - 1), min(len(y) - 1, b + 1)
+    while float((1.0 / np.sqrt(y[a : b + 1])).sum()) * most < 1.0 and (a > 0 or b < len(y) - 1):
+        a, b = max(0, a - 1), min(len(y) - 1, b + 1)
+    return a, b
 
 
 def frame_times(y: np.ndarray, dt: float) -> np.ndarray:
