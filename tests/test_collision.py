@@ -328,3 +328,43 @@ def test_queries_resumed_from_another_configuration_match_brute_force(name, mat)
         check(far, scene.query(ws, 0.03, minimum=True))
     # the state resumed is still the one left at `home`: the queries since wrote elsewhere
     assert all(np.array_equal(state.bounds[kind], b) for kind, b in kept.items())
+
+
+@pytest.mark.parametrize("name", ["talos", "hyq"])
+def test_bounds_lowered_pair_by_pair_from_a_nearby_query_stay_under_brute_force(name, mat):
+    """CollisionScene.lowered_bounds: a query's per-pair bounds at one configuration, each
+    lowered by its own bodies' motion, bound every kind's least distance at configurations
+    nearby (brute force over every pair with coal, the exempt bodies off the mat), and more
+    tightly than the least distance lowered by the largest motion of any body."""
+    from planner.wholebody.collision import body_displacements
+
+    ch = load_character(name)
+    other = load_character("hyq" if name == "talos" else "talos")
+    q_other = other.q_ref.copy()
+    q_other[0] = 0.9
+    scene = CollisionScene(name, [mat], (other.name, q_other))
+    exempt = scene.exempt_mask(ch.reference_contacts)
+    skip = {scene.names[i] for i in np.flatnonzero(exempt)}
+    other_bodies = [(f"{other.name}/{n}", g, M) for n, g, M in world_bodies(other, q_other)]
+    rng = np.random.default_rng(5)
+    ws = scene.workspace()
+    tighter = 0
+    for _ in range(4):
+        home = random_posture(ch, rng, 0.1)
+        scene.update(ws, home)
+        res = scene.query(ws, 0.03, exempt=exempt)
+        state, before = ws.coherence(), ws.body_poses.copy()
+        for step in (0.005, 0.02, 0.05):
+            q = pin.integrate(ch.model, home, rng.normal(0, step, ch.model.nv))
+            scene.update(ws, q)
+            got = scene.lowered_bounds(state, ws.body_poses, exempt)
+            truth = {
+                SELF: min(brute_self(ch, q).values()),
+                OBSTACLE: min(brute_fixed(ch, q, [(mat.name, mat.geometry, mat.placement)], skip).values()),
+                OTHER: min(brute_fixed(ch, q, other_bodies).values()),
+            }
+            for kind in KINDS:
+                assert got[kind] <= truth[kind] + 1e-9, (kind, step, got[kind], truth[kind])
+            worst = float(body_displacements(scene, before, ws.body_poses).max())
+            tighter += got[SELF] > res.minimum[SELF] - 2.0 * worst + 1e-6
+    assert tighter >= 6, tighter

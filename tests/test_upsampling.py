@@ -143,9 +143,9 @@ def test_reused_distances_never_judge_a_frame_the_exact_ones_would_pass():
     reused = motion._frame_figures(scene, kin, q1, frames, 0, exact)
     assert reused.dist_self <= truth.dist_self and reused.dist_mat <= truth.dist_mat + 1e-12
     assert reused.dist_self >= exact.dist_self - 2 * motion.REUSE_DISTANCE
-    # the same frame next to figures whose distances are at contact: the bound goes below the
-    # collision tolerance, the exact distances do not
-    touching = dataclasses.replace(exact, dist_self=0.0, dist_mat=0.0, dist_other=0.0)
+    # the same frame next to figures whose distances are at contact (and no per-pair bounds
+    # left to lower): the bound goes below the collision tolerance, the exact distances do not
+    touching = dataclasses.replace(exact, dist_self=0.0, dist_mat=0.0, dist_other=0.0, coherence=None)
     loose = motion._frame_figures(scene, kin, q1, frames, 0, touching)
     strict = motion._frame_figures(scene, kin, q1, frames, 0, touching, strict=True)
     assert loose.min_distance < -motion.PENETRATION_TOLERANCE
@@ -168,7 +168,13 @@ def test_a_frame_further_away_reuses_distances_only_while_no_pair_can_be_within_
     reused = motion._frame_figures(scene, kin, q1, frames, 0, exact, strict=True)
     assert not reused.exact_self and reused.dist_self == pytest.approx(exact.dist_self - 2 * moved)
     assert reused.dist_self <= truth.dist_self and reused.dist_mat <= truth.dist_mat + 1e-12
-    # the nearby frame's self distance just short of keeping the margin: a query
-    short = dataclasses.replace(exact, dist_self=motion.FIGURE_MARGIN + 2 * moved - 1e-6)
+    # the nearby frame's self distance just short of keeping the margin, and no per-pair
+    # bounds of its own: a query
+    short = dataclasses.replace(exact, dist_self=motion.FIGURE_MARGIN + 2 * moved - 1e-6, coherence=None)
     queried = motion._frame_figures(scene, kin, q1, frames, 0, short)
     assert queried.exact_self and queried.dist_self == pytest.approx(truth.dist_self, abs=1e-12)
+    # with its query's per-pair bounds, each pair lowered by its own bodies' motion keeps the
+    # margin: a bound, not a query, and still under the exact distance
+    seeded = dataclasses.replace(short, coherence=exact.coherence)
+    paired = motion._frame_figures(scene, kin, q1, frames, 0, seeded)
+    assert not paired.exact_self and motion.FIGURE_MARGIN <= paired.dist_self <= truth.dist_self

@@ -730,6 +730,42 @@ class CollisionScene:
             pair_margin,
         )
 
+    def lowered_bounds(self, state: Coherence, poses: np.ndarray, exempt) -> dict | None:
+        """Per kind, a lower bound on its least distance at body poses `poses` (bodies in
+        `exempt` may touch support obstacles), from what a query at `state` left: each pair's
+        bound less how far its bodies moved since (in the root body's frame too, for self
+        pairs). No query: a nearby frame's pairs, each by its own motion, bound much more
+        tightly than its least distance less the largest motion. None when the state holds
+        no bounds of a kind."""
+        world = body_displacements(self, state.poses, poses)
+        out = {}
+        if len(self.pairs):
+            bound = state.bounds.get(SELF)
+            if bound is None:
+                return None
+            a, b = self._first, self._second
+            moved = world[a] + world[b]
+            if self._ref is not None and state.relative is not None:
+                Rr, tr = poses[self._ref, :3, :3], poses[self._ref, :3, 3]
+                mid = (poses[:, :3, :] @ self.bodies.cap_h[:, :, 2:])[:, :, 0]
+                c0, R0 = state.relative
+                root = _travel((mid - tr) @ Rr, Rr.T @ poses[:, :3, :3], c0, R0, self.bodies.rho)
+                moved = np.minimum(moved, root[a] + root[b])
+            out[SELF] = float((bound - moved).min())
+        for kind, fixed in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other)):
+            out[kind] = np.inf
+            if not fixed.names:
+                continue
+            bound = state.bounds.get(kind)
+            if bound is None:
+                return None
+            bi, fi = self._grid(kind, len(fixed.names))
+            allowed = ~(np.asarray(exempt, bool)[bi] & fixed.support[fi])
+            if allowed.any():
+                out[kind] = float((bound - world[bi])[allowed].min())
+        out.setdefault(SELF, np.inf)
+        return out
+
     def least_distance(self, kind: str, poses, exempts, best: float = np.inf):
         """(least distance, frame, Proximity) between the character and the fixed bodies of
         `kind` (OBSTACLE or OTHER) over frames of body poses `poses` (F, n, 4, 4), each with
@@ -860,6 +896,15 @@ def body_displacements(scene: CollisionScene, before: np.ndarray, after: np.ndar
     dc = ((after[:, :3, :] - before[:, :3, :]) @ centre)[:, :, 0]
     trace = np.einsum("gij,gij->g", before[:, :3, :3], after[:, :3, :3])
     return np.sqrt(np.einsum("ij,ij->i", dc, dc)) + scene.bodies.rho * np.sqrt(np.maximum(0.0, 3.0 - trace))
+
+
+def _travel(c1, R1, c0, R0, rho) -> np.ndarray:
+    """Per body, a bound on how far its points moved from centre c0 and rotation R0 to c1
+    and R1 (radius rho about the centre): the centre's travel plus rho times the rotation's
+    spectral norm, |R1 - R0| <= sqrt(3 - trace(R0' R1))."""
+    dc = c1 - c0
+    trace = np.einsum("gij,gij->g", R0, R1)
+    return np.sqrt(np.einsum("ij,ij->i", dc, dc)) + rho * np.sqrt(np.maximum(0.0, 3.0 - trace))
 
 
 class _LazySE3:

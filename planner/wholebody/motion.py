@@ -744,6 +744,11 @@ def _frame_figures(scene, kin, q, frames: _FrameContext, k: int, near=None, stri
         moved = float(body_displacements(scene, near.poses, kin.ws.body_poses).max())
         lowered = (near.dist_self - 2.0 * moved, near.dist_mat - moved, near.dist_other - moved)
         clear = min(lowered) >= FIGURE_MARGIN
+        if not clear and near.coherence is not None:
+            # the nearby frame's pairs, each lowered by its own bodies' motion
+            pairs = scene.lowered_bounds(near.coherence, kin.ws.body_poses, frames.exempts[k])
+            if pairs is not None and min(pairs.values()) >= FIGURE_MARGIN:
+                lowered, clear = (pairs[SELF], pairs[OBSTACLE], pairs[OTHER]), True
         # a strict reuse of a nearby frame takes exact distances only, so that its bounds
         # stay within 2 REUSE_DISTANCE
         if clear or (moved < REUSE_DISTANCE and (near.exact_self or not strict)):
