@@ -170,7 +170,8 @@ def test_posture_keeps_clear_of_the_other_character():
 
 def test_the_search_without_the_other_character_runs_only_when_it_was_in_the_way(monkeypatch):
     # a failed first pass gets a pass without the other character, then one with it from
-    # there; a first pass that never came within its margin of it was that pass already
+    # there; a first pass that never came within its margin of it was that pass already, and
+    # searching on from where it ended is worth it only near its contacts (RETRY_REACH)
     passes = []
     real = ik_module._posture_pass
 
@@ -186,7 +187,7 @@ def test_the_search_without_the_other_character_runs_only_when_it_was_in_the_way
     c = phase.contact("right_foot")
     for x_hyq, foot, expected in (
         (0.85, [0.38, -0.32, 0.0], [KINDS, (SELF, OBSTACLE), KINDS]),  # into HyQ's hind legs
-        (3.0, [1.5, -0.1, 0.0], [KINDS, KINDS]),  # out of reach, HyQ 3 m away
+        (3.0, [1.5, -0.1, 0.0], [KINDS]),  # out of reach, HyQ 3 m away: no second pass
     ):
         q_hyq = hyq.q_ref.copy()
         q_hyq[0] = x_hyq

@@ -79,7 +79,12 @@ from planner.wholebody.settings import (
     REGION_TOLERANCE,
     REPAIR_GAP,
     REPAIR_ITERATIONS,
+    RETRY_REACH,
     ROW_TOLERANCE,
+    SLOW_PASS_ERROR,
+    SLOW_PASS_LAG,
+    SLOW_PASS_SHARE,
+    SLOW_PASS_START,
     STALL,
     STEP_REGULARISATION,
     TANGENT_SWITCH,
@@ -186,10 +191,19 @@ def contact_error(model, data, spec, contact: Contact) -> float:
         contact.translation + spec.sphere_radius * contact.normal if spec.is_sphere else contact.translation
     )
     if spec.at_origin and contact.at_origin:
-        diff = M.translation - target  # what the general case adds to zeros
-        return math.sqrt(float((diff * diff).sum()))
-    diff = spec.local_points @ M.rotation.T - contact.rotated_points + (M.translation - target)
-    return math.sqrt(float((diff * diff).sum(axis=1).max()))
+        x, y, z = (M.translation - target).tolist()  # what the general case adds to zeros
+        return math.sqrt(x * x + y * y + z * z)
+    # R p + (t - target) - the contact's rotated p, point by point in floats: on a sole's
+    # four corners numpy's per-call cost is most of the time
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = M.rotation.tolist()
+    ox, oy, oz = (M.translation - target).tolist()
+    worst = 0.0
+    for (px, py, pz), (cx, cy, cz) in zip(spec.local_points.tolist(), contact.rotated_points.tolist()):
+        dx = r00 * px + r01 * py + r02 * pz - cx + ox
+        dy = r10 * px + r11 * py + r12 * pz - cy + oy
+        dz = r20 * px + r21 * py + r22 * pz - cz + oz
+        worst = max(worst, dx * dx + dy * dy + dz * dz)
+    return math.sqrt(worst)
 
 
 class Kinematics:
@@ -690,16 +704,25 @@ def solve_posture(
     result = checked(q1, it)
     if result.ok or scene.other_name is None or time.perf_counter() > deadline:
         return result
-    # The iterations follow a path from q_init, and the other character can stand across
-    # it (a foot to put beyond its shin). Only the final posture has to be clear of it:
-    # converge without it, then again with it from there, which pushes out what overlaps.
-    # A first pass that never came within its margin of the other character was that pass
-    # without it already: the same rows at every iteration, but for the round-off of coal's
-    # warm-started distances (which the iterations may amplify into another posture).
+    if not met_other and result.contact_error > RETRY_REACH:
+        return result  # far from its contacts, and the other character never in the way
+    retry = checked(*_searched_again(pb, q, q1, it, met_other, deadline, time_budget))
+    return retry if retry.ok else result
+
+
+def _searched_again(pb: _PostureProblem, q, q1, it: int, met_other: bool, deadline, time_budget):
+    """(posture, iterations) of solve_posture's second search, after a first pass from q that
+    ended at q1 after `it` iterations.
+
+    The iterations follow a path from q_init, and the other character can stand across
+    it (a foot to put beyond its shin). Only the final posture has to be clear of it:
+    converge without it, then again with it from there, which pushes out what overlaps.
+    A first pass that never came within its margin of the other character was that pass
+    without it already: the same rows at every iteration, but for the round-off of coal's
+    warm-started distances (which the iterations may amplify into another posture)."""
     q2, it2, _ = _posture_pass(pb, q, (SELF, OBSTACLE), deadline) if met_other else (q1, it, False)
     q3, it3, _ = _posture_pass(pb, q2, KINDS, deadline + (0.0 if time_budget is None else 0.5 * time_budget))
-    retry = checked(q3, it + it2 + it3)
-    return retry if retry.ok else result
+    return q3, it + it2 + it3
 
 
 @dataclass(frozen=True, eq=False)
@@ -791,6 +814,7 @@ def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
     it, best_err, stall, far, converged, met_other = 0, np.inf, 0, None, False, False
     best_visit: list = [np.inf, None]
     radius, made_before = TRUST_RADIUS, None
+    errors: list[float] = []  # the contacts' error after each iteration
     for it in range(1, pb.max_iter + 1):  # noqa: B007 - the count is returned after the loop
         kin.compute(q)
         # contacts that start far are tasks until they come within FAR_CONTACT, then
@@ -837,6 +861,9 @@ def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
         ):
             converged = True
             break
+        errors.append(err)
+        if _closing_slowly(errors):
+            break
         # stalled: unreachable from here, stop early
         score = err + com_err
         if score < POSTURE_PROGRESS * best_err:
@@ -851,6 +878,16 @@ def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
     if not converged and best_visit[1] is not None:
         return best_visit[1], it, met_other
     return q, it, met_other
+
+
+def _closing_slowly(errors: list) -> bool:
+    """A pass far from its contacts that barely closes on them (see SLOW_PASS_START)."""
+    k = len(errors)
+    return (
+        k > SLOW_PASS_START
+        and errors[-1] > SLOW_PASS_ERROR
+        and errors[-1] > (1.0 - SLOW_PASS_SHARE) * errors[-1 - SLOW_PASS_LAG]
+    )
 
 
 def _posture_step(pb: _PostureProblem, q, kinds, far: set, radius: float):

@@ -99,22 +99,20 @@ def segment_rates(
 def _window_rates(D, E, C, dt, supports, limit, com_limits, a, b):
     """y of segments a..b (the others at 1), or None."""
     m = b - a + 1
-    rows, rhs = [], []
     alpha, beta = _coefficients(D)
     calpha, cbeta = _coefficients(E)
     # frames k whose acceleration involves a segment of the window: k-1 or k in a..b
-    for k in range(max(1, a), min(len(D) - 1, b + 1) + 1):
-        G, g0 = _linear_rows(alpha[k - 1], beta[k - 1], k, a, b, m)
-        # only the joints that could exceed the bound at some rates of the box y <= 1
-        keep = np.abs(alpha[k - 1]) + np.abs(beta[k - 1]) > 4.0 * limit * dt**2 * RETIME_KEEP_SHARE
-        for sign in (1.0, -1.0):
-            rows.append(np.hstack([sign * G[keep], -np.ones((int(keep.sum()), 1))]))
-            rhs.append(4.0 * limit * dt**2 - sign * g0[keep])
+    frames = np.arange(max(1, a), min(len(D) - 1, b + 1) + 1)
+    rows, rhs = _joint_rows(alpha[frames - 1], beta[frames - 1], frames, a, m, 4.0 * limit * dt**2)
+    balance, balance_rhs = [], []
+    for k in frames.tolist():
         com = _linear_rows(calpha[k - 1], cbeta[k - 1], k, a, b, m)
-        balance = _balance_rows(com, C[k], supports[k], dt, com_limits)
-        if balance is not None:
-            rows.append(np.hstack([balance[0], np.zeros((len(balance[0]), 1))]))
-            rhs.append(balance[1])
+        rows_k = _balance_rows(com, C[k], supports[k], dt, com_limits)
+        balance.append(rows_k[0])
+        balance_rhs.append(rows_k[1])
+    if balance:
+        rows.append(np.hstack([np.vstack(balance), np.zeros((sum(len(r) for r in balance_rhs), 1))]))
+        rhs.append(np.concatenate(balance_rhs))
     steps = np.zeros((m - 1, m + 1))
     steps[np.arange(m - 1), np.arange(m - 1)] = -1.0
     steps[np.arange(m - 1), np.arange(1, m)] = 1.0
@@ -134,6 +132,25 @@ def _window_rates(D, E, C, dt, supports, limit, com_limits, a, b):
     return np.clip(np.asarray(res.x, float)[:m], RETIME_MIN_RATE, 1.0)
 
 
+def _joint_rows(alpha, beta, frames, a: int, m: int, bound: float) -> tuple[list, list]:
+    """Rows +-(G y) - slack <= bound - +-g0 of every joint of `frames` (their coefficients
+    alpha, beta on segments k and k-1, as _linear_rows) that could exceed the bound at some
+    rates of the box y <= 1: the window's m rates then the slack, as [rows], [rhs]."""
+    keep = np.abs(alpha) + np.abs(beta) > bound * RETIME_KEEP_SHARE
+    f, j = np.nonzero(keep)
+    k = frames[f]
+    G = np.zeros((f.size, m + 1))
+    g0 = np.zeros(f.size)
+    for seg, coef in ((k - a, alpha[f, j]), (k - 1 - a, beta[f, j])):
+        inside = (seg >= 0) & (seg < m)
+        G[np.flatnonzero(inside), seg[inside]] = coef[inside]
+        g0 += np.where(inside, 0.0, coef)
+    G[:, m] = -1.0
+    plus, minus = G.copy(), -G
+    minus[:, m] = -1.0
+    return [plus, minus], [bound - g0, bound + g0]
+
+
 def _linear_rows(alpha: np.ndarray, beta: np.ndarray, k: int, a: int, b: int, m: int):
     """(G, g0): a frame's 4 dt^2 x acceleration = G y_window + g0, from its coefficients on
     segments k (alpha) and k-1 (beta), a segment outside a..b held at y = 1."""
@@ -149,7 +166,8 @@ def _linear_rows(alpha: np.ndarray, beta: np.ndarray, k: int, a: int, b: int, m:
 
 def _balance_rows(com, c: np.ndarray, support: Support | None, dt: float, com_limits):
     """Rows (G, u) keeping one frame in balance (see segment_rates) for its COM
-    acceleration acc = (G_c y + g_c) / (4 dt^2); None for a frame without support area."""
+    acceleration acc = (G_c y + g_c) / (4 dt^2): its COM acceleration's bounds alone for a
+    frame without support area."""
     Gc, gc = com
     Gc, gc = Gc / (4.0 * dt**2), gc / (4.0 * dt**2)
     acc0 = Gc.sum(axis=1) + gc  # the acceleration at today's time law
