@@ -196,6 +196,11 @@ def test_the_search_without_the_other_character_runs_only_when_it_was_in_the_way
         res = solve_posture("talos", talos.q_ref, target, com_target=com_goal, obstacles=[MAT],
                             other=("hyq", q_hyq))
         assert not res.ok and passes == expected, (res.reason, passes)
+    # the offline exhaustive search keeps searching on (give_up_early off)
+    passes.clear()
+    res = solve_posture("talos", talos.q_ref, target, com_target=com_goal, obstacles=[MAT],
+                        other=("hyq", q_hyq), give_up_early=False)
+    assert not res.ok and passes == [KINDS, KINDS], (res.reason, passes)
 
 
 def test_bad_inputs_are_clear_errors():

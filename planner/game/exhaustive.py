@@ -13,7 +13,8 @@ much harder under the same rules:
 - several contact positions on each dot: the game's point (nearest the limb's home), the
   centre, and POSITIONS_ON_CIRCLE points on the circle the contact may sit on;
 - several deterministic posture seeds (see _seeds) and EXHAUSTIVE_ITERATIONS iterations of the
-  game's own posture search (turn._solve_posture, with its acceptance checks); where the
+  game's own posture search (turn._solve_posture, with its acceptance checks, but without the
+  game's early stops of searches that look bound to fail: give_up_early=False); where the
   kinematic polytopes see no static COM within reach (they are approximations), the COM
   region is the static one alone, and the whole-body IK decides reachability;
 - for each posture found, the game's motion stage with every remedy (turn._move with
@@ -124,7 +125,9 @@ def _try_position(ctx, e, dot, pos_name, pos, current, swing, perturbations, tri
     stage, detail = 3, ""
     goals = []
     for seed_name, q_seed in _seeds(ctx, e, current, target, perturbations):
-        ok, q_goal, why = turn._posture_in(ctx, q_seed, target, max_iter=EXHAUSTIVE_ITERATIONS, region=region)
+        ok, q_goal, why = turn._posture_in(
+            ctx, q_seed, target, max_iter=EXHAUSTIVE_ITERATIONS, give_up_early=False, region=region
+        )
         name = f"{pos_name}/{seed_name}"
         if not ok:
             tries.append((dot, name, why))
@@ -204,7 +207,9 @@ def _solve_lift(ctx, spin) -> ExhaustiveResult:
     perturbations = [rng.normal(0.0, PERTURBATION_RAD, ch.model.nq - 7) for _ in range(PERTURBATIONS)]
     tries, stage, detail = [], 3, ""
     for seed_name, q_seed in _seeds(ctx, e, current, rest, perturbations):
-        ok, q_goal, why = turn._posture_in(ctx, q_seed, rest, lift=e, max_iter=EXHAUSTIVE_ITERATIONS)
+        ok, q_goal, why = turn._posture_in(
+            ctx, q_seed, rest, lift=e, max_iter=EXHAUSTIVE_ITERATIONS, give_up_early=False
+        )
         if not ok:
             tries.append((None, seed_name, why))
             detail = detail or why

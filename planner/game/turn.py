@@ -182,6 +182,7 @@ def _solve_posture(
     max_iter=POSTURE_ITERATIONS,
     region=None,
     moving=None,
+    give_up_early=True,
 ):
     """Whole-body posture for `phase` with a static COM; (ok, q, reason).
 
@@ -191,8 +192,9 @@ def _solve_posture(
     A search from q_init that stops against a body kept clear, millimetres short of the
     contact (PostureResult.held_back), is run again with the `moving` limb unfolded to its
     reference joints (limb_at_reference): the limb then comes at the contact another way.
-    `max_iter` and `region` (a COM region given instead of the phase's) are for the
-    offline search of planner.game.exhaustive; the game leaves them at their defaults.
+    `max_iter`, `region` (a COM region given instead of the phase's) and `give_up_early`
+    (ik.solve_posture's) are for the offline search of planner.game.exhaustive; the game
+    leaves them at their defaults.
     """
 
     if region is None:
@@ -213,6 +215,7 @@ def _solve_posture(
             max_iter=max_iter,
             time_budget=math.inf,
             scene=scene,
+            give_up_early=give_up_early,
         )
 
     q_init = np.asarray(q_init, float)

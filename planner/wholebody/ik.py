@@ -652,6 +652,7 @@ def solve_posture(
     contact_tolerance: float = POSTURE_CONTACT_TOLERANCE,
     time_budget: float | None = None,
     scene: CollisionScene | None = None,
+    give_up_early: bool = True,
 ) -> PostureResult:
     """A static whole-body posture with every contact of `contacts` satisfied.
 
@@ -669,7 +670,11 @@ def solve_posture(
       obstacles (a limb being lifted off the mat); it is free as well;
     - max_iter bounds each Gauss-Newton pass (a second pass runs when the other character
       blocked the first); time_budget (s, None = none) cuts them short, at the price of
-      results that depend on the machine's speed.
+      results that depend on the machine's speed;
+    - give_up_early: a pass far from its contacts that barely closes on them stops, and a
+      first pass that ended far off without meeting the other character gets no second
+      (SLOW_PASS_START, RETRY_REACH: measured to cut failed searches only); an offline
+      search that must not miss a posture (planner.game.exhaustive) turns it off.
 
     Returns a PostureResult; `ok` is decided from an independent final check (contact
     points, COM, joint limits, exact signed distances), with the reason when it fails.
@@ -692,6 +697,7 @@ def solve_posture(
         max_iter,
         com_tolerance,
         contact_tolerance,
+        give_up_early,
     )
 
     def checked(q_end, iterations):
@@ -704,7 +710,7 @@ def solve_posture(
     result = checked(q1, it)
     if result.ok or scene.other_name is None or time.perf_counter() > deadline:
         return result
-    if not met_other and result.contact_error > RETRY_REACH:
+    if give_up_early and not met_other and result.contact_error > RETRY_REACH:
         return result  # far from its contacts, and the other character never in the way
     retry = checked(*_searched_again(pb, q, q1, it, met_other, deadline, time_budget))
     return retry if retry.ok else result
@@ -743,6 +749,7 @@ class _PostureProblem:
     max_iter: int
     com_tolerance: float
     contact_tolerance: float
+    give_up_early: bool  # see solve_posture
 
 
 def _posture_problem(
@@ -757,6 +764,7 @@ def _posture_problem(
     max_iter,
     com_tolerance,
     contact_tolerance,
+    give_up_early: bool = True,
 ) -> _PostureProblem:
     ch = scene.character
     model = ch.model
@@ -803,6 +811,7 @@ def _posture_problem(
         max_iter,
         com_tolerance,
         contact_tolerance,
+        give_up_early,
     )
 
 
@@ -862,7 +871,7 @@ def _posture_pass(pb: _PostureProblem, q, kinds, budget_end):
             converged = True
             break
         errors.append(err)
-        if _closing_slowly(errors):
+        if pb.give_up_early and _closing_slowly(errors):
             break
         # stalled: unreachable from here, stop early
         score = err + com_err
