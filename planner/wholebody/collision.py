@@ -570,28 +570,27 @@ class CollisionScene:
         pairs the motion in the root body's frame bounds them too, and much more tightly
         while the whole body sways (arms against the trunk, thighs against each other)."""
         rho = self.bodies.rho
-        relative = None
-        if self._ref is not None:
-            Rr, tr = T[self._ref, :3, :3], T[self._ref, :3, 3]
-            relative = ((mid - tr) @ Rr, Rr.T @ T[:, :3, :3])
+        relative = self._in_root_frame(T, mid)
         moved_rel = None
         if ws.poses is None or ws.poses.shape != T.shape or ws.centres is None:
             moved = np.full(len(self.names), np.inf)
             ws.bounds = {}
         else:
-            trace = np.einsum("gij,gij->g", ws.poses[:, :3, :3], T[:, :3, :3])
-            dc = mid - ws.centres
-            moved = np.sqrt(np.einsum("ij,ij->i", dc, dc)) + rho * np.sqrt(np.maximum(0.0, 3.0 - trace))
+            moved = _travel(mid, T[:, :3, :3], ws.centres, ws.poses[:, :3, :3], rho)
             if relative is not None and ws.relative is not None:
-                trace = np.einsum("gij,gij->g", ws.relative[1], relative[1])
-                dc = relative[0] - ws.relative[0]
-                moved_rel = np.sqrt(np.einsum("ij,ij->i", dc, dc)) + rho * np.sqrt(
-                    np.maximum(0.0, 3.0 - trace)
-                )
+                moved_rel = _travel(relative[0], relative[1], ws.relative[0], ws.relative[1], rho)
         ws.poses = T
         ws.centres = mid.copy()
         ws.relative = relative
         return moved, moved_rel
+
+    def _in_root_frame(self, T, mid) -> tuple | None:
+        """(capsule centres, rotations) of the bodies at poses T (centres `mid`) in the root
+        body's frame, or None for a character without one."""
+        if self._ref is None:
+            return None
+        Rr, tr = T[self._ref, :3, :3], T[self._ref, :3, 3]
+        return (mid - tr) @ Rr, Rr.T @ T[:, :3, :3]
 
     def _query_self(
         self, ws, found: _Found, at: _Placed, margin, reach, moved, moved_rel, coherent: bool, slack: float
@@ -738,18 +737,17 @@ class CollisionScene:
         tightly than its least distance less the largest motion. None when the state holds
         no bounds of a kind."""
         world = body_displacements(self, state.poses, poses)
-        out = {}
+        out = {SELF: np.inf}
         if len(self.pairs):
             bound = state.bounds.get(SELF)
             if bound is None:
                 return None
             a, b = self._first, self._second
             moved = world[a] + world[b]
-            if self._ref is not None and state.relative is not None:
-                Rr, tr = poses[self._ref, :3, :3], poses[self._ref, :3, 3]
-                mid = (poses[:, :3, :] @ self.bodies.cap_h[:, :, 2:])[:, :, 0]
+            relative = self._in_root_frame(poses, (poses[:, :3, :] @ self.bodies.cap_h[:, :, 2:])[:, :, 0])
+            if relative is not None and state.relative is not None:
                 c0, R0 = state.relative
-                root = _travel((mid - tr) @ Rr, Rr.T @ poses[:, :3, :3], c0, R0, self.bodies.rho)
+                root = _travel(relative[0], relative[1], c0, R0, self.bodies.rho)
                 moved = np.minimum(moved, root[a] + root[b])
             out[SELF] = float((bound - moved).min())
         for kind, fixed in ((OBSTACLE, self.fixed_obstacles), (OTHER, self.fixed_other)):
@@ -763,7 +761,6 @@ class CollisionScene:
             allowed = ~(np.asarray(exempt, bool)[bi] & fixed.support[fi])
             if allowed.any():
                 out[kind] = float((bound - world[bi])[allowed].min())
-        out.setdefault(SELF, np.inf)
         return out
 
     def least_distance(self, kind: str, poses, exempts, best: float = np.inf):

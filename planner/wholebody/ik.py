@@ -764,7 +764,7 @@ def _posture_problem(
     max_iter,
     com_tolerance,
     contact_tolerance,
-    give_up_early: bool = True,
+    give_up_early: bool,
 ) -> _PostureProblem:
     ch = scene.character
     model = ch.model

@@ -103,11 +103,15 @@ def _window_rates(D, E, C, dt, supports, limit, com_limits, a, b):
     calpha, cbeta = _coefficients(E)
     # frames k whose acceleration involves a segment of the window: k-1 or k in a..b
     frames = np.arange(max(1, a), min(len(D) - 1, b + 1) + 1)
-    rows, rhs = _joint_rows(alpha[frames - 1], beta[frames - 1], frames, a, m, 4.0 * limit * dt**2)
+    bound = 4.0 * limit * dt**2
+    G, g0 = _window_rows(alpha, beta, frames, a, m)
+    # only the joints that could exceed the bound at some rates of the box y <= 1
+    keep = np.abs(alpha[frames - 1]) + np.abs(beta[frames - 1]) > bound * RETIME_KEEP_SHARE
+    rows, rhs = _joint_rows(G[keep], g0[keep], bound)
+    Gc, gc = _window_rows(calpha, cbeta, frames, a, m)
     balance, balance_rhs = [], []
-    for k in frames.tolist():
-        com = _linear_rows(calpha[k - 1], cbeta[k - 1], k, a, b, m)
-        rows_k = _balance_rows(com, C[k], supports[k], dt, com_limits)
+    for i, k in enumerate(frames.tolist()):
+        rows_k = _balance_rows((Gc[i], gc[i]), C[k], supports[k], dt, com_limits)
         balance.append(rows_k[0])
         balance_rhs.append(rows_k[1])
     if balance:
@@ -132,35 +136,24 @@ def _window_rates(D, E, C, dt, supports, limit, com_limits, a, b):
     return np.clip(np.asarray(res.x, float)[:m], RETIME_MIN_RATE, 1.0)
 
 
-def _joint_rows(alpha, beta, frames, a: int, m: int, bound: float) -> tuple[list, list]:
-    """Rows +-(G y) - slack <= bound - +-g0 of every joint of `frames` (their coefficients
-    alpha, beta on segments k and k-1, as _linear_rows) that could exceed the bound at some
-    rates of the box y <= 1: the window's m rates then the slack, as [rows], [rhs]."""
-    keep = np.abs(alpha) + np.abs(beta) > bound * RETIME_KEEP_SHARE
-    f, j = np.nonzero(keep)
-    k = frames[f]
-    G = np.zeros((f.size, m + 1))
-    g0 = np.zeros(f.size)
-    for seg, coef in ((k - a, alpha[f, j]), (k - 1 - a, beta[f, j])):
+def _joint_rows(G: np.ndarray, g0: np.ndarray, bound: float) -> tuple[list, list]:
+    """Rows +-(G y) - slack <= bound -+ g0 of joint accelerations G y + g0 (one row of G
+    per joint and frame): the window's rates then the slack, as [rows], [rhs]."""
+    slack = -np.ones((len(g0), 1))
+    return [np.hstack([G, slack]), np.hstack([-G, slack])], [bound - g0, bound + g0]
+
+
+def _window_rows(alpha: np.ndarray, beta: np.ndarray, frames: np.ndarray, a: int, m: int):
+    """(G (F, c, m), g0 (F, c)): 4 dt^2 x the accelerations of `frames` = G y_window + g0,
+    from the coefficients (alpha, beta of frames 1..n-2, see _coefficients) on segments k
+    and k-1 of each frame k, a segment outside the window a..a+m-1 held at y = 1."""
+    A, B = alpha[frames - 1], beta[frames - 1]
+    G = np.zeros((len(frames), A.shape[1], m))
+    g0 = np.zeros(A.shape)
+    for seg, coef in ((frames - a, A), (frames - 1 - a, B)):
         inside = (seg >= 0) & (seg < m)
-        G[np.flatnonzero(inside), seg[inside]] = coef[inside]
-        g0 += np.where(inside, 0.0, coef)
-    G[:, m] = -1.0
-    plus, minus = G.copy(), -G
-    minus[:, m] = -1.0
-    return [plus, minus], [bound - g0, bound + g0]
-
-
-def _linear_rows(alpha: np.ndarray, beta: np.ndarray, k: int, a: int, b: int, m: int):
-    """(G, g0): a frame's 4 dt^2 x acceleration = G y_window + g0, from its coefficients on
-    segments k (alpha) and k-1 (beta), a segment outside a..b held at y = 1."""
-    G = np.zeros((len(alpha), m))
-    g0 = np.zeros(len(alpha))
-    for seg, coef in ((k, alpha), (k - 1, beta)):
-        if a <= seg <= b:
-            G[:, seg - a] = coef
-        else:
-            g0 += coef
+        G[np.flatnonzero(inside), :, seg[inside]] = coef[inside]
+        g0 += np.where(inside[:, None], 0.0, coef)
     return G, g0
 
 
